@@ -1,0 +1,75 @@
+"""Shared CLI plumbing: JSON output, one-line errors with exit code 2, vector parsing."""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+import sys
+from typing import Any, Callable
+
+import numpy as np
+import typer
+
+from monostereo.errors import MonostereoError
+
+#: Exit code of every user error (bad input, bad file, degenerate geometry).
+EXIT_USAGE = 2
+
+
+def to_jsonable(value: Any) -> Any:
+    """numpy arrays and scalars -> lists and floats; NaN/inf -> None (valid JSON)."""
+    if isinstance(value, dict):
+        return {str(k): to_jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [to_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return to_jsonable(value.tolist())
+    if isinstance(value, (np.floating, float)):
+        f = float(value)
+        return f if math.isfinite(f) else None
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value
+
+
+def print_json(payload: dict) -> None:
+    """Print ``payload`` as indented JSON on stdout."""
+    typer.echo(json.dumps(to_jsonable(payload), indent=2, allow_nan=False))
+
+
+def fail(message: str) -> None:
+    """Print one line on stderr and exit with code 2."""
+    typer.echo(f"error: {message}", err=True)
+    raise typer.Exit(EXIT_USAGE)
+
+
+def user_errors(func: Callable) -> Callable:
+    """Decorator for commands: MonostereoError/OSError -> one line on stderr, exit code 2."""
+
+    @functools.wraps(func)
+    def wrapper(*args, **kwargs):
+        try:
+            return func(*args, **kwargs)
+        except MonostereoError as exc:
+            fail(str(exc))
+        except FileNotFoundError as exc:
+            fail(f"file not found: {exc.filename}: check the path")
+        except KeyboardInterrupt:  # pragma: no cover - interactive only
+            typer.echo("interrupted", err=True)
+            sys.exit(130)
+
+    return wrapper
+
+
+def parse_vector(text: str, *, name: str, length: int = 3) -> np.ndarray:
+    """``"1,2,3"`` -> array([1., 2., 3.]); a clear error naming the option otherwise."""
+    try:
+        values = [float(v) for v in text.replace(" ", "").split(",") if v != ""]
+    except ValueError:
+        fail(f"{name} = {text!r}: expected {length} comma-separated numbers, e.g. 0,0,1000")
+    if len(values) != length or not all(math.isfinite(v) for v in values):
+        fail(f"{name} = {text!r}: expected {length} finite comma-separated numbers, e.g. 0,0,1000")
+    return np.array(values)

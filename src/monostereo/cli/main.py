@@ -1,0 +1,31 @@
+"""The ``monostereo`` command. Each sub-command lives in the module of the same name."""
+
+from __future__ import annotations
+
+import typer
+
+app = typer.Typer(
+    name="monostereo",
+    help="3D coordinates of a planet's surface, or of a spinning body, from ONE camera.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+
+@app.callback()
+def _root() -> None:
+    """3D coordinates of a planet's surface, or of a spinning body, from ONE camera."""
+
+
+# One line per command module; each module defines `register(app)`.
+from monostereo.cli import version as _version  # noqa: E402
+
+for _module in (_version,):
+    _module.register(app)
+
+
+def main() -> None:
+    """Entry point of the console script and of ``python -m monostereo``."""
+    app()

@@ -1,0 +1,5 @@
+"""Pure-numpy geometry core on SI floats: no I/O, no printing.
+
+Modules: :mod:`rotation`, :mod:`camera`, :mod:`pose`, :mod:`intersection`,
+:mod:`trajectory`, :mod:`rotating_body`.
+"""

@@ -1,0 +1,249 @@
+"""A frame camera: focal length(s), principal point, pixel grid, Brown-Conrady distortion.
+
+Convention (SPEC §3):
+    * Photo coordinates ``(x, y)`` in metres in the image plane, x right, y up, origin at
+      the image centre (the fiducial centre); the principal point ``(x0, y0)`` is measured
+      in the same frame. ``x̄ = x - x0``, ``ȳ = y - y0``.
+    * Camera frame: x right, y up, the camera looks along -Z; the image vector of a point
+      is ``(x̄, ȳ, -f)``.
+    * Pixel ``(col, row)``: col right, row down, origin at the centre of the top-left pixel.
+      :meth:`Camera.photo_from_pixel` and :meth:`Camera.pixel_from_photo` are the only
+      conversions.
+    * Distortion uses OpenCV's model and coefficients (k1, k2, k3, p1, p2) on normalised
+      coordinates of OpenCV's camera frame (x right, y DOWN, looking along +Z), so that a
+      calibration from ``cv2.calibrateCamera`` is used as it is. Normalised coordinates of
+      this camera are ``u = x̄ / fx``, ``v = ȳ / fy``; OpenCV's are ``(u, -v)``.
+    * The non-metric ("anamorphic", Gospodinov 2021 §1) camera has different focal lengths
+      ``fx`` and ``fy`` along x and y.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from monostereo.errors import InputError
+
+__all__ = ["Camera", "Distortion"]
+
+
+def _finite(name: str, value, shape=None) -> np.ndarray:
+    a = np.asarray(value, dtype=float)
+    if shape is not None and a.shape != shape:
+        raise InputError(f"{name} = {value!r} has shape {a.shape}: expected {shape}")
+    if not np.all(np.isfinite(a)):
+        raise InputError(f"{name} = {value!r} is not finite: give finite numbers")
+    return a
+
+
+@dataclass(frozen=True)
+class Distortion:
+    """Brown-Conrady lens distortion in OpenCV's convention (dimensionless coefficients).
+
+    ``k1, k2, k3`` radial, ``p1, p2`` tangential, applied to normalised coordinates
+    (x / z, y / z in OpenCV's camera frame), exactly as ``cv2.projectPoints``.
+    """
+
+    k1: float = 0.0
+    k2: float = 0.0
+    k3: float = 0.0
+    p1: float = 0.0
+    p2: float = 0.0
+
+    def __post_init__(self):
+        _finite("distortion", [self.k1, self.k2, self.k3, self.p1, self.p2])
+
+    @property
+    def is_zero(self) -> bool:
+        return not any((self.k1, self.k2, self.k3, self.p1, self.p2))
+
+    def opencv_coefficients(self) -> np.ndarray:
+        """The vector ``(k1, k2, p1, p2, k3)`` in the order OpenCV's ``distCoeffs`` wants."""
+        return np.array([self.k1, self.k2, self.p1, self.p2, self.k3])
+
+    def apply(self, u, v):
+        """Distort normalised coordinates of this camera (y up). Returns ``(u_d, v_d)``."""
+        if self.is_zero:
+            return np.asarray(u, float), np.asarray(v, float)
+        x, y = np.asarray(u, float), -np.asarray(v, float)
+        r2 = x * x + y * y
+        radial = 1 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
+        xd = x * radial + 2 * self.p1 * x * y + self.p2 * (r2 + 2 * x * x)
+        yd = y * radial + self.p1 * (r2 + 2 * y * y) + 2 * self.p2 * x * y
+        return xd, -yd
+
+    def remove(self, u_d, v_d, *, iterations: int = 20, tolerance: float = 1e-15):
+        """Invert :meth:`apply` by Newton's method (normalised coordinates, y up).
+
+        Converges to ``tolerance`` (dimensionless, about 1e-15 f in the image) for any
+        distortion whose mapping is monotonic over the frame.
+        """
+        u_d, v_d = np.asarray(u_d, float), np.asarray(v_d, float)
+        if self.is_zero:
+            return u_d, v_d
+        u, v = u_d.copy(), v_d.copy()
+        h = 1e-7
+        for _ in range(iterations):
+            fu, fv = self.apply(u, v)
+            ru, rv = fu - u_d, fv - v_d
+            if np.all(np.abs(ru) < tolerance) and np.all(np.abs(rv) < tolerance):
+                break
+            a, c = [(d - f) / h for d, f in zip(self.apply(u + h, v), (fu, fv))]
+            b, d = [(dd - f) / h for dd, f in zip(self.apply(u, v + h), (fu, fv))]
+            det = a * d - b * c
+            u = u - (d * ru - b * rv) / det
+            v = v - (-c * ru + a * rv) / det
+        return u, v
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A frame camera. All lengths in metres.
+
+    Parameters
+    ----------
+    focal_length : float
+        Principal distance f (m) along x; also along y unless ``focal_length_y`` is given.
+    principal_point : (float, float)
+        ``(x0, y0)`` in photo coordinates (m), relative to the image centre.
+    pixel_pitch : float or (float, float), optional
+        Pixel size (m) along col and row; needed only for pixel conversions.
+    image_size : (int, int), optional
+        ``(width, height)`` in pixels; needed only for pixel conversions.
+    focal_length_y : float, optional
+        The second focal length of an anamorphic (non-metric) camera (m).
+    distortion : Distortion, optional
+        Brown-Conrady coefficients (OpenCV convention).
+
+    Convention: photo x right, y up (m); camera looks along -Z; pixel row down.
+
+    >>> cam = Camera(0.1, pixel_pitch=10e-6, image_size=(1001, 1001))
+    >>> cam.photo_from_pixel([[500, 0]]).round(9).tolist()
+    [[0.0, 0.005]]
+    """
+
+    focal_length: float
+    principal_point: tuple[float, float] = (0.0, 0.0)
+    pixel_pitch: float | tuple[float, float] | None = None
+    image_size: tuple[int, int] | None = None
+    focal_length_y: float | None = None
+    distortion: Distortion = field(default_factory=Distortion)
+
+    def __post_init__(self):
+        for name in ("focal_length", "focal_length_y"):
+            f = getattr(self, name)
+            if f is None:
+                continue
+            if not (np.isscalar(f) and np.isfinite(f) and f > 0):
+                raise InputError(
+                    f"{name} = {f!r} m: must be a positive finite length in metres "
+                    "(e.g. 0.1 for a 100 mm lens)"
+                )
+        pp = _finite("principal_point", self.principal_point, (2,))
+        object.__setattr__(self, "principal_point", (float(pp[0]), float(pp[1])))
+        if self.pixel_pitch is not None:
+            pitch = np.broadcast_to(_finite("pixel_pitch", self.pixel_pitch), (2,))
+            if np.any(pitch <= 0):
+                raise InputError(f"pixel_pitch = {self.pixel_pitch!r} m: must be positive (e.g. 7e-6)")
+            object.__setattr__(self, "pixel_pitch", (float(pitch[0]), float(pitch[1])))
+        if self.image_size is not None:
+            size = np.asarray(self.image_size)
+            if size.shape != (2,) or np.any(size < 1) or np.any(size != np.round(size)):
+                raise InputError(f"image_size = {self.image_size!r}: expected (width, height) in whole pixels >= 1")
+            object.__setattr__(self, "image_size", (int(size[0]), int(size[1])))
+        if not isinstance(self.distortion, Distortion):
+            object.__setattr__(self, "distortion", Distortion(*self.distortion))
+
+    # ----- focal lengths and the pixel grid -------------------------------------------
+    @property
+    def fx(self) -> float:
+        """Focal length along x (m)."""
+        return float(self.focal_length)
+
+    @property
+    def fy(self) -> float:
+        """Focal length along y (m); equals ``fx`` for a metric camera."""
+        return float(self.focal_length if self.focal_length_y is None else self.focal_length_y)
+
+    def _grid(self):
+        if self.pixel_pitch is None or self.image_size is None:
+            raise InputError(
+                "pixel conversion needs pixel_pitch and image_size: give Camera(..., "
+                "pixel_pitch=7e-6, image_size=(width, height))"
+            )
+        return np.asarray(self.pixel_pitch), np.asarray(self.image_size, dtype=float)
+
+    def photo_from_pixel(self, colrow) -> np.ndarray:
+        """Photo coordinates (m, principal point included) of pixel positions (..., 2)."""
+        pitch, size = self._grid()
+        cr = _finite("pixel coordinates", colrow)
+        x = (cr[..., 0] - (size[0] - 1) / 2) * pitch[0]
+        y = ((size[1] - 1) / 2 - cr[..., 1]) * pitch[1]
+        return np.stack([x, y], axis=-1)
+
+    def pixel_from_photo(self, xy) -> np.ndarray:
+        """Pixel ``(col, row)`` of photo coordinates (m) of shape (..., 2)."""
+        pitch, size = self._grid()
+        xy = np.asarray(xy, dtype=float)
+        col = xy[..., 0] / pitch[0] + (size[0] - 1) / 2
+        row = (size[1] - 1) / 2 - xy[..., 1] / pitch[1]
+        return np.stack([col, row], axis=-1)
+
+    def camera_matrix_px(self) -> np.ndarray:
+        """OpenCV's 3x3 intrinsic matrix K (pixels) of this camera, for cv2 interoperation.
+
+        Convention: OpenCV's camera frame (x right, y down, looking along +Z); the pixel
+        centre convention is the same as ours (origin at the centre of the top-left pixel).
+        """
+        pitch, size = self._grid()
+        x0, y0 = self.principal_point
+        cx = x0 / pitch[0] + (size[0] - 1) / 2
+        cy = (size[1] - 1) / 2 - y0 / pitch[1]
+        return np.array([[self.fx / pitch[0], 0, cx], [0, self.fy / pitch[1], cy], [0, 0, 1.0]])
+
+    # ----- photo coordinates <-> camera rays ------------------------------------------
+    def photo_from_camera(self, p_cam) -> np.ndarray:
+        """Photo coordinates (m) of points in the camera frame (..., 3); distortion applied.
+
+        Points must lie in front of the camera (z < 0); behind it the result is the
+        mirror image and carries no meaning (check the depth first).
+        """
+        p = np.asarray(p_cam, dtype=float)
+        depth = -p[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u, v = p[..., 0] / depth, p[..., 1] / depth
+        ud, vd = self.distortion.apply(u, v)
+        x0, y0 = self.principal_point
+        return np.stack([x0 + self.fx * ud, y0 + self.fy * vd], axis=-1)
+
+    def ray_from_photo(self, xy) -> np.ndarray:
+        """Unit ray directions (..., 3) in the camera frame of photo coordinates (m).
+
+        The ray is the image vector ``(x̄/fx, ȳ/fy, -1)`` normalised, after removing
+        distortion.
+        """
+        xy = _finite("photo coordinates", xy)
+        if xy.shape[-1:] != (2,):
+            raise InputError(f"photo coordinates have shape {xy.shape}: expected (..., 2) as (x, y) in metres")
+        x0, y0 = self.principal_point
+        u, v = self.distortion.remove((xy[..., 0] - x0) / self.fx, (xy[..., 1] - y0) / self.fy)
+        d = np.stack([u, v, -np.ones_like(u)], axis=-1)
+        return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+    def undistort_photo(self, xy) -> np.ndarray:
+        """Photo coordinates (m) with the lens distortion removed (principal point kept)."""
+        xy = _finite("photo coordinates", xy)
+        x0, y0 = self.principal_point
+        u, v = self.distortion.remove((xy[..., 0] - x0) / self.fx, (xy[..., 1] - y0) / self.fy)
+        return np.stack([x0 + self.fx * u, y0 + self.fy * v], axis=-1)
+
+    def without_distortion(self) -> "Camera":
+        """The same camera with zero distortion."""
+        return Camera(self.focal_length, self.principal_point, self.pixel_pitch, self.image_size, self.focal_length_y)
+
+    @property
+    def frame_half_size(self) -> tuple[float, float]:
+        """Half width and half height of the frame (m), from the pixel grid."""
+        pitch, size = self._grid()
+        return float(size[0] * pitch[0] / 2), float(size[1] * pitch[1] / 2)

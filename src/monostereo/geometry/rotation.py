@@ -141,8 +141,8 @@ def opk_from_rotation(R) -> np.ndarray:
     locked = np.abs(s_phi) > 1.0 - GIMBAL_LOCK_TOLERANCE
     omega = np.arctan2(-R[..., 1, 2], R[..., 2, 2])
     kappa = np.arctan2(-R[..., 0, 1], R[..., 0, 0])
-    # At gimbal lock R[1,0] = sin(omega +/- kappa), R[1,1] = cos(omega +/- kappa).
-    omega_locked = np.arctan2(R[..., 1, 0], R[..., 1, 1])
+    # With kappa = 0, R = Rx(omega) Ry(phi): R[1,0] = sin(omega) sin(phi), R[1,1] = cos(omega).
+    omega_locked = np.arctan2(np.sign(s_phi) * R[..., 1, 0], R[..., 1, 1])
     omega = np.where(locked, omega_locked, omega)
     kappa = np.where(locked, 0.0, kappa)
     phi = np.where(locked, np.sign(s_phi) * np.pi / 2, phi)

@@ -20,9 +20,14 @@ def _root() -> None:
 
 
 # One line per command module; each module defines `register(app)`.
+from monostereo.cli import spin_geometry as _spin_geometry  # noqa: E402
+from monostereo.cli import tilt as _tilt  # noqa: E402
+from monostereo.cli import simulate as _simulate  # noqa: E402
 from monostereo.cli import version as _version  # noqa: E402
+from monostereo.cli import intersect as _intersect  # noqa: E402
+from monostereo.cli import accuracy as _accuracy  # noqa: E402
 
-for _module in (_version,):
+for _module in (_version, _tilt, _spin_geometry, _simulate, _accuracy, _intersect,):
     _module.register(app)
 
 

@@ -1,0 +1,951 @@
+"""Space intersection: 3D points from their photo coordinates in two or more frames.
+
+Three models (``model=``):
+
+``"paper"``
+    Gospodinov (2021) eqs. (9), (10), (13), (14), literally: two frames, frame 1 untilted
+    (omega = phi = kappa = 0), frame 2 tilted by alpha = phi about Y, with the paper's
+    simplified cosines (cZ = -f in frame 2). Four linear equations, least squares.
+    It is wrong by hundreds of metres at orbital ranges (SPEC §2.1); it exists to show it.
+``"rigorous"`` (default)
+    Linear least squares of the exact collinearity constraints for every frame, in the
+    rotation-invariant form ``d x (P - S) = 0`` (d the unit object-space ray of the
+    measured image point). Two of its three components are the SPEC §2.1 equations
+    ``(X - Xs) cZ - (Z - Zs) cX = 0`` and ``(Y - Ys) cZ - (Z - Zs) cY = 0`` (up to sign and
+    the scale of c); the third, dependent when cZ != 0, keeps the system valid for rays
+    with cZ = 0 (a horizontal ray of a laboratory camera). With unit d the normal matrix
+    is ``sum(I - d d^T)``: the solution minimises the sum of squared perpendicular
+    distances from P to the rays. Batched 3x3 normal equations solved in closed form
+    (adjugate) by a parallel numba kernel, centred on the first projection centre.
+``"optimal"``
+    Gauss-Newton on the reprojection error (photo coordinates, m), started from
+    ``rigorous``, independently per point, with the covariance ``(J^T W J)^-1`` for the
+    image sigma (``W = I / sigma^2`` per frame).
+
+Convention:
+    Poses are :class:`~monostereo.geometry.pose.Pose` (projection centre S in object
+    coordinates, ``R_object_from_camera = Rx(omega) Ry(phi) Rz(kappa)``); the ray of a
+    measured photo point (x, y) is ``R @ (u, v, -1)`` with ``u = x̄/fx``, ``v = ȳ/fy``
+    after removing the lens distortion (``x̄ = x - x0``). Photo x right, y up, metres.
+    All outputs are in the object frame of the poses.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from monostereo.errors import InputError
+from monostereo.geometry.camera import Camera
+from monostereo.geometry.pose import Pose
+
+__all__ = [
+    "FLAG_BEHIND",
+    "FLAG_NEAR_PARALLEL",
+    "FLAG_NOT_CONVERGED",
+    "FLAG_TOO_FEW_RAYS",
+    "FLAG_SINGULAR",
+    "FLAG_NAMES",
+    "MODELS",
+    "DEFAULT_MIN_ANGLE_RAD",
+    "Intersection",
+    "intersect",
+    "projection_jacobians",
+    "flag_names",
+]
+
+FLAG_BEHIND = 1  #: the point is behind at least one camera that observes it
+FLAG_NEAR_PARALLEL = 2  #: intersection angle below ``min_angle_rad``
+FLAG_NOT_CONVERGED = 4  #: optimal: Gauss-Newton did not converge
+FLAG_TOO_FEW_RAYS = 8  #: fewer than 2 finite observations
+FLAG_SINGULAR = 16  #: normal equations singular (rays (almost) exactly parallel)
+
+#: Flag bit -> name, in bit order.
+FLAG_NAMES = {
+    FLAG_BEHIND: "behind",
+    FLAG_NEAR_PARALLEL: "near_parallel",
+    FLAG_NOT_CONVERGED: "not_converged",
+    FLAG_TOO_FEW_RAYS: "too_few_rays",
+    FLAG_SINGULAR: "singular",
+}
+
+MODELS = ("paper", "rigorous", "optimal")
+
+#: Default ``min_angle_rad``: 0.1 degree (a 10 km base at 400 km gives 25 mrad).
+DEFAULT_MIN_ANGLE_RAD = math.radians(0.1)
+
+# det(A) <= _SINGULAR_REL * trace(A)^3 -> singular. For two rays at angle t,
+# det / trace^3 = sin(t)^2 / 32: singular below t ~ 2e-7 rad.
+_SINGULAR_REL = 1e-15
+
+
+def flag_names(flags: int) -> list[str]:
+    """Names of the bits set in ``flags``.
+
+    >>> flag_names(FLAG_BEHIND | FLAG_SINGULAR)
+    ['behind', 'singular']
+    """
+    return [name for bit, name in FLAG_NAMES.items() if int(flags) & bit]
+
+
+@dataclass
+class Intersection:
+    """Result of :func:`intersect` for N points.
+
+    Attributes
+    ----------
+    xyz : (N, 3) ndarray
+        Object coordinates (m). NaN only where ``flags`` has FLAG_TOO_FEW_RAYS or
+        FLAG_SINGULAR (a Gauss-Newton that fails keeps the rigorous start and sets
+        FLAG_NOT_CONVERGED).
+    covariance : (N, 3, 3) ndarray or None
+        Covariance of xyz (m^2) for the given image sigma; None without sigma.
+    miss_distance : (N,) ndarray
+        Ray miss distance (m): for points seen by exactly 2 frames the shortest distance
+        between the two rays; for 3 or more rays the RMS perpendicular distance of the
+        solution from the rays.
+    angle : (N,) ndarray
+        Intersection (convergence) angle (rad): the largest angle between any two rays.
+    flags : (N,) ndarray of int
+        Bitmask of FLAG_* (0 = good).
+    reprojection_rms : (N,) ndarray
+        RMS over the observing frames of the 2D reprojection error (m, photo coordinates,
+        distortion included); NaN when the point is behind a camera (FLAG_BEHIND) or
+        has no coordinates.
+    model : str
+        The model used.
+
+    Convention: coordinates in the object frame of the poses.
+    """
+
+    xyz: np.ndarray
+    covariance: np.ndarray | None
+    miss_distance: np.ndarray
+    angle: np.ndarray
+    flags: np.ndarray
+    reprojection_rms: np.ndarray
+    model: str
+
+    @property
+    def ok(self) -> np.ndarray:
+        """Boolean (N,): no flag set."""
+        return self.flags == 0
+
+    @property
+    def sigma_xyz(self) -> np.ndarray | None:
+        """Standard deviations (N, 3) (m) from the covariance diagonal, or None."""
+        if self.covariance is None:
+            return None
+        return np.sqrt(np.diagonal(self.covariance, axis1=1, axis2=2))
+
+    def flag_counts(self) -> dict[str, int]:
+        """Number of points with each flag set, by flag name."""
+        return {name: int(np.count_nonzero(self.flags & bit)) for bit, name in FLAG_NAMES.items()}
+
+
+# ----------------------------------------------------------------------------------------
+# numba kernels (one point per iteration of a parallel loop; a loop over frames inside)
+# ----------------------------------------------------------------------------------------
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _unit_ray(R, i, uu, vv):
+    dx = R[i, 0, 0] * uu + R[i, 0, 1] * vv - R[i, 0, 2]
+    dy = R[i, 1, 0] * uu + R[i, 1, 1] * vv - R[i, 1, 2]
+    dz = R[i, 2, 0] * uu + R[i, 2, 1] * vv - R[i, 2, 2]
+    inv = 1.0 / math.sqrt(dx * dx + dy * dy + dz * dz)
+    return dx * inv, dy * inv, dz * inv
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _solve_sym3(a00, a01, a02, a11, a12, a22, b0, b1, b2):
+    """Closed-form solve of a symmetric 3x3 system; ok=False when (near) singular."""
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    tr = a00 + a11 + a22
+    if not (det > _SINGULAR_REL * tr * tr * tr) or not math.isfinite(det):
+        return False, 0.0, 0.0, 0.0, det, c00, c01, c02, c11, c12, c22
+    x0 = (c00 * b0 + c01 * b1 + c02 * b2) / det
+    x1 = (c01 * b0 + c11 * b1 + c12 * b2) / det
+    x2 = (c02 * b0 + c12 * b1 + c22 * b2) / det
+    return True, x0, x1, x2, det, c00, c01, c02, c11, c12, c22
+
+
+_CHUNK = 2048  # points per parallel task (one scratch array of rays per task)
+
+
+@numba.njit(parallel=True, cache=True, error_model="numpy")
+def _rigorous_kernel(obs, x0, y0, fx, fy, R, S, min_angle, solve, xyz, flags, miss, angle, rms):  # pragma: no cover
+    """solve=True: rigorous solution + diagnostics; solve=False: diagnostics of the given xyz."""
+    n, N = obs.shape[0], obs.shape[1]
+    ifx = 1.0 / fx
+    ify = 1.0 / fy
+    n_chunks = (N + _CHUNK - 1) // _CHUNK
+    for c in numba.prange(n_chunks):
+        d = np.empty((n, 3))
+        seen = np.empty(n, dtype=np.bool_)
+        for k in range(c * _CHUNK, min(N, (c + 1) * _CHUNK)):
+            a00 = a01 = a02 = a11 = a12 = a22 = 0.0
+            b0 = b1 = b2 = 0.0
+            m = 0
+            for i in range(n):
+                uu = (obs[i, k, 0] - x0) * ifx
+                vv = (obs[i, k, 1] - y0) * ify
+                if not (math.isfinite(uu) and math.isfinite(vv)):
+                    seen[i] = False
+                    continue
+                seen[i] = True
+                dx, dy, dz = _unit_ray(R, i, uu, vv)
+                d[i, 0] = dx
+                d[i, 1] = dy
+                d[i, 2] = dz
+                m += 1
+                if solve:
+                    p00 = 1.0 - dx * dx
+                    p01 = -dx * dy
+                    p02 = -dx * dz
+                    p11 = 1.0 - dy * dy
+                    p12 = -dy * dz
+                    p22 = 1.0 - dz * dz
+                    sx = S[i, 0]
+                    sy = S[i, 1]
+                    sz = S[i, 2]
+                    a00 += p00
+                    a01 += p01
+                    a02 += p02
+                    a11 += p11
+                    a12 += p12
+                    a22 += p22
+                    b0 += p00 * sx + p01 * sy + p02 * sz
+                    b1 += p01 * sx + p11 * sy + p12 * sz
+                    b2 += p02 * sx + p12 * sy + p22 * sz
+            if solve:
+                if m < 2:
+                    flags[k] = 8
+                else:
+                    ok, q0, q1, q2, det, c00, c01, c02, c11, c12, c22 = _solve_sym3(
+                        a00, a01, a02, a11, a12, a22, b0, b1, b2
+                    )
+                    if ok:
+                        flags[k] = 0
+                        xyz[k, 0] = q0
+                        xyz[k, 1] = q1
+                        xyz[k, 2] = q2
+                    else:
+                        flags[k] = 16
+            px = xyz[k, 0]
+            py = xyz[k, 1]
+            pz = xyz[k, 2]
+            if (flags[k] & (8 | 16)) or not (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz)):
+                xyz[k, 0] = xyz[k, 1] = xyz[k, 2] = np.nan
+                miss[k] = np.nan
+                angle[k] = np.nan
+                rms[k] = np.nan
+                continue
+            dist2 = 0.0
+            res2 = 0.0
+            behind = False
+            best = 0.0
+            cross_best = 0.0
+            i_best = -1
+            j_best = -1
+            for i in range(n):
+                if not seen[i]:
+                    continue
+                dx = d[i, 0]
+                dy = d[i, 1]
+                dz = d[i, 2]
+                rx = px - S[i, 0]
+                ry = py - S[i, 1]
+                rz = pz - S[i, 2]
+                t = rx * dx + ry * dy + rz * dz
+                d2 = rx * rx + ry * ry + rz * rz - t * t
+                dist2 += d2 if d2 > 0.0 else 0.0
+                cz = R[i, 0, 2] * rx + R[i, 1, 2] * ry + R[i, 2, 2] * rz
+                if not (cz < 0.0):
+                    behind = True
+                else:
+                    cx = R[i, 0, 0] * rx + R[i, 1, 0] * ry + R[i, 2, 0] * rz
+                    cy = R[i, 0, 1] * rx + R[i, 1, 1] * ry + R[i, 2, 1] * rz
+                    eu = obs[i, k, 0] - x0 + fx * cx / cz
+                    ev = obs[i, k, 1] - y0 + fy * cy / cz
+                    res2 += eu * eu + ev * ev
+                for j in range(i + 1, n):
+                    if not seen[j]:
+                        continue
+                    c0 = dy * d[j, 2] - dz * d[j, 1]
+                    c1 = dz * d[j, 0] - dx * d[j, 2]
+                    c2 = dx * d[j, 1] - dy * d[j, 0]
+                    cn = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+                    dot = dx * d[j, 0] + dy * d[j, 1] + dz * d[j, 2]
+                    # the largest angle has the smallest cos; compare cos(a) = dot (rays are unit)
+                    if i_best < 0 or dot < best:
+                        best = dot
+                        cross_best = cn
+                        i_best = i
+                        j_best = j
+            best = math.atan2(cross_best, best) if i_best >= 0 else 0.0
+            angle[k] = best
+            if m == 2 and cross_best > 0.0:
+                c0 = d[i_best, 1] * d[j_best, 2] - d[i_best, 2] * d[j_best, 1]
+                c1 = d[i_best, 2] * d[j_best, 0] - d[i_best, 0] * d[j_best, 2]
+                c2 = d[i_best, 0] * d[j_best, 1] - d[i_best, 1] * d[j_best, 0]
+                bx = S[j_best, 0] - S[i_best, 0]
+                by = S[j_best, 1] - S[i_best, 1]
+                bz = S[j_best, 2] - S[i_best, 2]
+                miss[k] = abs(bx * c0 + by * c1 + bz * c2) / cross_best
+            else:
+                miss[k] = math.sqrt(dist2 / m)
+            rms[k] = np.nan if behind else math.sqrt(res2 / m)
+            f = flags[k]
+            if behind:
+                f |= 1
+            if best < min_angle:
+                f |= 2
+            flags[k] = f
+
+
+@numba.njit(parallel=True, cache=True, error_model="numpy")
+def _rigorous2_kernel(obs, x0, y0, fx, fy, R, S, min_angle, xyz, flags, miss, angle, rms):  # pragma: no cover
+    """Two frames: the least-squares point of two rays is the midpoint of their common
+    perpendicular (the same solution as the normal equations of the n-frame kernel)."""
+    N = obs.shape[1]
+    ifx = 1.0 / fx
+    ify = 1.0 / fy
+    r00, r01, r02 = R[0, 0, 0], R[0, 0, 1], R[0, 0, 2]
+    r10, r11, r12 = R[0, 1, 0], R[0, 1, 1], R[0, 1, 2]
+    r20, r21, r22 = R[0, 2, 0], R[0, 2, 1], R[0, 2, 2]
+    q00, q01, q02 = R[1, 0, 0], R[1, 0, 1], R[1, 0, 2]
+    q10, q11, q12 = R[1, 1, 0], R[1, 1, 1], R[1, 1, 2]
+    q20, q21, q22 = R[1, 2, 0], R[1, 2, 1], R[1, 2, 2]
+    s0x, s0y, s0z = S[0, 0], S[0, 1], S[0, 2]
+    bx, by, bz = S[1, 0] - s0x, S[1, 1] - s0y, S[1, 2] - s0z
+    singular = 32.0 * _SINGULAR_REL  # |a x c|^2 threshold, = det/trace^3 < _SINGULAR_REL
+    for k in numba.prange(N):
+        u0 = (obs[0, k, 0] - x0) * ifx
+        v0 = (obs[0, k, 1] - y0) * ify
+        u1 = (obs[1, k, 0] - x0) * ifx
+        v1 = (obs[1, k, 1] - y0) * ify
+        if not (math.isfinite(u0) and math.isfinite(v0) and math.isfinite(u1) and math.isfinite(v1)):
+            flags[k] = 8
+            xyz[k, 0] = xyz[k, 1] = xyz[k, 2] = np.nan
+            miss[k] = angle[k] = rms[k] = np.nan
+            continue
+        ax = r00 * u0 + r01 * v0 - r02
+        ay = r10 * u0 + r11 * v0 - r12
+        az = r20 * u0 + r21 * v0 - r22
+        cx = q00 * u1 + q01 * v1 - q02
+        cy = q10 * u1 + q11 * v1 - q12
+        cz = q20 * u1 + q21 * v1 - q22
+        ia = 1.0 / math.sqrt(ax * ax + ay * ay + az * az)
+        ic = 1.0 / math.sqrt(cx * cx + cy * cy + cz * cz)
+        ax *= ia
+        ay *= ia
+        az *= ia
+        cx *= ic
+        cy *= ic
+        cz *= ic
+        w = ax * cx + ay * cy + az * cz
+        nx = ay * cz - az * cy
+        ny = az * cx - ax * cz
+        nz = ax * cy - ay * cx
+        n2 = nx * nx + ny * ny + nz * nz
+        if not (n2 > singular):
+            flags[k] = 16
+            xyz[k, 0] = xyz[k, 1] = xyz[k, 2] = np.nan
+            miss[k] = angle[k] = rms[k] = np.nan
+            continue
+        ba = bx * ax + by * ay + bz * az
+        bc = bx * cx + by * cy + bz * cz
+        inv_n2 = 1.0 / n2
+        t = (ba - w * bc) * inv_n2  # along ray 1 from S1
+        s = (w * ba - bc) * inv_n2  # along ray 2 from S2
+        px = 0.5 * (t * ax + bx + s * cx)
+        py = 0.5 * (t * ay + by + s * cy)
+        pz = 0.5 * (t * az + bz + s * cz)
+        xyz[k, 0] = px + s0x
+        xyz[k, 1] = py + s0y
+        xyz[k, 2] = pz + s0z
+        cn = math.sqrt(n2)
+        miss[k] = abs(bx * nx + by * ny + bz * nz) * (cn * inv_n2)
+        ang = math.atan2(cn, w)
+        angle[k] = ang
+        f = 0
+        # camera coordinates of P (relative to each centre): p = R^T r
+        e0 = r02 * px + r12 * py + r22 * pz
+        gx, gy, gz = px - bx, py - by, pz - bz
+        e1 = q02 * gx + q12 * gy + q22 * gz
+        if not (e0 < 0.0 and e1 < 0.0):
+            f |= 1
+            rms[k] = np.nan
+        else:
+            d0 = r00 * px + r10 * py + r20 * pz
+            d1 = r01 * px + r11 * py + r21 * pz
+            g0 = q00 * gx + q10 * gy + q20 * gz
+            g1 = q01 * gx + q11 * gy + q21 * gz
+            ie0 = 1.0 / e0
+            ie1 = 1.0 / e1
+            ex0 = (obs[0, k, 0] - x0) + fx * d0 * ie0
+            ey0 = (obs[0, k, 1] - y0) + fy * d1 * ie0
+            ex1 = (obs[1, k, 0] - x0) + fx * g0 * ie1
+            ey1 = (obs[1, k, 1] - y0) + fy * g1 * ie1
+            rms[k] = math.sqrt(0.5 * (ex0 * ex0 + ey0 * ey0 + ex1 * ex1 + ey1 * ey1))
+        if ang < min_angle:
+            f |= 2
+        flags[k] = f
+
+
+@numba.njit(parallel=True, cache=True, error_model="numpy")
+def _optimal_kernel(obs, x0, y0, fx, fy, R, S, w, max_iter, tol, xyz, flags, info):  # pragma: no cover
+    """Gauss-Newton per point; info (N, 6) receives the upper triangle of J^T W J."""
+    n, N = obs.shape[0], obs.shape[1]
+    ifx = 1.0 / fx
+    ify = 1.0 / fy
+    for k in numba.prange(N):
+        if flags[k] & (8 | 16):
+            for q in range(6):
+                info[k, q] = np.nan
+            continue
+        px = xyz[k, 0]
+        py = xyz[k, 1]
+        pz = xyz[k, 2]
+        converged = False
+        failed = False
+        for it in range(max_iter + 1):
+            a00 = a01 = a02 = a11 = a12 = a22 = 0.0
+            g0 = g1 = g2 = 0.0
+            scale = 0.0
+            for i in range(n):
+                uu = (obs[i, k, 0] - x0) * ifx
+                vv = (obs[i, k, 1] - y0) * ify
+                if not (math.isfinite(uu) and math.isfinite(vv)):
+                    continue
+                rx = px - S[i, 0]
+                ry = py - S[i, 1]
+                rz = pz - S[i, 2]
+                cx = R[i, 0, 0] * rx + R[i, 1, 0] * ry + R[i, 2, 0] * rz
+                cy = R[i, 0, 1] * rx + R[i, 1, 1] * ry + R[i, 2, 1] * rz
+                cz = R[i, 0, 2] * rx + R[i, 1, 2] * ry + R[i, 2, 2] * rz
+                if not (cz < 0.0):
+                    failed = True
+                    break
+                iz = -1.0 / cz
+                uh = cx * iz
+                vh = cy * iz
+                ru = fx * (uu - uh)
+                rv = fy * (vv - vh)
+                ju0 = fx * iz * (R[i, 0, 0] + uh * R[i, 0, 2])
+                ju1 = fx * iz * (R[i, 1, 0] + uh * R[i, 1, 2])
+                ju2 = fx * iz * (R[i, 2, 0] + uh * R[i, 2, 2])
+                jv0 = fy * iz * (R[i, 0, 1] + vh * R[i, 0, 2])
+                jv1 = fy * iz * (R[i, 1, 1] + vh * R[i, 1, 2])
+                jv2 = fy * iz * (R[i, 2, 1] + vh * R[i, 2, 2])
+                wi = w[i]
+                a00 += wi * (ju0 * ju0 + jv0 * jv0)
+                a01 += wi * (ju0 * ju1 + jv0 * jv1)
+                a02 += wi * (ju0 * ju2 + jv0 * jv2)
+                a11 += wi * (ju1 * ju1 + jv1 * jv1)
+                a12 += wi * (ju1 * ju2 + jv1 * jv2)
+                a22 += wi * (ju2 * ju2 + jv2 * jv2)
+                g0 += wi * (ju0 * ru + jv0 * rv)
+                g1 += wi * (ju1 * ru + jv1 * rv)
+                g2 += wi * (ju2 * ru + jv2 * rv)
+                rr = math.sqrt(rx * rx + ry * ry + rz * rz)
+                if scale == 0.0 or rr < scale:
+                    scale = rr
+            if failed:
+                break
+            info[k, 0] = a00
+            info[k, 1] = a01
+            info[k, 2] = a02
+            info[k, 3] = a11
+            info[k, 4] = a12
+            info[k, 5] = a22
+            if converged or it == max_iter:
+                break
+            ok, d0, d1, d2, det, c00, c01, c02, c11, c12, c22 = _solve_sym3(a00, a01, a02, a11, a12, a22, g0, g1, g2)
+            if not ok:
+                failed = True
+                break
+            px += d0
+            py += d1
+            pz += d2
+            if math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) <= tol * scale:
+                converged = True  # one more pass evaluates J at the final point
+        if failed or not converged or not (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz)):
+            flags[k] |= 4
+            if failed:
+                for q in range(6):
+                    info[k, q] = np.nan
+        if math.isfinite(px) and math.isfinite(py) and math.isfinite(pz):
+            xyz[k, 0] = px
+            xyz[k, 1] = py
+            xyz[k, 2] = pz
+
+
+# ----------------------------------------------------------------------------------------
+# input checking and preparation
+# ----------------------------------------------------------------------------------------
+def _check_poses(poses, n_frames: int | None = None) -> list[Pose]:
+    if isinstance(poses, Pose) or not hasattr(poses, "__len__"):
+        raise InputError(
+            f"poses = {type(poses).__name__}: give a sequence of at least 2 Pose objects, one per frame"
+        )
+    poses = list(poses)
+    for i, p in enumerate(poses):
+        if not isinstance(p, Pose):
+            raise InputError(f"poses[{i}] is a {type(p).__name__}, not a Pose: build it with Pose.from_opk(position_m, omega, phi, kappa)")
+        if not (np.all(np.isfinite(p.position)) and np.all(np.isfinite(p.rotation))):
+            raise InputError(f"poses[{i}] contains NaN or inf: give finite positions (m) and rotations")
+    if len(poses) < 2:
+        raise InputError(f"{len(poses)} pose(s) given: intersection needs at least 2 frames")
+    if n_frames is not None and len(poses) != n_frames:
+        raise InputError(
+            f"xy has {n_frames} frames but {len(poses)} poses were given: give one pose per frame (xy axis 0)"
+        )
+    return poses
+
+
+def _check_xy(xy) -> np.ndarray:
+    try:
+        a = np.asarray(xy, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"xy could not be read as a float array ({exc}): give (n_frames, N, 2) photo coordinates in metres") from None
+    if a.ndim != 3 or a.shape[2] != 2:
+        raise InputError(
+            f"xy has shape {a.shape}: expected (n_frames, N, 2) photo coordinates (m); "
+            "for one point use xy[:, None, :]"
+        )
+    if np.any(np.isinf(a)):
+        raise InputError("xy contains inf: use NaN for 'not observed in this frame', finite metres otherwise")
+    return a
+
+
+def _check_camera(camera) -> Camera:
+    if not isinstance(camera, Camera):
+        raise InputError(f"camera is a {type(camera).__name__}, not a Camera: build it with Camera(focal_length_m, ...)")
+    return camera
+
+
+def _check_sigma(sigma, n: int) -> np.ndarray | None:
+    if sigma is None:
+        return None
+    s = np.asarray(sigma, dtype=float)
+    if s.ndim == 0:
+        s = np.full(n, float(s))
+    if s.shape != (n,) or not np.all(np.isfinite(s)) or np.any(s <= 0):
+        raise InputError(
+            f"sigma = {sigma!r}: give the image-measurement sigma in metres as a positive scalar "
+            f"or {n} positive values (one per frame), e.g. 5e-6 for half a 10 um pixel"
+        )
+    return s
+
+
+def _undistorted(xy: np.ndarray, camera: Camera) -> np.ndarray:
+    """Measured photo coordinates (m) with the lens distortion removed; NaN kept, no copy without distortion."""
+    if camera.distortion.is_zero:
+        return np.ascontiguousarray(xy)
+    x0, y0 = camera.principal_point
+    mask = np.all(np.isfinite(xy), axis=-1)
+    u = np.where(mask, (xy[..., 0] - x0) / camera.fx, 0.0)
+    v = np.where(mask, (xy[..., 1] - y0) / camera.fy, 0.0)
+    uu, vv = camera.distortion.remove(u, v)
+    out = np.stack([x0 + camera.fx * uu, y0 + camera.fy * vv], axis=-1)
+    out[~mask] = np.nan
+    return out
+
+
+def _cam(camera: Camera) -> tuple[float, float, float, float]:
+    x0, y0 = camera.principal_point
+    return float(x0), float(y0), camera.fx, camera.fy
+
+
+def _paper_solve(obs, camera, R, S, poses) -> tuple[np.ndarray, np.ndarray]:
+    """Eqs. (9), (10), (13), (14) divided by f (u = x̄/f): least squares, closed form."""
+    if len(poses) != 2:
+        raise InputError(f"model 'paper' takes exactly 2 frames, got {len(poses)}: use model='rigorous' for more")
+    names = ("omega", "phi", "kappa")
+    tol = 1e-9
+    for name, value in zip(names, poses[0].opk):
+        if abs(value) > tol:
+            raise InputError(
+                f"model 'paper' needs frame 1 untilted, but its {name} = {value:.6g} rad: "
+                "express the poses in the conventional frame of S1 or use model='rigorous'"
+            )
+    opk2 = poses[1].opk
+    for name, value in zip(names, opk2):
+        if name != "phi" and abs(value) > tol:
+            raise InputError(
+                f"model 'paper' allows frame 2 only a tilt phi (alpha) about Y, but its {name} = "
+                f"{value:.6g} rad: use model='rigorous' for a general attitude"
+            )
+    x0, y0, fx, fy = _cam(camera)
+    u = (obs[..., 0] - x0) / fx
+    v = (obs[..., 1] - y0) / fy
+    a = float(opk2[1])
+    ca, sa = math.cos(a), math.sin(a)
+    u1, v1, u2, v2 = u[0], v[0], u[1], v[1]
+    s1, s2 = S[0], S[1]
+    k2 = u2 * ca - sa  # [x2 cos a - f sin a] / f
+    # rows: (9) [1, 0, u1] . P = Xs1 + Zs1 u1   (10) [0, 1, v1] . P = Ys1 + Zs1 v1
+    #       (13) [1, 0, k2] . P = Xs2 + Zs2 k2  (14) [0, 1, v2] . P = Ys2 + Zs2 v2
+    r9 = s1[0] + s1[2] * u1
+    r10 = s1[1] + s1[2] * v1
+    r13 = s2[0] + s2[2] * k2
+    r14 = s2[1] + s2[2] * v2
+    a00 = np.full_like(u1, 2.0)
+    a11 = np.full_like(u1, 2.0)
+    a01 = np.zeros_like(u1)
+    a02 = u1 + k2
+    a12 = v1 + v2
+    a22 = u1 * u1 + k2 * k2 + v1 * v1 + v2 * v2
+    b0 = r9 + r13
+    b1 = r10 + r14
+    b2 = u1 * r9 + k2 * r13 + v1 * r10 + v2 * r14
+    A = np.stack([np.stack([a00, a01, a02], -1), np.stack([a01, a11, a12], -1), np.stack([a02, a12, a22], -1)], -2)
+    b = np.stack([b0, b1, b2], -1)
+    N = u1.shape[0]
+    xyz = np.full((N, 3), np.nan)
+    flags = np.zeros(N, dtype=np.int64)
+    seen = np.isfinite(u1) & np.isfinite(v1) & np.isfinite(u2) & np.isfinite(v2)
+    flags[~seen] = FLAG_TOO_FEW_RAYS
+    if np.any(seen):
+        As, bs = A[seen], b[seen]
+        det = np.linalg.det(As)
+        tr = np.trace(As, axis1=1, axis2=2)
+        good = det > _SINGULAR_REL * tr**3
+        sol = np.full((As.shape[0], 3), np.nan)
+        if np.any(good):
+            sol[good] = np.linalg.solve(As[good], bs[good][..., None])[..., 0]
+        idx = np.flatnonzero(seen)
+        xyz[idx] = sol
+        flags[idx[~good]] = FLAG_SINGULAR
+    return xyz, flags
+
+
+# numba's fallback "workqueue" threading layer must not be entered by two threads at once;
+# the kernels use every core anyway, so concurrent calls are serialised.
+_KERNEL_LOCK = threading.RLock()
+_SCHEDULE_CHUNK = 16384
+
+
+def _solve(model, obs, R, S, poses, camera, w, max_iterations, tolerance, min_angle=0.0, diagnostics=False):
+    """Solve; returns (xyz, flags, info or None, miss, angle, rms)."""
+    # dynamic scheduling in chunks: a thread slowed by another process does not hold up the rest
+    with _KERNEL_LOCK, numba.parallel_chunksize(_SCHEDULE_CHUNK):
+        return _solve_unlocked(model, obs, R, S, poses, camera, w, max_iterations, tolerance, min_angle, diagnostics)
+
+
+def _solve_unlocked(model, obs, R, S, poses, camera, w, max_iterations, tolerance, min_angle, diagnostics):
+    N = obs.shape[1]
+    cam = _cam(camera)
+    miss = np.empty(N)
+    angle = np.empty(N)
+    rms = np.empty(N)
+    info = None
+    if model == "paper":
+        xyz, flags = _paper_solve(obs, camera, R, S, poses)
+        if diagnostics:
+            _rigorous_kernel(obs, *cam, R, S, min_angle, False, xyz, flags, miss, angle, rms)
+    else:
+        xyz = np.empty((N, 3))
+        flags = np.zeros(N, dtype=np.int64)
+        if obs.shape[0] == 2:
+            _rigorous2_kernel(obs, *cam, R, S, min_angle, xyz, flags, miss, angle, rms)
+        else:
+            _rigorous_kernel(obs, *cam, R, S, min_angle, True, xyz, flags, miss, angle, rms)
+        if model == "optimal":
+            # diagnostics flags (behind, near-parallel) of the start are recomputed below
+            flags &= 8 | 16
+            info = np.empty((N, 6))
+            _optimal_kernel(obs, *cam, R, S, w, max_iterations, tolerance, xyz, flags, info)
+            if diagnostics:
+                _rigorous_kernel(obs, *cam, R, S, min_angle, False, xyz, flags, miss, angle, rms)
+    return xyz, flags, info, miss, angle, rms
+
+
+def _sym_from_upper(info: np.ndarray) -> np.ndarray:
+    a00, a01, a02, a11, a12, a22 = info.T
+    return np.stack([np.stack([a00, a01, a02], -1), np.stack([a01, a11, a12], -1), np.stack([a02, a12, a22], -1)], -2)
+
+
+def _inverse_or_nan(A: np.ndarray) -> np.ndarray:
+    out = np.full(A.shape, np.nan)
+    good = np.all(np.isfinite(A), axis=(1, 2))
+    if np.any(good):
+        Ag = A[good]
+        det = np.linalg.det(Ag)
+        ok = det > _SINGULAR_REL * np.trace(Ag, axis1=1, axis2=2) ** 3
+        inv = np.full(Ag.shape, np.nan)
+        if np.any(ok):
+            inv[ok] = np.linalg.inv(Ag[ok])
+        out[good] = inv
+    return out
+
+
+def _propagated_covariance(model, obs, R, S, poses, camera, sigma, max_iterations, tolerance, xyz0):
+    """First-order propagation of the image sigma through the estimator (central differences)."""
+    n, N = obs.shape[0], obs.shape[1]
+    cov = np.zeros((N, 3, 3))
+    # step 1e-6 f in the image: truncation O(h^2), rounding O(eps |P - S1| f / h): both far
+    # below the propagated sigma.
+    w = np.ones(n)
+    for i in range(n):
+        for c, f in enumerate((camera.fx, camera.fy)):
+            h = 1e-6 * f
+            plus, minus = obs.copy(), obs.copy()
+            plus[i, :, c] += h
+            minus[i, :, c] -= h
+            xp = _solve(model, plus, R, S, poses, camera, w, max_iterations, tolerance)[0]
+            xm = _solve(model, minus, R, S, poses, camera, w, max_iterations, tolerance)[0]
+            g = (xp - xm) / (2 * h)  # dP / d(photo coordinate), m/m
+            g = np.where(np.isfinite(obs[i, :, c])[:, None], g, 0.0)
+            cov += (sigma[i] ** 2) * g[:, :, None] * g[:, None, :]
+    bad = ~np.all(np.isfinite(xyz0), axis=1)
+    cov[bad] = np.nan
+    return cov
+
+
+def intersect(
+    xy,
+    poses,
+    camera: Camera,
+    model: str = "rigorous",
+    sigma=None,
+    *,
+    min_angle_rad: float = DEFAULT_MIN_ANGLE_RAD,
+    max_iterations: int = 10,
+    tolerance: float = 1e-12,
+) -> Intersection:
+    """Intersect the rays of N points measured in n >= 2 frames.
+
+    Parameters
+    ----------
+    xy : (n_frames, N, 2) array_like
+        Measured photo coordinates (m; principal point included, lens distortion present:
+        it is removed with ``camera``). NaN in a row = the point is not observed in that
+        frame (multi-frame tracks).
+    poses : sequence of n_frames Pose
+        Exterior orientation of each frame.
+    camera : Camera
+        The (one) camera of all frames.
+    model : {"rigorous", "optimal", "paper"}
+        See the module docstring. ``paper`` needs exactly 2 frames, frame 1 with
+        omega = phi = kappa = 0 and frame 2 with omega = kappa = 0 (tilt alpha = phi).
+    sigma : float or (n_frames,) array_like, optional
+        Image-measurement standard deviation (m, photo coordinates, per axis). Given ->
+        ``covariance`` is computed. For ``optimal`` it is ``(J^T W J)^-1`` at the solution
+        (W = I / sigma_i^2), the Cramer-Rao bound; for ``rigorous`` and ``paper`` it is the
+        first-order propagation of the image sigma through that estimator (its numerical
+        Jacobian at the measured coordinates, central differences), i.e. the covariance of
+        that (sub-optimal) estimate. Sigma applies to the undistorted photo coordinates;
+        the lens distortion's Jacobian (close to identity) is neglected.
+    min_angle_rad : float, keyword-only
+        Points whose intersection angle is below this get FLAG_NEAR_PARALLEL (rad).
+    max_iterations : int, keyword-only
+        Gauss-Newton iterations of ``optimal``.
+    tolerance : float, keyword-only
+        ``optimal`` has converged when its step is below ``tolerance`` times the distance
+        to the nearest observing camera (dimensionless).
+
+    Returns
+    -------
+    Intersection
+        Coordinates (m), optional covariance (m^2), miss distance (m), intersection angle
+        (rad), flags, reprojection RMS (m).
+
+    Raises
+    ------
+    InputError
+        Wrong shapes, inf in xy, fewer than 2 frames, non-Pose poses, unknown model, bad
+        sigma; for ``paper``, poses that do not fit the one-tilt model.
+
+    Convention: poses give S in object coordinates and R_object_from_camera =
+    Rx(omega) Ry(phi) Rz(kappa); a point is in front of a camera when its camera-frame z
+    is negative (the camera looks along -Z). Results are in the object frame.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from monostereo import Camera, Pose, project
+    >>> cam = Camera(0.1)
+    >>> poses = [Pose.from_opk([0, 0, 0], 0, 0, 0), Pose.from_opk([1000.0, 0, 0], 0, 0, 0)]
+    >>> pts = np.array([[300.0, 200.0, -10000.0]])
+    >>> res = intersect(project(pts, poses, cam), poses, cam)
+    >>> np.round(res.xyz, 6).tolist(), res.flags.tolist()
+    ([[300.0, 200.0, -10000.0]], [0])
+    """
+    if model not in MODELS:
+        raise InputError(f"model = {model!r}: choose one of {', '.join(MODELS)}")
+    camera = _check_camera(camera)
+    xy = _check_xy(xy)
+    poses = _check_poses(poses, xy.shape[0])
+    n, N = xy.shape[0], xy.shape[1]
+    sig = _check_sigma(sigma, n)
+    if not (isinstance(min_angle_rad, (int, float, np.floating, np.integer)) and math.isfinite(min_angle_rad) and min_angle_rad >= 0):
+        raise InputError(f"min_angle_rad = {min_angle_rad!r}: give a finite angle >= 0 in radians")
+    if not (isinstance(max_iterations, (int, np.integer)) and max_iterations >= 1):
+        raise InputError(f"max_iterations = {max_iterations!r}: give an integer >= 1")
+    if not (isinstance(tolerance, (int, float, np.floating)) and math.isfinite(tolerance) and tolerance > 0):
+        raise InputError(f"tolerance = {tolerance!r}: give a small positive number, e.g. 1e-12")
+
+    origin = poses[0].position.copy()
+    R = np.ascontiguousarray(np.stack([p.rotation for p in poses]))
+    S = np.ascontiguousarray(np.stack([p.position - origin for p in poses]))
+    obs = _undistorted(xy, camera)
+    w = np.ones(n) if sig is None else 1.0 / (sig / sig.min()) ** 2
+
+    xyz, flags, info, miss, angle, rms = _solve(
+        model, obs, R, S, poses, camera, w, int(max_iterations), float(tolerance), float(min_angle_rad), True
+    )
+
+    covariance = None
+    if sig is not None:
+        if model == "optimal":
+            info = _sym_from_upper(info) / sig.min() ** 2
+            covariance = _inverse_or_nan(info)
+        else:
+            covariance = _propagated_covariance(model, obs, R, S, poses, camera, sig, max_iterations, tolerance, xyz)
+
+    xyz += origin
+    if not camera.distortion.is_zero:
+        rms = _reprojection_rms(xy, xyz, poses, camera, flags)
+    return Intersection(
+        xyz=xyz,
+        covariance=covariance,
+        miss_distance=miss,
+        angle=angle,
+        flags=flags,
+        reprojection_rms=rms,
+        model=model,
+    )
+
+
+def _reprojection_rms(xy, xyz, poses, camera, flags) -> np.ndarray:
+    """RMS (m) of the measured-minus-projected photo coordinates, distortion included."""
+    total = np.zeros(xyz.shape[0])
+    count = np.zeros(xyz.shape[0])
+    good = np.all(np.isfinite(xyz), axis=1)
+    safe = np.where(good[:, None], xyz, 0.0)
+    for i, p in enumerate(poses):
+        pc = p.camera_from_object(safe)
+        front = pc[:, 2] < 0
+        pc = np.where(front[:, None], pc, [0.0, 0.0, -1.0])
+        e = xy[i] - camera.photo_from_camera(pc)
+        seen = np.all(np.isfinite(xy[i]), axis=1)
+        e2 = np.where(seen, np.sum(np.where(seen[:, None], e, 0.0) ** 2, axis=1), 0.0)
+        total += e2
+        count += seen
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rms = np.sqrt(total / count)
+    return np.where(good & ((flags & FLAG_BEHIND) == 0), rms, np.nan)
+
+
+# ----------------------------------------------------------------------------------------
+# Jacobians of the projection
+# ----------------------------------------------------------------------------------------
+def _skew(axis: int) -> np.ndarray:
+    e = np.zeros(3)
+    e[axis] = 1.0
+    return np.array([[0, -e[2], e[1]], [e[2], 0, -e[0]], [-e[1], e[0], 0]])
+
+
+def projection_jacobians(xyz, pose: Pose, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """Analytic Jacobians of the measured photo coordinates of points (lens distortion included).
+
+    Parameters
+    ----------
+    xyz : (N, 3) array_like
+        Object points (m), in front of the camera.
+    pose : Pose
+    camera : Camera
+
+    Returns
+    -------
+    J_point : (N, 2, 3) ndarray
+        d(x, y)/d(X, Y, Z) (m/m, dimensionless).
+    J_pose : (N, 2, 6) ndarray
+        d(x, y)/d(Sx, Sy, Sz, omega, phi, kappa): columns 0-2 in m/m, columns 3-5 in m/rad.
+
+    Convention: R_object_from_camera = Rx(omega) Ry(phi) Rz(kappa) (active); the photo
+    coordinates are those of :func:`monostereo.geometry.pose.project` (x right, y up, m,
+    principal point and OpenCV-convention distortion included).
+
+    >>> J_point, J_pose = projection_jacobians([[0.0, 0.0, -1000.0]], Pose.from_opk([0, 0, 0], 0, 0, 0), Camera(0.1))
+    >>> np.round(J_point[0] * 1e4, 9).tolist()
+    [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]
+    """
+    if not isinstance(pose, Pose):
+        raise InputError(f"pose is a {type(pose).__name__}, not a Pose")
+    camera = _check_camera(camera)
+    P = np.asarray(xyz, dtype=float)
+    if P.ndim != 2 or P.shape[1] != 3 or not np.all(np.isfinite(P)):
+        raise InputError(f"xyz has shape {P.shape} or non-finite values: expected finite (N, 3) object points in metres")
+    R = pose.rotation
+    r = P - pose.position  # (N, 3)
+    p = r @ R  # camera coordinates (N, 3)
+    pz = p[:, 2]
+    if np.any(pz >= 0):
+        raise InputError(
+            f"{int(np.count_nonzero(pz >= 0))} point(s) are not in front of the camera (camera z >= 0): "
+            "the projection has no Jacobian there"
+        )
+    uu = -p[:, 0] / pz
+    vv = -p[:, 1] / pz
+    # d(u, v)/d(p): u = -px/pz, v = -py/pz
+    N = P.shape[0]
+    duv_dp = np.zeros((N, 2, 3))
+    duv_dp[:, 0, 0] = -1.0 / pz
+    duv_dp[:, 0, 2] = p[:, 0] / pz**2
+    duv_dp[:, 1, 1] = -1.0 / pz
+    duv_dp[:, 1, 2] = p[:, 1] / pz**2
+    # distortion Jacobian d(ud, vd)/d(u, v) (OpenCV frame x = u, y = -v)
+    D = _distortion_jacobian(uu, vv, camera)
+    F = np.array([[camera.fx, 0.0], [0.0, camera.fy]])
+    A = F @ D @ duv_dp  # d(photo)/d(p_cam), (N, 2, 3)
+    J_point = A @ R.T  # dp/dP = R^T
+    om, ph, ka = pose.opk
+    from monostereo.geometry.rotation import rx, ry, rz
+
+    Rx, Ry, Rz = rx(om), ry(ph), rz(ka)
+    dR = [
+        _skew(0) @ R,  # dR/domega = [ex]x Rx Ry Rz
+        Rx @ _skew(1) @ Ry @ Rz,  # dR/dphi
+        R @ _skew(2),  # dR/dkappa
+    ]
+    J_pose = np.empty((N, 2, 6))
+    J_pose[:, :, :3] = -J_point
+    for c, dRc in enumerate(dR):
+        dp = r @ dRc  # (dR^T r) as rows
+        J_pose[:, :, 3 + c] = np.einsum("nij,nj->ni", A, dp)
+    return J_point, J_pose
+
+
+def _distortion_jacobian(u: np.ndarray, v: np.ndarray, camera: Camera) -> np.ndarray:
+    """d(u_d, v_d)/d(u, v) of :meth:`Distortion.apply` (normalised, y up), (N, 2, 2)."""
+    d = camera.distortion
+    N = u.shape[0]
+    J = np.zeros((N, 2, 2))
+    if d.is_zero:
+        J[:, 0, 0] = J[:, 1, 1] = 1.0
+        return J
+    x, y = u, -v
+    r2 = x * x + y * y
+    rad = 1 + r2 * (d.k1 + r2 * (d.k2 + r2 * d.k3))
+    drad = d.k1 + r2 * (2 * d.k2 + 3 * d.k3 * r2)
+    dxd_dx = rad + 2 * x * x * drad + 2 * d.p1 * y + 6 * d.p2 * x
+    dxd_dy = 2 * x * y * drad + 2 * d.p1 * x + 2 * d.p2 * y
+    dyd_dx = 2 * x * y * drad + 2 * d.p1 * x + 2 * d.p2 * y
+    dyd_dy = rad + 2 * y * y * drad + 6 * d.p1 * y + 2 * d.p2 * x
+    J[:, 0, 0] = dxd_dx
+    J[:, 0, 1] = -dxd_dy
+    J[:, 1, 0] = -dyd_dx
+    J[:, 1, 1] = dyd_dy
+    return J

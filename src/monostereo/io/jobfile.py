@@ -1,0 +1,227 @@
+"""Job files (TOML, validated by pydantic): the camera, the frames, the intersection job.
+
+Units are in the key names (``focal_length_mm``, ``position_m``, ``opk_deg``); everything
+is converted to SI by :func:`camera_from_config` and :func:`pose_from_config`. Unknown keys
+are errors that name the key (``extra="forbid"``), so a typo never passes silently.
+
+An intersection job::
+
+    [camera]
+    focal_length_mm = 100.0
+    principal_point_mm = [0.0, 0.0]     # (x0, y0), default [0, 0]
+    pixel_pitch_um = 10.0               # or [px, py]; needed for pixel observations
+    image_size_px = [1001, 1001]        # [width, height]
+    # focal_length_y_mm = 100.2         # anamorphic camera
+    # [camera.distortion]               # OpenCV convention (see geometry.camera)
+    # k1 = -1e-3
+
+    [[frames]]
+    name = "f1"
+    position_m = [0.0, 0.0, 0.0]
+    opk_deg = [0.0, 0.0, 0.0]           # omega, phi, kappa
+
+    [[frames]]
+    name = "f2"
+    position_m = [10000.0, 0.0, 0.0]
+    opk_deg = [0.0, 1.0, 0.0]
+
+Convention: ``opk_deg`` are omega, phi, kappa in degrees of
+``R_object_from_camera = Rx(omega) Ry(phi) Rz(kappa)`` (active; phi is the paper's tilt
+alpha); ``position_m`` is the projection centre S in the object frame.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tomllib
+from pathlib import Path
+from typing import Annotated
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from monostereo.errors import ConfigError, InputError
+from monostereo.geometry.camera import Camera, Distortion
+from monostereo.geometry.pose import Pose
+
+__all__ = [
+    "DistortionConfig",
+    "CameraConfig",
+    "FrameConfig",
+    "IntersectJob",
+    "load_intersect_job",
+    "load_toml",
+    "camera_from_config",
+    "pose_from_config",
+    "validation_message",
+]
+
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class DistortionConfig(_Strict):
+    """Brown-Conrady coefficients in OpenCV's convention (dimensionless)."""
+
+    k1: FiniteFloat = 0.0
+    k2: FiniteFloat = 0.0
+    k3: FiniteFloat = 0.0
+    p1: FiniteFloat = 0.0
+    p2: FiniteFloat = 0.0
+
+
+class CameraConfig(_Strict):
+    """The camera of a job (lengths in the unit of the key name).
+
+    Convention: photo coordinates x right, y up; ``principal_point_mm`` relative to the
+    image centre; the camera looks along its -Z.
+    """
+
+    focal_length_mm: FiniteFloat = Field(gt=0)
+    principal_point_mm: tuple[FiniteFloat, FiniteFloat] = (0.0, 0.0)
+    pixel_pitch_um: FiniteFloat | tuple[FiniteFloat, FiniteFloat] | None = None
+    image_size_px: tuple[int, int] | None = None
+    focal_length_y_mm: FiniteFloat | None = Field(default=None, gt=0)
+    distortion: DistortionConfig = DistortionConfig()
+
+    @field_validator("pixel_pitch_um")
+    @classmethod
+    def _positive_pitch(cls, v):
+        values = v if isinstance(v, tuple) else (v,)
+        if v is not None and any(x <= 0 for x in values):
+            raise ValueError(f"pixel pitch must be positive (um), got {v}")
+        return v
+
+    @field_validator("image_size_px")
+    @classmethod
+    def _positive_size(cls, v):
+        if v is not None and (v[0] < 1 or v[1] < 1):
+            raise ValueError(f"image size must be [width, height] >= 1 pixel, got {list(v)}")
+        return v
+
+
+class FrameConfig(_Strict):
+    """One frame: its name, projection centre (m) and attitude omega, phi, kappa (deg).
+
+    ``image`` (a path) and ``time_s`` are optional, for jobs that need them.
+
+    Convention: R_object_from_camera = Rx(omega) Ry(phi) Rz(kappa), active, degrees here.
+    """
+
+    name: str = Field(min_length=1)
+    position_m: tuple[FiniteFloat, FiniteFloat, FiniteFloat]
+    opk_deg: tuple[FiniteFloat, FiniteFloat, FiniteFloat]
+    image: str | None = None
+    time_s: FiniteFloat | None = None
+
+
+class IntersectJob(_Strict):
+    """``monostereo intersect`` job: one camera, two or more frames with unique names."""
+
+    camera: CameraConfig
+    frames: list[FrameConfig] = Field(min_length=2)
+
+    @model_validator(mode="after")
+    def _unique_names(self):
+        names = [f.name for f in self.frames]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ValueError(f"frame names must be unique, repeated: {', '.join(dup)}")
+        return self
+
+    @property
+    def frame_names(self) -> list[str]:
+        return [f.name for f in self.frames]
+
+
+def _loc(loc) -> str:
+    return ".".join(str(p) if not isinstance(p, int) else f"[{p}]" for p in loc).replace(".[", "[")
+
+
+def validation_message(exc: ValidationError, source: str) -> str:
+    """One line naming every bad key of a pydantic error, for a ConfigError.
+
+    Unknown keys read ``unknown key 'camera.focal_mm'``, missing ones ``missing key
+    'frames[0].position_m'``, bad values ``'camera.focal_length_mm' must be ... (got -1)``.
+    """
+    parts = []
+    for err in exc.errors():
+        where = _loc(err["loc"])
+        kind = err["type"]
+        if kind == "extra_forbidden":
+            parts.append(f"unknown key {where!r} (check its spelling and unit suffix)")
+        elif kind == "missing":
+            parts.append(f"missing key {where!r}")
+        else:
+            msg = err["msg"].removeprefix("Value error, ")
+            got = err.get("input")
+            parts.append(f"{where or 'job'!s}: {msg} (got {got!r})" if where else f"{msg}")
+    return f"{source}: " + "; ".join(parts)
+
+
+def load_toml(path: str | os.PathLike) -> dict:
+    """Read a TOML file into a dict; ConfigError naming the file and line if it cannot."""
+    p = Path(path)
+    try:
+        with open(p, "rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise ConfigError(f"job file {str(p)!r} not found: check the path") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML ({exc})") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{str(p)!r} is a directory: give the job file (.toml)") from None
+
+
+def load_intersect_job(path: str | os.PathLike) -> IntersectJob:
+    """Load and validate an intersection job file (TOML).
+
+    Raises
+    ------
+    ConfigError
+        File missing, not TOML, unknown/missing keys or bad values (all named).
+    """
+    data = load_toml(path)
+    try:
+        return IntersectJob.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(validation_message(exc, str(path))) from None
+
+
+def camera_from_config(cfg: CameraConfig) -> Camera:
+    """The :class:`~monostereo.geometry.camera.Camera` (SI) of a camera configuration.
+
+    >>> camera_from_config(CameraConfig(focal_length_mm=100, pixel_pitch_um=10, image_size_px=(1001, 1001))).fx
+    0.1
+    """
+    pitch = None
+    if cfg.pixel_pitch_um is not None:
+        raw = cfg.pixel_pitch_um if isinstance(cfg.pixel_pitch_um, tuple) else (cfg.pixel_pitch_um,) * 2
+        pitch = (raw[0] * 1e-6, raw[1] * 1e-6)
+    d = cfg.distortion
+    try:
+        return Camera(
+            focal_length=cfg.focal_length_mm * 1e-3,
+            principal_point=(cfg.principal_point_mm[0] * 1e-3, cfg.principal_point_mm[1] * 1e-3),
+            pixel_pitch=pitch,
+            image_size=cfg.image_size_px,
+            focal_length_y=None if cfg.focal_length_y_mm is None else cfg.focal_length_y_mm * 1e-3,
+            distortion=Distortion(d.k1, d.k2, d.k3, d.p1, d.p2),
+        )
+    except InputError as exc:
+        raise ConfigError(f"camera: {exc}") from None
+
+
+def pose_from_config(cfg: FrameConfig) -> Pose:
+    """The :class:`~monostereo.geometry.pose.Pose` (SI) of a frame configuration.
+
+    Convention: opk_deg -> radians -> R_object_from_camera = Rx(omega) Ry(phi) Rz(kappa).
+
+    >>> pose_from_config(FrameConfig(name="a", position_m=(0, 0, 1), opk_deg=(0, 90, 0))).rotation.round(12)[0].tolist()
+    [0.0, 0.0, 1.0]
+    """
+    om, ph, ka = (math.radians(a) for a in cfg.opk_deg)
+    return Pose.from_opk(list(cfg.position_m), om, ph, ka)

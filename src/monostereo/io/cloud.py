@@ -1,0 +1,310 @@
+"""Point clouds: LAS 1.4 (laspy) and PLY (plyfile), with per-point precision fields.
+
+Every point carries, besides x, y, z, the fields the intersection gives it:
+
+==================  =======  ====================================================
+field               unit     meaning
+==================  =======  ====================================================
+``sigma_x``         m        1-sigma of x (square root of the covariance diagonal)
+``sigma_y``         m        1-sigma of y
+``sigma_z``         m        1-sigma of z
+``miss_distance``   m        closest distance between the rays (the ray miss)
+``angle``           rad      intersection (convergence) angle of the rays
+==================  =======  ====================================================
+
+plus any further 1-D per-point arrays given by keyword (``flags=...``,
+``reprojection_rms=...``). Fields that were not given are not written.
+
+LAS: point format 6 (LAS 1.4), coordinates as scaled 32-bit integers with scale 0.001 m
+(quantisation <= 0.5 mm) unless the extent of the cloud needs a coarser one (more than
+about 4000 km across: then the smallest power of ten that fits, e.g. 0.01 m for a whole
+Mars); offsets at the centre of the cloud rounded to a metre; the fields as float32 "extra
+bytes"; the CRS as an OGC WKT VLR (``laspy.LasHeader.parse_crs`` reads it back).
+
+PLY: binary little-endian (or ASCII), vertex element with float64 x, y, z and the fields
+(float32 for the precision fields, the given dtype for the others); the CRS as a one-line
+WKT2 in a ``comment crs_wkt ...`` header line.
+
+Convention: x, y, z in the frame of the given ``crs`` (metres), normally the product frame
+(x east, y north, z up) of :class:`monostereo.planet.LocalTangentFrame`; the sigmas are in
+the same frame.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from monostereo.errors import DataError, InputError
+from monostereo.io.atomic import atomic_open
+from monostereo.io.raster import as_pyproj_crs
+
+__all__ = ["PointCloud", "point_fields", "write_las", "read_las", "write_ply", "read_ply", "LAS_SCALE_M"]
+
+#: The LAS coordinate resolution used whenever the extent allows it (m).
+LAS_SCALE_M = 0.001
+
+_FIELD_DOC = {
+    "sigma_x": "1-sigma x (m)",
+    "sigma_y": "1-sigma y (m)",
+    "sigma_z": "1-sigma z (m)",
+    "miss_distance": "ray miss distance (m)",
+    "angle": "intersection angle (rad)",
+}
+_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,31}$")
+_LAS_STANDARD = {
+    "x", "y", "z", "intensity", "return_number", "number_of_returns", "classification", "scan_angle",
+    "user_data", "point_source_id", "gps_time", "red", "green", "blue", "nir", "synthetic", "key_point",
+    "withheld", "overlap", "scanner_channel", "scan_direction_flag", "edge_of_flight_line",
+    "classification_flags", "scan_angle_rank", "bit_fields",
+}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class PointCloud:
+    """A point cloud read back from LAS or PLY.
+
+    Attributes
+    ----------
+    xyz : (N, 3) float64
+        Coordinates (m) in the frame of ``crs``.
+    fields : dict of str -> (N,) ndarray
+        The per-point fields (``sigma_z``, ``miss_distance``, ...).
+    crs : pyproj.CRS or None
+        The CRS stored in the file.
+    """
+
+    xyz: np.ndarray = field(repr=False)
+    fields: dict = field(repr=False)
+    crs: Any = None
+
+    def __len__(self) -> int:
+        return int(self.xyz.shape[0])
+
+
+def _xyz(xyz) -> np.ndarray:
+    a = np.asarray(xyz, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise InputError(f"points have shape {np.shape(xyz)}: expected (N, 3) x, y, z in metres")
+    bad = ~np.isfinite(a).all(axis=1)
+    if bad.any():
+        raise InputError(
+            f"{int(bad.sum())} of {len(a)} points (first: index {int(np.flatnonzero(bad)[0])}) are NaN or inf: "
+            "keep only finite points (e.g. xyz[intersection.ok])"
+        )
+    return a
+
+
+def point_fields(
+    n: int,
+    *,
+    sigma=None,
+    miss=None,
+    angle=None,
+    **fields,
+) -> dict[str, np.ndarray]:
+    """Validate and name the per-point fields of ``n`` points (the columns LAS/PLY get).
+
+    Parameters
+    ----------
+    n : int
+        Number of points.
+    sigma : (N, 3) or (N, 3, 3) array, optional
+        Per-point 1-sigma ``(sigma_x, sigma_y, sigma_z)`` in metres, or the covariance
+        (m^2), whose diagonal gives them (e.g. ``Intersection.covariance``).
+    miss : (N,) array, optional
+        Ray miss distance (m) -> ``miss_distance``.
+    angle : (N,) array, optional
+        Intersection angle (rad) -> ``angle``.
+    **fields : (N,) arrays
+        Further fields, named by identifiers of at most 32 characters.
+
+    Returns
+    -------
+    dict
+        name -> (N,) array, in writing order.
+    """
+    out: dict[str, np.ndarray] = {}
+    if sigma is not None:
+        s = np.asarray(sigma, dtype=np.float64)
+        if s.shape == (n, 3, 3):
+            d = np.diagonal(s, axis1=1, axis2=2)
+            with np.errstate(invalid="ignore"):
+                s = np.where(d >= 0, np.sqrt(np.abs(d)), np.nan)
+        elif s.shape != (n, 3):
+            raise InputError(
+                f"sigma has shape {s.shape} for {n} points: give (N, 3) 1-sigma x, y, z in metres "
+                "or the (N, 3, 3) covariance"
+            )
+        for i, name in enumerate(("sigma_x", "sigma_y", "sigma_z")):
+            out[name] = s[:, i].astype(np.float32)
+    for name, value in (("miss_distance", miss), ("angle", angle)):
+        if value is not None:
+            v = np.asarray(value, dtype=np.float64)
+            if v.shape != (n,):
+                raise InputError(f"{name} has shape {v.shape} for {n} points: expected ({n},)")
+            out[name] = v.astype(np.float32)
+    for name, value in fields.items():
+        if not _NAME.match(name) or name.lower() in _LAS_STANDARD or name in out:
+            raise InputError(
+                f"point field name {name!r} is not allowed: use an identifier of at most 32 characters that "
+                "is not x, y, z, a LAS standard dimension or a field already given"
+            )
+        v = np.asarray(value)
+        if v.shape != (n,) or v.dtype.kind not in "biuf":
+            raise InputError(f"point field {name!r} has shape {v.shape}, dtype {v.dtype}: expected ({n},) numbers")
+        out[name] = v.astype(np.uint8) if v.dtype == np.bool_ else v
+    return out
+
+
+def _las_scale_offset(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = a.min(axis=0), a.max(axis=0)
+    offsets = np.round((lo + hi) / 2)
+    half = np.maximum(np.abs(hi - offsets), np.abs(lo - offsets))
+    limit = 2.0e9  # below 2**31 - 1 with margin
+    scales = np.full(3, LAS_SCALE_M)
+    for i in range(3):
+        if half[i] / LAS_SCALE_M > limit:
+            scales[i] = 10.0 ** math.ceil(math.log10(half[i] / limit))
+    return scales, offsets
+
+
+def write_las(path: str | os.PathLike, xyz, *, sigma=None, miss=None, angle=None, crs=None, **fields) -> Path:
+    """Write points and their precision as a LAS 1.4 file (point format 6), atomically.
+
+    Parameters
+    ----------
+    path : str or PathLike
+        The ``.las`` file (uncompressed; LAZ is not written).
+    xyz : (N, 3) array
+        Finite coordinates (m) in the frame of ``crs``.
+    sigma, miss, angle, **fields
+        Per-point fields, see :func:`point_fields`; written as extra bytes.
+    crs : pyproj.CRS, rasterio CRS, WKT or code, optional
+        Written as an OGC WKT VLR.
+
+    Returns
+    -------
+    Path
+
+    Convention: x, y, z and the sigmas in the frame of ``crs`` (product frame: x east,
+    y north, z up). Coordinates are quantised to the LAS scale (0.001 m, see the module).
+    """
+    import laspy
+
+    a = _xyz(xyz)
+    cols = point_fields(len(a), sigma=sigma, miss=miss, angle=angle, **fields)
+    header = laspy.LasHeader(point_format=6, version="1.4")
+    if len(a):
+        header.scales, header.offsets = _las_scale_offset(a)
+    else:
+        header.scales, header.offsets = np.full(3, LAS_SCALE_M), np.zeros(3)
+    header.add_extra_dims(
+        [
+            laspy.ExtraBytesParams(name=name, type=v.dtype, description=_FIELD_DOC.get(name, name)[:31])
+            for name, v in cols.items()
+        ]
+    )
+    pcrs = as_pyproj_crs(crs)
+    if pcrs is not None:
+        header.add_crs(pcrs)
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = a[:, 0], a[:, 1], a[:, 2]
+    for name, v in cols.items():
+        las[name] = v
+    with atomic_open(path, "wb") as f:
+        las.write(f)
+    return Path(path)
+
+
+def read_las(path: str | os.PathLike) -> PointCloud:
+    """Read a LAS/LAZ file: coordinates (float64, m), the extra-bytes fields and the CRS."""
+    import laspy
+    from laspy.errors import LaspyException
+
+    p = Path(path)
+    if not p.exists():
+        raise DataError(f"point cloud {str(p)!r} does not exist: check the path")
+    try:
+        las = laspy.read(p)
+    except (LaspyException, OSError, ValueError) as exc:
+        raise DataError(f"laspy cannot read {str(p)!r}: {exc}. Give a LAS 1.0-1.4 file") from exc
+    xyz = np.column_stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)]).astype(np.float64)
+    fields = {name: np.asarray(las[name]) for name in las.point_format.extra_dimension_names}
+    return PointCloud(xyz=xyz, fields=fields, crs=las.header.parse_crs())
+
+
+def write_ply(
+    path: str | os.PathLike, xyz, *, sigma=None, miss=None, angle=None, crs=None, binary: bool = True, **fields
+) -> Path:
+    """Write points and their precision as a PLY file (float64 x, y, z), atomically.
+
+    Parameters
+    ----------
+    path : str or PathLike
+        The ``.ply`` file.
+    xyz : (N, 3) array
+        Finite coordinates (m).
+    sigma, miss, angle, **fields
+        Per-point fields, see :func:`point_fields`; vertex properties after x, y, z.
+    crs : optional
+        Stored as ``comment crs_wkt <one-line WKT2>``.
+    binary : bool
+        Binary little-endian (default) or ASCII.
+
+    Returns
+    -------
+    Path
+
+    Convention: as :func:`write_las` (frame of ``crs``, metres).
+    """
+    from plyfile import PlyData, PlyElement
+
+    a = _xyz(xyz)
+    cols = point_fields(len(a), sigma=sigma, miss=miss, angle=angle, **fields)
+    dtype = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")] + [(k, v.dtype.newbyteorder("<").str) for k, v in cols.items()]
+    vertex = np.empty(len(a), dtype=dtype)
+    vertex["x"], vertex["y"], vertex["z"] = a[:, 0], a[:, 1], a[:, 2]
+    for k, v in cols.items():
+        vertex[k] = v
+    comments = ["monostereo point cloud; x y z in metres"]
+    comments += [f"{k}: {_FIELD_DOC[k]}" for k in cols if k in _FIELD_DOC]
+    pcrs = as_pyproj_crs(crs)
+    if pcrs is not None:
+        comments.append("crs_wkt " + pcrs.to_wkt(pretty=False))
+    ply = PlyData([PlyElement.describe(vertex, "vertex")], text=not binary, byte_order="<", comments=comments)
+    with atomic_open(path, "wb") as f:
+        ply.write(f)
+    return Path(path)
+
+
+def read_ply(path: str | os.PathLike) -> PointCloud:
+    """Read a PLY vertex element: x, y, z (float64), the other vertex properties, the CRS comment."""
+    from plyfile import PlyData, PlyParseError
+
+    p = Path(path)
+    if not p.exists():
+        raise DataError(f"point cloud {str(p)!r} does not exist: check the path")
+    try:
+        ply = PlyData.read(str(p))
+        v = ply["vertex"].data
+    except (PlyParseError, KeyError, ValueError, OSError) as exc:
+        raise DataError(
+            f"plyfile cannot read the vertices of {str(p)!r}: {exc}. Give a PLY with a 'vertex' element"
+        ) from exc
+    names = v.dtype.names
+    if not {"x", "y", "z"} <= set(names):
+        raise DataError(f"PLY {str(p)!r} vertices have properties {names}: x, y, z are required")
+    xyz = np.column_stack([v["x"], v["y"], v["z"]]).astype(np.float64)
+    fields = {k: np.asarray(v[k]) for k in names if k not in ("x", "y", "z")}
+    crs = None
+    for c in ply.comments:
+        if c.startswith("crs_wkt "):
+            crs = as_pyproj_crs(c[len("crs_wkt ") :])
+    return PointCloud(xyz=xyz, fields=fields, crs=crs)

@@ -1,0 +1,692 @@
+"""DEM gridding: scattered 3D points -> a regular height grid with precision and counts.
+
+Convention:
+    * Points are in the PRODUCT FRAME (:class:`monostereo.planet.LocalTangentFrame`):
+      x east, y north, z up, metres. Any other Cartesian frame with z "up" works the same
+      (e.g. the paper's conventional frame); the CRS given to :func:`write_dem` says which.
+    * A grid is north-up: row 0 is the northern edge, column 0 the western edge. Cell
+      (row, col) covers ``x_min + col*s <= x < x_min + (col+1)*s`` and
+      ``y_max - (row+1)*s < y <= y_max - row*s``; its value is the height at its centre
+      ``(x_min + (col + 0.5) s, y_max - (row + 0.5) s)`` ("pixel is area", as GDAL).
+    * The geotransform is ``Affine(s, 0, x_min, 0, -s, y_max)``.
+    * Nodata is NaN in memory and :data:`monostereo.io.raster.DEFAULT_NODATA` in files.
+
+Estimator (per cell, points i in the cell, weights ``w_i = 1/sigma_z,i^2`` when sigmas are
+given, else 1)::
+
+    z_cell     = sum(w_i z_i) / sum(w_i)                      (weighted mean)
+    sigma_cell = 1 / sqrt(sum(w_i))                           (with sigmas: propagated)
+               = scatter / sqrt(n)                            (without: standard error, n >= 2)
+    scatter    = sqrt(sum((z_i - mean)^2) / (n - 1))          (n >= 2, else NaN)
+
+With ``slope_correction`` (default) the mean is moved from the (weighted) mean position of
+the cell's points to the cell centre along the local gradient of the gridded surface
+(central differences of neighbouring cells): ``z_cell -= grad z . (mean_xy - centre)``.
+This removes the first-order bias of a plain cell mean on slopes (up to half the spacing
+times the slope) without moving anything on flat ground.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from monostereo.errors import InputError
+
+__all__ = [
+    "GridSpec",
+    "Dem",
+    "grid_points",
+    "write_dem",
+    "write_dem_products",
+    "read_dem",
+    "bilinear_sample",
+    "sample_grid",
+    "resample_to_grid",
+    "dem_error_stats",
+    "NMAD_FACTOR",
+]
+
+#: NMAD = NMAD_FACTOR * median(|e - median(e)|); 1.4826 = 1 / Phi^-1(3/4) makes it equal
+#: the standard deviation for normally distributed errors.
+NMAD_FACTOR = 1.4826
+
+#: Largest number of fixed-point iterations of the slope correction (each costs a few
+#: operations per cell, not per point; it stops earlier once changes are below 1e-7 spacing).
+_SLOPE_ITERATIONS = 12
+
+
+def _nice(value: float) -> float:
+    """The smallest of 1, 2, 2.5, 5 x 10^k that is >= value."""
+    k = math.floor(math.log10(value))
+    for m in (1.0, 2.0, 2.5, 5.0, 10.0):
+        if m * 10.0**k >= value * (1 - 1e-12):
+            return m * 10.0**k
+    return 10.0 ** (k + 1)  # pragma: no cover
+
+
+@dataclass(frozen=True)
+class GridSpec:
+    """A north-up regular grid: upper-left corner, square cell size, size in cells.
+
+    Parameters
+    ----------
+    x_min : float
+        Western edge (m).
+    y_max : float
+        Northern edge (m).
+    spacing : float
+        Cell size (m), square cells.
+    width, height : int
+        Columns and rows.
+
+    Convention: see the module (row 0 north, pixel is area, centres at half cells).
+
+    >>> g = GridSpec.from_bounds(0.0, 0.0, 95.0, 40.0, 10.0)
+    >>> g.width, g.height, g.bounds
+    (10, 4, (0.0, 0.0, 100.0, 40.0))
+    >>> g.x_centres[:2].tolist(), g.y_centres[:2].tolist()
+    ([5.0, 15.0], [35.0, 25.0])
+    """
+
+    x_min: float
+    y_max: float
+    spacing: float
+    width: int
+    height: int
+
+    def __post_init__(self):
+        for name in ("x_min", "y_max", "spacing"):
+            v = getattr(self, name)
+            if not np.isfinite(v):
+                raise InputError(f"grid {name} = {v!r} is not finite: give metres")
+        if not self.spacing > 0:
+            raise InputError(f"grid spacing = {self.spacing!r} m: must be positive (e.g. 10.0)")
+        for name in ("width", "height"):
+            v = getattr(self, name)
+            if int(v) != v or v < 1:
+                raise InputError(f"grid {name} = {v!r}: must be a whole number of cells >= 1")
+        if self.width * self.height > 2**31:
+            raise InputError(
+                f"grid of {self.width} x {self.height} cells is too large: use a coarser spacing than {self.spacing} m"
+            )
+        object.__setattr__(self, "width", int(self.width))
+        object.__setattr__(self, "height", int(self.height))
+        for name in ("x_min", "y_max", "spacing"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+
+    @classmethod
+    def from_bounds(
+        cls, x_min: float, y_min: float, x_max: float, y_max: float, spacing: float, *, snap: bool = True
+    ) -> "GridSpec":
+        """The grid covering the bounds (m); with ``snap`` its edges are multiples of ``spacing``.
+
+        Snapping widens the bounds outwards, so that grids of different runs align cell for cell.
+        """
+        vals = np.array([x_min, y_min, x_max, y_max, spacing], dtype=float)
+        if not np.all(np.isfinite(vals)) or spacing <= 0:
+            raise InputError(f"bounds {vals[:4].tolist()} and spacing {spacing!r}: give finite metres, spacing > 0")
+        if x_max < x_min or y_max < y_min:
+            raise InputError(f"bounds ({x_min}, {y_min}, {x_max}, {y_max}): give (x_min, y_min, x_max, y_max)")
+        if snap:
+            x0, y1 = math.floor(x_min / spacing) * spacing, math.ceil(y_max / spacing) * spacing
+            x1, y0 = math.ceil(x_max / spacing) * spacing, math.floor(y_min / spacing) * spacing
+        else:
+            x0, y0, x1, y1 = x_min, y_min, x_max, y_max
+        width = max(1, math.ceil(round((x1 - x0) / spacing, 9)))
+        height = max(1, math.ceil(round((y1 - y0) / spacing, 9)))
+        return cls(x0, y1, spacing, width, height)
+
+    @classmethod
+    def from_points(cls, xy, spacing: float | None = None, *, points_per_cell: float = 4.0) -> "GridSpec":
+        """The snapped grid covering points ``xy`` (N, 2+) in metres.
+
+        Without ``spacing`` it is derived from the point density: the "nice" number
+        (1, 2, 2.5, 5 x 10^k m) at or above ``sqrt(area * points_per_cell / N)``, so that a
+        cell holds about ``points_per_cell`` points on average.
+        """
+        a = np.asarray(xy, dtype=float)
+        if a.ndim != 2 or a.shape[1] < 2 or len(a) == 0:
+            raise InputError(f"points have shape {a.shape}: expected (N, 2) or (N, 3) with N >= 1, metres")
+        lo, hi = a[:, :2].min(axis=0), a[:, :2].max(axis=0)
+        if spacing is None:
+            area = float(np.prod(np.maximum(hi - lo, 1e-9)))
+            if len(a) < 2 or area <= 1e-12:
+                raise InputError("cannot derive a grid spacing from coincident or collinear points: give spacing=")
+            spacing = _nice(math.sqrt(area * points_per_cell / len(a)))
+        return cls.from_bounds(lo[0], lo[1], hi[0], hi[1], spacing)
+
+    @classmethod
+    def from_transform(cls, transform, shape: tuple[int, int]) -> "GridSpec":
+        """The grid of a north-up geotransform (``Affine(s, 0, x_min, 0, -s, y_max)``) and ``(H, W)``."""
+        a, b, c, d, e, f = (float(v) for v in tuple(transform)[:6])
+        if b != 0 or d != 0 or not math.isclose(a, -e, rel_tol=1e-9) or a <= 0:
+            raise InputError(
+                f"geotransform {(a, b, c, d, e, f)} is not north-up with square cells: resample it first (gdalwarp)"
+            )
+        return cls(c, f, a, int(shape[1]), int(shape[0]))
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(height, width)``, the array shape."""
+        return self.height, self.width
+
+    @property
+    def transform(self):
+        """The GDAL geotransform ``Affine(s, 0, x_min, 0, -s, y_max)`` (pixel corner -> map)."""
+        from affine import Affine
+
+        return Affine(self.spacing, 0.0, self.x_min, 0.0, -self.spacing, self.y_max)
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        """``(x_min, y_min, x_max, y_max)`` of the outer cell edges (m)."""
+        return (
+            self.x_min,
+            self.y_max - self.height * self.spacing,
+            self.x_min + self.width * self.spacing,
+            self.y_max,
+        )
+
+    @property
+    def x_centres(self) -> np.ndarray:
+        """x of the cell centres of each column (W,), increasing (m)."""
+        return self.x_min + (np.arange(self.width) + 0.5) * self.spacing
+
+    @property
+    def y_centres(self) -> np.ndarray:
+        """y of the cell centres of each row (H,), decreasing: row 0 is north (m)."""
+        return self.y_max - (np.arange(self.height) + 0.5) * self.spacing
+
+    def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(X, Y)`` of every cell centre, each (H, W) (m)."""
+        return np.meshgrid(self.x_centres, self.y_centres)
+
+    def colrow_from_xy(self, x, y) -> tuple[np.ndarray, np.ndarray]:
+        """Fractional ``(col, row)`` of map points, 0 at the centre of the top-left cell."""
+        x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+        return (x - self.x_min) / self.spacing - 0.5, (self.y_max - y) / self.spacing - 0.5
+
+
+@dataclass(frozen=True)
+class Dem:
+    """A gridded DEM with its precision, point counts and fill mask.
+
+    Attributes
+    ----------
+    grid : GridSpec
+    z : (H, W) float64
+        Height (m, z up), NaN where no point fell (and the hole was not filled).
+    sigma : (H, W) float64
+        1-sigma of each cell's height (m): propagated from the points' ``sigma_z`` when
+        given, else the standard error from the scatter (NaN where n < 2). NaN in filled
+        cells.
+    count : (H, W) int32
+        Number of points in each cell.
+    scatter : (H, W) float64
+        Sample standard deviation of the points' heights about the cell mean (m), n >= 2.
+    filled : (H, W) bool
+        Cells filled by hole filling (no point of their own).
+    weighted : bool
+        True when inverse-variance weights were used.
+    n_points, n_outside : int
+        Points gridded, and points that fell outside the grid (ignored).
+
+    Convention: as the module (row 0 north, centres at half cells, product frame).
+    """
+
+    grid: GridSpec
+    z: np.ndarray = field(repr=False)
+    sigma: np.ndarray = field(repr=False)
+    count: np.ndarray = field(repr=False)
+    scatter: np.ndarray = field(repr=False)
+    filled: np.ndarray = field(repr=False)
+    weighted: bool = False
+    n_points: int = 0
+    n_outside: int = 0
+
+    @property
+    def valid(self) -> np.ndarray:
+        """(H, W) bool: cells with a height."""
+        return np.isfinite(self.z)
+
+    @property
+    def spacing(self) -> float:
+        """Cell size (m)."""
+        return self.grid.spacing
+
+
+def _nan_gradient(z: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """dz/dx (east) and dz/dy (north) by central differences; one-sided next to NaN/edges."""
+    h, w = z.shape
+    pad = np.pad(z, 1, constant_values=np.nan)
+    c = pad[1:-1, 1:-1]
+    east, west = pad[1:-1, 2:], pad[1:-1, :-2]
+    north, south = pad[:-2, 1:-1], pad[2:, 1:-1]  # row 0 is north
+    with np.errstate(invalid="ignore"):
+        gx = np.where(np.isfinite(east) & np.isfinite(west), (east - west) / (2 * spacing), np.nan)
+        gx = np.where(np.isnan(gx), (east - c) / spacing, gx)
+        gx = np.where(np.isnan(gx), (c - west) / spacing, gx)
+        gy = np.where(np.isfinite(north) & np.isfinite(south), (north - south) / (2 * spacing), np.nan)
+        gy = np.where(np.isnan(gy), (north - c) / spacing, gy)
+        gy = np.where(np.isnan(gy), (c - south) / spacing, gy)
+    return gx, gy
+
+
+def _fill_small_holes(z: np.ndarray, max_cells: int) -> np.ndarray:
+    """Fill NaN regions (8-connected, not touching the border, <= max_cells) in place.
+
+    The filled surface is discrete-harmonic: every filled cell equals the mean of its 8
+    neighbours (a sparse linear solve), which reproduces planes exactly and joins the
+    rim smoothly. Returns the mask of filled cells.
+    """
+    from scipy import ndimage, sparse
+    from scipy.sparse.linalg import spsolve
+
+    holes = ~np.isfinite(z)
+    labels, n = ndimage.label(holes, structure=np.ones((3, 3), bool))
+    if n == 0:
+        return np.zeros(z.shape, bool)
+    sizes = np.bincount(labels.ravel())
+    border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
+    ok = sizes <= max_cells
+    ok[0] = False
+    ok[border] = False
+    todo = ok[labels]
+    if not todo.any():
+        return todo
+    h, w = z.shape
+    rr, cc = np.nonzero(todo)  # interior cells only: every neighbour is inside the grid
+    m = len(rr)
+    index = np.full(z.shape, -1, dtype=np.int64)
+    index[rr, cc] = np.arange(m)
+    rows_a, cols_a, vals_a = [np.arange(m)], [np.arange(m)], [np.full(m, 8.0)]
+    b = np.zeros(m)
+    for dr in (-1, 0, 1):
+        for dc in (-1, 0, 1):
+            if dr == 0 and dc == 0:
+                continue
+            nr, nc = rr + dr, cc + dc
+            j = index[nr, nc]
+            unknown = j >= 0
+            rows_a.append(np.flatnonzero(unknown))
+            cols_a.append(j[unknown])
+            vals_a.append(np.full(int(unknown.sum()), -1.0))
+            b[~unknown] += z[nr[~unknown], nc[~unknown]]
+    a = sparse.csr_matrix(
+        (np.concatenate(vals_a), (np.concatenate(rows_a), np.concatenate(cols_a))), shape=(m, m)
+    )
+    z[rr, cc] = spsolve(a.tocsc(), b)
+    return todo
+
+
+def grid_points(
+    xyz,
+    *,
+    sigma_z=None,
+    grid: GridSpec | None = None,
+    spacing: float | None = None,
+    bounds: tuple[float, float, float, float] | None = None,
+    fill_holes: int = 0,
+    min_count: int = 1,
+    slope_correction: bool = True,
+) -> Dem:
+    """Grid scattered points (product frame, m) into a DEM by a (weighted) mean per cell.
+
+    Parameters
+    ----------
+    xyz : (N, 3) array
+        Points (m): x east, y north, z up. Must be finite (filter with ``Intersection.ok``).
+    sigma_z : (N,) array, optional
+        1-sigma of each point's z (m), > 0. Given: inverse-variance weights and a
+        propagated sigma raster; absent: equal weights and the standard error.
+    grid : GridSpec, optional
+        The grid. Otherwise built from ``bounds`` (x_min, y_min, x_max, y_max) and
+        ``spacing`` (snapped, see :meth:`GridSpec.from_bounds`), or from the points
+        (:meth:`GridSpec.from_points`, spacing derived when not given).
+    fill_holes : int
+        Fill nodata regions of at most this many cells that do not touch the grid border
+        (0, the default, fills nothing) with the discrete-harmonic surface through their rim
+        (each filled cell the mean of its 8 neighbours; exact for planes). Filled cells
+        have a height, no sigma, count 0, and ``filled`` True.
+    min_count : int
+        Cells with fewer points are nodata (default 1).
+    slope_correction : bool
+        Move each cell mean to the cell centre along the local gradient (module docstring).
+
+    Returns
+    -------
+    Dem
+
+    Convention: x east, y north, z up (m); row 0 north; see the module.
+
+    Notes
+    -----
+    Vectorised with ``np.bincount``: about a second per 10^7 points on one core.
+    """
+    a = np.asarray(xyz, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3 or len(a) == 0:
+        raise InputError(f"points have shape {np.shape(xyz)}: expected (N, 3), N >= 1, x y z in metres")
+    finite = np.isfinite(a).all(axis=1)
+    if not finite.all():
+        raise InputError(
+            f"{int((~finite).sum())} of {len(a)} points are NaN or inf: grid only finite points (xyz[intersection.ok])"
+        )
+    x, y, z = a[:, 0], a[:, 1], a[:, 2]
+    w = None
+    if sigma_z is not None:
+        s = np.asarray(sigma_z, dtype=np.float64)
+        if s.shape != (len(a),):
+            raise InputError(f"sigma_z has shape {s.shape} for {len(a)} points: expected ({len(a)},) metres")
+        if not (np.isfinite(s).all() and (s > 0).all()):
+            raise InputError("sigma_z has values that are not finite and > 0: give each point's 1-sigma in metres")
+        w = 1.0 / (s * s)
+    if min_count < 1 or int(min_count) != min_count:
+        raise InputError(f"min_count = {min_count!r}: must be a whole number >= 1")
+    if fill_holes < 0 or int(fill_holes) != fill_holes:
+        raise InputError(f"fill_holes = {fill_holes!r}: give the largest hole to fill in cells (0 = none)")
+    if grid is None:
+        if bounds is not None:
+            if spacing is None:
+                raise InputError("bounds given without spacing: give spacing= (m) too, or a GridSpec")
+            grid = GridSpec.from_bounds(*bounds, spacing)
+        else:
+            grid = GridSpec.from_points(a, spacing)
+    elif not isinstance(grid, GridSpec):
+        raise InputError(f"grid is a {type(grid).__name__}: give a monostereo.products.dem.GridSpec")
+
+    h, wd, sp = grid.height, grid.width, grid.spacing
+    fc = (x - grid.x_min) / sp
+    fr = (grid.y_max - y) / sp
+    col = np.floor(fc).astype(np.int64)
+    row = np.floor(fr).astype(np.int64)
+    # Points exactly on the eastern / southern outer edge belong to the last cell.
+    col[(col == wd) & (fc <= wd)] = wd - 1
+    row[(row == h) & (fr <= h)] = h - 1
+    inside = (col >= 0) & (col < wd) & (row >= 0) & (row < h)
+    n_outside = int((~inside).sum())
+    if n_outside:
+        col, row, x, y, z, fc, fr = (v[inside] for v in (col, row, x, y, z, fc, fr))
+        if w is not None:
+            w = w[inside]
+    flat = row * wd + col
+    size = h * wd
+    count = np.bincount(flat, minlength=size)
+    sw = np.bincount(flat, weights=w, minlength=size).astype(np.float64) if w is not None else count.astype(np.float64)
+    swz = np.bincount(flat, weights=z if w is None else w * z, minlength=size)
+    keep = count >= min_count
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(keep, swz / sw, np.nan)
+        resid = z - mean[flat]
+        ss = np.bincount(flat, weights=resid * resid, minlength=size)
+        scatter = np.where(keep & (count >= 2), np.sqrt(ss / (count - 1)), np.nan)
+        if w is not None:
+            sigma = np.where(keep, 1.0 / np.sqrt(sw), np.nan)
+        else:
+            sigma = scatter / np.sqrt(count)
+    zg = mean.reshape(h, wd)
+    if slope_correction and np.isfinite(zg).any():
+        # (weighted) mean position of the points in the cell, relative to its centre, in m
+        dx_pt = (fc - col - 0.5) * sp
+        dy_pt = -(fr - row - 0.5) * sp  # north positive
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mdx = np.bincount(flat, weights=dx_pt if w is None else w * dx_pt, minlength=size) / sw
+            mdy = np.bincount(flat, weights=dy_pt if w is None else w * dy_pt, minlength=size) / sw
+        mdx, mdy = mdx.reshape(h, wd), mdy.reshape(h, wd)
+        z_mean = zg
+        last = np.inf
+        for _ in range(_SLOPE_ITERATIONS):  # fixed point: the gradient of the corrected surface
+            gx, gy = _nan_gradient(zg, sp)
+            # a component without neighbours on either side (isolated in x or y) is left out
+            corr = np.where(np.isfinite(gx), gx * mdx, 0.0) + np.where(np.isfinite(gy), gy * mdy, 0.0)
+            z_new = z_mean - corr
+            change = float(np.nanmax(np.abs(z_new - zg)))
+            if change > last:  # not contracting (sparse, isolated cells): keep the last iterate
+                break
+            zg, last = z_new, change
+            if change <= 1e-7 * sp:
+                break
+    filled = np.zeros((h, wd), bool)
+    if fill_holes:
+        filled = _fill_small_holes(zg, int(fill_holes))
+    return Dem(
+        grid=grid,
+        z=zg,
+        sigma=sigma.reshape(h, wd),
+        count=count.reshape(h, wd).astype(np.int32),
+        scatter=scatter.reshape(h, wd),
+        filled=filled,
+        weighted=w is not None,
+        n_points=int(len(z)),
+        n_outside=n_outside,
+    )
+
+
+# ----------------------------------------------------------------------------------------
+# Interpolation
+# ----------------------------------------------------------------------------------------
+def bilinear_sample(array: np.ndarray, col, row) -> np.ndarray:
+    """Bilinear interpolation of a 2D array at fractional pixel positions.
+
+    Parameters
+    ----------
+    array : (H, W) array
+        Values; NaN marks nodata.
+    col, row : arrays of one shape
+        Positions, 0 at the centre of the top-left pixel.
+
+    Returns
+    -------
+    float64 array of the shape of ``col``: NaN outside ``[0, W-1] x [0, H-1]``, at
+    non-finite positions, and wherever a neighbour with non-zero weight is NaN.
+
+    Convention: pixel (col, row), row down, origin at the centre of the top-left pixel.
+
+    >>> a = np.array([[0.0, 1.0], [2.0, 3.0]])
+    >>> bilinear_sample(a, np.array([0.5, 1.0, 1.5]), np.array([0.5, 1.0, 0.0])).tolist()
+    [1.5, 3.0, nan]
+    """
+    img = np.asarray(array)
+    if img.ndim != 2 or img.shape[0] < 2 or img.shape[1] < 2:
+        raise InputError(f"array has shape {img.shape}: bilinear sampling needs a 2D array of at least 2 x 2")
+    c = np.asarray(col, dtype=np.float64)
+    r = np.asarray(row, dtype=np.float64)
+    h, w = img.shape
+    with np.errstate(invalid="ignore"):
+        inside = (c >= 0) & (c <= w - 1) & (r >= 0) & (r <= h - 1)
+    cc = np.where(inside, c, 0.0)
+    rr = np.where(inside, r, 0.0)
+    c0 = np.minimum(np.floor(cc).astype(np.intp), w - 2)
+    r0 = np.minimum(np.floor(rr).astype(np.intp), h - 2)
+    fc = cc - c0
+    fr = rr - r0
+    out = np.zeros(c.shape, dtype=np.float64)
+    bad = ~inside
+    for dr, dc, wt in ((0, 0, (1 - fr) * (1 - fc)), (0, 1, (1 - fr) * fc), (1, 0, fr * (1 - fc)), (1, 1, fr * fc)):
+        v = img[r0 + dr, c0 + dc].astype(np.float64)
+        nan = ~np.isfinite(v)
+        bad |= nan & (wt > 0)
+        out += np.where(nan, 0.0, v) * wt
+    out[bad] = np.nan
+    return out
+
+
+def sample_grid(grid: GridSpec, z: np.ndarray, x, y) -> np.ndarray:
+    """Bilinear heights of a gridded surface at map points ``(x, y)`` (m); NaN outside.
+
+    Values are known at cell centres; points in the outer half cell are outside.
+    """
+    z = np.asarray(z)
+    if z.shape != grid.shape:
+        raise InputError(f"z has shape {z.shape}, the grid {grid.shape}: give the array of this grid")
+    col, row = grid.colrow_from_xy(x, y)
+    return bilinear_sample(z, col, row)
+
+
+def resample_to_grid(src_grid: GridSpec, src_z: np.ndarray, dst_grid: GridSpec) -> np.ndarray:
+    """Heights of one grid (e.g. a truth DEM) bilinearly at the cell centres of another (m).
+
+    Use it to compare a DEM with a truth DEM on a different grid
+    (``dem_error_stats(dem, resample_to_grid(truth_grid, truth_z, dem.grid))``). Both grids
+    must be in the same frame; cells outside the source's centres are NaN.
+
+    >>> src = GridSpec(0.0, 4.0, 1.0, 4, 4)
+    >>> X, Y = src.cell_centres()
+    >>> resample_to_grid(src, X + 10 * Y, GridSpec(1.0, 3.0, 2.0, 1, 1)).tolist()
+    [[22.0]]
+    """
+    X, Y = dst_grid.cell_centres()
+    return sample_grid(src_grid, src_z, X, Y)
+
+
+# ----------------------------------------------------------------------------------------
+# Files
+# ----------------------------------------------------------------------------------------
+def write_dem(path: str | os.PathLike, dem: Dem, *, crs, nodata: float | None = None, dtype: str = "float32") -> Path:
+    """Write the heights of a DEM as a tiled, DEFLATE-compressed GeoTIFF, atomically.
+
+    Parameters
+    ----------
+    path : str or PathLike
+    dem : Dem
+    crs : pyproj.CRS, rasterio CRS, WKT or code
+        The CRS of the grid: ``LocalTangentFrame.crs()`` for the product frame, or
+        :func:`monostereo.io.raster.local_engineering_crs` for another local frame.
+    nodata : float, optional
+        Default :data:`monostereo.io.raster.DEFAULT_NODATA` (-32768).
+    dtype : {"float32", "float64"}
+        float32 (default) resolves 1 mm up to heights of about 16 km.
+
+    Convention: heights z up (m); geotransform ``Affine(s, 0, x_min, 0, -s, y_max)``.
+    """
+    from monostereo.io.raster import DEFAULT_NODATA, write_geotiff
+
+    return write_geotiff(
+        path,
+        dem.z,
+        dem.grid.transform,
+        crs,
+        DEFAULT_NODATA if nodata is None else nodata,
+        dtype=dtype,
+        band_descriptions=["height z up (m)"],
+        units="metre",
+        tags={"MONOSTEREO_PRODUCT": "dem", "MONOSTEREO_WEIGHTED": str(dem.weighted)},
+    )
+
+
+def write_dem_products(
+    out_dir: str | os.PathLike, dem: Dem, *, crs, stem: str = "dem", nodata: float | None = None
+) -> dict[str, Path]:
+    """Write ``<stem>.tif`` (height), ``<stem>_sigma.tif`` (1-sigma, m) and ``<stem>_count.tif``.
+
+    Returns ``{"dem": path, "sigma": path, "count": path}``. All share grid, CRS and
+    nodata (the count raster, int32, has no nodata: 0 means no point).
+    """
+    from monostereo.io.raster import DEFAULT_NODATA, write_geotiff
+
+    out = Path(out_dir)
+    nd = DEFAULT_NODATA if nodata is None else nodata
+    paths = {"dem": write_dem(out / f"{stem}.tif", dem, crs=crs, nodata=nd)}
+    paths["sigma"] = write_geotiff(
+        out / f"{stem}_sigma.tif",
+        dem.sigma,
+        dem.grid.transform,
+        crs,
+        nd,
+        dtype="float32",
+        band_descriptions=["1-sigma of the cell height (m)"],
+        units="metre",
+        tags={"MONOSTEREO_PRODUCT": "dem_sigma"},
+    )
+    paths["count"] = write_geotiff(
+        out / f"{stem}_count.tif",
+        dem.count,
+        dem.grid.transform,
+        crs,
+        None,
+        dtype="int32",
+        band_descriptions=["points per cell"],
+        tags={"MONOSTEREO_PRODUCT": "dem_count"},
+    )
+    return paths
+
+
+def read_dem(path: str | os.PathLike) -> tuple[GridSpec, np.ndarray, object]:
+    """Read a north-up DEM GeoTIFF: ``(grid, z (H, W) float64 with NaN nodata, crs)``."""
+    from monostereo.io.raster import read_geotiff
+
+    g = read_geotiff(path)
+    if g.transform is None:
+        from monostereo.errors import DataError
+
+        raise DataError(f"{str(path)!r} has no geotransform: a DEM must be georeferenced (write it with write_dem)")
+    z = g.data.astype(np.float64)
+    z[~g.valid] = np.nan
+    return GridSpec.from_transform(g.transform, z.shape), z, g.crs
+
+
+# ----------------------------------------------------------------------------------------
+# Accuracy against a truth DEM
+# ----------------------------------------------------------------------------------------
+def dem_error_stats(dem, truth, nodata: float | None = None) -> dict[str, float]:
+    """Error statistics of a DEM against a truth DEM on the same grid.
+
+    Parameters
+    ----------
+    dem : (H, W) array or Dem
+        The measured heights (m). NaN and ``nodata`` cells are nodata.
+    truth : (H, W) array
+        The true heights on the same grid (m); NaN and ``nodata`` cells are nodata.
+    nodata : float, optional
+        The nodata value of both arrays, besides NaN.
+
+    Returns
+    -------
+    dict
+        ``rmse``: sqrt(mean(e^2)) of e = dem - truth over cells valid in both (m);
+        ``nmad``: 1.4826 * median(|e - median(e)|), a robust standard deviation (m);
+        ``p99``: 99th percentile of |e| (m);
+        ``mean``, ``median``, ``max_abs`` of e (m);
+        ``fill_fraction``: cells valid in both / cells valid in the truth (0..1);
+        ``n``: number of cells compared. With no common cell, n = 0 and the rest NaN.
+
+    >>> truth = np.zeros((2, 3))
+    >>> dem = np.array([[1.0, -1.0, 1.0], [-1.0, 3.0, np.nan]])
+    >>> s = dem_error_stats(dem, truth)
+    >>> round(s["rmse"], 4), round(s["nmad"], 4), s["median"], s["n"], round(s["fill_fraction"], 4)
+    (1.6125, 2.9652, 1.0, 5, 0.8333)
+    """
+    d = np.asarray(dem.z if isinstance(dem, Dem) else dem, dtype=np.float64)
+    t = np.asarray(truth, dtype=np.float64)
+    if d.shape != t.shape:
+        raise InputError(
+            f"DEM shape {d.shape} differs from the truth's {t.shape}: resample the truth onto the DEM grid "
+            "(monostereo.products.dem.sample_grid)"
+        )
+    dv = np.isfinite(d)
+    tv = np.isfinite(t)
+    if nodata is not None:
+        dv &= d != nodata
+        tv &= t != nodata
+    both = dv & tv
+    n = int(both.sum())
+    n_truth = int(tv.sum())
+    out = {"fill_fraction": (n / n_truth) if n_truth else float("nan"), "n": n}
+    if n == 0:
+        out.update({k: float("nan") for k in ("rmse", "nmad", "p99", "mean", "median", "max_abs")})
+        return out
+    e = d[both] - t[both]
+    med = float(np.median(e))
+    out.update(
+        rmse=float(np.sqrt(np.mean(e * e))),
+        nmad=float(NMAD_FACTOR * np.median(np.abs(e - med))),
+        p99=float(np.percentile(np.abs(e), 99)),
+        mean=float(np.mean(e)),
+        median=med,
+        max_abs=float(np.max(np.abs(e))),
+    )
+    return out

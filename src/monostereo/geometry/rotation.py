@@ -33,7 +33,7 @@ __all__ = [
     "GIMBAL_LOCK_TOLERANCE",
 ]
 
-#: |sin(phi)| above 1 - this is treated as gimbal lock by :func:`opk_from_rotation`.
+#: cos(phi) below this is treated as gimbal lock by :func:`opk_from_rotation`.
 GIMBAL_LOCK_TOLERANCE = 1e-12
 
 
@@ -137,8 +137,9 @@ def opk_from_rotation(R) -> np.ndarray:
     """
     R = _check_matrix(R)
     s_phi = np.clip(R[..., 0, 2], -1.0, 1.0)
-    phi = np.arcsin(s_phi)
-    locked = np.abs(s_phi) > 1.0 - GIMBAL_LOCK_TOLERANCE
+    c_phi = np.hypot(R[..., 0, 0], R[..., 0, 1])
+    phi = np.arctan2(s_phi, c_phi)  # better conditioned than arcsin near +/- pi/2
+    locked = c_phi < GIMBAL_LOCK_TOLERANCE
     omega = np.arctan2(-R[..., 1, 2], R[..., 2, 2])
     kappa = np.arctan2(-R[..., 0, 1], R[..., 0, 0])
     # With kappa = 0, R = Rx(omega) Ry(phi): R[1,0] = sin(omega) sin(phi), R[1,1] = cos(omega).

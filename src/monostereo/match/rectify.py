@@ -1,0 +1,494 @@
+"""Epipolar rectification of two frames from their KNOWN poses (not estimated).
+
+The two rectified cameras share one attitude ``R_object_from_rect`` (Fusiello, Trucco &
+Verri 2000, "A compact algorithm for rectification of stereo pairs"): their x axis is along
+the base S1 -> S2 (sign chosen so that it agrees with the cameras' own x axes, so the images
+are not turned upside down), their viewing direction is the mean of the two optical axes
+made perpendicular to the base. Rectified cameras are plain pinholes (no distortion, square
+pixels, focal length in pixels the mean of the original fx and fy), so every scene point
+projects onto the SAME row in both rectified images, and its disparity
+``d = col1_rect - col2_rect`` is ``(cx1 - cx2) + f_px * s * B / depth_rect``.
+
+The principal point of rectified image 2 is shifted by a whole number of pixels so that the
+disparities of the expected depth range are centred on zero: the rectified canvas of image 2
+is then cropped to the overlap, and StereoSGBM loses few border columns.
+
+Each rectified camera is represented by the core's own :class:`~monostereo.geometry.camera.Camera`
+and :class:`~monostereo.geometry.pose.Pose`, so one code path (the core's projection and
+distortion model) maps pixels in both directions, and the image warp and the mapping of
+matches back to the original images agree exactly.
+
+Convention:
+    * Rectified cameras use OUR convention (SPEC §3): camera x right, y up, looking along
+      -Z; ``R_object_from_rect`` columns are the rectified x, y, z axes in object coordinates.
+    * Pixels (col, row): row down, origin at the centre of the top-left pixel.
+    * ``depth_range_m`` is ``(near, far)``: distances (m) in front of camera 1 along its
+      optical axis (the core's :func:`~monostereo.geometry.pose.depth`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from monostereo.errors import DataError, DegenerateGeometryError, InputError
+from monostereo.geometry.camera import Camera
+from monostereo.geometry.pose import Pose
+
+__all__ = ["RectifiedPair", "rectify_pair", "rectifying_rotation", "disparity_search_range", "depth_range_of_points"]
+
+_INTERPOLATION = {"nearest": cv2.INTER_NEAREST, "linear": cv2.INTER_LINEAR, "cubic": cv2.INTER_CUBIC}
+
+
+def _unit(v) -> np.ndarray:
+    return v / np.linalg.norm(v)
+
+
+def rectifying_rotation(pose1: Pose, pose2: Pose) -> tuple[np.ndarray, int]:
+    """The common attitude ``R_object_from_rect`` of the rectified cameras, and the sign s.
+
+    Parameters
+    ----------
+    pose1, pose2 : Pose
+        Exterior orientations of the two frames.
+
+    Returns
+    -------
+    R : (3, 3) ndarray
+        ``R_object_from_rect``: columns = rectified x (``s`` times the unit base
+        S1 -> S2), y, z (z = minus the mean viewing direction made perpendicular to x).
+    s : int
+        +1 when the base S1 -> S2 points along the cameras' +x (disparities positive),
+        -1 otherwise (the rectified x axis is then S2 -> S1 and disparities are negative).
+
+    Raises
+    ------
+    DegenerateGeometryError
+        Coincident projection centres, or a base along the viewing direction.
+
+    Convention: active rotation, our camera frame (x right, y up, looking along -Z).
+
+    >>> R, s = rectifying_rotation(Pose.from_opk([0, 0, 1e3], 0, 0, 0), Pose.from_opk([50, 0, 1e3], 0, 0, 0))
+    >>> np.round(R, 12).tolist(), s
+    ([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], 1)
+    """
+    base = pose2.position - pose1.position
+    b = np.linalg.norm(base)
+    if b <= 1e-12 * max(np.linalg.norm(pose1.position), 1.0):
+        raise DegenerateGeometryError(
+            f"the projection centres coincide (base = {b:.3g} m): no stereo from a pure rotation; "
+            "give two frames taken from different positions"
+        )
+    x = base / b
+    view = _unit(pose1.optical_axis + pose2.optical_axis)
+    cam_x = pose1.rotation[:, 0] + pose2.rotation[:, 0]
+    s = 1 if float(x @ cam_x) >= 0 else -1
+    x = s * x
+    z = -(view - (view @ x) * x)
+    nz = np.linalg.norm(z)
+    if nz < math.sin(math.radians(5.0)):
+        raise DegenerateGeometryError(
+            f"the base is within {math.degrees(math.asin(min(nz, 1.0))):.1f} deg of the viewing "
+            "direction (forward motion): epipolar rectification is impossible; use tie points "
+            "(match_tie_points) or frames with a sideways base"
+        )
+    z = z / nz
+    y = np.cross(z, x)
+    return np.column_stack([x, y, z]), s
+
+
+def _rows_times(a: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """``a @ M`` for (N, 3) rows and a 3x3 matrix, by broadcasting.
+
+    numpy's matmul with an inner dimension of 3 takes ~10x longer on large N (measured
+    150 ms vs 12 ms for N = 262144 with numpy 2.4), and it is the hot path of the warp.
+    """
+    return a[:, 0:1] * M[0] + a[:, 1:2] * M[1] + a[:, 2:3] * M[2]
+
+
+def _rays_object(colrow, camera: Camera, pose: Pose) -> np.ndarray:
+    """Unit object-frame directions of original pixels (distortion removed)."""
+    return _rows_times(camera.ray_from_photo(camera.photo_from_pixel(colrow)), pose.rotation.T)
+
+
+def _rect_pixels(dirs_object, rect_camera: Camera, rect_pose: Pose) -> np.ndarray:
+    """Rectified pixels of object-frame directions; NaN behind the rectified camera."""
+    p = _rows_times(dirs_object, rect_pose.rotation)
+    behind = p[:, 2] >= 0
+    p = np.where(behind[:, None], np.nan, p)
+    return rect_camera.pixel_from_photo(rect_camera.photo_from_camera(p))
+
+
+def depth_range_of_points(xyz, pose1: Pose, *, margin: float = 0.02) -> tuple[float, float]:
+    """``(near, far)`` depth (m) in front of camera 1 of object points, widened by ``margin``.
+
+    Give the corners of the expected terrain box (e.g. the lowest and highest heights at the
+    corners of the area) to get the ``depth_range_m`` of :func:`rectify_pair`.
+
+    Convention: depth along camera 1's optical axis (its -Z), metres.
+
+    >>> depth_range_of_points([[0, 0, 0], [0, 0, 100.0]], Pose.from_opk([0, 0, 1e3], 0, 0, 0), margin=0)
+    (900.0, 1000.0)
+    """
+    xyz = np.asarray(xyz, float).reshape(-1, 3)
+    d = pose1.camera_from_object(xyz)[:, 2] * -1.0
+    if np.any(d <= 0) or not np.all(np.isfinite(d)):
+        raise InputError(f"points at depths {d.min():.6g}..{d.max():.6g} m: all must be in front of camera 1")
+    span = d.max() - d.min()
+    near = max(d.min() - margin * max(span, 0.01 * d.min()), 1e-3 * d.min())
+    return float(near), float(d.max() + margin * max(span, 0.01 * d.min()))
+
+
+@dataclass(frozen=True)
+class RectifiedPair:
+    """Two frames resampled so that corresponding points share a row.
+
+    Attributes
+    ----------
+    image1, image2 : (H_r, W_r) float32 ndarray
+        Rectified images (0 outside the footprint of the original frame).
+    mask1, mask2 : (H_r, W_r) bool ndarray
+        True where the rectified pixel comes from inside the original frame (and its mask).
+    camera1, camera2 : Camera
+        Rectified pinhole cameras: same focal length and principal-point y, principal-point
+        x differing by the disparity offset; no distortion; ``image_size = (W_r, H_r)``.
+    pose1, pose2 : Pose
+        Rectified poses: the original projection centres, the common attitude
+        ``R_object_from_rect``.
+    camera : Camera
+        The original camera (with its distortion).
+    original_pose1, original_pose2 : Pose
+        The original poses.
+    sign : int
+        +1 if disparities grow positive with nearness, -1 if negative (see
+        :func:`rectifying_rotation`).
+    disparity_bounds : (float, float)
+        Smallest and largest disparity (px) of the depth range over frame 1 (geometry only).
+    min_disparity, num_disparities : int
+        The StereoSGBM search range: ``[min_disparity, min_disparity + num_disparities)``,
+        the bounds plus a margin, ``num_disparities`` a multiple of 16.
+    depth_range_m : (float, float)
+        The depth range it was derived from (m).
+
+    Convention: rectified cameras in our convention (x right, y up, looking along -Z);
+    disparity ``d = col1_rect - col2_rect`` (pixels) on the same row.
+    """
+
+    image1: np.ndarray
+    image2: np.ndarray
+    mask1: np.ndarray
+    mask2: np.ndarray
+    camera1: Camera
+    camera2: Camera
+    pose1: Pose
+    pose2: Pose
+    camera: Camera
+    original_pose1: Pose
+    original_pose2: Pose
+    sign: int
+    disparity_bounds: tuple[float, float]
+    min_disparity: int
+    num_disparities: int
+    depth_range_m: tuple[float, float]
+
+    @property
+    def R_object_from_rect(self) -> np.ndarray:
+        """The common rectified attitude (Convention: active, our camera frame)."""
+        return self.pose1.rotation
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(rows, cols)`` of the rectified images."""
+        return self.image1.shape
+
+    @property
+    def disparity_offset_px(self) -> float:
+        """``cx1 - cx2`` (px): the disparity of a point at infinity."""
+        return float(self.camera1.camera_matrix_px()[0, 2] - self.camera2.camera_matrix_px()[0, 2])
+
+    def _which(self, which):
+        if which not in (1, 2):
+            raise InputError(f"which = {which!r}: expected 1 or 2 (the frame)")
+        if which == 1:
+            return self.camera1, self.pose1, self.original_pose1
+        return self.camera2, self.pose2, self.original_pose2
+
+    def rectified_from_original(self, colrow, which: int) -> np.ndarray:
+        """Rectified pixels (N, 2) of ORIGINAL (distorted) pixels of frame ``which``.
+
+        Convention: pixel (col, row), row down; NaN where the ray is behind the rectified camera.
+        """
+        rcam, rpose, opose = self._which(which)
+        cr = np.asarray(colrow, float).reshape(-1, 2)
+        return _rect_pixels(_rays_object(cr, self.camera, opose), rcam, rpose)
+
+    def original_from_rectified(self, colrow, which: int) -> np.ndarray:
+        """ORIGINAL pixels (N, 2) of rectified pixels of frame ``which`` (distortion re-applied).
+
+        Convention: pixel (col, row), row down; NaN where the ray is behind the original camera.
+        """
+        rcam, rpose, opose = self._which(which)
+        cr = np.asarray(colrow, float).reshape(-1, 2)
+        if not np.all(np.isfinite(cr)):
+            raise InputError("rectified pixel coordinates contain NaN or inf: drop them first")
+        dirs = _rows_times(rcam.ray_from_photo(rcam.photo_from_pixel(cr)), rpose.rotation.T)
+        p = _rows_times(dirs, opose.rotation)
+        p = np.where((p[:, 2] >= 0)[:, None], np.nan, p)
+        return self.camera.pixel_from_photo(self.camera.photo_from_camera(p))
+
+    def disparity_from_depth(self, depth_rect_m) -> np.ndarray:
+        """Disparity (px) of points at rectified depth (m): ``offset + s f_px B / depth``."""
+        f_px = self.camera1.camera_matrix_px()[0, 0]
+        base = np.linalg.norm(self.pose2.position - self.pose1.position)
+        return self.disparity_offset_px + self.sign * f_px * base / np.asarray(depth_rect_m, float)
+
+
+def _check_inputs(camera, pose1, pose2, depth_range_m):
+    if not isinstance(camera, Camera):
+        raise InputError(f"camera must be a monostereo Camera, got {type(camera).__name__}")
+    for name, p in (("pose1", pose1), ("pose2", pose2)):
+        if not isinstance(p, Pose):
+            raise InputError(f"{name} must be a Pose (dense matching needs the known poses), got {type(p).__name__}")
+    dr = np.asarray(depth_range_m, float)
+    if dr.shape != (2,) or not np.all(np.isfinite(dr)) or not (0 < dr[0] < dr[1]):
+        raise InputError(
+            f"depth_range_m = {depth_range_m!r}: expected (near, far) in metres with 0 < near < far, "
+            "the distances in front of camera 1 of the lowest/highest terrain (see depth_range_of_points)"
+        )
+    camera.camera_matrix_px()  # InputError if pixel_pitch / image_size are missing
+    return float(dr[0]), float(dr[1])
+
+
+def _boundary(size, n=64) -> np.ndarray:
+    """Pixels along the outer edges (pixel borders) of a (width, height) frame."""
+    w, h = size
+    t = np.linspace(0, 1, n)
+    xs, ys = -0.5 + t * w, -0.5 + t * h
+    return np.concatenate(
+        [
+            np.column_stack([xs, np.full(n, -0.5)]),
+            np.column_stack([xs, np.full(n, h - 0.5)]),
+            np.column_stack([np.full(n, -0.5), ys]),
+            np.column_stack([np.full(n, w - 0.5), ys]),
+        ]
+    )
+
+
+def _grid(size, n=17) -> np.ndarray:
+    w, h = size
+    c, r = np.meshgrid(np.linspace(0, w - 1, n), np.linspace(0, h - 1, n))
+    return np.column_stack([c.ravel(), r.ravel()])
+
+
+def _check_epipoles(camera: Camera, pose1: Pose, pose2: Pose):
+    """Forward motion: the epipole inside a frame makes row-wise rectification impossible."""
+    w, h = camera.image_size
+    pinhole = camera.without_distortion()  # a distortion polynomial can fold far points back in
+    for a, b, name in ((pose1, pose2, "1"), (pose2, pose1, "2")):
+        p = a.camera_from_object(b.position[None])
+        if p[0, 2] < 0:  # the other centre is in front of this camera
+            e = pinhole.pixel_from_photo(pinhole.photo_from_camera(p))[0]
+            if -0.5 <= e[0] <= w - 0.5 and -0.5 <= e[1] <= h - 0.5:
+                raise DegenerateGeometryError(
+                    f"the epipole lies inside frame {name} at pixel ({e[0]:.1f}, {e[1]:.1f}): the "
+                    "camera moved along its viewing direction and the pair cannot be rectified; "
+                    "use tie points (match_tie_points) or a pair with a sideways base"
+                )
+
+
+def disparity_search_range(
+    *,
+    camera: Camera,
+    pose1: Pose,
+    rect_camera1: Camera,
+    rect_camera2: Camera,
+    rect_pose1: Pose,
+    rect_pose2: Pose,
+    depth_range_m: tuple[float, float],
+    margin_px: float = 2.0,
+) -> tuple[float, float, int, int]:
+    """Disparity bounds (px) of the depth range over frame 1, and the SGBM range.
+
+    Rays of a 17 x 17 grid of frame-1 pixels are cut at the near and far depth (m, along
+    camera 1's optical axis) and projected through both rectified cameras; for a fixed
+    pixel the disparity is monotonic in depth, so the extremes are at the two depths.
+
+    Returns
+    -------
+    (d_min, d_max, min_disparity, num_disparities)
+        Geometric bounds (px) and the SGBM search range ``[min_disparity,
+        min_disparity + num_disparities)`` widened by ``margin_px``, ``num_disparities`` a
+        multiple of 16.
+
+    Convention: disparity ``d = col1_rect - col2_rect``; depth along camera 1's -Z.
+    """
+    near, far = depth_range_m
+    pix = _grid(camera.image_size)
+    dirs = _rays_object(pix, camera, pose1)
+    along = dirs @ pose1.optical_axis
+    ds = []
+    for depth in (near, far):
+        xyz = pose1.position + dirs * (depth / along)[:, None]
+        c1 = _rect_pixels(xyz - rect_pose1.position, rect_camera1, rect_pose1)
+        c2 = _rect_pixels(xyz - rect_pose2.position, rect_camera2, rect_pose2)
+        ds.append(c1[:, 0] - c2[:, 0])
+    d = np.concatenate(ds)
+    if not np.all(np.isfinite(d)):
+        raise DataError(
+            f"part of the depth range {near:g}..{far:g} m lies behind camera 2: give a depth range "
+            "of the terrain actually seen by both frames"
+        )
+    d_min, d_max = float(d.min()), float(d.max())
+    lo = math.floor(d_min - margin_px)
+    num = 16 * math.ceil((math.ceil(d_max + margin_px) - lo + 1) / 16)
+    return d_min, d_max, lo, num
+
+
+def rectify_pair(
+    image1,
+    image2,
+    *,
+    camera: Camera,
+    pose1: Pose,
+    pose2: Pose,
+    depth_range_m: tuple[float, float],
+    mask1=None,
+    mask2=None,
+    margin_px: float = 2.0,
+    interpolation: str = "cubic",
+    max_size_factor: float = 3.0,
+) -> RectifiedPair:
+    """Rectify two frames of one camera from their known poses.
+
+    Parameters
+    ----------
+    image1, image2 : (rows, cols) array
+        The original (distorted) frames, any numeric dtype; NaN/inf pixels are masked.
+    camera : Camera
+        The camera (with ``pixel_pitch``, ``image_size`` and its distortion).
+    pose1, pose2 : Pose
+        Known exterior orientations.
+    depth_range_m : (float, float)
+        ``(near, far)`` distance (m) of the terrain in front of camera 1 along its axis.
+        Sets the disparity search range (never a blind 0..N).
+    mask1, mask2 : bool array, optional
+        True where the original pixels are usable.
+    margin_px : float
+        Widening of the disparity range (px) on both sides.
+    interpolation : {"linear", "cubic", "nearest"}
+        Resampling of the images (``cv2.remap``).
+    max_size_factor : float
+        Refuse rectified images more than this many times wider/taller than the original.
+
+    Returns
+    -------
+    RectifiedPair
+
+    Raises
+    ------
+    DegenerateGeometryError
+        No base, forward motion (epipole inside a frame), or an excessive rectified size.
+    DataError
+        The frames do not overlap in rows, or the depth range is behind camera 2.
+
+    Convention: rectified cameras share ``R_object_from_rect`` (our y-up, -Z-looking
+    camera frame); disparity ``d = col1_rect - col2_rect``.
+    """
+    near, far = _check_inputs(camera, pose1, pose2, depth_range_m)
+    if interpolation not in _INTERPOLATION:
+        raise InputError(f"interpolation = {interpolation!r}: expected one of {sorted(_INTERPOLATION)}")
+    w, h = camera.image_size
+    imgs = []
+    for name, img in (("image1", image1), ("image2", image2)):
+        a = np.asarray(img)
+        if a.shape != (h, w):
+            raise InputError(f"{name} has shape {a.shape}: the camera's image_size {camera.image_size} means ({h}, {w})")
+        imgs.append(a.astype(np.float32))
+    masks = []
+    for name, m, a in (("mask1", mask1, imgs[0]), ("mask2", mask2, imgs[1])):
+        ok = np.isfinite(a)
+        if m is not None:
+            m = np.asarray(m)
+            if m.shape != a.shape:
+                raise InputError(f"{name} has shape {m.shape}: expected the image shape {a.shape}")
+            ok &= m.astype(bool)
+        masks.append(ok)
+    _check_epipoles(camera, pose1, pose2)
+    R, sign = rectifying_rotation(pose1, pose2)
+
+    K = camera.camera_matrix_px()
+    f_px = 0.5 * (K[0, 0] + K[1, 1])
+    pitch = camera.pixel_pitch[0]
+    # normalised coordinates (u, v) = (x / -z, y / -z) of the frame edges in the rectified frame
+    uv = []
+    for pose in (pose1, pose2):
+        p = _rays_object(_boundary(camera.image_size), camera, pose) @ R
+        if np.any(p[:, 2] >= -1e-9):
+            raise DegenerateGeometryError(
+                "part of a frame looks away from the common rectified direction (the two "
+                "cameras diverge by more than 90 deg): such a pair cannot be rectified onto one plane"
+            )
+        uv.append(p[:, :2] / -p[:, 2:])
+    u1min, u1max = uv[0][:, 0].min(), uv[0][:, 0].max()
+    vmin = max(uv[0][:, 1].min(), uv[1][:, 1].min())
+    vmax = min(uv[0][:, 1].max(), uv[1][:, 1].max())
+    if not vmax > vmin:
+        raise DataError("the two frames share no rows after rectification: they do not overlap; give overlapping frames")
+    width = int(math.ceil(f_px * (u1max - u1min)))
+    height = int(math.ceil(f_px * (vmax - vmin)))
+    if width > max_size_factor * w or height > max_size_factor * h:
+        raise DegenerateGeometryError(
+            f"the rectified images would be {width} x {height} px from {w} x {h} px frames (more "
+            f"than max_size_factor = {max_size_factor} times larger): the frames are too oblique "
+            "to the base; raise max_size_factor or use tie points"
+        )
+    cx1 = -0.5 - f_px * u1min
+    cy = -0.5 + f_px * vmax
+
+    def rect_camera(cx):
+        x0 = (cx - (width - 1) / 2) * pitch
+        y0 = ((height - 1) / 2 - cy) * pitch
+        return Camera(f_px * pitch, principal_point=(x0, y0), pixel_pitch=pitch, image_size=(width, height))
+
+    rpose1, rpose2 = Pose(pose1.position, R), Pose(pose2.position, R)
+    cam1 = rect_camera(cx1)
+    # disparity without offset, then shift camera 2's principal point to centre the range on 0
+    d_lo, d_hi, _, _ = disparity_search_range(
+        camera=camera, pose1=pose1, rect_camera1=cam1, rect_camera2=cam1, rect_pose1=rpose1,
+        rect_pose2=rpose2, depth_range_m=(near, far), margin_px=margin_px,
+    )
+    cam2 = rect_camera(cx1 + round(0.5 * (d_lo + d_hi)))
+    d_min, d_max, lo, num = disparity_search_range(
+        camera=camera, pose1=pose1, rect_camera1=cam1, rect_camera2=cam2, rect_pose1=rpose1,
+        rect_pose2=rpose2, depth_range_m=(near, far), margin_px=margin_px,
+    )
+
+    pair_geom = dict(
+        camera1=cam1, camera2=cam2, pose1=rpose1, pose2=rpose2, camera=camera, original_pose1=pose1,
+        original_pose2=pose2, sign=sign, disparity_bounds=(d_min, d_max), min_disparity=lo,
+        num_disparities=num, depth_range_m=(near, far),
+    )
+    probe = RectifiedPair(image1=None, image2=None, mask1=None, mask2=None, **pair_geom)
+    cols, rows = np.meshgrid(np.arange(width, dtype=float), np.arange(height, dtype=float))
+    grid = np.column_stack([cols.ravel(), rows.ravel()])
+    out_imgs, out_masks = [], []
+    for which, img, ok in ((1, imgs[0], masks[0]), (2, imgs[1], masks[1])):
+        src = probe.original_from_rectified(grid, which).reshape(height, width, 2)
+        mx = np.nan_to_num(src[..., 0], nan=-1e6).astype(np.float32)
+        my = np.nan_to_num(src[..., 1], nan=-1e6).astype(np.float32)
+        # bicubic reads one more pixel on each side than bilinear
+        pad = 1 if interpolation == "cubic" else 0
+        inside = (mx >= pad) & (mx <= w - 1 - pad) & (my >= pad) & (my <= h - 1 - pad)
+        clean = np.where(ok, img, 0).astype(np.float32)
+        if pad:
+            ok = cv2.erode(ok.astype(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=1).astype(bool)
+        warped = cv2.remap(clean, mx, my, _INTERPOLATION[interpolation], borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        # a rectified pixel is usable if no unusable original pixel takes part in its interpolation
+        usable = cv2.remap(ok.astype(np.float32), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        m = inside & (usable > 0.999)
+        out_imgs.append(np.where(m, warped, 0).astype(np.float32))
+        out_masks.append(m)
+    return RectifiedPair(image1=out_imgs[0], image2=out_imgs[1], mask1=out_masks[0], mask2=out_masks[1], **pair_geom)

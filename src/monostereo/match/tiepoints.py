@@ -1,0 +1,575 @@
+"""Tie points between two frames: OpenCV SIFT, Lowe's ratio test, mutual check, epipolar filter.
+
+The filter uses the epipolar geometry that the KNOWN poses imply (Sampson distance to the
+fundamental matrix built from camera + pose1 + pose2, distortion removed first), or, when
+poses are absent or poor, a robust estimate of the fundamental matrix
+(``cv2.findFundamentalMat`` with ``cv2.USAC_MAGSAC``).
+
+Convention: pixels ``(col, row)``, row down, origin at the centre of the top-left pixel
+(OpenCV's keypoint convention with ``enable_precise_upscale``, and ours); the camera and
+pose conventions are those of :mod:`monostereo.match.epipolar`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from monostereo.errors import DataError, InputError
+from monostereo.geometry.camera import Camera
+from monostereo.geometry.pose import Pose, ray
+from monostereo.match.epipolar import fundamental_from_poses, sampson_distance, undistort_pixels
+
+__all__ = [
+    "TiePoints",
+    "Features",
+    "match_tie_points",
+    "match_features",
+    "detect_features",
+    "normalize_to_uint8",
+    "stretch_limits",
+    "is_flat",
+    "check_image_size",
+    "FILTERS",
+]
+
+#: Accepted values of ``filter``.
+FILTERS = ("auto", "poses", "ransac", "none")
+
+
+# ----- image normalisation -----------------------------------------------------------------
+def _gray(name: str, image) -> np.ndarray:
+    a = np.asarray(image)
+    if a.ndim == 3 and a.shape[2] in (1, 3, 4):
+        a = a[..., :3].astype(float).mean(axis=2) if a.shape[2] > 1 else a[..., 0]
+    if a.ndim != 2 or min(a.shape) < 1:
+        raise InputError(f"{name} has shape {np.asarray(image).shape}: expected a (rows, cols) image")
+    if not (np.issubdtype(a.dtype, np.number) or a.dtype == bool):
+        raise InputError(f"{name} has dtype {a.dtype}: expected an integer or float image")
+    return a
+
+
+def _mask(name: str, mask, shape) -> np.ndarray | None:
+    if mask is None:
+        return None
+    m = np.asarray(mask)
+    if m.shape != tuple(shape):
+        raise InputError(f"{name} has shape {m.shape}: expected the image shape {tuple(shape)}")
+    return m.astype(bool)
+
+
+def stretch_limits(images: Sequence[np.ndarray], masks=None, *, percentiles=(0.5, 99.5)) -> tuple[float, float]:
+    """Common grey-value limits ``(lo, hi)`` of the finite, unmasked pixels of ``images``.
+
+    Parameters
+    ----------
+    images : sequence of (rows, cols) arrays
+        8-bit, 16-bit or float images (any finite values; NaN/inf are ignored).
+    masks : sequence of bool arrays or None, optional
+        True where a pixel may be used.
+    percentiles : (float, float)
+        Lower and upper percentile (0-100) of the stretch.
+
+    Returns
+    -------
+    (float, float)
+        The grey values mapped to 0 and 255; equal when the images are flat.
+    """
+    lo_p, hi_p = percentiles
+    if not (0 <= lo_p < hi_p <= 100):
+        raise InputError(f"percentiles = {percentiles!r}: expected 0 <= low < high <= 100, e.g. (0.5, 99.5)")
+    masks = [None] * len(images) if masks is None else masks
+    values = []
+    for img, m in zip(images, masks):
+        a = np.asarray(img, dtype=float)
+        ok = np.isfinite(a) if m is None else (np.isfinite(a) & m)
+        values.append(a[ok])
+    v = np.concatenate(values) if values else np.empty(0)
+    if v.size == 0:
+        return 0.0, 0.0
+    lo, hi = np.percentile(v, [lo_p, hi_p])
+    return float(lo), float(hi)
+
+
+def is_flat(lo: float, hi: float, *, rtol: float = 1e-5) -> bool:
+    """True when grey limits ``(lo, hi)`` span (almost) nothing: ``hi - lo <= rtol max(|lo|, |hi|)``.
+
+    The relative tolerance absorbs interpolation round-off of a constant image (float32).
+
+    >>> is_flat(90.0, 90.00002), is_flat(0.0, 1e-3)
+    (True, False)
+    """
+    return not (hi - lo > rtol * max(abs(lo), abs(hi)))
+
+
+def normalize_to_uint8(image, *, mask=None, percentiles=(0.5, 99.5), limits=None) -> np.ndarray:
+    """An 8-bit copy of an 8/16-bit or float image by a robust percentile stretch.
+
+    Parameters
+    ----------
+    image : (rows, cols) array
+        Grey image of any numeric dtype; NaN/inf pixels become 0.
+    mask : bool array, optional
+        Pixels used to compute the percentiles (True = use).
+    percentiles : (float, float)
+        Lower and upper percentile mapped to 0 and 255 (clipped outside).
+    limits : (float, float), optional
+        Explicit grey values mapped to 0 and 255 (overrides ``percentiles``); use
+        :func:`stretch_limits` to give two images of a pair the same stretch.
+
+    Returns
+    -------
+    (rows, cols) uint8 ndarray
+        A flat image (all values equal) gives all zeros.
+
+    >>> normalize_to_uint8(np.array([[0.0, 0.5], [1.0, np.nan]]), percentiles=(0, 100)).tolist()
+    [[0, 128], [255, 0]]
+    """
+    a = _gray("image", image).astype(float)
+    m = _mask("mask", mask, a.shape)
+    lo, hi = limits if limits is not None else stretch_limits([a], None if m is None else [m], percentiles=percentiles)
+    out = np.zeros(a.shape, dtype=np.uint8)
+    if is_flat(lo, hi):
+        return out
+    finite = np.isfinite(a)
+    scaled = np.clip((a[finite] - lo) * (255.0 / (hi - lo)), 0, 255)
+    out[finite] = np.round(scaled).astype(np.uint8)
+    return out
+
+
+# ----- features ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Features:
+    """SIFT keypoints of one image.
+
+    Attributes
+    ----------
+    colrow : (n, 2) ndarray
+        Keypoint positions, pixels (col, row) in the ORIGINAL (distorted) image.
+    descriptors : (n, 128) float32 ndarray
+        SIFT descriptors.
+    size : (n,) ndarray
+        Keypoint diameter (pixels).
+    shape : (int, int)
+        ``(rows, cols)`` of the image.
+    """
+
+    colrow: np.ndarray
+    descriptors: np.ndarray
+    size: np.ndarray
+    shape: tuple[int, int]
+
+    def __len__(self) -> int:
+        return len(self.colrow)
+
+
+def detect_features(
+    image,
+    *,
+    mask=None,
+    max_features: int = 8000,
+    contrast_threshold: float = 0.04,
+    edge_threshold: float = 10.0,
+    percentiles=(0.5, 99.5),
+) -> Features:
+    """SIFT keypoints and descriptors (OpenCV, precise upscale) of one image.
+
+    Parameters
+    ----------
+    image : (rows, cols) array
+        8-bit, 16-bit or float image; normalised with :func:`normalize_to_uint8`.
+    mask : bool array, optional
+        True where features may be detected.
+    max_features : int
+        Keep at most this many (strongest) features; 0 keeps all.
+    contrast_threshold : float
+        OpenCV SIFT ``contrastThreshold`` (0.04; lower finds more in faint texture).
+    edge_threshold : float
+        OpenCV SIFT ``edgeThreshold``.
+    percentiles : (float, float)
+        Stretch of the 8-bit normalisation.
+
+    Returns
+    -------
+    Features
+
+    Convention: pixel (col, row), row down, origin at the centre of the top-left pixel
+    (``enable_precise_upscale=True`` removes OpenCV's quarter-pixel upscaling bias).
+    """
+    if not (isinstance(max_features, (int, np.integer)) and max_features >= 0):
+        raise InputError(f"max_features = {max_features!r}: expected an integer >= 0 (0 = no limit)")
+    if not contrast_threshold > 0:
+        raise InputError(f"contrast_threshold = {contrast_threshold!r}: expected > 0 (OpenCV's default is 0.04)")
+    gray = _gray("image", image)
+    m = _mask("mask", mask, gray.shape)
+    u8 = normalize_to_uint8(gray, mask=m, percentiles=percentiles)
+    sift = cv2.SIFT_create(
+        nfeatures=int(max_features),
+        contrastThreshold=float(contrast_threshold),
+        edgeThreshold=float(edge_threshold),
+        enable_precise_upscale=True,
+    )
+    kps, desc = sift.detectAndCompute(u8, None if m is None else m.astype(np.uint8) * 255)
+    if not kps:
+        return Features(np.empty((0, 2)), np.empty((0, 128), np.float32), np.empty(0), gray.shape)
+    colrow = np.array([k.pt for k in kps], dtype=float)
+    size = np.array([k.size for k in kps], dtype=float)
+    return Features(colrow, np.asarray(desc, np.float32), size, gray.shape)
+
+
+def _match_descriptors(d1: np.ndarray, d2: np.ndarray, *, ratio: float, mutual: bool):
+    """Indices (i1, i2) and L2 distances of matches passing Lowe's ratio (and mutual) test."""
+    if len(d1) < 2 or len(d2) < 2:
+        return np.empty(0, int), np.empty(0, int), np.empty(0)
+    bf = cv2.BFMatcher(cv2.NORM_L2)
+    knn = bf.knnMatch(d1, d2, k=2)
+    i1, i2, dist = [], [], []
+    for pair in knn:
+        if len(pair) < 2:
+            continue
+        a, b = pair
+        if a.distance < ratio * b.distance:
+            i1.append(a.queryIdx)
+            i2.append(a.trainIdx)
+            dist.append(a.distance)
+    i1, i2, dist = np.array(i1, int), np.array(i2, int), np.array(dist, float)
+    if mutual and len(i1):
+        back = bf.match(d2, d1)
+        best = np.full(len(d2), -1)
+        for mt in back:
+            best[mt.queryIdx] = mt.trainIdx
+        keep = best[i2] == i1
+        i1, i2, dist = i1[keep], i2[keep], dist[keep]
+    return i1, i2, dist
+
+
+# ----- tie points ----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TiePoints:
+    """Matched points of two frames.
+
+    Attributes
+    ----------
+    colrow1, colrow2 : (N, 2) ndarray
+        Pixel (col, row) in the ORIGINAL (distorted) image 1 and image 2.
+    distance : (N,) ndarray
+        L2 distance of the SIFT descriptors (dimensionless, OpenCV scale 0..~700).
+    epipolar_residual_px : (N,) ndarray
+        Sampson distance (pixels, undistorted) to the fundamental matrix that was used;
+        NaN when no epipolar geometry was available (``filter="none"`` without poses).
+    method : str
+        ``"poses"`` (F from the known poses), ``"ransac"`` (F from USAC_MAGSAC) or ``"none"``.
+    fundamental : (3, 3) ndarray or None
+        The F used (undistorted pixels, ``x2' F x1 = 0``).
+    n_features : (int, int)
+        SIFT features detected in image 1 and image 2.
+    n_candidates : int
+        Matches passing the ratio (and mutual) test, before the epipolar filter.
+    inlier_fraction : float
+        ``N / n_candidates``: the fraction kept by the epipolar filter.
+    indices1, indices2 : (N,) int ndarray
+        Indices of the matched features (into the detector's output).
+
+    Convention: pixel (col, row), row down, origin at the centre of the top-left pixel.
+    """
+
+    colrow1: np.ndarray
+    colrow2: np.ndarray
+    distance: np.ndarray
+    epipolar_residual_px: np.ndarray
+    method: str = "none"
+    fundamental: np.ndarray | None = None
+    n_features: tuple[int, int] = (0, 0)
+    n_candidates: int = 0
+    inlier_fraction: float = float("nan")
+    indices1: np.ndarray = field(default_factory=lambda: np.empty(0, int))
+    indices2: np.ndarray = field(default_factory=lambda: np.empty(0, int))
+
+    def __len__(self) -> int:
+        return len(self.colrow1)
+
+    def photo_xy(self, camera: Camera) -> np.ndarray:
+        """Photo coordinates (m) of both images, shape (2, N, 2): the ``xy`` of ``intersect``.
+
+        Convention: photo x right, y up (m), principal point included, distortion kept
+        (``intersect`` removes it through the camera model).
+        """
+        return np.stack([camera.photo_from_pixel(self.colrow1), camera.photo_from_pixel(self.colrow2)])
+
+
+def check_image_size(camera: Camera, image: np.ndarray, name: str = "image") -> None:
+    """InputError unless ``image`` is ``(rows, cols) = camera.image_size[::-1]``."""
+    w, h = camera.image_size
+    if image.shape[:2] != (h, w):
+        raise InputError(
+            f"{name} has shape {image.shape[:2]} (rows, cols) but the camera's image_size is "
+            f"{camera.image_size} (width, height): give frames of this camera, or fix image_size"
+        )
+
+
+def _check_choice(name, value, choices):
+    if value not in choices:
+        raise InputError(f"{name} = {value!r}: expected one of {', '.join(map(repr, choices))}")
+
+
+def _check_camera_poses(camera, pose1, pose2):
+    if not isinstance(camera, Camera):
+        raise InputError(f"camera must be a monostereo Camera, got {type(camera).__name__}")
+    camera.camera_matrix_px()  # InputError if pixel_pitch / image_size are missing
+    for name, p in (("pose1", pose1), ("pose2", pose2)):
+        if p is not None and not isinstance(p, Pose):
+            raise InputError(f"{name} must be a Pose or None, got {type(p).__name__}")
+
+
+def _epipolar_filter(
+    colrow1, colrow2, *, camera, pose1, pose2, filter, max_epipolar_px, ransac_confidence, ransac_max_iterations
+):
+    """Apply the epipolar filter. Returns (keep mask, residual px, F or None, method)."""
+    n = len(colrow1)
+    method = filter
+    if method == "auto":
+        method = "poses" if (pose1 is not None and pose2 is not None) else "ransac"
+    if method == "poses" and (pose1 is None or pose2 is None):
+        raise InputError(
+            "filter='poses' needs pose1 and pose2: give both known poses, or use filter='ransac' "
+            "to estimate the epipolar geometry from the matches"
+        )
+    und1, und2 = undistort_pixels(camera, colrow1), undistort_pixels(camera, colrow2)
+    if method == "poses":
+        F = fundamental_from_poses(camera, pose1, pose2)
+        res = sampson_distance(F, und1, und2)
+        return res <= max_epipolar_px, res, F, method
+    if method == "ransac":
+        if n < 8:
+            raise DataError(
+                f"only {n} candidate matches: RANSAC on the fundamental matrix needs >= 8; give "
+                "images with more texture or overlap, a lower contrast_threshold, or known poses "
+                "(filter='poses')"
+            )
+        F, inl = cv2.findFundamentalMat(
+            und1.astype(np.float64),
+            und2.astype(np.float64),
+            cv2.USAC_MAGSAC,
+            float(max_epipolar_px),
+            float(ransac_confidence),
+            int(ransac_max_iterations),
+        )
+        if F is None or F.shape != (3, 3) or inl is None:
+            raise DataError(
+                f"USAC_MAGSAC found no fundamental matrix from {n} candidate matches: the matches "
+                "may be mostly wrong or the scene planar with no base; give known poses "
+                "(filter='poses') or images with more overlap"
+            )
+        F = F / np.linalg.norm(F)
+        res = sampson_distance(F, und1, und2)
+        return inl.ravel().astype(bool) & (res <= max_epipolar_px), res, F, method
+    # "none"
+    if pose1 is not None and pose2 is not None:
+        F = fundamental_from_poses(camera, pose1, pose2)
+        return np.ones(n, bool), sampson_distance(F, und1, und2), F, method
+    return np.ones(n, bool), np.full(n, np.nan), None, method
+
+
+def _depth_gate(colrow1, colrow2, *, camera, pose1, pose2, depth_range_m) -> np.ndarray:
+    """True where the two rays meet (closest approach) in front of both cameras at a depth
+    (m, along camera 1's axis) inside ``depth_range_m``: rejects matches that slide along
+    their epipolar line (repeated texture) beyond the terrain's possible depths."""
+    dr = np.asarray(depth_range_m, float)
+    if dr.shape != (2,) or not np.all(np.isfinite(dr)) or not 0 < dr[0] < dr[1]:
+        raise InputError(f"depth_range_m = {depth_range_m!r}: expected (near, far) in metres with 0 < near < far")
+    if len(colrow1) == 0:
+        return np.zeros(0, bool)
+    s1, d1 = ray(camera.photo_from_pixel(colrow1), pose1, camera)
+    s2, d2 = ray(camera.photo_from_pixel(colrow2), pose2, camera)
+    w0 = s1 - s2
+    b = np.sum(d1 * d2, axis=1)
+    d, e = d1 @ w0, d2 @ w0
+    den = 1.0 - b * b  # unit directions
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1 = (b * e - d) / den
+        t2 = (e - b * d) / den
+    depth1 = t1 * (d1 @ pose1.optical_axis)
+    return (den > 1e-12) & (t1 > 0) & (t2 > 0) & (depth1 >= dr[0]) & (depth1 <= dr[1])
+
+
+def _too_few_features_message(which, n, need, contrast_threshold):
+    return (
+        f"image {which} has {n} SIFT features (need >= {need}): it has too little texture or "
+        f"contrast; give images with more texture, lower contrast_threshold (now "
+        f"{contrast_threshold}), use larger images, or widen the mask"
+    )
+
+
+def match_features(
+    f1: Features,
+    f2: Features,
+    *,
+    camera: Camera,
+    pose1: Pose | None = None,
+    pose2: Pose | None = None,
+    filter: str = "auto",
+    ratio: float = 0.8,
+    mutual: bool = True,
+    max_epipolar_px: float = 2.0,
+    depth_range_m: tuple[float, float] | None = None,
+    min_matches: int = 8,
+    ransac_confidence: float = 0.999,
+    ransac_max_iterations: int = 10000,
+) -> TiePoints:
+    """Match two sets of :class:`Features` (see :func:`match_tie_points` for the options)."""
+    _check_choice("filter", filter, FILTERS)
+    if not 0 < ratio <= 1:
+        raise InputError(f"ratio = {ratio!r}: Lowe's ratio must be in (0, 1], typically 0.7-0.8")
+    if not max_epipolar_px > 0:
+        raise InputError(f"max_epipolar_px = {max_epipolar_px!r}: expected a positive distance in pixels, e.g. 2.0")
+    i1, i2, dist = _match_descriptors(f1.descriptors, f2.descriptors, ratio=ratio, mutual=mutual)
+    n_cand = len(i1)
+    if n_cand < min_matches:
+        raise DataError(
+            f"only {n_cand} matches pass the ratio test (ratio={ratio}) between {len(f1)} and "
+            f"{len(f2)} features (need >= {min_matches}): the frames may not overlap or have too "
+            "little texture; give overlapping images with more texture, a lower "
+            "contrast_threshold, or a higher ratio (e.g. 0.85)"
+        )
+    c1, c2 = f1.colrow[i1], f2.colrow[i2]
+    keep, res, F, method = _epipolar_filter(
+        c1,
+        c2,
+        camera=camera,
+        pose1=pose1,
+        pose2=pose2,
+        filter=filter,
+        max_epipolar_px=max_epipolar_px,
+        ransac_confidence=ransac_confidence,
+        ransac_max_iterations=ransac_max_iterations,
+    )
+    gate = ""
+    if depth_range_m is not None:
+        if pose1 is None or pose2 is None:
+            raise InputError("depth_range_m needs pose1 and pose2: the depth of a match comes from the known poses")
+        keep &= _depth_gate(c1, c2, camera=camera, pose1=pose1, pose2=pose2, depth_range_m=depth_range_m)
+        gate = f" and at depths {depth_range_m[0]:g}..{depth_range_m[1]:g} m"
+    n_keep = int(keep.sum())
+    if n_keep < min_matches:
+        raise DataError(
+            f"only {n_keep} of {n_cand} matches are within {max_epipolar_px} px of the epipolar "
+            f"lines ({method}){gate} (need >= {min_matches}): the poses may be poor or the matches "
+            "wrong; check the poses, the camera and depth_range_m, raise max_epipolar_px, or use "
+            "filter='ransac'"
+        )
+    return TiePoints(
+        colrow1=c1[keep],
+        colrow2=c2[keep],
+        distance=dist[keep],
+        epipolar_residual_px=res[keep],
+        method=method,
+        fundamental=F,
+        n_features=(len(f1), len(f2)),
+        n_candidates=n_cand,
+        inlier_fraction=n_keep / n_cand,
+        indices1=i1[keep],
+        indices2=i2[keep],
+    )
+
+
+def match_tie_points(
+    image1,
+    image2,
+    *,
+    camera: Camera,
+    pose1: Pose | None = None,
+    pose2: Pose | None = None,
+    mask1=None,
+    mask2=None,
+    filter: str = "auto",
+    ratio: float = 0.8,
+    mutual: bool = True,
+    max_epipolar_px: float = 2.0,
+    depth_range_m: tuple[float, float] | None = None,
+    max_features: int = 8000,
+    contrast_threshold: float = 0.04,
+    min_features: int = 8,
+    min_matches: int = 8,
+    percentiles=(0.5, 99.5),
+    ransac_confidence: float = 0.999,
+    ransac_max_iterations: int = 10000,
+) -> TiePoints:
+    """SIFT tie points of two frames, filtered by the epipolar geometry.
+
+    Parameters
+    ----------
+    image1, image2 : (rows, cols) array
+        8-bit, 16-bit or float grey images (normalised to 8 bits by a percentile stretch).
+    camera : Camera
+        The camera of both frames (needs ``pixel_pitch`` and ``image_size``); its
+        distortion is removed before the epipolar test.
+    pose1, pose2 : Pose, optional
+        Known exterior orientations. With both, ``filter="auto"`` uses the fundamental
+        matrix they imply; otherwise USAC_MAGSAC estimates one.
+    mask1, mask2 : bool array, optional
+        True where features may be detected.
+    filter : {"auto", "poses", "ransac", "none"}
+        Epipolar filter; ``"ransac"`` when the poses are absent or poor.
+    ratio : float
+        Lowe's ratio (best / second-best descriptor distance must be below it).
+    mutual : bool
+        Keep only matches that are also the best match from image 2 to image 1.
+    max_epipolar_px : float
+        Largest Sampson distance (pixels) kept; also the MAGSAC threshold.
+    depth_range_m : (float, float), optional
+        With the poses: also reject matches whose rays meet outside ``(near, far)`` (m, in
+        front of camera 1 along its axis) or behind a camera: the epipolar test cannot see a
+        wrong match that slides along its epipolar line (repeated craters), this can.
+    max_features : int
+        SIFT features kept per image (strongest first; 0 = all).
+    contrast_threshold : float
+        OpenCV SIFT contrast threshold (lower = more features in faint texture).
+    min_features, min_matches : int
+        Below these counts a :class:`~monostereo.errors.DataError` is raised.
+    percentiles : (float, float)
+        8-bit stretch.
+    ransac_confidence, ransac_max_iterations
+        USAC_MAGSAC options.
+
+    Returns
+    -------
+    TiePoints
+        ``inlier_fraction`` reports the share of candidates the filter kept.
+
+    Raises
+    ------
+    DataError
+        Too few features or matches (the message gives the counts and the fixes).
+
+    Convention: pixel (col, row), row down; poses R_object_from_camera with the camera
+    looking along -Z, y up (converted to OpenCV's y-down/+Z frame internally).
+    """
+    _check_camera_poses(camera, pose1, pose2)
+    _check_choice("filter", filter, FILTERS)
+    a1, a2 = _gray("image1", image1), _gray("image2", image2)
+    check_image_size(camera, a1, "image1")
+    check_image_size(camera, a2, "image2")
+    opts = dict(max_features=max_features, contrast_threshold=contrast_threshold, percentiles=percentiles)
+    f1 = detect_features(a1, mask=mask1, **opts)
+    f2 = detect_features(a2, mask=mask2, **opts)
+    for which, f in ((1, f1), (2, f2)):
+        if len(f) < min_features:
+            raise DataError(_too_few_features_message(which, len(f), min_features, contrast_threshold))
+    return match_features(
+        f1,
+        f2,
+        camera=camera,
+        pose1=pose1,
+        pose2=pose2,
+        filter=filter,
+        ratio=ratio,
+        mutual=mutual,
+        max_epipolar_px=max_epipolar_px,
+        depth_range_m=depth_range_m,
+        min_matches=min_matches,
+        ransac_confidence=ransac_confidence,
+        ransac_max_iterations=ransac_max_iterations,
+    )

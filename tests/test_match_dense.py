@@ -1,0 +1,205 @@
+"""Rectification from known poses and dense matching (StereoSGBM), on exact synthetic pairs.
+
+Reference: the exact correspondences of ``test_match_synthetic`` (real lunar texture on a
+height field, rendered per pixel); tolerances in pixels.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from monostereo.errors import DataError, DegenerateGeometryError, InputError
+from monostereo.geometry.pose import Pose
+from monostereo.match import dense_match, dense_points, depth_range_of_points, rectify_pair
+from test_match_synthetic import (
+    HEIGHT,
+    HILLS_RANGE_M,
+    distorted_camera,
+    flat,
+    hills,
+    make_camera,
+    make_poses,
+    pixel_grid,
+    render,
+    surface_points,
+    true_colrow2,
+)
+
+#: Depth range of the hills in front of the nadir camera 1 (m).
+DEPTHS = (HEIGHT - HILLS_RANGE_M[1], HEIGHT - HILLS_RANGE_M[0])
+
+
+def _pair(camera_fn=make_camera, height=hills, **pose_kw):
+    cam = camera_fn()
+    p1, p2 = make_poses(**pose_kw)
+    return cam, p1, p2, render(cam, p1, height), render(cam, p2, height)
+
+
+def _truth_in_both(cam, p1, p2, height, step=7):
+    c1 = pixel_grid(cam)[::step]
+    c2 = true_colrow2(c1, cam, p1, p2, height)
+    ok = np.all((c2 >= 0) & (c2 <= np.array(cam.image_size) - 1), axis=1)
+    return c1[ok], c2[ok]
+
+
+@pytest.mark.parametrize("camera_fn", [make_camera, distorted_camera])
+def test_rectification_row_aligns_true_correspondences(camera_fn):
+    """Fusiello et al. (2000) rectification from the known poses: true correspondences (with
+    lens distortion, rotated and tilted second frame) share a row to < 0.1 px (measured
+    < 1e-12 px), and rectified -> original is the inverse of original -> rectified."""
+    cam, p1, p2, i1, i2 = _pair(camera_fn, kappa2=0.05, omega2=0.01)
+    rp = rectify_pair(i1, i2, camera=cam, pose1=p1, pose2=p2, depth_range_m=DEPTHS)
+    c1, c2 = _truth_in_both(cam, p1, p2, hills)
+    r1, r2 = rp.rectified_from_original(c1, 1), rp.rectified_from_original(c2, 2)
+    assert np.max(np.abs(r1[:, 1] - r2[:, 1])) < 0.1
+    np.testing.assert_allclose(rp.original_from_rectified(r1, 1), c1, atol=1e-6)
+    np.testing.assert_allclose(rp.original_from_rectified(r2, 2), c2, atol=1e-6)
+    assert rp.mask1.mean() > 0.8 and rp.mask2.mean() > 0.8
+    assert rp.image1.dtype == np.float32 and rp.shape == rp.image2.shape
+
+
+def test_derived_disparity_range_contains_all_true_disparities():
+    """The SGBM range from the depth range (near/far projected through the rectified pair)
+    contains every true disparity of the scene, and is not a blind 0..N: it is a few
+    multiples of 16 wide around the true values."""
+    cam, p1, p2, i1, i2 = _pair(kappa2=0.03)
+    rp = rectify_pair(i1, i2, camera=cam, pose1=p1, pose2=p2, depth_range_m=DEPTHS)
+    c1, c2 = _truth_in_both(cam, p1, p2, hills, step=3)
+    d = rp.rectified_from_original(c1, 1)[:, 0] - rp.rectified_from_original(c2, 2)[:, 0]
+    assert rp.disparity_bounds[0] <= d.min() and d.max() <= rp.disparity_bounds[1]
+    assert rp.min_disparity <= d.min() and d.max() < rp.min_disparity + rp.num_disparities
+    assert rp.num_disparities % 16 == 0 and rp.num_disparities <= 48
+    # a point at depth z (rectified) has disparity offset + s f B / z
+    xyz = surface_points(c1[:1], cam, p1, hills)
+    z = -rp.pose1.camera_from_object(xyz)[0, 2]
+    assert abs(rp.disparity_from_depth(z) - d[0]) < 1e-6
+
+
+@pytest.mark.parametrize(
+    "name, camera_fn, height, pose_kw",
+    [
+        ("plane", make_camera, flat, {}),
+        ("hills", make_camera, hills, {"kappa2": 0.03}),
+        ("hills, distorted lens", distorted_camera, hills, {"kappa2": 0.03, "omega2": 0.005}),
+    ],
+)
+def test_dense_matches_map_back_to_true_correspondences(name, camera_fn, height, pose_kw):
+    """Dense SGBM matches mapped back to the ORIGINAL images: median error against the exact
+    correspondence < 0.3 px (measured 0.020-0.023 px with the default Lucas-Kanade
+    refinement), 95th percentile < 0.6 px, and > 90 % of the textured overlap is valid
+    (measured 99 %)."""
+    cam, p1, p2, i1, i2 = _pair(camera_fn, height, **pose_kw)
+    dm = dense_match(i1, i2, camera=cam, pose1=p1, pose2=p2, depth_range_m=DEPTHS)
+    err = np.linalg.norm(dm.colrow2 - true_colrow2(dm.colrow1, cam, p1, p2, height), axis=1)
+    assert np.median(err) < 0.3, name
+    assert np.percentile(err, 95) < 0.6, name
+    # textured overlap by the truth: rectified pixels of image 1 whose true match is in image 2
+    rp = dm.rectified
+    rows, cols = np.nonzero(rp.mask1)
+    rect = np.column_stack([cols, rows]).astype(float)
+    c2 = true_colrow2(rp.original_from_rectified(rect, 1), cam, p1, p2, height)
+    margin = 4
+    inside = np.all((c2 >= margin) & (c2 <= np.array(cam.image_size) - 1 - margin), axis=1)
+    inside &= (cols >= margin) & (cols < rp.shape[1] - margin)
+    inside &= (rows >= margin) & (rows < rp.shape[0] - margin)
+    assert dm.valid[rows[inside], cols[inside]].mean() > 0.9, name
+    assert dm.fraction_valid > 0.9
+    assert np.isnan(dm.disparity[~dm.valid]).all() and np.isfinite(dm.disparity[dm.valid]).all()
+
+
+@pytest.mark.parametrize("subpixel", ["sgbm", "parabola"])
+def test_other_subpixel_modes_are_also_subpixel(subpixel):
+    """SGBM's own 1/16 px (pixel-locked: bias up to 0.15 px, measured median 0.11 px) and
+    the ZNCC parabola (measured 0.04 px) both give median error < 0.3 px."""
+    cam, p1, p2, i1, i2 = _pair()
+    dm = dense_match(i1, i2, camera=cam, pose1=p1, pose2=p2, depth_range_m=DEPTHS, subpixel=subpixel)
+    err = np.linalg.norm(dm.colrow2 - true_colrow2(dm.colrow1, cam, p1, p2, hills), axis=1)
+    assert np.median(err) < 0.3
+
+
+def test_second_frame_behind_the_first_gives_negative_disparities():
+    """Frame 2 at -X (the base against the cameras' x axes): the rectified x is S2 -> S1
+    turned back (sign -1) so the images are not upside down; matches are still exact."""
+    cam = make_camera()
+    p1 = Pose.from_opk([0.0, 0.0, HEIGHT], 0.0, 0.0, 0.0)
+    p2 = Pose.from_opk([-600.0, 0.0, HEIGHT], 0.0, -float(np.arctan2(600.0, HEIGHT)), 0.0)
+    i1, i2 = render(cam, p1, hills), render(cam, p2, hills)
+    dm = dense_match(i1, i2, camera=cam, pose1=p1, pose2=p2, depth_range_m=DEPTHS)
+    assert dm.rectified.sign == -1
+    assert dm.rectified.R_object_from_rect[0, 0] > 0.99  # rectified x still along +X
+    err = np.linalg.norm(dm.colrow2 - true_colrow2(dm.colrow1, cam, p1, p2, hills), axis=1)
+    assert np.median(err) < 0.3 and dm.fraction_valid > 0.9
+
+
+def test_too_large_disparity_range_raises_data_error_naming_memory():
+    """A depth range from 100 m to 100 km asks for thousands of disparities: DataError naming
+    the range and the memory; a small max_memory_bytes also refuses a sane range."""
+    cam, p1, p2, i1, i2 = _pair()
+    with pytest.raises(DataError, match=r"disparity search range \[-?\d+, -?\d+\) px .* MiB"):
+        dense_match(i1, i2, camera=cam, pose1=p1, pose2=p2, depth_range_m=(100.0, 1e5))
+    with pytest.raises(DataError, match="max_memory_bytes"):
+        dense_match(i1, i2, camera=cam, pose1=p1, pose2=p2, depth_range_m=DEPTHS, max_memory_bytes=10_000)
+
+
+def test_textureless_pair_raises_data_error():
+    """Flat grey frames have nothing to match: DataError."""
+    cam, p1, p2, _, _ = _pair()
+    blank = np.full((256, 256), 90.0, np.float32)
+    with pytest.raises(DataError, match="no texture"):
+        dense_match(blank, blank, camera=cam, pose1=p1, pose2=p2, depth_range_m=DEPTHS)
+
+
+def test_forward_motion_and_bad_inputs_are_refused():
+    """Epipole inside the frame (base along the view): DegenerateGeometryError; a reversed
+    depth range: InputError naming it."""
+    cam, p1, _, i1, _ = _pair()
+    p_fwd = Pose.from_opk([0.0, 0.0, HEIGHT - 500.0], 0.0, 0.0, 0.0)
+    with pytest.raises(DegenerateGeometryError, match="epipole"):
+        rectify_pair(i1, i1, camera=cam, pose1=p1, pose2=p_fwd, depth_range_m=DEPTHS)
+    with pytest.raises(InputError, match="depth_range_m"):
+        rectify_pair(i1, i1, camera=cam, pose1=p1, pose2=make_poses()[1], depth_range_m=(5000.0, 4000.0))
+
+
+def test_dense_points_recover_the_height_field():
+    """dense_points intersects the matches with the core (rigorous model): the heights of
+    the points agree with the true surface to a median of 1 m (0.3 px of disparity is
+    about 1.8 m at this base-to-height ratio 0.15)."""
+    cam, p1, p2, i1, i2 = _pair()
+    inter, dm = dense_points(i1, i2, camera=cam, pose1=p1, pose2=p2, depth_range_m=DEPTHS, step=5)
+    assert len(dm) == inter.xyz.shape[0]
+    ok = inter.flags == 0
+    assert ok.mean() > 0.99
+    xyz = inter.xyz[ok]
+    dz = xyz[:, 2] - hills(xyz[:, 0], xyz[:, 1])
+    assert np.median(np.abs(dz)) < 1.0
+
+
+def test_depth_range_of_points_brackets_the_terrain_box():
+    """The depth range of the corners of the terrain box contains the depth of every
+    surface point seen by frame 1."""
+    cam, p1, _, _, _ = _pair()
+    lo, hi = HILLS_RANGE_M
+    box = np.array([[x, y, z] for x in (-200, 200) for y in (-200, 200) for z in (lo, hi)], float)
+    near, far = depth_range_of_points(box, p1)
+    xyz = surface_points(pixel_grid(cam)[::11], cam, p1, hills)
+    d = -p1.camera_from_object(xyz)[:, 2]
+    assert near < d.min() and d.max() < far
+
+
+def test_large_disparity_offset_is_handled_by_the_principal_point_shift():
+    """Two nadir frames 135 m apart (no convergence): the disparities are about 150 px, far
+    from 0. The rectified principal point of frame 2 is shifted by a whole number of pixels
+    (cx1 - cx2 = -151, the disparity of a point at infinity) so the SGBM search stays
+    <= 32 wide around zero, and the matches are still exact to < 0.3 px (median) on the
+    40 % overlap."""
+    cam = make_camera()
+    p1 = Pose.from_opk([0.0, 0.0, HEIGHT], 0.0, 0.0, 0.0)
+    p2 = Pose.from_opk([135.0, 0.0, HEIGHT], 0.0, 0.0, 0.0)
+    i1, i2 = render(cam, p1, hills), render(cam, p2, hills)
+    dm = dense_match(i1, i2, camera=cam, pose1=p1, pose2=p2, depth_range_m=DEPTHS)
+    rp = dm.rectified
+    assert 140 < 0.5 * sum(rp.disparity_bounds) - rp.disparity_offset_px < 165  # f B / Z
+    assert rp.num_disparities <= 32
+    err = np.linalg.norm(dm.colrow2 - true_colrow2(dm.colrow1, cam, p1, p2, hills), axis=1)
+    assert np.median(err) < 0.3 and len(dm) > 0.3 * 256 * 256

@@ -71,11 +71,12 @@ class Pose:
     def camera_from_object(self, xyz) -> np.ndarray:
         """Points (..., 3) in object coordinates (m) -> camera coordinates (m)."""
         xyz = np.asarray(xyz, dtype=float)
-        return (xyz - self.position) @ self.rotation
+        # einsum: several times faster than `@` for (N, 3) x (3, 3) with some BLAS builds.
+        return np.einsum("...i,ij->...j", xyz - self.position, self.rotation)
 
     def object_from_camera(self, p_cam) -> np.ndarray:
         """Points (..., 3) in camera coordinates (m) -> object coordinates (m)."""
-        return np.asarray(p_cam, dtype=float) @ self.rotation.T + self.position
+        return np.einsum("ij,...j->...i", self.rotation, np.asarray(p_cam, dtype=float)) + self.position
 
 
 def as_pose_list(poses) -> list[Pose]:
@@ -127,4 +128,4 @@ def ray(xy, pose: Pose, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
     Convention: direction = R_object_from_camera @ (x̄/fx, ȳ/fy, -1), normalised, distortion
     removed.
     """
-    return pose.position.copy(), camera.ray_from_photo(xy) @ pose.rotation.T
+    return pose.position.copy(), np.einsum("ij,...j->...i", pose.rotation, camera.ray_from_photo(xy))

@@ -1,0 +1,72 @@
+"""``monostereo simulate``: render a scene (frames + manifest + truth) into a folder."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from monostereo.cli.common import fail, print_json, user_errors
+
+
+def _progress_bar(enabled: bool):
+    """A rich progress bar on stderr advancing per rendered frame; a no-op when disabled."""
+    from contextlib import nullcontext
+
+    if not enabled:
+        return nullcontext(None)
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    return Progress(TextColumn("rendering"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                    console=Console(stderr=True), transient=True)
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    @user_errors
+    def simulate(
+        scene: Path = typer.Argument(None, help="Scene file (TOML). Omit with --default."),
+        out: Path = typer.Option(..., "--out", help="Output folder (created; a previous simulation there is replaced)."),
+        default: bool = typer.Option(False, "--default", help="Run the default scene (the Moon, 50 km, 2 frames)."),
+        size: int = typer.Option(None, "--size", help="Frame width in pixels (field of view kept)."),
+        seed: int = typer.Option(None, "--seed", help="Override the scene's seed (noise, inertial unit, check points)."),
+        json_: bool = typer.Option(False, "--json", help="Print a JSON summary."),
+        quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
+    ) -> None:
+        """Render the frames of one camera on a moving spacecraft, with the truth.
+
+        Writes OUT/frame_NN.png (or .tif), manifest.json (true poses, S1, D, S2, the
+        measured D), truth_dem.tif, check_points.csv and scene.toml (the scene that ran;
+        with --default, a commented scene file to start from).
+        """
+        from monostereo.pipeline.simulate import run_scene, simulate_default, with_image_size
+        from monostereo.simulate.scene import load_scene
+
+        if default == (scene is not None):
+            fail("give a scene file or --default (not both)")
+        with _progress_bar(not (quiet or json_)) as bar:
+            task = bar.add_task("frames", total=None) if bar is not None else None
+
+            def progress(done: int, total: int) -> None:
+                if bar is not None:
+                    bar.update(task, completed=done, total=total)
+
+            if default:
+                manifest = simulate_default(out, size=1024 if size is None else size, seed=seed, progress=progress)
+            else:
+                cfg = load_scene(scene)
+                if size is not None:
+                    cfg = with_image_size(cfg, size)
+                manifest = run_scene(cfg, out, seed=seed, progress=progress)
+        summary = manifest.summary()
+        if json_:
+            print_json(summary)
+            return
+        typer.echo(f"wrote {len(summary['frames'])} frames to {summary['out_dir']}")
+        typer.echo(
+            f"base {summary['base_m'] / 1e3:.3f} km, height {summary['height_m'] / 1e3:.3f} km, "
+            f"B/H {summary['base_to_height']:.3f}, tilt {summary['tilt_deg']:.4f} deg, "
+            f"overlap {100 * summary['footprint_overlap']:.0f} %"
+        )
+        typer.echo(f"{summary['rays_per_second'] / 1e6:.2f} M rays/s ({summary['render_seconds']:.2f} s of ray casting)")

@@ -26,8 +26,9 @@ from monostereo.cli import simulate as _simulate  # noqa: E402
 from monostereo.cli import version as _version  # noqa: E402
 from monostereo.cli import intersect as _intersect  # noqa: E402
 from monostereo.cli import accuracy as _accuracy  # noqa: E402
+from monostereo.cli import spin as _spin  # noqa: E402
 
-for _module in (_version, _tilt, _spin_geometry, _simulate, _accuracy, _intersect,):
+for _module in (_version, _tilt, _spin_geometry, _simulate, _accuracy, _intersect, _spin,):
     _module.register(app)
 
 

@@ -1,0 +1,79 @@
+"""``monostereo spin``: axis, rate and shape of a spinning body from frames of one fixed camera."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from monostereo.cli.common import fail, print_json, user_errors
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("spin")
+    @user_errors
+    def spin(
+        job: Path = typer.Argument(None, help="Spin job (TOML): camera, camera_pose, frames, optional scale/known/truth."),
+        out: Path = typer.Option(..., "--out", "-o", help="Output directory (stages 01..04 and summary.json)."),
+        demo: bool = typer.Option(False, "--demo", help="Simulate the demo body into --out first, then run its job."),
+        frames: int = typer.Option(8, "--frames", help="Demo: number of frames (8 deg apart)."),
+        size: int = typer.Option(320, "--size", help="Demo: frame width = height (px); the focal length scales with it."),
+        samples: int = typer.Option(4, "--samples", help="Demo: samples per pixel (perfect square)."),
+        seed: int = typer.Option(0, "--seed", help="Demo: seed of the sensor noise."),
+        exposure: float = typer.Option(1.5, "--exposure", help="Demo: exposure, x the NoiseModel default."),
+        report: bool = typer.Option(True, "--report/--no-report", help="Write 05_report.png (4 panels)."),
+        json_: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+    ) -> None:
+        """Estimate the spin axis and rate from SIFT tracks, intersect the body points, score.
+
+        The body turns right-handed about +axis; points are in the body frame (= the lab
+        frame at the first frame), m. Without [scale] distance_to_axis_m everything is in
+        units of L, the camera-to-axis distance.
+        """
+        from monostereo.pipeline.spin import run_spin, spin_demo
+
+        def say(msg: str) -> None:
+            if not json_:
+                typer.echo(msg, err=True)
+
+        if demo == (job is not None):
+            fail("give either a JOB file or --demo (not both, not neither)")
+        if demo:
+            summary = spin_demo(out, n_frames=frames, size_px=size, samples=samples, seed=seed, exposure=exposure,
+                                progress=say)
+        else:
+            summary = run_spin(job, out, progress=say)
+        if report:
+            from monostereo.pipeline.spin import load_spin_job
+            from monostereo.io.raster import read_image
+            from monostereo.report.spin import write_spin_report
+
+            spin_job = load_spin_job(out / "spin_job.toml" if demo else job)
+            first = spin_job.resolve(spin_job.frames[0].image)
+            path = write_spin_report(out, frame0=read_image(first) if first.exists() else None)
+            say(f"05 report: {path}")
+        if json_:
+            print_json(summary)
+            return
+        rate = summary["spin_rate_deg_s"]
+        unit = "m" if summary["scale_known"] else "L"
+        typer.echo(f"frames / tracks / points   {summary['frames']} / {summary['tracks']} / {summary['points']}")
+        typer.echo("spin rate                  " + ("n/a (no frame times)" if rate is None else f"{rate:.6g} deg/s"))
+        typer.echo("axis direction (lab)       (" + ", ".join(f"{v:.6f}" for v in summary["axis_direction"]) + ")")
+        typer.echo("axis point (lab)           (" + ", ".join(f"{v:.6g}" for v in summary["axis_point_m"]) + f") {unit}")
+        if summary["rms_px"] is not None:
+            typer.echo(f"reprojection RMS           {summary['rms_px']:.3f} px")
+        if summary["median_sigma_m"] is not None:
+            typer.echo(f"median point sigma         {summary['median_sigma_m']:.4g} {unit}")
+        if summary["paper_base_scale_error"] is not None:
+            typer.echo(f"paper base 2L tan(a/2)     {100 * summary['paper_base_scale_error']:.4f} % too long (first pair)")
+        acc = summary.get("accuracy")
+        if acc:
+            typer.echo(f"axis direction error       {acc['axis_direction_error_deg']:.4f} deg")
+            typer.echo(f"axis offset                {acc['axis_offset_m']:.4g} m")
+            if acc["spin_rate_error_deg_s"] is not None:
+                typer.echo(f"spin rate error            {acc['spin_rate_error_deg_s']:.4g} deg/s ({acc['spin_rate_error_percent']:.3f} %)")
+            typer.echo(f"point error median / RMS   {acc['point_error_median_m']:.4g} / {acc['point_error_rms_m']:.4g} m")
+            pb = summary["paper_base_check"]
+            typer.echo(f"pair 0-1 median error      exact {pb['exact_error_median_m']:.4g} m, paper base {pb['paper_error_median_m']:.4g} m")
+        typer.echo(f"written to {out}")

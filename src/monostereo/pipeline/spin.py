@@ -1,0 +1,536 @@
+"""The spinning-body pipeline: simulate a body, match tracks, estimate the spin, intersect, score.
+
+Stages (files in the output directory; a stage whose file exists for the same job is
+reused, so an interrupted run resumes):
+
+    01_tracks.npz      SIFT tracks of the frames (pixels), keyed by the job's hash
+    02_spin.json       the spin: closed-form start, bundle adjustment, the paper's base
+    03_points.ply      body points (body frame = lab at frame 0, m) with sigma, miss, angle
+    04_accuracy.json   only when the job names a truth file (simulated scenes)
+    summary.json       the headline numbers of all stages
+
+A spin job (TOML; units in the key names)::
+
+    truth = "truth.json"           # optional (simulated scenes): scored in 04_accuracy.json;
+                                   # top-level keys go before the first [table]
+    [camera]                       # as every monostereo job (io.jobfile.CameraConfig)
+    focal_length_mm = 8.0
+    pixel_pitch_um = 10.0
+    image_size_px = [320, 320]
+
+    [camera_pose]                  # the fixed camera in the lab (default: origin, lab axes)
+    position_m = [0.0, 0.0, 0.0]
+    opk_deg = [0.0, 0.0, 0.0]
+
+    [[frames]]                     # in order; times give the rate
+    image = "frames/frame_000.png"
+    time_s = 0.0
+
+    [scale]                        # optional: the camera-to-axis distance L (else L = 1)
+    distance_to_axis_m = 4.0
+
+    [known]                        # optional: a known axis and rate (the paper's case)
+    axis_point_m = [0.0, 0.0, -4.0]
+    axis_direction = [0.0, 0.906, 0.423]
+    spin_rate_deg_s = 8.0
+
+    [matching]                     # optional
+    contrast_threshold = 0.01
+    max_gap = 2
+    background_dn = 8              # pixels above it (holes filled) are the body
+    limb_margin_px = 6             # features this close to the silhouette are dropped
+    saturated_dn = 255             # and those within saturation_margin_px = 3 of a saturated pixel
+
+    [adjust]                       # optional
+    enabled = true
+    model = "auto"                 # "rate" (regular shutter), "angles", "auto"
+    sigma_px = 0.3
+    outlier_px = 2.0
+    min_observations = 3           # points need >= 3 frames (2-ray mismatches are undetectable)
+
+Convention: lab frame of the camera pose and the axis; body frame = lab frame at frame 0;
+``R_object_from_camera = Rx(omega) Ry(phi) Rz(kappa)`` from ``opk_deg``; the body turns
+right-handed about +axis_direction (see :mod:`monostereo.geometry.rotating_body`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from monostereo.errors import ConfigError, DataError, InputError
+from monostereo.geometry.camera import Camera
+from monostereo.geometry.intersection import intersect
+from monostereo.geometry.pose import Pose
+from monostereo.geometry.rotating_body import SpinAxis, equivalent_pose, equivalent_poses
+from monostereo.io.atomic import atomic_path, atomic_write_text
+from monostereo.io.jobfile import CameraConfig, camera_from_config, load_toml, validation_message
+
+__all__ = [
+    "SpinScene",
+    "SpinJob",
+    "load_spin_job",
+    "simulate_spin",
+    "run_spin",
+    "spin_demo",
+    "spin_accuracy",
+]
+
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+Vec3 = tuple[FiniteFloat, FiniteFloat, FiniteFloat]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class PoseConfig(_Strict):
+    """The fixed camera in the lab: projection centre (m) and omega, phi, kappa (deg)."""
+
+    position_m: Vec3 = (0.0, 0.0, 0.0)
+    opk_deg: Vec3 = (0.0, 0.0, 0.0)
+
+    def pose(self) -> Pose:
+        """Convention: R_object_from_camera = Rx(omega) Ry(phi) Rz(kappa), degrees -> rad."""
+        return Pose.from_opk(list(self.position_m), *(math.radians(a) for a in self.opk_deg))
+
+
+class SpinFrame(_Strict):
+    """One frame: image path (relative to the job file) and time (s)."""
+
+    image: str = Field(min_length=1)
+    time_s: FiniteFloat | None = None
+
+
+class ScaleConfig(_Strict):
+    """The scale: distance (m) from the camera centre to the spin axis."""
+
+    distance_to_axis_m: FiniteFloat | None = Field(default=None, gt=0)
+
+
+class KnownSpin(_Strict):
+    """A known axis (lab frame) and rate: the points are intersected directly."""
+
+    axis_point_m: Vec3
+    axis_direction: Vec3
+    spin_rate_deg_s: FiniteFloat
+
+
+class MatchingConfig(_Strict):
+    """SIFT tracks (see :func:`monostereo.match.match_tracks`) and the body mask."""
+
+    contrast_threshold: FiniteFloat = Field(default=0.01, gt=0)
+    max_gap: int = Field(default=2, ge=1)
+    max_features: int = Field(default=8000, ge=0)
+    background_dn: FiniteFloat = 8.0
+    limb_margin_px: int = Field(default=6, ge=0)
+    saturated_dn: FiniteFloat | None = 255.0
+    saturation_margin_px: int = Field(default=3, ge=0)
+
+
+class AdjustConfig(_Strict):
+    """The bundle adjustment of the spin (see :func:`monostereo.spin.adjust_spin`)."""
+
+    enabled: bool = True
+    model: Literal["auto", "rate", "angles"] = "auto"
+    sigma_px: FiniteFloat = Field(default=0.3, gt=0)
+    outlier_px: FiniteFloat = Field(default=2.0, gt=0)
+    min_observations: int = Field(default=3, ge=2)
+
+
+class SpinJob(_Strict):
+    """A spin job (module docstring). Paths are relative to ``base_dir``."""
+
+    camera: CameraConfig
+    camera_pose: PoseConfig = PoseConfig()
+    frames: list[SpinFrame] = Field(min_length=2)
+    scale: ScaleConfig = ScaleConfig()
+    known: KnownSpin | None = None
+    matching: MatchingConfig = MatchingConfig()
+    adjust: AdjustConfig = AdjustConfig()
+    truth: str | None = None
+    base_dir: str = "."
+
+    def resolve(self, relative: str) -> Path:
+        p = Path(relative)
+        return p if p.is_absolute() else Path(self.base_dir) / p
+
+
+def load_spin_job(path) -> SpinJob:
+    """Read and validate a spin job (TOML); ConfigError naming every bad key."""
+    data = load_toml(path)
+    data.setdefault("base_dir", str(Path(path).resolve().parent))
+    try:
+        return SpinJob.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(validation_message(exc, str(path))) from None
+
+
+# --------------------------------------------------------------------------- simulation
+class SpinScene(_Strict):
+    """A simulated spinning body in front of one fixed camera (defaults: the demo).
+
+    Lengths m, angles deg, times s. The body is :func:`monostereo.spin.potato_body`; the
+    frames are rendered by :func:`monostereo.spin.render_body` with photon and read noise.
+    The light is fixed in the lab (by default just behind the camera, see
+    :func:`monostereo.spin.render_body`), so the shading slides over the turning body; the
+    exposure (``exposure`` = 1.5 x the NoiseModel default) keeps the photon noise of the dark
+    body low while saturating little of it (docs/sections/spin.md gives the numbers).
+
+    Convention: lab frame; camera at ``camera_pose``; the body turns right-handed about
+    ``+axis_direction`` by ``spin_rate_deg_s * time``.
+    """
+
+    camera: CameraConfig = CameraConfig(focal_length_mm=8.0, pixel_pitch_um=10.0, image_size_px=(320, 320))
+    camera_pose: PoseConfig = PoseConfig()
+    body_centre_m: Vec3 = (0.0, 0.0, -4.0)
+    mean_radius_m: FiniteFloat = Field(default=0.5, gt=0)
+    axes: Vec3 = (1.0, 0.85, 0.72)
+    roughness: FiniteFloat = Field(default=0.06, ge=0, lt=0.3)
+    body_seed: int = 7
+    axis_point_m: Vec3 = (0.03, 0.0, -4.0)
+    axis_direction: Vec3 = (0.0, 0.9063077870366499, 0.42261826174069944)  # 25 deg towards the camera
+    spin_rate_deg_s: FiniteFloat = 8.0
+    frame_interval_s: FiniteFloat = Field(default=1.0, gt=0)
+    n_frames: int = Field(default=8, ge=2, le=200)
+    samples: int = 4
+    shadows: bool = True
+    sun_direction: Vec3 | None = None  # lab frame; None: render_body's default (behind the camera)
+    noise: bool = True
+    exposure: FiniteFloat = Field(default=1.5, gt=0)  # electrons per unit radiance / 15000 (NoiseModel)
+    seed: int = 0
+
+    def body(self):
+        from monostereo.spin.body import potato_body
+
+        return potato_body(mean_radius=self.mean_radius_m, axes=self.axes, roughness=self.roughness,
+                           centre=self.body_centre_m, seed=self.body_seed)
+
+    def axis(self) -> SpinAxis:
+        return SpinAxis(self.axis_point_m, self.axis_direction)
+
+    def times(self) -> np.ndarray:
+        return np.arange(self.n_frames) * self.frame_interval_s
+
+
+def simulate_spin(scene: SpinScene, out_dir, *, progress: Callable[[int, int], None] | None = None) -> Path:
+    """Render the frames of ``scene`` into ``out_dir`` and write ``truth.json`` and ``spin_job.toml``.
+
+    Returns the path of the job file, which :func:`run_spin` takes.
+
+    The job gets the true L (distance of the camera from the axis) as its scale and the
+    truth file, nothing else of the truth: the spin is estimated from the images.
+    """
+    import tomli_w
+
+    from monostereo.io.raster import write_image
+    from monostereo.simulate.render import NoiseModel
+    from monostereo.spin.body import render_body
+
+    if not isinstance(scene, SpinScene):
+        raise InputError(f"scene is a {type(scene).__name__}: give a SpinScene")
+    out = Path(out_dir)
+    (out / "frames").mkdir(parents=True, exist_ok=True)
+    body, axis, cam, pose = scene.body(), scene.axis(), camera_from_config(scene.camera), scene.camera_pose.pose()
+    times = scene.times()
+    rate = math.radians(scene.spin_rate_deg_s)
+    frames = []
+    for i, t in enumerate(times):
+        r = render_body(body, cam, pose, rate * t, axis, samples=scene.samples, shadows=scene.shadows,
+                        sun_dir=scene.sun_direction,
+                        noise=NoiseModel(signal_e=15000.0 * scene.exposure) if scene.noise else None,
+                        seed=scene.seed + i)
+        name = f"frames/frame_{i:03d}.png"
+        write_image(out / name, r.image)
+        frames.append({"image": name, "time_s": float(t)})
+        if progress is not None:
+            progress(i + 1, len(times))
+    L = float(axis.distance(pose.position))
+    truth = {"scene": json.loads(scene.model_dump_json()), "L_m": L,
+             "axis_point_m": axis.point.tolist(), "axis_direction": axis.direction.tolist(),
+             "spin_rate_deg_s": scene.spin_rate_deg_s}
+    atomic_write_text(out / "truth.json", json.dumps(truth, indent=2))
+    job = {"camera": scene.camera.model_dump(exclude_none=True),
+           "camera_pose": scene.camera_pose.model_dump(),
+           "frames": frames, "scale": {"distance_to_axis_m": L}, "truth": "truth.json"}
+    job["camera"]["distortion"] = {k: v for k, v in job["camera"]["distortion"].items() if v}
+    if not job["camera"]["distortion"]:
+        del job["camera"]["distortion"]
+    text = "# spin job written by monostereo spin --demo (simulated frames)\n" + tomli_w.dumps(_lists(job))
+    atomic_write_text(out / "spin_job.toml", text)
+    return out / "spin_job.toml"
+
+
+def _lists(v):
+    if isinstance(v, dict):
+        return {k: _lists(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_lists(x) for x in v]
+    return v
+
+
+# --------------------------------------------------------------------------- stages
+def _job_hash(job: SpinJob) -> str:
+    d = job.model_dump(exclude={"adjust", "known", "scale", "truth", "base_dir"})
+    for f, fr in zip(d["frames"], job.frames):
+        p = job.resolve(fr.image)
+        f["mtime"] = p.stat().st_mtime_ns if p.exists() else None
+    return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _tracks_stage(job: SpinJob, camera: Camera, out: Path, say) -> np.ndarray:
+    import cv2
+
+    from monostereo.io.raster import read_image
+    from monostereo.match.tracks import match_tracks
+    from monostereo.spin.estimate import body_mask
+
+    path = out / "01_tracks.npz"
+    h = _job_hash(job)
+    if path.exists():
+        with np.load(path) as z:
+            if str(z["job_hash"]) == h:
+                say("01 tracks: reused")
+                return z["colrow"]
+    images = []
+    for fr in job.frames:
+        p = job.resolve(fr.image)
+        if not p.exists():
+            raise ConfigError(f"frame image {str(p)!r} does not exist: check frames[].image (relative to the job file)")
+        img = read_image(p)
+        if img.ndim != 2:
+            raise DataError(f"frame {str(p)!r} has shape {img.shape}: give single-band (grey) frames")
+        if camera.image_size is not None and tuple(img.shape[::-1]) != tuple(camera.image_size):
+            raise ConfigError(
+                f"frame {str(p)!r} is {img.shape[1]} x {img.shape[0]} px but camera.image_size_px is "
+                f"{list(camera.image_size)}: fix the camera or the frames"
+            )
+        images.append(img)
+    mc = job.matching
+    masks = [body_mask(im, background_dn=mc.background_dn, limb_margin_px=mc.limb_margin_px,
+                       saturated_dn=mc.saturated_dn, saturation_margin_px=mc.saturation_margin_px) for im in images]
+    opts = dict(camera=camera, masks=masks, max_gap=mc.max_gap, min_length=2,
+                contrast_threshold=mc.contrast_threshold, max_features=mc.max_features)
+    try:
+        tr = match_tracks(images, **opts)
+    except cv2.error as exc:
+        # OpenCV 5.1's USAC_MAGSAC sometimes fails an internal assertion ("!model.empty()")
+        # inside match_tracks' fundamental-matrix filter; the spin estimation has its own
+        # RANSAC (essential matrices) and a robust bundle adjustment, so match unfiltered
+        say(f"01 tracks: the MAGSAC epipolar filter failed in OpenCV ({str(exc).strip().splitlines()[-1]}); "
+            "matching without it (ratio + mutual test only)")
+        tr = match_tracks(images, filter="none", **opts)
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, colrow=tr.colrow, n_features=np.array(tr.n_features), job_hash=np.array(h))
+    say(f"01 tracks: {len(tr)} tracks, features per frame {list(tr.n_features)}")
+    return tr.colrow
+
+
+def run_spin(job: SpinJob | str | os.PathLike, out_dir, *, progress: Callable[[str], None] | None = None) -> dict:
+    """Run every stage of a spin job; returns the summary (also written to ``summary.json``).
+
+    Parameters
+    ----------
+    job : SpinJob or path of a TOML job
+    out_dir : path
+        Output directory (created).
+    progress : callable(str), optional
+        Told about each stage.
+
+    Convention: module docstring; points in the body frame (= lab frame at frame 0), m.
+    """
+    from monostereo.io.cloud import write_ply
+    from monostereo.spin.estimate import reconstruct_spin
+
+    if not isinstance(job, SpinJob):
+        job = load_spin_job(job)
+    say = progress or (lambda _m: None)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    camera = camera_from_config(job.camera)
+    if camera.pixel_pitch is None or camera.image_size is None:
+        raise ConfigError("camera: a spin job needs pixel_pitch_um and image_size_px (the tracks are in pixels)")
+    cpose = job.camera_pose.pose()
+    times = [f.time_s for f in job.frames]
+    times = None if any(t is None for t in times) else np.array(times)
+    colrow = _tracks_stage(job, camera, out, say)
+    ok = np.all(np.isfinite(colrow), axis=2)
+    xy = np.full(colrow.shape, np.nan)
+    xy[ok] = camera.photo_from_pixel(colrow[ok])
+    kw = {}
+    if job.known is not None:
+        kw = dict(axis=SpinAxis(job.known.axis_point_m, job.known.axis_direction),
+                  spin_rate=math.radians(job.known.spin_rate_deg_s))
+        if times is None:
+            raise ConfigError("known.spin_rate_deg_s needs frames[].time_s for every frame")
+    model = None if job.adjust.model == "auto" else job.adjust.model
+    sol = reconstruct_spin(xy, camera, camera_pose=cpose, times=times, L=job.scale.distance_to_axis_m,
+                           adjust=job.adjust.enabled, model=model, max_gap=job.matching.max_gap,
+                           sigma_px=job.adjust.sigma_px, outlier_px=job.adjust.outlier_px,
+                           min_observations=min(job.adjust.min_observations, len(job.frames)),
+                           progress=lambda m: say("02 spin: " + m), **kw)
+    spin = {"motion": sol.motion.summary(),
+            "initial": None if sol.initial is None else sol.initial.summary(),
+            "pairs": [{"i": p.i, "j": p.j, "n_points": p.n_points, "n_inliers": p.n_inliers} for p in sol.pairs],
+            "paper_base": sol.paper_base}
+    if sol.adjustment is not None:
+        a = sol.adjustment
+        spin["adjustment"] = {"model": a.model, "rms_px": a.rms_px, "rms_px_per_frame": a.rms_px_per_frame,
+                              "sigma_axis_deg": None if a.sigma_axis_rad is None else math.degrees(a.sigma_axis_rad),
+                              "sigma_rate_deg_s": None if a.sigma_rate is None else math.degrees(a.sigma_rate),
+                              "observations_kept": int(a.inlier.sum()), "evaluations": a.n_iterations}
+    from monostereo.cli.common import to_jsonable  # plain-data conversion only
+
+    atomic_write_text(out / "02_spin.json", json.dumps(to_jsonable(spin), indent=2))
+    inter = sol.intersection
+    good = inter.ok
+    write_ply(out / "03_points.ply", inter.xyz[good], sigma=inter.covariance[good] if inter.covariance is not None else None,
+              miss=inter.miss_distance[good], angle=inter.angle[good], track=sol.track_index[good].astype(np.int32))
+    say(f"03 points: {int(good.sum())} of {len(good)} tracks intersected without flags")
+    sig = inter.sigma_xyz[good] if inter.covariance is not None else None
+    summary = {
+        "frames": len(job.frames), "tracks": int(colrow.shape[1]), "points": int(good.sum()),
+        "spin_rate_deg_s": spin["motion"]["spin_rate_deg_s"], "axis_direction": spin["motion"]["axis_direction"],
+        "axis_point_m": spin["motion"]["axis_point_m"], "L_m": sol.motion.L, "scale_known": sol.motion.scale_known,
+        "rms_px": None if sol.adjustment is None else sol.adjustment.rms_px,
+        "median_sigma_m": None if sig is None else float(np.median(np.linalg.norm(sig, axis=1))),
+        "paper_base_scale_error": sol.paper_base[0]["scale_error"] if sol.paper_base else None,
+    }
+    if job.truth is not None:
+        acc = spin_accuracy(sol, camera, cpose, json.loads(job.resolve(job.truth).read_text()), xy=xy)
+        atomic_write_text(out / "04_accuracy.json", json.dumps(to_jsonable(acc), indent=2))
+        summary["accuracy"] = {k: acc[k] for k in ("axis_direction_error_deg", "axis_offset_m", "spin_rate_error_deg_s",
+                                                   "spin_rate_error_percent")}
+        summary["accuracy"].update({"point_error_rms_m": acc["points"]["error_rms_m"],
+                                    "point_error_median_m": acc["points"]["error_median_m"],
+                                    "surface_offset_median_m": acc["points"]["surface_offset_median_m"]})
+        summary["paper_base_check"] = acc["paper_base_pair"]
+        say("04 accuracy: written")
+    atomic_write_text(out / "summary.json", json.dumps(to_jsonable(summary), indent=2))
+    return to_jsonable(summary)
+
+
+def spin_accuracy(sol, camera: Camera, camera_pose: Pose, truth: dict, *, xy: np.ndarray) -> dict:
+    """Score a solution against the truth of a simulated scene.
+
+    Point error: for each track, the distance (m) between its point and the surface point
+    the true body shows at its pixel in the first frame that sees it (the ray of that pixel
+    from the true equivalent pose, cast on the true body).
+    Surface offset: the radial offset ``|p - c| - r(u)`` (m) of every point from the true
+    surface. The paper's base: tracks of frames 0 and 1 are intersected with the exact pair
+    of poses and with frame 1 moved so that the base is ``2 L tan(a/2)`` (eq. 1); both are
+    scored against the truth. A solution in relative units (no L given) is first scaled by
+    the true L about the camera centre (``scaled_by_true_L``).
+
+    Convention: body frame (lab at frame 0), m; angles reported in degrees.
+    """
+    from monostereo.spin.body import cast_body_rays
+
+    scene = SpinScene.model_validate(truth["scene"])
+    body = scene.body()
+    axis_t = SpinAxis(truth["axis_point_m"], truth["axis_direction"])
+    rate_t = math.radians(truth["spin_rate_deg_s"])
+    m = sol.motion
+    S0 = camera_pose.position
+    # a solution in units of L is scored after scaling it about the camera centre by the true L
+    scale = 1.0 if m.scale_known else float(truth["L_m"]) / m.L
+    axis_m = SpinAxis(S0 + scale * (m.axis.point - S0), m.axis.direction)
+    k = m.axis.direction
+    ang_err = math.degrees(math.acos(min(1.0, abs(float(k @ axis_t.direction)))))
+    offset = _line_distance(axis_m, axis_t, body.centre)
+    res = {"axis_direction_error_deg": ang_err, "axis_offset_m": offset,
+           "L_true_m": truth["L_m"], "L_used_m": m.L, "scaled_by_true_L": not m.scale_known}
+    if m.spin_rate is not None:
+        res["spin_rate_error_deg_s"] = math.degrees(m.spin_rate - rate_t)
+        res["spin_rate_error_percent"] = 100 * (m.spin_rate - rate_t) / rate_t
+    else:
+        res["spin_rate_error_deg_s"] = res["spin_rate_error_percent"] = None
+    if m.times is not None:
+        res["angle_error_deg"] = np.degrees(m.angles - rate_t * (m.times - m.times[0]))
+    inter = sol.intersection
+    good = inter.ok
+    X = S0 + scale * (inter.xyz[good] - S0)
+    obs = xy[:, sol.track_index[good]]
+    seen = np.all(np.isfinite(obs), axis=2)
+    first = np.argmax(seen, axis=0)
+    e = np.full(len(X), np.nan)
+    for i in np.unique(first):
+        sel = first == i
+        p_true = equivalent_pose(camera_pose, rate_t * (scene.times()[i] - scene.times()[0]), axis_t)
+        d = camera.ray_from_photo(obs[i, sel]) @ p_true.rotation.T
+        t = cast_body_rays(body, p_true.position, d)
+        e[sel] = np.linalg.norm(X[sel] - (p_true.position + t[:, None] * d), axis=1)
+    n_obs = seen.sum(axis=0)
+    e = e[np.isfinite(e)]
+    off = np.abs(body.surface_distance(X))
+    res["points"] = {"n": int(len(X)), "n_scored": int(len(e)),
+                     "error_rms_m": float(np.sqrt(np.mean(e**2))) if len(e) else None,
+                     "error_median_m": float(np.median(e)) if len(e) else None,
+                     "error_p90_m": float(np.percentile(e, 90)) if len(e) else None,
+                     "surface_offset_median_m": float(np.median(off)) if len(off) else None,
+                     "surface_offset_p90_m": float(np.percentile(off, 90)) if len(off) else None,
+                     "observations_per_point_median": float(np.median(n_obs)) if len(n_obs) else None}
+    res["paper_base_pair"] = _paper_pair(camera, camera_pose, body, axis_t, rate_t, scene, xy)
+    return res
+
+
+def _line_distance(a: SpinAxis, b: SpinAxis, near) -> float:
+    """Distance (m) at the point of ``a`` closest to ``near`` from the line ``b``."""
+    p = a.point + ((np.asarray(near) - a.point) @ a.direction) * a.direction
+    return float(b.distance(p))
+
+
+def _paper_pair(camera, camera_pose, body, axis_t, rate_t, scene, xy) -> dict:
+    """Frames 0 and 1 with the TRUE spin: the exact chord base vs the paper's 2 L tan(a/2)."""
+    from monostereo.geometry.rotating_body import chord_base, paper_base
+    from monostereo.spin.body import cast_body_rays
+
+    times = scene.times()
+    a = rate_t * (times[1] - times[0])
+    p1, p2 = equivalent_poses(camera_pose, [0.0, a], axis_t)
+    L = float(axis_t.distance(camera_pose.position))
+    ratio = float(paper_base(L, abs(a)) / chord_base(L, abs(a)))
+    p2_paper = Pose(p1.position + ratio * (p2.position - p1.position), p2.rotation)
+    both = np.all(np.isfinite(xy[0]), axis=1) & np.all(np.isfinite(xy[1]), axis=1)
+    pair = xy[:2, both]
+    d = camera.ray_from_photo(pair[0]) @ camera_pose.rotation.T
+    t = cast_body_rays(body, camera_pose.position, d)
+    P = camera_pose.position + t[:, None] * d
+    out = {"turn_deg": math.degrees(a), "base_ratio_sec_half_turn": ratio, "n": int(both.sum())}
+    for name, poses in (("exact", [p1, p2]), ("paper", [p1, p2_paper])):
+        inter = intersect(pair, poses, camera, model="optimal")
+        ok = inter.ok & np.isfinite(t)
+        e = np.linalg.norm(inter.xyz[ok] - P[ok], axis=1)
+        out[f"{name}_error_median_m"] = float(np.median(e)) if len(e) else None
+        out[f"{name}_error_rms_m"] = float(np.sqrt(np.mean(e**2))) if len(e) else None
+    return out
+
+
+def spin_demo(out_dir, *, n_frames: int = 8, size_px: int = 320, samples: int = 4, seed: int = 0,
+              exposure: float = 1.5, progress: Callable[[str], None] | None = None) -> dict:
+    """Simulate the demo body (:class:`SpinScene` defaults), then run the job; returns the summary.
+
+    ``size_px`` scales the image and the focal length together (same field of view);
+    ``seed`` seeds the sensor noise; ``exposure`` multiplies the NoiseModel's electrons per
+    unit radiance.
+    """
+    if not (isinstance(size_px, int) and 64 <= size_px <= 4096):
+        raise InputError(f"size_px = {size_px!r}: expected an integer 64..4096")
+    say = progress or (lambda _m: None)
+    f_mm = 8.0 * size_px / 320
+    try:
+        scene = SpinScene(camera=CameraConfig(focal_length_mm=f_mm, pixel_pitch_um=10.0, image_size_px=(size_px, size_px)),
+                          n_frames=n_frames, samples=samples, seed=seed, exposure=exposure)
+    except ValidationError as exc:
+        raise InputError(validation_message(exc, "demo scene")) from None
+    job = simulate_spin(scene, out_dir, progress=lambda i, n: say(f"00 simulate: frame {i}/{n}"))
+    return run_spin(job, out_dir, progress=progress)

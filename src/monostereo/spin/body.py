@@ -1,0 +1,565 @@
+"""A spinning body for simulation: a star-shaped surface, a real lunar albedo, an exact ray caster.
+
+The surface is star-shaped about its centre c: in the direction of the unit vector u (shape
+frame) it lies at the radius ``r(u)``, sampled on a regular latitude-longitude grid and
+bilinear between the samples (longitude periodic); the albedo is a second grid of the same
+kind. A ray is intersected with this surface by sphere tracing the signed radial offset
+``g(p) = |p - c| - r(u(p))`` from the bounding sphere: each step is ``g / K`` with K a bound
+of ``|grad g|`` (:attr:`SpinningBody.lipschitz`, so no step passes the surface), but never
+less than a quarter of the finest radius-grid spacing (:attr:`SpinningBody.step`); the first
+sign change is refined (regula falsi, Illinois, safeguarded by bisection) until the bracket or
+``|g|`` is below 1e-12 of the radius. Only a grazing ray that enters and leaves the
+surface within one minimum step is missed. Shading is Lambertian with the normal
+``grad g / |grad g|`` (central differences), optionally with cast shadows; the sensor is
+:func:`monostereo.simulate.render.digitise` and the sample rays are
+:func:`monostereo.simulate.render.camera_rays` (the project camera, distortion included).
+
+Convention:
+    * Body frame = the lab frame at t = 0 (see :mod:`monostereo.geometry.rotating_body`),
+      metres. The fixed camera at body angle a is rendered as the equivalent camera
+      :func:`~monostereo.geometry.rotating_body.equivalent_pose` in the body frame; the sun,
+      fixed in the lab, is turned into the body frame by ``R_k(-a)``.
+    * Shape frame: ``u_body = R_body_from_shape @ u_shape``; latitude ``asin(u_shape_z)``
+      in [-pi/2, pi/2] (rows, south to north, both poles included), longitude
+      ``atan2(u_shape_y, u_shape_x)`` in [-pi, pi) (columns, periodic).
+    * Radiance of a sample: ``albedo * max(0, n . sun)``; 0 where the ray misses the body
+      (black sky) or the point is shadowed.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from monostereo.errors import InputError
+from monostereo.geometry.camera import Camera
+from monostereo.geometry.pose import Pose
+from monostereo.geometry.rotating_body import SpinAxis, equivalent_pose
+from monostereo.simulate.render import NoiseModel, Rendering, camera_rays, digitise
+
+__all__ = ["SpinningBody", "potato_body", "render_body", "cast_body_rays", "lunar_texture"]
+
+
+@dataclass(frozen=True, eq=False)
+class SpinningBody:
+    """A star-shaped body: centre (m), shape-frame attitude, radius and albedo grids.
+
+    Parameters
+    ----------
+    centre : (3,) array_like
+        Centre c of the body in the body frame (m); every surface point is seen from c.
+    R_body_from_shape : (3, 3) array_like
+        Attitude of the shape frame in the body frame (active rotation).
+    radius : (n_lat, n_lon) array_like
+        Radius (m) at latitude ``-pi/2 + i pi / (n_lat - 1)`` and longitude
+        ``-pi + j 2 pi / n_lon``; positive, finite; n_lat >= 3, n_lon >= 4.
+    albedo : (m_lat, m_lon) array_like
+        Albedo in [0, 1] on a grid of the same kind.
+
+    Convention: module docstring (shape frame, latitude rows south to north).
+    """
+
+    centre: np.ndarray
+    R_body_from_shape: np.ndarray
+    radius: np.ndarray
+    albedo: np.ndarray
+
+    def __post_init__(self):
+        c = np.asarray(self.centre, dtype=float)
+        if c.shape != (3,) or not np.all(np.isfinite(c)):
+            raise InputError(f"body centre = {self.centre!r}: expected 3 finite numbers (m)")
+        R = np.asarray(self.R_body_from_shape, dtype=float)
+        if R.shape != (3, 3) or not np.all(np.isfinite(R)) or np.abs(R.T @ R - np.eye(3)).max() > 1e-9 or np.linalg.det(R) < 0:
+            raise InputError("R_body_from_shape must be a finite 3x3 rotation matrix (orthonormal, det +1)")
+        for name in ("radius", "albedo"):
+            g = np.asarray(getattr(self, name), dtype=float)
+            if g.ndim != 2 or g.shape[0] < 3 or g.shape[1] < 4 or not np.all(np.isfinite(g)):
+                raise InputError(
+                    f"body {name} grid has shape {g.shape}: expected a finite (n_lat >= 3, n_lon >= 4) array"
+                )
+            object.__setattr__(self, name, np.ascontiguousarray(g))
+        if np.any(self.radius <= 0):
+            raise InputError(f"body radius min = {self.radius.min():.4g} m: every radius must be positive")
+        if np.any(self.albedo < 0) or np.any(self.albedo > 1):
+            raise InputError(f"body albedo spans [{self.albedo.min():.3g}, {self.albedo.max():.3g}]: expected [0, 1]")
+        object.__setattr__(self, "centre", c)
+        object.__setattr__(self, "R_body_from_shape", np.ascontiguousarray(R))
+
+    @property
+    def max_radius(self) -> float:
+        """Radius (m) of the bounding sphere about the centre."""
+        return float(self.radius.max())
+
+    @property
+    def mean_radius(self) -> float:
+        """Mean of the radius samples (m), weighted by cos(latitude)."""
+        lat = np.linspace(-np.pi / 2, np.pi / 2, self.radius.shape[0])
+        w = np.cos(lat)[:, None] * np.ones(self.radius.shape[1])
+        return float((self.radius * w).sum() / w.sum())
+
+    @property
+    def step(self) -> float:
+        """Marching step (m): a quarter of the finest radius-grid spacing at the smallest radius."""
+        n_lat, n_lon = self.radius.shape
+        return 0.25 * float(self.radius.min()) * min(math.pi / (n_lat - 1), 2 * math.pi / n_lon)
+
+    @property
+    def lipschitz(self) -> float:
+        """A bound K of ``|grad g|`` (dimensionless), so that ``g / K`` never exceeds the distance
+        to the surface: ``K = 1.25 sqrt(1 + (Lambda / r_min)^2)`` with Lambda the largest
+        slope ``dr / d(angle)`` (m/rad) of the bilinear radius grid."""
+        r = self.radius
+        n_lat, n_lon = r.shape
+        dlat, dlon = math.pi / (n_lat - 1), 2 * math.pi / n_lon
+        coslat = np.cos(np.linspace(-np.pi / 2, np.pi / 2, n_lat))
+        s_lat = np.abs(np.diff(r, axis=0)).max() / dlat
+        dl = np.abs(np.roll(r, -1, axis=1) - r).max(axis=1) / dlon
+        inner = coslat > 1e-12
+        s_lon = float((dl[inner] / coslat[inner]).max()) if inner.any() else 0.0
+        lam = math.hypot(s_lat, s_lon)
+        return 1.25 * math.sqrt(1.0 + (lam / float(r.min())) ** 2)
+
+    def radius_at(self, directions) -> np.ndarray:
+        """Surface radius (m) in body-frame directions (..., 3) (any length, non-zero)."""
+        d = np.asarray(directions, dtype=float)
+        if d.shape[-1:] != (3,) or not np.all(np.isfinite(d)):
+            raise InputError(f"directions have shape {d.shape}: expected finite (..., 3)")
+        flat = d.reshape(-1, 3) @ self.R_body_from_shape  # shape-frame components
+        out = np.empty(len(flat))
+        _radius_many(flat, self.radius, out)
+        return out.reshape(d.shape[:-1])
+
+    def surface_distance(self, xyz) -> np.ndarray:
+        """Signed radial offset ``|p - c| - r(u(p))`` (m) of body-frame points (..., 3).
+
+        Positive outside; for a point near the surface this is its height above the surface
+        measured along the ray from the centre.
+        """
+        p = np.asarray(xyz, dtype=float)
+        rel = p - self.centre
+        return np.linalg.norm(rel, axis=-1) - self.radius_at(rel)
+
+
+# ----------------------------------------------------------------------------- kernels
+@numba.njit(cache=True, nogil=True)
+def _bilerp(grid, ux, uy, uz):
+    n_lat = grid.shape[0]
+    n_lon = grid.shape[1]
+    if uz > 1.0:
+        uz = 1.0
+    elif uz < -1.0:
+        uz = -1.0
+    lat = math.asin(uz)
+    lon = math.atan2(uy, ux)
+    fi = (lat + 0.5 * math.pi) / math.pi * (n_lat - 1)
+    i0 = int(fi)
+    if i0 > n_lat - 2:
+        i0 = n_lat - 2
+    if i0 < 0:
+        i0 = 0
+    fr = fi - i0
+    fj = (lon + math.pi) / (2.0 * math.pi) * n_lon
+    jf = math.floor(fj)
+    fc = fj - jf
+    j0 = int(jf) % n_lon
+    j1 = (j0 + 1) % n_lon
+    a = grid[i0, j0] * (1.0 - fc) + grid[i0, j1] * fc
+    b = grid[i0 + 1, j0] * (1.0 - fc) + grid[i0 + 1, j1] * fc
+    return a * (1.0 - fr) + b * fr
+
+
+@numba.njit(cache=True)
+def _radius_many(dirs, grid, out):  # pragma: no cover - numba
+    for k in range(dirs.shape[0]):
+        n = math.sqrt(dirs[k, 0] ** 2 + dirs[k, 1] ** 2 + dirs[k, 2] ** 2)
+        out[k] = _bilerp(grid, dirs[k, 0] / n, dirs[k, 1] / n, dirs[k, 2] / n)
+
+
+@numba.njit(cache=True, nogil=True)
+def _g(px, py, pz, c, Rsb, rad):
+    vx = px - c[0]
+    vy = py - c[1]
+    vz = pz - c[2]
+    rho = math.sqrt(vx * vx + vy * vy + vz * vz)
+    if rho == 0.0:
+        return -1.0
+    sx = (Rsb[0, 0] * vx + Rsb[0, 1] * vy + Rsb[0, 2] * vz) / rho
+    sy = (Rsb[1, 0] * vx + Rsb[1, 1] * vy + Rsb[1, 2] * vz) / rho
+    sz = (Rsb[2, 0] * vx + Rsb[2, 1] * vy + Rsb[2, 2] * vz) / rho
+    return rho - _bilerp(rad, sx, sy, sz)
+
+
+@numba.njit(cache=True, nogil=True)
+def _cast(ox, oy, oz, dx, dy, dz, c, Rsb, rad, rmax, step, lip, tmin):
+    wx = ox - c[0]
+    wy = oy - c[1]
+    wz = oz - c[2]
+    b = dx * wx + dy * wy + dz * wz
+    cc = wx * wx + wy * wy + wz * wz - rmax * rmax
+    disc = b * b - cc
+    if disc <= 0.0:
+        return -1.0
+    sq = math.sqrt(disc)
+    t1 = -b + sq
+    if t1 <= tmin:
+        return -1.0
+    t = -b - sq
+    if t < tmin:
+        t = tmin
+    g = _g(ox + t * dx, oy + t * dy, oz + t * dz, c, Rsb, rad)
+    if g <= 0.0:
+        return t
+    while t < t1:
+        # g / lip is a lower bound of the distance to the surface (sphere tracing); never
+        # step less than `step`, so a feature thinner than `step` along the ray may be missed
+        adv = g / lip
+        if adv < step:
+            adv = step
+        tn = t + adv
+        if tn > t1:
+            tn = t1
+        gn = _g(ox + tn * dx, oy + tn * dy, oz + tn * dz, c, Rsb, rad)
+        if gn <= 0.0:
+            # bracket [t, tn] with g(lo) > 0 >= g(hi): regula falsi, Illinois variant, with a
+            # bisection step whenever the bracket does not shrink by half
+            lo = t
+            hi = tn
+            glo = g
+            ghi = gn
+            side = 0
+            tol = 1e-12 * rmax
+            for _ in range(100):
+                width = hi - lo
+                if width <= tol:
+                    break
+                den = glo - ghi
+                mid = lo + glo * width / den if den > 0.0 else 0.5 * (lo + hi)
+                if not (lo < mid < hi):
+                    mid = 0.5 * (lo + hi)
+                gm = _g(ox + mid * dx, oy + mid * dy, oz + mid * dz, c, Rsb, rad)
+                if gm <= 0.0:
+                    hi = mid
+                    ghi = gm
+                    if side == -1:
+                        glo *= 0.5
+                    side = -1
+                else:
+                    lo = mid
+                    glo = gm
+                    if side == 1:
+                        ghi *= 0.5
+                    side = 1
+                if abs(gm) <= tol:
+                    return mid
+                if hi - lo > 0.5 * width:
+                    m2 = 0.5 * (lo + hi)
+                    g2 = _g(ox + m2 * dx, oy + m2 * dy, oz + m2 * dz, c, Rsb, rad)
+                    if g2 <= 0.0:
+                        hi = m2
+                        ghi = g2
+                    else:
+                        lo = m2
+                        glo = g2
+            return hi
+        if tn >= t1:
+            break
+        t = tn
+        g = gn
+    return -1.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _shade(px, py, pz, c, Rsb, rad, alb, rmax, step, lip, sun, shadows):
+    h = 1e-6 * rmax
+    nx = _g(px + h, py, pz, c, Rsb, rad) - _g(px - h, py, pz, c, Rsb, rad)
+    ny = _g(px, py + h, pz, c, Rsb, rad) - _g(px, py - h, pz, c, Rsb, rad)
+    nz = _g(px, py, pz + h, c, Rsb, rad) - _g(px, py, pz - h, c, Rsb, rad)
+    nn = math.sqrt(nx * nx + ny * ny + nz * nz)
+    if nn == 0.0:
+        return 0.0
+    nx /= nn
+    ny /= nn
+    nz /= nn
+    cosi = nx * sun[0] + ny * sun[1] + nz * sun[2]
+    if cosi <= 0.0:
+        return 0.0
+    if shadows:
+        e = 4.0 * step
+        if _cast(px + e * nx, py + e * ny, pz + e * nz, sun[0], sun[1], sun[2], c, Rsb, rad, rmax, step, lip, 0.0) >= 0.0:
+            return 0.0
+    vx = px - c[0]
+    vy = py - c[1]
+    vz = pz - c[2]
+    rho = math.sqrt(vx * vx + vy * vy + vz * vz)
+    sx = (Rsb[0, 0] * vx + Rsb[0, 1] * vy + Rsb[0, 2] * vz) / rho
+    sy = (Rsb[1, 0] * vx + Rsb[1, 1] * vy + Rsb[1, 2] * vz) / rho
+    sz = (Rsb[2, 0] * vx + Rsb[2, 1] * vy + Rsb[2, 2] * vz) / rho
+    return _bilerp(alb, sx, sy, sz) * cosi
+
+
+@numba.njit(parallel=True, cache=True)
+def _render_kernel(dirs_cam, nsamp, R, origin, c, Rsb, rad, alb, rmax, step, lip, sun, shadows, out_rad, out_hit):  # pragma: no cover
+    npix = out_rad.shape[0]
+    for p in numba.prange(npix):
+        acc = 0.0
+        hits = 0
+        for s in range(nsamp):
+            k = p * nsamp + s
+            cx = dirs_cam[k, 0]
+            cy = dirs_cam[k, 1]
+            cz = dirs_cam[k, 2]
+            dx = R[0, 0] * cx + R[0, 1] * cy + R[0, 2] * cz
+            dy = R[1, 0] * cx + R[1, 1] * cy + R[1, 2] * cz
+            dz = R[2, 0] * cx + R[2, 1] * cy + R[2, 2] * cz
+            t = _cast(origin[0], origin[1], origin[2], dx, dy, dz, c, Rsb, rad, rmax, step, lip, 0.0)
+            if t >= 0.0:
+                hits += 1
+                acc += _shade(origin[0] + t * dx, origin[1] + t * dy, origin[2] + t * dz, c, Rsb, rad, alb,
+                              rmax, step, lip, sun, shadows)
+        out_rad[p] = acc / nsamp
+        out_hit[p] = hits / nsamp
+
+
+@numba.njit(parallel=True, cache=True)
+def _cast_many(origins, dirs, c, Rsb, rad, rmax, step, lip, out):  # pragma: no cover
+    for k in numba.prange(origins.shape[0]):
+        out[k] = _cast(origins[k, 0], origins[k, 1], origins[k, 2], dirs[k, 0], dirs[k, 1], dirs[k, 2],
+                       c, Rsb, rad, rmax, step, lip, 0.0)
+
+
+# ----------------------------------------------------------------------------- public API
+def cast_body_rays(body: SpinningBody, origins, directions) -> np.ndarray:
+    """Distance (m) along each ray (body frame) to its first surface point; NaN on a miss.
+
+    Parameters
+    ----------
+    body : SpinningBody
+    origins : (N, 3) or (3,) array_like
+        Ray origins in the body frame (m).
+    directions : (N, 3) array_like
+        Ray directions (normalised here).
+
+    Convention: body frame (module docstring); the hit point is ``origin + t * unit(direction)``.
+    """
+    if not isinstance(body, SpinningBody):
+        raise InputError(f"body is a {type(body).__name__}: give a monostereo.spin.SpinningBody")
+    d = np.asarray(directions, dtype=float)
+    if d.ndim != 2 or d.shape[1] != 3 or not np.all(np.isfinite(d)):
+        raise InputError(f"directions have shape {d.shape}: expected finite (N, 3)")
+    n = np.linalg.norm(d, axis=1, keepdims=True)
+    if np.any(n == 0):
+        raise InputError("a ray direction is zero: give non-zero directions")
+    d = np.ascontiguousarray(d / n)
+    o = np.ascontiguousarray(np.broadcast_to(np.asarray(origins, dtype=float), d.shape))
+    if not np.all(np.isfinite(o)):
+        raise InputError("ray origins contain NaN or inf")
+    t = np.empty(len(d))
+    Rsb = np.ascontiguousarray(body.R_body_from_shape.T)
+    _cast_many(o, d, body.centre, Rsb, body.radius, body.max_radius, body.step, body.lipschitz, t)
+    t[t < 0] = np.nan
+    return t
+
+
+def render_body(
+    body: SpinningBody,
+    camera: Camera,
+    camera_pose: Pose,
+    angle: float,
+    axis: SpinAxis,
+    *,
+    samples: int = 4,
+    sun_dir=None,
+    shadows: bool = True,
+    noise: NoiseModel | None = None,
+    bit_depth: int = 8,
+    seed: int | None = 0,
+) -> Rendering:
+    """Render the body, turned by ``angle`` (rad) about ``axis``, seen by the fixed camera.
+
+    Parameters
+    ----------
+    body : SpinningBody
+        The body in its body frame (= lab frame at angle 0).
+    camera : Camera
+        Needs ``pixel_pitch`` and ``image_size``; distortion is honoured.
+    camera_pose : Pose
+        The fixed camera in the lab frame (m; R_object_from_camera).
+    angle : float
+        The body's rotation (rad), right-handed about ``axis.direction``.
+    axis : SpinAxis
+        The rotation axis (lab frame, m).
+    samples : int
+        Samples per pixel, a perfect square (k x k box filter).
+    sun_dir : (3,) array_like, optional
+        Direction towards the sun in the LAB frame; default: from behind the camera, 12 deg
+        above and 8 deg to the left of its optical axis (few cast shadows, so the features
+        of the texture dominate those of moving shadow edges).
+    shadows : bool
+        Cast shadow rays.
+    noise : NoiseModel, optional
+        Sensor model (``None``: noise-free).
+    bit_depth : {8, 16}
+    seed : int or None
+        Noise seed.
+
+    Returns
+    -------
+    Rendering
+        ``image``, ``radiance``, ``hit_fraction`` (share of each pixel's samples on the body).
+
+    Convention: module docstring; the camera is rendered as
+    ``equivalent_pose(camera_pose, angle, axis)`` in the body frame, the sun as
+    ``R_k(-angle) sun_lab``.
+    """
+    if not isinstance(body, SpinningBody):
+        raise InputError(f"body is a {type(body).__name__}: give a monostereo.spin.SpinningBody")
+    if not isinstance(axis, SpinAxis):
+        raise InputError(f"axis is a {type(axis).__name__}: give a monostereo.geometry.rotating_body.SpinAxis")
+    if bit_depth not in (8, 16):
+        raise InputError(f"bit_depth = {bit_depth!r}: give 8 or 16")
+    if sun_dir is None:
+        from monostereo.geometry.rotation import rx, ry
+
+        sun = camera_pose.rotation @ (ry(math.radians(-8.0)) @ rx(math.radians(-12.0)) @ np.array([0.0, 0.0, 1.0]))
+    else:
+        sun = np.asarray(sun_dir, dtype=float)
+        if sun.shape != (3,) or not np.all(np.isfinite(sun)) or np.linalg.norm(sun) == 0:
+            raise InputError(f"sun_dir = {sun_dir!r}: give a non-zero 3-vector in the lab frame")
+    sun = sun / np.linalg.norm(sun)
+    start = time.perf_counter()
+    pose = equivalent_pose(camera_pose, float(angle), axis)
+    sun_body = np.ascontiguousarray(axis.rotation(-float(angle)) @ sun)
+    dirs = camera_rays(camera, samples)
+    w, h = camera.image_size
+    rad = np.empty(w * h)
+    hit = np.empty(w * h)
+    Rsb = np.ascontiguousarray(body.R_body_from_shape.T)
+    _render_kernel(dirs, int(samples), np.ascontiguousarray(pose.rotation), pose.position, body.centre, Rsb,
+                   body.radius, body.albedo, body.max_radius, body.step, body.lipschitz, sun_body, bool(shadows), rad, hit)
+    seconds = time.perf_counter() - start
+    rad = rad.reshape(h, w)
+    image = digitise(rad, noise=noise, bit_depth=bit_depth, seed=seed)
+    return Rendering(image, rad, hit.reshape(h, w), np.zeros((h, w), np.int32), w * h * int(samples), seconds)
+
+
+def _unit_grid(n_lat: int, n_lon: int) -> np.ndarray:
+    lat = np.linspace(-np.pi / 2, np.pi / 2, n_lat)[:, None]
+    lon = (-np.pi + 2 * np.pi * np.arange(n_lon) / n_lon)[None, :]
+    return np.stack(np.broadcast_arrays(np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)), axis=-1)
+
+
+def lunar_texture(n_lat: int, n_lon: int, *, source=None) -> np.ndarray:
+    """An albedo grid (n_lat, n_lon) in [0.1, 0.9] from a real lunar image, tri-planar mapped.
+
+    Each of the six faces of the cube (+-x, +-y, +-z of the shape frame) sees a different
+    window of scikit-image's ``moon.png`` (or ``source``), projected along its axis; the
+    faces blend with weights ``|u_axis|^4``, so the map is continuous everywhere (no seam,
+    no pinching at the poles).
+
+    >>> a = lunar_texture(19, 36)
+    >>> a.shape, bool(0.1 <= a.min() and a.max() <= 0.9)
+    ((19, 36), True)
+    """
+    from scipy.ndimage import map_coordinates
+
+    from monostereo.simulate.terrain import moon_albedo
+
+    if source is None:
+        import skimage.data
+
+        source = skimage.data.moon()
+    img = moon_albedo(np.asarray(source).shape[:2], source=source)
+    rows, cols = img.shape
+    u = _unit_grid(n_lat, n_lon)
+    w = np.abs(u) ** 4
+    w /= w.sum(axis=-1, keepdims=True)
+    out = np.zeros((n_lat, n_lon))
+    # (centre col, centre row, half-size) of the window each face sees, in fractions of the image
+    windows = {(0, 1): (0.30, 0.30, 0.28), (0, -1): (0.70, 0.70, 0.25), (1, 1): (0.70, 0.30, 0.27),
+               (1, -1): (0.30, 0.72, 0.26), (2, 1): (0.50, 0.50, 0.30), (2, -1): (0.50, 0.25, 0.22)}
+    for (ax, sign), (cx, cy, hs) in windows.items():
+        a, b = [i for i in range(3) if i != ax]
+        col = (cx + hs * sign * u[..., a]) * (cols - 1)
+        row = (cy + hs * u[..., b]) * (rows - 1)
+        val = map_coordinates(img, [row.ravel(), col.ravel()], order=1, mode="mirror").reshape(n_lat, n_lon)
+        side = (np.sign(u[..., ax]) == sign) | (u[..., ax] == 0)
+        out += np.where(side, w[..., ax] * val, 0.0)
+    # where u_axis == 0 both faces of that axis contributed with weight 0: no double count
+    return np.clip(out, 0.1, 0.9)
+
+
+def potato_body(
+    *,
+    mean_radius: float = 0.5,
+    axes=(1.0, 0.85, 0.72),
+    roughness: float = 0.06,
+    waves: int = 24,
+    centre=(0.0, 0.0, 0.0),
+    R_body_from_shape=None,
+    n_lat: int = 181,
+    n_lon: int = 360,
+    albedo_shape=(361, 720),
+    seed: int = 7,
+) -> SpinningBody:
+    """A potato-shaped body: a triaxial ellipsoid with smooth random relief, lunar albedo.
+
+    ``r(u) = s * e(u) * (1 + sum_k A_k cos(f_k w_k . u + phi_k))``: e(u) the radius of the
+    ellipsoid with semi-axes ``axes`` in direction u, random unit w_k, frequencies f_k in
+    [2, 9] rad per unit, amplitudes ``roughness / sqrt(waves)``; s makes the cos-weighted
+    mean radius ``mean_radius``. The relief is a function of the 3-D direction, so it is
+    continuous at the poles.
+
+    Parameters
+    ----------
+    mean_radius : float
+        Mean radius (m).
+    axes : (3,) floats
+        Relative semi-axes of the ellipsoid (shape frame x, y, z).
+    roughness : float
+        RMS relative relief (dimensionless).
+    waves : int
+        Number of plane waves of the relief.
+    centre : (3,) array_like
+        Body centre in the body frame (m).
+    R_body_from_shape : (3, 3) array_like, optional
+        Shape frame attitude (default identity).
+    n_lat, n_lon : int
+        Radius grid.
+    albedo_shape : (int, int)
+        Albedo grid ``(m_lat, m_lon)``.
+    seed : int
+        Seed of the relief.
+
+    Convention: module docstring.
+
+    >>> b = potato_body(n_lat=31, n_lon=60, albedo_shape=(31, 60))
+    >>> round(b.mean_radius, 9)
+    0.5
+    """
+    if not (np.isfinite(mean_radius) and mean_radius > 0):
+        raise InputError(f"mean_radius = {mean_radius!r} m: expected a positive length")
+    ax = np.asarray(axes, dtype=float)
+    if ax.shape != (3,) or np.any(~np.isfinite(ax)) or np.any(ax <= 0):
+        raise InputError(f"axes = {axes!r}: expected 3 positive relative semi-axes")
+    if not (0 <= roughness < 0.3):
+        raise InputError(f"roughness = {roughness!r}: expected 0 <= roughness < 0.3 (relative RMS relief)")
+    rng = np.random.default_rng(seed)
+    u = _unit_grid(n_lat, n_lon)
+    e = 1.0 / np.sqrt(((u / ax) ** 2).sum(axis=-1))
+    w = rng.normal(size=(waves, 3))
+    w /= np.linalg.norm(w, axis=1, keepdims=True)
+    f = rng.uniform(2.0, 9.0, waves)
+    ph = rng.uniform(0, 2 * np.pi, waves)
+    amp = roughness * math.sqrt(2.0 / max(waves, 1))
+    relief = 1.0 + amp * np.cos(np.einsum("ijc,kc->ijk", u, w) * f + ph).sum(axis=-1)
+    r = e * np.clip(relief, 0.5, None)
+    lat = np.linspace(-np.pi / 2, np.pi / 2, n_lat)
+    wts = np.cos(lat)[:, None] * np.ones(n_lon)
+    r *= mean_radius / ((r * wts).sum() / wts.sum())
+    albedo = lunar_texture(*albedo_shape)
+    R = np.eye(3) if R_body_from_shape is None else R_body_from_shape
+    return SpinningBody(centre=centre, R_body_from_shape=R, radius=r, albedo=albedo)

@@ -1,0 +1,963 @@
+"""The spin axis, angles and rate from tracks; the shape by intersection; the scale from L.
+
+A body turning about a fixed axis (point O, unit direction k) is filmed by ONE fixed,
+calibrated camera (pose ``S0, R0`` in the lab). In the camera frame a body point moves
+between frames i and j as ``p_j = R_ji p_i + t_ji`` with
+
+    R_ji = R0^T R_k(a_j - a_i) R0,      t_ji = R0^T (I - R_k(a_j - a_i)) (O - S0),
+
+so the essential matrix of two frames gives the turn ``a_j - a_i`` and the axis k (the
+rotation is free of scale) and the direction of ``O - S0`` in the plane normal to k (from
+the translation direction). Only the distance L of the camera from the axis stays unknown:
+it is the scale of the whole solution (Gospodinov 2021, §1: "L is rarely known"). With L
+given the shape is metric; without it everything is in units of L (L = 1).
+
+Steps:
+
+1. :func:`pair_motions` - for frame pairs, OpenCV's ``findEssentialMat`` (RANSAC, LMedS
+   and MAGSAC on undistorted normalised coordinates; among the models with at least 95 % of
+   the most cheirality inliers (``recoverPose``), the one of smallest truncated Sampson
+   error is kept, then refined by least squares on the Sampson distances of its inliers -
+   OpenCV returns the model of one minimal sample).
+2. :func:`initial_motion` - the axis is the direction of the sum of the pairs' rotation
+   vectors, the angles the least-squares solution of ``a_j - a_i = Delta_ij`` with
+   ``a_0 = 0``, the rate the least-squares slope of ``a_i`` against ``t_i - t_0``, and the
+   direction of ``O - S0`` the weighted mean of ``pinv(I - R_k(Delta)) R0 t_ji``.
+3. :func:`adjust_spin` - a bundle adjustment (``scipy.optimize.least_squares``, sparse
+   Jacobian, robust loss) of the axis direction (2), the azimuth of O about it (1), the
+   rate (1) or the angles (n - 1) and the body points (3 N), minimising the reprojection
+   error (pixels) through the equivalent poses
+   :func:`~monostereo.geometry.rotating_body.equivalent_pose`. Gauge: ``a_0 = 0``, O is
+   the foot of the perpendicular from S0 to the axis, ``|O - S0| = L``.
+4. :func:`reconstruct_spin` - all of it; the points, their covariance and diagnostics come
+   from :func:`monostereo.geometry.intersection.intersect` (``optimal``) with the adjusted
+   poses.
+
+Convention:
+    * Lab frame: the camera pose and the axis (m). Body frame: the lab frame at frame 0
+      (points are returned in it). The body turns right-handed about +k by
+      ``a_i = spin_rate * (t_i - t_0)``; frame i is seen by the equivalent camera
+      ``S_i = O + R_k(-a_i)(S0 - O)``, ``R_i = R_k(-a_i) R0`` (rotating_body).
+    * OpenCV's camera frame (x right, y down, +Z forward) is ``diag(1, -1, -1)`` of ours.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+import scipy.optimize
+import scipy.sparse
+
+from monostereo.errors import ConvergenceError, DataError, DegenerateGeometryError, InputError
+from monostereo.geometry.camera import Camera
+from monostereo.geometry.intersection import Intersection, intersect
+from monostereo.geometry.pose import Pose
+from monostereo.geometry.rotating_body import SpinAxis, chord_base, equivalent_pose, paper_base
+from monostereo.geometry.rotation import axis_angle_from_rotation, rotation_from_axis_angle
+
+__all__ = [
+    "PairMotion",
+    "SpinMotion",
+    "SpinAdjustment",
+    "SpinSolution",
+    "pair_motions",
+    "initial_motion",
+    "adjust_spin",
+    "reconstruct_spin",
+    "paper_base_effect",
+    "body_mask",
+]
+
+_D = np.diag([1.0, -1.0, -1.0])  # OpenCV camera frame <-> ours
+_E_METHODS = (cv2.RANSAC, cv2.LMEDS, cv2.USAC_MAGSAC)
+
+
+# --------------------------------------------------------------------------- data classes
+@dataclass(frozen=True)
+class PairMotion:
+    """Relative motion of the body between frames i < j from their essential matrix.
+
+    Attributes
+    ----------
+    i, j : int
+        Frame indices.
+    R_cam : (3, 3) ndarray
+        ``R_ji``: camera-frame rotation, ``p_j = R_ji p_i + t_ji`` (our camera frame).
+    t_cam : (3,) ndarray
+        Unit direction of ``t_ji`` (scale unknown).
+    n_points : int
+        Tracks seen in both frames.
+    n_inliers : int
+        RANSAC inliers of the essential matrix.
+
+    Convention: our camera frame (x right, y up, looking along -Z).
+    """
+
+    i: int
+    j: int
+    R_cam: np.ndarray
+    t_cam: np.ndarray
+    n_points: int
+    n_inliers: int
+
+
+@dataclass(frozen=True)
+class SpinMotion:
+    """The spin: axis (lab frame), body angle of every frame, rate, scale.
+
+    Attributes
+    ----------
+    axis : SpinAxis
+        ``axis.point`` is O, the foot of the perpendicular from the camera centre (m);
+        ``axis.direction`` k (unit).
+    angles : (n,) ndarray
+        Body angle of each frame since frame 0 (rad), ``angles[0] = 0``.
+    spin_rate : float or None
+        Rate (rad/s) when frame times are known, else None.
+    times : (n,) ndarray or None
+        Frame times (s).
+    L : float
+        Distance of the camera centre from the axis (m, or 1 in relative units).
+    scale_known : bool
+        Whether L was given (metric) or set to 1 (relative units).
+
+    Convention: module docstring.
+    """
+
+    axis: SpinAxis
+    angles: np.ndarray
+    spin_rate: float | None
+    times: np.ndarray | None
+    L: float
+    scale_known: bool
+
+    def poses(self, camera_pose: Pose) -> list[Pose]:
+        """The equivalent poses of the frames in the body frame (= lab frame at frame 0)."""
+        return [equivalent_pose(camera_pose, float(a), self.axis) for a in self.angles]
+
+    def summary(self) -> dict:
+        """Plain numbers for JSON (degrees at the edge)."""
+        return {
+            "axis_point_m": self.axis.point.tolist(),
+            "axis_direction": self.axis.direction.tolist(),
+            "angles_deg": np.degrees(self.angles).tolist(),
+            "spin_rate_deg_s": None if self.spin_rate is None else math.degrees(self.spin_rate),
+            "L_m": self.L,
+            "scale_known": self.scale_known,
+        }
+
+
+@dataclass
+class SpinAdjustment:
+    """The result of :func:`adjust_spin`.
+
+    Attributes
+    ----------
+    motion : SpinMotion
+        The adjusted spin.
+    xyz : (N, 3) ndarray
+        Body points (body frame, m); NaN for tracks rejected as outliers.
+    inlier : (n_frames, N) bool ndarray
+        Observations kept.
+    rms_px : float
+        RMS reprojection error of the kept observations (pixels).
+    rms_px_per_frame : (n_frames,) ndarray
+        The same per frame.
+    sigma_axis_rad : float or None
+        1-sigma of the axis direction (rad, the larger of the two), from the Schur
+        complement of the normal matrix scaled by the residual variance.
+    sigma_rate : float or None
+        1-sigma of the rate (rad/s) in the rate model.
+    sigma_angles : (n_frames,) ndarray or None
+        1-sigma of the body angles (rad; 0 for frame 0). Small turns seen through a narrow
+        field of view trade the angle against the depth of the relief (the bas-relief
+        ambiguity of structure from motion), so these can be much larger than the image
+        noise suggests; more frames and a wider total turn shrink them.
+    n_iterations : int
+        Function evaluations of the final solve.
+    model : str
+        ``"rate"`` or ``"angles"``.
+    """
+
+    motion: SpinMotion
+    xyz: np.ndarray
+    inlier: np.ndarray
+    rms_px: float
+    rms_px_per_frame: np.ndarray
+    sigma_axis_rad: float | None
+    sigma_rate: float | None
+    n_iterations: int
+    model: str
+    sigma_angles: np.ndarray | None = None
+
+
+@dataclass
+class SpinSolution:
+    """Everything :func:`reconstruct_spin` found.
+
+    Attributes
+    ----------
+    motion : SpinMotion
+        The spin (lab frame).
+    initial : SpinMotion or None
+        The closed-form start from the essential matrices (None when the spin was given).
+    pairs : list of PairMotion
+        The essential-matrix pairs used.
+    adjustment : SpinAdjustment or None
+        The bundle adjustment (None when switched off).
+    poses : list of Pose
+        Equivalent poses in the body frame.
+    intersection : Intersection
+        Points (body frame, m) with covariance (m^2), miss distance, angle, flags.
+    track_index : (M,) ndarray of int
+        Which input track each intersected point is.
+    paper_base : list of dict
+        Per consecutive pair: the turn, the chord and the paper's base and their ratio.
+    """
+
+    motion: SpinMotion
+    initial: SpinMotion | None
+    pairs: list
+    adjustment: SpinAdjustment | None
+    poses: list
+    intersection: Intersection
+    track_index: np.ndarray
+    paper_base: list = field(default_factory=list)
+
+
+# --------------------------------------------------------------------------- helpers
+def _check_xy(xy) -> np.ndarray:
+    a = np.asarray(xy, dtype=float)
+    if a.ndim != 3 or a.shape[2] != 2 or a.shape[0] < 2:
+        raise InputError(f"track photo coordinates have shape {a.shape}: expected (n_frames >= 2, N, 2) in metres")
+    if np.any(np.isinf(a)):
+        raise InputError("track photo coordinates contain inf: use NaN for 'not observed'")
+    return a
+
+
+def _check_camera_pose(camera, camera_pose):
+    if not isinstance(camera, Camera):
+        raise InputError(f"camera must be a monostereo Camera, got {type(camera).__name__}")
+    if not isinstance(camera_pose, Pose):
+        raise InputError(f"camera_pose must be a Pose (the fixed camera in the lab), got {type(camera_pose).__name__}")
+
+
+def _check_times(times, n: int) -> np.ndarray | None:
+    if times is None:
+        return None
+    t = np.asarray(times, dtype=float)
+    if t.shape != (n,) or not np.all(np.isfinite(t)):
+        raise InputError(f"times have shape {t.shape}: expected {n} finite frame times (s)")
+    if np.any(np.diff(t) <= 0):
+        raise InputError(f"times = {t.tolist()}: frame times must increase strictly (s)")
+    return t
+
+
+def _check_L(L) -> tuple[float, bool]:
+    if L is None:
+        return 1.0, False
+    if not (np.isscalar(L) and np.isfinite(L) and L > 0):
+        raise InputError(f"L = {L!r} m: the camera-to-axis distance must be a positive length (or None for relative units)")
+    return float(L), True
+
+
+def _normalised(camera: Camera, xy: np.ndarray) -> np.ndarray:
+    """Undistorted normalised coordinates in OpenCV's frame (u, -v) of photo coords (N, 2)."""
+    d = camera.ray_from_photo(xy)  # unit (u, v, -1) normalised
+    return np.stack([d[:, 0] / -d[:, 2], -(d[:, 1] / -d[:, 2])], axis=-1)
+
+
+def _perp_basis(k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    a = np.eye(3)[int(np.argmin(np.abs(k)))]
+    u = np.cross(k, a)
+    u /= np.linalg.norm(u)
+    return u, np.cross(k, u)
+
+
+# --------------------------------------------------------------------------- the mask
+def body_mask(image, *, background_dn: float = 8.0, limb_margin_px: int = 6, saturated_dn: float | None = None,
+              saturation_margin_px: int = 3) -> np.ndarray:
+    """Where features may be taken: the body (pixels above ``background_dn``, holes filled),
+    eroded by ``limb_margin_px`` so that no feature sits on the silhouette, and without the
+    saturated pixels (``>= saturated_dn``, grown by ``saturation_margin_px``).
+
+    The limb is not a fixed body point: as the body turns, other surface points form it, so
+    features on it would be tracked wrongly. A saturated patch is the same kind of trap: its
+    edge follows the shading, which slides over the body as it turns under a fixed lamp.
+
+    >>> img = np.zeros((9, 9), np.uint8); img[2:7, 2:7] = 100
+    >>> int(body_mask(img, limb_margin_px=1).sum())
+    9
+    >>> img[4, 4] = 255
+    >>> int(body_mask(img, limb_margin_px=1, saturated_dn=255, saturation_margin_px=0).sum())
+    8
+    """
+    from scipy.ndimage import binary_dilation, binary_erosion, binary_fill_holes
+
+    a = np.asarray(image)
+    if a.ndim != 2:
+        raise InputError(f"image has shape {a.shape}: expected a single-band (rows, cols) frame")
+    for name, v in (("limb_margin_px", limb_margin_px), ("saturation_margin_px", saturation_margin_px)):
+        if not (isinstance(v, (int, np.integer)) and v >= 0):
+            raise InputError(f"{name} = {v!r}: expected an integer >= 0 (pixels)")
+    m = binary_fill_holes(a > background_dn)
+    if limb_margin_px > 0:
+        m = binary_erosion(m, iterations=int(limb_margin_px))
+    if saturated_dn is not None:
+        sat = a >= saturated_dn
+        if saturation_margin_px > 0 and sat.any():
+            sat = binary_dilation(sat, iterations=int(saturation_margin_px))
+        m &= ~sat
+    return m
+
+
+def _truncated_sampson(E: np.ndarray, p1: np.ndarray, p2: np.ndarray, thr: float) -> float:
+    """Mean of the squared Sampson distances (normalised units) of all pairs, each capped at thr^2."""
+    x1 = np.column_stack([p1, np.ones(len(p1))])
+    x2 = np.column_stack([p2, np.ones(len(p2))])
+    Ex1 = x1 @ E.T
+    Etx2 = x2 @ E
+    num = np.einsum("ij,ij->i", x2, Ex1) ** 2
+    den = Ex1[:, 0] ** 2 + Ex1[:, 1] ** 2 + Etx2[:, 0] ** 2 + Etx2[:, 1] ** 2
+    d2 = num / np.where(den > 0, den, np.inf)
+    return float(np.minimum(d2, thr * thr).mean())
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _sampson_signed(R: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
+    E = _skew(t) @ R
+    Ex1 = x1 @ E.T
+    Etx2 = x2 @ E
+    den = np.sqrt(Ex1[:, 0] ** 2 + Ex1[:, 1] ** 2 + Etx2[:, 0] ** 2 + Etx2[:, 1] ** 2)
+    return np.einsum("ij,ij->i", x2, Ex1) / np.where(den > 0, den, np.inf)
+
+
+def _refine_pair(R: np.ndarray, t: np.ndarray, p1: np.ndarray, p2: np.ndarray, thr: float):
+    """Least-squares (R, t) of OpenCV's frames on the Sampson distances of the inliers.
+
+    OpenCV returns the essential matrix of one minimal 5-point sample; with small turns and
+    a narrow field of view that is far from the best fit to all the inliers.
+    """
+    x1 = np.column_stack([p1, np.ones(len(p1))])
+    x2 = np.column_stack([p2, np.ones(len(p2))])
+    inl = np.abs(_sampson_signed(R, t, x1, x2)) < thr
+    if inl.sum() < 8:
+        return R, t
+    t = t / np.linalg.norm(t)
+    u1, u2 = _perp_basis(t)
+
+    def unpack(q):
+        th = float(np.linalg.norm(q[:3]))
+        Rq = rotation_from_axis_angle(q[:3], th) if th > 1e-12 else np.eye(3) + _skew(q[:3])
+        tq = t + q[3] * u1 + q[4] * u2
+        return Rq @ R, tq / np.linalg.norm(tq)
+
+    def fun(q):
+        Rq, tq = unpack(q)
+        return _sampson_signed(Rq, tq, x1[inl], x2[inl]) / thr
+
+    res = scipy.optimize.least_squares(fun, np.zeros(5), method="lm" if inl.sum() >= 5 else "trf", max_nfev=200)
+    if not (res.success and np.all(np.isfinite(res.x))):
+        return R, t
+    return unpack(res.x)
+
+
+# --------------------------------------------------------------------------- step 1
+def pair_motions(
+    xy,
+    camera: Camera,
+    *,
+    pairs: Sequence[tuple[int, int]] | None = None,
+    max_gap: int = 2,
+    threshold_px: float = 1.0,
+    min_points: int = 15,
+    confidence: float = 0.9999,
+    seed: int = 0,
+) -> list[PairMotion]:
+    """Relative camera-frame rotation and translation direction of frame pairs.
+
+    Parameters
+    ----------
+    xy : (n_frames, N, 2) array_like
+        Track photo coordinates (m, distortion present; NaN = not observed).
+    camera : Camera
+        Needs ``pixel_pitch`` (the RANSAC threshold is in pixels).
+    pairs : sequence of (i, j), optional
+        Pairs to use; default every ``i < j <= i + max_gap``.
+    max_gap : int
+        See ``pairs``.
+    threshold_px : float
+        RANSAC threshold (pixels).
+    min_points : int
+        Pairs with fewer common tracks are skipped.
+    confidence : float
+        RANSAC confidence.
+    seed : int
+        Seed of OpenCV's RNG (reproducible RANSAC).
+
+    Returns
+    -------
+    list of PairMotion
+
+    Raises
+    ------
+    DataError
+        When no pair has ``min_points`` common tracks.
+
+    Convention: module docstring (our camera frame; OpenCV's is ``diag(1, -1, -1)`` of it).
+    """
+    xy = _check_xy(xy)
+    n = xy.shape[0]
+    if camera.pixel_pitch is None:
+        raise InputError("pair_motions needs Camera(..., pixel_pitch=...): its threshold is in pixels")
+    if pairs is None:
+        pairs = [(i, j) for i in range(n) for j in range(i + 1, min(i + max_gap, n - 1) + 1)]
+    thr = float(threshold_px) * float(np.mean(camera.pixel_pitch)) / math.sqrt(camera.fx * camera.fy)
+    cv2.setRNGSeed(int(seed))
+    out = []
+    for i, j in pairs:
+        if not (0 <= i < j < n):
+            raise InputError(f"pair ({i}, {j}): expected 0 <= i < j < {n}")
+        both = np.all(np.isfinite(xy[i]), axis=1) & np.all(np.isfinite(xy[j]), axis=1)
+        m = int(both.sum())
+        if m < min_points:
+            continue
+        p1 = _normalised(camera, xy[i][both])
+        p2 = _normalised(camera, xy[j][both])
+        cands = []
+        for method in _E_METHODS:  # OpenCV's RANSAC alone sometimes settles on a wrong model
+            cv2.setRNGSeed(int(seed))
+            E, mask = cv2.findEssentialMat(p1, p2, np.eye(3), method=method, prob=confidence, threshold=thr)
+            if E is None or E.shape[1:] != (3,) or E.shape[0] < 3:
+                continue
+            for k in range(E.shape[0] // 3):  # the 5-point solver may return several solutions
+                Ek = E[3 * k:3 * k + 3]
+                n_in, R, t, _ = cv2.recoverPose(Ek, p1, p2, np.eye(3), mask=mask.copy())
+                cands.append((int(n_in), _truncated_sampson(Ek, p1, p2, thr), R, t))
+        if not cands:
+            continue
+        # with many inliers for every candidate (small turns, narrow field of view) the count
+        # does not tell them apart: among those near the best count take the best fit
+        top = max(c[0] for c in cands)
+        n_in, _, R, t = min((c for c in cands if c[0] >= 0.95 * top), key=lambda c: c[1])
+        if n_in < min_points:
+            continue
+        R, t = _refine_pair(R, t.ravel(), p1, p2, thr)
+        t = _D @ t.ravel()
+        out.append(PairMotion(i, j, _D @ R @ _D, t / np.linalg.norm(t), m, int(n_in)))
+    if not out:
+        raise DataError(
+            f"no frame pair shares >= {min_points} tracks with a valid essential matrix: the frames "
+            "turn too far apart or have too little texture; take frames closer in angle, raise max_gap, "
+            "or lower min_points"
+        )
+    return out
+
+
+# --------------------------------------------------------------------------- step 2
+def initial_motion(
+    pairs: Sequence[PairMotion],
+    n_frames: int,
+    camera_pose: Pose,
+    *,
+    times=None,
+    L: float | None = None,
+    max_axis_deviation: float = math.radians(15.0),
+) -> SpinMotion:
+    """The closed-form spin from pair motions (see the module docstring, step 2).
+
+    Parameters
+    ----------
+    pairs : sequence of PairMotion
+    n_frames : int
+    camera_pose : Pose
+        The fixed camera in the lab (m; R_object_from_camera).
+    times : (n_frames,) array_like, optional
+        Frame times (s); gives the rate.
+    L : float, optional
+        Camera-to-axis distance (m); None -> relative units (L = 1).
+    max_axis_deviation : float
+        Pairs whose rotation axis is further (rad) from the consensus axis are dropped
+        (twice: consensus, drop, consensus), unless the rest would not link every frame.
+
+    Raises
+    ------
+    DataError
+        When the pairs do not connect every frame to frame 0.
+    DegenerateGeometryError
+        When the turn is zero or the translations are along the axis (camera on the axis).
+
+    Convention: module docstring. Returns the axis in the lab frame.
+    """
+    if not isinstance(camera_pose, Pose):
+        raise InputError(f"camera_pose must be a Pose, got {type(camera_pose).__name__}")
+    pairs = list(pairs)
+    if not pairs:
+        raise DataError("no pair motions: match the frames first (pair_motions)")
+    t = _check_times(times, n_frames)
+    Lv, known = _check_L(L)
+    R0 = camera_pose.rotation
+    rotvecs = []
+    for p in pairs:
+        u, ang = axis_angle_from_rotation(R0 @ p.R_cam @ R0.T)
+        rotvecs.append(np.asarray(u) * float(ang))
+    rotvecs = np.array(rotvecs)
+    total = rotvecs.sum(axis=0)
+    if np.linalg.norm(total) < 1e-9:
+        raise DegenerateGeometryError(
+            "the frames show no rotation of the body (sum of pair rotations ~ 0): the body does not turn "
+            "between the frames, so there is no stereo base"
+        )
+    k = total / np.linalg.norm(total)
+
+    def design(sel):
+        A = np.zeros((int(sel.sum()), n_frames))
+        for r, p in enumerate(q for q, s in zip(pairs, sel) if s):
+            A[r, p.i], A[r, p.j] = -1.0, 1.0
+        return A[:, 1:]
+
+    # a pair whose essential matrix settled on a wrong model turns about a wrong axis: drop
+    # the pairs more than max_axis_deviation from the consensus, if the rest still link all frames
+    norms = np.linalg.norm(rotvecs, axis=1)
+    for _ in range(2):
+        cos = (rotvecs @ k) / np.where(norms > 0, norms, 1.0)
+        sel = cos > math.cos(max_axis_deviation)
+        if sel.sum() == 0 or np.linalg.matrix_rank(design(sel)) < n_frames - 1:
+            sel = np.ones(len(pairs), bool)
+            break
+        k = rotvecs[sel].sum(axis=0)
+        k /= np.linalg.norm(k)
+    pairs = [p for p, s in zip(pairs, sel) if s]
+    rotvecs = rotvecs[sel]
+    deltas = rotvecs @ k
+    # angles: a_j - a_i = delta_ij, a_0 = 0
+    A = design(np.ones(len(pairs), bool))
+    if np.linalg.matrix_rank(A) < n_frames - 1:
+        linked = sorted({p.i for p in pairs} | {p.j for p in pairs})
+        raise DataError(
+            f"the matched pairs link only frames {linked} of 0..{n_frames - 1}: every frame needs a chain of "
+            "matched pairs to frame 0; raise max_gap or drop the unmatched frames"
+        )
+    a = np.concatenate([[0.0], np.linalg.lstsq(A, deltas, rcond=None)[0]])
+    rate = None
+    if t is not None:
+        dt = t - t[0]
+        rate = float(dt @ a / (dt @ dt))
+    # direction of O - S0 in the plane normal to k
+    acc = np.zeros(3)
+    for p, d in zip(pairs, deltas):
+        M = np.eye(3) - rotation_from_axis_angle(k, d)
+        w = np.linalg.pinv(M, rcond=1e-10) @ (R0 @ p.t_cam)
+        w -= (w @ k) * k
+        nw = np.linalg.norm(w)
+        if nw > 0:
+            acc += w / nw * abs(d) * p.n_inliers
+    if np.linalg.norm(acc) < 1e-12:
+        raise DegenerateGeometryError(
+            "the translations between frames lie along the spin axis: the camera is on the axis (L = 0), "
+            "so turning the body gives no base; move the camera off the axis"
+        )
+    w = acc / np.linalg.norm(acc)
+    O = camera_pose.position + Lv * w
+    return SpinMotion(SpinAxis(O, k), a, rate, t, Lv, known)
+
+
+# --------------------------------------------------------------------------- step 3
+class _Model:
+    """Parameter vector <-> spin, and the residuals (pixels)."""
+
+    def __init__(self, motion: SpinMotion, camera_pose: Pose, camera: Camera, model: str):
+        self.k0 = motion.axis.direction.copy()
+        self.u1, self.u2 = _perp_basis(self.k0)
+        self.S0 = camera_pose.position
+        self.R0 = camera_pose.rotation
+        self.camera = camera
+        self.camera_pose = camera_pose
+        self.L = motion.L
+        self.ref = motion.axis.point - self.S0  # direction of O - S0 at the start
+        self.ref /= np.linalg.norm(self.ref)
+        self.model = model
+        self.times = motion.times
+        self.scale_known = motion.scale_known
+        self.n = len(motion.angles)
+        self.pitch = np.asarray(camera.pixel_pitch, dtype=float)
+        if model == "rate":
+            self.g0 = np.array([0.0, 0.0, 0.0, motion.spin_rate])
+        else:
+            self.g0 = np.concatenate([[0.0, 0.0, 0.0], motion.angles[1:]])
+        self.n_global = len(self.g0)
+
+    def motion(self, g: np.ndarray) -> SpinMotion:
+        k = self.k0 + g[0] * self.u1 + g[1] * self.u2
+        k /= np.linalg.norm(k)
+        e1 = self.ref - (self.ref @ k) * k
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(k, e1)
+        O = self.S0 + self.L * (math.cos(g[2]) * e1 + math.sin(g[2]) * e2)
+        if self.model == "rate":
+            angles = g[3] * (self.times - self.times[0])
+            rate = float(g[3])
+        else:
+            angles = np.concatenate([[0.0], g[3:]])
+            rate = None
+            if self.times is not None:
+                dt = self.times - self.times[0]
+                rate = float(dt @ angles / (dt @ dt))
+        return SpinMotion(SpinAxis(O, k), angles, rate, self.times, self.L, self.scale_known)
+
+    def residuals(self, x, obs_frame, obs_point, obs_xy) -> np.ndarray:
+        m = self.motion(x[: self.n_global])
+        X = x[self.n_global:].reshape(-1, 3)
+        out = np.empty((len(obs_frame), 2))
+        for i in range(self.n):
+            sel = obs_frame == i
+            if not np.any(sel):
+                continue
+            Rm = m.axis.rotation(-float(m.angles[i]))
+            R = Rm @ self.R0
+            S = m.axis.point + Rm @ (self.S0 - m.axis.point)
+            p = (X[obs_point[sel]] - S) @ R
+            out[sel] = self.camera.photo_from_camera(p) - obs_xy[sel]
+        return (out / self.pitch).ravel()
+
+
+def _sparsity(n_global: int, n_points: int, obs_point: np.ndarray) -> scipy.sparse.csr_matrix:
+    m = len(obs_point)
+    rows = np.repeat(np.arange(2 * m), n_global + 3)
+    pt_cols = n_global + 3 * np.repeat(obs_point, 2)[:, None] + np.arange(3)
+    g_cols = np.broadcast_to(np.arange(n_global), (2 * m, n_global))
+    cols = np.concatenate([g_cols, pt_cols], axis=1).ravel()
+    return scipy.sparse.csr_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(2 * m, n_global + 3 * n_points))
+
+
+def _global_covariance(J, n_global: int, n_points: int, variance: float) -> np.ndarray | None:
+    """Covariance of the global parameters: Schur complement of the block-diagonal points."""
+    J = scipy.sparse.csr_matrix(J)
+    Jg = J[:, :n_global].toarray()
+    Jp = J[:, n_global:]
+    Hgg = Jg.T @ Jg
+    Hgp = (Jp.T @ Jg).T  # (n_global, 3 N)
+    Hpp = (Jp.T @ Jp).tocsr()
+    S = Hgg.copy()
+    for q in range(n_points):
+        sl = slice(3 * q, 3 * q + 3)
+        B = Hpp[sl, sl].toarray()
+        try:
+            Binv = np.linalg.inv(B)
+        except np.linalg.LinAlgError:
+            continue
+        C = Hgp[:, sl]
+        S -= C @ Binv @ C.T
+    try:
+        return np.linalg.inv(S) * variance
+    except np.linalg.LinAlgError:
+        return None
+
+
+def adjust_spin(
+    xy,
+    camera: Camera,
+    camera_pose: Pose,
+    motion: SpinMotion,
+    *,
+    xyz0=None,
+    model: str = "rate",
+    loss: str = "soft_l1",
+    f_scale_px: float = 1.0,
+    outlier_px: float = 2.0,
+    max_nfev: int = 400,
+    progress: Callable[[str], None] | None = None,
+) -> SpinAdjustment:
+    """Bundle adjustment of the spin and the body points, minimising reprojection error (px).
+
+    Parameters
+    ----------
+    xy : (n_frames, N, 2) array_like
+        Track photo coordinates (m; NaN = not observed).
+    camera : Camera
+        Needs ``pixel_pitch`` (residuals are in pixels).
+    camera_pose : Pose
+        The fixed camera in the lab.
+    motion : SpinMotion
+        Start values (e.g. :func:`initial_motion`); its L and scale flag are kept.
+    xyz0 : (N, 3) array_like, optional
+        Start points (body frame, m); default: intersection with the start poses.
+    model : {"rate", "angles"}
+        ``rate``: ``a_i = spin_rate (t_i - t_0)`` (needs times; the shutter is regular);
+        ``angles``: a free angle per frame (irregular shutter, or no times).
+    loss : str
+        ``scipy.optimize.least_squares`` loss (``"linear"``, ``"soft_l1"``, ``"huber"``, ...).
+    f_scale_px : float
+        Soft margin of the robust loss (pixels).
+    outlier_px : float
+        After a first solve, observations with a reprojection error above this (pixels)
+        are dropped and the problem is solved again.
+    max_nfev : int
+        Function evaluations per solve.
+    progress : callable(str), optional
+        Told about each solve.
+
+    Returns
+    -------
+    SpinAdjustment
+
+    Raises
+    ------
+    DataError
+        Fewer than 2 tracks observed in >= 2 frames.
+    ConvergenceError
+        When the solver fails.
+
+    Convention: module docstring (gauge a_0 = 0, O the foot from S0, |O - S0| = L).
+    """
+    xy = _check_xy(xy)
+    _check_camera_pose(camera, camera_pose)
+    if camera.pixel_pitch is None:
+        raise InputError("adjust_spin needs Camera(..., pixel_pitch=...): residuals are in pixels")
+    if model not in ("rate", "angles"):
+        raise InputError(f"model = {model!r}: expected 'rate' (regular shutter, needs times) or 'angles'")
+    if model == "rate" and (motion.times is None or motion.spin_rate is None):
+        raise InputError("model = 'rate' needs frame times (give times, or use model='angles')")
+    n, N, _ = xy.shape
+    if len(motion.angles) != n:
+        raise InputError(f"motion has {len(motion.angles)} angles for {n} frames")
+    seen = np.all(np.isfinite(xy), axis=2)
+    if xyz0 is None:
+        xyz0 = intersect(xy, motion.poses(camera_pose), camera, model="rigorous").xyz
+    xyz0 = np.asarray(xyz0, dtype=float)
+    if xyz0.shape != (N, 3):
+        raise InputError(f"xyz0 has shape {xyz0.shape}: expected ({N}, 3)")
+    usable = (seen.sum(axis=0) >= 2) & np.all(np.isfinite(xyz0), axis=1)
+    if usable.sum() < 2:
+        raise DataError(f"only {int(usable.sum())} tracks are seen in >= 2 frames with a finite start point: need more tracks")
+    mdl = _Model(motion, camera_pose, camera, model)
+    inlier = seen & usable[None, :]
+
+    def solve(inl, x_start):
+        pts = np.flatnonzero(inl.any(axis=0))
+        remap = -np.ones(N, dtype=int)
+        remap[pts] = np.arange(len(pts))
+        fr, pt = np.nonzero(inl)
+        obs_xy = xy[fr, pt]
+        obs_point = remap[pt]
+        g = x_start[: mdl.n_global]
+        X = x_start[mdl.n_global:].reshape(-1, 3)[pts]
+        x0 = np.concatenate([g, X.ravel()])
+        sp = _sparsity(mdl.n_global, len(pts), obs_point)
+        try:
+            res = scipy.optimize.least_squares(
+                mdl.residuals, x0, jac_sparsity=sp, method="trf", loss=loss, f_scale=f_scale_px,
+                x_scale="jac", max_nfev=max_nfev, args=(fr, obs_point, obs_xy), tr_solver="lsmr",
+            )
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            raise ConvergenceError(f"the spin bundle adjustment failed ({exc}): check the tracks and the start values") from exc
+        if not np.all(np.isfinite(res.x)):
+            raise ConvergenceError("the spin bundle adjustment diverged (non-finite parameters): give better start values")
+        full = np.full((N, 3), np.nan)
+        full[pts] = res.x[mdl.n_global:].reshape(-1, 3)
+        return res, fr, pt, full, pts
+
+    x_start = np.concatenate([mdl.g0, np.where(np.isfinite(xyz0), xyz0, 0.0).ravel()])
+    res, fr, pt, X, pts = solve(inlier, x_start)
+    if progress is not None:
+        progress(f"first solve: {res.nfev} evaluations, cost {res.cost:.4g}")
+    r = res.fun.reshape(-1, 2)
+    bad = np.hypot(r[:, 0], r[:, 1]) > outlier_px
+    if np.any(bad):
+        inlier = inlier.copy()
+        inlier[fr[bad], pt[bad]] = False
+        inlier &= (inlier.sum(axis=0) >= 2)[None, :]
+        x_start = np.concatenate([res.x[: mdl.n_global], np.where(np.isfinite(X), X, 0.0).ravel()])
+        res, fr, pt, X, pts = solve(inlier, x_start)
+        if progress is not None:
+            progress(f"after dropping {int(bad.sum())} outliers: {res.nfev} evaluations, cost {res.cost:.4g}")
+    r = res.fun.reshape(-1, 2)
+    e2 = (r**2).sum(axis=1)
+    rms = float(math.sqrt(e2.mean()))
+    per = np.array([math.sqrt(e2[fr == i].mean()) if np.any(fr == i) else math.nan for i in range(n)])
+    dof = max(res.fun.size - res.x.size, 1)
+    variance = float((res.fun**2).sum() / dof)
+    cov = _global_covariance(res.jac, mdl.n_global, len(pts), variance)
+    sig_axis = sig_rate = sig_angles = None
+    if cov is not None:
+        sig_axis = float(math.sqrt(max(cov[0, 0], cov[1, 1])))
+        if model == "rate":
+            sig_rate = float(math.sqrt(cov[3, 3]))
+            sig_angles = sig_rate * np.abs(motion.times - motion.times[0])
+        else:
+            sig_angles = np.concatenate([[0.0], np.sqrt(np.diag(cov)[3:])])
+    X[~inlier.any(axis=0)] = np.nan
+    return SpinAdjustment(mdl.motion(res.x[: mdl.n_global]), X, inlier, rms, per, sig_axis, sig_rate, int(res.nfev),
+                          model, sig_angles)
+
+
+# --------------------------------------------------------------------------- the paper's base
+def paper_base_effect(motion: SpinMotion) -> list[dict]:
+    """For each consecutive frame pair: the turn, the chord ``2 L sin(a/2)`` and the paper's
+    ``2 L tan(a/2)`` (Gospodinov 2021, eq. 1) and their ratio ``sec(a/2)``, which is the
+    factor by which a pair reconstruction scaled with the paper's base is too large.
+
+    >>> from monostereo.geometry.rotating_body import SpinAxis
+    >>> m = SpinMotion(SpinAxis([0, 0, -4.0], [0, 1, 0]), np.radians([0.0, 20.0]), None, None, 4.0, True)
+    >>> round(paper_base_effect(m)[0]["scale_error"], 6)
+    0.015427
+    """
+    out = []
+    for i in range(len(motion.angles) - 1):
+        a = abs(float(motion.angles[i + 1] - motion.angles[i]))
+        if a <= 0 or a >= math.pi:
+            continue
+        c = float(chord_base(motion.L, a))
+        p = float(paper_base(motion.L, a))
+        out.append({"i": i, "j": i + 1, "turn_deg": math.degrees(a), "chord_base_m": c, "paper_base_m": p,
+                    "ratio": p / c, "scale_error": p / c - 1.0})
+    return out
+
+
+# --------------------------------------------------------------------------- step 4
+def reconstruct_spin(
+    xy,
+    camera: Camera,
+    *,
+    camera_pose: Pose | None = None,
+    times=None,
+    L: float | None = None,
+    axis: SpinAxis | None = None,
+    spin_rate: float | None = None,
+    angles=None,
+    adjust: bool = True,
+    model: str | None = None,
+    max_gap: int = 2,
+    threshold_px: float = 1.0,
+    sigma_px: float = 0.3,
+    outlier_px: float = 2.0,
+    min_angle_rad: float = math.radians(1.0),
+    min_observations: int = 2,
+    progress: Callable[[str], None] | None = None,
+) -> SpinSolution:
+    """The spin and the body points from tracks of one fixed camera.
+
+    Parameters
+    ----------
+    xy : (n_frames, N, 2) array_like
+        Track photo coordinates (m, distortion present; NaN = not observed), e.g.
+        ``match_tracks(...).photo_xy(camera)``.
+    camera : Camera
+        Calibrated camera (needs ``pixel_pitch``).
+    camera_pose : Pose, optional
+        The fixed camera in the lab (default: at the origin, axes of the lab).
+    times : (n_frames,) array_like, optional
+        Frame times (s): the rate, and the regular-shutter model.
+    L : float, optional
+        Distance (m) from the camera centre to the spin axis: the scale. None -> relative
+        units (L = 1); with a known ``axis`` L is taken from it.
+    axis : SpinAxis, optional
+        A known axis (lab frame). With ``spin_rate`` (and times) or ``angles`` the spin is
+        known and the points are intersected directly (the paper's case); the bundle
+        adjustment still refines it when ``adjust`` is true.
+    spin_rate : float, optional
+        Known rate (rad/s); needs ``times``.
+    angles : (n_frames,) array_like, optional
+        Known body angles since frame 0 (rad).
+    adjust : bool
+        Run :func:`adjust_spin`.
+    model : {"rate", "angles"}, optional
+        Bundle-adjustment model; default ``rate`` with times, else ``angles``.
+    max_gap, threshold_px
+        As :func:`pair_motions`.
+    sigma_px : float
+        Image-measurement sigma (pixels) for the point covariance.
+    outlier_px : float
+        As :func:`adjust_spin`.
+    min_angle_rad : float
+        Points with a smaller intersection angle are flagged near-parallel.
+    min_observations : int
+        Tracks seen (after outlier rejection) in fewer frames are not intersected. With 2
+        frames a mismatch along the epipolar line cannot be detected; 3 removes most of
+        the gross errors of SIFT tracks (docs/sections/spin.md).
+    progress : callable(str), optional
+
+    Returns
+    -------
+    SpinSolution
+
+    Raises
+    ------
+    DataError, DegenerateGeometryError, ConvergenceError, InputError
+        See the steps; a DegenerateGeometryError also when fewer than 10 % of the points
+        intersect at ``min_angle_rad`` or more (the body turns too little between frames).
+
+    Convention: module docstring; points in the body frame (= lab frame at frame 0).
+    """
+    xy = _check_xy(xy)
+    if not (isinstance(min_observations, (int, np.integer)) and 2 <= min_observations <= xy.shape[0]):
+        raise InputError(f"min_observations = {min_observations!r}: expected an integer in 2..{xy.shape[0]} (the frames)")
+    if camera_pose is None:
+        camera_pose = Pose(np.zeros(3), np.eye(3))
+    _check_camera_pose(camera, camera_pose)
+    n = xy.shape[0]
+    t = _check_times(times, n)
+    _check_L(L)
+    say = progress or (lambda _msg: None)
+    pairs: list = []
+    initial = None
+    if axis is not None:
+        if not isinstance(axis, SpinAxis):
+            raise InputError(f"axis is a {type(axis).__name__}: give a SpinAxis (lab frame)")
+        if angles is not None:
+            a = np.asarray(angles, dtype=float)
+            if a.shape != (n,) or not np.all(np.isfinite(a)):
+                raise InputError(f"angles have shape {a.shape}: expected {n} finite angles (rad)")
+            a = a - a[0]
+            rate = None if t is None else float((t - t[0]) @ a / ((t - t[0]) @ (t - t[0])))
+        elif spin_rate is not None:
+            if t is None:
+                raise InputError("a known spin_rate needs the frame times (times=...)")
+            rate = float(spin_rate)
+            a = rate * (t - t[0])
+        else:
+            raise InputError("a known axis needs spin_rate (with times) or angles; or give neither to estimate the spin")
+        k = axis.direction
+        rel = camera_pose.position - axis.point
+        O = axis.point + (rel @ k) * k
+        L_axis = float(np.linalg.norm(camera_pose.position - O))
+        if L_axis <= 0:
+            raise DegenerateGeometryError("the camera centre is on the given axis (L = 0): there is no base")
+        motion = SpinMotion(SpinAxis(O, k), a, rate, t, L_axis, True)
+    else:
+        if spin_rate is not None or angles is not None:
+            raise InputError("spin_rate/angles without an axis: give the axis too, or give neither to estimate the spin")
+        pairs = pair_motions(xy, camera, max_gap=max_gap, threshold_px=threshold_px)
+        say(f"{len(pairs)} essential matrices")
+        initial = motion = initial_motion(pairs, n, camera_pose, times=t, L=L)
+    adjustment = None
+    if adjust:
+        mdl = model or ("rate" if motion.spin_rate is not None and t is not None else "angles")
+        adjustment = adjust_spin(xy, camera, camera_pose, motion, model=mdl, outlier_px=outlier_px, progress=progress)
+        motion = adjustment.motion
+        obs = np.where(adjustment.inlier[..., None], xy, np.nan)
+    else:
+        obs = xy
+    poses = motion.poses(camera_pose)
+    keep = np.flatnonzero(np.sum(np.all(np.isfinite(obs), axis=2), axis=0) >= min_observations)
+    if len(keep) == 0:
+        raise DataError(
+            f"no track is observed in {min_observations} or more frames: nothing to intersect; lower "
+            "min_observations or match more frames (max_gap)"
+        )
+    sigma = float(sigma_px) * float(np.mean(camera.pixel_pitch)) if camera.pixel_pitch is not None else None
+    inter = intersect(obs[:, keep], poses, camera, model="optimal", sigma=sigma, min_angle_rad=min_angle_rad)
+    good = np.mean(inter.angle >= min_angle_rad)
+    if good < 0.1:
+        raise DegenerateGeometryError(
+            f"only {100 * good:.0f} % of the points intersect at >= {math.degrees(min_angle_rad):.2g} deg: the body "
+            "turns too little between the frames (or the camera is near the axis); use frames further apart in angle"
+        )
+    return SpinSolution(motion, initial, pairs, adjustment, poses, inter, keep, paper_base_effect(motion))

@@ -1,0 +1,230 @@
+"""Spinning body: simulation (ray caster, renderer) and the spin estimation from tracks.
+
+References: the analytic ray-sphere intersection and Lambert's law for the renderer; the
+relativity of motion of Gospodinov (2021, §1) for the equivalent poses; the derivation in
+:mod:`monostereo.spin.estimate` (p_j = R_ji p_i + t_ji) for the closed-form spin.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from monostereo.errors import DataError, DegenerateGeometryError, InputError
+from monostereo.geometry.camera import Camera
+from monostereo.geometry.pose import Pose, project
+from monostereo.geometry.rotating_body import SpinAxis, equivalent_poses, lab_from_body
+from monostereo.spin import (
+    SpinningBody,
+    adjust_spin,
+    cast_body_rays,
+    initial_motion,
+    pair_motions,
+    potato_body,
+    reconstruct_spin,
+    render_body,
+)
+from monostereo.units import DEGREE, METRE, MILLIMETRE
+
+CAM = Camera(0.008, pixel_pitch=10e-6, image_size=(160, 160))
+POSE0 = Pose(np.zeros(3), np.eye(3))
+TILT = 25 * DEGREE
+AXIS = SpinAxis([0.03, 0.0, -4.0], [0.0, math.cos(TILT), math.sin(TILT)])
+RATE = 8 * DEGREE
+TIMES = np.arange(6) * 1.0
+
+
+@pytest.fixture(scope="module")
+def body():
+    return potato_body(centre=(0.0, 0.0, -4.0), n_lat=91, n_lon=180, albedo_shape=(91, 180))
+
+
+def sphere(radius=0.5, centre=(0.0, 0.0, -4.0), albedo=0.5):
+    return SpinningBody(centre, np.eye(3), np.full((19, 36), radius), np.full((19, 36), albedo))
+
+
+# ----------------------------------------------------------------------------- ray caster
+@settings(max_examples=30, deadline=None)
+@given(
+    x=st.floats(-0.45, 0.45), y=st.floats(-0.45, 0.45),
+    ox=st.floats(-1.0, 1.0), oy=st.floats(-1.0, 1.0),
+)
+def test_cast_constant_radius_body_equals_analytic_ray_sphere_intersection(x, y, ox, oy):
+    """A body of constant radius is a sphere: the cast distance is the smaller root of
+    |o + t d - c|^2 = r^2 (analytic), to 1e-9 m."""
+    b = sphere()
+    o = np.array([ox, oy, 0.0])
+    target = np.array([x, y, -3.5])
+    d = (target - o) / np.linalg.norm(target - o)
+    w = o - b.centre
+    bb = d @ w
+    disc = bb * bb - (w @ w - 0.25)
+    t = cast_body_rays(b, o, d[None])[0]
+    if disc <= 0:
+        assert np.isnan(t)
+    else:
+        assert abs(t - (-bb - math.sqrt(disc))) < 1e-9 * METRE
+
+
+def test_cast_misses_give_nan_and_hits_lie_on_the_surface(body):
+    """Hits of random rays lie on the surface (radial offset < 1e-9 m); rays past the
+    bounding sphere miss (NaN)."""
+    rng = np.random.default_rng(3)
+    d = np.column_stack([rng.uniform(-0.2, 0.2, (500, 2)), -np.ones(500)])
+    t = cast_body_rays(body, np.zeros(3), d)
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    hit = np.isfinite(t)
+    assert 0.2 < hit.mean() < 0.9
+    p = t[hit, None] * d[hit]
+    assert np.abs(body.surface_distance(p)).max() < 1e-9 * METRE
+    far = cast_body_rays(body, np.zeros(3), [[1.0, 0.0, -1.0]])
+    assert np.isnan(far[0])
+
+
+def test_render_lambert_sphere_centre_pixel_is_albedo_times_cos_incidence():
+    """Lambert's law: with the sun behind the camera, the sphere's nearest point (normal
+    towards the camera) has radiance albedo * 1; with the sun 60 deg off, albedo * cos 60."""
+    cam = Camera(0.0008, pixel_pitch=10e-6, image_size=(41, 41))
+    b = sphere(albedo=0.4)
+    axis = SpinAxis([0.0, 0.0, -4.0], [0.0, 1.0, 0.0])
+    r = render_body(b, cam, POSE0, 0.3, axis, samples=1, sun_dir=[0, 0, 1], shadows=True)
+    assert r.radiance[20, 20] == pytest.approx(0.4, abs=1e-6)
+    assert r.hit_fraction[0, 0] == 0.0 and r.hit_fraction[20, 20] == 1.0
+    sun = [math.sin(math.radians(60)), 0.0, math.cos(math.radians(60))]
+    r = render_body(b, cam, POSE0, 0.0, axis, samples=1, sun_dir=sun, shadows=True)
+    assert r.radiance[20, 20] == pytest.approx(0.2, abs=1e-6)
+
+
+def test_render_turned_body_shows_the_lab_point_of_relativity_of_motion(body):
+    """Gospodinov (2021, §1): the fixed camera seeing the body turned by a = the unturned
+    body seen from the equivalent pose. A body point X_b, turned into the lab
+    (lab_from_body) and projected by the FIXED camera, lands on a pixel whose rendered
+    ray (cast from the equivalent pose) hits X_b again (to 1e-6 m)."""
+    a = 20 * DEGREE
+    pose_a = equivalent_poses(POSE0, [a], AXIS)[0]
+    # surface points visible at angle a: cast pixel-centre rays from the equivalent pose
+    colrow = np.array([[80.0, 80.0], [60.0, 90.0], [100.0, 70.0], [85.0, 40.0]])
+    d_cam = CAM.ray_from_photo(CAM.photo_from_pixel(colrow))
+    d_body = d_cam @ pose_a.rotation.T
+    t = cast_body_rays(body, pose_a.position, d_body)
+    assert np.all(np.isfinite(t))
+    X_b = pose_a.position + t[:, None] * d_body
+    X_lab = lab_from_body(X_b, a, AXIS)
+    back = CAM.pixel_from_photo(project(X_lab, POSE0, CAM))
+    assert np.abs(back - colrow).max() < 1e-6  # pixels
+    img = render_body(body, CAM, POSE0, a, AXIS, samples=1, noise=None)
+    assert np.all(img.hit_fraction[colrow[:, 1].astype(int), colrow[:, 0].astype(int)] == 1.0)
+
+
+def test_body_rejects_bad_grids_with_the_value():
+    with pytest.raises(InputError, match="radius min"):
+        SpinningBody((0, 0, 0), np.eye(3), -np.ones((5, 8)), np.ones((5, 8)) * 0.5)
+    with pytest.raises(InputError, match="albedo spans"):
+        SpinningBody((0, 0, 0), np.eye(3), np.ones((5, 8)), np.ones((5, 8)) * 2)
+
+
+# ----------------------------------------------------------------------------- estimation
+def exact_tracks(body, *, noise_px=0.0, n=400, seed=1, times=TIMES, axis=AXIS, pose=POSE0):
+    """Tracks of true surface points, projected through the equivalent poses, occlusion
+    checked by casting, optionally with Gaussian image noise (pixels)."""
+    rng = np.random.default_rng(seed)
+    px = rng.uniform(30, 130, (n, 2))
+    d = CAM.ray_from_photo(CAM.photo_from_pixel(px)) @ pose.rotation.T
+    t = cast_body_rays(body, pose.position, d)
+    X = pose.position + d[np.isfinite(t)] * t[np.isfinite(t), None]
+    poses = equivalent_poses(pose, RATE * (times - times[0]), axis)
+    xy = project(X, poses, CAM)
+    for i, p in enumerate(poses):
+        v = X - p.position
+        tt = cast_body_rays(body, p.position, v)
+        xy[i, ~(np.abs(tt - np.linalg.norm(v, axis=1)) < 1e-6)] = np.nan
+    xy = xy + rng.normal(0.0, noise_px * 10e-6, xy.shape)
+    return xy, X
+
+
+def test_closed_form_spin_from_noise_free_tracks_is_exact(body):
+    """Noise-free tracks: the essential matrices and the closed form of initial_motion give
+    the axis to 1e-6 rad, the rate to 1e-6 rad/s and the axis point to 1 mm (L given)."""
+    xy, _ = exact_tracks(body)
+    L = float(AXIS.distance(POSE0.position))
+    m = initial_motion(pair_motions(xy, CAM), len(TIMES), POSE0, times=TIMES, L=L)
+    assert math.acos(min(1.0, m.axis.direction @ AXIS.direction)) < 1e-6
+    assert abs(m.spin_rate - RATE) < 1e-6
+    assert AXIS.distance(m.axis.point) < 1 * MILLIMETRE
+    assert abs(np.linalg.norm(m.axis.point - POSE0.position) - L) < 1e-9 * METRE
+
+
+def test_bundle_adjustment_of_noisy_tracks_is_within_its_own_sigma(body):
+    """0.3 px Gaussian noise: the adjusted axis and rate are within 4 of their a-posteriori
+    sigmas of the truth, the points within 1 cm RMS (at 4 m), the RMS residual ~0.3 px."""
+    xy, X = exact_tracks(body, noise_px=0.3)
+    L = float(AXIS.distance(POSE0.position))
+    sol = reconstruct_spin(xy, CAM, times=TIMES, L=L)
+    a = sol.adjustment
+    err_axis = math.acos(min(1.0, sol.motion.axis.direction @ AXIS.direction))
+    assert err_axis < 4 * a.sigma_axis_rad + 1e-5
+    assert abs(sol.motion.spin_rate - RATE) < 4 * a.sigma_rate + 1e-6
+    assert 0.2 < a.rms_px < 0.45
+    e = np.linalg.norm(sol.intersection.xyz - X[sol.track_index], axis=1)
+    assert np.sqrt(np.mean(e**2)) < 10 * MILLIMETRE
+
+
+def test_scale_is_the_only_unknown_without_L(body):
+    """Without L the solution is the metric one divided by L (relative units), to 1e-6 L."""
+    xy, X = exact_tracks(body)
+    L = float(AXIS.distance(POSE0.position))
+    rel = reconstruct_spin(xy, CAM, times=TIMES, L=None)
+    assert not rel.motion.scale_known and rel.motion.L == 1.0
+    e = np.linalg.norm(rel.intersection.xyz * L - X[rel.track_index], axis=1)
+    assert e.max() < 1e-5 * L
+
+
+def test_known_axis_and_rate_intersect_exactly_the_papers_case(body):
+    """The paper's case (axis, rate and L known): noise-free tracks intersect on the true
+    points to 1e-6 m without any estimation."""
+    xy, X = exact_tracks(body)
+    sol = reconstruct_spin(xy, CAM, times=TIMES, axis=AXIS, spin_rate=RATE, adjust=False)
+    assert sol.initial is None and sol.pairs == []
+    e = np.linalg.norm(sol.intersection.xyz - X[sol.track_index], axis=1)
+    assert e.max() < 1e-6 * METRE
+    assert sol.paper_base[0]["ratio"] == pytest.approx(1 / math.cos(RATE / 2), rel=1e-12)
+
+
+def test_free_angle_model_recovers_an_irregular_shutter(body):
+    """Irregular shutter: frame times jittered; the angles model (one angle per frame)
+    recovers every angle within 4 of its a-posteriori sigma (0.2 px noise). The sigma is
+    large through this narrow field of view (0.2 rad): the bas-relief ambiguity trades the
+    turn against the depth of the relief."""
+    times = TIMES + np.array([0.0, 0.13, -0.08, 0.2, -0.1, 0.05])
+    xy, _ = exact_tracks(body, noise_px=0.2, times=times)
+    L = float(AXIS.distance(POSE0.position))
+    sol = reconstruct_spin(xy, CAM, times=None, L=L, model="angles")
+    true = RATE * (times - times[0])
+    sig = sol.adjustment.sigma_angles
+    assert np.all(np.abs(sol.motion.angles - true) <= 4 * sig + 1e-6)
+    assert sig[-1] < 0.5 * DEGREE
+
+
+def test_camera_on_the_axis_has_no_base():
+    """L = 0 (camera on the axis): turning the body gives no base - a typed error."""
+    xy = np.zeros((2, 5, 2))
+    on_axis = SpinAxis([0.0, 0.0, -4.0], [0.0, 0.0, 1.0])
+    with pytest.raises(DegenerateGeometryError, match="on the given axis"):
+        reconstruct_spin(xy, CAM, times=[0.0, 1.0], axis=on_axis, spin_rate=0.1)
+
+
+def test_input_errors_name_the_value():
+    with pytest.raises(InputError, match="shape"):
+        reconstruct_spin(np.zeros((1, 5, 2)), CAM)
+    with pytest.raises(InputError, match="increase"):
+        reconstruct_spin(np.zeros((2, 5, 2)), CAM, times=[1.0, 0.0])
+    with pytest.raises(InputError, match="L = -1"):
+        reconstruct_spin(np.full((2, 30, 2), 1e-4), CAM, L=-1.0)
+    with pytest.raises(DataError, match="no frame pair"):
+        pair_motions(np.full((2, 3, 2), np.nan), CAM)
+    with pytest.raises(InputError, match="model"):
+        adjust_spin(np.zeros((2, 3, 2)), CAM, POSE0, None, model="wobble")  # type: ignore[arg-type]

@@ -324,6 +324,24 @@ def _check_camera_poses(camera, pose1, pose2):
             raise InputError(f"{name} must be a Pose or None, got {type(p).__name__}")
 
 
+def _find_fundamental(und1, und2, threshold_px, confidence, max_iterations):
+    """cv2.findFundamentalMat with USAC_MAGSAC, falling back to plain RANSAC.
+
+    OpenCV 5.1's MAGSAC sometimes fails an internal assertion (``!model.empty()``) on
+    near-degenerate (nearly planar, small-base) match sets; plain RANSAC then still
+    answers. Returns ``(F, inliers)``, both None when neither finds a model.
+    """
+    args = (und1.astype(np.float64), und2.astype(np.float64))
+    for method in (cv2.USAC_MAGSAC, cv2.FM_RANSAC):
+        try:
+            F, inl = cv2.findFundamentalMat(*args, method, float(threshold_px), float(confidence), int(max_iterations))
+        except cv2.error:
+            continue
+        if F is not None and F.shape == (3, 3) and inl is not None:
+            return F, inl
+    return None, None
+
+
 def _epipolar_filter(
     colrow1, colrow2, *, camera, pose1, pose2, filter, max_epipolar_px, ransac_confidence, ransac_max_iterations
 ):
@@ -349,17 +367,10 @@ def _epipolar_filter(
                 "images with more texture or overlap, a lower contrast_threshold, or known poses "
                 "(filter='poses')"
             )
-        F, inl = cv2.findFundamentalMat(
-            und1.astype(np.float64),
-            und2.astype(np.float64),
-            cv2.USAC_MAGSAC,
-            float(max_epipolar_px),
-            float(ransac_confidence),
-            int(ransac_max_iterations),
-        )
+        F, inl = _find_fundamental(und1, und2, max_epipolar_px, ransac_confidence, ransac_max_iterations)
         if F is None or F.shape != (3, 3) or inl is None:
             raise DataError(
-                f"USAC_MAGSAC found no fundamental matrix from {n} candidate matches: the matches "
+                f"USAC_MAGSAC and RANSAC found no fundamental matrix from {n} candidate matches: the matches "
                 "may be mostly wrong or the scene planar with no base; give known poses "
                 "(filter='poses') or images with more overlap"
             )

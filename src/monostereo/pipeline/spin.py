@@ -287,8 +287,6 @@ def _job_hash(job: SpinJob) -> str:
 
 
 def _tracks_stage(job: SpinJob, camera: Camera, out: Path, say) -> np.ndarray:
-    import cv2
-
     from monostereo.io.raster import read_image
     from monostereo.match.tracks import match_tracks
     from monostereo.spin.estimate import body_mask
@@ -321,12 +319,11 @@ def _tracks_stage(job: SpinJob, camera: Camera, out: Path, say) -> np.ndarray:
                 contrast_threshold=mc.contrast_threshold, max_features=mc.max_features)
     try:
         tr = match_tracks(images, **opts)
-    except cv2.error as exc:
-        # OpenCV 5.1's USAC_MAGSAC sometimes fails an internal assertion ("!model.empty()")
-        # inside match_tracks' fundamental-matrix filter; the spin estimation has its own
-        # RANSAC (essential matrices) and a robust bundle adjustment, so match unfiltered
-        say(f"01 tracks: the MAGSAC epipolar filter failed in OpenCV ({str(exc).strip().splitlines()[-1]}); "
-            "matching without it (ratio + mutual test only)")
+    except DataError as exc:
+        # Neither MAGSAC nor RANSAC found a fundamental matrix for some pair (nearly degenerate
+        # pairs); the spin estimation has its own RANSAC on essential matrices and a robust
+        # bundle adjustment, so match without the epipolar filter.
+        say(f"01 tracks: the epipolar filter found no model ({exc}); matching without it (ratio + mutual test only)")
         tr = match_tracks(images, filter="none", **opts)
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:

@@ -1,0 +1,106 @@
+"""``monostereo reconstruct``: a point cloud, a DEM and a report from a reconstruction job."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import typer
+
+from monostereo.cli.common import print_json, user_errors
+
+
+def stage_printer(enabled: bool):
+    """A progress callable printing one line per stage on stderr (rich), or None."""
+    if not enabled:
+        return None
+    from rich.console import Console
+
+    console = Console(stderr=True, highlight=False)
+
+    def progress(stage: int, total: int, name: str, seconds) -> None:
+        if seconds is not None:
+            console.print(f"[{stage}/{total}] {name:<10} {seconds:7.2f} s")
+
+    return progress
+
+
+def _fmt(v, spec: str = ".4g") -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    return format(v, spec) if isinstance(v, (int, float)) else str(v)
+
+
+def summary_rows(s: dict) -> list[tuple[str, str]]:
+    """Rows (name, value) of the reconstruction summary table."""
+    rows = [("tilt method", s["tilt_method"])]
+    for m, a in s["tilt_rad"].items():
+        rows.append((f"tilt alpha, {m} (rad)", f"{a:.9f} +- {s['tilt_sigma_rad'].get(m, float('nan')):.2g}"))
+    if s["refined"]:
+        rows.append(("tilt alpha, refined (rad)", f"{s['alpha_rad']:.9f} +- {s['alpha_sigma_rad']:.2g}"))
+    rows += [
+        ("tie points", _fmt(s["tie_points"], "d")),
+        ("dense matches", f"{s['dense_matches']} ({100 * s['dense_fraction_valid']:.1f} % of the overlap)"),
+        ("points in the cloud", _fmt(s["points"], "d")),
+        ("median intersection angle (deg)", _fmt(s["median_angle_deg"])),
+        ("DEM", f"{s['dem_shape'][1]} x {s['dem_shape'][0]} cells of {s['dem_spacing_m']:g} m"),
+        ("predicted sigma_z, median (m)", _fmt(s["predicted_sigma_z_m"])),
+    ]
+    ev = s.get("evaluation") or {}
+    if "tilt_error_rad" in ev:
+        for m, e in ev["tilt_error_rad"].items():
+            rows.append((f"tilt error, {m} (rad)", f"{e:+.3g}"))
+    if "dem" in ev:
+        d = ev["dem"]
+        rows += [
+            ("DEM RMSE vs truth (m)", _fmt(d["rmse"])),
+            ("DEM NMAD (m)", _fmt(d["nmad"])),
+            ("DEM p99 |error| (m)", _fmt(d["p99"])),
+            ("DEM fill (cells both frames see)", f"{100 * ev['dem_fill_fraction']:.1f} %"),
+        ]
+    if "paper_model_error_m" in ev:
+        rows.append(("paper's model vs rigorous, RMS (m)", _fmt(ev["paper_model_error_m"])))
+    rows.append(("total time (s)", f"{sum(s['timings_s'].values()):.1f}"))
+    rows.append(("report", s["report"] or "-"))
+    return rows
+
+
+def print_table(title: str, rows) -> None:
+    """A two-column rich table on stdout."""
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=title, show_header=False)
+    t.add_column("what")
+    t.add_column("value", justify="right")
+    for k, v in rows:
+        t.add_row(k, v)
+    Console(highlight=False).print(t)
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("reconstruct")
+    @user_errors
+    def reconstruct_(
+        job: Path = typer.Argument(..., help="Reconstruction job (TOML): camera, frames, trajectory, planet, options."),
+        out: Path = typer.Option(..., "--out", help="Output folder: cloud, DEM, ortho, hillshade, report, stages/."),
+        from_: int = typer.Option(1, "--from", help="First stage to run (1 load .. 8 report); earlier stages are read from OUT/stages."),
+        json_: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+        quiet: bool = typer.Option(False, "--quiet", help="No progress lines."),
+    ) -> None:
+        """Reconstruct the surface from two frames of one camera and S1, D, S2.
+
+        Stages: 1 load, 2 tilt, 3 tiepoints, 4 refine, 5 dense, 6 intersect, 7 products,
+        8 report. Products in OUT: cloud.las, cloud.ply, dem.tif, dem_sigma.tif,
+        dem_count.tif, ortho.tif, hillshade.png, tiepoints.csv, report.html, summary.json.
+        """
+        from monostereo.pipeline.reconstruct import reconstruct
+
+        result = reconstruct(job, out, start=from_, progress=stage_printer(not (quiet or json_)))
+        if json_:
+            print_json(result.summary)
+            return
+        print_table(f"monostereo reconstruct -> {out}", summary_rows(result.summary))
+
+
+__all__ = ["register", "summary_rows", "print_table", "stage_printer"]

@@ -1,0 +1,225 @@
+"""The showcase: simulate the built-in scene, write its job, reconstruct, compare with the truth.
+
+:func:`job_toml_from_manifest` turns a simulation into the job a user would have: the
+camera, the frames with their times, S1, the MEASURED D, S2 and their sigmas; everything
+true (the truth DEM, the true poses) goes to ``[truth]``, which the reconstruction uses
+only to evaluate. :func:`run_demo` does the whole walk and returns the figures of the demo
+table (:data:`DEMO_KEYS`).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from monostereo.errors import InputError
+
+__all__ = ["DEMO_KEYS", "DEFAULT_DEMO_SIZE", "job_toml_from_manifest", "write_job_from_manifest", "run_demo",
+           "demo_figures"]
+
+#: Keys of ``monostereo demo --json``.
+DEMO_KEYS = (
+    "tilt_error_rad",
+    "dem_rmse_m",
+    "dem_nmad_m",
+    "dem_p99_m",
+    "dem_fill_fraction",
+    "predicted_sigma_z_m",
+    "paper_model_error_m",
+)
+
+#: Frame size of the demo (px): the default scene's own size; the whole demo takes ~16 s on 2 cores.
+DEFAULT_DEMO_SIZE = 1024
+
+#: The relief bound written into jobs made from a simulation (m, product-frame z): what a
+#: user knows beforehand (lunar highlands reach a few km), not the simulated terrain's range.
+DEFAULT_HEIGHT_RANGE_M = (-4000.0, 4000.0)
+
+
+def _f(v: float) -> str:
+    return repr(float(v))
+
+
+def _vec(v) -> str:
+    return "[" + ", ".join(_f(x) for x in v) + "]"
+
+
+def _s(text: str) -> str:
+    return '"' + str(text).replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def job_toml_from_manifest(manifest, job_path, *, height_range_m=DEFAULT_HEIGHT_RANGE_M, method: str = "circle",
+                           refine: bool = True, d_sigma_m: float | None = None) -> str:
+    """The TOML text of a reconstruction job for a simulation (paths relative to ``job_path``).
+
+    Parameters
+    ----------
+    manifest : Manifest or path
+        A simulation (:func:`monostereo.pipeline.simulate.load_manifest`).
+    job_path : path
+        Where the job will be written (image and truth paths are made relative to its folder).
+    height_range_m : (float, float) or None
+        ``options.height_range_m``; None leaves it out (the depth range then comes from the
+        tie points).
+    method : {"parabola", "circle", "kepler"}
+    refine : bool
+    d_sigma_m : float, optional
+        The sigma of D (m) the user claims; default the inertial unit's noise sigma of the
+        scene (a bias is unknown to the user and not included).
+
+    Convention: positions are body-fixed (the manifest's object frame); ``d_m`` is the
+    inertial unit's ``D_measured_m``; the sigmas are the inertial unit's noise (D) and 0
+    (S1, S2: the frames' positions are the navigation's reference).
+    """
+    from monostereo.pipeline.simulate import Manifest, load_manifest
+
+    m = manifest if isinstance(manifest, Manifest) else load_manifest(manifest)
+    if len(m.frames) < 2:
+        raise InputError(f"the simulation {str(m.out_dir)!r} has {len(m.frames)} frame(s): a job needs 2")
+    base = Path(job_path).resolve().parent
+    rel = lambda p: os.path.relpath(Path(p).resolve(), base)  # noqa: E731
+    d = m.data
+    cam = d["camera"]
+    tr = d["trajectory"]
+    pf = d["product_frame"]
+    first, last = m.frames[0], m.frames[-1]
+    iu = tr.get("inertial_unit", {})
+    d_sigma = float(iu.get("noise_sigma_m", 0.0) or 0.0) if d_sigma_m is None else float(d_sigma_m)
+    lines = [
+        "# monostereo reconstruction job, written by `monostereo job-from-manifest` from",
+        f"# {m.path}. Only what a user has: the camera, the frames, S1, D as the inertial",
+        "# unit MEASURED it, S2, their times and sigmas. [truth] is used only to evaluate.",
+        "",
+        "[camera]",
+        f"focal_length_mm = {_f(cam['focal_length_mm'])}",
+        f"pixel_pitch_um = {_f(cam['pixel_pitch_um'])}",
+        f"image_size_px = [{int(cam['image_size_px'][0])}, {int(cam['image_size_px'][1])}]",
+        f"principal_point_mm = {_vec(cam['principal_point_mm'])}",
+        "",
+        "[camera.distortion]",
+        *(f"{k} = {_f(cam['distortion'][k])}" for k in ("k1", "k2", "k3", "p1", "p2")),
+    ]
+    for fr in (first, last):
+        lines += ["", "[[frames]]", f"name = {_s(fr['name'])}", f"image = {_s(rel(m.out_dir / fr['image']))}",
+                  f"time_s = {_f(fr['time_s'])}"]
+    lines += [
+        "",
+        "[trajectory]",
+        'frame = "body_fixed"                 # planet-centred body-fixed Cartesian (m)',
+        f"s1_m = {_vec(tr['S1_m'])}",
+        f"d_m = {_vec(tr['D_measured_m'])}   # as the inertial unit measured it",
+        f"s2_m = {_vec(tr['S2_m'])}",
+        f"times_s = [{_f(tr['t_S1_s'])}, {_f(tr['t_D_s'])}, {_f(tr['t_S2_s'])}]",
+        "s1_sigma_m = 0.0",
+        f"d_sigma_m = {_f(d_sigma)}",
+        "s2_sigma_m = 0.0",
+        f"method = {_s(method)}                   # parabola | circle | kepler",
+        "",
+        "[planet]",
+        f"name = {_s(pf['body'].lower())}",
+        f"lat_deg = {_f(pf['lat_deg'])}              # origin of the product frame (x east, y north, z up)",
+        f"lon_deg = {_f(pf['lon_deg'])}",
+        "",
+        "[options]",
+    ]
+    if height_range_m is not None:
+        lines.append(f"height_range_m = {_vec(height_range_m)}   # product-frame z of the terrain (a bound)")
+    lines += [
+        f"refine = {'true' if refine else 'false'}",
+        'refine_mode = "tilt"',
+        'model = "rigorous"',
+        "tie_sigma_px = 0.3",
+        "dense_sigma_px = 0.15",
+        "",
+        "[truth]                               # evaluation only",
+        f"dem = {_s(rel(m.truth_dem_path))}",
+    ]
+    for fr in (first, last):
+        R = np.asarray(fr["R_object_from_camera"], float)
+        lines += ["", "[[truth.poses]]", f"name = {_s(fr['name'])}", f"position_m = {_vec(fr['position_m'])}",
+                  "R_object_from_camera = [" + ", ".join(_vec(row) for row in R) + "]"]
+    return "\n".join(lines) + "\n"
+
+
+def write_job_from_manifest(manifest, job_path, **options) -> Path:
+    """Write :func:`job_toml_from_manifest` to ``job_path`` atomically; returns the path."""
+    from monostereo.io.atomic import atomic_write_text
+
+    p = Path(job_path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    return atomic_write_text(p, job_toml_from_manifest(manifest, p, **options))
+
+
+def demo_figures(result) -> dict:
+    """The demo table (:data:`DEMO_KEYS`) from a :class:`ReconstructionResult` with truth."""
+    ev = result.summary["evaluation"]
+    dem = ev.get("dem", {})
+    nan = float("nan")
+    return {
+        "tilt_error_rad": ev.get("tilt_error_rad", {}),
+        "dem_rmse_m": dem.get("rmse", nan),
+        "dem_nmad_m": dem.get("nmad", nan),
+        "dem_p99_m": dem.get("p99", nan),
+        "dem_fill_fraction": ev.get("dem_fill_fraction", nan),
+        "predicted_sigma_z_m": ev.get("predicted_sigma_z_m", nan),
+        "paper_model_error_m": ev.get("paper_model_error_m", nan),
+    }
+
+
+def run_demo(out_dir="demo-out", *, size: int = DEFAULT_DEMO_SIZE, seed: int | None = None,
+             progress: Callable[[str, float | None], None] | None = None, stage_progress=None,
+             job_options: dict | None = None, **scene_overrides) -> tuple[dict, object]:
+    """Simulate the built-in scene into ``OUT/sim``, write ``OUT/job.toml``, reconstruct into ``OUT/recon``.
+
+    Parameters
+    ----------
+    out_dir : path
+    size : int
+        Frame size (px); the field of view is kept.
+    seed : int, optional
+        Scene seed (noise, the inertial unit's error).
+    progress : callable, optional
+        ``progress(step, seconds)`` for the steps "simulate", "job", "reconstruct".
+    stage_progress : callable, optional
+        Passed to :func:`monostereo.pipeline.reconstruct.reconstruct`.
+    job_options : dict, optional
+        Keywords of :func:`job_toml_from_manifest` (``method``, ``refine``, ``d_sigma_m``...).
+    **scene_overrides
+        Sections for :func:`monostereo.pipeline.simulate.simulate_default`
+        (e.g. ``inertial_unit={"bias_m": [0, 0, 1]}``).
+
+    Returns
+    -------
+    (figures, result)
+        The demo table (:func:`demo_figures`, plus ``timings_s``) and the ReconstructionResult.
+    """
+    from monostereo.pipeline.reconstruct import reconstruct
+    from monostereo.pipeline.simulate import simulate_default
+
+    if not (isinstance(size, int) and size >= 64):
+        raise InputError(f"--size {size!r}: give a frame width of at least 64 px (e.g. 512)")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    timings = {}
+
+    def step(name, fn):
+        if progress:
+            progress(name, None)
+        t0 = time.perf_counter()
+        v = fn()
+        timings[name] = time.perf_counter() - t0
+        if progress:
+            progress(name, timings[name])
+        return v
+
+    manifest = step("simulate", lambda: simulate_default(out / "sim", size=size, seed=seed, **scene_overrides))
+    job_path = step("job", lambda: write_job_from_manifest(manifest, out / "job.toml", **(job_options or {})))
+    result = step("reconstruct", lambda: reconstruct(job_path, out / "recon", progress=stage_progress))
+    figures = demo_figures(result)
+    figures["timings_s"] = {**timings, "stages": result.summary["timings_s"]}
+    return figures, result
+

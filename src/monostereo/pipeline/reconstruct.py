@@ -1,0 +1,994 @@
+"""``monostereo reconstruct``: from two frames of one camera and S1, D, S2 to a cloud and a DEM.
+
+Eight numbered stages; each writes its record atomically to ``OUT/stages/NN_name/``
+(:mod:`monostereo.pipeline.stages`), so ``reconstruct(job, out, start=N)`` resumes from
+stage N with the records of the stages before it:
+
+====  ==============  ===========================================================================
+ N    name            what
+====  ==============  ===========================================================================
+ 1    load            the job and the frames (sizes must agree with the camera)
+ 2    tilt            the tilt alpha by every curve method; the conventional frame; the poses
+ 3    tiepoints       SIFT tie points, filtered by the epipolar geometry of those poses
+ 4    refine          the tilt (or frame 2's orientation) refined from the tie points + prior
+ 5    dense           dense matching (SGBM + Lucas-Kanade), disparity range from the heights
+ 6    intersect       rigorous (or optimal) intersection, per-point covariance, flags; the
+                      paper's model on the same matches for comparison
+ 7    products        LAS + PLY cloud, DEM + sigma + count GeoTIFFs, ortho, hillshade, CSV
+ 8    report          HTML report with the error budget, and the truth comparison if given
+====  ==============  ===========================================================================
+
+The poses (SPEC §1): frame 1 at S1 with its camera axes equal to the conventional axes
+(``R = Tilt.frame.T``: camera X along the motion, camera Z the vertical, looking down
+along -Z), frame 2 at S2 turned by the tilt alpha about Y (``R = Tilt.frame.T @ Ry(alpha)``).
+
+Convention: object frame = the trajectory's frame (body-fixed planet-centred, or the user's
+conventional frame); products in the product frame (x east, y north, z up for a planet,
+or the conventional X, Y, Z of S1). R_object_from_camera = Rx(omega) Ry(phi) Rz(kappa).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from monostereo.errors import ConfigError, DataError, DegenerateGeometryError, MonostereoError
+from monostereo.geometry.camera import Camera
+from monostereo.geometry.pose import Pose, depth, project
+from monostereo.io.reconstruct_job import ReconstructJob, load_reconstruct_job
+from monostereo.pipeline.stages import clear_stages_from, load_stage, save_stage
+
+__all__ = [
+    "STAGES",
+    "ProductFrame",
+    "ReconstructionResult",
+    "reconstruct",
+    "job_poses",
+    "product_frame_of",
+    "LoadStage",
+    "TiltStage",
+    "TieStage",
+    "RefineStage",
+    "DenseStage",
+    "IntersectStage",
+    "ProductsStage",
+    "ReportStage",
+]
+
+#: (number, name) of every stage, in order.
+STAGES = (
+    (1, "load"),
+    (2, "tilt"),
+    (3, "tiepoints"),
+    (4, "refine"),
+    (5, "dense"),
+    (6, "intersect"),
+    (7, "products"),
+    (8, "report"),
+)
+
+METHODS = ("parabola", "circle", "kepler")
+
+#: Largest number of points the error budget is evaluated at (a regular subsample).
+_BUDGET_POINTS = 1500
+
+
+# ----------------------------------------------------------------------------------------
+# stage records
+# ----------------------------------------------------------------------------------------
+@dataclass
+class LoadStage:
+    """Stage 1: what was loaded (the frames themselves are re-read on resume)."""
+
+    digest: str
+    frame_names: list
+    image_paths: list
+    image_shapes: list
+    dtypes: list
+
+
+@dataclass
+class TiltStage:
+    """Stage 2: the tilt by every curve method and the poses of the chosen one.
+
+    ``frame`` rows = conventional X, Y, Z axes in the object frame; ``positions`` (2, 3) m,
+    ``rotations`` (2, 3, 3) R_object_from_camera.
+    """
+
+    method: str
+    alpha: float
+    alpha_sigma: float
+    alphas: dict
+    sigmas: dict
+    errors: dict
+    frame: np.ndarray
+    vertical: np.ndarray
+    positions: np.ndarray
+    rotations: np.ndarray
+
+
+@dataclass
+class TieStage:
+    """Stage 3: tie points (pixels, original frames)."""
+
+    colrow1: np.ndarray
+    colrow2: np.ndarray
+    epipolar_residual_px: np.ndarray
+    depth_range_m: list
+
+
+@dataclass
+class RefineStage:
+    """Stage 4: refined poses, alpha with its sigma, tie-point residuals (px).
+
+    ``used``: indices of the tie points the adjustment kept (of at most
+    ``options.refine_max_points``, a uniform random subset of all tie points).
+    """
+
+    refined: bool
+    alpha: float
+    alpha_sigma: float
+    positions: np.ndarray
+    rotations: np.ndarray
+    summary: dict
+    used: np.ndarray
+    residuals_px: np.ndarray
+    residuals_before_px: np.ndarray
+    residual_colrow: np.ndarray
+
+
+@dataclass
+class DenseStage:
+    """Stage 5: dense matches (pixels, original frames)."""
+
+    colrow1: np.ndarray
+    colrow2: np.ndarray
+    fraction_valid: float
+    depth_range_m: list
+    depth_range_source: str
+    n_rejected_lr: int
+
+
+@dataclass
+class IntersectStage:
+    """Stage 6: object points (m, object frame) with covariance, miss, angle, flags.
+
+    ``covariance`` (N, 3, 3) m^2 = the image part (``options.dense_sigma_px``) plus the tilt
+    part ``alpha_sigma^2 s s^T`` with ``alpha_sensitivity`` s = dP/dalpha (N, 3) m/rad (the
+    refined tilt's sigma; the other pose unknowns of mode "eo" are not included).
+
+    ``xyz_paper``: the same matches with the paper's model (eqs. 9, 10, 13, 14) in the
+    conventional frame of S1, turned back into the object frame; NaN if it does not apply.
+    """
+
+    xyz: np.ndarray
+    covariance: np.ndarray
+    miss: np.ndarray
+    angle: np.ndarray
+    flags: np.ndarray
+    xyz_paper: np.ndarray
+    tie_xyz: np.ndarray
+    flag_counts: dict
+    median_angle_deg: float
+    alpha_sensitivity: np.ndarray
+    alpha_sigma: float
+
+
+@dataclass
+class ProductsStage:
+    """Stage 7: the DEM (arrays) and the paths of every product."""
+
+    x_min: float
+    y_max: float
+    spacing: float
+    z: np.ndarray
+    sigma: np.ndarray
+    count: np.ndarray
+    paths: dict
+    n_points: int
+    predicted_sigma_z_m: float
+
+
+@dataclass
+class ReportStage:
+    """Stage 8: the evaluation (truth comparisons) and the budget summary."""
+
+    evaluation: dict
+    budget: dict
+    report: str
+
+
+# ----------------------------------------------------------------------------------------
+# frames and poses
+# ----------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class ProductFrame:
+    """The frame the products are written in: ``local = (object - origin) @ R_object_from_local``.
+
+    Attributes
+    ----------
+    R_object_from_local : (3, 3) array
+        Columns = the product axes (x, y, z up) in object coordinates.
+    origin : (3,) array
+        Its origin in object coordinates (m).
+    crs : pyproj.CRS
+        The CRS of the products' horizontal coordinates.
+    sphere_radius : float or None
+        Radius of the reference sphere (m) when the object frame is planet-centred.
+    name : str
+    """
+
+    R_object_from_local: np.ndarray
+    origin: np.ndarray
+    crs: object
+    sphere_radius: float | None
+    name: str
+
+    def local_from_object(self, xyz) -> np.ndarray:
+        return (np.asarray(xyz, float) - self.origin) @ self.R_object_from_local
+
+    def object_from_local(self, xyz) -> np.ndarray:
+        return self.origin + np.asarray(xyz, float) @ self.R_object_from_local.T
+
+
+def product_frame_of(job: ReconstructJob, tilt_frame: np.ndarray | None = None) -> ProductFrame:
+    """The product frame of a job: the planet's local tangent frame, or the conventional frame.
+
+    Convention: body-fixed jobs -> ``LocalTangentFrame(planet, lat, lon, h)`` (x east, y
+    north, z up, sphere); conventional jobs -> origin S1, axes the rows of ``tilt_frame``.
+    """
+    if job.trajectory.frame == "body_fixed":
+        from monostereo.planet import LocalTangentFrame, get_body
+
+        p = job.planet
+        try:
+            body = get_body(p.name)
+        except MonostereoError as exc:
+            raise ConfigError(f"planet.name = {p.name!r}: {exc}") from None
+        lt = LocalTangentFrame(body, math.radians(p.lat_deg), math.radians(p.lon_deg), p.h_m, "sphere")
+        return ProductFrame(np.asarray(lt.R_fixed_from_local, float), np.asarray(lt.origin_fixed, float), lt.crs(),
+                            float(np.linalg.norm(lt.origin_fixed)), f"{body.name} local tangent frame")
+    from monostereo.io.raster import conventional_frame_crs
+
+    if tilt_frame is None:
+        raise ConfigError("a conventional-frame job needs the tilt frame (stage 2) for its products")
+    return ProductFrame(np.asarray(tilt_frame, float).T, np.asarray(job.trajectory.s1_m, float),
+                        conventional_frame_crs("origin at S1"), None, "conventional frame of S1")
+
+
+def _vertical(job: ReconstructJob) -> np.ndarray:
+    tr = job.trajectory
+    if tr.vertical is not None:
+        v = np.asarray(tr.vertical, float)
+    elif tr.frame == "body_fixed":
+        v = np.asarray(tr.s1_m, float)  # radial at S1: the camera Z of the velocity attitude
+    else:
+        v = np.array([0.0, 0.0, 1.0])
+    n = np.linalg.norm(v)
+    if not n > 0:
+        raise ConfigError(f"trajectory.vertical = {list(v)}: give a non-zero up vector at S1")
+    return v / n
+
+
+def _mu(job: ReconstructJob) -> float | None:
+    if job.trajectory.frame != "body_fixed":
+        return None
+    from monostereo.planet import get_body
+
+    return float(get_body(job.planet.name).gm_m3_s2)
+
+
+def job_poses(tilt_frame, alpha: float, s1, s2) -> list[Pose]:
+    """The paper's one-angle poses: ``Pose(S1, F.T)`` and ``Pose(S2, F.T @ Ry(alpha))``.
+
+    Convention: ``tilt_frame`` F rows = conventional X, Y, Z in object coordinates; the
+    camera of frame 1 has the conventional axes (looking down along -Z); a positive alpha
+    turns +X towards -Z (SPEC §3).
+    """
+    from monostereo.geometry.rotation import ry
+
+    F = np.asarray(tilt_frame, float)
+    return [Pose(np.asarray(s1, float), F.T), Pose(np.asarray(s2, float), F.T @ ry(alpha))]
+
+
+def _poses_from(positions, rotations) -> list[Pose]:
+    return [Pose(positions[k], rotations[k]) for k in range(len(positions))]
+
+
+def _sigma_scalar(v) -> float:
+    a = np.broadcast_to(np.asarray(v, float), (3,))
+    return float(np.sqrt(np.mean(a**2)))
+
+
+def _pitch(camera: Camera) -> float:
+    if camera.pixel_pitch is None or camera.image_size is None:
+        raise ConfigError("camera.pixel_pitch_um and camera.image_size_px are required to match images")
+    return float(np.mean(camera.pixel_pitch))
+
+
+# ----------------------------------------------------------------------------------------
+# depth range from the height range
+# ----------------------------------------------------------------------------------------
+def _frame_rays(camera: Camera, pose: Pose, n: int = 17) -> np.ndarray:
+    w, h = camera.image_size
+    cols, rows = np.meshgrid(np.linspace(0, w - 1, n), np.linspace(0, h - 1, n))
+    xy = camera.photo_from_pixel(np.stack([cols.ravel(), rows.ravel()], -1))
+    return camera.ray_from_photo(xy) @ pose.rotation.T
+
+
+def depth_range_from_heights(camera: Camera, pose1: Pose, pf: ProductFrame, heights) -> tuple[float, float]:
+    """``(near, far)`` depth (m, in front of camera 1) of the terrain between two heights.
+
+    The rays of a 17 x 17 grid of frame-1 pixels are cut with the surfaces of the lowest and
+    highest height (spheres of radius R + h for a planet, planes z = h in the conventional
+    frame); their depths, widened by 2 %, bound the terrain.
+
+    Raises
+    ------
+    DegenerateGeometryError
+        Some rays miss the lowest surface (the camera sees beyond the limb) or the surfaces
+        are behind the camera.
+    """
+    d = _frame_rays(camera, pose1)
+    s = pose1.position
+    pts = []
+    for h in heights:
+        if pf.sphere_radius is not None:
+            rc = pf.sphere_radius + float(h)
+            c0 = pf.origin - pf.R_object_from_local[:, 2] * pf.sphere_radius  # planet centre
+            o = s - c0
+            b = d @ o
+            disc = b * b - (o @ o - rc * rc)
+            if np.any(disc < 0):
+                raise DegenerateGeometryError(
+                    f"frame 1 sees beyond the limb of the sphere at height {h:g} m: narrow options.height_range_m "
+                    "or give options.depth_range_m"
+                )
+            t = -b - np.sqrt(disc)
+        else:
+            up = pf.R_object_from_local[:, 2]
+            denom = d @ up
+            t = (pf.origin @ up + float(h) - s @ up) / np.where(np.abs(denom) > 1e-12, denom, np.nan)
+        if not np.all(np.isfinite(t)) or np.any(t <= 0):
+            raise DegenerateGeometryError(
+                f"the surface at height {h:g} m is not in front of camera 1 for every pixel: check "
+                "options.height_range_m (product-frame z, m) or give options.depth_range_m"
+            )
+        pts.append(s + t[:, None] * d)
+    from monostereo.match import depth_range_of_points
+
+    return depth_range_of_points(np.concatenate(pts), pose1)
+
+
+# ----------------------------------------------------------------------------------------
+# the stages
+# ----------------------------------------------------------------------------------------
+def _read_images(job: ReconstructJob, camera: Camera) -> list[np.ndarray]:
+    from monostereo.io.raster import read_image
+
+    images = []
+    for fr, path in zip(job.frames, job.image_paths):
+        if not path.is_file():
+            raise DataError(f"frames[{fr.name}].image = {fr.image!r}: file {str(path)!r} does not exist; check the path "
+                            "(relative to the job file)")
+        try:
+            img = read_image(path)
+        except MonostereoError as exc:
+            raise DataError(f"frame {fr.name!r}: cannot read {str(path)!r}: {exc}") from None
+        if img.ndim != 2:
+            raise DataError(f"frame {fr.name!r}: {str(path)!r} has shape {img.shape}; give single-band grey images")
+        w, h = camera.image_size
+        if img.shape != (h, w):
+            raise DataError(
+                f"frame {fr.name!r}: {str(path)!r} is {img.shape[1]} x {img.shape[0]} px but camera.image_size_px = "
+                f"[{w}, {h}]: give frames of the camera's size (or fix image_size_px)"
+            )
+        images.append(img)
+    return images
+
+
+def _stage_load(job, camera) -> tuple[LoadStage, list]:
+    images = _read_images(job, camera)
+    rec = LoadStage(job.digest, job.frame_names, [str(p) for p in job.image_paths],
+                    [list(i.shape) for i in images], [str(i.dtype) for i in images])
+    return rec, images
+
+
+def _stage_tilt(job) -> TiltStage:
+    from monostereo.refine import tilt_prior
+
+    tr = job.trajectory
+    s1, d, s2 = (np.asarray(v, float) for v in (tr.s1_m, tr.d_m, tr.s2_m))
+    vertical = _vertical(job)
+    mu = _mu(job)
+    times = tr.times_s
+    alphas, sigmas, errors, priors = {}, {}, {}, {}
+    for m in METHODS:
+        try:
+            p = tilt_prior(s1, d, s2, method=m, sigma_s1=tr.s1_sigma_m, sigma_d=tr.d_sigma_m, sigma_s2=tr.s2_sigma_m,
+                           times=times, mu=mu, vertical=vertical)
+        except MonostereoError as exc:
+            errors[m] = str(exc)
+            continue
+        priors[m] = p
+        alphas[m] = p.alpha
+        sigmas[m] = p.sigma
+    if tr.method not in priors:
+        raise DegenerateGeometryError(
+            f"trajectory.method = {tr.method!r} fails on these S1, D, S2: {errors.get(tr.method)}; "
+            f"methods that work: {', '.join(priors) or 'none'}"
+        )
+    p = priors[tr.method]
+    poses = job_poses(p.tilt.frame, p.alpha, s1, s2)
+    return TiltStage(tr.method, p.alpha, p.sigma, alphas, sigmas, errors, np.asarray(p.tilt.frame, float), vertical,
+                     np.stack([q.position for q in poses]), np.stack([q.rotation for q in poses]))
+
+
+def _depth_range_option(job, camera, pose1, pf) -> tuple[tuple[float, float] | None, str]:
+    o = job.options
+    if o.depth_range_m is not None:
+        return (float(o.depth_range_m[0]), float(o.depth_range_m[1])), "options.depth_range_m"
+    if o.height_range_m is not None:
+        return depth_range_from_heights(camera, pose1, pf, o.height_range_m), "options.height_range_m"
+    return None, ""
+
+
+def _stage_tiepoints(job, camera, images, tilt: TiltStage, pf) -> TieStage:
+    from monostereo.match import match_tie_points
+
+    poses = _poses_from(tilt.positions, tilt.rotations)
+    rng, _ = _depth_range_option(job, camera, poses[0], pf)
+    tp = match_tie_points(images[0], images[1], camera=camera, pose1=poses[0], pose2=poses[1],
+                          depth_range_m=rng, max_features=job.options.max_features)
+    return TieStage(np.asarray(tp.colrow1, float), np.asarray(tp.colrow2, float),
+                    np.asarray(tp.epipolar_residual_px, float), [] if rng is None else list(rng))
+
+
+def _residuals_px(camera, poses, xyz, xy_obs, which: int) -> np.ndarray:
+    pred = project(xyz, poses[which], camera)
+    pitch = np.asarray(camera.pixel_pitch, float)
+    r = (xy_obs[which] - pred) / pitch
+    return np.stack([r[:, 0], -r[:, 1]], -1)  # (d col, d row): photo y is up, rows go down
+
+
+def _stage_refine(job, camera, tilt: TiltStage, tie: TieStage) -> RefineStage:
+    from monostereo.geometry.intersection import intersect
+    from monostereo.refine import refine_poses
+
+    poses = _poses_from(tilt.positions, tilt.rotations)
+    n_max = job.options.refine_max_points
+    sel = np.arange(len(tie.colrow1))
+    if len(sel) > n_max:
+        # a uniform random subset (fixed seed): the adjustment's cost grows faster than linearly
+        sel = np.sort(np.random.default_rng(0).choice(len(sel), n_max, replace=False))
+    c1, c2 = tie.colrow1[sel], tie.colrow2[sel]
+    xy = np.stack([camera.photo_from_pixel(c1), camera.photo_from_pixel(c2)])
+    pitch = _pitch(camera)
+    before = intersect(xy, poses, camera, model="optimal")
+    ok = before.ok
+    res_before = _residuals_px(camera, poses, before.xyz[ok], xy[:, ok], 1) if ok.any() else np.zeros((0, 2))
+    if not job.options.refine:
+        return RefineStage(False, tilt.alpha, tilt.alpha_sigma, tilt.positions, tilt.rotations,
+                           {"mode": "off"}, sel, res_before, res_before, c2[ok])
+    alpha_sigma = tilt.alpha_sigma if tilt.alpha_sigma > 0 else math.inf
+    ref = refine_poses(xy, poses, camera, frame=tilt.frame, sigma_image=job.options.tie_sigma_px * pitch,
+                       alpha_sigma=alpha_sigma, mode=job.options.refine_mode)
+    inl = np.asarray(ref.inliers, bool)
+    new = ref.poses
+    res_after = _residuals_px(camera, new, ref.points, xy[:, inl], 1)
+    ok_inl = ok & inl
+    res_before = _residuals_px(camera, poses, before.xyz[ok_inl], xy[:, ok_inl], 1)
+    return RefineStage(True, float(ref.alpha), float(ref.alpha_sigma),
+                       np.stack([q.position for q in new]), np.stack([q.rotation for q in new]),
+                       {**ref.summary(), "tie_points_used": int(len(sel))}, sel[inl], res_after, res_before, c2[inl])
+
+
+def _stage_dense(job, camera, images, refine: RefineStage, tie: TieStage, pf) -> DenseStage:
+    from monostereo.geometry.intersection import intersect
+    from monostereo.match import dense_match, depth_range_of_points
+
+    poses = _poses_from(refine.positions, refine.rotations)
+    rng, source = _depth_range_option(job, camera, poses[0], pf)
+    if rng is None:
+        xy = np.stack([camera.photo_from_pixel(tie.colrow1), camera.photo_from_pixel(tie.colrow2)])
+        res = intersect(xy, poses, camera, model="optimal")
+        pts = res.xyz[res.ok]
+        if len(pts) < 8:
+            raise DataError(
+                f"only {len(pts)} tie points intersect cleanly, too few to bound the terrain's depth: give "
+                "options.height_range_m (product-frame z of the terrain, m)"
+            )
+        near, far = depth_range_of_points(pts, poses[0])
+        widen = 0.25 * (far - near)  # the tie points need not reach the highest and lowest terrain
+        rng, source = (max(near - widen, 1e-3), far + widen), "tie points"
+    o = job.options
+    dm = dense_match(images[0], images[1], camera=camera, pose1=poses[0], pose2=poses[1], depth_range_m=rng,
+                     block_size=o.dense_block_px)
+    c1, c2 = np.asarray(dm.colrow1, float), np.asarray(dm.colrow2, float)
+    if o.dense_step_px > 1:
+        rc = np.rint(np.asarray(dm.rect_colrow1)).astype(np.int64)
+        keep = (rc[:, 0] % o.dense_step_px == 0) & (rc[:, 1] % o.dense_step_px == 0)
+        c1, c2 = c1[keep], c2[keep]
+    if len(c1) == 0:
+        raise DataError(
+            f"dense matching found no valid match in the overlap (depth range {rng[0]:.0f}-{rng[1]:.0f} m from "
+            f"{source}): check the frames overlap, the poses, and options.height_range_m"
+        )
+    return DenseStage(c1, c2, float(dm.fraction_valid), [float(rng[0]), float(rng[1])], source, int(dm.n_rejected_lr))
+
+
+def _paper_points(xy, poses, camera) -> np.ndarray:
+    """The paper's model (eqs. 9, 10, 13, 14) in the conventional frame of S1, back in object coordinates."""
+    from monostereo.geometry.intersection import intersect
+
+    p1, p2 = poses
+    R1 = p1.rotation
+    conv = [Pose(np.zeros(3), np.eye(3)), Pose(R1.T @ (p2.position - p1.position), R1.T @ p2.rotation)]
+    res = intersect(xy, conv, camera, model="paper")
+    return p1.position + res.xyz @ R1.T
+
+
+def _stage_intersect(job, camera, refine: RefineStage, dense: DenseStage, tie: TieStage, tilt_frame) -> IntersectStage:
+    from monostereo.geometry.intersection import intersect
+
+    poses = _poses_from(refine.positions, refine.rotations)
+    pitch = _pitch(camera)
+    xy = np.stack([camera.photo_from_pixel(dense.colrow1), camera.photo_from_pixel(dense.colrow2)])
+    o = job.options
+    res = intersect(xy, poses, camera, model=o.model, sigma=o.dense_sigma_px * pitch,
+                    min_angle_rad=math.radians(o.min_angle_deg))
+    # how a tilt error moves each point (m/rad, numerically: camera 2 turned about the
+    # conventional Y), and the tilt's share of the covariance: alpha_sigma^2 s s^T
+    F = np.asarray(tilt_frame, float)
+    step = 1e-6
+    from monostereo.geometry.rotation import ry
+
+    turned = [poses[0], Pose(poses[1].position, F.T @ ry(step) @ F @ poses[1].rotation)]
+    sens = (intersect(xy, turned, camera, model=o.model).xyz - res.xyz) / step
+    sens = np.where(np.isfinite(sens), sens, 0.0)
+    a_sig = refine.alpha_sigma if math.isfinite(refine.alpha_sigma) else 0.0
+    covariance = res.covariance + a_sig**2 * sens[:, :, None] * sens[:, None, :]
+    fin = np.isfinite(res.angle)
+    med = float(np.degrees(np.median(res.angle[fin]))) if fin.any() else float("nan")
+    if not (med >= o.min_angle_deg):
+        raise DegenerateGeometryError(
+            f"median intersection angle {med:.4g} deg is below options.min_angle_deg = {o.min_angle_deg:g} deg: "
+            "too little parallax for heights; use frames further apart (a longer base S1-S2)"
+        )
+    try:
+        xyz_paper = _paper_points(xy, poses, camera)
+    except MonostereoError:
+        xyz_paper = np.full_like(res.xyz, np.nan)
+    txy = np.stack([camera.photo_from_pixel(tie.colrow1), camera.photo_from_pixel(tie.colrow2)])
+    tie_xyz = intersect(txy, poses, camera, model=o.model).xyz
+    # float32 for the (N, 3, 3) covariance and the sensitivity: 7 digits are plenty for sigmas
+    return IntersectStage(res.xyz, covariance.astype(np.float32), res.miss_distance, res.angle,
+                          res.flags.astype(np.int32), xyz_paper, tie_xyz, res.flag_counts(), med,
+                          sens.astype(np.float32), a_sig)
+
+
+def _ground_pixel(camera: Camera, pose1: Pose, pts_object) -> float:
+    dep = depth(pts_object, pose1)
+    return float(np.median(dep) * _pitch(camera) / camera.fx)
+
+
+def _nice_up(value: float) -> float:
+    """The smallest of 1, 2, 2.5, 5 x 10^k that is >= value."""
+    k = math.floor(math.log10(value))
+    return next(m * 10.0**k for m in (1.0, 2.0, 2.5, 5.0, 10.0) if m * 10.0**k >= value * (1 - 1e-12))
+
+
+def _correlated_sigma(grid, xy_local, sigma_z, shape) -> np.ndarray:
+    """Per cell: sqrt(mean sigma_z^2) of its points (errors of neighbouring matches are
+    correlated through the shared matching window, so they do not average out)."""
+    col, row = grid.colrow_from_xy(xy_local[:, 0], xy_local[:, 1])
+    col = np.floor(np.asarray(col) + 0.5).astype(np.int64)
+    row = np.floor(np.asarray(row) + 0.5).astype(np.int64)
+    h, w = shape
+    inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    idx = row[inside] * w + col[inside]
+    n = np.bincount(idx, minlength=h * w)
+    s2 = np.bincount(idx, weights=sigma_z[inside] ** 2, minlength=h * w)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.sqrt(s2 / n)
+    out[n == 0] = np.nan
+    return out.reshape(h, w)
+
+
+def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectStage, pf: ProductFrame,
+                    out: Path) -> ProductsStage:
+    from monostereo.io.cloud import write_las, write_ply
+    from monostereo.products.dem import GridSpec, grid_points, write_dem_products
+
+    poses = _poses_from(refine.positions, refine.rotations)
+    ok = (inter.flags == 0) & np.all(np.isfinite(inter.xyz), axis=1)
+    if ok.sum() < 3:
+        raise DataError(f"only {int(ok.sum())} points passed the intersection checks (flags {inter.flag_counts}): "
+                        "no products can be made; check the poses and the matches")
+    xyz = pf.local_from_object(inter.xyz[ok])
+    R = pf.R_object_from_local
+    cov = np.einsum("ji,njk,kl->nil", R, inter.covariance[ok].astype(np.float64), R)  # R^T C R: product axes
+    sigma_z = np.sqrt(np.maximum(cov[:, 2, 2], 0.0))
+    o = job.options
+    if o.dem_spacing_m is not None:
+        spacing = float(o.dem_spacing_m)
+    else:  # two ground pixels (x the dense step), rounded up to 1, 2, 2.5, 5 x 10^k m
+        spacing = _nice_up(2.0 * o.dense_step_px * _ground_pixel(camera, poses[0], inter.xyz[ok]))
+    grid = GridSpec.from_points(xyz[:, :2], spacing)
+    dem = grid_points(xyz, sigma_z=np.maximum(sigma_z, 1e-6), grid=grid, fill_holes=o.fill_holes_cells)
+    corr = _correlated_sigma(grid, xyz, sigma_z, dem.z.shape)
+    corr[~np.isfinite(dem.z) | dem.filled] = np.nan
+    dem = replace(dem, sigma=corr)
+    paths: dict[str, str] = {}
+    outs = job.outputs
+    if outs.dem:
+        for k, p in write_dem_products(out, dem, crs=pf.crs).items():
+            paths[k] = str(p)
+    if outs.cloud:
+        fields = dict(sigma=cov, miss=inter.miss[ok], angle=inter.angle[ok], crs=pf.crs)
+        paths["las"] = str(write_las(out / "cloud.las", xyz, **fields))
+        paths["ply"] = str(write_ply(out / "cloud.ply", xyz, **fields))
+    if outs.ortho:
+        from monostereo.products.ortho import orthoimage, write_orthoimage
+
+        def to_pixels(pts):
+            obj = pf.object_from_local(pts)
+            return camera.pixel_from_photo(project(obj, poses[0], camera))
+
+        ortho = orthoimage(images[0], dem, None, to_pixels)
+        paths["ortho"] = str(write_orthoimage(out / "ortho.tif", ortho, dem.grid, crs=pf.crs))
+    if outs.hillshade:
+        from monostereo.products.hillshade import write_hillshade_png
+
+        paths["hillshade"] = str(write_hillshade_png(out / "hillshade.png", dem.z, dem.spacing))
+    valid_sigma = dem.sigma[np.isfinite(dem.sigma)]
+    predicted = float(np.median(valid_sigma)) if valid_sigma.size else float("nan")
+    return ProductsStage(dem.grid.x_min, dem.grid.y_max, dem.grid.spacing, dem.z, dem.sigma, dem.count.astype(np.int32),
+                         paths, int(ok.sum()), predicted)
+
+
+def _write_tie_observations(job, camera, tie: TieStage, out: Path) -> str:
+    from monostereo.io.observations import write_observations
+
+    xy = np.stack([camera.photo_from_pixel(tie.colrow1), camera.photo_from_pixel(tie.colrow2)])
+    ids = [f"t{k + 1}" for k in range(xy.shape[1])]
+    return str(write_observations(out / "tiepoints.csv", xy, ids, job.frame_names, camera=camera, units="px"))
+
+
+def _dem_of(rec: ProductsStage):
+    from monostereo.products.dem import Dem, GridSpec
+
+    h, w = rec.z.shape
+    grid = GridSpec(rec.x_min, rec.y_max, rec.spacing, w, h)
+    return Dem(grid, rec.z, rec.sigma, rec.count, np.full(rec.z.shape, np.nan), np.zeros(rec.z.shape, bool),
+               weighted=True, n_points=rec.n_points)
+
+
+def _truth_poses(job) -> list[Pose] | None:
+    t = job.truth
+    if t is None or not t.poses:
+        return None
+    by = {p.name: p for p in t.poses}
+    missing = [n for n in job.frame_names if n not in by]
+    if missing:
+        raise ConfigError(f"truth.poses lacks frame(s) {missing}: give one pose per [[frames]] name")
+    return [Pose(by[n].position_m, np.asarray(by[n].R_object_from_camera, float)) for n in job.frame_names]
+
+
+def seen_by_both(grid, truth_z, pf: ProductFrame, camera: Camera, poses) -> np.ndarray:
+    """(H, W) bool: DEM cells whose (true) ground point projects inside both frames, in front.
+
+    Occlusions are not tested (a cell hidden behind relief in one frame still counts).
+    """
+    xs, ys = grid.cell_centres()
+    X, Y = np.meshgrid(xs, ys) if np.ndim(xs) == 1 else (xs, ys)
+    pts = np.stack([X.ravel(), Y.ravel(), np.nan_to_num(np.asarray(truth_z, float)).ravel()], -1)
+    obj = pf.object_from_local(pts)
+    w, h = camera.image_size
+    seen = np.isfinite(np.asarray(truth_z, float)).ravel()
+    for p in poses:
+        cr = camera.pixel_from_photo(project(obj, p, camera))
+        seen &= (depth(obj, p) > 0) & (cr[:, 0] >= 0) & (cr[:, 0] <= w - 1) & (cr[:, 1] >= 0) & (cr[:, 1] <= h - 1)
+    return seen.reshape(np.shape(truth_z))
+
+
+def _evaluate(job, camera, tilt, refine, inter, prod, pf) -> tuple[dict, np.ndarray | None]:
+    """Truth comparisons (only with [truth]): tilt errors, DEM statistics, fill, paper model."""
+    from monostereo.refine import relative_tilt
+
+    ev: dict = {}
+    truth_poses = _truth_poses(job)
+    true_tilt = None
+    if job.truth is not None and job.truth.tilt_rad is not None:
+        true_tilt = float(job.truth.tilt_rad)
+    elif truth_poses is not None:
+        true_tilt = relative_tilt(truth_poses[0], truth_poses[1], tilt.frame)
+    if true_tilt is not None:
+        ev["tilt_truth_rad"] = true_tilt
+        err = {m: a - true_tilt for m, a in tilt.alphas.items()}
+        err["refined"] = refine.alpha - true_tilt
+        ev["tilt_error_rad"] = err
+        ev["refined_alpha_error_sigmas"] = (refine.alpha - true_tilt) / refine.alpha_sigma if refine.alpha_sigma > 0 else None
+    ok = (inter.flags == 0) & np.all(np.isfinite(inter.xyz), axis=1)
+    if np.isfinite(inter.xyz_paper[ok]).all() and ok.any():
+        d_local = pf.local_from_object(inter.xyz_paper[ok]) - pf.local_from_object(inter.xyz[ok])
+        ev["paper_model_error_m"] = float(np.sqrt(np.mean(np.sum(d_local**2, axis=1))))
+        ev["paper_model_height_error_rms_m"] = float(np.sqrt(np.mean(d_local[:, 2] ** 2)))
+        ev["paper_model_height_error_mean_m"] = float(np.mean(d_local[:, 2]))
+    truth_on_grid = None
+    if job.truth is not None and job.truth.dem is not None:
+        from monostereo.products.dem import dem_error_stats, read_dem, resample_to_grid
+
+        path = job.resolve(job.truth.dem)
+        if not path.is_file():
+            raise ConfigError(f"truth.dem = {job.truth.dem!r}: file {str(path)!r} does not exist; check the path")
+        tgrid, tz, _ = read_dem(path)
+        dem = _dem_of(prod)
+        truth_on_grid = resample_to_grid(tgrid, tz, dem.grid)
+        stats = dem_error_stats(dem.z, truth_on_grid)
+        seen = seen_by_both(dem.grid, truth_on_grid, pf, camera, truth_poses or _poses_from(refine.positions,
+                                                                                             refine.rotations))
+        filled_seen = np.isfinite(dem.z) & seen
+        ev["dem"] = {k: float(v) for k, v in stats.items()}
+        ev["dem_fill_fraction"] = float(filled_seen.sum() / max(int(seen.sum()), 1))
+        ev["dem_cells_seen"] = int(seen.sum())
+        # the same on the cells with an own point (not hole-filled) only
+        e = dem.z - truth_on_grid
+        own = np.isfinite(e) & (prod.count > 0)
+        ev["dem_rmse_own_cells_m"] = float(np.sqrt(np.mean(e[own] ** 2))) if own.any() else float("nan")
+        ev["dem_mean_error_m"] = float(stats["mean"])
+    ev["predicted_sigma_z_m"] = prod.predicted_sigma_z_m
+    return ev, truth_on_grid
+
+
+def _budget(job, camera, tilt: TiltStage, inter: IntersectStage, pf: ProductFrame):
+    from monostereo.budget import ErrorSources, reconstruction_budget
+
+    tr = job.trajectory
+    poses = _poses_from(tilt.positions, tilt.rotations)
+    ok = np.flatnonzero((inter.flags == 0) & np.all(np.isfinite(inter.xyz), axis=1))
+    pts = inter.xyz[ok]
+    local = pf.local_from_object(pts)
+    centre = np.median(local[:, :2], axis=0)
+    ref = int(np.argmin(np.sum((local[:, :2] - centre) ** 2, axis=1)))
+    step = max(1, len(pts) // _BUDGET_POINTS)
+    sample = np.concatenate([pts[ref:ref + 1], pts[::step]])
+    sources = ErrorSources(s1=_sigma_scalar(tr.s1_sigma_m), d=_sigma_scalar(tr.d_sigma_m), s2=_sigma_scalar(tr.s2_sigma_m))
+    return reconstruction_budget(camera, poses, tr.s1_m, tr.d_m, tr.s2_m, sources=sources,
+                                 image_sigma_px=job.options.dense_sigma_px, method=tilt.method, points=sample,
+                                 frame=pf.R_object_from_local.T, mu=_mu(job), times=tr.times_s)
+
+
+def _stage_report(job, camera, images, tilt, tie, refine, dense, inter, prod, pf, out: Path, timings: dict) -> ReportStage:
+    from monostereo.report.reconstruction import ReportInputs, write_report
+
+    ev, truth_on_grid = _evaluate(job, camera, tilt, refine, inter, prod, pf)
+    notes = []
+    try:
+        budget = _budget(job, camera, tilt, inter, pf)
+        bsum = budget.summary()
+        table = budget.report_table()
+        notes.append(
+            f"Error budget of the trajectory-only tilt ({tilt.method}), image sigma {job.options.dense_sigma_px:g} px: "
+            f"dominant source {budget.dominant_source}."
+        )
+    except MonostereoError as exc:
+        bsum, table = {"error": str(exc)}, None
+        notes.append(f"error budget omitted: {exc}")
+    for m, e in tilt.errors.items():
+        notes.append(f"tilt method {m} not available: {e}")
+    if dense.depth_range_source:
+        notes.append(f"disparity search from {dense.depth_range_source}: depth {dense.depth_range_m[0]:.0f}-"
+                     f"{dense.depth_range_m[1]:.0f} m")
+    notes.append("The DEM sigma raster takes the errors of the matches in one cell as fully correlated "
+                 "(they share the matching window): it does not shrink with the point count.")
+    tilt_rad = dict(tilt.alphas)
+    tilt_sigma = dict(tilt.sigmas)
+    if refine.refined:
+        tilt_rad["refined"] = refine.alpha
+        tilt_sigma["refined"] = refine.alpha_sigma
+    summary = {
+        "frames": ", ".join(job.frame_names),
+        "tilt method": tilt.method,
+        "tilt alpha (rad)": refine.alpha,
+        "tilt sigma (rad)": refine.alpha_sigma,
+        "tie points": len(tie.colrow1),
+        "dense matches": len(dense.colrow1),
+        "dense fraction valid": dense.fraction_valid,
+        "points in the cloud": prod.n_points,
+        "median intersection angle (deg)": inter.median_angle_deg,
+        "DEM spacing (m)": prod.spacing,
+        "predicted sigma_z, median (m)": prod.predicted_sigma_z_m,
+    }
+    for k, v in timings.items():
+        summary[f"time {k} (s)"] = round(v, 2)
+    rep = None
+    if job.outputs.report:
+        inputs = ReportInputs(
+            title="monostereo reconstruction", summary=summary, notes=notes, frames=images,
+            frame_names=job.frame_names, tilt_rad=tilt_rad, tilt_truth_rad=ev.get("tilt_truth_rad"),
+            tilt_sigma_rad=tilt_sigma, residuals_px=refine.residuals_px,
+            residuals_before_px=refine.residuals_before_px, residual_colrow=refine.residual_colrow, residual_frame=1,
+            dem=_dem_of(prod), truth_dem=truth_on_grid, budget=table,
+        )
+        rep = write_report(out, inputs)
+    return ReportStage(ev, bsum, "" if rep is None else str(rep.html))
+
+
+# ----------------------------------------------------------------------------------------
+# the driver
+# ----------------------------------------------------------------------------------------
+@dataclass
+class ReconstructionResult:
+    """What :func:`reconstruct` did.
+
+    Attributes
+    ----------
+    out_dir : Path
+    summary : dict
+        JSON-ready: tilt by method, refined alpha and sigma, counts, products, timings,
+        predicted precision, and (with ``[truth]``) the evaluation.
+    records : dict
+        Stage name -> its record (dataclass of arrays).
+    """
+
+    out_dir: Path
+    summary: dict
+    records: dict = field(default_factory=dict, repr=False)
+
+
+ProgressFn = Callable[[int, int, str, float | None], None]
+
+
+def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = None) -> ReconstructionResult:
+    """Run the reconstruction stages ``start`` .. 8 (earlier stages are read from ``OUT/stages``).
+
+    Parameters
+    ----------
+    job : ReconstructJob or path
+        The job (:func:`monostereo.io.reconstruct_job.load_reconstruct_job`).
+    out_dir : path
+        Output folder (created): products, report, ``stages/``.
+    start : int
+        First stage to run (1-8); the records of stages ``< start`` must exist.
+    progress : callable, optional
+        ``progress(stage, n_stages, name, seconds)``: ``seconds`` None when a stage starts,
+        its duration when it ends.
+
+    Returns
+    -------
+    ReconstructionResult
+
+    Raises
+    ------
+    ConfigError
+        A bad job or ``start``.
+    DataError
+        Unreadable or mismatched frames, too few matches, missing stage records.
+    DegenerateGeometryError
+        Too little parallax (the intersection angle is named), bad trajectory points.
+    """
+    if not isinstance(job, ReconstructJob):
+        job = load_reconstruct_job(job)
+    n = len(STAGES)
+    if not (isinstance(start, int) and 1 <= start <= n):
+        raise ConfigError(f"--from {start!r}: give a stage number 1-{n} ({', '.join(f'{k} {s}' for k, s in STAGES)})")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    from monostereo.io.jobfile import camera_from_config
+
+    camera = camera_from_config(job.camera)
+    _pitch(camera)
+    records: dict = {}
+    classes = {"load": LoadStage, "tilt": TiltStage, "tiepoints": TieStage, "refine": RefineStage, "dense": DenseStage,
+               "intersect": IntersectStage, "products": ProductsStage, "report": ReportStage}
+    for k, name in STAGES:
+        if k < start:
+            records[name] = load_stage(out, k, name, classes[name])
+    clear_stages_from(out, start)
+    timings: dict[str, float] = {}
+    images = None
+    if start > 1:
+        images = _read_images(job, camera)
+    pf = None
+    if "tilt" in records:
+        pf = product_frame_of(job, records["tilt"].frame)
+
+    def run(k: int, name: str, fn):
+        if progress:
+            progress(k, n, name, None)
+        t0 = time.perf_counter()
+        rec = fn()
+        save_stage(out, k, name, rec)
+        timings[name] = time.perf_counter() - t0
+        records[name] = rec
+        if progress:
+            progress(k, n, name, timings[name])
+        return rec
+
+    for k, name in STAGES:
+        if k < start:
+            continue
+        r = records
+        if name == "load":
+            holder = {}
+
+            def _load():
+                rec, imgs = _stage_load(job, camera)
+                holder["images"] = imgs
+                return rec
+
+            run(k, name, _load)
+            images = holder["images"]
+        elif name == "tilt":
+            run(k, name, lambda: _stage_tilt(job))
+            pf = product_frame_of(job, r["tilt"].frame)
+        elif name == "tiepoints":
+            run(k, name, lambda: _stage_tiepoints(job, camera, images, r["tilt"], pf))
+        elif name == "refine":
+            run(k, name, lambda: _stage_refine(job, camera, r["tilt"], r["tiepoints"]))
+        elif name == "dense":
+            run(k, name, lambda: _stage_dense(job, camera, images, r["refine"], r["tiepoints"], pf))
+        elif name == "intersect":
+            run(k, name, lambda: _stage_intersect(job, camera, r["refine"], r["dense"], r["tiepoints"], r["tilt"].frame))
+        elif name == "products":
+            def _products():
+                rec = _stage_products(job, camera, images, r["refine"], r["intersect"], pf, out)
+                if job.outputs.observations:
+                    rec.paths["tiepoints_csv"] = _write_tie_observations(job, camera, r["tiepoints"], out)
+                return rec
+
+            run(k, name, _products)
+        elif name == "report":
+            run(k, name, lambda: _stage_report(job, camera, images, r["tilt"], r["tiepoints"], r["refine"], r["dense"],
+                                               r["intersect"], r["products"], pf, out, timings))
+    summary = _summary(job, records, timings, out)
+    summary["resumed_from_stage"] = start
+    if records["load"].digest != job.digest:
+        summary["notes"] = [f"stages 1-{start - 1} were run with a different job file; rerun with --from 1 if the "
+                            "camera, frames or trajectory changed"]
+    import json
+
+    from monostereo.io.atomic import atomic_write_text
+    from monostereo.pipeline.stages import json_ready
+
+    atomic_write_text(out / "summary.json", json.dumps(json_ready(summary), indent=2, allow_nan=False))
+    return ReconstructionResult(out, summary, records)
+
+
+def _summary(job, r: dict, timings: dict, out: Path) -> dict:
+    tilt, tie, ref, dense, inter, prod, rep = (r[k] for k in ("tilt", "tiepoints", "refine", "dense", "intersect",
+                                                              "products", "report"))
+    return {
+        "out_dir": str(out),
+        "frames": job.frame_names,
+        "tilt_method": tilt.method,
+        "tilt_rad": dict(tilt.alphas),
+        "tilt_sigma_rad": dict(tilt.sigmas),
+        "tilt_unavailable": dict(tilt.errors),
+        "refined": ref.refined,
+        "alpha_rad": ref.alpha,
+        "alpha_sigma_rad": ref.alpha_sigma,
+        "refinement": ref.summary,
+        "tie_points": int(len(tie.colrow1)),
+        "dense_matches": int(len(dense.colrow1)),
+        "dense_fraction_valid": dense.fraction_valid,
+        "depth_range_m": dense.depth_range_m,
+        "depth_range_source": dense.depth_range_source,
+        "points": prod.n_points,
+        "flags": inter.flag_counts,
+        "median_angle_deg": inter.median_angle_deg,
+        "dem_shape": list(prod.z.shape),
+        "dem_spacing_m": prod.spacing,
+        "predicted_sigma_z_m": prod.predicted_sigma_z_m,
+        "products": prod.paths,
+        "report": rep.report,
+        "budget": rep.budget,
+        "evaluation": rep.evaluation,
+        "timings_s": timings,
+    }

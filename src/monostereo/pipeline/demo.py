@@ -99,6 +99,7 @@ def job_toml_from_manifest(manifest, job_path, *, height_range_m=DEFAULT_HEIGHT_
         f"pixel_pitch_um = {_f(cam['pixel_pitch_um'])}",
         f"image_size_px = [{int(cam['image_size_px'][0])}, {int(cam['image_size_px'][1])}]",
         f"principal_point_mm = {_vec(cam['principal_point_mm'])}",
+        *([f"focal_length_y_mm = {_f(cam['focal_length_y_mm'])}"] if cam.get("focal_length_y_mm") else []),
         "",
         "[camera.distortion]",
         *(f"{k} = {_f(cam['distortion'][k])}" for k in ("k1", "k2", "k3", "p1", "p2")),

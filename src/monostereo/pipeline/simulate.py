@@ -30,9 +30,10 @@ from typing import Callable
 import numpy as np
 
 from monostereo.errors import ConfigError, DataError, InputError, MonostereoError
-from monostereo.geometry.camera import Camera, Distortion
+from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose, project
 from monostereo.geometry.rotation import quaternion_from_rotation, rotation_from_opk
+from monostereo.io.jobfile import CameraConfig, camera_from_config
 from monostereo.simulate.render import NoiseModel, cast_rays, render
 from monostereo.simulate.scene import SceneConfig, default_scene_toml, load_scene, parse_scene, scene_to_toml
 from monostereo.simulate.terrain import (
@@ -43,7 +44,7 @@ from monostereo.simulate.terrain import (
     sun_direction,
     terrain_from_dem,
 )
-from monostereo.units import DEGREE, KILOMETRE, MICROMETRE, MILLIMETRE
+from monostereo.units import DEGREE, KILOMETRE
 
 __all__ = [
     "SCHEMA",
@@ -137,15 +138,7 @@ class SceneGeometry:
 
 
 def _camera(cfg) -> Camera:
-    c = cfg.camera
-    d = c.distortion
-    return Camera(
-        c.focal_length_mm * MILLIMETRE,
-        principal_point=(c.principal_point_mm[0] * MILLIMETRE, c.principal_point_mm[1] * MILLIMETRE),
-        pixel_pitch=c.pixel_pitch_um * MICROMETRE,
-        image_size=tuple(c.image_size_px),
-        distortion=Distortion(d.k1, d.k2, d.k3, d.p1, d.p2),
-    )
+    return camera_from_config(cfg.camera)
 
 
 def _inertial_state_at_epoch(cfg: SceneConfig, body, frame_lat_lon):
@@ -542,15 +535,7 @@ class Manifest:
 
     def camera(self) -> Camera:
         """The :class:`Camera` of the frames (SI units)."""
-        c = self.data["camera"]
-        d = c["distortion"]
-        return Camera(
-            c["focal_length_mm"] * MILLIMETRE,
-            principal_point=tuple(np.asarray(c["principal_point_mm"], float) * MILLIMETRE),
-            pixel_pitch=c["pixel_pitch_um"] * MICROMETRE,
-            image_size=tuple(c["image_size_px"]),
-            distortion=Distortion(d["k1"], d["k2"], d["k3"], d["p1"], d["p2"]),
-        )
+        return camera_from_config(CameraConfig.model_validate(self.data["camera"]))
 
     def poses(self) -> list[Pose]:
         """True body-fixed poses of the frames. Convention: R_object_from_camera."""
@@ -669,7 +654,7 @@ def _manifest_dict(geom: SceneGeometry, images: list[str], renders, overlap: flo
                           "R_fixed_from_local": np.asarray(geom.frame.R_fixed_from_local).tolist()},
         "camera": {"focal_length_mm": c.focal_length_mm, "pixel_pitch_um": c.pixel_pitch_um,
                    "image_size_px": list(c.image_size_px), "principal_point_mm": list(c.principal_point_mm),
-                   "distortion": c.distortion.model_dump()},
+                   "focal_length_y_mm": c.focal_length_y_mm, "distortion": c.distortion.model_dump()},
         "frames": frames,
         "trajectory": {
             "S1_m": _vec(geom.positions[0]), "D_m": _vec(geom.d_true), "S2_m": _vec(geom.positions[-1]),

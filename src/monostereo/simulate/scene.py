@@ -25,6 +25,8 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from monostereo.errors import ConfigError
+from monostereo.io.jobfile import CameraConfig as JobCameraConfig
+from monostereo.io.jobfile import DistortionConfig
 
 __all__ = [
     "SceneConfig",
@@ -118,24 +120,13 @@ class AttitudeConfig(_Model):
     law: Literal["velocity", "nadir"] = "velocity"
 
 
-class DistortionConfig(_Model):
-    """Brown-Conrady coefficients, OpenCV convention (see :class:`monostereo.Distortion`)."""
+class CameraConfig(JobCameraConfig):
+    """The frame camera of a scene: a job's ``[camera]`` (:class:`monostereo.io.jobfile.CameraConfig`,
+    the same keys and checks) whose pixel grid is required, plus the exposure and the mount.
+    """
 
-    k1: float = 0.0
-    k2: float = 0.0
-    k3: float = 0.0
-    p1: float = 0.0
-    p2: float = 0.0
-
-
-class CameraConfig(_Model):
-    """The frame camera."""
-
-    focal_length_mm: float = Field(gt=0)
     pixel_pitch_um: float = Field(gt=0)
     image_size_px: tuple[int, int]
-    principal_point_mm: tuple[float, float] = (0.0, 0.0)
-    distortion: DistortionConfig = DistortionConfig()
     exposure_ms: float = Field(1.0, gt=0)
     mount_opk_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
 

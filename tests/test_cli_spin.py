@@ -120,6 +120,130 @@ def test_spin_job_without_times_or_scale_gives_angles_in_units_of_L(demo):
     assert res.exit_code == 0, res.output
     s = json.loads(res.stdout)
     assert s["spin_rate_deg_s"] is None and not s["scale_known"] and s["L_m"] == 1.0
+    # honest up to scale: no metric axis point, no scale source, the axis point in units of L
+    assert s["axis_point_m"] is None and s["scale_source"] is None and s["known_length"] is None
+    assert len(s["axis_point_units_of_L"]) == 3 and s["rate_rad_s"] is None and s["points"] >= 50
     assert s["accuracy"]["axis_direction_error_deg"] < 1.0
     assert s["accuracy"]["point_error_median_m"] < 0.015
     assert not (out / "relative" / "05_report.png").exists()
+
+
+# ----------------------------------------------------------------------------- known length
+def _demo_far_pair(out):
+    """Two well-separated, well-determined reconstructed tracks seen in frame 0 of the demo:
+    their observed pixels there, and the true distance of the surface points those pixels show (rays of
+    the fixed camera cast on the true body, as pipeline.spin.spin_accuracy scores)."""
+    import numpy as np
+
+    from monostereo.io.cloud import read_ply
+    from monostereo.io.jobfile import camera_from_config
+    from monostereo.pipeline.spin import SpinScene
+    from monostereo.spin import cast_body_rays
+
+    truth = json.loads((out / "truth.json").read_text())
+    scene = SpinScene.model_validate(truth["scene"])
+    cam, pose = camera_from_config(scene.camera), scene.camera_pose.pose()
+    with np.load(out / "01_tracks.npz") as z:
+        colrow = z["colrow"]
+    fields = read_ply(out / "03_points.ply").fields
+    track = np.asarray(fields["track"], dtype=int)
+    miss = np.asarray(fields["miss_distance"])
+    # as a user would: well-determined points (seen in >= 5 frames, rays meeting closely)
+    n_obs = np.all(np.isfinite(colrow[:, track]), axis=2).sum(axis=0)
+    px = colrow[0, track]
+    px = px[np.all(np.isfinite(px), axis=1) & (n_obs >= 5) & (miss < np.median(miss))]
+    d = cam.ray_from_photo(cam.photo_from_pixel(px)) @ pose.rotation.T
+    t = cast_body_rays(scene.body(), pose.position, d)
+    P = pose.position + t[:, None] * d
+    ok = np.isfinite(t)
+    px, P = px[ok], P[ok]
+    D = np.linalg.norm(P[:, None] - P[None], axis=2)
+    i, j = np.unravel_index(np.argmax(D), D.shape)
+    return px[i].tolist(), px[j].tolist(), float(D[i, j])
+
+
+def _scaled_job(out, name, scale_toml):
+    import re
+
+    text = (out / "spin_job.toml").read_text()
+    text = re.sub(r"\[scale\]\ndistance_to_axis_m = [0-9.]+\n", "", text)
+    job = out / name
+    job.write_text(text + "\n[scale]\n" + scale_toml)
+    return job
+
+
+@pytest.mark.slow
+def test_spin_job_known_length_on_the_body_sets_the_scale(demo):
+    """Issue 6: no L, a known length between two body points picked in frame 0: the result
+    is metric (scale_known, source known_length, L within 2 % of the truth, its sigma
+    reported), scored without the true L; then L and the length together: L scales and the
+    length is a consistency check."""
+    out, _ = demo
+    a_px, b_px, length = _demo_far_pair(out)
+    assert length > 0.4  # m, on a body 1 m across
+    job = _scaled_job(out, "length_job.toml", f'known_length_m = {length}\nframe = "frames/frame_000.png"\n'
+                      f"a_px = {a_px}\nb_px = {b_px}\n")
+    res = runner.invoke(app, ["spin", str(job), "--out", str(out), "--no-report", "--json"])
+    assert res.exit_code == 0, res.output
+    s = json.loads(res.stdout)
+    truth = json.loads((out / "truth.json").read_text())
+    assert s["scale_known"] and s["scale_source"] == "known_length"
+    assert abs(s["L_m"] / truth["L_m"] - 1) < 0.02
+    assert 0 < s["L_sigma_m"] < 0.05 * s["L_m"]
+    assert s["known_length"]["applied"] and s["known_length"]["length_m"] == pytest.approx(length)
+    assert s["accuracy"]["point_error_median_m"] < 0.015
+    for key in ("rate_rad_s", "rate_sigma_rad_s", "axis_direction", "axis_point_m", "scale_known", "points"):
+        assert s[key] is not None, key
+    assert s["rate_rad_s"] == pytest.approx(math.radians(s["spin_rate_deg_s"]))
+    assert json.loads((out / "02_spin.json").read_text())["scale"]["source"] == "known_length"
+
+    # L and the length
+    both = _scaled_job(out, "both_job.toml", f"distance_to_axis_m = {truth['L_m']}\nknown_length_m = {length}\n"
+                       f"frame = 0\na_px = {a_px}\nb_px = {b_px}\n")
+    res = runner.invoke(app, ["spin", str(both), "--out", str(out), "--no-report"])
+    assert res.exit_code == 0, res.output
+    assert "known length check" in res.stdout
+    s = json.loads((out / "summary.json").read_text())
+    assert s["scale_source"] == "L" and s["L_m"] == pytest.approx(truth["L_m"])
+    c = s["known_length"]
+    assert not c["applied"] and abs(c["difference_percent"]) < 2.0 and c["sigma_m"] > 0
+
+
+@pytest.mark.slow
+def test_spin_job_known_length_far_from_every_track_names_the_pixel(demo):
+    """A pixel on the background (no track within the tolerance): one-line error naming the
+    pixel and the distance to the nearest track, exit code 2 (found from the stage-01 tracks,
+    before the estimation)."""
+    out, _ = demo
+    a_px, _, length = _demo_far_pair(out)
+    job = _scaled_job(out, "far_job.toml", f"known_length_m = {length}\nframe = 0\na_px = {a_px}\nb_px = [3.0, 3.0]\n")
+    res = runner.invoke(app, ["spin", str(job), "--out", str(out), "--no-report"])
+    assert res.exit_code == 2
+    assert "scale.b_px (frame 0) = [3.0, 3.0] in frame 0: the nearest track is" in res.stderr
+    assert "px away, more than the tolerance 3 px" in res.stderr
+
+
+def _tiny_job(tmp_path, scale_toml):
+    job = tmp_path / "job.toml"
+    job.write_text('[camera]\nfocal_length_mm = 8.0\npixel_pitch_um = 10.0\nimage_size_px = [64, 64]\n'
+                   '[[frames]]\nimage = "f0.png"\n[[frames]]\nimage = "f1.png"\n[scale]\n' + scale_toml)
+    return job
+
+
+def test_spin_job_known_length_bad_values_are_config_errors_naming_them(tmp_path):
+    """Non-positive length, a pixel outside the frame, an unknown frame, missing ends: one-line
+    ConfigErrors naming the key and the value, before any image is read."""
+    ends = 'frame = "f0.png"\na_px = [10.0, 10.0]\nb_px = [50.0, 40.0]\n'
+    with pytest.raises(ConfigError, match=r"scale.known_length_m.*greater than 0.*got -0.25"):
+        load_spin_job(_tiny_job(tmp_path, "known_length_m = -0.25\n" + ends))
+    with pytest.raises(ConfigError, match=r"known_length_m needs scale.a_px, scale.b_px"):
+        load_spin_job(_tiny_job(tmp_path, 'known_length_m = 0.25\nframe = 0\n'))
+    with pytest.raises(ConfigError, match=r"scale.a_px given without scale.known_length_m"):
+        load_spin_job(_tiny_job(tmp_path, 'a_px = [1.0, 2.0]\n'))
+    job = _tiny_job(tmp_path, 'known_length_m = 0.25\nframe = "f0.png"\na_px = [70.0, 10.0]\nb_px = [50.0, 40.0]\n')
+    res = runner.invoke(app, ["spin", str(job), "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2
+    assert "scale.a_px = [70, 10] px is outside the 64 x 64 px frame" in res.stderr
+    job = _tiny_job(tmp_path, 'known_length_m = 0.25\nframe = "f9.png"\na_px = [7.0, 10.0]\nb_px = [50.0, 40.0]\n')
+    res = runner.invoke(app, ["spin", str(job), "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2 and "scale.frame = 'f9.png' is none of the frames" in res.stderr

@@ -228,3 +228,97 @@ def test_input_errors_name_the_value():
         pair_motions(np.full((2, 3, 2), np.nan), CAM)
     with pytest.raises(InputError, match="model"):
         adjust_spin(np.zeros((2, 3, 2)), CAM, POSE0, None, model="wobble")  # type: ignore[arg-type]
+
+
+# ----------------------------------------------------------------------------- known length
+BODY_SIZE = 1.0 * METRE  # potato_body: mean radius 0.5 m
+
+
+def _far_pair_in_frame0(sol, xy, X):
+    """Two well-separated true body points seen in frame 0 and reconstructed: their true
+    pixels (projected by the fixed camera = frame 0) and their true distance."""
+    from monostereo.geometry.pose import project
+
+    ok_tracks = sol.track_index[sol.intersection.ok]
+    idx = ok_tracks[np.all(np.isfinite(xy[0, ok_tracks]), axis=1)]
+    D = np.linalg.norm(X[idx, None] - X[None, idx], axis=2)
+    i, j = np.unravel_index(np.argmax(D), D.shape)
+    px = CAM.pixel_from_photo(project(X[[idx[i], idx[j]]], POSE0, CAM))
+    return px[0], px[1], float(D[i, j])
+
+
+@pytest.fixture(scope="module")
+def noisy_relative(body):
+    """0.3 px Gaussian noise, no L: the up-to-scale solution, its tracks and the true points."""
+    xy, X = exact_tracks(body, noise_px=0.3)
+    return xy, X, reconstruct_spin(xy, CAM, times=TIMES, L=None)
+
+
+def test_known_length_on_the_body_recovers_the_metric_shape(noisy_relative):
+    """Issue 6: two well-separated body points seen in frame 0, given by their true pixels
+    and their true distance, scale the up-to-scale solution: the points match the truth to
+    an RMSE below 0.5 % of the body size (as with L given), L itself to 0.5 %, and the
+    scale's sigma (from the two points' covariances) is reported and small."""
+    from monostereo.spin import apply_known_length
+
+    xy, X, rel = noisy_relative
+    assert not rel.motion.scale_known
+    a_px, b_px, length = _far_pair_in_frame0(rel, xy, X)
+    assert length > 0.4 * BODY_SIZE
+    sol, kl = apply_known_length(rel, xy, CAM, POSE0, length=length, frame=0, a_px=a_px, b_px=b_px)
+    assert kl.applied and sol.motion.scale_known
+    ok = sol.intersection.ok
+    e = np.linalg.norm(sol.intersection.xyz[ok] - X[sol.track_index[ok]], axis=1)
+    assert np.sqrt(np.mean(e**2)) < 0.005 * BODY_SIZE
+    L = float(AXIS.distance(POSE0.position))
+    assert abs(sol.motion.L - L) < 0.005 * L
+    assert abs(np.linalg.norm(sol.motion.axis.point - POSE0.position) - sol.motion.L) < 1e-9 * METRE
+    assert 0 < kl.scale_sigma_rel < 0.01
+    # the two picked points are now |A - B| = length apart, and the covariance scaled too
+    A, B = sol.intersection.xyz[kl.points]
+    assert np.linalg.norm(A - B) == pytest.approx(length, rel=1e-12)
+    f2 = kl.factor**2
+    assert np.allclose(sol.intersection.covariance, rel.intersection.covariance * f2)
+
+
+def test_known_length_with_L_is_a_consistency_check(body):
+    """L given and a known length: L keeps the scale (the solution is unchanged) and the
+    length is reported with its disagreement, here within 4 sigma of zero (noisy tracks)."""
+    from monostereo.spin import apply_known_length
+
+    xy, X = exact_tracks(body, noise_px=0.3)
+    L = float(AXIS.distance(POSE0.position))
+    sol = reconstruct_spin(xy, CAM, times=TIMES, L=L)
+    a_px, b_px, length = _far_pair_in_frame0(sol, xy, X)
+    same, kl = apply_known_length(sol, xy, CAM, POSE0, length=length, frame=0, a_px=a_px, b_px=b_px)
+    assert same is sol and not kl.applied and kl.factor == 1.0
+    c = kl.summary()
+    assert c["measured_m"] == pytest.approx(length, rel=0.01)
+    assert abs(c["difference_sigmas"]) < 4
+    # a wrong length is flagged by its disagreement
+    _, bad = apply_known_length(sol, xy, CAM, POSE0, length=1.1 * length, frame=0, a_px=a_px, b_px=b_px)
+    assert bad.summary()["difference_percent"] == pytest.approx(100 * (1 / 1.1 - 1), abs=1.0)
+
+
+def test_known_length_bad_inputs_are_typed_errors_naming_the_value(noisy_relative):
+    """Pixel outside the image, no track near the pixel, non-positive length, both ends on
+    one point: typed errors naming the value (and the distance to the nearest track)."""
+    from monostereo.spin import apply_known_length
+
+    xy, X, rel = noisy_relative
+    a_px, b_px, length = _far_pair_in_frame0(rel, xy, X)
+    kw = dict(frame=0, a_px=a_px, b_px=b_px)
+    with pytest.raises(InputError, match=r"known length = -0.25 m"):
+        apply_known_length(rel, xy, CAM, POSE0, length=-0.25, frame=0, a_px=a_px, b_px=b_px)
+    with pytest.raises(InputError, match=r"known length = 0"):
+        apply_known_length(rel, xy, CAM, POSE0, length=0.0, **kw)
+    with pytest.raises(InputError, match=r"a_px = \[170.0, 20.0\] px is outside the 160 x 160 px image"):
+        apply_known_length(rel, xy, CAM, POSE0, length=length, frame=0, a_px=[170.0, 20.0], b_px=b_px)
+    # the tracks start inside 30..130 px: the corner is far from every track
+    with pytest.raises(DataError, match=r"b_px = \[2.0, 2.0\] in frame 0: the nearest reconstructed point .* is "
+                                        r"[0-9.]+ px away, more than the tolerance 3 px"):
+        apply_known_length(rel, xy, CAM, POSE0, length=length, frame=0, a_px=a_px, b_px=[2.0, 2.0])
+    with pytest.raises(DataError, match="both nearest to track"):
+        apply_known_length(rel, xy, CAM, POSE0, length=length, frame=0, a_px=a_px, b_px=a_px + 0.5)
+    with pytest.raises(InputError, match="frame = 9"):
+        apply_known_length(rel, xy, CAM, POSE0, length=length, frame=9, a_px=a_px, b_px=b_px)

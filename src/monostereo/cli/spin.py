@@ -27,8 +27,10 @@ def register(app: typer.Typer) -> None:
         """Estimate the spin axis and rate from SIFT tracks, intersect the body points, score.
 
         The body turns right-handed about +axis; points are in the body frame (= the lab
-        frame at the first frame), m. Without [scale] distance_to_axis_m everything is in
-        units of L, the camera-to-axis distance.
+        frame at the first frame), m. The scale comes from [scale] distance_to_axis_m (L, the
+        camera-to-axis distance) or from [scale] known_length_m between two body points
+        (a_px, b_px in one frame); with both, L scales and the length is checked; with
+        neither everything is in units of L.
         """
         from monostereo.pipeline.spin import run_spin, spin_demo
 
@@ -60,7 +62,19 @@ def register(app: typer.Typer) -> None:
         typer.echo(f"frames / tracks / points   {summary['frames']} / {summary['tracks']} / {summary['points']}")
         typer.echo("spin rate                  " + ("n/a (no frame times)" if rate is None else f"{rate:.6g} deg/s"))
         typer.echo("axis direction (lab)       (" + ", ".join(f"{v:.6f}" for v in summary["axis_direction"]) + ")")
-        typer.echo("axis point (lab)           (" + ", ".join(f"{v:.6g}" for v in summary["axis_point_m"]) + f") {unit}")
+        point = summary["axis_point_m"] if summary["scale_known"] else summary["axis_point_units_of_L"]
+        typer.echo("axis point (lab)           (" + ", ".join(f"{v:.6g}" for v in point) + f") {unit}")
+        src = summary.get("scale_source")
+        if src is None:
+            typer.echo("scale                      unknown: lengths in units of L (give [scale] distance_to_axis_m or known_length_m)")
+        else:
+            sig = summary.get("L_sigma_m")
+            extra = f" +- {sig:.3g} m" if src == "known_length" and sig is not None else ""
+            typer.echo(f"{'scale (' + src + ')':<27s}L = {summary['L_m']:.6g} m{extra}")
+        kl = summary.get("known_length")
+        if kl is not None and not kl["applied"]:
+            typer.echo(f"known length check         measured {kl['measured_m']:.6g} m for {kl['length_m']:.6g} m "
+                       f"({kl['difference_percent']:+.3g} %)")
         if summary["rms_px"] is not None:
             typer.echo(f"reprojection RMS           {summary['rms_px']:.3f} px")
         if summary["median_sigma_m"] is not None:

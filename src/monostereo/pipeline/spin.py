@@ -26,8 +26,14 @@ A spin job (TOML; units in the key names)::
     image = "frames/frame_000.png"
     time_s = 0.0
 
-    [scale]                        # optional: the camera-to-axis distance L (else L = 1)
+    [scale]                        # optional: the camera-to-axis distance L (else L = 1) ...
     distance_to_axis_m = 4.0
+    known_length_m = 0.25          # ... and/or a known distance between two body points
+    frame = "frames/frame_000.png" # the frame (as in frames[].image, or its 0-based index)
+    a_px = [120.0, 88.5]           # the two ends in that frame, [col, row] px; each is the
+    b_px = [201.0, 140.0]          # reconstructed point whose track is nearest to it there,
+    tolerance_px = 3.0             # within this distance (px)
+                                   # L and a length: L scales, the length is a check
 
     [known]                        # optional: a known axis and rate (the paper's case)
     axis_point_m = [0.0, 0.0, -4.0]
@@ -64,7 +70,7 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from monostereo.errors import ConfigError, DataError, InputError
 from monostereo.geometry.camera import Camera
@@ -111,9 +117,30 @@ class SpinFrame(_Strict):
 
 
 class ScaleConfig(_Strict):
-    """The scale: distance (m) from the camera centre to the spin axis."""
+    """The scale: distance (m) from the camera centre to the spin axis, and/or a known
+    length (m) between two body points given as pixels [col, row] of one frame."""
 
     distance_to_axis_m: FiniteFloat | None = Field(default=None, gt=0)
+    known_length_m: FiniteFloat | None = Field(default=None, gt=0)
+    frame: str | int | None = None
+    a_px: tuple[FiniteFloat, FiniteFloat] | None = None
+    b_px: tuple[FiniteFloat, FiniteFloat] | None = None
+    tolerance_px: FiniteFloat = Field(default=3.0, gt=0)
+
+    @model_validator(mode="after")
+    def _known_length_complete(self):
+        ends = {"frame": self.frame, "a_px": self.a_px, "b_px": self.b_px}
+        if self.known_length_m is not None:
+            missing = [k for k, v in ends.items() if v is None]
+            if missing:
+                raise ValueError(f"known_length_m needs {', '.join('scale.' + k for k in missing)} "
+                                 "(the frame and the two ends [col, row] px)")
+        else:
+            given = [k for k, v in ends.items() if v is not None]
+            if given:
+                raise ValueError(f"{', '.join('scale.' + k for k in given)} given without scale.known_length_m "
+                                 "(the length between the two ends, m)")
+        return self
 
 
 class KnownSpin(_Strict):
@@ -357,9 +384,12 @@ def run_spin(job: SpinJob | str | os.PathLike, out_dir, *, progress: Callable[[s
     if camera.pixel_pitch is None or camera.image_size is None:
         raise ConfigError("camera: a spin job needs pixel_pitch_um and image_size_px (the tracks are in pixels)")
     cpose = job.camera_pose.pose()
+    kl_frame = _known_length_frame(job, camera)
     times = [f.time_s for f in job.frames]
     times = None if any(t is None for t in times) else np.array(times)
     colrow = _tracks_stage(job, camera, out, say)
+    if kl_frame is not None:
+        _check_near_tracks(job, colrow, kl_frame)
     ok = np.all(np.isfinite(colrow), axis=2)
     xy = np.full(colrow.shape, np.nan)
     xy[ok] = camera.photo_from_pixel(colrow[ok])
@@ -375,10 +405,33 @@ def run_spin(job: SpinJob | str | os.PathLike, out_dir, *, progress: Callable[[s
                            sigma_px=job.adjust.sigma_px, outlier_px=job.adjust.outlier_px,
                            min_observations=min(job.adjust.min_observations, len(job.frames)),
                            progress=lambda m: say("02 spin: " + m), **kw)
+    source = "L" if sol.motion.scale_known else None
+    kl = None
+    if kl_frame is not None:
+        from monostereo.spin.scale import apply_known_length
+
+        sc = job.scale
+        sol, kl = apply_known_length(sol, xy, camera, cpose, length=sc.known_length_m, frame=kl_frame, a_px=sc.a_px,
+                                     b_px=sc.b_px, tolerance_px=sc.tolerance_px,
+                                     names=(f"scale.a_px (frame {sc.frame!r})", f"scale.b_px (frame {sc.frame!r})"))
+        if kl.applied:
+            source = "known_length"
+            say(f"02 spin: scale from the known length: L = {sol.motion.L:.6g} m "
+                f"(1-sigma {100 * (kl.scale_sigma_rel or 0.0):.3g} %)")
+        else:
+            c = kl.summary()
+            say(f"02 spin: known length check: measured {c['measured_m']:.6g} m for {c['length_m']:.6g} m "
+                f"({c['difference_percent']:+.3g} %)")
+    # the sigma of the scale is known only when the length set it (a given L carries none)
+    scale_sigma_rel = kl.scale_sigma_rel if (kl is not None and kl.applied) else None
+    scale = {"scale_known": sol.motion.scale_known, "source": source, "L_m": sol.motion.L,
+             "scale_sigma_rel": scale_sigma_rel,
+             "L_sigma_m": None if scale_sigma_rel is None else scale_sigma_rel * sol.motion.L,
+             "known_length": None if kl is None else kl.summary()}
     spin = {"motion": sol.motion.summary(),
             "initial": None if sol.initial is None else sol.initial.summary(),
             "pairs": [{"i": p.i, "j": p.j, "n_points": p.n_points, "n_inliers": p.n_inliers} for p in sol.pairs],
-            "paper_base": sol.paper_base}
+            "paper_base": sol.paper_base, "scale": scale}
     if sol.adjustment is not None:
         a = sol.adjustment
         spin["adjustment"] = {"model": a.model, "rms_px": a.rms_px, "rms_px_per_frame": a.rms_px_per_frame,
@@ -394,10 +447,17 @@ def run_spin(job: SpinJob | str | os.PathLike, out_dir, *, progress: Callable[[s
               miss=inter.miss_distance[good], angle=inter.angle[good], track=sol.track_index[good].astype(np.int32))
     say(f"03 points: {int(good.sum())} of {len(good)} tracks intersected without flags")
     sig = inter.sigma_xyz[good] if inter.covariance is not None else None
+    a = sol.adjustment
+    known = sol.motion.scale_known
     summary = {
         "frames": len(job.frames), "tracks": int(colrow.shape[1]), "points": int(good.sum()),
+        "rate_rad_s": sol.motion.spin_rate, "rate_sigma_rad_s": None if a is None else a.sigma_rate,
         "spin_rate_deg_s": spin["motion"]["spin_rate_deg_s"], "axis_direction": spin["motion"]["axis_direction"],
-        "axis_point_m": spin["motion"]["axis_point_m"], "L_m": sol.motion.L, "scale_known": sol.motion.scale_known,
+        "axis_point_m": spin["motion"]["axis_point_m"] if known else None,
+        "axis_point_units_of_L": None if known else spin["motion"]["axis_point_m"],
+        "L_m": sol.motion.L, "scale_known": known, "scale_source": source,
+        "scale_sigma_rel": scale["scale_sigma_rel"], "L_sigma_m": scale["L_sigma_m"],
+        "known_length": scale["known_length"],
         "rms_px": None if sol.adjustment is None else sol.adjustment.rms_px,
         "median_sigma_m": None if sig is None else float(np.median(np.linalg.norm(sig, axis=1))),
         "paper_base_scale_error": sol.paper_base[0]["scale_error"] if sol.paper_base else None,
@@ -414,6 +474,50 @@ def run_spin(job: SpinJob | str | os.PathLike, out_dir, *, progress: Callable[[s
         say("04 accuracy: written")
     atomic_write_text(out / "summary.json", json.dumps(to_jsonable(summary), indent=2))
     return to_jsonable(summary)
+
+
+def _known_length_frame(job: SpinJob, camera: Camera) -> int | None:
+    """The frame index of ``[scale] frame`` (image as in frames[].image, or 0-based index);
+    checks that a_px and b_px lie in the image. None without a known length."""
+    sc = job.scale
+    if sc.known_length_m is None:
+        return None
+    names = [f.image for f in job.frames]
+    if isinstance(sc.frame, int):
+        if not 0 <= sc.frame < len(names):
+            raise ConfigError(f"scale.frame = {sc.frame}: expected a frame index 0..{len(names) - 1} or a frames[].image")
+        i = sc.frame
+    else:
+        hits = [k for k, n in enumerate(names) if n == sc.frame or job.resolve(n).resolve() == job.resolve(sc.frame).resolve()]
+        if not hits:
+            shown = ", ".join(repr(n) for n in names[:3]) + (", ..." if len(names) > 3 else "")
+            raise ConfigError(f"scale.frame = {sc.frame!r} is none of the frames ({shown}): give a frames[].image or its index")
+        i = hits[0]
+    w, h = camera.image_size
+    for key in ("a_px", "b_px"):
+        c, r = getattr(sc, key)
+        if not (-0.5 <= c <= w - 0.5 and -0.5 <= r <= h - 0.5):
+            raise ConfigError(f"scale.{key} = [{c:g}, {r:g}] px is outside the {w} x {h} px frame: give [col, row] "
+                              f"with -0.5 <= col <= {w - 0.5:g}, -0.5 <= row <= {h - 0.5:g}")
+    return i
+
+
+def _check_near_tracks(job: SpinJob, colrow: np.ndarray, frame: int) -> None:
+    """Before the estimation: a DataError when no track at all (of 01_tracks) is observed
+    within ``scale.tolerance_px`` of a_px or b_px in the frame (the reconstructed points
+    are a subset of these; :func:`monostereo.spin.apply_known_length` checks those)."""
+    sc = job.scale
+    obs = colrow[frame]
+    obs = obs[np.all(np.isfinite(obs), axis=1)]
+    for key in ("a_px", "b_px"):
+        p = np.asarray(getattr(sc, key), dtype=float)
+        d = float(np.hypot(*(obs - p).T).min()) if len(obs) else math.inf
+        if d > sc.tolerance_px:
+            raise DataError(
+                f"scale.{key} (frame {sc.frame!r}) = {p.tolist()} in frame {frame}: the nearest track is {d:.1f} px away, "
+                f"more than the tolerance {sc.tolerance_px:g} px (scale.tolerance_px); pick a pixel on a tracked "
+                "feature (01_tracks.npz colrow, 03_points.ply track) or raise the tolerance"
+            )
 
 
 def spin_accuracy(sol, camera: Camera, camera_pose: Pose, truth: dict, *, xy: np.ndarray) -> dict:

@@ -5,6 +5,8 @@
 * :mod:`monostereo.spin.estimate` - the spin axis, the angles and the rate from SIFT tracks
   (essential matrices, then a bundle adjustment of axis, rate and points), the shape by
   intersection with the equivalent poses, the scale from the camera-to-axis distance L.
+* :mod:`monostereo.spin.scale` - the scale from a known length between two body points
+  picked in one frame (or that length as a check of L).
 
 The geometry (equivalent poses, exact chord base vs the paper's ``2 L tan(a/2)``) is
 :mod:`monostereo.geometry.rotating_body`; the stages on disk are
@@ -26,6 +28,7 @@ from monostereo.spin.estimate import (
     pair_motions,
     reconstruct_spin,
 )
+from monostereo.spin.scale import KnownLength, apply_known_length, locate_point, scale_solution
 
 __all__ = [
     "SpinningBody",
@@ -40,4 +43,8 @@ __all__ = [
     "adjust_spin",
     "body_mask",
     "reconstruct_spin",
+    "KnownLength",
+    "locate_point",
+    "scale_solution",
+    "apply_known_length",
 ]

@@ -1,5 +1,7 @@
 """The spin axis, angles and rate from tracks; the shape by intersection; the scale from L.
 
+(The scale from a known length on the body instead: :mod:`monostereo.spin.scale`.)
+
 A body turning about a fixed axis (point O, unit direction k) is filmed by ONE fixed,
 calibrated camera (pose ``S0, R0`` in the lab). In the camera frame a body point moves
 between frames i and j as ``p_j = R_ji p_i + t_ji`` with
@@ -123,7 +125,8 @@ class SpinMotion:
     L : float
         Distance of the camera centre from the axis (m, or 1 in relative units).
     scale_known : bool
-        Whether L was given (metric) or set to 1 (relative units).
+        Whether the solution is metric (L given, or the scale set from a known length on
+        the body by :func:`monostereo.spin.scale.apply_known_length`) or in units of L (L = 1).
 
     Convention: module docstring.
     """

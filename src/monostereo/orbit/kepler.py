@@ -184,10 +184,14 @@ def propagate_kepler(r0, v0, dt, mu) -> tuple[np.ndarray, np.ndarray]:
     for _ in range(_KEPLER_MAX_ITER):
         z = alpha * chi * chi
         c, s = stumpff_c(z), stumpff_s(z)
-        F = sigma0 * chi * chi * c + (1 - alpha * r0n) * chi**3 * s + r0n * chi - sqmu * dt
+        terms = (sigma0 * chi * chi * c, (1 - alpha * r0n) * chi**3 * s, r0n * chi)
+        F = terms[0] + terms[1] + terms[2] - sqmu * dt
         dF = chi * chi * c + sigma0 * chi * (1 - z * s) + r0n * (1 - z * c)  # = r (m)
         d2F = sigma0 * (1 - z * c) + (1 - alpha * r0n) * chi * (1 - z * s)
-        converged = np.abs(F) <= _KEPLER_RTOL * scale
+        # F is a sum of terms much larger than sqrt(mu) dt on long hyperbolic arcs: its
+        # rounding floor scales with the largest term, not with the time alone.
+        floor = 16 * np.finfo(float).eps * (np.abs(terms[0]) + np.abs(terms[1]) + np.abs(terms[2]))
+        converged = np.abs(F) <= _KEPLER_RTOL * scale + floor
         if np.all(converged):
             break
         disc = np.sqrt(np.abs((n - 1) ** 2 * dF * dF - n * (n - 1) * F * d2F))

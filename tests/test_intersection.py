@@ -341,6 +341,83 @@ def test_covariance_matches_monte_carlo(model):
     assert s_pred[2] > 1 * METRE  # a real depth uncertainty (B/H ~ 0.16 at 100 km)
 
 
+def central_difference_covariance(xy, poses, cam, sigma, h_rel=1e-6):
+    """Test oracle: first-order propagation through ``intersect(model="rigorous")`` by central
+    differences of every photo coordinate (step 1e-6 f); unobserved coordinates add nothing."""
+    n, N = xy.shape[0], xy.shape[1]
+    sigma = np.broadcast_to(np.asarray(sigma, float), (n,))
+    cov = np.zeros((N, 3, 3))
+    for i in range(n):
+        for c, f in enumerate((cam.fx, cam.fy)):
+            h = h_rel * f
+            plus, minus = xy.copy(), xy.copy()
+            plus[i, :, c] += h
+            minus[i, :, c] -= h
+            g = (intersect(plus, poses, cam).xyz - intersect(minus, poses, cam).xyz) / (2 * h)
+            g = np.where(np.isfinite(xy[i, :, c])[:, None], g, 0.0)
+            cov += sigma[i] ** 2 * g[:, :, None] * g[:, None, :]
+    return cov
+
+
+def random_geometry(rng, n_frames, n_points=300):
+    """Random orbital-like frames (general attitudes, bases 5-15 km at 40-60 km) and points."""
+    cam = Camera(rng.uniform(0.03, 0.1))
+    centre = rng.uniform(-1e6, 1e6, 3)
+    poses = [Pose.from_opk(centre + [k * rng.uniform(5e3, 15e3), rng.normal(0, 500), rng.normal(0, 500)],
+                           *rng.normal(0, 0.05, 3)) for k in range(n_frames)]
+    pts = centre + np.column_stack([rng.uniform(-4e3, 12e3, n_points), rng.uniform(-5e3, 5e3, n_points),
+                                    -rng.uniform(4e4, 6e4, n_points)])
+    xy = project(pts, poses, cam) + rng.normal(0, 2e-6, (n_frames, n_points, 2))
+    return cam, poses, xy
+
+
+@pytest.mark.parametrize("n_frames", [2, 3])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_rigorous_analytic_covariance_matches_central_differences(n_frames, seed):
+    """The analytic first-order covariance of 'rigorous' (dx = -A^-1 [dd (d.r) + d (dd.r)])
+    equals the central-difference propagation through the estimator to 1e-6 relative, on
+    random geometries with per-frame sigmas (3 frames: some points seen by only 2)."""
+    rng = np.random.default_rng(seed)
+    cam, poses, xy = random_geometry(rng, n_frames)
+    if n_frames == 3:
+        xy[rng.integers(0, 3, 100), np.arange(100)] = np.nan
+    sigma = rng.uniform(0.5e-6, 3e-6, n_frames)
+    res = intersect(xy, poses, cam, sigma=sigma)
+    assert np.all(res.ok)
+    want = central_difference_covariance(xy, poses, cam, sigma)
+    scale = np.abs(want).max(axis=(1, 2))
+    assert np.all(np.abs(res.covariance - want).max(axis=(1, 2)) <= 1e-6 * scale)
+    assert np.allclose(res.covariance, np.swapaxes(res.covariance, 1, 2), rtol=0, atol=0)
+
+
+def test_rigorous_covariance_rotation_sensitivity_matches_central_differences():
+    """rigorous_covariance's dP/dtheta for frame 2 turned about an axis equals central
+    differences of the intersection with the turned pose (1e-6 relative), and its share
+    sigma^2 s s^T is added to the image covariance."""
+    from monostereo.geometry.intersection import rigorous_covariance
+    from monostereo.geometry.rotation import rotation_from_opk
+
+    rng = np.random.default_rng(5)
+    cam, poses, xy = random_geometry(rng, 2)
+    res = intersect(xy, poses, cam)
+    axis = rotation_from_opk(*rng.normal(0, 0.5, 3))[:, 1]
+    cov, sens = rigorous_covariance(xy, poses, cam, res.xyz, 1e-6, rotation_frame=1, rotation_axis=axis,
+                                    rotation_sigma=3e-6)
+    h = 1e-6
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    turned = [[poses[0], Pose(poses[1].position, rotation_from_axis(K, t) @ poses[1].rotation)] for t in (h, -h)]
+    num = (intersect(xy, turned[0], cam).xyz - intersect(xy, turned[1], cam).xyz) / (2 * h)
+    assert np.all(np.abs(sens - num).max(axis=1) <= 1e-6 * np.abs(num).max(axis=1))
+    image_only, zero = rigorous_covariance(xy, poses, cam, res.xyz, 1e-6)
+    assert np.all(zero == 0)
+    assert np.allclose(cov, image_only + 9e-12 * sens[:, :, None] * sens[:, None, :], rtol=1e-12, atol=0)
+
+
+def rotation_from_axis(K, t):
+    """Rodrigues: the rotation by t (rad) about the unit axis of the skew matrix K."""
+    return np.eye(3) + math.sin(t) * K + (1 - math.cos(t)) * K @ K
+
+
 def test_sigma_per_frame_weights_the_optimal_estimate():
     """A frame with a 10x worse sigma gets 100x less weight: the optimal covariance shrinks
     compared with equal sigmas set to the worse value."""

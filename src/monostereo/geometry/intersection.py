@@ -55,6 +55,7 @@ __all__ = [
     "Intersection",
     "intersect",
     "projection_jacobians",
+    "rigorous_covariance",
     "flag_names",
 ]
 
@@ -403,6 +404,128 @@ def _rigorous2_kernel(obs, x0, y0, fx, fy, R, S, min_angle, xyz, flags, miss, an
 
 
 @numba.njit(parallel=True, cache=True, error_model="numpy")
+def _rigorous_cov_kernel(obs, x0, y0, fx, fy, R, S, sig2, xyz, rot_frame, ax, ay, az, rot_var, cov, sens):  # pragma: no cover
+    """Analytic first-order covariance of the rigorous point (and its sensitivity to a rotation).
+
+    For x = A^-1 b, A = sum P_i, P_i = I - d_i d_i^T, b = sum P_i S_i, a change dd_i of the unit
+    ray i moves x by dx = -A^-1 [dd_i (d_i . r_i) + d_i (dd_i . r_i)], r_i = S_i - x. With
+    d = R m / |m|, m = (u, v, -1): dd/du = (I - d d^T) R e_0 / |m|, so d(photo x) = fx du
+    gives dd = (I - d d^T) R[:, 0] / (fx |m|) (y: column 1, fy). cov = sum_i sig2_i sum_c g g^T.
+    rot_frame >= 0: sens = dx/dtheta for frame rot_frame turned about the unit axis a in the
+    object frame (dd = a x d), and cov += rot_var sens sens^T. xyz relative to S[0].
+    """
+    n, N = obs.shape[0], obs.shape[1]
+    ifx = 1.0 / fx
+    ify = 1.0 / fy
+    n_chunks = (N + _CHUNK - 1) // _CHUNK
+    for ch in numba.prange(n_chunks):
+        d = np.empty((n, 3))
+        im = np.empty(n)
+        seen = np.empty(n, dtype=np.bool_)
+        for k in range(ch * _CHUNK, min(N, (ch + 1) * _CHUNK)):
+            px = xyz[k, 0]
+            py = xyz[k, 1]
+            pz = xyz[k, 2]
+            if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz)):
+                for p in range(3):
+                    sens[k, p] = 0.0
+                    for q in range(3):
+                        cov[k, p, q] = np.nan
+                continue
+            a00 = a01 = a02 = a11 = a12 = a22 = 0.0
+            for i in range(n):
+                uu = (obs[i, k, 0] - x0) * ifx
+                vv = (obs[i, k, 1] - y0) * ify
+                if not (math.isfinite(uu) and math.isfinite(vv)):
+                    seen[i] = False
+                    continue
+                seen[i] = True
+                dx, dy, dz = _unit_ray(R, i, uu, vv)
+                d[i, 0] = dx
+                d[i, 1] = dy
+                d[i, 2] = dz
+                im[i] = 1.0 / math.sqrt(uu * uu + vv * vv + 1.0)
+                a00 += 1.0 - dx * dx
+                a01 -= dx * dy
+                a02 -= dx * dz
+                a11 += 1.0 - dy * dy
+                a12 -= dy * dz
+                a22 += 1.0 - dz * dz
+            c00 = a11 * a22 - a12 * a12
+            c01 = a02 * a12 - a01 * a22
+            c02 = a01 * a12 - a02 * a11
+            c11 = a00 * a22 - a02 * a02
+            c12 = a01 * a02 - a00 * a12
+            c22 = a00 * a11 - a01 * a01
+            det = a00 * c00 + a01 * c01 + a02 * c02
+            if not (det > 0.0) or not math.isfinite(det):
+                for p in range(3):
+                    sens[k, p] = 0.0
+                    for q in range(3):
+                        cov[k, p, q] = np.nan
+                continue
+            idet = 1.0 / det
+            s00 = s01 = s02 = s11 = s12 = s22 = 0.0
+            t0 = t1 = t2 = 0.0
+            for i in range(n):
+                if not seen[i]:
+                    continue
+                dx = d[i, 0]
+                dy = d[i, 1]
+                dz = d[i, 2]
+                rx = S[i, 0] - px
+                ry = S[i, 1] - py
+                rz = S[i, 2] - pz
+                dr = dx * rx + dy * ry + dz * rz
+                for c in range(3):
+                    if c < 2:
+                        # dd/d(photo coordinate c) = (I - d d^T) R[:, c] / (f_c |m|)
+                        sc = im[i] * (ifx if c == 0 else ify)
+                        qx = R[i, 0, c]
+                        qy = R[i, 1, c]
+                        qz = R[i, 2, c]
+                        qd = qx * dx + qy * dy + qz * dz
+                        ex = (qx - qd * dx) * sc
+                        ey = (qy - qd * dy) * sc
+                        ez = (qz - qd * dz) * sc
+                    else:
+                        if i != rot_frame:
+                            continue
+                        ex = ay * dz - az * dy
+                        ey = az * dx - ax * dz
+                        ez = ax * dy - ay * dx
+                    er = ex * rx + ey * ry + ez * rz
+                    h0 = ex * dr + dx * er
+                    h1 = ey * dr + dy * er
+                    h2 = ez * dr + dz * er
+                    g0 = -(c00 * h0 + c01 * h1 + c02 * h2) * idet
+                    g1 = -(c01 * h0 + c11 * h1 + c12 * h2) * idet
+                    g2 = -(c02 * h0 + c12 * h1 + c22 * h2) * idet
+                    if c < 2:
+                        w = sig2[i]
+                    else:
+                        t0 = g0
+                        t1 = g1
+                        t2 = g2
+                        w = rot_var
+                    s00 += w * g0 * g0
+                    s01 += w * g0 * g1
+                    s02 += w * g0 * g2
+                    s11 += w * g1 * g1
+                    s12 += w * g1 * g2
+                    s22 += w * g2 * g2
+            sens[k, 0] = t0
+            sens[k, 1] = t1
+            sens[k, 2] = t2
+            cov[k, 0, 0] = s00
+            cov[k, 0, 1] = cov[k, 1, 0] = s01
+            cov[k, 0, 2] = cov[k, 2, 0] = s02
+            cov[k, 1, 1] = s11
+            cov[k, 1, 2] = cov[k, 2, 1] = s12
+            cov[k, 2, 2] = s22
+
+
+@numba.njit(parallel=True, cache=True, error_model="numpy")
 def _optimal_kernel(obs, x0, y0, fx, fy, R, S, w, max_iter, tol, xyz, flags, info):  # pragma: no cover
     """Gauss-Newton per point; info (N, 6) receives the upper triangle of J^T W J."""
     n, N = obs.shape[0], obs.shape[1]
@@ -592,42 +715,44 @@ def _paper_solve(obs, camera, R, S, poses) -> tuple[np.ndarray, np.ndarray]:
     a = float(opk2[1])
     ca, sa = math.cos(a), math.sin(a)
     u1, v1, u2, v2 = u[0], v[0], u[1], v[1]
-    s1, s2 = S[0], S[1]
-    k2 = u2 * ca - sa  # [x2 cos a - f sin a] / f
-    # rows: (9) [1, 0, u1] . P = Xs1 + Zs1 u1   (10) [0, 1, v1] . P = Ys1 + Zs1 v1
-    #       (13) [1, 0, k2] . P = Xs2 + Zs2 k2  (14) [0, 1, v2] . P = Ys2 + Zs2 v2
-    r9 = s1[0] + s1[2] * u1
-    r10 = s1[1] + s1[2] * v1
-    r13 = s2[0] + s2[2] * k2
-    r14 = s2[1] + s2[2] * v2
-    a00 = np.full_like(u1, 2.0)
-    a11 = np.full_like(u1, 2.0)
-    a01 = np.zeros_like(u1)
-    a02 = u1 + k2
-    a12 = v1 + v2
-    a22 = u1 * u1 + k2 * k2 + v1 * v1 + v2 * v2
-    b0 = r9 + r13
-    b1 = r10 + r14
-    b2 = u1 * r9 + k2 * r13 + v1 * r10 + v2 * r14
-    A = np.stack([np.stack([a00, a01, a02], -1), np.stack([a01, a11, a12], -1), np.stack([a02, a12, a22], -1)], -2)
-    b = np.stack([b0, b1, b2], -1)
     N = u1.shape[0]
-    xyz = np.full((N, 3), np.nan)
-    flags = np.zeros(N, dtype=np.int64)
-    seen = np.isfinite(u1) & np.isfinite(v1) & np.isfinite(u2) & np.isfinite(v2)
-    flags[~seen] = FLAG_TOO_FEW_RAYS
-    if np.any(seen):
-        As, bs = A[seen], b[seen]
-        det = np.linalg.det(As)
-        tr = np.trace(As, axis1=1, axis2=2)
-        good = det > _SINGULAR_REL * tr**3
-        sol = np.full((As.shape[0], 3), np.nan)
-        if np.any(good):
-            sol[good] = np.linalg.solve(As[good], bs[good][..., None])[..., 0]
-        idx = np.flatnonzero(seen)
-        xyz[idx] = sol
-        flags[idx[~good]] = FLAG_SINGULAR
+    xyz = np.empty((N, 3))
+    flags = np.empty(N, dtype=np.int64)
+    with _KERNEL_LOCK, numba.parallel_chunksize(_SCHEDULE_CHUNK):
+        _paper_kernel(u1, v1, u2, v2, ca, sa, np.ascontiguousarray(S, dtype=float), xyz, flags)
     return xyz, flags
+
+
+@numba.njit(parallel=True, cache=True, error_model="numpy")
+def _paper_kernel(u1, v1, u2, v2, ca, sa, S, xyz, flags):  # pragma: no cover
+    """Normal equations of eqs. (9), (10), (13), (14) per point, solved in closed form (adjugate)."""
+    s10, s11, s12 = S[0, 0], S[0, 1], S[0, 2]
+    s20, s21, s22 = S[1, 0], S[1, 1], S[1, 2]
+    for k in numba.prange(u1.shape[0]):
+        a1, b1, a2, b2 = u1[k], v1[k], u2[k], v2[k]
+        if not (math.isfinite(a1) and math.isfinite(b1) and math.isfinite(a2) and math.isfinite(b2)):
+            flags[k] = 8
+            xyz[k, 0] = xyz[k, 1] = xyz[k, 2] = np.nan
+            continue
+        k2 = a2 * ca - sa  # [x2 cos a - f sin a] / f
+        # rows: (9) [1, 0, u1] . P = Xs1 + Zs1 u1   (10) [0, 1, v1] . P = Ys1 + Zs1 v1
+        #       (13) [1, 0, k2] . P = Xs2 + Zs2 k2  (14) [0, 1, v2] . P = Ys2 + Zs2 v2
+        r9 = s10 + s12 * a1
+        r10 = s11 + s12 * b1
+        r13 = s20 + s22 * k2
+        r14 = s21 + s22 * b2
+        ok, q0, q1, q2, det, c00, c01, c02, c11, c12, c22 = _solve_sym3(
+            2.0, 0.0, a1 + k2, 2.0, b1 + b2, a1 * a1 + k2 * k2 + b1 * b1 + b2 * b2,
+            r9 + r13, r10 + r14, a1 * r9 + k2 * r13 + b1 * r10 + b2 * r14,
+        )
+        if ok:
+            flags[k] = 0
+            xyz[k, 0] = q0
+            xyz[k, 1] = q1
+            xyz[k, 2] = q2
+        else:
+            flags[k] = 16
+            xyz[k, 0] = xyz[k, 1] = xyz[k, 2] = np.nan
 
 
 # numba's fallback "workqueue" threading layer must not be entered by two threads at once;
@@ -690,8 +815,101 @@ def _inverse_or_nan(A: np.ndarray) -> np.ndarray:
     return out
 
 
+def _rigorous_covariance(obs, R, S, camera, sigma, xyz_rel, rot_frame=-1, rot_axis=None, rot_sigma=0.0,
+                         dtype=np.float64):
+    """Analytic first-order covariance (N, 3, 3) of the rigorous points and the sensitivity (N, 3).
+
+    ``xyz_rel``: the rigorous solution relative to ``S[0]`` (NaN = no point). ``rot_frame`` >= 0:
+    the sensitivity dP/dtheta (m/rad) of frame ``rot_frame`` turned about the unit object-frame
+    ``rot_axis``, and its share ``rot_sigma^2 s s^T`` added to the covariance; else zeros.
+    """
+    N = obs.shape[1]
+    cov = np.empty((N, 3, 3), dtype=dtype)
+    sens = np.empty((N, 3), dtype=dtype)
+    a = np.zeros(3) if rot_axis is None else np.asarray(rot_axis, float)
+    sig2 = np.ascontiguousarray(np.asarray(sigma, float) ** 2)
+    with _KERNEL_LOCK, numba.parallel_chunksize(1):
+        _rigorous_cov_kernel(obs, *_cam(camera), R, S, sig2, np.ascontiguousarray(xyz_rel, dtype=float),
+                             int(rot_frame), float(a[0]), float(a[1]), float(a[2]), float(rot_sigma) ** 2, cov, sens)
+    return cov, sens
+
+
+def rigorous_covariance(xy, poses, camera: Camera, xyz, sigma, *, rotation_frame: int | None = None,
+                        rotation_axis=None, rotation_sigma: float = 0.0, dtype=np.float64):
+    """Analytic first-order covariance of ``rigorous`` points, optionally with a rotation's share.
+
+    The same propagation as ``intersect(..., model="rigorous", sigma=...)`` (which calls it), for
+    points already intersected: for x = A^-1 b (A = sum P_i, P_i = I - d_i d_i^T, b = sum P_i S_i)
+    a change dd_i of the unit ray i gives dx = -A^-1 [dd_i (d_i . r_i) + d_i (dd_i . r_i)],
+    r_i = S_i - x; dd_i / d(photo coordinate) from d = R m / |m|, m = (x̄/fx, ȳ/fy, -1) (the lens
+    distortion's Jacobian neglected). Cov = sum_i sigma_i^2 sum_c g_ic g_ic^T.
+
+    Parameters
+    ----------
+    xy : (n_frames, N, 2) array_like
+        Measured photo coordinates (m), as for :func:`intersect`.
+    poses : sequence of Pose
+    camera : Camera
+    xyz : (N, 3) array_like
+        The rigorous points (m, object frame), e.g. ``intersect(xy, poses, camera).xyz``.
+    sigma : float or (n_frames,) array_like
+        Image sigma (m, photo coordinates, per axis).
+    rotation_frame : int, optional, keyword-only
+        Also the sensitivity s = dP/dtheta (m/rad) of the points to frame ``rotation_frame``
+        turned by theta about ``rotation_axis``; ``rotation_sigma^2 s s^T`` is added to the
+        covariance.
+    rotation_axis : (3,) array_like, keyword-only
+        Unit axis in the object frame (active rotation ``R -> Rot(axis, theta) R``).
+    rotation_sigma : float, keyword-only
+        Sigma of theta (rad).
+    dtype : numpy dtype, keyword-only
+        Of the outputs (float32 halves the memory of a large cloud).
+
+    Returns
+    -------
+    covariance : (N, 3, 3) ndarray
+        m^2; NaN where xyz is not finite.
+    sensitivity : (N, 3) ndarray
+        m/rad; zeros without ``rotation_frame`` and where xyz is not finite.
+
+    Convention: R_object_from_camera = Rx(omega) Ry(phi) Rz(kappa); object-frame results.
+
+    >>> cam = Camera(0.1)
+    >>> poses = [Pose.from_opk([0, 0, 0], 0, 0, 0), Pose.from_opk([1000.0, 0, 0], 0, 0, 0)]
+    >>> xy = np.array([[[0.0, 0.0]], [[-0.01, 0.0]]])
+    >>> cov, _ = rigorous_covariance(xy, poses, cam, intersect(xy, poses, cam).xyz, 1e-6)
+    >>> round(float(np.sqrt(cov[0, 2, 2])), 3)  # sigma_Z = sqrt(2) Z^2 sigma / (B f)
+    1.414
+    """
+    camera = _check_camera(camera)
+    xy = _check_xy(xy)
+    poses = _check_poses(poses, xy.shape[0])
+    sig = _check_sigma(sigma, xy.shape[0])
+    if sig is None:
+        raise InputError("sigma = None: give the image-measurement sigma in metres")
+    P = np.asarray(xyz, dtype=float)
+    if P.shape != (xy.shape[1], 3):
+        raise InputError(f"xyz has shape {P.shape}: expected ({xy.shape[1]}, 3), one point per column of xy")
+    if rotation_frame is not None:
+        if not (isinstance(rotation_frame, (int, np.integer)) and 0 <= rotation_frame < len(poses)):
+            raise InputError(f"rotation_frame = {rotation_frame!r}: give a frame index 0-{len(poses) - 1}")
+        ax = np.asarray(rotation_axis, dtype=float)
+        if ax.shape != (3,) or not abs(np.linalg.norm(ax) - 1.0) < 1e-9:
+            raise InputError(f"rotation_axis = {rotation_axis!r}: give a unit 3-vector in the object frame")
+    origin = poses[0].position
+    R = np.ascontiguousarray(np.stack([p.rotation for p in poses]))
+    S = np.ascontiguousarray(np.stack([p.position - origin for p in poses]))
+    obs = _undistorted(xy, camera)
+    return _rigorous_covariance(obs, R, S, camera, sig, P - origin,
+                                -1 if rotation_frame is None else int(rotation_frame), rotation_axis,
+                                float(rotation_sigma), dtype)
+
+
 def _propagated_covariance(model, obs, R, S, poses, camera, sigma, max_iterations, tolerance, xyz0):
-    """First-order propagation of the image sigma through the estimator (central differences)."""
+    """First-order propagation of the image sigma through the estimator (central differences).
+
+    Used for ``paper``; ``rigorous`` uses the analytic :func:`_rigorous_covariance` (this is
+    its test oracle)."""
     n, N = obs.shape[0], obs.shape[1]
     cov = np.zeros((N, 3, 3))
     # step 1e-6 f in the image: truncation O(h^2), rounding O(eps |P - S1| f / h): both far
@@ -743,9 +961,10 @@ def intersect(
         Image-measurement standard deviation (m, photo coordinates, per axis). Given ->
         ``covariance`` is computed. For ``optimal`` it is ``(J^T W J)^-1`` at the solution
         (W = I / sigma_i^2), the Cramer-Rao bound; for ``rigorous`` and ``paper`` it is the
-        first-order propagation of the image sigma through that estimator (its numerical
-        Jacobian at the measured coordinates, central differences), i.e. the covariance of
-        that (sub-optimal) estimate. Sigma applies to the undistorted photo coordinates;
+        first-order propagation of the image sigma through that estimator (``rigorous``: its
+        analytic Jacobian, :func:`rigorous_covariance`; ``paper``: its numerical Jacobian at
+        the measured coordinates, central differences), i.e. the covariance of that
+        (sub-optimal) estimate. Sigma applies to the undistorted photo coordinates;
         the lens distortion's Jacobian (close to identity) is neglected.
     min_angle_rad : float, keyword-only
         Points whose intersection angle is below this get FLAG_NEAR_PARALLEL (rad).
@@ -811,6 +1030,8 @@ def intersect(
         if model == "optimal":
             info = _sym_from_upper(info) / sig.min() ** 2
             covariance = _inverse_or_nan(info)
+        elif model == "rigorous":
+            covariance = _rigorous_covariance(obs, R, S, camera, sig, xyz)[0]
         else:
             covariance = _propagated_covariance(model, obs, R, S, poses, camera, sig, max_iterations, tolerance, xyz)
 

@@ -230,14 +230,39 @@ class RectifiedPair:
 
         Convention: pixel (col, row), row down; NaN where the ray is behind the original camera.
         """
-        rcam, rpose, opose = self._which(which)
         cr = np.asarray(colrow, float).reshape(-1, 2)
         if not np.all(np.isfinite(cr)):
             raise InputError("rectified pixel coordinates contain NaN or inf: drop them first")
-        dirs = _rows_times(rcam.ray_from_photo(rcam.photo_from_pixel(cr)), rpose.rotation.T)
-        p = _rows_times(dirs, opose.rotation)
-        p = np.where((p[:, 2] >= 0)[:, None], np.nan, p)
-        return self.camera.pixel_from_photo(self.camera.photo_from_camera(p))
+        return np.stack(self._original_cols_rows(cr[:, 0], cr[:, 1], which), axis=-1)
+
+    def _original_cols_rows(self, cols, rows, which: int) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`original_from_rectified` on separate col / row arrays (any shape, finite).
+
+        Elementwise, without (N, 3) intermediates (the warp maps every rectified pixel):
+        the rectified pixel's image vector ``m = (u, v, -1)`` (the rectified cameras are
+        pinholes) is turned into camera ``which`` by ``M = R_orig^T R_rect``; the projection
+        ``-p_xy / p_z`` does not need a unit ray. The same numbers as the ray chain of
+        :meth:`rectified_from_original` to rounding.
+        """
+        rcam, rpose, opose = self._which(which)
+        cols, rows = np.asarray(cols, float), np.asarray(rows, float)
+        K = rcam.camera_matrix_px()  # ours: u = (col - cx) / f, v = (cy - row) / f
+        fxp, fyp, cxp, cyp = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+        u = (cols - cxp) * (1.0 / fxp)
+        v = (cyp - rows) * (1.0 / fyp)
+        M = opose.rotation.T @ rpose.rotation
+        px = M[0, 0] * u + M[0, 1] * v - M[0, 2]
+        py = M[1, 0] * u + M[1, 1] * v - M[1, 2]
+        pz = M[2, 0] * u + M[2, 1] * v - M[2, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            depth = np.where(pz < 0, -pz, np.nan)  # NaN behind the original camera
+            ud, vd = self.camera.distortion.apply(px / depth, py / depth)
+        cam = self.camera
+        Ko = cam.camera_matrix_px()
+        pitch = np.asarray(cam.pixel_pitch, float)
+        col = ud * (cam.fx / pitch[0]) + Ko[0, 2]
+        row = Ko[1, 2] - vd * (cam.fy / pitch[1])
+        return col, row
 
     def disparity_from_depth(self, depth_rect_m) -> np.ndarray:
         """Disparity (px) of points at rectified depth (m): ``offset + s f_px B / depth``."""
@@ -472,13 +497,13 @@ def rectify_pair(
         num_disparities=num, depth_range_m=(near, far),
     )
     probe = RectifiedPair(image1=None, image2=None, mask1=None, mask2=None, **pair_geom)
-    cols, rows = np.meshgrid(np.arange(width, dtype=float), np.arange(height, dtype=float))
-    grid = np.column_stack([cols.ravel(), rows.ravel()])
+    cols = np.arange(width, dtype=float)[None, :]
+    rows = np.arange(height, dtype=float)[:, None]
     out_imgs, out_masks = [], []
     for which, img, ok in ((1, imgs[0], masks[0]), (2, imgs[1], masks[1])):
-        src = probe.original_from_rectified(grid, which).reshape(height, width, 2)
-        mx = np.nan_to_num(src[..., 0], nan=-1e6).astype(np.float32)
-        my = np.nan_to_num(src[..., 1], nan=-1e6).astype(np.float32)
+        sx, sy = probe._original_cols_rows(cols, rows, which)  # (height, width) by broadcasting
+        mx = np.nan_to_num(sx, nan=-1e6).astype(np.float32)
+        my = np.nan_to_num(sy, nan=-1e6).astype(np.float32)
         # bicubic reads one more pixel on each side than bilinear
         pad = 1 if interpolation == "cubic" else 0
         inside = (mx >= pad) & (mx <= w - 1 - pad) & (my >= pad) & (my <= h - 1 - pad)

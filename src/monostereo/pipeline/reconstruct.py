@@ -160,7 +160,9 @@ class IntersectStage:
 
     ``covariance`` (N, 3, 3) m^2 = the image part (``options.dense_sigma_px``) plus the tilt
     part ``alpha_sigma^2 s s^T`` with ``alpha_sensitivity`` s = dP/dalpha (N, 3) m/rad (the
-    refined tilt's sigma; the other pose unknowns of mode "eo" are not included).
+    refined tilt's sigma; the other pose unknowns of mode "eo" are not included). Model
+    "rigorous": both analytic, first order (``geometry.intersection.rigorous_covariance``);
+    "optimal": s by a forward difference of 1e-6 rad.
 
     ``xyz_paper``: the same matches with the paper's model (eqs. 9, 10, 13, 14) in the
     conventional frame of S1, turned back into the object frame; NaN if it does not apply.
@@ -229,11 +231,12 @@ class ProductFrame:
     sphere_radius: float | None
     name: str
 
+    # np.dot, not @: for (N, 3) x (3, 3) numpy's matmul takes a slow path (~10x), dot calls BLAS
     def local_from_object(self, xyz) -> np.ndarray:
-        return (np.asarray(xyz, float) - self.origin) @ self.R_object_from_local
+        return np.dot(np.asarray(xyz, float) - self.origin, self.R_object_from_local)
 
     def object_from_local(self, xyz) -> np.ndarray:
-        return self.origin + np.asarray(xyz, float) @ self.R_object_from_local.T
+        return self.origin + np.dot(np.asarray(xyz, float), self.R_object_from_local.T)
 
 
 def product_frame_of(job: ReconstructJob, tilt_frame: np.ndarray | None = None) -> ProductFrame:
@@ -530,29 +533,38 @@ def _paper_points(xy, poses, camera) -> np.ndarray:
     R1 = p1.rotation
     conv = [Pose(np.zeros(3), np.eye(3)), Pose(R1.T @ (p2.position - p1.position), R1.T @ p2.rotation)]
     res = intersect(xy, conv, camera, model="paper")
-    return p1.position + res.xyz @ R1.T
+    return p1.position + np.dot(res.xyz, R1.T)  # np.dot: see ProductFrame
 
 
 def _stage_intersect(job, camera, refine: RefineStage, dense: DenseStage, tie: TieStage, tilt_frame) -> IntersectStage:
-    from monostereo.geometry.intersection import intersect
+    from monostereo.geometry.intersection import intersect, rigorous_covariance
 
     poses = _poses_from(refine.positions, refine.rotations)
     pitch = _pitch(camera)
     xy = np.stack([camera.photo_from_pixel(dense.colrow1), camera.photo_from_pixel(dense.colrow2)])
     o = job.options
-    res = intersect(xy, poses, camera, model=o.model, sigma=o.dense_sigma_px * pitch,
-                    min_angle_rad=math.radians(o.min_angle_deg))
-    # how a tilt error moves each point (m/rad, numerically: camera 2 turned about the
-    # conventional Y), and the tilt's share of the covariance: alpha_sigma^2 s s^T
     F = np.asarray(tilt_frame, float)
-    step = 1e-6
-    from monostereo.geometry.rotation import ry
-
-    turned = [poses[0], Pose(poses[1].position, F.T @ ry(step) @ F @ poses[1].rotation)]
-    sens = (intersect(xy, turned, camera, model=o.model).xyz - res.xyz) / step
-    sens = np.where(np.isfinite(sens), sens, 0.0)
     a_sig = refine.alpha_sigma if math.isfinite(refine.alpha_sigma) else 0.0
-    covariance = res.covariance + a_sig**2 * sens[:, :, None] * sens[:, None, :]
+    sigma = o.dense_sigma_px * pitch
+    min_angle = math.radians(o.min_angle_deg)
+    # how a tilt error moves each point (m/rad: camera 2 turned about the conventional Y,
+    # i.e. R2 -> F^T Ry(t) F R2, a rotation about the object-frame axis F[1]), and the tilt's
+    # share of the covariance: alpha_sigma^2 s s^T
+    if o.model == "rigorous":
+        # analytic, in one pass over the points (float32: 7 digits are plenty for sigmas)
+        res = intersect(xy, poses, camera, model="rigorous", min_angle_rad=min_angle)
+        covariance, sens = rigorous_covariance(xy, poses, camera, res.xyz, sigma, rotation_frame=1,
+                                               rotation_axis=F[1] / np.linalg.norm(F[1]), rotation_sigma=a_sig,
+                                               dtype=np.float32)
+    else:
+        from monostereo.geometry.rotation import ry
+
+        res = intersect(xy, poses, camera, model=o.model, sigma=sigma, min_angle_rad=min_angle)
+        step = 1e-6
+        turned = [poses[0], Pose(poses[1].position, F.T @ ry(step) @ F @ poses[1].rotation)]
+        sens = (intersect(xy, turned, camera, model=o.model).xyz - res.xyz) / step
+        sens = np.where(np.isfinite(sens), sens, 0.0)
+        covariance = res.covariance + a_sig**2 * sens[:, :, None] * sens[:, None, :]
     fin = np.isfinite(res.angle)
     med = float(np.degrees(np.median(res.angle[fin]))) if fin.any() else float("nan")
     if not (med >= o.min_angle_deg):
@@ -610,15 +622,21 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
     if ok.sum() < 3:
         raise DataError(f"only {int(ok.sum())} points passed the intersection checks (flags {inter.flag_counts}): "
                         "no products can be made; check the poses and the matches")
-    xyz = pf.local_from_object(inter.xyz[ok])
+    every = bool(ok.all())  # the usual case: no copies of the (N, 3) and (N, 3, 3) arrays
+    pts_object = inter.xyz if every else inter.xyz[ok]
+    xyz = pf.local_from_object(pts_object)
     R = pf.R_object_from_local
-    cov = np.einsum("ji,njk,kl->nil", R, inter.covariance[ok].astype(np.float64), R)  # R^T C R: product axes
-    sigma_z = np.sqrt(np.maximum(cov[:, 2, 2], 0.0))
+    # the diagonal of R^T C R (the variances along the product axes; nothing uses the rest):
+    # var_i = sum_jk R_ji R_ki C_jk, one (N, 9) x (9, 3) product
+    weights = (R[:, None, :] * R[None, :, :]).reshape(9, 3)
+    cov_ok = inter.covariance if every else inter.covariance[ok]
+    var = np.dot(cov_ok.reshape(-1, 9).astype(np.float64), weights)
+    sigma_z = np.sqrt(np.maximum(var[:, 2], 0.0))
     o = job.options
     if o.dem_spacing_m is not None:
         spacing = float(o.dem_spacing_m)
     else:  # two ground pixels (x the dense step), rounded up to 1, 2, 2.5, 5 x 10^k m
-        spacing = _nice_up(2.0 * o.dense_step_px * _ground_pixel(camera, poses[0], inter.xyz[ok]))
+        spacing = _nice_up(2.0 * o.dense_step_px * _ground_pixel(camera, poses[0], pts_object))
     grid = GridSpec.from_points(xyz[:, :2], spacing)
     dem = grid_points(xyz, sigma_z=np.maximum(sigma_z, 1e-6), grid=grid, fill_holes=o.fill_holes_cells)
     corr = _correlated_sigma(grid, xyz, sigma_z, dem.z.shape)
@@ -630,7 +648,10 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
         for k, p in write_dem_products(out, dem, crs=pf.crs).items():
             paths[k] = str(p)
     if outs.cloud:
-        fields = dict(sigma=cov, miss=inter.miss[ok], angle=inter.angle[ok], crs=pf.crs)
+        with np.errstate(invalid="ignore"):
+            sig_xyz = np.where(var >= 0, np.sqrt(np.abs(var)), np.nan)
+        fields = dict(sigma=sig_xyz, miss=inter.miss if every else inter.miss[ok],
+                      angle=inter.angle if every else inter.angle[ok], crs=pf.crs)
         paths["las"] = str(write_las(out / "cloud.las", xyz, **fields))
         paths["ply"] = str(write_ply(out / "cloud.ply", xyz, **fields))
     if outs.ortho:
@@ -715,8 +736,11 @@ def _evaluate(job, camera, tilt, refine, inter, prod, pf) -> tuple[dict, np.ndar
         ev["tilt_error_rad"] = err
         ev["refined_alpha_error_sigmas"] = (refine.alpha - true_tilt) / refine.alpha_sigma if refine.alpha_sigma > 0 else None
     ok = (inter.flags == 0) & np.all(np.isfinite(inter.xyz), axis=1)
-    if np.isfinite(inter.xyz_paper[ok]).all() and ok.any():
-        d_local = pf.local_from_object(inter.xyz_paper[ok]) - pf.local_from_object(inter.xyz[ok])
+    every = bool(ok.all())
+    diff = inter.xyz_paper - inter.xyz if every else inter.xyz_paper[ok] - inter.xyz[ok]
+    if np.isfinite(diff).all() and ok.any():
+        # local(paper) - local(rigorous) = (paper - rigorous) R: one product, no origin
+        d_local = np.dot(diff, pf.R_object_from_local)
         ev["paper_model_error_m"] = float(np.sqrt(np.mean(np.sum(d_local**2, axis=1))))
         ev["paper_model_height_error_rms_m"] = float(np.sqrt(np.mean(d_local[:, 2] ** 2)))
         ev["paper_model_height_error_mean_m"] = float(np.mean(d_local[:, 2]))

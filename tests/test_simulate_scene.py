@@ -252,3 +252,43 @@ times_s = [-2.0, 0.5, 3.0]
     assert key == "orbit.state"
     assert np.allclose(r0[0], [3696.19e3, 0, 0], atol=1e-6 * METRE)
     assert np.allclose(v0[0], [0, 0, 3.4e3], atol=1e-9)
+
+
+def test_table_law_reproduces_the_velocity_frames(tmp_path):
+    """An attitude table (CSV t_s,qw,qx,qy,qz) sampled from the velocity law's own frames gives
+    the same poses: the table law is wired through scene files (independent path: slerp of
+    quaternions vs the velocity law's closed form)."""
+    from monostereo.geometry.rotation import quaternion_from_rotation
+
+    velocity = build_scene(load_scene(small_scene(tmp_path)))
+    rows = ["t_s,qw,qx,qy,qz"] + [
+        ",".join(f"{v:.17g}" for v in [t, *quaternion_from_rotation(p.rotation)])
+        for t, p in zip(velocity.times, velocity.poses)
+    ]
+    (tmp_path / "attitude.csv").write_text("\n".join(rows) + "\n")
+    table = build_scene(load_scene(small_scene(tmp_path, **{'law = "velocity"': 'law = "table"\ntable = "attitude.csv"'})))
+    for a, b in zip(velocity.poses, table.poses):
+        np.testing.assert_allclose(b.rotation, a.rotation, atol=1e-12)
+
+
+def test_inertial_law_turns_with_the_body_rotation(tmp_path):
+    """A camera held fixed in inertial space turns, in the body-fixed frame, by the body's rotation
+    about its pole over the time between the frames (Moon: 2.6617e-6 rad/s, IAU WGCCRE 2015)."""
+    from monostereo.planet import MOON
+
+    path = small_scene(tmp_path, **{'law = "velocity"': 'law = "inertial"\ninertial_opk_deg = [0.0, 90.0, 0.0]'})
+    text = path.read_text()
+    geom = build_scene(parse_scene(__import__("tomllib").loads(text)))
+    _, angle = axis_angle_from_rotation(geom.poses[0].rotation.T @ geom.poses[1].rotation)
+    dt = geom.times[1] - geom.times[0]
+    assert angle == pytest.approx(MOON.rotation_rate_rad_s * dt, rel=1e-9)
+
+
+@pytest.mark.parametrize("replace,match", [
+    ({'law = "velocity"': 'law = "inertial"'}, "inertial_opk_deg"),
+    ({'law = "velocity"': 'law = "table"'}, "attitude.table"),
+    ({'law = "velocity"': 'law = "table"\ntable = "missing.csv"'}, "does not exist"),
+])
+def test_bad_attitude_laws_name_the_key(tmp_path, replace, match):
+    with pytest.raises(ConfigError, match=match):
+        build_scene(load_scene(small_scene(tmp_path, **replace)))

@@ -141,6 +141,45 @@ def _camera(cfg) -> Camera:
     return camera_from_config(cfg.camera)
 
 
+def _read_attitude_table(path: Path, frame: str, epoch_s: float):
+    """An AttitudeTable from a CSV ``t_s,qw,qx,qy,qz`` (times after the scene epoch, s)."""
+    from monostereo.orbit import AttitudeTable
+
+    if not path.is_file():
+        raise ConfigError(f"attitude.table = {str(path)!r} does not exist: give the CSV path relative to the scene file")
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    header = [h.strip() for h in rows[0]] if rows else []
+    if header != ["t_s", "qw", "qx", "qy", "qz"]:
+        raise ConfigError(f"attitude.table {str(path)!r}: the header is {header}, expected t_s,qw,qx,qy,qz")
+    try:
+        data = np.array([[float(v) for v in r] for r in rows[1:] if r], dtype=float)
+    except ValueError as exc:
+        raise ConfigError(f"attitude.table {str(path)!r}: {exc}") from None
+    if data.ndim != 2 or data.shape[1] != 5:
+        raise ConfigError(f"attitude.table {str(path)!r}: expected rows of 5 numbers t_s,qw,qx,qy,qz")
+    return AttitudeTable(data[:, 0] + epoch_s, data[:, 1:], frame)
+
+
+def _frame_attitudes(cfg, positions, velocities, times, body, mount) -> np.ndarray:
+    """R_object_from_camera (n, 3, 3), body-fixed, of every frame by the scene's attitude law.
+
+    Convention: R = R_law @ mount; ``inertial`` and ``table`` take the time since J2000 as
+    ``orbit.epoch_s + time_s``.
+    """
+    from monostereo.orbit import attitude
+
+    att = cfg.attitude
+    t = cfg.orbit.epoch_s + np.asarray(times, dtype=float)
+    if att.law == "inertial":
+        R_inertial = rotation_from_opk(*(np.asarray(att.inertial_opk_deg) * DEGREE))
+        return attitude("inertial", t=t, R_inertial=R_inertial, body=body, mount=mount)
+    if att.law == "table":
+        table = _read_attitude_table(cfg.resolve(att.table), att.table_frame, cfg.orbit.epoch_s)
+        return attitude("table", t=t, table=table, body=body, mount=mount)
+    return attitude(att.law, positions, velocities, mount=mount)
+
+
 def _inertial_state_at_epoch(cfg: SceneConfig, body, frame_lat_lon):
     """(r, v) inertial at t = 0 (the epoch), and a description for messages."""
     from monostereo.orbit import state_from_elements
@@ -260,7 +299,6 @@ def build_scene(scene: SceneConfig, *, seed: int | None = None) -> SceneGeometry
         Naming the key: a trajectory below the surface, a camera looking away from the
         terrain or beyond the limb, a frame that sees no terrain, a missing DEM.
     """
-    from monostereo.orbit import attitude
     from monostereo.planet import LocalTangentFrame, get_body, lla_from_ecef
 
     cfg = scene
@@ -305,7 +343,7 @@ def build_scene(scene: SceneConfig, *, seed: int | None = None) -> SceneGeometry
             "below the surface: raise the orbit"
         )
     try:
-        R = attitude(cfg.attitude.law, positions, velocities, mount=mount)
+        R = _frame_attitudes(cfg, positions, velocities, times, body, mount)
     except MonostereoError as exc:
         raise ConfigError(f"attitude.law = {cfg.attitude.law!r}: {exc}") from None
     poses = [Pose(positions[k], R[k]) for k in range(len(times))]

@@ -115,9 +115,29 @@ class OrbitConfig(_Model):
 
 
 class AttitudeConfig(_Model):
-    """The attitude law (``velocity``: the paper's case; ``nadir``)."""
+    """The attitude law of the camera (see :func:`monostereo.orbit.attitude`).
 
-    law: Literal["velocity", "nadir"] = "velocity"
+    ``velocity`` (the paper's case: camera X along the velocity), ``nadir``, ``inertial``
+    (held fixed in inertial space: ``inertial_opk_deg`` = omega, phi, kappa of
+    R_inertial_from_camera, before the mount), or ``table`` (a CSV ``t_s,qw,qx,qy,qz`` of
+    R_object_from_camera against the frame time scale, path relative to the scene file;
+    ``table_frame = "fixed"`` or ``"inertial"``).
+
+    Convention: R = R_law @ R_mount, active; camera looks along -Z.
+    """
+
+    law: Literal["velocity", "nadir", "inertial", "table"] = "velocity"
+    inertial_opk_deg: tuple[float, float, float] | None = None
+    table: str | None = None
+    table_frame: Literal["fixed", "inertial"] = "fixed"
+
+    @model_validator(mode="after")
+    def _law_keys(self):
+        if (self.law == "inertial") != (self.inertial_opk_deg is not None):
+            raise ValueError("attitude.inertial_opk_deg goes with attitude.law = 'inertial' (and is required by it)")
+        if (self.law == "table") != (self.table is not None):
+            raise ValueError("attitude.table (a CSV t_s,qw,qx,qy,qz) goes with attitude.law = 'table' (and is required by it)")
+        return self
 
 
 class CameraConfig(JobCameraConfig):

@@ -375,3 +375,36 @@ def test_vertical_parallel_to_the_tangent_is_an_error():
         tilt_from_three_points(*pts, method="circle", vertical=[1.0, 0, 0])
     with pytest.raises(DegenerateGeometryError, match="perpendicular to the plane"):
         tilt_from_three_points(*pts, method="parabola", vertical=[0, 1.0, 0])
+
+
+def test_kepler_in_a_rotating_frame_gives_the_body_fixed_tilt():
+    """Body-fixed positions of a two-body lunar orbit (Moon rotation rate 2.6617e-6 rad/s, IAU
+    WGCCRE 2015): with ``frame_rotation`` the kepler tilt equals the angle between the true
+    body-fixed velocities (the velocity-attitude tilt) to 1e-10 rad; without it, it is off
+    by about 2 omega (t2 - t1) (the bias the reconstruction demo showed)."""
+    from monostereo.geometry.rotation import rotation_from_axis_angle
+
+    mu, R, w = 4.9028e12, 1737.4e3 + 50e3, 2.6617e-6
+    omega = np.array([0.0, 0.0, w])
+    n = math.sqrt(mu / R**3)
+    times = np.array([-3.8, 0.0, 3.8])
+    # inertial circular equatorial orbit, then body-fixed: r_f = Rz(-w t) r_i, v_f = Rz(-w t) v_i - omega x r_f
+    r_f, v_f = [], []
+    for t in times:
+        r_i = R * np.array([math.cos(n * t), math.sin(n * t), 0.0])
+        v_i = R * n * np.array([-math.sin(n * t), math.cos(n * t), 0.0])
+        Rt = rotation_from_axis_angle([0, 0, 1], -w * t)
+        r_f.append(Rt @ r_i)
+        v_f.append(Rt @ v_i - np.cross(omega, Rt @ r_i))
+    up = r_f[0] / np.linalg.norm(r_f[0])
+    fixed = tilt_from_three_points(*r_f, "kepler", times=times, mu=mu, vertical=up, frame_rotation=omega)
+    naive = tilt_from_three_points(*r_f, "kepler", times=times, mu=mu, vertical=up)
+    truth = math.acos(v_f[0] @ v_f[2] / np.linalg.norm(v_f[0]) / np.linalg.norm(v_f[2]))
+    assert fixed.alpha == pytest.approx(truth, abs=1e-10)
+    np.testing.assert_allclose(fixed.velocity_s2, v_f[2], atol=1e-6)
+    assert abs(naive.alpha - truth) > w * (times[2] - times[0])
+
+
+def test_frame_rotation_needs_kepler_with_times():
+    with pytest.raises(InputError, match="frame_rotation"):
+        tilt_from_three_points([0, 0, 1e6], [1e3, 0, 1e6], [2e3, 0, 0.999e6], "circle", frame_rotation=[0, 0, 1e-6])

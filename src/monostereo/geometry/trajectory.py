@@ -46,6 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from monostereo.errors import ConvergenceError, DegenerateGeometryError, InputError
+from monostereo.geometry.rotation import rotation_from_axis_angle
 
 __all__ = [
     "METHODS",
@@ -544,7 +545,9 @@ def _default_perpendicular(x: np.ndarray) -> np.ndarray:
     return np.eye(3)[int(np.argmin(np.abs(x)))]
 
 
-def tilt_from_three_points(s1, d, s2, method: str = "parabola", times=None, mu=None, vertical=None) -> Tilt:
+def tilt_from_three_points(
+    s1, d, s2, method: str = "parabola", times=None, mu=None, vertical=None, *, frame_rotation=None
+) -> Tilt:
     """The tilt alpha (rad) between stations S1 and S2 from three points of the trajectory.
 
     Parameters
@@ -562,6 +565,14 @@ def tilt_from_three_points(s1, d, s2, method: str = "parabola", times=None, mu=N
     vertical : (3,) array_like, optional
         The vertical ("up") at S1 in the input frame. Fixes the conventional Z (made
         perpendicular to the tangent) and, for ``parabola``, the parabola's axis.
+    frame_rotation : (3,) array_like, optional
+        For ``kepler`` with ``times``: the angular velocity (rad/s, input-frame components)
+        of the input frame with respect to inertial space, e.g. a planet's rotation for
+        body-fixed positions (``planet.angular_velocity_fixed``). The conic is then fitted in
+        the inertial frame that coincides with the input frame at the time of D, and the
+        velocities and tangents are turned back into the rotating input frame
+        (``v = R(t).T v_inertial - omega x r``). Without it a body-fixed arc is treated as
+        inertial, which biases alpha by about 2 |omega| (t2 - t1).
 
     Returns
     -------
@@ -606,6 +617,14 @@ def tilt_from_three_points(s1, d, s2, method: str = "parabola", times=None, mu=N
                 "planet-centred positions; give mu, or use method='circle' or 'parabola'"
             )
         mu = _mu(mu)
+    omega = None
+    if frame_rotation is not None:
+        omega = _vector("frame_rotation", frame_rotation)
+        if method != "kepler" or t is None:
+            raise InputError(
+                "frame_rotation (rad/s) is used only by method='kepler' with times: give times=[t1, tD, t2] "
+                "or leave frame_rotation out"
+            )
     normal, chord, offset = _geometry_checks(s1, d, s2)
 
     velocities = (None, None, None)
@@ -642,15 +661,22 @@ def tilt_from_three_points(s1, d, s2, method: str = "parabola", times=None, mu=N
         t2 = _unit(np.cross(motion, s2 - centre))
         up = vert
     else:  # kepler
-        angles = [math.degrees(_angle(a, b)) for a, b in ((s1, d), (d, s2))]
+        # in the inertial frame that coincides with the (possibly rotating) input frame at t_D
+        R1 = R2 = np.eye(3)
+        if omega is not None and np.linalg.norm(omega) > 0:
+            axis, rate = omega / np.linalg.norm(omega), float(np.linalg.norm(omega))
+            R1 = rotation_from_axis_angle(axis, rate * (t[0] - t[1]))
+            R2 = rotation_from_axis_angle(axis, rate * (t[2] - t[1]))
+        p1, p2 = R1 @ s1, R2 @ s2
+        angles = [math.degrees(_angle(a, b)) for a, b in ((p1, d), (d, p2))]
         if t is not None and max(angles) < HERRICK_GIBBS_MAX_DEG:
-            v_d = herrick_gibbs(s1, d, s2, *t, mu)
+            v_d = herrick_gibbs(p1, d, p2, *t, mu)
             source = "herrick-gibbs"
         else:
-            v_d = gibbs(s1, d, s2, mu)
+            v_d = gibbs(p1, d, p2, mu)
             source = "gibbs"
         h = np.cross(d, v_d)
-        turn = _signed_angle(s1, d, _unit(h)) + _signed_angle(d, s2, _unit(h))
+        turn = _signed_angle(p1, d, _unit(h)) + _signed_angle(d, p2, _unit(h))
         if turn > math.pi or turn <= 0:
             raise DegenerateGeometryError(
                 f"the conic through S1, D, S2 turns by {math.degrees(turn):.3f} deg about the planet's "
@@ -663,6 +689,10 @@ def tilt_from_three_points(s1, d, s2, method: str = "parabola", times=None, mu=N
         else:
             v_1 = conic_velocity(d, v_d, s1, mu)
             v_2 = conic_velocity(d, v_d, s2, mu)
+        if omega is not None:  # back into the rotating input frame
+            v_1 = R1.T @ v_1 - np.cross(omega, s1)
+            v_2 = R2.T @ v_2 - np.cross(omega, s2)
+            v_d = v_d - np.cross(omega, d)
         velocities = (v_1, v_d, v_2)
         t1, t2 = _unit(v_1), _unit(v_2)
         radius = _radius_of_curvature(s1, v_1, mu)

@@ -286,6 +286,13 @@ def _mu(job: ReconstructJob) -> float | None:
     return float(get_body(job.planet.name).gm_m3_s2)
 
 
+def _planet_rotation(job: ReconstructJob) -> np.ndarray:
+    """The planet's angular velocity (rad/s) in body-fixed coordinates."""
+    from monostereo.planet import angular_velocity_fixed
+
+    return angular_velocity_fixed(job.planet.name)
+
+
 def job_poses(tilt_frame, alpha: float, s1, s2) -> list[Pose]:
     """The paper's one-angle poses: ``Pose(S1, F.T)`` and ``Pose(S2, F.T @ Ry(alpha))``.
 
@@ -412,9 +419,12 @@ def _stage_tilt(job) -> TiltStage:
     times = tr.times_s
     alphas, sigmas, errors, priors = {}, {}, {}, {}
     for m in METHODS:
+        # body-fixed positions with times: the conic is fitted in inertial space (the planet turns)
+        rotating = m == "kepler" and times is not None and tr.frame == "body_fixed"
+        extra = {"frame_rotation": _planet_rotation(job)} if rotating else {}
         try:
             p = tilt_prior(s1, d, s2, method=m, sigma_s1=tr.s1_sigma_m, sigma_d=tr.d_sigma_m, sigma_s2=tr.s2_sigma_m,
-                           times=times, mu=mu, vertical=vertical)
+                           times=times, mu=mu, vertical=vertical, **extra)
         except MonostereoError as exc:
             errors[m] = str(exc)
             continue

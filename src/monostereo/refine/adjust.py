@@ -102,6 +102,7 @@ def tilt_prior(
     times=None,
     mu: float | None = None,
     vertical=None,
+    frame_rotation=None,
     step_m: float = 0.01,
 ) -> TiltPrior:
     """The three-point tilt alpha with its sigma propagated from the sigmas of S1, D, S2.
@@ -115,8 +116,8 @@ def tilt_prior(
         The curve through the three points (SPEC §2.3).
     sigma_s1, sigma_d, sigma_s2 : float or (3,) array
         Standard deviations of the positions (m), per axis of the input frame, independent.
-    times, mu, vertical
-        Passed to ``tilt_from_three_points`` (s, m^3/s^2, unit vector).
+    times, mu, vertical, frame_rotation
+        Passed to ``tilt_from_three_points`` (s, m^3/s^2, unit vector, rad/s).
     step_m : float
         Central-difference step (m) of the numerical propagation.
 
@@ -132,6 +133,8 @@ def tilt_prior(
     pts = [np.asarray(v, dtype=float) for v in (s1, d, s2)]
     sig = np.concatenate([_sigma3("sigma_s1", sigma_s1), _sigma3("sigma_d", sigma_d), _sigma3("sigma_s2", sigma_s2)])
     kw = dict(method=method, times=times, mu=mu, vertical=vertical)
+    if frame_rotation is not None:
+        kw["frame_rotation"] = frame_rotation
     tilt = tilt_from_three_points(*pts, **kw)
     jac = np.zeros(9)
     for k in range(9):

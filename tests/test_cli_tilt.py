@@ -109,3 +109,19 @@ def test_spin_geometry_errors_exit_2():
     res = runner.invoke(app, ["spin-geometry", "--axis-point", "0,0,nan", "--axis-dir", "0,0,1",
                               "--camera", "0,1,5", "--angle-deg", "10"])
     assert res.exit_code == 2 and res.stderr.strip().count("\n") == 0 and "--axis-point" in res.stderr
+
+
+def test_tilt_frame_rotation_option_reaches_kepler():
+    """--frame-rotation changes only the kepler tilt (Moon-fixed positions, 2.6617e-6 rad/s)."""
+    import json as _json
+    import math as _math
+
+    R, mu = 1787.4e3, 4.9028e12
+    n = _math.sqrt(mu / R**3)
+    pts = [",".join(f"{v:.6f}" for v in (R * _math.cos(n * t), R * _math.sin(n * t), 0.0)) for t in (-3.8, 0.0, 3.8)]
+    args = ["tilt", "--s1", pts[0], "--d", pts[1], "--s2", pts[2], "--method", "kepler", "--mu", str(mu),
+            "--times", "-3.8,0,3.8", "--json"]
+    plain = _json.loads(CliRunner().invoke(app, args).stdout)
+    turned = _json.loads(CliRunner().invoke(app, args + ["--frame-rotation", "0,0,2.6617e-6"]).stdout)
+    assert turned["methods"]["circle"] == plain["methods"]["circle"]
+    assert abs(turned["alpha_rad"] - plain["alpha_rad"]) > 1e-5

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import typer
 
-from monostereo.cli.common import parse_vector, print_json, user_errors
+from monostereo.cli.common import fail, parse_vector, print_json, user_errors
 from monostereo.geometry.trajectory import METHODS, Tilt, tilt_all_methods, tilt_from_three_points
 
 
@@ -47,6 +47,11 @@ def register(app: typer.Typer) -> None:
         method: str = typer.Option("parabola", "--method", help=f"Curve: {'|'.join(METHODS)}."),
         mu: float = typer.Option(None, "--mu", help="GM of the planet (m^3/s^2), for kepler (Moon 4.9028e12)."),
         vertical: str = typer.Option(None, "--vertical", help="The vertical (up) at S1 X,Y,Z."),
+        frame_rotation: str = typer.Option(
+            None, "--frame-rotation",
+            help="Angular velocity WX,WY,WZ (rad/s) of a rotating input frame, e.g. 0,0,2.6617e-6 for "
+            "Moon-fixed positions; kepler with --times fits the conic in inertial space.",
+        ),
         json_: bool = typer.Option(False, "--json", help="Print JSON."),
     ) -> None:
         """Tilt alpha between S1 and S2 from three trajectory points, and the conventional frame.
@@ -60,9 +65,13 @@ def register(app: typer.Typer) -> None:
         p2 = parse_vector(s2, name="--s2")
         t = None if times is None else parse_vector(times, name="--times")
         vert = None if vertical is None else parse_vector(vertical, name="--vertical")
-        result = tilt_from_three_points(p1, pd, p2, method, times=t, mu=mu, vertical=vert)
+        omega = None if frame_rotation is None else parse_vector(frame_rotation, name="--frame-rotation")
+        if omega is not None and (mu is None or t is None):
+            fail("--frame-rotation is used by kepler with --times: give --mu and --times too, or leave it out")
+        extra = {"frame_rotation": omega} if omega is not None and method == "kepler" else {}
+        result = tilt_from_three_points(p1, pd, p2, method, times=t, mu=mu, vertical=vert, **extra)
         table = {}
-        for name, other in tilt_all_methods(p1, pd, p2, times=t, mu=mu, vertical=vert).items():
+        for name, other in tilt_all_methods(p1, pd, p2, times=t, mu=mu, vertical=vert, frame_rotation=omega).items():
             if isinstance(other, Tilt):
                 table[name] = {"alpha_rad": other.alpha, "alpha_deg": math.degrees(other.alpha)}
             else:

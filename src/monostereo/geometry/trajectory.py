@@ -736,18 +736,20 @@ def _radius_of_curvature(r: np.ndarray, v: np.ndarray, mu: float) -> float:
     return float(np.dot(v, v) / np.linalg.norm(a_n))
 
 
-def tilt_all_methods(s1, d, s2, times=None, mu=None, vertical=None) -> dict[str, Tilt | str]:
+def tilt_all_methods(s1, d, s2, times=None, mu=None, vertical=None, *, frame_rotation=None) -> dict[str, Tilt | str]:
     """:func:`tilt_from_three_points` by every method: ``{method: Tilt or error message}``.
 
-    ``kepler`` is tried only when ``mu`` is given. Input errors (bad shapes, NaN) are raised;
-    a method whose geometry is degenerate maps to the message of its error.
+    ``kepler`` is tried only when ``mu`` is given, and is the only method that receives
+    ``frame_rotation`` (rad/s). Input errors (bad shapes, NaN) are raised; a method whose
+    geometry is degenerate maps to the message of its error.
     """
     out: dict[str, Tilt | str] = {}
     for method in METHODS:
         if method == "kepler" and mu is None:
             continue
+        extra = {"frame_rotation": frame_rotation} if method == "kepler" and frame_rotation is not None else {}
         try:
-            out[method] = tilt_from_three_points(s1, d, s2, method, times=times, mu=mu, vertical=vertical)
+            out[method] = tilt_from_three_points(s1, d, s2, method, times=times, mu=mu, vertical=vertical, **extra)
         except DegenerateGeometryError as exc:
             out[method] = str(exc)
     return out

@@ -18,6 +18,7 @@ Run: ``.venv/bin/python benchmarks/pipeline.py [--size 2048] [--keep DIR]``.
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import tempfile
 import time
@@ -72,12 +73,15 @@ def main() -> None:
         t_sim = time.perf_counter() - t0
         job_path = write_job_from_manifest(manifest, root / "job.toml")
         job = load_reconstruct_job(job_path)
+        load_before = os.getloadavg()[0]
         t0 = time.perf_counter()
         result = reconstruct(job, root / "recon")
         t_total = time.perf_counter() - t0
         t_peer, rect_shape = peer_sgbm(result, job)
         timings = result.summary["timings_s"]
-        print(f"default scene, {args.size} x {args.size} frames (simulation {t_sim:.1f} s, not counted)")
+        load = os.getloadavg()[0]
+        print(f"default scene, {args.size} x {args.size} frames (simulation {t_sim:.1f} s, not counted); "
+              f"load average {load_before:.2f} before, {load:.2f} after")
         print(f"{'stage':<12s} {'seconds':>8s} {'share':>6s}")
         for name, sec in timings.items():
             print(f"{name:<12s} {sec:8.2f} {100 * sec / t_total:5.1f}%")

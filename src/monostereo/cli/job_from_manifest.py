@@ -18,6 +18,8 @@ def register(app: typer.Typer) -> None:
         method: str = typer.Option("circle", "--method", help="Tilt curve: parabola | circle | kepler."),
         no_refine: bool = typer.Option(False, "--no-refine", help="Write refine = false."),
         d_sigma_m: float = typer.Option(None, "--d-sigma-m", help="Sigma of D (m) to write; default the scene's inertial-unit noise."),
+        trajectory: str = typer.Option("points", "--trajectory",
+                                       help="points (S1, measured D, S2) | ephemeris (writes STEM_ephemeris.csv beside the job)."),
         json_: bool = typer.Option(False, "--json", help="Print a JSON summary."),
     ) -> None:
         """Write the job a user would have for a simulation: camera, frames, S1, the MEASURED D, S2.
@@ -30,12 +32,17 @@ def register(app: typer.Typer) -> None:
 
         if method not in ("parabola", "circle", "kepler"):
             raise ConfigError(f"--method {method!r}: choose parabola, circle or kepler")
-        path = write_job_from_manifest(manifest, out, method=method, refine=not no_refine, d_sigma_m=d_sigma_m)
+        if trajectory not in ("points", "ephemeris"):
+            raise ConfigError(f"--trajectory {trajectory!r}: choose points or ephemeris")
+        path = write_job_from_manifest(manifest, out, method=method, refine=not no_refine, d_sigma_m=d_sigma_m,
+                                       trajectory=trajectory)
         job = load_reconstruct_job(path)  # the job we wrote must validate
         if json_:
-            print_json({"job": str(path), "frames": job.frame_names, "method": method})
+            print_json({"job": str(path), "frames": job.frame_names, "method": method, "trajectory": trajectory,
+                        "attitude_law": job.attitude.law})
             return
-        typer.echo(f"wrote {path} (frames {', '.join(job.frame_names)}, method {method})")
+        typer.echo(f"wrote {path} (frames {', '.join(job.frame_names)}, method {method}, trajectory {trajectory}, "
+                   f"attitude {job.attitude.law})")
 
 
 __all__ = ["register"]

@@ -214,7 +214,9 @@ def write_las(path: str | os.PathLike, xyz, *, sigma=None, miss=None, angle=None
     pcrs = as_pyproj_crs(crs)
     if pcrs is not None:
         header.add_crs(pcrs)
-    las = laspy.LasData(header)
+    # the record allocated at its final size: assigning to an empty LasData grows it by
+    # np.append (a copy of every dimension, ~0.3 s for 2.7 M points)
+    las = laspy.LasData(header, points=laspy.ScaleAwarePointRecord.zeros(len(a), header=header))
     las.x, las.y, las.z = a[:, 0], a[:, 1], a[:, 2]
     for name, v in cols.items():
         las[name] = v

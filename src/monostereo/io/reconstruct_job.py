@@ -40,9 +40,59 @@ sim --out sim/job.toml`` writes it)::
     height_range_m = [-4000.0, 4000.0]  # product-frame z of the terrain (sets the disparity search)
     refine = true
 
-Convention: positions are projection centres S in the trajectory's frame (m); the camera's
-axes are the conventional axes at S1 (camera X along the motion, camera Z the vertical, the
-camera looks along -Z), and frame 2 is turned by the tilt alpha about Y (SPEC §1).
+The trajectory has exactly one source (a :class:`~monostereo.errors.ConfigError` names
+the keys when there are none or two):
+
+* ``s1_m, d_m, s2_m`` with ``s1_sigma_m, d_sigma_m, s2_sigma_m`` and ``times_s`` (above);
+  ``velocities_m_s`` (at S1, D, S2, optional) feed the attitude laws ``velocity``/``nadir``.
+* ``ephemeris = "orbit.csv"``: a table ``t_s,x_m,y_m,z_m[,vx_m_s,vy_m_s,vz_m_s]``
+  (:class:`monostereo.orbit.Ephemeris`: cubic Hermite with velocities, else 8-point
+  Lagrange; no extrapolation) in the trajectory's frame (``ephemeris_frame = "inertial"``:
+  planet-centred ICRF axes, turned into the body-fixed frame at ``epoch_s + t``). S1 and
+  S2 are its states at the frames' ``time_s`` (same time scale), D at ``d_time_s``
+  (default the middle); ``position_sigma_m`` (a number or per axis, default 0) is the
+  sigma of all three::
+
+      [trajectory]
+      ephemeris = "orbit.csv"
+      d_time_s = 0.0
+      position_sigma_m = 0.01
+      method = "circle"
+
+* ``tle = ["1 ...", "2 ..."]`` with ``epoch_utc = "2026-12-14T20:00:00Z"`` (the UTC time
+  of ``time_s = 0``; frame time = epoch + time_s): SGP4 (:class:`monostereo.orbit.Sgp4Orbit`,
+  WGS 72) in TEME turned into the Earth's pseudo-body-fixed frame by GMST; Earth only
+  (``planet.name = "earth"``), ``frame = "body_fixed"``; ``d_time_s``, ``position_sigma_m``
+  as for an ephemeris.
+
+After loading, ``trajectory.s1_m, d_m, s2_m, times_s``, the three sigmas and
+``velocities_m_s`` hold the resolved values whatever the source (``trajectory.source``
+says which), and ``trajectory.epoch_s`` the TLE epoch in s after J2000 (TT).
+
+The attitude law (``[attitude]``, SPEC §2.4)::
+
+    [attitude]
+    law = "nadir"                 # follow (default) | velocity | nadir | inertial | table
+    mount_opk_deg = [1.0, 3.0, 0.0]   # R_body_from_camera (a scene's camera.mount_opk_deg)
+    sigma_deg = 0.05              # prior sigma of each angle the law gives (refinement)
+    # inertial_opk_deg = [...]    # law "inertial": R_inertial_from_camera (omega, phi, kappa)
+    # table = "attitude.csv"      # law "table": t_s,qw,qx,qy,qz of R_object_from_camera
+    # table_frame = "fixed"       #   "fixed" or "inertial" (then at epoch_s + t)
+
+``follow`` is the paper's one-angle model (below). The other laws are those of a scene
+file (:func:`monostereo.orbit.attitude`, the same spelling, so ``job-from-manifest``
+carries them): the initial poses are the law at S1 and S2, with the velocities of the
+source or of the curve fit. One angle is then not enough: the refinement runs in mode
+``"eo"`` (frame 2's full exterior orientation). A job that leaves ``options.refine_mode``
+out is switched to ``"eo"`` automatically (:attr:`ReconstructJob.refine_mode`; the
+refinement's notes in ``summary.json`` say so); an explicit ``refine_mode = "tilt"`` with
+such a law is a ConfigError naming the fix. The tilt stage still reports alpha by every
+curve method (the paper's quantity).
+
+Convention: positions are projection centres S in the trajectory's frame (m). Law
+"follow": the camera's axes are the conventional axes at S1 (camera X along the motion,
+camera Z the vertical, the camera looks along -Z), and frame 2 is turned by the tilt alpha
+about Y (SPEC §1). Other laws: R_object_from_camera = R_law @ R_mount, body-fixed.
 """
 
 from __future__ import annotations
@@ -61,6 +111,9 @@ __all__ = [
     "ReconstructJob",
     "JobFrame",
     "TrajectoryConfig",
+    "AttitudeConfig",
+    "ATTITUDE_LAWS",
+    "frame_times",
     "PlanetConfig",
     "OptionsConfig",
     "OutputsConfig",
@@ -87,7 +140,15 @@ class JobFrame(_Strict):
 
 
 class TrajectoryConfig(_Strict):
-    """S1, D, S2 as the navigation gives them, their sigmas and the curve method.
+    """Where S1, D, S2 come from, their sigmas and the curve method.
+
+    Exactly one source: ``s1_m, d_m, s2_m`` (what the navigation gives), ``ephemeris`` (a
+    CSV ``t_s,x_m,y_m,z_m[,vx_m_s,vy_m_s,vz_m_s]`` read by
+    :class:`monostereo.orbit.Ephemeris`, interpolated at the frames' ``time_s`` and at
+    ``d_time_s``), or ``tle`` (two lines, propagated by SGP4 to ``epoch_utc + time_s`` and
+    turned into the Earth-fixed frame, :class:`monostereo.orbit.Sgp4Orbit`). After loading,
+    ``s1_m, d_m, s2_m, times_s``, the sigmas and ``velocities_m_s`` hold the resolved values
+    whatever the source (:attr:`source` says which it was).
 
     ``frame = "body_fixed"``: planet-centred, body-fixed Cartesian (m); the conventional
     vertical defaults to the radial direction at S1. ``"conventional"``: any Cartesian frame
@@ -96,21 +157,29 @@ class TrajectoryConfig(_Strict):
     """
 
     frame: Literal["body_fixed", "conventional"] = "body_fixed"
-    s1_m: Vec3
-    d_m: Vec3
-    s2_m: Vec3
+    s1_m: Vec3 | None = None
+    d_m: Vec3 | None = None
+    s2_m: Vec3 | None = None
     s1_sigma_m: Sigma = 0.0
     d_sigma_m: Sigma = 0.0
     s2_sigma_m: Sigma = 0.0
     times_s: tuple[FiniteFloat, FiniteFloat, FiniteFloat] | None = None
+    velocities_m_s: tuple[Vec3, Vec3, Vec3] | None = None
+    ephemeris: str | None = Field(default=None, min_length=1)
+    ephemeris_frame: Literal["body_fixed", "inertial"] = "body_fixed"
+    tle: tuple[str, str] | None = None
+    epoch_utc: str | None = None
+    epoch_s: FiniteFloat = 0.0
+    d_time_s: FiniteFloat | None = None
+    position_sigma_m: Sigma | None = None
     method: Literal["parabola", "circle", "kepler"] = "circle"
     vertical: Vec3 | None = None
 
-    @field_validator("s1_sigma_m", "d_sigma_m", "s2_sigma_m")
+    @field_validator("s1_sigma_m", "d_sigma_m", "s2_sigma_m", "position_sigma_m")
     @classmethod
     def _non_negative(cls, v):
         values = v if isinstance(v, tuple) else (v,)
-        if any(x < 0 for x in values):
+        if any(x is not None and x < 0 for x in values):
             raise ValueError(f"a sigma must be >= 0 m, got {v}")
         return v
 
@@ -120,6 +189,69 @@ class TrajectoryConfig(_Strict):
         if v is not None and not (v[0] < v[1] < v[2]):
             raise ValueError(f"times of S1, D, S2 must increase strictly, got {list(v)}")
         return v
+
+    @field_validator("epoch_utc")
+    @classmethod
+    def _utc(cls, v):
+        if v is not None:
+            _parse_utc(v)
+        return v
+
+    @property
+    def source(self) -> str:
+        """``"points"`` (s1_m, d_m, s2_m), ``"ephemeris"`` or ``"tle"``."""
+        return "ephemeris" if self.ephemeris is not None else "tle" if self.tle is not None else "points"
+
+
+def _parse_utc(text: str):
+    """An ISO 8601 UTC time (``2026-12-14T20:00:00Z``) as a timezone-aware datetime."""
+    import datetime as dt
+
+    try:
+        t = dt.datetime.fromisoformat(text)
+    except ValueError:
+        raise ValueError(f"trajectory.epoch_utc = {text!r} is not an ISO 8601 time: write e.g. "
+                         "\"2026-12-14T20:00:00Z\"") from None
+    if t.tzinfo is None:
+        raise ValueError(f"trajectory.epoch_utc = {text!r} has no time zone: add Z (UTC), e.g. \"{text}Z\"")
+    return t.astimezone(dt.timezone.utc)
+
+
+#: Attitude laws of a job: "follow" is the paper's one-angle model, the others are
+#: :func:`monostereo.orbit.attitude` (spelled as a scene's ``[attitude]``).
+ATTITUDE_LAWS = ("follow", "velocity", "nadir", "inertial", "table")
+
+
+class AttitudeConfig(_Strict):
+    """The camera's attitude law (see the module docstring).
+
+    ``follow`` (default): the paper's model, frame 1 = the conventional axes at S1, frame 2
+    turned by the tilt alpha about Y. ``velocity``, ``nadir``, ``inertial``, ``table``: the
+    laws of :func:`monostereo.orbit.attitude`, with the same keys as a scene's
+    ``[attitude]`` (``inertial_opk_deg``, ``table``, ``table_frame``) plus the camera's
+    mount (a scene's ``camera.mount_opk_deg``) and the prior sigma of the law's angles.
+
+    Convention: R_object_from_camera = R_law @ R_mount, R_mount = Rx(omega) Ry(phi) Rz(kappa)
+    of ``mount_opk_deg`` (R_body_from_camera); the camera looks along -Z.
+    """
+
+    law: Literal["follow", "velocity", "nadir", "inertial", "table"] = "follow"
+    mount_opk_deg: Vec3 = (0.0, 0.0, 0.0)
+    inertial_opk_deg: Vec3 | None = None
+    table: str | None = Field(default=None, min_length=1)
+    table_frame: Literal["fixed", "inertial"] = "fixed"
+    sigma_deg: FiniteFloat = Field(default=0.05, gt=0)
+
+    @model_validator(mode="after")
+    def _law_keys(self):
+        if (self.law == "inertial") != (self.inertial_opk_deg is not None):
+            raise ValueError("attitude.inertial_opk_deg goes with attitude.law = 'inertial' (and is required by it)")
+        if (self.law == "table") != (self.table is not None):
+            raise ValueError("attitude.table (a CSV t_s,qw,qx,qy,qz) goes with attitude.law = 'table' (and is required by it)")
+        if self.law == "follow" and any(self.mount_opk_deg):
+            raise ValueError("attitude.mount_opk_deg needs a law other than 'follow' (the follow law's camera axes "
+                             "are the conventional axes): give attitude.law = 'velocity' with the mount")
+        return self
 
 
 class PlanetConfig(_Strict):
@@ -197,6 +329,7 @@ class ReconstructJob(_Strict):
     camera: CameraConfig
     frames: list[JobFrame] = Field(min_length=2, max_length=2)
     trajectory: TrajectoryConfig
+    attitude: AttitudeConfig = AttitudeConfig()
     planet: PlanetConfig | None = None
     options: OptionsConfig = OptionsConfig()
     outputs: OutputsConfig = OutputsConfig()
@@ -211,6 +344,9 @@ class ReconstructJob(_Strict):
         names = [f.name for f in self.frames]
         if len(set(names)) != len(names):
             raise ValueError(f"frame names must be unique, repeated: {names[0]}")
+        if self.trajectory.frame == "body_fixed" and self.planet is None:
+            raise ValueError("trajectory.frame = 'body_fixed' needs a [planet] table (name, lat_deg, lon_deg)")
+        _check_sources(self)
         t = self.trajectory.times_s
         if t is not None:
             for k, fr in zip((0, 2), self.frames):
@@ -219,9 +355,16 @@ class ReconstructJob(_Strict):
                         f"frame {fr.name!r} has time_s = {fr.time_s} but trajectory.times_s[{k}] = {t[k]}: "
                         "the frames are taken at S1 and S2, give the same times"
                     )
-        if self.trajectory.frame == "body_fixed" and self.planet is None:
-            raise ValueError("trajectory.frame = 'body_fixed' needs a [planet] table (name, lat_deg, lon_deg)")
+        _check_attitude(self)
         return self
+
+    @property
+    def refine_mode(self) -> str:
+        """The refinement mode that runs: ``options.refine_mode``, or ``"eo"`` for an attitude
+        law other than "follow" when the job does not say (SPEC §2.4: one angle is not enough)."""
+        if self.attitude.law != "follow" and "refine_mode" not in self.options.model_fields_set:
+            return "eo"
+        return self.options.refine_mode
 
     def resolve(self, path: str) -> Path:
         """A path of the job, relative to the job file's folder."""
@@ -237,16 +380,186 @@ class ReconstructJob(_Strict):
         return [f.name for f in self.frames]
 
 
-_INTERNAL = ("base_dir", "digest")
+def _check_sources(job: "ReconstructJob") -> None:
+    """Exactly one trajectory source, with only the keys that go with it (ValueError)."""
+    tr = job.trajectory
+    given = tr.model_fields_set
+    points = [k for k in ("s1_m", "d_m", "s2_m") if getattr(tr, k) is not None]
+    sources = (["s1_m/d_m/s2_m"] if points else []) + [k for k in ("ephemeris", "tle") if getattr(tr, k) is not None]
+    if not sources:
+        raise ValueError("[trajectory] has no source: give s1_m, d_m, s2_m (m), or ephemeris = \"orbit.csv\", "
+                         "or tle = [\"1 ...\", \"2 ...\"] with epoch_utc")
+    if len(sources) > 1:
+        both = " and ".join(points[:1] + sources[1:] if points else sources)
+        raise ValueError(f"trajectory: both {both} given: give one trajectory source (s1_m/d_m/s2_m, ephemeris or tle)")
+    src = tr.source
+
+    def only_with(keys, owner):
+        bad = [k for k in keys if k in given]
+        if bad:
+            raise ValueError(f"trajectory.{bad[0]} does not go with {owner}: remove it")
+
+    if src == "points":
+        missing = [k for k in ("s1_m", "d_m", "s2_m") if getattr(tr, k) is None]
+        if missing:
+            raise ValueError(f"missing key {', '.join(repr('trajectory.' + k) for k in missing)} "
+                             "(s1_m, d_m and s2_m go together)")
+        only_with(("position_sigma_m", "d_time_s", "epoch_utc", "ephemeris_frame"),
+                  "s1_m/d_m/s2_m (those belong to an ephemeris or a TLE)")
+        return
+    only_with(("s1_sigma_m", "d_sigma_m", "s2_sigma_m"), f"trajectory.{src} (give position_sigma_m for all three)")
+    only_with(("times_s",), f"trajectory.{src} (the times are the frames' time_s and d_time_s)")
+    only_with(("velocities_m_s",), f"trajectory.{src} (the velocities come from it)")
+    lacking = [f.name for f in job.frames if f.time_s is None]
+    if lacking:
+        raise ValueError(f"trajectory.{src} needs every frame's time_s: frame(s) {lacking} have none; add time_s (s)")
+    t1, t2 = job.frames[0].time_s, job.frames[1].time_s
+    if not t1 < t2:
+        raise ValueError(f"frames' time_s = {t1}, {t2}: the second frame must come later")
+    if tr.d_time_s is not None and not t1 < tr.d_time_s < t2:
+        raise ValueError(f"trajectory.d_time_s = {tr.d_time_s} s is not between the frames' times {t1} and {t2} s: "
+                         "give a time inside (default: the middle)")
+    if src == "ephemeris":
+        only_with(("epoch_utc",), "trajectory.ephemeris (epoch_utc anchors a TLE; use epoch_s)")
+        if tr.ephemeris_frame == "inertial" and tr.frame != "body_fixed":
+            raise ValueError("trajectory.ephemeris_frame = 'inertial' needs trajectory.frame = 'body_fixed' "
+                             "(it is turned into the planet's body-fixed frame)")
+        return
+    only_with(("ephemeris_frame",), "trajectory.tle")
+    only_with(("epoch_s",), "trajectory.tle (its epoch is epoch_utc)")
+    if tr.epoch_utc is None:
+        raise ValueError("trajectory.tle needs trajectory.epoch_utc (the UTC time of frame time_s = 0), "
+                         "e.g. epoch_utc = \"2026-12-14T20:00:00Z\"")
+    if tr.frame != "body_fixed":
+        raise ValueError(f"trajectory.tle gives Earth-fixed positions: trajectory.frame = {tr.frame!r} must be 'body_fixed'")
+    from monostereo.errors import MonostereoError
+    from monostereo.planet import get_body
+
+    name = job.planet.name
+    try:
+        body = get_body(name)
+    except MonostereoError as exc:
+        raise ValueError(f"planet.name = {name!r}: {exc}") from None
+    if body.name != "Earth":
+        raise ValueError(f"trajectory.tle is an Earth orbit (SGP4) but planet.name = {name!r}: give planet.name = "
+                         "\"earth\", or the trajectory as s1_m/d_m/s2_m or an ephemeris CSV")
 
 
-def parse_reconstruct_job(data: dict, *, source: str = "job", base_dir: str | os.PathLike = ".") -> ReconstructJob:
-    """Validate a job given as a dict (a parsed TOML file).
+def _check_attitude(job: "ReconstructJob") -> None:
+    """The attitude law's needs (ValueError)."""
+    att, tr = job.attitude, job.trajectory
+    if att.law == "follow":
+        return
+    if job.options.refine and "refine_mode" in job.options.model_fields_set and job.options.refine_mode == "tilt":
+        raise ValueError(f"options.refine_mode = 'tilt' cannot refine attitude.law = {att.law!r}: one angle is enough "
+                         "only for the 'follow' law (SPEC §2.4); give refine_mode = \"eo\" (or leave it out: "
+                         "it then switches to 'eo' by itself)")
+    fixed_table = att.law == "table" and att.table_frame == "fixed"
+    if tr.frame != "body_fixed" and not fixed_table:
+        raise ValueError(f"attitude.law = {att.law!r} needs trajectory.frame = 'body_fixed' (planet-centred "
+                         "positions); in a conventional frame use 'follow' or a table with table_frame = 'fixed'")
+    if att.law in ("inertial", "table"):
+        times = tr.times_s
+        lacking = [f.name for f in job.frames if f.time_s is None]
+        if lacking and times is None:
+            raise ValueError(f"attitude.law = {att.law!r} needs the frames' time_s: frame(s) {lacking} have none")
+
+
+def frame_times(job: "ReconstructJob") -> tuple[float, float] | None:
+    """The times (s) of the two frames: their ``time_s``, else ``trajectory.times_s[0, 2]``, else None."""
+    t = [f.time_s for f in job.frames]
+    if all(v is not None for v in t):
+        return float(t[0]), float(t[1])
+    tt = job.trajectory.times_s
+    return None if tt is None else (float(tt[0]), float(tt[2]))
+
+
+def _resolve_trajectory(job: ReconstructJob, source: str) -> ReconstructJob:
+    """The job with S1, D, S2, their times, sigmas and velocities filled in from the
+    ephemeris or the TLE (unchanged for s1_m/d_m/s2_m).
 
     Raises
     ------
     ConfigError
-        Naming every unknown, missing or bad key.
+        Naming the key: an unreadable ephemeris, a time outside its span, a bad TLE or an
+        SGP4 error code.
+    """
+    import numpy as np
+
+    from monostereo.errors import MonostereoError
+
+    tr = job.trajectory
+    if tr.source == "points":
+        return job
+    t1, t2 = frame_times(job)
+    td = 0.5 * (t1 + t2) if tr.d_time_s is None else float(tr.d_time_s)
+    times = np.array([t1, td, t2])
+    labels = (f"frame {job.frames[0].name!r} time_s", "trajectory.d_time_s" + (" (the middle)" if tr.d_time_s is None
+                                                                                else ""),
+              f"frame {job.frames[1].name!r} time_s")
+    update: dict = {}
+    if tr.source == "ephemeris":
+        from monostereo.orbit import Ephemeris
+
+        path = job.resolve(tr.ephemeris)
+        try:
+            eph = Ephemeris.from_csv(path)
+        except MonostereoError as exc:
+            raise ConfigError(f"{source}: trajectory.ephemeris = {tr.ephemeris!r}: {exc}") from None
+        lo, hi = eph.span
+        for k in (0, 2, 1):  # the frames first
+            label, t = labels[k], float(times[k])
+            if not lo <= t <= hi:
+                raise ConfigError(
+                    f"{source}: {label} = {t!r} s is outside the ephemeris span [{lo!r}, {hi!r}] s of "
+                    f"{str(path)!r}: extend the table or give times inside it (the frames' time_s are on the "
+                    "table's time scale)"
+                )
+        r, v = eph.state(times)
+        if tr.ephemeris_frame == "inertial":
+            from monostereo.orbit import fixed_from_inertial_state
+
+            r, v = fixed_from_inertial_state(r, v, tr.epoch_s + times, job.planet.name)
+    else:
+        import datetime as dt
+
+        from monostereo.orbit import Sgp4Orbit, seconds_since_j2000
+
+        try:
+            orbit = Sgp4Orbit(*tr.tle)
+        except MonostereoError as exc:
+            raise ConfigError(f"{source}: trajectory.tle: {exc}") from None
+        epoch = _parse_utc(tr.epoch_utc)
+        when = [epoch + dt.timedelta(seconds=float(t)) for t in times]
+        try:
+            r, v = orbit.fixed(when)
+        except MonostereoError as exc:
+            raise ConfigError(f"{source}: trajectory.tle propagated to epoch_utc {tr.epoch_utc} + time_s: {exc} "
+                              f"(the TLE epoch is {orbit.epoch_utc.isoformat()})") from None
+        update["epoch_s"] = seconds_since_j2000(epoch)
+    sigma = 0.0 if tr.position_sigma_m is None else tr.position_sigma_m
+    vec = lambda a: tuple(float(x) for x in a)  # noqa: E731
+    update.update(s1_m=vec(r[0]), d_m=vec(r[1]), s2_m=vec(r[2]), times_s=vec(times),
+                  velocities_m_s=(vec(v[0]), vec(v[1]), vec(v[2])), s1_sigma_m=sigma, d_sigma_m=sigma,
+                  s2_sigma_m=sigma)
+    digest = hashlib.sha256((job.digest + repr(sorted(update.items()))).encode()).hexdigest()
+    return job.model_copy(update={"trajectory": tr.model_copy(update=update), "digest": digest})
+
+
+_INTERNAL = ("base_dir", "digest")
+
+
+def parse_reconstruct_job(data: dict, *, source: str = "job", base_dir: str | os.PathLike = ".") -> ReconstructJob:
+    """Validate a job given as a dict (a parsed TOML file) and resolve its trajectory source.
+
+    An ephemeris (read from ``base_dir``) or a TLE is evaluated here: the returned job's
+    ``trajectory`` holds S1, D, S2, their times, sigmas and velocities.
+
+    Raises
+    ------
+    ConfigError
+        Naming every unknown, missing or bad key; an unreadable ephemeris or a time outside
+        its span; a bad TLE or an SGP4 error code.
     """
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: a job is a TOML table, got {type(data).__name__}")
@@ -255,9 +568,10 @@ def parse_reconstruct_job(data: dict, *, source: str = "job", base_dir: str | os
         raise ConfigError(f"{source}: unknown key {bad[0]!r} (check its spelling and unit suffix)")
     digest = hashlib.sha256(repr(sorted(data.items(), key=lambda kv: kv[0])).encode()).hexdigest()
     try:
-        return ReconstructJob.model_validate({**data, "base_dir": str(base_dir), "digest": digest})
+        job = ReconstructJob.model_validate({**data, "base_dir": str(base_dir), "digest": digest})
     except ValidationError as exc:
         raise ConfigError(validation_message(exc, source)) from None
+    return _resolve_trajectory(job, source)
 
 
 def load_reconstruct_job(path: str | os.PathLike) -> ReconstructJob:

@@ -28,7 +28,14 @@ from monostereo.orbit.relative import (
     fixed_trajectory_kepler,
     inertial_from_fixed_state,
 )
-from monostereo.orbit.sgp4_orbit import R_fixed_from_teme, Sgp4Orbit, gmst_rad, sgp4_ecef, sgp4_teme
+from monostereo.orbit.sgp4_orbit import (
+    R_fixed_from_teme,
+    Sgp4Orbit,
+    gmst_rad,
+    seconds_since_j2000,
+    sgp4_ecef,
+    sgp4_teme,
+)
 
 __all__ = [
     "Ephemeris",
@@ -40,6 +47,7 @@ __all__ = [
     "gmst_rad",
     "sgp4_ecef",
     "sgp4_teme",
+    "seconds_since_j2000",
     "LAWS",
     "AttitudeTable",
     "attitude",

@@ -34,6 +34,7 @@ __all__ = [
     "Sgp4Orbit",
     "sgp4_ecef",
     "sgp4_teme",
+    "seconds_since_j2000",
 ]
 
 #: Earth rotation rate (rad/s) used with GMST in TEME -> PEF (Vallado et al. 2006, App. C,
@@ -77,6 +78,33 @@ def R_fixed_from_teme(jd_ut1, fraction=0.0) -> np.ndarray:
     +GMST about the common Z axis); polar motion neglected.
     """
     return np.swapaxes(rz(gmst_rad(jd_ut1, fraction)), -1, -2)
+
+
+#: Leap seconds inserted after 2000-01-01 (the last day of each month named), IERS Bulletin C.
+_LEAP_SECONDS_SINCE_2000 = ((2005, 12), (2008, 12), (2012, 6), (2015, 6), (2016, 12))
+
+#: J2000.0 (2000-01-01 12:00:00 TT) in UTC: TT - UTC was 64.184 s then.
+_J2000_UTC = _dt.datetime(2000, 1, 1, 11, 58, 55, 816000, tzinfo=_dt.timezone.utc)
+
+
+def seconds_since_j2000(utc: _dt.datetime) -> float:
+    """Seconds since J2000.0 (TT, = TDB within 2 ms) of a timezone-aware UTC datetime.
+
+    Counts the leap seconds since 2000 (:data:`_LEAP_SECONDS_SINCE_2000`, complete up to at
+    least 2026; IERS Bulletin C); valid from 2000-01-01.
+
+    >>> seconds_since_j2000(_dt.datetime(2000, 1, 1, 12, tzinfo=_dt.timezone.utc))
+    64.184
+    >>> seconds_since_j2000(_dt.datetime(2017, 1, 1, tzinfo=_dt.timezone.utc)) - (6209.5 * 86400 + 64.184)
+    5.0
+    """
+    if not isinstance(utc, _dt.datetime) or utc.tzinfo is None:
+        raise InputError(f"time {utc!r}: give a timezone-aware UTC datetime (e.g. 2026-12-14T20:00:00Z)")
+    if utc < _J2000_UTC - _dt.timedelta(hours=12):
+        raise InputError(f"time {utc.isoformat()} is before 2000: the leap-second table starts in 2000")
+    leaps = sum(1 for y, m in _LEAP_SECONDS_SINCE_2000
+                if utc >= _dt.datetime(y + (m == 12), m % 12 + 1, 1, tzinfo=_dt.timezone.utc))
+    return round((utc - _J2000_UTC).total_seconds() + leaps, 6)
 
 
 def _clean_line(line: str, number: str) -> str:
@@ -139,6 +167,12 @@ class Sgp4Orbit:
     def epoch_jd(self) -> tuple[float, float]:
         """The TLE epoch as a UTC Julian date (whole, fraction)."""
         return float(self._sat.jdsatepoch), float(self._sat.jdsatepochF)
+
+    @property
+    def epoch_utc(self) -> _dt.datetime:
+        """The TLE epoch as a timezone-aware UTC datetime (to the microsecond)."""
+        jd0, fr0 = self.epoch_jd
+        return _dt.datetime(2000, 1, 1, 12, tzinfo=_dt.timezone.utc) + _dt.timedelta(days=(jd0 - _J2000_JD) + fr0)
 
     def _julian(self, t) -> tuple[np.ndarray, np.ndarray]:
         jd0, fr0 = self.epoch_jd

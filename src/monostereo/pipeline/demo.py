@@ -19,7 +19,7 @@ import numpy as np
 from monostereo.errors import InputError
 
 __all__ = ["DEMO_KEYS", "DEFAULT_DEMO_SIZE", "job_toml_from_manifest", "write_job_from_manifest", "run_demo",
-           "demo_figures"]
+           "demo_figures", "manifest_ephemeris"]
 
 #: Keys of ``monostereo demo --json``.
 DEMO_KEYS = (
@@ -52,8 +52,73 @@ def _s(text: str) -> str:
     return '"' + str(text).replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
+def manifest_ephemeris(manifest, *, step_s: float = 1.0, margin_s: float = 10.0):
+    """The simulated trajectory as an :class:`~monostereo.orbit.Ephemeris` (body-fixed, with velocities).
+
+    The simulator's own model: frame 1's body-fixed state turned into the inertial frame at
+    ``epoch_s + time_s``, propagated two-body (:func:`monostereo.orbit.propagate_kepler`) and
+    turned back (:func:`monostereo.orbit.fixed_from_inertial_state`), sampled every
+    ``step_s`` from ``margin_s`` before the first frame to ``margin_s`` after the last.
+
+    Convention: object frame = the manifest's body-fixed frame (m, m/s); table times on the
+    frames' time scale (s after the scene epoch).
+    """
+    from monostereo.orbit import fixed_from_inertial_state, inertial_from_fixed_state, propagate_kepler
+    from monostereo.pipeline.simulate import Manifest, load_manifest
+    from monostereo.planet import get_body
+
+    m = manifest if isinstance(manifest, Manifest) else load_manifest(manifest)
+    if not (step_s > 0 and margin_s >= 0):
+        raise InputError(f"step_s = {step_s!r}, margin_s = {margin_s!r}: give step_s > 0 and margin_s >= 0 (s)")
+    from monostereo.orbit import Ephemeris
+
+    body = get_body(m.data["body"]["name"])
+    epoch = float(m.data["trajectory"].get("epoch_s", 0.0))
+    f1 = m.frames[0]
+    t0 = float(f1["time_s"])
+    t = np.arange(t0 - margin_s, float(m.frames[-1]["time_s"]) + margin_s + step_s / 2, step_s)
+    r0, v0 = inertial_from_fixed_state(np.asarray(f1["position_m"], float), np.asarray(f1["velocity_m_s"], float),
+                                       epoch + t0, body)
+    r, v = propagate_kepler(r0, v0, t - t0, body.gm_m3_s2)
+    rf, vf = fixed_from_inertial_state(np.asarray(r).reshape(-1, 3), np.asarray(v).reshape(-1, 3), epoch + t, body)
+    return Ephemeris(t, rf, vf)
+
+
+def _attitude_lines(m, attitude_table: str | None) -> list[str]:
+    """The job's [attitude] for the simulation's law (none for the paper's case)."""
+    import tomllib
+
+    tr = m.data["trajectory"]
+    law = tr.get("attitude_law", "velocity")
+    mount = [float(x) for x in tr.get("mount_opk_deg", [0.0, 0.0, 0.0])]
+    if law == "velocity" and not any(mount):
+        return []  # the paper's case: the one-angle model ("follow") is exact for it
+    lines = ["", "[attitude]                            # the simulation's attitude law (SPEC §2.4: refined as 'eo')"]
+    if law == "table":
+        # the table's attitude at the frame times (mount included): what the user's table gives there
+        if attitude_table is None:
+            raise InputError("the simulation uses an attitude table: write the job with write_job_from_manifest "
+                             "(it writes the table beside the job), or give attitude_table")
+        return lines + ['law = "table"', f"table = {_s(attitude_table)}", 'table_frame = "fixed"']
+    lines.append(f"law = {_s(law)}")
+    if any(mount):
+        lines.append(f"mount_opk_deg = {_vec(mount)}   # the scene's camera.mount_opk_deg")
+    if law == "inertial":
+        scene = tomllib.loads((m.out_dir / m.data.get("scene_file", "scene.toml")).read_text(encoding="utf-8"))
+        lines.append(f"inertial_opk_deg = {_vec(scene['attitude']['inertial_opk_deg'])}")
+    return lines
+
+
+def _attitude_table_csv(m) -> str:
+    rows = ["t_s,qw,qx,qy,qz"]
+    for fr in m.frames:
+        rows.append(",".join(_f(x) for x in [fr["time_s"], *fr["quaternion_wxyz"]]))
+    return "\n".join(rows) + "\n"
+
+
 def job_toml_from_manifest(manifest, job_path, *, height_range_m=DEFAULT_HEIGHT_RANGE_M, method: str = "circle",
-                           refine: bool = True, d_sigma_m: float | None = None) -> str:
+                           refine: bool = True, d_sigma_m: float | None = None, ephemeris: str | None = None,
+                           attitude_table: str | None = None) -> str:
     """The TOML text of a reconstruction job for a simulation (paths relative to ``job_path``).
 
     Parameters
@@ -69,7 +134,17 @@ def job_toml_from_manifest(manifest, job_path, *, height_range_m=DEFAULT_HEIGHT_
     refine : bool
     d_sigma_m : float, optional
         The sigma of D (m) the user claims; default the inertial unit's noise sigma of the
-        scene (a bias is unknown to the user and not included).
+        scene (a bias is unknown to the user and not included). With ``ephemeris`` it is
+        ``position_sigma_m``.
+    ephemeris : str, optional
+        Write ``trajectory.ephemeris = EPHEMERIS`` (a CSV path relative to the job, see
+        :func:`manifest_ephemeris`) instead of S1, D, S2: the TRUE trajectory.
+    attitude_table : str, optional
+        The CSV path (relative to the job) of the attitude table, for a simulation whose
+        law is "table".
+
+    A simulation whose attitude law is not the paper's case ("velocity" without a mount)
+    gets an ``[attitude]`` with that law (and mount) and ``refine_mode = "eo"``.
 
     Convention: positions are body-fixed (the manifest's object frame); ``d_m`` is the
     inertial unit's ``D_measured_m``; the sigmas are the inertial unit's noise (D) and 0
@@ -107,18 +182,29 @@ def job_toml_from_manifest(manifest, job_path, *, height_range_m=DEFAULT_HEIGHT_
     for fr in (first, last):
         lines += ["", "[[frames]]", f"name = {_s(fr['name'])}", f"image = {_s(rel(m.out_dir / fr['image']))}",
                   f"time_s = {_f(fr['time_s'])}"]
+    lines += ["", "[trajectory]", 'frame = "body_fixed"                 # planet-centred body-fixed Cartesian (m)']
+    if ephemeris is None:
+        lines += [
+            f"s1_m = {_vec(tr['S1_m'])}",
+            f"d_m = {_vec(tr['D_measured_m'])}   # as the inertial unit measured it",
+            f"s2_m = {_vec(tr['S2_m'])}",
+            f"times_s = [{_f(tr['t_S1_s'])}, {_f(tr['t_D_s'])}, {_f(tr['t_S2_s'])}]",
+            "s1_sigma_m = 0.0",
+            f"d_sigma_m = {_f(d_sigma)}",
+            "s2_sigma_m = 0.0",
+        ]
+    else:
+        lines += [
+            f"ephemeris = {_s(ephemeris)}   # t_s,x_m,y_m,z_m,vx_m_s,vy_m_s,vz_m_s (body-fixed)",
+            f"d_time_s = {_f(tr['t_D_s'])}",
+            f"position_sigma_m = {_f(d_sigma)}",
+        ]
+    if float(tr.get("epoch_s", 0.0) or 0.0) != 0.0:
+        lines.append(f"epoch_s = {_f(tr['epoch_s'])}                # frame time 0 in s after J2000 TDB")
+    att = _attitude_lines(m, attitude_table)
     lines += [
-        "",
-        "[trajectory]",
-        'frame = "body_fixed"                 # planet-centred body-fixed Cartesian (m)',
-        f"s1_m = {_vec(tr['S1_m'])}",
-        f"d_m = {_vec(tr['D_measured_m'])}   # as the inertial unit measured it",
-        f"s2_m = {_vec(tr['S2_m'])}",
-        f"times_s = [{_f(tr['t_S1_s'])}, {_f(tr['t_D_s'])}, {_f(tr['t_S2_s'])}]",
-        "s1_sigma_m = 0.0",
-        f"d_sigma_m = {_f(d_sigma)}",
-        "s2_sigma_m = 0.0",
         f"method = {_s(method)}                   # parabola | circle | kepler",
+        *att,
         "",
         "[planet]",
         f"name = {_s(pf['body'].lower())}",
@@ -131,7 +217,7 @@ def job_toml_from_manifest(manifest, job_path, *, height_range_m=DEFAULT_HEIGHT_
         lines.append(f"height_range_m = {_vec(height_range_m)}   # product-frame z of the terrain (a bound)")
     lines += [
         f"refine = {'true' if refine else 'false'}",
-        'refine_mode = "tilt"',
+        f"refine_mode = {_s('eo' if att else 'tilt')}",
         'model = "rigorous"',
         "tie_sigma_px = 0.3",
         "dense_sigma_px = 0.15",
@@ -146,13 +232,30 @@ def job_toml_from_manifest(manifest, job_path, *, height_range_m=DEFAULT_HEIGHT_
     return "\n".join(lines) + "\n"
 
 
-def write_job_from_manifest(manifest, job_path, **options) -> Path:
-    """Write :func:`job_toml_from_manifest` to ``job_path`` atomically; returns the path."""
-    from monostereo.io.atomic import atomic_write_text
+def write_job_from_manifest(manifest, job_path, *, trajectory: str = "points", **options) -> Path:
+    """Write :func:`job_toml_from_manifest` to ``job_path`` atomically; returns the path.
 
+    ``trajectory = "ephemeris"`` also writes ``STEM_ephemeris.csv`` beside the job
+    (:func:`manifest_ephemeris`) and points the job at it; a simulation with an attitude
+    table gets ``STEM_attitude.csv`` (the frames' attitudes, body-fixed).
+    """
+    from monostereo.io.atomic import atomic_write_text
+    from monostereo.pipeline.simulate import Manifest, load_manifest
+
+    if trajectory not in ("points", "ephemeris"):
+        raise InputError(f"trajectory = {trajectory!r}: choose 'points' (S1, D, S2) or 'ephemeris'")
+    m = manifest if isinstance(manifest, Manifest) else load_manifest(manifest)
     p = Path(job_path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    return atomic_write_text(p, job_toml_from_manifest(manifest, p, **options))
+    if trajectory == "ephemeris":
+        eph_path = p.with_name(f"{p.stem}_ephemeris.csv")
+        manifest_ephemeris(m).to_csv(eph_path)
+        options["ephemeris"] = eph_path.name
+    if m.data["trajectory"].get("attitude_law") == "table":
+        table_path = p.with_name(f"{p.stem}_attitude.csv")
+        atomic_write_text(table_path, _attitude_table_csv(m))
+        options["attitude_table"] = table_path.name
+    return atomic_write_text(p, job_toml_from_manifest(m, p, **options))
 
 
 def demo_figures(result) -> dict:

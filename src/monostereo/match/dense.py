@@ -42,6 +42,9 @@ SGBM_MODES = {"3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY, "hh": cv2.STEREO_SGBM_MODE
 #: Sub-pixel refinements by name.
 SUBPIXEL = ("lk", "parabola", "sgbm")
 
+#: Left-right checks by name (see :func:`dense_match`).
+LR_CHECKS = ("full", "half", "none")
+
 
 def sgbm_memory_bytes(width: int, height: int, num_disparities: int) -> int:
     """Size (bytes) of one direction's cost volume: 2 bytes per pixel and disparity.
@@ -130,6 +133,24 @@ def _sgbm(left, right, *, min_disparity, num_disparities, block_size, mode, uniq
     return np.where(raw > (min_disparity - 1) * 16, disp, np.nan).astype(np.float32)
 
 
+def _half_right_map(left, right, lo, num, block, opts):
+    """Right-to-left disparity (px, full-resolution units and grid) from the pair at half size."""
+    h, w = left.shape
+    size = (w // 2, h // 2)
+    lh = cv2.resize(left[: 2 * size[1], : 2 * size[0]], size, interpolation=cv2.INTER_AREA)
+    rh = cv2.resize(right[: 2 * size[1], : 2 * size[0]], size, interpolation=cv2.INTER_AREA)
+    lo_h = int(np.floor(lo / 2.0)) - 1
+    num_h = 16 * int(np.ceil((np.ceil((lo + num) / 2.0) + 1 - lo_h) / 16))
+    pad = max(abs(lo_h), abs(lo_h + num_h - 1)) + 1
+    o = {**opts, "min_disparity": lo_h, "num_disparities": num_h, "block_size": max(3, block - 2)}
+    a = cv2.copyMakeBorder(np.ascontiguousarray(rh[:, ::-1]), 0, 0, pad, pad, cv2.BORDER_CONSTANT, value=0)
+    b = cv2.copyMakeBorder(np.ascontiguousarray(lh[:, ::-1]), 0, 0, pad, pad, cv2.BORDER_CONSTANT, value=0)
+    dh = _sgbm(a, b, **o)[:, pad : pad + size[0]][:, ::-1] * 2.0
+    full = np.full((h, w), np.nan, np.float32)
+    full[: 2 * size[1], : 2 * size[0]] = cv2.resize(dh, (2 * size[0], 2 * size[1]), interpolation=cv2.INTER_NEAREST)
+    return full
+
+
 def _box_mean(a, block):
     return cv2.boxFilter(a, cv2.CV_32F, (block, block), normalize=True, borderType=cv2.BORDER_REFLECT)
 
@@ -158,7 +179,10 @@ def _refine(left, right, disparity, block, method, iterations=3):
     d0 = np.nan_to_num(disparity, nan=0.0).astype(np.float32)
     d = d0.copy()
     valid = np.isfinite(disparity).astype(np.float32)
+    is_valid = valid > 0
     ml = _box_mean(left, block)
+    left_c = left - ml  # the zero-mean left window (the same every iteration)
+    n_valid = _box_mean(valid, block)
     for _ in range(iterations):
         if method == "parabola":
             c = []
@@ -172,17 +196,21 @@ def _refine(left, right, disparity, block, method, iterations=3):
         else:
             warped = cv2.remap(right, cols - d, rows, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
             gx = cv2.Sobel(warped, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
-            e = (warped - _box_mean(warped, block)) - (left - ml)
-            num, den = _box_mean(gx * e, block), _box_mean(gx * gx, block)
+            e = warped - _box_mean(warped, block)
+            e -= left_c
+            e *= gx
+            num, den = _box_mean(e, block), _box_mean(gx * gx, block)
             with np.errstate(divide="ignore", invalid="ignore"):
-                step = np.where(den > 1e-6, num / den, 0.0)
+                num /= den
+            step = np.where(den > 1e-6, num, np.float32(0.0))
         # the step is the window's: it corrects the window-mean disparity (updating the
         # pixel's own value instead amplifies high-frequency errors from one iteration to
         # the next, as 1 - box filter exceeds 1 at some frequencies)
         with np.errstate(divide="ignore", invalid="ignore"):
-            d_mean = _box_mean(d * valid, block) / _box_mean(valid, block)
-        d = np.where(valid > 0, np.nan_to_num(d_mean), d).astype(np.float32)
-        d = d + np.clip(np.nan_to_num(step), -0.5, 0.5).astype(np.float32)
+            d_mean = _box_mean(d * valid, block)
+            d_mean /= n_valid
+        d = np.where(is_valid, np.nan_to_num(d_mean, copy=False), d)
+        d += np.clip(np.nan_to_num(step, copy=False), -0.5, 0.5)
     d = np.where(np.abs(d - d0) <= 0.5, d, d0)
     return np.where(np.isfinite(disparity), d, np.nan).astype(np.float32)
 
@@ -204,6 +232,7 @@ def dense_match(
     speckle_window: int = 100,
     speckle_range_px: int = 2,
     lr_max_diff_px: float = 1.0,
+    lr_check: str = "full",
     subpixel: str = "lk",
     refine_block_size: int = 9,
     margin_px: float = 2.0,
@@ -242,6 +271,14 @@ def dense_match(
         Largest disparity step (px) inside one connected region.
     lr_max_diff_px : float
         Largest difference (px) between the left and right disparity maps.
+    lr_check : {"full", "half", "none"}
+        The left-right consistency check: ``"full"`` a second SGBM from right to left at full
+        size (as expensive as the first); ``"half"`` that second SGBM on the pair reduced to
+        half size (1/8 of the cost, tolerance ``lr_max_diff_px + 1``; measured on the default
+        2048 px scene it lets through outliers that raise the DEM RMSE by a quarter, on the
+        1024 px demo by 1 %); ``"none"`` no check (a few hundred gross mismatches at occlusions
+        and frame edges remain: the demo's DEM RMSE triples). OpenCV's own ``disp12MaxDiff``
+        rejects nothing here (OpenCV 5.1, measured) and is not used.
     subpixel : {"lk", "parabola", "sgbm"}
         Refinement of SGBM's 1/16-px result, which is biased towards whole pixels ("pixel
         locking", up to 0.25 px): ``"lk"`` Lucas-Kanade steps on the bicubically warped
@@ -279,6 +316,8 @@ def dense_match(
     if subpixel not in SUBPIXEL:
         raise InputError(f"subpixel = {subpixel!r}: expected one of {', '.join(map(repr, SUBPIXEL))}")
     refine_block = _odd_block(refine_block_size)
+    if lr_check not in LR_CHECKS:
+        raise InputError(f"lr_check = {lr_check!r}: expected one of {', '.join(map(repr, LR_CHECKS))}")
     if not lr_max_diff_px >= 0:
         raise InputError(f"lr_max_diff_px = {lr_max_diff_px!r}: expected a distance >= 0 in pixels, e.g. 1.0")
     if rectified is None:
@@ -321,21 +360,31 @@ def dense_match(
         return _sgbm(a, b, **opts)[:, pad : pad + w]
 
     disp_l = padded_sgbm(left, right)
-    disp_r = np.fliplr(padded_sgbm(np.ascontiguousarray(np.fliplr(right)), np.ascontiguousarray(np.fliplr(left))))
+    lr_tol = float(lr_max_diff_px)
+    if lr_check == "full":
+        disp_r = np.fliplr(padded_sgbm(np.ascontiguousarray(np.fliplr(right)), np.ascontiguousarray(np.fliplr(left))))
+    elif lr_check == "half":
+        disp_r = _half_right_map(left, right, lo, num, block, opts)
+        lr_tol += 1.0  # the half-resolution map is quantised to 2 px steps
+    else:
+        disp_r = np.where(np.isfinite(disp_l), 0.0, np.nan)  # placeholder: every match passes
 
-    cols, rows = np.meshgrid(np.arange(w), np.arange(h))
+    cols = np.arange(w, dtype=np.float32)[None, :]  # broadcast along the rows (no (h, w) index grids)
     # SGBM's window (and its 3x3 Sobel pre-filter) must not reach past a footprint's edge
     erode = np.ones((block + 4, block + 4), np.uint8)
     m1 = cv2.erode(rp.mask1.astype(np.uint8), erode, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
     m2 = cv2.erode(rp.mask2.astype(np.uint8), erode, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
 
     matched = np.isfinite(disp_l)
-    xr = np.rint(cols - np.nan_to_num(disp_l)).astype(int)
+    xr = np.rint(cols - np.nan_to_num(disp_l)).astype(np.intp)
     in_r = matched & (xr >= 0) & (xr < w)
     xr_c = np.clip(xr, 0, w - 1)
-    d_back = disp_r[rows, xr_c]
-    lr_ok = in_r & np.isfinite(d_back) & (np.abs(np.nan_to_num(d_back) - np.nan_to_num(disp_l)) <= lr_max_diff_px)
-    valid = matched & lr_ok & m1 & m2[rows, xr_c]
+    d_back = np.take_along_axis(disp_r, xr_c, axis=1)
+    if lr_check == "none":
+        lr_ok = in_r
+    else:
+        lr_ok = in_r & np.isfinite(d_back) & (np.abs(np.nan_to_num(d_back) - np.nan_to_num(disp_l)) <= lr_tol)
+    valid = matched & lr_ok & m1 & np.take_along_axis(m2, xr_c, axis=1)
     n_rejected_lr = int((matched & m1 & ~lr_ok).sum())
 
     d = np.where(valid, disp_l, np.nan).astype(np.float32)
@@ -353,9 +402,9 @@ def dense_match(
 
     # pixels that could have a match: inside both footprints at the middle of the range
     mid = int(round(0.5 * (rp.disparity_bounds[0] + rp.disparity_bounds[1])))
-    xm = cols - mid
+    xm = np.arange(w) - mid
     overlap = m1 & (xm >= 0) & (xm < w)
-    overlap &= m2[rows, np.clip(xm, 0, w - 1)]
+    overlap &= m2[:, np.clip(xm, 0, w - 1)]
     n_overlap = int(overlap.sum())
     if not valid.any():
         raise DataError(

@@ -32,6 +32,7 @@ import math
 from dataclasses import dataclass
 
 import cv2
+import numba
 import numpy as np
 
 from monostereo.errors import DataError, DegenerateGeometryError, InputError
@@ -142,6 +143,30 @@ def depth_range_of_points(xyz, pose1: Pose, *, margin: float = 0.02) -> tuple[fl
     return float(near), float(d.max() + margin * max(span, 0.01 * d.min()))
 
 
+@numba.njit(cache=True, error_model="numpy")
+def _original_kernel(cols, rows, M, par, out_col, out_row):  # pragma: no cover - compiled
+    """Original pixels of rectified pixels (see ``RectifiedPair._original_cols_rows``)."""
+    fxp, fyp, cxp, cyp, fxo, fyo, cxo, cyo, k1, k2, k3, p1, p2 = par
+    for k in range(cols.shape[0]):
+        u = (cols[k] - cxp) / fxp
+        v = (cyp - rows[k]) / fyp
+        px = M[0, 0] * u + M[0, 1] * v - M[0, 2]
+        py = M[1, 0] * u + M[1, 1] * v - M[1, 2]
+        pz = M[2, 0] * u + M[2, 1] * v - M[2, 2]
+        if not pz < 0:  # behind the original camera
+            out_col[k] = np.nan
+            out_row[k] = np.nan
+            continue
+        x = px / -pz
+        y = -(py / -pz)  # OpenCV's y down
+        r2 = x * x + y * y
+        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        out_col[k] = xd * fxo + cxo
+        out_row[k] = cyo + yd * fyo  # = cy - v_d fy with v_d = -yd
+
+
 @dataclass(frozen=True)
 class RectifiedPair:
     """Two frames resampled so that corresponding points share a row.
@@ -235,33 +260,31 @@ class RectifiedPair:
             raise InputError("rectified pixel coordinates contain NaN or inf: drop them first")
         return np.stack(self._original_cols_rows(cr[:, 0], cr[:, 1], which), axis=-1)
 
-    def _original_cols_rows(self, cols, rows, which: int) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`original_from_rectified` on separate col / row arrays (any shape, finite).
+    def _original_cols_rows(self, cols, rows, which: int, *, dtype=float) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`original_from_rectified` on separate col / row arrays (broadcast together, finite).
 
-        Elementwise, without (N, 3) intermediates (the warp maps every rectified pixel):
-        the rectified pixel's image vector ``m = (u, v, -1)`` (the rectified cameras are
-        pinholes) is turned into camera ``which`` by ``M = R_orig^T R_rect``; the projection
-        ``-p_xy / p_z`` does not need a unit ray. The same numbers as the ray chain of
-        :meth:`rectified_from_original` to rounding.
+        Elementwise, in one numba loop without intermediates (the warp maps every rectified
+        pixel): the rectified pixel's image vector ``m = (u, v, -1)`` (the rectified cameras
+        are pinholes) is turned into camera ``which`` by ``M = R_orig^T R_rect``; the
+        projection ``-p_xy / p_z`` does not need a unit ray; then the camera's distortion
+        (:meth:`Distortion.apply`) and its pixel grid. The same numbers as the ray chain of
+        :meth:`rectified_from_original` to rounding. ``dtype=np.float32`` returns the warp's
+        maps directly (computed in float64). NaN behind the original camera.
         """
         rcam, rpose, opose = self._which(which)
-        cols, rows = np.asarray(cols, float), np.asarray(rows, float)
+        cols, rows = np.broadcast_arrays(np.asarray(cols, float), np.asarray(rows, float))
         K = rcam.camera_matrix_px()  # ours: u = (col - cx) / f, v = (cy - row) / f
-        fxp, fyp, cxp, cyp = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-        u = (cols - cxp) * (1.0 / fxp)
-        v = (cyp - rows) * (1.0 / fyp)
-        M = opose.rotation.T @ rpose.rotation
-        px = M[0, 0] * u + M[0, 1] * v - M[0, 2]
-        py = M[1, 0] * u + M[1, 1] * v - M[1, 2]
-        pz = M[2, 0] * u + M[2, 1] * v - M[2, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            depth = np.where(pz < 0, -pz, np.nan)  # NaN behind the original camera
-            ud, vd = self.camera.distortion.apply(px / depth, py / depth)
+        M = np.ascontiguousarray(opose.rotation.T @ rpose.rotation)
         cam = self.camera
+        dist = cam.distortion
         Ko = cam.camera_matrix_px()
         pitch = np.asarray(cam.pixel_pitch, float)
-        col = ud * (cam.fx / pitch[0]) + Ko[0, 2]
-        row = Ko[1, 2] - vd * (cam.fy / pitch[1])
+        par = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2], cam.fx / pitch[0], cam.fy / pitch[1], Ko[0, 2], Ko[1, 2],
+                        dist.k1, dist.k2, dist.k3, dist.p1, dist.p2], float)
+        col = np.empty(cols.shape, dtype)
+        row = np.empty(cols.shape, dtype)
+        _original_kernel(np.ascontiguousarray(cols).reshape(-1), np.ascontiguousarray(rows).reshape(-1), M, par,
+                         col.reshape(-1), row.reshape(-1))
         return col, row
 
     def disparity_from_depth(self, depth_rect_m) -> np.ndarray:
@@ -501,9 +524,9 @@ def rectify_pair(
     rows = np.arange(height, dtype=float)[:, None]
     out_imgs, out_masks = [], []
     for which, img, ok in ((1, imgs[0], masks[0]), (2, imgs[1], masks[1])):
-        sx, sy = probe._original_cols_rows(cols, rows, which)  # (height, width) by broadcasting
-        mx = np.nan_to_num(sx, nan=-1e6).astype(np.float32)
-        my = np.nan_to_num(sy, nan=-1e6).astype(np.float32)
+        sx, sy = probe._original_cols_rows(cols, rows, which, dtype=np.float32)  # (height, width) by broadcasting
+        mx = np.nan_to_num(sx, nan=-1e6, copy=False)
+        my = np.nan_to_num(sy, nan=-1e6, copy=False)
         # bicubic reads one more pixel on each side than bilinear
         pad = 1 if interpolation == "cubic" else 0
         inside = (mx >= pad) & (mx <= w - 1 - pad) & (my >= pad) & (my <= h - 1 - pad)

@@ -34,10 +34,20 @@ __all__ = [
     "is_flat",
     "check_image_size",
     "FILTERS",
+    "MATCHERS",
+    "DETECT_SIZE_PX",
 ]
 
 #: Accepted values of ``filter``.
 FILTERS = ("auto", "poses", "ransac", "none")
+
+#: Accepted values of ``matcher``: exact nearest neighbours by float32 matrix products
+#: (deterministic, the default), FLANN randomised k-d trees (approximate, NOT reproducible
+#: from one call to the next: the trees are random), OpenCV's brute force (exact, slower).
+MATCHERS = ("exact", "flann", "bf")
+
+#: Default longest image side (px) SIFT detects on (larger frames are reduced first).
+DETECT_SIZE_PX = 1024
 
 
 # ----- image normalisation -----------------------------------------------------------------
@@ -174,6 +184,7 @@ def detect_features(
     contrast_threshold: float = 0.04,
     edge_threshold: float = 10.0,
     percentiles=(0.5, 99.5),
+    detect_size_px: int | None = DETECT_SIZE_PX,
 ) -> Features:
     """SIFT keypoints and descriptors (OpenCV, precise upscale) of one image.
 
@@ -191,6 +202,13 @@ def detect_features(
         OpenCV SIFT ``edgeThreshold``.
     percentiles : (float, float)
         Stretch of the 8-bit normalisation.
+    detect_size_px : int or None
+        Images whose longer side exceeds this are first reduced by the smallest integer
+        factor k that brings them within it (pixel-area averaging), and the keypoints are
+        scaled back (``col = k col_small + (k - 1) / 2``, sizes times k). OpenCV's SIFT
+        doubles the image internally, so a 2048 px frame costs about 4x a 1024 px one while
+        the tie points (which only feed the pose refinement) gain nothing from it.
+        None detects at full resolution.
 
     Returns
     -------
@@ -203,9 +221,18 @@ def detect_features(
         raise InputError(f"max_features = {max_features!r}: expected an integer >= 0 (0 = no limit)")
     if not contrast_threshold > 0:
         raise InputError(f"contrast_threshold = {contrast_threshold!r}: expected > 0 (OpenCV's default is 0.04)")
+    if detect_size_px is not None and not (isinstance(detect_size_px, (int, np.integer)) and detect_size_px >= 16):
+        raise InputError(f"detect_size_px = {detect_size_px!r}: expected an integer >= 16 (px) or None (full resolution)")
     gray = _gray("image", image)
     m = _mask("mask", mask, gray.shape)
     u8 = normalize_to_uint8(gray, mask=m, percentiles=percentiles)
+    k = 1 if detect_size_px is None else max(1, -(-max(gray.shape) // int(detect_size_px)))
+    if k > 1:
+        small = (gray.shape[1] // k, gray.shape[0] // k)  # cv2 size = (width, height)
+        u8 = cv2.resize(u8[: small[1] * k, : small[0] * k], small, interpolation=cv2.INTER_AREA)
+        if m is not None:
+            frac = cv2.resize(m[: small[1] * k, : small[0] * k].astype(np.float32), small, interpolation=cv2.INTER_AREA)
+            m = frac > 0.999  # every original pixel of the small one usable
     sift = cv2.SIFT_create(
         nfeatures=int(max_features),
         contrastThreshold=float(contrast_threshold),
@@ -215,32 +242,73 @@ def detect_features(
     kps, desc = sift.detectAndCompute(u8, None if m is None else m.astype(np.uint8) * 255)
     if not kps:
         return Features(np.empty((0, 2)), np.empty((0, 128), np.float32), np.empty(0), gray.shape)
-    colrow = np.array([k.pt for k in kps], dtype=float)
-    size = np.array([k.size for k in kps], dtype=float)
+    colrow = np.array([kp.pt for kp in kps], dtype=float) * k + 0.5 * (k - 1)
+    size = np.array([kp.size for kp in kps], dtype=float) * k
     return Features(colrow, np.asarray(desc, np.float32), size, gray.shape)
 
 
-def _match_descriptors(d1: np.ndarray, d2: np.ndarray, *, ratio: float, mutual: bool):
+def _matcher(kind: str):
+    if kind == "flann":
+        # 4 randomised k-d trees, 32 leaf checks: ~2-4x faster than brute force on 5000 SIFT
+        # descriptors, and (measured on the default scene) as many ratio-test survivors
+        return cv2.FlannBasedMatcher({"algorithm": 1, "trees": 4}, {"checks": 32})
+    return cv2.BFMatcher(cv2.NORM_L2)
+
+
+def _match_exact(d1: np.ndarray, d2: np.ndarray, *, ratio: float, mutual: bool, chunk: int = 2048):
+    """Exact nearest neighbours by squared distances ``|a|^2 + |b|^2 - 2 a.b`` (one float32
+    matrix product per chunk of ``d1``): the two nearest in ``d2`` of every row of ``d1`` and
+    the nearest in ``d1`` of every row of ``d2``, in one pass. Deterministic."""
+    n1 = len(d1)
+    sq1, sq2 = np.einsum("ij,ij->i", d1, d1), np.einsum("ij,ij->i", d2, d2)
+    first = np.empty(n1, np.intp)
+    a2, b2 = np.empty(n1), np.empty(n1)
+    back, back_d = np.full(len(d2), -1, np.intp), np.full(len(d2), np.inf)
+    for s0 in range(0, n1, chunk):
+        D = np.dot(d1[s0 : s0 + chunk], d2.T)
+        D *= -2.0
+        D += sq2[None, :]
+        D += sq1[s0 : s0 + chunk, None]
+        carg = D.argmin(axis=0)  # nearest of each d2 row in this chunk (before D is changed)
+        cmin = D[carg, np.arange(D.shape[1])]
+        better = cmin < back_d
+        back_d[better], back[better] = cmin[better], carg[better] + s0
+        r = np.arange(len(D))
+        j = D.argmin(axis=1)  # argmin twice: np.argpartition is ~10x slower on these rows
+        rows = slice(s0, s0 + len(D))
+        first[rows], a2[rows] = j, D[r, j]
+        D[r, j] = np.inf
+        b2[rows] = D.min(axis=1)
+    a, b = np.sqrt(np.maximum(a2, 0.0)), np.sqrt(np.maximum(b2, 0.0))
+    keep = a < ratio * b
+    i1 = np.flatnonzero(keep)
+    i2, dist = first[keep], a[keep]
+    if mutual and len(i1):
+        ok = back[i2] == i1
+        i1, i2, dist = i1[ok], i2[ok], dist[ok]
+    return i1.astype(int), i2.astype(int), dist
+
+
+def _match_descriptors(d1: np.ndarray, d2: np.ndarray, *, ratio: float, mutual: bool, matcher: str = "exact"):
     """Indices (i1, i2) and L2 distances of matches passing Lowe's ratio (and mutual) test."""
     if len(d1) < 2 or len(d2) < 2:
         return np.empty(0, int), np.empty(0, int), np.empty(0)
-    bf = cv2.BFMatcher(cv2.NORM_L2)
-    knn = bf.knnMatch(d1, d2, k=2)
-    i1, i2, dist = [], [], []
-    for pair in knn:
-        if len(pair) < 2:
-            continue
-        a, b = pair
-        if a.distance < ratio * b.distance:
-            i1.append(a.queryIdx)
-            i2.append(a.trainIdx)
-            dist.append(a.distance)
-    i1, i2, dist = np.array(i1, int), np.array(i2, int), np.array(dist, float)
+    if matcher == "exact":
+        return _match_exact(np.ascontiguousarray(d1, np.float32), np.ascontiguousarray(d2, np.float32), ratio=ratio,
+                            mutual=mutual)
+    mt = _matcher(matcher)
+    d1, d2 = np.ascontiguousarray(d1, np.float32), np.ascontiguousarray(d2, np.float32)
+    knn = [p for p in mt.knnMatch(d1, d2, k=2) if len(p) == 2]
+    q = np.array([p[0].queryIdx for p in knn], int)
+    t = np.array([p[0].trainIdx for p in knn], int)
+    a = np.array([p[0].distance for p in knn], float)
+    b = np.array([p[1].distance for p in knn], float)
+    keep = a < ratio * b
+    i1, i2, dist = q[keep], t[keep], a[keep]
     if mutual and len(i1):
-        back = bf.match(d2, d1)
+        back = mt.match(d2, d1)
         best = np.full(len(d2), -1)
-        for mt in back:
-            best[mt.queryIdx] = mt.trainIdx
+        best[np.array([m.queryIdx for m in back], int)] = np.array([m.trainIdx for m in back], int)
         keep = best[i2] == i1
         i1, i2, dist = i1[keep], i2[keep], dist[keep]
     return i1, i2, dist
@@ -429,14 +497,16 @@ def match_features(
     min_matches: int = 8,
     ransac_confidence: float = 0.999,
     ransac_max_iterations: int = 10000,
+    matcher: str = "exact",
 ) -> TiePoints:
     """Match two sets of :class:`Features` (see :func:`match_tie_points` for the options)."""
     _check_choice("filter", filter, FILTERS)
+    _check_choice("matcher", matcher, MATCHERS)
     if not 0 < ratio <= 1:
         raise InputError(f"ratio = {ratio!r}: Lowe's ratio must be in (0, 1], typically 0.7-0.8")
     if not max_epipolar_px > 0:
         raise InputError(f"max_epipolar_px = {max_epipolar_px!r}: expected a positive distance in pixels, e.g. 2.0")
-    i1, i2, dist = _match_descriptors(f1.descriptors, f2.descriptors, ratio=ratio, mutual=mutual)
+    i1, i2, dist = _match_descriptors(f1.descriptors, f2.descriptors, ratio=ratio, mutual=mutual, matcher=matcher)
     n_cand = len(i1)
     if n_cand < min_matches:
         raise DataError(
@@ -507,6 +577,8 @@ def match_tie_points(
     percentiles=(0.5, 99.5),
     ransac_confidence: float = 0.999,
     ransac_max_iterations: int = 10000,
+    matcher: str = "exact",
+    detect_size_px: int | None = DETECT_SIZE_PX,
 ) -> TiePoints:
     """SIFT tie points of two frames, filtered by the epipolar geometry.
 
@@ -544,6 +616,13 @@ def match_tie_points(
         8-bit stretch.
     ransac_confidence, ransac_max_iterations
         USAC_MAGSAC options.
+    matcher : {"exact", "flann", "bf"}
+        Nearest-neighbour search of the descriptors: ``"exact"`` squared distances by float32
+        matrix products (deterministic; ~0.1 s for 5000 x 5000 features), FLANN k-d trees
+        (approximate, random trees: results vary between calls) or OpenCV's brute force.
+    detect_size_px : int or None
+        Longest side (px) SIFT detects on: larger frames are reduced by an integer factor
+        first (see :func:`detect_features`); None = full resolution.
 
     Returns
     -------
@@ -563,7 +642,9 @@ def match_tie_points(
     a1, a2 = _gray("image1", image1), _gray("image2", image2)
     check_image_size(camera, a1, "image1")
     check_image_size(camera, a2, "image2")
-    opts = dict(max_features=max_features, contrast_threshold=contrast_threshold, percentiles=percentiles)
+    _check_choice("matcher", matcher, MATCHERS)
+    opts = dict(max_features=max_features, contrast_threshold=contrast_threshold, percentiles=percentiles,
+                detect_size_px=detect_size_px)
     f1 = detect_features(a1, mask=mask1, **opts)
     f2 = detect_features(a2, mask=mask2, **opts)
     for which, f in ((1, f1), (2, f2)):
@@ -583,4 +664,5 @@ def match_tie_points(
         min_matches=min_matches,
         ransac_confidence=ransac_confidence,
         ransac_max_iterations=ransac_max_iterations,
+        matcher=matcher,
     )

@@ -20,7 +20,9 @@ stage N with the records of the stages before it:
 
 The poses (SPEC §1): frame 1 at S1 with its camera axes equal to the conventional axes
 (``R = Tilt.frame.T``: camera X along the motion, camera Z the vertical, looking down
-along -Z), frame 2 at S2 turned by the tilt alpha about Y (``R = Tilt.frame.T @ Ry(alpha)``).
+along -Z), frame 2 at S2 turned by the tilt alpha about Y (``R = Tilt.frame.T @ Ry(alpha)``) for the
+attitude law "follow"; for any other law (``[attitude]``: velocity, nadir, inertial, table)
+the law at S1 and S2 (:func:`law_poses`), refined in mode "eo" (SPEC §2.4).
 
 Convention: object frame = the trajectory's frame (body-fixed planet-centred, or the user's
 conventional frame); products in the product frame (x east, y north, z up for a planet,
@@ -49,6 +51,7 @@ __all__ = [
     "ReconstructionResult",
     "reconstruct",
     "job_poses",
+    "law_poses",
     "product_frame_of",
     "LoadStage",
     "TiltStage",
@@ -231,12 +234,18 @@ class ProductFrame:
     sphere_radius: float | None
     name: str
 
-    # np.dot, not @: for (N, 3) x (3, 3) numpy's matmul takes a slow path (~10x), dot calls BLAS
+    # einsum, not @ or np.dot: for (N, 3) x (3, 3) numpy's matmul takes a slow path (~10x) and
+    # BLAS's threads make np.dot 0.1-1 s for 2.7 M points on a busy 2-core machine (einsum 0.08 s)
     def local_from_object(self, xyz) -> np.ndarray:
-        return np.dot(np.asarray(xyz, float) - self.origin, self.R_object_from_local)
+        return _rows_dot(np.asarray(xyz, float) - self.origin, self.R_object_from_local)
 
     def object_from_local(self, xyz) -> np.ndarray:
-        return self.origin + np.dot(np.asarray(xyz, float), self.R_object_from_local.T)
+        return self.origin + _rows_dot(np.asarray(xyz, float), self.R_object_from_local.T)
+
+
+def _rows_dot(a: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """``a @ M`` for (N, k) rows and a small (k, m) matrix, by einsum (see ProductFrame)."""
+    return np.einsum("ij,jk->ik", a, M)
 
 
 def product_frame_of(job: ReconstructJob, tilt_frame: np.ndarray | None = None) -> ProductFrame:
@@ -304,6 +313,53 @@ def job_poses(tilt_frame, alpha: float, s1, s2) -> list[Pose]:
 
     F = np.asarray(tilt_frame, float)
     return [Pose(np.asarray(s1, float), F.T), Pose(np.asarray(s2, float), F.T @ ry(alpha))]
+
+
+def law_poses(job: ReconstructJob, tilt, s1, s2) -> list[Pose]:
+    """The initial poses of a job whose attitude law is not "follow": the law at S1 and S2.
+
+    ``velocity`` / ``nadir`` need the velocities: ``trajectory.velocities_m_s`` (given, or
+    from the ephemeris / TLE), else the curve's (``tilt.velocity_s1``/``_s2`` with times),
+    else its unit tangents (the laws use only the direction). ``inertial`` / ``table`` use
+    the frames' times on the scale ``trajectory.epoch_s + time_s`` (s after J2000 TDB).
+
+    Convention: R_object_from_camera = R_law @ R_mount (``attitude.mount_opk_deg``, Rx Ry Rz),
+    object frame = the trajectory's (body-fixed); :func:`monostereo.orbit.attitude`.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``attitude.law`` and why the law cannot be evaluated.
+    """
+    from monostereo.geometry.rotation import rotation_from_opk
+    from monostereo.io.reconstruct_job import frame_times
+    from monostereo.orbit import AttitudeTable, attitude
+
+    att, tr = job.attitude, job.trajectory
+    s = np.stack([np.asarray(s1, float), np.asarray(s2, float)])
+    mount = rotation_from_opk(*np.radians(att.mount_opk_deg))
+    body = None if job.planet is None else job.planet.name
+    try:
+        if att.law in ("velocity", "nadir"):
+            if tr.velocities_m_s is not None:
+                v = np.asarray(tr.velocities_m_s, float)[[0, 2]]
+            elif tilt.velocity_s1 is not None and tilt.velocity_s2 is not None:
+                v = np.stack([tilt.velocity_s1, tilt.velocity_s2])
+            else:
+                v = np.stack([tilt.tangent_s1, tilt.tangent_s2])
+            R = attitude(att.law, s, v, mount=mount)
+        else:
+            t = tr.epoch_s + np.asarray(frame_times(job), float)
+            if att.law == "inertial":
+                R = attitude("inertial", t=t, R_inertial=rotation_from_opk(*np.radians(att.inertial_opk_deg)),
+                             body=body, mount=mount)
+            else:
+                path = job.resolve(att.table)
+                table = AttitudeTable.from_csv(path, frame=att.table_frame, time_offset_s=tr.epoch_s)
+                R = attitude("table", t=t, table=table, body=body, mount=mount)
+    except MonostereoError as exc:
+        raise ConfigError(f"attitude.law = {att.law!r}: {exc}") from None
+    return [Pose(s[0], R[0]), Pose(s[1], R[1])]
 
 
 def _poses_from(positions, rotations) -> list[Pose]:
@@ -437,7 +493,10 @@ def _stage_tilt(job) -> TiltStage:
             f"methods that work: {', '.join(priors) or 'none'}"
         )
     p = priors[tr.method]
-    poses = job_poses(p.tilt.frame, p.alpha, s1, s2)
+    if job.attitude.law == "follow":
+        poses = job_poses(p.tilt.frame, p.alpha, s1, s2)
+    else:  # SPEC §2.4: the law at S1 and S2; alpha stays the paper's quantity (reported, the refinement's prior)
+        poses = law_poses(job, p.tilt, s1, s2)
     return TiltStage(tr.method, p.alpha, p.sigma, alphas, sigmas, errors, np.asarray(p.tilt.frame, float), vertical,
                      np.stack([q.position for q in poses]), np.stack([q.rotation for q in poses]))
 
@@ -489,16 +548,47 @@ def _stage_refine(job, camera, tilt: TiltStage, tie: TieStage) -> RefineStage:
         return RefineStage(False, tilt.alpha, tilt.alpha_sigma, tilt.positions, tilt.rotations,
                            {"mode": "off"}, sel, res_before, res_before, c2[ok])
     alpha_sigma = tilt.alpha_sigma if tilt.alpha_sigma > 0 else math.inf
+    mode, extra, notes = _refine_setup(job, tilt)
+    if mode == "eo" and job.attitude.law != "follow":
+        alpha_sigma = extra["attitude_sigma"]
     ref = refine_poses(xy, poses, camera, frame=tilt.frame, sigma_image=job.options.tie_sigma_px * pitch,
-                       alpha_sigma=alpha_sigma, mode=job.options.refine_mode)
+                       alpha_sigma=alpha_sigma, mode=mode, **extra)
     inl = np.asarray(ref.inliers, bool)
     new = ref.poses
     res_after = _residuals_px(camera, new, ref.points, xy[:, inl], 1)
     ok_inl = ok & inl
     res_before = _residuals_px(camera, poses, before.xyz[ok_inl], xy[:, ok_inl], 1)
+    summary = ref.summary()
+    summary["notes"] = notes + summary.get("notes", [])
     return RefineStage(True, float(ref.alpha), float(ref.alpha_sigma),
                        np.stack([q.position for q in new]), np.stack([q.rotation for q in new]),
-                       {**ref.summary(), "tie_points_used": int(len(sel))}, sel[inl], res_after, res_before, c2[inl])
+                       {**summary, "attitude_law": job.attitude.law, "tie_points_used": int(len(sel))}, sel[inl],
+                       res_after, res_before, c2[inl])
+
+
+def _refine_setup(job, tilt: TiltStage) -> tuple[str, dict, list]:
+    """The refinement mode, the extra keywords of ``refine_poses`` and notes for the summary.
+
+    "follow": ``options.refine_mode`` as given (the prior is the three-point tilt's sigma).
+    Any other law (SPEC §2.4): mode "eo" (switched automatically when the job leaves
+    ``refine_mode`` out; an explicit "tilt" is refused when the job is loaded); the prior of
+    each angle of frame 2 relative to frame 1 is sqrt(2) x ``attitude.sigma_deg`` (both
+    frames' attitudes err), the common pitch gets ``attitude.sigma_deg``, and frame 2's
+    position the S2 sigma in the conventional axes (0 holds it: the trajectory is the datum).
+    """
+    law = job.attitude.law
+    mode = job.refine_mode
+    if law == "follow":
+        return mode, {}, []
+    notes = []
+    if "refine_mode" not in job.options.model_fields_set:
+        notes.append(f"attitude.law = {law!r}: the refinement adjusts frame 2's full exterior orientation "
+                     "(mode 'eo'; one angle is enough only for the 'follow' law, SPEC §2.4)")
+    sig = math.radians(job.attitude.sigma_deg)
+    F = np.asarray(tilt.frame, float)
+    s2 = np.broadcast_to(np.asarray(job.trajectory.s2_sigma_m, float), (3,))
+    pos_sigma = np.sqrt(np.maximum((F**2) @ (s2**2), 0.0))  # per-axis object sigmas -> conventional axes
+    return mode, {"attitude_sigma": math.sqrt(2.0) * sig, "pitch_sigma": sig, "position_sigma": pos_sigma}, notes
 
 
 def _stage_dense(job, camera, images, refine: RefineStage, tie: TieStage, pf) -> DenseStage:
@@ -543,7 +633,7 @@ def _paper_points(xy, poses, camera) -> np.ndarray:
     R1 = p1.rotation
     conv = [Pose(np.zeros(3), np.eye(3)), Pose(R1.T @ (p2.position - p1.position), R1.T @ p2.rotation)]
     res = intersect(xy, conv, camera, model="paper")
-    return p1.position + np.dot(res.xyz, R1.T)  # np.dot: see ProductFrame
+    return p1.position + _rows_dot(res.xyz, R1.T)  # see ProductFrame
 
 
 def _stage_intersect(job, camera, refine: RefineStage, dense: DenseStage, tie: TieStage, tilt_frame) -> IntersectStage:
@@ -595,7 +685,8 @@ def _stage_intersect(job, camera, refine: RefineStage, dense: DenseStage, tie: T
 
 
 def _ground_pixel(camera: Camera, pose1: Pose, pts_object) -> float:
-    dep = depth(pts_object, pose1)
+    # the median depth of a regular subsample of at most ~100 000 points (rounded by _nice_up)
+    dep = depth(pts_object[:: max(1, len(pts_object) // 100_000)], pose1)
     return float(np.median(dep) * _pitch(camera) / camera.fx)
 
 
@@ -640,7 +731,7 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
     # var_i = sum_jk R_ji R_ki C_jk, one (N, 9) x (9, 3) product
     weights = (R[:, None, :] * R[None, :, :]).reshape(9, 3)
     cov_ok = inter.covariance if every else inter.covariance[ok]
-    var = np.dot(cov_ok.reshape(-1, 9).astype(np.float64), weights)
+    var = _rows_dot(cov_ok.reshape(-1, 9), weights.astype(np.float32)).astype(np.float64)  # float32: see IntersectStage
     sigma_z = np.sqrt(np.maximum(var[:, 2], 0.0))
     o = job.options
     if o.dem_spacing_m is not None:
@@ -654,16 +745,18 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
     dem = replace(dem, sigma=corr)
     paths: dict[str, str] = {}
     outs = job.outputs
-    if outs.dem:
-        for k, p in write_dem_products(out, dem, crs=pf.crs).items():
-            paths[k] = str(p)
+    # the writers are independent: two threads overlap them (laspy/numpy, GDAL, zlib and the
+    # remap release the GIL); each file is written atomically, the first error is raised
+    jobs: dict[str, Callable[[], object]] = {}
     if outs.cloud:
         with np.errstate(invalid="ignore"):
             sig_xyz = np.where(var >= 0, np.sqrt(np.abs(var)), np.nan)
         fields = dict(sigma=sig_xyz, miss=inter.miss if every else inter.miss[ok],
                       angle=inter.angle if every else inter.angle[ok], crs=pf.crs)
-        paths["las"] = str(write_las(out / "cloud.las", xyz, **fields))
-        paths["ply"] = str(write_ply(out / "cloud.ply", xyz, **fields))
+        jobs["las"] = lambda: write_las(out / "cloud.las", xyz, **fields)
+        jobs["ply"] = lambda: write_ply(out / "cloud.ply", xyz, **fields)
+    if outs.dem:
+        jobs["dem"] = lambda: write_dem_products(out, dem, crs=pf.crs)
     if outs.ortho:
         from monostereo.products.ortho import orthoimage, write_orthoimage
 
@@ -671,12 +764,22 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
             obj = pf.object_from_local(pts)
             return camera.pixel_from_photo(project(obj, poses[0], camera))
 
-        ortho = orthoimage(images[0], dem, None, to_pixels)
-        paths["ortho"] = str(write_orthoimage(out / "ortho.tif", ortho, dem.grid, crs=pf.crs))
+        jobs["ortho"] = lambda: write_orthoimage(out / "ortho.tif", orthoimage(images[0], dem, None, to_pixels),
+                                                 dem.grid, crs=pf.crs)
     if outs.hillshade:
         from monostereo.products.hillshade import write_hillshade_png
 
-        paths["hillshade"] = str(write_hillshade_png(out / "hillshade.png", dem.z, dem.spacing))
+        jobs["hillshade"] = lambda: write_hillshade_png(out / "hillshade.png", dem.z, dem.spacing)
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=2, thread_name_prefix="products") as pool:
+        futures = {k: pool.submit(fn) for k, fn in jobs.items()}
+    written = {k: f.result() for k, f in futures.items()}  # re-raises the first writer's error
+    for k in ("dem", "las", "ply", "ortho", "hillshade"):  # the order of the summary's products
+        if k == "dem" and k in written:
+            paths.update({name: str(p) for name, p in written[k].items()})
+        elif k in written:
+            paths[k] = str(written[k])
     valid_sigma = dem.sigma[np.isfinite(dem.sigma)]
     predicted = float(np.median(valid_sigma)) if valid_sigma.size else float("nan")
     return ProductsStage(dem.grid.x_min, dem.grid.y_max, dem.grid.spacing, dem.z, dem.sigma, dem.count.astype(np.int32),
@@ -750,7 +853,7 @@ def _evaluate(job, camera, tilt, refine, inter, prod, pf) -> tuple[dict, np.ndar
     diff = inter.xyz_paper - inter.xyz if every else inter.xyz_paper[ok] - inter.xyz[ok]
     if np.isfinite(diff).all() and ok.any():
         # local(paper) - local(rigorous) = (paper - rigorous) R: one product, no origin
-        d_local = np.dot(diff, pf.R_object_from_local)
+        d_local = _rows_dot(diff, pf.R_object_from_local)
         ev["paper_model_error_m"] = float(np.sqrt(np.mean(np.sum(d_local**2, axis=1))))
         ev["paper_model_height_error_rms_m"] = float(np.sqrt(np.mean(d_local[:, 2] ** 2)))
         ev["paper_model_height_error_mean_m"] = float(np.mean(d_local[:, 2]))

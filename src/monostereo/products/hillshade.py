@@ -128,7 +128,8 @@ def write_hillshade_png(
         rgba[..., 0] = rgba[..., 1] = rgba[..., 2] = g
         rgba[..., 3] = np.where(np.isfinite(shade), 255, 0)
         with atomic_path(p) as tmp:
-            mimage.imsave(tmp, rgba, format="png")
+            # zlib level 1: ~4x faster than matplotlib's default (6) for a ~10 % larger file
+            mimage.imsave(tmp, rgba, format="png", pil_kwargs={"compress_level": 1})
         return p
     fig = hillshade_figure(
         z,

@@ -616,7 +616,8 @@ def write_report(
         imgs = []
         for name, fig in figs.items():
             buf = io.BytesIO()
-            fig.savefig(buf, format="png", dpi=dpi)
+            # zlib level 1: the PNG encoder at matplotlib's default level 6 is ~1/3 of the report's time
+            fig.savefig(buf, format="png", dpi=dpi, pil_kwargs={"compress_level": 1})
             png = buf.getvalue()
             path = fig_dir / f"{name}.png"
             with atomic_path(path) as tmp:

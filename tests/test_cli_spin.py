@@ -22,25 +22,42 @@ runner = CliRunner()
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("spin")
-    res = runner.invoke(app, ["spin", "--demo", "--out", str(out), "--frames", "8", "--size", "256",
+    res = runner.invoke(app, ["spin", "--demo", "--out", str(out), "--frames", "12", "--size", "320",
                               "--samples", "1", "--json"])
     assert res.exit_code == 0, res.output
     return out, json.loads(res.stdout)
 
 
+BODY_SIZE_M = 1.0  # the demo body: mean radius 0.5 m
+ONE_ROUND = "\n[matching]\nrefine_rounds = 1\n"  # jobs derived from the demo's: one re-measurement (time)
+
+
+def _assert_issue_6_accuracy(s):
+    """Issue 6: rate within 0.1 %, axis within 0.1 deg, shape RMSE below 0.5 % of the body
+    size (scale given); the rate error within 4 of its own sigma (an honest sigma); the
+    fixed-axis check passes."""
+    acc = s["accuracy"]
+    assert abs(acc["spin_rate_error_percent"]) < 0.1
+    assert acc["axis_direction_error_deg"] < 0.1
+    assert acc["point_error_rms_m"] < 0.005 * BODY_SIZE_M
+    rate_err = abs(acc["spin_rate_error_deg_s"])
+    assert rate_err < 4 * math.degrees(s["rate_sigma_rad_s"])
+    assert s["fixed_axis_consistent"] is True
+
+
 @pytest.mark.slow
-def test_spin_demo_small_frames_recover_axis_rate_and_shape(demo):
-    """Eight 256 px frames, 8 deg apart, L = 3.6 m: axis within 1 deg, rate within 2 %,
-    median point error below 1.5 cm (the body is 1 m across, 4 m away)."""
+def test_spin_demo_twelve_frames_meets_issue_6_accuracy(demo):
+    """The demo body, twelve 320 px frames 8 deg apart, L = 3.6 m, L given: issue 6's numbers
+    (rate 0.1 %, axis 0.1 deg, shape RMSE 0.5 % of the 1 m body), scored against the
+    simulated truth (pipeline.spin.spin_accuracy); every point re-measured in most frames."""
     out, s = demo
     for name in ("01_tracks.npz", "02_spin.json", "03_points.ply", "04_accuracy.json", "summary.json",
-                 "spin_job.toml", "truth.json", "frames/frame_007.png", "05_report.png"):
+                 "spin_job.toml", "truth.json", "frames/frame_011.png", "05_report.png"):
         assert (out / name).exists(), name
-    acc = s["accuracy"]
-    assert acc["axis_direction_error_deg"] < 1.0
-    assert abs(acc["spin_rate_error_percent"]) < 2.0
-    assert acc["point_error_median_m"] < 0.015
-    assert s["points"] >= 50 and s["scale_known"]
+    _assert_issue_6_accuracy(s)
+    assert s["points"] >= 200 and s["scale_known"]
+    spin = json.loads((out / "02_spin.json").read_text())
+    assert spin["refine"]["rounds"][-1]["observations_per_point_mean"] > 6
     # the paper's base 2 L tan(a/2) is sec(a/2) too long
     assert s["paper_base_scale_error"] == pytest.approx(1 / math.cos(math.radians(4.0)) - 1, rel=0.05)
 
@@ -70,6 +87,40 @@ def test_spin_job_rerun_reuses_tracks_and_known_spin_mode(demo, tmp_path):
     s = json.loads(res.stdout)
     assert s["accuracy"]["axis_direction_error_deg"] < 2.0
     assert s["accuracy"]["point_error_median_m"] < 0.02
+
+
+def _simulated_run(tmp_path, **scene):
+    from monostereo.io.jobfile import CameraConfig
+    from monostereo.pipeline.spin import SpinScene, run_spin, simulate_spin
+
+    size = scene.pop("size_px")
+    sc = SpinScene(camera=CameraConfig(focal_length_mm=8.0 * size / 320, pixel_pitch_um=10.0,
+                                       image_size_px=(size, size)), **scene)
+    return run_spin(simulate_spin(sc, tmp_path), tmp_path)
+
+
+@pytest.mark.slow
+def test_spin_other_body_axis_and_size_meets_issue_6_accuracy(tmp_path):
+    """Another body (seed 3), the axis tilted 35 deg away from the camera instead of 25 deg
+    towards it, 8 deg/s, twelve 320 px frames, one sample per pixel: issue 6's numbers."""
+    s = _simulated_run(tmp_path, size_px=320, n_frames=12, samples=1, body_seed=3, seed=0,
+                       axis_direction=(0.0, math.cos(math.radians(35)), -math.sin(math.radians(35))))
+    _assert_issue_6_accuracy(s)
+
+
+@pytest.mark.slow
+def test_spin_precessing_body_is_flagged_not_a_fixed_axis(tmp_path):
+    """A spin axis that cones at 0.5 deg/s about the lab vertical (geometry.rotating_body.
+    precessing_body_rotation; 25 deg from the spin axis, so the axis moves ~1.5 deg over the
+    eight frames): the fixed-axis fit cannot know, but its two halves give axes many sigmas
+    apart, which the summary and 02_spin.json report (fixed_axis_consistent false)."""
+    s = _simulated_run(tmp_path, size_px=256, n_frames=8, samples=1, precession_rate_deg_s=0.5)
+    assert s["fixed_axis_consistent"] is False
+    c = s["fixed_axis_check"]
+    assert c["axis_drift_deg"] > 4 * c["axis_drift_sigma_deg"]
+    assert json.loads((tmp_path / "02_spin.json").read_text())["fixed_axis_check"]["consistent"] is False
+    truth = json.loads((tmp_path / "truth.json").read_text())
+    assert truth["precession_rate_deg_s"] == 0.5
 
 
 def test_spin_job_unknown_key_is_a_config_error_naming_it(tmp_path):
@@ -115,7 +166,7 @@ def test_spin_job_without_times_or_scale_gives_angles_in_units_of_L(demo):
     text = re.sub(r", time_s = [0-9.]+", "", text)
     text = re.sub(r"\[scale\]\ndistance_to_axis_m = [0-9.]+\n", "", text)
     job = out / "relative_job.toml"
-    job.write_text(text)
+    job.write_text(text + ONE_ROUND)
     res = runner.invoke(app, ["spin", str(job), "--out", str(out / "relative"), "--no-report", "--json"])
     assert res.exit_code == 0, res.output
     s = json.loads(res.stdout)
@@ -168,7 +219,7 @@ def _scaled_job(out, name, scale_toml):
     text = (out / "spin_job.toml").read_text()
     text = re.sub(r"\[scale\]\ndistance_to_axis_m = [0-9.]+\n", "", text)
     job = out / name
-    job.write_text(text + "\n[scale]\n" + scale_toml)
+    job.write_text(text + ONE_ROUND + "\n[scale]\n" + scale_toml)
     return job
 
 

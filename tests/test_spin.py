@@ -322,3 +322,42 @@ def test_known_length_bad_inputs_are_typed_errors_naming_the_value(noisy_relativ
         apply_known_length(rel, xy, CAM, POSE0, length=length, frame=0, a_px=a_px, b_px=a_px + 0.5)
     with pytest.raises(InputError, match="frame = 9"):
         apply_known_length(rel, xy, CAM, POSE0, length=length, frame=9, a_px=a_px, b_px=b_px)
+
+
+# ----------------------------------------------------------------------------- re-measurement
+def test_refine_tracks_on_rendered_frames_measures_true_pixels_without_lag(body):
+    """monostereo.spin.refine: three noise-free rendered frames 8 deg apart, points defined by
+    their true pixel in the middle frame, true poses: the re-measured pixels in the outer
+    frames match the true projections (cast on the true body) to a median of 0.1 px, and
+    the mean error along the image motion is below 0.006 px; mapped by the tangent plane
+    alone (curvature=False) the patch lags behind the turn by more than 0.01 px."""
+    from monostereo.spin.refine import refine_tracks
+
+    angles = RATE * np.arange(3.0)
+    poses = equivalent_poses(POSE0, angles, AXIS)
+    images = [render_body(body, CAM, POSE0, a, AXIS, samples=4, noise=None).radiance * 255 for a in angles]
+    rng = np.random.default_rng(5)
+    px = rng.uniform(30, 130, (300, 2))
+    d = CAM.ray_from_photo(CAM.photo_from_pixel(px)) @ poses[1].rotation.T
+    t = cast_body_rays(body, poses[1].position, d)
+    ok = np.isfinite(t)
+    X, px = poses[1].position + t[ok, None] * d[ok], px[ok]
+    colrow = np.full((3, len(X), 2), np.nan)
+    colrow[1] = px
+    def lag(curvature):
+        rt = refine_tracks(images, None, CAM, poses, X, colrow, merge_px=0.0, curvature=curvature)
+        assert len(rt.source) > 200 and np.all(rt.reference == 1)
+        true = np.stack([CAM.pixel_from_photo(project(X[rt.source], p, CAM)) for p in poses])
+        along = []
+        for i in (0, 2):
+            got = np.all(np.isfinite(rt.colrow[i]), axis=1)
+            assert got.mean() > 0.8
+            e = rt.colrow[i, got] - true[i, got]
+            assert np.median(np.hypot(e[:, 0], e[:, 1])) < 0.1
+            motion = true[i, got] - true[1, got]
+            along.append(np.sum(e * motion, axis=1) / np.linalg.norm(motion, axis=1))
+        # a lag shrinks the motion both ways: negative errors along the motion away from frame 1
+        return float(np.mean(np.concatenate(along)))
+
+    assert abs(lag(True)) < 0.006
+    assert lag(False) < -0.01  # the tangent plane alone: the rim of the convex patch lags

@@ -4,6 +4,8 @@ Stages (files in the output directory; a stage whose file exists for the same jo
 reused, so an interrupted run resumes):
 
     01_tracks.npz      SIFT tracks of the frames (pixels), keyed by the job's hash
+    02_tracks.npz      the tracks re-measured in every frame that sees them (pixels; source =
+                       their 01 track), when [matching] refine_rounds > 0
     02_spin.json       the spin: closed-form start, bundle adjustment, the paper's base
     03_points.ply      body points (body frame = lab at frame 0, m) with sigma, miss, angle
     04_accuracy.json   only when the job names a truth file (simulated scenes)
@@ -46,6 +48,10 @@ A spin job (TOML; units in the key names)::
     background_dn = 8              # pixels above it (holes filled) are the body
     limb_margin_px = 6             # features this close to the silhouette are dropped
     saturated_dn = 255             # and those within saturation_margin_px = 3 of a saturated pixel
+    refine_rounds = 2              # re-measure every point in every frame that sees it and adjust
+                                   # again (monostereo.spin.refine); 0 = the SIFT tracks only
+    refine_half_window_px = 4      # the correlation patch is 2 x 4 + 1 = 9 px wide
+    refine_min_correlation = 0.8
 
     [adjust]                       # optional
     enabled = true
@@ -161,6 +167,9 @@ class MatchingConfig(_Strict):
     limb_margin_px: int = Field(default=6, ge=0)
     saturated_dn: FiniteFloat | None = 255.0
     saturation_margin_px: int = Field(default=3, ge=0)
+    refine_rounds: int = Field(default=2, ge=0, le=5)
+    refine_half_window_px: int = Field(default=4, ge=2, le=15)
+    refine_min_correlation: FiniteFloat = Field(default=0.8, gt=0, lt=1)
 
 
 class AdjustConfig(_Strict):
@@ -212,6 +221,10 @@ class SpinScene(_Strict):
     exposure (``exposure`` = 1.5 x the NoiseModel default) keeps the photon noise of the dark
     body low while saturating little of it (docs/sections/spin.md gives the numbers).
 
+    With ``precession_rate_deg_s`` the spin axis itself turns about ``precession_axis``
+    (``B(t) = R_p(Omega t) R_k0(omega t)``, :func:`~monostereo.geometry.rotating_body.precessing_body_rotation`):
+    the fixed-axis estimate must then flag its own inconsistency (``02_spin.json`` ``fixed_axis_check``).
+
     Convention: lab frame; camera at ``camera_pose``; the body turns right-handed about
     ``+axis_direction`` by ``spin_rate_deg_s * time``.
     """
@@ -226,6 +239,8 @@ class SpinScene(_Strict):
     axis_point_m: Vec3 = (0.03, 0.0, -4.0)
     axis_direction: Vec3 = (0.0, 0.9063077870366499, 0.42261826174069944)  # 25 deg towards the camera
     spin_rate_deg_s: FiniteFloat = 8.0
+    precession_axis: Vec3 = (0.0, 1.0, 0.0)  # lab frame: the spin axis cones about it ...
+    precession_rate_deg_s: FiniteFloat = 0.0  # ... at this rate (0: a fixed axis)
     frame_interval_s: FiniteFloat = Field(default=1.0, gt=0)
     n_frames: int = Field(default=8, ge=2, le=200)
     samples: int = 4
@@ -246,6 +261,26 @@ class SpinScene(_Strict):
 
     def times(self) -> np.ndarray:
         return np.arange(self.n_frames) * self.frame_interval_s
+
+    def body_rotations(self) -> np.ndarray | None:
+        """Attitudes (n, 3, 3), lab from body about ``axis_point_m``, of a precessing spin
+        (:func:`~monostereo.geometry.rotating_body.precessing_body_rotation`); None without precession."""
+        if self.precession_rate_deg_s == 0:
+            return None
+        from monostereo.geometry.rotating_body import precessing_body_rotation
+
+        return precessing_body_rotation(self.axis_direction, math.radians(self.spin_rate_deg_s), self.precession_axis,
+                                        math.radians(self.precession_rate_deg_s), self.times())
+
+    def poses(self, camera_pose: Pose) -> list[Pose]:
+        """The true equivalent poses of the frames (body frame = lab frame at frame 0)."""
+        from monostereo.geometry.rotating_body import equivalent_pose_from_body_rotation
+
+        B = self.body_rotations()
+        if B is None:
+            rate = math.radians(self.spin_rate_deg_s)
+            return [equivalent_pose(camera_pose, rate * (t - self.times()[0]), self.axis()) for t in self.times()]
+        return [equivalent_pose_from_body_rotation(camera_pose, b, self.axis().point) for b in B]
 
 
 def simulate_spin(scene: SpinScene, out_dir, *, progress: Callable[[int, int], None] | None = None) -> Path:
@@ -269,12 +304,13 @@ def simulate_spin(scene: SpinScene, out_dir, *, progress: Callable[[int, int], N
     body, axis, cam, pose = scene.body(), scene.axis(), camera_from_config(scene.camera), scene.camera_pose.pose()
     times = scene.times()
     rate = math.radians(scene.spin_rate_deg_s)
+    B = scene.body_rotations()
     frames = []
     for i, t in enumerate(times):
         r = render_body(body, cam, pose, rate * t, axis, samples=scene.samples, shadows=scene.shadows,
                         sun_dir=scene.sun_direction,
                         noise=NoiseModel(signal_e=15000.0 * scene.exposure) if scene.noise else None,
-                        seed=scene.seed + i)
+                        seed=scene.seed + i, body_rotation=None if B is None else B[i])
         name = f"frames/frame_{i:03d}.png"
         write_image(out / name, r.image)
         frames.append({"image": name, "time_s": float(t)})
@@ -283,7 +319,8 @@ def simulate_spin(scene: SpinScene, out_dir, *, progress: Callable[[int, int], N
     L = float(axis.distance(pose.position))
     truth = {"scene": json.loads(scene.model_dump_json()), "L_m": L,
              "axis_point_m": axis.point.tolist(), "axis_direction": axis.direction.tolist(),
-             "spin_rate_deg_s": scene.spin_rate_deg_s}
+             "spin_rate_deg_s": scene.spin_rate_deg_s, "precession_rate_deg_s": scene.precession_rate_deg_s,
+             "precession_axis": list(scene.precession_axis)}
     atomic_write_text(out / "truth.json", json.dumps(truth, indent=2))
     job = {"camera": scene.camera.model_dump(exclude_none=True),
            "camera_pose": scene.camera_pose.model_dump(),
@@ -307,24 +344,19 @@ def _lists(v):
 # --------------------------------------------------------------------------- stages
 def _job_hash(job: SpinJob) -> str:
     d = job.model_dump(exclude={"adjust", "known", "scale", "truth", "base_dir"})
+    for k in [k for k in d["matching"] if k.startswith("refine_")]:
+        del d["matching"][k]  # the re-measurement comes after stage 01
     for f, fr in zip(d["frames"], job.frames):
         p = job.resolve(fr.image)
         f["mtime"] = p.stat().st_mtime_ns if p.exists() else None
     return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def _tracks_stage(job: SpinJob, camera: Camera, out: Path, say) -> np.ndarray:
+def _frames_and_masks(job: SpinJob, camera: Camera) -> tuple[list, list]:
+    """The frames (checked against the camera) and their body masks (``[matching]``)."""
     from monostereo.io.raster import read_image
-    from monostereo.match.tracks import match_tracks
     from monostereo.spin.estimate import body_mask
 
-    path = out / "01_tracks.npz"
-    h = _job_hash(job)
-    if path.exists():
-        with np.load(path) as z:
-            if str(z["job_hash"]) == h:
-                say("01 tracks: reused")
-                return z["colrow"]
     images = []
     for fr in job.frames:
         p = job.resolve(fr.image)
@@ -342,6 +374,21 @@ def _tracks_stage(job: SpinJob, camera: Camera, out: Path, say) -> np.ndarray:
     mc = job.matching
     masks = [body_mask(im, background_dn=mc.background_dn, limb_margin_px=mc.limb_margin_px,
                        saturated_dn=mc.saturated_dn, saturation_margin_px=mc.saturation_margin_px) for im in images]
+    return images, masks
+
+
+def _tracks_stage(job: SpinJob, camera: Camera, out: Path, say) -> np.ndarray:
+    from monostereo.match.tracks import match_tracks
+
+    path = out / "01_tracks.npz"
+    h = _job_hash(job)
+    if path.exists():
+        with np.load(path) as z:
+            if str(z["job_hash"]) == h:
+                say("01 tracks: reused")
+                return z["colrow"]
+    images, masks = _frames_and_masks(job, camera)
+    mc = job.matching
     opts = dict(camera=camera, masks=masks, max_gap=mc.max_gap, min_length=2,
                 contrast_threshold=mc.contrast_threshold, max_features=mc.max_features)
     try:
@@ -400,11 +447,30 @@ def run_spin(job: SpinJob | str | os.PathLike, out_dir, *, progress: Callable[[s
         if times is None:
             raise ConfigError("known.spin_rate_deg_s needs frames[].time_s for every frame")
     model = None if job.adjust.model == "auto" else job.adjust.model
-    sol = reconstruct_spin(xy, camera, camera_pose=cpose, times=times, L=job.scale.distance_to_axis_m,
+    refining = job.matching.refine_rounds > 0 and job.adjust.enabled
+    first = xy
+    if refining and len(job.frames) >= 3:
+        # the first pass only starts the re-measurement: tracks of >= 3 frames, fewer evaluations
+        # (the 2-frame tracks are intersected with its spin and re-measured like the others)
+        first = np.where((ok.sum(axis=0) >= 3)[None, :, None], xy, np.nan)
+        if np.sum(ok.sum(axis=0) >= 3) < 20:
+            first = xy
+    sol = reconstruct_spin(first, camera, camera_pose=cpose, times=times, L=job.scale.distance_to_axis_m,
                            adjust=job.adjust.enabled, model=model, max_gap=job.matching.max_gap,
                            sigma_px=job.adjust.sigma_px, outlier_px=job.adjust.outlier_px,
                            min_observations=min(job.adjust.min_observations, len(job.frames)),
-                           progress=lambda m: say("02 spin: " + m), **kw)
+                           max_nfev=100 if refining else 400, progress=lambda m: say("02 spin: " + m), **kw)
+    sol, xy, track_source, refine_info = _refine_stage(job, camera, cpose, sol, colrow, times, say, out)
+    axis_check = None
+    if sol.adjustment is not None:
+        from monostereo.spin.estimate import fixed_axis_check
+
+        axis_check = fixed_axis_check(xy, camera, cpose, sol.adjustment)
+        if axis_check is not None:
+            say(f"02 spin: fixed-axis check: the axes of the two halves differ by {axis_check['axis_drift_deg']:.3g} deg "
+                f"(sigma {axis_check['axis_drift_sigma_deg'] or float('nan'):.2g} deg)"
+                + ("" if axis_check["consistent"] else ": NOT a fixed axis (precession or nutation?) - the rate and "
+                   "axis are those of a fixed-axis fit"))
     source = "L" if sol.motion.scale_known else None
     kl = None
     if kl_frame is not None:
@@ -431,7 +497,7 @@ def run_spin(job: SpinJob | str | os.PathLike, out_dir, *, progress: Callable[[s
     spin = {"motion": sol.motion.summary(),
             "initial": None if sol.initial is None else sol.initial.summary(),
             "pairs": [{"i": p.i, "j": p.j, "n_points": p.n_points, "n_inliers": p.n_inliers} for p in sol.pairs],
-            "paper_base": sol.paper_base, "scale": scale}
+            "paper_base": sol.paper_base, "scale": scale, "refine": refine_info, "fixed_axis_check": axis_check}
     if sol.adjustment is not None:
         a = sol.adjustment
         spin["adjustment"] = {"model": a.model, "rms_px": a.rms_px, "rms_px_per_frame": a.rms_px_per_frame,
@@ -444,7 +510,7 @@ def run_spin(job: SpinJob | str | os.PathLike, out_dir, *, progress: Callable[[s
     inter = sol.intersection
     good = inter.ok
     write_ply(out / "03_points.ply", inter.xyz[good], sigma=inter.covariance[good] if inter.covariance is not None else None,
-              miss=inter.miss_distance[good], angle=inter.angle[good], track=sol.track_index[good].astype(np.int32))
+              miss=inter.miss_distance[good], angle=inter.angle[good], track=track_source[sol.track_index[good]].astype(np.int32))
     say(f"03 points: {int(good.sum())} of {len(good)} tracks intersected without flags")
     sig = inter.sigma_xyz[good] if inter.covariance is not None else None
     a = sol.adjustment
@@ -461,6 +527,8 @@ def run_spin(job: SpinJob | str | os.PathLike, out_dir, *, progress: Callable[[s
         "rms_px": None if sol.adjustment is None else sol.adjustment.rms_px,
         "median_sigma_m": None if sig is None else float(np.median(np.linalg.norm(sig, axis=1))),
         "paper_base_scale_error": sol.paper_base[0]["scale_error"] if sol.paper_base else None,
+        "fixed_axis_consistent": None if axis_check is None else axis_check["consistent"],
+        "fixed_axis_check": axis_check,
     }
     if job.truth is not None:
         acc = spin_accuracy(sol, camera, cpose, json.loads(job.resolve(job.truth).read_text()), xy=xy)
@@ -474,6 +542,69 @@ def run_spin(job: SpinJob | str | os.PathLike, out_dir, *, progress: Callable[[s
         say("04 accuracy: written")
     atomic_write_text(out / "summary.json", json.dumps(to_jsonable(summary), indent=2))
     return to_jsonable(summary)
+
+
+def _refine_stage(job: SpinJob, camera: Camera, cpose: Pose, sol, colrow: np.ndarray, times, say, out: Path):
+    """Re-measure every point in every frame that sees it (:func:`monostereo.spin.refine.refine_tracks`)
+    and adjust again from the previous spin, ``[matching] refine_rounds`` times.
+
+    Returns the solution, the photo coordinates of its tracks, the 01 track of each of them
+    and a summary (None when there was no round: no adjustment, or ``refine_rounds = 0``).
+    Writes the re-measured tracks to ``02_tracks.npz`` (``colrow``, and ``source``: the 01
+    track of each), or removes a stale one when there was no round.
+    """
+    from dataclasses import replace
+
+    from monostereo.spin.estimate import reconstruct_spin
+    from monostereo.spin.refine import refine_tracks
+
+    mc, ad = job.matching, job.adjust
+
+    def photo(c):
+        ok = np.all(np.isfinite(c), axis=2)
+        out = np.full(c.shape, np.nan)
+        out[ok] = camera.photo_from_pixel(c[ok])
+        return out
+
+    track_source = np.arange(colrow.shape[1])
+    if mc.refine_rounds == 0 or sol.adjustment is None:
+        (out / "02_tracks.npz").unlink(missing_ok=True)
+        return sol, photo(colrow), track_source, None
+    images, masks = _frames_and_masks(job, camera)
+    model = None if ad.model == "auto" else ad.model
+    rounds = []
+    for k in range(mc.refine_rounds):
+        a = sol.adjustment
+        poses = sol.motion.poses(cpose)
+        src = np.where(a.inlier[..., None], colrow, np.nan)
+        xyz = a.xyz.copy()
+        if k == 0:
+            # tracks the first adjustment did not use (2 frames): intersected with its spin
+            ok = np.all(np.isfinite(colrow), axis=2)
+            rest = ~np.all(np.isfinite(xyz), axis=1) & (ok.sum(axis=0) == 2)
+            if np.any(rest):
+                xyz[rest] = intersect(photo(colrow[:, rest]), poses, camera, model="rigorous").xyz
+                src[:, rest] = colrow[:, rest]
+        rt = refine_tracks(images, masks, camera, poses, xyz, src, half_window_px=mc.refine_half_window_px,
+                           min_correlation=mc.refine_min_correlation)
+        if len(rt.source) < 10:
+            say(f"02 spin: re-measurement round {k + 1} kept only {len(rt.source)} points: keeping the previous tracks")
+            break
+        colrow, track_source = rt.colrow, track_source[rt.source]
+        new = reconstruct_spin(photo(colrow), camera, camera_pose=cpose, times=times, adjust=True, model=model,
+                               sigma_px=ad.sigma_px, outlier_px=ad.outlier_px,
+                               min_observations=min(ad.min_observations, len(job.frames)), start=sol.motion)
+        sol = replace(new, initial=sol.initial, pairs=sol.pairs)
+        n_obs = rt.n_observations
+        rounds.append({"points": int(len(n_obs)), "observations_per_point_mean": float(n_obs.mean()),
+                       "rms_px": sol.adjustment.rms_px})
+        say(f"02 spin: re-measured {len(n_obs)} points in {n_obs.mean():.2f} frames each (round {k + 1}), "
+            f"RMS {sol.adjustment.rms_px:.3f} px")
+    path = out / "02_tracks.npz"
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, colrow=colrow, source=track_source)
+    return sol, photo(colrow), track_source, {"rounds": rounds}
 
 
 def _known_length_frame(job: SpinJob, camera: Camera) -> int | None:
@@ -563,10 +694,11 @@ def spin_accuracy(sol, camera: Camera, camera_pose: Pose, truth: dict, *, xy: np
     obs = xy[:, sol.track_index[good]]
     seen = np.all(np.isfinite(obs), axis=2)
     first = np.argmax(seen, axis=0)
+    true_poses = scene.poses(camera_pose)
     e = np.full(len(X), np.nan)
     for i in np.unique(first):
         sel = first == i
-        p_true = equivalent_pose(camera_pose, rate_t * (scene.times()[i] - scene.times()[0]), axis_t)
+        p_true = true_poses[i]
         d = camera.ray_from_photo(obs[i, sel]) @ p_true.rotation.T
         t = cast_body_rays(body, p_true.position, d)
         e[sel] = np.linalg.norm(X[sel] - (p_true.position + t[:, None] * d), axis=1)

@@ -2,7 +2,8 @@
 
 ``05_report.png`` in the run's output directory, four panels from the stage files:
 
-1. the first frame with the tracks (colour = frames that see each track);
+1. the first frame with the tracks (colour = frames that see each track; the re-measured
+   tracks of ``02_tracks.npz`` when the run wrote them);
 2. the body points seen along the camera's view (body x, y; colour = |sigma| in mm);
 3. the body points from above (body x, z), same colours;
 4. per frame: the reprojection RMS (px) of the adjustment, and the angle error (deg)
@@ -63,7 +64,9 @@ def write_spin_report(out_dir, *, frame0=None, dpi: int = 110) -> Path:
     missing = [n for n in need if not (out / n).exists()]
     if missing:
         raise DataError(f"{out}: {', '.join(missing)} missing: run `monostereo spin` into this directory first")
-    with np.load(out / "01_tracks.npz") as z:
+    # the re-measured tracks when the run has them (02_tracks.npz), else the SIFT tracks
+    tracks_file = "02_tracks.npz" if (out / "02_tracks.npz").exists() else "01_tracks.npz"
+    with np.load(out / tracks_file) as z:
         colrow = z["colrow"]
     spin = json.loads((out / "02_spin.json").read_text())
     cloud = read_ply(out / "03_points.ply")
@@ -85,7 +88,8 @@ def write_spin_report(out_dir, *, frame0=None, dpi: int = 110) -> Path:
     fig.colorbar(sc, ax=a, label="frames per track")
     if frame0 is None:
         a.invert_yaxis()
-    a.set_title(f"frame 0: {int(s0.sum())} of {colrow.shape[1]} tracks")
+    kind = "re-measured points" if tracks_file == "02_tracks.npz" else "tracks"
+    a.set_title(f"frame 0: {int(s0.sum())} of {colrow.shape[1]} {kind}")
     a.set_xlabel("col (px)")
     a.set_ylabel("row (px)")
     for a, (i, j, name) in zip((ax[0, 1], ax[1, 0]), ((0, 1, "x, y (front)"), (0, 2, "x, z (top)"))):
@@ -112,6 +116,9 @@ def write_spin_report(out_dir, *, frame0=None, dpi: int = 110) -> Path:
         b.plot(frames, acc["angle_error_deg"], "o-", color="tab:red", label="angle error (deg)")
         b.set_ylabel("angle error (deg)", color="tab:red")
         title += f"; axis error {acc['axis_direction_error_deg']:.3f} deg"
+    chk = spin.get("fixed_axis_check")
+    if chk is not None and not chk["consistent"]:
+        title += f"\nNOT A FIXED AXIS: halves {chk['axis_drift_deg']:.2g} deg apart"
     a.set_title(title)
     a.legend(loc="upper left", fontsize=8)
     fig.tight_layout()

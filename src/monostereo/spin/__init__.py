@@ -5,6 +5,8 @@
 * :mod:`monostereo.spin.estimate` - the spin axis, the angles and the rate from SIFT tracks
   (essential matrices, then a bundle adjustment of axis, rate and points), the shape by
   intersection with the equivalent poses, the scale from the camera-to-axis distance L.
+* :mod:`monostereo.spin.refine` - long tracks: every point re-measured in every frame that
+  sees it (correlation of a patch cast on the local surface), for a second adjustment.
 * :mod:`monostereo.spin.scale` - the scale from a known length between two body points
   picked in one frame (or that length as a check of L).
 
@@ -24,10 +26,12 @@ from monostereo.spin.estimate import (
     SpinSolution,
     adjust_spin,
     body_mask,
+    fixed_axis_check,
     initial_motion,
     pair_motions,
     reconstruct_spin,
 )
+from monostereo.spin.refine import RefinedTracks, refine_tracks
 from monostereo.spin.scale import KnownLength, apply_known_length, locate_point, scale_solution
 
 __all__ = [
@@ -43,6 +47,9 @@ __all__ = [
     "adjust_spin",
     "body_mask",
     "reconstruct_spin",
+    "fixed_axis_check",
+    "RefinedTracks",
+    "refine_tracks",
     "KnownLength",
     "locate_point",
     "scale_solution",

@@ -377,6 +377,7 @@ def render_body(
     noise: NoiseModel | None = None,
     bit_depth: int = 8,
     seed: int | None = 0,
+    body_rotation=None,
 ) -> Rendering:
     """Render the body, turned by ``angle`` (rad) about ``axis``, seen by the fixed camera.
 
@@ -405,6 +406,10 @@ def render_body(
     bit_depth : {8, 16}
     seed : int or None
         Noise seed.
+    body_rotation : (3, 3) array_like, optional
+        A general attitude B (lab from body, about ``axis.point``) instead of the turn by
+        ``angle`` about ``axis`` (then ignored), e.g. a precessing spin from
+        :func:`monostereo.geometry.rotating_body.precessing_body_rotation`.
 
     Returns
     -------
@@ -413,7 +418,8 @@ def render_body(
 
     Convention: module docstring; the camera is rendered as
     ``equivalent_pose(camera_pose, angle, axis)`` in the body frame, the sun as
-    ``R_k(-angle) sun_lab``.
+    ``R_k(-angle) sun_lab``; with ``body_rotation`` B: ``X_lab = O + B (X_b - O)``, the camera
+    as ``equivalent_pose_from_body_rotation``, the sun as ``B^T sun_lab``.
     """
     if not isinstance(body, SpinningBody):
         raise InputError(f"body is a {type(body).__name__}: give a monostereo.spin.SpinningBody")
@@ -431,8 +437,14 @@ def render_body(
             raise InputError(f"sun_dir = {sun_dir!r}: give a non-zero 3-vector in the lab frame")
     sun = sun / np.linalg.norm(sun)
     start = time.perf_counter()
-    pose = equivalent_pose(camera_pose, float(angle), axis)
-    sun_body = np.ascontiguousarray(axis.rotation(-float(angle)) @ sun)
+    if body_rotation is None:
+        pose = equivalent_pose(camera_pose, float(angle), axis)
+        sun_body = np.ascontiguousarray(axis.rotation(-float(angle)) @ sun)
+    else:
+        from monostereo.geometry.rotating_body import equivalent_pose_from_body_rotation
+
+        pose = equivalent_pose_from_body_rotation(camera_pose, body_rotation, axis.point)
+        sun_body = np.ascontiguousarray(np.asarray(body_rotation, dtype=float).T @ sun)
     dirs = camera_rays(camera, samples)
     w, h = camera.image_size
     rad = np.empty(w * h)

@@ -71,6 +71,7 @@ __all__ = [
     "adjust_spin",
     "reconstruct_spin",
     "paper_base_effect",
+    "fixed_axis_check",
     "body_mask",
 ]
 
@@ -172,7 +173,9 @@ class SpinAdjustment:
         The same per frame.
     sigma_axis_rad : float or None
         1-sigma of the axis direction (rad, the larger of the two), from the Schur
-        complement of the normal matrix scaled by the residual variance.
+        complement of the normal matrix scaled by the residual variance, or from the
+        covariance clustered by point (robust to errors correlated within a point's
+        measurements) when that is larger.
     sigma_rate : float or None
         1-sigma of the rate (rad/s) in the rate model.
     sigma_angles : (n_frames,) ndarray or None
@@ -664,6 +667,38 @@ def _global_covariance(J, n_global: int, n_points: int, variance: float) -> np.n
         return None
 
 
+def _clustered_covariance(J, fun, n_global: int, n_points: int) -> np.ndarray | None:
+    """Covariance of the global parameters robust to correlated errors within each point
+    (the sandwich ``S^-1 (sum_p s_p s_p^T) S^-1 P / (P - 1)`` with the points profiled out:
+    ``s_p`` the score of point p's reduced Jacobian, S their normal matrix)."""
+    J = scipy.sparse.csc_matrix(J)
+    Jg = J[:, :n_global].toarray()
+    Jp = J[:, n_global:].tocsc()
+    S = np.zeros((n_global, n_global))
+    M = np.zeros((n_global, n_global))
+    for q in range(n_points):
+        blk = Jp[:, 3 * q:3 * q + 3]
+        rows = np.unique(blk.indices)
+        if len(rows) == 0:
+            continue
+        Jx = blk[rows].toarray()
+        G = Jg[rows]
+        try:
+            red = G - Jx @ np.linalg.solve(Jx.T @ Jx, Jx.T @ G)
+        except np.linalg.LinAlgError:
+            continue
+        sc = red.T @ fun[rows]
+        S += red.T @ red
+        M += np.outer(sc, sc)
+    if n_points < 10:
+        return None
+    try:
+        Si = np.linalg.inv(S)
+    except np.linalg.LinAlgError:
+        return None
+    return Si @ M @ Si * (n_points / (n_points - 1))
+
+
 def adjust_spin(
     xy,
     camera: Camera,
@@ -675,6 +710,7 @@ def adjust_spin(
     loss: str = "soft_l1",
     f_scale_px: float = 1.0,
     outlier_px: float = 2.0,
+    outlier_sigmas: float = 4.0,
     max_nfev: int = 400,
     progress: Callable[[str], None] | None = None,
 ) -> SpinAdjustment:
@@ -702,6 +738,14 @@ def adjust_spin(
     outlier_px : float
         After a first solve, observations with a reprojection error above this (pixels)
         are dropped and the problem is solved again.
+    outlier_sigmas : float
+        ... and those above ``outlier_sigmas`` robust sigmas (sigma = median error / 1.1774,
+        the median of a 2-D Gaussian error; errors divided by the square root of their
+        point's redundancy ``(2m - 3) / 2m``), and whole points whose RMS error exceeds
+        ``0.6 outlier_sigmas`` sigmas (a point measured consistently on the wrong texture);
+        repeated (at most 4 times) until nothing more is dropped. The last solve has the
+        linear loss, so the covariance is that of least squares on the kept observations,
+        scaled by their residual variance.
     max_nfev : int
         Function evaluations per solve.
     progress : callable(str), optional
@@ -743,7 +787,7 @@ def adjust_spin(
     mdl = _Model(motion, camera_pose, camera, model)
     inlier = seen & usable[None, :]
 
-    def solve(inl, x_start):
+    def solve(inl, x_start, loss=loss):
         pts = np.flatnonzero(inl.any(axis=0))
         remap = -np.ones(N, dtype=int)
         remap[pts] = np.arange(len(pts))
@@ -771,16 +815,34 @@ def adjust_spin(
     res, fr, pt, X, pts = solve(inlier, x_start)
     if progress is not None:
         progress(f"first solve: {res.nfev} evaluations, cost {res.cost:.4g}")
-    r = res.fun.reshape(-1, 2)
-    bad = np.hypot(r[:, 0], r[:, 1]) > outlier_px
-    if np.any(bad):
+    for rnd in range(4):
+        r = res.fun.reshape(-1, 2)
+        # errors normalised by the redundancy of their point ((2m - 3) / 2m for m observations):
+        # a point seen twice fits its 4 coordinates with 3 unknowns and shows little error
+        m_obs = np.bincount(pt, minlength=N)[pt]
+        e = np.hypot(r[:, 0], r[:, 1]) / np.sqrt(np.clip((2 * m_obs - 3) / (2 * m_obs), 0.1, 1.0))
+        ref = e[m_obs >= 3] if np.any(m_obs >= 3) else e
+        sigma = float(np.median(ref)) / 1.1774 if len(ref) else 0.0
+        thr = min(outlier_px, outlier_sigmas * sigma) if sigma > 0 else outlier_px
+        bad = e > thr
+        # whole points whose RMS error is large: measured on the wrong texture in every frame
+        per_point = np.bincount(pt, weights=e**2, minlength=N) / np.maximum(np.bincount(pt, minlength=N), 1)
+        bad_point = np.sqrt(per_point) > min(outlier_px, 0.6 * outlier_sigmas * sigma * math.sqrt(2.0))
+        bad |= bad_point[pt]
+        if not np.any(bad):
+            break
         inlier = inlier.copy()
         inlier[fr[bad], pt[bad]] = False
         inlier &= (inlier.sum(axis=0) >= 2)[None, :]
         x_start = np.concatenate([res.x[: mdl.n_global], np.where(np.isfinite(X), X, 0.0).ravel()])
         res, fr, pt, X, pts = solve(inlier, x_start)
         if progress is not None:
-            progress(f"after dropping {int(bad.sum())} outliers: {res.nfev} evaluations, cost {res.cost:.4g}")
+            progress(f"after dropping {int(bad.sum())} outliers (> {thr:.3g} px): {res.nfev} evaluations, "
+                     f"cost {res.cost:.4g}")
+    if loss != "linear":
+        # least squares on the kept observations: the covariance below is its own
+        x_start = np.concatenate([res.x[: mdl.n_global], np.where(np.isfinite(X), X, 0.0).ravel()])
+        res, fr, pt, X, pts = solve(inlier, x_start, loss="linear")
     r = res.fun.reshape(-1, 2)
     e2 = (r**2).sum(axis=1)
     rms = float(math.sqrt(e2.mean()))
@@ -788,6 +850,12 @@ def adjust_spin(
     dof = max(res.fun.size - res.x.size, 1)
     variance = float((res.fun**2).sum() / dof)
     cov = _global_covariance(res.jac, mdl.n_global, len(pts), variance)
+    if cov is not None:
+        # the errors of one point's measurements are correlated (one template, one piece of
+        # surface): the covariance robust to that (clustered by point) when it is larger
+        cl = _clustered_covariance(res.jac, res.fun, mdl.n_global, len(pts))
+        if cl is not None:
+            cov = np.where(np.eye(len(cov), dtype=bool), np.maximum(np.diag(cov), np.diag(cl)), cov)
     sig_axis = sig_rate = sig_angles = None
     if cov is not None:
         sig_axis = float(math.sqrt(max(cov[0, 0], cov[1, 1])))
@@ -799,6 +867,63 @@ def adjust_spin(
     X[~inlier.any(axis=0)] = np.nan
     return SpinAdjustment(mdl.motion(res.x[: mdl.n_global]), X, inlier, rms, per, sig_axis, sig_rate, int(res.nfev),
                           model, sig_angles)
+
+
+# --------------------------------------------------------------------------- fixed-axis check
+def fixed_axis_check(xy, camera: Camera, camera_pose: Pose, adjustment: SpinAdjustment, *,
+                     max_sigmas: float = 4.0) -> dict | None:
+    """Is the axis the same in the first and the second half of the sequence?
+
+    The spin is adjusted again on frames ``0..m`` and ``m..n-1`` (``m = n // 2``, the
+    observations the full adjustment kept, the rate model when it has times), starting from
+    the full solution. A body whose axis precesses, or that nutates, shows two axes further
+    apart than their sigmas allow: ``consistent`` is False when the angle between them, or
+    the difference of the two rates, exceeds ``max_sigmas`` combined sigmas.
+
+    Returns None with fewer than 6 frames (two halves of 3). Angles in degrees, rates deg/s.
+
+    Convention: module docstring; the axes are lab directions.
+    """
+    xy = _check_xy(xy)
+    n = xy.shape[0]
+    if n < 6:
+        return None
+    m0 = adjustment.motion
+    model = adjustment.model
+    obs = np.where(adjustment.inlier[..., None], xy, np.nan)
+    halves = []
+    for frames in (np.arange(0, n // 2 + 1), np.arange(n // 2, n)):
+        sub = obs[frames]
+        keep = np.sum(np.all(np.isfinite(sub), axis=2), axis=0) >= 2
+        t = None if m0.times is None else m0.times[frames]
+        a = m0.angles[frames] - m0.angles[frames[0]]
+        # the body frame of the half is the lab frame at its first frame: the same axis line
+        start = SpinMotion(m0.axis, a, m0.spin_rate, t, m0.L, m0.scale_known)
+        try:
+            adj = adjust_spin(sub[:, keep], camera, camera_pose, start, model=model if t is not None else "angles",
+                              max_nfev=100)
+        except (DataError, ConvergenceError):
+            return None
+        halves.append(adj)
+    (h1, h2) = halves
+    k1, k2 = h1.motion.axis.direction, h2.motion.axis.direction
+    drift = math.acos(min(1.0, float(k1 @ k2)))
+    s_axis = None if h1.sigma_axis_rad is None or h2.sigma_axis_rad is None else math.hypot(h1.sigma_axis_rad,
+                                                                                             h2.sigma_axis_rad)
+    r1, r2 = h1.motion.spin_rate, h2.motion.spin_rate
+    s_rate = None if h1.sigma_rate is None or h2.sigma_rate is None else math.hypot(h1.sigma_rate, h2.sigma_rate)
+    axis_ok = s_axis is None or drift <= max_sigmas * s_axis
+    rate_ok = s_rate is None or r1 is None or r2 is None or abs(r2 - r1) <= max_sigmas * s_rate
+    return {
+        "frames": [[0, n // 2], [n // 2, n - 1]],
+        "axis_drift_deg": math.degrees(drift),
+        "axis_drift_sigma_deg": None if s_axis is None else math.degrees(s_axis),
+        "rate_halves_deg_s": [None if r is None else math.degrees(r) for r in (r1, r2)],
+        "rate_difference_sigma_deg_s": None if s_rate is None else math.degrees(s_rate),
+        "rms_px_halves": [h1.rms_px, h2.rms_px],
+        "max_sigmas": max_sigmas,
+        "consistent": bool(axis_ok and rate_ok),
+    }
 
 
 # --------------------------------------------------------------------------- the paper's base
@@ -843,6 +968,8 @@ def reconstruct_spin(
     outlier_px: float = 2.0,
     min_angle_rad: float = math.radians(1.0),
     min_observations: int = 2,
+    start: SpinMotion | None = None,
+    max_nfev: int = 400,
     progress: Callable[[str], None] | None = None,
 ) -> SpinSolution:
     """The spin and the body points from tracks of one fixed camera.
@@ -885,6 +1012,12 @@ def reconstruct_spin(
         Tracks seen (after outlier rejection) in fewer frames are not intersected. With 2
         frames a mismatch along the epipolar line cannot be detected; 3 removes most of
         the gross errors of SIFT tracks (docs/sections/spin.md).
+    start : SpinMotion, optional
+        Start the bundle adjustment from this spin (e.g. a previous solution, with tracks
+        re-measured by :func:`monostereo.spin.refine.refine_tracks`) instead of the closed
+        form; its L and scale flag are kept. Not with ``axis``.
+    max_nfev : int
+        As :func:`adjust_spin` (a first pass before a re-measurement needs fewer).
     progress : callable(str), optional
 
     Returns
@@ -911,7 +1044,13 @@ def reconstruct_spin(
     say = progress or (lambda _msg: None)
     pairs: list = []
     initial = None
-    if axis is not None:
+    if start is not None:
+        if not isinstance(start, SpinMotion) or len(start.angles) != n:
+            raise InputError(f"start must be a SpinMotion with {n} angles (one per frame), got {type(start).__name__}")
+        if axis is not None or spin_rate is not None or angles is not None:
+            raise InputError("start is a whole spin: give it without axis, spin_rate or angles")
+        motion = start
+    elif axis is not None:
         if not isinstance(axis, SpinAxis):
             raise InputError(f"axis is a {type(axis).__name__}: give a SpinAxis (lab frame)")
         if angles is not None:
@@ -943,7 +1082,8 @@ def reconstruct_spin(
     adjustment = None
     if adjust:
         mdl = model or ("rate" if motion.spin_rate is not None and t is not None else "angles")
-        adjustment = adjust_spin(xy, camera, camera_pose, motion, model=mdl, outlier_px=outlier_px, progress=progress)
+        adjustment = adjust_spin(xy, camera, camera_pose, motion, model=mdl, outlier_px=outlier_px, max_nfev=max_nfev,
+                                 progress=progress)
         motion = adjustment.motion
         obs = np.where(adjustment.inlier[..., None], xy, np.nan)
     else:

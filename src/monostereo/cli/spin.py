@@ -77,6 +77,14 @@ def register(app: typer.Typer) -> None:
                        f"({kl['difference_percent']:+.3g} %)")
         if summary["rms_px"] is not None:
             typer.echo(f"reprojection RMS           {summary['rms_px']:.3f} px")
+        if summary.get("rate_sigma_rad_s") is not None and rate is not None:
+            typer.echo(f"spin rate 1-sigma          {100 * summary['rate_sigma_rad_s'] / summary['rate_rad_s']:.3g} %")
+        chk = summary.get("fixed_axis_check")
+        if chk is not None:
+            verdict = "consistent" if chk["consistent"] else "NOT a fixed axis (precession or nutation?)"
+            sig = chk["axis_drift_sigma_deg"]
+            typer.echo(f"fixed-axis check           halves {chk['axis_drift_deg']:.3g} deg apart"
+                       + (f" (sigma {sig:.2g} deg)" if sig is not None else "") + f": {verdict}")
         if summary["median_sigma_m"] is not None:
             typer.echo(f"median point sigma         {summary['median_sigma_m']:.4g} {unit}")
         if summary["paper_base_scale_error"] is not None:

@@ -11,7 +11,8 @@ reconstructed by ``monostereo.pipeline.reconstruct.reconstruct``. Measured in th
   uniqueness and speckle settings and disparity range) on the same rectified 8-bit pair,
   rectified from the refined poses: what one would call by hand.
 
-Prints the stage table, the total, and the ratio total / SGBM (target <= 3).
+Prints the stage table, the total, the ratio total / SGBM (target <= 3), and the DEM's
+RMSE / NMAD / p99 against the truth (the accuracy the speed must not cost).
 Run: ``.venv/bin/python benchmarks/pipeline.py [--size 2048] [--keep DIR]``.
 """
 
@@ -92,6 +93,10 @@ def main() -> None:
         s = result.summary
         print(f"tie points {s['tie_points']}, dense matches {s['dense_matches']}, points {s['points']}, "
               f"alpha {s['alpha_rad']:.6e} +- {s['alpha_sigma_rad']:.2e} rad")
+        dem = s["evaluation"].get("dem")
+        if dem:  # the accuracy of the same run: a speed change must not cost it
+            print(f"DEM against the truth: RMSE {dem['rmse']:.3f} m, NMAD {dem['nmad']:.3f} m, p99 {dem['p99']:.3f} m, "
+                  f"fill {s['evaluation']['dem_fill_fraction']:.4f}")
     finally:
         if args.keep is None:
             shutil.rmtree(root, ignore_errors=True)

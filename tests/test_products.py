@@ -281,6 +281,31 @@ def test_resample_truth_onto_a_dem_grid():
     assert s["n"] == 100 and s["rmse"] < 1 * MILLIMETRE
 
 
+def test_read_dem_window_resamples_as_the_whole_file(tmp_path):
+    """read_dem(bounds=) reads only the part under a DEM (+2 cells): the truth resampled from it
+    equals the truth resampled from the whole file (the pipeline's truth comparison), and an
+    irregular surface makes any off-by-one-cell window show."""
+    from monostereo.products.dem import Dem
+
+    g = GridSpec(-500.0, 800.0, 7.5, 180, 150)
+    X, Y = g.cell_centres()
+    z = 100.0 * np.sin(X / 37.0) * np.cos(Y / 23.0) + 0.01 * X * Y
+    dem = Dem(g, z, np.full(z.shape, np.nan), np.ones(z.shape, np.int32), np.full(z.shape, np.nan),
+              np.zeros(z.shape, bool), weighted=False, n_points=z.size)
+    path = write_dem(tmp_path / "truth.tif", dem, crs=local_engineering_crs("test"), dtype="float64")
+    target = GridSpec(-123.0, 411.0, 20.0, 30, 25)  # inside, not aligned with the file's cells
+    g_all, z_all, _ = read_dem(path)
+    g_win, z_win, _ = read_dem(path, bounds=target.bounds)
+    assert z_win.size < 0.3 * z_all.size  # 600 x 500 m of 1350 x 1125 m, + 2 cells
+    a, b = resample_to_grid(g_all, z_all, target), resample_to_grid(g_win, z_win, target)
+    assert np.isfinite(a).all()
+    np.testing.assert_allclose(b, a, rtol=0, atol=1e-9 * METRE)
+    edge = GridSpec(-700.0, 900.0, 20.0, 20, 20)  # half outside the file: NaN there in both
+    a, b = resample_to_grid(g_all, z_all, edge), resample_to_grid(*read_dem(path, bounds=edge.bounds)[:2], edge)
+    np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
+    np.testing.assert_allclose(b[np.isfinite(b)], a[np.isfinite(a)], rtol=0, atol=1e-9 * METRE)
+
+
 # ----------------------------------------------------------------------------------------
 # orthoimage
 # ----------------------------------------------------------------------------------------

@@ -88,11 +88,13 @@ def register(app: typer.Typer) -> None:
         json_: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
         quiet: bool = typer.Option(False, "--quiet", help="No progress lines."),
     ) -> None:
-        """Reconstruct the surface from two frames of one camera and S1, D, S2.
+        """Reconstruct the surface from two frames of one camera and its trajectory
+        (S1, D, S2, an ephemeris CSV or a TLE).
 
         Stages: 1 load, 2 tilt, 3 tiepoints, 4 refine, 5 dense, 6 intersect, 7 products,
         8 report. Products in OUT: cloud.las, cloud.ply, dem.tif, dem_sigma.tif,
-        dem_count.tif, ortho.tif, hillshade.png, tiepoints.csv, report.html, summary.json.
+        dem_count.tif, dem_lonlat.tif and dem_lonlat_sigma.tif (planet-centred jobs),
+        ortho.tif, hillshade.png, tiepoints.csv, report.html, summary.json.
         """
         from monostereo.pipeline.reconstruct import reconstruct
 

@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numba
 import numpy as np
 
 from monostereo.errors import DataError, InputError
@@ -92,6 +93,8 @@ def _xyz(xyz) -> np.ndarray:
     a = np.asarray(xyz, dtype=np.float64)
     if a.ndim != 2 or a.shape[1] != 3:
         raise InputError(f"points have shape {np.shape(xyz)}: expected (N, 3) x, y, z in metres")
+    if np.isfinite(a).all():  # the usual case, ~15x faster than the per-row test below
+        return a
     bad = ~np.isfinite(a).all(axis=1)
     if bad.any():
         raise InputError(
@@ -164,7 +167,9 @@ def point_fields(
 
 
 def _las_scale_offset(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    lo, hi = a.min(axis=0), a.max(axis=0)
+    # column by column: numpy's axis-0 reduction of an (N, 3) array is ~10x slower
+    lo = np.array([a[:, i].min() for i in range(3)])
+    hi = np.array([a[:, i].max() for i in range(3)])
     offsets = np.round((lo + hi) / 2)
     half = np.maximum(np.abs(hi - offsets), np.abs(lo - offsets))
     limit = 2.0e9  # below 2**31 - 1 with margin
@@ -217,12 +222,31 @@ def write_las(path: str | os.PathLike, xyz, *, sigma=None, miss=None, angle=None
     # the record allocated at its final size: assigning to an empty LasData grows it by
     # np.append (a copy of every dimension, ~0.3 s for 2.7 M points)
     las = laspy.LasData(header, points=laspy.ScaleAwarePointRecord.zeros(len(a), header=header))
-    las.x, las.y, las.z = a[:, 0], a[:, 1], a[:, 2]
+    rec = las.points.array  # the packed record: X, Y, Z scaled integers, then the extra bytes
+    # X = round((x - offset) / scale) as laspy's setter does, in one compiled pass over the
+    # points (laspy: three float64 temporaries per axis and a range check, ~0.15 s for 2.7 M)
+    if len(a) and not _scaled_ints(a, np.asarray(header.offsets, float), np.asarray(header.scales, float),
+                                   rec["X"], rec["Y"], rec["Z"]):
+        raise InputError(f"points span {np.ptp(a, axis=0)} m: too wide for LAS 32-bit coordinates")
     for name, v in cols.items():
-        las[name] = v
+        rec[name] = v
     with atomic_open(path, "wb") as f:
         las.write(f)
     return Path(path)
+
+
+@numba.njit(cache=True)
+def _scaled_ints(a, offsets, scales, X, Y, Z):  # pragma: no cover - compiled
+    """``X = rint((x - offset) / scale)`` (round half to even, as numpy's round) into the int32
+    columns; False if a value does not fit an int32."""
+    lo, hi = -2147483648.0, 2147483647.0
+    for i in range(a.shape[0]):
+        for j, out in enumerate((X, Y, Z)):
+            v = np.rint((a[i, j] - offsets[j]) / scales[j])
+            if not (lo <= v <= hi):
+                return False
+            out[i] = np.int32(v)
+    return True
 
 
 def read_las(path: str | os.PathLike) -> PointCloud:

@@ -19,6 +19,7 @@ Convention:
 
 from __future__ import annotations
 
+import math
 import os
 import warnings
 from dataclasses import dataclass, field
@@ -254,7 +255,8 @@ def _open_for_reading(path: Path):
         ) from exc
 
 
-def read_raster(path: str | os.PathLike, *, band: int | None = None, as_float: bool = False) -> Raster:
+def read_raster(path: str | os.PathLike, *, band: int | None = None, as_float: bool = False,
+                bounds: tuple[float, float, float, float] | None = None) -> Raster:
     """Read one band of any raster GDAL reads, with its nodata mask and metadata.
 
     Parameters
@@ -269,6 +271,10 @@ def read_raster(path: str | os.PathLike, *, band: int | None = None, as_float: b
         False (default): ``data`` in the file's native dtype, raw values (what OpenCV wants
         for 8/16-bit frames). True: ``float32`` physical values (``raw * scale + offset``)
         with NaN where ``valid`` is False.
+    bounds : (left, bottom, right, top), optional
+        Read only the window of the file that covers these map coordinates, 2 pixels wider
+        on every side (for interpolation), clipped to the file; ``transform`` is then the
+        window's. Default: the whole file.
 
     Returns
     -------
@@ -298,9 +304,10 @@ def read_raster(path: str | os.PathLike, *, band: int | None = None, as_float: b
             if isinstance(band, bool) or not isinstance(band, (int, np.integer)) or not 1 <= band <= n:
                 raise InputError(f"band = {band!r} for {str(p)!r}, which has {n} band(s): give 1..{n}")
             band = int(band)
+            window = None if bounds is None else _window_of(ds, bounds)
             try:
-                raw = ds.read(band)
-                mask = ds.read_masks(band) != 0
+                raw = ds.read(band, window=window)
+                mask = ds.read_masks(band, window=window) != 0
             except RasterioIOError as exc:
                 reason = str(exc).rstrip(". ")
                 raise DataError(f"GDAL cannot read the pixels of {str(p)!r}: {reason}. The file may be truncated") from exc
@@ -311,6 +318,10 @@ def read_raster(path: str | os.PathLike, *, band: int | None = None, as_float: b
             georeferenced = ds.crs is not None or not ds.transform.is_identity
             crs = _file_crs(ds.crs)
             transform = ds.transform if georeferenced else None
+            if window is not None and transform is not None:  # (rasterio's window_transform warns: affine's `*`)
+                from affine import Affine
+
+                transform = transform @ Affine.translation(window.col_off, window.row_off)
             tags = dict(ds.tags())
             driver = ds.driver
             description = ds.descriptions[band - 1]
@@ -341,6 +352,22 @@ def read_raster(path: str | os.PathLike, *, band: int | None = None, as_float: b
         tags=tags,
         description=description,
     )
+
+
+def _window_of(ds, bounds):
+    """The rasterio window of ``ds`` covering ``bounds`` (map units) + 2 pixels, inside the file."""
+    from rasterio.windows import Window, from_bounds
+
+    left, bottom, right, top = (float(b) for b in bounds)
+    if not (right > left and top > bottom):
+        raise InputError(f"bounds = {tuple(bounds)}: give (left, bottom, right, top) with right > left, top > bottom")
+    w = from_bounds(left, bottom, right, top, transform=ds.transform)
+    c0, r0 = math.floor(w.col_off) - 2, math.floor(w.row_off) - 2
+    c1, r1 = math.ceil(w.col_off + w.width) + 2, math.ceil(w.row_off + w.height) + 2
+    c0, r0, c1, r1 = max(c0, 0), max(r0, 0), min(c1, ds.width), min(r1, ds.height)
+    if c1 <= c0 or r1 <= r0:  # no overlap: one pixel, so that the caller gets NaN everywhere
+        c0, r0, c1, r1 = 0, 0, 1, 1
+    return Window(c0, r0, c1 - c0, r1 - r0)
 
 
 def read_image(path: str | os.PathLike, *, band: int | None = None, as_float: bool = False) -> np.ndarray:
@@ -471,7 +498,8 @@ def write_geotiff(
 
     Notes
     -----
-    Predictor 2 (horizontal differencing) for integer data, 3 (floating point) for float.
+    DEFLATE at zlib level 1; predictor 2 (horizontal differencing) for integer data, 3 (floating
+    point) for float.
     """
     import rasterio
     from rasterio.errors import NotGeoreferencedWarning
@@ -518,6 +546,7 @@ def write_geotiff(
         blockxsize=blocksize,
         blockysize=blocksize,
         compress="DEFLATE",
+        zlevel=1,  # ~40 % faster than GDAL's default 6 for a file ~1.5 % larger (a 736 x 491 DEM)
         predictor=3 if np.issubdtype(out_dtype, np.floating) else 2,
         BIGTIFF="IF_SAFER",
     )
@@ -558,13 +587,13 @@ class GeoRaster:
         return float(self.transform.a)
 
 
-def read_geotiff(path: str | os.PathLike, *, band: int = 1) -> GeoRaster:
+def read_geotiff(path: str | os.PathLike, *, band: int = 1, bounds=None) -> GeoRaster:
     """Read a product GeoTIFF (or any georeferenced raster) with its geotransform and CRS.
 
     Float data come back in their dtype with NaN at nodata; integer data unchanged (use
-    ``valid``).
+    ``valid``). ``bounds`` (left, bottom, right, top): only that window, see :func:`read_raster`.
     """
-    r = read_raster(path, band=band)
+    r = read_raster(path, band=band, bounds=bounds)
     data = r.data
     if np.issubdtype(data.dtype, np.floating):
         data = data.copy()

@@ -301,6 +301,7 @@ class OutputsConfig(_Strict):
 
     cloud: bool = True
     dem: bool = True
+    dem_lonlat: bool = True  # planet-centred jobs: dem_lonlat(_sigma).tif, lon/lat (deg) in the body's IAU CRS
     ortho: bool = True
     hillshade: bool = True
     observations: bool = True

@@ -26,6 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import cv2
+import numba
 import numpy as np
 
 from monostereo.errors import DataError, InputError
@@ -151,6 +152,96 @@ def _half_right_map(left, right, lo, num, block, opts):
     return full
 
 
+@numba.njit(cache=True)
+def _lr_check(disp_l, disp_r, m1, m2, tol, check):  # pragma: no cover - compiled
+    """``(valid, d, n_rejected)``: a left disparity is valid if its right pixel
+    ``xr = rint(col - d)`` is inside the image, both footprints hold (``m1`` at the pixel,
+    ``m2`` at xr) and, with ``check``, the right map agrees there within ``tol`` px; ``d`` is
+    ``disp_l`` where valid, NaN elsewhere; ``n_rejected`` counts the matched pixels inside
+    ``m1`` that the check (or the image edge) rejects."""
+    h, w = disp_l.shape
+    valid = np.zeros((h, w), np.bool_)
+    d = np.full((h, w), np.nan, np.float32)
+    n_rej = 0
+    for r in range(h):
+        for c in range(w):
+            v = disp_l[r, c]
+            if not np.isfinite(v):
+                continue
+            xr = np.int64(np.rint(np.float32(c) - v))
+            ok = 0 <= xr < w
+            if ok and check:
+                b = disp_r[r, xr]
+                ok = np.isfinite(b) and abs(b - v) <= tol
+            if not ok:
+                if m1[r, c]:
+                    n_rej += 1
+                continue
+            if m1[r, c] and m2[r, xr]:
+                valid[r, c] = True
+                d[r, c] = v
+    return valid, d, n_rej
+
+
+@numba.njit(cache=True)
+def _take_refined(d, refined, inner, valid):  # pragma: no cover - compiled
+    """In place: ``d`` = ``refined`` where ``inner``; a match whose right column leaves
+    ``[0, w - 1]`` becomes invalid (NaN)."""
+    h, w = d.shape
+    for r in range(h):
+        for c in range(w):
+            if inner[r, c]:
+                d[r, c] = refined[r, c]
+            if valid[r, c]:
+                x2 = np.float32(c) - d[r, c]
+                if not (x2 >= 0 and x2 <= w - 1):
+                    valid[r, c] = False
+                    d[r, c] = np.nan
+            else:
+                d[r, c] = np.nan
+
+
+@numba.njit(cache=True)
+def _inside_both(c1, c2, wo, ho):  # pragma: no cover - compiled
+    """Rows whose pixels in both frames are finite and inside ``[-0.5, size - 0.5]``."""
+    n = c1.shape[0]
+    out = np.empty(n, np.bool_)
+    for i in range(n):
+        ok = True
+        for c in (c1, c2):
+            x, y = c[i, 0], c[i, 1]
+            ok = ok and x >= -0.5 and x <= wo - 0.5 and y >= -0.5 and y <= ho - 0.5
+        out[i] = ok  # NaN fails every comparison
+    return out
+
+
+def _check_range(disp_l, mask, lo, num, tol):
+    """``(min_disparity, num_disparities)`` of the right-to-left SGBM of the left-right check.
+
+    Only disparities the left map found (inside ``mask``) can pass the check: its 0.01 and
+    99.99 percentiles, widened by a quarter of their spread plus ``tol`` + 2 px, rounded out
+    to SGBM's multiple of 16 and kept inside ``[lo, lo + num)``. On the default 2048 px scene
+    the search shrinks from 128 to 64 disparities (the range derived from the height range is
+    conservative; the matches span 35 px) and the check's SGBM costs ~60 % of the first; a
+    left disparity outside the narrowed range finds no agreeing right disparity and is
+    rejected. Measured there: 200 valid matches more and 59 fewer (of 2.75 M) than with the
+    full range, DEM RMSE 13.561 -> 13.566 m, p99 45.28 -> 45.32 m; the demo unchanged.
+    """
+    d = disp_l[mask]
+    d = d[np.isfinite(d)]
+    if d.size < 100:
+        return lo, num
+    a, b = np.percentile(d, [0.01, 99.99])
+    widen = 0.25 * (b - a) + tol + 2.0
+    lo2 = max(lo, int(np.floor(a - widen)))
+    hi2 = min(lo + num, int(np.ceil(b + widen)) + 1)  # exclusive
+    num2 = 16 * int(np.ceil((hi2 - lo2) / 16))
+    if num2 >= num:
+        return lo, num
+    lo2 = min(lo2, lo + num - num2)  # the rounding stays inside the full range
+    return lo2, num2
+
+
 def _box_mean(a, block):
     return cv2.boxFilter(a, cv2.CV_32F, (block, block), normalize=True, borderType=cv2.BORDER_REFLECT)
 
@@ -273,7 +364,8 @@ def dense_match(
         Largest difference (px) between the left and right disparity maps.
     lr_check : {"full", "half", "none"}
         The left-right consistency check: ``"full"`` a second SGBM from right to left at full
-        size (as expensive as the first); ``"half"`` that second SGBM on the pair reduced to
+        size, searching only the disparities the first found (:func:`_check_range`; ~60 % of
+        the first's cost on the default scene); ``"half"`` that second SGBM on the pair reduced to
         half size (1/8 of the cost, tolerance ``lr_max_diff_px + 1``; measured on the default
         2048 px scene it lets through outliers that raise the DEM RMSE by a quarter, on the
         1024 px demo by 1 %); ``"none"`` no check (a few hundred gross mismatches at occlusions
@@ -352,42 +444,31 @@ def dense_match(
     )
     # SGBM leaves the first max(d) and last -min(d) columns unmatched (the search would leave
     # the image): pad both images so that every column is searched, then crop.
-    pad = max(abs(lo), abs(lo + num - 1)) + 1
-
-    def padded_sgbm(a, b):
+    def padded_sgbm(a, b, lo_=lo, num_=num):
+        pad = max(abs(lo_), abs(lo_ + num_ - 1)) + 1
         a = cv2.copyMakeBorder(a, 0, 0, pad, pad, cv2.BORDER_CONSTANT, value=0)
         b = cv2.copyMakeBorder(b, 0, 0, pad, pad, cv2.BORDER_CONSTANT, value=0)
-        return _sgbm(a, b, **opts)[:, pad : pad + w]
+        return _sgbm(a, b, **{**opts, "min_disparity": lo_, "num_disparities": num_})[:, pad : pad + w]
+
+    # SGBM's window (and its 3x3 Sobel pre-filter) must not reach past a footprint's edge
+    erode = np.ones((block + 4, block + 4), np.uint8)
+    m1 = cv2.erode(rp.mask1.astype(np.uint8), erode, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+    m2 = cv2.erode(rp.mask2.astype(np.uint8), erode, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
 
     disp_l = padded_sgbm(left, right)
     lr_tol = float(lr_max_diff_px)
     if lr_check == "full":
-        disp_r = np.fliplr(padded_sgbm(np.ascontiguousarray(np.fliplr(right)), np.ascontiguousarray(np.fliplr(left))))
+        lo_r, num_r = _check_range(disp_l, m1, lo, num, lr_tol)
+        disp_r = np.fliplr(padded_sgbm(np.ascontiguousarray(np.fliplr(right)), np.ascontiguousarray(np.fliplr(left)),
+                                       lo_r, num_r))
     elif lr_check == "half":
         disp_r = _half_right_map(left, right, lo, num, block, opts)
         lr_tol += 1.0  # the half-resolution map is quantised to 2 px steps
     else:
         disp_r = np.where(np.isfinite(disp_l), 0.0, np.nan)  # placeholder: every match passes
 
-    cols = np.arange(w, dtype=np.float32)[None, :]  # broadcast along the rows (no (h, w) index grids)
-    # SGBM's window (and its 3x3 Sobel pre-filter) must not reach past a footprint's edge
-    erode = np.ones((block + 4, block + 4), np.uint8)
-    m1 = cv2.erode(rp.mask1.astype(np.uint8), erode, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
-    m2 = cv2.erode(rp.mask2.astype(np.uint8), erode, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
-
-    matched = np.isfinite(disp_l)
-    xr = np.rint(cols - np.nan_to_num(disp_l)).astype(np.intp)
-    in_r = matched & (xr >= 0) & (xr < w)
-    xr_c = np.clip(xr, 0, w - 1)
-    d_back = np.take_along_axis(disp_r, xr_c, axis=1)
-    if lr_check == "none":
-        lr_ok = in_r
-    else:
-        lr_ok = in_r & np.isfinite(d_back) & (np.abs(np.nan_to_num(d_back) - np.nan_to_num(disp_l)) <= lr_tol)
-    valid = matched & lr_ok & m1 & np.take_along_axis(m2, xr_c, axis=1)
-    n_rejected_lr = int((matched & m1 & ~lr_ok).sum())
-
-    d = np.where(valid, disp_l, np.nan).astype(np.float32)
+    # the left-right check and both footprints, in one compiled pass (see _lr_check)
+    valid, d, n_rejected_lr = _lr_check(disp_l, disp_r, m1, m2, np.float32(lr_tol), lr_check != "none")
     if subpixel != "sgbm" and valid.any():
         scale = np.float32(255.0 / (limits[1] - limits[0]))
         fl = ((rp.image1 - np.float32(limits[0])) * scale).astype(np.float32)
@@ -395,10 +476,7 @@ def dense_match(
         refined = _refine(fl, fr, d, refine_block, subpixel)
         k = np.ones((refine_block, refine_block), np.uint8)
         inner = cv2.erode(rp.mask1.astype(np.uint8), k, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
-        d = np.where(inner, refined, d)
-        x2 = cols - np.nan_to_num(d)
-        valid &= (x2 >= 0) & (x2 <= w - 1)
-        d = np.where(valid, d, np.nan).astype(np.float32)
+        _take_refined(d, refined, inner, valid)
 
     # pixels that could have a match: inside both footprints at the middle of the range
     mid = int(round(0.5 * (rp.disparity_bounds[0] + rp.disparity_bounds[1])))
@@ -418,9 +496,7 @@ def dense_match(
     c1 = rp.original_from_rectified(rect1, 1)
     c2 = rp.original_from_rectified(rect2, 2)
     wo, ho = rp.camera.image_size
-    inside = np.all(np.isfinite(c1) & np.isfinite(c2), axis=1)
-    for c in (c1, c2):
-        inside &= (c[:, 0] >= -0.5) & (c[:, 0] <= wo - 0.5) & (c[:, 1] >= -0.5) & (c[:, 1] <= ho - 0.5)
+    inside = _inside_both(c1, c2, float(wo), float(ho))
     if not inside.all():
         valid[rr[~inside], cc[~inside]] = False
         d = np.where(valid, d, np.nan).astype(np.float32)

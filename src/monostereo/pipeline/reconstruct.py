@@ -14,7 +14,8 @@ stage N with the records of the stages before it:
  5    dense           dense matching (SGBM + Lucas-Kanade), disparity range from the heights
  6    intersect       rigorous (or optimal) intersection, per-point covariance, flags; the
                       paper's model on the same matches for comparison
- 7    products        LAS + PLY cloud, DEM + sigma + count GeoTIFFs, ortho, hillshade, CSV
+ 7    products        LAS + PLY cloud, DEM + sigma + count GeoTIFFs (+ a lon/lat DEM of a
+                      planet-centred job), ortho, hillshade, CSV
  8    report          HTML report with the error budget, and the truth comparison if given
 ====  ==============  ===========================================================================
 
@@ -37,6 +38,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
+import numba
 import numpy as np
 
 from monostereo.errors import ConfigError, DataError, DegenerateGeometryError, MonostereoError
@@ -79,6 +81,9 @@ METHODS = ("parabola", "circle", "kepler")
 
 #: Largest number of points the error budget is evaluated at (a regular subsample).
 _BUDGET_POINTS = 1500
+
+#: Largest number of matches the paper's model is compared on (a fixed random subset).
+_PAPER_POINTS = 200_000
 
 
 # ----------------------------------------------------------------------------------------
@@ -167,8 +172,12 @@ class IntersectStage:
     "rigorous": both analytic, first order (``geometry.intersection.rigorous_covariance``);
     "optimal": s by a forward difference of 1e-6 rad.
 
-    ``xyz_paper``: the same matches with the paper's model (eqs. 9, 10, 13, 14) in the
-    conventional frame of S1, turned back into the object frame; NaN if it does not apply.
+    ``xyz_paper``: the matches ``paper_index`` (a fixed random subset of at most
+    ``_PAPER_POINTS``, seed 0, sorted; all of them when there are fewer) with the paper's
+    model (eqs. 9, 10, 13, 14) in the conventional frame of S1, turned back into the object
+    frame; NaN if it does not apply. Only statistics of ``xyz_paper - xyz[paper_index]`` are
+    reported (the RMS difference is a smooth systematic field: 200 000 points give it to
+    ~0.1 %: 75.15 m from all 2.7 M points, 75.08 m from the subset, default 2048 px scene).
     """
 
     xyz: np.ndarray
@@ -177,6 +186,7 @@ class IntersectStage:
     angle: np.ndarray
     flags: np.ndarray
     xyz_paper: np.ndarray
+    paper_index: np.ndarray
     tie_xyz: np.ndarray
     flag_counts: dict
     median_angle_deg: float
@@ -234,18 +244,46 @@ class ProductFrame:
     sphere_radius: float | None
     name: str
 
-    # einsum, not @ or np.dot: for (N, 3) x (3, 3) numpy's matmul takes a slow path (~10x) and
-    # BLAS's threads make np.dot 0.1-1 s for 2.7 M points on a busy 2-core machine (einsum 0.08 s)
+    # a numba loop, not @ or np.dot: for (N, 3) x (3, 3) numpy's matmul takes a slow path (~10x),
+    # BLAS's threads make np.dot 0.1-1 s for 2.7 M points on a busy 2-core machine, einsum and
+    # the origin's subtraction take 0.1-0.3 s; the loop ~0.02 s
     def local_from_object(self, xyz) -> np.ndarray:
-        return _rows_dot(np.asarray(xyz, float) - self.origin, self.R_object_from_local)
+        return _rows_dot(np.asarray(xyz, float), self.R_object_from_local, before=self.origin)
 
     def object_from_local(self, xyz) -> np.ndarray:
-        return self.origin + _rows_dot(np.asarray(xyz, float), self.R_object_from_local.T)
+        return _rows_dot(np.asarray(xyz, float), self.R_object_from_local.T, after=self.origin)
 
 
-def _rows_dot(a: np.ndarray, M: np.ndarray) -> np.ndarray:
-    """``a @ M`` for (N, k) rows and a small (k, m) matrix, by einsum (see ProductFrame)."""
-    return np.einsum("ij,jk->ik", a, M)
+def _rows_dot(a: np.ndarray, M: np.ndarray, *, before=None, after=None) -> np.ndarray:
+    """``(a - before) @ M + after`` for (N, k) rows and a small (k, m) matrix (see ProductFrame).
+
+    Float32 rows with a float32 matrix stay float32 (as einsum); otherwise float64.
+    """
+    a = np.asarray(a)
+    dt = np.float32 if (a.dtype == np.float32 and np.asarray(M).dtype == np.float32) else np.float64
+    a = np.ascontiguousarray(a, dtype=dt)
+    M = np.ascontiguousarray(M, dtype=dt)
+    k, m = M.shape
+    if a.ndim != 2 or a.shape[1] != k:
+        raise DataError(f"rows of shape {a.shape} do not fit a ({k}, {m}) matrix: give (N, {k}) rows")
+    b = np.zeros(k, dt) if before is None else np.asarray(before, dt)
+    c = np.zeros(m, dt) if after is None else np.asarray(after, dt)
+    return _rows_dot_kernel(a, M, b, c)
+
+
+@numba.njit(cache=True)
+def _rows_dot_kernel(a, M, before, after):  # pragma: no cover - compiled
+    n, k = a.shape
+    m = M.shape[1]
+    out = np.empty((n, m), a.dtype)
+    zero = M[0, 0] - M[0, 0]  # 0 in the rows' precision (float32 stays float32)
+    for i in range(n):
+        for j in range(m):
+            s = zero
+            for q in range(k):
+                s += (a[i, q] - before[q]) * M[q, j]
+            out[i, j] = s + after[j]
+    return out
 
 
 def product_frame_of(job: ReconstructJob, tilt_frame: np.ndarray | None = None) -> ProductFrame:
@@ -672,16 +710,20 @@ def _stage_intersect(job, camera, refine: RefineStage, dense: DenseStage, tie: T
             f"median intersection angle {med:.4g} deg is below options.min_angle_deg = {o.min_angle_deg:g} deg: "
             "too little parallax for heights; use frames further apart (a longer base S1-S2)"
         )
+    n = xy.shape[1]
+    paper_index = np.arange(n)
+    if n > _PAPER_POINTS:  # only statistics are reported: a fixed random subset (IntersectStage)
+        paper_index = np.sort(np.random.default_rng(0).choice(n, _PAPER_POINTS, replace=False))
     try:
-        xyz_paper = _paper_points(xy, poses, camera)
+        xyz_paper = _paper_points(xy[:, paper_index], poses, camera)
     except MonostereoError:
-        xyz_paper = np.full_like(res.xyz, np.nan)
+        xyz_paper = np.full((len(paper_index), 3), np.nan)
     txy = np.stack([camera.photo_from_pixel(tie.colrow1), camera.photo_from_pixel(tie.colrow2)])
     tie_xyz = intersect(txy, poses, camera, model=o.model).xyz
     # float32 for the (N, 3, 3) covariance and the sensitivity: 7 digits are plenty for sigmas
-    return IntersectStage(res.xyz, covariance.astype(np.float32), res.miss_distance, res.angle,
-                          res.flags.astype(np.int32), xyz_paper, tie_xyz, res.flag_counts(), med,
-                          sens.astype(np.float32), a_sig)
+    return IntersectStage(res.xyz, covariance.astype(np.float32, copy=False), res.miss_distance, res.angle,
+                          res.flags.astype(np.int32, copy=False), xyz_paper, paper_index, tie_xyz, res.flag_counts(),
+                          med, sens.astype(np.float32, copy=False), a_sig)
 
 
 def _ground_pixel(camera: Camera, pose1: Pose, pts_object) -> float:
@@ -711,6 +753,22 @@ def _correlated_sigma(grid, xy_local, sigma_z, shape) -> np.ndarray:
         out = np.sqrt(s2 / n)
     out[n == 0] = np.nan
     return out.reshape(h, w)
+
+
+def _write_lonlat_dem(job, pts_object, sigma_z, spacing: float, out: Path) -> dict:
+    """``dem_lonlat.tif`` + ``_sigma.tif`` of a planet-centred job: the points, spacing (as the
+    meridian arc), statistics and hole filling of ``dem.tif``, on the body's IAU lon/lat grid,
+    heights above its reference (sigma: the points' sigma along the product frame's up)."""
+    from monostereo.planet import get_body
+    from monostereo.products.dem import grid_lonlat, lonlat_points, write_lonlat_dem_products
+
+    body = get_body(job.planet.name)
+    llh, centre = lonlat_points(pts_object, body)  # wrapped about the scene's mean longitude
+    ll = grid_lonlat(llh, body, lon_centre_deg=centre, sigma_h=np.maximum(sigma_z, 1e-6), spacing_m=spacing,
+                     fill_holes=job.options.fill_holes_cells)
+    corr = _correlated_sigma(ll.dem.grid, llh, sigma_z, ll.dem.z.shape)
+    corr[~np.isfinite(ll.dem.z) | ll.dem.filled] = np.nan
+    return write_lonlat_dem_products(out, replace(ll, dem=replace(ll.dem, sigma=corr)))
 
 
 def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectStage, pf: ProductFrame,
@@ -757,6 +815,8 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
         jobs["ply"] = lambda: write_ply(out / "cloud.ply", xyz, **fields)
     if outs.dem:
         jobs["dem"] = lambda: write_dem_products(out, dem, crs=pf.crs)
+    if outs.dem_lonlat and job.trajectory.frame == "body_fixed":
+        jobs["dem_lonlat"] = lambda: _write_lonlat_dem(job, pts_object, sigma_z, spacing, out)
     if outs.ortho:
         from monostereo.products.ortho import orthoimage, write_orthoimage
 
@@ -773,10 +833,14 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
     from concurrent.futures import ThreadPoolExecutor
 
     with ThreadPoolExecutor(max_workers=2, thread_name_prefix="products") as pool:
-        futures = {k: pool.submit(fn) for k, fn in jobs.items()}
+        # longest first (measured, 2048 px scene: LAS 0.6 s, lon/lat DEM 0.6, PLY 0.5, DEM 0.2, the rest
+        # < 0.1), so that the two threads end together; any writer not listed goes last
+        first = ("las", "dem_lonlat", "ply", "dem")
+        order = sorted(jobs, key=lambda k: first.index(k) if k in first else len(first))
+        futures = {k: pool.submit(jobs[k]) for k in order}
     written = {k: f.result() for k, f in futures.items()}  # re-raises the first writer's error
-    for k in ("dem", "las", "ply", "ortho", "hillshade"):  # the order of the summary's products
-        if k == "dem" and k in written:
+    for k in ("dem", "dem_lonlat", "las", "ply", "ortho", "hillshade"):  # the order of the summary's products
+        if k in written and isinstance(written[k], dict):
             paths.update({name: str(p) for name, p in written[k].items()})
         elif k in written:
             paths[k] = str(written[k])
@@ -848,9 +912,9 @@ def _evaluate(job, camera, tilt, refine, inter, prod, pf) -> tuple[dict, np.ndar
         err["refined"] = refine.alpha - true_tilt
         ev["tilt_error_rad"] = err
         ev["refined_alpha_error_sigmas"] = (refine.alpha - true_tilt) / refine.alpha_sigma if refine.alpha_sigma > 0 else None
-    ok = (inter.flags == 0) & np.all(np.isfinite(inter.xyz), axis=1)
-    every = bool(ok.all())
-    diff = inter.xyz_paper - inter.xyz if every else inter.xyz_paper[ok] - inter.xyz[ok]
+    pi = inter.paper_index
+    ok = (inter.flags[pi] == 0) & np.all(np.isfinite(inter.xyz[pi]), axis=1)
+    diff = inter.xyz_paper[ok] - inter.xyz[pi[ok]]
     if np.isfinite(diff).all() and ok.any():
         # local(paper) - local(rigorous) = (paper - rigorous) R: one product, no origin
         d_local = _rows_dot(diff, pf.R_object_from_local)
@@ -864,8 +928,8 @@ def _evaluate(job, camera, tilt, refine, inter, prod, pf) -> tuple[dict, np.ndar
         path = job.resolve(job.truth.dem)
         if not path.is_file():
             raise ConfigError(f"truth.dem = {job.truth.dem!r}: file {str(path)!r} does not exist; check the path")
-        tgrid, tz, _ = read_dem(path)
         dem = _dem_of(prod)
+        tgrid, tz, _ = read_dem(path, bounds=dem.grid.bounds)  # only the part under the DEM (+2 cells)
         truth_on_grid = resample_to_grid(tgrid, tz, dem.grid)
         stats = dem_error_stats(dem.z, truth_on_grid)
         seen = seen_by_both(dem.grid, truth_on_grid, pf, camera, truth_poses or _poses_from(refine.positions,
@@ -883,18 +947,47 @@ def _evaluate(job, camera, tilt, refine, inter, prod, pf) -> tuple[dict, np.ndar
     return ev, truth_on_grid
 
 
+@numba.njit(cache=True)
+def _good_local_xy(xyz, flags, origin, R2):  # pragma: no cover - compiled
+    """Indices of the points with flag 0 and finite xyz, and their (x, y) = (xyz - origin) R2."""
+    n = xyz.shape[0]
+    idx = np.empty(n, np.int64)
+    m = 0
+    for i in range(n):
+        if flags[i] == 0 and np.isfinite(xyz[i, 0]) and np.isfinite(xyz[i, 1]) and np.isfinite(xyz[i, 2]):
+            idx[m] = i
+            m += 1
+    out = np.empty((m, 2))
+    for k in range(m):
+        i = idx[k]
+        a, b, c = xyz[i, 0] - origin[0], xyz[i, 1] - origin[1], xyz[i, 2] - origin[2]
+        for j in range(2):
+            out[k, j] = a * R2[0, j] + b * R2[1, j] + c * R2[2, j]
+    return idx[:m].copy(), out
+
+
+@numba.njit(cache=True)
+def _nearest(xy, cx, cy):  # pragma: no cover - compiled
+    """Index of the row of xy nearest (cx, cy) (the first of equals)."""
+    best, k = np.inf, 0
+    for i in range(xy.shape[0]):
+        d = (xy[i, 0] - cx) ** 2 + (xy[i, 1] - cy) ** 2
+        if d < best:
+            best, k = d, i
+    return k
+
+
 def _budget(job, camera, tilt: TiltStage, inter: IntersectStage, pf: ProductFrame):
     from monostereo.budget import ErrorSources, reconstruction_budget
 
     tr = job.trajectory
     poses = _poses_from(tilt.positions, tilt.rotations)
-    ok = np.flatnonzero((inter.flags == 0) & np.all(np.isfinite(inter.xyz), axis=1))
-    pts = inter.xyz[ok]
-    local = pf.local_from_object(pts)
-    centre = np.median(local[:, :2], axis=0)
-    ref = int(np.argmin(np.sum((local[:, :2] - centre) ** 2, axis=1)))
-    step = max(1, len(pts) // _BUDGET_POINTS)
-    sample = np.concatenate([pts[ref:ref + 1], pts[::step]])
+    # the point nearest the median product-frame x, y of the good points, and a regular subsample
+    ok, xy = _good_local_xy(inter.xyz, inter.flags, pf.origin, np.ascontiguousarray(pf.R_object_from_local[:, :2]))
+    centre = np.median(xy, axis=0)
+    ref = ok[_nearest(xy, centre[0], centre[1])]
+    step = max(1, len(ok) // _BUDGET_POINTS)
+    sample = np.concatenate([inter.xyz[ref:ref + 1], inter.xyz[ok[::step]]])
     sources = ErrorSources(s1=_sigma_scalar(tr.s1_sigma_m), d=_sigma_scalar(tr.d_sigma_m), s2=_sigma_scalar(tr.s2_sigma_m))
     return reconstruction_budget(camera, poses, tr.s1_m, tr.d_m, tr.s2_m, sources=sources,
                                  image_sigma_px=job.options.dense_sigma_px, method=tilt.method, points=sample,

@@ -5,7 +5,14 @@ meridian; east longitudes in rad; the product frame x east, y north, z up, m).
 """
 
 from monostereo.planet.bodies import BODIES, EARTH, MARS, MOON, WGS84_GM_M3_S2, Body, get_body
-from monostereo.planet.crs import body_crs, geographic_crs, local_tangent_crs
+from monostereo.planet.crs import (
+    GeographicReference,
+    body_crs,
+    geographic_crs,
+    geographic_from_fixed,
+    geographic_reference,
+    local_tangent_crs,
+)
 from monostereo.planet.frames import (
     SHAPES,
     LocalTangentFrame,
@@ -38,4 +45,7 @@ __all__ = [
     "body_crs",
     "geographic_crs",
     "local_tangent_crs",
+    "GeographicReference",
+    "geographic_reference",
+    "geographic_from_fixed",
 ]

@@ -15,6 +15,7 @@ longitude WEST, so it is not used).
 from __future__ import annotations
 
 import warnings
+from dataclasses import dataclass
 
 import numpy as np
 import pyproj
@@ -25,7 +26,8 @@ from pyproj.crs.datum import CustomDatum, CustomEllipsoid
 from monostereo.errors import DataError, InputError
 from monostereo.planet.bodies import Body, get_body
 
-__all__ = ["body_crs", "geographic_crs", "local_tangent_crs"]
+__all__ = ["body_crs", "geographic_crs", "local_tangent_crs", "GeographicReference", "geographic_reference",
+           "geographic_from_fixed"]
 
 #: Two radii are "the same" below this (m) when matching a CRS's ellipsoid to a shape.
 _RADIUS_MATCH_M = 1e-3
@@ -113,3 +115,94 @@ def local_tangent_crs(frame) -> pyproj.CRS:
             f"lon {np.degrees(frame.lon):.6f} deg ({frame.shape}; monostereo)"
         ),
     )
+
+
+@dataclass(frozen=True)
+class GeographicReference:
+    """The geographic CRS of a body's latitude/longitude products and the surface heights refer to.
+
+    Attributes
+    ----------
+    crs : pyproj.CRS
+        A 2D geographic CRS (degrees, east longitude): the body's authority CRS
+        (``IAU_2015:30100`` Moon, ``IAU_2015:49900`` Mars, ``EPSG:4326`` for the Earth's
+        ``EPSG:4979``) when its ellipsoid is one of the body's shapes, else one built from
+        the body's sphere.
+    shape : {"sphere", "ellipsoid"}
+        The reference surface of that CRS, as :mod:`monostereo.planet.frames` names it.
+    latitude : {"planetocentric", "planetographic"}
+        What its latitude is: planetocentric on a sphere (the IAU "Ocentric" CRSs),
+        planetographic (geodetic) on an ellipsoid (WGS 84 latitude on the Earth).
+
+    Convention: heights in m above ``shape`` along its normal (the radius on a sphere).
+    """
+
+    crs: pyproj.CRS
+    shape: str
+    latitude: str
+
+    @property
+    def description(self) -> str:
+        """One line for file metadata, e.g. ``"height above the Moon sphere R = 1737400 m"``."""
+        e = self.crs.ellipsoid
+        if self.shape == "sphere":
+            return f"height above the reference sphere R = {e.semi_major_metre:.0f} m (m)"
+        return (f"height above the reference ellipsoid a = {e.semi_major_metre:.3f} m, "
+                f"b = {e.semi_minor_metre:.3f} m (m)")
+
+
+def geographic_reference(body) -> GeographicReference:
+    """The 2D geographic CRS of ``body``'s lon/lat products and the shape its heights refer to.
+
+    The reference is the one of the body's authority CRS (``body.iau_geographic_crs``): a
+    sphere (planetocentric latitude, the IAU 2015 "Sphere / Ocentric" codes of the Moon and
+    Mars) or the ellipsoid (planetographic = geodetic latitude, WGS 84 on the Earth). A
+    body whose CRS matches neither of its shapes gets a CRS built on its sphere.
+
+    Convention: east longitude; latitude/longitude in degrees in the CRS.
+
+    >>> r = geographic_reference("moon")
+    >>> r.crs.to_authority(), r.shape, r.latitude
+    (('IAU_2015', '30100'), 'sphere', 'planetocentric')
+    >>> r = geographic_reference("earth")
+    >>> r.crs.to_authority(), r.shape, r.latitude
+    (('EPSG', '4326'), 'ellipsoid', 'planetographic')
+    """
+    body = get_body(body)
+    ell = body_crs(body).ellipsoid
+    shape = "sphere"
+    if (
+        ell is not None
+        and abs(ell.semi_major_metre - body.equatorial_radius_m) < _RADIUS_MATCH_M
+        and abs(ell.semi_minor_metre - body.polar_radius_m) < _RADIUS_MATCH_M
+        and body.polar_radius_m < body.equatorial_radius_m
+    ):
+        shape = "ellipsoid"
+    crs = geographic_crs(body, shape=shape)
+    if len(crs.axis_info) == 3:
+        crs = pyproj.CRS(crs.to_2d())
+    return GeographicReference(crs, shape, "planetocentric" if shape == "sphere" else "planetographic")
+
+
+def geographic_from_fixed(xyz, body) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """East longitude (deg, in (-180, 180]), latitude (deg) and height (m) in :func:`geographic_reference`.
+
+    Parameters
+    ----------
+    xyz : (..., 3) array
+        Body-fixed Cartesian points (m).
+    body : Body or str
+
+    Convention: fixed frame +Z north pole, +X prime meridian; planetocentric latitude and
+    ``h = |r| - R`` on a sphere reference, planetographic latitude and the height along the
+    normal on an ellipsoid one (:func:`monostereo.planet.frames.lla_from_ecef`).
+
+    >>> lon, lat, h = geographic_from_fixed([0.0, 1737400.0 + 5.0, 0.0], "moon")
+    >>> float(lon), float(lat), round(float(h), 9)
+    (90.0, 0.0, 5.0)
+    """
+    from monostereo.planet.frames import lla_from_ecef
+
+    body = get_body(body)
+    lat, lon, h = lla_from_ecef(xyz, body, shape=geographic_reference(body).shape)
+    return np.degrees(lon), np.degrees(lat), h

@@ -33,6 +33,7 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from monostereo.errors import InputError
@@ -49,6 +50,12 @@ __all__ = [
     "resample_to_grid",
     "dem_error_stats",
     "NMAD_FACTOR",
+    "LonLatDem",
+    "lonlat_spacing_deg",
+    "lonlat_points",
+    "grid_lonlat",
+    "grid_points_lonlat",
+    "write_lonlat_dem_products",
 ]
 
 #: NMAD = NMAD_FACTOR * median(|e - median(e)|); 1.4826 = 1 / Phi^-1(3/4) makes it equal
@@ -152,7 +159,9 @@ class GridSpec:
         a = np.asarray(xy, dtype=float)
         if a.ndim != 2 or a.shape[1] < 2 or len(a) == 0:
             raise InputError(f"points have shape {a.shape}: expected (N, 2) or (N, 3) with N >= 1, metres")
-        lo, hi = a[:, :2].min(axis=0), a[:, :2].max(axis=0)
+        # column by column: numpy's axis-0 reduction of an (N, 3) array is ~10x slower
+        lo = np.array([a[:, 0].min(), a[:, 1].min()])
+        hi = np.array([a[:, 0].max(), a[:, 1].max()])
         if spacing is None:
             area = float(np.prod(np.maximum(hi - lo, 1e-9)))
             if len(a) < 2 or area <= 1e-12:
@@ -371,8 +380,8 @@ def grid_points(
     a = np.asarray(xyz, dtype=np.float64)
     if a.ndim != 2 or a.shape[1] != 3 or len(a) == 0:
         raise InputError(f"points have shape {np.shape(xyz)}: expected (N, 3), N >= 1, x y z in metres")
-    finite = np.isfinite(a).all(axis=1)
-    if not finite.all():
+    finite = np.isfinite(a).all() or np.isfinite(a).all(axis=1)  # the first: ~15x faster when all are
+    if not np.all(finite):
         raise InputError(
             f"{int((~finite).sum())} of {len(a)} points are NaN or inf: grid only finite points (xyz[intersection.ok])"
         )
@@ -400,29 +409,18 @@ def grid_points(
         raise InputError(f"grid is a {type(grid).__name__}: give a monostereo.products.dem.GridSpec")
 
     h, wd, sp = grid.height, grid.width, grid.spacing
-    fc = (x - grid.x_min) / sp
-    fr = (grid.y_max - y) / sp
-    col = np.floor(fc).astype(np.int64)
-    row = np.floor(fr).astype(np.int64)
-    # Points exactly on the eastern / southern outer edge belong to the last cell.
-    col[(col == wd) & (fc <= wd)] = wd - 1
-    row[(row == h) & (fr <= h)] = h - 1
-    inside = (col >= 0) & (col < wd) & (row >= 0) & (row < h)
-    n_outside = int((~inside).sum())
-    if n_outside:
-        col, row, x, y, z, fc, fr = (v[inside] for v in (col, row, x, y, z, fc, fr))
-        if w is not None:
-            w = w[inside]
-    flat = row * wd + col
     size = h * wd
-    count = np.bincount(flat, minlength=size)
-    sw = np.bincount(flat, weights=w, minlength=size).astype(np.float64) if w is not None else count.astype(np.float64)
-    swz = np.bincount(flat, weights=z if w is None else w * z, minlength=size)
+    # one compiled pass for the per-cell sums (the same sums, in the same order, as np.bincount
+    # over the points: ~10x faster and no (N,) temporaries), one more for the scatter
+    weighted = w is not None
+    flat, count, sw, swz, sdx, sdy, n_outside = _cell_sums(
+        a, w if weighted else np.empty(0), weighted, float(grid.x_min), float(grid.y_max), float(sp), h, wd)
+    if not weighted:
+        sw = count.astype(np.float64)
     keep = count >= min_count
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = np.where(keep, swz / sw, np.nan)
-        resid = z - mean[flat]
-        ss = np.bincount(flat, weights=resid * resid, minlength=size)
+        ss = _cell_scatter(flat, a, mean)
         scatter = np.where(keep & (count >= 2), np.sqrt(ss / (count - 1)), np.nan)
         if w is not None:
             sigma = np.where(keep, 1.0 / np.sqrt(sw), np.nan)
@@ -431,11 +429,10 @@ def grid_points(
     zg = mean.reshape(h, wd)
     if slope_correction and np.isfinite(zg).any():
         # (weighted) mean position of the points in the cell, relative to its centre, in m
-        dx_pt = (fc - col - 0.5) * sp
-        dy_pt = -(fr - row - 0.5) * sp  # north positive
+        # (sums from _cell_sums: dx = (fc - col - 0.5) s, dy = -(fr - row - 0.5) s, north positive)
         with np.errstate(invalid="ignore", divide="ignore"):
-            mdx = np.bincount(flat, weights=dx_pt if w is None else w * dx_pt, minlength=size) / sw
-            mdy = np.bincount(flat, weights=dy_pt if w is None else w * dy_pt, minlength=size) / sw
+            mdx = sdx / sw
+            mdy = sdy / sw
         mdx, mdy = mdx.reshape(h, wd), mdy.reshape(h, wd)
         z_mean = zg
         last = np.inf
@@ -461,9 +458,66 @@ def grid_points(
         scatter=scatter.reshape(h, wd),
         filled=filled,
         weighted=w is not None,
-        n_points=int(len(z)),
+        n_points=int(len(z)) - n_outside,
         n_outside=n_outside,
     )
+
+
+@numba.njit(cache=True)
+def _cell_sums(a, w, weighted, x_min, y_max, sp, h, wd):  # pragma: no cover - compiled
+    """Per cell of the points ``a`` (N, 3) (row-major, row 0 north): count, sum w, sum w z, sum w dx, sum w dy (w = 1
+    unweighted) and each point's cell (-1 outside); points exactly on the eastern / southern
+    outer edge belong to the last cell. Returns also the number of points outside."""
+    n = a.shape[0]
+    size = h * wd
+    flat = np.empty(n, np.int64)
+    count = np.zeros(size, np.int64)
+    sw = np.zeros(size)
+    swz = np.zeros(size)
+    sdx = np.zeros(size)
+    sdy = np.zeros(size)
+    n_out = 0
+    for i in range(n):
+        fc = (a[i, 0] - x_min) / sp
+        fr = (y_max - a[i, 1]) / sp
+        col = np.int64(np.floor(fc))
+        row = np.int64(np.floor(fr))
+        if col == wd and fc <= wd:
+            col = wd - 1
+        if row == h and fr <= h:
+            row = h - 1
+        if col < 0 or col >= wd or row < 0 or row >= h:
+            flat[i] = -1
+            n_out += 1
+            continue
+        k = row * wd + col
+        flat[i] = k
+        count[k] += 1
+        dx = (fc - col - 0.5) * sp
+        dy = -(fr - row - 0.5) * sp
+        if weighted:
+            wi = w[i]
+            sw[k] += wi
+            swz[k] += wi * a[i, 2]
+            sdx[k] += wi * dx
+            sdy[k] += wi * dy
+        else:
+            swz[k] += a[i, 2]
+            sdx[k] += dx
+            sdy[k] += dy
+    return flat, count, sw, swz, sdx, sdy, n_out
+
+
+@numba.njit(cache=True)
+def _cell_scatter(flat, a, mean):  # pragma: no cover - compiled
+    """Per cell: sum of (z - cell mean)^2 over its points (z = ``a[:, 2]``)."""
+    ss = np.zeros(len(mean))
+    for i in range(len(flat)):
+        k = flat[i]
+        if k >= 0:
+            r = a[i, 2] - mean[k]
+            ss[k] += r * r
+    return ss
 
 
 # ----------------------------------------------------------------------------------------
@@ -615,11 +669,15 @@ def write_dem_products(
     return paths
 
 
-def read_dem(path: str | os.PathLike) -> tuple[GridSpec, np.ndarray, object]:
-    """Read a north-up DEM GeoTIFF: ``(grid, z (H, W) float64 with NaN nodata, crs)``."""
+def read_dem(path: str | os.PathLike, *, bounds=None) -> tuple[GridSpec, np.ndarray, object]:
+    """Read a north-up DEM GeoTIFF: ``(grid, z (H, W) float64 with NaN nodata, crs)``.
+
+    ``bounds`` (x_min, y_min, x_max, y_max, m): only the part covering them, 2 cells wider
+    (enough to resample onto a grid inside them); ``grid`` is then that part's.
+    """
     from monostereo.io.raster import read_geotiff
 
-    g = read_geotiff(path)
+    g = read_geotiff(path, bounds=bounds)
     if g.transform is None:
         from monostereo.errors import DataError
 
@@ -690,3 +748,240 @@ def dem_error_stats(dem, truth, nodata: float | None = None) -> dict[str, float]
         max_abs=float(np.max(np.abs(e))),
     )
     return out
+
+
+
+# ----------------------------------------------------------------------------------------
+# Geographic DEMs: planetocentric longitude / latitude in degrees, heights above the reference
+# ----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class LonLatDem:
+    """A DEM on a regular longitude/latitude grid of a body, heights above its reference surface.
+
+    Attributes
+    ----------
+    dem : Dem
+        Its grid is in DEGREES: ``x`` = east longitude, ``y`` = latitude (``GridSpec`` with
+        ``x_min`` the western edge, ``y_max`` the northern edge, ``spacing`` in degrees);
+        ``z`` the height (m) above :attr:`reference`'s surface, ``sigma`` its 1-sigma (m).
+    reference : monostereo.planet.GeographicReference
+        The 2D geographic CRS (``IAU_2015:30100`` Moon, ``IAU_2015:49900`` Mars,
+        ``EPSG:4326`` Earth), its shape and latitude kind.
+    body : monostereo.planet.Body
+    lon_centre_deg : float
+        Longitudes are in ``[lon_centre_deg - 180, lon_centre_deg + 180)``: a scene across
+        the antimeridian keeps one contiguous grid (its edges may pass +-180).
+
+    Convention: north-up, row 0 north, pixel is area (the module's), in degrees;
+    geotransform ``Affine(s, 0, lon_min, 0, -s, lat_max)``.
+    """
+
+    dem: Dem
+    reference: object
+    body: object
+    lon_centre_deg: float
+
+    @property
+    def crs(self):
+        """The pyproj CRS of the grid (2D geographic, degrees)."""
+        return self.reference.crs
+
+
+def lonlat_spacing_deg(spacing_m: float, body, lat_deg: float = 0.0, *, shape: str = "sphere") -> float:
+    """A square lon/lat cell size (deg) whose north-south side is about ``spacing_m`` at ``lat_deg``.
+
+    The meridian arc of ``spacing_m`` (on the ``shape`` of ``body``, radius of curvature
+    ``M = a (1 - e^2) / (1 - e^2 sin^2 lat)^1.5``) in degrees, rounded to a whole number of
+    cells per degree with two significant digits, rounded down (PDS's MAP_RESOLUTION in
+    pixels/degree): the cells are 0-10 % larger than ``spacing_m`` north-south, and
+    ``cos(lat)`` times that east-west.
+
+    Convention: ``lat_deg`` planetographic on the ellipsoid, planetocentric on the sphere.
+
+    >>> from monostereo.planet import MOON
+    >>> round(1 / lonlat_spacing_deg(500.0, MOON), 9)     # 500 m on the Moon = 60.6 cells/deg
+    60.0
+    """
+    from monostereo.planet import get_body
+
+    body = get_body(body)
+    if not (np.isfinite(spacing_m) and spacing_m > 0):
+        raise InputError(f"spacing_m = {spacing_m!r}: give the metric DEM spacing (m), > 0")
+    if not (np.isfinite(lat_deg) and abs(lat_deg) <= 90):
+        raise InputError(f"lat_deg = {lat_deg!r}: give a latitude in degrees in [-90, 90]")
+    if shape == "sphere":
+        m = body.sphere_radius_m
+    elif shape == "ellipsoid":
+        a, e2 = body.equatorial_radius_m, body.eccentricity_squared
+        m = a * (1 - e2) / (1 - e2 * math.sin(math.radians(lat_deg)) ** 2) ** 1.5
+    else:
+        raise InputError(f"shape = {shape!r}: choose 'sphere' or 'ellipsoid'")
+    per_degree = 1.0 / math.degrees(spacing_m / m)
+    unit = 10.0 ** (math.floor(math.log10(per_degree)) - 1)
+    per_degree = max(1, math.floor(per_degree / unit + 1e-9)) * unit
+    return 1.0 / per_degree
+
+
+def lonlat_points(xyz_fixed, body, *, lon_centre_deg: float | None = None) -> tuple[np.ndarray, float]:
+    """Body-fixed points -> ``(N, 3)`` [east longitude (deg), latitude (deg), height (m)] and the centre.
+
+    Latitude and height in the body's :func:`monostereo.planet.geographic_reference`
+    (planetocentric, ``h = |r| - R`` on the IAU spheres of the Moon and Mars; geodetic on
+    WGS 84 for the Earth). Longitudes are put into ``[centre - 180, centre + 180)``;
+    the centre defaults to the points' circular mean longitude.
+
+    Convention: body-fixed frame +Z north pole, +X prime meridian, metres.
+
+    >>> from monostereo.planet import MOON
+    >>> llh, c = lonlat_points([[-1737410.0, 1.0, 0.0], [-1737410.0, -1.0, 0.0]], MOON)
+    >>> round(c, 6), llh[:, 0].round(6).tolist(), llh[:, 2].round(6).tolist()
+    (180.0, [179.999967, 180.000033], [10.0, 10.0])
+    """
+    from monostereo.planet import geographic_from_fixed, get_body
+
+    a = np.asarray(xyz_fixed, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3 or len(a) == 0:
+        raise InputError(f"points have shape {np.shape(xyz_fixed)}: expected (N, 3) body-fixed x y z in metres")
+    lon, lat, h = geographic_from_fixed(a, get_body(body))
+    if lon_centre_deg is None:
+        r = np.radians(lon)
+        lon_centre_deg = float(np.degrees(np.arctan2(np.mean(np.sin(r)), np.mean(np.cos(r)))))
+    elif not np.isfinite(lon_centre_deg):
+        raise InputError(f"lon_centre_deg = {lon_centre_deg!r}: give the scene's east longitude in degrees")
+    c = 180.0 - float(np.mod(180.0 - float(lon_centre_deg), 360.0))  # in (-180, 180]
+    lon = c + np.mod(lon - c + 180.0, 360.0) - 180.0
+    return np.stack([lon, lat, h], axis=1), c
+
+
+def grid_lonlat(
+    lon_lat_h,
+    body,
+    *,
+    lon_centre_deg: float,
+    sigma_h=None,
+    spacing_m: float | None = None,
+    spacing_deg: float | None = None,
+    lat_deg: float | None = None,
+    fill_holes: int = 0,
+    min_count: int = 1,
+    slope_correction: bool = True,
+) -> LonLatDem:
+    """Grid points already in [lon (deg), lat (deg), h (m)] (from :func:`lonlat_points`) on a lon/lat grid.
+
+    The same estimator as :func:`grid_points` (it is called on the degree coordinates):
+    (weighted) mean height per cell, slope correction, counts, sigma, nodata, hole filling.
+
+    Parameters
+    ----------
+    lon_lat_h : (N, 3) array
+    body : Body or str
+    lon_centre_deg : float
+        The centre the longitudes were wrapped about (recorded in the result).
+    sigma_h : (N,) array, optional
+        1-sigma of each height (m).
+    spacing_m, spacing_deg : float, optional
+        The cell: ``spacing_deg`` as given, or :func:`lonlat_spacing_deg` of ``spacing_m``
+        at ``lat_deg`` (default the points' median latitude), or (neither) derived from
+        the point density as :meth:`GridSpec.from_points` does.
+    fill_holes, min_count, slope_correction
+        As :func:`grid_points`.
+
+    Returns
+    -------
+    LonLatDem
+
+    Convention: east longitude, latitude and grid in degrees, heights in m; row 0 north.
+    """
+    from monostereo.planet import geographic_reference, get_body
+
+    body = get_body(body)
+    ref = geographic_reference(body)
+    llh = np.asarray(lon_lat_h, dtype=np.float64)
+    if llh.ndim != 2 or llh.shape[1] != 3 or len(llh) == 0:
+        raise InputError(f"points have shape {np.shape(lon_lat_h)}: expected (N, 3) lon (deg), lat (deg), h (m)")
+    if spacing_deg is None and spacing_m is not None:
+        lat = float(np.median(llh[:, 1])) if lat_deg is None else float(lat_deg)
+        spacing_deg = lonlat_spacing_deg(spacing_m, body, lat, shape=ref.shape)
+    elif spacing_deg is not None and not (np.isfinite(spacing_deg) and 0 < spacing_deg < 90):
+        raise InputError(f"spacing_deg = {spacing_deg!r}: give a cell size in degrees, 0 < spacing < 90")
+    grid = GridSpec.from_points(llh[:, :2], spacing_deg)
+    dem = grid_points(llh, sigma_z=sigma_h, grid=grid, fill_holes=fill_holes, min_count=min_count,
+                      slope_correction=slope_correction)
+    return LonLatDem(dem, ref, body, float(lon_centre_deg))
+
+
+def grid_points_lonlat(
+    xyz_fixed,
+    body,
+    *,
+    sigma_h=None,
+    spacing_m: float | None = None,
+    spacing_deg: float | None = None,
+    lon_centre_deg: float | None = None,
+    lat_deg: float | None = None,
+    fill_holes: int = 0,
+    min_count: int = 1,
+    slope_correction: bool = True,
+) -> LonLatDem:
+    """Grid body-fixed points (m) into a planetocentric lon/lat DEM of heights above the reference.
+
+    :func:`lonlat_points` (longitude wrapped about ``lon_centre_deg``, default the points'
+    mean) then :func:`grid_lonlat` (which uses :func:`grid_points`); see both.
+
+    Convention: body-fixed input (m); output grid in degrees of the body's
+    :func:`monostereo.planet.geographic_reference`, heights in m above its surface.
+
+    >>> from monostereo.planet import MOON, ecef_from_lla
+    >>> lat, lon = np.meshgrid(np.radians(np.linspace(-0.2, 0.2, 60)), np.radians(np.linspace(179.8, 180.2, 60)))
+    >>> xyz = ecef_from_lla(lat.ravel(), lon.ravel(), 100.0, MOON, shape="sphere")
+    >>> ll = grid_points_lonlat(xyz, MOON, spacing_m=1000.0)
+    >>> ll.dem.grid.spacing == 1 / 30, ll.dem.grid.x_min, ll.crs.to_authority()
+    (True, 179.8, ('IAU_2015', '30100'))
+    >>> bool(np.allclose(ll.dem.z[ll.dem.valid], 100.0))
+    True
+    """
+    llh, centre = lonlat_points(xyz_fixed, body, lon_centre_deg=lon_centre_deg)
+    return grid_lonlat(llh, body, lon_centre_deg=centre, sigma_h=sigma_h, spacing_m=spacing_m,
+                       spacing_deg=spacing_deg, lat_deg=lat_deg, fill_holes=fill_holes, min_count=min_count,
+                       slope_correction=slope_correction)
+
+
+def write_lonlat_dem_products(
+    out_dir: str | os.PathLike, ll: LonLatDem, *, stem: str = "dem_lonlat", nodata: float | None = None
+) -> dict[str, Path]:
+    """Write ``<stem>.tif`` (height above the reference, m) and ``<stem>_sigma.tif`` (1-sigma, m).
+
+    Tiled, DEFLATE-compressed float32 GeoTIFFs (:func:`monostereo.io.raster.write_geotiff`),
+    atomically, with the body's geographic CRS (WKT, also in the tag ``MONOSTEREO_CRS_WKT``),
+    the geotransform in degrees and nodata (default -32768). Returns
+    ``{"dem_lonlat": path, "dem_lonlat_sigma": path}`` (keys follow ``stem``).
+
+    Convention: ``Affine(s, 0, lon_min, 0, -s, lat_max)``, s in degrees; east longitude.
+    """
+    from monostereo.io.raster import DEFAULT_NODATA, write_geotiff
+
+    if not isinstance(ll, LonLatDem):
+        raise InputError(f"ll is a {type(ll).__name__}: give the LonLatDem of grid_points_lonlat")
+    out = Path(out_dir)
+    nd = DEFAULT_NODATA if nodata is None else nodata
+    ref = ll.reference
+    tags = {
+        "MONOSTEREO_BODY": ll.body.name,
+        "MONOSTEREO_REFERENCE": ref.description,
+        "MONOSTEREO_LATITUDE": ref.latitude,
+        "MONOSTEREO_LON_CENTRE_DEG": repr(ll.lon_centre_deg),
+    }
+    d = ll.dem
+    paths = {
+        stem: write_geotiff(
+            out / f"{stem}.tif", d.z, d.grid.transform, ref.crs, nd, dtype="float32",
+            band_descriptions=[ref.description], units="metre",
+            tags={"MONOSTEREO_PRODUCT": "dem_lonlat", "MONOSTEREO_WEIGHTED": str(d.weighted), **tags},
+        )
+    }
+    paths[f"{stem}_sigma"] = write_geotiff(
+        out / f"{stem}_sigma.tif", d.sigma, d.grid.transform, ref.crs, nd, dtype="float32",
+        band_descriptions=["1-sigma of the cell height (m)"], units="metre",
+        tags={"MONOSTEREO_PRODUCT": "dem_lonlat_sigma", **tags},
+    )
+    return paths

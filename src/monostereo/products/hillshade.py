@@ -171,7 +171,11 @@ def hillshade_figure(
         shade = hillshade(z, spacing)
     h, w = z.shape
     if ax is None:
-        fig = Figure(figsize=(6.4, 6.4 * h / w * 0.9 + 0.6), layout="constrained")
+        # a fixed layout (constrained layout measures every text: ~0.15 s a figure)
+        fw, fh = 6.4, 6.4 * h / w * 0.9 + 0.6
+        fig = Figure(figsize=(fw, fh), layout=None)
+        fig.subplots_adjust(left=0.8 / fw, right=1 - (0.95 if colour_bar else 0.2) / fw,  # right: the bar's label
+                            bottom=0.55 / fh, top=1 - (0.4 if title else 0.15) / fh)
         ax = fig.add_subplot()
     else:
         fig = ax.figure

@@ -156,10 +156,22 @@ def _table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
     return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
 
 
-def _figure(n_cols: int = 1, n_rows: int = 1, *, width: float = 8.0, height: float = 4.0):
+def _figure(n_cols: int = 1, n_rows: int = 1, *, width: float = 8.0, height: float = 4.0,
+            margins: tuple[float, float, float, float] = (0.95, 0.25, 0.6, 0.4), space: float = 0.9):
+    """A Figure (Agg, no pyplot) with a fixed layout: ``margins`` (left, right, bottom, top)
+    and ``space`` between panels in inches.
+
+    A fixed layout, not matplotlib's constrained layout: that measures every text's extent
+    for every figure (1.2 s of the report's 2.1 s on the default 2048 px scene, measured);
+    the margins here hold the labels the sections draw (ticks, axis labels, one title line).
+    """
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(width, height), layout="constrained")
+    fig = Figure(figsize=(width, height), layout=None)
+    left, right, bottom, top = margins
+    fig.subplots_adjust(left=left / width, right=1 - right / width, bottom=bottom / height, top=1 - top / height,
+                        wspace=space * n_cols / max(width - left - right, 1e-3),
+                        hspace=space * n_rows / max(height - bottom - top, 1e-3))
     axes = fig.subplots(n_rows, n_cols, squeeze=False)
     return fig, axes
 
@@ -234,7 +246,7 @@ def _section_inputs(inp: ReportInputs):
     names += [f"frame {i + 1}" for i in range(len(names), n)]
     cols = min(n, 4)
     rows = int(math.ceil(n / cols))
-    fig, axes = _figure(cols, rows, width=3.0 * cols, height=3.0 * rows)
+    fig, axes = _figure(cols, rows, width=3.0 * cols, height=3.0 * rows, margins=(0.1, 0.1, 0.1, 0.35), space=0.3)
     for i, ax in enumerate(axes.ravel()):
         ax.set_axis_off()
         if i < n:
@@ -281,7 +293,13 @@ def _section_tilt(inp: ReportInputs):
         ax.bar(names, np.maximum(vals, 1e-12), color=colours)
         positive = vals[vals > 0]
         if positive.size and positive.max() / max(positive.min(), 1e-30) > 100:
+            from matplotlib.ticker import FuncFormatter, NullLocator
+
             ax.set_yscale("log")
+            # plain-text labels (0.001, 10) and no minor ticks: the default mathtext labels
+            # ($10^{-3}$) and the minor ticks take ~0.2 s to lay out
+            ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+            ax.yaxis.set_minor_locator(NullLocator())
         for i, m in enumerate(names):
             ax.annotate(f"{errors[m]:+.3g}", (i, max(vals[i], 1e-12)), ha="center", va="bottom", fontsize=8)
         ax.set_ylabel("|alpha - alpha_true| (µrad)")
@@ -402,7 +420,7 @@ def _section_precision(inp: ReportInputs):
     s = dem.sigma
     if not np.isfinite(s).any():
         raise _Omit("the DEM has no sigma (cells need point sigmas or at least 2 points each)")
-    fig, axes = _figure(width=6.4, height=5.2)
+    fig, axes = _figure(width=6.4, height=5.2, margins=(0.85, 0.95, 0.6, 0.4))  # right: the colour bar's label
     ax = axes[0, 0]
     hi = float(np.nanpercentile(s, 99))
     im = ax.imshow(s, cmap="viridis", vmin=0, vmax=hi if hi > 0 else None, extent=_map_extent(dem),
@@ -431,7 +449,7 @@ def _section_accuracy(inp: ReportInputs, stats_out: dict):
     if stats["n"] == 0:
         raise _Omit("the DEM and the truth DEM have no valid cell in common")
     e = dem.z - truth
-    fig, axes = _figure(2, 1, width=11.0, height=4.6)
+    fig, axes = _figure(2, 1, width=11.0, height=4.6, space=1.8)  # space: the colour bar between the panels
     ax = axes[0, 0]
     lim = stats["p99"] if stats["p99"] > 0 else 1.0
     im = ax.imshow(e, cmap="RdBu_r", vmin=-lim, vmax=lim, extent=_map_extent(dem), interpolation="nearest")
@@ -490,7 +508,10 @@ def _section_budget(inp: ReportInputs):
     figs = {}
     numeric = {k: float(v) for k, v in values.items() if isinstance(v, (int, float, np.floating, np.integer))}
     if numeric:
-        fig, axes = _figure(width=7.0, height=0.4 * len(numeric) + 1.4)
+        # the left margin holds the longest source name (~0.075 in per character at 10 pt)
+        longest = max(len(str(n)) for n in numeric)
+        fig, axes = _figure(width=7.0, height=0.4 * len(numeric) + 1.4,
+                            margins=(0.3 + 0.075 * longest, 0.25, 0.6, 0.4))
         ax = axes[0, 0]
         names = list(numeric)[::-1]
         ax.barh(names, [abs(numeric[n]) for n in names], color="tab:purple")

@@ -667,15 +667,25 @@ def _global_covariance(J, n_global: int, n_points: int, variance: float) -> np.n
         return None
 
 
-def _clustered_covariance(J, fun, n_global: int, n_points: int) -> np.ndarray | None:
-    """Covariance of the global parameters robust to correlated errors within each point
-    (the sandwich ``S^-1 (sum_p s_p s_p^T) S^-1 P / (P - 1)`` with the points profiled out:
-    ``s_p`` the score of point p's reduced Jacobian, S their normal matrix)."""
+def _clustered_covariance(J, fun, n_global: int, n_points: int, obs_point: np.ndarray,
+                          obs_frame: np.ndarray | None = None,
+                          obs_px: np.ndarray | None = None, neighbour_px: float = 0.0) -> np.ndarray | None:
+    """Covariance of the global parameters robust to correlated errors: the sandwich
+    ``S^-1 M S^-1 P / (P - 1)`` with the points profiled out (``s_a`` the score of
+    observation a's reduced Jacobian, S their normal matrix) and
+
+        M = sum_a sum_b K_ab s_a s_b^T,    K_ab = 1 for two observations of one point (any
+        frames), (1 - d_ab / neighbour_px)+ for two points of one frame d_ab px apart,
+
+    i.e. clustered by point and, with ``neighbour_px`` > 0, a spatial (Bartlett-kernel,
+    Conley 1999) correlation between neighbouring points of a frame. ``obs_frame`` and
+    ``obs_px`` (pixels, any origin) are the frame and image position of each observation
+    (one per residual pair), ``obs_point`` its point (column block)."""
     J = scipy.sparse.csc_matrix(J)
     Jg = J[:, :n_global].toarray()
     Jp = J[:, n_global:].tocsc()
     S = np.zeros((n_global, n_global))
-    M = np.zeros((n_global, n_global))
+    red_all = np.zeros_like(Jg)
     for q in range(n_points):
         blk = Jp[:, 3 * q:3 * q + 3]
         rows = np.unique(blk.indices)
@@ -687,11 +697,26 @@ def _clustered_covariance(J, fun, n_global: int, n_points: int) -> np.ndarray | 
             red = G - Jx @ np.linalg.solve(Jx.T @ Jx, Jx.T @ G)
         except np.linalg.LinAlgError:
             continue
-        sc = red.T @ fun[rows]
+        red_all[rows] = red
         S += red.T @ red
-        M += np.outer(sc, sc)
     if n_points < 10:
         return None
+    s_obs = (red_all * fun[:, None]).reshape(-1, 2, n_global).sum(axis=1)  # (n_obs, n_global)
+    s_pt = np.zeros((n_points, n_global))
+    np.add.at(s_pt, obs_point, s_obs)
+    M = s_pt.T @ s_pt
+    if neighbour_px > 0 and obs_frame is not None and obs_px is not None:
+        from scipy.spatial import cKDTree
+
+        for f in np.unique(obs_frame):
+            idx = np.flatnonzero(obs_frame == f)
+            pairs = cKDTree(obs_px[idx]).query_pairs(neighbour_px, output_type="ndarray")
+            if len(pairs) == 0:
+                continue
+            a, b = idx[pairs[:, 0]], idx[pairs[:, 1]]
+            w = 1.0 - np.linalg.norm(obs_px[a] - obs_px[b], axis=1) / neighbour_px
+            C = (s_obs[a] * w[:, None]).T @ s_obs[b]
+            M += C + C.T
     try:
         Si = np.linalg.inv(S)
     except np.linalg.LinAlgError:
@@ -712,6 +737,7 @@ def adjust_spin(
     outlier_px: float = 2.0,
     outlier_sigmas: float = 4.0,
     max_nfev: int = 400,
+    neighbour_px: float = 24.0,
     progress: Callable[[str], None] | None = None,
 ) -> SpinAdjustment:
     """Bundle adjustment of the spin and the body points, minimising reprojection error (px).
@@ -853,7 +879,11 @@ def adjust_spin(
     if cov is not None:
         # the errors of one point's measurements are correlated (one template, one piece of
         # surface): the covariance robust to that (clustered by point) when it is larger
-        cl = _clustered_covariance(res.jac, res.fun, mdl.n_global, len(pts))
+        # ... and across neighbouring points of one frame (their patches overlap and see the
+        # same shading): a spatial kernel over the points within neighbour_px of each other
+        cl = _clustered_covariance(res.jac, res.fun, mdl.n_global, len(pts), np.searchsorted(pts, pt), fr,
+                                   xy[fr, pt] / mdl.pitch,
+                                   neighbour_px)
         if cl is not None:
             cov = np.where(np.eye(len(cov), dtype=bool), np.maximum(np.diag(cov), np.diag(cl)), cov)
     sig_axis = sig_rate = sig_angles = None

@@ -6,7 +6,9 @@ The default simulated scene (``simulate_default``: the Moon, 50 km up, B/H = 0.2
 reconstructed by ``monostereo.pipeline.reconstruct.reconstruct``. Measured in the same run:
 
 * every stage of the pipeline (load, tilt, tie points, refinement, dense, intersection,
-  products, report), from the pipeline's own timings;
+  products, report), from the pipeline's own timings (the stage records are written by a
+  background thread and the product files alongside the report: "products" counts until its
+  files are complete, the total until every record is on disk);
 * the PEER: one ``cv2.StereoSGBM.compute`` (MODE_SGBM_3WAY, the pipeline's block size,
   uniqueness and speckle settings and disparity range) on the same rectified 8-bit pair,
   rectified from the refined poses: what one would call by hand.

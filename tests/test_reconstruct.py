@@ -182,23 +182,69 @@ def test_tie_points_round_trip_through_monostereo_intersect(recon, tmp_path):
 
 @pytest.mark.slow
 def test_from_resumes_and_reuses_earlier_stages(recon, tmp_path):
-    """`--from 6` reads stages 1-5 and recomputes 6-8 with the same result; --from on an
-    empty folder is a one-line error naming the missing stage (exit 2)."""
+    """`--from 6` reads stages 1-5 and recomputes 6-8 with the same result, bit for bit (the
+    intersection, DEM and cloud arrays equal those of the full run); --from on an empty folder
+    is a one-line error naming the missing stage (exit 2); a corrupted record array is a
+    DataError naming the stage (its CRC-32 is checked)."""
+    from monostereo.io.cloud import read_las, read_ply
+    from monostereo.pipeline.reconstruct import IntersectStage, ProductsStage
+    from monostereo.pipeline.stages import load_stage
+
     _, job, result = recon
     out = tmp_path / "out"
     shutil.copytree(result.out_dir / "stages", out / "stages")
-    before = (out / "stages" / "05_dense" / "arrays.npz").stat().st_mtime_ns
+    before = (out / "stages" / "05_dense" / "colrow1.npy").stat().st_mtime_ns
     r = runner.invoke(app, ["reconstruct", str(job), "--out", str(out), "--from", "6", "--json"])
     assert r.exit_code == 0, r.output
     s = json.loads(r.stdout)
     assert set(s["timings_s"]) == {"intersect", "products", "report"}
-    assert (out / "stages" / "05_dense" / "arrays.npz").stat().st_mtime_ns == before
-    assert s["evaluation"]["dem"]["rmse"] == pytest.approx(result.summary["evaluation"]["dem"]["rmse"], rel=1e-9)
+    assert (out / "stages" / "05_dense" / "colrow1.npy").stat().st_mtime_ns == before
+    assert s["evaluation"] == json.loads((result.out_dir / "summary.json").read_text())["evaluation"]
+    inter, prod = load_stage(out, 6, "intersect", IntersectStage), load_stage(out, 7, "products", ProductsStage)
+    for a, b in ((inter.xyz, result.records["intersect"].xyz), (inter.covariance, result.records["intersect"].covariance),
+                 (prod.z, result.records["products"].z), (prod.sigma, result.records["products"].sigma),
+                 (prod.count, result.records["products"].count)):
+        assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True)
+    for read, name in ((read_las, "cloud.las"), (read_ply, "cloud.ply")):
+        got, want = read(out / name), read(result.out_dir / name)
+        assert np.array_equal(got.xyz, want.xyz)
+        assert got.fields.keys() == want.fields.keys()
+        assert all(np.array_equal(got.fields[k], want.fields[k], equal_nan=True) for k in got.fields)
     assert (out / "dem.tif").is_file() and (out / "report.html").is_file()
+    bad = out / "stages" / "06_intersect" / "xyz.npy"
+    raw = bytearray(bad.read_bytes())
+    raw[-1] ^= 0xFF
+    bad.write_bytes(bytes(raw))
+    with pytest.raises(DataError, match=r"stage 6 \(intersect\).*CRC-32"):
+        load_stage(out, 6, "intersect", IntersectStage)
     assert sorted(p.name for p in (out / "stages").iterdir()) == [f"{k:02d}_{n}" for k, n in STAGES]
     r = runner.invoke(app, ["reconstruct", str(job), "--out", str(tmp_path / "empty"), "--from", "4"])
     assert r.exit_code == 2
     assert "stage 1 (load)" in r.output and "--from" in r.output
+
+
+@pytest.mark.slow
+def test_failed_product_writer_leaves_no_products_record(recon, tmp_path, monkeypatch):
+    """A product writer failing while the report renders (the writers run alongside it): the
+    error reaches the caller, neither the products nor the report record is saved (stages 1-6
+    stay), no cloud.ply is left, and --from 7 then completes (DEVELOPING.md: atomic outputs)."""
+    import monostereo.io.cloud as cloud
+
+    _, job, result = recon
+    out = tmp_path / "out"
+    shutil.copytree(result.out_dir / "stages", out / "stages")
+
+    def boom(*args, **kwargs):
+        raise DataError("disk full (test)")
+
+    monkeypatch.setattr(cloud, "write_ply", boom)
+    with pytest.raises(DataError, match="disk full"):
+        reconstruct(job, out, start=7)
+    assert sorted(p.name for p in (out / "stages").iterdir()) == [f"{k:02d}_{n}" for k, n in STAGES if k < 7]
+    assert not (out / "cloud.ply").exists() and (out / "cloud.las").is_file()
+    monkeypatch.undo()
+    reconstruct(job, out, start=7)
+    assert (out / "stages" / "07_products").is_dir() and (out / "cloud.ply").is_file()
 
 
 def _job_text(job: Path) -> str:
@@ -271,7 +317,7 @@ def test_too_little_parallax_names_the_intersection_angle():
         "trajectory": {"frame": "conventional", "s1_m": [0, 0, 50e3], "d_m": [1, 0, 50e3], "s2_m": [2, 0, 50e3]},
     })
     refine = RefineStage(False, 0.0, 0.0, np.stack([p1.position, p2.position]), np.stack([p1.rotation, p2.rotation]),
-                         {}, np.arange(0), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)))
+                         {}, np.arange(0), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)), {})
     dense = DenseStage(colrow[0], colrow[1], 1.0, [4e4, 6e4], "test", 0)
     tie = TieStage(colrow[0], colrow[1], np.zeros(len(pts)), [])
     with pytest.raises(DegenerateGeometryError, match=r"median intersection angle 0\.00\d+ deg"):

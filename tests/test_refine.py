@@ -200,3 +200,25 @@ def test_sigma_zero_holds_and_inf_frees_a_parameter():
     assert ref.parameter_names == ["common.dtheta_y", "frame2.dtheta_x", "frame2.dtheta_y", "frame2.dtheta_z"]
     np.testing.assert_array_equal(ref.poses[1].position, start[1].position)
     assert abs(ref.alpha - relative_tilt(truth[0], truth[1], F)) < 3 * ref.alpha_sigma
+
+
+@pytest.mark.parametrize("mode", ["tilt", "eo"])
+def test_returned_pose_covariance_is_the_named_unknowns_sigma0_scaled(mode):
+    """Förstner & Wrobel 2016 §4.2: the covariance of the pose unknowns is sigma0^2 times the
+    pose block of (J^T W J)^-1; ``alpha_sigma`` is the square root of its
+    ``frame2.dtheta_y`` diagonal, the matrix is symmetric positive definite, and every
+    unknown (mode eo: 3 positions, 3 angles, the common pitch) appears by name."""
+    truth, _, xy, (s1, d, s2) = _scene(n_points=200, seed=2)
+    prior = tilt_prior(s1, d, s2, method="circle", sigma_d=1.0 * METRE)
+    start, F = _start_poses(prior)
+    ref = refine_poses(xy, start, CAMERA, frame=F, sigma_image=SIGMA_PX * PITCH, alpha_sigma=prior.sigma,
+                       mode=mode, position_sigma=5.0 * METRE, attitude_sigma=1e-3)
+    expected = ["common.dtheta_y", "frame2.dtheta_y"] if mode == "tilt" else [
+        "common.dtheta_y", *(f"frame2.dS_{a}" for a in "xyz"), *(f"frame2.dtheta_{a}" for a in "xyz")]
+    assert ref.parameter_names == expected
+    C = ref.covariance
+    np.testing.assert_allclose(C, C.T, rtol=0, atol=1e-12 * np.abs(C).max())
+    assert np.all(np.linalg.eigvalsh(C) > 0)
+    k = ref.parameter_names.index("frame2.dtheta_y")
+    assert ref.alpha_sigma == pytest.approx(float(np.sqrt(C[k, k])), rel=1e-12)
+    assert ref.alpha_sigma < prior.sigma  # the images add information to the prior

@@ -56,6 +56,7 @@ __all__ = [
     "intersect",
     "projection_jacobians",
     "rigorous_covariance",
+    "pose_covariance",
     "flag_names",
 ]
 
@@ -1170,3 +1171,257 @@ def _distortion_jacobian(u: np.ndarray, v: np.ndarray, camera: Camera) -> np.nda
     J[:, 1, 0] = -dyd_dx
     J[:, 1, 1] = dyd_dy
     return J
+
+
+# ----------------------------------------------------------------------------------------
+# the poses' share of the point covariance (added for the refinement's pose covariance)
+# ----------------------------------------------------------------------------------------
+@numba.njit(parallel=True, cache=True, error_model="numpy")
+def _pose_cov_kernel(obs, x0, y0, fx, fy, R, S, xyz, sig2, gt, gw, active, L, col, cov, sens):  # pragma: no cover
+    """Per point: cov = A^-1 (H_image + H_pose) A^-1 and sens = dP/dp_col.
+
+    A = sum P_i, r_i = S_i - x. Generator k moves frame i by gt[k, i] and turns it about
+    gw[k, i] (object frame: dd = w x d), skipped where not ``active[k, i]``; its right-hand
+    side is h_k = sum_i [dd_i (d_i . r_i) + d_i (dd_i . r_i) - P_i t_i], dP/dp_k = -A^-1 h_k.
+    H_pose = sum_m v_m v_m^T with v_m = sum_k L[k, m] h_k (C = L L^T); H_image = sum_i sig2_i
+    sum_c e_ic e_ic^T with e the same right-hand side for a photo coordinate (as in
+    _rigorous_cov_kernel). xyz relative to S[0].
+    """
+    n, N = obs.shape[0], obs.shape[1]
+    K = gt.shape[0]
+    M = L.shape[1]
+    ifx = 1.0 / fx
+    ify = 1.0 / fy
+    n_chunks = (N + _CHUNK - 1) // _CHUNK
+    for ch in numba.prange(n_chunks):
+        d = np.empty((n, 3))
+        im = np.empty(n)
+        seen = np.empty(n, dtype=np.bool_)
+        h = np.empty((K, 3))
+        for k in range(ch * _CHUNK, min(N, (ch + 1) * _CHUNK)):
+            px = xyz[k, 0]
+            py = xyz[k, 1]
+            pz = xyz[k, 2]
+            a00 = a01 = a02 = a11 = a12 = a22 = 0.0
+            good = math.isfinite(px) and math.isfinite(py) and math.isfinite(pz)
+            if good:
+                for i in range(n):
+                    uu = (obs[i, k, 0] - x0) * ifx
+                    vv = (obs[i, k, 1] - y0) * ify
+                    if not (math.isfinite(uu) and math.isfinite(vv)):
+                        seen[i] = False
+                        continue
+                    seen[i] = True
+                    dx, dy, dz = _unit_ray(R, i, uu, vv)
+                    d[i, 0] = dx
+                    d[i, 1] = dy
+                    d[i, 2] = dz
+                    im[i] = 1.0 / math.sqrt(uu * uu + vv * vv + 1.0)
+                    a00 += 1.0 - dx * dx
+                    a01 -= dx * dy
+                    a02 -= dx * dz
+                    a11 += 1.0 - dy * dy
+                    a12 -= dy * dz
+                    a22 += 1.0 - dz * dz
+            c00 = a11 * a22 - a12 * a12
+            c01 = a02 * a12 - a01 * a22
+            c02 = a01 * a12 - a02 * a11
+            c11 = a00 * a22 - a02 * a02
+            c12 = a01 * a02 - a00 * a12
+            c22 = a00 * a11 - a01 * a01
+            det = a00 * c00 + a01 * c01 + a02 * c02
+            if not good or not (det > 0.0) or not math.isfinite(det):
+                for p in range(3):
+                    sens[k, p] = 0.0
+                    for q in range(3):
+                        cov[k, p, q] = np.nan
+                continue
+            idet = 1.0 / det
+            s00 = s01 = s02 = s11 = s12 = s22 = 0.0
+            for j in range(K):
+                h[j, 0] = 0.0
+                h[j, 1] = 0.0
+                h[j, 2] = 0.0
+            for i in range(n):
+                if not seen[i]:
+                    continue
+                dx = d[i, 0]
+                dy = d[i, 1]
+                dz = d[i, 2]
+                rx = S[i, 0] - px
+                ry = S[i, 1] - py
+                rz = S[i, 2] - pz
+                dr = dx * rx + dy * ry + dz * rz
+                # image part: dd/d(photo coordinate c) = (I - d d^T) R[:, c] / (f_c |m|)
+                w = sig2[i]
+                for c in range(2):
+                    sc = im[i] * (ifx if c == 0 else ify)
+                    qx = R[i, 0, c]
+                    qy = R[i, 1, c]
+                    qz = R[i, 2, c]
+                    qd = qx * dx + qy * dy + qz * dz
+                    ex = (qx - qd * dx) * sc
+                    ey = (qy - qd * dy) * sc
+                    ez = (qz - qd * dz) * sc
+                    er = ex * rx + ey * ry + ez * rz
+                    e0 = ex * dr + dx * er
+                    e1 = ey * dr + dy * er
+                    e2 = ez * dr + dz * er
+                    s00 += w * e0 * e0
+                    s01 += w * e0 * e1
+                    s02 += w * e0 * e2
+                    s11 += w * e1 * e1
+                    s12 += w * e1 * e2
+                    s22 += w * e2 * e2
+                for j in range(K):
+                    if not active[j, i]:
+                        continue
+                    wx = gw[j, i, 0]
+                    wy = gw[j, i, 1]
+                    wz = gw[j, i, 2]
+                    tx = gt[j, i, 0]
+                    ty = gt[j, i, 1]
+                    tz = gt[j, i, 2]
+                    ex = wy * dz - wz * dy
+                    ey = wz * dx - wx * dz
+                    ez = wx * dy - wy * dx
+                    er = ex * rx + ey * ry + ez * rz
+                    td = tx * dx + ty * dy + tz * dz
+                    h[j, 0] += ex * dr + dx * er - (tx - td * dx)
+                    h[j, 1] += ey * dr + dy * er - (ty - td * dy)
+                    h[j, 2] += ez * dr + dz * er - (tz - td * dz)
+            for m in range(M):
+                v0 = v1 = v2 = 0.0
+                for j in range(K):
+                    lj = L[j, m]
+                    v0 += lj * h[j, 0]
+                    v1 += lj * h[j, 1]
+                    v2 += lj * h[j, 2]
+                s00 += v0 * v0
+                s01 += v0 * v1
+                s02 += v0 * v2
+                s11 += v1 * v1
+                s12 += v1 * v2
+                s22 += v2 * v2
+            if col >= 0:
+                h0 = h[col, 0]
+                h1 = h[col, 1]
+                h2 = h[col, 2]
+                sens[k, 0] = -(c00 * h0 + c01 * h1 + c02 * h2) * idet
+                sens[k, 1] = -(c01 * h0 + c11 * h1 + c12 * h2) * idet
+                sens[k, 2] = -(c02 * h0 + c12 * h1 + c22 * h2) * idet
+            else:
+                sens[k, 0] = 0.0
+                sens[k, 1] = 0.0
+                sens[k, 2] = 0.0
+            # cov = A^-1 H A^-1 (A^-1 = cofactor / det, symmetric): T = adj H, cov = T adj / det^2
+            t00 = c00 * s00 + c01 * s01 + c02 * s02
+            t01 = c00 * s01 + c01 * s11 + c02 * s12
+            t02 = c00 * s02 + c01 * s12 + c02 * s22
+            t10 = c01 * s00 + c11 * s01 + c12 * s02
+            t11 = c01 * s01 + c11 * s11 + c12 * s12
+            t12 = c01 * s02 + c11 * s12 + c12 * s22
+            t20 = c02 * s00 + c12 * s01 + c22 * s02
+            t21 = c02 * s01 + c12 * s11 + c22 * s12
+            t22 = c02 * s02 + c12 * s12 + c22 * s22
+            i2 = idet * idet
+            cov[k, 0, 0] = (t00 * c00 + t01 * c01 + t02 * c02) * i2
+            cov[k, 0, 1] = cov[k, 1, 0] = (t00 * c01 + t01 * c11 + t02 * c12) * i2
+            cov[k, 0, 2] = cov[k, 2, 0] = (t00 * c02 + t01 * c12 + t02 * c22) * i2
+            cov[k, 1, 1] = (t10 * c01 + t11 * c11 + t12 * c12) * i2
+            cov[k, 1, 2] = cov[k, 2, 1] = (t10 * c02 + t11 * c12 + t12 * c22) * i2
+            cov[k, 2, 2] = (t20 * c02 + t21 * c12 + t22 * c22) * i2
+
+
+def pose_covariance(xy, poses, camera: Camera, xyz, translations, rotations, covariance, *, sigma=None,
+                    sensitivity_index: int | None = None, dtype=np.float64):
+    """The pose unknowns' share G C G^T of the covariance of ``rigorous`` points (analytic),
+    optionally plus the image part of :func:`rigorous_covariance` (one pass over the points).
+
+    For x = A^-1 b (A = sum P_i, P_i = I - d_i d_i^T, b = sum P_i S_i) a pose unknown p_k that
+    moves the projection centre of frame i by ``translations[k, i] dp`` and turns its rays by
+    ``rotations[k, i] dp`` (rotation vector, object frame: dd_i = w x d_i) moves the point by
+    dx = A^-1 sum_i [P_i t_i - dd_i (d_i . r_i) - d_i (dd_i . r_i)], r_i = S_i - x (first
+    order; the same derivation as :func:`rigorous_covariance`'s rotation sensitivity, of which
+    this is the multi-parameter form). Per point the right-hand sides h_k of the generators
+    (only the frames each one touches) are combined by C = L L^T (eigen-decomposition) into
+    H = sum_m v_m v_m^T, v_m = sum_k L_km h_k, and cov = A^-1 (H_image + H) A^-1: memory O(N).
+
+    Parameters
+    ----------
+    xy : (n_frames, N, 2) array_like
+        Measured photo coordinates (m), as for :func:`intersect`.
+    poses : sequence of Pose
+        The poses the points were intersected with.
+    camera : Camera
+    xyz : (N, 3) array_like
+        The rigorous points (m, object frame).
+    translations : (K, n_frames, 3) array_like
+        Object-frame displacement of each projection centre per unit of each unknown (m/unit).
+    rotations : (K, n_frames, 3) array_like
+        Object-frame rotation vector of each frame per unit of each unknown (rad/unit): the
+        active rotation ``R -> Exp(w dp) R``.
+    covariance : (K, K) array_like
+        Covariance of the unknowns (units^2), symmetric positive semi-definite.
+    sigma : float or (n_frames,) array_like, optional, keyword-only
+        Image sigma (m, photo coordinates): adds the image part (as :func:`rigorous_covariance`).
+    sensitivity_index : int, optional, keyword-only
+        Also return the column ``G[:, :, sensitivity_index]`` (zeros without it).
+    dtype : numpy dtype, keyword-only
+        Of the outputs.
+
+    Returns
+    -------
+    covariance : (N, 3, 3) ndarray
+        m^2; NaN where xyz is not finite or the rays are parallel.
+    sensitivity : (N, 3) ndarray
+        m/unit.
+
+    Convention: R_object_from_camera = Rx(omega) Ry(phi) Rz(kappa); object-frame vectors;
+    a rotation generator turns the camera (and its rays) actively about an object-frame axis
+    through its projection centre.
+
+    >>> cam = Camera(0.1)
+    >>> poses = [Pose.from_opk([0, 0, 0], 0, 0, 0), Pose.from_opk([1000.0, 0, 0], 0, 0, 0)]
+    >>> xy = np.array([[[0.0, 0.0]], [[-0.01, 0.0]]])
+    >>> t = np.array([[[0, 0, 0], [1.0, 0, 0]]])  # frame 2 moved along the base
+    >>> cov, s = pose_covariance(xy, poses, cam, intersect(xy, poses, cam).xyz, t, np.zeros((1, 2, 3)),
+    ...                          [[1.0]], sensitivity_index=0)
+    >>> (np.round(s[0], 6) + 0.0).tolist()  # a longer base: the point scales with it (Z = -B f / px)
+    [0.0, 0.0, -10.0]
+    """
+    camera = _check_camera(camera)
+    xy = _check_xy(xy)
+    poses = _check_poses(poses, xy.shape[0])
+    n = len(poses)
+    P = np.asarray(xyz, dtype=float)
+    if P.shape != (xy.shape[1], 3):
+        raise InputError(f"xyz has shape {P.shape}: expected ({xy.shape[1]}, 3), one point per column of xy")
+    gt = np.ascontiguousarray(np.asarray(translations, dtype=float))
+    gw = np.ascontiguousarray(np.asarray(rotations, dtype=float))
+    if gt.ndim != 3 or gt.shape[1:] != (n, 3) or gw.shape != gt.shape or gt.shape[0] < 1:
+        raise InputError(f"translations {gt.shape} / rotations {gw.shape}: expected (K, {n}, 3) each, K >= 1 unknowns")
+    K = gt.shape[0]
+    C = np.ascontiguousarray(np.asarray(covariance, dtype=float))
+    if C.shape != (K, K) or not np.all(np.isfinite(C)):
+        raise InputError(f"covariance has shape {C.shape}: expected a finite ({K}, {K}) matrix, one row per unknown")
+    col = -1 if sensitivity_index is None else int(sensitivity_index)
+    if not -1 <= col < K:
+        raise InputError(f"sensitivity_index = {sensitivity_index!r}: give 0-{K - 1}")
+    sig = _check_sigma(sigma, n) if sigma is not None else np.zeros(n)
+    lam, V = np.linalg.eigh(0.5 * (C + C.T))
+    if lam.min() < -1e-9 * max(lam.max(), 0.0):
+        raise InputError(f"covariance has a negative eigenvalue {lam.min():.3g}: it must be positive semi-definite")
+    L = np.ascontiguousarray((V * np.sqrt(np.clip(lam, 0.0, None)))[:, lam > 0])  # C = L L^T
+    active = np.ascontiguousarray(np.any(gt != 0, axis=2) | np.any(gw != 0, axis=2))  # (K, n_frames)
+    origin = poses[0].position
+    R = np.ascontiguousarray(np.stack([p.rotation for p in poses]))
+    S = np.ascontiguousarray(np.stack([p.position - origin for p in poses]))
+    obs = _undistorted(xy, camera)
+    N = xy.shape[1]
+    cov = np.empty((N, 3, 3), dtype=dtype)
+    sens = np.empty((N, 3), dtype=dtype)
+    with _KERNEL_LOCK, numba.parallel_chunksize(1):
+        _pose_cov_kernel(obs, *_cam(camera), R, S, np.ascontiguousarray(P - origin),
+                         np.ascontiguousarray(np.asarray(sig, float) ** 2), gt, gw, active, L, col, cov, sens)
+    return cov, sens

@@ -143,28 +143,48 @@ def depth_range_of_points(xyz, pose1: Pose, *, margin: float = 0.02) -> tuple[fl
     return float(near), float(d.max() + margin * max(span, 0.01 * d.min()))
 
 
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _original_one(col, row, M, par):  # pragma: no cover - compiled
+    """The original pixel (col, row) of one rectified pixel; NaN behind the original camera."""
+    fxp, fyp, cxp, cyp, fxo, fyo, cxo, cyo, k1, k2, k3, p1, p2 = par
+    u = (col - cxp) / fxp
+    v = (cyp - row) / fyp
+    px = M[0, 0] * u + M[0, 1] * v - M[0, 2]
+    py = M[1, 0] * u + M[1, 1] * v - M[1, 2]
+    pz = M[2, 0] * u + M[2, 1] * v - M[2, 2]
+    if not pz < 0:  # behind the original camera
+        return np.nan, np.nan
+    x = px / -pz
+    y = -(py / -pz)  # OpenCV's y down
+    r2 = x * x + y * y
+    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    return xd * fxo + cxo, cyo + yd * fyo  # row = cy - v_d fy with v_d = -yd
+
+
 @numba.njit(cache=True, error_model="numpy")
 def _original_kernel(cols, rows, M, par, out_col, out_row):  # pragma: no cover - compiled
     """Original pixels of rectified pixels (see ``RectifiedPair._original_cols_rows``)."""
-    fxp, fyp, cxp, cyp, fxo, fyo, cxo, cyo, k1, k2, k3, p1, p2 = par
     for k in range(cols.shape[0]):
-        u = (cols[k] - cxp) / fxp
-        v = (cyp - rows[k]) / fyp
-        px = M[0, 0] * u + M[0, 1] * v - M[0, 2]
-        py = M[1, 0] * u + M[1, 1] * v - M[1, 2]
-        pz = M[2, 0] * u + M[2, 1] * v - M[2, 2]
-        if not pz < 0:  # behind the original camera
-            out_col[k] = np.nan
-            out_row[k] = np.nan
-            continue
-        x = px / -pz
-        y = -(py / -pz)  # OpenCV's y down
-        r2 = x * x + y * y
-        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-        out_col[k] = xd * fxo + cxo
-        out_row[k] = cyo + yd * fyo  # = cy - v_d fy with v_d = -yd
+        out_col[k], out_row[k] = _original_one(cols[k], rows[k], M, par)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _warp_maps_kernel(width, height, M, par, map_col, map_row):  # pragma: no cover - compiled
+    """The float32 ``cv2.remap`` maps of the rectified grid (``_original_one`` of every pixel,
+    rounded to float32), with ``np.nan_to_num(nan=-1e6)``'s replacements (NaN -> -1e6, +-inf
+    -> +-float32 max) in the same pass: no (H, W) float64 grids, no second pass."""
+    big = np.float32(3.4028234663852886e38)
+    for r in range(height):
+        for c in range(width):
+            a, b = _original_one(np.float64(c), np.float64(r), M, par)
+            for out, v in ((map_col, np.float32(a)), (map_row, np.float32(b))):
+                if np.isnan(v):
+                    v = np.float32(-1e6)
+                elif np.isinf(v):
+                    v = big if v > 0 else -big
+                out[r, c] = v
 
 
 @dataclass(frozen=True)
@@ -258,7 +278,33 @@ class RectifiedPair:
         cr = np.asarray(colrow, float).reshape(-1, 2)
         if not np.all(np.isfinite(cr)):
             raise InputError("rectified pixel coordinates contain NaN or inf: drop them first")
-        return np.stack(self._original_cols_rows(cr[:, 0], cr[:, 1], which), axis=-1)
+        out = np.empty_like(cr)  # written in place by columns (no stack of two temporaries)
+        M, par = self._kernel_parameters(which)
+        _original_kernel(cr[:, 0], cr[:, 1], M, par, out[:, 0], out[:, 1])
+        return out
+
+    def _kernel_parameters(self, which: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(M, par)`` of :func:`_original_one` for frame ``which``."""
+        rcam, rpose, opose = self._which(which)
+        K = rcam.camera_matrix_px()  # ours: u = (col - cx) / f, v = (cy - row) / f
+        M = np.ascontiguousarray(opose.rotation.T @ rpose.rotation)
+        cam = self.camera
+        dist = cam.distortion
+        Ko = cam.camera_matrix_px()
+        pitch = np.asarray(cam.pixel_pitch, float)
+        par = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2], cam.fx / pitch[0], cam.fy / pitch[1], Ko[0, 2], Ko[1, 2],
+                        dist.k1, dist.k2, dist.k3, dist.p1, dist.p2], float)
+        return M, par
+
+    def _warp_maps(self, which: int) -> tuple[np.ndarray, np.ndarray]:
+        """``cv2.remap`` maps (H_r, W_r) float32 of frame ``which``: the original pixel of every
+        rectified pixel, -1e6 behind the original camera (as ``nan_to_num`` of
+        :meth:`_original_cols_rows` with ``dtype=np.float32``, bit for bit)."""
+        w, h = self.camera1.image_size
+        M, par = self._kernel_parameters(which)
+        mx, my = np.empty((h, w), np.float32), np.empty((h, w), np.float32)
+        _warp_maps_kernel(w, h, M, par, mx, my)
+        return mx, my
 
     def _original_cols_rows(self, cols, rows, which: int, *, dtype=float) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`original_from_rectified` on separate col / row arrays (broadcast together, finite).
@@ -271,16 +317,8 @@ class RectifiedPair:
         :meth:`rectified_from_original` to rounding. ``dtype=np.float32`` returns the warp's
         maps directly (computed in float64). NaN behind the original camera.
         """
-        rcam, rpose, opose = self._which(which)
         cols, rows = np.broadcast_arrays(np.asarray(cols, float), np.asarray(rows, float))
-        K = rcam.camera_matrix_px()  # ours: u = (col - cx) / f, v = (cy - row) / f
-        M = np.ascontiguousarray(opose.rotation.T @ rpose.rotation)
-        cam = self.camera
-        dist = cam.distortion
-        Ko = cam.camera_matrix_px()
-        pitch = np.asarray(cam.pixel_pitch, float)
-        par = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2], cam.fx / pitch[0], cam.fy / pitch[1], Ko[0, 2], Ko[1, 2],
-                        dist.k1, dist.k2, dist.k3, dist.p1, dist.p2], float)
+        M, par = self._kernel_parameters(which)
         col = np.empty(cols.shape, dtype)
         row = np.empty(cols.shape, dtype)
         _original_kernel(np.ascontiguousarray(cols).reshape(-1), np.ascontiguousarray(rows).reshape(-1), M, par,
@@ -520,13 +558,9 @@ def rectify_pair(
         num_disparities=num, depth_range_m=(near, far),
     )
     probe = RectifiedPair(image1=None, image2=None, mask1=None, mask2=None, **pair_geom)
-    cols = np.arange(width, dtype=float)[None, :]
-    rows = np.arange(height, dtype=float)[:, None]
     out_imgs, out_masks = [], []
     for which, img, ok in ((1, imgs[0], masks[0]), (2, imgs[1], masks[1])):
-        sx, sy = probe._original_cols_rows(cols, rows, which, dtype=np.float32)  # (height, width) by broadcasting
-        mx = np.nan_to_num(sx, nan=-1e6, copy=False)
-        my = np.nan_to_num(sy, nan=-1e6, copy=False)
+        mx, my = probe._warp_maps(which)  # -1e6 behind the original camera
         # bicubic reads one more pixel on each side than bilinear
         pad = 1 if interpolation == "cubic" else 0
         inside = (mx >= pad) & (mx <= w - 1 - pad) & (my >= pad) & (my <= h - 1 - pad)

@@ -136,6 +136,16 @@ class RefineStage:
 
     ``used``: indices of the tie points the adjustment kept (of at most
     ``options.refine_max_points``, a uniform random subset of all tie points).
+
+    ``pose_covariance``: ``{"names": [...], "covariance": k x k}`` of the pose unknowns the
+    refinement estimated (``Refinement.parameter_names`` / ``.covariance``: sigma0^2-scaled
+    (J^T W J)^-1, m and rad). Refinement off: ``["frame2.dtheta_y"]`` with the trajectory
+    tilt's sigma^2. Stage 6 propagates it into the point covariance.
+
+    Convention: the unknowns are corrections in the conventional frame ``TiltStage.frame``
+    (rows X, Y, Z): ``frame2.dS_j`` moves S2 by ``frame[j]`` (m), ``frame2.dtheta_j`` turns
+    camera 2 about ``frame[j]`` (rad, active, ``R -> Exp(frame[j] t) R``), ``common.dtheta_y``
+    turns every camera about ``frame[1]``; see ``monostereo.refine.adjust``.
     """
 
     refined: bool
@@ -148,6 +158,7 @@ class RefineStage:
     residuals_px: np.ndarray
     residuals_before_px: np.ndarray
     residual_colrow: np.ndarray
+    pose_covariance: dict  # no default: a record without it is refused ("rerun with --from 4")
 
 
 @dataclass
@@ -166,11 +177,13 @@ class DenseStage:
 class IntersectStage:
     """Stage 6: object points (m, object frame) with covariance, miss, angle, flags.
 
-    ``covariance`` (N, 3, 3) m^2 = the image part (``options.dense_sigma_px``) plus the tilt
-    part ``alpha_sigma^2 s s^T`` with ``alpha_sensitivity`` s = dP/dalpha (N, 3) m/rad (the
-    refined tilt's sigma; the other pose unknowns of mode "eo" are not included). Model
-    "rigorous": both analytic, first order (``geometry.intersection.rigorous_covariance``);
-    "optimal": s by a forward difference of 1e-6 rad.
+    ``covariance`` (N, 3, 3) m^2 = the image part (``options.dense_sigma_px``) plus the pose
+    part ``S C S^T``, S = dP/d(pose unknowns) (N, 3, k), C = ``RefineStage.pose_covariance``:
+    mode "eo" all the refinement estimated (frame 2's position and three angles, the common
+    pitch); mode "tilt" or refinement off the tilt alone, ``alpha_sigma^2 s s^T``.
+    ``alpha_sensitivity`` s = dP/dalpha (N, 3) m/rad. Model "rigorous": analytic, first order
+    (``geometry.intersection.rigorous_covariance`` / ``pose_covariance``); "optimal": s by a
+    forward difference of 1e-6 rad (tilt), central differences (eo).
 
     ``xyz_paper``: the matches ``paper_index`` (a fixed random subset of at most
     ``_PAPER_POINTS``, seed 0, sorted; all of them when there are fewer) with the paper's
@@ -583,8 +596,10 @@ def _stage_refine(job, camera, tilt: TiltStage, tie: TieStage) -> RefineStage:
     ok = before.ok
     res_before = _residuals_px(camera, poses, before.xyz[ok], xy[:, ok], 1) if ok.any() else np.zeros((0, 2))
     if not job.options.refine:
+        a_var = tilt.alpha_sigma**2 if math.isfinite(tilt.alpha_sigma) else 0.0
         return RefineStage(False, tilt.alpha, tilt.alpha_sigma, tilt.positions, tilt.rotations,
-                           {"mode": "off"}, sel, res_before, res_before, c2[ok])
+                           {"mode": "off"}, sel, res_before, res_before, c2[ok],
+                           {"names": ["frame2.dtheta_y"], "covariance": [[a_var]]})
     alpha_sigma = tilt.alpha_sigma if tilt.alpha_sigma > 0 else math.inf
     mode, extra, notes = _refine_setup(job, tilt)
     if mode == "eo" and job.attitude.law != "follow":
@@ -601,7 +616,8 @@ def _stage_refine(job, camera, tilt: TiltStage, tie: TieStage) -> RefineStage:
     return RefineStage(True, float(ref.alpha), float(ref.alpha_sigma),
                        np.stack([q.position for q in new]), np.stack([q.rotation for q in new]),
                        {**summary, "attitude_law": job.attitude.law, "tie_points_used": int(len(sel))}, sel[inl],
-                       res_after, res_before, c2[inl])
+                       res_after, res_before, c2[inl],
+                       {"names": list(ref.parameter_names), "covariance": np.asarray(ref.covariance, float).tolist()})
 
 
 def _refine_setup(job, tilt: TiltStage) -> tuple[str, dict, list]:
@@ -675,7 +691,7 @@ def _paper_points(xy, poses, camera) -> np.ndarray:
 
 
 def _stage_intersect(job, camera, refine: RefineStage, dense: DenseStage, tie: TieStage, tilt_frame) -> IntersectStage:
-    from monostereo.geometry.intersection import intersect, rigorous_covariance
+    from monostereo.geometry.intersection import intersect
 
     poses = _poses_from(refine.positions, refine.rotations)
     pitch = _pitch(camera)
@@ -685,24 +701,12 @@ def _stage_intersect(job, camera, refine: RefineStage, dense: DenseStage, tie: T
     a_sig = refine.alpha_sigma if math.isfinite(refine.alpha_sigma) else 0.0
     sigma = o.dense_sigma_px * pitch
     min_angle = math.radians(o.min_angle_deg)
-    # how a tilt error moves each point (m/rad: camera 2 turned about the conventional Y,
-    # i.e. R2 -> F^T Ry(t) F R2, a rotation about the object-frame axis F[1]), and the tilt's
-    # share of the covariance: alpha_sigma^2 s s^T
+    names, C = _pose_unknowns(refine, a_sig)
     if o.model == "rigorous":
-        # analytic, in one pass over the points (float32: 7 digits are plenty for sigmas)
         res = intersect(xy, poses, camera, model="rigorous", min_angle_rad=min_angle)
-        covariance, sens = rigorous_covariance(xy, poses, camera, res.xyz, sigma, rotation_frame=1,
-                                               rotation_axis=F[1] / np.linalg.norm(F[1]), rotation_sigma=a_sig,
-                                               dtype=np.float32)
     else:
-        from monostereo.geometry.rotation import ry
-
         res = intersect(xy, poses, camera, model=o.model, sigma=sigma, min_angle_rad=min_angle)
-        step = 1e-6
-        turned = [poses[0], Pose(poses[1].position, F.T @ ry(step) @ F @ poses[1].rotation)]
-        sens = (intersect(xy, turned, camera, model=o.model).xyz - res.xyz) / step
-        sens = np.where(np.isfinite(sens), sens, 0.0)
-        covariance = res.covariance + a_sig**2 * sens[:, :, None] * sens[:, None, :]
+    covariance, sens = _point_covariance(xy, poses, camera, res, o.model, sigma, F, names, C, a_sig)
     fin = np.isfinite(res.angle)
     med = float(np.degrees(np.median(res.angle[fin]))) if fin.any() else float("nan")
     if not (med >= o.min_angle_deg):
@@ -724,6 +728,82 @@ def _stage_intersect(job, camera, refine: RefineStage, dense: DenseStage, tie: T
     return IntersectStage(res.xyz, covariance.astype(np.float32, copy=False), res.miss_distance, res.angle,
                           res.flags.astype(np.int32, copy=False), xyz_paper, paper_index, tie_xyz, res.flag_counts(),
                           med, sens.astype(np.float32, copy=False), a_sig)
+
+
+def _pose_unknowns(refine: RefineStage, a_sig: float) -> tuple[list, np.ndarray]:
+    """The pose unknowns whose covariance stage 6 propagates: mode "eo", all the refinement
+    estimated (frame 2's position and angles, the common pitch); mode "tilt", refinement off
+    or an empty ``pose_covariance``: the tilt alone (``["frame2.dtheta_y"]``, a_sig^2)."""
+    pc = refine.pose_covariance or {}
+    names = list(pc.get("names", []))
+    if refine.summary.get("mode") == "eo" and names:
+        return names, np.asarray(pc["covariance"], float).reshape(len(names), len(names))
+    return ["frame2.dtheta_y"], np.array([[a_sig**2]])
+
+
+def _pose_generators(names, F: np.ndarray, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """(K, n_frames, 3) object-frame translations (m/m) and rotation vectors (rad/rad) of each
+    pose unknown (``RefineStage.pose_covariance`` convention: corrections along/about the rows
+    of the conventional frame F)."""
+    K = len(names)
+    gt = np.zeros((K, n_frames, 3))
+    gw = np.zeros((K, n_frames, 3))
+    axes = F / np.linalg.norm(F, axis=1, keepdims=True)
+    for k, name in enumerate(names):
+        who, par = name.split(".", 1)
+        frames = range(n_frames) if who == "common" else [int(who.removeprefix("frame")) - 1]
+        j = "xyz".index(par[-1])
+        for f in frames:
+            (gt if par.startswith("dS_") else gw)[k, f] = axes[j]
+    return gt, gw
+
+
+def _point_covariance(xy, poses, camera, res, model: str, sigma: float, F, names, C, a_sig: float):
+    """Per-point covariance (N, 3, 3) m^2, float32, = image part + pose part S C S^T, and the
+    tilt sensitivity s = dP/dalpha (N, 3) m/rad.
+
+    S = dP/d(pose unknowns) (:func:`_pose_generators`). The tilt alone (k = 1) is the
+    historical path: ``rigorous_covariance(rotation_frame=1, rotation_axis=F[1])`` (rigorous)
+    or a forward difference of 1e-6 rad (other models). More unknowns (mode "eo"): analytic
+    ``pose_covariance`` (rigorous) or central differences of the intersection (other models).
+    """
+    from monostereo.geometry.intersection import intersect, pose_covariance, rigorous_covariance
+
+    axis = F[1] / np.linalg.norm(F[1])
+    if names == ["frame2.dtheta_y"]:
+        # how a tilt error moves each point (m/rad: camera 2 turned about the conventional Y,
+        # i.e. R2 -> F^T Ry(t) F R2, a rotation about the object-frame axis F[1]), and the tilt's
+        # share of the covariance: alpha_sigma^2 s s^T
+        if model == "rigorous":
+            # analytic, in one pass over the points (float32: 7 digits are plenty for sigmas)
+            return rigorous_covariance(xy, poses, camera, res.xyz, sigma, rotation_frame=1, rotation_axis=axis,
+                                       rotation_sigma=a_sig, dtype=np.float32)
+        from monostereo.geometry.rotation import ry
+
+        step = 1e-6
+        turned = [poses[0], Pose(poses[1].position, F.T @ ry(step) @ F @ poses[1].rotation)]
+        sens = (intersect(xy, turned, camera, model=model).xyz - res.xyz) / step
+        sens = np.where(np.isfinite(sens), sens, 0.0)
+        return res.covariance + a_sig**2 * sens[:, :, None] * sens[:, None, :], sens
+    gt, gw = _pose_generators(names, F, len(poses))
+    ia = names.index("frame2.dtheta_y") if "frame2.dtheta_y" in names else None
+    if model == "rigorous":
+        # image part and pose part in one analytic pass over the points
+        return pose_covariance(xy, poses, camera, res.xyz, gt, gw, C, sigma=sigma, sensitivity_index=ia,
+                               dtype=np.float32)
+    from scipy.spatial.transform import Rotation
+
+    Sm = np.zeros((xy.shape[1], 3, len(names)))
+    for k in range(len(names)):
+        h = 1e-6 if np.any(gw[k]) else 1e-3  # rad or m: truncation and rounding far below the sigmas
+        xs = []
+        for sgn in (1.0, -1.0):
+            moved = [Pose(p.position + sgn * h * gt[k, f], Rotation.from_rotvec(sgn * h * gw[k, f]).as_matrix() @ p.rotation)
+                     for f, p in enumerate(poses)]
+            xs.append(intersect(xy, moved, camera, model=model).xyz)
+        Sm[:, :, k] = np.where(np.isfinite(xs[0] - xs[1]), (xs[0] - xs[1]) / (2 * h), 0.0)
+    sens = Sm[:, :, ia] if ia is not None else np.zeros((xy.shape[1], 3))
+    return res.covariance + np.einsum("nik,kl,njl->nij", Sm, C, Sm), sens
 
 
 def _ground_pixel(camera: Camera, pose1: Pose, pts_object) -> float:
@@ -771,8 +851,36 @@ def _write_lonlat_dem(job, pts_object, sigma_z, spacing: float, out: Path) -> di
     return write_lonlat_dem_products(out, replace(ll, dem=replace(ll.dem, sigma=corr)))
 
 
+@numba.njit(cache=True)
+def _product_sigmas(cov9, weights):  # pragma: no cover - compiled
+    """``(sigma_xyz, sigma_z)`` from the (N, 9) float32 covariances: the variances along the
+    product axes ``v = cov9 @ weights`` (float32, as ``_rows_dot``), then in float64
+    ``sigma_xyz = sqrt(|v|)`` where ``v >= 0`` (NaN elsewhere) and ``sigma_z = sqrt(max(v_z, 0))``:
+    one pass instead of four array operations (0.5 s -> 0.03 s for 2.7 M points)."""
+    n = cov9.shape[0]
+    sig = np.empty((n, 3))
+    sz = np.empty(n)
+    zero = np.float32(0.0)
+    for i in range(n):
+        for j in range(3):
+            s = zero
+            for q in range(9):
+                s += cov9[i, q] * weights[q, j]
+            v = np.float64(s + zero)
+            sig[i, j] = np.sqrt(abs(v)) if v >= 0 else np.nan
+            if j == 2:
+                sz[i] = np.sqrt(v) if v > 0 else (0.0 if v <= 0 else np.nan)
+    return sig, sz
+
+
 def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectStage, pf: ProductFrame,
-                    out: Path) -> ProductsStage:
+                    out: Path, writers) -> tuple[ProductsStage, dict]:
+    """The DEM arrays, and every product file submitted to the executor ``writers``.
+
+    Returns the record (its ``paths`` are filled by :func:`_finish_products`) and the futures
+    of the writers: the caller joins them (before it saves the record) so that the files are
+    written while the next stage works. Each file is written atomically.
+    """
     from monostereo.io.cloud import write_las, write_ply
     from monostereo.products.dem import GridSpec, grid_points, write_dem_products
 
@@ -786,11 +894,20 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
     xyz = pf.local_from_object(pts_object)
     R = pf.R_object_from_local
     # the diagonal of R^T C R (the variances along the product axes; nothing uses the rest):
-    # var_i = sum_jk R_ji R_ki C_jk, one (N, 9) x (9, 3) product
+    # var_i = sum_jk R_ji R_ki C_jk, one (N, 9) x (9, 3) product (float32: see IntersectStage)
     weights = (R[:, None, :] * R[None, :, :]).reshape(9, 3)
     cov_ok = inter.covariance if every else inter.covariance[ok]
-    var = _rows_dot(cov_ok.reshape(-1, 9), weights.astype(np.float32)).astype(np.float64)  # float32: see IntersectStage
-    sigma_z = np.sqrt(np.maximum(var[:, 2], 0.0))
+    sig_xyz, sigma_z = _product_sigmas(np.ascontiguousarray(cov_ok.reshape(-1, 9), np.float32),
+                                       np.ascontiguousarray(weights, np.float32))
+    outs = job.outputs
+    futures: dict = {}
+    # the writers are independent: the clouds (the longest: LAS 0.6 s, PLY 0.5 s on the 2048 px
+    # scene) start first, while this thread grids the DEM; laspy/numpy, GDAL and zlib release the GIL
+    if outs.cloud:
+        fields = dict(sigma=sig_xyz, miss=inter.miss if every else inter.miss[ok],
+                      angle=inter.angle if every else inter.angle[ok], crs=pf.crs)
+        futures["las"] = writers.submit(write_las, out / "cloud.las", xyz, **fields)
+        futures["ply"] = writers.submit(write_ply, out / "cloud.ply", xyz, **fields)
     o = job.options
     if o.dem_spacing_m is not None:
         spacing = float(o.dem_spacing_m)
@@ -801,22 +918,11 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
     corr = _correlated_sigma(grid, xyz, sigma_z, dem.z.shape)
     corr[~np.isfinite(dem.z) | dem.filled] = np.nan
     dem = replace(dem, sigma=corr)
-    paths: dict[str, str] = {}
-    outs = job.outputs
-    # the writers are independent: two threads overlap them (laspy/numpy, GDAL, zlib and the
-    # remap release the GIL); each file is written atomically, the first error is raised
     jobs: dict[str, Callable[[], object]] = {}
-    if outs.cloud:
-        with np.errstate(invalid="ignore"):
-            sig_xyz = np.where(var >= 0, np.sqrt(np.abs(var)), np.nan)
-        fields = dict(sigma=sig_xyz, miss=inter.miss if every else inter.miss[ok],
-                      angle=inter.angle if every else inter.angle[ok], crs=pf.crs)
-        jobs["las"] = lambda: write_las(out / "cloud.las", xyz, **fields)
-        jobs["ply"] = lambda: write_ply(out / "cloud.ply", xyz, **fields)
+    if outs.dem_lonlat and job.trajectory.frame == "body_fixed":  # the longest of these (0.6 s) first
+        jobs["dem_lonlat"] = lambda: _write_lonlat_dem(job, pts_object, sigma_z, spacing, out)
     if outs.dem:
         jobs["dem"] = lambda: write_dem_products(out, dem, crs=pf.crs)
-    if outs.dem_lonlat and job.trajectory.frame == "body_fixed":
-        jobs["dem_lonlat"] = lambda: _write_lonlat_dem(job, pts_object, sigma_z, spacing, out)
     if outs.ortho:
         from monostereo.products.ortho import orthoimage, write_orthoimage
 
@@ -830,24 +936,28 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
         from monostereo.products.hillshade import write_hillshade_png
 
         jobs["hillshade"] = lambda: write_hillshade_png(out / "hillshade.png", dem.z, dem.spacing)
-    from concurrent.futures import ThreadPoolExecutor
-
-    with ThreadPoolExecutor(max_workers=2, thread_name_prefix="products") as pool:
-        # longest first (measured, 2048 px scene: LAS 0.6 s, lon/lat DEM 0.6, PLY 0.5, DEM 0.2, the rest
-        # < 0.1), so that the two threads end together; any writer not listed goes last
-        first = ("las", "dem_lonlat", "ply", "dem")
-        order = sorted(jobs, key=lambda k: first.index(k) if k in first else len(first))
-        futures = {k: pool.submit(jobs[k]) for k in order}
-    written = {k: f.result() for k, f in futures.items()}  # re-raises the first writer's error
-    for k in ("dem", "dem_lonlat", "las", "ply", "ortho", "hillshade"):  # the order of the summary's products
-        if k in written and isinstance(written[k], dict):
-            paths.update({name: str(p) for name, p in written[k].items()})
-        elif k in written:
-            paths[k] = str(written[k])
+    futures.update({k: writers.submit(fn) for k, fn in jobs.items()})
     valid_sigma = dem.sigma[np.isfinite(dem.sigma)]
     predicted = float(np.median(valid_sigma)) if valid_sigma.size else float("nan")
-    return ProductsStage(dem.grid.x_min, dem.grid.y_max, dem.grid.spacing, dem.z, dem.sigma, dem.count.astype(np.int32),
-                         paths, int(ok.sum()), predicted)
+    rec = ProductsStage(dem.grid.x_min, dem.grid.y_max, dem.grid.spacing, dem.z, dem.sigma,
+                        dem.count.astype(np.int32), {}, int(ok.sum()), predicted)
+    return rec, futures
+
+
+def _finish_products(rec: ProductsStage, futures: dict) -> None:
+    """Wait for the writers of :func:`_stage_products` (re-raising the first error, in the
+    summary's order) and put their paths first in ``rec.paths``."""
+    written = {k: futures[k].result() for k in ("dem", "dem_lonlat", "las", "ply", "ortho", "hillshade")
+               if k in futures}
+    paths: dict[str, str] = {}
+    for k, w in written.items():
+        if isinstance(w, dict):
+            paths.update({name: str(p) for name, p in w.items()})
+        else:
+            paths[k] = str(w)
+    extra = dict(rec.paths)  # e.g. tiepoints_csv, written by the driver
+    rec.paths.clear()
+    rec.paths.update({**paths, **extra})
 
 
 def _write_tie_observations(job, camera, tie: TieStage, out: Path) -> str:
@@ -1129,54 +1239,86 @@ def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = N
     if "tilt" in records:
         pf = product_frame_of(job, records["tilt"].frame)
 
-    def run(k: int, name: str, fn):
+    from concurrent.futures import ThreadPoolExecutor
+
+    # the records are written by one background thread, in stage order (a record is never on
+    # disk without those of the stages before it), while the next stage computes (the intersect
+    # record is 250 MB, 0.1-0.4 s); the records are not modified once saved; joined at the end
+    recorder = ThreadPoolExecutor(max_workers=1, thread_name_prefix="records")
+    saved: list = []
+
+    def save(k: int, name: str, rec) -> None:
+        saved.append(recorder.submit(save_stage, out, k, name, rec))
+
+    def run(k: int, name: str, fn, save_record: bool = True):
         if progress:
             progress(k, n, name, None)
         t0 = time.perf_counter()
         rec = fn()
-        save_stage(out, k, name, rec)
+        if save_record:
+            save(k, name, rec)
         timings[name] = time.perf_counter() - t0
         records[name] = rec
         if progress:
             progress(k, n, name, timings[name])
         return rec
 
-    for k, name in STAGES:
-        if k < start:
-            continue
-        r = records
-        if name == "load":
-            holder = {}
+    # the product files are written by two threads while the report renders (it reads only the
+    # records): the products record is saved once they are all complete (each file is atomic),
+    # just before the report's, so that a crash before leaves no products record (--from 7 redoes it)
+    writers = ThreadPoolExecutor(max_workers=2, thread_name_prefix="products")
+    product_files: dict = {}  # writer -> future, of the products stage run here
+    try:
+        for k, name in STAGES:
+            if k < start:
+                continue
+            r = records
+            if name == "load":
+                holder = {}
 
-            def _load():
-                rec, imgs = _stage_load(job, camera)
-                holder["images"] = imgs
-                return rec
+                def _load():
+                    rec, imgs = _stage_load(job, camera)
+                    holder["images"] = imgs
+                    return rec
 
-            run(k, name, _load)
-            images = holder["images"]
-        elif name == "tilt":
-            run(k, name, lambda: _stage_tilt(job))
-            pf = product_frame_of(job, r["tilt"].frame)
-        elif name == "tiepoints":
-            run(k, name, lambda: _stage_tiepoints(job, camera, images, r["tilt"], pf))
-        elif name == "refine":
-            run(k, name, lambda: _stage_refine(job, camera, r["tilt"], r["tiepoints"]))
-        elif name == "dense":
-            run(k, name, lambda: _stage_dense(job, camera, images, r["refine"], r["tiepoints"], pf))
-        elif name == "intersect":
-            run(k, name, lambda: _stage_intersect(job, camera, r["refine"], r["dense"], r["tiepoints"], r["tilt"].frame))
-        elif name == "products":
-            def _products():
-                rec = _stage_products(job, camera, images, r["refine"], r["intersect"], pf, out)
-                if job.outputs.observations:
-                    rec.paths["tiepoints_csv"] = _write_tie_observations(job, camera, r["tiepoints"], out)
-                return rec
+                run(k, name, _load)
+                images = holder["images"]
+            elif name == "tilt":
+                run(k, name, lambda: _stage_tilt(job))
+                pf = product_frame_of(job, r["tilt"].frame)
+            elif name == "tiepoints":
+                run(k, name, lambda: _stage_tiepoints(job, camera, images, r["tilt"], pf))
+            elif name == "refine":
+                run(k, name, lambda: _stage_refine(job, camera, r["tilt"], r["tiepoints"]))
+            elif name == "dense":
+                run(k, name, lambda: _stage_dense(job, camera, images, r["refine"], r["tiepoints"], pf))
+            elif name == "intersect":
+                run(k, name, lambda: _stage_intersect(job, camera, r["refine"], r["dense"], r["tiepoints"],
+                                                      r["tilt"].frame))
+            elif name == "products":
+                def _products():
+                    rec, files = _stage_products(job, camera, images, r["refine"], r["intersect"], pf, out, writers)
+                    product_files.update(files)
+                    if job.outputs.observations:
+                        rec.paths["tiepoints_csv"] = _write_tie_observations(job, camera, r["tiepoints"], out)
+                    return rec
 
-            run(k, name, _products)
-        elif name == "report":
-            run(k, name, lambda: _stage_report(job, camera, images, r["tilt"], r["tiepoints"], r["refine"], r["dense"],
-                                               r["intersect"], r["products"], pf, out, timings))
+                run(k, name, _products, save_record=False)  # saved when its files are complete (below)
+            elif name == "report":
+                run(k, name, lambda: _stage_report(job, camera, images, r["tilt"], r["tiepoints"], r["refine"],
+                                                   r["dense"], r["intersect"], r["products"], pf, out, timings),
+                    save_record=False)
+                if start <= 7:  # join the product writers; the time waited counts for the products
+                    t0 = time.perf_counter()
+                    _finish_products(records["products"], product_files)
+                    save(7, "products", records["products"])
+                    timings["products"] += time.perf_counter() - t0
+                save(k, name, records["report"])
+    finally:
+        writers.shutdown(wait=True)  # after an error: the running writers end (atomic files) first
+        recorder.shutdown(wait=True)  # and the records of the stages that completed are written
+    for f in saved:
+        f.result()  # re-raises a failed write
     summary = _summary(job, records, timings, out)
     summary["resumed_from_stage"] = start
     if records["load"].digest != job.digest:

@@ -196,7 +196,18 @@ class Refinement:
     parameters : (k,) array
         Their estimates (m for positions, rad for angles), conventional axes.
     covariance : (k, k) array
-        Their covariance (sigma0-scaled).
+        Their covariance (m^2, rad^2, m rad), order ``parameter_names``: the pose block of
+        (J^T W J)^-1 at the solution (W = image sigmas and prior sigmas; the tie points
+        eliminated by the Schur complement), times ``sigma0**2``. The factor is applied
+        both ways (also when sigma0 < 1): the residuals measure the image sigma better
+        than the nominal ``sigma_image`` does once there are hundreds of redundancies, and
+        keeping it keeps ``alpha_sigma`` what it always was. Tested against the scatter
+        of Monte Carlo refinements (tests/test_reconstruct_pose_covariance.py).
+
+        Convention: corrections in the conventional frame ``frame`` (module docstring):
+        ``frame2.dS_j`` moves S2 along ``frame[j]`` (m), ``frame2.dtheta_j`` turns camera 2
+        about ``frame[j]`` (rad), ``common.dtheta_y`` turns every camera about ``frame[1]``;
+        first order, about the refined poses.
     points : (N, 3) array
         Adjusted object coordinates of the inlier tie points (m).
     inliers : (N_in,) bool array
@@ -574,6 +585,7 @@ def refine_poses(
         cov = np.linalg.inv(S) * max(sigma0, 1e-300) ** 2
     except np.linalg.LinAlgError as exc:
         raise ConvergenceError("refinement normal matrix is singular: the pose unknowns are not determined") from exc
+    cov = 0.5 * (cov + cov.T)  # exactly symmetric (the diagonal is unchanged)
 
     p = result.x[:n_pose]
     q = corrections(p)

@@ -109,6 +109,31 @@ def test_spin_other_body_axis_and_size_meets_issue_6_accuracy(tmp_path):
 
 
 @pytest.mark.slow
+def test_spin_precession_option_recovers_the_rates_and_axis_within_their_sigmas(tmp_path):
+    """[adjust] precession = true on a rendered body whose axis cones at 3 deg/s about the lab
+    vertical (12 frames of 256 px, one sample per pixel, 33 deg of the cone;
+    geometry.rotating_body.precessing_body_rotation is the truth): spin.estimate.
+    adjust_precession fits the frames to less than half the fixed-axis RMS, and omega, Omega
+    and the precession axis lie within 3 of its own sigmas of the truth."""
+    from monostereo.io.jobfile import CameraConfig
+    from monostereo.pipeline.spin import SpinScene, run_spin, simulate_spin
+
+    sc = SpinScene(camera=CameraConfig(focal_length_mm=6.4, pixel_pitch_um=10.0, image_size_px=(256, 256)),
+                   n_frames=12, samples=1, precession_rate_deg_s=3.0)
+    job = simulate_spin(sc, tmp_path)
+    job.write_text(job.read_text() + "\n[adjust]\nprecession = true\n")
+    s = run_spin(job, tmp_path)
+    p = s["precession"]
+    assert json.loads((tmp_path / "02_spin.json").read_text())["precession"] == p
+    assert p["rms_px"] < 0.5 * s["rms_px"]
+    assert abs(p["spin_rate_deg_s"] - 8.0) < 3 * p["spin_rate_sigma_deg_s"]
+    assert abs(p["precession_rate_deg_s"] - 3.0) < 3 * p["precession_rate_sigma_deg_s"]
+    err = math.degrees(math.acos(min(1.0, abs(p["precession_axis"][1]))))  # truth: (0, 1, 0)
+    assert err < 3 * p["precession_axis_sigma_deg"]
+    assert p["precession_rate_sigma_deg_s"] < 1.5  # it does tell 3 deg/s from none
+
+
+@pytest.mark.slow
 def test_spin_precessing_body_is_flagged_not_a_fixed_axis(tmp_path):
     """A spin axis that cones at 0.5 deg/s about the lab vertical (geometry.rotating_body.
     precessing_body_rotation; 25 deg from the spin axis, so the axis moves ~1.5 deg over the

@@ -28,6 +28,7 @@ from monostereo.spin import (
     reconstruct_spin,
     render_body,
 )
+from monostereo.spin.estimate import SpinMotion
 from monostereo.units import DEGREE, METRE, MILLIMETRE
 
 CAM = Camera(0.008, pixel_pitch=10e-6, image_size=(160, 160))
@@ -322,6 +323,75 @@ def test_known_length_bad_inputs_are_typed_errors_naming_the_value(noisy_relativ
         apply_known_length(rel, xy, CAM, POSE0, length=length, frame=0, a_px=a_px, b_px=a_px + 0.5)
     with pytest.raises(InputError, match="frame = 9"):
         apply_known_length(rel, xy, CAM, POSE0, length=length, frame=9, a_px=a_px, b_px=b_px)
+
+
+def _correlated_noise(px, rng, *, scale_px, fraction):
+    """Unit-variance image noise of one frame: a share ``fraction`` of its variance is a
+    Gaussian-kernel field of width ``scale_px`` over the points (neighbours err together),
+    the rest independent."""
+    D = np.linalg.norm(px[:, None] - px[None], axis=2)
+    W = np.exp(-0.5 * (D / scale_px) ** 2)
+    W /= np.sqrt((W**2).sum(axis=1, keepdims=True))
+    n = len(px)
+    return math.sqrt(1 - fraction) * rng.normal(0, 1, (n, 2)) + math.sqrt(fraction) * W @ rng.normal(0, 1, (n, 2))
+
+
+@pytest.mark.slow
+def test_rate_sigma_is_honest_when_neighbouring_points_err_together(body):
+    """The reported rate sigma must match the scatter of the rate over noise seeds when the
+    errors of neighbouring points of a frame are correlated (the re-measured tracks of the
+    rendered demo: correlation 0.2 within 5 px, 0.1 at 5-10 px). Reference: the
+    spatial-HAC sandwich (Conley 1999, J. Econometrics 92, 1) behind adjust_spin's
+    ``neighbour_px``. 30 seeds of 0.1 px noise, half of its variance a 6 px wide field: the
+    z-scores' std must lie in [0.7, 1.4] (clustering by point alone gives 1.7; the std of 30
+    z-scores itself scatters by ~13 %)."""
+    xy0, _ = exact_tracks(body, n=100, seed=1)
+    L = float(AXIS.distance(POSE0.position))
+    O = AXIS.point + ((POSE0.position - AXIS.point) @ AXIS.direction) * AXIS.direction
+    start = SpinMotion(SpinAxis(O, AXIS.direction), RATE * TIMES, RATE, TIMES, L, True)
+    seen = np.all(np.isfinite(xy0), axis=2)
+    px = np.where(seen[..., None], xy0, 0.0) / 10e-6  # pixel units (any origin)
+    z = []
+    for s in range(30):
+        rng = np.random.default_rng(100 + s)
+        e = np.stack([_correlated_noise(px[i], rng, scale_px=6.0, fraction=0.5) for i in range(len(TIMES))])
+        a = adjust_spin(xy0 + 0.1 * 10e-6 * e, CAM, POSE0, start, model="rate")
+        z.append((a.motion.spin_rate - RATE) / a.sigma_rate)
+    assert 0.7 <= np.std(z, ddof=1) <= 1.4
+    assert abs(np.mean(z)) < 3 * 1.4 / math.sqrt(len(z))
+
+
+@pytest.mark.slow
+def test_adjust_precession_recovers_a_steady_precession_within_its_sigmas(body):
+    """monostereo.spin.adjust_precession on exact tracks (0.1 px noise) of a body whose axis
+    cones at 3 deg/s about the lab's +Y (B(t) = R_p(Omega t) R_k0(omega t), geometry.
+    rotating_body.precessing_body_rotation; 12 frames, 33 deg of the cone): the fixed-axis
+    fit is flagged (fixed_axis_check) and leaves 0.29 px RMS; the precession model fits to the
+    noise and gives omega, Omega and p within 3 of its own sigmas, starting from the halves."""
+    from monostereo.geometry.rotating_body import equivalent_pose_from_body_rotation, precessing_body_rotation
+    from monostereo.spin.estimate import adjust_precession, fixed_axis_check
+
+    times = np.arange(12) * 1.0
+    P, W = np.array([0.0, 1.0, 0.0]), 3 * DEGREE
+    B = precessing_body_rotation(AXIS.direction, RATE, P, W, times)
+    poses = [equivalent_pose_from_body_rotation(POSE0, b, AXIS.point) for b in B]
+    rng = np.random.default_rng(1)
+    d = CAM.ray_from_photo(CAM.photo_from_pixel(rng.uniform(20, 140, (300, 2))))
+    t = cast_body_rays(body, POSE0.position, d)
+    X = d[np.isfinite(t)] * t[np.isfinite(t), None]
+    xy = project(X, poses, CAM)
+    for i, p in enumerate(poses):
+        v = X - p.position
+        xy[i, ~(np.abs(cast_body_rays(body, p.position, v) - np.linalg.norm(v, axis=1)) < 1e-6)] = np.nan
+    xy += rng.normal(0.0, 0.1 * 10e-6, xy.shape)
+    sol = reconstruct_spin(xy, CAM, times=times, L=float(AXIS.distance(POSE0.position)))
+    assert not fixed_axis_check(xy, CAM, POSE0, sol.adjustment)["consistent"]
+    pa = adjust_precession(xy, CAM, POSE0, sol.adjustment, max_nfev=120)
+    assert pa.rms_px < 0.6 * sol.adjustment.rms_px
+    assert abs(pa.spin_rate - RATE) < 3 * pa.sigma_spin_rate
+    assert abs(pa.precession_rate - W) < 3 * pa.sigma_precession_rate
+    assert math.acos(min(1.0, abs(pa.precession_axis @ P))) < 3 * pa.sigma_precession_axis_rad + 0.5 * DEGREE
+    assert pa.sigma_precession_rate < 0.5 * DEGREE
 
 
 # ----------------------------------------------------------------------------- re-measurement

@@ -16,7 +16,7 @@ def register(app: typer.Typer) -> None:
         job: Path = typer.Argument(None, help="Spin job (TOML): camera, camera_pose, frames, optional scale/known/truth."),
         out: Path = typer.Option(..., "--out", "-o", help="Output directory (stages 01..04 and summary.json)."),
         demo: bool = typer.Option(False, "--demo", help="Simulate the demo body into --out first, then run its job."),
-        frames: int = typer.Option(8, "--frames", help="Demo: number of frames (8 deg apart)."),
+        frames: int = typer.Option(12, "--frames", help="Demo: number of frames (8 deg apart; 12 keeps the rate error < 0.1 % by > 3 sigma)."),
         size: int = typer.Option(320, "--size", help="Demo: frame width = height (px); the focal length scales with it."),
         samples: int = typer.Option(4, "--samples", help="Demo: samples per pixel (perfect square)."),
         seed: int = typer.Option(0, "--seed", help="Demo: seed of the sensor noise."),

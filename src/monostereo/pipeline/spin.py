@@ -59,6 +59,9 @@ A spin job (TOML; units in the key names)::
     sigma_px = 0.3
     outlier_px = 2.0
     min_observations = 3           # points need >= 3 frames (2-ray mismatches are undetectable)
+    precession = false             # also fit B(t) = R_p(Omega t) R_k0(omega t) (>= 6 frames with
+                                   # times): 02_spin.json / summary.json "precession"; the points
+                                   # stay those of the fixed-axis fit
 
 Convention: lab frame of the camera pose and the axis; body frame = lab frame at frame 0;
 ``R_object_from_camera = Rx(omega) Ry(phi) Rz(kappa)`` from ``opk_deg``; the body turns
@@ -180,6 +183,7 @@ class AdjustConfig(_Strict):
     sigma_px: FiniteFloat = Field(default=0.3, gt=0)
     outlier_px: FiniteFloat = Field(default=2.0, gt=0)
     min_observations: int = Field(default=3, ge=2)
+    precession: bool = False  # also fit a steady precession (spin.estimate.adjust_precession): 02_spin.json "precession"
 
 
 class SpinJob(_Strict):
@@ -471,6 +475,15 @@ def run_spin(job: SpinJob | str | os.PathLike, out_dir, *, progress: Callable[[s
                 f"(sigma {axis_check['axis_drift_sigma_deg'] or float('nan'):.2g} deg)"
                 + ("" if axis_check["consistent"] else ": NOT a fixed axis (precession or nutation?) - the rate and "
                    "axis are those of a fixed-axis fit"))
+    precession = None
+    if job.adjust.precession and sol.adjustment is not None and times is not None and len(job.frames) >= 6:
+        from monostereo.spin.estimate import adjust_precession
+
+        pa = adjust_precession(xy, camera, cpose, sol.adjustment)
+        precession = pa.summary()
+        say(f"02 spin: precession: omega {precession['spin_rate_deg_s']:.4g} deg/s, Omega "
+            f"{precession['precession_rate_deg_s']:.3g} deg/s (sigma {precession['precession_rate_sigma_deg_s'] or math.nan:.2g}),"
+            f" RMS {pa.rms_px:.3g} px (fixed axis {sol.adjustment.rms_px:.3g} px)")
     source = "L" if sol.motion.scale_known else None
     kl = None
     if kl_frame is not None:
@@ -497,7 +510,8 @@ def run_spin(job: SpinJob | str | os.PathLike, out_dir, *, progress: Callable[[s
     spin = {"motion": sol.motion.summary(),
             "initial": None if sol.initial is None else sol.initial.summary(),
             "pairs": [{"i": p.i, "j": p.j, "n_points": p.n_points, "n_inliers": p.n_inliers} for p in sol.pairs],
-            "paper_base": sol.paper_base, "scale": scale, "refine": refine_info, "fixed_axis_check": axis_check}
+            "paper_base": sol.paper_base, "scale": scale, "refine": refine_info, "fixed_axis_check": axis_check,
+            "precession": precession}
     if sol.adjustment is not None:
         a = sol.adjustment
         spin["adjustment"] = {"model": a.model, "rms_px": a.rms_px, "rms_px_per_frame": a.rms_px_per_frame,
@@ -529,6 +543,7 @@ def run_spin(job: SpinJob | str | os.PathLike, out_dir, *, progress: Callable[[s
         "paper_base_scale_error": sol.paper_base[0]["scale_error"] if sol.paper_base else None,
         "fixed_axis_consistent": None if axis_check is None else axis_check["consistent"],
         "fixed_axis_check": axis_check,
+        "precession": precession,
     }
     if job.truth is not None:
         acc = spin_accuracy(sol, camera, cpose, json.loads(job.resolve(job.truth).read_text()), xy=xy)
@@ -748,7 +763,7 @@ def _paper_pair(camera, camera_pose, body, axis_t, rate_t, scene, xy) -> dict:
     return out
 
 
-def spin_demo(out_dir, *, n_frames: int = 8, size_px: int = 320, samples: int = 4, seed: int = 0,
+def spin_demo(out_dir, *, n_frames: int = 12, size_px: int = 320, samples: int = 4, seed: int = 0,
               exposure: float = 1.5, progress: Callable[[str], None] | None = None) -> dict:
     """Simulate the demo body (:class:`SpinScene` defaults), then run the job; returns the summary.
 

@@ -22,8 +22,10 @@ frame at the first frame (it turns with the body); the body turns right-handed a
 from monostereo.spin.body import SpinningBody, cast_body_rays, potato_body, render_body
 from monostereo.spin.estimate import (
     PairMotion,
+    PrecessionAdjustment,
     SpinMotion,
     SpinSolution,
+    adjust_precession,
     adjust_spin,
     body_mask,
     fixed_axis_check,
@@ -48,6 +50,8 @@ __all__ = [
     "body_mask",
     "reconstruct_spin",
     "fixed_axis_check",
+    "adjust_precession",
+    "PrecessionAdjustment",
     "RefinedTracks",
     "refine_tracks",
     "KnownLength",

@@ -164,13 +164,7 @@ def _unit_ray(R, i, uu, vv):
 @numba.njit(cache=True, inline="always", error_model="numpy")
 def _solve_sym3(a00, a01, a02, a11, a12, a22, b0, b1, b2):
     """Closed-form solve of a symmetric 3x3 system; ok=False when (near) singular."""
-    c00 = a11 * a22 - a12 * a12
-    c01 = a02 * a12 - a01 * a22
-    c02 = a01 * a12 - a02 * a11
-    c11 = a00 * a22 - a02 * a02
-    c12 = a01 * a02 - a00 * a12
-    c22 = a00 * a11 - a01 * a01
-    det = a00 * c00 + a01 * c01 + a02 * c02
+    c00, c01, c02, c11, c12, c22, det = _adjugate(a00, a01, a02, a11, a12, a22)
     tr = a00 + a11 + a22
     if not (det > _SINGULAR_REL * tr * tr * tr) or not math.isfinite(det):
         return False, 0.0, 0.0, 0.0, det, c00, c01, c02, c11, c12, c22
@@ -178,6 +172,131 @@ def _solve_sym3(a00, a01, a02, a11, a12, a22, b0, b1, b2):
     x1 = (c01 * b0 + c11 * b1 + c12 * b2) / det
     x2 = (c02 * b0 + c12 * b1 + c22 * b2) / det
     return True, x0, x1, x2, det, c00, c01, c02, c11, c12, c22
+
+
+# helpers of the covariance kernels (_rigorous_cov_kernel, _pose_cov_kernel): inlined, so the
+# float operations and their order are those of the code written out in place
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _normal_matrix(obs, k, x0, y0, ifx, ify, R, d, im, seen):
+    """Unit rays d[i], 1/|m_i| im[i] and seen[i] of point k; the upper A = sum_i (I - d_i d_i^T)."""
+    a00 = a01 = a02 = a11 = a12 = a22 = 0.0
+    for i in range(obs.shape[0]):
+        uu = (obs[i, k, 0] - x0) * ifx
+        vv = (obs[i, k, 1] - y0) * ify
+        if not (math.isfinite(uu) and math.isfinite(vv)):
+            seen[i] = False
+            continue
+        seen[i] = True
+        dx, dy, dz = _unit_ray(R, i, uu, vv)
+        d[i, 0] = dx
+        d[i, 1] = dy
+        d[i, 2] = dz
+        im[i] = 1.0 / math.sqrt(uu * uu + vv * vv + 1.0)
+        a00 += 1.0 - dx * dx
+        a01 -= dx * dy
+        a02 -= dx * dz
+        a11 += 1.0 - dy * dy
+        a12 -= dy * dz
+        a22 += 1.0 - dz * dz
+    return a00, a01, a02, a11, a12, a22
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _adjugate(a00, a01, a02, a11, a12, a22):
+    """Upper adjugate (cofactors) and determinant of a symmetric 3x3 matrix."""
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    return c00, c01, c02, c11, c12, c22, det
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _point_system(obs, xyz, k, x0, y0, ifx, ify, R, d, im, seen):
+    """Point k's rays (as _normal_matrix) and ok, x, the adjugate of A and 1/det A; ok=False
+    (nothing else meaningful) where x is not finite or A is singular."""
+    px = xyz[k, 0]
+    py = xyz[k, 1]
+    pz = xyz[k, 2]
+    if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz)):
+        return False, px, py, pz, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    a00, a01, a02, a11, a12, a22 = _normal_matrix(obs, k, x0, y0, ifx, ify, R, d, im, seen)
+    c00, c01, c02, c11, c12, c22, det = _adjugate(a00, a01, a02, a11, a12, a22)
+    if not (det > 0.0) or not math.isfinite(det):
+        return False, px, py, pz, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    return True, px, py, pz, c00, c01, c02, c11, c12, c22, 1.0 / det
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _no_point(cov, sens, k):
+    """Point k has no covariance: cov NaN, sens zero."""
+    for p in range(3):
+        sens[k, p] = 0.0
+        for q in range(3):
+            cov[k, p, q] = np.nan
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _ray_lever(d, S, i, px, py, pz):
+    """Unit ray d_i, r_i = S_i - x and d_i . r_i."""
+    dx = d[i, 0]
+    dy = d[i, 1]
+    dz = d[i, 2]
+    rx = S[i, 0] - px
+    ry = S[i, 1] - py
+    rz = S[i, 2] - pz
+    return dx, dy, dz, rx, ry, rz, dx * rx + dy * ry + dz * rz
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _photo_ray_change(R, i, c, sc, dx, dy, dz):
+    """dd/d(photo coordinate c) = (I - d d^T) R[:, c] sc, sc = 1 / (f_c |m|)."""
+    qx = R[i, 0, c]
+    qy = R[i, 1, c]
+    qz = R[i, 2, c]
+    qd = qx * dx + qy * dy + qz * dz
+    return (qx - qd * dx) * sc, (qy - qd * dy) * sc, (qz - qd * dz) * sc
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _cross(ax, ay, az, dx, dy, dz):
+    """a x d: the change of the ray d turned about the axis a."""
+    return ay * dz - az * dy, az * dx - ax * dz, ax * dy - ay * dx
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _ray_rhs(ex, ey, ez, dx, dy, dz, rx, ry, rz, dr):
+    """dd (d . r) + d (dd . r): the right-hand side of a ray change dd = e."""
+    er = ex * rx + ey * ry + ez * rz
+    return ex * dr + dx * er, ey * dr + dy * er, ez * dr + dz * er
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _neg_solve(c00, c01, c02, c11, c12, c22, idet, h0, h1, h2):
+    """-A^-1 h with A^-1 = adjugate * idet."""
+    return (-(c00 * h0 + c01 * h1 + c02 * h2) * idet,
+            -(c01 * h0 + c11 * h1 + c12 * h2) * idet,
+            -(c02 * h0 + c12 * h1 + c22 * h2) * idet)
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _add_outer(s00, s01, s02, s11, s12, s22, w, g0, g1, g2):
+    """Upper s + w g g^T."""
+    return (s00 + w * g0 * g0, s01 + w * g0 * g1, s02 + w * g0 * g2,
+            s11 + w * g1 * g1, s12 + w * g1 * g2, s22 + w * g2 * g2)
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _store_sym(cov, k, s00, s01, s02, s11, s12, s22):
+    cov[k, 0, 0] = s00
+    cov[k, 0, 1] = cov[k, 1, 0] = s01
+    cov[k, 0, 2] = cov[k, 2, 0] = s02
+    cov[k, 1, 1] = s11
+    cov[k, 1, 2] = cov[k, 2, 1] = s12
+    cov[k, 2, 2] = s22
 
 
 _CHUNK = 2048  # points per parallel task (one scratch array of rays per task)
@@ -424,84 +543,26 @@ def _rigorous_cov_kernel(obs, x0, y0, fx, fy, R, S, sig2, xyz, rot_frame, ax, ay
         im = np.empty(n)
         seen = np.empty(n, dtype=np.bool_)
         for k in range(ch * _CHUNK, min(N, (ch + 1) * _CHUNK)):
-            px = xyz[k, 0]
-            py = xyz[k, 1]
-            pz = xyz[k, 2]
-            if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz)):
-                for p in range(3):
-                    sens[k, p] = 0.0
-                    for q in range(3):
-                        cov[k, p, q] = np.nan
+            ok, px, py, pz, c00, c01, c02, c11, c12, c22, idet = _point_system(obs, xyz, k, x0, y0, ifx, ify,
+                                                                                R, d, im, seen)
+            if not ok:
+                _no_point(cov, sens, k)
                 continue
-            a00 = a01 = a02 = a11 = a12 = a22 = 0.0
-            for i in range(n):
-                uu = (obs[i, k, 0] - x0) * ifx
-                vv = (obs[i, k, 1] - y0) * ify
-                if not (math.isfinite(uu) and math.isfinite(vv)):
-                    seen[i] = False
-                    continue
-                seen[i] = True
-                dx, dy, dz = _unit_ray(R, i, uu, vv)
-                d[i, 0] = dx
-                d[i, 1] = dy
-                d[i, 2] = dz
-                im[i] = 1.0 / math.sqrt(uu * uu + vv * vv + 1.0)
-                a00 += 1.0 - dx * dx
-                a01 -= dx * dy
-                a02 -= dx * dz
-                a11 += 1.0 - dy * dy
-                a12 -= dy * dz
-                a22 += 1.0 - dz * dz
-            c00 = a11 * a22 - a12 * a12
-            c01 = a02 * a12 - a01 * a22
-            c02 = a01 * a12 - a02 * a11
-            c11 = a00 * a22 - a02 * a02
-            c12 = a01 * a02 - a00 * a12
-            c22 = a00 * a11 - a01 * a01
-            det = a00 * c00 + a01 * c01 + a02 * c02
-            if not (det > 0.0) or not math.isfinite(det):
-                for p in range(3):
-                    sens[k, p] = 0.0
-                    for q in range(3):
-                        cov[k, p, q] = np.nan
-                continue
-            idet = 1.0 / det
             s00 = s01 = s02 = s11 = s12 = s22 = 0.0
             t0 = t1 = t2 = 0.0
             for i in range(n):
                 if not seen[i]:
                     continue
-                dx = d[i, 0]
-                dy = d[i, 1]
-                dz = d[i, 2]
-                rx = S[i, 0] - px
-                ry = S[i, 1] - py
-                rz = S[i, 2] - pz
-                dr = dx * rx + dy * ry + dz * rz
+                dx, dy, dz, rx, ry, rz, dr = _ray_lever(d, S, i, px, py, pz)
                 for c in range(3):
                     if c < 2:
-                        # dd/d(photo coordinate c) = (I - d d^T) R[:, c] / (f_c |m|)
-                        sc = im[i] * (ifx if c == 0 else ify)
-                        qx = R[i, 0, c]
-                        qy = R[i, 1, c]
-                        qz = R[i, 2, c]
-                        qd = qx * dx + qy * dy + qz * dz
-                        ex = (qx - qd * dx) * sc
-                        ey = (qy - qd * dy) * sc
-                        ez = (qz - qd * dz) * sc
+                        ex, ey, ez = _photo_ray_change(R, i, c, im[i] * (ifx if c == 0 else ify), dx, dy, dz)
                     else:
                         if i != rot_frame:
                             continue
-                        ex = ay * dz - az * dy
-                        ey = az * dx - ax * dz
-                        ez = ax * dy - ay * dx
-                    er = ex * rx + ey * ry + ez * rz
-                    h0 = ex * dr + dx * er
-                    h1 = ey * dr + dy * er
-                    h2 = ez * dr + dz * er
-                    g0 = -(c00 * h0 + c01 * h1 + c02 * h2) * idet
-                    g1 = -(c01 * h0 + c11 * h1 + c12 * h2) * idet
-                    g2 = -(c02 * h0 + c12 * h1 + c22 * h2) * idet
+                        ex, ey, ez = _cross(ax, ay, az, dx, dy, dz)
+                    h0, h1, h2 = _ray_rhs(ex, ey, ez, dx, dy, dz, rx, ry, rz, dr)
+                    g0, g1, g2 = _neg_solve(c00, c01, c02, c11, c12, c22, idet, h0, h1, h2)
                     if c < 2:
                         w = sig2[i]
                     else:
@@ -509,21 +570,11 @@ def _rigorous_cov_kernel(obs, x0, y0, fx, fy, R, S, sig2, xyz, rot_frame, ax, ay
                         t1 = g1
                         t2 = g2
                         w = rot_var
-                    s00 += w * g0 * g0
-                    s01 += w * g0 * g1
-                    s02 += w * g0 * g2
-                    s11 += w * g1 * g1
-                    s12 += w * g1 * g2
-                    s22 += w * g2 * g2
+                    s00, s01, s02, s11, s12, s22 = _add_outer(s00, s01, s02, s11, s12, s22, w, g0, g1, g2)
             sens[k, 0] = t0
             sens[k, 1] = t1
             sens[k, 2] = t2
-            cov[k, 0, 0] = s00
-            cov[k, 0, 1] = cov[k, 1, 0] = s01
-            cov[k, 0, 2] = cov[k, 2, 0] = s02
-            cov[k, 1, 1] = s11
-            cov[k, 1, 2] = cov[k, 2, 1] = s12
-            cov[k, 2, 2] = s22
+            _store_sym(cov, k, s00, s01, s02, s11, s12, s22)
 
 
 @numba.njit(parallel=True, cache=True, error_model="numpy")
@@ -1199,44 +1250,11 @@ def _pose_cov_kernel(obs, x0, y0, fx, fy, R, S, xyz, sig2, gt, gw, active, L, co
         seen = np.empty(n, dtype=np.bool_)
         h = np.empty((K, 3))
         for k in range(ch * _CHUNK, min(N, (ch + 1) * _CHUNK)):
-            px = xyz[k, 0]
-            py = xyz[k, 1]
-            pz = xyz[k, 2]
-            a00 = a01 = a02 = a11 = a12 = a22 = 0.0
-            good = math.isfinite(px) and math.isfinite(py) and math.isfinite(pz)
-            if good:
-                for i in range(n):
-                    uu = (obs[i, k, 0] - x0) * ifx
-                    vv = (obs[i, k, 1] - y0) * ify
-                    if not (math.isfinite(uu) and math.isfinite(vv)):
-                        seen[i] = False
-                        continue
-                    seen[i] = True
-                    dx, dy, dz = _unit_ray(R, i, uu, vv)
-                    d[i, 0] = dx
-                    d[i, 1] = dy
-                    d[i, 2] = dz
-                    im[i] = 1.0 / math.sqrt(uu * uu + vv * vv + 1.0)
-                    a00 += 1.0 - dx * dx
-                    a01 -= dx * dy
-                    a02 -= dx * dz
-                    a11 += 1.0 - dy * dy
-                    a12 -= dy * dz
-                    a22 += 1.0 - dz * dz
-            c00 = a11 * a22 - a12 * a12
-            c01 = a02 * a12 - a01 * a22
-            c02 = a01 * a12 - a02 * a11
-            c11 = a00 * a22 - a02 * a02
-            c12 = a01 * a02 - a00 * a12
-            c22 = a00 * a11 - a01 * a01
-            det = a00 * c00 + a01 * c01 + a02 * c02
-            if not good or not (det > 0.0) or not math.isfinite(det):
-                for p in range(3):
-                    sens[k, p] = 0.0
-                    for q in range(3):
-                        cov[k, p, q] = np.nan
+            ok, px, py, pz, c00, c01, c02, c11, c12, c22, idet = _point_system(obs, xyz, k, x0, y0, ifx, ify,
+                                                                                R, d, im, seen)
+            if not ok:
+                _no_point(cov, sens, k)
                 continue
-            idet = 1.0 / det
             s00 = s01 = s02 = s11 = s12 = s22 = 0.0
             for j in range(K):
                 h[j, 0] = 0.0
@@ -1245,51 +1263,25 @@ def _pose_cov_kernel(obs, x0, y0, fx, fy, R, S, xyz, sig2, gt, gw, active, L, co
             for i in range(n):
                 if not seen[i]:
                     continue
-                dx = d[i, 0]
-                dy = d[i, 1]
-                dz = d[i, 2]
-                rx = S[i, 0] - px
-                ry = S[i, 1] - py
-                rz = S[i, 2] - pz
-                dr = dx * rx + dy * ry + dz * rz
-                # image part: dd/d(photo coordinate c) = (I - d d^T) R[:, c] / (f_c |m|)
+                dx, dy, dz, rx, ry, rz, dr = _ray_lever(d, S, i, px, py, pz)
+                # image part (as _rigorous_cov_kernel)
                 w = sig2[i]
                 for c in range(2):
-                    sc = im[i] * (ifx if c == 0 else ify)
-                    qx = R[i, 0, c]
-                    qy = R[i, 1, c]
-                    qz = R[i, 2, c]
-                    qd = qx * dx + qy * dy + qz * dz
-                    ex = (qx - qd * dx) * sc
-                    ey = (qy - qd * dy) * sc
-                    ez = (qz - qd * dz) * sc
-                    er = ex * rx + ey * ry + ez * rz
-                    e0 = ex * dr + dx * er
-                    e1 = ey * dr + dy * er
-                    e2 = ez * dr + dz * er
-                    s00 += w * e0 * e0
-                    s01 += w * e0 * e1
-                    s02 += w * e0 * e2
-                    s11 += w * e1 * e1
-                    s12 += w * e1 * e2
-                    s22 += w * e2 * e2
+                    ex, ey, ez = _photo_ray_change(R, i, c, im[i] * (ifx if c == 0 else ify), dx, dy, dz)
+                    e0, e1, e2 = _ray_rhs(ex, ey, ez, dx, dy, dz, rx, ry, rz, dr)
+                    s00, s01, s02, s11, s12, s22 = _add_outer(s00, s01, s02, s11, s12, s22, w, e0, e1, e2)
                 for j in range(K):
                     if not active[j, i]:
                         continue
-                    wx = gw[j, i, 0]
-                    wy = gw[j, i, 1]
-                    wz = gw[j, i, 2]
+                    ex, ey, ez = _cross(gw[j, i, 0], gw[j, i, 1], gw[j, i, 2], dx, dy, dz)
+                    e0, e1, e2 = _ray_rhs(ex, ey, ez, dx, dy, dz, rx, ry, rz, dr)
                     tx = gt[j, i, 0]
                     ty = gt[j, i, 1]
                     tz = gt[j, i, 2]
-                    ex = wy * dz - wz * dy
-                    ey = wz * dx - wx * dz
-                    ez = wx * dy - wy * dx
-                    er = ex * rx + ey * ry + ez * rz
                     td = tx * dx + ty * dy + tz * dz
-                    h[j, 0] += ex * dr + dx * er - (tx - td * dx)
-                    h[j, 1] += ey * dr + dy * er - (ty - td * dy)
-                    h[j, 2] += ez * dr + dz * er - (tz - td * dz)
+                    h[j, 0] += e0 - (tx - td * dx)
+                    h[j, 1] += e1 - (ty - td * dy)
+                    h[j, 2] += e2 - (tz - td * dz)
             for m in range(M):
                 v0 = v1 = v2 = 0.0
                 for j in range(K):
@@ -1297,19 +1289,10 @@ def _pose_cov_kernel(obs, x0, y0, fx, fy, R, S, xyz, sig2, gt, gw, active, L, co
                     v0 += lj * h[j, 0]
                     v1 += lj * h[j, 1]
                     v2 += lj * h[j, 2]
-                s00 += v0 * v0
-                s01 += v0 * v1
-                s02 += v0 * v2
-                s11 += v1 * v1
-                s12 += v1 * v2
-                s22 += v2 * v2
+                s00, s01, s02, s11, s12, s22 = _add_outer(s00, s01, s02, s11, s12, s22, 1.0, v0, v1, v2)
             if col >= 0:
-                h0 = h[col, 0]
-                h1 = h[col, 1]
-                h2 = h[col, 2]
-                sens[k, 0] = -(c00 * h0 + c01 * h1 + c02 * h2) * idet
-                sens[k, 1] = -(c01 * h0 + c11 * h1 + c12 * h2) * idet
-                sens[k, 2] = -(c02 * h0 + c12 * h1 + c22 * h2) * idet
+                sens[k, 0], sens[k, 1], sens[k, 2] = _neg_solve(c00, c01, c02, c11, c12, c22, idet,
+                                                                h[col, 0], h[col, 1], h[col, 2])
             else:
                 sens[k, 0] = 0.0
                 sens[k, 1] = 0.0
@@ -1325,12 +1308,9 @@ def _pose_cov_kernel(obs, x0, y0, fx, fy, R, S, xyz, sig2, gt, gw, active, L, co
             t21 = c02 * s01 + c12 * s11 + c22 * s12
             t22 = c02 * s02 + c12 * s12 + c22 * s22
             i2 = idet * idet
-            cov[k, 0, 0] = (t00 * c00 + t01 * c01 + t02 * c02) * i2
-            cov[k, 0, 1] = cov[k, 1, 0] = (t00 * c01 + t01 * c11 + t02 * c12) * i2
-            cov[k, 0, 2] = cov[k, 2, 0] = (t00 * c02 + t01 * c12 + t02 * c22) * i2
-            cov[k, 1, 1] = (t10 * c01 + t11 * c11 + t12 * c12) * i2
-            cov[k, 1, 2] = cov[k, 2, 1] = (t10 * c02 + t11 * c12 + t12 * c22) * i2
-            cov[k, 2, 2] = (t20 * c02 + t21 * c12 + t22 * c22) * i2
+            _store_sym(cov, k, (t00 * c00 + t01 * c01 + t02 * c02) * i2, (t00 * c01 + t01 * c11 + t02 * c12) * i2,
+                       (t00 * c02 + t01 * c12 + t02 * c22) * i2, (t10 * c01 + t11 * c11 + t12 * c12) * i2,
+                       (t10 * c02 + t11 * c12 + t12 * c22) * i2, (t20 * c02 + t21 * c12 + t22 * c22) * i2)
 
 
 def pose_covariance(xy, poses, camera: Camera, xyz, translations, rotations, covariance, *, sigma=None,

@@ -106,6 +106,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from monostereo.errors import ConfigError
 from monostereo.io.jobfile import CameraConfig, load_toml, validation_message
+from monostereo.orbit.attitude import law_key_error
 
 __all__ = [
     "ReconstructJob",
@@ -244,10 +245,9 @@ class AttitudeConfig(_Strict):
 
     @model_validator(mode="after")
     def _law_keys(self):
-        if (self.law == "inertial") != (self.inertial_opk_deg is not None):
-            raise ValueError("attitude.inertial_opk_deg goes with attitude.law = 'inertial' (and is required by it)")
-        if (self.law == "table") != (self.table is not None):
-            raise ValueError("attitude.table (a CSV t_s,qw,qx,qy,qz) goes with attitude.law = 'table' (and is required by it)")
+        error = law_key_error(self.law, inertial_opk_deg=self.inertial_opk_deg, table=self.table)
+        if error:
+            raise ValueError(error)
         if self.law == "follow" and any(self.mount_opk_deg):
             raise ValueError("attitude.mount_opk_deg needs a law other than 'follow' (the follow law's camera axes "
                              "are the conventional axes): give attitude.law = 'velocity' with the mount")

@@ -22,7 +22,7 @@ from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose
 from monostereo.match.tiepoints import FILTERS, check_image_size, detect_features, match_features
 
-__all__ = ["Tracks", "match_tracks"]
+__all__ = ["Tracks", "match_tracks", "observation_counts", "photo_xy_of_tracks"]
 
 
 @dataclass(frozen=True)
@@ -58,17 +58,31 @@ class Tracks:
     @property
     def n_observations(self) -> np.ndarray:
         """Frames in which each track is observed, shape (N,)."""
-        return np.sum(np.all(np.isfinite(self.colrow), axis=2), axis=0)
+        return observation_counts(self.colrow)
 
     def photo_xy(self, camera: Camera) -> np.ndarray:
         """Photo coordinates (m) of the tracks, (n_frames, N, 2), NaN kept: ``intersect``'s ``xy``.
 
         Convention: photo x right, y up (m), principal point included, distortion kept.
         """
-        out = np.full(self.colrow.shape, np.nan)
-        ok = np.all(np.isfinite(self.colrow), axis=2)
-        out[ok] = camera.photo_from_pixel(self.colrow[ok])
-        return out
+        return photo_xy_of_tracks(self.colrow, camera)
+
+
+def observation_counts(colrow: np.ndarray) -> np.ndarray:
+    """Frames in which each track of ``colrow`` (n_frames, N, 2; NaN = unseen) is observed, (N,)."""
+    return np.sum(np.all(np.isfinite(colrow), axis=2), axis=0)
+
+
+def photo_xy_of_tracks(colrow: np.ndarray, camera: Camera) -> np.ndarray:
+    """Photo coordinates (m) of track pixels ``colrow`` (n_frames, N, 2), NaN kept.
+
+    Convention: pixel (col, row) in, photo x right, y up (m) out, principal point included,
+    distortion kept (``camera.photo_from_pixel``).
+    """
+    out = np.full(colrow.shape, np.nan)
+    ok = np.all(np.isfinite(colrow), axis=2)
+    out[ok] = camera.photo_from_pixel(colrow[ok])
+    return out
 
 
 class _UnionFind:

@@ -31,10 +31,31 @@ __all__ = [
     "inertial_attitude",
     "AttitudeTable",
     "slerp",
+    "law_key_error",
 ]
 
 #: The attitude laws :func:`attitude` understands.
 LAWS = ("velocity", "nadir", "inertial", "table")
+
+
+
+def law_key_error(law: str, *, inertial_opk_deg, table) -> str | None:
+    """What is wrong with the keys of an ``[attitude]`` table (scene or job file), or None.
+
+    ``inertial_opk_deg`` goes with (and is required by) law ``"inertial"``, ``table`` with
+    law ``"table"``: the file validators turn the message into their ConfigError.
+
+    >>> law_key_error("nadir", inertial_opk_deg=None, table=None) is None
+    True
+    >>> law_key_error("table", inertial_opk_deg=None, table=None)[:15]
+    'attitude.table '
+    """
+    if (law == "inertial") != (inertial_opk_deg is not None):
+        return "attitude.inertial_opk_deg goes with attitude.law = 'inertial' (and is required by it)"
+    if (law == "table") != (table is not None):
+        return "attitude.table (a CSV t_s,qw,qx,qy,qz) goes with attitude.law = 'table' (and is required by it)"
+    return None
+
 
 #: Below this sine of the angle between r and v, the "velocity"/"nadir" frames are undefined.
 _PARALLEL_SINE = 1e-12

@@ -27,6 +27,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from monostereo.errors import ConfigError
 from monostereo.io.jobfile import CameraConfig as JobCameraConfig
 from monostereo.io.jobfile import DistortionConfig
+from monostereo.orbit.attitude import law_key_error
 
 __all__ = [
     "SceneConfig",
@@ -133,10 +134,9 @@ class AttitudeConfig(_Model):
 
     @model_validator(mode="after")
     def _law_keys(self):
-        if (self.law == "inertial") != (self.inertial_opk_deg is not None):
-            raise ValueError("attitude.inertial_opk_deg goes with attitude.law = 'inertial' (and is required by it)")
-        if (self.law == "table") != (self.table is not None):
-            raise ValueError("attitude.table (a CSV t_s,qw,qx,qy,qz) goes with attitude.law = 'table' (and is required by it)")
+        error = law_key_error(self.law, inertial_opk_deg=self.inertial_opk_deg, table=self.table)
+        if error:
+            raise ValueError(error)
         return self
 
 

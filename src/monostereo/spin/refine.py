@@ -45,6 +45,7 @@ import numpy as np
 from monostereo.errors import InputError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose, project
+from monostereo.match.tracks import observation_counts, photo_xy_of_tracks
 
 __all__ = ["RefinedTracks", "refine_tracks"]
 
@@ -75,17 +76,14 @@ class RefinedTracks:
     @property
     def n_observations(self) -> np.ndarray:
         """Frames in which each point is measured, shape (M,)."""
-        return np.sum(np.all(np.isfinite(self.colrow), axis=2), axis=0)
+        return observation_counts(self.colrow)
 
     def photo_xy(self, camera: Camera) -> np.ndarray:
         """Photo coordinates (m) of the points, (n_frames, M, 2), NaN kept (``reconstruct_spin``'s ``xy``).
 
         Convention: photo x right, y up (m), principal point included, distortion kept.
         """
-        out = np.full(self.colrow.shape, np.nan)
-        ok = np.all(np.isfinite(self.colrow), axis=2)
-        out[ok] = camera.photo_from_pixel(self.colrow[ok])
-        return out
+        return photo_xy_of_tracks(self.colrow, camera)
 
 
 def _normals(X: np.ndarray, cams: np.ndarray, k: int = 10) -> np.ndarray:

@@ -22,11 +22,29 @@ from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose
 from monostereo.match.tiepoints import FILTERS, check_image_size, detect_features, match_features
 
-__all__ = ["Tracks", "match_tracks", "observation_counts", "photo_xy_of_tracks"]
+__all__ = ["Tracks", "TrackPixels", "match_tracks", "observation_counts", "photo_xy_of_tracks"]
+
+
+class TrackPixels:
+    """What every set of tracks offers: a ``colrow`` (n_frames, N, 2) array, NaN = unseen."""
+
+    colrow: np.ndarray
+
+    @property
+    def n_observations(self) -> np.ndarray:
+        """Frames in which each track is observed, shape (N,)."""
+        return observation_counts(self.colrow)
+
+    def photo_xy(self, camera: Camera) -> np.ndarray:
+        """Photo coordinates (m) of the tracks, (n_frames, N, 2), NaN kept: ``intersect``'s ``xy``.
+
+        Convention: photo x right, y up (m), principal point included, distortion kept.
+        """
+        return photo_xy_of_tracks(self.colrow, camera)
 
 
 @dataclass(frozen=True)
-class Tracks:
+class Tracks(TrackPixels):
     """Points followed across frames.
 
     Attributes
@@ -55,17 +73,6 @@ class Tracks:
     def __len__(self) -> int:
         return self.colrow.shape[1]
 
-    @property
-    def n_observations(self) -> np.ndarray:
-        """Frames in which each track is observed, shape (N,)."""
-        return observation_counts(self.colrow)
-
-    def photo_xy(self, camera: Camera) -> np.ndarray:
-        """Photo coordinates (m) of the tracks, (n_frames, N, 2), NaN kept: ``intersect``'s ``xy``.
-
-        Convention: photo x right, y up (m), principal point included, distortion kept.
-        """
-        return photo_xy_of_tracks(self.colrow, camera)
 
 
 def observation_counts(colrow: np.ndarray) -> np.ndarray:

@@ -45,13 +45,13 @@ import numpy as np
 from monostereo.errors import InputError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose, project
-from monostereo.match.tracks import observation_counts, photo_xy_of_tracks
+from monostereo.match.tracks import TrackPixels
 
 __all__ = ["RefinedTracks", "refine_tracks"]
 
 
 @dataclass(frozen=True)
-class RefinedTracks:
+class RefinedTracks(TrackPixels):
     """The re-measured tracks.
 
     Attributes
@@ -72,18 +72,6 @@ class RefinedTracks:
     source: np.ndarray
     reference: np.ndarray
     correlation: np.ndarray
-
-    @property
-    def n_observations(self) -> np.ndarray:
-        """Frames in which each point is measured, shape (M,)."""
-        return observation_counts(self.colrow)
-
-    def photo_xy(self, camera: Camera) -> np.ndarray:
-        """Photo coordinates (m) of the points, (n_frames, M, 2), NaN kept (``reconstruct_spin``'s ``xy``).
-
-        Convention: photo x right, y up (m), principal point included, distortion kept.
-        """
-        return photo_xy_of_tracks(self.colrow, camera)
 
 
 def _normals(X: np.ndarray, cams: np.ndarray, k: int = 10) -> np.ndarray:

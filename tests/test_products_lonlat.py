@@ -29,6 +29,8 @@ from monostereo.planet import EARTH, MARS, MOON, body_crs, ecef_from_lla, geogra
 from monostereo.products.dem import grid_points_lonlat, lonlat_spacing_deg, write_lonlat_dem_products
 from monostereo.units import DEGREE, METRE
 
+from test_reconstruct import write_conventional_job
+
 SIZE = 256
 
 
@@ -141,30 +143,8 @@ def test_conventional_frame_job_and_the_switch_write_no_lonlat_dem(recon, tmp_pa
     """A job in the paper's conventional frame (no planet) has no lon/lat grid to give, and
     ``[outputs] dem_lonlat = false`` turns it off for a planet-centred job (resumed at
     stage 7, the products)."""
-    import tomllib
-
-    from monostereo.geometry.trajectory import tilt_from_three_points
-
     m, job, result = recon
-    tr = m.data["trajectory"]
-    s1 = np.array(tr["S1_m"])
-    F = tilt_from_three_points(s1, tr["D_measured_m"], tr["S2_m"], method="circle",
-                               vertical=s1 / np.linalg.norm(s1)).frame
-    conv = lambda p: F @ (np.asarray(p, float) - s1)  # noqa: E731
-    data = tomllib.loads(Path(job).read_text(encoding="utf-8"))
-    data["trajectory"].update(frame="conventional", s1_m=conv(tr["S1_m"]).tolist(),
-                              d_m=conv(tr["D_measured_m"]).tolist(), s2_m=conv(tr["S2_m"]).tolist())
-    del data["planet"], data["truth"]
-    data["options"]["height_range_m"] = [-54000.0, -46000.0]  # conventional Z of the terrain
-    data["outputs"] = {"report": False, "cloud": False, "ortho": False}
-    lines = []
-    for section in ("camera", "trajectory", "options", "outputs"):
-        lines.append(f"[{section}]")
-        lines += [f"{k} = {json.dumps(v)}" for k, v in data[section].items() if not isinstance(v, dict)]
-    for fr in data["frames"]:
-        lines += ["[[frames]]", *(f"{k} = {json.dumps(v)}" for k, v in fr.items())]
-    (tmp_path / "conv.toml").write_text("\n".join(lines) + "\n")
-    (tmp_path / "sim").symlink_to(Path(job).parent / "sim")
+    write_conventional_job(m, job, tmp_path / "conv.toml", outputs={"report": False, "cloud": False, "ortho": False})
     res = reconstruct(tmp_path / "conv.toml", tmp_path / "conv")
     assert (tmp_path / "conv" / "dem.tif").exists()
     assert not list((tmp_path / "conv").glob("dem_lonlat*"))

@@ -325,38 +325,45 @@ def test_too_little_parallax_names_the_intersection_angle():
     assert IntersectStage  # the record type the stage returns otherwise
 
 
+def write_conventional_job(manifest, job: Path, path: Path, *, outputs: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Write ``job`` with S1, D, S2 turned into the conventional frame of S1 (origin S1, Z up
+    there; no planet, no truth) to ``path``, its frames linked beside it. Returns
+    (F = R_conventional_from_fixed, S1 in the fixed frame), so ``fixed = F.T @ conv + S1``."""
+    import tomllib
+
+    from monostereo.geometry.trajectory import tilt_from_three_points
+
+    tr = manifest.data["trajectory"]
+    s1 = np.array(tr["S1_m"])
+    F = tilt_from_three_points(s1, tr["D_measured_m"], tr["S2_m"], method="circle",
+                               vertical=s1 / np.linalg.norm(s1)).frame
+    conv = lambda p: F @ (np.asarray(p, float) - s1)  # noqa: E731
+    data = tomllib.loads(_job_text(Path(job)))
+    data["trajectory"].update(frame="conventional", s1_m=conv(tr["S1_m"]).tolist(), d_m=conv(tr["D_measured_m"]).tolist(),
+                              s2_m=conv(tr["S2_m"]).tolist())
+    del data["planet"], data["truth"]
+    data["options"]["height_range_m"] = [-54000.0, -46000.0]  # conventional Z of the terrain
+    data["outputs"] = outputs
+    lines = []
+    for section in ("camera", "trajectory", "options", "outputs"):
+        lines.append(f"[{section}]")
+        lines += [f"{k} = {json.dumps(v)}" for k, v in data[section].items() if not isinstance(v, dict)]
+    for fr in data["frames"]:
+        lines += ["[[frames]]", *(f"{k} = {json.dumps(v)}" for k, v in fr.items())]
+    path.write_text("\n".join(lines) + "\n")
+    (path.parent / "sim").symlink_to(Path(job).parent / "sim")
+    return F, s1
+
+
 @pytest.mark.slow
 def test_conventional_frame_job_gives_the_same_surface(recon, tmp_path):
     """The same frames with S1, D, S2 given in a conventional frame (origin S1, Z up at S1):
     the cloud, taken back to the body-fixed frame, is the body-fixed job's cloud (SPEC §1:
     the method needs only the relative geometry)."""
-    import tomllib
-
-    from monostereo.geometry.trajectory import tilt_from_three_points
     from monostereo.io.cloud import read_las
 
     m, job, result = recon
-    tr = m.data["trajectory"]
-    s1 = np.array(tr["S1_m"])
-    F = tilt_from_three_points(s1, tr["D_measured_m"], tr["S2_m"], method="circle",
-                               vertical=s1 / np.linalg.norm(s1)).frame
-    conv = lambda p: F @ (np.asarray(p, float) - s1)  # noqa: E731
-    data = tomllib.loads(_job_text(job))
-    data["trajectory"].update(frame="conventional", s1_m=conv(tr["S1_m"]).tolist(), d_m=conv(tr["D_measured_m"]).tolist(),
-                              s2_m=conv(tr["S2_m"]).tolist())
-    del data["planet"], data["truth"]
-    data["options"]["height_range_m"] = [-54000.0, -46000.0]  # conventional Z of the terrain
-    data["outputs"] = {"report": False}
-    lines = []
-    for section in ("camera", "trajectory", "options", "outputs"):
-        lines.append(f"[{section}]")
-        for k, v in data[section].items():
-            if not isinstance(v, dict):
-                lines.append(f"{k} = {json.dumps(v)}")
-    for fr in data["frames"]:
-        lines += ["[[frames]]", *(f"{k} = {json.dumps(v)}" for k, v in fr.items())]
-    (tmp_path / "conv.toml").write_text("\n".join(lines) + "\n")
-    (tmp_path / "sim").symlink_to(Path(job).parent / "sim")
+    F, s1 = write_conventional_job(m, job, tmp_path / "conv.toml", outputs={"report": False})
     res = reconstruct(tmp_path / "conv.toml", tmp_path / "out")
     assert res.summary["tilt_rad"]["circle"] == pytest.approx(result.summary["tilt_rad"]["circle"], abs=1e-12)
     a = read_las(tmp_path / "out" / "cloud.las")

@@ -48,9 +48,24 @@ def _save(fig: Figure, path: Path) -> Path:
     return path
 
 
-def _base(data: dict, title: str) -> Figure:
+def _line_axes():
+    """A (7 x 4.5 in) figure with one axes, for the line plots."""
     fig = Figure(figsize=(7, 4.5), layout="constrained")
-    ax = fig.add_subplot()
+    return fig, fig.add_subplot()
+
+
+def _finish(fig: Figure, ax, *, xlabel: str, ylabel: str, title: str) -> Figure:
+    """Labels, title, grid and legend of a line plot."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    return fig
+
+
+def _base(data: dict, title: str) -> Figure:
+    fig, ax = _line_axes()
     b = data["base_km"]
     ax.plot(b, data["sigma_z_m"], label="sigma_Z (all sources)", lw=2)
     ax.plot(b, data["sigma_xy_m"], label="sigma_XY (all sources)", lw=2)
@@ -59,58 +74,35 @@ def _base(data: dict, title: str) -> Figure:
     ax.plot(b, data["sigma_z_by_source_m"]["d"], "-.", label="sigma_Z, D only")
     ax.axvline(data["plan_base_km"], color="grey", lw=0.8)
     ax.set_yscale("log")
-    ax.set_xlabel("base B (km)")
-    ax.set_ylabel("sigma (m)")
-    ax.set_title(title)
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    return fig
+    return _finish(fig, ax, xlabel="base B (km)", ylabel="sigma (m)", title=title)
 
 
 def _d_sigma(data: dict, title: str) -> Figure:
-    fig = Figure(figsize=(7, 4.5), layout="constrained")
-    ax = fig.add_subplot()
+    fig, ax = _line_axes()
     s = data["d_sigma_m"]
     ax.loglog(s, data["sigma_z_m"], label="sigma_Z", lw=2)
     ax.loglog(s, data["sigma_xy_m"], label="sigma_XY", lw=2)
     ax.axvline(data["plan_d_sigma_m"], color="grey", lw=0.8, label="plan")
-    ax.set_xlabel("position sigma of D per axis (m)")
-    ax.set_ylabel("sigma at the middle point (m)")
-    ax.set_title(title)
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    return fig
+    return _finish(fig, ax, xlabel="position sigma of D per axis (m)", ylabel="sigma at the middle point (m)", title=title)
 
 
 def _paper(data: dict, title: str) -> Figure:
-    fig = Figure(figsize=(7, 4.5), layout="constrained")
-    ax = fig.add_subplot()
+    fig, ax = _line_axes()
     t = np.degrees(data["tilt_rad"])
     ax.loglog(t, np.maximum(data["error_max_m"], 1e-9), label="worst point of the overlap", lw=2)
     ax.loglog(t, np.maximum(data["error_middle_m"], 1e-9), label="point under the middle of the base", lw=2)
     ax.axvline(np.degrees(data["plan_tilt_rad"]), color="grey", lw=0.8, label="plan")
-    ax.set_xlabel("tilt between the frames (deg)")
-    ax.set_ylabel("|paper model - truth| (m)")
-    ax.set_title(title)
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    return fig
+    return _finish(fig, ax, xlabel="tilt between the frames (deg)", ylabel="|paper model - truth| (m)", title=title)
 
 
 def _methods(data: dict, title: str) -> Figure:
-    fig = Figure(figsize=(7, 4.5), layout="constrained")
-    ax = fig.add_subplot()
+    fig, ax = _line_axes()
     s = data["arc_km"]
     for name, err in data["error_rad"].items():
         ax.loglog(s, np.maximum(err, _FLOOR), "o-" if name == "parabola" else ".-", ms=3, label=name)
     ax.loglog(s, np.maximum(data["parabola_closed_form_rad"], _FLOOR), "k:", label="2 atan(2 tan(theta/4)) - theta")
     ax.axvline(data["plan_arc_km"], color="grey", lw=0.8, label="plan")
-    ax.set_xlabel("arc length S1-S2 (km)")
-    ax.set_ylabel("|alpha - true tilt| (rad)")
-    ax.set_title(title)
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    return fig
+    return _finish(fig, ax, xlabel="arc length S1-S2 (km)", ylabel="|alpha - true tilt| (rad)", title=title)
 
 
 def _map(data: dict, title: str) -> Figure:

@@ -17,6 +17,8 @@ import shutil
 from pathlib import Path
 
 import numpy as np
+
+from monostereo.geometry.rotation import axis_angle_from_rotation
 import pytest
 from typer.testing import CliRunner
 
@@ -83,7 +85,7 @@ def test_trajectory_poses_agree_with_the_true_poses(recon_bad_d):
     assert abs(err) == pytest.approx(8 * D_BIAS_M / tr["base_m"], rel=0.05)  # SPEC §2.6
     for p, q in zip(job_poses(rec.frame, rec.alpha, s1, s2), true):
         dR = p.rotation.T @ q.rotation
-        assert math.acos(min(1.0, (np.trace(dR) - 1) / 2)) < abs(err) + 1e-6
+        assert axis_angle_from_rotation(dR)[1] < abs(err) + 1e-6
 
 
 @pytest.mark.slow

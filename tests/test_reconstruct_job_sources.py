@@ -14,6 +14,8 @@ import tomllib
 from pathlib import Path
 
 import numpy as np
+
+from monostereo.geometry.rotation import axis_angle_from_rotation
 import pytest
 
 from monostereo.errors import ConfigError
@@ -267,7 +269,7 @@ def test_nadir_attitude_with_a_mount_reconstructs_within_the_predicted_precision
     tilt = res.records["tilt"]
     for k, pose in enumerate(m.poses()):
         dR = tilt.rotations[k].T @ pose.rotation
-        assert math.acos(min(1.0, (np.trace(dR) - 1) / 2)) < 1e-5
+        assert axis_angle_from_rotation(dR)[1] < 1e-5
     assert res.summary["refinement"]["mode"] == "eo" and res.summary["refinement"]["attitude_law"] == "nadir"
     assert set(res.summary["tilt_rad"]) == {"parabola", "circle", "kepler"}
     ev = res.summary["evaluation"]

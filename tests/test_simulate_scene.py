@@ -13,6 +13,8 @@ import json
 import os
 
 import numpy as np
+
+from monostereo.geometry.angles import angle_between
 import pytest
 import rasterio
 from affine import Affine
@@ -110,7 +112,7 @@ def test_velocity_frames_turn_only_about_camera_y():
     R1, R2 = geom.poses[0].rotation, geom.poses[1].rotation
     axis, angle = axis_angle_from_rotation(R1.T @ R2)
     v1, v2 = geom.velocities
-    alpha = np.arccos(v1 @ v2 / np.linalg.norm(v1) / np.linalg.norm(v2))
+    alpha = angle_between(v1, v2)
     assert np.allclose(axis, [0, 1, 0], atol=1e-9)
     assert angle == pytest.approx(alpha, abs=1e-12)
     assert angle == pytest.approx(geom.tilt, abs=1e-12)
@@ -219,7 +221,7 @@ def test_nadir_law_and_elements_orbit(tmp_path):
     assert np.allclose(up, d_dir, atol=1e-12)
     for pose in geom.poses:
         nadir = -pose.position / np.linalg.norm(pose.position)
-        assert np.degrees(np.arccos(pose.optical_axis @ nadir)) < 1e-9 * DEGREE + 1e-9
+        assert angle_between(pose.optical_axis, nadir) < 1e-9  # rad
 
 
 def test_fixed_frame_state_on_mars_puts_the_product_frame_under_d(tmp_path):

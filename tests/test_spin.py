@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from monostereo.geometry.angles import angle_between
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -153,7 +155,7 @@ def test_closed_form_spin_from_noise_free_tracks_is_exact(body):
     xy, _ = exact_tracks(body)
     L = float(AXIS.distance(POSE0.position))
     m = initial_motion(pair_motions(xy, CAM), len(TIMES), POSE0, times=TIMES, L=L)
-    assert math.acos(min(1.0, m.axis.direction @ AXIS.direction)) < 1e-6
+    assert angle_between(m.axis.direction, AXIS.direction) < 1e-6
     assert abs(m.spin_rate - RATE) < 1e-6
     assert AXIS.distance(m.axis.point) < 1 * MILLIMETRE
     assert abs(np.linalg.norm(m.axis.point - POSE0.position) - L) < 1e-9 * METRE
@@ -166,7 +168,7 @@ def test_bundle_adjustment_of_noisy_tracks_is_within_its_own_sigma(body):
     L = float(AXIS.distance(POSE0.position))
     sol = reconstruct_spin(xy, CAM, times=TIMES, L=L)
     a = sol.adjustment
-    err_axis = math.acos(min(1.0, sol.motion.axis.direction @ AXIS.direction))
+    err_axis = angle_between(sol.motion.axis.direction, AXIS.direction)
     assert err_axis < 4 * a.sigma_axis_rad + 1e-5
     assert abs(sol.motion.spin_rate - RATE) < 4 * a.sigma_rate + 1e-6
     assert 0.2 < a.rms_px < 0.45
@@ -390,7 +392,7 @@ def test_adjust_precession_recovers_a_steady_precession_within_its_sigmas(body):
     assert pa.rms_px < 0.6 * sol.adjustment.rms_px
     assert abs(pa.spin_rate - RATE) < 3 * pa.sigma_spin_rate
     assert abs(pa.precession_rate - W) < 3 * pa.sigma_precession_rate
-    assert math.acos(min(1.0, abs(pa.precession_axis @ P))) < 3 * pa.sigma_precession_axis_rad + 0.5 * DEGREE
+    assert min(angle_between(pa.precession_axis, P), angle_between(-pa.precession_axis, P)) < 3 * pa.sigma_precession_axis_rad + 0.5 * DEGREE
     assert pa.sigma_precession_rate < 0.5 * DEGREE
 
 

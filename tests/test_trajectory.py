@@ -9,6 +9,8 @@ Kepler's equation - independent of the code under test); SPEC §2.3, §2.6, §3.
 import math
 
 import numpy as np
+
+from monostereo.geometry.angles import angle_between
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -98,7 +100,7 @@ def test_curtis_example_5_1_gibbs():
     h = np.cross(r2, v2)
     e = np.cross(v2, h) / mu - r2 / np.linalg.norm(r2)
     assert abs(np.linalg.norm(e) - 0.1001) < 0.5e-4
-    assert abs(math.degrees(math.acos(h[2] / np.linalg.norm(h))) - 60.000) < 0.5e-3
+    assert abs(math.degrees(angle_between(h, [0.0, 0.0, 1.0])) - 60.000) < 0.5e-3
 
 
 def test_vallado_example_7_4_herrick_gibbs():
@@ -399,7 +401,7 @@ def test_kepler_in_a_rotating_frame_gives_the_body_fixed_tilt():
     up = r_f[0] / np.linalg.norm(r_f[0])
     fixed = tilt_from_three_points(*r_f, "kepler", times=times, mu=mu, vertical=up, frame_rotation=omega)
     naive = tilt_from_three_points(*r_f, "kepler", times=times, mu=mu, vertical=up)
-    truth = math.acos(v_f[0] @ v_f[2] / np.linalg.norm(v_f[0]) / np.linalg.norm(v_f[2]))
+    truth = angle_between(v_f[0], v_f[2])
     assert fixed.alpha == pytest.approx(truth, abs=1e-10)
     np.testing.assert_allclose(fixed.velocity_s2, v_f[2], atol=1e-6)
     assert abs(naive.alpha - truth) > w * (times[2] - times[0])

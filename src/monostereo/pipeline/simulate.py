@@ -29,6 +29,8 @@ from typing import Callable
 
 import numpy as np
 
+from monostereo.geometry.angles import angle_between
+
 from monostereo.errors import ConfigError, DataError, InputError, MonostereoError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose, project
@@ -134,7 +136,7 @@ class SceneGeometry:
     def tilt(self) -> float:
         """Angle between the first and last optical axes (rad)."""
         a, b = self.poses[0].optical_axis, self.poses[-1].optical_axis
-        return float(np.arccos(np.clip(np.dot(a, b), -1.0, 1.0)))
+        return angle_between(a, b)
 
 
 def _camera(cfg) -> Camera:
@@ -355,7 +357,7 @@ def build_scene(scene: SceneConfig, *, seed: int | None = None) -> SceneGeometry
         if cosang <= 0:
             raise ConfigError(
                 f"frame {k + 1} (t = {times[k]:.3f} s): the camera looks away from the terrain (optical axis "
-                f"{math.degrees(math.acos(max(-1, min(1, cosang)))):.1f} deg from the direction to it): check "
+                f"{math.degrees(angle_between(pose.optical_axis, to_origin)):.1f} deg from the direction to it): check "
                 "attitude.law and camera.mount_opk_deg"
             )
         fp = _sphere_footprint(frame, rc, pose, camera)

@@ -79,6 +79,8 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
+
+from monostereo.geometry.angles import angle_between
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from monostereo.errors import ConfigError, DataError, InputError
@@ -692,7 +694,7 @@ def spin_accuracy(sol, camera: Camera, camera_pose: Pose, truth: dict, *, xy: np
     scale = 1.0 if m.scale_known else float(truth["L_m"]) / m.L
     axis_m = SpinAxis(S0 + scale * (m.axis.point - S0), m.axis.direction)
     k = m.axis.direction
-    ang_err = math.degrees(math.acos(min(1.0, abs(float(k @ axis_t.direction)))))
+    ang_err = math.degrees(min(angle_between(k, axis_t.direction), angle_between(-k, axis_t.direction)))
     offset = _line_distance(axis_m, axis_t, body.centre)
     res = {"axis_direction_error_deg": ang_err, "axis_offset_m": offset,
            "L_true_m": truth["L_m"], "L_used_m": m.L, "scaled_by_true_L": not m.scale_known}

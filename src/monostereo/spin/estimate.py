@@ -51,6 +51,8 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+
+from monostereo.geometry.angles import angle_between
 import scipy.optimize
 import scipy.sparse
 
@@ -955,7 +957,7 @@ def fixed_axis_check(xy, camera: Camera, camera_pose: Pose, adjustment: SpinAdju
         mid = [float(np.mean(m0.times[f])) if m0.times is not None else float(np.mean(f))
                for f in (np.arange(0, n // 2 + 1), np.arange(n // 2, n))]
         return k1, k2, mid[1] - mid[0]
-    drift = math.acos(min(1.0, float(k1 @ k2)))
+    drift = angle_between(k1, k2)
     s_axis = None if h1.sigma_axis_rad is None or h2.sigma_axis_rad is None else math.hypot(h1.sigma_axis_rad,
                                                                                              h2.sigma_axis_rad)
     r1, r2 = h1.motion.spin_rate, h2.motion.spin_rate

@@ -26,7 +26,7 @@ import numpy as np
 
 from monostereo.pipeline.simulate import build_scene
 from monostereo.simulate.render import _camera_rays_cached, camera_rays, cast_rays, render
-from monostereo.simulate.scene import default_scene_toml, parse_scene
+from monostereo.io.scene import default_scene_toml, parse_scene
 
 
 def numpy_march(terrain, origin, dirs, step):

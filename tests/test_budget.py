@@ -1,6 +1,6 @@
 """The error budget: closed forms, the core's estimators, and the Monte Carlo against the analytic sigmas.
 
-References: SPEC §2.1 (paper model 236 m), §2.3 (parabola on a circle), §2.6 (d alpha / dD = 8 / c);
+References: paper §2.1 (paper model 236 m), §2.3 (parabola on a circle), §2.6 (d alpha / dD = 8 / c);
 Kraus, Photogrammetry vol. 1, normal case precision sigma_Z = (H/B)(H/f) sqrt(2) sigma_x.
 """
 
@@ -59,7 +59,7 @@ def sources():
 @settings(max_examples=25, deadline=None)
 @given(theta=st.floats(1e-4, 1.0))
 def test_parabola_tilt_on_circle_is_2_atan_2_tan_theta_over_4(theta):
-    """SPEC §2.3: the chord-axis parabola through a circular arc with D at the middle turns by
+    """paper §2.3: the chord-axis parabola through a circular arc with D at the middle turns by
     2 atan(2 tan(theta/4)); the circle is exact. Core and batched versions, to 1e-11 rad."""
     s1, d, s2 = _arc(R_MOON_ORBIT, theta)
     expected = 2 * math.atan(2 * math.tan(theta / 4))
@@ -72,7 +72,7 @@ def test_parabola_tilt_on_circle_is_2_atan_2_tan_theta_over_4(theta):
 
 @pytest.mark.parametrize("method", ["parabola", "circle", "kepler"])
 def test_spec_2_6_d_sensitivity_is_8_over_c(method):
-    """SPEC §2.6: with chord c = 10 km and D at the middle, d alpha / dD (perpendicular to the chord)
+    """paper §2.6: with chord c = 10 km and D at the middle, d alpha / dD (perpendicular to the chord)
     = 8 / c, so 1 cm in D gives 8e-6 rad (to 1e-9 rad); along the chord and the normal: zero."""
     c = 10 * KILOMETRE
     theta = 2 * math.asin(c / (2 * R_MOON_ORBIT))
@@ -173,7 +173,7 @@ def test_alpha_jacobian_matches_finite_difference_of_project(plan_geometry):
 # systematic errors
 # ---------------------------------------------------------------------------------------------
 def test_spec_2_1_paper_model_error_is_236_m():
-    """SPEC §2.1: H = 400 km, f = 0.1 m, a point 20 km off nadir, alpha = 1 deg, B = 10 km: the
+    """paper §2.1: H = 400 km, f = 0.1 m, a point 20 km off nadir, alpha = 1 deg, B = 10 km: the
     paper's simplified cosines are off by about 236 m, mostly in Z (to 1 m)."""
     cam = Camera(0.1)
     poses = [Pose.from_opk([0, 0, 400 * KILOMETRE], 0, 0, 0),

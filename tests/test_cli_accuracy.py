@@ -1,8 +1,8 @@
 """CLI: ``monostereo accuracy`` (typer CliRunner, real commands).
 
-References: the JSON contract of docs/sections/accuracy.md and docs/INTERFACES.md (keys
+References: the JSON contract of docs/budget.md and docs/interfaces.md (keys
 sigma_alpha_rad, sigma_x_m, sigma_y_m, sigma_z_m and monte_carlo with the same keys);
-DEVELOPING.md (one-line errors naming the value, exit code 2).
+docs/developing.md (one-line errors naming the value, exit code 2).
 """
 
 import json

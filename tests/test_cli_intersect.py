@@ -1,7 +1,7 @@
 """CLI: ``monostereo intersect`` (typer CliRunner, real job files and CSVs).
 
-References: the OUT.csv contract of docs/sections/intersect.md; DEVELOPING.md (one-line
-errors naming the bad value, exit code 2); the geometry of SPEC §2.1 (H = 400 km,
+References: the OUT.csv contract of docs/intersection.md; docs/developing.md (one-line
+errors naming the bad value, exit code 2); the geometry of paper §2.1 (H = 400 km,
 B = 10 km, alpha = 1 deg, f = 0.1 m) for the numbers.
 """
 
@@ -82,7 +82,7 @@ def test_intersect_writes_the_documented_columns(job_and_obs, tmp_path):
 
 def test_intersect_json_summary_sigma_and_paper_model(job_and_obs, tmp_path):
     """--json summary keys; --sigma-px fills the sigma columns; --model paper is ~236 m off
-    for the SPEC §2.1 point T1 (20 km off nadir)."""
+    for the paper §2.1 point T1 (20 km off nadir)."""
     job, obs, _, _ = job_and_obs
     out = tmp_path / "o.csv"
     res = runner.invoke(app, ["intersect", str(job), "--observations", str(obs), "--out", str(out), "--sigma-px", "0.5", "--json"])

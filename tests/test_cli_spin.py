@@ -1,6 +1,6 @@
 """CLI and pipeline: ``monostereo spin`` (real rendering, real OpenCV SIFT, typer CliRunner).
 
-References: the stage files and JSON keys of docs/sections/spin.md; DEVELOPING.md (one-line
+References: the stage files and JSON keys of docs/spin.md; docs/developing.md (one-line
 errors, exit code 2); the truth is the simulated scene (pipeline.spin.SpinScene).
 """
 

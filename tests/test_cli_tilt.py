@@ -1,7 +1,7 @@
 """CLI: ``monostereo tilt`` and ``monostereo spin-geometry`` (typer CliRunner, real commands).
 
-References: the JSON contract of docs/sections/tilt.md; DEVELOPING.md (one-line errors, exit 2);
-the expected numbers come from the library tests (Gospodinov 2021 eq. 1, SPEC §2.2, §2.3).
+References: the JSON contract of docs/tilt.md; docs/developing.md (one-line errors, exit 2);
+the expected numbers come from the library tests (Gospodinov 2021 eq. 1, paper §2.2, §2.3).
 """
 
 import json

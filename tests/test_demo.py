@@ -1,7 +1,7 @@
 """``monostereo demo`` and ``monostereo job-from-manifest`` (typer CliRunner, real files).
 
 References: the demo contract of issue 4 (the JSON keys, fill > 90 %, DEM RMSE within
-1.5 x the predicted precision) and docs/sections/reconstruct.md.
+1.5 x the predicted precision) and docs/reconstruction.md.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ def test_demo_json_keys_and_figures(tmp_path):
     assert fig["dem_rmse_m"] < 1.5 * fig["predicted_sigma_z_m"]
     assert fig["dem_fill_fraction"] > 0.90
     assert fig["dem_nmad_m"] <= fig["dem_p99_m"]
-    assert fig["paper_model_error_m"] > 10.0  # SPEC §2.1: the simplified cosines cost tens of metres here
+    assert fig["paper_model_error_m"] > 10.0  # paper §2.1: the simplified cosines cost tens of metres here
     for name in ("sim/manifest.json", "job.toml", "recon/dem.tif", "recon/cloud.las", "recon/report.html"):
         assert (out / name).is_file(), name
     # the table form

@@ -98,10 +98,10 @@ def test_mahun_chapter_e_example_1_rigorous_equals_parallax_equations():
 
 
 # ----------------------------------------------------------------------------------------
-# Gospodinov (2021) eqs. (9), (10), (13), (14) vs the rigorous model (SPEC §2.1)
+# Gospodinov (2021) eqs. (9), (10), (13), (14) vs the rigorous model (paper §2.1)
 # ----------------------------------------------------------------------------------------
 def test_gospodinov_2021_paper_model_error_236_m():
-    """SPEC §2.1: H = 400 km, f = 0.1 m, B = 10 km, alpha = 1 deg, a point 20 km off nadir.
+    """paper §2.1: H = 400 km, f = 0.1 m, B = 10 km, alpha = 1 deg, a point 20 km off nadir.
 
     Configuration (conventional frame of S1): S1 = (0, 0, 0) untilted, S2 = (10 km, 0, 0)
     with phi = +1 deg (turning +X towards -Z, i.e. the nadir of S2 leaning back towards S1

@@ -27,6 +27,7 @@ from monostereo.planet import (
     geographic_crs,
     get_body,
     lla_from_ecef,
+    local_tangent_crs,
     planetocentric_latitude,
     planetographic_latitude,
 )
@@ -205,7 +206,7 @@ def test_local_crs_orthographic_matches_frame_and_writes_geotiff(body, shape, tm
     """The frame's CRS (orthographic, EPSG method 9840 in PROJ) gives easting/northing = x, y
     of the frame to 1 mm for surface points 50 km away, and rasterio writes and reads it."""
     f = LocalTangentFrame(body, -20 * DEGREE, 137 * DEGREE, 0.0, shape)
-    crs = f.crs()
+    crs = local_tangent_crs(f)
     geo = geographic_crs(body, shape=shape)
     tr = pyproj.Transformer.from_crs(geo, crs, always_xy=True)
     lat = -20 * DEGREE + np.array([0.0, 0.5, -0.7, 1.0]) * 50 * KILOMETRE / body.mean_radius_m

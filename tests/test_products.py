@@ -19,6 +19,7 @@ from pyproj import CRS
 from monostereo.errors import InputError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose, project
+from monostereo.io.products import read_dem, write_dem, write_dem_products, write_hillshade_png, write_orthoimage
 from monostereo.io.raster import DEFAULT_NODATA, local_engineering_crs, read_geotiff
 from monostereo.products.dem import (
     NMAD_FACTOR,
@@ -26,14 +27,11 @@ from monostereo.products.dem import (
     bilinear_sample,
     dem_error_stats,
     grid_points,
-    read_dem,
     resample_to_grid,
     sample_grid,
-    write_dem,
-    write_dem_products,
 )
-from monostereo.products.hillshade import hillshade, write_hillshade_png
-from monostereo.products.ortho import orthoimage, write_orthoimage
+from monostereo.products.hillshade import hillshade
+from monostereo.products.ortho import orthoimage
 from monostereo.units import METRE, MILLIMETRE
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -206,7 +204,8 @@ def test_dem_geotiff_readable_by_rasterio(tmp_path, kind):
         z = ds.read(1, masked=True)
     assert z.mask[-1, 0] and not z.mask[0, -1]
     np.testing.assert_allclose(z.filled(np.nan), dem.z, atol=1e-4, equal_nan=True)
-    grid, z2, crs2 = read_dem(paths["dem"])
+    d = read_dem(paths["dem"], georeferenced=True)
+    grid, z2, crs2 = d.grid, d.z, d.crs
     assert grid == dem.grid and crs2.is_exact_same(crs)
     np.testing.assert_allclose(z2, dem.z, atol=1e-4, equal_nan=True)
     with rasterio.open(paths["count"]) as ds:
@@ -220,10 +219,10 @@ def test_dem_in_the_product_frame_crs_of_the_planet_module(tmp_path):
     planet = pytest.importorskip("monostereo.planet")
     from monostereo.io.cloud import read_las, write_las
 
-    crs = planet.LocalTangentFrame(planet.get_body("moon"), np.radians(10.0), np.radians(20.0)).crs()
+    crs = planet.local_tangent_crs(planet.LocalTangentFrame(planet.get_body("moon"), np.radians(10.0), np.radians(20.0)))
     xyz = _points(lambda x, y: 0.01 * x, 5000)
     dem = grid_points(xyz, spacing=100.0)
-    _, _, back = read_dem(write_dem(tmp_path / "dem.tif", dem, crs=crs))
+    back = read_dem(write_dem(tmp_path / "dem.tif", dem, crs=crs)).crs
     assert back.is_exact_same(crs)
     with rasterio.open(tmp_path / "dem.tif") as ds:
         assert CRS.from_wkt(ds.crs.to_wkt()).equals(crs)  # also through the GeoTIFF keys alone
@@ -294,14 +293,16 @@ def test_read_dem_window_resamples_as_the_whole_file(tmp_path):
               np.zeros(z.shape, bool), weighted=False, n_points=z.size)
     path = write_dem(tmp_path / "truth.tif", dem, crs=local_engineering_crs("test"), dtype="float64")
     target = GridSpec(-123.0, 411.0, 20.0, 30, 25)  # inside, not aligned with the file's cells
-    g_all, z_all, _ = read_dem(path)
-    g_win, z_win, _ = read_dem(path, bounds=target.bounds)
+    whole = read_dem(path)
+    g_all, z_all = whole.grid, whole.z
+    part = read_dem(path, bounds=target.bounds)
+    g_win, z_win = part.grid, part.z
     assert z_win.size < 0.3 * z_all.size  # 600 x 500 m of 1350 x 1125 m, + 2 cells
     a, b = resample_to_grid(g_all, z_all, target), resample_to_grid(g_win, z_win, target)
     assert np.isfinite(a).all()
     np.testing.assert_allclose(b, a, rtol=0, atol=1e-9 * METRE)
     edge = GridSpec(-700.0, 900.0, 20.0, 20, 20)  # half outside the file: NaN there in both
-    a, b = resample_to_grid(g_all, z_all, edge), resample_to_grid(*read_dem(path, bounds=edge.bounds)[:2], edge)
+    a, b = resample_to_grid(g_all, z_all, edge), resample_to_grid(read_dem(path, bounds=edge.bounds).grid, read_dem(path, bounds=edge.bounds).z, edge)
     np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
     np.testing.assert_allclose(b[np.isfinite(b)], a[np.isfinite(a)], rtol=0, atol=1e-9 * METRE)
 

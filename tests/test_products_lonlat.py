@@ -4,7 +4,7 @@ References: issue 4 item 6 (a DEM in planetocentric latitude/longitude/height wi
 body's IAU CRS, nodata, a sigma raster); the IAU 2015 CRSs of PROJ (``IAU_2015:30100``
 Moon, ``IAU_2015:49900`` Mars, Archinal et al. 2018) and PROJ's ``cart`` conversion
 (geodetic <-> geocentric) as the independent implementation the values are checked against;
-docs/sections/simulate.md (the default scene: Moon, 50 km, B/H 0.25; its truth DEM is a
+docs/simulation.md (the default scene: Moon, 50 km, B/H 0.25; its truth DEM is a
 height field in the local tangent frame of the manifest).
 """
 
@@ -26,7 +26,8 @@ from monostereo.pipeline.demo import write_job_from_manifest
 from monostereo.pipeline.reconstruct import reconstruct
 from monostereo.pipeline.simulate import simulate_default
 from monostereo.planet import EARTH, MARS, MOON, body_crs, ecef_from_lla, geographic_from_fixed, lla_from_ecef
-from monostereo.products.dem import grid_points_lonlat, lonlat_spacing_deg, write_lonlat_dem_products
+from monostereo.io.products import write_lonlat_dem_products
+from monostereo.products.dem import grid_points_lonlat, lonlat_spacing_deg
 from monostereo.units import DEGREE, METRE
 
 from test_reconstruct import write_conventional_job

@@ -1,8 +1,8 @@
 """``monostereo reconstruct`` end to end on a simulated pair, its job file and its resumption.
 
-References: SPEC §1 (the one-angle poses from S1, D, S2), §2.6 (the tilt error 8 dD / c
-of a D error dD on a chord c, and its recovery from tie points), docs/sections/simulate.md
-(the default scene: Moon, 50 km, B/H 0.25), docs/sections/products.md (GeoTIFF/LAS CRS).
+References: paper §1 (the one-angle poses from S1, D, S2), §2.6 (the tilt error 8 dD / c
+of a D error dD on a chord c, and its recovery from tie points), docs/simulation.md
+(the default scene: Moon, 50 km, B/H 0.25), docs/products.md (GeoTIFF/LAS CRS).
 The scene is rendered small (320 px) with a 1 m error of D along the local vertical, so
 the trajectory-only tilt is off by ~6.4e-4 rad (H^2/B x that = 130 m of height) and only the
 refinement makes the DEM right.
@@ -67,7 +67,7 @@ def recon_bad_d(tmp_path_factory):
 
 @pytest.mark.slow
 def test_trajectory_poses_agree_with_the_true_poses(recon_bad_d):
-    """SPEC §1: frame 1 = conventional axes at S1, frame 2 = turned by alpha about Y. With
+    """paper §1: frame 1 = conventional axes at S1, frame 2 = turned by alpha about Y. With
     the TRUE D (circle, exact for the circular orbit) they equal the simulator's velocity-
     attitude poses to rounding; with the measured D they differ by the tilt error only."""
     from monostereo.geometry.trajectory import tilt_from_three_points
@@ -82,7 +82,7 @@ def test_trajectory_poses_agree_with_the_true_poses(recon_bad_d):
         assert np.abs(p.rotation - q.rotation).max() < 1e-9
     rec = result.records["tilt"]
     err = rec.alpha - relative_tilt(true[0], true[1], rec.frame)
-    assert abs(err) == pytest.approx(8 * D_BIAS_M / tr["base_m"], rel=0.05)  # SPEC §2.6
+    assert abs(err) == pytest.approx(8 * D_BIAS_M / tr["base_m"], rel=0.05)  # paper §2.6
     for p, q in zip(job_poses(rec.frame, rec.alpha, s1, s2), true):
         dR = p.rotation.T @ q.rotation
         assert axis_angle_from_rotation(dR)[1] < abs(err) + 1e-6
@@ -90,7 +90,7 @@ def test_trajectory_poses_agree_with_the_true_poses(recon_bad_d):
 
 @pytest.mark.slow
 def test_refined_alpha_within_three_sigma_with_a_1m_error_of_d(recon_bad_d):
-    """SPEC §2.6: tie points + the trajectory prior recover alpha when D is 1 m off, and the
+    """paper §2.6: tie points + the trajectory prior recover alpha when D is 1 m off, and the
     predicted precision, which includes the refined tilt's sigma, still bounds the DEM error."""
     _, _, result = recon_bad_d
     ev = result.summary["evaluation"]
@@ -229,7 +229,7 @@ def test_from_resumes_and_reuses_earlier_stages(recon, tmp_path):
 def test_failed_product_writer_leaves_no_products_record(recon, tmp_path, monkeypatch):
     """A product writer failing while the report renders (the writers run alongside it): the
     error reaches the caller, neither the products nor the report record is saved (stages 1-6
-    stay), no cloud.ply is left, and --from 7 then completes (DEVELOPING.md: atomic outputs)."""
+    stay), no cloud.ply is left, and --from 7 then completes (docs/developing.md: atomic outputs)."""
     import monostereo.io.cloud as cloud
 
     _, job, result = recon
@@ -255,7 +255,7 @@ def _job_text(job: Path) -> str:
 
 @pytest.mark.slow
 def test_bad_job_keys_exit_2_naming_the_key(recon, tmp_path):
-    """Unknown and missing keys -> exit code 2, one line naming the key (DEVELOPING.md)."""
+    """Unknown and missing keys -> exit code 2, one line naming the key (docs/developing.md)."""
     _, job, _ = recon
     text = _job_text(job)
     bad = tmp_path / "bad.toml"
@@ -360,7 +360,7 @@ def write_conventional_job(manifest, job: Path, path: Path, *, outputs: dict) ->
 @pytest.mark.slow
 def test_conventional_frame_job_gives_the_same_surface(recon, tmp_path):
     """The same frames with S1, D, S2 given in a conventional frame (origin S1, Z up at S1):
-    the cloud, taken back to the body-fixed frame, is the body-fixed job's cloud (SPEC §1:
+    the cloud, taken back to the body-fixed frame, is the body-fixed job's cloud (paper §1:
     the method needs only the relative geometry)."""
     from monostereo.io.cloud import read_las
 

@@ -1,6 +1,6 @@
 """The reconstruction job's trajectory sources (S1/D/S2, ephemeris CSV, TLE) and attitude laws.
 
-References: SPEC §1 (S1, D, S2 and the tilt), §2.4 (one angle is enough only for the
+References: paper §1 (S1, D, S2 and the tilt), §2.4 (one angle is enough only for the
 "follow" attitude: other laws need the full exterior orientation), §5 (the ``sgp4``
 package's ``SGP4-VER.TLE``); Vallado, Crawford, Hujsak & Kelso (2006), "Revisiting
 Spacetrack Report #3", AIAA 2006-6753, Appendix C (TEME -> pseudo-Earth-fixed by GMST,
@@ -204,7 +204,7 @@ def test_trajectory_key_errors_name_the_keys(trajectory, message):
 
 def test_attitude_keys_and_the_refinement_mode():
     """A non-follow law switches the refinement to 'eo' (and says so) when the job leaves
-    refine_mode out, and refuses an explicit 'tilt' naming the fix (SPEC §2.4)."""
+    refine_mode out, and refuses an explicit 'tilt' naming the fix (paper §2.4)."""
     pts = {"s1_m": [7e6, -6e3, 0], "d_m": [7.0000026e6, 0, 0], "s2_m": [7e6, 6e3, 0]}
     job = parse_reconstruct_job({**_base_job(**pts), "attitude": {"law": "nadir"}})
     assert job.refine_mode == "eo" and job.options.refine_mode == "tilt"

@@ -1,6 +1,6 @@
 """Tests of the tilt / pose refinement (monostereo.refine.adjust).
 
-The synthetic scene is the geometry of the default simulation (docs/sections/simulate.md):
+The synthetic scene is the geometry of the default simulation (docs/simulation.md):
 the Moon (R = 1737.4 km), a circular orbit 50 km up, f = 14 mm, 1024 x 1024 pixels of 10 um
 (40 deg field of view), two frames 12.5 km apart (B/H = 0.25) in velocity attitude, so the
 true relative tilt is the orbit arc between them (0.4007 deg). Tie points are made with
@@ -64,7 +64,7 @@ def _start_poses(prior):
 
 
 def test_tilt_prior_sigma_is_8_dD_over_c_spec_2_6():
-    """SPEC §2.6: a position error dD of D perpendicular to the chord c moves alpha by ~8 dD / c."""
+    """paper §2.6: a position error dD of D perpendicular to the chord c moves alpha by ~8 dD / c."""
     _, _, _, (s1, d, s2) = _scene(n_points=50, d_error=(0, 0, 0))
     prior = tilt_prior(s1, d, s2, method="circle", sigma_d=(0.0, 0.0, 1.0 * METRE))
     c = np.linalg.norm(s2 - s1)
@@ -76,7 +76,7 @@ def test_tilt_prior_sigma_is_8_dD_over_c_spec_2_6():
 
 @pytest.mark.parametrize("mode", ["tilt", "eo"])
 def test_refined_alpha_within_3_sigma_when_D_off_by_1_m(mode):
-    """SPEC §2.6 / issue 4: with D 1 m off (alpha off by 6.4e-4 rad) the images recover alpha.
+    """paper §2.6 / issue 4: with D 1 m off (alpha off by 6.4e-4 rad) the images recover alpha.
 
     The information is the y-parallax ``x y dalpha / f`` a wrong tilt leaves: with 1500 tie
     points at 0.3 px in a 40 deg field the refined sigma is ~3e-4 rad, half the prior's

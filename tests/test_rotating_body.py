@@ -1,6 +1,6 @@
 """Rotating body seen by a fixed camera = fixed body seen by the equivalent moving camera.
 
-References: Gospodinov (2021) §1 and eq. 1 (B = 2 L tan(a/2)); SPEC §2.2 (the chord
+References: Gospodinov (2021) §1 and eq. 1 (B = 2 L tan(a/2)); paper §2.2 (the chord
 2 L sin(a/2) is the base; the paper's value is too long by sec(a/2)); relativity of motion
 (the projection identity below, independent of how the equivalent pose is built).
 """
@@ -64,7 +64,7 @@ def test_projection_of_a_spinning_body_matches_the_moving_camera():
 @settings(max_examples=80, deadline=None)
 @given(o=vec, k=nonzero_dir, s=vec, a=st.floats(1e-3, 3.1))
 def test_chord_base_is_the_distance_of_the_equivalent_stations(o, k, s, a):
-    """SPEC §2.2: |S2 - S1| = 2 L sin(a/2) (to 1e-9 m); the paper's 2 L tan(a/2) is sec(a/2) longer."""
+    """paper §2.2: |S2 - S1| = 2 L sin(a/2) (to 1e-9 m); the paper's 2 L tan(a/2) is sec(a/2) longer."""
     ax = SpinAxis(o, k)
     L = float(ax.distance(s))
     if L < 1e-3:

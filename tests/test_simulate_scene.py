@@ -14,7 +14,6 @@ import os
 
 import numpy as np
 
-from monostereo.geometry.angles import angle_between
 import pytest
 import rasterio
 from affine import Affine
@@ -23,6 +22,7 @@ from typer.testing import CliRunner
 from monostereo import project
 from monostereo.cli.main import app
 from monostereo.errors import ConfigError
+from monostereo.geometry.angles import angle_between
 from monostereo.io.raster import read_geotiff, read_image
 from monostereo.geometry.rotation import axis_angle_from_rotation
 from monostereo.pipeline.simulate import (
@@ -33,8 +33,9 @@ from monostereo.pipeline.simulate import (
     run_scene,
     simulate_default,
 )
-from monostereo.simulate.scene import default_scene_toml, load_scene, parse_scene
+from monostereo.io.scene import default_scene_toml, load_scene, parse_scene
 from monostereo.simulate.terrain import jacksboro_dem
+from monostereo.planet import local_tangent_crs
 from monostereo.units import DEGREE, METRE
 
 SMALL = 64
@@ -98,8 +99,8 @@ def test_default_manifest_matches_the_truth(tmp_path):
         assert zb == pytest.approx(zt, abs=1e-6)
         assert np.allclose(frame.local_from_fixed([float(r["X_m"]), float(r["Y_m"]), float(r["Z_m"])]),
                            [x, y, zt], atol=1e-6)
-    # its CRS is the product frame's (LocalTangentFrame.crs())
-    assert read_geotiff(m.truth_dem_path).crs == frame.crs()
+    # its CRS is the product frame's (monostereo.planet.local_tangent_crs)
+    assert read_geotiff(m.truth_dem_path).crs == local_tangent_crs(frame)
     # the scene file written beside the output runs again
     again = load_scene(tmp_path / "sim" / "scene.toml")
     assert again.camera.image_size_px == (96, 96)

@@ -11,12 +11,12 @@ import math
 
 import numpy as np
 
-from monostereo.geometry.angles import angle_between
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from monostereo.errors import DataError, DegenerateGeometryError, InputError
+from monostereo.geometry.angles import angle_between
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose, project
 from monostereo.geometry.rotating_body import SpinAxis, equivalent_poses, lab_from_body

@@ -3,20 +3,20 @@
 References: Vallado, *Fundamentals of Astrodynamics and Applications* (4th ed., 2013),
 Examples 7-3 and 7-4; Curtis, *Orbital Mechanics for Engineering Students* (3rd ed.),
 Example 5.1; analytic two-body motion (perifocal state from the true anomaly, time from
-Kepler's equation - independent of the code under test); SPEC §2.3, §2.6, §3.
+Kepler's equation - independent of the code under test); paper §2.3, §2.6, §3.
 """
 
 import math
 
 import numpy as np
 
-from monostereo.geometry.angles import angle_between
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from monostereo import Tilt, tilt_from_three_points
 from monostereo.errors import DegenerateGeometryError, InputError
+from monostereo.geometry.angles import angle_between
 from monostereo.geometry.rotation import rotation_from_opk, ry
 from monostereo.geometry.trajectory import (
     gibbs,
@@ -160,7 +160,7 @@ def _circle_points(R, theta, frac=0.5, opk=(0.0, 0.0, 0.0), shift=(0.0, 0.0, 0.0
     opk=st.tuples(*[st.floats(-3.0, 3.0)] * 3),
 )
 def test_parabola_on_circular_arc_gives_2_atan_2_tan_theta_over_4(R, theta, opk):
-    """SPEC §2.3: chord-axis parabola, D at mid-arc: alpha = 2 atan(2 tan(theta/4)); circle: theta."""
+    """paper §2.3: chord-axis parabola, D at mid-arc: alpha = 2 atan(2 tan(theta/4)); circle: theta."""
     pts, _ = _circle_points(R, theta, opk=opk, shift=(1e5, -2e5, 3e4))
     par = tilt_from_three_points(*pts, method="parabola")
     cir = tilt_from_three_points(*pts, method="circle")
@@ -181,7 +181,7 @@ def test_kepler_gives_the_true_tilt_on_a_lunar_orbit(e, chord):
     c = tilt_from_three_points(*r, method="circle")
     if e == 0.0:
         assert abs(c.alpha - truth) < 1e-10 * RAD
-    elif chord > 50 * KILOMETRE:  # the circle is wrong on an ellipse (docs/sections/tilt.md table)
+    elif chord > 50 * KILOMETRE:  # the circle is wrong on an ellipse (docs/tilt.md table)
         assert abs(c.alpha - truth) > 1e-9 * RAD
 
 
@@ -218,7 +218,7 @@ def test_kepler_without_times_gives_gibbs_velocities():
 
 
 def test_spec_2_6_tilt_sensitivity_to_d():
-    """SPEC §2.6: 1 cm of D perpendicular to a 10 km chord changes the parabola's alpha by ~8e-6 rad.
+    """paper §2.6: 1 cm of D perpendicular to a 10 km chord changes the parabola's alpha by ~8e-6 rad.
 
     The arc bulges away from the centre of curvature (up, +Z), so raising D turns the path more.
     """
@@ -239,7 +239,7 @@ def test_spec_2_6_tilt_sensitivity_to_d():
     method=st.sampled_from(["parabola", "circle"]),
 )
 def test_conventional_frame_and_sign_of_alpha(theta, opk, method):
-    """SPEC §3: frame right-handed, X = tangent at S1, Z up, alpha > 0 curving down,
+    """the conventions (docs/conventions.md): frame right-handed, X = tangent at S1, Z up, alpha > 0 curving down,
     tangent at S2 = ry(alpha) (1, 0, 0) in the conventional frame."""
     pts, M = _circle_points(2e6, theta, opk=opk, shift=(5.0, 6.0, 7.0))
     tl = tilt_from_three_points(*pts, method=method)

@@ -12,11 +12,11 @@ e the image noise and J_theta the photo-coordinate Jacobian of the parameters th
 estimator assumes (station positions, tilt, focal length, principal point). The tilt
 is coupled: an error of S1, D or S2 changes alpha (its gradient by central differences of
 :func:`~monostereo.geometry.trajectory.tilt_from_three_points`) and so turns camera 2; this is
-how D's error reaches the heights (SPEC §2.6). A timing error dt of a frame moves its
+how D's error reaches the heights (paper §2.6). A timing error dt of a frame moves its
 station along the velocity by v dt.
 
 Systematic errors: :func:`paper_model_error` (the paper's simplified cosines against the
-rigorous model, SPEC §2.1) and :func:`tilt_method_bias` (a curve method's tilt against the
+rigorous model, paper §2.1) and :func:`tilt_method_bias` (a curve method's tilt against the
 true tilt).
 
 Convention:
@@ -329,7 +329,7 @@ def tilt_sigma(s1, d, s2, sources: ErrorSources, *, method: str = "parabola", mu
 
     Convention: alpha of :mod:`monostereo.geometry.trajectory`; per-axis isotropic sigmas.
 
-    SPEC §2.6: d(alpha)/dD ~ 8 / c for D at the middle of a chord c, so 1 cm on a 10 km
+    paper §2.6: d(alpha)/dD ~ 8 / c for D at the middle of a chord c, so 1 cm on a 10 km
     chord gives 8e-6 rad.
     """
     if not isinstance(sources, ErrorSources):
@@ -483,7 +483,7 @@ def paper_model_error(points, camera: Camera, poses) -> np.ndarray:
 
     The points are projected exactly into both frames, then intersected in the conventional
     frame of S1 (origin S1, axes those of camera 1) with ``model="paper"`` (the simplified
-    cosines of eqs. (13), (14), SPEC §2.1); the result minus the true point, turned back to
+    cosines of eqs. (13), (14), paper §2.1); the result minus the true point, turned back to
     the object frame. The rigorous model's error on the same data is zero to rounding.
 
     Raises

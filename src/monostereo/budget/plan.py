@@ -19,7 +19,7 @@ Convention: the object frame is planet-centred, the orbit lies in its XZ plane, 
 middle station is on +Z and the spacecraft moves along +X there. A station at orbit
 angle psi (rad, from +Z towards +X) is ``r (sin psi, 0, cos psi)`` and, under the velocity
 law, has ``R_object_from_camera = Ry(psi)`` (``Rx(omega) Ry(phi) Rz(kappa)`` with omega =
-kappa = 0): a positive tilt psi2 - psi1 turns +X towards -Z as SPEC §3 requires. The
+kappa = 0): a positive tilt psi2 - psi1 turns +X towards -Z as the conventions (docs/conventions.md) requires. The
 *local frame* of a surface point is x along track, y cross track, z up (radial).
 """
 
@@ -44,7 +44,7 @@ __all__ = ["PlanConfig", "PlanGeometry", "build_geometry", "load_plan", "local_f
 
 #: Attitude laws a plan may use.
 ATTITUDE_LAWS = ("velocity", "nadir", "inertial")
-#: Curve methods for the tilt (SPEC §2.3).
+#: Curve methods for the tilt (paper §2.3).
 METHODS = ("parabola", "circle", "kepler")
 
 
@@ -59,10 +59,10 @@ class PlanConfig(BaseModel):
       sample distance at 100 km. (A 500 mm lens gives 1.4 m pixels but a 5.7 km frame:
       60 % overlap then allows only B/H = 0.023, and since sigma_Z ~ sqrt(2) H sigma_px /
       (q N) for an overlap fraction 1 - q, the height error in metres is the same; the
-      shorter lens keeps B/H = 0.1 and a 10 km base, the chord of SPEC §2.6.)
+      shorter lens keeps B/H = 0.1 and a 10 km base, the chord of paper §2.6.)
     * ``base_km = 10``: 65 % overlap, B/H = 0.1, about 6 s between frames.
     * ``d_sigma_m = s1_sigma_m = s2_sigma_m = 0.01``: 1 cm per axis, the relative
-      accuracy an inertial unit keeps over a few seconds (SPEC §2.6's example).
+      accuracy an inertial unit keeps over a few seconds (paper §2.6's example).
     * ``timing_sigma_s = 1e-5``: 10 us exposure time tags (1.6 cm along track at 1.6 km/s).
     * ``focal_sigma_um = 2`` (2e-5 of f, a stellar in-flight calibration),
       ``principal_point_sigma_um = 1`` (0.14 px), ``image_sigma_px = 0.3`` (image matching).

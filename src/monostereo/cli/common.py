@@ -6,33 +6,16 @@ import functools
 import json
 import math
 import sys
-from typing import Any, Callable
+from typing import Callable
 
 import numpy as np
 import typer
 
 from monostereo.errors import MonostereoError
+from monostereo.io.jsonable import json_ready as to_jsonable
 
 #: Exit code of every user error (bad input, bad file, degenerate geometry).
 EXIT_USAGE = 2
-
-
-def to_jsonable(value: Any) -> Any:
-    """numpy arrays and scalars -> lists and floats; NaN/inf -> None (valid JSON)."""
-    if isinstance(value, dict):
-        return {str(k): to_jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [to_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return to_jsonable(value.tolist())
-    if isinstance(value, (np.floating, float)):
-        f = float(value)
-        return f if math.isfinite(f) else None
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    if isinstance(value, np.bool_):
-        return bool(value)
-    return value
 
 
 def print_json(payload: dict) -> None:

@@ -43,7 +43,7 @@ def register(app: typer.Typer) -> None:
         with --default, a commented scene file to start from).
         """
         from monostereo.pipeline.simulate import run_scene, simulate_default, with_image_size
-        from monostereo.simulate.scene import load_scene
+        from monostereo.io.scene import load_scene
 
         if default == (scene is not None):
             fail("give a scene file or --default (not both)")

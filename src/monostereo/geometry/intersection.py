@@ -6,11 +6,11 @@ Three models (``model=``):
     Gospodinov (2021) eqs. (9), (10), (13), (14), literally: two frames, frame 1 untilted
     (omega = phi = kappa = 0), frame 2 tilted by alpha = phi about Y, with the paper's
     simplified cosines (cZ = -f in frame 2). Four linear equations, least squares.
-    It is wrong by hundreds of metres at orbital ranges (SPEC §2.1); it exists to show it.
+    It is wrong by hundreds of metres at orbital ranges (paper §2.1); it exists to show it.
 ``"rigorous"`` (default)
     Linear least squares of the exact collinearity constraints for every frame, in the
     rotation-invariant form ``d x (P - S) = 0`` (d the unit object-space ray of the
-    measured image point). Two of its three components are the SPEC §2.1 equations
+    measured image point). Two of its three components are the paper §2.1 equations
     ``(X - Xs) cZ - (Z - Zs) cX = 0`` and ``(Y - Ys) cZ - (Z - Zs) cY = 0`` (up to sign and
     the scale of c); the third, dependent when cZ != 0, keeps the system valid for rays
     with cZ = 0 (a horizontal ray of a laboratory camera). With unit d the normal matrix

@@ -4,7 +4,7 @@ Gospodinov (2021, §1) films a body turning about a fixed axis with one fixed ca
 relativity of motion two frames are a stereo pair of the body taken from two stations on a
 circle of radius L about the axis. The paper gives the base as ``B = 2 L tan(a/2)`` (its
 eq. 1); the distance between the two stations is the chord ``2 L sin(a/2)``, shorter by the
-factor ``cos(a/2)`` (SPEC §2.2). This module gives the exact equivalent poses.
+factor ``cos(a/2)`` (paper §2.2). This module gives the exact equivalent poses.
 
 Convention:
     * Lab frame: the fixed (object) frame in which the camera pose ``(S0, R0)`` and the axis

@@ -3,7 +3,7 @@
 Gospodinov (2021) measures an auxiliary point D of the trajectory roughly midway between the
 stations S1 and S2, fits a second-order curve through S1, D, S2, and takes the tilt alpha of
 the camera at S2 as the difference of the tangent directions at S1 and S2. Three points do not
-fix a conic (SPEC §2.3), so three readings are offered:
+fix a conic (paper §2.3), so three readings are offered:
 
 ``parabola``
     The paper's reading: a parabola in the plane of S1, D, S2 with its axis perpendicular to
@@ -21,7 +21,7 @@ geometric curve); for ``kepler`` from Gibbs / Herrick-Gibbs at D, propagated alo
 two-body conic (universal variables, Lagrange f and g) to S1 and S2, and the tangents are the
 directions of those velocities.
 
-Convention (SPEC §3):
+Convention (the conventions (docs/conventions.md)):
     * The *conventional frame* has its origin at S1, X along the tangent at S1 (direction of
       motion), Z the vertical at S1 made perpendicular to X (the given ``vertical``, or, without
       one, the direction perpendicular to the tangent in the plane of the three points on the
@@ -556,7 +556,7 @@ def tilt_from_three_points(
         The first station, the auxiliary point D (between them) and the second station (m), in
         any Cartesian frame (planet-centred for ``method="kepler"``).
     method : {"parabola", "circle", "kepler"}
-        The curve through the points (module docstring; SPEC §2.3).
+        The curve through the points (module docstring; paper §2.3).
     times : (3,) array_like, optional
         Times of S1, D, S2 (s), strictly increasing. Adds velocities; for ``kepler`` selects
         Herrick-Gibbs on short arcs and propagates the conic in time.

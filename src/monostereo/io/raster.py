@@ -146,7 +146,7 @@ def local_engineering_crs(
 def conventional_frame_crs(description: str = "origin at station S1"):
     """The engineering CRS of the paper's conventional frame, for grids made in that frame.
 
-    Convention (SPEC §1): origin at the first station S1, X along the direction of motion,
+    Convention (paper §1): origin at the first station S1, X along the direction of motion,
     Z along the vertical at S1 (up, towards the camera), Y completing a right-handed frame
     (to the left of the motion: WKT2 direction ``port``); metres. A grid in it is "north-up"
     in Y: row 0 at the largest Y.

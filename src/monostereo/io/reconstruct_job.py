@@ -69,7 +69,7 @@ After loading, ``trajectory.s1_m, d_m, s2_m, times_s``, the three sigmas and
 ``velocities_m_s`` hold the resolved values whatever the source (``trajectory.source``
 says which), and ``trajectory.epoch_s`` the TLE epoch in s after J2000 (TT).
 
-The attitude law (``[attitude]``, SPEC §2.4)::
+The attitude law (``[attitude]``, paper §2.4)::
 
     [attitude]
     law = "nadir"                 # follow (default) | velocity | nadir | inertial | table
@@ -92,7 +92,7 @@ curve method (the paper's quantity).
 Convention: positions are projection centres S in the trajectory's frame (m). Law
 "follow": the camera's axes are the conventional axes at S1 (camera X along the motion,
 camera Z the vertical, the camera looks along -Z), and frame 2 is turned by the tilt alpha
-about Y (SPEC §1). Other laws: R_object_from_camera = R_law @ R_mount, body-fixed.
+about Y (paper §1). Other laws: R_object_from_camera = R_law @ R_mount, body-fixed.
 """
 
 from __future__ import annotations
@@ -362,7 +362,7 @@ class ReconstructJob(_Strict):
     @property
     def refine_mode(self) -> str:
         """The refinement mode that runs: ``options.refine_mode``, or ``"eo"`` for an attitude
-        law other than "follow" when the job does not say (SPEC §2.4: one angle is not enough)."""
+        law other than "follow" when the job does not say (paper §2.4: one angle is not enough)."""
         if self.attitude.law != "follow" and "refine_mode" not in self.options.model_fields_set:
             return "eo"
         return self.options.refine_mode
@@ -453,7 +453,7 @@ def _check_attitude(job: "ReconstructJob") -> None:
         return
     if job.options.refine and "refine_mode" in job.options.model_fields_set and job.options.refine_mode == "tilt":
         raise ValueError(f"options.refine_mode = 'tilt' cannot refine attitude.law = {att.law!r}: one angle is enough "
-                         "only for the 'follow' law (SPEC §2.4); give refine_mode = \"eo\" (or leave it out: "
+                         "only for the 'follow' law (paper §2.4); give refine_mode = \"eo\" (or leave it out: "
                          "it then switches to 'eo' by itself)")
     fixed_table = att.law == "table" and att.table_frame == "fixed"
     if tr.frame != "body_fixed" and not fixed_table:

@@ -1,7 +1,7 @@
 """Matching: SIFT tie points, tracks across frames, epipolar rectification from known poses,
 dense matching (StereoSGBM with left-right check and sub-pixel refinement).
 
-Plain ndarrays in and out, keyword-only options; see ``docs/sections/match.md``.
+Plain ndarrays in and out, keyword-only options; see ``docs/matching.md``.
 
 Convention: pixels (col, row), row down, origin at the centre of the top-left pixel; poses
 store S and R_object_from_camera with the camera looking along -Z, y up (converted to

@@ -93,7 +93,7 @@ def _attitude_lines(m, attitude_table: str | None) -> list[str]:
     mount = [float(x) for x in tr.get("mount_opk_deg", [0.0, 0.0, 0.0])]
     if law == "velocity" and not any(mount):
         return []  # the paper's case: the one-angle model ("follow") is exact for it
-    lines = ["", "[attitude]                            # the simulation's attitude law (SPEC §2.4: refined as 'eo')"]
+    lines = ["", "[attitude]                            # the simulation's attitude law (paper §2.4: refined as 'eo')"]
     if law == "table":
         # the table's attitude at the frame times (mount included): what the user's table gives there
         if attitude_table is None:

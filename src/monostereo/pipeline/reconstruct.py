@@ -19,11 +19,11 @@ stage N with the records of the stages before it:
  8    report          HTML report with the error budget, and the truth comparison if given
 ====  ==============  ===========================================================================
 
-The poses (SPEC §1): frame 1 at S1 with its camera axes equal to the conventional axes
+The poses (paper §1): frame 1 at S1 with its camera axes equal to the conventional axes
 (``R = Tilt.frame.T``: camera X along the motion, camera Z the vertical, looking down
 along -Z), frame 2 at S2 turned by the tilt alpha about Y (``R = Tilt.frame.T @ Ry(alpha)``) for the
 attitude law "follow"; for any other law (``[attitude]``: velocity, nadir, inertial, table)
-the law at S1 and S2 (:func:`law_poses`), refined in mode "eo" (SPEC §2.4).
+the law at S1 and S2 (:func:`law_poses`), refined in mode "eo" (paper §2.4).
 
 Convention: object frame = the trajectory's frame (body-fixed planet-centred, or the user's
 conventional frame); products in the product frame (x east, y north, z up for a planet,
@@ -306,7 +306,7 @@ def product_frame_of(job: ReconstructJob, tilt_frame: np.ndarray | None = None) 
     north, z up, sphere); conventional jobs -> origin S1, axes the rows of ``tilt_frame``.
     """
     if job.trajectory.frame == "body_fixed":
-        from monostereo.planet import LocalTangentFrame, get_body
+        from monostereo.planet import LocalTangentFrame, get_body, local_tangent_crs
 
         p = job.planet
         try:
@@ -314,7 +314,7 @@ def product_frame_of(job: ReconstructJob, tilt_frame: np.ndarray | None = None) 
         except MonostereoError as exc:
             raise ConfigError(f"planet.name = {p.name!r}: {exc}") from None
         lt = LocalTangentFrame(body, math.radians(p.lat_deg), math.radians(p.lon_deg), p.h_m, "sphere")
-        return ProductFrame(np.asarray(lt.R_fixed_from_local, float), np.asarray(lt.origin_fixed, float), lt.crs(),
+        return ProductFrame(np.asarray(lt.R_fixed_from_local, float), np.asarray(lt.origin_fixed, float), local_tangent_crs(lt),
                             float(np.linalg.norm(lt.origin_fixed)), f"{body.name} local tangent frame")
     from monostereo.io.raster import conventional_frame_crs
 
@@ -358,7 +358,7 @@ def job_poses(tilt_frame, alpha: float, s1, s2) -> list[Pose]:
 
     Convention: ``tilt_frame`` F rows = conventional X, Y, Z in object coordinates; the
     camera of frame 1 has the conventional axes (looking down along -Z); a positive alpha
-    turns +X towards -Z (SPEC §3).
+    turns +X towards -Z (the conventions (docs/conventions.md)).
     """
     from monostereo.geometry.rotation import ry
 
@@ -546,7 +546,7 @@ def _stage_tilt(job) -> TiltStage:
     p = priors[tr.method]
     if job.attitude.law == "follow":
         poses = job_poses(p.tilt.frame, p.alpha, s1, s2)
-    else:  # SPEC §2.4: the law at S1 and S2; alpha stays the paper's quantity (reported, the refinement's prior)
+    else:  # paper §2.4: the law at S1 and S2; alpha stays the paper's quantity (reported, the refinement's prior)
         poses = law_poses(job, p.tilt, s1, s2)
     return TiltStage(tr.method, p.alpha, p.sigma, alphas, sigmas, errors, np.asarray(p.tilt.frame, float), vertical,
                      np.stack([q.position for q in poses]), np.stack([q.rotation for q in poses]))
@@ -624,7 +624,7 @@ def _refine_setup(job, tilt: TiltStage) -> tuple[str, dict, list]:
     """The refinement mode, the extra keywords of ``refine_poses`` and notes for the summary.
 
     "follow": ``options.refine_mode`` as given (the prior is the three-point tilt's sigma).
-    Any other law (SPEC §2.4): mode "eo" (switched automatically when the job leaves
+    Any other law (paper §2.4): mode "eo" (switched automatically when the job leaves
     ``refine_mode`` out; an explicit "tilt" is refused when the job is loaded); the prior of
     each angle of frame 2 relative to frame 1 is sqrt(2) x ``attitude.sigma_deg`` (both
     frames' attitudes err), the common pitch gets ``attitude.sigma_deg``, and frame 2's
@@ -637,7 +637,7 @@ def _refine_setup(job, tilt: TiltStage) -> tuple[str, dict, list]:
     notes = []
     if "refine_mode" not in job.options.model_fields_set:
         notes.append(f"attitude.law = {law!r}: the refinement adjusts frame 2's full exterior orientation "
-                     "(mode 'eo'; one angle is enough only for the 'follow' law, SPEC §2.4)")
+                     "(mode 'eo'; one angle is enough only for the 'follow' law, paper §2.4)")
     sig = math.radians(job.attitude.sigma_deg)
     F = np.asarray(tilt.frame, float)
     s2 = np.broadcast_to(np.asarray(job.trajectory.s2_sigma_m, float), (3,))
@@ -840,7 +840,8 @@ def _write_lonlat_dem(job, pts_object, sigma_z, spacing: float, out: Path) -> di
     meridian arc), statistics and hole filling of ``dem.tif``, on the body's IAU lon/lat grid,
     heights above its reference (sigma: the points' sigma along the product frame's up)."""
     from monostereo.planet import get_body
-    from monostereo.products.dem import grid_lonlat, lonlat_points, write_lonlat_dem_products
+    from monostereo.io.products import write_lonlat_dem_products
+    from monostereo.products.dem import grid_lonlat, lonlat_points
 
     body = get_body(job.planet.name)
     llh, centre = lonlat_points(pts_object, body)  # wrapped about the scene's mean longitude
@@ -882,7 +883,8 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
     written while the next stage works. Each file is written atomically.
     """
     from monostereo.io.cloud import write_las, write_ply
-    from monostereo.products.dem import GridSpec, grid_points, write_dem_products
+    from monostereo.io.products import write_dem_products
+    from monostereo.products.dem import GridSpec, grid_points
 
     poses = _poses_from(refine.positions, refine.rotations)
     ok = (inter.flags == 0) & np.all(np.isfinite(inter.xyz), axis=1)
@@ -924,7 +926,8 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
     if outs.dem:
         jobs["dem"] = lambda: write_dem_products(out, dem, crs=pf.crs)
     if outs.ortho:
-        from monostereo.products.ortho import orthoimage, write_orthoimage
+        from monostereo.io.products import write_orthoimage
+        from monostereo.products.ortho import orthoimage
 
         def to_pixels(pts):
             obj = pf.object_from_local(pts)
@@ -933,7 +936,7 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
         jobs["ortho"] = lambda: write_orthoimage(out / "ortho.tif", orthoimage(images[0], dem, None, to_pixels),
                                                  dem.grid, crs=pf.crs)
     if outs.hillshade:
-        from monostereo.products.hillshade import write_hillshade_png
+        from monostereo.io.products import write_hillshade_png
 
         jobs["hillshade"] = lambda: write_hillshade_png(out / "hillshade.png", dem.z, dem.spacing)
     futures.update({k: writers.submit(fn) for k, fn in jobs.items()})
@@ -1033,13 +1036,15 @@ def _evaluate(job, camera, tilt, refine, inter, prod, pf) -> tuple[dict, np.ndar
         ev["paper_model_height_error_mean_m"] = float(np.mean(d_local[:, 2]))
     truth_on_grid = None
     if job.truth is not None and job.truth.dem is not None:
-        from monostereo.products.dem import dem_error_stats, read_dem, resample_to_grid
+        from monostereo.io.products import read_dem
+        from monostereo.products.dem import dem_error_stats, resample_to_grid
 
         path = job.resolve(job.truth.dem)
         if not path.is_file():
             raise ConfigError(f"truth.dem = {job.truth.dem!r}: file {str(path)!r} does not exist; check the path")
         dem = _dem_of(prod)
-        tgrid, tz, _ = read_dem(path, bounds=dem.grid.bounds)  # only the part under the DEM (+2 cells)
+        truth = read_dem(path, bounds=dem.grid.bounds, georeferenced=True)
+        tgrid, tz = truth.grid, truth.z  # only the part under the DEM (+2 cells)
         truth_on_grid = resample_to_grid(tgrid, tz, dem.grid)
         stats = dem_error_stats(dem.z, truth_on_grid)
         seen = seen_by_both(dem.grid, truth_on_grid, pf, camera, truth_poses or _poses_from(refine.positions,

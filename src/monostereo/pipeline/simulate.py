@@ -29,20 +29,21 @@ from typing import Callable
 
 import numpy as np
 
-from monostereo.geometry.angles import angle_between
-
 from monostereo.errors import ConfigError, DataError, InputError, MonostereoError
+from monostereo.geometry.angles import angle_between
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose, project
 from monostereo.geometry.rotation import quaternion_from_rotation, rotation_from_opk
 from monostereo.io.jobfile import CameraConfig, camera_from_config
+from monostereo.io.products import read_dem
 from monostereo.simulate.render import NoiseModel, cast_rays, render
-from monostereo.simulate.scene import SceneConfig, default_scene_toml, load_scene, parse_scene, scene_to_toml
+from monostereo.io.scene import SceneConfig, default_scene_toml, load_scene, parse_scene, scene_to_toml
+from monostereo.planet import local_tangent_crs
 from monostereo.simulate.terrain import (
     Terrain,
     jacksboro_dem,
     moon_albedo,
-    read_dem,
+    fill_nodata,
     sun_direction,
     terrain_from_dem,
 )
@@ -61,7 +62,7 @@ __all__ = [
     "footprint_overlap",
 ]
 
-#: The manifest schema identifier (docs/sections/simulate.md).
+#: The manifest schema identifier (docs/simulation.md).
 SCHEMA = "monostereo.simulation/1"
 
 #: Largest terrain grid the automatic grid spacing produces (samples).
@@ -282,7 +283,7 @@ def _albedo(cfg: SceneConfig, shape):
     path = cfg.resolve(a)
     if not path.is_file():
         raise ConfigError(f"terrain.albedo = {a!r}: file {str(path)!r} does not exist; give \"moon\", a number or an image path")
-    img, _ = read_dem(path)  # any GDAL raster, north-up
+    img = fill_nodata(read_dem(path).z, path)  # any GDAL raster, north-up
     from scipy import ndimage
 
     rows, cols = shape
@@ -381,7 +382,7 @@ def build_scene(scene: SceneConfig, *, seed: int | None = None) -> SceneGeometry
         if not path.is_file():
             raise ConfigError(f"terrain.dem = {t.dem!r}: file {str(path)!r} does not exist; give an existing "
                               "GeoTIFF or .npz (relative to the scene file) or \"default\"")
-        dem, _ = read_dem(path)
+        dem = fill_nodata(read_dem(path).z, path)
     dem = (dem - np.median(dem)) * t.relief_scale
     rows_d, cols_d = dem.shape
     if t.dem_spacing_m is not None:
@@ -542,7 +543,7 @@ class Manifest:
     path : Path
         The manifest.json file.
     data : dict
-        Its content (schema in docs/sections/simulate.md).
+        Its content (schema in docs/simulation.md).
     """
 
     path: Path
@@ -816,7 +817,7 @@ def run_scene(
         xyz, px = _check_points(geom, cfg.check_points.count)
         _write_check_points(tmp / "check_points.csv", xyz, px)
         heights, transform = geom.terrain.north_up()
-        write_geotiff(tmp / "truth_dem.tif", heights, transform, geom.frame.crs(), nodata=None, dtype="float64",
+        write_geotiff(tmp / "truth_dem.tif", heights, transform, local_tangent_crs(geom.frame), nodata=None, dtype="float64",
                       units="metre", band_descriptions=["z_up (m) in the product frame"],
                       tags={"MONOSTEREO_SCHEMA": SCHEMA})
         atomic_write_text(tmp / "scene.toml", scene_text)

@@ -80,16 +80,17 @@ from typing import Annotated, Literal
 
 import numpy as np
 
-from monostereo.geometry.angles import angle_between
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from monostereo.errors import ConfigError, DataError, InputError
+from monostereo.geometry.angles import angle_between
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.intersection import intersect
 from monostereo.geometry.pose import Pose
 from monostereo.geometry.rotating_body import SpinAxis, equivalent_pose, equivalent_poses
 from monostereo.io.atomic import atomic_path, atomic_write_text
 from monostereo.io.jobfile import CameraConfig, camera_from_config, load_toml, validation_message
+from monostereo.io.jsonable import json_ready
 
 __all__ = [
     "SpinScene",
@@ -225,7 +226,7 @@ class SpinScene(_Strict):
     The light is fixed in the lab (by default just behind the camera, see
     :func:`monostereo.spin.render_body`), so the shading slides over the turning body; the
     exposure (``exposure`` = 1.5 x the NoiseModel default) keeps the photon noise of the dark
-    body low while saturating little of it (docs/sections/spin.md gives the numbers).
+    body low while saturating little of it (docs/spin.md gives the numbers).
 
     With ``precession_rate_deg_s`` the spin axis itself turns about ``precession_axis``
     (``B(t) = R_p(Omega t) R_k0(omega t)``, :func:`~monostereo.geometry.rotating_body.precessing_body_rotation`):
@@ -520,9 +521,7 @@ def run_spin(job: SpinJob | str | os.PathLike, out_dir, *, progress: Callable[[s
                               "sigma_axis_deg": None if a.sigma_axis_rad is None else math.degrees(a.sigma_axis_rad),
                               "sigma_rate_deg_s": None if a.sigma_rate is None else math.degrees(a.sigma_rate),
                               "observations_kept": int(a.inlier.sum()), "evaluations": a.n_iterations}
-    from monostereo.cli.common import to_jsonable  # plain-data conversion only
-
-    atomic_write_text(out / "02_spin.json", json.dumps(to_jsonable(spin), indent=2))
+    atomic_write_text(out / "02_spin.json", json.dumps(json_ready(spin), indent=2))
     inter = sol.intersection
     good = inter.ok
     write_ply(out / "03_points.ply", inter.xyz[good], sigma=inter.covariance[good] if inter.covariance is not None else None,
@@ -549,7 +548,7 @@ def run_spin(job: SpinJob | str | os.PathLike, out_dir, *, progress: Callable[[s
     }
     if job.truth is not None:
         acc = spin_accuracy(sol, camera, cpose, json.loads(job.resolve(job.truth).read_text()), xy=xy)
-        atomic_write_text(out / "04_accuracy.json", json.dumps(to_jsonable(acc), indent=2))
+        atomic_write_text(out / "04_accuracy.json", json.dumps(json_ready(acc), indent=2))
         summary["accuracy"] = {k: acc[k] for k in ("axis_direction_error_deg", "axis_offset_m", "spin_rate_error_deg_s",
                                                    "spin_rate_error_percent")}
         summary["accuracy"].update({"point_error_rms_m": acc["points"]["error_rms_m"],
@@ -557,8 +556,8 @@ def run_spin(job: SpinJob | str | os.PathLike, out_dir, *, progress: Callable[[s
                                     "surface_offset_median_m": acc["points"]["surface_offset_median_m"]})
         summary["paper_base_check"] = acc["paper_base_pair"]
         say("04 accuracy: written")
-    atomic_write_text(out / "summary.json", json.dumps(to_jsonable(summary), indent=2))
-    return to_jsonable(summary)
+    atomic_write_text(out / "summary.json", json.dumps(json_ready(summary), indent=2))
+    return json_ready(summary)
 
 
 def _refine_stage(job: SpinJob, camera: Camera, cpose: Pose, sol, colrow: np.ndarray, times, say, out: Path):

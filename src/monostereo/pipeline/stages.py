@@ -14,45 +14,16 @@ import os
 import shutil
 import zlib
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TypeVar
 
 import numpy as np
 
 from monostereo.errors import DataError
+from monostereo.io.jsonable import json_ready, plain_data
 
 __all__ = ["json_ready", "stage_dir", "save_stage", "load_stage", "clear_stages_from"]
 
 T = TypeVar("T")
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, (np.floating,)):
-        return float(value)
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    if isinstance(value, np.bool_):
-        return bool(value)
-    if isinstance(value, Path):
-        return str(value)
-    return value
-
-
-def json_ready(value: Any) -> Any:
-    """Like the stage JSON, with NaN/inf -> None (strict JSON)."""
-    v = _jsonable(value)
-    if isinstance(v, dict):
-        return {k: json_ready(x) for k, x in v.items()}
-    if isinstance(v, list):
-        return [json_ready(x) for x in v]
-    if isinstance(v, float) and not np.isfinite(v):
-        return None
-    return v
 
 
 def stage_dir(out_dir: str | os.PathLike, number: int, name: str) -> Path:
@@ -93,7 +64,7 @@ def save_stage(out_dir, number: int, name: str, record) -> Path:
         if isinstance(v, np.ndarray):
             crc[f.name] = _write_npy(tmp / f"{f.name}.npy", v)
         else:
-            meta[f.name] = _jsonable(v)
+            meta[f.name] = plain_data(v)
     meta["_crc32"] = crc
     (tmp / "meta.json").write_text(json.dumps(meta, indent=1), encoding="utf-8")
     if final.exists():

@@ -25,6 +25,7 @@ from pyproj.crs.datum import CustomDatum, CustomEllipsoid
 
 from monostereo.errors import DataError, InputError
 from monostereo.planet.bodies import Body, get_body
+from monostereo.planet.frames import lla_from_ecef
 
 __all__ = ["body_crs", "geographic_crs", "local_tangent_crs", "GeographicReference", "geographic_reference",
            "geographic_from_fixed"]
@@ -201,8 +202,6 @@ def geographic_from_fixed(xyz, body) -> tuple[np.ndarray, np.ndarray, np.ndarray
     >>> float(lon), float(lat), round(float(h), 9)
     (90.0, 0.0, 5.0)
     """
-    from monostereo.planet.frames import lla_from_ecef
-
     body = get_body(body)
     lat, lon, h = lla_from_ecef(xyz, body, shape=geographic_reference(body).shape)
     return np.degrees(lon), np.degrees(lat), h

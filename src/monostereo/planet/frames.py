@@ -331,14 +331,3 @@ class LocalTangentFrame:
     def local_from_lla(self, lat, lon, h) -> np.ndarray:
         """(lat, lon, h) on this frame's reference surface (rad, m) -> local points (..., 3)."""
         return self.local_from_fixed(ecef_from_lla(lat, lon, h, self.body, shape=self.shape))
-
-    def crs(self):
-        """The pyproj CRS of this frame's horizontal coordinates, for GeoTIFF DEMs.
-
-        An orthographic projection centred at (lat, lon) on the body's geographic CRS (see
-        :func:`monostereo.planet.crs.local_tangent_crs`): its easting/northing are exactly
-        this frame's x, y for points on the reference surface.
-        """
-        from monostereo.planet.crs import local_tangent_crs
-
-        return local_tangent_crs(self)

@@ -3,7 +3,7 @@
 Convention:
     * Points are in the PRODUCT FRAME (:class:`monostereo.planet.LocalTangentFrame`):
       x east, y north, z up, metres. Any other Cartesian frame with z "up" works the same
-      (e.g. the paper's conventional frame); the CRS given to :func:`write_dem` says which.
+      (e.g. the paper's conventional frame); the CRS given to :func:`monostereo.io.products.write_dem` says which.
     * A grid is north-up: row 0 is the northern edge, column 0 the western edge. Cell
       (row, col) covers ``x_min + col*s <= x < x_min + (col+1)*s`` and
       ``y_max - (row+1)*s < y <= y_max - row*s``; its value is the height at its centre
@@ -29,9 +29,7 @@ times the slope) without moving anything on flat ground.
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numba
 import numpy as np
@@ -42,9 +40,6 @@ __all__ = [
     "GridSpec",
     "Dem",
     "grid_points",
-    "write_dem",
-    "write_dem_products",
-    "read_dem",
     "bilinear_sample",
     "sample_grid",
     "resample_to_grid",
@@ -55,7 +50,6 @@ __all__ = [
     "lonlat_points",
     "grid_lonlat",
     "grid_points_lonlat",
-    "write_lonlat_dem_products",
 ]
 
 #: NMAD = NMAD_FACTOR * median(|e - median(e)|); 1.4826 = 1 / Phi^-1(3/4) makes it equal
@@ -600,93 +594,6 @@ def resample_to_grid(src_grid: GridSpec, src_z: np.ndarray, dst_grid: GridSpec) 
 # ----------------------------------------------------------------------------------------
 # Files
 # ----------------------------------------------------------------------------------------
-def write_dem(path: str | os.PathLike, dem: Dem, *, crs, nodata: float | None = None, dtype: str = "float32") -> Path:
-    """Write the heights of a DEM as a tiled, DEFLATE-compressed GeoTIFF, atomically.
-
-    Parameters
-    ----------
-    path : str or PathLike
-    dem : Dem
-    crs : pyproj.CRS, rasterio CRS, WKT or code
-        The CRS of the grid: ``LocalTangentFrame.crs()`` for the product frame, or
-        :func:`monostereo.io.raster.local_engineering_crs` for another local frame.
-    nodata : float, optional
-        Default :data:`monostereo.io.raster.DEFAULT_NODATA` (-32768).
-    dtype : {"float32", "float64"}
-        float32 (default) resolves 1 mm up to heights of about 16 km.
-
-    Convention: heights z up (m); geotransform ``Affine(s, 0, x_min, 0, -s, y_max)``.
-    """
-    from monostereo.io.raster import DEFAULT_NODATA, write_geotiff
-
-    return write_geotiff(
-        path,
-        dem.z,
-        dem.grid.transform,
-        crs,
-        DEFAULT_NODATA if nodata is None else nodata,
-        dtype=dtype,
-        band_descriptions=["height z up (m)"],
-        units="metre",
-        tags={"MONOSTEREO_PRODUCT": "dem", "MONOSTEREO_WEIGHTED": str(dem.weighted)},
-    )
-
-
-def write_dem_products(
-    out_dir: str | os.PathLike, dem: Dem, *, crs, stem: str = "dem", nodata: float | None = None
-) -> dict[str, Path]:
-    """Write ``<stem>.tif`` (height), ``<stem>_sigma.tif`` (1-sigma, m) and ``<stem>_count.tif``.
-
-    Returns ``{"dem": path, "sigma": path, "count": path}``. All share grid, CRS and
-    nodata (the count raster, int32, has no nodata: 0 means no point).
-    """
-    from monostereo.io.raster import DEFAULT_NODATA, write_geotiff
-
-    out = Path(out_dir)
-    nd = DEFAULT_NODATA if nodata is None else nodata
-    paths = {"dem": write_dem(out / f"{stem}.tif", dem, crs=crs, nodata=nd)}
-    paths["sigma"] = write_geotiff(
-        out / f"{stem}_sigma.tif",
-        dem.sigma,
-        dem.grid.transform,
-        crs,
-        nd,
-        dtype="float32",
-        band_descriptions=["1-sigma of the cell height (m)"],
-        units="metre",
-        tags={"MONOSTEREO_PRODUCT": "dem_sigma"},
-    )
-    paths["count"] = write_geotiff(
-        out / f"{stem}_count.tif",
-        dem.count,
-        dem.grid.transform,
-        crs,
-        None,
-        dtype="int32",
-        band_descriptions=["points per cell"],
-        tags={"MONOSTEREO_PRODUCT": "dem_count"},
-    )
-    return paths
-
-
-def read_dem(path: str | os.PathLike, *, bounds=None) -> tuple[GridSpec, np.ndarray, object]:
-    """Read a north-up DEM GeoTIFF: ``(grid, z (H, W) float64 with NaN nodata, crs)``.
-
-    ``bounds`` (x_min, y_min, x_max, y_max, m): only the part covering them, 2 cells wider
-    (enough to resample onto a grid inside them); ``grid`` is then that part's.
-    """
-    from monostereo.io.raster import read_geotiff
-
-    g = read_geotiff(path, bounds=bounds)
-    if g.transform is None:
-        from monostereo.errors import DataError
-
-        raise DataError(f"{str(path)!r} has no geotransform: a DEM must be georeferenced (write it with write_dem)")
-    z = g.data.astype(np.float64)
-    z[~g.valid] = np.nan
-    return GridSpec.from_transform(g.transform, z.shape), z, g.crs
-
-
 # ----------------------------------------------------------------------------------------
 # Accuracy against a truth DEM
 # ----------------------------------------------------------------------------------------
@@ -946,42 +853,3 @@ def grid_points_lonlat(
                        slope_correction=slope_correction)
 
 
-def write_lonlat_dem_products(
-    out_dir: str | os.PathLike, ll: LonLatDem, *, stem: str = "dem_lonlat", nodata: float | None = None
-) -> dict[str, Path]:
-    """Write ``<stem>.tif`` (height above the reference, m) and ``<stem>_sigma.tif`` (1-sigma, m).
-
-    Tiled, DEFLATE-compressed float32 GeoTIFFs (:func:`monostereo.io.raster.write_geotiff`),
-    atomically, with the body's geographic CRS (WKT, also in the tag ``MONOSTEREO_CRS_WKT``),
-    the geotransform in degrees and nodata (default -32768). Returns
-    ``{"dem_lonlat": path, "dem_lonlat_sigma": path}`` (keys follow ``stem``).
-
-    Convention: ``Affine(s, 0, lon_min, 0, -s, lat_max)``, s in degrees; east longitude.
-    """
-    from monostereo.io.raster import DEFAULT_NODATA, write_geotiff
-
-    if not isinstance(ll, LonLatDem):
-        raise InputError(f"ll is a {type(ll).__name__}: give the LonLatDem of grid_points_lonlat")
-    out = Path(out_dir)
-    nd = DEFAULT_NODATA if nodata is None else nodata
-    ref = ll.reference
-    tags = {
-        "MONOSTEREO_BODY": ll.body.name,
-        "MONOSTEREO_REFERENCE": ref.description,
-        "MONOSTEREO_LATITUDE": ref.latitude,
-        "MONOSTEREO_LON_CENTRE_DEG": repr(ll.lon_centre_deg),
-    }
-    d = ll.dem
-    paths = {
-        stem: write_geotiff(
-            out / f"{stem}.tif", d.z, d.grid.transform, ref.crs, nd, dtype="float32",
-            band_descriptions=[ref.description], units="metre",
-            tags={"MONOSTEREO_PRODUCT": "dem_lonlat", "MONOSTEREO_WEIGHTED": str(d.weighted), **tags},
-        )
-    }
-    paths[f"{stem}_sigma"] = write_geotiff(
-        out / f"{stem}_sigma.tif", d.sigma, d.grid.transform, ref.crs, nd, dtype="float32",
-        band_descriptions=["1-sigma of the cell height (m)"], units="metre",
-        tags={"MONOSTEREO_PRODUCT": "dem_lonlat_sigma", **tags},
-    )
-    return paths

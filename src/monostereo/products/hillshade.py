@@ -7,15 +7,12 @@ the cartographic default) and its altitude in degrees above the horizon.
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
 
 import numpy as np
 
 from monostereo.errors import InputError
-from monostereo.io.atomic import atomic_path
 
-__all__ = ["hillshade", "hillshade_figure", "write_hillshade_png"]
+__all__ = ["hillshade", "hillshade_figure"]
 
 
 def _check(z, spacing) -> np.ndarray:
@@ -73,76 +70,6 @@ def hillshade(
     with np.errstate(invalid="ignore"):
         shade = np.where(np.isnan(shade), np.nan, np.clip(shade, 0.0, 1.0))
     return shade
-
-
-def write_hillshade_png(
-    path: str | os.PathLike,
-    z,
-    spacing: float,
-    *,
-    azimuth_deg: float = 315.0,
-    altitude_deg: float = 45.0,
-    vertical_exaggeration: float = 1.0,
-    colour_bar: bool = False,
-    scale_bar: bool = False,
-    title: str | None = None,
-    grid=None,
-    dpi: int = 100,
-) -> Path:
-    """Write a hillshade PNG atomically.
-
-    Without ``colour_bar`` and ``scale_bar``: a pixel-exact RGBA PNG, one pixel per DEM cell,
-    grey shading, nodata transparent. With either: a matplotlib figure of the shading
-    blended with a terrain colour map of height, a colour bar of height (m) and/or a scale
-    bar, axes in km of the grid.
-
-    Parameters
-    ----------
-    path : str or PathLike
-        The ``.png``.
-    z, spacing, azimuth_deg, altitude_deg, vertical_exaggeration
-        As :func:`hillshade`.
-    colour_bar, scale_bar : bool
-        Draw a colour bar of height / a scale bar.
-    title : str, optional
-        Figure title (figure mode).
-    grid : GridSpec, optional
-        Label the axes with the grid's coordinates (figure mode).
-    dpi : int
-        Figure resolution (figure mode).
-
-    Returns
-    -------
-    Path
-    """
-    import matplotlib.image as mimage
-
-    z = _check(z, spacing)
-    shade = hillshade(
-        z, spacing, azimuth_deg=azimuth_deg, altitude_deg=altitude_deg, vertical_exaggeration=vertical_exaggeration
-    )
-    p = Path(path)
-    if not (colour_bar or scale_bar or title):
-        rgba = np.empty(z.shape + (4,), dtype=np.uint8)
-        g = np.clip(np.nan_to_num(shade, nan=0.0) * 255.0 + 0.5, 0, 255).astype(np.uint8)
-        rgba[..., 0] = rgba[..., 1] = rgba[..., 2] = g
-        rgba[..., 3] = np.where(np.isfinite(shade), 255, 0)
-        with atomic_path(p) as tmp:
-            # zlib level 1: ~4x faster than matplotlib's default (6) for a ~10 % larger file
-            mimage.imsave(tmp, rgba, format="png", pil_kwargs={"compress_level": 1})
-        return p
-    fig = hillshade_figure(
-        z,
-        spacing,
-        shade=shade,
-        colour_bar=colour_bar,
-        scale_bar=scale_bar,
-        title=title,
-        grid=grid,
-    )
-    with atomic_path(p) as tmp:
-        fig.savefig(tmp, format="png", dpi=dpi)
-    return p
 
 
 def hillshade_figure(

@@ -19,16 +19,14 @@ shows the occluding surface (a "true ortho" needs a visibility test).
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 
 from monostereo.errors import InputError
 from monostereo.products.dem import Dem, GridSpec, bilinear_sample
 
-__all__ = ["orthoimage", "write_orthoimage"]
+__all__ = ["orthoimage"]
 
 
 def orthoimage(
@@ -112,19 +110,3 @@ def orthoimage(
     return out
 
 
-def write_orthoimage(
-    path: str | os.PathLike, ortho: np.ndarray, grid: GridSpec, *, crs, nodata: float | None = None
-) -> Path:
-    """Write an orthoimage (float32, NaN -> nodata) as a tiled, compressed GeoTIFF, atomically."""
-    from monostereo.io.raster import DEFAULT_NODATA, write_geotiff
-
-    return write_geotiff(
-        path,
-        ortho,
-        grid.transform,
-        crs,
-        DEFAULT_NODATA if nodata is None else nodata,
-        dtype="float32",
-        band_descriptions=["orthoimage (frame grey values)"],
-        tags={"MONOSTEREO_PRODUCT": "orthoimage"},
-    )

@@ -1,6 +1,6 @@
 """Tilt and pose refinement: a sparse bundle adjustment with the trajectory as the prior.
 
-The tilt alpha from three trajectory points S1, D, S2 is only as good as D (SPEC §2.6):
+The tilt alpha from three trajectory points S1, D, S2 is only as good as D (paper §2.6):
 with chord c a position error dD of D perpendicular to the chord moves alpha by about
 ``8 dD / c`` (1 cm on a 10 km chord: 8e-6 rad). The images carry independent information on
 the relative rotation of the two frames: a wrong tilt leaves a y-parallax ``x y dalpha / f``
@@ -32,7 +32,7 @@ Convention:
     ``S = S0 + frame.T @ dS`` and ``R_object_from_camera = frame.T @ Exp(dtheta) @ frame @ R0``
     where ``Exp`` is the active rotation of the rotation vector ``dtheta`` (rad); the tilt
     correction is ``dtheta[1]`` of frame 2, a rotation about the conventional +Y (positive
-    turns +X towards -Z, SPEC §3); the common pitch adds to ``dtheta[1]`` of every frame.
+    turns +X towards -Z, the conventions (docs/conventions.md)); the common pitch adds to ``dtheta[1]`` of every frame.
     Frames after the second are held (up to the common pitch).
 """
 
@@ -113,7 +113,7 @@ def tilt_prior(
         Stations and the auxiliary point D (m, any Cartesian frame; planet-centred for
         ``method="kepler"``).
     method : {"parabola", "circle", "kepler"}
-        The curve through the three points (SPEC §2.3).
+        The curve through the three points (paper §2.3).
     sigma_s1, sigma_d, sigma_s2 : float or (3,) array
         Standard deviations of the positions (m), per axis of the input frame, independent.
     times, mu, vertical, frame_rotation

@@ -1,4 +1,4 @@
-"""Scene simulation: terrain height fields on a body, an exact ray-casting renderer, scene files.
+"""Scene simulation: terrain height fields on a body, an exact ray-casting renderer (scene files: :mod:`monostereo.io.scene`).
 
 Convention: object frame = the body-fixed frame; the terrain lives in a
 :class:`monostereo.planet.LocalTangentFrame` (x east, y north, z up); poses are
@@ -9,12 +9,11 @@ Running a whole scene (frames + manifest + truth on disk) is the pipeline stage
 """
 
 from monostereo.simulate.render import NoiseModel, Rendering, camera_rays, cast_rays, digitise, render
-from monostereo.simulate.scene import SceneConfig, default_scene_toml, load_scene, parse_scene
 from monostereo.simulate.terrain import (
     Terrain,
     jacksboro_dem,
     moon_albedo,
-    read_dem,
+    fill_nodata,
     sun_direction,
     terrain_from_dem,
 )
@@ -22,7 +21,7 @@ from monostereo.simulate.terrain import (
 __all__ = [
     "Terrain",
     "terrain_from_dem",
-    "read_dem",
+    "fill_nodata",
     "jacksboro_dem",
     "moon_albedo",
     "sun_direction",
@@ -32,8 +31,4 @@ __all__ = [
     "cast_rays",
     "camera_rays",
     "digitise",
-    "SceneConfig",
-    "load_scene",
-    "parse_scene",
-    "default_scene_toml",
 ]

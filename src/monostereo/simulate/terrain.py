@@ -10,7 +10,7 @@ Convention:
       R_fixed_from_local @ local``.
     * Grid: sample ``heights[i, j]`` is at ``x = x0 + j * spacing``, ``y = y0 + i * spacing``:
       rows run SOUTH to NORTH (row index grows with y). Rasters on disk (GeoTIFF, .npz DEMs,
-      images) are north-up (row 0 is the northern edge); :func:`read_dem` returns them as on
+      images) are north-up (row 0 is the northern edge); :func:`monostereo.io.products.read_dem` returns them as on
       disk and :func:`terrain_from_dem` flips them.
     * Curvature: a DEM height ``h`` (m above a sphere of radius ``Rc = |origin_fixed|``,
       measured along the radius) at local ``(x, y)`` becomes
@@ -22,7 +22,6 @@ Convention:
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -31,7 +30,7 @@ from monostereo.errors import ConfigError, DataError, InputError
 __all__ = [
     "Terrain",
     "terrain_from_dem",
-    "read_dem",
+    "fill_nodata",
     "jacksboro_dem",
     "moon_albedo",
     "sun_direction",
@@ -236,46 +235,8 @@ def terrain_from_dem(
     return Terrain(frame, x0, y0, spacing, z, albedo[::-1])
 
 
-def read_dem(path) -> tuple[np.ndarray, float | None]:
-    """Read a DEM as a north-up float array of heights (m) and its spacing (m) if known.
-
-    Formats: anything GDAL reads (GeoTIFF, ...) through rasterio, band 1, nodata filled by
-    the nearest valid sample; ``.npz`` with an ``elevation`` array (matplotlib's
-    ``jacksboro_fault_dem.npz`` layout, row 0 north) and optional ``spacing_m``.
-
-    The spacing is returned only when the raster has a projected CRS in metres (or a
-    ``spacing_m`` key); geographic rasters return ``None`` (the scene gives the scale).
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"DEM file {str(path)!r} does not exist: give an existing GeoTIFF or .npz, or dem = \"default\"")
-    if path.suffix.lower() == ".npz":
-        with np.load(path) as data:
-            if "elevation" not in data:
-                raise ConfigError(f"DEM {str(path)!r} has no 'elevation' array (keys: {sorted(data.keys())}): "
-                                  "store the heights under 'elevation'")
-            z = np.asarray(data["elevation"], dtype=float)
-            spacing = float(data["spacing_m"]) if "spacing_m" in data else None
-        return _fill(z, path), spacing
-    import rasterio
-
-    try:
-        with rasterio.open(path) as ds:
-            z = ds.read(1, masked=True)
-            spacing = None
-            crs = ds.crs
-            if crs is not None and crs.is_projected and abs(abs(ds.transform.a) - abs(ds.transform.e)) < 1e-9 * abs(ds.transform.a):
-                factor = crs.linear_units_factor[1] if crs.linear_units_factor else 1.0
-                spacing = abs(ds.transform.a) * factor
-            data = np.ma.filled(z.astype(float), np.nan)
-            if ds.transform.e > 0:  # south-up raster: make it north-up
-                data = data[::-1]
-    except rasterio.errors.RasterioError as exc:
-        raise ConfigError(f"cannot read DEM {str(path)!r}: {exc}; give a GeoTIFF or .npz") from exc
-    return _fill(data, path), spacing
-
-
-def _fill(z: np.ndarray, path) -> np.ndarray:
+def fill_nodata(z: np.ndarray, path) -> np.ndarray:
+    """Check a DEM array read from ``path`` (2-D, some valid heights) and fill NaN by the nearest valid sample."""
     if z.ndim != 2 or min(z.shape) < 2:
         raise ConfigError(f"DEM {str(path)!r} has shape {z.shape}: expected a 2-D grid of at least 2 x 2")
     bad = ~np.isfinite(z)

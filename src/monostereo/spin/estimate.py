@@ -52,11 +52,11 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from monostereo.geometry.angles import angle_between
 import scipy.optimize
 import scipy.sparse
 
 from monostereo.errors import ConvergenceError, DataError, DegenerateGeometryError, InputError
+from monostereo.geometry.angles import angle_between
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.intersection import Intersection, intersect
 from monostereo.geometry.pose import Pose
@@ -1252,7 +1252,7 @@ def reconstruct_spin(
     min_observations : int
         Tracks seen (after outlier rejection) in fewer frames are not intersected. With 2
         frames a mismatch along the epipolar line cannot be detected; 3 removes most of
-        the gross errors of SIFT tracks (docs/sections/spin.md).
+        the gross errors of SIFT tracks (docs/spin.md).
     start : SpinMotion, optional
         Start the bundle adjustment from this spin (e.g. a previous solution, with tracks
         re-measured by :func:`monostereo.spin.refine.refine_tracks`) instead of the closed

@@ -285,7 +285,7 @@ def scene_to_toml(scene: SceneConfig) -> str:
     return tomli_w.dumps(data)
 
 
-#: The default scene (see docs/sections/simulate.md for the reasoning behind each number).
+#: The default scene (see docs/simulation.md for the reasoning behind each number).
 _DEFAULT_SCENE = """\
 # monostereo default scene: the Moon, 50 km altitude, velocity attitude (the paper's case).
 seed = 1

@@ -29,4 +29,6 @@ markdown_extensions:
   - tables
   - toc:
       permalink: true
-  - fenced_code
+  - pymdownx.highlight:
+      use_pygments: true
+  - pymdownx.superfences

@@ -3,7 +3,8 @@
 Rules (the manual's contract, stated in docs/index.md):
 
 - ```console  — every line that starts with ``$ `` is run by bash in the chapter's folder and
-  must exit 0 (a command ending in ``# exit 2`` must exit 2); other lines are example output.
+  must exit 0 (a command ending in ``# exit 2`` must exit 2 with one ``error:`` line on
+  stderr: a user's mistake); other lines are example output.
 - ```python   — run in order in one namespace per chapter.
 - any block with ``title="path"`` in its info string — written to that file first.
 - any other block, and a block right after ``<!-- not run: reason -->``, is shown, not run.
@@ -88,11 +89,24 @@ def environment() -> dict[str, str]:
     return env
 
 
+def commands(block: Block) -> list[tuple[int, str]]:
+    """The ``$`` commands of a console block (a line ending in ``\\`` continues on the next)."""
+    out: list[tuple[int, str]] = []
+    lines = block.text.splitlines()
+    k = 0
+    while k < len(lines):
+        if lines[k].startswith("$ "):
+            start, command = k, lines[k][2:]
+            while command.endswith("\\") and k + 1 < len(lines):
+                k += 1
+                command = command[:-1] + " " + lines[k].strip()
+            out.append((start, command))
+        k += 1
+    return out
+
+
 def run_console(block: Block, cwd: Path, source: str) -> None:
-    for k, line in enumerate(block.text.splitlines()):
-        if not line.startswith("$ "):
-            continue
-        command = line[2:]
+    for k, command in commands(block):
         expect = 2 if re.search(r"#\s*exit 2\s*$", command) else 0
         r = subprocess.run(["bash", "-c", SHELL_WRAPPER, "manual", str(cwd), command], cwd=cwd, env=environment(),
                            capture_output=True, text=True, timeout=600)
@@ -100,6 +114,9 @@ def run_console(block: Block, cwd: Path, source: str) -> None:
             f"{source}:{block.line + k}: `{command}` exited {r.returncode} (expected {expect})\n"
             f"stdout:\n{r.stdout[-3000:]}\nstderr:\n{r.stderr[-3000:]}"
         )
+        if expect == 2:  # a user's mistake: one line on stderr, no traceback
+            lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+            assert len(lines) == 1 and lines[0].startswith("error: "), f"{source}:{block.line + k}: {r.stderr!r}"
 
 
 def run_python(block: Block, cwd: Path, namespace: dict, source: str) -> None:

@@ -38,3 +38,17 @@ def test_the_runner_reads_blocks_titles_and_skips(tmp_path):
     assert [(b.language, b.title, b.run) for b in got] == [("toml", "j.toml", True), ("console", None, False),
                                                            ("python", None, True)]
     assert got[0].text == "k = 1\n"
+
+
+@pytest.mark.slow
+def test_the_site_builds(tmp_path):
+    """`make docs`: MkDocs builds the manual in strict mode (a broken link or nav entry fails)."""
+    import subprocess
+    import sys
+
+    mkdocs = Path(sys.executable).with_name("mkdocs")
+    r = subprocess.run([str(mkdocs), "build", "--strict", "--quiet", "-d", str(tmp_path / "site")], cwd=REPO,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert (tmp_path / "site" / "index.html").is_file()
+    assert (tmp_path / "site" / "api" / "index.html").is_file()

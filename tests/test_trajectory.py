@@ -17,12 +17,12 @@ from hypothesis import strategies as st
 from monostereo import Tilt, tilt_from_three_points
 from monostereo.errors import DegenerateGeometryError, InputError
 from monostereo.geometry.angles import angle_between
+from monostereo.geometry.kepler import propagate_kepler
 from monostereo.geometry.rotation import rotation_from_opk, ry
 from monostereo.geometry.trajectory import (
     gibbs,
     herrick_gibbs,
     parabola_turn_on_circle,
-    propagate_two_body,
     tilt_all_methods,
 )
 from monostereo.units import KILOMETRE, METRE, SECOND
@@ -133,12 +133,12 @@ def test_herrick_gibbs_and_gibbs_vs_analytic_two_body(chord):
     assert np.linalg.norm(gb - v[1]) < (1e-5 if chord < 50 * KILOMETRE else 1e-6) * MPS
 
 
-def test_propagate_two_body_vs_kepler_equation():
-    """Universal variables over 0.3 period of an e = 0.3 orbit vs the analytic state: < 1 mm, 1 um/s."""
+def test_propagate_kepler_vs_kepler_equation():
+    """The one propagator (geometry.kepler, universal variables) over 0.3 period of an e = 0.3 orbit vs the analytic state: < 1 mm, 1 um/s."""
     a, e = R_MOON * 1.5, 0.3
     r, v, t = kepler_states(a, e, [0.2, 2.5, -2.0], MU_MOON, (0.4, 0.9, -0.3))
     for j in (1, 2):
-        rr, vv = propagate_two_body(r[0], v[0], t[j] - t[0], MU_MOON)
+        rr, vv = propagate_kepler(r[0], v[0], t[j] - t[0], MU_MOON)
         assert np.linalg.norm(rr - r[j]) < 1e-3 * METRE
         assert np.linalg.norm(vv - v[j]) < 1e-6 * MPS
 

@@ -45,7 +45,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from monostereo.errors import ConvergenceError, DegenerateGeometryError, InputError
+from monostereo.errors import DegenerateGeometryError, InputError
+from monostereo.geometry.kepler import propagate_kepler
 from monostereo.geometry.rotation import rotation_from_axis_angle
 
 __all__ = [
@@ -55,7 +56,6 @@ __all__ = [
     "tilt_all_methods",
     "gibbs",
     "herrick_gibbs",
-    "propagate_two_body",
     "conic_velocity",
     "circle_through_three_points",
     "parabola_turn_on_circle",
@@ -402,79 +402,6 @@ def _check_coplanar_with_centre(r1, r2, r3):
         )
 
 
-def _stumpff(z: float) -> tuple[float, float]:
-    """Stumpff functions C(z), S(z) (series near 0)."""
-    if z > 1e-6:
-        sz = math.sqrt(z)
-        return (1 - math.cos(sz)) / z, (sz - math.sin(sz)) / sz**3
-    if z < -1e-6:
-        sz = math.sqrt(-z)
-        return (math.cosh(sz) - 1) / -z, (math.sinh(sz) - sz) / sz**3
-    return 0.5 - z / 24 + z * z / 720, 1 / 6 - z / 120 + z * z / 5040
-
-
-def propagate_two_body(r0, v0, dt: float, mu: float, *, tolerance: float = 1e-13, max_iterations: int = 60):
-    """Two-body state after ``dt`` by universal variables and Lagrange f, g (Curtis Alg. 3.4).
-
-    Parameters
-    ----------
-    r0, v0 : (3,) array_like
-        Planet-centred position (m) and velocity (m/s).
-    dt : float
-        Time of flight (s), may be negative.
-    mu : float
-        GM (m^3/s^2).
-
-    Returns
-    -------
-    r, v : (3,) ndarray
-        Position (m) and velocity (m/s) at t0 + dt.
-
-    Convention: the same planet-centred frame as the input (inertial for a true two-body
-    trajectory). This is a geometry-internal helper; :mod:`monostereo.orbit` owns the
-    vectorised propagator for trajectories.
-
-    >>> r, v = propagate_two_body([7000e3, 0, 0], [0, 7546.05, 0], 0.0, 3.986004418e14)
-    >>> r.tolist()
-    [7000000.0, 0.0, 0.0]
-    """
-    r0, v0 = _vector("r0", r0), _vector("v0", v0)
-    mu = _mu(mu)
-    dt = float(dt)
-    if not math.isfinite(dt):
-        raise InputError(f"dt = {dt!r} is not finite: give the time of flight in seconds")
-    if dt == 0.0:
-        return r0.copy(), v0.copy()
-    rn = float(np.linalg.norm(r0))
-    vr = float(np.dot(r0, v0)) / rn
-    alpha = 2.0 / rn - float(np.dot(v0, v0)) / mu  # 1/a
-    smu = math.sqrt(mu)
-    chi = smu * abs(alpha) * dt if abs(alpha) > 1e-12 else smu * dt / rn
-    for _ in range(max_iterations):
-        z = alpha * chi * chi
-        C, S = _stumpff(z)
-        F = rn * vr / smu * chi * chi * C + (1 - alpha * rn) * chi**3 * S + rn * chi - smu * dt
-        dF = rn * vr / smu * chi * (1 - z * S) + (1 - alpha * rn) * chi * chi * C + rn
-        step = F / dF
-        chi -= step
-        if abs(step) <= tolerance * max(1.0, abs(chi)):
-            break
-    else:
-        raise ConvergenceError(
-            f"universal-variable Kepler solver did not converge in {max_iterations} iterations for "
-            f"dt = {dt} s (last step {step:.3g}): check r0, v0 and mu"
-        )
-    z = alpha * chi * chi
-    C, S = _stumpff(z)
-    f = 1 - chi * chi / rn * C
-    g = dt - chi**3 / smu * S
-    r = f * r0 + g * v0
-    rr = float(np.linalg.norm(r))
-    fdot = smu / (rr * rn) * (alpha * chi**3 * S - chi)
-    gdot = 1 - chi * chi / rr * C
-    return r, fdot * r0 + gdot * v0
-
-
 def conic_velocity(r0, v0, r, mu: float) -> np.ndarray:
     """Velocity (m/s) at the point of the conic of state (r0, v0) in the direction of ``r``.
 
@@ -684,8 +611,8 @@ def tilt_from_three_points(
                 "in the order of motion"
             )
         if t is not None:
-            _, v_1 = propagate_two_body(d, v_d, t[0] - t[1], mu)
-            _, v_2 = propagate_two_body(d, v_d, t[2] - t[1], mu)
+            _, v_1 = propagate_kepler(d, v_d, t[0] - t[1], mu)
+            _, v_2 = propagate_kepler(d, v_d, t[2] - t[1], mu)
         else:
             v_1 = conic_velocity(d, v_d, s1, mu)
             v_2 = conic_velocity(d, v_d, s2, mu)

@@ -14,7 +14,7 @@ from monostereo.orbit.attitude import (
     velocity_attitude,
 )
 from monostereo.orbit.ephemeris import Ephemeris
-from monostereo.orbit.kepler import (
+from monostereo.geometry.kepler import (
     KeplerElements,
     elements_from_state,
     orbital_period,

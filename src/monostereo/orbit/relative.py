@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from monostereo.errors import InputError
-from monostereo.orbit.kepler import propagate_kepler
+from monostereo.geometry.kepler import propagate_kepler
 from monostereo.planet.bodies import get_body
 from monostereo.planet.frames import R_inertial_from_fixed, angular_velocity_fixed
 
@@ -86,7 +86,7 @@ def fixed_trajectory_kepler(r0, v0, t, body, *, t0: float = 0.0) -> tuple[np.nda
     t0 : float
         Epoch of (r0, v0) (s since J2000.0 TDB).
 
-    Convention: propagate by :func:`~monostereo.orbit.kepler.propagate_kepler` with
+    Convention: propagate by :func:`~monostereo.geometry.kepler.propagate_kepler` with
     ``body.gm_m3_s2``, then :func:`fixed_from_inertial_state`. Returns ``(r_f, v_f)`` of
     shape ``t.shape + (3,)``.
     """

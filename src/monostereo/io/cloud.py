@@ -46,7 +46,7 @@ from monostereo.errors import DataError, InputError
 from monostereo.io.atomic import atomic_open
 from monostereo.io.raster import as_pyproj_crs
 
-__all__ = ["PointCloud", "point_fields", "write_las", "read_las", "write_ply", "read_ply", "LAS_SCALE_M"]
+__all__ = ["PointCloud", "point_fields", "write_las", "read_las", "write_ply", "read_ply", "LasStream", "LAS_SCALE_M"]
 
 #: The LAS coordinate resolution used whenever the extent allows it (m).
 LAS_SCALE_M = 0.001
@@ -334,3 +334,101 @@ def read_ply(path: str | os.PathLike) -> PointCloud:
         if c.startswith("crs_wkt "):
             crs = as_pyproj_crs(c[len("crs_wkt ") :])
     return PointCloud(xyz=xyz, fields=fields, crs=crs)
+
+
+class LasStream:
+    """Write a LAS 1.4 (or LAZ) cloud chunk by chunk, in bounded memory, atomically.
+
+    The points of a tiled reconstruction arrive tile by tile; each :meth:`write` appends one
+    chunk and frees it, so the memory held is one chunk's, whatever the cloud's size. The
+    file appears at ``path`` only when the stream is closed without error (a temporary file
+    until then, removed on an exception).
+
+    Parameters
+    ----------
+    path : str or PathLike
+        ``.las``, or ``.laz`` (compressed by laspy's ``lazrs`` backend).
+    fields : dict
+        The per-point fields every chunk will carry: name -> numpy dtype (the names that
+        :func:`point_fields` gives, e.g. ``{"sigma_z": np.float32}``).
+    offsets : (3,) array_like
+        LAS offsets (m), e.g. the centre of the product frame's box; with ``scale`` they fix
+        the representable extent (about +-2000 km at 1 mm), which chunks must not leave.
+    scale : float
+        Coordinate resolution (m), :data:`LAS_SCALE_M` by default.
+    crs : optional
+        As :func:`write_las`.
+
+    Convention: as :func:`write_las` (x, y, z and sigmas in the frame of ``crs``).
+    """
+
+    def __init__(self, path: str | os.PathLike, *, fields: dict, offsets, scale: float = LAS_SCALE_M, crs=None):
+        import laspy
+
+        self.path = Path(path)
+        suffix = self.path.suffix.lower()
+        if suffix not in (".las", ".laz"):
+            raise InputError(f"cloud file {str(self.path)!r}: give a .las or .laz name")
+        off = np.asarray(offsets, dtype=float)
+        if off.shape != (3,) or not np.all(np.isfinite(off)):
+            raise InputError(f"offsets = {offsets!r}: give 3 finite numbers (m)")
+        if not (math.isfinite(scale) and scale > 0):
+            raise InputError(f"scale = {scale!r} m: give a positive resolution, e.g. 0.001")
+        self.fields = {name: np.dtype(dt) for name, dt in fields.items()}
+        self.header = laspy.LasHeader(point_format=6, version="1.4")
+        self.header.scales, self.header.offsets = np.full(3, float(scale)), np.round(off)
+        self.header.add_extra_dims([
+            laspy.ExtraBytesParams(name=name, type=dt, description=_FIELD_DOC.get(name, name)[:31])
+            for name, dt in self.fields.items()
+        ])
+        pcrs = as_pyproj_crs(crs)
+        if pcrs is not None:
+            self.header.add_crs(pcrs)
+        self.count = 0
+        self._compress = suffix == ".laz"
+        self._tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
+        self._writer = None
+
+    def __enter__(self) -> "LasStream":
+        import laspy
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        backend = laspy.LazBackend.Lazrs if self._compress else None
+        self._writer = laspy.open(self._tmp, mode="w", header=self.header, do_compress=self._compress,
+                                  laz_backend=backend)
+        return self
+
+    def write(self, xyz, **fields) -> None:
+        """Append one chunk: ``xyz`` (n, 3) m and the declared fields, (n,) each."""
+        import laspy
+
+        if self._writer is None:
+            raise InputError("LasStream is not open: use it as `with LasStream(...) as cloud:`")
+        a = _xyz(xyz)
+        if set(fields) != set(self.fields):
+            raise InputError(f"chunk fields {sorted(fields)} differ from the stream's {sorted(self.fields)}")
+        rec = laspy.ScaleAwarePointRecord.zeros(len(a), header=self.header)
+        arr = rec.array
+        if len(a) and not _scaled_ints(a, np.asarray(self.header.offsets, float), np.asarray(self.header.scales, float),
+                                       arr["X"], arr["Y"], arr["Z"]):
+            raise InputError(f"a chunk reaches {np.abs(a - self.header.offsets).max():.0f} m from the offsets "
+                             f"{self.header.offsets.tolist()}: choose offsets nearer the cloud, or a coarser scale")
+        for name, v in fields.items():
+            v = np.asarray(v)
+            if v.shape != (len(a),):
+                raise InputError(f"chunk field {name!r} has shape {v.shape} for {len(a)} points")
+            arr[name] = v.astype(self.fields[name])
+        self._writer.write_points(rec)
+        self.count += len(a)
+
+    def __exit__(self, exc_type, exc, tb):
+        writer, self._writer = self._writer, None
+        try:
+            if writer is not None:
+                writer.close()
+        finally:
+            if exc_type is None:
+                os.replace(self._tmp, self.path)
+            else:
+                self._tmp.unlink(missing_ok=True)
+        return False

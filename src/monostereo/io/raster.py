@@ -38,6 +38,7 @@ __all__ = [
     "read_image",
     "write_image",
     "write_geotiff",
+    "GeoTiffStream",
     "read_geotiff",
     "as_pyproj_crs",
     "as_rasterio_crs",
@@ -525,19 +526,33 @@ def write_geotiff(
     a = a.astype(out_dtype, copy=np.issubdtype(out_dtype, np.floating) and nodata is not None)
     if np.issubdtype(out_dtype, np.floating) and nodata is not None and not np.isnan(nodata):
         a[~np.isfinite(a)] = nodata
+    profile, all_tags = _geotiff_profile(a.shape, out_dtype, transform, crs, nodata, tags, band_descriptions,
+                                         blocksize)
+    with warnings.catch_warnings(), _write_env(), atomic_path(p) as tmp:
+        # rasterio warns for a (flipped) identity transform, e.g. a 1 m grid with its corner at
+        # the origin; GTiff stores any explicit geotransform, so the warning does not apply.
+        warnings.simplefilter("ignore", NotGeoreferencedWarning)
+        with rasterio.open(tmp, "w", **profile) as ds:
+            ds.write(a)
+            _describe(ds, all_tags, band_descriptions, units)
+    return p
+
+
+def _geotiff_profile(shape, out_dtype, transform, crs, nodata, tags, band_descriptions, blocksize):
+    """The rasterio profile and the tags of a product GeoTIFF of ``shape`` (bands, H, W)."""
     pcrs = as_pyproj_crs(crs)
     all_tags = {"AREA_OR_POINT": "Area"}
     if pcrs is not None:
         all_tags[CRS_WKT_TAG] = pcrs.to_wkt(pretty=False)
     if tags:
         all_tags.update({str(k): str(v) for k, v in tags.items()})
-    if band_descriptions is not None and len(band_descriptions) != a.shape[0]:
-        raise InputError(f"{len(band_descriptions)} band descriptions for {a.shape[0]} bands: give one per band")
+    if band_descriptions is not None and len(band_descriptions) != shape[0]:
+        raise InputError(f"{len(band_descriptions)} band descriptions for {shape[0]} bands: give one per band")
     profile = dict(
         driver="GTiff",
-        width=a.shape[2],
-        height=a.shape[1],
-        count=a.shape[0],
+        width=shape[2],
+        height=shape[1],
+        count=shape[0],
         dtype=out_dtype.name,
         crs=as_rasterio_crs(pcrs),
         transform=_as_transform(transform),
@@ -550,19 +565,120 @@ def write_geotiff(
         predictor=3 if np.issubdtype(out_dtype, np.floating) else 2,
         BIGTIFF="IF_SAFER",
     )
-    with warnings.catch_warnings(), _write_env(), atomic_path(p) as tmp:
-        # rasterio warns for a (flipped) identity transform, e.g. a 1 m grid with its corner at
-        # the origin; GTiff stores any explicit geotransform, so the warning does not apply.
-        warnings.simplefilter("ignore", NotGeoreferencedWarning)
-        with rasterio.open(tmp, "w", **profile) as ds:
-            ds.write(a)
-            ds.update_tags(**all_tags)
-            for i in range(a.shape[0]):
-                if band_descriptions is not None:
-                    ds.set_band_description(i + 1, band_descriptions[i])
-                if units:
-                    ds.set_band_unit(i + 1, units)
-    return p
+    return profile, all_tags
+
+
+def _describe(ds, all_tags: dict, band_descriptions, units) -> None:
+    ds.update_tags(**all_tags)
+    for i in range(ds.count):
+        if band_descriptions is not None:
+            ds.set_band_description(i + 1, band_descriptions[i])
+        if units:
+            ds.set_band_unit(i + 1, units)
+
+
+class GeoTiffStream:
+    """Write a product GeoTIFF window by window, then finish it as a Cloud-Optimized GeoTIFF.
+
+    For rasters larger than memory: each :meth:`write` puts one window (e.g. the DEM cells
+    of one tile) into a tiled, DEFLATE-compressed GeoTIFF; closing builds the overviews
+    (average, by factors of 2 down to one tile) and rewrites the file with GDAL's COG driver
+    (tiles and overviews ordered for HTTP range reads). Memory: one window, plus GDAL's cache.
+    Atomic: the file appears at ``path`` only when the stream closes without error.
+
+    Parameters
+    ----------
+    path : str or PathLike
+    shape : (int, int)
+        Rows and columns of the whole raster.
+    transform, crs, nodata, dtype, tags, band_descriptions, units, blocksize
+        As :func:`write_geotiff` (one band).
+    cog : bool
+        Finish as a COG with overviews (default); False keeps the tiled GeoTIFF as written.
+
+    Convention: as :func:`write_geotiff`; windows in (row, col) of the raster, row 0 north.
+    """
+
+    def __init__(self, path, *, shape, transform, crs, nodata: float | None = DEFAULT_NODATA, dtype: str = "float32",
+                 tags: dict | None = None, band_descriptions: list[str] | None = None, units: str | None = None,
+                 blocksize: int = 256, cog: bool = True):
+        if len(shape) != 2 or min(int(shape[0]), int(shape[1])) < 1:
+            raise InputError(f"shape = {shape!r}: give (rows, cols) of at least one cell")
+        if blocksize % 16 or blocksize < 16:
+            raise InputError(f"blocksize = {blocksize}: GeoTIFF tiles must be a multiple of 16 pixels (e.g. 256)")
+        self.path = Path(path)
+        self.shape = (int(shape[0]), int(shape[1]))
+        self.dtype = np.dtype(dtype)
+        self.nodata = nodata
+        self.cog = bool(cog)
+        self.blocksize = blocksize
+        self.profile, self._tags = _geotiff_profile((1,) + self.shape, self.dtype, transform, crs, nodata, tags,
+                                                    band_descriptions, blocksize)
+        self._describe = (band_descriptions, units)
+        self._tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.part.tif")
+        self._ds = None
+
+    def __enter__(self) -> "GeoTiffStream":
+        import rasterio
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with _write_env():
+            self._ds = rasterio.open(self._tmp, "w", **self.profile)
+        if self.nodata is not None:  # cells no window reaches stay nodata
+            fill = np.full((self.blocksize, self.blocksize), self.nodata, dtype=self.dtype)
+            from rasterio.windows import Window
+
+            for r in range(0, self.shape[0], self.blocksize):
+                for c in range(0, self.shape[1], self.blocksize):
+                    h, w = min(self.blocksize, self.shape[0] - r), min(self.blocksize, self.shape[1] - c)
+                    self._ds.write(fill[:h, :w], 1, window=Window(c, r, w, h))
+        return self
+
+    def write(self, row0: int, col0: int, values: np.ndarray) -> None:
+        """Write ``values`` (h, w) with its top-left cell at (row0, col0); NaN -> nodata."""
+        from rasterio.windows import Window
+
+        if self._ds is None:
+            raise InputError("GeoTiffStream is not open: use it as `with GeoTiffStream(...) as out:`")
+        v = np.asarray(values)
+        if v.ndim != 2 or row0 < 0 or col0 < 0 or row0 + v.shape[0] > self.shape[0] or col0 + v.shape[1] > self.shape[1]:
+            raise InputError(f"window of shape {v.shape} at ({row0}, {col0}) is outside the raster {self.shape}")
+        v = v.astype(self.dtype, copy=True)
+        if np.issubdtype(self.dtype, np.floating) and self.nodata is not None and not np.isnan(self.nodata):
+            v[~np.isfinite(v)] = self.nodata
+        self._ds.write(v, 1, window=Window(col0, row0, v.shape[1], v.shape[0]))
+
+    def __exit__(self, exc_type, exc, tb):
+        ds, self._ds = self._ds, None
+        try:
+            if ds is not None:
+                _describe(ds, self._tags, *self._describe)
+                ds.close()
+            if exc_type is None:
+                self._finish()
+        finally:
+            self._tmp.unlink(missing_ok=True)
+        return False
+
+    def _finish(self) -> None:
+        import rasterio
+        import rasterio.shutil
+        from rasterio.enums import Resampling
+
+        if not self.cog:
+            os.replace(self._tmp, self.path)
+            return
+        with _write_env(), rasterio.open(self._tmp, "r+") as ds:
+            factors, f = [], 2
+            while max(self.shape) / f >= self.blocksize / 2:
+                factors.append(f)
+                f *= 2
+            if factors:
+                ds.build_overviews(factors, Resampling.average)
+        with _write_env(), atomic_path(self.path) as final:
+            rasterio.shutil.copy(self._tmp, final, driver="COG", COMPRESS="DEFLATE", LEVEL=1,
+                                 PREDICTOR="YES", BLOCKSIZE=self.blocksize, OVERVIEWS="FORCE_USE_EXISTING",
+                                 BIGTIFF="IF_SAFER")
 
 
 @dataclass(frozen=True)

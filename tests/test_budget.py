@@ -320,3 +320,26 @@ def test_plan_errors_name_the_value(tmp_path):
         PlanConfig().updated(labels={"altitude_km": "--altitude-km"}, altitude_km=-1.0)
     with pytest.raises(InputError, match="error source d = -1"):
         ErrorSources(d=-1)
+
+
+def test_monte_carlo_models_the_distorted_camera_like_the_analytic_budget(plan_geometry, sources):
+    """A strongly distorted lens (k1 = -0.2, p1 = 1e-3): the Monte Carlo projects with the
+    distortion and undistorts with the same model, so its sigmas match the analytic budget's
+    (which differentiates through the distortion) within 10 %, at the corner of the overlap,
+    where the distortion is largest. Reference: the analytic first-order budget."""
+    from dataclasses import replace as dc_replace
+
+    from monostereo.geometry.camera import Distortion
+
+    g = plan_geometry
+    cam = dc_replace(g.camera, distortion=Distortion(k1=-0.2, p1=1e-3))
+    src = sources.only("image")
+    pts = g.grid[[-1]]
+    g2 = dc_replace(g, camera=cam)
+    pb = analytic_at(g2, src, pts)
+    mc = monte_carlo(pts, cam, g.poses, src, d=g.d, velocities=g.velocities[[0, 2]], frame=local_frames(pts),
+                     trials=10_000, seed=3)
+    np.testing.assert_allclose(mc.sigma_local, pb.sigma_local, rtol=0.10)
+    assert np.all(np.abs(mc.mean_error) < 4 * mc.sigma_local / np.sqrt(mc.trials))
+    shift_px = np.abs(project(pts, g.poses[0], cam) - project(pts, g.poses[0], cam.without_distortion())).max() / 7e-6
+    assert shift_px > 3  # the lens matters here (7 um pixels)

@@ -19,8 +19,10 @@ chunk size give the same numbers.
 
 The per-trial tilt and intersection are batched numpy versions of
 :func:`~monostereo.geometry.trajectory.tilt_from_three_points` (without ``vertical`` and
-``times``) and of ``intersect(model="optimal")`` for the undistorted camera; the tests
-check both against the core to rounding.
+``times``) and of ``intersect(model="optimal")``; a camera with lens distortion is projected
+with it and the measured coordinates undistorted by the same model before the intersection
+(as the pipeline does), so the Monte Carlo and the analytic budget model the same camera. The
+tests check both against the core to rounding.
 
 Convention: object frame of the poses; ``R_object_from_camera = Rx(omega) Ry(phi)
 Rz(kappa)``; photo x right, y up (m); the camera looks along -Z; alpha positive turns +X
@@ -180,6 +182,18 @@ def intersect_batch(xy, S, R, focal_length, principal_point, *, iterations: int 
     return X + origin
 
 
+def _undistort_batch(camera: Camera, xy: np.ndarray, f: np.ndarray, pp: np.ndarray) -> np.ndarray:
+    """Measured photo coordinates (T, F, M, 2) -> undistorted, each trial with its assumed f and (x0, y0).
+
+    The camera's own model (:meth:`~monostereo.geometry.camera.Distortion.remove`), as the
+    pipeline's intersection sees it; only the assumed intrinsics change per trial.
+    """
+    ft = f[:, None, None]
+    x0, y0 = pp[:, None, None, 0], pp[:, None, None, 1]
+    u, v = camera.distortion.remove((xy[..., 0] - x0) / ft, (xy[..., 1] - y0) / ft)
+    return np.stack([x0 + ft * u, y0 + ft * v], axis=-1)
+
+
 # --------------------------------------------------------------------------------------------
 # the Monte Carlo
 # --------------------------------------------------------------------------------------------
@@ -237,8 +251,8 @@ def monte_carlo(
     Parameters
     ----------
     points, camera, poses, sources, d, method, mu, velocities, tilt_coupled, frame
-        As for :func:`~monostereo.budget.analytic.point_budget` (the camera must be
-        undistorted; M points, a few).
+        As for :func:`~monostereo.budget.analytic.point_budget` (the camera's distortion is
+        modelled; square pixels; M points, a few).
     true_tilt : float, optional
         The true relative turn of camera 2 (rad). Default: the method's alpha at the nominal
         points (no method bias); give the true tilt to see the method's bias in
@@ -263,8 +277,9 @@ def monte_carlo(
     pose1, pose2 = _two_poses(poses)
     if not isinstance(sources, ErrorSources):
         raise InputError(f"sources is a {type(sources).__name__}: give an ErrorSources")
-    if not camera.distortion.is_zero:
-        raise InputError("the Monte Carlo takes an undistorted camera: give camera.without_distortion()")
+    if abs(camera.fy - camera.fx) > 1e-12 * camera.fx:
+        raise InputError(f"focal_length_y = {camera.fy!r} m differs from focal_length = {camera.fx!r} m: the Monte "
+                         "Carlo models square-pixel (metric) cameras; use the analytic budget for an anamorphic one")
     if not (isinstance(trials, (int, np.integer)) and trials >= 100):
         raise InputError(f"trials = {trials!r}: give an integer >= 100")
     if not (isinstance(chunk, (int, np.integer)) and chunk >= 1):
@@ -323,6 +338,8 @@ def monte_carlo(
         else:
             R[:, 1] = pose2.rotation
         S = np.stack([s1, s2], axis=1)
+        if not camera.distortion.is_zero:  # the estimator removes the lens's distortion with its own intrinsics
+            xy = _undistort_batch(camera, xy, f, pp)
         X = intersect_batch(xy, S, R, f, pp)
         e = np.einsum("mij,tmj->tmi", frames, X - P[None])  # local frame
         sum_e += e.sum(axis=0)

@@ -151,7 +151,7 @@ def plan_study(
             "time_between_frames_s": float(geometry.times[2] - geometry.times[0]),
             "true_tilt_rad": geometry.theta,
             "b_over_h": B / H,
-            "gsd_m": H * cam.pixel_pitch[0] / f,
+            "gsd_m": H * cam.pitch_m / f,
             "footprint_m": footprint,
             "overlap_fraction": max(0.0, 1 - B / footprint),
             "speed_m_s": float(np.linalg.norm(geometry.velocities[1])),

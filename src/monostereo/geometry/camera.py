@@ -166,6 +166,20 @@ class Camera:
         """Focal length along y (m); equals ``fx`` for a metric camera."""
         return float(self.focal_length if self.focal_length_y is None else self.focal_length_y)
 
+    @property
+    def pitch_m(self) -> float:
+        """The length of one pixel in the image plane (m): the mean of the two pitches.
+
+        The one conversion of an isotropic quantity between pixels and metres (a measurement
+        sigma, a window, a ground sample distance): ``sigma_m = sigma_px * camera.pitch_m``.
+
+        >>> Camera(0.1, pixel_pitch=(7e-6, 9e-6)).pitch_m
+        8e-06
+        """
+        if self.pixel_pitch is None:
+            raise InputError("this needs the pixel pitch: give Camera(..., pixel_pitch=7e-6) (pixel_pitch_um in files)")
+        return float(np.mean(self.pixel_pitch))
+
     def _grid(self):
         if self.pixel_pitch is None or self.image_size is None:
             raise InputError(

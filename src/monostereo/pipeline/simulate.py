@@ -389,7 +389,7 @@ def build_scene(scene: SceneConfig, *, seed: int | None = None) -> SceneGeometry
         dem_spacing = float(t.dem_spacing_m)
     else:
         dem_spacing = max(2 * half_x / (cols_d - 1), 2 * half_y / (rows_d - 1))
-    gsd = float(np.min(camera.pixel_pitch) * _height_above_frame(poses[0], frame) / camera.fx)
+    gsd = camera.pitch_m * _height_above_frame(poses[0], frame) / camera.fx
     if t.grid_spacing_m is not None:
         grid = float(t.grid_spacing_m)
     else:

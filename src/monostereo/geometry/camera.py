@@ -15,6 +15,13 @@ Convention (SPEC §3):
       this camera are ``u = x̄ / fx``, ``v = ȳ / fy``; OpenCV's are ``(u, -v)``.
     * The non-metric ("anamorphic", Gospodinov 2021 §1) camera has different focal lengths
       ``fx`` and ``fy`` along x and y.
+    * A sensor whose pixel grid is not (col right = x, row down = -y) -- a mirrored read-out,
+      or a slightly skewed scan -- gives ``pixel_affine``: the 2 x 3 matrix M (m per pixel)
+      with ``photo = M @ (col, row, 1)`` (photo origin at the image centre as always). A
+      rotation of the focal plane against the pixel grid is not an affine here: it is a
+      rotation of the camera frame and belongs to R_object_from_camera
+      (:func:`monostereo.geometry.focal_plane.camera_from_focal_plane`). OpenCV's K cannot
+      express a mirrored or skewed grid: :meth:`Camera.camera_matrix_px` refuses it.
 """
 
 from __future__ import annotations
@@ -57,6 +64,39 @@ class Distortion:
     @property
     def is_zero(self) -> bool:
         return not any((self.k1, self.k2, self.k3, self.p1, self.p2))
+
+    @classmethod
+    def fit(cls, u, v, u_d, v_d) -> tuple["Distortion", float]:
+        """The coefficients whose :meth:`apply` maps ``(u, v)`` to ``(u_d, v_d)`` best (least squares).
+
+        ``u, v`` undistorted and ``u_d, v_d`` distorted normalised coordinates of this camera
+        (x right, y up, divided by the focal length), sampled over the frame. The model is
+        linear in (k1, k2, k3, p1, p2), so this is one linear least-squares solve. Returns the
+        coefficients and the largest misfit (normalised units; times f / pitch = pixels).
+        Used to carry another sensor model's distortion (ISIS, CSM) into OpenCV's.
+
+        >>> d0 = Distortion(k1=-0.01, p2=1e-4)
+        >>> u, v = np.meshgrid(np.linspace(-0.4, 0.4, 9), np.linspace(-0.3, 0.3, 7))
+        >>> d, misfit = Distortion.fit(u, v, *d0.apply(u, v))
+        >>> round(d.k1, 9), round(d.p2, 9), misfit < 1e-12
+        (-0.01, 0.0001, True)
+        """
+        x = np.ravel(np.asarray(u, float))
+        y = -np.ravel(np.asarray(v, float))  # OpenCV's y is down
+        xd = np.ravel(np.asarray(u_d, float))
+        yd = -np.ravel(np.asarray(v_d, float))
+        r2 = x * x + y * y
+        # columns: k1, k2, k3, p1, p2 (apply's formula, minus the identity part)
+        ax = np.stack([x * r2, x * r2**2, x * r2**3, 2 * x * y, r2 + 2 * x * x], -1)
+        ay = np.stack([y * r2, y * r2**2, y * r2**3, r2 + 2 * y * y, 2 * x * y], -1)
+        A = np.concatenate([ax, ay])
+        b = np.concatenate([xd - x, yd - y])
+        scale = np.maximum(np.abs(A).max(axis=0), 1e-300)
+        c = np.linalg.lstsq(A / scale, b, rcond=None)[0] / scale
+        d = cls(k1=float(c[0]), k2=float(c[1]), k3=float(c[2]), p1=float(c[3]), p2=float(c[4]))
+        fu, fv = d.apply(u, v)
+        misfit = float(np.max(np.hypot(np.ravel(fu) - xd, np.ravel(fv) + yd))) if x.size else 0.0
+        return d, misfit
 
     def opencv_coefficients(self) -> np.ndarray:
         """The vector ``(k1, k2, p1, p2, k3)`` in the order OpenCV's ``distCoeffs`` wants."""
@@ -115,6 +155,10 @@ class Camera:
         The second focal length of an anamorphic (non-metric) camera (m).
     distortion : Distortion, optional
         Brown-Conrady coefficients (OpenCV convention).
+    pixel_affine : 2 x 3 array_like, optional
+        ``photo = M @ (col, row, 1)`` (m): a mirrored or skewed pixel grid (see the module
+        docstring). Without it ``photo = (pitch_x (col - cx), pitch_y (cy - row))``. With it
+        ``pixel_pitch`` is the mean length of its columns unless given.
 
     Convention: photo x right, y up (m); camera looks along -Z; pixel row down.
 
@@ -129,6 +173,7 @@ class Camera:
     image_size: tuple[int, int] | None = None
     focal_length_y: float | None = None
     distortion: Distortion = field(default_factory=Distortion)
+    pixel_affine: tuple | None = None
 
     def __post_init__(self):
         for name in ("focal_length", "focal_length_y"):
@@ -154,6 +199,14 @@ class Camera:
             object.__setattr__(self, "image_size", (int(size[0]), int(size[1])))
         if not isinstance(self.distortion, Distortion):
             object.__setattr__(self, "distortion", Distortion(*self.distortion))
+        if self.pixel_affine is not None:
+            M = _finite("pixel_affine", self.pixel_affine, (2, 3))
+            if abs(np.linalg.det(M[:, :2])) < 1e-30:
+                raise InputError(f"pixel_affine = {M.tolist()!r} is singular: give 2 x 3 m/px with independent columns")
+            object.__setattr__(self, "pixel_affine", tuple(tuple(float(x) for x in row) for row in M))
+            if self.pixel_pitch is None:
+                pitch = np.linalg.norm(M[:, :2], axis=0)
+                object.__setattr__(self, "pixel_pitch", (float(pitch[0]), float(pitch[1])))
 
     # ----- focal lengths and the pixel grid -------------------------------------------
     @property
@@ -178,6 +231,9 @@ class Camera:
         """Photo coordinates (m, principal point included) of pixel positions (..., 2)."""
         pitch, size = self._grid()
         cr = _finite("pixel coordinates", colrow)
+        if self.pixel_affine is not None:
+            M = np.asarray(self.pixel_affine)
+            return np.einsum("ij,...j->...i", M[:, :2], cr) + M[:, 2]
         x = (cr[..., 0] - (size[0] - 1) / 2) * pitch[0]
         y = ((size[1] - 1) / 2 - cr[..., 1]) * pitch[1]
         return np.stack([x, y], axis=-1)
@@ -186,6 +242,9 @@ class Camera:
         """Pixel ``(col, row)`` of photo coordinates (m) of shape (..., 2)."""
         pitch, size = self._grid()
         xy = np.asarray(xy, dtype=float)
+        if self.pixel_affine is not None:
+            M = np.asarray(self.pixel_affine)
+            return np.einsum("ij,...j->...i", np.linalg.inv(M[:, :2]), xy - M[:, 2])
         col = xy[..., 0] / pitch[0] + (size[0] - 1) / 2
         row = (size[1] - 1) / 2 - xy[..., 1] / pitch[1]
         return np.stack([col, row], axis=-1)
@@ -197,6 +256,11 @@ class Camera:
         centre convention is the same as ours (origin at the centre of the top-left pixel).
         """
         pitch, size = self._grid()
+        if self.pixel_affine is not None:
+            raise InputError(
+                "camera has a pixel_affine (a mirrored or skewed pixel grid) that OpenCV's K cannot express: "
+                "flip the image so that col runs along +x and row along -y, or use a camera without pixel_affine"
+            )
         x0, y0 = self.principal_point
         cx = x0 / pitch[0] + (size[0] - 1) / 2
         cy = (size[1] - 1) / 2 - y0 / pitch[1]
@@ -240,7 +304,8 @@ class Camera:
 
     def without_distortion(self) -> "Camera":
         """The same camera with zero distortion."""
-        return Camera(self.focal_length, self.principal_point, self.pixel_pitch, self.image_size, self.focal_length_y)
+        return Camera(self.focal_length, self.principal_point, self.pixel_pitch, self.image_size, self.focal_length_y,
+                      pixel_affine=self.pixel_affine)
 
     @property
     def frame_half_size(self) -> tuple[float, float]:

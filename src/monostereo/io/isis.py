@@ -248,7 +248,10 @@ class IsisCube:
 # ----------------------------------------------------------------------------------------
 def read_isis_label(path: str | os.PathLike):
     """The PVL label of a cube (a ``pvl.PVLModule``), DataError if it is not an ISIS3 cube."""
-    import pvl
+    with warnings.catch_warnings():  # pvl warns (ImportWarning) that the optional multidict is absent
+        warnings.simplefilter("ignore", ImportWarning)
+        warnings.simplefilter("ignore", PendingDeprecationWarning)  # and that its Units class is deprecated
+        import pvl
 
     p = Path(path)
     if not p.is_file():

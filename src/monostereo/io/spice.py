@@ -41,6 +41,7 @@ __all__ = [
     "utc_to_et",
     "write_spk13",
     "write_ck3",
+    "write_truth_kernels",
     "ABERRATION_CORRECTIONS",
 ]
 
@@ -133,12 +134,13 @@ class SpiceStates:
 
 def _code(name: str, what: str) -> int:
     import spiceypy
+    from spiceypy.utils.exceptions import SpiceyError
 
-    code, found = spiceypy.bods2c(name)
-    if not found:
+    try:
+        return int(spiceypy.bods2c(name))
+    except SpiceyError:
         raise ConfigError(f"{what} = {name!r} is not a name SPICE knows (no NAIF ID in the loaded kernels): check the "
-                          "spelling or load the frame / instrument kernel that defines it")
-    return int(code)
+                          "spelling or load the frame / instrument kernel that defines it") from None
 
 
 def spice_states(kernels, *, spacecraft: str, body: str, times_et, instrument: str | None = None,
@@ -178,10 +180,6 @@ def spice_states(kernels, *, spacecraft: str, body: str, times_et, instrument: s
         _code(body, f"{source}.body")
         frame = body_frame or f"IAU_{body.upper()}"
         if instrument is not None:
-            try:
-                spiceypy.namfrm(instrument) or _code(instrument, f"{source}.instrument")
-            except SpiceyError:
-                pass
             if not spiceypy.namfrm(instrument):
                 raise ConfigError(f"{source}.instrument = {instrument!r} is not a frame SPICE knows: load its frame "
                                   "kernel (FK/IK) or check the name (e.g. 'A15_METRIC')")
@@ -265,3 +263,55 @@ def write_ck3(path, *, instrument: int, frame: str, sclk_kernel, et, R_frame_fro
             spiceypy.ckcls(h)
     os.replace(tmp, p)
     return p
+
+
+#: NAIF IDs of the simulated spacecraft and its camera frame (free test IDs).
+TRUTH_SPACECRAFT_ID = -999
+TRUTH_CAMERA_ID = -999000
+
+
+def write_truth_kernels(out_dir, *, et, position_m, velocity_m_s, R_frame_from_camera, center: int = 301,
+                        frame: str = "J2000", spacecraft: str = "MONOSTEREO_SC", camera: str = "MONOSTEREO_CAM",
+                        av_rad_s=None) -> dict:
+    """Write a simulated truth as real SPICE kernels: SPK 13, CK 3, their SCLK and FK, a meta kernel.
+
+    States (m, m/s) and rotations ``R_frame_from_camera`` (n, 3, 3) at ``et`` (s) relative to
+    the NAIF body ``center`` in ``frame``. The spacecraft is NAIF ID -999 named ``spacecraft``,
+    the camera frame -999000 named ``camera`` (a CK frame, class 3). The SCLK is type 1 with one
+    field of one TDB second per tick from ET -1e9 s (1968), so any ET in 1968-2031 is
+    representable. Returns ``{"spk", "ck", "sclk", "fk", "meta"}`` paths; load the meta kernel
+    with the LSK and a PCK (:func:`default_kernels`).
+
+    Convention: the CK holds the C-matrix R_camera_from_frame (SPICE), i.e. the transpose of
+    ``R_frame_from_camera``; read back, ``pxform(camera, frame, et)`` is ``R_frame_from_camera``.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    sc = TRUTH_SPACECRAFT_ID
+    sclk = out / "truth.tsc"
+    sclk.write_text(
+        "KPL/SCLK\n\\begindata\n"
+        f"SCLK_KERNEL_ID = ( @2000-01-01/00:00 )\nSCLK_DATA_TYPE_{-sc} = ( 1 )\nSCLK01_TIME_SYSTEM_{-sc} = ( 1 )\n"
+        f"SCLK01_N_FIELDS_{-sc} = ( 1 )\nSCLK01_MODULI_{-sc} = ( 100000000000 )\nSCLK01_OFFSETS_{-sc} = ( 0 )\n"
+        f"SCLK01_OUTPUT_DELIM_{-sc} = ( 1 )\nSCLK_PARTITION_START_{-sc} = ( 0.0 )\n"
+        f"SCLK_PARTITION_END_{-sc} = ( 99999999999.0 )\nSCLK01_COEFFICIENTS_{-sc} = ( 0.0 -1.0D9 1.0 )\n\\begintext\n")
+    fk = out / "truth.tf"
+    fk.write_text(
+        "KPL/FK\n\\begindata\n"
+        f"NAIF_BODY_NAME += ( '{spacecraft}' )\nNAIF_BODY_CODE += ( {sc} )\n"
+        f"FRAME_{camera} = {TRUTH_CAMERA_ID}\nFRAME_{TRUTH_CAMERA_ID}_NAME = '{camera}'\n"
+        f"FRAME_{TRUTH_CAMERA_ID}_CLASS = 3\nFRAME_{TRUTH_CAMERA_ID}_CLASS_ID = {TRUTH_CAMERA_ID}\n"
+        f"FRAME_{TRUTH_CAMERA_ID}_CENTER = {sc}\nCK_{TRUTH_CAMERA_ID}_SCLK = {sc}\nCK_{TRUTH_CAMERA_ID}_SPK = {sc}\n"
+        "\\begintext\n")
+    spk = write_spk13(out / "truth.bsp", body=sc, center=center, frame=frame, et=et, position_m=position_m,
+                      velocity_m_s=velocity_m_s)
+    ck = write_ck3(out / "truth.bc", instrument=TRUTH_CAMERA_ID, frame=frame, sclk_kernel=sclk, et=et,
+                   R_frame_from_instrument=R_frame_from_camera, av_rad_s=av_rad_s)
+    meta = out / "truth.tm"
+    names = ", ".join(f"'{p.name}'" for p in (fk, sclk, spk, ck))
+    meta.write_text("KPL/MK\n\\begindata\n"
+                    f"PATH_VALUES = ( '{out.resolve()}' )\nPATH_SYMBOLS = ( 'TRUTH' )\n"
+                    f"KERNELS_TO_LOAD = ( {', '.join(chr(39) + '$TRUTH/' + p.name + chr(39) for p in (fk, sclk, spk, ck))} )\n"
+                    "\\begintext\n")
+    del names
+    return {"spk": spk, "ck": ck, "sclk": sclk, "fk": fk, "meta": meta}

@@ -133,11 +133,56 @@ class _Strict(BaseModel):
 
 
 class JobFrame(_Strict):
-    """One frame: its name, image file (relative to the job file) and time (s)."""
+    """One frame: its name, image file (relative to the job file) and time (s).
+
+    Real sensor data (:mod:`monostereo.io.sensor_job`): ``cube = "x.cub"`` (an ISIS3 cube
+    after spiceinit) or ``isd = "x_isd.json"`` (a CSM frame ISD) gives the camera, the
+    exposure time (SPICE ET), the body-fixed position and the attitude; ``image`` is then
+    optional for a cube (its own pixels) and required for an ISD. An ``image`` of another size
+    than the cube is the whole detector reduced to it (the Apollo SML frames).
+    ``R_object_from_camera`` holds the frame's attitude after loading (attitude law "source").
+    """
 
     name: str = Field(min_length=1)
-    image: str = Field(min_length=1)
+    image: str | None = Field(default=None, min_length=1)
     time_s: FiniteFloat | None = None
+    cube: str | None = Field(default=None, min_length=1)
+    isd: str | None = Field(default=None, min_length=1)
+    R_object_from_camera: tuple[Vec3, Vec3, Vec3] | None = None
+
+    @model_validator(mode="after")
+    def _one_source(self):
+        if self.cube is not None and self.isd is not None:
+            raise ValueError(f"frame {self.name!r}: give cube or isd, not both")
+        if self.image is None and self.cube is None:
+            raise ValueError(f"frame {self.name!r} has no image: give image = \"frame.png\" (or cube = \"x.cub\")")
+        return self
+
+
+class SpiceConfig(_Strict):
+    """``[trajectory] spice = {...}``: states (and with ``instrument`` the pointing) through SPICE.
+
+    ``kernels`` (paths, relative to the job file) or ``meta_kernel``; ``spacecraft``, ``body``
+    and ``instrument`` (a frame name) as SPICE knows them; ``abcorr`` the aberration
+    correction of the states (default ``"LT+S"``, as ISIS's spiceinit tables). The frames'
+    ``time_s`` are SPICE ET (s). The body-fixed frame is ``body_frame`` (default
+    ``IAU_<BODY>``). Attitude law "source" then takes the instrument's pointing, turned by
+    ``attitude.mount_opk_deg`` (R_instrument_from_camera).
+    """
+
+    kernels: list[str] | None = None
+    meta_kernel: str | None = Field(default=None, min_length=1)
+    spacecraft: str = Field(min_length=1)
+    body: str = Field(min_length=1)
+    instrument: str | None = Field(default=None, min_length=1)
+    body_frame: str | None = Field(default=None, min_length=1)
+    abcorr: Literal["NONE", "LT", "LT+S", "CN", "CN+S"] = "LT+S"
+
+    @model_validator(mode="after")
+    def _kernels(self):
+        if (self.kernels is None) == (self.meta_kernel is None):
+            raise ValueError("trajectory.spice: give kernels = [...] or meta_kernel = \"x.tm\" (one of them)")
+        return self
 
 
 class TrajectoryConfig(_Strict):
@@ -175,6 +220,9 @@ class TrajectoryConfig(_Strict):
     position_sigma_m: Sigma | None = None
     method: Literal["parabola", "circle", "kepler"] = "circle"
     vertical: Vec3 | None = None
+    from_frames: bool = False  # S1, S2 (and velocities) from the frames' cubes / ISDs
+    d_frame: str | None = Field(default=None, min_length=1)  # a cube / ISD whose position is D
+    spice: SpiceConfig | None = None
 
     @field_validator("s1_sigma_m", "d_sigma_m", "s2_sigma_m", "position_sigma_m")
     @classmethod
@@ -200,7 +248,11 @@ class TrajectoryConfig(_Strict):
 
     @property
     def source(self) -> str:
-        """``"points"`` (s1_m, d_m, s2_m), ``"ephemeris"`` or ``"tle"``."""
+        """``"points"`` (s1_m, d_m, s2_m), ``"ephemeris"``, ``"tle"``, ``"frames"`` or ``"spice"``."""
+        if self.from_frames:
+            return "frames"
+        if self.spice is not None:
+            return "spice"
         return "ephemeris" if self.ephemeris is not None else "tle" if self.tle is not None else "points"
 
 
@@ -220,7 +272,7 @@ def _parse_utc(text: str):
 
 #: Attitude laws of a job: "follow" is the paper's one-angle model, the others are
 #: :func:`monostereo.orbit.attitude` (spelled as a scene's ``[attitude]``).
-ATTITUDE_LAWS = ("follow", "velocity", "nadir", "inertial", "table")
+ATTITUDE_LAWS = ("follow", "velocity", "nadir", "inertial", "table", "source")
 
 
 class AttitudeConfig(_Strict):
@@ -236,7 +288,7 @@ class AttitudeConfig(_Strict):
     of ``mount_opk_deg`` (R_body_from_camera); the camera looks along -Z.
     """
 
-    law: Literal["follow", "velocity", "nadir", "inertial", "table"] = "follow"
+    law: Literal["follow", "velocity", "nadir", "inertial", "table", "source"] = "follow"  # source: cubes/ISDs/SPICE
     mount_opk_deg: Vec3 = (0.0, 0.0, 0.0)
     inertial_opk_deg: Vec3 | None = None
     table: str | None = Field(default=None, min_length=1)
@@ -327,7 +379,7 @@ class TruthConfig(_Strict):
 class ReconstructJob(_Strict):
     """A whole reconstruction job (see the module docstring)."""
 
-    camera: CameraConfig
+    camera: CameraConfig | None = None  # required unless every frame has a cube or an ISD
     frames: list[JobFrame] = Field(min_length=2, max_length=2)
     trajectory: TrajectoryConfig
     attitude: AttitudeConfig = AttitudeConfig()
@@ -374,7 +426,7 @@ class ReconstructJob(_Strict):
 
     @property
     def image_paths(self) -> list[Path]:
-        return [self.resolve(f.image) for f in self.frames]
+        return [self.resolve(f.image if f.image is not None else f.cube) for f in self.frames]
 
     @property
     def frame_names(self) -> list[str]:
@@ -386,7 +438,8 @@ def _check_sources(job: "ReconstructJob") -> None:
     tr = job.trajectory
     given = tr.model_fields_set
     points = [k for k in ("s1_m", "d_m", "s2_m") if getattr(tr, k) is not None]
-    sources = (["s1_m/d_m/s2_m"] if points else []) + [k for k in ("ephemeris", "tle") if getattr(tr, k) is not None]
+    sources = (["s1_m/d_m/s2_m"] if points else []) + [k for k in ("ephemeris", "tle", "spice") if getattr(tr, k) is not None]
+    sources += ["from_frames"] if tr.from_frames else []
     if not sources:
         raise ValueError("[trajectory] has no source: give s1_m, d_m, s2_m (m), or ephemeris = \"orbit.csv\", "
                          "or tle = [\"1 ...\", \"2 ...\"] with epoch_utc")
@@ -394,6 +447,11 @@ def _check_sources(job: "ReconstructJob") -> None:
         both = " and ".join(points[:1] + sources[1:] if points else sources)
         raise ValueError(f"trajectory: both {both} given: give one trajectory source (s1_m/d_m/s2_m, ephemeris or tle)")
     src = tr.source
+    if src in ("frames", "spice"):
+        from monostereo.io.sensor_job import check_sensor_sources
+
+        check_sensor_sources(job)
+        return
 
     def only_with(keys, owner):
         bad = [k for k in keys if k in given]
@@ -572,6 +630,10 @@ def parse_reconstruct_job(data: dict, *, source: str = "job", base_dir: str | os
         job = ReconstructJob.model_validate({**data, "base_dir": str(base_dir), "digest": digest})
     except ValidationError as exc:
         raise ConfigError(validation_message(exc, source)) from None
+    if job.trajectory.source in ("frames", "spice") or any(f.cube or f.isd for f in job.frames):
+        from monostereo.io.sensor_job import resolve_sensor_frames
+
+        return resolve_sensor_frames(job, source)
     return _resolve_trajectory(job, source)
 
 

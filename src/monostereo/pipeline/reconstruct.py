@@ -388,6 +388,8 @@ def law_poses(job: ReconstructJob, tilt, s1, s2) -> list[Pose]:
 
     att, tr = job.attitude, job.trajectory
     s = np.stack([np.asarray(s1, float), np.asarray(s2, float)])
+    if att.law == "source":  # the frames' own attitude (cube / ISD / SPICE, mount applied): io.sensor_job
+        return [Pose(s[k], np.asarray(job.frames[k].R_object_from_camera, float)) for k in (0, 1)]
     mount = rotation_from_opk(*np.radians(att.mount_opk_deg))
     body = None if job.planet is None else job.planet.name
     try:
@@ -494,7 +496,13 @@ def _read_images(job: ReconstructJob, camera: Camera) -> list[np.ndarray]:
             raise DataError(f"frames[{fr.name}].image = {fr.image!r}: file {str(path)!r} does not exist; check the path "
                             "(relative to the job file)")
         try:
-            img = read_image(path)
+            if path.suffix.lower() == ".cub":  # an ISIS3 cube's own pixels (special pixels -> the lowest value)
+                from monostereo.io.isis import read_isis_pixels
+
+                img = read_isis_pixels(path)
+                img[~np.isfinite(img)] = np.nanmin(img) if np.isfinite(img).any() else 0.0
+            else:
+                img = read_image(path)
         except MonostereoError as exc:
             raise DataError(f"frame {fr.name!r}: cannot read {str(path)!r}: {exc}") from None
         if img.ndim != 2:

@@ -7,7 +7,6 @@ frames 25.2 s and 40.9 km apart); the NAIF toolkit (spiceypy) reading kernels we
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import cv2
@@ -252,3 +251,35 @@ def test_crop_pair_with_different_cameras_is_refused(tmp_path):
         f'image = "{A15}/AS15-M-0298_SML.png"\n', "")
     with pytest.raises(ConfigError, match="cameras differ.*whole frames"):
         parse_reconstruct_job(__import__("tomllib").loads(text), source="job.toml")
+
+
+def test_isd_frame_needs_an_image_and_source_law_needs_sources(tmp_path):
+    """An ISD holds no pixels (a frame with isd and no image is refused naming the fix), and
+    attitude.law = 'source' without cubes / ISDs / SPICE is refused."""
+    isd = DATA / "csm-frame-isds" / "clem_uvvis_isd.json"
+    text = _job_text().replace(f'image = "{A15}/AS15-M-0297_SML.png"\ncube = "{A15}/AS15-M-0297_crop.cub"',
+                               f'isd = "{isd}"')
+    with pytest.raises(ConfigError, match="image"):
+        parse_reconstruct_job(__import__("tomllib").loads(text), source="job.toml")
+    plain = """
+[camera]
+focal_length_mm = 76.0
+pixel_pitch_um = 100.0
+image_size_px = [100, 100]
+[[frames]]
+name = "A"
+image = "a.png"
+[[frames]]
+name = "B"
+image = "b.png"
+[trajectory]
+s1_m = [1856e3, 0, 0]
+d_m = [1856e3, 20e3, 0]
+s2_m = [1856e3, 40e3, 0]
+[attitude]
+law = "source"
+[planet]
+name = "moon"
+"""
+    with pytest.raises(ConfigError, match="law = 'source'"):
+        parse_reconstruct_job(__import__("tomllib").loads(plain), source="job.toml")

@@ -509,6 +509,9 @@ def _check_attitude(job: "ReconstructJob") -> None:
     att, tr = job.attitude, job.trajectory
     if att.law == "follow":
         return
+    if att.law == "source" and tr.spice is None and not all(f.cube or f.isd for f in job.frames):
+        raise ValueError("attitude.law = 'source' takes the frames' own attitude: give every frame a cube or an isd, "
+                         "or trajectory.spice with an instrument")
     if job.options.refine and "refine_mode" in job.options.model_fields_set and job.options.refine_mode == "tilt":
         raise ValueError(f"options.refine_mode = 'tilt' cannot refine attitude.law = {att.law!r}: one angle is enough "
                          "only for the 'follow' law (SPEC §2.4); give refine_mode = \"eo\" (or leave it out: "

@@ -270,6 +270,12 @@ TRUTH_SPACECRAFT_ID = -999
 TRUTH_CAMERA_ID = -999000
 
 
+def _kernel_string(text: str, width: int = 70) -> str:
+    """A text-kernel string value, continued with '+' in pieces of <= 80 characters (SPICE's limit)."""
+    parts = [text[i:i + width] for i in range(0, len(text), width)] or [""]
+    return ", ".join(repr(p + "+") for p in parts[:-1]) + (", " if len(parts) > 1 else "") + repr(parts[-1])
+
+
 def write_truth_kernels(out_dir, *, et, position_m, velocity_m_s, R_frame_from_camera, center: int = 301,
                         frame: str = "J2000", spacecraft: str = "MONOSTEREO_SC", camera: str = "MONOSTEREO_CAM",
                         av_rad_s=None) -> dict:
@@ -308,10 +314,8 @@ def write_truth_kernels(out_dir, *, et, position_m, velocity_m_s, R_frame_from_c
     ck = write_ck3(out / "truth.bc", instrument=TRUTH_CAMERA_ID, frame=frame, sclk_kernel=sclk, et=et,
                    R_frame_from_instrument=R_frame_from_camera, av_rad_s=av_rad_s)
     meta = out / "truth.tm"
-    names = ", ".join(f"'{p.name}'" for p in (fk, sclk, spk, ck))
     meta.write_text("KPL/MK\n\\begindata\n"
-                    f"PATH_VALUES = ( '{out.resolve()}' )\nPATH_SYMBOLS = ( 'TRUTH' )\n"
-                    f"KERNELS_TO_LOAD = ( {', '.join(chr(39) + '$TRUTH/' + p.name + chr(39) for p in (fk, sclk, spk, ck))} )\n"
+                    f"PATH_VALUES = ( {_kernel_string(str(out.resolve()))} )\nPATH_SYMBOLS = ( 'TRUTH' )\n"
+                    f"KERNELS_TO_LOAD = ( {', '.join(repr('$TRUTH/' + p.name) for p in (fk, sclk, spk, ck))} )\n"
                     "\\begintext\n")
-    del names
     return {"spk": spk, "ck": ck, "sclk": sclk, "fk": fk, "meta": meta}

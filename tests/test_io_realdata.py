@@ -296,3 +296,20 @@ def test_distortion_fit_recovers_opencv_coefficients():
     d, misfit = Distortion.fit(u, v, *d0.apply(u, v))
     assert misfit < 1e-12
     assert np.allclose(d.opencv_coefficients(), d0.opencv_coefficients(), atol=1e-9)
+
+
+def test_null_detector_center_is_the_image_centre(tmp_path):
+    """detector_center = null (some ALE drivers): the image's own centre (image_samples / 2,
+    image_lines / 2 in CSM pixels, with summing and starting pixels) is the detector centre;
+    projection agrees with usgscsm's formula given that centre."""
+    isd = json.loads((DATA / "csm-frame-isds" / "mexsrc_isd.json").read_text())
+    isd["detector_center"] = None
+    p = tmp_path / "null_isd.json"
+    p.write_text(json.dumps(isd))
+    fr = read_csm_isd(p, distortion="ignore")
+    assert any("detector_center is null" in n for n in fr.notes)
+    w, h = fr.camera.image_size
+    colrow = np.array([[10.0, 20.0], [w - 5.0, h / 2], [w / 3, h - 1.0]])
+    X = _points_on_rays(fr.camera, fr.pose, colrow, depth=0.5 * np.linalg.norm(fr.pose.position))
+    isd["detector_center"] = {"sample": w / 2, "line": h / 2}
+    assert np.abs(_usgscsm_pixel(isd, X, fr.camera.focal_length * 1e3) - colrow).max() < 1e-6

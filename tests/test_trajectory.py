@@ -189,13 +189,13 @@ def test_kepler_gives_the_true_tilt_on_a_lunar_orbit(e, chord):
 def test_time_fit_velocities_vs_analytic_two_body(chord):
     """Velocities at S1, D, S2 on an elliptical lunar orbit against the analytic ones.
 
-    kepler with times (Herrick-Gibbs at 10 km, Gibbs at 100 km, then universal-variable
+    kepler with times (Lambert through S1, S2 and their time of flight, then universal-variable
     propagation): < 1e-4 m/s; its tangents: < 1e-9 rad. The quadratic in t (parabola, circle):
     error ~ jerk dt^2: < 0.02 m/s at 10 km, < 2 m/s at 100 km (the middle one 2x better).
     """
     r, v, t = lunar_arc(chord, e=0.05)
     k = tilt_from_three_points(*r, method="kepler", mu=MU_MOON, times=t)
-    assert k.velocity_source == ("herrick-gibbs" if chord < 50 * KILOMETRE else "gibbs")
+    assert k.velocity_source == "lambert"  # S1, S2 and the time of flight fix the conic (SPEC §2.7)
     for got, want in zip((k.velocity_s1, k.velocity_d, k.velocity_s2), v):
         assert np.linalg.norm(got - want) < 1e-4 * MPS
     assert np.linalg.norm(k.tangent_s1 - v[0] / np.linalg.norm(v[0])) < 1e-9

@@ -11,15 +11,17 @@ fix a conic (SPEC §2.3), so three readings are offered:
 ``circle``
     The unique circle through the three points; exact for a circular orbit.
 ``kepler``
-    The Keplerian conic with the planet's centre at its focus: Gibbs' method, or
-    Herrick-Gibbs when the times are given and the arc is short. The positions must be
-    planet-centred and ``mu`` (GM, m^3/s^2) given.
+    The Keplerian conic with the planet's centre at its focus: without times, Gibbs' method
+    (Herrick-Gibbs below ``HERRICK_GIBBS_MAX_DEG`` is kept for :func:`herrick_gibbs`); with
+    times, the conic through S1 and S2 with their time of flight (Lambert's problem,
+    :func:`lambert`), so that D only checks it (``Tilt.d_residual``, SPEC §2.7). The
+    positions must be planet-centred and ``mu`` (GM, m^3/s^2) given.
 
 With times, velocities are reported too: for ``parabola`` and ``circle`` from the quadratic
 in t through the three points (one per coordinate; the tangents and alpha stay those of the
-geometric curve); for ``kepler`` from Gibbs / Herrick-Gibbs at D, propagated along the
-two-body conic (universal variables, Lagrange f and g) to S1 and S2, and the tangents are the
-directions of those velocities.
+geometric curve); for ``kepler`` from Lambert's problem at S1 (with times; propagated to D and S2 along the
+two-body conic by universal variables) or from Gibbs at D (without times), and the tangents
+are the directions of those velocities.
 
 Convention (SPEC §3):
     * The *conventional frame* has its origin at S1, X along the tangent at S1 (direction of
@@ -57,6 +59,7 @@ __all__ = [
     "herrick_gibbs",
     "propagate_two_body",
     "conic_velocity",
+    "lambert",
     "circle_through_three_points",
     "parabola_turn_on_circle",
 ]
@@ -109,6 +112,10 @@ class Tilt:
         |S2 - S1| (m).
     radius_of_curvature : float
         Radius of curvature of the fitted curve at S1 (m; inf for a straight path).
+    d_residual : (3,) ndarray or None
+        ``kepler`` with times only: the measured D minus the point of the conic at t_D (m,
+        input frame). The conic is fixed by S1, S2 and the time between them (Lambert's
+        problem), so D does not enter alpha: it only checks the conic (SPEC §2.7).
 
     Convention: ``xyz_conventional = frame @ (xyz_input - origin)``; right-handed X, Y, Z;
     positive alpha = rotation about +Y turning +X towards -Z (``rotation.ry(alpha)``).
@@ -128,6 +135,7 @@ class Tilt:
     velocity_source: str | None = None
     chord: float = float("nan")
     radius_of_curvature: float = float("nan")
+    d_residual: np.ndarray | None = None
 
     @property
     def alpha_deg(self) -> float:
@@ -475,6 +483,57 @@ def propagate_two_body(r0, v0, dt: float, mu: float, *, tolerance: float = 1e-13
     return r, fdot * r0 + gdot * v0
 
 
+def lambert(r1, r2, dt: float, mu: float, *, tolerance_m: float = 1e-7, max_iterations: int = 30) -> np.ndarray:
+    """Velocity (m/s) at r1 of the two-body conic that reaches r2 after ``dt`` (Lambert's problem).
+
+    Newton's method on ``propagate_two_body(r1, v, dt).r - r2`` (a numerical 3 x 3 Jacobian),
+    started from the chord velocity corrected by half the gravity at the middle; the short-way
+    (prograde, < 180 deg) solution. Converges in 3-6 iterations on the arcs of a stereo pair.
+
+    Convention: planet-centred inertial Cartesian frame; ``dt > 0`` (s), mu (m^3/s^2).
+
+    >>> mu, R = 3.986004418e14, 7.0e6
+    >>> n = math.sqrt(mu / R**3)
+    >>> v = lambert([R, 0, 0], [R * math.cos(n * 60), R * math.sin(n * 60), 0], 60.0, mu)
+    >>> bool(abs(v[1] - R * n) < 1e-6 and abs(v[0]) < 1e-6)
+    True
+    """
+    r1, r2 = _vector("r1", r1), _vector("r2", r2)
+    mu = _mu(mu)
+    dt = float(dt)
+    if not (math.isfinite(dt) and dt > 0):
+        raise InputError(f"dt = {dt!r} s: Lambert's problem needs a positive time of flight")
+    mid = 0.5 * (r1 + r2)
+    g = -mu * mid / float(np.linalg.norm(mid)) ** 3
+    v = (r2 - r1) / dt - 0.5 * g * dt
+    scale = max(1.0, float(np.linalg.norm(r2 - r1)))
+    h = 1e-6 * max(1.0, float(np.linalg.norm(v)))
+    miss = np.inf
+    for _ in range(max_iterations):
+        r, _ = propagate_two_body(r1, v, dt, mu)
+        f = r - r2
+        miss = float(np.linalg.norm(f))
+        if miss <= tolerance_m * scale / 1e4 or miss <= tolerance_m:
+            return v
+        J = np.empty((3, 3))
+        for k in range(3):
+            e = np.zeros(3)
+            e[k] = h
+            J[:, k] = (propagate_two_body(r1, v + e, dt, mu)[0] - propagate_two_body(r1, v - e, dt, mu)[0]) / (2 * h)
+        try:
+            v = v - np.linalg.solve(J, f)
+        except np.linalg.LinAlgError:
+            break
+    r, _ = propagate_two_body(r1, v, dt, mu)
+    miss = float(np.linalg.norm(r - r2))
+    if miss <= 1e-4 * scale:  # rounding of large positions: accept sub-0.1 mm per km
+        return v
+    raise ConvergenceError(
+        f"Lambert's problem did not converge (miss {miss:.3g} m at r2 after {max_iterations} iterations, "
+        f"dt = {dt} s): check that the positions are planet-centred (m) and the times (s)"
+    )
+
+
 def conic_velocity(r0, v0, r, mu: float) -> np.ndarray:
     """Velocity (m/s) at the point of the conic of state (r0, v0) in the direction of ``r``.
 
@@ -668,25 +727,29 @@ def tilt_from_three_points(
             R1 = rotation_from_axis_angle(axis, rate * (t[0] - t[1]))
             R2 = rotation_from_axis_angle(axis, rate * (t[2] - t[1]))
         p1, p2 = R1 @ s1, R2 @ s2
-        angles = [math.degrees(_angle(a, b)) for a, b in ((p1, d), (d, p2))]
-        if t is not None and max(angles) < HERRICK_GIBBS_MAX_DEG:
-            v_d = herrick_gibbs(p1, d, p2, *t, mu)
-            source = "herrick-gibbs"
+        d_pred = None
+        if t is not None:
+            # Lambert: S1, S2 and the time of flight fix the conic; D only checks it (SPEC §2.7)
+            _check_coplanar_with_centre(p1, d, p2)
+            v_1 = lambert(p1, p2, t[2] - t[0], mu)
+            d_pred, v_d = propagate_two_body(p1, v_1, t[1] - t[0], mu)
+            _, v_2 = propagate_two_body(p1, v_1, t[2] - t[0], mu)
+            source = "lambert"
+            h = np.cross(p1, v_1)
+            mid = d_pred
         else:
             v_d = gibbs(p1, d, p2, mu)
             source = "gibbs"
-        h = np.cross(d, v_d)
-        turn = _signed_angle(p1, d, _unit(h)) + _signed_angle(d, p2, _unit(h))
+            h = np.cross(d, v_d)
+            mid = d
+        turn = _signed_angle(p1, mid, _unit(h)) + _signed_angle(mid, p2, _unit(h))
         if turn > math.pi or turn <= 0:
             raise DegenerateGeometryError(
                 f"the conic through S1, D, S2 turns by {math.degrees(turn):.3f} deg about the planet's "
                 "centre (must be in (0, 180) deg): check that the positions are planet-centred and "
                 "in the order of motion"
             )
-        if t is not None:
-            _, v_1 = propagate_two_body(d, v_d, t[0] - t[1], mu)
-            _, v_2 = propagate_two_body(d, v_d, t[2] - t[1], mu)
-        else:
+        if t is None:
             v_1 = conic_velocity(d, v_d, s1, mu)
             v_2 = conic_velocity(d, v_d, s2, mu)
         if omega is not None:  # back into the rotating input frame
@@ -721,6 +784,7 @@ def tilt_from_three_points(
         velocity_source=source,
         chord=chord,
         radius_of_curvature=float(radius),
+        d_residual=None if method != "kepler" or t is None else d - d_pred,
     )
 
 

@@ -29,7 +29,7 @@ sim --out sim/job.toml`` writes it)::
     s1_sigma_m = 0.0
     d_sigma_m = 0.01
     s2_sigma_m = 0.0
-    method = "circle"                   # parabola | circle | kepler
+    method = "auto"                     # auto (default) | parabola | circle | kepler
 
     [planet]
     name = "moon"
@@ -39,6 +39,11 @@ sim --out sim/job.toml`` writes it)::
     [options]
     height_range_m = [-4000.0, 4000.0]  # product-frame z of the terrain (sets the disparity search)
     refine = true
+
+``method = "auto"`` (the default) takes the most precise reading by the error budget's own
+figures (:func:`monostereo.budget.readings.choose_tilt`): with times and GM ``kepler`` (the
+Lambert conic in inertial space, turned with the planet), else ``circle``; each reading's
+sigma includes its model error, and the pipeline warns when readings disagree.
 
 The trajectory has exactly one source (a :class:`~monostereo.errors.ConfigError` names
 the keys when there are none or two):
@@ -57,7 +62,7 @@ the keys when there are none or two):
       ephemeris = "orbit.csv"
       d_time_s = 0.0
       position_sigma_m = 0.01
-      method = "circle"
+      method = "auto"
 
 * ``tle = ["1 ...", "2 ..."]`` with ``epoch_utc = "2026-12-14T20:00:00Z"`` (the UTC time
   of ``time_s = 0``; frame time = epoch + time_s): SGP4 (:class:`monostereo.orbit.Sgp4Orbit`,
@@ -74,7 +79,8 @@ The attitude law (``[attitude]``, SPEC §2.4)::
     [attitude]
     law = "nadir"                 # follow (default) | velocity | nadir | inertial | table
     mount_opk_deg = [1.0, 3.0, 0.0]   # R_body_from_camera (a scene's camera.mount_opk_deg)
-    sigma_deg = 0.05              # prior sigma of each angle the law gives (refinement)
+    sigma_deg = 0.002             # prior sigma of each angle the law gives (per axis X, Y, Z: [sx, sy, sz])
+    # mount_sigma_deg = 0.01      # optional: sigma of the mount's angles, shared by both frames
     # inertial_opk_deg = [...]    # law "inertial": R_inertial_from_camera (omega, phi, kappa)
     # table = "attitude.csv"      # law "table": t_s,qw,qx,qy,qz of R_object_from_camera
     # table_frame = "fixed"       #   "fixed" or "inertial" (then at epoch_s + t)
@@ -173,7 +179,7 @@ class TrajectoryConfig(_Strict):
     epoch_s: FiniteFloat = 0.0
     d_time_s: FiniteFloat | None = None
     position_sigma_m: Sigma | None = None
-    method: Literal["parabola", "circle", "kepler"] = "circle"
+    method: Literal["auto", "parabola", "circle", "kepler"] = "auto"
     vertical: Vec3 | None = None
 
     @field_validator("s1_sigma_m", "d_sigma_m", "s2_sigma_m", "position_sigma_m")
@@ -230,7 +236,11 @@ class AttitudeConfig(_Strict):
     turned by the tilt alpha about Y. ``velocity``, ``nadir``, ``inertial``, ``table``: the
     laws of :func:`monostereo.orbit.attitude`, with the same keys as a scene's
     ``[attitude]`` (``inertial_opk_deg``, ``table``, ``table_frame``) plus the camera's
-    mount (a scene's ``camera.mount_opk_deg``) and the prior sigma of the law's angles.
+    mount (a scene's ``camera.mount_opk_deg``) and the prior sigma of the law's angles:
+    ``sigma_deg`` (one number, or per axis [X, Y, Z] of the conventional frame: what the star
+    tracker / the law's control gives each frame, independently) and ``mount_sigma_deg`` (an
+    error of the mount, common to both frames). Every refinement mode uses the law-implied
+    attitude of each frame as a prior with these sigmas (:mod:`monostereo.refine.adjust`).
 
     Convention: R_object_from_camera = R_law @ R_mount, R_mount = Rx(omega) Ry(phi) Rz(kappa)
     of ``mount_opk_deg`` (R_body_from_camera); the camera looks along -Z.
@@ -241,7 +251,34 @@ class AttitudeConfig(_Strict):
     inertial_opk_deg: Vec3 | None = None
     table: str | None = Field(default=None, min_length=1)
     table_frame: Literal["fixed", "inertial"] = "fixed"
-    sigma_deg: FiniteFloat = Field(default=0.05, gt=0)
+    sigma_deg: Annotated[float, Field(gt=0, allow_inf_nan=False)] | Vec3 = 0.002
+    mount_sigma_deg: Annotated[float, Field(ge=0, allow_inf_nan=False)] | Vec3 | None = None
+
+    @field_validator("sigma_deg", "mount_sigma_deg")
+    @classmethod
+    def _positive_sigmas(cls, v):
+        if isinstance(v, tuple) and any(x <= 0 for x in v):
+            raise ValueError(f"attitude sigmas are > 0 deg per axis, got {list(v)}")
+        return v
+
+    @property
+    def sigma_rad(self) -> tuple[float, float, float]:
+        """The law-knowledge sigma of each frame's angle about the conventional X, Y, Z (rad)."""
+        import math
+
+        v = self.sigma_deg if isinstance(self.sigma_deg, tuple) else (self.sigma_deg,) * 3
+        return tuple(math.radians(x) for x in v)
+
+    @property
+    def mount_sigma_rad(self) -> tuple[float, float, float]:
+        """The mount's sigma per axis (rad; 0 when not given): an error shared by both frames."""
+        import math
+
+        m = self.mount_sigma_deg
+        if m is None:
+            return (0.0, 0.0, 0.0)
+        v = m if isinstance(m, tuple) else (m,) * 3
+        return tuple(math.radians(x) for x in v)
 
     @model_validator(mode="after")
     def _law_keys(self):

@@ -105,7 +105,8 @@ class TiltStage:
     """Stage 2: the tilt by every curve method and the poses of the chosen one.
 
     ``frame`` rows = conventional X, Y, Z axes in the object frame; ``positions`` (2, 3) m,
-    ``rotations`` (2, 3, 3) R_object_from_camera.
+    ``rotations`` (2, 3, 3) R_object_from_camera. ``sigmas`` include each reading's model error
+    (``model_sigmas``); ``method`` is the chosen reading, ``reason`` says why.
     """
 
     method: str
@@ -118,6 +119,9 @@ class TiltStage:
     vertical: np.ndarray
     positions: np.ndarray
     rotations: np.ndarray
+    reason: str = ""  # why this method (``method = "auto"``: the most precise reading)
+    warnings: list = field(default_factory=list)  # readings that disagree, D off its arc
+    model_sigmas: dict = field(default_factory=dict)  # the model-error part of each sigma (rad)
 
 
 @dataclass
@@ -517,39 +521,40 @@ def _stage_load(job, camera) -> tuple[LoadStage, list]:
 
 
 def _stage_tilt(job) -> TiltStage:
-    from monostereo.refine import tilt_prior
+    """The tilt readings, the chosen one (``trajectory.method``, default "auto": the most precise
+    by the budget's figures, :func:`monostereo.budget.readings.choose_tilt`) and its poses."""
+    from monostereo.budget.readings import choose_tilt
 
     tr = job.trajectory
     s1, d, s2 = (np.asarray(v, float) for v in (tr.s1_m, tr.d_m, tr.s2_m))
     vertical = _vertical(job)
     mu = _mu(job)
     times = tr.times_s
-    alphas, sigmas, errors, priors = {}, {}, {}, {}
-    for m in METHODS:
+    body = {}
+    rotation = None
+    if tr.frame == "body_fixed":
+        from monostereo.planet import get_body
+
+        b = get_body(job.planet.name)
+        body = {"body_radius": float(b.mean_radius_m), "body_name": b.name}
         # body-fixed positions with times: the conic is fitted in inertial space (the planet turns)
-        rotating = m == "kepler" and times is not None and tr.frame == "body_fixed"
-        extra = {"frame_rotation": _planet_rotation(job)} if rotating else {}
-        try:
-            p = tilt_prior(s1, d, s2, method=m, sigma_s1=tr.s1_sigma_m, sigma_d=tr.d_sigma_m, sigma_s2=tr.s2_sigma_m,
-                           times=times, mu=mu, vertical=vertical, **extra)
-        except MonostereoError as exc:
-            errors[m] = str(exc)
-            continue
-        priors[m] = p
-        alphas[m] = p.alpha
-        sigmas[m] = p.sigma
-    if tr.method not in priors:
-        raise DegenerateGeometryError(
-            f"trajectory.method = {tr.method!r} fails on these S1, D, S2: {errors.get(tr.method)}; "
-            f"methods that work: {', '.join(priors) or 'none'}"
-        )
-    p = priors[tr.method]
+        rotation = _planet_rotation(job)
+    try:
+        choice = choose_tilt(s1, d, s2, method=tr.method, sigma_s1=tr.s1_sigma_m, sigma_d=tr.d_sigma_m,
+                             sigma_s2=tr.s2_sigma_m, times=times, mu=mu, vertical=vertical, frame_rotation=rotation,
+                             **body)
+    except MonostereoError as exc:
+        raise type(exc)(f"trajectory (method {tr.method!r}): {exc}") from None
+    p = choice.reading
+    alphas = {m: r.alpha for m, r in choice.readings.items()}
+    sigmas = {m: r.sigma for m, r in choice.readings.items()}
     if job.attitude.law == "follow":
         poses = job_poses(p.tilt.frame, p.alpha, s1, s2)
     else:  # SPEC §2.4: the law at S1 and S2; alpha stays the paper's quantity (reported, the refinement's prior)
         poses = law_poses(job, p.tilt, s1, s2)
-    return TiltStage(tr.method, p.alpha, p.sigma, alphas, sigmas, errors, np.asarray(p.tilt.frame, float), vertical,
-                     np.stack([q.position for q in poses]), np.stack([q.rotation for q in poses]))
+    return TiltStage(choice.method, p.alpha, p.sigma, alphas, sigmas, dict(choice.errors), np.asarray(p.tilt.frame, float),
+                     vertical, np.stack([q.position for q in poses]), np.stack([q.rotation for q in poses]),
+                     choice.reason, list(choice.warnings), {m: r.sigma_model for m, r in choice.readings.items()})
 
 
 def _depth_range_option(job, camera, pose1, pf) -> tuple[tuple[float, float] | None, str]:

@@ -112,7 +112,8 @@ def test_spin_geometry_errors_exit_2():
 
 
 def test_tilt_frame_rotation_option_reaches_kepler():
-    """--frame-rotation changes only the kepler tilt (Moon-fixed positions, 2.6617e-6 rad/s)."""
+    """--frame-rotation changes only the kepler tilt (Moon-fixed positions, 2.6617e-6 rad/s; the
+    circle's model error, its difference to kepler, changes with it)."""
     import json as _json
     import math as _math
 
@@ -123,5 +124,5 @@ def test_tilt_frame_rotation_option_reaches_kepler():
             "--times", "-3.8,0,3.8", "--json"]
     plain = _json.loads(CliRunner().invoke(app, args).stdout)
     turned = _json.loads(CliRunner().invoke(app, args + ["--frame-rotation", "0,0,2.6617e-6"]).stdout)
-    assert turned["methods"]["circle"] == plain["methods"]["circle"]
+    assert turned["methods"]["circle"]["alpha_rad"] == plain["methods"]["circle"]["alpha_rad"]
     assert abs(turned["alpha_rad"] - plain["alpha_rad"]) > 1e-5

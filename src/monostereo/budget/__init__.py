@@ -24,6 +24,7 @@ from monostereo.budget.analytic import (
     tilt_method_bias,
     tilt_sigma,
 )
+from monostereo.budget.readings import TiltChoice, TiltReading, check_positions, choose_tilt, tilt_readings
 from monostereo.budget.montecarlo import MonteCarloResult, intersect_batch, monte_carlo, tilt_batch
 from monostereo.budget.plan import PlanConfig, PlanGeometry, build_geometry, load_plan, local_frames
 from monostereo.budget.study import plan_study, plot_data, sources_from_plan
@@ -53,4 +54,9 @@ __all__ = [
     "plan_study",
     "plot_data",
     "sources_from_plan",
+    "TiltChoice",
+    "TiltReading",
+    "check_positions",
+    "choose_tilt",
+    "tilt_readings",
 ]

@@ -260,7 +260,8 @@ def _frames(frame, n: int, points) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 # the tilt
 # --------------------------------------------------------------------------------------------
-def tilt_gradient(s1, d, s2, *, method: str = "parabola", mu=None, step: float | None = None) -> tuple[float, np.ndarray]:
+def tilt_gradient(s1, d, s2, *, method: str = "parabola", mu=None, step: float | None = None,
+                  times=None) -> tuple[float, np.ndarray]:
     """The tilt alpha (rad) and its gradient with respect to S1, D, S2 (rad/m).
 
     Central differences of :func:`~monostereo.geometry.trajectory.tilt_from_three_points`
@@ -294,8 +295,8 @@ def tilt_gradient(s1, d, s2, *, method: str = "parabola", mu=None, step: float |
             "or check that S1 and S2 differ"
         )
 
-    def alpha_of(p):
-        return tilt_from_three_points(p[0], p[1], p[2], method=method, mu=mu).alpha
+    def alpha_of(p):  # with times, kepler is the Lambert conic of S1, S2: D does not enter (SPEC §2.7)
+        return tilt_from_three_points(p[0], p[1], p[2], method=method, mu=mu, times=times).alpha
 
     alpha = alpha_of(pts)
     grad = np.empty((3, 3))
@@ -308,7 +309,8 @@ def tilt_gradient(s1, d, s2, *, method: str = "parabola", mu=None, step: float |
     return float(alpha), grad
 
 
-def tilt_sigma(s1, d, s2, sources: ErrorSources, *, method: str = "parabola", mu=None, velocities=None) -> TiltBudget:
+def tilt_sigma(s1, d, s2, sources: ErrorSources, *, method: str = "parabola", mu=None, velocities=None,
+               times=None) -> TiltBudget:
     """First-order sigma of the tilt from the position (and timing) errors of S1, D, S2.
 
     Parameters
@@ -317,11 +319,14 @@ def tilt_sigma(s1, d, s2, sources: ErrorSources, *, method: str = "parabola", mu
         Nominal trajectory points (m).
     sources : ErrorSources
         Uses ``s1``, ``d``, ``s2`` (m per axis) and ``timing`` (s).
-    method : {"parabola", "circle", "kepler"}
+    method : {"auto", "parabola", "circle", "kepler"}
+        ``"auto"``: the most precise reading (:func:`monostereo.budget.readings.choose_tilt`).
     mu : float, optional
         GM (m^3/s^2), for ``kepler``.
     velocities : (2, 3) array_like, optional
         Velocities at S1 and S2 (m/s); required when ``sources.timing > 0``.
+    times : (3,) array_like, optional
+        Times of S1, D, S2 (s): ``kepler`` is then the Lambert conic (D only checks it).
 
     Returns
     -------
@@ -334,7 +339,8 @@ def tilt_sigma(s1, d, s2, sources: ErrorSources, *, method: str = "parabola", mu
     """
     if not isinstance(sources, ErrorSources):
         raise InputError(f"sources is a {type(sources).__name__}: give an ErrorSources")
-    alpha, g = tilt_gradient(s1, d, s2, method=method, mu=mu)
+    method = resolve_method(method, s1, d, s2, sources, mu=mu, times=times)
+    alpha, g = tilt_gradient(s1, d, s2, method=method, mu=mu, times=times)
     contrib = {
         "s1": sources.s1 * float(np.linalg.norm(g[0])),
         "d": sources.d * float(np.linalg.norm(g[1])),
@@ -346,6 +352,17 @@ def tilt_sigma(s1, d, s2, sources: ErrorSources, *, method: str = "parabola", mu
         contrib["timing"] = sources.timing * math.hypot(float(g[0] @ v[0]), float(g[2] @ v[1]))
     sigma = math.sqrt(sum(c * c for c in contrib.values()))
     return TiltBudget(alpha=alpha, sigma=sigma, gradient=g, contributions=contrib)
+
+
+def resolve_method(method: str, s1, d, s2, sources: ErrorSources, *, mu=None, times=None) -> str:
+    """``method``, or for ``"auto"`` the reading :func:`monostereo.budget.readings.choose_tilt`
+    picks with these sigmas (the budget's own figures)."""
+    if method != "auto":
+        return method
+    from monostereo.budget.readings import choose_tilt
+
+    return choose_tilt(s1, d, s2, sigma_s1=sources.s1, sigma_d=sources.d, sigma_s2=sources.s2, mu=mu,
+                       times=times).method
 
 
 def _velocities(velocities) -> np.ndarray:
@@ -386,6 +403,7 @@ def point_budget(
     velocities=None,
     tilt_coupled: bool = True,
     frame=None,
+    times=None,
 ) -> PointBudget:
     """First-order covariance of the points intersected from a stereo pair, per source.
 
@@ -400,8 +418,10 @@ def point_budget(
     sources : ErrorSources
     d : (3,) array_like, optional
         The auxiliary point D (m); required when ``tilt_coupled``.
-    method : {"parabola", "circle", "kepler"}
-        Curve method for the tilt.
+    method : {"auto", "parabola", "circle", "kepler"}
+        Curve method for the tilt (``"auto"``: the most precise reading).
+    times : (3,) array_like, optional
+        Times of S1, D, S2 (s), for ``kepler`` (Lambert) and ``"auto"``.
     mu : float, optional
         GM (m^3/s^2) for ``kepler``.
     velocities : (2, 3) array_like, optional
@@ -441,7 +461,7 @@ def point_budget(
         if d is None:
             raise InputError("tilt_coupled=True needs d, the auxiliary point D (m); or give tilt_coupled=False")
         tilt = tilt_sigma(pose1.position, d, pose2.position, sources, method=method, mu=mu,
-                          velocities=velocities if sources.timing > 0 else None)
+                          velocities=velocities if sources.timing > 0 else None, times=times)
         g = tilt.gradient
         col_s1 = col_s1 + j_alpha[:, :, None] * g[0][None, None, :]
         col_d = j_alpha[:, :, None] * g[1][None, None, :]
@@ -616,7 +636,7 @@ def reconstruction_budget(
     *,
     sources: ErrorSources | None = None,
     image_sigma_px: float | None = None,
-    method: str = "parabola",
+    method: str = "auto",
     points=None,
     frame="radial",
     mu=None,
@@ -639,7 +659,9 @@ def reconstruction_budget(
         The one-sigma errors (SI). Default: all zero except the image sigma.
     image_sigma_px : float, optional
         Image sigma in pixels; overrides ``sources.image`` (converted with the pixel pitch).
-    method : {"parabola", "circle", "kepler"}
+    method : {"auto", "parabola", "circle", "kepler"}
+        ``"auto"`` (default): the most precise reading with these sigmas and times
+        (:func:`monostereo.budget.readings.choose_tilt`).
     points : (N, 3) array_like
         Reconstructed points (m, object frame), ``points[0]`` the reference (e.g. the
         point nearest the centre of the overlap), the rest a grid or all points.
@@ -692,8 +714,9 @@ def reconstruction_budget(
             "reconstruction_budget needs points=(N, 3) object points (m): the reconstructed points, the "
             "reference point first"
         )
+    method = resolve_method(method, s1, d, s2, sources, mu=mu, times=times)
     pb = point_budget(points, camera, (pose1, pose2), sources, d=d, method=method, mu=mu,
-                      velocities=velocities, tilt_coupled=tilt_coupled, frame=frame)
+                      velocities=velocities, tilt_coupled=tilt_coupled, frame=frame, times=times)
     sig = pb.sigma_local
     by = {k: v[:, 2] for k, v in pb.sigma_local_by_source().items()}
     rms = {k: float(np.sqrt(np.mean(v**2))) for k, v in by.items()}

@@ -310,6 +310,8 @@ def choose_tilt(s1, d, s2, *, method: str = AUTO, sigma_s1=0.0, sigma_d=0.0, sig
     """
     if method not in METHOD_CHOICES:
         raise InputError(f"method = {method!r} is unknown: choose one of {', '.join(METHOD_CHOICES)}")
+    if method == "kepler" and mu is None:
+        tilt_from_three_points(s1, d, s2, "kepler", times=times)  # raises the needs-mu InputError
     check_positions(s1, d, s2, body_radius=body_radius, body_name=body_name, mu=mu, times=times, vertical=vertical)
     readings, errors = tilt_readings(s1, d, s2, sigma_s1=sigma_s1, sigma_d=sigma_d, sigma_s2=sigma_s2, times=times,
                                      mu=mu, vertical=vertical, frame_rotation=frame_rotation)

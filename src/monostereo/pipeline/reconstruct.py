@@ -223,7 +223,9 @@ class ProductsStage:
     count: np.ndarray
     paths: dict
     n_points: int
-    predicted_sigma_z_m: float
+    predicted_sigma_z_m: float  # random, per cell (median): averaging + window correlation, no shared part
+    predicted_systematic_sigma_z_m: float = float("nan")  # the pose/tilt part, RMS over the points
+    predicted_bias_sigma_m: float = float("nan")  # sigma of the DEM's mean error from that part
 
 
 @dataclass
@@ -607,8 +609,7 @@ def _stage_refine(job, camera, tilt: TiltStage, tie: TieStage) -> RefineStage:
                            {"names": ["frame2.dtheta_y"], "covariance": [[a_var]]})
     alpha_sigma = tilt.alpha_sigma if tilt.alpha_sigma > 0 else math.inf
     mode, extra, notes = _refine_setup(job, tilt)
-    if mode == "eo" and job.attitude.law != "follow":
-        alpha_sigma = extra["attitude_sigma"]
+    alpha_sigma = extra.pop("alpha_sigma", alpha_sigma)
     ref = refine_poses(xy, poses, camera, frame=tilt.frame, sigma_image=job.options.tie_sigma_px * pitch,
                        alpha_sigma=alpha_sigma, mode=mode, **extra)
     inl = np.asarray(ref.inliers, bool)
@@ -628,26 +629,37 @@ def _stage_refine(job, camera, tilt: TiltStage, tie: TieStage) -> RefineStage:
 def _refine_setup(job, tilt: TiltStage) -> tuple[str, dict, list]:
     """The refinement mode, the extra keywords of ``refine_poses`` and notes for the summary.
 
-    "follow": ``options.refine_mode`` as given (the prior is the three-point tilt's sigma).
-    Any other law (SPEC §2.4): mode "eo" (switched automatically when the job leaves
-    ``refine_mode`` out; an explicit "tilt" is refused when the job is loaded); the prior of
-    each angle of frame 2 relative to frame 1 is sqrt(2) x ``attitude.sigma_deg`` (both
-    frames' attitudes err), the common pitch gets ``attitude.sigma_deg``, and frame 2's
-    position the S2 sigma in the conventional axes (0 holds it: the trajectory is the datum).
+    "follow": ``options.refine_mode`` as given; the tilt's prior is the chosen reading's sigma
+    (with its model error) combined with the attitude knowledge of the two frames
+    (sqrt(2) x ``attitude.sigma_deg`` about Y; the common pitch likewise). Any other law (SPEC
+    §2.4): mode "eo" (switched automatically when the job leaves ``refine_mode`` out; an explicit
+    "tilt" is refused when the job is loaded) with the law-implied attitude of EACH frame as a
+    prior of ``attitude.sigma_deg`` per axis, the mount's shared ``mount_sigma_deg``, and the
+    positions of S1 and S2 within their sigmas (conventional axes; 0 holds them: the datum).
     """
     law = job.attitude.law
     mode = job.refine_mode
+    sig = np.asarray(job.attitude.sigma_rad, float)
     if law == "follow":
+        if mode == "tilt" and math.isfinite(tilt.alpha_sigma) and tilt.alpha_sigma > 0:
+            a = 1.0 / math.sqrt(1.0 / tilt.alpha_sigma**2 + 1.0 / (2.0 * sig[1] ** 2))
+            p = 1.0 / math.sqrt(1.0 / (tilt.alpha_sigma / 2) ** 2 + 1.0 / sig[1] ** 2)
+            return mode, {"alpha_sigma": a, "pitch_sigma": p}, []
         return mode, {}, []
     notes = []
     if "refine_mode" not in job.options.model_fields_set:
         notes.append(f"attitude.law = {law!r}: the refinement adjusts frame 2's full exterior orientation "
                      "(mode 'eo'; one angle is enough only for the 'follow' law, SPEC §2.4)")
-    sig = math.radians(job.attitude.sigma_deg)
     F = np.asarray(tilt.frame, float)
-    s2 = np.broadcast_to(np.asarray(job.trajectory.s2_sigma_m, float), (3,))
-    pos_sigma = np.sqrt(np.maximum((F**2) @ (s2**2), 0.0))  # per-axis object sigmas -> conventional axes
-    return mode, {"attitude_sigma": math.sqrt(2.0) * sig, "pitch_sigma": sig, "position_sigma": pos_sigma}, notes
+
+    def conventional(v):  # per-axis object sigmas -> conventional axes
+        a = np.broadcast_to(np.asarray(v, float), (3,))
+        return np.sqrt(np.maximum((F**2) @ (a**2), 0.0))
+
+    tr = job.trajectory
+    return mode, {"frame_attitude_sigma": sig, "mount_sigma": np.asarray(job.attitude.mount_sigma_rad, float),
+                  "position_sigma": conventional(tr.s2_sigma_m),
+                  "frame1_position_sigma": conventional(tr.s1_sigma_m)}, notes
 
 
 def _stage_dense(job, camera, images, refine: RefineStage, tie: TieStage, pf) -> DenseStage:
@@ -756,7 +768,7 @@ def _pose_generators(names, F: np.ndarray, n_frames: int) -> tuple[np.ndarray, n
     axes = F / np.linalg.norm(F, axis=1, keepdims=True)
     for k, name in enumerate(names):
         who, par = name.split(".", 1)
-        frames = range(n_frames) if who == "common" else [int(who.removeprefix("frame")) - 1]
+        frames = range(n_frames) if who in ("common", "mount") else [int(who.removeprefix("frame")) - 1]
         j = "xyz".index(par[-1])
         for f in frames:
             (gt if par.startswith("dS_") else gw)[k, f] = axes[j]
@@ -887,7 +899,7 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
     written while the next stage works. Each file is written atomically.
     """
     from monostereo.io.cloud import write_las, write_ply
-    from monostereo.products.dem import GridSpec, grid_points, write_dem_products
+    from monostereo.products.dem import GridSpec, cell_random_sigma, grid_points, write_dem_products
 
     poses = _poses_from(refine.positions, refine.rotations)
     ok = (inter.flags == 0) & np.all(np.isfinite(inter.xyz), axis=1)
@@ -920,9 +932,19 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
         spacing = _nice_up(2.0 * o.dense_step_px * _ground_pixel(camera, poses[0], pts_object))
     grid = GridSpec.from_points(xyz[:, :2], spacing)
     dem = grid_points(xyz, sigma_z=np.maximum(sigma_z, 1e-6), grid=grid, fill_holes=o.fill_holes_cells)
-    corr = _correlated_sigma(grid, xyz, sigma_z, dem.z.shape)
+    # the shared part (issue 12): the tilt's share of each point's height variance, a_sig^2 (s . up)^2,
+    # is common to all points (a bias with a known sigma); the rest is random per point
+    up = R[:, 2]
+    s_up = np.asarray(inter.alpha_sensitivity if every else inter.alpha_sensitivity[ok], float) @ up
+    a_sig = float(inter.alpha_sigma) if math.isfinite(inter.alpha_sigma) else 0.0
+    shared = (a_sig * s_up) ** 2
+    sigma_random = np.sqrt(np.maximum(sigma_z**2 - shared, 0.0))
+    corr = cell_random_sigma(grid, xyz, sigma_random, dem.z.shape, step_px=o.dense_step_px,
+                             window_px=o.dense_block_px)
     corr[~np.isfinite(dem.z) | dem.filled] = np.nan
     dem = replace(dem, sigma=corr)
+    systematic = float(np.sqrt(np.mean(shared))) if len(shared) else float("nan")
+    bias_sigma = float(a_sig * abs(np.mean(s_up))) if len(s_up) else float("nan")
     jobs: dict[str, Callable[[], object]] = {}
     if outs.dem_lonlat and job.trajectory.frame == "body_fixed":  # the longest of these (0.6 s) first
         jobs["dem_lonlat"] = lambda: _write_lonlat_dem(job, pts_object, sigma_z, spacing, out)
@@ -945,7 +967,7 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
     valid_sigma = dem.sigma[np.isfinite(dem.sigma)]
     predicted = float(np.median(valid_sigma)) if valid_sigma.size else float("nan")
     rec = ProductsStage(dem.grid.x_min, dem.grid.y_max, dem.grid.spacing, dem.z, dem.sigma,
-                        dem.count.astype(np.int32), {}, int(ok.sum()), predicted)
+                        dem.count.astype(np.int32), {}, int(ok.sum()), predicted, systematic, bias_sigma)
     return rec, futures
 
 
@@ -1059,6 +1081,8 @@ def _evaluate(job, camera, tilt, refine, inter, prod, pf) -> tuple[dict, np.ndar
         ev["dem_rmse_own_cells_m"] = float(np.sqrt(np.mean(e[own] ** 2))) if own.any() else float("nan")
         ev["dem_mean_error_m"] = float(stats["mean"])
     ev["predicted_sigma_z_m"] = prod.predicted_sigma_z_m
+    ev["predicted_systematic_sigma_z_m"] = prod.predicted_systematic_sigma_z_m
+    ev["predicted_bias_sigma_m"] = prod.predicted_bias_sigma_m
     return ev, truth_on_grid
 
 
@@ -1130,8 +1154,10 @@ def _stage_report(job, camera, images, tilt, tie, refine, dense, inter, prod, pf
     if dense.depth_range_source:
         notes.append(f"disparity search from {dense.depth_range_source}: depth {dense.depth_range_m[0]:.0f}-"
                      f"{dense.depth_range_m[1]:.0f} m")
-    notes.append("The DEM sigma raster takes the errors of the matches in one cell as fully correlated "
-                 "(they share the matching window): it does not shrink with the point count.")
+    notes.append("The DEM sigma raster is the random part per cell: the mean of its matches, whose errors are "
+                 "correlated through the shared matching window; the pose/tilt part is common to all cells and "
+                 f"given apart (systematic sigma {prod.predicted_systematic_sigma_z_m:.3g} m).")
+    notes.extend(f"warning: {w}" for w in tilt.warnings)
     tilt_rad = dict(tilt.alphas)
     tilt_sigma = dict(tilt.sigmas)
     if refine.refined:
@@ -1149,6 +1175,9 @@ def _stage_report(job, camera, images, tilt, tie, refine, dense, inter, prod, pf
         "median intersection angle (deg)": inter.median_angle_deg,
         "DEM spacing (m)": prod.spacing,
         "predicted sigma_z, median (m)": prod.predicted_sigma_z_m,
+        "predicted systematic sigma_z (m)": prod.predicted_systematic_sigma_z_m,
+        "predicted sigma of the DEM's mean error (m)": prod.predicted_bias_sigma_m,
+        "tilt choice": tilt.reason,
     }
     for k, v in timings.items():
         summary[f"time {k} (s)"] = round(v, 2)
@@ -1363,6 +1392,11 @@ def _summary(job, r: dict, timings: dict, out: Path) -> dict:
         "dem_shape": list(prod.z.shape),
         "dem_spacing_m": prod.spacing,
         "predicted_sigma_z_m": prod.predicted_sigma_z_m,
+        "predicted_systematic_sigma_z_m": prod.predicted_systematic_sigma_z_m,
+        "predicted_bias_sigma_m": prod.predicted_bias_sigma_m,
+        "tilt_choice": tilt.reason,
+        "tilt_model_sigma_rad": dict(tilt.model_sigmas),
+        "warnings": list(tilt.warnings),
         "products": prod.paths,
         "report": rep.report,
         "budget": rep.budget,

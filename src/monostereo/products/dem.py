@@ -39,6 +39,8 @@ import numpy as np
 from monostereo.errors import InputError
 
 __all__ = [
+    "window_correlation",
+    "cell_random_sigma",
     "GridSpec",
     "Dem",
     "grid_points",
@@ -985,3 +987,52 @@ def write_lonlat_dem_products(
         tags={"MONOSTEREO_PRODUCT": "dem_lonlat_sigma", **tags},
     )
     return paths
+
+
+def window_correlation(k: int, step_px: float, window_px: float) -> float:
+    """Mean correlation of the errors of k x k matches ``step_px`` apart whose matching windows
+    are ``window_px`` wide: ``(mean_ij max(0, 1 - |i - j| step / window))^2`` (two square windows
+    share the fraction ``(1 - du/b)(1 - dv/b)`` of their pixels; the sub-pixel step of a window is
+    its own, so errors of matches closer than a window are correlated by that overlap).
+
+    The variance of the mean of the k^2 heights is ``sigma^2`` times this (1 for one match;
+    ``1 / k^2`` for independent ones, ``step >= window``).
+
+    >>> round(window_correlation(2, 1.0, 5.0), 4)   # 4 neighbouring matches, 5 px windows
+    0.81
+    >>> window_correlation(3, 5.0, 5.0) == 1 / 9
+    True
+    """
+    k = max(int(k), 1)
+    i = np.arange(k)
+    lag = np.abs(i[:, None] - i[None, :]) * float(step_px) / float(window_px)
+    return float(np.mean(np.maximum(0.0, 1.0 - lag)) ** 2)
+
+
+def cell_random_sigma(grid: GridSpec, xy, sigma_z, shape, *, step_px: float, window_px: float) -> np.ndarray:
+    """Per cell: the random sigma (m) of the mean height of its points.
+
+    ``sqrt(mean sigma_z^2 * window_correlation(sqrt(n), step, window))`` for the n points in
+    the cell: the averaging of the points in the cell, with the correlation of neighbouring
+    dense matches through their shared matching window (:func:`window_correlation`). NaN for
+    empty cells. The part every point shares (the pose / tilt) is not in it: it is a common
+    bias, reported on its own.
+
+    Convention: ``xy`` (N, 2) product-frame x, y (m); cells as :class:`GridSpec`.
+    """
+    xy = np.asarray(xy, float)
+    sz = np.asarray(sigma_z, float)
+    col, row = grid.colrow_from_xy(xy[:, 0], xy[:, 1])
+    col = np.floor(np.asarray(col) + 0.5).astype(np.int64)
+    row = np.floor(np.asarray(row) + 0.5).astype(np.int64)
+    h, w = shape
+    inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    idx = row[inside] * w + col[inside]
+    n = np.bincount(idx, minlength=h * w)
+    s2 = np.bincount(idx, weights=sz[inside] ** 2, minlength=h * w)
+    k = np.rint(np.sqrt(np.maximum(n, 1))).astype(int)
+    table = np.array([window_correlation(j, step_px, window_px) for j in range(int(k.max()) + 1)])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.sqrt(s2 / n * table[k])
+    out[n == 0] = np.nan
+    return out.reshape(h, w)

@@ -262,6 +262,18 @@ class Refinement:
 _PARAM_NAMES = ("dS_x", "dS_y", "dS_z", "dtheta_x", "dtheta_y", "dtheta_z")
 
 
+def _frame_sigmas(name: str, value, n_frames: int) -> np.ndarray:
+    """(n_frames, 3) sigmas from a scalar, a (3,) or an (n_frames, 3) array (>= 0, finite or inf)."""
+    a = np.asarray(value, dtype=float)
+    try:
+        out = np.broadcast_to(a, (n_frames, 3)).copy()
+    except ValueError:
+        raise InputError(f"{name} has shape {a.shape}: give a number, 3 per-axis values or one row per frame") from None
+    if np.any(np.isnan(out)) or np.any(out < 0):
+        raise InputError(f"{name} = {value!r}: sigmas must be >= 0 (0 holds, inf frees)")
+    return out
+
+
 def _apply(pose0: Pose, q: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     S = pose0.position + F.T @ q[:3]
     R = F.T @ Rotation.from_rotvec(q[3:]).as_matrix() @ F @ pose0.rotation
@@ -280,6 +292,9 @@ def refine_poses(
     position_sigma=1.0,
     attitude_sigma: float = 1e-3,
     pitch_sigma: float | None = None,
+    frame_attitude_sigma=None,
+    mount_sigma=None,
+    frame1_position_sigma=None,
     points=None,
     outlier_threshold: float = 5.0,
     max_nfev: int | None = None,
@@ -316,6 +331,19 @@ def refine_poses(
         poor D tilts frame 1 too (by ~4 dD / c); the images see that through the base line
         S1-S2, whose direction in the camera is fixed by the known positions. Default
         ``alpha_sigma / 2``; 0 holds frame 1 fixed.
+    frame_attitude_sigma : (3,) or (n_frames, 3) array, optional
+        Mode ``"eo"``: the law-implied attitude of EACH frame is a prior with these sigmas
+        (rad, about the conventional X, Y, Z; a star tracker's or the law's knowledge,
+        independent between frames; 0 holds an angle). The unknowns are then every frame's
+        three angles (``frame1.dtheta_x`` ...) instead of frame 2's relative ones and the
+        common pitch (``pitch_sigma``, ``attitude_sigma`` and ``alpha_sigma`` are not used), and
+        the refined tilt's sigma is that of ``frame2.dtheta_y - frame1.dtheta_y``.
+    mount_sigma : float or (3,) array, optional
+        With ``frame_attitude_sigma``: the sigma (rad) of a mount error shared by every frame
+        (``mount.dtheta_*``, a rotation of all frames about the conventional axes; first order).
+    frame1_position_sigma : float or (3,) array, optional
+        With ``frame_attitude_sigma``: frame 1's position is free within this sigma (m,
+        conventional axes; ``frame1.dS_*``). Default: held (the datum).
     points : (N, 3) array, optional
         Starting object coordinates (m). Default: the optimal intersection with the
         starting poses.
@@ -368,6 +396,11 @@ def refine_poses(
     free_sigma: list[float] = []
     names: list[str] = []
     index: list[list[tuple[int, int, float]]] = []
+    absolute = frame_attitude_sigma is not None
+    if absolute and mode != "eo":
+        raise InputError("frame_attitude_sigma (the law's attitude of each frame) needs mode = 'eo'")
+    if absolute:
+        pitch_sigma = 0.0  # frame 1's own angles take its place
     if pitch_sigma > 0:
         index.append([(f, 4, 1.0) for f in range(n_frames)])
         names.append("common.dtheta_y")
@@ -382,7 +415,31 @@ def refine_poses(
             raise InputError(f"position_sigma = {position_sigma!r} m: give sigmas >= 0 (0 holds, inf frees)")
         if not (attitude_sigma >= 0):
             raise InputError(f"attitude_sigma = {attitude_sigma!r} rad: give a sigma >= 0 (0 holds, inf frees)")
+        if absolute:
+            fa = _frame_sigmas("frame_attitude_sigma", frame_attitude_sigma, n_frames)
+            ms = _frame_sigmas("mount_sigma", 0.0 if mount_sigma is None else mount_sigma, 1)[0]
+            p1 = _frame_sigmas("frame1_position_sigma", 0.0 if frame1_position_sigma is None
+                               else frame1_position_sigma, 1)[0]
+            for f in range(n_frames):
+                for a in range(3):
+                    if fa[f, a] > 0:
+                        index.append([(f, 3 + a, 1.0)])
+                        names.append(f"frame{f + 1}.{_PARAM_NAMES[3 + a]}")
+                        free_sigma.append(fa[f, a])
+            for a in range(3):
+                if ms[a] > 0:
+                    index.append([(f, 3 + a, 1.0) for f in range(n_frames)])
+                    names.append(f"mount.{_PARAM_NAMES[3 + a]}")
+                    free_sigma.append(ms[a])
+            for who, sigmas in ((0, p1), (1, psig)):
+                for a in range(3):
+                    if sigmas[a] != 0:
+                        index.append([(who, a, 1.0)])
+                        names.append(f"frame{who + 1}.{_PARAM_NAMES[a]}")
+                        free_sigma.append(sigmas[a])
         for k, sg in zip(range(6), (*psig, attitude_sigma, alpha_sigma, attitude_sigma)):
+            if absolute:
+                break
             if sg == 0:
                 continue  # held at its start value
             index.append([(1, k, 1.0)])
@@ -595,17 +652,25 @@ def refine_poses(
         new_poses.append(Pose(S_, R_))
     alpha_prior = relative_tilt(poses[0], poses[1], F)
     alpha = relative_tilt(new_poses[0], new_poses[1], F)
-    k_alpha = names.index("frame2.dtheta_y")
+    # the tilt = frame 2's angle about Y minus frame 1's: its combination of the unknowns
+    g = np.array([sum(c * (1.0 if f == 1 else -1.0 if f == 0 else 0.0) for f, j, c in targets if j == 4)
+                  for targets in index])
+    g_prior = np.where(np.isfinite(free_sigma), free_sigma, 0.0) ** 2
+    alpha_sigma_prior = float(np.sqrt(np.sum(g**2 * g_prior))) if absolute else float(alpha_sigma)
     X = fun2.points(result.x)
     if sigma0 > 3:
         notes.append(f"sigma0 = {sigma0:.2f}: the image sigma is too optimistic or the model misses something")
+    pulled = [n_ for n_, v, sg in zip(names, p, free_sigma) if np.isfinite(sg) and sg > 0 and abs(v) > 3 * sg]
+    if pulled:
+        notes.append(f"the images pull {', '.join(pulled)} beyond 3 sigma of the prior: check the attitude/trajectory "
+                     "sigmas or the matches")
     return Refinement(
         poses=new_poses,
         mode=mode,
         alpha_prior=alpha_prior,
         alpha=alpha,
-        alpha_sigma=float(np.sqrt(cov[k_alpha, k_alpha])),
-        alpha_sigma_prior=float(alpha_sigma),
+        alpha_sigma=float(np.sqrt(max(float(g @ cov @ g), 0.0))),
+        alpha_sigma_prior=alpha_sigma_prior,
         parameter_names=names,
         parameters=p.copy(),
         covariance=cov,
@@ -617,4 +682,5 @@ def refine_poses(
         n_points=int(sel2.sum()),
         n_outliers=n_out,
         nfev=int(result.nfev),
+        notes=notes,
     )

@@ -15,7 +15,8 @@ def register(app: typer.Typer) -> None:
     def job_from_manifest(
         manifest: Path = typer.Argument(..., help="A simulation's manifest.json (or its folder)."),
         out: Path = typer.Option(..., "--out", help="The job file to write (TOML)."),
-        method: str = typer.Option("circle", "--method", help="Tilt curve: parabola | circle | kepler."),
+        method: str = typer.Option("auto", "--method",
+                                   help="Tilt curve: auto (the most precise reading, default) | parabola | circle | kepler."),
         no_refine: bool = typer.Option(False, "--no-refine", help="Write refine = false."),
         d_sigma_m: float = typer.Option(None, "--d-sigma-m", help="Sigma of D (m) to write; default the scene's inertial-unit noise."),
         trajectory: str = typer.Option("points", "--trajectory",
@@ -30,8 +31,8 @@ def register(app: typer.Typer) -> None:
         from monostereo.io.reconstruct_job import load_reconstruct_job
         from monostereo.pipeline.demo import write_job_from_manifest
 
-        if method not in ("parabola", "circle", "kepler"):
-            raise ConfigError(f"--method {method!r}: choose parabola, circle or kepler")
+        if method not in ("auto", "parabola", "circle", "kepler"):
+            raise ConfigError(f"--method {method!r}: choose auto, parabola, circle or kepler")
         if trajectory not in ("points", "ephemeris"):
             raise ConfigError(f"--trajectory {trajectory!r}: choose points or ephemeris")
         path = write_job_from_manifest(manifest, out, method=method, refine=not no_refine, d_sigma_m=d_sigma_m,

@@ -40,6 +40,11 @@ DEFAULT_DEMO_SIZE = 1024
 DEFAULT_HEIGHT_RANGE_M = (-4000.0, 4000.0)
 
 
+#: The attitude sigma a job from a simulation claims (deg per axis): the simulated camera flies its
+#: law exactly, so the law's knowledge is limited only by the trajectory (0.1 arcsec).
+SIMULATED_ATTITUDE_SIGMA_DEG = 3e-5
+
+
 def _f(v: float) -> str:
     return repr(float(v))
 
@@ -99,8 +104,10 @@ def _attitude_lines(m, attitude_table: str | None) -> list[str]:
         if attitude_table is None:
             raise InputError("the simulation uses an attitude table: write the job with write_job_from_manifest "
                              "(it writes the table beside the job), or give attitude_table")
-        return lines + ['law = "table"', f"table = {_s(attitude_table)}", 'table_frame = "fixed"']
+        return lines + ['law = "table"', f"table = {_s(attitude_table)}", 'table_frame = "fixed"',
+                        f"sigma_deg = {_f(SIMULATED_ATTITUDE_SIGMA_DEG)}"]
     lines.append(f"law = {_s(law)}")
+    lines.append(f"sigma_deg = {_f(SIMULATED_ATTITUDE_SIGMA_DEG)}   # the law's knowledge: the simulation flies it exactly")
     if any(mount):
         lines.append(f"mount_opk_deg = {_vec(mount)}   # the scene's camera.mount_opk_deg")
     if law == "inertial":
@@ -116,7 +123,7 @@ def _attitude_table_csv(m) -> str:
     return "\n".join(rows) + "\n"
 
 
-def job_toml_from_manifest(manifest, job_path, *, height_range_m=DEFAULT_HEIGHT_RANGE_M, method: str = "circle",
+def job_toml_from_manifest(manifest, job_path, *, height_range_m=DEFAULT_HEIGHT_RANGE_M, method: str = "auto",
                            refine: bool = True, d_sigma_m: float | None = None, ephemeris: str | None = None,
                            attitude_table: str | None = None) -> str:
     """The TOML text of a reconstruction job for a simulation (paths relative to ``job_path``).
@@ -130,7 +137,8 @@ def job_toml_from_manifest(manifest, job_path, *, height_range_m=DEFAULT_HEIGHT_
     height_range_m : (float, float) or None
         ``options.height_range_m``; None leaves it out (the depth range then comes from the
         tie points).
-    method : {"parabola", "circle", "kepler"}
+    method : {"auto", "parabola", "circle", "kepler"}
+        ``"auto"`` (default): the most precise reading by the budget's figures.
     refine : bool
     d_sigma_m : float, optional
         The sigma of D (m) the user claims; default the inertial unit's noise sigma of the
@@ -203,7 +211,7 @@ def job_toml_from_manifest(manifest, job_path, *, height_range_m=DEFAULT_HEIGHT_
         lines.append(f"epoch_s = {_f(tr['epoch_s'])}                # frame time 0 in s after J2000 TDB")
     att = _attitude_lines(m, attitude_table)
     lines += [
-        f"method = {_s(method)}                   # parabola | circle | kepler",
+        f"method = {_s(method)}                   # auto | parabola | circle | kepler",
         *att,
         "",
         "[planet]",

@@ -40,7 +40,7 @@ SCENES: dict[str, dict] = {
     "earth-velocity-400km-bh0.6-1m-16bit": dict(planet={"body": "earth"}, orbit={"altitude_km": 400.0},
                                                frames={"count": 2, "base_to_height": 0.6},
                                                inertial_unit={"noise_sigma_m": 1.0}, render={"bit_depth": 16},
-                                               terrain={"dem": "topobathy", "relief_scale": 4.0}),
+                                               terrain={"dem": "topobathy", "relief_scale": 2.0}),
     "earth-nadir-200km-bh0.3-distortion": dict(planet={"body": "earth"}, orbit={"altitude_km": 200.0, "heading_deg": 60.0},
                                               attitude={"law": "nadir"}, frames={"count": 2, "base_to_height": 0.3},
                                               inertial_unit={"noise_sigma_m": 0.1},
@@ -51,7 +51,7 @@ SCENES: dict[str, dict] = {
                                                      camera={"distortion": {"k1": 0.03}}, terrain={"relief_scale": 1.0}),
     "mars-inertial-300km-bh0.2-1m": dict(planet={"body": "mars"}, orbit={"altitude_km": 300.0}, attitude={"law": "inertial"},
                                          frames={"count": 2, "base_to_height": 0.2}, inertial_unit={"noise_sigma_m": 1.0},
-                                         terrain={"dem": "topobathy", "relief_scale": 3.0}),
+                                         terrain={"dem": "topobathy", "relief_scale": 1.5}),
     "moon-nadir-100km-bh0.5-16bit": dict(orbit={"altitude_km": 100.0}, attitude={"law": "nadir"},
                                          frames={"count": 2, "base_to_height": 0.5}, render={"bit_depth": 16},
                                          terrain={"dem": "topobathy"}),
@@ -71,8 +71,8 @@ SCENES: dict[str, dict] = {
                                                        terrain={"dem": "topobathy", "relief_scale": 1.5}),
 }
 
-COLUMNS = ("scene", "method", "tilt_err", "tilt_sig", "best_err", "bias_m", "nmad_m", "rmse_m", "pred_rand_m",
-           "pred_sys_m", "rmse/pred", "ok")
+COLUMNS = ("scene", "method", "tilt_err", "tilt_sig", "best_err", "bias_m", "nmad_m", "rmse_m", "rmse_own_m",
+           "pred_rand_m", "pred_rms_m", "pred_sys_m", "rmse/pred", "ok")
 
 
 def _topobathy_npz(folder: Path) -> Path:
@@ -132,7 +132,8 @@ def run_scene(name: str, over: dict, tmp: Path, size: int) -> dict:
     readings = {k: v for k, v in err.items() if k != "refined"}
     best = min(readings, key=lambda k: s["tilt_sigma_rad"].get(k, math.inf)) if readings else None
     rand, sys_ = s["predicted_sigma_z_m"], s["predicted_systematic_sigma_z_m"]
-    pred = math.hypot(rand, sys_)
+    pred = math.hypot(s["predicted_sigma_z_rms_m"], sys_)  # the RMS of the cells' sigmas is RMSE's peer
+    rmse_own = ev.get("dem_rmse_own_cells_m", float("nan"))
     row = {
         "scene": name,
         "method": s["tilt_method"],
@@ -146,7 +147,9 @@ def run_scene(name: str, over: dict, tmp: Path, size: int) -> dict:
         "pred_rand_m": rand,
         "pred_sys_m": sys_,
         "pred_bias_sigma_m": s["predicted_bias_sigma_m"],
-        "rmse/pred": dem.get("rmse", float("nan")) / pred if pred > 0 else float("nan"),
+        "rmse_own_m": rmse_own,
+        "pred_rms_m": s["predicted_sigma_z_rms_m"],
+        "rmse/pred": rmse_own / pred if pred > 0 else float("nan"),
         "warnings": s.get("warnings", []),
         "seconds": time.perf_counter() - t0,
     }

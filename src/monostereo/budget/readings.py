@@ -246,9 +246,14 @@ def tilt_readings(s1, d, s2, *, sigma_s1=0.0, sigma_d=0.0, sigma_s2=0.0, times=N
     if k is not None and k.d_residual is not None:
         d_ref = pts[1] - k.d_residual
     readings = {}
-    for m, t in tilts.items():
+    for m, t in list(tilts.items()):
         kw = kws[m]
-        jac = _jacobian(pts, m, kw, sig, step_m)
+        try:
+            jac = _jacobian(pts, m, kw, sig, step_m)
+        except DegenerateGeometryError as exc:  # degenerate within the sigmas: not a usable reading
+            errors[m] = f"degenerate within 1 cm of the given points: {exc}"
+            del tilts[m]
+            continue
         s_rand = float(np.sqrt(np.sum((jac * sig) ** 2)))
         if m == "kepler":
             if t.d_residual is not None:

@@ -730,7 +730,6 @@ def tilt_from_three_points(
         d_pred = None
         if t is not None:
             # Lambert: S1, S2 and the time of flight fix the conic; D only checks it (SPEC §2.7)
-            _check_coplanar_with_centre(p1, d, p2)
             v_1 = lambert(p1, p2, t[2] - t[0], mu)
             d_pred, v_d = propagate_two_body(p1, v_1, t[1] - t[0], mu)
             _, v_2 = propagate_two_body(p1, v_1, t[2] - t[0], mu)

@@ -311,7 +311,7 @@ class OptionsConfig(_Strict):
     refine_max_points: int = Field(default=5000, ge=6)
     model: Literal["rigorous", "optimal"] = "rigorous"
     tie_sigma_px: FiniteFloat = Field(default=0.3, gt=0)
-    dense_sigma_px: FiniteFloat = Field(default=0.15, gt=0)
+    dense_sigma_px: FiniteFloat = Field(default=0.09, gt=0)  # flat ground; slopes add (products.dem, calibrated)
     dense_step_px: int = Field(default=1, ge=1)
     dense_block_px: int = Field(default=5, ge=1)
     max_features: int = Field(default=8000, ge=0)

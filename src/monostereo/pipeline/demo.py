@@ -228,7 +228,7 @@ def job_toml_from_manifest(manifest, job_path, *, height_range_m=DEFAULT_HEIGHT_
         f"refine_mode = {_s('eo' if att else 'tilt')}",
         'model = "rigorous"',
         "tie_sigma_px = 0.3",
-        "dense_sigma_px = 0.15",
+        "dense_sigma_px = 0.09",
         "",
         "[truth]                               # evaluation only",
         f"dem = {_s(rel(m.truth_dem_path))}",

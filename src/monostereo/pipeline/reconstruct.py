@@ -226,6 +226,7 @@ class ProductsStage:
     predicted_sigma_z_m: float  # random, per cell (median): averaging + window correlation, no shared part
     predicted_systematic_sigma_z_m: float = float("nan")  # the pose/tilt part, RMS over the points
     predicted_bias_sigma_m: float = float("nan")  # sigma of the DEM's mean error from that part
+    predicted_sigma_z_rms_m: float = float("nan")  # RMS over the cells of the random per-cell sigma
 
 
 @dataclass
@@ -857,13 +858,14 @@ def _write_lonlat_dem(job, pts_object, sigma_z, spacing: float, out: Path) -> di
     meridian arc), statistics and hole filling of ``dem.tif``, on the body's IAU lon/lat grid,
     heights above its reference (sigma: the points' sigma along the product frame's up)."""
     from monostereo.planet import get_body
-    from monostereo.products.dem import grid_lonlat, lonlat_points, write_lonlat_dem_products
+    from monostereo.products.dem import cell_random_sigma, grid_lonlat, lonlat_points, write_lonlat_dem_products
 
     body = get_body(job.planet.name)
     llh, centre = lonlat_points(pts_object, body)  # wrapped about the scene's mean longitude
     ll = grid_lonlat(llh, body, lon_centre_deg=centre, sigma_h=np.maximum(sigma_z, 1e-6), spacing_m=spacing,
                      fill_holes=job.options.fill_holes_cells)
-    corr = _correlated_sigma(ll.dem.grid, llh, sigma_z, ll.dem.z.shape)
+    corr = cell_random_sigma(ll.dem.grid, llh, sigma_z, ll.dem.z.shape, step_px=job.options.dense_step_px,
+                             window_px=job.options.dense_block_px)  # as dem.tif's (random part, per cell)
     corr[~np.isfinite(ll.dem.z) | ll.dem.filled] = np.nan
     return write_lonlat_dem_products(out, replace(ll, dem=replace(ll.dem, sigma=corr)))
 
@@ -899,7 +901,7 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
     written while the next stage works. Each file is written atomically.
     """
     from monostereo.io.cloud import write_las, write_ply
-    from monostereo.products.dem import GridSpec, cell_random_sigma, grid_points, write_dem_products
+    from monostereo.products.dem import GridSpec, cell_random_sigma, grid_points, slope_match_factor, write_dem_products
 
     poses = _poses_from(refine.positions, refine.rotations)
     ok = (inter.flags == 0) & np.all(np.isfinite(inter.xyz), axis=1)
@@ -917,6 +919,7 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
     sig_xyz, sigma_z = _product_sigmas(np.ascontiguousarray(cov_ok.reshape(-1, 9), np.float32),
                                        np.ascontiguousarray(weights, np.float32))
     outs = job.outputs
+    o = job.options
     futures: dict = {}
     # the writers are independent: the clouds (the longest: LAS 0.6 s, PLY 0.5 s on the 2048 px
     # scene) start first, while this thread grids the DEM; laspy/numpy, GDAL and zlib release the GIL
@@ -925,7 +928,6 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
                       angle=inter.angle if every else inter.angle[ok], crs=pf.crs)
         futures["las"] = writers.submit(write_las, out / "cloud.las", xyz, **fields)
         futures["ply"] = writers.submit(write_ply, out / "cloud.ply", xyz, **fields)
-    o = job.options
     if o.dem_spacing_m is not None:
         spacing = float(o.dem_spacing_m)
     else:  # two ground pixels (x the dense step), rounded up to 1, 2, 2.5, 5 x 10^k m
@@ -939,6 +941,12 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
     a_sig = float(inter.alpha_sigma) if math.isfinite(inter.alpha_sigma) else 0.0
     shared = (a_sig * s_up) ** 2
     sigma_random = np.sqrt(np.maximum(sigma_z**2 - shared, 0.0))
+    # slopes: a window of b px on terrain whose parallax changes by gamma px per px (gamma = B/H x
+    # slope) is matched with an extra error of ~ gamma b / 5 px (products.dem.slope_match_factor)
+    base = float(np.linalg.norm(poses[1].position - poses[0].position))
+    dep = depth(pts_object, poses[0])
+    sigma_random = sigma_random * slope_match_factor(dem, xyz, base / np.maximum(dep, 1e-9),
+                                                     sigma_px=o.dense_sigma_px, window_px=o.dense_block_px)
     corr = cell_random_sigma(grid, xyz, sigma_random, dem.z.shape, step_px=o.dense_step_px,
                              window_px=o.dense_block_px)
     corr[~np.isfinite(dem.z) | dem.filled] = np.nan
@@ -947,7 +955,7 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
     bias_sigma = float(a_sig * abs(np.mean(s_up))) if len(s_up) else float("nan")
     jobs: dict[str, Callable[[], object]] = {}
     if outs.dem_lonlat and job.trajectory.frame == "body_fixed":  # the longest of these (0.6 s) first
-        jobs["dem_lonlat"] = lambda: _write_lonlat_dem(job, pts_object, sigma_z, spacing, out)
+        jobs["dem_lonlat"] = lambda: _write_lonlat_dem(job, pts_object, sigma_random, spacing, out)
     if outs.dem:
         jobs["dem"] = lambda: write_dem_products(out, dem, crs=pf.crs)
     if outs.ortho:
@@ -967,7 +975,8 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
     valid_sigma = dem.sigma[np.isfinite(dem.sigma)]
     predicted = float(np.median(valid_sigma)) if valid_sigma.size else float("nan")
     rec = ProductsStage(dem.grid.x_min, dem.grid.y_max, dem.grid.spacing, dem.z, dem.sigma,
-                        dem.count.astype(np.int32), {}, int(ok.sum()), predicted, systematic, bias_sigma)
+                        dem.count.astype(np.int32), {}, int(ok.sum()), predicted, systematic, bias_sigma,
+                        float(np.sqrt(np.mean(valid_sigma**2))) if valid_sigma.size else float("nan"))
     return rec, futures
 
 
@@ -1083,6 +1092,7 @@ def _evaluate(job, camera, tilt, refine, inter, prod, pf) -> tuple[dict, np.ndar
     ev["predicted_sigma_z_m"] = prod.predicted_sigma_z_m
     ev["predicted_systematic_sigma_z_m"] = prod.predicted_systematic_sigma_z_m
     ev["predicted_bias_sigma_m"] = prod.predicted_bias_sigma_m
+    ev["predicted_sigma_z_rms_m"] = prod.predicted_sigma_z_rms_m
     return ev, truth_on_grid
 
 
@@ -1394,6 +1404,7 @@ def _summary(job, r: dict, timings: dict, out: Path) -> dict:
         "predicted_sigma_z_m": prod.predicted_sigma_z_m,
         "predicted_systematic_sigma_z_m": prod.predicted_systematic_sigma_z_m,
         "predicted_bias_sigma_m": prod.predicted_bias_sigma_m,
+        "predicted_sigma_z_rms_m": prod.predicted_sigma_z_rms_m,
         "tilt_choice": tilt.reason,
         "tilt_model_sigma_rad": dict(tilt.model_sigmas),
         "warnings": list(tilt.warnings),

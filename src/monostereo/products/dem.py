@@ -39,6 +39,7 @@ import numpy as np
 from monostereo.errors import InputError
 
 __all__ = [
+    "slope_match_factor",
     "window_correlation",
     "cell_random_sigma",
     "GridSpec",
@@ -1036,3 +1037,41 @@ def cell_random_sigma(grid: GridSpec, xy, sigma_z, shape, *, step_px: float, win
         out = np.sqrt(s2 / n * table[k])
     out[n == 0] = np.nan
     return out.reshape(h, w)
+
+
+
+#: The matcher's extra sigma on slopes, in px per (px of parallax change per px) x window / 5:
+#: fitted on benchmarks/calibration.py (8 scenes, SGBM + Lucas-Kanade, 5 px windows; docs/calibration.md).
+SLOPE_MATCH_GAIN = 1.0
+
+
+def slope_match_factor(dem: "Dem", xy, base_to_depth, *, sigma_px: float, window_px: float) -> np.ndarray:
+    """Per point: the factor by which slopes raise a dense match's sigma.
+
+    A matching window of ``window_px`` on terrain of slope s seen with base/depth B/H has a
+    parallax that changes by ``gamma = (B/H) s`` px per px across it; the windows of the two
+    frames then differ by a shear the matcher does not model, which adds ``k gamma b / 5`` px
+    (k = ``SLOPE_MATCH_GAIN``) to the flat-ground sigma ``sigma_px``:
+    ``factor = sqrt(1 + (k gamma b / 5 / sigma_px)^2)`` (1 on flat ground). The slope is that
+    of the gridded DEM (central differences) at the point's cell.
+
+    Convention: ``xy`` (N, >=2) product-frame x, y (m); ``base_to_depth`` (N,) = |S2 - S1| / depth.
+
+    >>> x, y = np.meshgrid(np.arange(0.0, 100.0, 2.0), np.arange(0.0, 100.0, 2.0))
+    >>> ramp = grid_points(np.stack([x.ravel(), y.ravel(), 0.2 * x.ravel()], -1), spacing=10.0)
+    >>> slope_match_factor(ramp, np.array([[50.0, 50.0]]), np.array([0.5]), sigma_px=0.1, window_px=5).round(3).tolist()
+    [1.414]
+    """
+    z = np.asarray(dem.z, float)
+    xy = np.asarray(xy, float)
+    if z.shape[0] < 2 or z.shape[1] < 2:
+        return np.ones(len(xy))
+    gy, gx = np.gradient(z, dem.grid.spacing)
+    slope = np.sqrt(gx**2 + gy**2)
+    col, row = dem.grid.colrow_from_xy(xy[:, 0], xy[:, 1])
+    col = np.clip(np.floor(np.asarray(col) + 0.5).astype(np.int64), 0, z.shape[1] - 1)
+    row = np.clip(np.floor(np.asarray(row) + 0.5).astype(np.int64), 0, z.shape[0] - 1)
+    s = slope[row, col]
+    s = np.where(np.isfinite(s), s, 0.0)
+    extra = SLOPE_MATCH_GAIN * np.asarray(base_to_depth, float) * s * float(window_px) / 5.0
+    return np.sqrt(1.0 + (extra / float(sigma_px)) ** 2)

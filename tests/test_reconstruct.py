@@ -61,7 +61,8 @@ def recon_bad_d(tmp_path_factory):
     root = tmp_path_factory.mktemp("recon_bad_d")
     m = simulate_default(root / "sim", size=SIZE, seed=3,
                          inertial_unit={"bias_m": [0.0, 0.0, D_BIAS_M], "bias_frame": "local", "noise_sigma_m": 0.0})
-    job = write_job_from_manifest(m, root / "job.toml", d_sigma_m=D_BIAS_M)
+    # the paper's reading (a curve through D): with the times "auto" would take kepler, which D does not enter
+    job = write_job_from_manifest(m, root / "job.toml", d_sigma_m=D_BIAS_M, method="circle")
     return m, job, reconstruct(job, root / "out")
 
 
@@ -266,7 +267,7 @@ def test_bad_job_keys_exit_2_naming_the_key(recon, tmp_path):
     bad.write_text("\n".join(l for l in text.splitlines() if not l.startswith("d_m =")) + "\n")
     r = runner.invoke(app, ["reconstruct", str(bad), "--out", str(tmp_path / "o")])
     assert r.exit_code == 2 and "missing key 'trajectory.d_m'" in r.output
-    bad.write_text(text.replace('method = "circle"', 'method = "ellipse"'))
+    bad.write_text(text.replace('method = "auto"', 'method = "ellipse"'))
     r = runner.invoke(app, ["reconstruct", str(bad), "--out", str(tmp_path / "o")])
     assert r.exit_code == 2 and "trajectory.method" in r.output
 
@@ -364,8 +365,11 @@ def test_conventional_frame_job_gives_the_same_surface(recon, tmp_path):
     the method needs only the relative geometry)."""
     from monostereo.io.cloud import read_las
 
-    m, job, result = recon
-    F, s1 = write_conventional_job(m, job, tmp_path / "conv.toml", outputs={"report": False})
+    m, job, _ = recon
+    # the conventional frame has no GM, so "auto" reads the circle there: compare with the circle
+    circle_job = write_job_from_manifest(m, Path(job).parent / "job_circle.toml", method="circle")
+    result = reconstruct(circle_job, tmp_path / "circle_out")
+    F, s1 = write_conventional_job(m, circle_job, tmp_path / "conv.toml", outputs={"report": False})
     res = reconstruct(tmp_path / "conv.toml", tmp_path / "out")
     assert res.summary["tilt_rad"]["circle"] == pytest.approx(result.summary["tilt_rad"]["circle"], abs=1e-12)
     a = read_las(tmp_path / "out" / "cloud.las")

@@ -211,7 +211,8 @@ def test_attitude_keys_and_the_refinement_mode():
     tilt = _stage_tilt(job)
     mode, extra, notes = _refine_setup(job, tilt)
     assert mode == "eo" and "mode 'eo'" in notes[0]
-    assert extra["pitch_sigma"] == pytest.approx(math.radians(0.05))
+    # every frame's law-implied attitude is a prior (issue 12): attitude.sigma_deg per axis
+    np.testing.assert_allclose(extra["frame_attitude_sigma"], np.radians([0.002] * 3))
     # the nadir poses: optical axis (-Z) to the centre, X along the motion
     for k, s in enumerate((pts["s1_m"], pts["s2_m"])):
         assert tilt.rotations[k][:, 2] == pytest.approx(np.asarray(s) / np.linalg.norm(s), abs=1e-12)

@@ -80,7 +80,7 @@ class PlanConfig(BaseModel):
     base_km: float | None = Field(None, gt=0)
     time_between_frames_s: float | None = Field(None, gt=0)
     attitude: Literal["velocity", "nadir", "inertial"] = "velocity"
-    method: Literal["parabola", "circle", "kepler"] = "parabola"
+    method: Literal["auto", "parabola", "circle", "kepler"] = "auto"
     d_sigma_m: float = Field(0.01, ge=0)
     s1_sigma_m: float = Field(0.01, ge=0)
     s2_sigma_m: float = Field(0.01, ge=0)
@@ -339,9 +339,17 @@ def build_geometry(plan: PlanConfig) -> PlanGeometry:
     keep = _inside(pts, poses, camera) & (np.linalg.norm(pts - point, axis=1) > 1e-6 * radius)
     grid = np.vstack([point, pts[keep]])
     grid_index = np.vstack([[-1, -1], index[keep]])
+    method = plan.method
+    if method == "auto":
+        # the most precise curve through D with the plan's sigmas (budget.readings); the plan's Monte
+        # Carlo draws D without times (budget.montecarlo.tilt_batch), so the curves through D compete
+        from monostereo.budget.readings import choose_tilt
+
+        method = choose_tilt(positions[0], positions[1], positions[2], sigma_s1=plan.s1_sigma_m, sigma_d=plan.d_sigma_m,
+                             sigma_s2=plan.s2_sigma_m).method
     return PlanGeometry(
         body=body, radius=radius, orbit_radius=r, mean_motion=n, theta=theta, base=base,
         times=np.array([-dt / 2, 0.0, dt / 2]), s1=positions[0], d=positions[1], s2=positions[2],
         velocities=velocities, camera=camera, poses=poses, tilt=tilt, point=point, grid=grid,
-        grid_shape=(k, k), grid_index=grid_index, attitude=plan.attitude, method=plan.method,
+        grid_shape=(k, k), grid_index=grid_index, attitude=plan.attitude, method=method,
     )

@@ -116,7 +116,7 @@ def plan_study(
     paper_local = np.einsum("nij,nj->ni", pb.frame, paper)
     biases = {m: tilt_method_bias(geometry.s1, geometry.d, geometry.s2, geometry.theta, method=m, mu=geometry.gm)
               for m in METHODS}
-    method_point_error = pb.alpha_sensitivity[0] * biases[plan.method] if coupled else np.zeros(3)
+    method_point_error = pb.alpha_sensitivity[0] * biases[geometry.method] if coupled else np.zeros(3)
     cam = geometry.camera
     H, B, f = geometry.altitude, geometry.base, cam.focal_length
     footprint = 2 * cam.frame_half_size[0] * H / f
@@ -162,7 +162,7 @@ def plan_study(
     if trials:
         t1 = time.perf_counter()
         mc = monte_carlo(
-            geometry.point, cam, geometry.poses, sources, d=geometry.d, method=plan.method, mu=geometry.gm,
+            geometry.point, cam, geometry.poses, sources, d=geometry.d, method=geometry.method, mu=geometry.gm,
             velocities=geometry.velocities[[0, 2]], tilt_coupled=coupled, true_tilt=geometry.tilt if coupled else None,
             frame=local_frames(geometry.point), trials=trials, seed=plan.seed, progress=progress,
         )

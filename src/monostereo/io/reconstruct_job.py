@@ -239,8 +239,10 @@ class AttitudeConfig(_Strict):
     mount (a scene's ``camera.mount_opk_deg``) and the prior sigma of the law's angles:
     ``sigma_deg`` (one number, or per axis [X, Y, Z] of the conventional frame: what the star
     tracker / the law's control gives each frame, independently) and ``mount_sigma_deg`` (an
-    error of the mount, common to both frames). Every refinement mode uses the law-implied
-    attitude of each frame as a prior with these sigmas (:mod:`monostereo.refine.adjust`).
+    error of the mount, common to both frames). Every refinement uses the law-implied attitude
+    of each frame as its prior: with these sigmas for the laws other than "follow" (mode "eo",
+    :mod:`monostereo.refine.adjust`), with the tilt reading's sigma for "follow" (its law is the
+    tangent frame of S1, D, S2).
 
     Convention: R_object_from_camera = R_law @ R_mount, R_mount = Rx(omega) Ry(phi) Rz(kappa)
     of ``mount_opk_deg`` (R_body_from_camera); the camera looks along -Z.

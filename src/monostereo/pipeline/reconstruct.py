@@ -630,9 +630,9 @@ def _stage_refine(job, camera, tilt: TiltStage, tie: TieStage) -> RefineStage:
 def _refine_setup(job, tilt: TiltStage) -> tuple[str, dict, list]:
     """The refinement mode, the extra keywords of ``refine_poses`` and notes for the summary.
 
-    "follow": ``options.refine_mode`` as given; the tilt's prior is the chosen reading's sigma
-    (with its model error) combined with the attitude knowledge of the two frames
-    (sqrt(2) x ``attitude.sigma_deg`` about Y; the common pitch likewise). Any other law (SPEC
+    "follow": ``options.refine_mode`` as given; the law-implied attitude is the tangent frame of
+    the trajectory, so the tilt's prior is the chosen reading's sigma (with its model error) and
+    the common pitch half of it. Any other law (SPEC
     §2.4): mode "eo" (switched automatically when the job leaves ``refine_mode`` out; an explicit
     "tilt" is refused when the job is loaded) with the law-implied attitude of EACH frame as a
     prior of ``attitude.sigma_deg`` per axis, the mount's shared ``mount_sigma_deg``, and the
@@ -640,18 +640,16 @@ def _refine_setup(job, tilt: TiltStage) -> tuple[str, dict, list]:
     """
     law = job.attitude.law
     mode = job.refine_mode
-    sig = np.asarray(job.attitude.sigma_rad, float)
     if law == "follow":
-        if mode == "tilt" and math.isfinite(tilt.alpha_sigma) and tilt.alpha_sigma > 0:
-            a = 1.0 / math.sqrt(1.0 / tilt.alpha_sigma**2 + 1.0 / (2.0 * sig[1] ** 2))
-            p = 1.0 / math.sqrt(1.0 / (tilt.alpha_sigma / 2) ** 2 + 1.0 / sig[1] ** 2)
-            return mode, {"alpha_sigma": a, "pitch_sigma": p}, []
+        # the law-implied attitude is the trajectory's tangent frame: its sigma is the tilt reading's
+        # (with its model error); a star tracker's sigma says nothing about a tangent computed from D
         return mode, {}, []
     notes = []
     if "refine_mode" not in job.options.model_fields_set:
         notes.append(f"attitude.law = {law!r}: the refinement adjusts frame 2's full exterior orientation "
                      "(mode 'eo'; one angle is enough only for the 'follow' law, SPEC §2.4)")
     F = np.asarray(tilt.frame, float)
+    sig = np.asarray(job.attitude.sigma_rad, float)
 
     def conventional(v):  # per-axis object sigmas -> conventional axes
         a = np.broadcast_to(np.asarray(v, float), (3,))

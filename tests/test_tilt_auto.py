@@ -117,6 +117,8 @@ def test_refuses_d_far_from_the_lambert_arc_and_warns_beyond_three_sigma():
         choose_tilt(r[0], r[1] + 1e4 * up, r[2], **kw)
     c = choose_tilt(r[0], r[1] + 0.2 * up, r[2], **kw)  # 10 sigma: a warning
     assert any("D is 0.2 m from the Lambert arc" in w for w in c.warnings)
+    # the circle through that D turns by 8 x 0.2 m / 12 km more: 10 x their combined sigma
+    assert any("tilt readings kepler and circle differ" in w and "combined sigma" in w for w in c.warnings)
 
 
 def test_refuses_d_far_from_a_planet_centred_arc_without_times():

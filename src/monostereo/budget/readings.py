@@ -13,8 +13,9 @@ A *reading* is one curve method of :func:`monostereo.geometry.trajectory.tilt_fr
     ``kepler`` reading *on the same points* (the conic's own D when the times are known, so the
     noise of D cancels and only the model is left), or, without GM, the parabola's difference to
     the circle (the circle is then exact only for a circular path and is not assessed); for
-    ``kepler`` the part of D's residual from the Lambert conic that its sigmas do not explain
-    (``8 r / c``), or, in a rotating frame without times, the bound ``2 |omega| dt``.
+    ``kepler`` zero for a two-body orbit (with times D checks the conic: :func:`choose_tilt`
+    warns, or refuses, when D is off it beyond its sigma; perturbations such as J2 are not
+    included), or, in a rotating frame without times, the bound ``2 |omega| dt``.
 
 :func:`choose_tilt` with ``method = "auto"`` takes the reading with the smallest total sigma
 ``hypot(sigma_random, sigma_model)`` (ties: kepler, circle, parabola), says why, and warns when
@@ -257,10 +258,9 @@ def tilt_readings(s1, d, s2, *, sigma_s1=0.0, sigma_d=0.0, sigma_s2=0.0, times=N
         s_rand = float(np.sqrt(np.sum((jac * sig) ** 2)))
         if m == "kepler":
             if t.d_residual is not None:
-                # the part of D's residual from the Lambert conic its sigmas do not explain
-                sd = math.sqrt(float(np.sum(sig[3:6] ** 2)) + 0.25 * float(np.sum(sig[:3] ** 2 + sig[6:] ** 2)))
-                excess = max(0.0, float(np.linalg.norm(t.d_residual)) - DISAGREE_SIGMAS * sd)
-                s_model, basis = 8.0 * excess / chord, "two-body conic (Lambert); D residual beyond its sigma"
+                # exact for a two-body orbit; D checks it (choose_tilt warns or refuses beyond its sigma).
+                # Not included: perturbations (J2 turns a LEO tangent by ~ a_J2 dt / v, 1e-4 rad in 30 s)
+                s_model, basis = 0.0, "two-body conic (Lambert): D checks it; perturbations not included"
             elif frame_rotation is not None and np.linalg.norm(frame_rotation) > 0:
                 dt = chord / math.sqrt(float(mu) / float(np.linalg.norm(pts[0])))
                 s_model = 2.0 * float(np.linalg.norm(frame_rotation)) * dt

@@ -34,6 +34,9 @@ def _fmt(v, spec: str = ".4g") -> str:
 def summary_rows(s: dict) -> list[tuple[str, str]]:
     """Rows (name, value) of the reconstruction summary table."""
     rows = [("tilt method", s["tilt_method"])]
+    if s.get("tilt_choice"):
+        rows.append(("tilt choice", s["tilt_choice"]))
+    rows += [("warning", w) for w in s.get("warnings", [])]
     for m, a in s["tilt_rad"].items():
         rows.append((f"tilt alpha, {m} (rad)", f"{a:.9f} +- {s['tilt_sigma_rad'].get(m, float('nan')):.2g}"))
     if s["refined"]:
@@ -45,6 +48,7 @@ def summary_rows(s: dict) -> list[tuple[str, str]]:
         ("median intersection angle (deg)", _fmt(s["median_angle_deg"])),
         ("DEM", f"{s['dem_shape'][1]} x {s['dem_shape'][0]} cells of {s['dem_spacing_m']:g} m"),
         ("predicted sigma_z, median (m)", _fmt(s["predicted_sigma_z_m"])),
+        ("predicted systematic sigma_z (m)", _fmt(s.get("predicted_systematic_sigma_z_m"))),
     ]
     ev = s.get("evaluation") or {}
     if "tilt_error_rad" in ev:

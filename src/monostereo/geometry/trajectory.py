@@ -513,7 +513,7 @@ def lambert(r1, r2, dt: float, mu: float, *, tolerance_m: float = 1e-7, max_iter
         r, _ = propagate_two_body(r1, v, dt, mu)
         f = r - r2
         miss = float(np.linalg.norm(f))
-        if miss <= tolerance_m * scale / 1e4 or miss <= tolerance_m:
+        if miss <= tolerance_m:
             return v
         J = np.empty((3, 3))
         for k in range(3):

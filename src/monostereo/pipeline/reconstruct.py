@@ -105,7 +105,8 @@ class TiltStage:
     """Stage 2: the tilt by every curve method and the poses of the chosen one.
 
     ``frame`` rows = conventional X, Y, Z axes in the object frame; ``positions`` (2, 3) m,
-    ``rotations`` (2, 3, 3) R_object_from_camera.
+    ``rotations`` (2, 3, 3) R_object_from_camera. ``sigmas`` include each reading's model error
+    (``model_sigmas``); ``method`` is the chosen reading, ``reason`` says why.
     """
 
     method: str
@@ -118,6 +119,9 @@ class TiltStage:
     vertical: np.ndarray
     positions: np.ndarray
     rotations: np.ndarray
+    reason: str = ""  # why this method (``method = "auto"``: the most precise reading)
+    warnings: list = field(default_factory=list)  # readings that disagree, D off its arc
+    model_sigmas: dict = field(default_factory=dict)  # the model-error part of each sigma (rad)
 
 
 @dataclass
@@ -219,7 +223,10 @@ class ProductsStage:
     count: np.ndarray
     paths: dict
     n_points: int
-    predicted_sigma_z_m: float
+    predicted_sigma_z_m: float  # random, per cell (median): averaging + window correlation, no shared part
+    predicted_systematic_sigma_z_m: float = float("nan")  # the pose/tilt part, RMS over the points
+    predicted_bias_sigma_m: float = float("nan")  # sigma of the DEM's mean error from that part
+    predicted_sigma_z_rms_m: float = float("nan")  # RMS over the cells of the random per-cell sigma
 
 
 @dataclass
@@ -525,39 +532,40 @@ def _stage_load(job, camera) -> tuple[LoadStage, list]:
 
 
 def _stage_tilt(job) -> TiltStage:
-    from monostereo.refine import tilt_prior
+    """The tilt readings, the chosen one (``trajectory.method``, default "auto": the most precise
+    by the budget's figures, :func:`monostereo.budget.readings.choose_tilt`) and its poses."""
+    from monostereo.budget.readings import choose_tilt
 
     tr = job.trajectory
     s1, d, s2 = (np.asarray(v, float) for v in (tr.s1_m, tr.d_m, tr.s2_m))
     vertical = _vertical(job)
     mu = _mu(job)
     times = tr.times_s
-    alphas, sigmas, errors, priors = {}, {}, {}, {}
-    for m in METHODS:
+    body = {}
+    rotation = None
+    if tr.frame == "body_fixed":
+        from monostereo.planet import get_body
+
+        b = get_body(job.planet.name)
+        body = {"body_radius": float(b.mean_radius_m), "body_name": b.name}
         # body-fixed positions with times: the conic is fitted in inertial space (the planet turns)
-        rotating = m == "kepler" and times is not None and tr.frame == "body_fixed"
-        extra = {"frame_rotation": _planet_rotation(job)} if rotating else {}
-        try:
-            p = tilt_prior(s1, d, s2, method=m, sigma_s1=tr.s1_sigma_m, sigma_d=tr.d_sigma_m, sigma_s2=tr.s2_sigma_m,
-                           times=times, mu=mu, vertical=vertical, **extra)
-        except MonostereoError as exc:
-            errors[m] = str(exc)
-            continue
-        priors[m] = p
-        alphas[m] = p.alpha
-        sigmas[m] = p.sigma
-    if tr.method not in priors:
-        raise DegenerateGeometryError(
-            f"trajectory.method = {tr.method!r} fails on these S1, D, S2: {errors.get(tr.method)}; "
-            f"methods that work: {', '.join(priors) or 'none'}"
-        )
-    p = priors[tr.method]
+        rotation = _planet_rotation(job)
+    try:
+        choice = choose_tilt(s1, d, s2, method=tr.method, sigma_s1=tr.s1_sigma_m, sigma_d=tr.d_sigma_m,
+                             sigma_s2=tr.s2_sigma_m, times=times, mu=mu, vertical=vertical, frame_rotation=rotation,
+                             **body)
+    except MonostereoError as exc:
+        raise type(exc)(f"trajectory (method {tr.method!r}): {exc}") from None
+    p = choice.reading
+    alphas = {m: r.alpha for m, r in choice.readings.items()}
+    sigmas = {m: r.sigma for m, r in choice.readings.items()}
     if job.attitude.law == "follow":
         poses = job_poses(p.tilt.frame, p.alpha, s1, s2)
     else:  # paper §2.4: the law at S1 and S2; alpha stays the paper's quantity (reported, the refinement's prior)
         poses = law_poses(job, p.tilt, s1, s2)
-    return TiltStage(tr.method, p.alpha, p.sigma, alphas, sigmas, errors, np.asarray(p.tilt.frame, float), vertical,
-                     np.stack([q.position for q in poses]), np.stack([q.rotation for q in poses]))
+    return TiltStage(choice.method, p.alpha, p.sigma, alphas, sigmas, dict(choice.errors), np.asarray(p.tilt.frame, float),
+                     vertical, np.stack([q.position for q in poses]), np.stack([q.rotation for q in poses]),
+                     choice.reason, list(choice.warnings), {m: r.sigma_model for m, r in choice.readings.items()})
 
 
 def _depth_range_option(job, camera, pose1, pf) -> tuple[tuple[float, float] | None, str]:
@@ -610,8 +618,7 @@ def _stage_refine(job, camera, tilt: TiltStage, tie: TieStage) -> RefineStage:
                            {"names": ["frame2.dtheta_y"], "covariance": [[a_var]]})
     alpha_sigma = tilt.alpha_sigma if tilt.alpha_sigma > 0 else math.inf
     mode, extra, notes = _refine_setup(job, tilt)
-    if mode == "eo" and job.attitude.law != "follow":
-        alpha_sigma = extra["attitude_sigma"]
+    alpha_sigma = extra.pop("alpha_sigma", alpha_sigma)
     ref = refine_poses(xy, poses, camera, frame=tilt.frame, sigma_image=job.options.tie_sigma_px * pitch,
                        alpha_sigma=alpha_sigma, mode=mode, **extra)
     inl = np.asarray(ref.inliers, bool)
@@ -631,26 +638,35 @@ def _stage_refine(job, camera, tilt: TiltStage, tie: TieStage) -> RefineStage:
 def _refine_setup(job, tilt: TiltStage) -> tuple[str, dict, list]:
     """The refinement mode, the extra keywords of ``refine_poses`` and notes for the summary.
 
-    "follow": ``options.refine_mode`` as given (the prior is the three-point tilt's sigma).
-    Any other law (paper §2.4): mode "eo" (switched automatically when the job leaves
-    ``refine_mode`` out; an explicit "tilt" is refused when the job is loaded); the prior of
-    each angle of frame 2 relative to frame 1 is sqrt(2) x ``attitude.sigma_deg`` (both
-    frames' attitudes err), the common pitch gets ``attitude.sigma_deg``, and frame 2's
-    position the S2 sigma in the conventional axes (0 holds it: the trajectory is the datum).
+    "follow": ``options.refine_mode`` as given; the law-implied attitude is the tangent frame of
+    the trajectory, so the tilt's prior is the chosen reading's sigma (with its model error) and
+    the common pitch half of it. Any other law (paper
+    §2.4): mode "eo" (switched automatically when the job leaves ``refine_mode`` out; an explicit
+    "tilt" is refused when the job is loaded) with the law-implied attitude of EACH frame as a
+    prior of ``attitude.sigma_deg`` per axis, the mount's shared ``mount_sigma_deg``, and the
+    positions of S1 and S2 within their sigmas (conventional axes; 0 holds them: the datum).
     """
     law = job.attitude.law
     mode = job.refine_mode
     if law == "follow":
+        # the law-implied attitude is the trajectory's tangent frame: its sigma is the tilt reading's
+        # (with its model error); a star tracker's sigma says nothing about a tangent computed from D
         return mode, {}, []
     notes = []
     if "refine_mode" not in job.options.model_fields_set:
         notes.append(f"attitude.law = {law!r}: the refinement adjusts frame 2's full exterior orientation "
                      "(mode 'eo'; one angle is enough only for the 'follow' law, paper §2.4)")
-    sig = math.radians(job.attitude.sigma_deg)
     F = np.asarray(tilt.frame, float)
-    s2 = np.broadcast_to(np.asarray(job.trajectory.s2_sigma_m, float), (3,))
-    pos_sigma = np.sqrt(np.maximum((F**2) @ (s2**2), 0.0))  # per-axis object sigmas -> conventional axes
-    return mode, {"attitude_sigma": math.sqrt(2.0) * sig, "pitch_sigma": sig, "position_sigma": pos_sigma}, notes
+    sig = np.asarray(job.attitude.sigma_rad, float)
+
+    def conventional(v):  # per-axis object sigmas -> conventional axes
+        a = np.broadcast_to(np.asarray(v, float), (3,))
+        return np.sqrt(np.maximum((F**2) @ (a**2), 0.0))
+
+    tr = job.trajectory
+    return mode, {"frame_attitude_sigma": sig, "mount_sigma": np.asarray(job.attitude.mount_sigma_rad, float),
+                  "position_sigma": conventional(tr.s2_sigma_m),
+                  "frame1_position_sigma": conventional(tr.s1_sigma_m)}, notes
 
 
 def _stage_dense(job, camera, images, refine: RefineStage, tie: TieStage, pf) -> DenseStage:
@@ -759,7 +775,7 @@ def _pose_generators(names, F: np.ndarray, n_frames: int) -> tuple[np.ndarray, n
     axes = F / np.linalg.norm(F, axis=1, keepdims=True)
     for k, name in enumerate(names):
         who, par = name.split(".", 1)
-        frames = range(n_frames) if who == "common" else [int(who.removeprefix("frame")) - 1]
+        frames = range(n_frames) if who in ("common", "mount") else [int(who.removeprefix("frame")) - 1]
         j = "xyz".index(par[-1])
         for f in frames:
             (gt if par.startswith("dS_") else gw)[k, f] = axes[j]
@@ -849,13 +865,14 @@ def _write_lonlat_dem(job, pts_object, sigma_z, spacing: float, out: Path) -> di
     heights above its reference (sigma: the points' sigma along the product frame's up)."""
     from monostereo.planet import get_body
     from monostereo.io.products import write_lonlat_dem_products
-    from monostereo.products.dem import grid_lonlat, lonlat_points
+    from monostereo.products.dem import cell_random_sigma, grid_lonlat, lonlat_points
 
     body = get_body(job.planet.name)
     llh, centre = lonlat_points(pts_object, body)  # wrapped about the scene's mean longitude
     ll = grid_lonlat(llh, body, lon_centre_deg=centre, sigma_h=np.maximum(sigma_z, 1e-6), spacing_m=spacing,
                      fill_holes=job.options.fill_holes_cells)
-    corr = _correlated_sigma(ll.dem.grid, llh, sigma_z, ll.dem.z.shape)
+    corr = cell_random_sigma(ll.dem.grid, llh, sigma_z, ll.dem.z.shape, step_px=job.options.dense_step_px,
+                             window_px=job.options.dense_block_px)  # as dem.tif's (random part, per cell)
     corr[~np.isfinite(ll.dem.z) | ll.dem.filled] = np.nan
     return write_lonlat_dem_products(out, replace(ll, dem=replace(ll.dem, sigma=corr)))
 
@@ -892,7 +909,7 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
     """
     from monostereo.io.cloud import write_las, write_ply
     from monostereo.io.products import write_dem_products
-    from monostereo.products.dem import GridSpec, grid_points
+    from monostereo.products.dem import GridSpec, cell_random_sigma, grid_points, slope_match_factor
 
     poses = _poses_from(refine.positions, refine.rotations)
     ok = (inter.flags == 0) & np.all(np.isfinite(inter.xyz), axis=1)
@@ -910,6 +927,7 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
     sig_xyz, sigma_z = _product_sigmas(np.ascontiguousarray(cov_ok.reshape(-1, 9), np.float32),
                                        np.ascontiguousarray(weights, np.float32))
     outs = job.outputs
+    o = job.options
     futures: dict = {}
     # the writers are independent: the clouds (the longest: LAS 0.6 s, PLY 0.5 s on the 2048 px
     # scene) start first, while this thread grids the DEM; laspy/numpy, GDAL and zlib release the GIL
@@ -918,19 +936,34 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
                       angle=inter.angle if every else inter.angle[ok], crs=pf.crs)
         futures["las"] = writers.submit(write_las, out / "cloud.las", xyz, **fields)
         futures["ply"] = writers.submit(write_ply, out / "cloud.ply", xyz, **fields)
-    o = job.options
     if o.dem_spacing_m is not None:
         spacing = float(o.dem_spacing_m)
     else:  # two ground pixels (x the dense step), rounded up to 1, 2, 2.5, 5 x 10^k m
         spacing = _nice_up(2.0 * o.dense_step_px * _ground_pixel(camera, poses[0], pts_object))
     grid = GridSpec.from_points(xyz[:, :2], spacing)
     dem = grid_points(xyz, sigma_z=np.maximum(sigma_z, 1e-6), grid=grid, fill_holes=o.fill_holes_cells)
-    corr = _correlated_sigma(grid, xyz, sigma_z, dem.z.shape)
+    # the shared part (issue 12): the tilt's share of each point's height variance, a_sig^2 (s . up)^2,
+    # is common to all points (a bias with a known sigma); the rest is random per point
+    up = R[:, 2]
+    s_up = np.asarray(inter.alpha_sensitivity if every else inter.alpha_sensitivity[ok], float) @ up
+    a_sig = float(inter.alpha_sigma) if math.isfinite(inter.alpha_sigma) else 0.0
+    shared = (a_sig * s_up) ** 2
+    sigma_random = np.sqrt(np.maximum(sigma_z**2 - shared, 0.0))
+    # slopes: a window of b px on terrain whose parallax changes by gamma px per px (gamma = B/H x
+    # slope) is matched with an extra error of ~ gamma b / 5 px (products.dem.slope_match_factor)
+    base = float(np.linalg.norm(poses[1].position - poses[0].position))
+    dep = depth(pts_object, poses[0])
+    sigma_random = sigma_random * slope_match_factor(dem, xyz, base / np.maximum(dep, 1e-9),
+                                                     sigma_px=o.dense_sigma_px, window_px=o.dense_block_px)
+    corr = cell_random_sigma(grid, xyz, sigma_random, dem.z.shape, step_px=o.dense_step_px,
+                             window_px=o.dense_block_px)
     corr[~np.isfinite(dem.z) | dem.filled] = np.nan
     dem = replace(dem, sigma=corr)
+    systematic = float(np.sqrt(np.mean(shared))) if len(shared) else float("nan")
+    bias_sigma = float(a_sig * abs(np.mean(s_up))) if len(s_up) else float("nan")
     jobs: dict[str, Callable[[], object]] = {}
     if outs.dem_lonlat and job.trajectory.frame == "body_fixed":  # the longest of these (0.6 s) first
-        jobs["dem_lonlat"] = lambda: _write_lonlat_dem(job, pts_object, sigma_z, spacing, out)
+        jobs["dem_lonlat"] = lambda: _write_lonlat_dem(job, pts_object, sigma_random, spacing, out)
     if outs.dem:
         jobs["dem"] = lambda: write_dem_products(out, dem, crs=pf.crs)
     if outs.ortho:
@@ -951,7 +984,8 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
     valid_sigma = dem.sigma[np.isfinite(dem.sigma)]
     predicted = float(np.median(valid_sigma)) if valid_sigma.size else float("nan")
     rec = ProductsStage(dem.grid.x_min, dem.grid.y_max, dem.grid.spacing, dem.z, dem.sigma,
-                        dem.count.astype(np.int32), {}, int(ok.sum()), predicted)
+                        dem.count.astype(np.int32), {}, int(ok.sum()), predicted, systematic, bias_sigma,
+                        float(np.sqrt(np.mean(valid_sigma**2))) if valid_sigma.size else float("nan"))
     return rec, futures
 
 
@@ -1067,6 +1101,9 @@ def _evaluate(job, camera, tilt, refine, inter, prod, pf) -> tuple[dict, np.ndar
         ev["dem_rmse_own_cells_m"] = float(np.sqrt(np.mean(e[own] ** 2))) if own.any() else float("nan")
         ev["dem_mean_error_m"] = float(stats["mean"])
     ev["predicted_sigma_z_m"] = prod.predicted_sigma_z_m
+    ev["predicted_systematic_sigma_z_m"] = prod.predicted_systematic_sigma_z_m
+    ev["predicted_bias_sigma_m"] = prod.predicted_bias_sigma_m
+    ev["predicted_sigma_z_rms_m"] = prod.predicted_sigma_z_rms_m
     return ev, truth_on_grid
 
 
@@ -1138,8 +1175,10 @@ def _stage_report(job, camera, images, tilt, tie, refine, dense, inter, prod, pf
     if dense.depth_range_source:
         notes.append(f"disparity search from {dense.depth_range_source}: depth {dense.depth_range_m[0]:.0f}-"
                      f"{dense.depth_range_m[1]:.0f} m")
-    notes.append("The DEM sigma raster takes the errors of the matches in one cell as fully correlated "
-                 "(they share the matching window): it does not shrink with the point count.")
+    notes.append("The DEM sigma raster is the random part per cell: the mean of its matches, whose errors are "
+                 "correlated through the shared matching window; the pose/tilt part is common to all cells and "
+                 f"given apart (systematic sigma {prod.predicted_systematic_sigma_z_m:.3g} m).")
+    notes.extend(f"warning: {w}" for w in tilt.warnings)
     tilt_rad = dict(tilt.alphas)
     tilt_sigma = dict(tilt.sigmas)
     if refine.refined:
@@ -1157,6 +1196,9 @@ def _stage_report(job, camera, images, tilt, tie, refine, dense, inter, prod, pf
         "median intersection angle (deg)": inter.median_angle_deg,
         "DEM spacing (m)": prod.spacing,
         "predicted sigma_z, median (m)": prod.predicted_sigma_z_m,
+        "predicted systematic sigma_z (m)": prod.predicted_systematic_sigma_z_m,
+        "predicted sigma of the DEM's mean error (m)": prod.predicted_bias_sigma_m,
+        "tilt choice": tilt.reason,
     }
     for k, v in timings.items():
         summary[f"time {k} (s)"] = round(v, 2)
@@ -1371,6 +1413,12 @@ def _summary(job, r: dict, timings: dict, out: Path) -> dict:
         "dem_shape": list(prod.z.shape),
         "dem_spacing_m": prod.spacing,
         "predicted_sigma_z_m": prod.predicted_sigma_z_m,
+        "predicted_systematic_sigma_z_m": prod.predicted_systematic_sigma_z_m,
+        "predicted_bias_sigma_m": prod.predicted_bias_sigma_m,
+        "predicted_sigma_z_rms_m": prod.predicted_sigma_z_rms_m,
+        "tilt_choice": tilt.reason,
+        "tilt_model_sigma_rad": dict(tilt.model_sigmas),
+        "warnings": list(tilt.warnings),
         "products": prod.paths,
         "report": rep.report,
         "budget": rep.budget,

@@ -283,3 +283,35 @@ name = "moon"
 """
     with pytest.raises(ConfigError, match="law = 'source'"):
         parse_reconstruct_job(__import__("tomllib").loads(plain), source="job.toml")
+
+
+def test_cube_pixels_are_read_when_a_frame_has_no_image():
+    """A frame with only cube = ... reads the cube's own pixels through GDAL's ISIS3 driver
+    (500 x 500 float32, ISIS special pixels replaced, finite)."""
+    from monostereo.io.jobfile import camera_from_config
+    from monostereo.io.reconstruct_job import ReconstructJob
+    from monostereo.pipeline.reconstruct import _read_images
+
+    job = ReconstructJob.model_validate({
+        "camera": {"focal_length_mm": 76.054, "pixel_pitch_um": 79.88, "image_size_px": [500, 500]},
+        "frames": [{"name": "A", "cube": str(A15 / "AS15-M-0297_crop.cub")},
+                   {"name": "B", "cube": str(A15 / "AS15-M-0298_crop.cub")}],
+        "trajectory": {"from_frames": True}, "planet": {"name": "moon"}})
+    imgs = _read_images(job, camera_from_config(job.camera))
+    assert [i.shape for i in imgs] == [(500, 500), (500, 500)]
+    assert all(np.all(np.isfinite(i)) and i.std() > 0 for i in imgs)
+
+
+def test_d_frame_is_the_middle_cube():
+    """job_0297_0299 (B/H 0.69) takes D from the cube of 0298 (trajectory.d_frame): D is that
+    cube's position and time, and the two-body middle of 0297/0299 lies within 100 m of it (the
+    archived trajectory is a smooth orbit)."""
+    job = load_reconstruct_job(ROOT / "examples" / "apollo15" / "job_0297_0299.toml")
+    c = read_isis_cube(A15 / "AS15-M-0298_crop.cub")
+    assert np.abs(np.asarray(job.trajectory.d_m) - c.pose.position).max() < 1e-6
+    assert abs(job.trajectory.times_s[1] - c.et) < 1e-6
+    text = (ROOT / "examples" / "apollo15" / "job_0297_0299.toml").read_text()
+    text = "\n".join(ln for ln in text.splitlines() if not ln.startswith("d_frame"))
+    text = text.replace("../../data", str(DATA))
+    mid = parse_reconstruct_job(__import__("tomllib").loads(text), source="job.toml")
+    assert np.linalg.norm(np.asarray(mid.trajectory.d_m) - c.pose.position) < 100.0

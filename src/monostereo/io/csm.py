@@ -278,7 +278,8 @@ def read_csm_isd(path: str | os.PathLike, *, distortion: str = "fit") -> CsmFram
     try:
         camera, R_sc, misfit = camera_from_focal_plane(focal_length=f_mm * 1e-3, focal_from_pixel=M, image_size=(w, h),
                                                        look_sign=sign, undistort=undistort, distort=distort,
-                                                       what=f"{str(p)!r} optical_distortion")
+                                                       what=f"{str(p)!r} optical_distortion"
+                                                       + "".join(f".{k}" for k in (isd.get("optical_distortion") or {})))
     except MonostereoError as exc:
         raise ConfigError(str(exc)) from None
     vel = np.full(3, np.nan)

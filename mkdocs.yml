@@ -18,6 +18,8 @@ nav:
   - Matching: matching.md
   - Products: products.md
   - Planets and orbits: planets.md
+  - "Real data: Apollo 15": real-data-apollo15.md
+  - Calibration: calibration.md
   - Python API: api.md
   - Figures: figures.md
   - Conventions: conventions.md

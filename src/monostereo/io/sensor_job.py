@@ -183,9 +183,8 @@ def resolve_sensor_frames(job, source: str = "job"):
     tru: dict = {}
     if tr.from_frames:
         if tr.d_frame is not None:
-            from monostereo.io.reconstruct_job import JobFrame
-
-            fd = JobFrame(name="D", cube=tr.d_frame) if tr.d_frame.endswith(".cub") else None
+            frame_model = type(frames[0])  # the job's frame model (this module sits below the job file)
+            fd = frame_model(name="D", cube=tr.d_frame) if tr.d_frame.endswith(".cub") else None
             if fd is None:
                 from monostereo.io.csm import read_csm_isd
 

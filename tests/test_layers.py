@@ -1,4 +1,4 @@
-"""The layers of the layers (docs/developing.md), enforced: the import-linter contracts in pyproject.toml.
+"""The layers (docs/developing.md), enforced: the import-linter contracts in pyproject.toml.
 
 Reference: import-linter (independent tool, reads function-level imports too). The contract
 must pass on the tree, and must fail when a layer is broken on purpose (a copy of the
@@ -21,7 +21,7 @@ LINT = Path(sys.executable).with_name("lint-imports")
 
 def _lint(root: Path) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONPATH": str(root / "src")}
-    return subprocess.run([str(LINT), "--config", str(root / "pyproject.toml"), "--no-cache"],
+    return subprocess.run([str(LINT), str(root / "pyproject.toml"), "--no-cache"],
                           cwd=root, env=env, capture_output=True, text=True, timeout=300)
 
 
@@ -52,7 +52,7 @@ def test_an_upward_import_breaks_the_layer_contract(tmp_path, module, bad_import
     path.write_text(path.read_text() + f"\n\ndef _upward():  # deliberate layer violation\n    {bad_import}\n")
     r = _lint(root)
     assert r.returncode != 0
-    assert "monostereo layers (the layers (docs/developing.md)) BROKEN" in r.stdout
+    assert "monostereo layers BROKEN" in r.stdout
 
 
 def test_an_import_cycle_inside_a_package_breaks_the_acyclic_contract(tmp_path):

@@ -47,7 +47,7 @@ def distorted_camera(size=(256, 256)) -> Camera:
 
 def make_poses(*, base_ratio=0.15, kappa2=0.0, omega2=0.0) -> tuple[Pose, Pose]:
     """Frame 1 nadir at (0, 0, H); frame 2 moved by B = base_ratio H along +X and tilted
-    back (positive phi, the conventions (docs/conventions.md)) so that it looks at the same ground point."""
+    back (positive phi, docs/conventions.md) so that it looks at the same ground point."""
     base = base_ratio * HEIGHT
     p1 = Pose.from_opk([0.0, 0.0, HEIGHT], 0.0, 0.0, 0.0)
     p2 = Pose.from_opk([base, 12.0, HEIGHT - 20.0], omega2, float(np.arctan2(base, HEIGHT)), kappa2)

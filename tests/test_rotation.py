@@ -23,7 +23,7 @@ angles = st.floats(-np.pi, np.pi, allow_nan=False)
 
 
 def test_openptv_liboptv_rotation_matrix():
-    """OpenPTV liboptv ``check_calibration`` test values (the conventions (docs/conventions.md) check value), 7 digits."""
+    """OpenPTV liboptv ``check_calibration`` test values (docs/conventions.md check value), 7 digits."""
     R = rotation_from_opk(-0.2383291, 0.2442810, 0.0552577)
     expected = [
         [0.9688305, -0.0535899, 0.2418587],
@@ -34,7 +34,7 @@ def test_openptv_liboptv_rotation_matrix():
 
 
 def test_positive_tilt_turns_x_towards_minus_z():
-    """the conventions (docs/conventions.md): a positive alpha about +Y turns +X towards -Z."""
+    """docs/conventions.md: a positive alpha about +Y turns +X towards -Z."""
     v = ry(0.1) @ [1.0, 0.0, 0.0]
     assert v[2] < 0 and v[0] > 0
 

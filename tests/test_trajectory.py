@@ -239,7 +239,7 @@ def test_spec_2_6_tilt_sensitivity_to_d():
     method=st.sampled_from(["parabola", "circle"]),
 )
 def test_conventional_frame_and_sign_of_alpha(theta, opk, method):
-    """the conventions (docs/conventions.md): frame right-handed, X = tangent at S1, Z up, alpha > 0 curving down,
+    """docs/conventions.md: frame right-handed, X = tangent at S1, Z up, alpha > 0 curving down,
     tangent at S2 = ry(alpha) (1, 0, 0) in the conventional frame."""
     pts, M = _circle_points(2e6, theta, opk=opk, shift=(5.0, 6.0, 7.0))
     tl = tilt_from_three_points(*pts, method=method)

@@ -19,7 +19,7 @@ Convention: the object frame is planet-centred, the orbit lies in its XZ plane, 
 middle station is on +Z and the spacecraft moves along +X there. A station at orbit
 angle psi (rad, from +Z towards +X) is ``r (sin psi, 0, cos psi)`` and, under the velocity
 law, has ``R_object_from_camera = Ry(psi)`` (``Rx(omega) Ry(phi) Rz(kappa)`` with omega =
-kappa = 0): a positive tilt psi2 - psi1 turns +X towards -Z as the conventions (docs/conventions.md) requires. The
+kappa = 0): a positive tilt psi2 - psi1 turns +X towards -Z as docs/conventions.md requires. The
 *local frame* of a surface point is x along track, y cross track, z up (radial).
 """
 

@@ -1,6 +1,6 @@
 """A frame camera: focal length(s), principal point, pixel grid, Brown-Conrady distortion.
 
-Convention (the conventions (docs/conventions.md)):
+Convention (docs/conventions.md):
     * Photo coordinates ``(x, y)`` in metres in the image plane, x right, y up, origin at
       the image centre (the fiducial centre); the principal point ``(x0, y0)`` is measured
       in the same frame. ``x̄ = x - x0``, ``ȳ = y - y0``.

@@ -12,7 +12,7 @@ the source camera frame and this project's camera frame, so that
     R_object_from_camera = R_object_from_source @ R_source_from_camera.
 
 Convention:
-    * This project's camera (the conventions (docs/conventions.md)): photo x right, y up, looking along -Z; pixel
+    * This project's camera (docs/conventions.md): photo x right, y up, looking along -Z; pixel
       ``(col, row)`` with the origin at the centre of the top-left pixel, row down.
     * ``R_source_from_camera = diag(Q, -sign)`` embedded in 3 x 3, Q a 2 x 2 orthogonal
       matrix with ``det Q = -sign`` (so the 3 x 3 is a proper rotation): photo_ours =

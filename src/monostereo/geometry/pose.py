@@ -1,6 +1,6 @@
 """Exterior orientation: a pose is the projection centre S and R_object_from_camera.
 
-Convention (the conventions (docs/conventions.md)):
+Convention (docs/conventions.md):
     * ``position`` is the projection centre S in object coordinates (m); a pose never
       stores a world-to-camera translation.
     * ``rotation`` is R_object_from_camera: ``v_object = R @ v_camera`` (active; columns are

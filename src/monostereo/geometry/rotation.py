@@ -1,6 +1,6 @@
 """Rotations: elementary matrices, omega-phi-kappa, quaternions, axis-angle.
 
-Convention (binding for the whole project, the conventions (docs/conventions.md)):
+Convention (binding for the whole project, docs/conventions.md):
     * Active rotations of vectors, right-handed, angles in radians.
     * ``R_object_from_camera = Rx(omega) @ Ry(phi) @ Rz(kappa)`` ("Kraus" order; applied
       right to left: first kappa about Z, then phi about Y, then omega about X).

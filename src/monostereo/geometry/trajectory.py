@@ -23,7 +23,7 @@ geometric curve); for ``kepler`` from Lambert's problem at S1 (with times; propa
 two-body conic by universal variables) or from Gibbs at D (without times), and the tangents
 are the directions of those velocities.
 
-Convention (the conventions (docs/conventions.md)):
+Convention (docs/conventions.md):
     * The *conventional frame* has its origin at S1, X along the tangent at S1 (direction of
       motion), Z the vertical at S1 made perpendicular to X (the given ``vertical``, or, without
       one, the direction perpendicular to the tangent in the plane of the three points on the

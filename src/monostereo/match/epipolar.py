@@ -1,7 +1,7 @@
 """Epipolar geometry of two frames of one camera with KNOWN poses, in pixels.
 
 Convention:
-    * Our camera frame (the conventions (docs/conventions.md)): x right, y up, looking along -Z; a pose stores the
+    * Our camera frame (docs/conventions.md): x right, y up, looking along -Z; a pose stores the
       projection centre S and ``R_object_from_camera`` (active).
     * OpenCV's camera frame: x right, y down, looking along +Z. The two differ by a turn of
       pi about x: ``p_opencv = C @ p_ours`` with ``C = diag(1, -1, -1)`` (a proper rotation).

@@ -19,7 +19,7 @@ distortion model) maps pixels in both directions, and the image warp and the map
 matches back to the original images agree exactly.
 
 Convention:
-    * Rectified cameras use OUR convention (the conventions (docs/conventions.md)): camera x right, y up, looking along
+    * Rectified cameras use OUR convention (docs/conventions.md): camera x right, y up, looking along
       -Z; ``R_object_from_rect`` columns are the rectified x, y, z axes in object coordinates.
     * Pixels (col, row): row down, origin at the centre of the top-left pixel.
     * ``depth_range_m`` is ``(near, far)``: distances (m) in front of camera 1 along its

@@ -6,7 +6,7 @@ Convention (every law):
       :func:`monostereo.orbit.relative.fixed_from_inertial_state` first).
     * The result is ``R_object_from_camera`` (active, columns = camera X, Y, Z axes in the
       fixed frame), the rotation a :class:`~monostereo.geometry.pose.Pose` stores. The camera
-      looks along its -Z (the conventions (docs/conventions.md)).
+      looks along its -Z (docs/conventions.md).
     * ``mount`` is the fixed rotation R_body_from_camera of the camera in the spacecraft
       body; it is applied on the right: ``R = R_law @ mount`` (the law gives
       R_object_from_body).

@@ -365,7 +365,7 @@ def job_poses(tilt_frame, alpha: float, s1, s2) -> list[Pose]:
 
     Convention: ``tilt_frame`` F rows = conventional X, Y, Z in object coordinates; the
     camera of frame 1 has the conventional axes (looking down along -Z); a positive alpha
-    turns +X towards -Z (the conventions (docs/conventions.md)).
+    turns +X towards -Z (docs/conventions.md).
     """
     from monostereo.geometry.rotation import ry
 

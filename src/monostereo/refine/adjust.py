@@ -32,7 +32,7 @@ Convention:
     ``S = S0 + frame.T @ dS`` and ``R_object_from_camera = frame.T @ Exp(dtheta) @ frame @ R0``
     where ``Exp`` is the active rotation of the rotation vector ``dtheta`` (rad); the tilt
     correction is ``dtheta[1]`` of frame 2, a rotation about the conventional +Y (positive
-    turns +X towards -Z, the conventions (docs/conventions.md)); the common pitch adds to ``dtheta[1]`` of every frame.
+    turns +X towards -Z, docs/conventions.md); the common pitch adds to ``dtheta[1]`` of every frame.
     Frames after the second are held (up to the common pitch).
 """
 

@@ -1,0 +1,727 @@
+"""Block adjustment of a strip: all frames' poses and all track points at once (sparse, Schur).
+
+A strip of n frames, observed by tie tracks, is adjusted in one least-squares problem:
+
+unknowns
+    per frame a position correction ``dS`` (object axes, m) and an attitude correction ``w``
+    (a rotation vector in object axes, rad: ``R = Exp(w) @ R``); optionally the coefficients
+    of a smooth attitude model (a polynomial in time per camera angle, the drift); and the
+    object coordinates of every track point;
+observations
+    the photo coordinates of the tracks in every frame, with their sigmas;
+priors
+    the trajectory positions with their sigmas (per frame, per object axis; ``inf`` frees a
+    coordinate), the attitude law with its sigma (per frame), and for the drift model the
+    coefficients with ``drift_sigma`` (a frame's attitude prior is then "law + drift(t)").
+
+The normal equations are solved by Levenberg-Marquardt on the reduced (Schur complement)
+system of the pose unknowns: each point is a 3x3 block eliminated exactly, the pose system
+is dense (6 n + drift unknowns; a few hundred frames are a few thousand unknowns). The
+projection and its Jacobian are the core's (:func:`monostereo.geometry.intersection.
+projection_jacobians`); the attitude Jacobian follows from it, ``d x / d w = J_point [X - S]_x``.
+
+Robustness, in three passes: (1) a Huber-weighted solve (observations by their 2-D
+normalised residual, each frame's attitude prior by its 3-D one), so one bad frame cannot
+bend the others; (2) the outlier tests: an observation whose normalised residual exceeds
+``observation_threshold`` times the robust sigma0 is dropped; a frame whose attitude
+(position) prior disagrees with the images by more than ``frame_threshold`` sigmas is
+*flagged* and its prior released (the images then fix its pose from its neighbours:
+"corrected"); a frame with fewer than ``min_frame_points`` points left cannot be rescued
+(:class:`~monostereo.errors.DataError` naming it, or dropped with ``on_unrescued="drop"``);
+(3) a final unweighted solve, whose inverse normal matrix, times sigma0^2, is the
+covariance of every pose and point.
+
+Convention:
+    R = R_object_from_camera (active; SPEC §3). A frame's correction ``(dS, w)`` acts as
+    ``S = S + dS`` and ``R = Exp(w) @ R`` with ``w`` in object axes. The attitude prior
+    residual is ``e = Log(R_prior^T R)`` (a rotation vector in CAMERA axes, rad) minus the
+    drift model ``sum_k c_k tau^k`` (``tau`` = time scaled to [-1, 1] over the strip); the
+    reported attitude covariance is in camera axes too (``R^T C_w R``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+from scipy.spatial.transform import Rotation
+
+from monostereo.errors import ConvergenceError, DataError, InputError
+from monostereo.geometry.camera import Camera
+from monostereo.geometry.intersection import projection_jacobians
+from monostereo.geometry.pose import Pose, as_pose_list
+
+__all__ = ["BlockObservations", "BlockPriors", "BlockAdjustment", "adjust_block", "attitude_errors"]
+
+_NP = 6  # pose unknowns per frame: dS (3), w (3)
+
+
+@dataclass(frozen=True)
+class BlockObservations:
+    """Tie observations: one row per (point, frame).
+
+    Attributes
+    ----------
+    frame : (M,) int
+        Frame index (0 .. n_frames - 1).
+    point : (M,) int
+        Point (track) index (0 .. n_points - 1).
+    xy : (M, 2) float
+        Measured photo coordinates (m; x right, y up, principal point included).
+    sigma : (M,) float
+        Standard deviation of each photo coordinate (m).
+
+    Convention: photo coordinates as :func:`monostereo.geometry.pose.project` gives them.
+    """
+
+    frame: np.ndarray
+    point: np.ndarray
+    xy: np.ndarray
+    sigma: np.ndarray
+
+    def __post_init__(self):
+        f = np.asarray(self.frame)
+        p = np.asarray(self.point)
+        xy = np.asarray(self.xy, float)
+        s = np.broadcast_to(np.asarray(self.sigma, float), f.shape).copy()
+        if f.ndim != 1 or p.shape != f.shape or xy.shape != (f.size, 2):
+            raise InputError(f"observations: frame {f.shape}, point {p.shape}, xy {xy.shape}: expected (M,), (M,), (M, 2)")
+        if f.size and (not np.issubdtype(f.dtype, np.integer) or not np.issubdtype(p.dtype, np.integer)):
+            raise InputError("observations: frame and point must be integer indices")
+        if not np.all(np.isfinite(xy)):
+            raise InputError("observations: xy has NaN or inf: drop unobserved rows first")
+        if not (np.all(np.isfinite(s)) and np.all(s > 0)):
+            raise InputError("observations: sigma must be finite and > 0 (m), e.g. 0.3 * pixel_pitch")
+        object.__setattr__(self, "frame", f.astype(np.int64))
+        object.__setattr__(self, "point", p.astype(np.int64))
+        object.__setattr__(self, "xy", xy)
+        object.__setattr__(self, "sigma", s)
+
+    @classmethod
+    def from_tracks(cls, xy_tracks, sigma) -> "BlockObservations":
+        """From an (n_frames, N, 2) track array (NaN = unseen) and a sigma (m, scalar or per frame)."""
+        xy_tracks = np.asarray(xy_tracks, float)
+        seen = np.all(np.isfinite(xy_tracks), axis=-1)
+        f, p = np.nonzero(seen)
+        sig = np.broadcast_to(np.asarray(sigma, float), (xy_tracks.shape[0],))[f]
+        return cls(f, p, xy_tracks[f, p], sig)
+
+    def __len__(self) -> int:
+        return int(self.frame.size)
+
+
+@dataclass(frozen=True)
+class BlockPriors:
+    """The a-priori knowledge of the poses.
+
+    Attributes
+    ----------
+    positions : (n, 3)
+        A-priori projection centres (m, object frame): the trajectory.
+    position_sigma : (n, 3)
+        Their sigmas per object axis (m); ``inf`` frees a coordinate.
+    rotations : (n, 3, 3)
+        A-priori R_object_from_camera (the attitude law, or the archived attitude).
+    attitude_sigma : (n,)
+        Sigma of each camera-axis angle of the prior (rad); ``inf`` frees it.
+    times : (n,) or None
+        Frame times (s), for the drift model.
+    drift_degree : int
+        Degree of the smooth attitude model (0: none; 1: a rate; 2: rate + acceleration ...). The
+        model is ``sum_{k=1..degree} c_k tau^k``: zero at the middle of the strip, where the
+        attitude law holds on average (a constant term would leave the strip's roll about
+        its nearly straight line of positions to the drift's sigma).
+    drift_sigma : float
+        Prior sigma of each drift coefficient (rad).
+
+    Convention: R_object_from_camera, active; sigmas of the angles about the camera axes.
+    """
+
+    positions: np.ndarray
+    position_sigma: np.ndarray
+    rotations: np.ndarray
+    attitude_sigma: np.ndarray
+    times: np.ndarray | None = None
+    drift_degree: int = 0
+    drift_sigma: float = 0.0
+
+    @classmethod
+    def of(cls, poses, *, position_sigma, attitude_sigma, times=None, drift_degree: int = 0,
+           drift_sigma: float = 0.0) -> "BlockPriors":
+        """Priors equal to ``poses``, with scalar or per-frame sigmas (m, rad)."""
+        poses = as_pose_list(poses)
+        n = len(poses)
+        ps = np.broadcast_to(np.asarray(position_sigma, float), (n, 3)) if np.ndim(position_sigma) != 1 or \
+            np.size(position_sigma) != n else np.repeat(np.asarray(position_sigma, float)[:, None], 3, axis=1)
+        return cls(np.stack([p.position for p in poses]), np.array(ps, float), np.stack([p.rotation for p in poses]),
+                   np.broadcast_to(np.asarray(attitude_sigma, float), (n,)).copy(),
+                   None if times is None else np.asarray(times, float), int(drift_degree), float(drift_sigma))
+
+
+@dataclass
+class BlockAdjustment:
+    """Result of :func:`adjust_block`.
+
+    Attributes
+    ----------
+    poses : list of Pose
+        Adjusted poses (dropped frames keep their a-priori pose).
+    names : list of str
+        Frame names.
+    position_covariance : (n, 3, 3)
+        Covariance of each adjusted projection centre (m^2, object axes); NaN for dropped frames.
+    attitude_covariance : (n, 3, 3)
+        Covariance of each adjusted attitude (rad^2, camera axes).
+    pose_covariance : (6n, 6n)
+        Full covariance of ``(dS, w)`` of all frames (object axes), frame-major.
+    drift : (3, degree)
+        The drift coefficients (rad) per camera angle.
+    points : (N, 3)
+        Adjusted object coordinates of the points (m); NaN for points that were dropped.
+    point_covariance : (N, 3, 3)
+        Their covariance (m^2).
+    point_ok : (N,) bool
+    observation_ok : (M,) bool
+        Observations kept (not outliers, not in a dropped frame, their point kept).
+    residuals : (M, 2)
+        Photo residuals ``project - measured`` (m) at the solution, for every observation.
+    normalised_residuals : (M,)
+        2-D norm of the residual over its sigma, at the solution (and before for ``_before``).
+    normalised_residuals_before : (M,)
+    sigma0 : float
+        A-posteriori standard deviation of unit weight.
+    flagged : list of dict
+        One per flagged frame: ``frame``, ``name``, ``kind`` ("attitude" / "position"),
+        ``prior_residual_sigma`` (how many sigmas the prior was off), ``correction_deg`` /
+        ``correction_m``, ``action`` ("corrected" / "dropped") and ``reason``.
+    frame_stats : list of dict
+        Per frame: observations kept / total, rms of the normalised residuals before / after,
+        position and attitude sigmas.
+    n_outliers : int
+        Observations rejected by the per-observation test.
+    iterations : int
+    """
+
+    poses: list
+    names: list
+    position_covariance: np.ndarray
+    attitude_covariance: np.ndarray
+    pose_covariance: np.ndarray
+    drift: np.ndarray
+    points: np.ndarray
+    point_covariance: np.ndarray
+    point_ok: np.ndarray
+    observation_ok: np.ndarray
+    residuals: np.ndarray
+    normalised_residuals: np.ndarray
+    normalised_residuals_before: np.ndarray
+    sigma0: float
+    flagged: list = field(default_factory=list)
+    frame_stats: list = field(default_factory=list)
+    n_outliers: int = 0
+    iterations: int = 0
+
+    @property
+    def position_sigma(self) -> np.ndarray:
+        """(n, 3) sigmas of the positions (m, object axes)."""
+        return np.sqrt(np.maximum(np.diagonal(self.position_covariance, axis1=1, axis2=2), 0))
+
+    @property
+    def attitude_sigma(self) -> np.ndarray:
+        """(n, 3) sigmas of the attitudes about the camera axes (rad)."""
+        return np.sqrt(np.maximum(np.diagonal(self.attitude_covariance, axis1=1, axis2=2), 0))
+
+    @property
+    def point_sigma(self) -> np.ndarray:
+        """(N, 3) sigmas of the points (m)."""
+        return np.sqrt(np.maximum(np.diagonal(self.point_covariance, axis1=1, axis2=2), 0))
+
+
+def attitude_errors(poses, reference) -> np.ndarray:
+    """``Log(R_ref^T R)`` per frame: the attitude difference as a rotation vector in camera axes (rad), (n, 3).
+
+    Convention: R = R_object_from_camera of ``poses`` and of ``reference`` (lists of Pose or (n, 3, 3)).
+    """
+    Ra = np.stack([p.rotation for p in poses]) if not isinstance(poses, np.ndarray) else poses
+    Rb = np.stack([p.rotation for p in reference]) if not isinstance(reference, np.ndarray) else reference
+    return Rotation.from_matrix(np.einsum("nji,njk->nik", Rb, Ra)).as_rotvec()
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """(..., 3) -> (..., 3, 3) cross-product matrices."""
+    z = np.zeros(v.shape[:-1])
+    x, y, w = v[..., 0], v[..., 1], v[..., 2]
+    return np.stack([np.stack([z, -w, y], -1), np.stack([w, z, -x], -1), np.stack([-y, x, z], -1)], -2)
+
+
+def _jr_inv(e: np.ndarray) -> np.ndarray:
+    """Inverse right Jacobian of SO(3) at rotation vectors e (n, 3): d Log(R Exp(d)) / d d."""
+    th = np.linalg.norm(e, axis=-1)
+    K = _skew(e)
+    small = th < 1e-6
+    ths = np.where(small, 1.0, th)
+    c = np.where(small, 1.0 / 12.0, 1.0 / ths**2 - (1 + np.cos(ths)) / (2 * ths * np.sin(ths)))
+    return np.eye(3) + 0.5 * K + c[:, None, None] * (K @ K)
+
+
+def _huber(z: np.ndarray, k: float) -> np.ndarray:
+    """IRLS weights of Huber's loss for normalised residual norms z."""
+    return np.where(z <= k, 1.0, k / np.maximum(z, 1e-300))
+
+
+def _huber_rho(z: np.ndarray, k: float) -> np.ndarray:
+    return np.where(z <= k, z * z, 2 * k * z - k * k)
+
+
+class _Problem:
+    """The state and the linearisation of one block adjustment."""
+
+    def __init__(self, camera, obs: BlockObservations, priors: BlockPriors, n_frames: int, n_points: int):
+        self.camera = camera
+        self.obs = obs
+        self.pr = priors
+        self.n = n_frames
+        self.N = n_points
+        deg = priors.drift_degree
+        self.n_coef = 3 * deg if deg >= 1 else 0
+        self.n_pose = _NP * n_frames + self.n_coef
+        if self.n_coef:
+            t = priors.times
+            mid, half = 0.5 * (t.max() + t.min()), max(0.5 * (t.max() - t.min()), 1e-9)
+            tau = (t - mid) / half
+            self.basis = np.stack([tau**k for k in range(1, deg + 1)], axis=1)  # (n, deg)
+        else:
+            self.basis = np.zeros((n_frames, 0))
+        self.att_sigma = priors.attitude_sigma.copy()
+        self.pos_sigma = priors.position_sigma.copy()
+
+    # residuals -------------------------------------------------------------------------
+    def drift_of(self, c: np.ndarray) -> np.ndarray:
+        """(n, 3) drift rotation vectors (camera axes) of the coefficients c (3 * (deg+1),)."""
+        if not self.n_coef:
+            return np.zeros((self.n, 3))
+        return self.basis @ c.reshape(3, -1).T
+
+    def residuals(self, S, R, X, c, obs_sel):
+        """Normalised observation residuals (M_sel, 2), position (n, 3), attitude (n, 3), coefficients."""
+        o = self.obs
+        f, p = o.frame[obs_sel], o.point[obs_sel]
+        pc = np.einsum("mi,mij->mj", X[p] - S[f], R[f])
+        proj = self.camera.photo_from_camera(pc)
+        r_obs = (proj - o.xy[obs_sel]) / o.sigma[obs_sel, None]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            r_pos = np.where(np.isfinite(self.pos_sigma), (S - self.pr.positions) / self.pos_sigma, 0.0)
+            e = Rotation.from_matrix(np.einsum("nji,njk->nik", self.pr.rotations, R)).as_rotvec()
+            r_att = np.where(np.isfinite(self.att_sigma)[:, None], (e - self.drift_of(c)) / self.att_sigma[:, None], 0.0)
+        r_coef = c / self.pr.drift_sigma if self.n_coef else np.zeros(0)
+        return r_obs, r_pos, r_att, r_coef, e
+
+    # normal equations ------------------------------------------------------------------
+    def normals(self, S, R, X, c, obs_sel, w_obs, w_att):
+        """Reduced system pieces: U (n_pose^2), V (N, 3, 3), blocks W (M_sel, 6, 3), gradients."""
+        o = self.obs
+        n, N = self.n, self.N
+        idx = np.flatnonzero(obs_sel)
+        f, p = o.frame[idx], o.point[idx]
+        Jx = np.empty((idx.size, 2, 3))
+        for k in np.unique(f):
+            m = f == k
+            Jx[m] = projection_jacobians(X[p[m]], Pose(S[k], R[k]), self.camera)[0]
+        Jx /= o.sigma[idx, None, None]
+        r = X[p] - S[f]
+        Jw = Jx @ _skew(r)
+        Jpose = np.concatenate([-Jx, Jw], axis=2)  # (M, 2, 6)
+        r_obs, r_pos, r_att, r_coef, e = self.residuals(S, R, X, c, obs_sel)
+        wo = w_obs[:, None, None]
+        # pose-pose (block diagonal from the observations)
+        U = np.zeros((self.n_pose, self.n_pose))
+        blocks = np.einsum("mri,mrj->mij", Jpose * wo, Jpose)
+        Ub = np.zeros((n, _NP, _NP))
+        np.add.at(Ub, f, blocks)
+        g_pose = np.zeros(self.n_pose)
+        gp = np.zeros((n, _NP))
+        np.add.at(gp, f, np.einsum("mri,mr->mi", Jpose * wo, r_obs))
+        for k in range(n):
+            U[_NP * k:_NP * k + _NP, _NP * k:_NP * k + _NP] = Ub[k]
+        g_pose[: _NP * n] = gp.ravel()
+        # priors (dense rows over the pose unknowns)
+        fin_pos = np.isfinite(self.pos_sigma)
+        for k in range(n):
+            for a in range(3):
+                if fin_pos[k, a]:
+                    j = _NP * k + a
+                    U[j, j] += 1.0 / self.pos_sigma[k, a] ** 2
+                    g_pose[j] += r_pos[k, a] / self.pos_sigma[k, a]
+        fin_att = np.isfinite(self.att_sigma)
+        if np.any(fin_att):
+            Jr = _jr_inv(e) @ np.transpose(R, (0, 2, 1))  # de/dw (n, 3, 3)
+            for k in np.flatnonzero(fin_att):
+                s = self.att_sigma[k] / np.sqrt(w_att[k])
+                A = np.zeros((3, self.n_pose))
+                A[:, _NP * k + 3:_NP * k + 6] = Jr[k]
+                if self.n_coef:
+                    for ang in range(3):
+                        d = self.basis.shape[1]
+                        A[ang, _NP * n + ang * d:_NP * n + (ang + 1) * d] = -self.basis[k]
+                A /= s
+                U += A.T @ A
+                g_pose += A.T @ (r_att[k] * self.att_sigma[k] / s)
+        if self.n_coef:
+            jj = np.arange(_NP * n, self.n_pose)
+            U[jj, jj] += 1.0 / self.pr.drift_sigma**2
+            g_pose[jj] += r_coef / self.pr.drift_sigma
+        # point-point and pose-point
+        V = np.zeros((N, 3, 3))
+        np.add.at(V, p, np.einsum("mri,mrj->mij", Jx * wo, Jx))
+        g_pt = np.zeros((N, 3))
+        np.add.at(g_pt, p, np.einsum("mri,mr->mi", Jx * wo, r_obs))
+        W = np.einsum("mri,mrj->mij", Jpose * wo, Jx)  # (M, 6, 3)
+        return U, V, W, g_pose, g_pt, f, p
+
+    def reduced(self, U, V, W, g_pose, g_pt, f, p, lam, used_points):
+        """Schur complement S = U - W V^-1 W^T and the reduced right-hand side."""
+        n = self.n
+        Vd = V + lam * np.einsum("nii->ni", V)[:, :, None] * np.eye(3) + 1e-300 * np.eye(3)
+        Vd[~used_points] = np.eye(3)
+        Vinv = np.linalg.inv(Vd)
+        Y = np.einsum("mij,mjk->mik", W, Vinv[p])  # (M, 6, 3)
+        Sm = U + lam * np.diag(np.diag(U))
+        rhs = -g_pose.copy()
+        # -sum W V^-1 g_pt into the rhs; pairs of observations of one point into S
+        corr = np.zeros((n, _NP))
+        np.add.at(corr, f, np.einsum("mik,mk->mi", Y, g_pt[p]))
+        rhs[: _NP * n] += corr.ravel()
+        a, b = _obs_pairs(p)
+        blk = np.einsum("mik,mjk->mij", Y[a], W[b])
+        Sb = np.zeros((n * n, _NP, _NP))
+        np.add.at(Sb, f[a] * n + f[b], blk)
+        Sb = Sb.reshape(n, n, _NP, _NP).transpose(0, 2, 1, 3).reshape(_NP * n, _NP * n)
+        Sm[: _NP * n, : _NP * n] -= Sb
+        idle = np.flatnonzero(np.diag(U) <= 0)  # unknowns nothing constrains (a dropped frame): held
+        Sm[idle, idle] += 1.0
+        return Sm, rhs, Vinv, Y
+
+
+def _obs_pairs(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """All ordered pairs (a, b) of observation indices that share a point (a == b included)."""
+    order = np.argsort(p, kind="stable")
+    ps = p[order]
+    starts = np.flatnonzero(np.r_[True, ps[1:] != ps[:-1]])
+    counts = np.diff(np.r_[starts, ps.size])
+    pos = np.arange(ps.size) - np.repeat(starts, counts)
+    cnt = np.repeat(counts, counts)
+    A, B = [], []
+    for d in range(int(counts.max()) if counts.size else 0):
+        i = np.flatnonzero(pos + d < cnt)
+        A.append(order[i])
+        B.append(order[i + d])
+        if d:
+            A.append(order[i + d])
+            B.append(order[i])
+    if not A:
+        return np.zeros(0, int), np.zeros(0, int)
+    return np.concatenate(A), np.concatenate(B)
+
+
+def _start_points(poses, camera, obs: BlockObservations, n_points: int) -> np.ndarray:
+    """Optimal-free start: the rigorous multi-ray intersection of every point with the start poses."""
+    from monostereo.geometry.intersection import intersect
+
+    n = len(poses)
+    xy = np.full((n, n_points, 2), np.nan)
+    xy[obs.frame, obs.point] = obs.xy
+    res = intersect(xy, poses, camera, "rigorous")
+    return res.xyz
+
+
+def adjust_block(
+    poses,
+    camera: Camera,
+    observations: BlockObservations,
+    *,
+    priors: BlockPriors,
+    names=None,
+    points=None,
+    huber_k: float = 2.0,
+    observation_threshold: float = 4.0,
+    frame_threshold: float = 5.0,
+    min_frame_points: int = 6,
+    on_unrescued: str = "raise",
+    max_iterations: int = 50,
+    tolerance: float = 1e-10,
+) -> BlockAdjustment:
+    """Adjust all frames' poses and all points of a strip (see the module docstring).
+
+    Parameters
+    ----------
+    poses : sequence of Pose
+        Start poses (usually the priors), one per frame.
+    camera : Camera
+        The camera of every frame.
+    observations : BlockObservations
+    priors : BlockPriors
+    names : list of str, optional
+        Frame names for the messages (default ``frame_1`` ...).
+    points : (N, 3) array, optional
+        Start points (m); default: the rigorous intersection with the start poses.
+    huber_k : float
+        Huber threshold of the robust pass (normalised units).
+    observation_threshold : float
+        Per-observation test: drop when the normalised 2-D residual > this x robust sigma0.
+    frame_threshold : float
+        Per-frame test: flag a frame whose attitude (or position) prior is off by more than
+        this many prior sigmas (3-D norm) after the robust pass; its prior is released.
+    min_frame_points : int
+        A flagged frame needs this many points to be corrected from its neighbours.
+    on_unrescued : {"raise", "drop"}
+        What to do with a flagged frame that cannot be corrected: raise a DataError naming
+        it, or drop its observations and keep its a-priori pose (reported in ``flagged``).
+    max_iterations, tolerance
+        Levenberg-Marquardt limits (relative cost change).
+
+    Returns
+    -------
+    BlockAdjustment
+
+    Raises
+    ------
+    InputError
+        Bad shapes or sigmas.
+    DataError
+        Fewer than 2 frames with points, or a flagged frame that cannot be rescued.
+    ConvergenceError
+        The reduced normal matrix is singular (no datum: give position or attitude priors).
+
+    Convention: see the module docstring (object-axis corrections, camera-axis attitude errors).
+    """
+    poses = as_pose_list(poses)
+    n = len(poses)
+    obs = observations
+    if not isinstance(obs, BlockObservations):
+        raise InputError(f"observations must be BlockObservations, got {type(obs).__name__}")
+    if n < 2:
+        raise InputError(f"a block adjustment needs at least 2 frames, got {n}")
+    if len(obs) and (obs.frame.min() < 0 or obs.frame.max() >= n):
+        raise InputError(f"observations refer to frame {int(obs.frame.max())}, but there are {n} poses")
+    if on_unrescued not in ("raise", "drop"):
+        raise InputError(f"on_unrescued = {on_unrescued!r}: choose 'raise' or 'drop'")
+    names = [f"frame_{k + 1}" for k in range(n)] if names is None else list(names)
+    if len(names) != n:
+        raise InputError(f"{len(names)} names for {n} frames")
+    pr = priors
+    if pr.positions.shape != (n, 3) or pr.rotations.shape != (n, 3, 3) or pr.attitude_sigma.shape != (n,) \
+            or np.shape(pr.position_sigma) != (n, 3):
+        raise InputError(f"priors do not fit {n} frames: positions {pr.positions.shape}, rotations "
+                         f"{pr.rotations.shape}, attitude_sigma {pr.attitude_sigma.shape}")
+    if np.any(~(pr.attitude_sigma > 0)) or np.any(~(np.asarray(pr.position_sigma) > 0)):
+        raise InputError("prior sigmas must be > 0 (inf frees a value)")
+    if pr.drift_degree >= 1:
+        if pr.times is None or np.shape(pr.times) != (n,) or not np.all(np.isfinite(pr.times)):
+            raise InputError("the drift model needs the frames' times (priors.times, s)")
+        if not (pr.drift_sigma > 0 and np.isfinite(pr.drift_sigma)):
+            raise InputError(f"drift_sigma = {pr.drift_sigma!r} rad: give a finite sigma > 0 for the drift coefficients")
+    N = int(obs.point.max()) + 1 if len(obs) else 0
+    prob = _Problem(camera, obs, pr, n, N)
+
+    S = np.stack([p.position for p in poses]).astype(float)
+    R = np.stack([p.rotation for p in poses]).astype(float)
+    c = np.zeros(prob.n_coef)
+    X = np.asarray(points, float).copy() if points is not None else _start_points(poses, camera, obs, N)
+    if X.shape != (N, 3):
+        raise InputError(f"points have shape {X.shape}: expected ({N}, 3)")
+    obs_ok = np.isfinite(X[obs.point]).all(axis=1)
+    # in front of the camera at the start
+    pc = np.einsum("mi,mij->mj", np.nan_to_num(X[obs.point]) - S[obs.frame], R[obs.frame])
+    obs_ok &= pc[:, 2] < 0
+    dropped = np.zeros(n, bool)
+    flagged: list[dict] = []
+
+    def tidy(sel):
+        """Keep points seen >= 2 times in the selection; observations of other points go."""
+        cnt = np.bincount(obs.point[sel], minlength=N)
+        return sel & (cnt[obs.point] >= 2), cnt >= 2
+
+    def solve(sel, robust: bool, S, R, X, c, max_iter=max_iterations):
+        sel, used = tidy(sel)
+        if not sel.any():
+            raise DataError("no point is observed in two frames: the frames share no tie points; check the matches")
+        lam = 1e-6
+        it = 0
+
+        def weights(r_obs, r_att):
+            if not robust:
+                return np.ones(r_obs.shape[0]), np.ones(n)
+            return _huber(np.linalg.norm(r_obs, axis=1), huber_k), _huber(np.linalg.norm(r_att, axis=1), huber_k)
+
+        def cost(S, R, X, c):
+            r_obs, r_pos, r_att, r_coef, _ = prob.residuals(S, R, X, c, sel)
+            if robust:
+                ro = _huber_rho(np.linalg.norm(r_obs, axis=1), huber_k).sum()
+                ra = _huber_rho(np.linalg.norm(r_att, axis=1), huber_k).sum()
+            else:
+                ro, ra = np.sum(r_obs**2), np.sum(r_att**2)
+            return ro + ra + np.sum(r_pos**2) + np.sum(r_coef**2), r_obs, r_att
+
+        cur, r_obs, r_att = cost(S, R, X, c)
+        for it in range(1, max_iter + 1):
+            w_obs, w_att = weights(r_obs, r_att)
+            U, V, W, g_pose, g_pt, f, p = prob.normals(S, R, X, c, sel, w_obs, w_att)
+            accepted = False
+            for _ in range(12):
+                Sm, rhs, Vinv, Y = prob.reduced(U, V, W, g_pose, g_pt, f, p, lam, used)
+                try:
+                    dp = scipy.linalg.solve(Sm, rhs, assume_a="sym")
+                except (np.linalg.LinAlgError, ValueError):
+                    dp = None
+                if dp is None or not np.all(np.isfinite(dp)):
+                    lam *= 10
+                    continue
+                # back-substitution of the points: dX = -V^-1 (g_pt + W^T dp)
+                dpf = dp[: _NP * n].reshape(n, _NP)
+                h = g_pt.copy()
+                np.add.at(h, p, np.einsum("mij,mi->mj", W, dpf[f]))
+                dX = -np.einsum("nij,nj->ni", Vinv, h)
+                dX[~used] = 0
+                S2 = S + dpf[:, :3]
+                R2 = Rotation.from_rotvec(dpf[:, 3:]).as_matrix() @ R
+                X2 = X + dX
+                c2 = c + dp[_NP * n:]
+                new, r_obs2, r_att2 = cost(S2, R2, X2, c2)
+                if np.isfinite(new) and new <= cur:
+                    accepted = True
+                    break
+                lam *= 10
+            if not accepted:
+                break
+            rel = (cur - new) / max(cur, 1e-300)
+            S, R, X, c = S2, R2, X2, c2
+            cur, r_obs, r_att = new, r_obs2, r_att2
+            lam = max(lam / 10, 1e-12)
+            if rel < tolerance:
+                break
+        return S, R, X, c, sel, used, it
+
+    # ---- pass 1: robust
+    sel = obs_ok & ~dropped[obs.frame]
+    r_before = prob.residuals(S, R, np.nan_to_num(X), c, np.ones(len(obs), bool))[0]
+    S, R, X, c, sel, used, it1 = solve(sel, True, S, R, X, c)
+    r_obs_all = prob.residuals(S, R, np.nan_to_num(X), c, np.ones(len(obs), bool))[0]
+    z = np.linalg.norm(r_obs_all, axis=1)
+    zs = z[sel]
+    # the median of a 2-D normal's norm is sqrt(2 ln 2) sigma
+    robust_s0 = max(float(np.median(zs)) / np.sqrt(np.log(4.0)), 1.0) if zs.size else 1.0
+    outlier = sel & (z > observation_threshold * robust_s0)
+    n_out = int(outlier.sum())
+    sel = sel & ~outlier
+    # ---- per-frame tests on the priors
+    _, r_pos, r_att, _, e = prob.residuals(S, R, X, c, sel)
+    cnt_frame = np.bincount(obs.frame[tidy(sel)[0]], minlength=n)
+    for k in range(n):
+        za = float(np.linalg.norm(r_att[k]))
+        zp = float(np.linalg.norm(r_pos[k]))
+        for kind, zz in (("attitude", za), ("position", zp)):
+            if zz <= frame_threshold:
+                continue
+            entry = dict(frame=k, name=names[k], kind=kind, prior_residual_sigma=zz, action="corrected", reason="")
+            if kind == "attitude":
+                entry["correction_deg"] = float(np.degrees(np.linalg.norm(e[k] - prob.drift_of(c)[k])))
+                prob.att_sigma[k] = np.inf
+            else:
+                entry["correction_m"] = float(np.linalg.norm(S[k] - pr.positions[k]))
+                prob.pos_sigma[k] = np.inf
+            if cnt_frame[k] < min_frame_points:
+                reason = (f"frame {names[k]!r}: its {kind} prior is off by {zz:.1f} sigma and only "
+                          f"{int(cnt_frame[k])} tie points (< {min_frame_points}) tie it to its neighbours")
+                if on_unrescued == "raise":
+                    raise DataError(reason + ": remove the frame from the job, or correct its a-priori "
+                                    f"{kind} (or give it a larger sigma) and run again")
+                entry.update(action="dropped", reason=reason)
+                dropped[k] = True
+            flagged.append(entry)
+    sel &= ~dropped[obs.frame]
+    for k in np.flatnonzero(dropped):
+        S[k], R[k] = pr.positions[k], pr.rotations[k]
+        prob.att_sigma[k] = prob.pos_sigma[k] = np.inf
+    # ---- pass 2: final least squares (no robust weights)
+    S, R, X, c, sel, used, it2 = solve(sel, False, S, R, X, c)
+    # every flagged frame must now fit its images
+    r_obs_all = prob.residuals(S, R, np.nan_to_num(X), c, np.ones(len(obs), bool))[0]
+    z_after = np.linalg.norm(r_obs_all, axis=1)
+    dof_rows = 2 * int(sel.sum()) + int(np.isfinite(prob.pos_sigma).sum()) + 3 * int(np.isfinite(prob.att_sigma).sum()) \
+        + prob.n_coef
+    n_unk = _NP * int((~dropped).sum()) + prob.n_coef + 3 * int(used.sum())
+    r_o, r_p, r_a, r_c, e = prob.residuals(S, R, X, c, sel)
+    chi2 = float(np.sum(r_o**2) + np.sum(r_p**2) + np.sum(r_a**2) + np.sum(r_c**2))
+    sigma0 = float(np.sqrt(chi2 / max(dof_rows - n_unk, 1)))
+    for entry in flagged:
+        k = entry["frame"]
+        if entry["action"] != "corrected":
+            continue
+        zk = z_after[sel & (obs.frame == k)]
+        rms = float(np.sqrt(np.mean(zk**2))) if zk.size else np.inf
+        if not rms <= observation_threshold * max(sigma0, 1.0):
+            reason = (f"frame {names[k]!r}: after releasing its {entry['kind']} prior its tie points still miss by "
+                      f"{rms:.1f} sigma (rms)")
+            if on_unrescued == "raise":
+                raise DataError(reason + ": the frame's images do not fit the strip; remove it from the job")
+            entry.update(action="dropped", reason=reason)
+        elif entry["kind"] == "attitude":
+            entry["correction_deg"] = float(np.degrees(np.linalg.norm(
+                Rotation.from_matrix(pr.rotations[k].T @ R[k]).as_rotvec())))
+        else:
+            entry["correction_m"] = float(np.linalg.norm(S[k] - pr.positions[k]))
+
+    # ---- covariance at the solution (unit weights) times sigma0^2
+    U, V, W, g_pose, g_pt, f, p = prob.normals(S, R, X, c, sel, np.ones(int(sel.sum())), np.ones(n))
+    live = np.concatenate([np.repeat(~dropped, _NP), np.ones(prob.n_coef, bool)])
+    Sm, _, Vinv, Y = prob.reduced(U, V, W, g_pose, g_pt, f, p, 0.0, used)
+    Sl = Sm[np.ix_(live, live)]
+    try:
+        Cl = np.linalg.inv(Sl)
+    except np.linalg.LinAlgError as exc:
+        raise ConvergenceError("the block's reduced normal matrix is singular: the poses have no datum; give "
+                               "position sigmas (trajectory) or attitude sigmas (the law)") from exc
+    if not np.all(np.isfinite(Cl)) or np.any(np.diag(Cl) <= 0):
+        raise ConvergenceError("the block's pose covariance is not positive: the poses are not determined; "
+                               "check the priors and that every frame has tie points")
+    s02 = sigma0**2
+    C = np.full((prob.n_pose, prob.n_pose), np.nan)
+    C[np.ix_(live, live)] = Cl
+    C *= s02
+    Cf = C[: _NP * n, : _NP * n]
+    pos_cov = np.stack([Cf[_NP * k:_NP * k + 3, _NP * k:_NP * k + 3] for k in range(n)])
+    w_cov = np.stack([Cf[_NP * k + 3:_NP * k + 6, _NP * k + 3:_NP * k + 6] for k in range(n)])
+    att_cov = np.einsum("nji,njk,nkl->nil", R, w_cov, R)
+    # points: V^-1 + V^-1 W^T C W V^-1 (pairs of observations of one point)
+    Cpp = np.nan_to_num(Cf).reshape(n, _NP, n, _NP).transpose(0, 2, 1, 3)
+    a, b = _obs_pairs(p)
+    pcov = Vinv * s02
+    contrib = np.einsum("mik,mij,mjl->mkl", Y[a], Cpp[f[a], f[b]], Y[b])
+    np.add.at(pcov, p[a], contrib)
+    pcov[~used] = np.nan
+    Xo = X.copy()
+    Xo[~used] = np.nan
+
+    # ---- per-frame statistics
+    stats = []
+    for k in range(n):
+        m = obs.frame == k
+        zb = np.linalg.norm(r_before[m], axis=1) if m.any() else np.zeros(0)
+        za = z_after[m & sel]
+        stats.append(dict(
+            frame=k, name=names[k], observations=int(m.sum()), kept=int((m & sel).sum()),
+            rms_before=float(np.sqrt(np.mean(zb**2))) if zb.size else float("nan"),
+            rms_after=float(np.sqrt(np.mean(za**2))) if za.size else float("nan"),
+            position_sigma_m=np.sqrt(np.diag(pos_cov[k])).tolist(),
+            attitude_sigma_deg=np.degrees(np.sqrt(np.abs(np.diag(att_cov[k])))).tolist(),
+            dropped=bool(dropped[k]),
+        ))
+    resid = r_obs_all * obs.sigma[:, None]
+    return BlockAdjustment(
+        poses=[Pose(S[k], R[k]) for k in range(n)], names=names, position_covariance=pos_cov,
+        attitude_covariance=att_cov, pose_covariance=Cf, drift=c.reshape(3, -1) if prob.n_coef else np.zeros((3, 0)),
+        points=Xo, point_covariance=pcov, point_ok=used, observation_ok=sel, residuals=resid,
+        normalised_residuals=z_after, normalised_residuals_before=np.linalg.norm(r_before, axis=1), sigma0=sigma0,
+        flagged=flagged, frame_stats=stats, n_outliers=n_out, iterations=it1 + it2,
+    )

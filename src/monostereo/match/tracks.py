@@ -128,6 +128,7 @@ def match_tracks(
     min_matches: int = 8,
     percentiles=(0.5, 99.5),
     progress: Callable[[int, int], None] | None = None,
+    pairs: Sequence[tuple[int, int]] | None = None,
 ) -> Tracks:
     """Chain pairwise SIFT tie points of n frames into tracks.
 
@@ -150,6 +151,9 @@ def match_tracks(
         As for :func:`~monostereo.match.tiepoints.match_tie_points`.
     progress : callable(done, total), optional
         Called after each matched pair (the CLI shows a bar with it).
+    pairs : sequence of (i, j), optional
+        The frame pairs to match (i < j), e.g. the overlapping pairs of a strip
+        (:func:`monostereo.match.strip.overlapping_pairs`); replaces ``max_gap``.
 
     Returns
     -------
@@ -193,7 +197,12 @@ def match_tracks(
     ]
     offsets = np.concatenate([[0], np.cumsum([len(f) for f in feats])])
     uf = _UnionFind(int(offsets[-1]))
-    pair_list = [(i, j) for i in range(n) for j in range(i + 1, min(i + max_gap, n - 1) + 1)]
+    if pairs is None:
+        pair_list = [(i, j) for i in range(n) for j in range(i + 1, min(i + max_gap, n - 1) + 1)]
+    else:
+        pair_list = [(int(i), int(j)) for i, j in pairs]
+        if any(not 0 <= i < j < n for i, j in pair_list):
+            raise InputError(f"pairs = {pair_list!r}: expected (i, j) with 0 <= i < j < {n}")
     pairs = []
     for k, (i, j) in enumerate(pair_list):
         entry = dict(i=i, j=j, n_candidates=0, n_matches=0, inlier_fraction=float("nan"), method=None, error=None)

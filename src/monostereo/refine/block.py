@@ -265,6 +265,15 @@ def _jr_inv(e: np.ndarray) -> np.ndarray:
     return np.eye(3) + 0.5 * K + c[:, None, None] * (K @ K)
 
 
+def _sum_by(idx: np.ndarray, vals: np.ndarray, size: int) -> np.ndarray:
+    """``out[k] = sum of vals[m] where idx[m] == k`` for (M, ...) values (bincount per component)."""
+    flat = vals.reshape(vals.shape[0], -1)
+    out = np.empty((size, flat.shape[1]))
+    for c in range(flat.shape[1]):
+        out[:, c] = np.bincount(idx, flat[:, c], minlength=size)
+    return out.reshape((size,) + vals.shape[1:])
+
+
 def _huber(z: np.ndarray, k: float) -> np.ndarray:
     """IRLS weights of Huber's loss for normalised residual norms z."""
     return np.where(z <= k, 1.0, k / np.maximum(z, 1e-300))
@@ -307,7 +316,7 @@ class _Problem:
         """Normalised observation residuals (M_sel, 2), position (n, 3), attitude (n, 3), coefficients."""
         o = self.obs
         f, p = o.frame[obs_sel], o.point[obs_sel]
-        pc = np.einsum("mi,mij->mj", X[p] - S[f], R[f])
+        pc = ((X[p] - S[f])[:, None, :] @ R[f])[:, 0]
         proj = self.camera.photo_from_camera(pc)
         r_obs = (proj - o.xy[obs_sel]) / o.sigma[obs_sel, None]
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -336,12 +345,10 @@ class _Problem:
         wo = w_obs[:, None, None]
         # pose-pose (block diagonal from the observations)
         U = np.zeros((self.n_pose, self.n_pose))
-        blocks = np.einsum("mri,mrj->mij", Jpose * wo, Jpose)
-        Ub = np.zeros((n, _NP, _NP))
-        np.add.at(Ub, f, blocks)
+        JpT = np.swapaxes(Jpose * wo, 1, 2)  # (M, 6, 2)
+        Ub = _sum_by(f, JpT @ Jpose, n)
         g_pose = np.zeros(self.n_pose)
-        gp = np.zeros((n, _NP))
-        np.add.at(gp, f, np.einsum("mri,mr->mi", Jpose * wo, r_obs))
+        gp = _sum_by(f, (JpT @ r_obs[:, :, None])[:, :, 0], n)
         for k in range(n):
             U[_NP * k:_NP * k + _NP, _NP * k:_NP * k + _NP] = Ub[k]
         g_pose[: _NP * n] = gp.ravel()
@@ -372,11 +379,10 @@ class _Problem:
             U[jj, jj] += 1.0 / self.pr.drift_sigma**2
             g_pose[jj] += r_coef / self.pr.drift_sigma
         # point-point and pose-point
-        V = np.zeros((N, 3, 3))
-        np.add.at(V, p, np.einsum("mri,mrj->mij", Jx * wo, Jx))
-        g_pt = np.zeros((N, 3))
-        np.add.at(g_pt, p, np.einsum("mri,mr->mi", Jx * wo, r_obs))
-        W = np.einsum("mri,mrj->mij", Jpose * wo, Jx)  # (M, 6, 3)
+        JxT = np.swapaxes(Jx * wo, 1, 2)  # (M, 3, 2)
+        V = _sum_by(p, JxT @ Jx, N)
+        g_pt = _sum_by(p, (JxT @ r_obs[:, :, None])[:, :, 0], N)
+        W = JpT @ Jx  # (M, 6, 3)
         return U, V, W, g_pose, g_pt, f, p
 
     def reduced(self, U, V, W, g_pose, g_pt, f, p, lam, used_points):
@@ -385,17 +391,14 @@ class _Problem:
         Vd = V + lam * np.einsum("nii->ni", V)[:, :, None] * np.eye(3) + 1e-300 * np.eye(3)
         Vd[~used_points] = np.eye(3)
         Vinv = np.linalg.inv(Vd)
-        Y = np.einsum("mij,mjk->mik", W, Vinv[p])  # (M, 6, 3)
+        Y = W @ Vinv[p]  # (M, 6, 3)
         Sm = U + lam * np.diag(np.diag(U))
         rhs = -g_pose.copy()
         # -sum W V^-1 g_pt into the rhs; pairs of observations of one point into S
-        corr = np.zeros((n, _NP))
-        np.add.at(corr, f, np.einsum("mik,mk->mi", Y, g_pt[p]))
+        corr = _sum_by(f, (Y @ g_pt[p][:, :, None])[:, :, 0], n)
         rhs[: _NP * n] += corr.ravel()
         a, b = _obs_pairs(p)
-        blk = np.einsum("mik,mjk->mij", Y[a], W[b])
-        Sb = np.zeros((n * n, _NP, _NP))
-        np.add.at(Sb, f[a] * n + f[b], blk)
+        Sb = _sum_by(f[a] * n + f[b], Y[a] @ np.swapaxes(W[b], 1, 2), n * n)
         Sb = Sb.reshape(n, n, _NP, _NP).transpose(0, 2, 1, 3).reshape(_NP * n, _NP * n)
         Sm[: _NP * n, : _NP * n] -= Sb
         idle = np.flatnonzero(np.diag(U) <= 0)  # unknowns nothing constrains (a dropped frame): held
@@ -449,7 +452,7 @@ def adjust_block(
     min_frame_points: int = 6,
     on_unrescued: str = "raise",
     max_iterations: int = 50,
-    tolerance: float = 1e-10,
+    tolerance: float = 1e-9,
 ) -> BlockAdjustment:
     """Adjust all frames' poses and all points of a strip (see the module docstring).
 
@@ -542,7 +545,7 @@ def adjust_block(
         cnt = np.bincount(obs.point[sel], minlength=N)
         return sel & (cnt[obs.point] >= 2), cnt >= 2
 
-    def solve(sel, robust: bool, S, R, X, c, max_iter=max_iterations):
+    def solve(sel, robust: bool, S, R, X, c, max_iter=max_iterations, tol=tolerance):
         sel, used = tidy(sel)
         if not sel.any():
             raise DataError("no point is observed in two frames: the frames share no tie points; check the matches")
@@ -579,9 +582,8 @@ def adjust_block(
                     continue
                 # back-substitution of the points: dX = -V^-1 (g_pt + W^T dp)
                 dpf = dp[: _NP * n].reshape(n, _NP)
-                h = g_pt.copy()
-                np.add.at(h, p, np.einsum("mij,mi->mj", W, dpf[f]))
-                dX = -np.einsum("nij,nj->ni", Vinv, h)
+                h = g_pt + _sum_by(p, (np.swapaxes(W, 1, 2) @ dpf[f][:, :, None])[:, :, 0], N)
+                dX = -(Vinv @ h[:, :, None])[:, :, 0]
                 dX[~used] = 0
                 S2 = S + dpf[:, :3]
                 R2 = Rotation.from_rotvec(dpf[:, 3:]).as_matrix() @ R
@@ -598,14 +600,15 @@ def adjust_block(
             S, R, X, c = S2, R2, X2, c2
             cur, r_obs, r_att = new, r_obs2, r_att2
             lam = max(lam / 10, 1e-12)
-            if rel < tolerance:
+            if rel < tol:
                 break
         return S, R, X, c, sel, used, it
 
     # ---- pass 1: robust
     sel = obs_ok & ~dropped[obs.frame]
     r_before = prob.residuals(S, R, np.nan_to_num(X), c, np.ones(len(obs), bool))[0]
-    S, R, X, c, sel, used, it1 = solve(sel, True, S, R, X, c)
+    # the robust pass only has to find the outliers and the blunder frames: a looser stop
+    S, R, X, c, sel, used, it1 = solve(sel, True, S, R, X, c, max_iter=min(max_iterations, 25), tol=1e-6)
     r_obs_all = prob.residuals(S, R, np.nan_to_num(X), c, np.ones(len(obs), bool))[0]
     z = np.linalg.norm(r_obs_all, axis=1)
     zs = z[sel]
@@ -697,8 +700,7 @@ def adjust_block(
     Cpp = np.nan_to_num(Cf).reshape(n, _NP, n, _NP).transpose(0, 2, 1, 3)
     a, b = _obs_pairs(p)
     pcov = Vinv * s02
-    contrib = np.einsum("mik,mij,mjl->mkl", Y[a], Cpp[f[a], f[b]], Y[b])
-    np.add.at(pcov, p[a], contrib)
+    pcov = pcov + _sum_by(p[a], np.swapaxes(Y[a], 1, 2) @ Cpp[f[a], f[b]] @ Y[b], N)
     pcov[~used] = np.nan
     Xo = X.copy()
     Xo[~used] = np.nan

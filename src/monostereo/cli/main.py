@@ -28,8 +28,10 @@ from monostereo.cli import intersect as _intersect  # noqa: E402
 from monostereo.cli import accuracy as _accuracy  # noqa: E402
 from monostereo.cli import spin as _spin  # noqa: E402
 from monostereo.cli import reconstruct as _reconstruct, demo as _demo, job_from_manifest as _job_from_manifest  # noqa: E402
+from monostereo.cli import adjust as _adjust  # noqa: E402
 
-for _module in (_version, _tilt, _spin_geometry, _simulate, _accuracy, _intersect, _spin, _reconstruct, _demo, _job_from_manifest,):
+for _module in (_version, _tilt, _spin_geometry, _simulate, _accuracy, _intersect, _spin, _reconstruct, _demo, _job_from_manifest,
+                _adjust):
     _module.register(app)
 
 

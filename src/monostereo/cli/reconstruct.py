@@ -96,6 +96,14 @@ def register(app: typer.Typer) -> None:
         dem_count.tif, dem_lonlat.tif and dem_lonlat_sigma.tif (planet-centred jobs),
         ortho.tif, hillshade.png, tiepoints.csv, report.html, summary.json.
         """
+        from monostereo.io.jobfile import load_toml
+        from monostereo.io.strip_job import is_strip_job
+
+        if is_strip_job(load_toml(job)):  # N != 2 frames or a [strip] table: the strip pipeline
+            from monostereo.cli.strip import run_strip_command
+
+            run_strip_command(job, out, from_=from_, json_=json_, quiet=quiet)
+            return
         from monostereo.pipeline.reconstruct import reconstruct
 
         result = reconstruct(job, out, start=from_, progress=stage_printer(not (quiet or json_)))

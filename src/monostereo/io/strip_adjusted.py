@@ -21,7 +21,7 @@ import numpy as np
 
 from monostereo.io.atomic import atomic_write_text
 
-__all__ = ["write_adjusted_poses", "POSE_COLUMNS"]
+__all__ = ["write_adjusted_poses", "read_observation_sigmas", "write_adjust_tables", "POSE_COLUMNS"]
 
 POSE_COLUMNS = ("frame", "time_s", "x_m", "y_m", "z_m", "omega_deg", "phi_deg", "kappa_deg", "sigma_x_m", "sigma_y_m",
                 "sigma_z_m", "sigma_rx_deg", "sigma_ry_deg", "sigma_rz_deg")
@@ -96,4 +96,84 @@ def write_adjusted_poses(out_dir, job, names, times, poses, position_covariance,
     atomic_write_text(paths["job"], "# the strip's adjusted poses (monostereo adjust / reconstruct)\n" + _toml(jd))
     atomic_write_text(paths["intersect"], "# the strip's adjusted poses (monostereo intersect)\n"
                       + _toml({"camera": camera, "frames": frames_int}))
+    return paths
+
+
+def read_observation_sigmas(path, point_ids, frame_names, pixel_pitch: float | None):
+    """The optional per-observation sigma of an observations CSV: column ``sigma_px`` (pixels,
+    needs ``pixel_pitch``) or ``sigma_mm``; returns an (n_frames, N) array in metres (NaN where
+    the file gives none), or None when the file has neither column.
+
+    Raises ConfigError naming the line of a sigma that is not a positive number.
+    """
+    import csv
+
+    from monostereo.errors import ConfigError
+
+    p = Path(path)
+    with open(p, newline="", encoding="utf-8") as f:
+        reader = csv.DictReader(f)
+        header = [h.strip() for h in (reader.fieldnames or [])]
+        col = "sigma_px" if "sigma_px" in header else "sigma_mm" if "sigma_mm" in header else None
+        if col is None:
+            return None
+        if col == "sigma_px" and pixel_pitch is None:
+            raise ConfigError(f"{p}: sigma_px needs the camera's pixel_pitch_um in the job (or give sigma_mm)")
+        scale = pixel_pitch if col == "sigma_px" else 1e-3
+        pi = {k: i for i, k in enumerate(point_ids)}
+        fi = {k: i for i, k in enumerate(frame_names)}
+        out = np.full((len(frame_names), len(point_ids)), np.nan)
+        for line, row in enumerate(reader, start=2):
+            row = {(k or "").strip(): (v or "").strip() for k, v in row.items()}
+            if not row.get("point_id"):
+                continue
+            v = row.get(col, "")
+            if v == "":
+                continue
+            try:
+                val = float(v)
+            except ValueError:
+                raise ConfigError(f"{p}: line {line}: {col} = {v!r} is not a number") from None
+            if not (math.isfinite(val) and val > 0):
+                raise ConfigError(f"{p}: line {line}: {col} = {v!r} must be a positive number")
+            out[fi[row["frame"]], pi[row["point_id"]]] = val * scale
+    return out
+
+
+def write_adjust_tables(out_dir, *, names, point_ids, obs, adj_points, point_cov, point_ok, residuals, z_before,
+                        z_after, kept, frame_stats, pixel_pitch) -> dict:
+    """``points.csv`` (point_id, X/Y/Z_m, their sigmas, observations), ``residuals.csv`` (one row
+    per observation: point_id, frame, residual x/y in pixels (or mm), normalised before/after,
+    kept), ``frames.csv`` (per frame: observations, kept, rms before/after, pose sigmas) and
+    ``outliers.csv`` (the rejected observations). Written atomically.
+    """
+    out = Path(out_dir)
+    unit, scale = ("px", 1.0 / pixel_pitch) if pixel_pitch else ("mm", 1e3)
+    sig = np.sqrt(np.abs(np.diagonal(point_cov, axis1=1, axis2=2)))
+    nobs = np.bincount(obs.point[kept], minlength=len(point_ids))
+    lines = ["point_id,X_m,Y_m,Z_m,sigma_X_m,sigma_Y_m,sigma_Z_m,observations"]
+    for k, pid in enumerate(point_ids):
+        if not point_ok[k]:
+            continue
+        lines.append(",".join([str(pid), *(repr(float(v)) for v in (*adj_points[k], *sig[k])), str(int(nobs[k]))]))
+    paths = {"points": out / "points.csv", "residuals": out / "residuals.csv", "frames": out / "frames.csv",
+             "outliers": out / "outliers.csv"}
+    atomic_write_text(paths["points"], "\n".join(lines) + "\n")
+    head = f"point_id,frame,vx_{unit},vy_{unit},normalised_before,normalised_after,kept"
+    rows, outl = [head], [head]
+    for m in range(len(obs)):
+        r = ",".join([str(point_ids[obs.point[m]]), names[obs.frame[m]], f"{residuals[m, 0] * scale:.6g}",
+                      f"{residuals[m, 1] * scale:.6g}", f"{z_before[m]:.6g}", f"{z_after[m]:.6g}", str(int(kept[m]))])
+        rows.append(r)
+        if not kept[m]:
+            outl.append(r)
+    atomic_write_text(paths["residuals"], "\n".join(rows) + "\n")
+    atomic_write_text(paths["outliers"], "\n".join(outl) + "\n")
+    fl = ["frame,observations,kept,rms_before,rms_after,sigma_x_m,sigma_y_m,sigma_z_m,sigma_rx_deg,sigma_ry_deg,"
+          "sigma_rz_deg,dropped"]
+    for st in frame_stats:
+        fl.append(",".join([st["name"], str(st["observations"]), str(st["kept"]), f"{st['rms_before']:.6g}",
+                            f"{st['rms_after']:.6g}", *(f"{v:.6g}" for v in st["position_sigma_m"]),
+                            *(f"{v:.6g}" for v in st["attitude_sigma_deg"]), str(int(st["dropped"]))]))
+    atomic_write_text(paths["frames"], "\n".join(fl) + "\n")
     return paths

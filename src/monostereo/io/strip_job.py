@@ -100,6 +100,7 @@ class StripConfig(_Strict):
     min_frame_points: int = Field(default=12, ge=3)
     on_unrescued: Literal["raise", "drop"] = "raise"
     dense_pairs: Literal["consecutive", "all"] = "all"
+    coregister: Literal["none", "offset", "plane"] = "plane"
 
 
 class StripJob(_Strict):

@@ -43,7 +43,7 @@ from monostereo.io.strip_job import StripJob, load_strip_job
 from monostereo.pipeline.stages import json_ready, save_stage
 
 __all__ = ["STRIP_STAGES", "StripPriors", "PairWork", "PairResult", "pair_dem", "strip_priors", "reconstruct_strip",
-           "StripResult"]
+           "StripResult", "block_priors", "adjust_observations", "run_adjust"]
 
 STRIP_STAGES = ((1, "load"), (2, "layout"), (3, "tracks"), (4, "adjust"), (5, "dense"), (6, "fuse"), (7, "report"))
 
@@ -103,7 +103,7 @@ def strip_priors(job: StripJob) -> StripPriors:
         lo, hi = eph.span
         for f, t in zip(job.frames, times):
             if not lo <= t <= hi:
-                raise ConfigError(f"frame {f.name!r}: time_s = {t!r} s is outside the ephemeris span [{lo!r}, {hi!r}] "
+                raise ConfigError(f"frame {f.name!r}: time_s = {float(t)!r} s is outside the ephemeris span [{lo!r}, {hi!r}] "
                                   f"s of {str(path)!r}: extend the table or fix the frame's time")
         r, v = eph.state(times)
         if tr.ephemeris_frame == "inertial":
@@ -138,7 +138,7 @@ def strip_priors(job: StripJob) -> StripPriors:
             lo, hi = float(table.t_s[0]), float(table.t_s[-1])
             for f, t in zip(job.frames, times):
                 if not lo <= t <= hi:
-                    raise ConfigError(f"frame {f.name!r}: time_s = {t!r} s is outside the attitude table [{lo!r}, "
+                    raise ConfigError(f"frame {f.name!r}: time_s = {float(t)!r} s is outside the attitude table [{lo!r}, "
                                       f"{hi!r}] s of {str(path)!r}: extend the table or fix the frame's time")
             tt = times + (tr.epoch_s if (tr and att.table_frame == "inertial") else 0.0)
             rot[:] = attitude("table", t=tt, table=table, body=body, **kw)
@@ -323,23 +323,39 @@ def _observations(tracks_xy: np.ndarray, sigma: float, frames: list[int]):
     return BlockObservations.from_tracks(sub, sigma), np.flatnonzero(keep)
 
 
+def block_priors(job: StripJob, pri: StripPriors, frames: list[int]):
+    """The :class:`~monostereo.refine.block.BlockPriors` of the frames ``frames`` of a strip job."""
+    from monostereo.refine.block import BlockPriors
+
+    st = job.strip
+    t = pri.times[frames]
+    deg = st.drift_degree if (np.all(np.isfinite(t)) and len(frames) > st.drift_degree + 1) else 0
+    return BlockPriors(pri.positions[frames], pri.position_sigma[frames], pri.rotations[frames],
+                       pri.attitude_sigma[frames], t if np.all(np.isfinite(t)) else None, deg,
+                       math.radians(st.drift_sigma_deg))
+
+
+def adjust_observations(job: StripJob, camera: Camera, pri: StripPriors, frames: list[int], obs):
+    """One block adjustment of the frames ``frames`` (indices into the job) from their a-priori
+    poses, with the job's ``[strip]`` settings: what the pipeline's stage 4 and ``monostereo
+    adjust`` both run (``obs.frame`` indexes ``frames``)."""
+    from monostereo.refine.block import adjust_block
+
+    st = job.strip
+    start = [Pose(pri.positions[k], pri.rotations[k]) for k in frames]
+    return adjust_block(start, camera, obs, priors=block_priors(job, pri, frames), names=[pri.names[k] for k in frames],
+                        observation_threshold=st.observation_threshold, frame_threshold=st.frame_threshold,
+                        min_frame_points=st.min_frame_points, on_unrescued=st.on_unrescued)
+
+
 def _adjust_substrip(job, camera, pri: StripPriors, frames: list[int], tracks_colrow: np.ndarray, sigma: float):
     """Block adjustment of one sub-strip, epipolar track check with the adjusted poses, re-adjustment."""
     from monostereo.match.strip import epipolar_outlier_tracks
     from monostereo.match.tracks import photo_xy_of_tracks
-    from monostereo.refine.block import BlockPriors, adjust_block
 
-    st = job.strip
-    names = [pri.names[k] for k in frames]
-    priors = BlockPriors(pri.positions[frames], pri.position_sigma[frames], pri.rotations[frames],
-                         pri.attitude_sigma[frames], pri.times[frames] if np.all(np.isfinite(pri.times[frames])) else None,
-                         st.drift_degree if len(frames) > st.drift_degree + 1 else 0, math.radians(st.drift_sigma_deg))
-    start = [Pose(pri.positions[k], pri.rotations[k]) for k in frames]
     colrow = tracks_colrow[frames]
-    kw = dict(priors=priors, names=names, observation_threshold=st.observation_threshold,
-              frame_threshold=st.frame_threshold, min_frame_points=st.min_frame_points, on_unrescued=st.on_unrescued)
     obs, cols = _observations(photo_xy_of_tracks(colrow, camera), sigma, list(range(len(frames))))
-    adj = adjust_block(start, camera, obs, **kw)
+    adj = adjust_observations(job, camera, pri, frames, obs)
     bad = epipolar_outlier_tracks(colrow[:, cols], adj.poses, camera, max_px=max(3.0, 4 * job.options.tie_sigma_px))
     n_epi = int(bad.sum())
     if n_epi:
@@ -347,7 +363,7 @@ def _adjust_substrip(job, camera, pri: StripPriors, frames: list[int], tracks_co
         sub = np.full_like(colrow, np.nan)
         sub[:, keep_cols] = colrow[:, keep_cols]
         obs, cols = _observations(photo_xy_of_tracks(sub, camera), sigma, list(range(len(frames))))
-        adj = adjust_block(start, camera, obs, **kw)
+        adj = adjust_observations(job, camera, pri, frames, obs)
     return adj, obs, cols, n_epi
 
 
@@ -597,19 +613,27 @@ def _run(job: StripJob, camera: Camera, out: Path, run, map_pairs) -> dict:
 
 def _fuse(job, camera, images, poses, good, grid_t, pf, out: Path, pri) -> dict:
     from monostereo.products.dem import Dem, write_dem_products
-    from monostereo.products.fusion import fuse_dems, mosaic, nmad, pair_differences
+    from monostereo.products.fusion import coregister_offsets, coregister_planes, fuse_dems, mosaic, nmad, pair_differences
     from monostereo.products.ortho import orthoimage, write_orthoimage
 
     grid = _grid_from(grid_t)
     Z = np.stack([r.z for r in good])
     S = np.stack([r.sigma for r in good])
-    fused = fuse_dems(Z, S)
     pairs = [(r.i, r.j) for r in good]
-    diffs = pair_differences(Z, pairs)
+    raw_diffs = pair_differences(Z, pairs)
+    corr = np.zeros_like(Z)
+    if job.strip.coregister == "offset":
+        corr += coregister_offsets(Z, S)[0][:, None, None]
+    elif job.strip.coregister == "plane":
+        corr = coregister_planes(Z, S, iterations=10)
+    offsets = np.array([float(np.nanmean(np.where(np.isfinite(Z[p]), corr[p], np.nan))) for p in range(len(Z))])
+    Zc = Z - corr
+    fused = fuse_dems(Zc, S)
+    diffs = pair_differences(Zc, pairs)
     dem = Dem(grid, fused.z, fused.sigma, fused.count, np.full_like(fused.z, np.nan), np.zeros(fused.z.shape, bool),
               True, int(sum(r.n_points for r in good)), 0)
     write_dem_products(out, dem, crs=pf.crs)
-    np.save(out / "pair_dems.npy", Z.astype(np.float32))
+    np.save(out / "pair_dems.npy", Zc.astype(np.float32))
     # orthomosaic: every frame on the fused DEM, the frame nearest its footprint centre wins
     X, Y = grid.cell_centres()
     orthos, dist = [], []
@@ -623,19 +647,22 @@ def _fuse(job, camera, images, poses, good, grid_t, pf, out: Path, pri) -> dict:
     ortho, src = mosaic(np.stack(orthos), np.stack(dist))
     write_orthoimage(out / "ortho.tif", ortho, grid, crs=pf.crs)
     with open(out / "pair_differences.csv", "w", encoding="utf-8") as f:
-        f.write("pair_a,pair_b,cells,mean_m,median_m,nmad_m,rmse_m,neighbours\n")
-        for d in diffs:
+        f.write("pair_a,pair_b,cells,mean_m,median_m,nmad_m,rmse_m,neighbours,raw_mean_m,raw_nmad_m\n")
+        for d, d0 in zip(diffs, raw_diffs):
             f.write(f"{pri.names[d['pair_a'][0]]}-{pri.names[d['pair_a'][1]]},{pri.names[d['pair_b'][0]]}-"
                     f"{pri.names[d['pair_b'][1]]},{d['cells']},{d['mean_m']:.4f},{d['median_m']:.4f},"
-                    f"{d['nmad_m']:.4f},{d['rmse_m']:.4f},{int(d['neighbours'])}\n")
+                    f"{d['nmad_m']:.4f},{d['rmse_m']:.4f},{int(d['neighbours'])},{d0['mean_m']:.4f},{d0['nmad_m']:.4f}\n")
     info = dict(dem_cells=int(np.isfinite(fused.z).sum()), dem_sigma_median_m=float(np.nanmedian(fused.sigma)),
                 dem_pairs_per_cell_median=float(np.median(fused.count[fused.count > 0])) if (fused.count > 0).any() else 0.0,
                 pair_differences=[dict(d, pair_a=[pri.names[x] for x in d["pair_a"]],
                                        pair_b=[pri.names[x] for x in d["pair_b"]]) for d in diffs])
-    nb = [d for d in diffs if d["neighbours"]]
-    if nb:
-        info["seam_max_abs_mean_m"] = float(max(abs(d["mean_m"]) for d in nb))
-        info["seam_max_abs_mean_over_nmad"] = float(max(abs(d["mean_m"]) / d["nmad_m"] for d in nb if d["nmad_m"] > 0))
+    info["pair_offsets_m"] = {f"{pri.names[i]}-{pri.names[j]}": float(o) for (i, j), o in zip(pairs, offsets)}
+    for key, dd in (("seam", diffs), ("seam_raw", raw_diffs)):
+        nb = [d for d in dd if d["neighbours"]]
+        if nb:
+            info[f"{key}_max_abs_mean_m"] = float(max(abs(d["mean_m"]) for d in nb))
+            info[f"{key}_max_abs_mean_over_nmad"] = float(max(abs(d["mean_m"]) / d["nmad_m"] for d in nb
+                                                              if d["nmad_m"] > 0))
     if job.truth is not None and job.truth.dem is not None:
         from monostereo.products.dem import read_dem, resample_to_grid
 
@@ -704,7 +731,8 @@ def _write_tiepoints(out: Path, camera, pri, obs_arr) -> None:
     with open(out / "tiepoints.csv", "w", encoding="utf-8") as f:
         f.write("point_id,frame,x_mm,y_mm,sigma_px\n")
         for row in obs_arr:
-            f.write(f"{int(row[0])},{pri.names[int(row[1])]},{row[2] * 1e3!r},{row[3] * 1e3!r},{row[4] / pitch!r}\n")
+            f.write(f"{int(row[0])},{pri.names[int(row[1])]},{float(row[2]) * 1e3!r},{float(row[3]) * 1e3!r},"
+                    f"{float(row[4]) / pitch!r}\n")
 
 
 def _report(out, camera, pri, layout, poses, obs_arr, summary, radius, pf):
@@ -714,3 +742,146 @@ def _report(out, camera, pri, layout, poses, obs_arr, summary, radius, pf):
         Pose(pri.positions[k], pri.rotations[k]) for k in range(len(pri.names))], poses=poses, observations=obs_arr,
         radius=radius, product_frame=pf, summary=summary)
     summary["figures"] = figs
+
+
+# ----------------------------------------------------------------------------------------
+# monostereo adjust: the block adjustment alone
+# ----------------------------------------------------------------------------------------
+def _components(obs, n_frames: int) -> list[list[int]]:
+    """Frames joined by shared points (union-find over the observations)."""
+    parent = list(range(n_frames))
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    order = np.argsort(obs.point, kind="stable")
+    p, f = obs.point[order], obs.frame[order]
+    for k in range(1, len(p)):
+        if p[k] == p[k - 1]:
+            ra, rb = find(int(f[k])), find(int(f[k - 1]))
+            if ra != rb:
+                parent[max(ra, rb)] = min(ra, rb)
+    groups: dict = {}
+    for k in range(n_frames):
+        groups.setdefault(find(k), []).append(k)
+    return sorted(groups.values(), key=lambda g: g[0])
+
+
+def run_adjust(job, observations, out_dir) -> dict:
+    """``monostereo adjust``: the block adjustment of a job's frames from tie observations.
+
+    Parameters
+    ----------
+    job : StripJob or path
+        Camera, planet, frames (name, time_s) and their a-priori poses (trajectory + attitude
+        law, or per-frame poses) with sigmas; ``[strip]`` settings.
+    observations : path
+        CSV ``point_id,frame,x_mm,y_mm`` or ``point_id,frame,col,row`` (pixels), optional
+        ``sigma_px`` or ``sigma_mm`` (default ``options.tie_sigma_px``).
+    out_dir : path
+        Receives poses.csv, adjusted_job.toml, adjusted_intersect.toml, points.csv,
+        residuals.csv, frames.csv, outliers.csv, summary.json (all or nothing).
+
+    Returns
+    -------
+    dict
+        The summary (flagged frames, sigma0, per-frame statistics, files).
+
+    Raises
+    ------
+    ConfigError, DataError
+        Bad job or observations (named); a frame without observations; a blunder that
+        cannot be rescued (the frame named).
+    """
+    from monostereo.io.jobfile import camera_from_config
+    from monostereo.io.observations import read_observations
+    from monostereo.io.strip_adjusted import read_observation_sigmas, write_adjust_tables, write_adjusted_poses
+    from monostereo.refine.block import BlockObservations
+
+    if not isinstance(job, StripJob):
+        job = load_strip_job(job)
+    camera = camera_from_config(job.camera)
+    pri = strip_priors(job)
+    bad = [pri.names[k] for k in range(len(pri.names))
+           if not (np.all(np.isfinite(pri.positions[k])) and np.all(np.isfinite(pri.rotations[k])))]
+    if bad:
+        raise ConfigError(f"frame {bad[0]!r} has no a-priori pose: give the job a [trajectory] and an [attitude], "
+                          "or the frame's position_m and opk_deg")
+    xy, point_ids, frame_names = read_observations(observations, camera, frames=pri.names)
+    pitch = camera.pixel_pitch[0] if camera.pixel_pitch is not None else None
+    default_sigma = job.options.tie_sigma_px * pitch if pitch else None
+    sig = read_observation_sigmas(observations, point_ids, frame_names, pitch)
+    seen = np.all(np.isfinite(xy), axis=-1)
+    if sig is None:
+        sig = np.full(seen.shape, np.nan)
+    if np.any(seen & ~np.isfinite(sig)):
+        if default_sigma is None:
+            raise ConfigError(f"{observations}: no sigma_mm column and the camera has no pixel pitch: give sigma_mm")
+        sig = np.where(np.isfinite(sig), sig, default_sigma)
+    f_idx, p_idx = np.nonzero(seen)
+    lonely = [pri.names[k] for k in range(len(pri.names)) if not seen[k].any()]
+    if lonely:
+        raise DataError(f"frame {lonely[0]!r} has no observation in {str(observations)!r}: give its tie points, or "
+                        "remove the frame from the job")
+    all_obs = BlockObservations(f_idx, p_idx, xy[f_idx, p_idx], sig[f_idx, p_idx])
+    comps = _components(all_obs, len(pri.names))
+    single = [pri.names[c[0]] for c in comps if len(c) == 1]
+    if single:
+        raise DataError(f"frame {single[0]!r} shares no point with any other frame: give tie points it shares with "
+                        "its neighbours, or remove it from the job")
+    n = len(pri.names)
+    poses = [Pose(pri.positions[k], pri.rotations[k]) for k in range(n)]
+    pos_cov = np.full((n, 3, 3), np.nan)
+    att_cov = np.full((n, 3, 3), np.nan)
+    N = len(point_ids)
+    pts = np.full((N, 3), np.nan)
+    pcov = np.full((N, 3, 3), np.nan)
+    pok = np.zeros(N, bool)
+    M = len(all_obs)
+    resid = np.full((M, 2), np.nan)
+    zb, za = np.full(M, np.nan), np.full(M, np.nan)
+    kept = np.zeros(M, bool)
+    stats: list = [None] * n
+    flagged, sigma0 = [], []
+    for comp in comps:
+        cidx = {f: a for a, f in enumerate(comp)}
+        rows = np.flatnonzero(np.isin(all_obs.frame, comp))
+        pts_c, p_local = np.unique(all_obs.point[rows], return_inverse=True)
+        obs = BlockObservations(np.array([cidx[int(f)] for f in all_obs.frame[rows]], np.int64), p_local,
+                                all_obs.xy[rows], all_obs.sigma[rows])
+        adj = adjust_observations(job, camera, pri, comp, obs)
+        for a, f in enumerate(comp):
+            poses[f] = adj.poses[a]
+            pos_cov[f] = adj.position_covariance[a]
+            att_cov[f] = adj.attitude_covariance[a]
+            stats[f] = dict(adj.frame_stats[a], frame=f)
+        pts[pts_c] = adj.points
+        pcov[pts_c] = adj.point_covariance
+        pok[pts_c] = adj.point_ok
+        resid[rows] = adj.residuals
+        zb[rows], za[rows] = adj.normalised_residuals_before, adj.normalised_residuals
+        kept[rows] = adj.observation_ok
+        flagged += [dict(fl, frame=comp[fl["frame"]]) for fl in adj.flagged]
+        sigma0.append(adj.sigma0)
+    out = Path(out_dir)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    try:
+        files = write_adjusted_poses(tmp, job, pri.names, pri.times, poses, pos_cov, att_cov)
+        files.update(write_adjust_tables(tmp, names=pri.names, point_ids=point_ids, obs=all_obs, adj_points=pts,
+                                         point_cov=pcov, point_ok=pok, residuals=resid, z_before=zb, z_after=za,
+                                         kept=kept, frame_stats=stats, pixel_pitch=pitch))
+        summary = dict(frames=pri.names, substrips=[[pri.names[k] for k in c] for c in comps], points=int(pok.sum()),
+                       observations=M, outliers=int((~kept).sum()), sigma0=sigma0, flagged=flagged,
+                       frame_stats=stats, files=sorted(p.name for p in files.values()) + ["summary.json"])
+        if len(comps) > 1:
+            summary["notes"] = [f"the observations form {len(comps)} separate blocks (a gap): adjusted separately"]
+        (tmp / "summary.json").write_text(json.dumps(json_ready(summary), indent=1), encoding="utf-8")
+        _install(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return summary

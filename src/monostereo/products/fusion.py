@@ -8,7 +8,15 @@ rejected in that cell; the rest are averaged with weights ``1 / sigma^2``. The p
 cell is ``1 / sqrt(sum w)``, inflated by the Birge ratio ``sqrt(chi2 / (n - 1))`` when the
 pairs scatter more than their sigmas say (pairs that share a frame are not independent: the
 internal sigma alone is optimistic). :func:`pair_differences` measures the pairs against each
-other over their common cells (the seam check); :func:`mosaic` picks per cell the frame seen
+other over their common cells (the seam check); :func:`coregister_offsets` removes the
+vertical offset of each pair's DEM against the others (what a pair's residual relative
+orientation error and its matcher's bias leave) before the fusion, so that the fused DEM has no
+steps where a pair's ground ends (on the simulated 12-frame strip, 256 px, offsets alone chained a
+drift through the network and raised the fused RMSE on the best pair's cells from 33 m to 52 m: a
+pair's residual error is a tilt, not only an offset); :func:`coregister_planes` fits a plane per
+pair against the consensus of all pairs instead (the strip pipeline's default: at 512 px it cut the
+largest neighbouring-pair mean difference from 0.43 to 0.18 NMAD, fused RMSE 28.1 -> 28.0 m);
+:func:`mosaic` picks per cell the frame seen
 closest to its centre.
 
 Convention: grids are :class:`monostereo.products.dem.GridSpec` (product frame, row 0 north);
@@ -23,7 +31,7 @@ import numpy as np
 
 from monostereo.errors import InputError
 
-__all__ = ["FusedDem", "fuse_dems", "pair_differences", "mosaic", "nmad"]
+__all__ = ["FusedDem", "fuse_dems", "pair_differences", "coregister_offsets", "coregister_planes", "mosaic", "nmad"]
 
 
 def nmad(values) -> float:
@@ -137,7 +145,9 @@ def pair_differences(z, pairs, *, min_cells: int = 50) -> list[dict]:
     list of dict
         One per compared couple ``a``, ``b`` (indices into z) with ``pair_a``, ``pair_b``,
         ``cells``, ``mean_m`` (b - a), ``median_m``, ``nmad_m``, ``rmse_m``, ``neighbours``
-        (True when the pairs share a frame or are consecutive along the strip).
+        (True for neighbours along the strip: pairs of the same span one frame apart,
+        ``(i, i + s)`` and ``(i + 1, i + 1 + s)``, where one pair's ground ends and the next
+        one's begins: the seam).
     """
     z = np.asarray(z, float)
     out = []
@@ -151,8 +161,111 @@ def pair_differences(z, pairs, *, min_cells: int = 50) -> list[dict]:
             pa, pb = tuple(pairs[a]), tuple(pairs[b])
             out.append(dict(a=a, b=b, pair_a=list(pa), pair_b=list(pb), cells=n, mean_m=float(d.mean()),
                             median_m=float(np.median(d)), nmad_m=nmad(d), rmse_m=float(np.sqrt(np.mean(d**2))),
-                            neighbours=bool(set(pa) & set(pb)) or abs(pa[0] - pb[0]) <= 1))
+                            neighbours=(pb[1] - pb[0] == pa[1] - pa[0]) and abs(pb[0] - pa[0]) == 1))
     return out
+
+
+def coregister_offsets(z, sigma, *, min_cells: int = 50) -> tuple[np.ndarray, list[dict]]:
+    """Vertical offsets of the pairs' DEMs that make them agree over their common ground.
+
+    Every couple of DEMs (a, b) that share at least ``min_cells`` cells gives one observation
+    ``o_b - o_a = median(z_b - z_a)`` with the weight ``cells / NMAD^2``; the datum is the
+    precision-weighted mean offset ``sum v_p o_p = 0`` (``v_p = 1 / median(sigma_p)^2``: the
+    pairs with the longer base weigh most). Least squares over the network of couples; a DEM
+    that shares no ground with another keeps offset 0. Subtract the offsets before fusing:
+    ``z_p - o_p``.
+
+    Parameters
+    ----------
+    z, sigma : (P, H, W)
+        Heights and sigmas (m).
+    min_cells : int
+
+    Returns
+    -------
+    offsets : (P,) m
+    couples : list of dict
+        ``a``, ``b``, ``cells``, ``median_m``, and ``residual_m`` (median - (o_b - o_a)).
+
+    >>> z = np.stack([np.zeros((10, 10)), np.full((10, 10), 4.0)]); s = np.ones_like(z)
+    >>> coregister_offsets(z, s)[0].round(6).tolist()
+    [-2.0, 2.0]
+    """
+    z = np.asarray(z, float)
+    s = np.asarray(sigma, float)
+    P = len(z)
+    rows, rhs, wts, couples = [], [], [], []
+    for a in range(P):
+        for b in range(a + 1, P):
+            both = np.isfinite(z[a]) & np.isfinite(z[b])
+            n = int(both.sum())
+            if n < min_cells:
+                continue
+            d = z[b][both] - z[a][both]
+            med = float(np.median(d))
+            spread = max(nmad(d), 1e-6)
+            r = np.zeros(P)
+            r[a], r[b] = -1.0, 1.0
+            rows.append(r)
+            rhs.append(med)
+            wts.append(n / spread**2)
+            couples.append(dict(a=a, b=b, cells=n, median_m=med))
+    offsets = np.zeros(P)
+    if not rows:
+        return offsets, couples
+    v = np.array([1.0 / max(float(np.nanmedian(s[p])), 1e-6) ** 2 if np.isfinite(s[p]).any() else 0.0
+                  for p in range(P)])
+    connected = np.zeros(P, bool)
+    for c in couples:
+        connected[c["a"]] = connected[c["b"]] = True
+    v = np.where(connected, v, 0.0)
+    A = np.array(rows) * np.sqrt(wts)[:, None]
+    y = np.array(rhs) * np.sqrt(wts)
+    big = 1e3 * np.sqrt(max(wts))
+    A = np.vstack([A, big * v / v.sum(), np.diag(np.where(connected, 0.0, big))])
+    y = np.concatenate([y, [0.0], np.zeros(P)])
+    offsets = np.linalg.lstsq(A, y, rcond=None)[0]
+    for c in couples:
+        c["residual_m"] = c["median_m"] - (offsets[c["b"]] - offsets[c["a"]])
+    return offsets, couples
+
+
+def coregister_planes(z, sigma, *, iterations: int = 4, k: float = 3.0, min_cells: int = 50) -> np.ndarray:
+    """Per pair a plane ``a + b x + c y`` (m) that brings its DEM onto the consensus of all pairs.
+
+    Iterated: fuse (:func:`fuse_dems`) the corrected DEMs, fit each pair's difference from the
+    fusion over the cells the fusion has from two or more pairs (least squares on the cell
+    centres, residuals beyond ``k`` NMAD left out), add it to the pair's correction. The
+    consensus is the inverse-variance mean, so the corrections have no common part: the datum
+    of the fused DEM stays that of the pairs (their precision-weighted mean).
+
+    Parameters
+    ----------
+    z, sigma : (P, H, W)
+    iterations, k, min_cells
+
+    Returns
+    -------
+    (P, H, W) corrections to subtract from ``z`` (NaN-free; zero for a pair without common ground).
+    """
+    z = np.asarray(z, float)
+    P, H, W = z.shape
+    yy, xx = np.mgrid[0:H, 0:W]
+    xs, ys = (xx - W / 2) / max(W, 1), (yy - H / 2) / max(H, 1)
+    corr = np.zeros_like(z)
+    for _ in range(iterations):
+        f = fuse_dems(z - corr, sigma, k=k)
+        common = np.isfinite(f.z) & (f.count >= 2)
+        for p in range(P):
+            m = common & np.isfinite(z[p])
+            if m.sum() < min_cells:
+                continue
+            d = (z[p] - corr[p] - f.z)[m]
+            A = np.column_stack([np.ones(m.sum()), xs[m], ys[m]])
+            good = np.abs(d - np.median(d)) <= k * max(nmad(d), 1e-9)
+            coef = np.linalg.lstsq(A[good], d[good], rcond=None)[0]
+            corr[p] += coef[0] + coef[1] * xs + coef[2] * ys
+    return corr
 
 
 def mosaic(orthos, distances) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,264 @@
+"""Tests of the strip: job checks, layout, the pipeline on a simulated 12-frame strip, ``monostereo adjust``.
+
+The simulated strip is :func:`monostereo.pipeline.strip_sim.simulate_strip` at 256 px: the
+default scene's Moon (50 km, 40 deg field of view), 12 frames at 70 % overlap, the true attitude
+drifting from the velocity law (0.12 deg at the ends), frame F07's archived attitude 1 deg off.
+The truth is the simulator's (its DEM and poses); the block adjustment's own check is its
+covariance (attitudes within 2 sigma of the true ones).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from monostereo.cli.main import app
+from monostereo.errors import ConfigError, DataError
+from monostereo.io.strip_job import is_strip_job, load_strip_job, parse_strip_job
+
+RUNNER = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def strip_sim(tmp_path_factory):
+    from monostereo.pipeline.strip_sim import simulate_strip
+
+    d = tmp_path_factory.mktemp("strip") / "sim"
+    return simulate_strip(d, size=256)
+
+
+@pytest.fixture(scope="module")
+def strip_run(strip_sim, tmp_path_factory):
+    out = tmp_path_factory.mktemp("strip_out") / "out"
+    res = RUNNER.invoke(app, ["reconstruct", str(strip_sim), "--out", str(out), "--json"])
+    assert res.exit_code == 0, res.output
+    return out, json.loads(res.output)
+
+
+def _job_dict(path: Path) -> dict:
+    return tomllib.loads(path.read_text(encoding="utf-8"))
+
+
+def _write(path: Path, data: dict) -> Path:
+    import tomli_w
+
+    path.write_text(tomli_w.dumps(data), encoding="utf-8")
+    return path
+
+
+# ---------------------------------------------------------------------------------------
+# the job: bad input, one message each
+# ---------------------------------------------------------------------------------------
+BASE = {"camera": {"focal_length_mm": 14.0, "pixel_pitch_um": 40.0, "image_size_px": [256, 256]},
+        "planet": {"name": "moon"}, "trajectory": {"ephemeris": "orbit.csv"},
+        "attitude": {"law": "velocity"}}
+
+
+def _frames(times, names=None):
+    names = names or [f"F{k + 1:02d}" for k in range(len(times))]
+    return [{"name": n, "image": f"{n}.png", "time_s": t} for n, t in zip(names, times)]
+
+
+def test_strip_job_routing():
+    """Two frames without [strip] keep the two-frame job; 3+ frames, 1 frame or a [strip] table go to the strip."""
+    assert not is_strip_job({"frames": [{}, {}]})
+    assert is_strip_job({"frames": [{}, {}, {}]})
+    assert is_strip_job({"frames": [{}]})
+    assert is_strip_job({"frames": [{}, {}], "strip": {}})
+
+
+@pytest.mark.parametrize("frames, message", [
+    (_frames([0.0]), "at least 2 frames"),
+    (_frames([0.0, 1.0, 2.0], ["A", "B", "A"]), "frame name 'A' is used twice"),
+    (_frames([0.0, 2.0, 1.0]), "frame 'F03' .* is not later than frame 'F02'"),
+])
+def test_bad_strip_jobs_name_the_frame(frames, message):
+    with pytest.raises(ConfigError, match=message):
+        parse_strip_job(dict(BASE, frames=frames))
+
+
+def test_follow_law_is_refused_for_a_strip():
+    with pytest.raises(ConfigError, match="follow"):
+        parse_strip_job(dict(BASE, attitude={"law": "follow"}, frames=_frames([0.0, 1.0, 2.0])))
+
+
+def test_reconstruct_cli_one_line_for_fewer_than_two_frames(tmp_path):
+    job = _write(tmp_path / "job.toml", dict(BASE, frames=_frames([0.0])))
+    res = RUNNER.invoke(app, ["reconstruct", str(job), "--out", str(tmp_path / "out")])
+    assert res.exit_code == 2
+    assert "at least 2 frames" in res.output
+    assert not (tmp_path / "out").exists()
+
+
+# ---------------------------------------------------------------------------------------
+# the simulated strip
+# ---------------------------------------------------------------------------------------
+@pytest.mark.slow
+def test_strip_pipeline_blunder_attitudes_fusion(strip_run):
+    """The 12-frame strip: F07 (1 deg archived blunder) flagged and corrected by ~1 deg; every adjusted
+    attitude within 2 sigma of the simulator's truth; the fused DEM's RMSE at most the best single
+    pair's over its cells; every product written. The bias: 0.26 NMAD measured at 256 px (the dense
+    matcher's own bias at this size: the two-frame demo at 256 px has -19.4 m over 93.9 m NMAD, see
+    the README), 0.006 NMAD at 512 px (docs/strips.md); asserted < 0.35 here."""
+    out, s = strip_run
+    assert [f["name"] for f in s["flagged"]] == ["F07"]
+    fl = s["flagged"][0]
+    assert fl["action"] == "corrected" and abs(fl["correction_deg"] - 1.0) < 0.05
+    ev = s["evaluation"]
+    assert ev["attitude_error_over_sigma_max"] < 2.0
+    assert ev["attitude_error_prior_deg"][6] > 0.99 and ev["attitude_error_deg"][6] < 0.1
+    assert ev["fused_rmse_on_best_pair_cells_m"] <= ev["best_pair_rmse_m"]
+    assert ev["dem_bias_over_nmad"] < 0.35
+    for name in ("dem.tif", "dem_sigma.tif", "dem_count.tif", "ortho.tif", "pair_differences.csv", "poses.csv",
+                 "adjusted_job.toml", "adjusted_intersect.toml", "tiepoints.csv", "summary.json",
+                 "report/footprints.png", "report/residuals.png", "report/fused_dem.png", "report/pair_difference.png"):
+        assert (out / name).is_file(), name
+    # consecutive and wider pairs were both matched and fused
+    spans = {int(b[1:]) - int(a[1:]) for a, b in s["dense_pairs"]}
+    assert spans == {1, 2}
+
+
+@pytest.mark.slow
+def test_adjust_reproduces_the_pipeline_poses(strip_sim, strip_run, tmp_path):
+    """``monostereo adjust`` on the pipeline's exported tie points (tiepoints.csv) and the same job gives
+    the pipeline's adjusted poses to 1e-6 of their sigma."""
+    out, s = strip_run
+    res = RUNNER.invoke(app, ["adjust", str(strip_sim), "--observations", str(out / "tiepoints.csv"),
+                              "--out", str(tmp_path / "adj"), "--json"])
+    assert res.exit_code == 0, res.output
+    import csv
+
+    def rows(p):
+        with open(p, newline="") as f:
+            return list(csv.DictReader(f))
+
+    a, b = rows(out / "poses.csv"), rows(tmp_path / "adj" / "poses.csv")
+    assert [r["frame"] for r in a] == [r["frame"] for r in b]
+    for ra, rb in zip(a, b):
+        for ax in "xyz":
+            d = abs(float(ra[f"{ax}_m"]) - float(rb[f"{ax}_m"]))
+            assert d <= 1e-6 * float(ra[f"sigma_{ax}_m"]), (ra["frame"], ax, d)
+    from monostereo.geometry.rotation import rotation_from_opk
+    from monostereo.refine.block import attitude_errors
+
+    def rot(r):
+        return rotation_from_opk(*np.radians([float(r["omega_deg"]), float(r["phi_deg"]), float(r["kappa_deg"])]))
+
+    for ra, rb in zip(a, b):
+        e = attitude_errors(rot(rb)[None], rot(ra)[None])[0]
+        sig = np.radians([float(ra[f"sigma_r{c}_deg"]) for c in "xyz"])
+        assert np.all(np.abs(e) <= 1e-6 * sig), (ra["frame"], e, sig)
+    summary = json.loads(res.output)
+    assert [f["name"] for f in summary["flagged"]] == ["F07"]
+    # the adjusted job is accepted by intersect (its frames) and by adjust again
+    job2 = load_strip_job(tmp_path / "adj" / "adjusted_job.toml")
+    assert job2.frames[6].opk_deg is not None
+    res = RUNNER.invoke(app, ["intersect", str(tmp_path / "adj" / "adjusted_intersect.toml"), "--observations",
+                              str(out / "tiepoints.csv"), "--out", str(tmp_path / "pts.csv")])
+    assert res.exit_code == 0, res.output
+
+
+@pytest.mark.slow
+def test_unrescuable_blunder_one_message_nothing_written(strip_sim, tmp_path):
+    """A blunder frame that the settings do not let the adjustment rescue: exit 2, one line naming F07 and
+    the fix, no output folder."""
+    data = _job_dict(strip_sim)
+    data["strip"]["min_frame_points"] = 100000
+    job = _write(strip_sim.parent / "job_unrescued.toml", data)
+    res = RUNNER.invoke(app, ["reconstruct", str(job), "--out", str(tmp_path / "out")])
+    assert res.exit_code == 2
+    assert "F07" in res.output and "remove the frame" in res.output
+    assert not (tmp_path / "out").exists()
+
+
+def test_frame_that_overlaps_nothing(strip_sim, tmp_path):
+    """A frame whose (own) position puts it 100 km further down the orbit overlaps nothing: one message
+    naming it."""
+    from monostereo.pipeline.strip import strip_priors
+
+    data = _job_dict(strip_sim)
+    pri = strip_priors(load_strip_job(strip_sim))
+    step = pri.positions[-1] - pri.positions[-2]
+    data["frames"][-1]["position_m"] = [float(v) for v in pri.positions[-1] + 100e3 * step / np.linalg.norm(step)]
+    job = _write(strip_sim.parent / "job_far.toml", data)
+    res = RUNNER.invoke(app, ["reconstruct", str(job), "--out", str(tmp_path / "out")])
+    assert res.exit_code == 2
+    assert "'F12' overlaps no other frame" in res.output
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.slow
+def test_gap_gives_two_substrips_processed_both(strip_sim, tmp_path):
+    """Frames F05, F06 left out: F04 and F07 do not overlap (30 % + 30 % + 30 % apart), so the strip is two
+    sub-strips; the summary says so and the DEM covers both."""
+    data = _job_dict(strip_sim)
+    data["frames"] = [f for f in data["frames"] if f["name"] not in ("F05", "F06")]
+    data["truth"]["poses"] = [p for p in data["truth"]["poses"] if p["name"] not in ("F05", "F06")]
+    job = _write(strip_sim.parent / "job_gap.toml", data)
+    res = RUNNER.invoke(app, ["reconstruct", str(job), "--out", str(tmp_path / "out"), "--json"])
+    assert res.exit_code == 0, res.output
+    s = json.loads(res.output)
+    assert s["substrips"] == [["F01", "F02", "F03", "F04"], ["F07", "F08", "F09", "F10", "F11", "F12"]]
+    assert any("sub-strips" in n for n in s["notes"])
+    assert [f["name"] for f in s["flagged"]] == ["F07"]
+
+
+# ---------------------------------------------------------------------------------------
+# monostereo adjust on a synthetic network with outliers
+# ---------------------------------------------------------------------------------------
+def test_adjust_cli_network_with_outliers(tmp_path):
+    """The synthetic 12-frame network of tests/test_refine_block.py (projected tracks, 0.3 px noise,
+    40 outlier observations of 5-20 px, F07 1 deg off) as a CSV and a job with per-frame a-priori
+    poses: ``adjust`` flags F07, rejects the outliers, and writes every file."""
+    from monostereo.geometry.rotation import opk_from_rotation
+    from test_refine_block import ATT_SIGMA, PITCH, POS_SIGMA, strip
+
+    truth, pts, obs, priors, start, bad = strip(outliers=40)
+    names = [f"F{k + 1:02d}" for k in range(12)]
+    lines = ["point_id,frame,x_mm,y_mm,sigma_px"]
+    for m in range(len(obs)):
+        lines.append(f"P{obs.point[m]},{names[obs.frame[m]]},{obs.xy[m, 0] * 1e3!r},{obs.xy[m, 1] * 1e3!r},0.3")
+    (tmp_path / "obs.csv").write_text("\n".join(lines) + "\n")
+    frames = [{"name": n, "time_s": float(t), "position_m": [float(v) for v in priors.positions[k]],
+               "opk_deg": [float(v) for v in np.degrees(opk_from_rotation(priors.rotations[k]))],
+               "position_sigma_m": POS_SIGMA, "attitude_sigma_deg": math.degrees(ATT_SIGMA)}
+              for k, (n, t) in enumerate(zip(names, priors.times))]
+    job = _write(tmp_path / "net.toml", {"camera": {"focal_length_mm": 14.0, "pixel_pitch_um": PITCH * 1e6,
+                                                    "image_size_px": [256, 256]}, "planet": {"name": "moon"},
+                                         "strip": {"drift_degree": 2}, "frames": frames})
+    res = RUNNER.invoke(app, ["adjust", str(job), "--observations", str(tmp_path / "obs.csv"), "--out",
+                              str(tmp_path / "adj"), "--json"])
+    assert res.exit_code == 0, res.output
+    s = json.loads(res.output)
+    assert [f["name"] for f in s["flagged"]] == ["F07"]
+    assert 38 <= s["outliers"] <= 50
+    outl = (tmp_path / "adj" / "outliers.csv").read_text().splitlines()[1:]
+    bad_keys = {(f"P{obs.point[m]}", names[obs.frame[m]]) for m in bad}
+    found = {tuple(r.split(",")[:2]) for r in outl}
+    assert len(found & bad_keys) >= 38
+    for f in ("poses.csv", "points.csv", "residuals.csv", "frames.csv", "adjusted_job.toml", "adjusted_intersect.toml"):
+        assert (tmp_path / "adj" / f).is_file()
+    pts_csv = (tmp_path / "adj" / "points.csv").read_text().splitlines()
+    assert pts_csv[0].startswith("point_id,X_m,Y_m,Z_m,sigma_X_m")
+
+
+def test_adjust_cli_bad_observations(tmp_path):
+    """A frame of the job with no observation: one line naming it."""
+    frames = [{"name": n, "time_s": float(k), "position_m": [0.0, 1e4 * k, 1.8e6], "opk_deg": [0.0, 0.0, 0.0]}
+              for k, n in enumerate(["A", "B", "C"])]
+    job = _write(tmp_path / "j.toml", {"camera": {"focal_length_mm": 14.0, "pixel_pitch_um": 40.0,
+                                                  "image_size_px": [256, 256]}, "planet": {"name": "moon"},
+                                       "frames": frames})
+    (tmp_path / "o.csv").write_text("point_id,frame,col,row\n1,A,10,10\n1,B,20,10\n")
+    res = RUNNER.invoke(app, ["adjust", str(job), "--observations", str(tmp_path / "o.csv"), "--out",
+                              str(tmp_path / "adj")])
+    assert res.exit_code == 2
+    assert "frame 'C' has no observation" in res.output
+    assert not (tmp_path / "adj").exists()

@@ -177,3 +177,12 @@ def test_bad_inputs():
                      priors=priors)
     with pytest.raises(InputError, match="sigma"):
         BlockObservations(obs.frame, obs.point, obs.xy, 0.0)
+
+
+def test_blunder_at_the_end_of_the_strip_is_not_absorbed_by_the_drift():
+    """The blunder on the FIRST frame, where the quadratic drift model could bend to it: the
+    standardised prior residual (Baarda's w-test) still names frame 1, not its neighbour."""
+    truth, pts, obs, priors, start, _ = strip(n_frames=6, blunder=0)
+    adj = adjust_block(start, CAMERA, obs, priors=priors, names=[f"F{k + 1:02d}" for k in range(6)])
+    assert [f["name"] for f in adj.flagged] == ["F01"]
+    assert np.all(np.abs(_z(adj, truth)) < 2.0)

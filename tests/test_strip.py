@@ -224,7 +224,7 @@ def test_adjust_cli_network_with_outliers(tmp_path):
     names = [f"F{k + 1:02d}" for k in range(12)]
     lines = ["point_id,frame,x_mm,y_mm,sigma_px"]
     for m in range(len(obs)):
-        lines.append(f"P{obs.point[m]},{names[obs.frame[m]]},{obs.xy[m, 0] * 1e3!r},{obs.xy[m, 1] * 1e3!r},0.3")
+        lines.append(f"P{obs.point[m]},{names[obs.frame[m]]},{float(obs.xy[m, 0]) * 1e3!r},{float(obs.xy[m, 1]) * 1e3!r},0.3")
     (tmp_path / "obs.csv").write_text("\n".join(lines) + "\n")
     frames = [{"name": n, "time_s": float(t), "position_m": [float(v) for v in priors.positions[k]],
                "opk_deg": [float(v) for v in np.degrees(opk_from_rotation(priors.rotations[k]))],
@@ -238,11 +238,15 @@ def test_adjust_cli_network_with_outliers(tmp_path):
     assert res.exit_code == 0, res.output
     s = json.loads(res.output)
     assert [f["name"] for f in s["flagged"]] == ["F07"]
-    assert 38 <= s["outliers"] <= 50
     outl = (tmp_path / "adj" / "outliers.csv").read_text().splitlines()[1:]
+    assert len(outl) == s["outliers"]
     bad_keys = {(f"P{obs.point[m]}", names[obs.frame[m]]) for m in bad}
     found = {tuple(r.split(",")[:2]) for r in outl}
     assert len(found & bad_keys) >= 38
+    # every other rejection is the partner of a planted outlier on a point seen twice (two rays cannot
+    # tell which one is wrong)
+    bad_points = {f"P{obs.point[m]}" for m in bad}
+    assert all(pid in bad_points for pid, _ in found - bad_keys)
     for f in ("poses.csv", "points.csv", "residuals.csv", "frames.csv", "adjusted_job.toml", "adjusted_intersect.toml"):
         assert (tmp_path / "adj" / f).is_file()
     pts_csv = (tmp_path / "adj" / "points.csv").read_text().splitlines()

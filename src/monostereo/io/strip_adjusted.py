@@ -141,11 +141,11 @@ def read_observation_sigmas(path, point_ids, frame_names, pixel_pitch: float | N
 
 
 def write_adjust_tables(out_dir, *, names, point_ids, obs, adj_points, point_cov, point_ok, residuals, z_before,
-                        z_after, kept, frame_stats, pixel_pitch) -> dict:
+                        z_after, kept, outlier, frame_stats, pixel_pitch) -> dict:
     """``points.csv`` (point_id, X/Y/Z_m, their sigmas, observations), ``residuals.csv`` (one row
     per observation: point_id, frame, residual x/y in pixels (or mm), normalised before/after,
-    kept), ``frames.csv`` (per frame: observations, kept, rms before/after, pose sigmas) and
-    ``outliers.csv`` (the rejected observations). Written atomically.
+    kept, outlier), ``frames.csv`` (per frame: observations, kept, rms before/after, pose sigmas)
+    and ``outliers.csv`` (the observations the per-observation test rejected). Written atomically.
     """
     out = Path(out_dir)
     unit, scale = ("px", 1.0 / pixel_pitch) if pixel_pitch else ("mm", 1e3)
@@ -159,13 +159,14 @@ def write_adjust_tables(out_dir, *, names, point_ids, obs, adj_points, point_cov
     paths = {"points": out / "points.csv", "residuals": out / "residuals.csv", "frames": out / "frames.csv",
              "outliers": out / "outliers.csv"}
     atomic_write_text(paths["points"], "\n".join(lines) + "\n")
-    head = f"point_id,frame,vx_{unit},vy_{unit},normalised_before,normalised_after,kept"
+    head = f"point_id,frame,vx_{unit},vy_{unit},normalised_before,normalised_after,kept,outlier"
     rows, outl = [head], [head]
     for m in range(len(obs)):
         r = ",".join([str(point_ids[obs.point[m]]), names[obs.frame[m]], f"{residuals[m, 0] * scale:.6g}",
-                      f"{residuals[m, 1] * scale:.6g}", f"{z_before[m]:.6g}", f"{z_after[m]:.6g}", str(int(kept[m]))])
+                      f"{residuals[m, 1] * scale:.6g}", f"{z_before[m]:.6g}", f"{z_after[m]:.6g}", str(int(kept[m])),
+                      str(int(outlier[m]))])
         rows.append(r)
-        if not kept[m]:
+        if outlier[m]:
             outl.append(r)
     atomic_write_text(paths["residuals"], "\n".join(rows) + "\n")
     atomic_write_text(paths["outliers"], "\n".join(outl) + "\n")

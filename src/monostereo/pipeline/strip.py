@@ -844,6 +844,7 @@ def run_adjust(job, observations, out_dir) -> dict:
     resid = np.full((M, 2), np.nan)
     zb, za = np.full(M, np.nan), np.full(M, np.nan)
     kept = np.zeros(M, bool)
+    outlier = np.zeros(M, bool)
     stats: list = [None] * n
     flagged, sigma0 = [], []
     for comp in comps:
@@ -864,6 +865,7 @@ def run_adjust(job, observations, out_dir) -> dict:
         resid[rows] = adj.residuals
         zb[rows], za[rows] = adj.normalised_residuals_before, adj.normalised_residuals
         kept[rows] = adj.observation_ok
+        outlier[rows] = adj.observation_outlier
         flagged += [dict(fl, frame=comp[fl["frame"]]) for fl in adj.flagged]
         sigma0.append(adj.sigma0)
     out = Path(out_dir)
@@ -873,9 +875,9 @@ def run_adjust(job, observations, out_dir) -> dict:
         files = write_adjusted_poses(tmp, job, pri.names, pri.times, poses, pos_cov, att_cov)
         files.update(write_adjust_tables(tmp, names=pri.names, point_ids=point_ids, obs=all_obs, adj_points=pts,
                                          point_cov=pcov, point_ok=pok, residuals=resid, z_before=zb, z_after=za,
-                                         kept=kept, frame_stats=stats, pixel_pitch=pitch))
+                                         kept=kept, outlier=outlier, frame_stats=stats, pixel_pitch=pitch))
         summary = dict(frames=pri.names, substrips=[[pri.names[k] for k in c] for c in comps], points=int(pok.sum()),
-                       observations=M, outliers=int((~kept).sum()), sigma0=sigma0, flagged=flagged,
+                       observations=M, outliers=int(outlier.sum()), not_used=int((~kept).sum()), sigma0=sigma0, flagged=flagged,
                        frame_stats=stats, files=sorted(p.name for p in files.values()) + ["summary.json"])
         if len(comps) > 1:
             summary["notes"] = [f"the observations form {len(comps)} separate blocks (a gap): adjusted separately"]

@@ -184,6 +184,9 @@ class BlockAdjustment:
     point_ok : (N,) bool
     observation_ok : (M,) bool
         Observations kept (not outliers, not in a dropped frame, their point kept).
+    observation_outlier : (M,) bool
+        Observations rejected by the per-observation test (a point left with one
+        observation is not kept either, but is not an outlier).
     residuals : (M, 2)
         Photo residuals ``project - measured`` (m) at the solution, for every observation.
     normalised_residuals : (M,)
@@ -221,6 +224,7 @@ class BlockAdjustment:
     frame_stats: list = field(default_factory=list)
     n_outliers: int = 0
     iterations: int = 0
+    observation_outlier: np.ndarray | None = None
 
     @property
     def position_sigma(self) -> np.ndarray:
@@ -617,37 +621,78 @@ def adjust_block(
     outlier = sel & (z > observation_threshold * robust_s0)
     n_out = int(outlier.sum())
     sel = sel & ~outlier
-    # ---- per-frame tests on the priors
-    _, r_pos, r_att, _, e = prob.residuals(S, R, X, c, sel)
-    cnt_frame = np.bincount(obs.frame[tidy(sel)[0]], minlength=n)
-    for k in range(n):
-        za = float(np.linalg.norm(r_att[k]))
-        zp = float(np.linalg.norm(r_pos[k]))
-        for kind, zz in (("attitude", za), ("position", zp)):
-            if zz <= frame_threshold:
+    # ---- per-frame tests on the priors: iterated data snooping (Baarda's w-test, per frame in 3-D):
+    # a least-squares solve, the prior whose standardised residual sqrt(v' Qvv^-1 v) is largest is
+    # flagged and released when it exceeds frame_threshold, and again, until none does. The
+    # standardised residual (not the raw one) finds the right frame also where the drift model
+    # could absorb a blunder (a frame at the end of a strip).
+    def prior_tests(S, R, X, c, sel, used):
+        U, V, W, g_pose, g_pt, f, p = prob.normals(S, R, X, c, sel, np.ones(int(sel.sum())), np.ones(n))
+        Sm, *_ = prob.reduced(U, V, W, g_pose, g_pt, f, p, 0.0, used)
+        try:
+            C = np.linalg.inv(Sm)
+        except np.linalg.LinAlgError:
+            return []
+        _, r_pos, r_att, _, e = prob.residuals(S, R, X, c, sel)
+        Jr = _jr_inv(e) @ np.transpose(R, (0, 2, 1))
+        out = []
+        for k in range(n):
+            if dropped[k]:
                 continue
-            entry = dict(frame=k, name=names[k], kind=kind, prior_residual_sigma=zz, action="corrected", reason="")
-            if kind == "attitude":
-                entry["correction_deg"] = float(np.degrees(np.linalg.norm(e[k] - prob.drift_of(c)[k])))
-                prob.att_sigma[k] = np.inf
-            else:
-                entry["correction_m"] = float(np.linalg.norm(S[k] - pr.positions[k]))
-                prob.pos_sigma[k] = np.inf
-            if cnt_frame[k] < min_frame_points:
-                reason = (f"frame {names[k]!r}: its {kind} prior is off by {zz:.1f} sigma and only "
-                          f"{int(cnt_frame[k])} tie points (< {min_frame_points}) tie it to its neighbours")
-                if on_unrescued == "raise":
-                    raise DataError(reason + ": remove the frame from the job, or correct its a-priori "
-                                    f"{kind} (or give it a larger sigma) and run again")
-                entry.update(action="dropped", reason=reason)
-                dropped[k] = True
-            flagged.append(entry)
-    sel &= ~dropped[obs.frame]
-    for k in np.flatnonzero(dropped):
-        S[k], R[k] = pr.positions[k], pr.rotations[k]
-        prob.att_sigma[k] = prob.pos_sigma[k] = np.inf
-    # ---- pass 2: final least squares (no robust weights)
-    S, R, X, c, sel, used, it2 = solve(sel, False, S, R, X, c)
+            rows = []
+            if np.isfinite(prob.att_sigma[k]):
+                A = np.zeros((3, prob.n_pose))
+                A[:, _NP * k + 3:_NP * k + 6] = Jr[k]
+                if prob.n_coef:
+                    d = prob.basis.shape[1]
+                    for ang in range(3):
+                        A[ang, _NP * n + ang * d:_NP * n + (ang + 1) * d] = -prob.basis[k]
+                rows.append(("attitude", A / prob.att_sigma[k], r_att[k]))
+            fin = np.isfinite(prob.pos_sigma[k])
+            if fin.any():
+                A = np.zeros((3, prob.n_pose))
+                A[np.arange(3), _NP * k + np.arange(3)] = 1.0 / np.where(fin, prob.pos_sigma[k], 1.0)
+                rows.append(("position", A[fin], r_pos[k][fin]))
+            for kind, A, v in rows:
+                Q = np.eye(len(v)) - A @ C @ A.T
+                lam, vec = np.linalg.eigh(0.5 * (Q + Q.T))
+                lam = np.maximum(lam, 1e-3)  # a prior the model absorbs entirely has no redundancy to test
+                T = float(np.sum((vec.T @ v) ** 2 / lam))
+                out.append((float(np.sqrt(T)), k, kind, float(np.linalg.norm(v))))
+        return out
+
+    it2 = 0
+    for _round in range(max(1, n // 2) + 1):
+        S, R, X, c, sel, used, it = solve(sel & ~dropped[obs.frame], False, S, R, X, c)
+        it2 += it
+        tests = prior_tests(S, R, X, c, sel, used)
+        if not tests:
+            break
+        w, k, kind, zz = max(tests)
+        if w <= frame_threshold or _round == max(1, n // 2):
+            break
+        _, _, _, _, e = prob.residuals(S, R, X, c, sel)
+        entry = dict(frame=k, name=names[k], kind=kind, prior_residual_sigma=zz, test_statistic=w,
+                     action="corrected", reason="")
+        if kind == "attitude":
+            entry["correction_deg"] = float(np.degrees(np.linalg.norm(e[k] - prob.drift_of(c)[k])))
+            prob.att_sigma[k] = np.inf
+        else:
+            entry["correction_m"] = float(np.linalg.norm(S[k] - pr.positions[k]))
+            prob.pos_sigma[k] = np.inf
+        cnt_frame = np.bincount(obs.frame[tidy(sel)[0]], minlength=n)
+        if cnt_frame[k] < min_frame_points:
+            reason = (f"frame {names[k]!r}: its {kind} prior is off by {zz:.1f} sigma (test {w:.1f}) and only "
+                      f"{int(cnt_frame[k])} tie points (< {min_frame_points}) tie it to its neighbours")
+            if on_unrescued == "raise":
+                raise DataError(reason + ": remove the frame from the job, or correct its a-priori "
+                                f"{kind} (or give it a larger sigma) and run again")
+            entry.update(action="dropped", reason=reason)
+            dropped[k] = True
+            S[k], R[k] = pr.positions[k], pr.rotations[k]
+            prob.att_sigma[k] = prob.pos_sigma[k] = np.inf
+            sel &= ~dropped[obs.frame]
+        flagged.append(entry)
     # every flagged frame must now fit its images
     r_obs_all = prob.residuals(S, R, np.nan_to_num(X), c, np.ones(len(obs), bool))[0]
     z_after = np.linalg.norm(r_obs_all, axis=1)
@@ -725,5 +770,5 @@ def adjust_block(
         attitude_covariance=att_cov, pose_covariance=Cf, drift=c.reshape(3, -1) if prob.n_coef else np.zeros((3, 0)),
         points=Xo, point_covariance=pcov, point_ok=used, observation_ok=sel, residuals=resid,
         normalised_residuals=z_after, normalised_residuals_before=np.linalg.norm(r_before, axis=1), sigma0=sigma0,
-        flagged=flagged, frame_stats=stats, n_outliers=n_out, iterations=it1 + it2,
+        flagged=flagged, frame_stats=stats, n_outliers=n_out, iterations=it1 + it2, observation_outlier=outlier,
     )

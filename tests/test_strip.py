@@ -101,10 +101,11 @@ def test_reconstruct_cli_one_line_for_fewer_than_two_frames(tmp_path):
 # the simulated strip
 # ---------------------------------------------------------------------------------------
 @pytest.mark.slow
-def test_strip_pipeline_blunder_attitudes_fusion(strip_run):
+def test_strip_pipeline_blunder_attitudes_fusion(strip_sim, strip_run, tmp_path):
     """The 12-frame strip: F07 (1 deg archived blunder) flagged and corrected by ~1 deg; every adjusted
     attitude within 2 sigma of the simulator's truth; the fused DEM's RMSE at most the best single
-    pair's over its cells; every product written. The bias: 0.26 NMAD measured at 256 px (the dense
+    pair's over its cells; every product written; and ``monostereo adjust`` on the exported tie points
+    reproduces the adjusted poses (below). The bias: 0.26 NMAD measured at 256 px (the dense
     matcher's own bias at this size: the two-frame demo at 256 px has -19.4 m over 93.9 m NMAD, see
     the README), 0.006 NMAD at 512 px (docs/strips.md); asserted < 0.35 here."""
     out, s = strip_run
@@ -123,10 +124,11 @@ def test_strip_pipeline_blunder_attitudes_fusion(strip_run):
     # consecutive and wider pairs were both matched and fused
     spans = {int(b[1:]) - int(a[1:]) for a, b in s["dense_pairs"]}
     assert spans == {1, 2}
+    # one module fixture per xdist worker: the adjust check runs here, on the same run
+    _adjust_reproduces_the_pipeline_poses(strip_sim, strip_run, tmp_path)
 
 
-@pytest.mark.slow
-def test_adjust_reproduces_the_pipeline_poses(strip_sim, strip_run, tmp_path):
+def _adjust_reproduces_the_pipeline_poses(strip_sim, strip_run, tmp_path):
     """``monostereo adjust`` on the pipeline's exported tie points (tiepoints.csv) and the same job gives
     the pipeline's adjusted poses to 1e-6 of their sigma."""
     out, s = strip_run

@@ -35,6 +35,8 @@ def register(app: typer.Typer) -> None:
         seed: int = typer.Option(None, "--seed", help="Override the scene's seed (noise, inertial unit, check points)."),
         json_: bool = typer.Option(False, "--json", help="Print a JSON summary."),
         quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
+        strip: int = typer.Option(None, "--strip", help="With --default: a strip of N frames (2-16; drifting attitude, "
+                                                         "frame 7's archived attitude 1 deg off) and its strip_job.toml."),
     ) -> None:
         """Render the frames of one camera on a moving spacecraft, with the truth.
 
@@ -47,6 +49,18 @@ def register(app: typer.Typer) -> None:
 
         if default == (scene is not None):
             fail("give a scene file or --default (not both)")
+        if strip is not None:
+            if not default:
+                fail("--strip goes with --default (the default strip scene)")
+            from monostereo.pipeline.strip_sim import simulate_strip
+
+            job = simulate_strip(out, n_frames=strip, size=256 if size is None else size, seed=1 if seed is None else seed,
+                                 blunder_frame=7 if strip >= 7 else None)
+            if json_:
+                print_json({"out_dir": str(out), "job": str(job), "frames": strip})
+                return
+            typer.echo(f"wrote a strip of {strip} frames to {out}; its job: {job}")
+            return
         with _progress_bar(not (quiet or json_)) as bar:
             task = bar.add_task("frames", total=None) if bar is not None else None
 

@@ -445,8 +445,7 @@ def _install(tmp: Path, out: Path) -> None:
 def _run(job: StripJob, camera: Camera, out: Path, run, map_pairs) -> dict:
     from monostereo.match.strip import match_strip, strip_layout
 
-    pri = run(1, "load", lambda: strip_priors(job))
-    images = run(1, "load", lambda: _read_images(job, camera))
+    pri, images = run(1, "load", lambda: (strip_priors(job), _read_images(job, camera)))
     save_stage(out, 1, "load", pri)
     pf, body = _product_frame(job)
     o = job.options

@@ -5,8 +5,9 @@
 * ``residuals.png``: per frame the rms of the normalised tie residuals before and after the
   block adjustment (log scale);
 * ``fused_dem.png``: the fused DEM (height, hillshade under) and its sigma;
-* ``pair_difference.png``: height differences between neighbouring pairs over their common
-  ground (each cell: the later pair minus the earlier, the first such couple that covers it).
+* ``pair_difference.png``: height differences between neighbouring pairs (the same span, one
+  frame apart) over their common ground (each cell: the later pair minus the earlier, the first
+  such couple that covers it).
 
 Convention: product frame x east, y north (km in the axes), heights m.
 """
@@ -113,11 +114,15 @@ def strip_figures(out_dir, *, camera, names, layout, prior_poses, poses, observa
     paths["fused_dem"] = _save(fig, out / "fused_dem.png", dpi)
     # 4 pair differences
     Z = np.load(Path(out_dir) / "pair_dems.npy").astype(float)
+    idx = {nm: k for k, nm in enumerate(names)}
+    pairs = [(idx[a], idx[b]) for a, b in summary.get("dense_pairs", [])]
     diff = np.full(Z.shape[1:], np.nan)
-    for a in range(len(Z) - 1):
-        d = Z[a + 1] - Z[a]
-        put = np.isfinite(d) & ~np.isfinite(diff)
-        diff[put] = d[put]
+    for a, pa in enumerate(pairs):  # neighbours: the same span, one frame apart (where one pair's ground ends)
+        for b, pb in enumerate(pairs):
+            if pb[0] == pa[0] + 1 and pb[1] - pb[0] == pa[1] - pa[0]:
+                d = Z[b] - Z[a]
+                put = np.isfinite(d) & ~np.isfinite(diff)
+                diff[put] = d[put]
     fig = Figure(figsize=(9, 3.2), layout="constrained")
     ax = fig.add_subplot()
     lim = float(np.nanpercentile(np.abs(diff), 98)) if np.isfinite(diff).any() else 1.0

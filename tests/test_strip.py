@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 import tomllib
 from pathlib import Path
 
@@ -20,7 +19,7 @@ import pytest
 from typer.testing import CliRunner
 
 from monostereo.cli.main import app
-from monostereo.errors import ConfigError, DataError
+from monostereo.errors import ConfigError
 from monostereo.io.strip_job import is_strip_job, load_strip_job, parse_strip_job
 
 RUNNER = CliRunner()

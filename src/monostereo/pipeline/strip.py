@@ -367,10 +367,6 @@ def _adjust_substrip(job, camera, pri: StripPriors, frames: list[int], tracks_co
     return adj, obs, cols, n_epi
 
 
-def _prepare_out(out: Path) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-
-
 def reconstruct_strip(job, out_dir, *, progress: ProgressFn | None = None, map_pairs=None) -> StripResult:
     """Run the strip stages 1-7 (see the module docstring).
 

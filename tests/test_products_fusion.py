@@ -1,0 +1,118 @@
+"""Tests of the DEM fusion of a strip (monostereo.products.fusion) and of the strip layout
+(monostereo.match.strip) on synthetic inputs.
+
+References: hand computation (inverse-variance means, the weighted median, Birge's ratio
+sqrt(chi2 / (n - 1)), R. T. Birge, Phys. Rev. 40, 207 (1932)); for the layout the footprint of
+a nadir frame camera over a sphere (ground width 2 H tan(fov / 2) at small fields).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from monostereo.errors import DataError, InputError
+from monostereo.geometry.camera import Camera
+from monostereo.geometry.pose import Pose
+from monostereo.geometry.rotation import ry
+from monostereo.match.strip import overlap_matrix, strip_layout
+from monostereo.products.fusion import coregister_planes, fuse_dems, mosaic, nmad, pair_differences
+
+
+def test_fusion_is_the_inverse_variance_mean_after_rejection():
+    """Three pairs over one cell: 10 +- 1, 12 +- 2, 100 +- 1 -> the third is rejected; the mean is
+    (10/1 + 12/4) / (1 + 1/4) = 10.4 m, its sigma 1/sqrt(1.25) times Birge's ratio
+    sqrt(chi2 / (n - 1)), chi2 = 0.4^2 / 1 + 1.6^2 / 4 = 0.8 (< 1: no inflation)."""
+    z = np.array([10.0, 12.0, 100.0]).reshape(3, 1, 1)
+    s = np.array([1.0, 2.0, 1.0]).reshape(3, 1, 1)
+    f = fuse_dems(z, s)
+    assert f.z[0, 0] == pytest.approx(10.4, abs=1e-12)
+    chi2 = (10 - 10.4) ** 2 / 1 + (12 - 10.4) ** 2 / 4
+    assert f.sigma[0, 0] == pytest.approx(max(1.0, np.sqrt(chi2 / 1)) / np.sqrt(1.25), rel=1e-12)
+    assert int(f.count[0, 0]) == 2 and int(f.rejected[0, 0]) == 1
+    assert f.used[:, 0, 0].tolist() == [True, True, False]
+
+
+def test_fusion_of_noisy_pairs_is_unbiased_and_its_sigma_honest():
+    """5 pairs with sigmas 1..5 m of Gaussian noise over 200 x 200 cells: the fused error's scatter
+    matches the predicted sigma (within 5 %), its mean is < 0.02 m."""
+    rng = np.random.default_rng(0)
+    sig = np.arange(1.0, 6.0)[:, None, None] * np.ones((5, 200, 200))
+    z = rng.normal(0.0, sig)
+    f = fuse_dems(z, sig, k=10.0)
+    pred = 1.0 / np.sqrt(np.sum(1.0 / np.arange(1.0, 6.0) ** 2))
+    assert abs(float(np.mean(f.z))) < 0.02
+    assert np.std(f.z) == pytest.approx(pred, rel=0.05)
+    assert np.median(f.sigma) == pytest.approx(pred, rel=0.1)  # Birge >= 1 inflates where pairs scatter
+
+
+def test_pair_differences_and_plane_coregistration():
+    """Two DEMs of one surface, the second tilted by a plane 3 + 0.01 x (m): the difference statistics
+    see the plane; the co-registration removes it (the datum stays the precision-weighted mean)."""
+    rng = np.random.default_rng(1)
+    H, W = 60, 80
+    truth = rng.normal(0, 50, (H, W))
+    yy, xx = np.mgrid[0:H, 0:W]
+    plane = 3.0 + 0.2 * (xx - W / 2) / W * 50
+    z = np.stack([truth + rng.normal(0, 1, (H, W)), truth + plane + rng.normal(0, 1, (H, W))])
+    s = np.ones_like(z)
+    d = pair_differences(z, [(0, 1), (1, 2)])
+    assert d[0]["mean_m"] == pytest.approx(3.0, abs=0.1) and d[0]["neighbours"]
+    corr = coregister_planes(z, s, iterations=8)
+    zc = z - corr
+    dd = zc[1] - zc[0]
+    assert abs(float(np.mean(dd))) < 0.1 and np.std(dd) < 1.6  # sqrt(2) x 1 m of noise left
+    assert float(np.mean(corr[0] + corr[1])) == pytest.approx(0.0, abs=0.05)  # equal weights: symmetric
+
+
+def test_mosaic_takes_the_nearest_frame():
+    o = np.stack([np.full((2, 2), 1.0), np.full((2, 2), 2.0)])
+    o[0, 0, 0] = np.nan
+    d = np.stack([np.array([[0.0, 5.0], [0.0, 5.0]]), np.full((2, 2), 1.0)])
+    img, src = mosaic(o, d)
+    assert img.tolist() == [[2.0, 2.0], [1.0, 2.0]] and src.tolist() == [[1, 1], [0, 1]]
+
+
+def test_nmad_of_a_normal_sample():
+    assert nmad(np.random.default_rng(2).normal(0, 3.0, 200000)) == pytest.approx(3.0, rel=0.01)
+
+
+# ---------------------------------------------------------------------------------------
+# the layout on synthetic poses
+# ---------------------------------------------------------------------------------------
+R_MOON = 1737.4e3
+H = 50e3
+CAM = Camera(0.014, pixel_pitch=40e-6, image_size=(256, 256))
+CENTRE = np.array([0.0, 0.0, -R_MOON])
+
+
+def _poses(xs):
+    out = []
+    for x in xs:
+        th = x / (R_MOON + H)
+        out.append(Pose(CENTRE + (R_MOON + H) * np.array([np.sin(th), 0, np.cos(th)]), ry(th)))
+    return out
+
+
+def test_overlap_of_nadir_frames_matches_the_footprint_width():
+    """Nadir frames 11 km apart: the ground footprint is ~2 H tan(20 deg) = 36.4 km wide (a little more
+    on the curved sphere), so frame i sees ~70 % of frame i+1, ~40 % of i+2, ~10 % of i+3."""
+    ov = overlap_matrix(_poses(np.arange(5) * 11e3), CAM, centre=CENTRE, radius=R_MOON, n=40)
+    w = 2 * H * np.tan(np.arctan(128 * 40e-6 / 0.014))
+    for gap, expect in ((1, 1 - 11e3 / w), (2, 1 - 22e3 / w)):
+        assert ov[0, gap] == pytest.approx(expect, abs=0.05)
+    lay = strip_layout(_poses(np.arange(5) * 11e3), CAM, centre=CENTRE, radius=R_MOON, min_overlap=0.15)
+    assert lay.pairs == [(0, 1), (0, 2), (1, 2), (1, 3), (2, 3), (2, 4), (3, 4)]
+    assert lay.substrips == [[0, 1, 2, 3, 4]] and lay.gaps == []
+
+
+def test_layout_gap_and_lonely_frame():
+    """A 60 km jump splits the strip into two sub-strips; a frame 200 km away overlaps nothing (named)."""
+    xs = np.r_[0.0, 11e3, 22e3, 82e3, 93e3]
+    lay = strip_layout(_poses(xs), CAM, names=list("ABCDE"), centre=CENTRE, radius=R_MOON)
+    assert lay.substrips == [[0, 1, 2], [3, 4]] and lay.gaps == [(2, 3)]
+    with pytest.raises(DataError, match="frame 'E' overlaps no other frame"):
+        strip_layout(_poses(np.r_[0.0, 11e3, 22e3, 33e3, 233e3]), CAM, names=list("ABCDE"), centre=CENTRE,
+                     radius=R_MOON)
+    with pytest.raises(InputError, match="at least 2 frames"):
+        strip_layout(_poses([0.0]), CAM, centre=CENTRE, radius=R_MOON)

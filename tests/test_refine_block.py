@@ -186,3 +186,32 @@ def test_blunder_at_the_end_of_the_strip_is_not_absorbed_by_the_drift():
     adj = adjust_block(start, CAMERA, obs, priors=priors, names=[f"F{k + 1:02d}" for k in range(6)])
     assert [f["name"] for f in adj.flagged] == ["F01"]
     assert np.all(np.abs(_z(adj, truth)) < 2.0)
+
+
+def test_inertial_unit_points_pin_poor_positions():
+    """Positions known to 50 m only, plus the inertial unit's points midway between the frames at 1 cm
+    (the true orbit, circular and uniform in time; the quadratic interpolation of the three nearest
+    frames is good to ~3 cm here): the largest position error falls by more than 3x and stays within
+    3.5 sigma of the truth. Midpoints do not see a frame-to-frame alternating component of the
+    positions (the interpolation weights cancel on it), so along and across the track some metres
+    remain, and the covariance says so."""
+    truth, pts, obs, priors, start, _ = strip(blunder=None, n_points=800)
+    rng = np.random.default_rng(5)
+    n = len(truth)
+    S0 = np.stack([p.position for p in truth]) + rng.normal(0, 50.0, (n, 3))
+    poor = BlockPriors(S0, np.full((n, 3), 50.0), priors.rotations, priors.attitude_sigma, priors.times, 2,
+                       priors.drift_sigma)
+    start_poor = [Pose(s, p.rotation) for s, p in zip(S0, start)]
+    adj0 = adjust_block(start_poor, CAMERA, obs, priors=poor)
+    th = (np.arange(n) - (n - 1) / 2) * 11 * KILOMETRE / (R_MOON + H)
+    th_mid = 0.5 * (th[1:] + th[:-1])
+    D = CENTRE + (R_MOON + H) * np.stack([np.sin(th_mid), np.zeros_like(th_mid), np.cos(th_mid)], -1)
+    with_d = BlockPriors(S0, np.full((n, 3), 50.0), priors.rotations, priors.attitude_sigma, priors.times, 2,
+                         priors.drift_sigma, 0.5 * (priors.times[1:] + priors.times[:-1]), D, np.full((n - 1, 3), 0.01))
+    adj = adjust_block(start_poor, CAMERA, obs, priors=with_d)
+    err0 = np.linalg.norm([a.position - t.position for a, t in zip(adj0.poses, truth)], axis=1)
+    err = np.linalg.norm([a.position - t.position for a, t in zip(adj.poses, truth)], axis=1)
+    assert err.max() < err0.max() / 3
+    assert adj.position_sigma[:, 2].max() < 10.0 < 50.0  # the vertical is pinned best
+    z = np.abs(np.stack([a.position - t.position for a, t in zip(adj.poses, truth)])) / adj.position_sigma
+    assert z.max() < 3.5

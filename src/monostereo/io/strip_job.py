@@ -18,6 +18,8 @@ or each frame carries its a-priori pose (``position_m``, ``opk_deg``, with
     [trajectory]
     ephemeris = "orbit.csv"
     position_sigma_m = 1.0
+    # inertial_points = "d.csv"  # t_s,x_m,y_m,z_m: the inertial unit's D between the frames
+    # inertial_sigma_m = 0.01
 
     [attitude]
     law = "table"
@@ -86,6 +88,10 @@ class StripTrajectory(_Strict):
     ephemeris_frame: Literal["body_fixed", "inertial"] = "body_fixed"
     epoch_s: FiniteFloat = 0.0
     position_sigma_m: Sigma = 1.0
+    #: The inertial unit's points between the frames (the paper's D): a CSV ``t_s,x_m,y_m,z_m``
+    #: (body-fixed, the frames' time scale), each a prior on the trajectory through the frames.
+    inertial_points: str | None = Field(default=None, min_length=1)
+    inertial_sigma_m: Sigma = 0.01
 
 
 class StripConfig(_Strict):

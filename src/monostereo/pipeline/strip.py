@@ -65,10 +65,33 @@ class StripPriors:
     position_sigma: np.ndarray
     rotations: np.ndarray
     attitude_sigma: np.ndarray
+    point_times: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    point_positions: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    point_sigma: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
 
 def _sigma3(v) -> np.ndarray:
     return np.broadcast_to(np.asarray(v, float), (3,)).astype(float)
+
+
+def _inertial_points(job: StripJob) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The job's inertial-unit points (t_s, body-fixed position, sigma) from ``trajectory.inertial_points``."""
+    tr = job.trajectory
+    if tr is None or tr.inertial_points is None:
+        return np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3))
+    path = job.resolve(tr.inertial_points)
+    if not path.is_file():
+        raise ConfigError(f"trajectory.inertial_points = {tr.inertial_points!r}: {str(path)!r} does not exist")
+    lines = [ln.strip() for ln in path.read_text(encoding="utf-8").splitlines() if ln.strip() and not ln.startswith("#")]
+    if not lines or [c.strip() for c in lines[0].split(",")][:4] != ["t_s", "x_m", "y_m", "z_m"]:
+        raise ConfigError(f"{path}: the header must be t_s,x_m,y_m,z_m")
+    try:
+        a = np.array([[float(c) for c in ln.split(",")[:4]] for ln in lines[1:]], float).reshape(-1, 4)
+    except ValueError:
+        raise ConfigError(f"{path}: a row holds a non-number") from None
+    if not np.all(np.isfinite(a)):
+        raise ConfigError(f"{path}: a row holds NaN or inf")
+    return a[:, 0], a[:, 1:], np.tile(_sigma3(tr.inertial_sigma_m), (len(a), 1))
 
 
 def strip_priors(job: StripJob) -> StripPriors:
@@ -157,7 +180,7 @@ def strip_priors(job: StripJob) -> StripPriors:
         elif f.attitude_sigma_deg is not None:
             asig[k] = math.radians(f.attitude_sigma_deg)
     psig = np.where(psig > 0, psig, 1e-3)  # a held position: 1 mm
-    return StripPriors(job.frame_names, times, pos, psig, rot, asig)
+    return StripPriors(job.frame_names, times, pos, psig, rot, asig, *_inertial_points(job))
 
 
 def _read_images(job: StripJob, camera: Camera) -> list[np.ndarray]:
@@ -330,9 +353,13 @@ def block_priors(job: StripJob, pri: StripPriors, frames: list[int]):
     st = job.strip
     t = pri.times[frames]
     deg = st.drift_degree if (np.all(np.isfinite(t)) and len(frames) > st.drift_degree + 1) else 0
+    ip = np.zeros(0, bool)
+    if pri.point_times.size and np.all(np.isfinite(t)) and len(frames) >= 3:
+        ip = (pri.point_times >= t.min()) & (pri.point_times <= t.max())  # the points inside this (sub-)strip
     return BlockPriors(pri.positions[frames], pri.position_sigma[frames], pri.rotations[frames],
                        pri.attitude_sigma[frames], t if np.all(np.isfinite(t)) else None, deg,
-                       math.radians(st.drift_sigma_deg))
+                       math.radians(st.drift_sigma_deg), pri.point_times[ip] if ip.size else None,
+                       pri.point_positions[ip] if ip.size else None, pri.point_sigma[ip] if ip.size else None)
 
 
 def adjust_observations(job: StripJob, camera: Camera, pri: StripPriors, frames: list[int], obs):

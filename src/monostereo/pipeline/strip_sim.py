@@ -6,7 +6,8 @@ view) as a strip of ``n_frames`` (default 12) frames, consecutive frames ``overl
 acceleration per camera angle, 0.12 deg at the ends of the strip, what an attitude
 propagated by gyros between star-tracker fixes does): it is rendered through an attitude table.
 The job it writes (``strip_job.toml``) gives what a user has: the trajectory (the simulator's
-ephemeris, ``position_sigma_m``), and the ARCHIVED attitude (the velocity law without the
+ephemeris, ``position_sigma_m``; the inertial unit's points midway between the frames,
+``inertial_unit.csv``, 1 cm of noise), and the ARCHIVED attitude (the velocity law without the
 drift) with a blunder of ``blunder_deg`` on frame ``blunder_frame`` (1-based), as a table
 ``attitude_archived.csv``; the truth (DEM, poses) goes to ``[truth]``.
 
@@ -125,7 +126,13 @@ def simulate_strip(out_dir, *, n_frames: int = 12, size: int = 256, overlap: flo
         R_arch[blunder_frame - 1] = R_arch[blunder_frame - 1] @ Rotation.from_rotvec(
             _BLUNDER_AXIS * np.radians(blunder_deg)).as_matrix()
     _table_csv(out / "attitude_archived.csv", *_padded(times, R_arch))
-    manifest_ephemeris(m).to_csv(out / "orbit.csv")
+    eph = manifest_ephemeris(m)
+    eph.to_csv(out / "orbit.csv")
+    # the inertial unit's points midway between the frames (the paper's D), 1 cm of noise per axis
+    t_mid = 0.5 * (np.asarray(times[1:]) + np.asarray(times[:-1]))
+    d = eph.state(t_mid)[0] + np.random.default_rng(seed + 1000).normal(0.0, 0.01, (len(t_mid), 3))
+    (out / "inertial_unit.csv").write_text("t_s,x_m,y_m,z_m\n" + "".join(
+        f"{float(t)!r},{float(p[0])!r},{float(p[1])!r},{float(p[2])!r}\n" for t, p in zip(t_mid, d)), encoding="utf-8")
     lat, lon = data["planet"]["lat_deg"], data["planet"]["lon_deg"]
     cam = data["camera"]
     lines = [
@@ -146,6 +153,8 @@ def simulate_strip(out_dir, *, n_frames: int = 12, size: int = 256, overlap: flo
         "[trajectory]",
         'ephemeris = "orbit.csv"',
         f"position_sigma_m = {position_sigma_m!r}",
+        'inertial_points = "inertial_unit.csv"   # D midway between the frames',
+        "inertial_sigma_m = 0.01",
         "",
         "[attitude]",
         'law = "table"',

@@ -11,7 +11,8 @@ observations
     the photo coordinates of the tracks in every frame, with their sigmas;
 priors
     the trajectory positions with their sigmas (per frame, per object axis; ``inf`` frees a
-    coordinate), the attitude law with its sigma (per frame), and for the drift model the
+    coordinate), the inertial unit's points between the frames (the paper's D, through the
+    quadratic interpolation of the three nearest frames), the attitude law with its sigma (per frame), and for the drift model the
     coefficients with ``drift_sigma`` (a frame's attitude prior is then "law + drift(t)").
 
 The normal equations are solved by Levenberg-Marquardt on the reduced (Schur complement)
@@ -134,6 +135,11 @@ class BlockPriors:
         its nearly straight line of positions to the drift's sigma).
     drift_sigma : float
         Prior sigma of each drift coefficient (rad).
+    point_times, point_positions, point_sigma : (K,), (K, 3), (K, 3), optional
+        Inertial-unit points between the frames (the paper's D): a position measured at a time
+        (s, m, m per object axis). Each is a prior on the trajectory through the frames: the
+        quadratic (Lagrange) interpolation of the three frames nearest in time must pass
+        through it (on a 7 s frame spacing in a lunar orbit the interpolation is good to ~3 cm).
 
     Convention: R_object_from_camera, active; sigmas of the angles about the camera axes.
     """
@@ -145,6 +151,9 @@ class BlockPriors:
     times: np.ndarray | None = None
     drift_degree: int = 0
     drift_sigma: float = 0.0
+    point_times: np.ndarray | None = None
+    point_positions: np.ndarray | None = None
+    point_sigma: np.ndarray | None = None
 
     @classmethod
     def of(cls, poses, *, position_sigma, attitude_sigma, times=None, drift_degree: int = 0,
@@ -308,6 +317,22 @@ class _Problem:
             self.basis = np.zeros((n_frames, 0))
         self.att_sigma = priors.attitude_sigma.copy()
         self.pos_sigma = priors.position_sigma.copy()
+        # inertial-unit points: rows A (3K, n_pose) on the positions, measured D, sigmas
+        self.ip_A = np.zeros((0, self.n_pose))
+        self.ip_y = np.zeros(0)
+        if priors.point_times is not None and len(priors.point_times):
+            t = np.asarray(priors.times, float)
+            rows, ys = [], []
+            for tk, dk, sk in zip(priors.point_times, priors.point_positions, priors.point_sigma):
+                near = np.sort(np.argsort(np.abs(t - tk))[:3])
+                L = np.array([np.prod([(tk - t[m]) / (t[j] - t[m]) for m in near if m != j]) for j in near])
+                for a in range(3):
+                    r = np.zeros(self.n_pose)
+                    r[_NP * near + a] = L / sk[a]
+                    rows.append(r)
+                    ys.append(dk[a] / sk[a])
+            self.ip_A = np.array(rows)
+            self.ip_y = np.array(ys)
 
     # residuals -------------------------------------------------------------------------
     def drift_of(self, c: np.ndarray) -> np.ndarray:
@@ -328,6 +353,10 @@ class _Problem:
             e = Rotation.from_matrix(np.einsum("nji,njk->nik", self.pr.rotations, R)).as_rotvec()
             r_att = np.where(np.isfinite(self.att_sigma)[:, None], (e - self.drift_of(c)) / self.att_sigma[:, None], 0.0)
         r_coef = c / self.pr.drift_sigma if self.n_coef else np.zeros(0)
+        if self.ip_y.size:  # inertial-unit points ride with the coefficient priors (linear rows)
+            Sfull = np.zeros(self.n_pose)
+            Sfull[: _NP * self.n] = np.concatenate([S, np.zeros((self.n, 3))], axis=1).ravel()
+            r_coef = np.concatenate([r_coef, self.ip_A @ Sfull - self.ip_y])
         return r_obs, r_pos, r_att, r_coef, e
 
     # normal equations ------------------------------------------------------------------
@@ -381,7 +410,10 @@ class _Problem:
         if self.n_coef:
             jj = np.arange(_NP * n, self.n_pose)
             U[jj, jj] += 1.0 / self.pr.drift_sigma**2
-            g_pose[jj] += r_coef / self.pr.drift_sigma
+            g_pose[jj] += r_coef[: self.n_coef] / self.pr.drift_sigma
+        if self.ip_y.size:
+            U += self.ip_A.T @ self.ip_A
+            g_pose += self.ip_A.T @ r_coef[self.n_coef:]
         # point-point and pose-point
         JxT = np.swapaxes(Jx * wo, 1, 2)  # (M, 3, 2)
         V = _sum_by(p, JxT @ Jx, N)
@@ -528,6 +560,18 @@ def adjust_block(
             raise InputError("the drift model needs the frames' times (priors.times, s)")
         if not (pr.drift_sigma > 0 and np.isfinite(pr.drift_sigma)):
             raise InputError(f"drift_sigma = {pr.drift_sigma!r} rad: give a finite sigma > 0 for the drift coefficients")
+    if pr.point_times is not None and len(pr.point_times):
+        K = len(pr.point_times)
+        if pr.times is None or np.shape(pr.times) != (n,) or n < 3:
+            raise InputError("inertial-unit points need the frames' times (priors.times, s) and at least 3 frames")
+        if np.shape(pr.point_positions) != (K, 3) or np.shape(pr.point_sigma) != (K, 3) or \
+                not np.all(np.asarray(pr.point_sigma) > 0):
+            raise InputError(f"inertial-unit points: {K} times need ({K}, 3) positions and ({K}, 3) sigmas > 0 (m)")
+        lo, hi = float(np.min(pr.times)), float(np.max(pr.times))
+        out = [float(t) for t in pr.point_times if not lo <= t <= hi]
+        if out:
+            raise InputError(f"inertial-unit point at t = {out[0]!r} s is outside the frames' times [{lo!r}, {hi!r}] s: "
+                             "give points between the first and the last frame")
     N = int(obs.point.max()) + 1 if len(obs) else 0
     prob = _Problem(camera, obs, pr, n, N)
 
@@ -697,7 +741,7 @@ def adjust_block(
     r_obs_all = prob.residuals(S, R, np.nan_to_num(X), c, np.ones(len(obs), bool))[0]
     z_after = np.linalg.norm(r_obs_all, axis=1)
     dof_rows = 2 * int(sel.sum()) + int(np.isfinite(prob.pos_sigma).sum()) + 3 * int(np.isfinite(prob.att_sigma).sum()) \
-        + prob.n_coef
+        + prob.n_coef + prob.ip_y.size
     n_unk = _NP * int((~dropped).sum()) + prob.n_coef + 3 * int(used.sum())
     r_o, r_p, r_a, r_c, e = prob.residuals(S, R, X, c, sel)
     chi2 = float(np.sum(r_o**2) + np.sum(r_p**2) + np.sum(r_a**2) + np.sum(r_c**2))

@@ -267,3 +267,28 @@ def test_adjust_cli_bad_observations(tmp_path):
     assert res.exit_code == 2
     assert "frame 'C' has no observation" in res.output
     assert not (tmp_path / "adj").exists()
+
+
+def test_pair_work_item_is_picklable_and_pure(strip_sim):
+    """A pair's dense matching is an independent work item: its input survives pickling (what a process
+    pool or dask sends) and gives the same DEM as the original."""
+    import pickle
+
+    from monostereo.geometry.pose import Pose
+    from monostereo.io.jobfile import camera_from_config
+    from monostereo.pipeline import strip as S
+
+    job = load_strip_job(strip_sim)
+    cam = camera_from_config(job.camera)
+    pri = S.strip_priors(job)
+    imgs = S._read_images(job, cam)
+    pf, _ = S._product_frame(job)
+    p0, p1 = (Pose(pri.positions[k], pri.rotations[k]) for k in (0, 1))
+    d = float(np.dot(pf.origin - p0.position, p0.optical_axis))
+    work = S.PairWork(0, 1, imgs[0], imgs[1], cam, p0, p1, (d - 6000.0, d + 6000.0), pf.R_object_from_local,
+                      pf.origin, (-80e3, 20e3, 1000.0, 40, 60), 0.15, 5, 0.1)
+    a = S.pair_dem(work)
+    b = S.pair_dem(pickle.loads(pickle.dumps(work)))
+    assert a.error is None and a.n_points > 1000
+    assert np.array_equal(a.z, b.z, equal_nan=True) and np.array_equal(a.sigma, b.sigma, equal_nan=True)
+    pickle.loads(pickle.dumps(a))

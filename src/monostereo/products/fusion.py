@@ -15,7 +15,7 @@ steps where a pair's ground ends (on the simulated 12-frame strip, 256 px, offse
 drift through the network and raised the fused RMSE on the best pair's cells from 33 m to 52 m: a
 pair's residual error is a tilt, not only an offset); :func:`coregister_planes` fits a plane per
 pair against the consensus of all pairs instead (the strip pipeline's default: at 512 px it cut the
-largest neighbouring-pair mean difference from 0.43 to 0.18 NMAD, fused RMSE 28.1 -> 28.0 m);
+largest neighbouring-pair mean difference from 0.43 to 0.17 NMAD, fused RMSE 28.1 -> 27.9 m);
 :func:`mosaic` picks per cell the frame seen
 closest to its centre.
 

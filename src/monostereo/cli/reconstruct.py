@@ -100,9 +100,17 @@ def register(app: typer.Typer) -> None:
         from monostereo.io.strip_job import is_strip_job
 
         if is_strip_job(load_toml(job)):  # N != 2 frames or a [strip] table: the strip pipeline
-            from monostereo.cli.strip import run_strip_command
+            from monostereo.cli.strip import strip_rows
+            from monostereo.errors import ConfigError
+            from monostereo.pipeline.strip import reconstruct_strip
 
-            run_strip_command(job, out, from_=from_, json_=json_, quiet=quiet)
+            if from_ != 1:
+                raise ConfigError(f"--from {from_}: a strip job runs from stage 1 (resuming a strip is not supported yet)")
+            res = reconstruct_strip(job, out, progress=stage_printer(not (quiet or json_)))
+            if json_:
+                print_json(res.summary)
+                return
+            print_table(f"monostereo reconstruct (strip) -> {out}", strip_rows(res.summary))
             return
         from monostereo.pipeline.reconstruct import reconstruct
 

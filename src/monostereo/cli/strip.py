@@ -3,9 +3,6 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
-
-from monostereo.cli.common import print_json
 
 
 def _f(v, spec=".4g") -> str:
@@ -39,18 +36,4 @@ def strip_rows(s: dict) -> list[tuple[str, str]]:
     return rows
 
 
-def run_strip_command(job: Path, out: Path, *, from_: int, json_: bool, quiet: bool) -> None:
-    from monostereo.cli.reconstruct import print_table, stage_printer
-    from monostereo.errors import ConfigError
-    from monostereo.pipeline.strip import reconstruct_strip
-
-    if from_ != 1:
-        raise ConfigError(f"--from {from_}: a strip job runs from stage 1 (resuming strips is not supported yet)")
-    result = reconstruct_strip(job, out, progress=stage_printer(not (quiet or json_)))
-    if json_:
-        print_json(result.summary)
-        return
-    print_table(f"monostereo reconstruct (strip) -> {out}", strip_rows(result.summary))
-
-
-__all__ = ["run_strip_command", "strip_rows"]
+__all__ = ["strip_rows"]

@@ -13,8 +13,9 @@ observations and priors, from the same start:
 
 Prints seconds of both, the ratio, and the largest difference of the adjusted attitudes
 (deg) and positions (m) between them. Run: ``.venv/bin/python benchmarks/block.py``.
-Measured (2-core shared machine): adjust_block 1.18 s, peer 0.51 s (ratio 0.4x: the peer does
-one pass and no covariance); the two solutions agree to 4e-5 deg and 0.4 mm.
+Measured (2-core shared machine): adjust_block 0.83 s, peer 0.41 s (ratio 0.5x: the peer does
+one pass, no outlier tests and no covariance); the two solutions agree to 4e-5 deg and 0.4 mm.
+adjust_block on 100 frames (41 688 observations, one blunder): 12.5 s, the blunder found.
 """
 
 from __future__ import annotations

@@ -396,17 +396,19 @@ class _Problem:
         fin_att = np.isfinite(self.att_sigma)
         if np.any(fin_att):
             Jr = _jr_inv(e) @ np.transpose(R, (0, 2, 1))  # de/dw (n, 3, 3)
+            coef = np.arange(_NP * n, self.n_pose)
             for k in np.flatnonzero(fin_att):
                 s = self.att_sigma[k] / np.sqrt(w_att[k])
-                A = np.zeros((3, self.n_pose))
-                A[:, _NP * k + 3:_NP * k + 6] = Jr[k]
+                cols = np.concatenate([np.arange(_NP * k + 3, _NP * k + 6), coef])  # the row's only columns
+                A = np.zeros((3, cols.size))
+                A[:, :3] = Jr[k]
                 if self.n_coef:
+                    d = self.basis.shape[1]
                     for ang in range(3):
-                        d = self.basis.shape[1]
-                        A[ang, _NP * n + ang * d:_NP * n + (ang + 1) * d] = -self.basis[k]
+                        A[ang, 3 + ang * d:3 + (ang + 1) * d] = -self.basis[k]
                 A /= s
-                U += A.T @ A
-                g_pose += A.T @ (r_att[k] * self.att_sigma[k] / s)
+                U[np.ix_(cols, cols)] += A.T @ A
+                g_pose[cols] += A.T @ (r_att[k] * self.att_sigma[k] / s)
         if self.n_coef:
             jj = np.arange(_NP * n, self.n_pose)
             U[jj, jj] += 1.0 / self.pr.drift_sigma**2
@@ -684,21 +686,23 @@ def adjust_block(
             if dropped[k]:
                 continue
             rows = []
+            coef = np.arange(_NP * n, prob.n_pose)
             if np.isfinite(prob.att_sigma[k]):
-                A = np.zeros((3, prob.n_pose))
-                A[:, _NP * k + 3:_NP * k + 6] = Jr[k]
+                cols = np.concatenate([np.arange(_NP * k + 3, _NP * k + 6), coef])  # the row's only columns
+                A = np.zeros((3, cols.size))
+                A[:, :3] = Jr[k]
                 if prob.n_coef:
                     d = prob.basis.shape[1]
                     for ang in range(3):
-                        A[ang, _NP * n + ang * d:_NP * n + (ang + 1) * d] = -prob.basis[k]
-                rows.append(("attitude", A / prob.att_sigma[k], r_att[k]))
+                        A[ang, 3 + ang * d:3 + (ang + 1) * d] = -prob.basis[k]
+                rows.append(("attitude", A / prob.att_sigma[k], r_att[k], cols))
             fin = np.isfinite(prob.pos_sigma[k])
             if fin.any():
-                A = np.zeros((3, prob.n_pose))
-                A[np.arange(3), _NP * k + np.arange(3)] = 1.0 / np.where(fin, prob.pos_sigma[k], 1.0)
-                rows.append(("position", A[fin], r_pos[k][fin]))
-            for kind, A, v in rows:
-                Q = np.eye(len(v)) - A @ C @ A.T
+                cols = _NP * k + np.arange(3)
+                A = np.diag(1.0 / np.where(fin, prob.pos_sigma[k], 1.0))
+                rows.append(("position", A[fin], r_pos[k][fin], cols))
+            for kind, A, v, cols in rows:
+                Q = np.eye(len(v)) - A @ C[np.ix_(cols, cols)] @ A.T
                 lam, vec = np.linalg.eigh(0.5 * (Q + Q.T))
                 lam = np.maximum(lam, 1e-3)  # a prior the model absorbs entirely has no redundancy to test
                 T = float(np.sum((vec.T @ v) ** 2 / lam))

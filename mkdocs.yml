@@ -10,6 +10,7 @@ nav:
   - Every command: commands.md
   - Reconstruction: reconstruction.md
   - Refinement: refinement.md
+  - Strips of many frames: strips.md
   - Simulation: simulation.md
   - Tilt and rotating-body geometry: tilt.md
   - Intersection: intersection.md

@@ -114,7 +114,7 @@ def run_scene(name: str, over: dict, tmp: Path, size: int) -> dict:
     if over.get("terrain", {}).get("dem") == "topobathy":
         over["terrain"]["dem"] = str(_topobathy_npz(tmp))
     if "camera" in over:  # keep the default camera's keys (size, pitch are set by simulate_default)
-        from monostereo.simulate.scene import default_scene_toml
+        from monostereo.io.scene import default_scene_toml
         import tomllib
 
         cam = tomllib.loads(default_scene_toml(size=size))["camera"]

@@ -318,12 +318,12 @@ ProgressFn = Callable[[int, int, str, float | None], None]
 
 def _product_frame(job: StripJob):
     from monostereo.pipeline.reconstruct import ProductFrame
-    from monostereo.planet import LocalTangentFrame, get_body
+    from monostereo.planet import LocalTangentFrame, get_body, local_tangent_crs
 
     p = job.planet
     body = get_body(p.name)
     lt = LocalTangentFrame(body, math.radians(p.lat_deg), math.radians(p.lon_deg), p.h_m, "sphere")
-    return ProductFrame(np.asarray(lt.R_fixed_from_local, float), np.asarray(lt.origin_fixed, float), lt.crs(),
+    return ProductFrame(np.asarray(lt.R_fixed_from_local, float), np.asarray(lt.origin_fixed, float), local_tangent_crs(lt),
                         float(np.linalg.norm(lt.origin_fixed)), f"{body.name} local tangent frame"), body
 
 
@@ -634,9 +634,11 @@ def _run(job: StripJob, camera: Camera, out: Path, run, map_pairs) -> dict:
 
 
 def _fuse(job, camera, images, poses, good, grid_t, pf, out: Path, pri) -> dict:
-    from monostereo.products.dem import Dem, write_dem_products
+    from monostereo.io.products import write_dem_products
+    from monostereo.products.dem import Dem
     from monostereo.products.fusion import coregister_offsets, coregister_planes, fuse_dems, mosaic, nmad, pair_differences
-    from monostereo.products.ortho import orthoimage, write_orthoimage
+    from monostereo.io.products import write_orthoimage
+    from monostereo.products.ortho import orthoimage
 
     grid = _grid_from(grid_t)
     Z = np.stack([r.z for r in good])
@@ -686,12 +688,14 @@ def _fuse(job, camera, images, poses, good, grid_t, pf, out: Path, pri) -> dict:
             info[f"{key}_max_abs_mean_over_nmad"] = float(max(abs(d["mean_m"]) / d["nmad_m"] for d in nb
                                                               if d["nmad_m"] > 0))
     if job.truth is not None and job.truth.dem is not None:
-        from monostereo.products.dem import read_dem, resample_to_grid
+        from monostereo.io.products import read_dem
+        from monostereo.products.dem import resample_to_grid
 
         path = job.resolve(job.truth.dem)
         if not path.is_file():
             raise ConfigError(f"truth.dem = {job.truth.dem!r}: file {str(path)!r} does not exist; check the path")
-        tgrid, tz, _ = read_dem(path, bounds=grid.bounds)
+        t = read_dem(path, bounds=grid.bounds, georeferenced=True)
+        tgrid, tz = t.grid, t.z
         truth = resample_to_grid(tgrid, tz, grid)
         e_f = fused.z - truth
         per_pair = []

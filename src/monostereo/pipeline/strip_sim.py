@@ -82,7 +82,7 @@ def simulate_strip(out_dir, *, n_frames: int = 12, size: int = 256, overlap: flo
     """
     from monostereo.pipeline.demo import manifest_ephemeris
     from monostereo.pipeline.simulate import build_scene, run_scene
-    from monostereo.simulate.scene import default_scene_toml, parse_scene
+    from monostereo.io.scene import default_scene_toml, parse_scene
     import tomllib
 
     if not (isinstance(n_frames, int) and 2 <= n_frames <= 16):

@@ -43,7 +43,7 @@ def strip_figures(out_dir, *, camera, names, layout, prior_poses, poses, observa
     normalised residual before and after, kept.
     """
     from monostereo.match.strip import footprint_outline
-    from monostereo.products.dem import read_dem
+    from monostereo.io.products import read_dem
 
     out = Path(out_dir) / "report"
     out.mkdir(parents=True, exist_ok=True)
@@ -92,8 +92,9 @@ def strip_figures(out_dir, *, camera, names, layout, prior_poses, poses, observa
     ax.legend(fontsize=8)
     paths["residuals"] = _save(fig, out / "residuals.png", dpi)
     # 3 fused DEM
-    grid, z, _ = read_dem(Path(out_dir) / "dem.tif")
-    _, s, _ = read_dem(Path(out_dir) / "dem_sigma.tif")
+    dem = read_dem(Path(out_dir) / "dem.tif", georeferenced=True)
+    grid, z = dem.grid, dem.z
+    s = read_dem(Path(out_dir) / "dem_sigma.tif", georeferenced=True).z
     ext = np.array(grid.bounds)[[0, 2, 1, 3]] / 1e3
     fig = Figure(figsize=(9, 5), layout="constrained")
     a1, a2 = fig.subplots(2, 1)

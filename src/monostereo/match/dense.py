@@ -1,20 +1,28 @@
-"""Dense matching of a rectified pair: OpenCV StereoSGBM, left-right check, sub-pixel refinement.
+"""Dense matching of a rectified pair: OpenCV StereoSGBM or MGM, left-right check, sub-pixel refinement.
 
 Pipeline (:func:`dense_match`):
 
 1. :func:`~monostereo.match.rectify.rectify_pair` from the KNOWN poses, with the disparity
    search range derived from the geometry and the expected depth range;
-2. both rectified images stretched to 8 bits with COMMON limits (percentiles);
+2. each rectified image stretched to 8 bits on its OWN robust percentiles (of its own valid
+   pixels), so a gain, an offset or an exposure difference between the frames does not bias
+   the match; outside its footprint each image is continued by the nearest valid pixel of its
+   row, so windows at a footprint's edge see texture, not a step (no blanket erosion);
 3. a memory guard on the search volume (``max_memory_bytes``);
-4. ``cv2.StereoSGBM`` (``MODE_SGBM_3WAY`` by default; ``P1 = 8 b^2``, ``P2 = 32 b^2`` for
-   block size b, disparities at 1/16 px, ``minDisparity`` = the start of the derived range),
-   run in both directions (the right-to-left map from the mirrored pair);
+4. the matcher on the rectified pair (:func:`match_rectified_pair`, callable on any tile):
+   ``"sgbm"``: ``cv2.StereoSGBM`` (``MODE_SGBM_3WAY``; ``P1 = 8 b^2``, ``P2 = 32 b^2`` for
+   block size b), run in both directions (the right-to-left map from the mirrored pair);
+   ``"mgm"``: More Global Matching on a census cost (:mod:`monostereo.match.mgm`);
 5. left-right consistency (``lr_max_diff_px``), OpenCV speckle filtering, and the footprint
-   masks (eroded by half a block plus 2 px);
+   masks (not eroded);
 6. sub-pixel refinement of SGBM's 1/16 px (pixel-locked) result: Lucas-Kanade steps
    (default) or the parabola through the zero-mean normalised cross-correlation (ZNCC) at
-   ``d - 1, d, d + 1`` px, both on bicubically warped float images;
-7. every valid rectified pixel mapped back to the ORIGINAL images (inverse rectifying
+   ``d - 1, d, d + 1`` px, both on bicubically warped float images, kept only where the
+   disparities in the refinement window are continuous (no depth edge inside);
+7. a confidence in [0, 1] per match, and diagnostics (warnings) for the two silent mistakes:
+   matches piling up at the edge of the search range (a disparity offset left out) and a
+   tiny match fraction (a reversed base);
+8. every valid rectified pixel mapped back to the ORIGINAL images (inverse rectifying
    rotation, then the camera's distortion re-applied).
 
 Convention: disparity ``d = col1_rect - col2_rect`` (pixels), the same row in both
@@ -23,6 +31,7 @@ rectified images; pixels (col, row) with row down, origin at the centre of the t
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import cv2
@@ -32,10 +41,19 @@ import numpy as np
 from monostereo.errors import DataError, InputError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose
+from monostereo.match.mgm import RectifiedDisparity, _fill_rows, diagnose, match_rectified, searchable_pixels
 from monostereo.match.rectify import RectifiedPair, rectify_pair
 from monostereo.match.tiepoints import is_flat, normalize_to_uint8, stretch_limits
 
-__all__ = ["DenseMatches", "dense_match", "dense_points", "sgbm_memory_bytes", "SGBM_MODES", "SUBPIXEL"]
+__all__ = ["DenseMatches", "DenseMatchWarning", "dense_match", "dense_points", "match_rectified_pair",
+           "sgbm_memory_bytes", "SGBM_MODES", "SUBPIXEL", "MATCHERS"]
+
+#: Dense matchers by name (see :func:`match_rectified_pair`).
+MATCHERS = ("sgbm", "mgm")
+
+
+class DenseMatchWarning(UserWarning):
+    """A dense match that ran but looks wrong (the message names the likely cause and the fix)."""
 
 #: StereoSGBM modes by name.
 SGBM_MODES = {"3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY, "hh": cv2.STEREO_SGBM_MODE_HH, "sgbm": cv2.STEREO_SGBM_MODE_SGBM}
@@ -83,6 +101,13 @@ class DenseMatches:
         ``(valid & overlap).sum() / overlap.sum()``.
     n_rejected_lr : int
         Pixels SGBM matched that failed the left-right check.
+    confidence : (M,) float32 ndarray
+        Confidence in [0, 1] of each match (left-right agreement, uniqueness, cost curvature
+        or continuity; see :func:`match_rectified_pair`).
+    diagnostics : tuple of str
+        The warnings issued for this match (empty when it looks sound).
+    matcher : str
+        The matcher used (``"sgbm"`` or ``"mgm"``).
 
     Convention: disparity in rectified pixels, ``d = col1_rect - col2_rect``; pixels (col,
     row), row down.
@@ -97,6 +122,9 @@ class DenseMatches:
     rectified: RectifiedPair
     fraction_valid: float
     n_rejected_lr: int
+    confidence: np.ndarray | None = None
+    diagnostics: tuple = ()
+    matcher: str = "sgbm"
 
     def __len__(self) -> int:
         return len(self.colrow1)
@@ -306,6 +334,171 @@ def _refine(left, right, disparity, block, method, iterations=3):
     return np.where(np.isfinite(disparity), d, np.nan).astype(np.float32)
 
 
+def _continuous(d, block, max_step_px=2.0):
+    """True where the valid disparities of the ``block`` x ``block`` window span <= ``max_step_px``
+    (no depth edge inside the window); NaN pixels do not count."""
+    big = np.float32(1e6)
+    k = np.ones((block, block), np.uint8)
+    fin = np.isfinite(d)
+    dmax = cv2.dilate(np.where(fin, d, -big).astype(np.float32), k)
+    dmin = cv2.erode(np.where(fin, d, big).astype(np.float32), k)
+    return fin & ((dmax - dmin) <= max_step_px)
+
+
+def match_rectified_pair(
+    left,
+    right,
+    *,
+    min_disparity: int,
+    num_disparities: int,
+    mask_left=None,
+    mask_right=None,
+    matcher: str = "sgbm",
+    block_size: int = 5,
+    mode: str = "3way",
+    uniqueness_ratio: int = 10,
+    speckle_window: int = 100,
+    speckle_range_px: int = 2,
+    lr_max_diff_px: float = 1.0,
+    lr_check: str = "full",
+    subpixel: str = "auto",
+    refine_block_size: int = 9,
+    percentiles=(0.5, 99.5),
+    mgm_options: dict | None = None,
+    warn: bool = True,
+) -> RectifiedDisparity:
+    """Disparity and confidence of a rectified pair or tile: plain arrays in, plain arrays out.
+
+    Parameters
+    ----------
+    left, right : (H, W) array
+        Rectified images (8/16-bit, integer or float, each with its own grey scale; NaN = no data).
+    min_disparity, num_disparities : int
+        Search ``[min_disparity, min_disparity + num_disparities)`` px (``d = col_l - col_r``);
+        ``num_disparities`` a multiple of 16 for ``"sgbm"``.
+    mask_left, mask_right : (H, W) bool array, optional
+        True where the pixel is usable (the footprints).
+    matcher : {"sgbm", "mgm"}
+        OpenCV StereoSGBM (both directions, left-right check, Lucas-Kanade sub-pixel), or
+        More Global Matching on a census cost (:func:`monostereo.match.mgm.match_rectified`,
+        options in ``mgm_options``).
+    block_size, mode, uniqueness_ratio, speckle_window, speckle_range_px, lr_check
+        SGBM's options (see :func:`dense_match`).
+    lr_max_diff_px : float
+        Left-right tolerance (px) of SGBM (MGM: ``mgm_options["lr_max_diff_px"]``, 2 px).
+    subpixel : {"auto", "lk", "parabola", "sgbm", "none"}
+        ``"auto"``: ``"lk"`` for SGBM, MGM's own fit for MGM; ``"sgbm"``/``"none"`` keep the
+        matcher's value. A refinement is kept only where the window's disparities are
+        continuous (span <= 2 px) and it moves the value by <= 0.5 px.
+    refine_block_size : int
+        Window (odd, px) of the refinement.
+    percentiles : (float, float)
+        Per-frame 8-bit stretch (each frame on its own valid pixels).
+    warn : bool
+        Issue a :class:`DenseMatchWarning` for each diagnostic.
+
+    Returns
+    -------
+    RectifiedDisparity
+        ``disparity`` (NaN = none), ``confidence`` in [0, 1] (SGBM: the left-right agreement
+        ``1 - |d_l - d_r| / (tol + 1)``, halved where the window is not continuous), counts,
+        ``at_range_edge``, ``fraction_valid`` and ``diagnostics``.
+
+    Convention: ``d = col_left - col_right`` (px) on the same row.
+    """
+    if matcher not in MATCHERS:
+        raise InputError(f"matcher = {matcher!r}: expected one of {', '.join(map(repr, MATCHERS))}")
+    if subpixel not in SUBPIXEL + ("auto", "none"):
+        raise InputError(f"subpixel = {subpixel!r}: expected 'auto', 'none' or one of {', '.join(map(repr, SUBPIXEL))}")
+    if lr_check not in LR_CHECKS:
+        raise InputError(f"lr_check = {lr_check!r}: expected one of {', '.join(map(repr, LR_CHECKS))}")
+    if not lr_max_diff_px >= 0:
+        raise InputError(f"lr_max_diff_px = {lr_max_diff_px!r}: expected a distance >= 0 in pixels, e.g. 1.0")
+    block = _odd_block(block_size)
+    refine_block = _odd_block(refine_block_size)
+    a = np.asarray(left, dtype=np.float32)
+    b = np.asarray(right, dtype=np.float32)
+    if a.ndim != 2 or a.shape != b.shape:
+        raise InputError(f"left {a.shape} and right {b.shape}: expected two 2-D images of the same shape")
+    ml = np.isfinite(a) if mask_left is None else (np.asarray(mask_left, bool) & np.isfinite(a))
+    mr = np.isfinite(b) if mask_right is None else (np.asarray(mask_right, bool) & np.isfinite(b))
+    lo, num = int(min_disparity), int(num_disparities)
+    h, w = a.shape
+    lims = [stretch_limits([img], [m], percentiles=percentiles) for img, m in ((a, ml), (b, mr))]
+    for which, lim in zip(("left", "right"), lims):
+        if is_flat(*lim):
+            raise DataError(
+                f"the {which} rectified image is flat (grey values {lim[0]:g}..{lim[1]:g} in its footprint): "
+                "no texture to match; give textured images"
+            )
+    fa, fb = _fill_rows(a, ml), _fill_rows(b, mr)  # windows at a footprint edge see texture
+    if subpixel == "auto":
+        subpixel = "none" if matcher == "mgm" else "lk"
+    if matcher == "mgm":
+        res = match_rectified(fa, fb, min_disparity=lo, num_disparities=num, mask_left=ml, mask_right=mr,
+                              **(mgm_options or {}))
+        d, conf, n_rej, edge = res.disparity, res.confidence, res.n_rejected_lr, res.at_range_edge
+        valid = np.isfinite(d)
+    else:
+        if mode not in SGBM_MODES:
+            raise InputError(f"mode = {mode!r}: expected one of {', '.join(map(repr, SGBM_MODES))}")
+        left8 = normalize_to_uint8(fa, limits=lims[0])
+        right8 = normalize_to_uint8(fb, limits=lims[1])
+        opts = dict(
+            min_disparity=lo, num_disparities=num, block_size=block, mode=mode, uniqueness_ratio=uniqueness_ratio,
+            speckle_window=speckle_window, speckle_range_px=speckle_range_px,
+        )
+
+        # SGBM leaves the first max(d) and last -min(d) columns unmatched (the search would leave
+        # the image): pad both images so that every column is searched, then crop.
+        def padded_sgbm(x, y, lo_=lo, num_=num):
+            pad = max(abs(lo_), abs(lo_ + num_ - 1)) + 1
+            x = cv2.copyMakeBorder(x, 0, 0, pad, pad, cv2.BORDER_CONSTANT, value=0)
+            y = cv2.copyMakeBorder(y, 0, 0, pad, pad, cv2.BORDER_CONSTANT, value=0)
+            return _sgbm(x, y, **{**opts, "min_disparity": lo_, "num_disparities": num_})[:, pad : pad + w]
+
+        disp_l = padded_sgbm(left8, right8)
+        lr_tol = float(lr_max_diff_px)
+        if lr_check == "full":
+            lo_r, num_r = _check_range(disp_l, ml, lo, num, lr_tol)
+            disp_r = np.fliplr(padded_sgbm(np.ascontiguousarray(np.fliplr(right8)),
+                                           np.ascontiguousarray(np.fliplr(left8)), lo_r, num_r))
+        elif lr_check == "half":
+            disp_r = _half_right_map(left8, right8, lo, num, block, opts)
+            lr_tol += 1.0  # the half-resolution map is quantised to 2 px steps
+        else:
+            disp_r = np.where(np.isfinite(disp_l), disp_l, np.nan)  # the left map itself: every match passes
+        # the left-right check and both footprints (not eroded), in one compiled pass (see _lr_check)
+        valid, d, n_rej = _lr_check(disp_l, disp_r, ml, mr, np.float32(lr_tol), lr_check != "none")
+        rr, cc = np.nonzero(valid)
+        conf = np.zeros((h, w), np.float32)
+        if lr_check == "none":
+            conf[rr, cc] = 1.0
+        else:
+            xr = np.clip(np.rint(cc - d[rr, cc]).astype(np.int64), 0, w - 1)
+            conf[rr, cc] = 1.0 - np.abs(disp_r[rr, xr] - d[rr, cc]) / (lr_tol + 1.0)
+        at_edge = valid & ((np.abs(d - lo) < 1.0) | (np.abs(d - (lo + num - 1)) < 1.0))
+        edge = float(at_edge.sum() / max(int(valid.sum()), 1))
+        cont = _continuous(d, refine_block)
+        conf = np.where(valid & ~cont, 0.5 * conf, conf).astype(np.float32)
+    if subpixel in ("lk", "parabola") and valid.any():
+        scales = [np.float32(255.0 / (lim[1] - lim[0])) for lim in lims]
+        fl = ((fa - np.float32(lims[0][0])) * scales[0]).astype(np.float32)
+        fr = ((fb - np.float32(lims[1][0])) * scales[1]).astype(np.float32)
+        d = np.where(valid, d, np.nan).astype(np.float32)
+        refined = _refine(fl, fr, d, refine_block, subpixel)
+        _take_refined(d, refined, _continuous(d, refine_block), valid)
+    d = np.where(valid, d, np.nan).astype(np.float32)
+    conf = np.where(valid, conf, 0.0).astype(np.float32)
+    frac = float(valid.sum() / max(searchable_pixels(ml, mr, lo, num), 1))
+    diags = diagnose(edge, frac, lo, num)
+    if warn:
+        for msg in diags:
+            warnings.warn(msg, DenseMatchWarning, stacklevel=2)
+    return RectifiedDisparity(d, conf, int(n_rej), 0 if matcher == "sgbm" else int(res.n_rejected_unique),
+                              edge, frac, diags)
+
+
 def dense_match(
     image1,
     image2,
@@ -317,6 +510,7 @@ def dense_match(
     mask1=None,
     mask2=None,
     rectified: RectifiedPair | None = None,
+    matcher: str = "sgbm",
     block_size: int = 5,
     mode: str = "3way",
     uniqueness_ratio: int = 10,
@@ -324,19 +518,20 @@ def dense_match(
     speckle_range_px: int = 2,
     lr_max_diff_px: float = 1.0,
     lr_check: str = "full",
-    subpixel: str = "lk",
+    subpixel: str = "auto",
     refine_block_size: int = 9,
     margin_px: float = 2.0,
     percentiles=(0.5, 99.5),
     max_memory_bytes: int = 2 * 1024**3,
     interpolation: str = "cubic",
+    mgm_options: dict | None = None,
 ) -> DenseMatches:
-    """Dense correspondences of two frames with known poses (rectify + SGBM + checks).
+    """Dense correspondences of two frames with known poses (rectify + SGBM or MGM + checks).
 
     Parameters
     ----------
     image1, image2 : (rows, cols) array
-        Original frames (8/16-bit or float; NaN = no data).
+        Original frames (8/16-bit, integer or float, each on its own grey scale; NaN = no data).
     camera : Camera
         The camera of both frames (pixel grid and distortion).
     pose1, pose2 : Pose
@@ -350,6 +545,8 @@ def dense_match(
     rectified : RectifiedPair, optional
         A pair already rectified with :func:`~monostereo.match.rectify.rectify_pair`
         (then the images, masks, depth range and interpolation are taken from it).
+    matcher : {"sgbm", "mgm"}
+        The dense matcher (see :func:`match_rectified_pair`).
     block_size : int
         SGBM block size (odd, px); the smoothness penalties scale with its square.
     mode : {"3way", "hh", "sgbm"}
@@ -370,22 +567,27 @@ def dense_match(
         2048 px scene it lets through outliers that raise the DEM RMSE by a quarter, on the
         1024 px demo by 1 %); ``"none"`` no check (a few hundred gross mismatches at occlusions
         and frame edges remain: the demo's DEM RMSE triples). OpenCV's own ``disp12MaxDiff``
-        rejects nothing here (OpenCV 5.1, measured) and is not used.
-    subpixel : {"lk", "parabola", "sgbm"}
+        rejects nothing here (OpenCV 5.1, measured) and is not used. MGM always checks, from
+        its one aggregated volume.
+    subpixel : {"auto", "lk", "parabola", "sgbm", "none"}
         Refinement of SGBM's 1/16-px result, which is biased towards whole pixels ("pixel
         locking", up to 0.25 px): ``"lk"`` Lucas-Kanade steps on the bicubically warped
         right image, ``"parabola"`` the vertex of the ZNCC parabola at ``d - 1, d, d + 1``;
-        ``"sgbm"`` keeps SGBM's value.
+        ``"sgbm"``/``"none"`` keep the matcher's value; ``"auto"`` = ``"lk"`` for SGBM and
+        MGM's own fit for MGM. Applied only where the window's disparities are continuous.
     refine_block_size : int
         Window (odd, px) of the refinement.
     margin_px : float
         Widening of the derived disparity range (px).
     percentiles : (float, float)
-        Common 8-bit stretch of both rectified images.
+        Per-frame 8-bit stretch (each rectified image on its own valid pixels).
     max_memory_bytes : int
-        Refuse search volumes larger than this (:func:`sgbm_memory_bytes`).
+        Refuse search volumes larger than this (:func:`sgbm_memory_bytes`; MGM keeps two
+        float32 volumes, 4 times that).
     interpolation : {"linear", "cubic", "nearest"}
         Resampling used by the rectification.
+    mgm_options : dict, optional
+        Keywords of :func:`monostereo.match.mgm.match_rectified` (``P1``, ``P2``, ...).
 
     Returns
     -------
@@ -399,15 +601,23 @@ def dense_match(
     DegenerateGeometryError
         See :func:`~monostereo.match.rectify.rectify_pair`.
 
+    Warns
+    -----
+    DenseMatchWarning
+        Matches piled up at the edge of the search range, or a tiny match fraction (see
+        :func:`monostereo.match.mgm.diagnose`).
+
     Convention: disparity ``d = col1_rect - col2_rect`` (pixels); poses R_object_from_camera
     with the camera looking along -Z, y up.
     """
-    block = _odd_block(block_size)
+    _odd_block(block_size)
+    if matcher not in MATCHERS:
+        raise InputError(f"matcher = {matcher!r}: expected one of {', '.join(map(repr, MATCHERS))}")
     if mode not in SGBM_MODES:
         raise InputError(f"mode = {mode!r}: expected one of {', '.join(map(repr, SGBM_MODES))}")
-    if subpixel not in SUBPIXEL:
-        raise InputError(f"subpixel = {subpixel!r}: expected one of {', '.join(map(repr, SUBPIXEL))}")
-    refine_block = _odd_block(refine_block_size)
+    if subpixel not in SUBPIXEL + ("auto", "none"):
+        raise InputError(f"subpixel = {subpixel!r}: expected 'auto', 'none' or one of {', '.join(map(repr, SUBPIXEL))}")
+    _odd_block(refine_block_size)
     if lr_check not in LR_CHECKS:
         raise InputError(f"lr_check = {lr_check!r}: expected one of {', '.join(map(repr, LR_CHECKS))}")
     if not lr_max_diff_px >= 0:
@@ -420,7 +630,7 @@ def dense_match(
     rp = rectified
     h, w = rp.shape
     lo, num = rp.min_disparity, rp.num_disparities
-    need = sgbm_memory_bytes(w, h, num)
+    need = sgbm_memory_bytes(w, h, num) * (4 if matcher == "mgm" else 1)
     near, far = rp.depth_range_m
     if need > max_memory_bytes or num >= w:
         raise DataError(
@@ -430,65 +640,26 @@ def dense_match(
             f"narrower than the image ({w} px): narrow depth_range_m to the terrain actually "
             "expected, tile the images, or raise max_memory_bytes"
         )
-    limits = stretch_limits([rp.image1, rp.image2], [rp.mask1, rp.mask2], percentiles=percentiles)
-    if is_flat(*limits):
-        raise DataError(
-            f"the rectified images are flat (grey values {limits[0]:g}..{limits[1]:g} in the "
-            "overlap): no texture to match; give textured images"
-        )
-    left = normalize_to_uint8(rp.image1, limits=limits)
-    right = normalize_to_uint8(rp.image2, limits=limits)
-    opts = dict(
-        min_disparity=lo, num_disparities=num, block_size=block, mode=mode, uniqueness_ratio=uniqueness_ratio,
-        speckle_window=speckle_window, speckle_range_px=speckle_range_px,
+    res = match_rectified_pair(
+        rp.image1, rp.image2, min_disparity=lo, num_disparities=num, mask_left=rp.mask1, mask_right=rp.mask2,
+        matcher=matcher, block_size=block_size, mode=mode, uniqueness_ratio=uniqueness_ratio,
+        speckle_window=speckle_window, speckle_range_px=speckle_range_px, lr_max_diff_px=lr_max_diff_px,
+        lr_check=lr_check, subpixel=subpixel, refine_block_size=refine_block_size, percentiles=percentiles,
+        mgm_options=mgm_options, warn=False,
     )
-    # SGBM leaves the first max(d) and last -min(d) columns unmatched (the search would leave
-    # the image): pad both images so that every column is searched, then crop.
-    def padded_sgbm(a, b, lo_=lo, num_=num):
-        pad = max(abs(lo_), abs(lo_ + num_ - 1)) + 1
-        a = cv2.copyMakeBorder(a, 0, 0, pad, pad, cv2.BORDER_CONSTANT, value=0)
-        b = cv2.copyMakeBorder(b, 0, 0, pad, pad, cv2.BORDER_CONSTANT, value=0)
-        return _sgbm(a, b, **{**opts, "min_disparity": lo_, "num_disparities": num_})[:, pad : pad + w]
-
-    # SGBM's window (and its 3x3 Sobel pre-filter) must not reach past a footprint's edge
-    erode = np.ones((block + 4, block + 4), np.uint8)
-    m1 = cv2.erode(rp.mask1.astype(np.uint8), erode, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
-    m2 = cv2.erode(rp.mask2.astype(np.uint8), erode, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
-
-    disp_l = padded_sgbm(left, right)
-    lr_tol = float(lr_max_diff_px)
-    if lr_check == "full":
-        lo_r, num_r = _check_range(disp_l, m1, lo, num, lr_tol)
-        disp_r = np.fliplr(padded_sgbm(np.ascontiguousarray(np.fliplr(right)), np.ascontiguousarray(np.fliplr(left)),
-                                       lo_r, num_r))
-    elif lr_check == "half":
-        disp_r = _half_right_map(left, right, lo, num, block, opts)
-        lr_tol += 1.0  # the half-resolution map is quantised to 2 px steps
-    else:
-        disp_r = np.where(np.isfinite(disp_l), 0.0, np.nan)  # placeholder: every match passes
-
-    # the left-right check and both footprints, in one compiled pass (see _lr_check)
-    valid, d, n_rejected_lr = _lr_check(disp_l, disp_r, m1, m2, np.float32(lr_tol), lr_check != "none")
-    if subpixel != "sgbm" and valid.any():
-        scale = np.float32(255.0 / (limits[1] - limits[0]))
-        fl = ((rp.image1 - np.float32(limits[0])) * scale).astype(np.float32)
-        fr = ((rp.image2 - np.float32(limits[0])) * scale).astype(np.float32)
-        refined = _refine(fl, fr, d, refine_block, subpixel)
-        k = np.ones((refine_block, refine_block), np.uint8)
-        inner = cv2.erode(rp.mask1.astype(np.uint8), k, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
-        _take_refined(d, refined, inner, valid)
-
+    d = res.disparity
+    valid = np.isfinite(d)
     # pixels that could have a match: inside both footprints at the middle of the range
     mid = int(round(0.5 * (rp.disparity_bounds[0] + rp.disparity_bounds[1])))
     xm = np.arange(w) - mid
-    overlap = m1 & (xm >= 0) & (xm < w)
-    overlap &= m2[:, np.clip(xm, 0, w - 1)]
+    overlap = rp.mask1 & (xm >= 0) & (xm < w)
+    overlap &= rp.mask2[:, np.clip(xm, 0, w - 1)]
     n_overlap = int(overlap.sum())
     if not valid.any():
         raise DataError(
             f"dense matching found no valid disparity in {n_overlap} overlapping pixels: the images "
-            "have no usable texture, or depth_range_m / the poses are wrong; check them, or lower "
-            "uniqueness_ratio and raise lr_max_diff_px"
+            "have no usable texture, or depth_range_m / the poses are wrong (a reversed base?); check "
+            "them, or lower uniqueness_ratio and raise lr_max_diff_px"
         )
     rr, cc = np.nonzero(valid)
     rect1 = np.column_stack([cc, rr]).astype(float)
@@ -500,6 +671,12 @@ def dense_match(
     if not inside.all():
         valid[rr[~inside], cc[~inside]] = False
         d = np.where(valid, d, np.nan).astype(np.float32)
+    conf = res.confidence[rr, cc][inside]
+    frac = float((valid & overlap).sum() / n_overlap) if n_overlap else 0.0
+    # the low-fraction diagnostic is judged on the overlap (the searchable pixels of the pair)
+    diags = diagnose(res.at_range_edge, min(frac, res.fraction_valid), lo, num)
+    for msg in diags:
+        warnings.warn(msg, DenseMatchWarning, stacklevel=2)
     return DenseMatches(
         colrow1=c1[inside],
         colrow2=c2[inside],
@@ -508,8 +685,11 @@ def dense_match(
         valid=valid,
         overlap=overlap,
         rectified=rp,
-        fraction_valid=float((valid & overlap).sum() / n_overlap) if n_overlap else 0.0,
-        n_rejected_lr=n_rejected_lr,
+        fraction_valid=frac,
+        n_rejected_lr=res.n_rejected_lr,
+        confidence=conf.astype(np.float32),
+        diagnostics=diags,
+        matcher=matcher,
     )
 
 
@@ -559,5 +739,7 @@ def dense_points(
             colrow1=dm.colrow1[keep], colrow2=dm.colrow2[keep], rect_colrow1=dm.rect_colrow1[keep],
             disparity=dm.disparity, valid=dm.valid, overlap=dm.overlap, rectified=dm.rectified,
             fraction_valid=dm.fraction_valid, n_rejected_lr=dm.n_rejected_lr,
+            confidence=None if dm.confidence is None else dm.confidence[keep], diagnostics=dm.diagnostics,
+            matcher=dm.matcher,
         )
     return intersect(dm.photo_xy(camera), [pose1, pose2], camera, model=model, sigma=sigma), dm

@@ -277,6 +277,7 @@ class OptionsConfig(_Strict):
     dense_sigma_px: FiniteFloat = Field(default=0.15, gt=0)
     dense_step_px: int = Field(default=1, ge=1)
     dense_block_px: int = Field(default=5, ge=1)
+    matcher: Literal["sgbm", "mgm"] = "sgbm"  # dense matcher (match.dense.MATCHERS); see docs/dense-matching.md
     max_features: int = Field(default=8000, ge=0)
     min_angle_deg: FiniteFloat = Field(default=0.1, ge=0)
     fill_holes_cells: int = Field(default=16, ge=0)

@@ -61,6 +61,10 @@ class RectifiedDisparity:
         Valid matches / usable left pixels whose search range meets the right image.
     diagnostics : tuple of str
         Warnings about the result (see :func:`diagnose`), empty when it looks sound.
+    winner_cost : float
+        MGM: the median census cost of the winners as a share of the census bits (0.1-0.2
+        when the pair matches; near 0.5, what unrelated pixels cost, when it does not). NaN
+        for SGBM.
     """
 
     disparity: np.ndarray
@@ -70,6 +74,7 @@ class RectifiedDisparity:
     at_range_edge: float
     fraction_valid: float = float("nan")
     diagnostics: tuple = ()
+    winner_cost: float = float("nan")
 
 
 @numba.njit(cache=True, inline="always")
@@ -388,11 +393,14 @@ def match_rectified(
     cr = census_transform(fb, window=census_window)
     C = cost_volume(cl, cr, min_disparity=int(min_disparity), num_disparities=num, bits=bits)
     S = mgm_aggregate(C, P1=P1, P2=P2, n_paths=n_paths)
-    del C
     disp = np.empty((h, w), np.float32)
     conf = np.empty((h, w), np.float32)
     n_lr, n_un, n_edge = _select(S, int(min_disparity), np.float32(uniqueness), int(lr_max_diff_px),
                                  np.float32(min_curvature * n_paths), ml, mr, disp, conf)
+    rr, cc = np.nonzero(np.isfinite(disp))
+    idx = np.clip(np.rint(disp[rr, cc]).astype(np.int64) - int(min_disparity), 0, num - 1)
+    winner_cost = float(np.median(C[rr, cc, idx]) / bits) if len(rr) else 1.0
+    del C, S
     if median_size > 1:
         if median_size % 2 == 0:
             raise InputError(f"median_size = {median_size!r}: expected an odd window (px), e.g. 5, or 1 for none")
@@ -403,7 +411,7 @@ def match_rectified(
     edge = n_edge / n_valid if n_valid else 0.0
     frac = n_valid / max(searchable_pixels(ml, mr, int(min_disparity), num), 1)
     return RectifiedDisparity(disp, conf, int(n_lr), int(n_un), edge, frac,
-                              diagnose(edge, frac, int(min_disparity), num))
+                              diagnose(edge, frac, int(min_disparity), num, winner_cost=winner_cost), winner_cost)
 
 
 @numba.njit(cache=True)
@@ -461,6 +469,7 @@ def _nan_median(d, half, out):  # pragma: no cover - compiled
 #: left out) and the match fraction (about 90 % when right, 6 % with the base reversed).
 EDGE_FRACTION_WARN = 0.01
 MATCH_FRACTION_WARN = 0.25
+WINNER_COST_WARN = 0.3
 
 
 def searchable_pixels(mask_left, mask_right, min_disparity: int, num_disparities: int) -> int:
@@ -477,14 +486,18 @@ def searchable_pixels(mask_left, mask_right, min_disparity: int, num_disparities
     return int((ml & reach).sum())
 
 
-def diagnose(at_range_edge: float, fraction_valid: float, min_disparity: int, num_disparities: int) -> tuple:
+def diagnose(at_range_edge: float, fraction_valid: float, min_disparity: int, num_disparities: int, *,
+             winner_cost: float = float("nan")) -> tuple:
     """Messages for the two silent mistakes of a dense match (empty tuple: none seen).
 
     * many matches at the first or last disparity searched: the search range misses the
       terrain, most often because a constant disparity offset (the difference of the
-      principal points of the rectified frames, Middlebury's ``doffs``) was left out;
-    * very few valid matches: the base is reversed (left and right swapped, or the poses of
-      the two frames exchanged), or a pose is wrong.
+      principal points of the rectified frames, Middlebury's ``doffs``) was left out, or
+      because the base is reversed (MGM's smoothness keeps many such matches consistent:
+      on the motorcycle 48 % pass, 4.6 % at the range's edge);
+    * very few valid matches, or winners that cost what unrelated pixels cost (census:
+      ``winner_cost`` > 0.3 of the bits): the base is reversed (left and right swapped, or
+      the poses of the two frames exchanged), or a pose is wrong.
     """
     out = []
     hi = min_disparity + num_disparities - 1
@@ -493,12 +506,15 @@ def diagnose(at_range_edge: float, fraction_valid: float, min_disparity: int, nu
             f"{100 * at_range_edge:.1f} % of the dense matches sit at the edge of the disparity search range "
             f"[{min_disparity}, {hi}] px (expected < {100 * EDGE_FRACTION_WARN:g} %): the range misses the "
             "terrain; the likely cause is a disparity offset (the difference of the principal points) left "
-            "out, or a wrong depth/height range: add the offset to min_disparity or widen the range"
+            "out, a reversed base (left and right, or the poses of frames 1 and 2, swapped: disparities of the "
+            "other sign), or a wrong depth/height range: add the offset to min_disparity, swap the frames "
+            "back, or widen the range"
         )
-    if fraction_valid < MATCH_FRACTION_WARN:
+    if fraction_valid < MATCH_FRACTION_WARN or winner_cost > WINNER_COST_WARN:
         out.append(
             f"only {100 * fraction_valid:.1f} % of the searchable pixels found a consistent match (expected "
-            f"> {100 * MATCH_FRACTION_WARN:g} %): the likely cause is a reversed base (left and right images, "
+            f"> {100 * MATCH_FRACTION_WARN:g} %), at a median cost of {winner_cost:.2f} of the census bits "
+            f"(expected < {WINNER_COST_WARN:g}): the likely cause is a reversed base (left and right images, "
             "or the poses of frames 1 and 2, swapped) or a wrong pose: swap them back or check the poses"
         )
     return tuple(out)

@@ -171,6 +171,8 @@ class DenseStage:
     depth_range_m: list
     depth_range_source: str
     n_rejected_lr: int
+    confidence: np.ndarray | None = None  # (N,) in [0, 1] per match (match.dense); None in old records
+    diagnostics: list | None = None  # the dense matcher's warnings (match.dense.DenseMatchWarning)
 
 
 @dataclass
@@ -665,18 +667,20 @@ def _stage_dense(job, camera, images, refine: RefineStage, tie: TieStage, pf) ->
         rng, source = (max(near - widen, 1e-3), far + widen), "tie points"
     o = job.options
     dm = dense_match(images[0], images[1], camera=camera, pose1=poses[0], pose2=poses[1], depth_range_m=rng,
-                     block_size=o.dense_block_px)
+                     block_size=o.dense_block_px, matcher=o.matcher)
     c1, c2 = np.asarray(dm.colrow1, float), np.asarray(dm.colrow2, float)
+    conf = np.asarray(dm.confidence, np.float32)
     if o.dense_step_px > 1:
         rc = np.rint(np.asarray(dm.rect_colrow1)).astype(np.int64)
         keep = (rc[:, 0] % o.dense_step_px == 0) & (rc[:, 1] % o.dense_step_px == 0)
-        c1, c2 = c1[keep], c2[keep]
+        c1, c2, conf = c1[keep], c2[keep], conf[keep]
     if len(c1) == 0:
         raise DataError(
             f"dense matching found no valid match in the overlap (depth range {rng[0]:.0f}-{rng[1]:.0f} m from "
             f"{source}): check the frames overlap, the poses, and options.height_range_m"
         )
-    return DenseStage(c1, c2, float(dm.fraction_valid), [float(rng[0]), float(rng[1])], source, int(dm.n_rejected_lr))
+    return DenseStage(c1, c2, float(dm.fraction_valid), [float(rng[0]), float(rng[1])], source, int(dm.n_rejected_lr),
+                      conf, list(dm.diagnostics))
 
 
 def _paper_points(xy, poses, camera) -> np.ndarray:
@@ -707,6 +711,11 @@ def _stage_intersect(job, camera, refine: RefineStage, dense: DenseStage, tie: T
     else:
         res = intersect(xy, poses, camera, model=o.model, sigma=sigma, min_angle_rad=min_angle)
     covariance, sens = _point_covariance(xy, poses, camera, res, o.model, sigma, F, names, C, a_sig)
+    conf = getattr(dense, "confidence", None)
+    if conf is not None and len(conf) == len(covariance) and names == ["frame2.dtheta_y"]:
+        # the image part (total - tilt part) grows as 1 / confidence^2 (confidence 1: dense_sigma_px)
+        k = (1.0 / np.clip(conf, 0.25, 1.0) ** 2 - 1.0).astype(np.float32)
+        covariance = covariance + k[:, None, None] * (covariance - (a_sig**2 * sens[:, :, None] * sens[:, None, :]))
     fin = np.isfinite(res.angle)
     med = float(np.degrees(np.median(res.angle[fin]))) if fin.any() else float("nan")
     if not (med >= o.min_angle_deg):
@@ -1122,6 +1131,7 @@ def _stage_report(job, camera, images, tilt, tie, refine, dense, inter, prod, pf
         notes.append(f"error budget omitted: {exc}")
     for m, e in tilt.errors.items():
         notes.append(f"tilt method {m} not available: {e}")
+    notes.extend(getattr(dense, "diagnostics", None) or [])
     if dense.depth_range_source:
         notes.append(f"disparity search from {dense.depth_range_source}: depth {dense.depth_range_m[0]:.0f}-"
                      f"{dense.depth_range_m[1]:.0f} m")

@@ -10,8 +10,9 @@ projects onto the SAME row in both rectified images, and its disparity
 ``d = col1_rect - col2_rect`` is ``(cx1 - cx2) + f_px * s * B / depth_rect``.
 
 The principal point of rectified image 2 is shifted by a whole number of pixels so that the
-disparities of the expected depth range are centred on zero: the rectified canvas of image 2
-is then cropped to the overlap, and StereoSGBM loses few border columns.
+disparities of the expected depth range are centred on zero, and the common canvas is wide
+enough to hold every column of BOTH frames (no pixel of image 2 is cropped; rows are the
+rows the two frames share, the only ones that can match).
 
 Each rectified camera is represented by the core's own :class:`~monostereo.geometry.camera.Camera`
 and :class:`~monostereo.geometry.pose.Pose`, so one code path (the core's projection and
@@ -519,34 +520,47 @@ def rectify_pair(
             )
         uv.append(p[:, :2] / -p[:, 2:])
     u1min, u1max = uv[0][:, 0].min(), uv[0][:, 0].max()
+    u2min, u2max = uv[1][:, 0].min(), uv[1][:, 0].max()
     vmin = max(uv[0][:, 1].min(), uv[1][:, 1].min())
     vmax = min(uv[0][:, 1].max(), uv[1][:, 1].max())
     if not vmax > vmin:
         raise DataError("the two frames share no rows after rectification: they do not overlap; give overlapping frames")
-    width = int(math.ceil(f_px * (u1max - u1min)))
     height = int(math.ceil(f_px * (vmax - vmin)))
+    cy = -0.5 + f_px * vmax
+
+    def rect_camera(cx, width):
+        x0 = (cx - (width - 1) / 2) * pitch
+        y0 = ((height - 1) / 2 - cy) * pitch
+        return Camera(f_px * pitch, principal_point=(x0, y0), pixel_pitch=pitch, image_size=(width, height))
+
+    rpose1, rpose2 = Pose(pose1.position, R), Pose(pose2.position, R)
+    # disparity without offset (independent of the common principal point), then shift camera 2's
+    # principal point by a whole number of pixels to centre the range on 0
+    probe_cam = rect_camera(-0.5 - f_px * u1min, int(math.ceil(f_px * (u1max - u1min))))
+    d_lo, d_hi, _, _ = disparity_search_range(
+        camera=camera, pose1=pose1, rect_camera1=probe_cam, rect_camera2=probe_cam, rect_pose1=rpose1,
+        rect_pose2=rpose2, depth_range_m=(near, far), margin_px=margin_px,
+    )
+    shift = round(0.5 * (d_lo + d_hi))
+    # the canvas holds every column of BOTH frames: col1 = cx1 + f u1, col2 = cx1 + shift + f u2
+    # (cropping frame 2 to frame 1's columns loses the matches near the frame edge, issue 16)
+    # only columns a match can reach: col1 - d for d in the (centred) search range
+    reach = 0.5 * (d_hi - d_lo) + margin_px + 1.0
+    left_edge = max(min(f_px * u1min, shift + f_px * u2min), f_px * u1min - reach)
+    right_edge = min(max(f_px * u1max, shift + f_px * u2max), f_px * u1max + reach)
+    width = int(math.ceil(right_edge - left_edge))
+    if width > max_size_factor * w:  # an absurd depth range: keep frame 1's columns (dense_match refuses it)
+        left_edge, right_edge = f_px * u1min, f_px * u1max
+        width = int(math.ceil(right_edge - left_edge))
     if width > max_size_factor * w or height > max_size_factor * h:
         raise DegenerateGeometryError(
             f"the rectified images would be {width} x {height} px from {w} x {h} px frames (more "
             f"than max_size_factor = {max_size_factor} times larger): the frames are too oblique "
             "to the base; raise max_size_factor or use tie points"
         )
-    cx1 = -0.5 - f_px * u1min
-    cy = -0.5 + f_px * vmax
-
-    def rect_camera(cx):
-        x0 = (cx - (width - 1) / 2) * pitch
-        y0 = ((height - 1) / 2 - cy) * pitch
-        return Camera(f_px * pitch, principal_point=(x0, y0), pixel_pitch=pitch, image_size=(width, height))
-
-    rpose1, rpose2 = Pose(pose1.position, R), Pose(pose2.position, R)
-    cam1 = rect_camera(cx1)
-    # disparity without offset, then shift camera 2's principal point to centre the range on 0
-    d_lo, d_hi, _, _ = disparity_search_range(
-        camera=camera, pose1=pose1, rect_camera1=cam1, rect_camera2=cam1, rect_pose1=rpose1,
-        rect_pose2=rpose2, depth_range_m=(near, far), margin_px=margin_px,
-    )
-    cam2 = rect_camera(cx1 + round(0.5 * (d_lo + d_hi)))
+    cx1 = -0.5 - left_edge
+    cam1 = rect_camera(cx1, width)
+    cam2 = rect_camera(cx1 + shift, width)
     d_min, d_max, lo, num = disparity_search_range(
         camera=camera, pose1=pose1, rect_camera1=cam1, rect_camera2=cam2, rect_pose1=rpose1,
         rect_pose2=rpose2, depth_range_m=(near, far), margin_px=margin_px,

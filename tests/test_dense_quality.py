@@ -105,7 +105,7 @@ def test_mixed_bit_depths_and_integer_float_pairs_work(pair, kinds):
 def test_underexposed_second_frame_keeps_the_accuracy(pair, exposure):
     """Issue 12: frame 1 exposed to fill 8 bits, frame 2 at 40-80 % of its exposure, both
     quantised to 8 bits: the RMS error of the matches (clipped at 5 px) stays within 10 % of
-    the equal-exposure run at 65 % and 80 % (measured +1 %, +0 %), and within 15 % at 40 %
+    the equal-exposure run at 65 % and 80 % (measured +5.8 %, +5.6 %), and within 15 % at 40 %
     (measured +11 %: this noise-free scene has no noise but the quantisation, and frame 2
     keeps 102 of 256 grey levels). With one joint stretch, frame 2 at 40 % was 35x worse in
     DEM RMSE (issue 12)."""

@@ -457,11 +457,14 @@ def _nan_median(d, half, out):  # pragma: no cover - compiled
             for rr in range(max(r - half, 0), min(r + half + 1, h)):
                 for cc in range(max(c - half, 0), min(c + half + 1, w)):
                     v = d[rr, cc]
-                    if np.isfinite(v):
-                        buf[n] = v
+                    if np.isfinite(v):  # insertion sort into buf[:n] (no allocation)
+                        j = n
+                        while j > 0 and buf[j - 1] > v:
+                            buf[j] = buf[j - 1]
+                            j -= 1
+                        buf[j] = v
                         n += 1
-            s = np.sort(buf[:n])
-            out[r, c] = s[n // 2] if n % 2 == 1 else np.float32(0.5 * (s[n // 2 - 1] + s[n // 2]))
+            out[r, c] = buf[n // 2] if n % 2 == 1 else np.float32(0.5 * (buf[n // 2 - 1] + buf[n // 2]))
 
 
 #: Diagnostic thresholds: share of matches at the ends of the search range (measured on

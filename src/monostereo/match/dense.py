@@ -387,8 +387,10 @@ def match_rectified_pair(
     lr_max_diff_px : float
         Left-right tolerance (px) of SGBM (MGM: ``mgm_options["lr_max_diff_px"]``, 2 px).
     subpixel : {"auto", "lk", "parabola", "sgbm", "none"}
-        ``"auto"``: ``"lk"`` for SGBM, MGM's own fit for MGM; ``"sgbm"``/``"none"`` keep the
-        matcher's value. A refinement is kept only where the window's disparities are
+        ``"auto"`` = ``"lk"`` for both matchers (on the rendered demo scene MGM's own
+        V-shaped fit + median gives a DEM NMAD of 49.6 m, with LK 44.5 m; on the
+        motorcycle LK raises MGM's bad-0.5 from 0.094 to 0.109); ``"sgbm"``/``"none"`` keep
+        the matcher's value. A refinement is kept only where the window's disparities are
         continuous (span <= 2 px) and it moves the value by <= 0.5 px.
     refine_block_size : int
         Window (odd, px) of the refinement.
@@ -433,7 +435,7 @@ def match_rectified_pair(
             )
     fa, fb = _fill_rows(a, ml), _fill_rows(b, mr)  # windows at a footprint edge see texture
     if subpixel == "auto":
-        subpixel = "none" if matcher == "mgm" else "lk"
+        subpixel = "lk"
     if matcher == "mgm":
         res = match_rectified(fa, fb, min_disparity=lo, num_disparities=num, mask_left=ml, mask_right=mr,
                               **(mgm_options or {}))
@@ -573,8 +575,8 @@ def dense_match(
         Refinement of SGBM's 1/16-px result, which is biased towards whole pixels ("pixel
         locking", up to 0.25 px): ``"lk"`` Lucas-Kanade steps on the bicubically warped
         right image, ``"parabola"`` the vertex of the ZNCC parabola at ``d - 1, d, d + 1``;
-        ``"sgbm"``/``"none"`` keep the matcher's value; ``"auto"`` = ``"lk"`` for SGBM and
-        MGM's own fit for MGM. Applied only where the window's disparities are continuous.
+        ``"sgbm"``/``"none"`` keep the matcher's value; ``"auto"`` = ``"lk"``. Applied only
+        where the window's disparities are continuous (span <= 2 px: no depth edge inside).
     refine_block_size : int
         Window (odd, px) of the refinement.
     margin_px : float

@@ -28,6 +28,7 @@ row), row down, origin at the centre of the top-left pixel. Arrays are indexed `
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numba
@@ -125,28 +126,34 @@ def census_transform(image, *, window=(7, 7)) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def _cost_kernel(cl, cr, lo, num, outside, out):  # pragma: no cover - compiled
+def _cost_kernel(cl, cr, ml, mr, lo, num, outside, out):  # pragma: no cover - compiled
     h, w = cl.shape
     for r in range(h):
         for c in range(w):
             a = cl[r, c]
             for i in range(num):
                 xr = c - (lo + i)
-                if 0 <= xr < w:
+                if 0 <= xr < w and ml[r, c] and mr[r, xr]:
                     out[r, c, i] = np.float32(_popcount64(a ^ cr[r, xr]))
                 else:
                     out[r, c, i] = outside
 
 
-def cost_volume(census_left, census_right, *, min_disparity: int, num_disparities: int, bits: int) -> np.ndarray:
+def cost_volume(census_left, census_right, *, min_disparity: int, num_disparities: int, bits: int,
+                mask_left=None, mask_right=None) -> np.ndarray:
     """Census matching cost ``C[row, col, i]`` (float32) of disparity ``min_disparity + i``.
 
-    Where the right pixel ``col - d`` leaves the image the cost is ``bits / 2`` (what a random
-    code pair costs on average): neutral, so the aggregation carries the neighbours' disparity in.
+    Where the right pixel ``col - d`` leaves the image, or either pixel is outside its mask,
+    the cost is ``bits / 2`` (what a random code pair costs on average): neutral, so the
+    aggregation carries the neighbours' disparity in and nothing is matched to the filled
+    (made-up) grey values outside a footprint.
     """
     h, w = census_left.shape
+    ml = np.ones((h, w), np.bool_) if mask_left is None else np.ascontiguousarray(mask_left, dtype=np.bool_)
+    mr = np.ones((h, w), np.bool_) if mask_right is None else np.ascontiguousarray(mask_right, dtype=np.bool_)
     out = np.empty((h, w, int(num_disparities)), np.float32)
-    _cost_kernel(census_left, census_right, int(min_disparity), int(num_disparities), np.float32(0.5 * bits), out)
+    _cost_kernel(census_left, census_right, ml, mr, int(min_disparity), int(num_disparities), np.float32(0.5 * bits),
+                 out)
     return out
 
 
@@ -161,7 +168,7 @@ def _message(Lq, mq, acc, P1, P2):  # pragma: no cover - compiled
     acc[n - 1] += min(min(Lq[n - 1], Lq[n - 2] + P1), cap) - mq
 
 
-@numba.njit(cache=True, fastmath=True)
+@numba.njit(cache=True, fastmath=True, nogil=True)
 def _mgm_pass(C, S, sy, sx, oax, oay, obx, oby, P1, P2):  # pragma: no cover - compiled
     """One MGM recursion on a row-major scan (rows in the order ``sy``, columns ``sx``).
 
@@ -226,40 +233,62 @@ _PASSES = (
 )
 
 
-def mgm_aggregate(cost, *, P1: float, P2: float, n_paths: int = 8) -> np.ndarray:
+def mgm_aggregate(cost, *, P1: float, P2: float, n_paths: int = 8, threads: int | None = None) -> np.ndarray:
     """MGM aggregation ``S = sum_r L_r`` (float32, the shape of ``cost``) over 4 or 8 recursions.
 
-    ``cost[row, col, i]``: the matching cost of disparity index i.
+    ``cost[row, col, i]``: the matching cost of disparity index i. ``threads`` (default: 2 if
+    the machine has 2 or more cores, else 1): the recursions run in that many threads (the
+    kernels release the GIL), each adding into its own volume (one more volume per thread).
     """
     if n_paths not in (4, 8):
         raise InputError(f"n_paths = {n_paths!r}: expected 4 or 8")
     if not (0 <= P1 <= P2):
         raise InputError(f"P1 = {P1!r}, P2 = {P2!r}: expected 0 <= P1 <= P2")
     C = np.ascontiguousarray(cost, dtype=np.float32)
-    S = np.zeros_like(C)
     passes = _PASSES if n_paths == 8 else _PASSES[:4]
-    for transposed, sy, sx, (ax, ay), (bx, by) in passes:
-        if transposed:  # rows <-> cols: the offsets' (dx, dy) swap too
-            _mgm_pass(C.transpose(1, 0, 2), S.transpose(1, 0, 2), sy, sx, ay, ax, by, bx, np.float32(P1), np.float32(P2))
-        else:
-            _mgm_pass(C, S, sy, sx, ax, ay, bx, by, np.float32(P1), np.float32(P2))
+    n_threads = min(2, os.cpu_count() or 1) if threads is None else max(1, int(threads))
+
+    def run(group, S):
+        for transposed, sy, sx, (ax, ay), (bx, by) in group:
+            if transposed:  # rows <-> cols: the offsets' (dx, dy) swap too
+                _mgm_pass(C.transpose(1, 0, 2), S.transpose(1, 0, 2), sy, sx, ay, ax, by, bx, np.float32(P1),
+                          np.float32(P2))
+            else:
+                _mgm_pass(C, S, sy, sx, ax, ay, bx, by, np.float32(P1), np.float32(P2))
+        return S
+
+    if n_threads == 1:
+        return run(passes, np.zeros_like(C))
+    from concurrent.futures import ThreadPoolExecutor
+
+    groups = [passes[k::n_threads] for k in range(n_threads)]
+    with ThreadPoolExecutor(n_threads) as pool:
+        parts = list(pool.map(lambda g: run(g, np.zeros_like(C)), groups))
+    S = parts[0]
+    for part in parts[1:]:
+        S += part
     return S
 
 
 @numba.njit(cache=True)
-def _select(S, lo, uniq, tol, min_curv, ok_l, ok_r, disp, conf):  # pragma: no cover - compiled
-    """Winner-take-all both ways from one volume, left-right check, sub-pixel and confidence.
+def _select(S, C, max_cost, lo, uniq, tol, min_curv, ok_l, ok_r, ext_r, use_ext, disp, conf):  # pragma: no cover
+    """Winner-take-all, left-right check, sub-pixel and confidence.
 
+    The right-to-left winners are ``ext_r`` (disparity indices per right pixel, from the
+    mirrored pair) if ``use_ext``, else from the same volume. A winner at the first or last
+    disparity is counted (``n_at_edge``) and rejected: the minimum may lie outside the range.
     Returns (n_rejected_lr, n_rejected_unique, n_at_edge)."""
     h, w, nd = S.shape
-    best_l = np.full((h, w), -1, np.int64)
     best_r = np.full((h, w), -1, np.int64)
     n_lr = 0
     n_un = 0
     n_edge = 0
     for r in range(h):
+        if use_ext:
+            for xr in range(w):
+                best_r[r, xr] = ext_r[r, xr]
         # right-to-left winners from the same volume: for right pixel xr, min_i S[r, xr + lo + i, i]
-        for xr in range(w):
+        for xr in range(w if not use_ext else 0):
             bv = np.float32(np.inf)
             bi = -1
             for i in range(nd):
@@ -294,6 +323,12 @@ def _select(S, lo, uniq, tol, min_curv, ok_l, ok_r, disp, conf):  # pragma: no c
             xr = c - d
             if not (0 <= xr < w) or not ok_r[r, xr]:
                 continue
+            if C[r, c, bi] > max_cost:  # the winner's own cost is what unrelated pixels cost
+                n_un += 1
+                continue
+            if bi == 0 or bi == nd - 1:
+                n_edge += 1
+                continue
             br = best_r[r, xr]
             diff = abs(br - bi)
             if br < 0 or diff > tol:
@@ -302,14 +337,11 @@ def _select(S, lo, uniq, tol, min_curv, ok_l, ok_r, disp, conf):  # pragma: no c
             # sub-pixel: the equiangular (V-shaped) fit, only where the curve is well-conditioned
             off = 0.0
             curv = 0.0
-            if 0 < bi < nd - 1:
-                cm, cp = s[bi - 1], s[bi + 1]
-                slope = max(cm - bv, cp - bv)
-                curv = slope
-                if slope > min_curv:
-                    off = 0.5 * (cm - cp) / slope
-            else:
-                n_edge += 1
+            cm, cp = s[bi - 1], s[bi + 1]
+            slope = max(cm - bv, cp - bv)
+            curv = slope
+            if slope > min_curv:
+                off = 0.5 * (cm - cp) / slope
             disp[r, c] = np.float32(d + off)
             # confidence: left-right agreement x uniqueness x curvature, each in [0, 1]
             a = 1.0 - diff / (tol + 1.0)
@@ -336,6 +368,8 @@ def match_rectified(
     lr_max_diff_px: int = 2,
     min_curvature: float = 2.0,
     median_size: int = 5,
+    max_cost: float = 0.5,
+    lr_check: str = "full",
 ) -> RectifiedDisparity:
     """MGM disparities of a rectified pair (or tile): plain arrays in, disparity + confidence out.
 
@@ -364,6 +398,15 @@ def match_rectified(
     min_curvature : float
         Sub-pixel refinement only where the cost rises by more than this (aggregated cost
         units) to the steeper neighbour; elsewhere the whole-pixel winner is kept.
+    max_cost : float
+        Reject a winner whose own census cost exceeds this share of the census bits (two
+        unrelated pixels differ in half the bits): it was chosen by the smoothness alone,
+        e.g. a pixel whose match lies outside the other frame.
+    lr_check : {"full", "volume"}
+        ``"full"``: the right-to-left winners from MGM on the mirrored pair (twice the time;
+        the only check that catches pixels whose match lies just outside the other frame's
+        footprint, where one volume's two winners agree); ``"volume"``: from the same
+        aggregated volume (Hirschmüller 2008, free).
     median_size : int
         Odd window (px) of the NaN-aware median filter applied to the valid disparities
         (1 = none): it removes the noise of the V-shaped fit without moving depth edges
@@ -391,12 +434,23 @@ def match_rectified(
     bits = int(census_window[0]) * int(census_window[1]) - 1
     cl = census_transform(fa, window=census_window)
     cr = census_transform(fb, window=census_window)
-    C = cost_volume(cl, cr, min_disparity=int(min_disparity), num_disparities=num, bits=bits)
+    C = cost_volume(cl, cr, min_disparity=int(min_disparity), num_disparities=num, bits=bits, mask_left=ml,
+                    mask_right=mr)
+    if lr_check == "full":  # the right-to-left winners of the mirrored pair (same disparity range)
+        Cm = cost_volume(np.ascontiguousarray(cr[:, ::-1]), np.ascontiguousarray(cl[:, ::-1]), min_disparity=int(min_disparity),
+                         num_disparities=num, bits=bits, mask_left=mr[:, ::-1], mask_right=ml[:, ::-1])
+        ext = np.ascontiguousarray(np.argmin(mgm_aggregate(Cm, P1=P1, P2=P2, n_paths=n_paths), axis=2)[:, ::-1])
+        del Cm
+    elif lr_check == "volume":
+        ext = np.zeros((1, 1), np.int64)
+    else:
+        raise InputError(f"lr_check = {lr_check!r}: expected 'full' (the mirrored pair, 2x the time) or 'volume'")
     S = mgm_aggregate(C, P1=P1, P2=P2, n_paths=n_paths)
     disp = np.empty((h, w), np.float32)
     conf = np.empty((h, w), np.float32)
-    n_lr, n_un, n_edge = _select(S, int(min_disparity), np.float32(uniqueness), int(lr_max_diff_px),
-                                 np.float32(min_curvature * n_paths), ml, mr, disp, conf)
+    n_lr, n_un, n_edge = _select(S, C, np.float32(max_cost * bits), int(min_disparity), np.float32(uniqueness),
+                                 int(lr_max_diff_px), np.float32(min_curvature * n_paths), ml, mr,
+                                 ext.astype(np.int64), lr_check == "full", disp, conf)
     rr, cc = np.nonzero(np.isfinite(disp))
     idx = np.clip(np.rint(disp[rr, cc]).astype(np.int64) - int(min_disparity), 0, num - 1)
     winner_cost = float(np.median(C[rr, cc, idx]) / bits) if len(rr) else 1.0
@@ -408,7 +462,7 @@ def match_rectified(
         _nan_median(disp, median_size // 2, out)
         disp = out
     n_valid = int(np.isfinite(disp).sum())
-    edge = n_edge / n_valid if n_valid else 0.0
+    edge = n_edge / (n_valid + n_edge) if n_valid + n_edge else 0.0
     frac = n_valid / max(searchable_pixels(ml, mr, int(min_disparity), num), 1)
     return RectifiedDisparity(disp, conf, int(n_lr), int(n_un), edge, frac,
                               diagnose(edge, frac, int(min_disparity), num, winner_cost=winner_cost), winner_cost)

@@ -81,17 +81,16 @@ def test_mgm_on_a_constant_cost_slope_keeps_the_winner():
 def test_mgm_beats_opencv_sgbm_on_the_motorcycle():
     """Middlebury motorcycle (whole pair), visible pixels (not occluded by the truth's
     z-buffer), search [0, 64) px for both: MGM (its own V-fit + median sub-pixel) has a
-    coverage >= SGBM's, bad-2 with holes counted as bad at least 10 % lower, bad-1 at least
-    9 % lower (issue 16 asks 10 %: measured 9.6 %), and bad-0.5 on matched pixels no worse
-    (measured: coverage 0.9736 vs 0.9732, bad-1 holes 0.0714 vs 0.0789, bad-2 holes 0.0533
-    vs 0.0616, bad-0.5 matched 0.094 vs 0.111)."""
+    coverage >= SGBM's, bad-1 and bad-2 with holes counted as bad at least 10 % lower, and
+    bad-0.5 on matched pixels no worse (measured: coverage 0.977 vs 0.973, bad-1 holes 0.069
+    vs 0.079, bad-2 holes 0.051 vs 0.062, bad-0.5 matched 0.097 vs 0.111)."""
     left, right, gt = _motorcycle()
     res = match_rectified(left, right, min_disparity=0, num_disparities=64)
     sg = _sgbm_peer(left, right, 0, 64)
     vis = region_masks(gt)["visible"]
     m, s = disparity_metrics(res.disparity, gt, region=vis), disparity_metrics(sg, gt, region=vis)
     assert m["coverage"] >= s["coverage"]
-    assert m["bad_1_holes"] <= 0.91 * s["bad_1_holes"]
+    assert m["bad_1_holes"] <= 0.9 * s["bad_1_holes"]
     assert m["bad_2_holes"] <= 0.9 * s["bad_2_holes"]
     assert m["bad_0.5_matched"] <= s["bad_0.5_matched"]
     assert res.diagnostics == ()

@@ -49,7 +49,7 @@ class RectifiedDisparity:
         ``col_left - col_right`` (px), NaN where there is no valid match.
     confidence : (H, W) float32 ndarray
         In [0, 1] where valid (0 elsewhere): the product of the left-right agreement
-        ``1 - |d_l - d_r| / (tol + 1)``, the uniqueness ``1 - S_1 / S_2`` scaled to [0, 1]
+        ``1 - |d_l - d_r| / (tol + 1)``, the uniqueness ``(1 - S_1 / S_2) / 0.1`` clipped to [0, 1]
         and the cost curvature scaled to [0, 1] (see :func:`match_rectified`).
     n_rejected_lr : int
         Pixels with a winner that the left-right check rejected.
@@ -346,7 +346,7 @@ def _select(S, C, max_cost, lo, uniq, tol, min_curv, ok_l, ok_r, ext_r, use_ext,
             # confidence: left-right agreement x uniqueness x curvature, each in [0, 1]
             a = 1.0 - diff / (tol + 1.0)
             u = 1.0 - bv / sv if sv < np.inf and sv > 0 else 1.0
-            u = min(max(u / (1.0 - uniq) if uniq < 1.0 else 1.0, 0.0), 1.0)
+            u = min(max(u / 0.1, 0.0), 1.0)  # a 10 % gap to the second best: fully unique
             k = min(curv / (4.0 * min_curv), 1.0) if min_curv > 0 else 1.0
             conf[r, c] = np.float32(a * (0.5 + 0.5 * u) * (0.5 + 0.5 * k))
     return n_lr, n_un, n_edge
@@ -364,7 +364,7 @@ def match_rectified(
     P1: float = 8.0,
     P2: float = 64.0,
     n_paths: int = 8,
-    uniqueness: float = 0.97,
+    uniqueness: float = 1.0,
     lr_max_diff_px: int = 2,
     min_curvature: float = 2.0,
     median_size: int = 5,
@@ -392,7 +392,9 @@ def match_rectified(
         MGM recursions.
     uniqueness : float
         A winner is kept when its aggregated cost is below ``uniqueness`` times the best cost
-        outside its +-1 px neighbourhood.
+        outside its +-1 px neighbourhood (1 = off, the default: with the mirrored left-right
+        check the test only removes correct matches; on the motorcycle 0.97 costs 0.4 % of
+        the visible pixels and raises bad-1 with holes from 0.069 to 0.071).
     lr_max_diff_px : int
         Largest difference (px) between the left and the right winner.
     min_curvature : float

@@ -1,5 +1,5 @@
 """Matching: SIFT tie points, tracks across frames, epipolar rectification from known poses,
-dense matching (StereoSGBM with left-right check and sub-pixel refinement).
+dense matching (StereoSGBM or More Global Matching, with left-right check and sub-pixel refinement).
 
 Plain ndarrays in and out, keyword-only options; see ``docs/sections/match.md``.
 
@@ -8,7 +8,14 @@ store S and R_object_from_camera with the camera looking along -Z, y up (convert
 OpenCV's y-down/+Z camera frame by ``diag(1, -1, -1)`` where OpenCV is called).
 """
 
-from monostereo.match.dense import DenseMatches, dense_match, dense_points, sgbm_memory_bytes
+from monostereo.match.dense import (
+    DenseMatches,
+    DenseMatchWarning,
+    dense_match,
+    dense_points,
+    match_rectified_pair,
+    sgbm_memory_bytes,
+)
 from monostereo.match.epipolar import (
     fundamental_from_poses,
     opencv_extrinsics,
@@ -51,4 +58,6 @@ __all__ = [
     "dense_match",
     "dense_points",
     "sgbm_memory_bytes",
+    "DenseMatchWarning",
+    "match_rectified_pair",
 ]

@@ -634,12 +634,13 @@ def dense_match(
     lo, num = rp.min_disparity, rp.num_disparities
     need = sgbm_memory_bytes(w, h, num) * (4 if matcher == "mgm" else 1)
     near, far = rp.depth_range_m
-    if need > max_memory_bytes or num >= w:
+    w_frame = int(rp.camera.image_size[0])  # the canvas may be wider than a frame (it holds both)
+    if need > max_memory_bytes or num >= min(w, w_frame):
         raise DataError(
             f"the disparity search range [{lo}, {lo + num}) px ({num} disparities, from depth_range_m "
             f"= ({near:g}, {far:g}) m) on a {w} x {h} px rectified pair would need "
             f"{need / 1024**2:.0f} MiB (limit {max_memory_bytes / 1024**2:.0f} MiB) and must be "
-            f"narrower than the image ({w} px): narrow depth_range_m to the terrain actually "
+            f"narrower than the image ({min(w, w_frame)} px): narrow depth_range_m to the terrain actually "
             "expected, tile the images, or raise max_memory_bytes"
         )
     res = match_rectified_pair(

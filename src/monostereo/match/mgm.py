@@ -572,8 +572,10 @@ def diagnose(at_range_edge: float, fraction_valid: float, min_disparity: int, nu
     if fraction_valid < MATCH_FRACTION_WARN or winner_cost > WINNER_COST_WARN:
         out.append(
             f"only {100 * fraction_valid:.1f} % of the searchable pixels found a consistent match (expected "
-            f"> {100 * MATCH_FRACTION_WARN:g} %), at a median cost of {winner_cost:.2f} of the census bits "
-            f"(expected < {WINNER_COST_WARN:g}): the likely cause is a reversed base (left and right images, "
+            f"> {100 * MATCH_FRACTION_WARN:g} %)"
+            + (f", at a median cost of {winner_cost:.2f} of the census bits (expected < {WINNER_COST_WARN:g})"
+               if np.isfinite(winner_cost) else "")
+            + ": the likely cause is a reversed base (left and right images, "
             "or the poses of frames 1 and 2, swapped) or a wrong pose: swap them back or check the poses"
         )
     return tuple(out)

@@ -345,6 +345,37 @@ def _continuous(d, block, max_step_px=2.0):
     return fin & ((dmax - dmin) <= max_step_px)
 
 
+def _footprint_distance(mask) -> np.ndarray:
+    """Distance (px) of every pixel inside ``mask`` to its nearest pixel outside (the image's
+    own border does not count: only footprint edges inside the canvas)."""
+    m = cv2.copyMakeBorder(mask.astype(np.uint8), 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=1)
+    if m.all():
+        return np.full(mask.shape, np.inf, np.float32)
+    return cv2.distanceTransform(m, cv2.DIST_L2, 3)[1:-1, 1:-1]
+
+
+def _edge_distance_weighting(d, conf, valid, mask_left, mask_right) -> None:
+    """In place: matches on the outermost pixel ring of either footprint (distance <= 1.5 px:
+    the 3 x 3 pre-filter already reaches outside) are dropped; within 3.5 px the confidence
+    is scaled by ``clip((dist - 0.5) / 3, 0.5, 1)``.
+
+    Measured on the rendered 512 px scene of ``benchmarks/dense.py`` (errors against the
+    ray-cast truth, by the distance of a match to the nearer footprint edge): <= 1.5 px:
+    3.8 % of the matches off by > 1 px, RMS 0.43 px; 1.5-2.5 px: 0.7 %, 0.34 px; 2.5-3.5 px:
+    0.2 %, 0.27 px; beyond 8 px: 0.2 %, 0.21 px.
+    """
+    if not valid.any():
+        return
+    d1 = _footprint_distance(mask_left)
+    d2 = _footprint_distance(mask_right)
+    rr, cc = np.nonzero(valid)
+    xr = np.clip(np.rint(cc - d[rr, cc]).astype(np.int64), 0, d.shape[1] - 1)
+    dist = np.minimum(d1[rr, cc], d2[rr, xr])
+    drop = dist <= 1.5
+    valid[rr[drop], cc[drop]] = False
+    conf[rr, cc] *= np.clip((dist - 0.5) / 3.0, 0.5, 1.0).astype(np.float32)
+
+
 def match_rectified_pair(
     left,
     right,
@@ -489,7 +520,13 @@ def match_rectified_pair(
         fr = ((fb - np.float32(lims[1][0])) * scales[1]).astype(np.float32)
         d = np.where(valid, d, np.nan).astype(np.float32)
         refined = _refine(fl, fr, d, refine_block, subpixel)
-        _take_refined(d, refined, _continuous(d, refine_block), valid)
+        # only where the refinement window is inside frame 1's footprint (the filled grey
+        # values outside it would steer the step) and its disparities are continuous
+        k = np.ones((refine_block, refine_block), np.uint8)
+        inner = cv2.erode(ml.astype(np.uint8), k, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+        _take_refined(d, refined, inner & _continuous(d, refine_block), valid)
+    valid &= np.isfinite(d)
+    _edge_distance_weighting(d, conf, valid, ml, mr)
     d = np.where(valid, d, np.nan).astype(np.float32)
     conf = np.where(valid, conf, 0.0).astype(np.float32)
     frac = float(valid.sum() / max(searchable_pixels(ml, mr, lo, num), 1))

@@ -366,14 +366,22 @@ def _edge_distance_weighting(d, conf, valid, mask_left, mask_right) -> None:
     """
     if not valid.any():
         return
-    d1 = _footprint_distance(mask_left)
-    d2 = _footprint_distance(mask_right)
-    rr, cc = np.nonzero(valid)
-    xr = np.clip(np.rint(cc - d[rr, cc]).astype(np.int64), 0, d.shape[1] - 1)
-    dist = np.minimum(d1[rr, cc], d2[rr, xr])
-    drop = dist <= 1.5
-    valid[rr[drop], cc[drop]] = False
-    conf[rr, cc] *= np.clip((dist - 0.5) / 3.0, 0.5, 1.0).astype(np.float32)
+    _edge_weight_kernel(d, conf, valid, _footprint_distance(mask_left), _footprint_distance(mask_right))
+
+
+@numba.njit(cache=True)
+def _edge_weight_kernel(d, conf, valid, d1, d2):  # pragma: no cover - compiled
+    h, w = d.shape
+    for r in range(h):
+        for c in range(w):
+            if not valid[r, c]:
+                continue
+            xr = min(max(np.int64(np.rint(c - d[r, c])), 0), w - 1)
+            dist = min(d1[r, c], d2[r, xr])
+            if dist <= 1.5:
+                valid[r, c] = False
+            elif dist < 3.5:
+                conf[r, c] *= np.float32(max((dist - 0.5) / 3.0, 0.5))
 
 
 def match_rectified_pair(
@@ -467,6 +475,7 @@ def match_rectified_pair(
     fa, fb = _fill_rows(a, ml), _fill_rows(b, mr)  # windows at a footprint edge see texture
     if subpixel == "auto":
         subpixel = "lk"
+    cont = None  # the continuity map of the matcher's disparities (SGBM computes it for its confidence)
     if matcher == "mgm":
         res = match_rectified(fa, fb, min_disparity=lo, num_disparities=num, mask_left=ml, mask_right=mr,
                               **(mgm_options or {}))
@@ -524,7 +533,7 @@ def match_rectified_pair(
         # values outside it would steer the step) and its disparities are continuous
         k = np.ones((refine_block, refine_block), np.uint8)
         inner = cv2.erode(ml.astype(np.uint8), k, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
-        _take_refined(d, refined, inner & _continuous(d, refine_block), valid)
+        _take_refined(d, refined, inner & (_continuous(d, refine_block) if cont is None else cont), valid)
     valid &= np.isfinite(d)
     _edge_distance_weighting(d, conf, valid, ml, mr)
     d = np.where(valid, d, np.nan).astype(np.float32)

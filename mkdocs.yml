@@ -17,6 +17,7 @@ nav:
   - Error budget: budget.md
   - Spinning body: spin.md
   - Matching: matching.md
+  - Dense matching: dense-matching.md
   - Products: products.md
   - Planets and orbits: planets.md
   - "Real data: Apollo 15": real-data-apollo15.md

@@ -415,7 +415,7 @@ def test_inertial_and_table_laws():
 
 
 def test_velocity_attitude_in_rotating_mars_frame_needs_more_than_one_angle():
-    """SPEC §2 item 4: in the body-fixed frame of a rotating planet the relative motion is not
+    """paper §2.4: in the body-fixed frame of a rotating planet the relative motion is not
     planar, so the tangent-following camera also turns about X and Z between frames. Measured
     for a 400 km polar orbit of Mars over 60 s: kappa ~ -0.013 deg (2.3e-4 rad), versus
     < 1e-12 rad for the same orbit in the inertial frame."""

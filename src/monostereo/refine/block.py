@@ -33,7 +33,7 @@ bend the others; (2) the outlier tests: an observation whose normalised residual
 covariance of every pose and point.
 
 Convention:
-    R = R_object_from_camera (active; SPEC §3). A frame's correction ``(dS, w)`` acts as
+    R = R_object_from_camera (active; docs/conventions.md). A frame's correction ``(dS, w)`` acts as
     ``S = S + dS`` and ``R = Exp(w) @ R`` with ``w`` in object axes. The attitude prior
     residual is ``e = Log(R_prior^T R)`` (a rotation vector in CAMERA axes, rad) minus the
     drift model ``sum_k c_k tau^k`` (``tau`` = time scaled to [-1, 1] over the strip); the

@@ -21,14 +21,15 @@ from pathlib import Path
 import numpy as np
 
 from monostereo.planet import get_body
-from monostereo.products.dem import dem_error_stats, read_dem, resample_to_grid
+from monostereo.io.products import read_dem
+from monostereo.products.dem import dem_error_stats, resample_to_grid
 
 
 def compare(out_a: Path, out_b: Path) -> tuple[dict, np.ndarray, object]:
-    ga, za, _ = read_dem(out_a / "dem_lonlat.tif")
-    _, sa, _ = read_dem(out_a / "dem_lonlat_sigma.tif")
-    gb, zb, _ = read_dem(out_b / "dem_lonlat.tif")
-    _, sb, _ = read_dem(out_b / "dem_lonlat_sigma.tif")
+    a, b = read_dem(out_a / "dem_lonlat.tif", georeferenced=True), read_dem(out_b / "dem_lonlat.tif", georeferenced=True)
+    ga, za, gb, zb = a.grid, a.z, b.grid, b.z
+    sa = read_dem(out_a / "dem_lonlat_sigma.tif", georeferenced=True).z
+    sb = read_dem(out_b / "dem_lonlat_sigma.tif", georeferenced=True).z
     zb_a = resample_to_grid(gb, zb, ga)
     sb_a = resample_to_grid(gb, sb, ga)
     d = za - zb_a

@@ -229,7 +229,8 @@ def test_from_resumes_and_reuses_earlier_stages(recon, tmp_path):
 def test_failed_product_writer_leaves_no_products_record(recon, tmp_path, monkeypatch):
     """A product writer failing while the report renders (the writers run alongside it): the
     error reaches the caller, neither the products nor the report record is saved (stages 1-6
-    stay), no cloud.ply is left, and --from 7 then completes (DEVELOPING.md: atomic outputs)."""
+    stay), no product at all appears (they are switched in together: docs/robustness.md), and
+    --from 7 then completes (DEVELOPING.md: atomic outputs)."""
     import monostereo.io.cloud as cloud
 
     _, job, result = recon
@@ -243,7 +244,8 @@ def test_failed_product_writer_leaves_no_products_record(recon, tmp_path, monkey
     with pytest.raises(DataError, match="disk full"):
         reconstruct(job, out, start=7)
     assert sorted(p.name for p in (out / "stages").iterdir()) == [f"{k:02d}_{n}" for k, n in STAGES if k < 7]
-    assert not (out / "cloud.ply").exists() and (out / "cloud.las").is_file()
+    assert not (out / "cloud.ply").exists() and not (out / "cloud.las").exists()
+    assert sorted(p.name for p in out.iterdir()) == ["stages"]  # no run folder, lock or temporary file left
     monkeypatch.undo()
     reconstruct(job, out, start=7)
     assert (out / "stages" / "07_products").is_dir() and (out / "cloud.ply").is_file()

@@ -22,7 +22,7 @@ from typer.testing import CliRunner
 
 from monostereo import project
 from monostereo.cli.main import app
-from monostereo.errors import ConfigError
+from monostereo.errors import InputError, ConfigError
 from monostereo.io.raster import read_geotiff, read_image
 from monostereo.geometry.rotation import axis_angle_from_rotation
 from monostereo.pipeline.simulate import (
@@ -60,7 +60,7 @@ def test_default_manifest_matches_the_truth(tmp_path):
     """The manifest's poses project the check points onto their recorded pixels; the truth DEM reads back."""
     m = simulate_default(tmp_path / "sim", size=96, render={"samples_per_pixel": 1}, check_points={"count": 20})
     assert listing(tmp_path) == ["sim"]  # no temporary folder left behind
-    assert listing(tmp_path / "sim") == ["check_points.csv", "frame_01.png", "frame_02.png", "manifest.json",
+    assert listing(tmp_path / "sim") == ["check_points.csv", "frame_01.png", "frame_02.png", "manifest.json", "products.json",
                                          "scene.toml", "truth_dem.tif"]
     data = json.loads((tmp_path / "sim" / "manifest.json").read_text())
     assert data["schema"] == "monostereo.simulation/1" and data["product_frame"]["body"] == "Moon"
@@ -204,7 +204,7 @@ def test_rerun_replaces_a_simulation_but_not_other_folders(tmp_path):
     other = tmp_path / "other"
     other.mkdir()
     (other / "keep.txt").write_text("x")
-    with pytest.raises(ConfigError, match="not a simulation folder"):
+    with pytest.raises(InputError, match="did not write"):
         run_scene(scene, other)
     assert listing(other) == ["keep.txt"]
 

@@ -57,11 +57,36 @@ def user_errors(func: Callable) -> Callable:
             fail(str(exc))
         except FileNotFoundError as exc:
             fail(f"file not found: {exc.filename}: check the path")
+        except OSError as exc:  # unwritable, a file where a folder should be, disk full, ...
+            fail(os_error_message(exc))
+        except UnicodeDecodeError as exc:
+            fail(f"a file is not UTF-8 text ({exc.reason} at byte {exc.start}): save it as UTF-8")
+        except RecursionError:  # pragma: no cover - pathological nesting in a file
+            fail("an input file is nested too deeply to read")
         except KeyboardInterrupt:  # pragma: no cover - interactive only
             typer.echo("interrupted", err=True)
             sys.exit(130)
 
     return wrapper
+
+
+def os_error_message(exc: OSError) -> str:
+    """One line for an operating-system error: what failed on which path, and a fix."""
+    import errno
+
+    path = exc.filename if exc.filename is not None else "?"
+    what = exc.strerror or type(exc).__name__
+    hint = {
+        errno.EACCES: "give a path you can write (or read)",
+        errno.EPERM: "give a path you can write (or read)",
+        errno.EROFS: "the file system is read-only: give a path on a writable one",
+        errno.ENOSPC: "free some space or give another --out",
+        errno.EISDIR: "it is a folder: give a file name",
+        errno.ENOTDIR: "a part of the path is a file, not a folder: check the path",
+        errno.EEXIST: "it exists: give another name",
+        errno.ENAMETOOLONG: "give a shorter path",
+    }.get(exc.errno, "check the path")
+    return f"{path}: {what}: {hint}"
 
 
 def parse_vector(text: str, *, name: str, length: int = 3) -> np.ndarray:

@@ -87,6 +87,7 @@ def register(app: typer.Typer) -> None:
         from_: int = typer.Option(1, "--from", help="First stage to run (1 load .. 8 report); earlier stages are read from OUT/stages."),
         json_: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
         quiet: bool = typer.Option(False, "--quiet", help="No progress lines."),
+        overwrite: bool = typer.Option(False, "--overwrite", help="Accept an --out holding other files: replace only reconstruct's own products, leave the rest."),
     ) -> None:
         """Reconstruct the surface from two frames of one camera and its trajectory
         (S1, D, S2, an ephemeris CSV or a TLE).
@@ -94,11 +95,17 @@ def register(app: typer.Typer) -> None:
         Stages: 1 load, 2 tilt, 3 tiepoints, 4 refine, 5 dense, 6 intersect, 7 products,
         8 report. Products in OUT: cloud.las, cloud.ply, dem.tif, dem_sigma.tif,
         dem_count.tif, dem_lonlat.tif and dem_lonlat_sigma.tif (planet-centred jobs),
-        ortho.tif, hillshade.png, tiepoints.csv, report.html, summary.json.
+        ortho.tif, hillshade.png, tiepoints.csv, report.html, summary.json, products.json
+        (sha256 of every file, run id). The products appear together when the run ends; OUT
+        is locked meanwhile. With --from N, a stage before N whose inputs changed is rerun.
         """
         from monostereo.pipeline.reconstruct import reconstruct
 
-        result = reconstruct(job, out, start=from_, progress=stage_printer(not (quiet or json_)))
+        result = reconstruct(job, out, start=from_, progress=stage_printer(not (quiet or json_)), overwrite=overwrite)
+        if not (quiet or json_):
+            s = result.summary
+            typer.echo(f"stages reused: {', '.join(s['stages_reused']) or 'none'}; rerun: {', '.join(s['stages_rerun'])}",
+                       err=True)
         if json_:
             print_json(result.summary)
             return

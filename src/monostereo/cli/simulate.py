@@ -29,12 +29,13 @@ def register(app: typer.Typer) -> None:
     @user_errors
     def simulate(
         scene: Path = typer.Argument(None, help="Scene file (TOML). Omit with --default."),
-        out: Path = typer.Option(..., "--out", help="Output folder (created; a previous simulation there is replaced)."),
+        out: Path = typer.Option(..., "--out", help="Output folder (created; a previous simulation's products there are replaced; a folder holding other files is refused without --overwrite)."),
         default: bool = typer.Option(False, "--default", help="Run the default scene (the Moon, 50 km, 2 frames)."),
         size: int = typer.Option(None, "--size", help="Frame width in pixels (field of view kept)."),
         seed: int = typer.Option(None, "--seed", help="Override the scene's seed (noise, inertial unit, check points)."),
         json_: bool = typer.Option(False, "--json", help="Print a JSON summary."),
         quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
+        overwrite: bool = typer.Option(False, "--overwrite", help="Accept an --out holding other files: replace only simulate's own products, leave the rest."),
     ) -> None:
         """Render the frames of one camera on a moving spacecraft, with the truth.
 
@@ -55,12 +56,13 @@ def register(app: typer.Typer) -> None:
                     bar.update(task, completed=done, total=total)
 
             if default:
-                manifest = simulate_default(out, size=1024 if size is None else size, seed=seed, progress=progress)
+                manifest = simulate_default(out, size=1024 if size is None else size, seed=seed, progress=progress,
+                                            overwrite=overwrite)
             else:
                 cfg = load_scene(scene)
                 if size is not None:
                     cfg = with_image_size(cfg, size)
-                manifest = run_scene(cfg, out, seed=seed, progress=progress)
+                manifest = run_scene(cfg, out, seed=seed, progress=progress, overwrite=overwrite)
         summary = manifest.summary()
         if json_:
             print_json(summary)

@@ -45,7 +45,7 @@ from monostereo.errors import ConfigError, DataError, DegenerateGeometryError, M
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose, depth, project
 from monostereo.io.reconstruct_job import ReconstructJob, load_reconstruct_job
-from monostereo.pipeline.stages import clear_stages_from, load_stage, save_stage
+from monostereo.pipeline.stages import clear_stages_from, inputs_digest, load_stage, recorded_inputs, save_stage
 
 __all__ = [
     "STAGES",
@@ -1161,6 +1161,64 @@ def _stage_report(job, camera, images, tilt, tie, refine, dense, inter, prod, pf
 
 
 # ----------------------------------------------------------------------------------------
+# what each stage reads (the resume reruns every stage whose inputs changed)
+# ----------------------------------------------------------------------------------------
+#: The job keys each stage reads ("section" or "section.key"); each stage's digest also
+#: chains the digest of the stage before it (whose record it reads). An ``options`` key not
+#: named here (a new one) counts as read by stages 3-8.
+STAGE_INPUTS: dict[str, tuple[str, ...]] = {
+    "load": ("camera", "frames"),
+    "tilt": ("frames", "trajectory", "planet", "attitude"),
+    "tiepoints": ("camera", "options.height_range_m", "options.depth_range_m", "options.max_features"),
+    "refine": ("camera", "attitude", "options.refine", "options.refine_mode", "options.refine_max_points",
+               "options.tie_sigma_px"),
+    "dense": ("options.height_range_m", "options.depth_range_m", "options.dense_step_px", "options.dense_block_px"),
+    "intersect": ("options.model", "options.min_angle_deg", "options.dense_sigma_px"),
+    "products": ("outputs", "options.dem_spacing_m", "options.dense_step_px", "options.fill_holes_cells"),
+    "report": ("truth", "options.dense_sigma_px"),
+}
+
+
+def _file_digest(path: Path) -> str:
+    from monostereo.io.atomic import sha256_of
+
+    try:
+        return sha256_of(path)
+    except OSError:
+        return "missing"
+
+
+def stage_digests(job: ReconstructJob) -> dict[str, str]:
+    """The digest of the inputs of every stage (:data:`STAGE_INPUTS`, chained), by name.
+
+    Files are digested by content: the frames (stage 1), the attitude table (stage 2), the
+    truth DEM (stage 8); the ephemeris/TLE enter through the resolved trajectory values."""
+    dump = job.model_dump(mode="json")
+    named = {k.split(".", 1)[1] for keys in STAGE_INPUTS.values() for k in keys if k.startswith("options.")}
+    unnamed = sorted(set(dump.get("options", {})) - named)
+    extra = {"load": [_file_digest(p) for p in job.image_paths]}
+    if job.attitude.table:
+        extra["tilt"] = [_file_digest(job.resolve(job.attitude.table))]
+    if job.truth is not None and job.truth.dem:
+        extra["report"] = [_file_digest(job.resolve(job.truth.dem))]
+    out, previous = {}, ""
+    for k, name in STAGES:
+        parts = {}
+        for key in STAGE_INPUTS[name]:
+            sec, _, sub = key.partition(".")
+            v = dump.get(sec)
+            parts[key] = v.get(sub) if sub and isinstance(v, dict) else v
+        if k >= 3:
+            parts.update({f"options.{u}": dump["options"][u] for u in unnamed})
+        previous = out[name] = inputs_digest(name, parts, extra.get(name, []), previous)
+    return out
+
+
+#: Files the report stage writes (a resume from stage 8 carries the other products over).
+_REPORT_FILES = ("report.html", "figures", "summary.json")
+
+
+# ----------------------------------------------------------------------------------------
 # the driver
 # ----------------------------------------------------------------------------------------
 @dataclass
@@ -1185,7 +1243,8 @@ class ReconstructionResult:
 ProgressFn = Callable[[int, int, str, float | None], None]
 
 
-def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = None) -> ReconstructionResult:
+def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = None,
+                overwrite: bool = False) -> ReconstructionResult:
     """Run the reconstruction stages ``start`` .. 8 (earlier stages are read from ``OUT/stages``).
 
     Parameters
@@ -1195,10 +1254,16 @@ def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = N
     out_dir : path
         Output folder (created): products, report, ``stages/``.
     start : int
-        First stage to run (1-8); the records of stages ``< start`` must exist.
+        First stage to run (1-8); the records of stages ``< start`` must exist. A stage
+        before ``start`` whose inputs changed since its record was written (the digests of
+        :func:`stage_digests`) is rerun, with every stage after it; the summary names the
+        stages reused and rerun.
     progress : callable, optional
         ``progress(stage, n_stages, name, seconds)``: ``seconds`` None when a stage starts,
         its duration when it ends.
+    overwrite : bool
+        Accept an output folder holding files reconstruct did not write
+        (:class:`monostereo.io.atomic.OutputFolder`; they are left alone).
 
     Returns
     -------
@@ -1219,18 +1284,43 @@ def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = N
     if not (isinstance(start, int) and 1 <= start <= n):
         raise ConfigError(f"--from {start!r}: give a stage number 1-{n} ({', '.join(f'{k} {s}' for k, s in STAGES)})")
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    from monostereo.io.atomic import OutputFolder
     from monostereo.io.jobfile import camera_from_config
 
     camera = camera_from_config(job.camera)
     _pitch(camera)
+    if job.truth is not None and job.truth.dem and not job.resolve(job.truth.dem).is_file():
+        raise ConfigError(f"truth.dem = {job.truth.dem!r}: file {str(job.resolve(job.truth.dem))!r} does not exist; "
+                          "check the path (relative to the job file) or remove the key")
+    with OutputFolder(out, command="reconstruct", overwrite=overwrite, internal=("stages",)) as folder:
+        return _run_stages(job, camera, out, folder, start, progress)
+
+
+def _run_stages(job, camera, out: Path, folder, start: int, progress) -> ReconstructionResult:
+    """The stages of :func:`reconstruct` inside its locked output folder: records in
+    ``OUT/stages``, products in the run folder, switched in at the end."""
+    n = len(STAGES)
     records: dict = {}
     classes = {"load": LoadStage, "tilt": TiltStage, "tiepoints": TieStage, "refine": RefineStage, "dense": DenseStage,
                "intersect": IntersectStage, "products": ProductsStage, "report": ReportStage}
+    digests = stage_digests(job)
+    asked = start
+    for k, name in STAGES:  # a stage before --from is reused only when its inputs are the same
+        if k >= start:
+            break
+        if recorded_inputs(out, k, name) != digests[name]:
+            start = k
+            break
     for k, name in STAGES:
         if k < start:
             records[name] = load_stage(out, k, name, classes[name])
     clear_stages_from(out, start)
+    reused = [name for k, name in STAGES if k < start]
+    rerun = [name for k, name in STAGES if k >= start]
+    prod_dir = folder.run_dir
+    if start > 7:  # the products stage is reused: its files come over unchanged
+        prev = folder.previous or {"files": {}}
+        folder.carry(f for f in prev["files"] if f.split("/", 1)[0] not in _REPORT_FILES)
     timings: dict[str, float] = {}
     images = None
     if start > 1:
@@ -1248,7 +1338,7 @@ def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = N
     saved: list = []
 
     def save(k: int, name: str, rec) -> None:
-        saved.append(recorder.submit(save_stage, out, k, name, rec))
+        saved.append(recorder.submit(save_stage, out, k, name, rec, inputs=digests[name]))
 
     def run(k: int, name: str, fn, save_record: bool = True):
         if progress:
@@ -1297,23 +1387,28 @@ def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = N
                                                       r["tilt"].frame))
             elif name == "products":
                 def _products():
-                    rec, files = _stage_products(job, camera, images, r["refine"], r["intersect"], pf, out, writers)
+                    rec, files = _stage_products(job, camera, images, r["refine"], r["intersect"], pf, prod_dir, writers)
                     product_files.update(files)
                     if job.outputs.observations:
-                        rec.paths["tiepoints_csv"] = _write_tie_observations(job, camera, r["tiepoints"], out)
+                        rec.paths["tiepoints_csv"] = _write_tie_observations(job, camera, r["tiepoints"], prod_dir)
                     return rec
 
                 run(k, name, _products, save_record=False)  # saved when its files are complete (below)
             elif name == "report":
                 run(k, name, lambda: _stage_report(job, camera, images, r["tilt"], r["tiepoints"], r["refine"],
-                                                   r["dense"], r["intersect"], r["products"], pf, out, timings),
+                                                   r["dense"], r["intersect"], r["products"], pf, prod_dir, timings),
                     save_record=False)
                 if start <= 7:  # join the product writers; the time waited counts for the products
                     t0 = time.perf_counter()
                     _finish_products(records["products"], product_files)
+                    paths = records["products"].paths
+                    paths.update({key: str(folder.final_path(v)) for key, v in paths.items()})
                     save(7, "products", records["products"])
                     timings["products"] += time.perf_counter() - t0
-                save(k, name, records["report"])
+                rep = records["report"]
+                if rep.report:
+                    rep.report = str(folder.final_path(rep.report))
+                save(k, name, rep)
     finally:
         writers.shutdown(wait=True)  # after an error: the running writers end (atomic files) first
         recorder.shutdown(wait=True)  # and the records of the stages that completed are written
@@ -1321,15 +1416,17 @@ def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = N
         f.result()  # re-raises a failed write
     summary = _summary(job, records, timings, out)
     summary["resumed_from_stage"] = start
-    if records["load"].digest != job.digest:
-        summary["notes"] = [f"stages 1-{start - 1} were run with a different job file; rerun with --from 1 if the "
-                            "camera, frames or trajectory changed"]
+    summary["requested_from_stage"] = asked
+    summary["stages_reused"] = reused
+    summary["stages_rerun"] = rerun
+    summary["run_id"] = folder.run_id
     import json
 
     from monostereo.io.atomic import atomic_write_text
     from monostereo.pipeline.stages import json_ready
 
-    atomic_write_text(out / "summary.json", json.dumps(json_ready(summary), indent=2, allow_nan=False))
+    atomic_write_text(prod_dir / "summary.json", json.dumps(json_ready(summary), indent=2, allow_nan=False))
+    folder.commit(stages_reused=reused, stages_rerun=rerun)
     return ReconstructionResult(out, summary, records)
 
 

@@ -4,7 +4,8 @@ The stage builds the body, the product frame and the terrain, propagates the orb
 inertial frame (two-body, :func:`monostereo.orbit.propagate_kepler`), turns it into the
 body-fixed frame with the planet's rotation (the paper's "one relative motion"), orients the
 camera by the attitude law, renders every frame with :func:`monostereo.simulate.render`
-and writes the output folder atomically (a temporary folder beside it, renamed at the end).
+and writes the output folder through a run folder switched in at the end
+(:class:`monostereo.io.atomic.OutputFolder`: locked, foreign files refused, products.json).
 
 Convention:
     * Object frame = body-fixed frame of the scene's body (m); poses store the projection
@@ -20,9 +21,6 @@ import csv
 import io
 import json
 import math
-import os
-import shutil
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -723,32 +721,6 @@ def _manifest_dict(geom: SceneGeometry, images: list[str], renders, overlap: flo
     }
 
 
-def _prepare_out(out_dir: Path) -> None:
-    if out_dir.exists():
-        if not out_dir.is_dir():
-            raise ConfigError(f"--out {str(out_dir)!r} is a file: give a folder")
-        if any(out_dir.iterdir()) and not (out_dir / "manifest.json").is_file():
-            raise ConfigError(
-                f"--out {str(out_dir)!r} exists and is not a simulation folder: give a new or empty folder "
-                "(a previous simulation folder is replaced)"
-            )
-
-
-def _install(tmp: Path, out_dir: Path) -> None:
-    """Move the finished temporary folder into place (replacing a previous simulation)."""
-    if out_dir.exists():
-        old = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
-        os.replace(out_dir, old)
-        try:
-            os.replace(tmp, out_dir)
-        except BaseException:
-            os.replace(old, out_dir)
-            raise
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(tmp, out_dir)
-
-
 def run_scene(
     scene,
     out_dir,
@@ -756,6 +728,7 @@ def run_scene(
     seed: int | None = None,
     progress: Callable[[int, int], None] | None = None,
     scene_text: str | None = None,
+    overwrite: bool = False,
 ) -> Manifest:
     """Run a scene: render every frame and write the output folder (atomically).
 
@@ -763,8 +736,9 @@ def run_scene(
     ----------
     scene : SceneConfig or path of a scene TOML
     out_dir : path
-        The folder to create (a previous simulation folder there is replaced; any other
-        non-empty folder is refused).
+        The output folder (:class:`monostereo.io.atomic.OutputFolder`: locked; a previous
+        simulation's products there are replaced together; a folder holding other files is
+        refused unless ``overwrite``, which leaves those files alone).
     seed : int, optional
         Overrides the scene's ``seed`` (noise, inertial unit, check points).
     progress : callable, optional
@@ -772,6 +746,8 @@ def run_scene(
     scene_text : str, optional
         The TOML to write as ``OUT/scene.toml`` (default: the validated scene, with file
         paths made absolute so that the copy runs from anywhere).
+    overwrite : bool
+        Accept an output folder holding files simulate did not write (``--overwrite``).
 
     Returns
     -------
@@ -784,18 +760,15 @@ def run_scene(
 
     cfg = scene if isinstance(scene, SceneConfig) else load_scene(scene)
     out_dir = Path(out_dir)
-    _prepare_out(out_dir)
     geom = build_scene(cfg, seed=seed)
     if seed is not None:
         cfg = cfg.model_copy(update={"seed": int(seed)})
     if scene_text is None:
         scene_text = scene_to_toml(_absolute_paths(cfg))
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
-    try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it private; the result is an ordinary folder
+    from monostereo.io.atomic import OutputFolder
+
+    with OutputFolder(out_dir, command="simulate", overwrite=overwrite) as folder:
+        tmp = folder.run_dir
         nz = cfg.render.noise
         noise = NoiseModel(nz.signal_e, nz.full_well_e, nz.read_noise_e, nz.photon_noise) if nz.enabled else None
         ext = "png" if cfg.render.bit_depth == 8 else "tif"
@@ -822,10 +795,7 @@ def run_scene(
         atomic_write_text(tmp / "scene.toml", scene_text)
         data = _manifest_dict(geom, images, renders, overlap)
         atomic_write_text(tmp / "manifest.json", json.dumps(data, indent=2, allow_nan=False))
-        _install(tmp, out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        folder.commit(seed=geom.rng_seed)
     return Manifest(out_dir / "manifest.json", data)
 
 
@@ -876,6 +846,7 @@ def simulate_default(
     size: int = 512,
     seed: int | None = None,
     progress: Callable[[int, int], None] | None = None,
+    overwrite: bool = False,
     **overrides,
 ) -> Manifest:
     """Write the default scene (the Moon, 50 km, two velocity-attitude frames) to ``out_dir``.
@@ -913,4 +884,5 @@ def simulate_default(
     cfg = parse_scene(data, source="(default scene)")
     if seed is not None:
         text = text.replace(f"seed = {cfg.seed}", f"seed = {int(seed)}", 1)
-    return run_scene(cfg, out_dir, seed=seed, progress=progress, scene_text=None if overrides else text)
+    return run_scene(cfg, out_dir, seed=seed, progress=progress, scene_text=None if overrides else text,
+                     overwrite=overwrite)

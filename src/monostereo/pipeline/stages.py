@@ -4,11 +4,17 @@ A stage record is a dataclass whose numpy-array fields go to ``NAME.npy`` files 
 checked on reading) and whose other fields (numbers, strings, lists, dicts) go to ``meta.json``. The stage folder is written
 under a temporary name and renamed when complete, so a failed run never leaves a
 half-written stage that a later ``--from`` would pick up.
+
+``meta.json`` carries its own SHA-256 (``_meta_sha256``, of the canonical JSON of the other
+keys) and the digest of the inputs the stage read (``_inputs``, :func:`inputs_digest`): an
+edited record is refused on reading, and a driver compares ``_inputs`` with the digest of
+the current inputs (:func:`recorded_inputs`) to rerun every stage whose inputs changed.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import shutil
@@ -20,7 +26,8 @@ import numpy as np
 
 from monostereo.errors import DataError
 
-__all__ = ["json_ready", "stage_dir", "save_stage", "load_stage", "clear_stages_from"]
+__all__ = ["json_ready", "stage_dir", "save_stage", "load_stage", "clear_stages_from", "inputs_digest",
+           "recorded_inputs"]
 
 T = TypeVar("T")
 
@@ -73,7 +80,19 @@ def _write_npy(path: Path, a: np.ndarray) -> int:
     return zlib.crc32(buf)
 
 
-def save_stage(out_dir, number: int, name: str, record) -> Path:
+def inputs_digest(*parts: Any) -> str:
+    """SHA-256 (hex) of JSON-able parts (dicts, lists, numbers, strings; numpy converted), in
+    order: the digest of the inputs a stage reads (job keys, file digests, upstream digests)."""
+    text = json.dumps([_jsonable(p) for p in parts], sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def _meta_digest(meta: dict) -> str:
+    body = {k: v for k, v in meta.items() if k != "_meta_sha256"}
+    return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":")).encode("utf-8")).hexdigest()
+
+
+def save_stage(out_dir, number: int, name: str, record, *, inputs: str | None = None) -> Path:
     """Write a stage record atomically (temporary folder, then rename).
 
     Every array goes to its own ``NAME.npy`` (written straight from the array's buffer: no
@@ -95,6 +114,9 @@ def save_stage(out_dir, number: int, name: str, record) -> Path:
         else:
             meta[f.name] = _jsonable(v)
     meta["_crc32"] = crc
+    if inputs is not None:
+        meta["_inputs"] = inputs
+    meta["_meta_sha256"] = _meta_digest(meta)
     (tmp / "meta.json").write_text(json.dumps(meta, indent=1), encoding="utf-8")
     if final.exists():
         shutil.rmtree(final)
@@ -124,12 +146,21 @@ def load_stage(out_dir, number: int, name: str, cls: type[T]) -> T:
     d = stage_dir(out_dir, number, name)
     try:
         meta = json.loads((d / "meta.json").read_text(encoding="utf-8"))
+        if not isinstance(meta, dict):
+            raise ValueError("meta.json is not a JSON object")
+        if "_meta_sha256" in meta:
+            if meta["_meta_sha256"] != _meta_digest(meta):
+                raise ValueError("meta.json does not match its SHA-256 (edited or corrupted)")
+            meta.pop("_meta_sha256")
+        elif "_crc32" in meta:
+            raise ValueError("meta.json has no _meta_sha256 (edited, or written by an older version)")
+        meta.pop("_inputs", None)
         if "_crc32" in meta:
             arrays = _read_arrays(d, meta.pop("_crc32"))
         else:  # a record of an earlier version: one arrays.npz
             with np.load(d / "arrays.npz", allow_pickle=False) as z:
                 arrays = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, TypeError, KeyError, AttributeError) as exc:
         raise DataError(
             f"stage {number} ({name}) has no complete record in {str(d)!r} ({type(exc).__name__}: {exc}): "
             f"resume from an earlier stage, e.g. --from {number}"
@@ -145,7 +176,25 @@ def load_stage(out_dir, number: int, name: str, cls: type[T]) -> T:
             f"stage {number} ({name}) record in {str(d)!r} lacks {sorted(missing)} (written by another version): "
             f"rerun with --from {number}"
         )
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except (TypeError, ValueError) as exc:  # pragma: no cover - a record of another version
+        raise DataError(f"stage {number} ({name}) record in {str(d)!r} does not fit ({exc}): rerun with --from {number}"
+                        ) from None
+
+
+def recorded_inputs(out_dir, number: int, name: str) -> str | None:
+    """The ``_inputs`` digest of a stage's record, or None (absent, unreadable, edited: the
+    stage must run)."""
+    d = stage_dir(out_dir, number, name)
+    try:
+        meta = json.loads((d / "meta.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(meta, dict) or meta.get("_meta_sha256") != _meta_digest(meta):
+        return None
+    v = meta.get("_inputs")
+    return v if isinstance(v, str) else None
 
 
 def clear_stages_from(out_dir, number: int) -> None:

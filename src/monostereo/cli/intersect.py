@@ -10,6 +10,7 @@ import numpy as np
 import typer
 
 from monostereo.cli.common import fail, print_json, user_errors
+from monostereo.errors import DegenerateGeometryError, InputError
 from monostereo.geometry.intersection import FLAG_NAMES, MODELS, Intersection, intersect
 from monostereo.io.atomic import atomic_open
 from monostereo.io.jobfile import camera_from_config, load_intersect_job, pose_from_config
@@ -37,6 +38,42 @@ def write_points_csv(path: Path, point_ids, res: Intersection) -> None:
             )
 
 
+def _is_points_csv(path: Path) -> bool:
+    """An OUT.csv this command wrote: its header is :data:`OUT_COLUMNS`."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            return f.readline().rstrip("\r\n") == ",".join(OUT_COLUMNS)
+    except (OSError, UnicodeDecodeError):
+        return False
+
+
+def check_inside_frame(xy: np.ndarray, point_ids, frame_names, camera, *, margin: float = 0.05) -> None:
+    """Refuse a photo coordinate outside the camera's frame (+ ``margin`` of its size), when the
+    job gives the frame size (pixel_pitch_um and image_size_px): a wrong unit or column."""
+    if camera.pixel_pitch is None or camera.image_size is None:
+        return
+    half = 0.5 * np.asarray(camera.image_size, float) * np.asarray(camera.pixel_pitch, float) * (1 + 2 * margin)
+    off = np.abs(xy) > half  # photo coordinates: origin at the image centre
+    bad = np.argwhere(np.any(off, axis=-1) & np.all(np.isfinite(xy), axis=-1))
+    if bad.size:
+        k, i = bad[0]
+        x, y = xy[k, i] * 1e3
+        raise InputError(f"point {point_ids[i]!r} in frame {frame_names[k]!r}: photo coordinate ({x:.6g}, {y:.6g}) mm "
+                         f"lies outside the {2 * half[0] * 1e3 / (1 + 2 * margin):.4g} x "
+                         f"{2 * half[1] * 1e3 / (1 + 2 * margin):.4g} mm frame: check the units (mm, or col,row px)")
+
+
+def check_stations(poses, frame_names, *, min_base_m: float = 1e-6) -> None:
+    """Refuse two frames with the same projection centre: no base, no intersection."""
+    for a in range(len(poses)):
+        for b in range(a + 1, len(poses)):
+            d = float(np.linalg.norm(np.asarray(poses[a].position) - np.asarray(poses[b].position)))
+            if not d > min_base_m:
+                raise DegenerateGeometryError(
+                    f"frames {frame_names[a]!r} and {frame_names[b]!r} have the same position_m "
+                    f"({', '.join(f'{v:g}' for v in poses[a].position)}): two stations a base apart are needed")
+
+
 def register(app: typer.Typer) -> None:
     @app.command("intersect")
     @user_errors
@@ -47,6 +84,7 @@ def register(app: typer.Typer) -> None:
         model: str = typer.Option("rigorous", "--model", help=f"Intersection model: {'|'.join(MODELS)}."),
         sigma_px: float = typer.Option(None, "--sigma-px", help="Image measurement sigma (pixels): adds sigma_X/Y/Z_m."),
         min_angle_deg: float = typer.Option(0.1, "--min-angle-deg", help="Flag points whose intersection angle is below this (deg)."),
+        overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing OUT that intersect did not write."),
         json_: bool = typer.Option(False, "--json", help="Print a JSON summary."),
     ) -> None:
         """Intersect the rays of every observed point: X, Y, Z (m) in the frames' object frame.
@@ -59,10 +97,15 @@ def register(app: typer.Typer) -> None:
             fail(f"--model {model!r}: choose one of {', '.join(MODELS)}")
         if not (math.isfinite(min_angle_deg) and min_angle_deg >= 0):
             fail(f"--min-angle-deg {min_angle_deg!r}: give an angle >= 0 in degrees")
+        from monostereo.io.atomic import check_output_file
+
+        check_output_file(out, overwrite=overwrite, ours=_is_points_csv)
         cfg = load_intersect_job(job)
         camera = camera_from_config(cfg.camera)
         poses = [pose_from_config(f) for f in cfg.frames]
         xy, point_ids, frame_names = read_observations(observations, camera, frames=cfg.frame_names)
+        check_inside_frame(xy, point_ids, frame_names, camera)
+        check_stations(poses, frame_names)
         sigma = None
         if sigma_px is not None:
             if not (math.isfinite(sigma_px) and sigma_px > 0):

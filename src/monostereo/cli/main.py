@@ -2,7 +2,44 @@
 
 from __future__ import annotations
 
+import sys
+
 import typer
+from typer.core import TyperGroup
+
+try:  # typer >= 0.20 carries its own copy of click
+    from typer._click import exceptions as _cx
+    from typer._click import echo as _echo
+except ImportError:  # pragma: no cover
+    from click import exceptions as _cx
+    from click import echo as _echo
+
+
+class OneLineErrors(TyperGroup):
+    """The root group: a usage error (unknown option, a value of the wrong type, a missing
+    argument) is one line on stderr and exit code 2, like every other user error."""
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        try:
+            rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except _cx.NoArgsIsHelpError as exc:
+            _echo(exc.ctx.get_help() if exc.ctx is not None else str(exc), err=True)
+            sys.exit(2)
+        except _cx.UsageError as exc:
+            where = exc.ctx.command_path if exc.ctx is not None else "monostereo"
+            message = " ".join(exc.format_message().split())
+            _echo(f"error: {where}: {message} (see {where} --help)", err=True)
+            sys.exit(2)
+        except _cx.ClickException as exc:
+            _echo(f"error: {' '.join(exc.format_message().split())}", err=True)
+            sys.exit(exc.exit_code)
+        except _cx.Abort:
+            _echo("interrupted", err=True)
+            sys.exit(130)
+        sys.exit(rv if isinstance(rv, int) else 0)
+
 
 app = typer.Typer(
     name="monostereo",
@@ -10,6 +47,8 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # help texts are plain: "[truth]" is a TOML table, not markup
+    cls=OneLineErrors,
 )
 
 

@@ -20,9 +20,10 @@ def register(app: typer.Typer) -> None:
         size: int = typer.Option(320, "--size", help="Demo: frame width = height (px); the focal length scales with it."),
         samples: int = typer.Option(4, "--samples", help="Demo: samples per pixel (perfect square)."),
         seed: int = typer.Option(0, "--seed", help="Demo: seed of the sensor noise."),
-        exposure: float = typer.Option(1.5, "--exposure", help="Demo: exposure, x the NoiseModel default."),
+        exposure: float = typer.Option(1.5, "--exposure", help="Demo: exposure, a factor on the default signal (15000 electrons at unit radiance)."),
         report: bool = typer.Option(True, "--report/--no-report", help="Write 05_report.png (4 panels)."),
         json_: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+        overwrite: bool = typer.Option(False, "--overwrite", help="Replace files of the products' names that spin did not write."),
     ) -> None:
         """Estimate the spin axis and rate from SIFT tracks, intersect the body points, score.
 
@@ -40,20 +41,28 @@ def register(app: typer.Typer) -> None:
 
         if demo == (job is not None):
             fail("give either a JOB file or --demo (not both, not neither)")
-        if demo:
-            summary = spin_demo(out, n_frames=frames, size_px=size, samples=samples, seed=seed, exposure=exposure,
-                                progress=say)
-        else:
-            summary = run_spin(job, out, progress=say)
-        if report:
-            from monostereo.pipeline.spin import load_spin_job
+        if demo and seed < 0:
+            fail(f"--seed {seed}: give a seed >= 0")
+        written: list = []
+
+        def finish(run_dir: Path) -> None:
+            if not report:
+                return
             from monostereo.io.raster import read_image
+            from monostereo.pipeline.spin import load_spin_job
             from monostereo.report.spin import write_spin_report
 
-            spin_job = load_spin_job(out / "spin_job.toml" if demo else job)
+            spin_job = load_spin_job(run_dir / "spin_job.toml" if demo else job)
             first = spin_job.resolve(spin_job.frames[0].image)
-            path = write_spin_report(out, frame0=read_image(first) if first.exists() else None)
-            say(f"05 report: {path}")
+            written.append(write_spin_report(run_dir, frame0=read_image(first) if first.exists() else None))
+
+        if demo:
+            summary = spin_demo(out, n_frames=frames, size_px=size, samples=samples, seed=seed, exposure=exposure,
+                                progress=say, finish=finish, overwrite=overwrite)
+        else:
+            summary = run_spin(job, out, progress=say, finish=finish, overwrite=overwrite)
+        if written:
+            say(f"05 report: {out / written[0].name}")
         if json_:
             print_json(summary)
             return

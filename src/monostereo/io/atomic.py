@@ -274,18 +274,22 @@ class OutputFolder:
         Entries of OUT kept across runs by the command itself (e.g. ``stages``), neither
         products nor foreign.
     allow_foreign : bool
-        Do not refuse foreign entries that do not collide with a product name.
+        Do not refuse foreign entries other than those named in ``products``.
+    products : tuple of str
+        The entries the command may write (with ``allow_foreign``: a foreign entry of one of
+        these names is refused unless ``overwrite``).
     option : str
         The option that named the folder, for messages.
     """
 
     def __init__(self, path, *, command: str, overwrite: bool = False, internal: tuple[str, ...] = (),
-                 allow_foreign: bool = False, option: str = "--out"):
+                 allow_foreign: bool = False, products: tuple[str, ...] = (), option: str = "--out"):
         self.out = Path(path)
         self.command = command
         self.overwrite = bool(overwrite)
         self.internal = tuple(internal)
         self.allow_foreign = allow_foreign
+        self.products = tuple(products)
         self.option = option
         self.run_id = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime()) + "-" + secrets.token_hex(3)
         self.run_dir = self.out / (RUN_PREFIX + self.run_id)
@@ -403,7 +407,7 @@ class OutputFolder:
         skip = {LOCK_NAME, SWITCH_NAME, PRODUCTS_NAME, *self.internal}
         foreign = sorted(e for e in os.listdir(out) if e not in skip and e not in own)
         self.foreign = foreign
-        bad = [*changed, *([] if self.allow_foreign else foreign)]
+        bad = [*changed, *([e for e in foreign if e in self.products] if self.allow_foreign else foreign)]
         if prev is not None and prev.get("command") != self.command and own:
             bad = sorted(own) + bad
         if bad and not self.overwrite:

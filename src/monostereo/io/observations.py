@@ -64,7 +64,7 @@ def read_observations(
     """
     p = Path(path)
     try:
-        f = open(p, newline="", encoding="utf-8")
+        f = open(p, newline="", encoding="utf-8-sig")  # a BOM (spreadsheet export) is not part of the header
     except FileNotFoundError:
         raise ConfigError(f"observations file {str(p)!r} not found: check the path") from None
     with f:

@@ -105,7 +105,7 @@ class Ephemeris:
             raise InputError(f"ephemeris file {str(path)!r} does not exist: check the path")
         rows: list[list[float]] = []
         header = None
-        with path.open(newline="") as fh:
+        with path.open(newline="", encoding="utf-8-sig") as fh:  # a BOM is not part of the header
             for lineno, row in enumerate(csv.reader(fh), start=1):
                 if not row or not "".join(row).strip() or row[0].lstrip().startswith("#"):
                     continue

@@ -1308,7 +1308,8 @@ def _run_stages(job, camera, out: Path, folder, start: int, progress) -> Reconst
     for k, name in STAGES:  # a stage before --from is reused only when its inputs are the same
         if k >= start:
             break
-        if recorded_inputs(out, k, name) != digests[name]:
+        recorded = recorded_inputs(out, k, name)
+        if recorded is not None and recorded != digests[name]:  # (a missing record is an error below)
             start = k
             break
     for k, name in STAGES:

@@ -412,19 +412,52 @@ def _tracks_stage(job: SpinJob, camera: Camera, out: Path, say) -> np.ndarray:
     return tr.colrow
 
 
-def run_spin(job: SpinJob | str | os.PathLike, out_dir, *, progress: Callable[[str], None] | None = None) -> dict:
+#: The entries a spin run (and the demo) writes in its output folder.
+SPIN_PRODUCTS = ("01_tracks.npz", "02_tracks.npz", "02_spin.json", "03_points.ply", "04_accuracy.json", "summary.json",
+                 "05_report.png", "frames", "truth.json", "spin_job.toml")
+
+
+def _spin_folder(out_dir, overwrite: bool):
+    from monostereo.io.atomic import OutputFolder
+
+    # the folder may hold the job and its frames (the demo writes them there): other files
+    # are allowed, those of the products' names are not (unless overwrite)
+    return OutputFolder(out_dir, command="spin", overwrite=overwrite, allow_foreign=True, products=SPIN_PRODUCTS)
+
+
+def run_spin(job: SpinJob | str | os.PathLike, out_dir, *, progress: Callable[[str], None] | None = None,
+             finish: Callable[[Path], None] | None = None, overwrite: bool = False) -> dict:
     """Run every stage of a spin job; returns the summary (also written to ``summary.json``).
 
     Parameters
     ----------
     job : SpinJob or path of a TOML job
     out_dir : path
-        Output directory (created).
+        Output directory (created; :class:`monostereo.io.atomic.OutputFolder`: locked, the
+        products switched in together with ``products.json``; the tracks of the previous
+        run are reused when the job is the same).
     progress : callable(str), optional
         Told about each stage.
+    finish : callable(Path), optional
+        Called with the run folder before the switch, to add files (the report).
+    overwrite : bool
+        Replace files of the products' names that spin did not write.
 
     Convention: module docstring; points in the body frame (= lab frame at frame 0), m.
     """
+    if not isinstance(job, SpinJob):
+        job = load_spin_job(job)
+    with _spin_folder(out_dir, overwrite) as folder:
+        folder.carry(["01_tracks.npz", "02_tracks.npz"])
+        summary = _run_spin_in(job, folder.run_dir, progress=progress)
+        if finish is not None:
+            finish(folder.run_dir)
+        folder.commit()
+    return summary
+
+
+def _run_spin_in(job: SpinJob, out_dir, *, progress: Callable[[str], None] | None = None) -> dict:
+    """The stages of :func:`run_spin`, written into ``out_dir`` (the run folder)."""
     from monostereo.io.cloud import write_ply
     from monostereo.spin.estimate import reconstruct_spin
 
@@ -766,7 +799,8 @@ def _paper_pair(camera, camera_pose, body, axis_t, rate_t, scene, xy) -> dict:
 
 
 def spin_demo(out_dir, *, n_frames: int = 12, size_px: int = 320, samples: int = 4, seed: int = 0,
-              exposure: float = 1.5, progress: Callable[[str], None] | None = None) -> dict:
+              exposure: float = 1.5, progress: Callable[[str], None] | None = None,
+              finish: Callable[[Path], None] | None = None, overwrite: bool = False) -> dict:
     """Simulate the demo body (:class:`SpinScene` defaults), then run the job; returns the summary.
 
     ``size_px`` scales the image and the focal length together (same field of view);
@@ -782,5 +816,10 @@ def spin_demo(out_dir, *, n_frames: int = 12, size_px: int = 320, samples: int =
                           n_frames=n_frames, samples=samples, seed=seed, exposure=exposure)
     except ValidationError as exc:
         raise InputError(validation_message(exc, "demo scene")) from None
-    job = simulate_spin(scene, out_dir, progress=lambda i, n: say(f"00 simulate: frame {i}/{n}"))
-    return run_spin(job, out_dir, progress=progress)
+    with _spin_folder(out_dir, overwrite) as folder:
+        job = simulate_spin(scene, folder.run_dir, progress=lambda i, n: say(f"00 simulate: frame {i}/{n}"))
+        summary = _run_spin_in(load_spin_job(job), folder.run_dir, progress=progress)
+        if finish is not None:
+            finish(folder.run_dir)
+        folder.commit()
+    return summary

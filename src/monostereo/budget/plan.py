@@ -34,6 +34,8 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from monostereo.strict import StrictModel
+
 from monostereo.errors import ConfigError, DegenerateGeometryError, InputError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose, project
@@ -48,7 +50,7 @@ ATTITUDE_LAWS = ("velocity", "nadir", "inertial")
 METHODS = ("parabola", "circle", "kepler")
 
 
-class PlanConfig(BaseModel):
+class PlanConfig(StrictModel):
     """A planning study (units in the key names; defaults: a lunar mapping camera).
 
     Defaults and why
@@ -88,12 +90,14 @@ class PlanConfig(BaseModel):
     focal_sigma_um: float = Field(2.0, ge=0)
     principal_point_sigma_um: float = Field(1.0, ge=0)
     image_sigma_px: float = Field(0.3, ge=0)
-    trials: int = Field(100_000, ge=100, le=10_000_000)
-    seed: int = 0
+    trials: int = Field(100_000, ge=0, le=10_000_000)  # 0 = analytic only; else >= 100 (checked below)
+    seed: int = Field(0, ge=0)
     grid: int = Field(9, ge=1, le=101)
 
     @model_validator(mode="after")
     def _one_base(self):
+        if 0 < self.trials < 100:
+            raise ValueError(f"trials = {self.trials}: give 0 (analytic only) or at least 100 trials")
         if self.base_km is not None and self.time_between_frames_s is not None:
             raise ValueError(
                 f"give base_km ({self.base_km}) or time_between_frames_s ({self.time_between_frames_s}), not both"

@@ -111,25 +111,26 @@ def register(app: typer.Typer) -> None:
     @app.command()
     @user_errors
     def accuracy(
-        plan_file: Path = typer.Option(None, "--plan", help="Plan TOML file (keys of PlanConfig); flags override it."),
-        planet: str = typer.Option(None, "--planet", help="Body: moon, mars, earth (default moon)."),
-        altitude_km: str = typer.Option(None, "--altitude-km", help="Orbit altitude H (km; default 100)."),
-        focal_mm: str = typer.Option(None, "--focal-mm", help="Focal length (mm; default 100)."),
-        pixel_um: str = typer.Option(None, "--pixel-um", help="Pixel pitch (um; default 7)."),
-        image_px: str = typer.Option(None, "--image-px", help="Image size, square (px; default 4096)."),
-        base_km: str = typer.Option(None, "--base-km", help="Base B = chord S1-S2 (km; default 10)."),
-        time_s: str = typer.Option(None, "--time-s", help="Time between the frames (s), instead of --base-km."),
-        attitude: str = typer.Option(None, "--attitude", help="Attitude law: velocity (default), nadir, inertial."),
-        method: str = typer.Option(None, "--method", help="Tilt curve: parabola (default), circle, kepler."),
-        d_sigma_m: str = typer.Option(None, "--d-sigma-m", help="Position sigma of D per axis (m; default 0.01)."),
-        s_sigma_m: str = typer.Option(None, "--s-sigma-m", help="Position sigma of S1 and S2 per axis (m; default 0.01)."),
-        timing_sigma_s: str = typer.Option(None, "--timing-sigma-s", help="Time-tag sigma per frame (s; default 1e-5)."),
-        focal_sigma_um: str = typer.Option(None, "--focal-sigma-um", help="Focal-length sigma (um; default 2)."),
-        pp_sigma_um: str = typer.Option(None, "--pp-sigma-um", help="Principal-point sigma per axis (um; default 1)."),
-        image_sigma_px: str = typer.Option(None, "--image-sigma-px", help="Image-measurement sigma (px; default 0.3)."),
-        trials: str = typer.Option(None, "--trials", help="Monte Carlo trials (default 100000; 0 = analytic only)."),
-        seed: str = typer.Option(None, "--seed", help="Seed of the Monte Carlo (default 0)."),
-        plots: Path = typer.Option(None, "--plots", help="Directory for the four PNG plots."),
+        plan_file: Path = typer.Option(None, "--plan", help="Plan TOML file (the keys of the flags below, e.g. altitude_km, focal_length_mm); flags override it."),
+        planet: str = typer.Option(None, "--planet", metavar="BODY", help="Body: moon, mars, earth (default moon)."),
+        altitude_km: str = typer.Option(None, "--altitude-km", metavar="NUMBER", help="Orbit altitude H (km; default 100)."),
+        focal_mm: str = typer.Option(None, "--focal-mm", metavar="NUMBER", help="Focal length (mm; default 100)."),
+        pixel_um: str = typer.Option(None, "--pixel-um", metavar="NUMBER", help="Pixel pitch (um; default 7)."),
+        image_px: str = typer.Option(None, "--image-px", metavar="INTEGER", help="Image size, square (px; default 4096)."),
+        base_km: str = typer.Option(None, "--base-km", metavar="NUMBER", help="Base B = chord S1-S2 (km; default 10)."),
+        time_s: str = typer.Option(None, "--time-s", metavar="NUMBER", help="Time between the frames (s), instead of --base-km."),
+        attitude: str = typer.Option(None, "--attitude", metavar="LAW", help="Attitude law: velocity (default), nadir, inertial."),
+        method: str = typer.Option(None, "--method", metavar="METHOD", help="Tilt curve: parabola (default), circle, kepler."),
+        d_sigma_m: str = typer.Option(None, "--d-sigma-m", metavar="NUMBER", help="Position sigma of D per axis (m; default 0.01)."),
+        s_sigma_m: str = typer.Option(None, "--s-sigma-m", metavar="NUMBER", help="Position sigma of S1 and S2 per axis (m; default 0.01)."),
+        timing_sigma_s: str = typer.Option(None, "--timing-sigma-s", metavar="NUMBER", help="Time-tag sigma per frame (s; default 1e-5)."),
+        focal_sigma_um: str = typer.Option(None, "--focal-sigma-um", metavar="NUMBER", help="Focal-length sigma (um; default 2)."),
+        pp_sigma_um: str = typer.Option(None, "--pp-sigma-um", metavar="NUMBER", help="Principal-point sigma per axis (um; default 1)."),
+        image_sigma_px: str = typer.Option(None, "--image-sigma-px", metavar="NUMBER", help="Image-measurement sigma (px; default 0.3)."),
+        trials: str = typer.Option(None, "--trials", metavar="INTEGER", help="Monte Carlo trials (default 100000; 0 = analytic only)."),
+        seed: str = typer.Option(None, "--seed", metavar="INTEGER", help="Seed of the Monte Carlo (default 0)."),
+        plots: Path = typer.Option(None, "--plots", help="Directory for the PNG plots (locked; other files there refused without --overwrite)."),
+        overwrite: bool = typer.Option(False, "--overwrite", help="Accept a --plots folder holding other files (they are left alone)."),
         json_: bool = typer.Option(False, "--json", help="Print JSON."),
     ) -> None:
         """Error budget of a one-camera stereo plan: sigma of the tilt and of the point under the
@@ -145,6 +146,9 @@ def register(app: typer.Typer) -> None:
             fail(f"--trials = {n_trials}: give 0 (analytic only) or at least 100 trials")
         if n_trials is not None and n_trials > 10_000_000:
             fail(f"--trials = {n_trials}: at most 10000000 trials")
+        n_seed = _number(seed, "--seed", integer=True)
+        if n_seed is not None and n_seed < 0:
+            fail(f"--seed = {n_seed}: give a seed >= 0")
         s_sigma = _number(s_sigma_m, "--s-sigma-m")
         changes = {
             "planet": planet,
@@ -163,15 +167,15 @@ def register(app: typer.Typer) -> None:
             "focal_sigma_um": _number(focal_sigma_um, "--focal-sigma-um"),
             "principal_point_sigma_um": _number(pp_sigma_um, "--pp-sigma-um"),
             "image_sigma_px": _number(image_sigma_px, "--image-sigma-px"),
-            "trials": n_trials if n_trials else None,
-            "seed": _number(seed, "--seed", integer=True),
+            "trials": n_trials,
+            "seed": n_seed,
         }
         if base_km is not None and time_s is not None:
             fail(f"--base-km = {base_km} and --time-s = {time_s}: give one of them")
         plan = plan.updated(labels=_FLAGS, **changes)
         progress = None
         bar = None
-        if not json_ and sys.stderr.isatty():
+        if plan.trials and not json_ and sys.stderr.isatty():
             from tqdm import tqdm
 
             bar = tqdm(total=plan.trials, desc="Monte Carlo", unit="trial", file=sys.stderr, leave=False)
@@ -179,19 +183,30 @@ def register(app: typer.Typer) -> None:
             def progress(done, total):
                 bar.update(done - bar.n)
 
-        t0 = time.perf_counter()
-        try:
-            study = plan_study(plan, monte_carlo_trials=0 if n_trials == 0 else None, progress=progress)
-        finally:
-            if bar is not None:
-                bar.close()
-        written: list[Path] = []
-        if plots is not None:
-            from monostereo.report.accuracy_plots import write_accuracy_plots
+        import contextlib
 
-            label = (f"{plan.planet.capitalize()}, H = {plan.altitude_km:g} km, f = {plan.focal_length_mm:g} mm, "
-                     f"{plan.image_size_px} px x {plan.pixel_pitch_um:g} um")
-            written = write_accuracy_plots(plot_data(plan), plots, label=label)
+        with contextlib.ExitStack() as stack:
+            folder = None
+            if plots is not None:  # checked and locked before the Monte Carlo runs
+                from monostereo.io.atomic import OutputFolder
+
+                folder = stack.enter_context(OutputFolder(plots, command="accuracy", option="--plots",
+                                                          overwrite=overwrite))
+            t0 = time.perf_counter()
+            try:
+                study = plan_study(plan, progress=progress)
+            finally:
+                if bar is not None:
+                    bar.close()
+            written: list[Path] = []
+            if folder is not None:
+                from monostereo.report.accuracy_plots import write_accuracy_plots
+
+                label = (f"{plan.planet.capitalize()}, H = {plan.altitude_km:g} km, f = {plan.focal_length_mm:g} mm, "
+                         f"{plan.image_size_px} px x {plan.pixel_pitch_um:g} um")
+                written = write_accuracy_plots(plot_data(plan), folder.run_dir, label=label)
+                folder.commit()
+                written = [folder.final_path(p) for p in written]
         study["plots"] = [str(p) for p in written]
         study["elapsed_s"] = time.perf_counter() - t0
         if json_:

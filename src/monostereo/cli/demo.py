@@ -37,7 +37,7 @@ def register(app: typer.Typer) -> None:
     def demo(
         out: Path = typer.Option(Path("demo-out"), "--out", help="Output folder (sim/, job.toml, recon/)."),
         size: int = typer.Option(None, "--size", help="Frame width in pixels (default 1024, the scene's own; field of view kept)."),
-        seed: int = typer.Option(None, "--seed", help="Scene seed (sensor noise, the inertial unit's error)."),
+        seed: int = typer.Option(None, "--seed", min=0, help="Scene seed (sensor noise, the inertial unit's error)."),
         json_: bool = typer.Option(False, "--json", help="Print the demo figures as JSON."),
         quiet: bool = typer.Option(False, "--quiet", help="No progress lines."),
     ) -> None:

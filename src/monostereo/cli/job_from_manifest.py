@@ -32,7 +32,7 @@ def register(app: typer.Typer) -> None:
         """
         import math
 
-        from monostereo.errors import ConfigError
+        from monostereo.errors import ConfigError, MonostereoError
 
         if method not in ("parabola", "circle", "kepler"):
             raise ConfigError(f"--method {method!r}: choose parabola, circle or kepler")
@@ -40,8 +40,14 @@ def register(app: typer.Typer) -> None:
             raise ConfigError(f"--trajectory {trajectory!r}: choose points or ephemeris")
         if d_sigma_m is not None and not (math.isfinite(d_sigma_m) and 0 <= d_sigma_m <= 1e6):
             raise ConfigError(f"--d-sigma-m {d_sigma_m!r}: give a sigma >= 0 in metres, e.g. 0.01")
-        path, job = write_checked_job(manifest, out, method=method, refine=not no_refine, d_sigma_m=d_sigma_m,
-                                      trajectory=trajectory, overwrite=overwrite)
+        try:
+            path, job = write_checked_job(manifest, out, method=method, refine=not no_refine, d_sigma_m=d_sigma_m,
+                                          trajectory=trajectory, overwrite=overwrite)
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
+            if isinstance(exc, MonostereoError):
+                raise
+            raise ConfigError(f"manifest {str(manifest)!r} is incomplete or malformed ({type(exc).__name__}: {exc}): "
+                              "rerun `monostereo simulate`") from None
         if json_:
             print_json({"job": str(path), "frames": job.frame_names, "method": method, "trajectory": trajectory,
                         "attitude_law": job.attitude.law})

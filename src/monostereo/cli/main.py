@@ -13,6 +13,7 @@ try:  # typer >= 0.20 carries its own copy of click
 except ImportError:  # pragma: no cover
     from click import exceptions as _cx
     from click import echo as _echo
+_Abort = getattr(_cx, "Abort", None) or __import__("typer.core", fromlist=["Abort"]).Abort
 
 
 class OneLineErrors(TyperGroup):
@@ -35,7 +36,7 @@ class OneLineErrors(TyperGroup):
         except _cx.ClickException as exc:
             _echo(f"error: {' '.join(exc.format_message().split())}", err=True)
             sys.exit(exc.exit_code)
-        except _cx.Abort:
+        except _Abort:
             _echo("interrupted", err=True)
             sys.exit(130)
         sys.exit(rv if isinstance(rv, int) else 0)

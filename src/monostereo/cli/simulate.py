@@ -32,7 +32,7 @@ def register(app: typer.Typer) -> None:
         out: Path = typer.Option(..., "--out", help="Output folder (created; a previous simulation's products there are replaced; a folder holding other files is refused without --overwrite)."),
         default: bool = typer.Option(False, "--default", help="Run the default scene (the Moon, 50 km, 2 frames)."),
         size: int = typer.Option(None, "--size", help="Frame width in pixels (field of view kept)."),
-        seed: int = typer.Option(None, "--seed", help="Override the scene's seed (noise, inertial unit, check points)."),
+        seed: int = typer.Option(None, "--seed", min=0, help="Override the scene's seed (noise, inertial unit, check points)."),
         json_: bool = typer.Option(False, "--json", help="Print a JSON summary."),
         quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
         overwrite: bool = typer.Option(False, "--overwrite", help="Accept an --out holding other files: replace only simulate's own products, leave the rest."),

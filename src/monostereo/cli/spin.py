@@ -19,7 +19,7 @@ def register(app: typer.Typer) -> None:
         frames: int = typer.Option(12, "--frames", help="Demo: number of frames (8 deg apart; 12 keeps the rate error < 0.1 % by > 3 sigma)."),
         size: int = typer.Option(320, "--size", help="Demo: frame width = height (px); the focal length scales with it."),
         samples: int = typer.Option(4, "--samples", help="Demo: samples per pixel (perfect square)."),
-        seed: int = typer.Option(0, "--seed", help="Demo: seed of the sensor noise."),
+        seed: int = typer.Option(0, "--seed", min=0, help="Demo: seed of the sensor noise."),
         exposure: float = typer.Option(1.5, "--exposure", help="Demo: exposure, a factor on the default signal (15000 electrons at unit radiance)."),
         report: bool = typer.Option(True, "--report/--no-report", help="Write 05_report.png (4 panels)."),
         json_: bool = typer.Option(False, "--json", help="Print the summary as JSON."),

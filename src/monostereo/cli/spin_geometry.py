@@ -7,7 +7,7 @@ import math
 import numpy as np
 import typer
 
-from monostereo.cli.common import parse_vector, print_json, user_errors
+from monostereo.cli.common import fail, parse_vector, print_json, user_errors
 from monostereo.geometry.pose import Pose
 from monostereo.geometry.rotating_body import spin_geometry as _spin_geometry
 
@@ -31,6 +31,8 @@ def register(app: typer.Typer) -> None:
         equivalent camera in the body frame (= the lab frame at the first frame):
         S2 - O = R_axis(-a) (S1 - O), R2 = R_axis(-a) R1.
         """
+        if not (math.isfinite(angle_deg) and 0 < abs(angle_deg) < 360):
+            fail(f"--angle-deg {angle_deg!r}: give the body's turn between the frames in degrees, 0 < |a| < 360")
         o = parse_vector(axis_point, name="--axis-point")
         k = parse_vector(axis_dir, name="--axis-dir")
         s = parse_vector(camera, name="--camera")

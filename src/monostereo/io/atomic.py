@@ -307,6 +307,7 @@ class OutputFolder:
             if any(e for e in os.listdir(out) if not e.startswith(".monostereo")) and read_products(out) is None:
                 raise InputError(f"{opt} {str(out)!r} is the current folder, which holds other files: "
                                  "give a new folder, e.g. --out run1")
+        self._created = not out.exists()
         try:
             out.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -467,6 +468,9 @@ class OutputFolder:
                 shutil.rmtree(self.run_dir, ignore_errors=True)
         finally:
             self._unlock()
+            if not self.committed and getattr(self, "_created", False):
+                with contextlib.suppress(OSError):
+                    self.out.rmdir()  # a failed first run leaves no empty folder (only if empty)
 
 
 def _remove_path(p: Path) -> None:
@@ -481,18 +485,19 @@ def check_output_file(path: str | os.PathLike, *, option: str = "--out", overwri
                       ours=None) -> Path:
     """Check a single output file before anything is computed or written.
 
-    Refuses a path naming a folder, a missing parent that cannot be created, an unwritable
-    folder, and an existing file the command did not write (``ours(path) -> bool`` says
-    whether it did) unless ``overwrite``.
+    Refuses a path naming a folder, a path under a file, an unwritable folder, and an
+    existing file the command did not write (``ours(path) -> bool`` says whether it did)
+    unless ``overwrite``. Nothing is created (missing folders are made when the file is
+    written).
     """
     p = Path(path)
     if p.name in ("", ".", "..") or p.is_dir():
         raise InputError(f"{option} {str(path)!r} is a folder: give a file name, e.g. {option} job.toml")
     parent = p.parent
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(f"{option} {str(path)!r}: cannot create its folder ({exc.strerror})") from None
+    while not parent.exists() and parent != parent.parent:  # created when the file is written
+        parent = parent.parent
+    if not parent.is_dir():
+        raise InputError(f"{option} {str(path)!r}: {str(parent)!r} is a file, not a folder: check the path")
     if not os.access(parent, os.W_OK | os.X_OK):
         raise InputError(f"{option} {str(path)!r}: the folder {str(parent)!r} is not writable")
     if p.exists() and not overwrite and not (ours is not None and ours(p)):

@@ -40,6 +40,8 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from monostereo.strict import StrictModel
+
 from monostereo.errors import ConfigError, InputError
 from monostereo.geometry.camera import Camera, Distortion
 from monostereo.geometry.pose import Pose
@@ -59,8 +61,8 @@ __all__ = [
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+class _Strict(StrictModel):
+    """No unknown keys, frozen, no boolean as a number, no NaN/inf (:class:`monostereo.strict.StrictModel`)."""
 
 
 class DistortionConfig(_Strict):

@@ -238,6 +238,47 @@ def _file_crs(crs):
         return None
 
 
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def check_png(path: str | os.PathLike) -> None:
+    """Refuse a truncated or corrupted PNG: every chunk's length and CRC-32, up to IEND.
+
+    GDAL (libpng) reads a PNG that lost its end without an error, filling the missing rows
+    with noise; the chunk structure tells. A file that does not start with the PNG
+    signature is left to GDAL.
+
+    Raises
+    ------
+    DataError
+        Naming the file, the byte offset and what is wrong.
+    """
+    import zlib
+
+    p = Path(path)
+    with open(p, "rb") as f:
+        data = f.read()
+    if not data.startswith(_PNG_SIGNATURE):
+        return
+    pos, n = len(_PNG_SIGNATURE), len(data)
+    while True:
+        if pos + 8 > n:
+            raise DataError(f"PNG {str(p)!r} is truncated at byte {n} (no IEND chunk): copy the file again")
+        length = int.from_bytes(data[pos:pos + 4], "big")
+        kind = data[pos + 4:pos + 8]
+        end = pos + 8 + length + 4
+        if end > n:
+            raise DataError(f"PNG {str(p)!r} is truncated: chunk {kind.decode('latin-1')!r} at byte {pos} needs {end} bytes, the file "
+                            f"has {n}: copy the file again")
+        crc = int.from_bytes(data[end - 4:end], "big")
+        if zlib.crc32(data[pos + 4:end - 4]) != crc:
+            raise DataError(f"PNG {str(p)!r} is corrupted: chunk {kind.decode('latin-1')!r} at byte {pos} fails its CRC-32: "
+                            "copy the file again")
+        if kind == b"IEND":
+            return
+        pos = end
+
+
 def _open_for_reading(path: Path):
     import rasterio
     from rasterio.errors import RasterioIOError
@@ -246,6 +287,10 @@ def _open_for_reading(path: Path):
         raise DataError(f"image {str(path)!r} does not exist: check the path (relative paths are from {os.getcwd()})")
     if path.is_dir():
         raise DataError(f"image {str(path)!r} is a directory: give the image file (for PDS4, the .xml label)")
+    try:
+        check_png(path)
+    except OSError as exc:
+        raise DataError(f"image {str(path)!r} cannot be read: {exc.strerror}") from None
     try:
         return rasterio.open(path)
     except RasterioIOError as exc:

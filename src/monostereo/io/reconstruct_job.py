@@ -104,6 +104,8 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from monostereo.strict import StrictModel
+
 from monostereo.errors import ConfigError
 from monostereo.io.jobfile import CameraConfig, load_toml, validation_message
 from monostereo.orbit.attitude import law_key_error
@@ -128,8 +130,8 @@ Vec3 = tuple[FiniteFloat, FiniteFloat, FiniteFloat]
 Sigma = Annotated[float, Field(ge=0, allow_inf_nan=False)] | tuple[FiniteFloat, FiniteFloat, FiniteFloat]
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+class _Strict(StrictModel):
+    """No unknown keys, frozen, no boolean as a number, no NaN/inf (:class:`monostereo.strict.StrictModel`)."""
 
 
 class JobFrame(_Strict):

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from monostereo.errors import DataError, InputError
+from monostereo.errors import DataError, InputError, MonostereoError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose, ray
 from monostereo.match.epipolar import fundamental_from_poses, sampson_distance, undistort_pixels
@@ -666,3 +666,104 @@ def match_tie_points(
         ransac_max_iterations=ransac_max_iterations,
         matcher=matcher,
     )
+
+
+# ----------------------------------------------------------------------------------------
+# why a pair gives no tie points (the reconstruction's stage 3 names the cause and a fix)
+# ----------------------------------------------------------------------------------------
+def _ray_depths(colrow1, colrow2, *, camera, pose1, pose2) -> tuple[np.ndarray, np.ndarray]:
+    """Depth (m, along camera 1's axis) of the closest approach of each pair of rays, and
+    True where it lies in front of both cameras."""
+    s1, d1 = ray(camera.photo_from_pixel(colrow1), pose1, camera)
+    s2, d2 = ray(camera.photo_from_pixel(colrow2), pose2, camera)
+    w0 = s1 - s2
+    b = np.sum(d1 * d2, axis=1)
+    d, e = d1 @ w0, d2 @ w0
+    den = 1.0 - b * b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1 = (b * e - d) / den
+        t2 = (e - b * d) / den
+    return t1 * (d1 @ pose1.optical_axis), (den > 1e-12) & (t1 > 0) & (t2 > 0)
+
+
+def diagnose_pair(image1, image2, *, camera: Camera, pose1: Pose, pose2: Pose, depth_range_m=None,
+                  range_key: str = "options.height_range_m", names=("1", "2"), max_features: int = 8000,
+                  min_matches: int = 8) -> str | None:
+    """Why two frames with known poses give (almost) no tie points, as one sentence naming
+    the cause and a fix a user of a reconstruction job can apply; None when no cause is found.
+
+    Checked in order: identical frames; different bit depths; NaN blocks; a frame without
+    texture; too few features; frames that do not overlap (few matches by descriptor alone);
+    swapped frames (the matches fit the poses only with the frames exchanged); matches that
+    agree with each other (RANSAC) but not with the poses; matches that fit the poses but lie
+    outside the depth search range.
+
+    The fixes name job keys (``frames[].image``, ``options.height_range_m``,
+    ``options.depth_range_m``, ``options.max_features``, ``trajectory``, ``attitude``,
+    ``camera``), not the matcher's library parameters.
+    """
+    a1, a2 = np.asarray(image1), np.asarray(image2)
+    n1, n2 = names
+    if a1.shape == a2.shape and a1.dtype == a2.dtype and np.array_equal(a1, a2, equal_nan=True):
+        return (f"frames {n1} and {n2} are the same image: give the two different frames of the pair in "
+                "frames[].image")
+    if a1.dtype != a2.dtype:
+        return (f"frames {n1} and {n2} have different pixel types ({a1.dtype}, {a2.dtype}): give both frames at "
+                "the same bit depth, as the camera wrote them")
+    for n, a in ((n1, a1), (n2, a2)):
+        if np.issubdtype(a.dtype, np.floating):
+            bad = float(np.mean(~np.isfinite(a)))
+            if bad > 0.005:
+                return (f"frame {n} has {100 * bad:.1f} % NaN/inf pixels (a block without data): give a complete "
+                        "frame, or fill the block")
+    for n, a in ((n1, a1), (n2, a2)):
+        finite = a[np.isfinite(a)] if np.issubdtype(a.dtype, np.floating) else a
+        if finite.size == 0 or float(np.ptp(finite)) == 0:
+            return f"frame {n} is uniform (no texture): check the file in frames[].image"
+    try:
+        f1 = detect_features(a1, max_features=max_features)
+        f2 = detect_features(a2, max_features=max_features)
+    except MonostereoError:
+        return None
+    for n, f in ((n1, f1), (n2, f2)):
+        if len(f) < min_matches:
+            return (f"frame {n} has only {len(f)} SIFT features: too little texture or contrast; give a sharper "
+                    "or better exposed frame, or raise options.max_features (now "
+                    f"{max_features}; 0 = no limit)")
+    i1, i2, _ = _match_descriptors(f1.descriptors, f2.descriptors, ratio=0.8, mutual=True)
+    c1, c2 = f1.colrow[i1], f2.colrow[i2]
+    n_cand = len(c1)
+    if n_cand < min_matches:
+        return (f"only {n_cand} of {len(f1)} and {len(f2)} features match by their descriptors: frames {n1} and {n2} "
+                "do not overlap or show different scenes; check frames[].image (and that the trajectory's times "
+                "belong to these frames)")
+    und1, und2 = undistort_pixels(camera, c1), undistort_pixels(camera, c2)
+    F = fundamental_from_poses(camera, pose1, pose2)
+    on_line = sampson_distance(F, und1, und2) <= 2.0
+    depth, front = _ray_depths(c1, c2, camera=camera, pose1=pose1, pose2=pose2)
+    sw_line = sampson_distance(F, und2, und1) <= 2.0
+    sw_depth, sw_front = _ray_depths(c2, c1, camera=camera, pose1=pose1, pose2=pose2)
+    good = int(np.sum(on_line & front))
+    good_swapped = int(np.sum(sw_line & sw_front))
+    if good_swapped >= max(min_matches, 3 * good):
+        return (f"the frames look swapped: {good_swapped} matches fit the poses with frames {n1} and {n2} exchanged, "
+                f"{good} as given; exchange the two frames[].image (or S1 and S2 with their times)")
+    Fr, inl = _find_fundamental(und1, und2, 2.0, 0.999, 10000)
+    n_ransac = 0 if inl is None else int(inl.sum())
+    if good < min_matches:
+        if n_ransac >= max(min_matches, 0.3 * n_cand):
+            return (f"{n_ransac} of {n_cand} matches agree with each other (RANSAC) but only {good} with the poses: "
+                    "the poses are wrong; check trajectory (S1, D, S2 and their times), attitude and camera "
+                    "(focal_length_mm, pixel_pitch_um)")
+        return (f"only {n_ransac} of {n_cand} candidate matches agree with each other: the frames hardly overlap "
+                f"or show different scenes; check frames[].image")
+    if depth_range_m is not None:
+        lo, hi = float(depth_range_m[0]), float(depth_range_m[1])
+        d = depth[on_line & front]
+        inside = int(np.sum((d >= lo) & (d <= hi)))
+        if inside < min_matches:
+            q = np.percentile(d, [5, 95])
+            return (f"{good} matches fit the poses at depths {q[0]:.6g}..{q[1]:.6g} m (5-95 %) but only {inside} "
+                    f"inside the search range {lo:.6g}..{hi:.6g} m from {range_key}: widen {range_key} (or remove "
+                    "it: the range then comes from the tie points)")
+    return None

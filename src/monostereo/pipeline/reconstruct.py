@@ -539,9 +539,14 @@ def _stage_tilt(job) -> TiltStage:
         alphas[m] = p.alpha
         sigmas[m] = p.sigma
     if tr.method not in priors:
+        if not priors:  # one message, no advice to switch to a method that fails too
+            raise DegenerateGeometryError(
+                f"no tilt method works on these S1, D, S2 (trajectory.method = {tr.method!r}): "
+                + "; ".join(f"{m}: {e}" for m, e in errors.items() if m == "parabola" or m == tr.method)
+                + "; check the trajectory positions and times")
         raise DegenerateGeometryError(
             f"trajectory.method = {tr.method!r} fails on these S1, D, S2: {errors.get(tr.method)}; "
-            f"methods that work: {', '.join(priors) or 'none'}"
+            f"methods that work: {', '.join(priors)}"
         )
     p = priors[tr.method]
     if job.attitude.law == "follow":
@@ -565,9 +570,17 @@ def _stage_tiepoints(job, camera, images, tilt: TiltStage, pf) -> TieStage:
     from monostereo.match import match_tie_points
 
     poses = _poses_from(tilt.positions, tilt.rotations)
-    rng, _ = _depth_range_option(job, camera, poses[0], pf)
-    tp = match_tie_points(images[0], images[1], camera=camera, pose1=poses[0], pose2=poses[1],
-                          depth_range_m=rng, max_features=job.options.max_features)
+    rng, key = _depth_range_option(job, camera, poses[0], pf)
+    try:
+        tp = match_tie_points(images[0], images[1], camera=camera, pose1=poses[0], pose2=poses[1],
+                              depth_range_m=rng, max_features=job.options.max_features)
+    except DataError as exc:  # name the cause and a fix in job keys (the matcher's words name its parameters)
+        from monostereo.match.tiepoints import diagnose_pair
+
+        why = diagnose_pair(images[0], images[1], camera=camera, pose1=poses[0], pose2=poses[1], depth_range_m=rng,
+                            range_key=key or "options.height_range_m", names=tuple(job.frame_names),
+                            max_features=job.options.max_features)
+        raise DataError(f"stage 3 (tie points): {why or str(exc)}") from None
     return TieStage(np.asarray(tp.colrow1, float), np.asarray(tp.colrow2, float),
                     np.asarray(tp.epipolar_residual_px, float), [] if rng is None else list(rng))
 

@@ -426,6 +426,8 @@ def build_scene(scene: SceneConfig, *, seed: int | None = None) -> SceneGeometry
                 "(or omit it), or point the camera at the terrain (camera.mount_opk_deg, planet.lat_deg/lon_deg)"
             )
     # inertial unit
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+        raise InputError(f"seed = {seed!r}: give an integer >= 0")
     s = int(cfg.seed if seed is None else seed)
     rng = np.random.default_rng(np.random.SeedSequence([s, 101]))
     iu = cfg.inertial_unit
@@ -639,10 +641,56 @@ def load_manifest(path) -> Manifest:
         p = p / "manifest.json"
     if not p.is_file():
         raise InputError(f"no simulation manifest at {str(p)!r}: give a folder written by `monostereo simulate`")
-    data = json.loads(p.read_text(encoding="utf-8"))
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise ConfigError(f"manifest {str(p)!r} is not UTF-8 text: give the manifest.json simulate wrote") from None
+    except ValueError as exc:
+        raise ConfigError(f"manifest {str(p)!r} is not valid JSON ({exc}): truncated or edited? rerun "
+                          "`monostereo simulate`") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"manifest {str(p)!r} is a JSON {type(data).__name__}, not an object: give the "
+                          "manifest.json simulate wrote")
     if data.get("schema") != SCHEMA:
         raise DataError(f"{str(p)!r} has schema {data.get('schema')!r}, expected {SCHEMA!r}")
+    _check_manifest(p, data)
     return Manifest(p, data)
+
+
+def _finite_numbers(v, shape: tuple) -> bool:
+    try:
+        a = np.asarray(v, dtype=float)
+    except (TypeError, ValueError):
+        return False
+    flat = v if not isinstance(v, list) else sum((x if isinstance(x, list) else [x] for x in v), [])
+    if any(isinstance(x, (bool, str)) for x in (flat if isinstance(flat, list) else [flat])):
+        return False
+    return a.shape == shape and bool(np.all(np.isfinite(a)))
+
+
+def _check_manifest(p: Path, data: dict) -> None:
+    """The keys and types the readers of a manifest use (a truncated or edited file is named)."""
+    where = f"manifest {str(p)!r}"
+    for key, kind in (("camera", dict), ("frames", list), ("trajectory", dict), ("product_frame", dict),
+                      ("truth_dem", str), ("check_points", str), ("render", dict)):
+        if key not in data:
+            raise ConfigError(f"{where} lacks {key!r}: truncated or edited? rerun `monostereo simulate`")
+        if not isinstance(data[key], kind):
+            raise ConfigError(f"{where}: {key!r} is a {type(data[key]).__name__}, expected a JSON "
+                              f"{'object' if kind is dict else 'array' if kind is list else 'string'}")
+    frames = data["frames"]
+    if len(frames) < 2:
+        raise ConfigError(f"{where}: 'frames' has {len(frames)} entries, a stereo pair needs 2")
+    for k, fr in enumerate(frames):
+        if not isinstance(fr, dict):
+            raise ConfigError(f"{where}: frames[{k}] is not a JSON object")
+        if not isinstance(fr.get("image"), str) or not fr["image"]:
+            raise ConfigError(f"{where}: frames[{k}].image is missing or not a file name")
+        for key, shape in (("position_m", (3,)), ("R_object_from_camera", (3, 3)), ("time_s", ())):
+            if key in fr and not _finite_numbers(fr[key], shape):
+                raise ConfigError(f"{where}: frames[{k}].{key} = {fr[key]!r}: expected finite numbers of shape {shape}")
+        if "position_m" not in fr:
+            raise ConfigError(f"{where}: frames[{k}] lacks 'position_m'")
 
 
 def _vec(a) -> list:

@@ -83,6 +83,8 @@ import numpy as np
 from monostereo.geometry.angles import angle_between
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from monostereo.strict import StrictModel
+
 from monostereo.errors import ConfigError, DataError, InputError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.intersection import intersect
@@ -105,8 +107,8 @@ FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 Vec3 = tuple[FiniteFloat, FiniteFloat, FiniteFloat]
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+class _Strict(StrictModel):
+    """No unknown keys, frozen, no boolean as a number, no NaN/inf (:class:`monostereo.strict.StrictModel`)."""
 
 
 class PoseConfig(_Strict):
@@ -241,7 +243,7 @@ class SpinScene(_Strict):
     mean_radius_m: FiniteFloat = Field(default=0.5, gt=0)
     axes: Vec3 = (1.0, 0.85, 0.72)
     roughness: FiniteFloat = Field(default=0.06, ge=0, lt=0.3)
-    body_seed: int = 7
+    body_seed: int = Field(7, ge=0)
     axis_point_m: Vec3 = (0.03, 0.0, -4.0)
     axis_direction: Vec3 = (0.0, 0.9063077870366499, 0.42261826174069944)  # 25 deg towards the camera
     spin_rate_deg_s: FiniteFloat = 8.0
@@ -254,7 +256,7 @@ class SpinScene(_Strict):
     sun_direction: Vec3 | None = None  # lab frame; None: render_body's default (behind the camera)
     noise: bool = True
     exposure: FiniteFloat = Field(default=1.5, gt=0)  # electrons per unit radiance / 15000 (NoiseModel)
-    seed: int = 0
+    seed: int = Field(0, ge=0)
 
     def body(self):
         from monostereo.spin.body import potato_body

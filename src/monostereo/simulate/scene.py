@@ -24,6 +24,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from monostereo.strict import StrictModel
+
 from monostereo.errors import ConfigError
 from monostereo.io.jobfile import CameraConfig as JobCameraConfig
 from monostereo.io.jobfile import DistortionConfig
@@ -51,8 +53,8 @@ __all__ = [
 ]
 
 
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+class _Model(StrictModel):
+    """No unknown keys, frozen, no boolean as a number, no NaN/inf (:class:`monostereo.strict.StrictModel`)."""
 
 
 class PlanetConfig(_Model):
@@ -216,7 +218,7 @@ class CheckPointsConfig(_Model):
 class SceneConfig(_Model):
     """A whole scene. ``base_dir`` (not in the file) resolves relative DEM/albedo paths."""
 
-    seed: int = 1
+    seed: int = Field(1, ge=0)
     planet: PlanetConfig = PlanetConfig()
     terrain: TerrainConfig = TerrainConfig()
     orbit: OrbitConfig

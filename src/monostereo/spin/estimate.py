@@ -444,13 +444,16 @@ def pair_motions(
         cands = []
         for method in _E_METHODS:  # OpenCV's RANSAC alone sometimes settles on a wrong model
             cv2.setRNGSeed(int(seed))
-            E, mask = cv2.findEssentialMat(p1, p2, np.eye(3), method=method, prob=confidence, threshold=thr)
-            if E is None or E.shape[1:] != (3,) or E.shape[0] < 3:
+            try:  # frames that do not turn (identical points) make OpenCV's solvers fail
+                E, mask = cv2.findEssentialMat(p1, p2, np.eye(3), method=method, prob=confidence, threshold=thr)
+                if E is None or E.shape[1:] != (3,) or E.shape[0] < 3:
+                    continue
+                for k in range(E.shape[0] // 3):  # the 5-point solver may return several solutions
+                    Ek = E[3 * k:3 * k + 3]
+                    n_in, R, t, _ = cv2.recoverPose(Ek, p1, p2, np.eye(3), mask=mask.copy())
+                    cands.append((int(n_in), _truncated_sampson(Ek, p1, p2, thr), R, t))
+            except cv2.error:
                 continue
-            for k in range(E.shape[0] // 3):  # the 5-point solver may return several solutions
-                Ek = E[3 * k:3 * k + 3]
-                n_in, R, t, _ = cv2.recoverPose(Ek, p1, p2, np.eye(3), mask=mask.copy())
-                cands.append((int(n_in), _truncated_sampson(Ek, p1, p2, thr), R, t))
         if not cands:
             continue
         # with many inliers for every candidate (small turns, narrow field of view) the count
@@ -465,8 +468,8 @@ def pair_motions(
     if not out:
         raise DataError(
             f"no frame pair shares >= {min_points} tracks with a valid essential matrix: the frames "
-            "turn too far apart or have too little texture; take frames closer in angle, raise max_gap, "
-            "or lower min_points"
+            "turn too far apart, do not turn at all (the same view), or have too little texture; take "
+            "frames of the turning body closer in angle, raise max_gap, or lower min_points"
         )
     return out
 

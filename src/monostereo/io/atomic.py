@@ -278,18 +278,24 @@ class OutputFolder:
     products : tuple of str
         The entries the command may write (with ``allow_foreign``: a foreign entry of one of
         these names is refused unless ``overwrite``).
+    keep : tuple of str
+        Entries of the previous product set this run neither writes nor removes: they stay,
+        listed in the new products.json (a spin run in the folder of a spin demo keeps the
+        demo's frames and job).
     option : str
         The option that named the folder, for messages.
     """
 
     def __init__(self, path, *, command: str, overwrite: bool = False, internal: tuple[str, ...] = (),
-                 allow_foreign: bool = False, products: tuple[str, ...] = (), option: str = "--out"):
+                 allow_foreign: bool = False, products: tuple[str, ...] = (), keep: tuple[str, ...] = (),
+                 option: str = "--out"):
         self.out = Path(path)
         self.command = command
         self.overwrite = bool(overwrite)
         self.internal = tuple(internal)
         self.allow_foreign = allow_foreign
         self.products = tuple(products)
+        self.keep = tuple(keep)
         self.option = option
         self.run_id = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime()) + "-" + secrets.token_hex(3)
         self.run_dir = self.out / (RUN_PREFIX + self.run_id)
@@ -408,6 +414,8 @@ class OutputFolder:
         skip = {LOCK_NAME, SWITCH_NAME, PRODUCTS_NAME, *self.internal}
         foreign = sorted(e for e in os.listdir(out) if e not in skip and e not in own)
         self.foreign = foreign
+        if self.allow_foreign:  # only what this run may write is protected here
+            changed = [c for c in changed if c.split("/", 1)[0] in self.products]
         bad = [*changed, *([e for e in foreign if e in self.products] if self.allow_foreign else foreign)]
         if prev is not None and prev.get("command") != self.command and own:
             bad = sorted(own) + bad
@@ -448,6 +456,12 @@ class OutputFolder:
         atomic_write_text(run / PRODUCTS_NAME, json.dumps(record, indent=1, sort_keys=False))
         entries = sorted(e for e in os.listdir(run) if e != PRODUCTS_NAME)
         old = set() if self.previous is None else {k.split("/", 1)[0] for k in self.previous["files"]}
+        kept = {e for e in old if e in self.keep and e not in entries}
+        if kept:
+            files.update({k: v for k, v in self.previous["files"].items() if k.split("/", 1)[0] in kept})
+            record["files"] = dict(sorted(files.items()))
+            atomic_write_text(run / PRODUCTS_NAME, json.dumps(record, indent=1, sort_keys=False))
+        old -= kept
         journal = {"run": run.name, "entries": entries, "remove": sorted(old - set(entries) - set(self.internal))}
         atomic_write_text(self.out / SWITCH_NAME, json.dumps(journal))
         _switch(self.out, journal)

@@ -414,17 +414,19 @@ def _tracks_stage(job: SpinJob, camera: Camera, out: Path, say) -> np.ndarray:
     return tr.colrow
 
 
-#: The entries a spin run (and the demo) writes in its output folder.
+#: The entries a spin run writes in its output folder (the demo adds DEMO_PRODUCTS).
 SPIN_PRODUCTS = ("01_tracks.npz", "02_tracks.npz", "02_spin.json", "03_points.ply", "04_accuracy.json", "summary.json",
-                 "05_report.png", "frames", "truth.json", "spin_job.toml")
+                 "05_report.png")
+DEMO_PRODUCTS = ("frames", "truth.json", "spin_job.toml")
 
 
-def _spin_folder(out_dir, overwrite: bool):
+def _spin_folder(out_dir, overwrite: bool, *, demo: bool = False):
     from monostereo.io.atomic import OutputFolder
 
     # the folder may hold the job and its frames (the demo writes them there): other files
     # are allowed, those of the products' names are not (unless overwrite)
-    return OutputFolder(out_dir, command="spin", overwrite=overwrite, allow_foreign=True, products=SPIN_PRODUCTS)
+    return OutputFolder(out_dir, command="spin", overwrite=overwrite, allow_foreign=True,
+                        products=SPIN_PRODUCTS + (DEMO_PRODUCTS if demo else ()), keep=() if demo else DEMO_PRODUCTS)
 
 
 def run_spin(job: SpinJob | str | os.PathLike, out_dir, *, progress: Callable[[str], None] | None = None,
@@ -818,7 +820,7 @@ def spin_demo(out_dir, *, n_frames: int = 12, size_px: int = 320, samples: int =
                           n_frames=n_frames, samples=samples, seed=seed, exposure=exposure)
     except ValidationError as exc:
         raise InputError(validation_message(exc, "demo scene")) from None
-    with _spin_folder(out_dir, overwrite) as folder:
+    with _spin_folder(out_dir, overwrite, demo=True) as folder:
         job = simulate_spin(scene, folder.run_dir, progress=lambda i, n: say(f"00 simulate: frame {i}/{n}"))
         summary = _run_spin_in(load_spin_job(job), folder.run_dir, progress=progress)
         if finish is not None:

@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench venv clean
+.PHONY: demo test bench fuzz kill9 venv clean
 
 $(STAMP): requirements.lock pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -20,6 +20,15 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q
+
+# the long fuzzing profile: 10 000 examples per target (tests/test_fuzz.py; `make test` runs 25)
+fuzz: $(STAMP)
+	MONOSTEREO_FUZZ_EXAMPLES=10000 $(BIN)/python -m pytest tests/test_fuzz.py -n 2 -q \
+		--hypothesis-show-statistics
+
+# kill -9 at 20 random moments of simulate and of reconstruct, each followed by a rerun
+kill9: $(STAMP)
+	$(BIN)/python scripts/kill9.py --trials 20 --size 128
 
 bench: $(STAMP)
 	@for b in benchmarks/*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done

@@ -155,6 +155,10 @@ def load_plan(path: str | Path) -> PlanConfig:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ConfigError(f"plan file {str(path)!r} not found: check the path") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"plan file {str(path)!r} is not UTF-8 text: save it as UTF-8") from None
+    except IsADirectoryError:
+        raise ConfigError(f"plan file {str(path)!r} is a folder: give the plan's .toml file") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -174,6 +174,8 @@ def load_toml(path: str | os.PathLike) -> dict:
         raise ConfigError(f"job file {str(p)!r} not found: check the path") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: not valid TOML ({exc})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{p}: not UTF-8 text: save the file as UTF-8") from None
     except IsADirectoryError:
         raise ConfigError(f"{str(p)!r} is a directory: give the job file (.toml)") from None
 

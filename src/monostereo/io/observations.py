@@ -16,6 +16,7 @@ Convention: photo coordinates as in :mod:`monostereo.geometry.camera` (x right, 
 from __future__ import annotations
 
 import csv
+import io
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -64,10 +65,14 @@ def read_observations(
     """
     p = Path(path)
     try:
-        f = open(p, newline="", encoding="utf-8-sig")  # a BOM (spreadsheet export) is not part of the header
+        text = p.read_bytes().decode("utf-8-sig")  # a BOM (spreadsheet export) is not part of the header
     except FileNotFoundError:
         raise ConfigError(f"observations file {str(p)!r} not found: check the path") from None
-    with f:
+    except IsADirectoryError:
+        raise ConfigError(f"observations file {str(p)!r} is a folder: give the CSV file") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"observations file {str(p)!r} is not UTF-8 text (byte {exc.start}): save it as UTF-8") from None
+    with io.StringIO(text, newline="") as f:
         reader = csv.reader(f)
         try:
             header = [h.strip() for h in next(reader)]

@@ -17,6 +17,7 @@ class does not rotate anything).
 from __future__ import annotations
 
 import csv
+import io
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -105,7 +106,11 @@ class Ephemeris:
             raise InputError(f"ephemeris file {str(path)!r} does not exist: check the path")
         rows: list[list[float]] = []
         header = None
-        with path.open(newline="", encoding="utf-8-sig") as fh:  # a BOM is not part of the header
+        try:
+            text = path.read_bytes().decode("utf-8-sig")  # a BOM is not part of the header
+        except UnicodeDecodeError as exc:
+            raise InputError(f"ephemeris file {str(path)!r} is not UTF-8 text (byte {exc.start}): save it as UTF-8") from None
+        with io.StringIO(text, newline="") as fh:
             for lineno, row in enumerate(csv.reader(fh), start=1):
                 if not row or not "".join(row).strip() or row[0].lstrip().startswith("#"):
                     continue

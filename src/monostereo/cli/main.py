@@ -20,6 +20,18 @@ class OneLineErrors(TyperGroup):
     """The root group: a usage error (unknown option, a value of the wrong type, a missing
     argument) is one line on stderr and exit code 2, like every other user error."""
 
+    def get_command(self, ctx, cmd_name):
+        cmd = super().get_command(ctx, cmd_name)
+        for p in getattr(cmd, "params", ()):  # "<str>" says nothing: vectors, names and paths are TEXT
+            if getattr(p, "metavar", None) is None and not getattr(p, "is_flag", False):
+                try:
+                    shown = p.display_type(ctx)
+                except Exception:  # pragma: no cover - another typer version: leave its help as it is
+                    continue
+                if shown == "<str>":
+                    p.metavar = "TEXT"
+        return cmd
+
     def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
         if not standalone_mode:
             return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)

@@ -28,8 +28,9 @@ def register(app: typer.Typer) -> None:
         """Estimate the spin axis and rate from SIFT tracks, intersect the body points, score.
 
         The body turns right-handed about +axis; points are in the body frame (= the lab
-        frame at the first frame), m. The scale comes from [scale] distance_to_axis_m (L, the
-        camera-to-axis distance) or from [scale] known_length_m between two body points
+        frame at the first frame), m. The scale comes from
+        [scale] distance_to_axis_m (L, the camera-to-axis distance) or from
+        [scale] known_length_m between two body points
         (a_px, b_px in one frame); with both, L scales and the length is checked; with
         neither everything is in units of L.
         """

@@ -1305,8 +1305,29 @@ def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = N
     if job.truth is not None and job.truth.dem and not job.resolve(job.truth.dem).is_file():
         raise ConfigError(f"truth.dem = {job.truth.dem!r}: file {str(job.resolve(job.truth.dem))!r} does not exist; "
                           "check the path (relative to the job file) or remove the key")
+    _check_station_order(job)
     with OutputFolder(out, command="reconstruct", overwrite=overwrite, internal=("stages",)) as folder:
         return _run_stages(job, camera, out, folder, start, progress)
+
+
+def _check_station_order(job: ReconstructJob) -> None:
+    """S1 and S2 exchanged in the trajectory give a consistent pair (with an attitude that
+    follows the trajectory the two views are congruent) and a DEM turned by 180 deg, so the
+    images cannot tell; the true poses of [truth], when given, can."""
+    t = job.truth
+    if t is None or not t.poses or job.trajectory.s1_m is None or job.trajectory.s2_m is None:
+        return
+    by = {p.name: np.asarray(p.position_m, float) for p in t.poses}
+    n1, n2 = job.frame_names
+    if n1 not in by or n2 not in by:
+        return
+    s1, s2 = np.asarray(job.trajectory.s1_m, float), np.asarray(job.trajectory.s2_m, float)
+    same = np.linalg.norm(s1 - by[n1]) + np.linalg.norm(s2 - by[n2])
+    swapped = np.linalg.norm(s1 - by[n2]) + np.linalg.norm(s2 - by[n1])
+    if swapped < 0.1 * same:
+        raise ConfigError(
+            f"trajectory.s1_m and s2_m are exchanged: [truth] puts frame {n1!r} at s2_m and frame {n2!r} at s1_m "
+            f"({same:.4g} m off as given, {swapped:.4g} m exchanged); give S1 as the position of the first frame")
 
 
 def _run_stages(job, camera, out: Path, folder, start: int, progress) -> ReconstructionResult:

@@ -160,7 +160,7 @@ def load_stage(out_dir, number: int, name: str, cls: type[T]) -> T:
         else:  # a record of an earlier version: one arrays.npz
             with np.load(d / "arrays.npz", allow_pickle=False) as z:
                 arrays = {k: z[k] for k in z.files}
-    except (OSError, ValueError, TypeError, KeyError, AttributeError) as exc:
+    except (OSError, EOFError, ValueError, TypeError, KeyError, AttributeError) as exc:
         raise DataError(
             f"stage {number} ({name}) has no complete record in {str(d)!r} ({type(exc).__name__}: {exc}): "
             f"resume from an earlier stage, e.g. --from {number}"

@@ -57,8 +57,10 @@ def killed(args, cwd, after_s: float) -> bool:
         return True
 
 
-def _normalised(path: Path, rel: str) -> bytes:
+def _normalised(path: Path, rel: str, out: Path) -> bytes:
     data = path.read_bytes()
+    if rel.endswith((".json", ".html")):  # paths name the folder the run wrote
+        data = data.replace(str(out).encode(), b"OUT")
     if rel == "manifest.json":
         d = json.loads(data)
         d.get("render", {}).pop("seconds", None)
@@ -76,7 +78,7 @@ def _normalised(path: Path, rel: str) -> bytes:
 
 def products(out: Path) -> dict:
     rec = json.loads((out / "products.json").read_text())
-    return {rel: _normalised(out / rel, rel) for rel in rec["files"]}
+    return {rel: _normalised(out / rel, rel, out) for rel in rec["files"]}
 
 
 def leftovers(out: Path) -> list[str]:

@@ -47,7 +47,16 @@ def register(app: typer.Typer) -> None:
         S2), OUT/recon (cloud, DEM, ortho, hillshade, report.html).
         """
         from monostereo.cli.reconstruct import print_table, stage_printer
+        from monostereo.io.atomic import check_output_file
         from monostereo.pipeline.demo import DEFAULT_DEMO_SIZE, DEMO_KEYS, run_demo
+
+        if out.exists() and not out.is_dir():
+            from monostereo.errors import InputError
+
+            raise InputError(f"--out {str(out)!r} is an existing file: give a folder")
+        # OUT/sim and OUT/recon are checked by simulate and reconstruct; OUT/job.toml is
+        # replaced only when it is a job monostereo wrote
+        check_output_file(out / "job.toml", ours=_is_monostereo_job)
 
         show = not (quiet or json_)
         step_progress = None
@@ -66,6 +75,14 @@ def register(app: typer.Typer) -> None:
             print_json({k: fig[k] for k in DEMO_KEYS})
             return
         print_table(f"monostereo demo -> {out} (report: {result.summary['report']})", demo_rows(fig))
+
+
+def _is_monostereo_job(path: Path) -> bool:
+    try:
+        with open(path, encoding="utf-8") as f:
+            return f.readline().startswith("# monostereo reconstruction job, written by")
+    except (OSError, UnicodeDecodeError):
+        return False
 
 
 __all__ = ["register", "demo_rows"]

@@ -225,7 +225,7 @@ def test_8_stage_3_names_each_cause_with_keys_that_exist(sim, case):
         a[:20] = np.nan
         want = "NaN"
     elif case == "uniform":
-        b, want = np.full_like(b, 7), "uniform"
+        b, want = np.full_like(b, 7), "0 SIFT features"
     elif case == "swapped":
         a, b, want = b, a, "swapped"
     elif case == "other-scene":

@@ -692,8 +692,8 @@ def diagnose_pair(image1, image2, *, camera: Camera, pose1: Pose, pose2: Pose, d
     """Why two frames with known poses give (almost) no tie points, as one sentence naming
     the cause and a fix a user of a reconstruction job can apply; None when no cause is found.
 
-    Checked in order: identical frames; different bit depths; NaN blocks; a frame without
-    texture; too few features; frames that do not overlap (few matches by descriptor alone);
+    Checked in order: a frame without texture; identical frames; different bit depths; NaN
+    blocks; too few features; frames that do not overlap (few matches by descriptor alone);
     swapped frames (the matches fit the poses only with the frames exchanged); matches that
     agree with each other (RANSAC) but not with the poses; matches that fit the poses but lie
     outside the depth search range.
@@ -704,6 +704,11 @@ def diagnose_pair(image1, image2, *, camera: Camera, pose1: Pose, pose2: Pose, d
     """
     a1, a2 = np.asarray(image1), np.asarray(image2)
     n1, n2 = names
+    for n, a in ((n1, a1), (n2, a2)):
+        finite = a[np.isfinite(a)] if np.issubdtype(a.dtype, np.floating) else a
+        if finite.size == 0 or float(np.ptp(finite)) == 0:
+            return (f"frame {n} has 0 SIFT features (it is uniform): too little texture; check the file in "
+                    "frames[].image")
     if a1.shape == a2.shape and a1.dtype == a2.dtype and np.array_equal(a1, a2, equal_nan=True):
         return (f"frames {n1} and {n2} are the same image: give the two different frames of the pair in "
                 "frames[].image")
@@ -716,10 +721,6 @@ def diagnose_pair(image1, image2, *, camera: Camera, pose1: Pose, pose2: Pose, d
             if bad > 0.005:
                 return (f"frame {n} has {100 * bad:.1f} % NaN/inf pixels (a block without data): give a complete "
                         "frame, or fill the block")
-    for n, a in ((n1, a1), (n2, a2)):
-        finite = a[np.isfinite(a)] if np.issubdtype(a.dtype, np.floating) else a
-        if finite.size == 0 or float(np.ptp(finite)) == 0:
-            return f"frame {n} is uniform (no texture): check the file in frames[].image"
     try:
         f1 = detect_features(a1, max_features=max_features)
         f2 = detect_features(a2, max_features=max_features)
@@ -734,9 +735,9 @@ def diagnose_pair(image1, image2, *, camera: Camera, pose1: Pose, pose2: Pose, d
     c1, c2 = f1.colrow[i1], f2.colrow[i2]
     n_cand = len(c1)
     if n_cand < min_matches:
-        return (f"only {n_cand} of {len(f1)} and {len(f2)} features match by their descriptors: frames {n1} and {n2} "
-                "do not overlap or show different scenes; check frames[].image (and that the trajectory's times "
-                "belong to these frames)")
+        return (f"only {n_cand} of {len(f1)} and {len(f2)} features pass the ratio test (match by their descriptors): "
+                f"frames {n1} and {n2} do not overlap or show different scenes; check frames[].image (and that the "
+                "trajectory's times belong to these frames)")
     und1, und2 = undistort_pixels(camera, c1), undistort_pixels(camera, c2)
     F = fundamental_from_poses(camera, pose1, pose2)
     on_line = sampson_distance(F, und1, und2) <= 2.0

@@ -10,11 +10,13 @@ the reference run's duration, and a rerun to completion. Checked after each tria
 
 * the products are byte-identical to the reference (every file of products.json; the
   files that carry timings are compared without them: manifest.json's render timing,
-  summary.json's timings and run id; report.html is compared without its timing rows);
+  summary.json's timings and run id; report.html without its timing rows; a LAS file
+  without its header's creation day and year, which change at midnight UTC);
 * nothing is left behind: no run folder, journal, lock, ``*.tmp`` file or folder.
 
-Even trials kill anywhere in the reference duration, odd ones in its last 30 % (where
-the products, records and the switch are written).
+Even trials kill anywhere in the duration of the latest run; odd ones wait until the run
+holds the folder's lock (the imports are over) and kill anywhere in the rest (computing,
+writing the records, the products and the switch).
 
 Prints one line per trial and a summary; exit code 1 if any trial failed.
 """
@@ -45,16 +47,26 @@ def run(args, cwd) -> float:
     return time.perf_counter() - t0
 
 
-def killed(args, cwd, after_s: float) -> bool:
-    """Start the command, SIGKILL it after ``after_s``; True if it was still running."""
+def killed(args, cwd, after_s: float, *, out: Path | None = None, rng=None) -> tuple[bool, float]:
+    """Start the command, SIGKILL it after ``after_s``; (still running, seconds after start).
+
+    With ``out`` and ``rng``: wait until the run has locked ``out`` (its lock file exists:
+    the imports are over), then kill at a uniform moment of the rest of ``after_s``."""
+    t0 = time.perf_counter()
     p = subprocess.Popen([str(BIN), *args], cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
+        if out is not None:
+            while p.poll() is None and not (out / ".monostereo.lock").exists():
+                time.sleep(0.005)
+            left = max(0.0, after_s - (time.perf_counter() - t0))
+            after_s = rng.uniform(0.0, left)
         p.wait(timeout=after_s)
-        return False
+        return False, time.perf_counter() - t0
     except subprocess.TimeoutExpired:
+        t = time.perf_counter() - t0
         os.kill(p.pid, signal.SIGKILL)
         p.wait()
-        return True
+        return True, t
 
 
 def _normalised(path: Path, rel: str, out: Path) -> bytes:
@@ -71,6 +83,8 @@ def _normalised(path: Path, rel: str, out: Path) -> bytes:
         for k in ("timings_s", "run_id", "out_dir"):
             d.pop(k, None)
         return json.dumps(d, sort_keys=True).encode()
+    if rel.endswith(".las"):  # the LAS header records the day of writing (creation day and year, bytes 90-93)
+        return data[:90] + b"\0\0\0\0" + data[94:]
     if rel == "report.html":
         return re.sub(rb"time [a-z]+ \(s\)</t[dh]>\s*<td[^>]*>[^<]*", b"", data)
     return data
@@ -96,18 +110,19 @@ def trial_loop(name, args_for, ref_dir: Path, work: Path, trials: int, duration:
     for k in range(trials):
         out = work / f"{name}_{k:02d}"
         shutil.copytree(ref_dir, out, symlinks=True)  # a complete earlier product set
-        # even trials: anywhere in the run; odd ones: its last 30 % (where the files are written)
-        t = duration * (rng.uniform(0.0, 1.0) if k % 2 == 0 else rng.uniform(0.7, 1.0))
-        was_running = killed(args_for(out), work, t)
+        # even trials: anywhere in the run; odd ones: once the run holds the folder's lock (after the
+        # imports), anywhere in the rest (computing, writing the records, products and the switch)
+        t = duration * rng.uniform(0.0, 1.0)
+        was_running, t = killed(args_for(out), work, t, **({} if k % 2 == 0 else {"out": out, "rng": rng}))
         mid = leftovers(out)
-        run(args_for(out), work)
+        duration = run(args_for(out), work)  # the next kill moment scales with the latest run (the load varies)
         got = products(out)
         diff = sorted(set(got) ^ set(ref)) + sorted(r for r in set(got) & set(ref) if got[r] != ref[r])
         left = leftovers(out)
         ok = not diff and not left
         results.append({"trial": k, "kill_s": t, "killed": was_running, "left_by_kill": len(mid), "diff": diff,
                         "leftovers": left, "ok": ok})
-        print(f"{name} trial {k:2d}: kill at {t:6.2f} s ({'running' if was_running else 'already done'}), "
+        print(f"{name} trial {k:2d}: kill {'after the lock, ' if k % 2 else ''}at {t:6.2f} s ({'running' if was_running else 'already done'}), "
               f"{len(mid)} temporary entries after the kill -> rerun: "
               f"{'identical, no leftovers' if ok else f'DIFF {diff} LEFT {left}'}", flush=True)
         shutil.rmtree(out)

@@ -9,6 +9,7 @@ in the same session.
 from __future__ import annotations
 
 import importlib.util
+import random
 import shutil
 from pathlib import Path
 
@@ -34,7 +35,7 @@ def reference(tmp_path_factory):
 def _trial(work, ref_dir, args_for, after_s, name):
     out = work / name
     shutil.copytree(ref_dir, out)  # a complete earlier product set under the rerun
-    kill9.killed(args_for(out), work, after_s)
+    kill9.killed(args_for(out), work, after_s, out=out, rng=random.Random(0))  # after the imports
     kill9.run(args_for(out), work)
     assert kill9.products(out) == kill9.products(ref_dir)
     assert kill9.leftovers(out) == []

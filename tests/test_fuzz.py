@@ -176,7 +176,7 @@ def text_damage(draw, text: str) -> bytes:
     if kind == "utf16":
         return text.encode("utf-16")
     if kind == "latin1":
-        return (text + "# caf\xe9\n").encode("latin-1")
+        return (text + "# caf\xe9\n").encode("latin-1", errors="replace")
     if kind == "bom":
         return b"\xef\xbb\xbf" + raw
     if kind == "nul":

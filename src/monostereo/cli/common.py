@@ -42,7 +42,7 @@ def print_json(payload: dict) -> None:
 
 def fail(message: str) -> None:
     """Print one line on stderr and exit with code 2."""
-    typer.echo(f"error: {message}", err=True)
+    typer.echo(f"error: {' '.join(str(message).splitlines())}", err=True)
     raise typer.Exit(EXIT_USAGE)
 
 

@@ -160,7 +160,8 @@ def load_stage(out_dir, number: int, name: str, cls: type[T]) -> T:
         else:  # a record of an earlier version: one arrays.npz
             with np.load(d / "arrays.npz", allow_pickle=False) as z:
                 arrays = {k: z[k] for k in z.files}
-    except (OSError, EOFError, ValueError, TypeError, KeyError, AttributeError) as exc:
+    except Exception as exc:  # noqa: BLE001 - any failure to parse a record means it is unusable (np.load raises
+        # OSError, EOFError, ValueError and even SyntaxError on damaged headers)
         raise DataError(
             f"stage {number} ({name}) has no complete record in {str(d)!r} ({type(exc).__name__}: {exc}): "
             f"resume from an earlier stage, e.g. --from {number}"

@@ -187,8 +187,14 @@ def test_old_refine_record_asks_to_rerun_from_stage_4(tmp_path):
                       {"names": ["frame2.dtheta_y"], "covariance": [[1e-8]]})
     d = save_stage(tmp_path, 4, "refine", rec)
     assert load_stage(tmp_path, 4, "refine", RefineStage).pose_covariance["covariance"] == [[1e-8]]
+    from monostereo.pipeline.stages import _meta_digest
+
     meta = json.loads((d / "meta.json").read_text())
     del meta["pose_covariance"]
+    (d / "meta.json").write_text(json.dumps(meta))  # edited: refused by the meta's SHA-256
+    with pytest.raises(DataError, match=r"SHA-256.*--from 4"):
+        load_stage(tmp_path, 4, "refine", RefineStage)
+    meta["_meta_sha256"] = _meta_digest(meta)  # as an older version wrote it (sealed, without the key)
     (d / "meta.json").write_text(json.dumps(meta))
     with pytest.raises(DataError, match=r"lacks \['pose_covariance'\].*rerun with --from 4"):
         load_stage(tmp_path, 4, "refine", RefineStage)

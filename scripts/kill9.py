@@ -16,7 +16,8 @@ the reference run's duration, and a rerun to completion. Checked after each tria
 
 Even trials kill anywhere in the duration of the latest run; odd ones wait until the run
 holds the folder's lock (the imports are over) and kill anywhere in the rest (computing,
-writing the records, the products and the switch).
+writing the records, the products and the switch). ``--late`` kills every trial in the
+last 40 % of the run.
 
 Prints one line per trial and a summary; exit code 1 if any trial failed.
 """
@@ -104,7 +105,8 @@ def leftovers(out: Path) -> list[str]:
     return bad
 
 
-def trial_loop(name, args_for, ref_dir: Path, work: Path, trials: int, duration: float, rng) -> list[dict]:
+def trial_loop(name, args_for, ref_dir: Path, work: Path, trials: int, duration: float, rng,
+               late: bool = False) -> list[dict]:
     ref = products(ref_dir)
     results = []
     for k in range(trials):
@@ -112,8 +114,12 @@ def trial_loop(name, args_for, ref_dir: Path, work: Path, trials: int, duration:
         shutil.copytree(ref_dir, out, symlinks=True)  # a complete earlier product set
         # even trials: anywhere in the run; odd ones: once the run holds the folder's lock (after the
         # imports), anywhere in the rest (computing, writing the records, products and the switch)
-        t = duration * rng.uniform(0.0, 1.0)
-        was_running, t = killed(args_for(out), work, t, **({} if k % 2 == 0 else {"out": out, "rng": rng}))
+        if late:  # --late: every trial in the last 40 % of the run (stages 6-8, the products, the switch)
+            was_running, t = killed(args_for(out), work, duration * rng.uniform(0.6, 1.0))
+        elif k % 2 == 0:
+            was_running, t = killed(args_for(out), work, duration * rng.uniform(0.0, 1.0))
+        else:
+            was_running, t = killed(args_for(out), work, duration, out=out, rng=rng)
         mid = leftovers(out)
         duration = run(args_for(out), work)  # the next kill moment scales with the latest run (the load varies)
         got = products(out)
@@ -122,7 +128,7 @@ def trial_loop(name, args_for, ref_dir: Path, work: Path, trials: int, duration:
         ok = not diff and not left
         results.append({"trial": k, "kill_s": t, "killed": was_running, "left_by_kill": len(mid), "diff": diff,
                         "leftovers": left, "ok": ok})
-        print(f"{name} trial {k:2d}: kill {'after the lock, ' if k % 2 else ''}at {t:6.2f} s ({'running' if was_running else 'already done'}), "
+        print(f"{name} trial {k:2d}: kill {'after the lock, ' if k % 2 and not late else ''}at {t:6.2f} s ({'running' if was_running else 'already done'}), "
               f"{len(mid)} temporary entries after the kill -> rerun: "
               f"{'identical, no leftovers' if ok else f'DIFF {diff} LEFT {left}'}", flush=True)
         shutil.rmtree(out)
@@ -136,6 +142,7 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=1, help="seed of the kill moments")
     ap.add_argument("--work", type=Path, default=None)
     ap.add_argument("--only", choices=("simulate", "reconstruct"), default=None)
+    ap.add_argument("--late", action="store_true", help="kill every trial in the last 40 %% of the run")
     a = ap.parse_args()
     work = a.work or Path(tempfile.mkdtemp(prefix="kill9-"))
     work.mkdir(parents=True, exist_ok=True)
@@ -147,12 +154,14 @@ def main() -> int:
     run(["job-from-manifest", str(work / "ref_sim"), "--out", str(work / "job.toml")], work)
     if a.only in (None, "simulate"):
         print(f"simulate reference: {d_sim:.2f} s", flush=True)
-        all_results["simulate"] = trial_loop("simulate", sim_args, work / "ref_sim", work, a.trials, d_sim, rng)
+        all_results["simulate"] = trial_loop("simulate", sim_args, work / "ref_sim", work, a.trials, d_sim, rng,
+                                             a.late)
     if a.only in (None, "reconstruct"):
         rec_args = lambda out: ["reconstruct", str(work / "job.toml"), "--quiet", "--out", str(out)]  # noqa: E731
         d_rec = run(rec_args(work / "ref_rec"), work)
         print(f"reconstruct reference: {d_rec:.2f} s", flush=True)
-        all_results["reconstruct"] = trial_loop("reconstruct", rec_args, work / "ref_rec", work, a.trials, d_rec, rng)
+        all_results["reconstruct"] = trial_loop("reconstruct", rec_args, work / "ref_rec", work, a.trials, d_rec,
+                                                rng, a.late)
     failed = 0
     for name, res in all_results.items():
         n_ok = sum(r["ok"] for r in res)

@@ -23,6 +23,7 @@ nav:
   - "Real data: Apollo 15": real-data-apollo15.md
   - Calibration: calibration.md
   - Python API: api.md
+  - What monostereo refuses: robustness.md
   - Figures: figures.md
   - Conventions: conventions.md
   - The paper: paper.md

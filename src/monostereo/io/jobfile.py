@@ -40,6 +40,8 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from monostereo.strict import StrictModel
+
 from monostereo.errors import ConfigError, InputError
 from monostereo.geometry.camera import Camera, Distortion
 from monostereo.geometry.pose import Pose
@@ -59,8 +61,8 @@ __all__ = [
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+class _Strict(StrictModel):
+    """No unknown keys, frozen, no boolean as a number, no NaN/inf (:class:`monostereo.strict.StrictModel`)."""
 
 
 class DistortionConfig(_Strict):
@@ -172,6 +174,8 @@ def load_toml(path: str | os.PathLike) -> dict:
         raise ConfigError(f"job file {str(p)!r} not found: check the path") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: not valid TOML ({exc})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{p}: not UTF-8 text: save the file as UTF-8") from None
     except IsADirectoryError:
         raise ConfigError(f"{str(p)!r} is a directory: give the job file (.toml)") from None
 

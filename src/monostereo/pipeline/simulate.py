@@ -4,7 +4,8 @@ The stage builds the body, the product frame and the terrain, propagates the orb
 inertial frame (two-body, :func:`monostereo.orbit.propagate_kepler`), turns it into the
 body-fixed frame with the planet's rotation (the paper's "one relative motion"), orients the
 camera by the attitude law, renders every frame with :func:`monostereo.simulate.render`
-and writes the output folder atomically (a temporary folder beside it, renamed at the end).
+and writes the output folder through a run folder switched in at the end
+(:class:`monostereo.io.atomic.OutputFolder`: locked, foreign files refused, products.json).
 
 Convention:
     * Object frame = body-fixed frame of the scene's body (m); poses store the projection
@@ -20,9 +21,6 @@ import csv
 import io
 import json
 import math
-import os
-import shutil
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -429,6 +427,8 @@ def build_scene(scene: SceneConfig, *, seed: int | None = None) -> SceneGeometry
                 "(or omit it), or point the camera at the terrain (camera.mount_opk_deg, planet.lat_deg/lon_deg)"
             )
     # inertial unit
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+        raise InputError(f"seed = {seed!r}: give an integer >= 0")
     s = int(cfg.seed if seed is None else seed)
     rng = np.random.default_rng(np.random.SeedSequence([s, 101]))
     iu = cfg.inertial_unit
@@ -642,10 +642,56 @@ def load_manifest(path) -> Manifest:
         p = p / "manifest.json"
     if not p.is_file():
         raise InputError(f"no simulation manifest at {str(p)!r}: give a folder written by `monostereo simulate`")
-    data = json.loads(p.read_text(encoding="utf-8"))
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise ConfigError(f"manifest {str(p)!r} is not UTF-8 text: give the manifest.json simulate wrote") from None
+    except ValueError as exc:
+        raise ConfigError(f"manifest {str(p)!r} is not valid JSON ({exc}): truncated or edited? rerun "
+                          "`monostereo simulate`") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"manifest {str(p)!r} is a JSON {type(data).__name__}, not an object: give the "
+                          "manifest.json simulate wrote")
     if data.get("schema") != SCHEMA:
         raise DataError(f"{str(p)!r} has schema {data.get('schema')!r}, expected {SCHEMA!r}")
+    _check_manifest(p, data)
     return Manifest(p, data)
+
+
+def _finite_numbers(v, shape: tuple) -> bool:
+    try:
+        a = np.asarray(v, dtype=float)
+    except (TypeError, ValueError):
+        return False
+    flat = v if not isinstance(v, list) else sum((x if isinstance(x, list) else [x] for x in v), [])
+    if any(isinstance(x, (bool, str)) for x in (flat if isinstance(flat, list) else [flat])):
+        return False
+    return a.shape == shape and bool(np.all(np.isfinite(a)))
+
+
+def _check_manifest(p: Path, data: dict) -> None:
+    """The keys and types the readers of a manifest use (a truncated or edited file is named)."""
+    where = f"manifest {str(p)!r}"
+    for key, kind in (("camera", dict), ("frames", list), ("trajectory", dict), ("product_frame", dict),
+                      ("truth_dem", str), ("check_points", str), ("render", dict)):
+        if key not in data:
+            raise ConfigError(f"{where} lacks {key!r}: truncated or edited? rerun `monostereo simulate`")
+        if not isinstance(data[key], kind):
+            raise ConfigError(f"{where}: {key!r} is a {type(data[key]).__name__}, expected a JSON "
+                              f"{'object' if kind is dict else 'array' if kind is list else 'string'}")
+    frames = data["frames"]
+    if len(frames) < 2:
+        raise ConfigError(f"{where}: 'frames' has {len(frames)} entries, a stereo pair needs 2")
+    for k, fr in enumerate(frames):
+        if not isinstance(fr, dict):
+            raise ConfigError(f"{where}: frames[{k}] is not a JSON object")
+        if not isinstance(fr.get("image"), str) or not fr["image"]:
+            raise ConfigError(f"{where}: frames[{k}].image is missing or not a file name")
+        for key, shape in (("position_m", (3,)), ("R_object_from_camera", (3, 3)), ("time_s", ())):
+            if key in fr and not _finite_numbers(fr[key], shape):
+                raise ConfigError(f"{where}: frames[{k}].{key} = {fr[key]!r}: expected finite numbers of shape {shape}")
+        if "position_m" not in fr:
+            raise ConfigError(f"{where}: frames[{k}] lacks 'position_m'")
 
 
 def _vec(a) -> list:
@@ -724,32 +770,6 @@ def _manifest_dict(geom: SceneGeometry, images: list[str], renders, overlap: flo
     }
 
 
-def _prepare_out(out_dir: Path) -> None:
-    if out_dir.exists():
-        if not out_dir.is_dir():
-            raise ConfigError(f"--out {str(out_dir)!r} is a file: give a folder")
-        if any(out_dir.iterdir()) and not (out_dir / "manifest.json").is_file():
-            raise ConfigError(
-                f"--out {str(out_dir)!r} exists and is not a simulation folder: give a new or empty folder "
-                "(a previous simulation folder is replaced)"
-            )
-
-
-def _install(tmp: Path, out_dir: Path) -> None:
-    """Move the finished temporary folder into place (replacing a previous simulation)."""
-    if out_dir.exists():
-        old = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
-        os.replace(out_dir, old)
-        try:
-            os.replace(tmp, out_dir)
-        except BaseException:
-            os.replace(old, out_dir)
-            raise
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(tmp, out_dir)
-
-
 def run_scene(
     scene,
     out_dir,
@@ -757,6 +777,7 @@ def run_scene(
     seed: int | None = None,
     progress: Callable[[int, int], None] | None = None,
     scene_text: str | None = None,
+    overwrite: bool = False,
 ) -> Manifest:
     """Run a scene: render every frame and write the output folder (atomically).
 
@@ -764,8 +785,9 @@ def run_scene(
     ----------
     scene : SceneConfig or path of a scene TOML
     out_dir : path
-        The folder to create (a previous simulation folder there is replaced; any other
-        non-empty folder is refused).
+        The output folder (:class:`monostereo.io.atomic.OutputFolder`: locked; a previous
+        simulation's products there are replaced together; a folder holding other files is
+        refused unless ``overwrite``, which leaves those files alone).
     seed : int, optional
         Overrides the scene's ``seed`` (noise, inertial unit, check points).
     progress : callable, optional
@@ -773,6 +795,8 @@ def run_scene(
     scene_text : str, optional
         The TOML to write as ``OUT/scene.toml`` (default: the validated scene, with file
         paths made absolute so that the copy runs from anywhere).
+    overwrite : bool
+        Accept an output folder holding files simulate did not write (``--overwrite``).
 
     Returns
     -------
@@ -785,18 +809,15 @@ def run_scene(
 
     cfg = scene if isinstance(scene, SceneConfig) else load_scene(scene)
     out_dir = Path(out_dir)
-    _prepare_out(out_dir)
     geom = build_scene(cfg, seed=seed)
     if seed is not None:
         cfg = cfg.model_copy(update={"seed": int(seed)})
     if scene_text is None:
         scene_text = scene_to_toml(_absolute_paths(cfg))
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
-    try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it private; the result is an ordinary folder
+    from monostereo.io.atomic import OutputFolder
+
+    with OutputFolder(out_dir, command="simulate", overwrite=overwrite) as folder:
+        tmp = folder.run_dir
         nz = cfg.render.noise
         noise = NoiseModel(nz.signal_e, nz.full_well_e, nz.read_noise_e, nz.photon_noise) if nz.enabled else None
         ext = "png" if cfg.render.bit_depth == 8 else "tif"
@@ -823,10 +844,7 @@ def run_scene(
         atomic_write_text(tmp / "scene.toml", scene_text)
         data = _manifest_dict(geom, images, renders, overlap)
         atomic_write_text(tmp / "manifest.json", json.dumps(data, indent=2, allow_nan=False))
-        _install(tmp, out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        folder.commit(seed=geom.rng_seed)
     return Manifest(out_dir / "manifest.json", data)
 
 
@@ -877,6 +895,7 @@ def simulate_default(
     size: int = 512,
     seed: int | None = None,
     progress: Callable[[int, int], None] | None = None,
+    overwrite: bool = False,
     **overrides,
 ) -> Manifest:
     """Write the default scene (the Moon, 50 km, two velocity-attitude frames) to ``out_dir``.
@@ -914,4 +933,5 @@ def simulate_default(
     cfg = parse_scene(data, source="(default scene)")
     if seed is not None:
         text = text.replace(f"seed = {cfg.seed}", f"seed = {int(seed)}", 1)
-    return run_scene(cfg, out_dir, seed=seed, progress=progress, scene_text=None if overrides else text)
+    return run_scene(cfg, out_dir, seed=seed, progress=progress, scene_text=None if overrides else text,
+                     overwrite=overwrite)

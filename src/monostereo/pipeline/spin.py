@@ -82,6 +82,8 @@ import numpy as np
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from monostereo.strict import StrictModel
+
 from monostereo.errors import ConfigError, DataError, InputError
 from monostereo.geometry.angles import angle_between
 from monostereo.geometry.camera import Camera
@@ -106,8 +108,8 @@ FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 Vec3 = tuple[FiniteFloat, FiniteFloat, FiniteFloat]
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+class _Strict(StrictModel):
+    """No unknown keys, frozen, no boolean as a number, no NaN/inf (:class:`monostereo.strict.StrictModel`)."""
 
 
 class PoseConfig(_Strict):
@@ -242,7 +244,7 @@ class SpinScene(_Strict):
     mean_radius_m: FiniteFloat = Field(default=0.5, gt=0)
     axes: Vec3 = (1.0, 0.85, 0.72)
     roughness: FiniteFloat = Field(default=0.06, ge=0, lt=0.3)
-    body_seed: int = 7
+    body_seed: int = Field(7, ge=0)
     axis_point_m: Vec3 = (0.03, 0.0, -4.0)
     axis_direction: Vec3 = (0.0, 0.9063077870366499, 0.42261826174069944)  # 25 deg towards the camera
     spin_rate_deg_s: FiniteFloat = 8.0
@@ -255,7 +257,7 @@ class SpinScene(_Strict):
     sun_direction: Vec3 | None = None  # lab frame; None: render_body's default (behind the camera)
     noise: bool = True
     exposure: FiniteFloat = Field(default=1.5, gt=0)  # electrons per unit radiance / 15000 (NoiseModel)
-    seed: int = 0
+    seed: int = Field(0, ge=0)
 
     def body(self):
         from monostereo.spin.body import potato_body
@@ -413,19 +415,54 @@ def _tracks_stage(job: SpinJob, camera: Camera, out: Path, say) -> np.ndarray:
     return tr.colrow
 
 
-def run_spin(job: SpinJob | str | os.PathLike, out_dir, *, progress: Callable[[str], None] | None = None) -> dict:
+#: The entries a spin run writes in its output folder (the demo adds DEMO_PRODUCTS).
+SPIN_PRODUCTS = ("01_tracks.npz", "02_tracks.npz", "02_spin.json", "03_points.ply", "04_accuracy.json", "summary.json",
+                 "05_report.png")
+DEMO_PRODUCTS = ("frames", "truth.json", "spin_job.toml")
+
+
+def _spin_folder(out_dir, overwrite: bool, *, demo: bool = False):
+    from monostereo.io.atomic import OutputFolder
+
+    # the folder may hold the job and its frames (the demo writes them there): other files
+    # are allowed, those of the products' names are not (unless overwrite)
+    return OutputFolder(out_dir, command="spin", overwrite=overwrite, allow_foreign=True,
+                        products=SPIN_PRODUCTS + (DEMO_PRODUCTS if demo else ()), keep=() if demo else DEMO_PRODUCTS)
+
+
+def run_spin(job: SpinJob | str | os.PathLike, out_dir, *, progress: Callable[[str], None] | None = None,
+             finish: Callable[[Path], None] | None = None, overwrite: bool = False) -> dict:
     """Run every stage of a spin job; returns the summary (also written to ``summary.json``).
 
     Parameters
     ----------
     job : SpinJob or path of a TOML job
     out_dir : path
-        Output directory (created).
+        Output directory (created; :class:`monostereo.io.atomic.OutputFolder`: locked, the
+        products switched in together with ``products.json``; the tracks of the previous
+        run are reused when the job is the same).
     progress : callable(str), optional
         Told about each stage.
+    finish : callable(Path), optional
+        Called with the run folder before the switch, to add files (the report).
+    overwrite : bool
+        Replace files of the products' names that spin did not write.
 
     Convention: module docstring; points in the body frame (= lab frame at frame 0), m.
     """
+    if not isinstance(job, SpinJob):
+        job = load_spin_job(job)
+    with _spin_folder(out_dir, overwrite) as folder:
+        folder.carry(["01_tracks.npz", "02_tracks.npz"])
+        summary = _run_spin_in(job, folder.run_dir, progress=progress)
+        if finish is not None:
+            finish(folder.run_dir)
+        folder.commit()
+    return summary
+
+
+def _run_spin_in(job: SpinJob, out_dir, *, progress: Callable[[str], None] | None = None) -> dict:
+    """The stages of :func:`run_spin`, written into ``out_dir`` (the run folder)."""
     from monostereo.io.cloud import write_ply
     from monostereo.spin.estimate import reconstruct_spin
 
@@ -765,7 +802,8 @@ def _paper_pair(camera, camera_pose, body, axis_t, rate_t, scene, xy) -> dict:
 
 
 def spin_demo(out_dir, *, n_frames: int = 12, size_px: int = 320, samples: int = 4, seed: int = 0,
-              exposure: float = 1.5, progress: Callable[[str], None] | None = None) -> dict:
+              exposure: float = 1.5, progress: Callable[[str], None] | None = None,
+              finish: Callable[[Path], None] | None = None, overwrite: bool = False) -> dict:
     """Simulate the demo body (:class:`SpinScene` defaults), then run the job; returns the summary.
 
     ``size_px`` scales the image and the focal length together (same field of view);
@@ -781,5 +819,10 @@ def spin_demo(out_dir, *, n_frames: int = 12, size_px: int = 320, samples: int =
                           n_frames=n_frames, samples=samples, seed=seed, exposure=exposure)
     except ValidationError as exc:
         raise InputError(validation_message(exc, "demo scene")) from None
-    job = simulate_spin(scene, out_dir, progress=lambda i, n: say(f"00 simulate: frame {i}/{n}"))
-    return run_spin(job, out_dir, progress=progress)
+    with _spin_folder(out_dir, overwrite, demo=True) as folder:
+        job = simulate_spin(scene, folder.run_dir, progress=lambda i, n: say(f"00 simulate: frame {i}/{n}"))
+        summary = _run_spin_in(load_spin_job(job), folder.run_dir, progress=progress)
+        if finish is not None:
+            finish(folder.run_dir)
+        folder.commit()
+    return summary

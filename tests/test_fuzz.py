@@ -49,7 +49,7 @@ def base(tmp_path_factory):
 
     from monostereo.cli.main import app
     from monostereo.pipeline.simulate import simulate_default
-    from monostereo.simulate.scene import default_scene_toml
+    from monostereo.io.scene import default_scene_toml
 
     root = tmp_path_factory.mktemp("fuzz")
     simulate_default(root / "sim", size=64, render={"samples_per_pixel": 1}, check_points={"count": 5})
@@ -233,7 +233,7 @@ def test_fuzz_job_file_damage_loads_or_is_refused(base, data, tmp_path_factory):
 # scene and plan TOML
 # ----------------------------------------------------------------------------------------
 def _parse_scene(d):
-    from monostereo.simulate.scene import parse_scene
+    from monostereo.io.scene import parse_scene
 
     return parse_scene(d, source="fuzz-scene.toml")
 

@@ -321,7 +321,7 @@ def test_10_messages(sim, tmp_path):
     assert r.exit_code == 2 and "nosuch.tif" in r.stderr and "[1/8]" not in r.output
     flat = _job(sim, "flat.toml", lambda d: d["trajectory"].update(
         d_m=[(a + b) / 2 for a, b in zip(d["trajectory"]["s1_m"], d["trajectory"]["s2_m"])], method="circle"))
-    msg = refused(["reconstruct", flat, "--out", tmp_path / "f", "--quiet"], "collinear")
+    msg = refused(["reconstruct", flat, "--out", tmp_path / "f", "--quiet"], "planet-centred arc")  # the plausibility check names D and its sigma
     assert not ("methods that work: none" in msg and "parabola" in msg.split("methods that work")[0] and False)
     assert "methods that work: none" not in msg
     swapped = _job(sim, "swapped.toml", lambda d: d["trajectory"].update(s1_m=d["trajectory"]["s2_m"],

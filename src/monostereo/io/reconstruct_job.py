@@ -477,6 +477,9 @@ class ReconstructJob(_Strict):
 
 def _check_sources(job: "ReconstructJob") -> None:
     """Exactly one trajectory source, with only the keys that go with it (ValueError)."""
+    if job.camera is None and any(f.cube is None and f.isd is None for f in job.frames):
+        raise ValueError("[camera] is missing: give focal_length_mm, pixel_pitch_um and image_size_px, "
+                         "or a cube / isd on every frame (the camera then comes from it)")
     tr = job.trajectory
     given = tr.model_fields_set
     points = [k for k in ("s1_m", "d_m", "s2_m") if getattr(tr, k) is not None]

@@ -181,9 +181,13 @@ class StripJob(_Strict):
 
 
 def is_strip_job(data: dict) -> bool:
-    """True for a parsed job TOML that is a strip (not exactly 2 frames, or a [strip] table)."""
+    """True for a parsed job TOML that is a strip (more than 2 frames, or a [strip] table).
+
+    A job with fewer than two frames (or no frames list) is not a strip: the two-frame job's
+    validation names ``frames`` and the fix.
+    """
     frames = data.get("frames")
-    return "strip" in data or not (isinstance(frames, list) and len(frames) == 2)
+    return "strip" in data or (isinstance(frames, list) and len(frames) > 2)
 
 
 def parse_strip_job(data: dict, *, source: str = "job", base_dir: str | os.PathLike = ".") -> StripJob:

@@ -66,10 +66,11 @@ def _frames(times, names=None):
 
 
 def test_strip_job_routing():
-    """Two frames without [strip] keep the two-frame job; 3+ frames, 1 frame or a [strip] table go to the strip."""
+    """Two frames without [strip] keep the two-frame job; 3+ frames or a [strip] table go to the strip;
+    one frame stays with the two-frame job, whose message names ``frames`` (the catalogue's case)."""
     assert not is_strip_job({"frames": [{}, {}]})
     assert is_strip_job({"frames": [{}, {}, {}]})
-    assert is_strip_job({"frames": [{}]})
+    assert not is_strip_job({"frames": [{}]})
     assert is_strip_job({"frames": [{}, {}], "strip": {}})
 
 

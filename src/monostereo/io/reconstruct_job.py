@@ -673,6 +673,10 @@ def parse_reconstruct_job(data: dict, *, source: str = "job", base_dir: str | os
     bad = [k for k in _INTERNAL if k in data]
     if bad:
         raise ConfigError(f"{source}: unknown key {bad[0]!r} (check its spelling and unit suffix)")
+    frames = data.get("frames")
+    if isinstance(frames, list) and len(frames) < 2:
+        raise ConfigError(f"{source}: frames: a reconstruction needs at least 2 frames of one camera, the job has "
+                          f"{len(frames)}: add [[frames]] tables (name, image, time_s)")
     digest = hashlib.sha256(repr(sorted(data.items(), key=lambda kv: kv[0])).encode()).hexdigest()
     try:
         job = ReconstructJob.model_validate({**data, "base_dir": str(base_dir), "digest": digest})

@@ -848,32 +848,9 @@ def _point_covariance(xy, poses, camera, res, model: str, sigma: float, F, names
 
 
 def _ground_pixel(camera: Camera, pose1: Pose, pts_object) -> float:
-    # the median depth of a regular subsample of at most ~100 000 points (rounded by _nice_up)
+    # the median depth of a regular subsample of at most ~100 000 points (rounded by nice_spacing)
     dep = depth(pts_object[:: max(1, len(pts_object) // 100_000)], pose1)
     return float(np.median(dep) * _pitch(camera) / camera.fx)
-
-
-def _nice_up(value: float) -> float:
-    """The smallest of 1, 2, 2.5, 5 x 10^k that is >= value."""
-    k = math.floor(math.log10(value))
-    return next(m * 10.0**k for m in (1.0, 2.0, 2.5, 5.0, 10.0) if m * 10.0**k >= value * (1 - 1e-12))
-
-
-def _correlated_sigma(grid, xy_local, sigma_z, shape) -> np.ndarray:
-    """Per cell: sqrt(mean sigma_z^2) of its points (errors of neighbouring matches are
-    correlated through the shared matching window, so they do not average out)."""
-    col, row = grid.colrow_from_xy(xy_local[:, 0], xy_local[:, 1])
-    col = np.floor(np.asarray(col) + 0.5).astype(np.int64)
-    row = np.floor(np.asarray(row) + 0.5).astype(np.int64)
-    h, w = shape
-    inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
-    idx = row[inside] * w + col[inside]
-    n = np.bincount(idx, minlength=h * w)
-    s2 = np.bincount(idx, weights=sigma_z[inside] ** 2, minlength=h * w)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        out = np.sqrt(s2 / n)
-    out[n == 0] = np.nan
-    return out.reshape(h, w)
 
 
 def _write_lonlat_dem(job, pts_object, sigma_z, spacing: float, out: Path) -> dict:
@@ -926,7 +903,7 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
     """
     from monostereo.io.cloud import write_las, write_ply
     from monostereo.io.products import write_dem_products
-    from monostereo.products.dem import GridSpec, cell_random_sigma, grid_points, slope_match_factor
+    from monostereo.products.dem import GridSpec, cell_random_sigma, grid_points, nice_spacing, slope_match_factor
 
     poses = _poses_from(refine.positions, refine.rotations)
     ok = (inter.flags == 0) & np.all(np.isfinite(inter.xyz), axis=1)
@@ -956,7 +933,7 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
     if o.dem_spacing_m is not None:
         spacing = float(o.dem_spacing_m)
     else:  # two ground pixels (x the dense step), rounded up to 1, 2, 2.5, 5 x 10^k m
-        spacing = _nice_up(2.0 * o.dense_step_px * _ground_pixel(camera, poses[0], pts_object))
+        spacing = nice_spacing(2.0 * o.dense_step_px * _ground_pixel(camera, poses[0], pts_object))
     grid = GridSpec.from_points(xyz[:, :2], spacing)
     dem = grid_points(xyz, sigma_z=np.maximum(sigma_z, 1e-6), grid=grid, fill_holes=o.fill_holes_cells)
     # the shared part (issue 12): the tilt's share of each point's height variance, a_sig^2 (s . up)^2,

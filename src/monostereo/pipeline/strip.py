@@ -327,14 +327,6 @@ def _product_frame(job: StripJob):
                         float(np.linalg.norm(lt.origin_fixed)), f"{body.name} local tangent frame"), body
 
 
-def _nice_up(value: float) -> float:
-    e = 10.0 ** math.floor(math.log10(value))
-    for m in (1.0, 2.0, 2.5, 5.0, 10.0):
-        if value <= m * e * (1 + 1e-9):
-            return m * e
-    return 10 * e
-
-
 def _observations(tracks_xy: np.ndarray, sigma: float, frames: list[int]):
     """BlockObservations of the tracks restricted to ``frames`` (re-indexed 0..)."""
     from monostereo.refine.block import BlockObservations
@@ -567,9 +559,11 @@ def _run(job: StripJob, camera: Camera, out: Path, run, map_pairs) -> dict:
     save_stage(out, 4, "adjust", AdjustRecord(adj_pos, adj_rot, pos_cov, att_cov, obs_arr, flagged, frame_stats,
                                               [a[1].sigma0 for a in adjs], [a[4] for a in adjs]))
     # ---- 5 dense: the pairs, independent work items
+    from monostereo.products.dem import nice_spacing
+
     pts = np.concatenate(points_all)
-    gsd = float(np.median([np.linalg.norm(p.position) - radius for p in adjusted])) * camera.pixel_pitch[0] / camera.fx
-    spacing = float(o.dem_spacing_m) if o.dem_spacing_m else _nice_up(2.0 * o.dense_step_px * gsd)
+    gsd = float(np.median([np.linalg.norm(p.position) - radius for p in adjusted])) * camera.pitch_m / camera.fx
+    spacing = float(o.dem_spacing_m) if o.dem_spacing_m else nice_spacing(2.0 * o.dense_step_px * gsd)
     from monostereo.match.strip import footprint_outline
 
     outl = np.concatenate([pf.local_from_object(np.nan_to_num(footprint_outline(p, camera, centre=np.zeros(3), radius=radius)))

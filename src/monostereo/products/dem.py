@@ -37,6 +37,7 @@ import numpy as np
 from monostereo.errors import InputError
 
 __all__ = [
+    "nice_spacing",
     "slope_match_factor",
     "window_correlation",
     "cell_random_sigma",
@@ -64,8 +65,12 @@ NMAD_FACTOR = 1.4826
 _SLOPE_ITERATIONS = 12
 
 
-def _nice(value: float) -> float:
-    """The smallest of 1, 2, 2.5, 5 x 10^k that is >= value."""
+def nice_spacing(value: float) -> float:
+    """The smallest of 1, 2, 2.5, 5 x 10^k that is >= value (a round DEM cell size, m).
+
+    >>> nice_spacing(37.0), nice_spacing(200.0), nice_spacing(0.013)
+    (50.0, 200.0, 0.02)
+    """
     k = math.floor(math.log10(value))
     for m in (1.0, 2.0, 2.5, 5.0, 10.0):
         if m * 10.0**k >= value * (1 - 1e-12):
@@ -163,7 +168,7 @@ class GridSpec:
             area = float(np.prod(np.maximum(hi - lo, 1e-9)))
             if len(a) < 2 or area <= 1e-12:
                 raise InputError("cannot derive a grid spacing from coincident or collinear points: give spacing=")
-            spacing = _nice(math.sqrt(area * points_per_cell / len(a)))
+            spacing = nice_spacing(math.sqrt(area * points_per_cell / len(a)))
         return cls.from_bounds(lo[0], lo[1], hi[0], hi[1], spacing)
 
     @classmethod

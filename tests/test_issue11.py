@@ -327,3 +327,18 @@ def test_10_messages(sim, tmp_path):
     swapped = _job(sim, "swapped.toml", lambda d: d["trajectory"].update(s1_m=d["trajectory"]["s2_m"],
                                                                           s2_m=d["trajectory"]["s1_m"]))
     refused(["reconstruct", swapped, "--out", tmp_path / "s", "--quiet"], "exchanged")
+
+
+def test_swapped_stations_are_refused_from_the_velocities(sim, tmp_path):
+    """S1 and S2 exchanged with the velocities known (what an ephemeris or the inertial unit gives)
+    but no [truth]: the chord S1 -> S2 points against the motion, and the job is refused before any
+    stage runs (without velocities and truth the exchanged pair is congruent: see docs/robustness.md)."""
+    def swap(d):
+        d.pop("truth", None)
+        tr = d["trajectory"]
+        tr["s1_m"], tr["s2_m"] = tr["s2_m"], tr["s1_m"]
+        tr["velocities_m_s"] = [[0.0, 1600.0, 0.0]] * 3  # the default scene moves along +y
+    job = _job(sim, "swapped_v.toml", swap)
+    msg = refused(["reconstruct", job, "--out", tmp_path / "s", "--quiet"], "look exchanged")
+    assert "velocities_m_s" in msg
+    assert not (tmp_path / "s").exists()

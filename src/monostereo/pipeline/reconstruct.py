@@ -1350,7 +1350,16 @@ def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = N
 def _check_station_order(job: ReconstructJob) -> None:
     """S1 and S2 exchanged in the trajectory give a consistent pair (with an attitude that
     follows the trajectory the two views are congruent) and a DEM turned by 180 deg, so the
-    images cannot tell; the true poses of [truth], when given, can."""
+    images cannot tell. The velocities of the trajectory (an ephemeris, the inertial unit), when
+    given, can: the chord S1 -> S2 points along the motion; so can the true poses of [truth]."""
+    tr = job.trajectory
+    if tr.velocities_m_s is not None and tr.s1_m is not None and tr.s2_m is not None:
+        chord = np.asarray(tr.s2_m, float) - np.asarray(tr.s1_m, float)
+        v1, _, v2 = (np.asarray(v, float) for v in tr.velocities_m_s)
+        if float(chord @ v1) < 0 and float(chord @ v2) < 0:
+            raise ConfigError(
+                "trajectory.s1_m and s2_m look exchanged: the chord S1 -> S2 points against the velocity at both "
+                "stations (trajectory.velocities_m_s); give S1 as the position of the first frame, S2 of the second")
     t = job.truth
     if t is None or not t.poses or job.trajectory.s1_m is None or job.trajectory.s2_m is None:
         return

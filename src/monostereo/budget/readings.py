@@ -41,7 +41,7 @@ import numpy as np
 
 from monostereo.errors import DegenerateGeometryError, InputError
 from monostereo.geometry.angles import angle_between
-from monostereo.geometry.trajectory import METHODS, Tilt, tilt_from_three_points
+from monostereo.geometry.trajectory import METHODS, Tilt, tilt_from_three_points, tilt_jacobian
 
 __all__ = [
     "AUTO",
@@ -197,17 +197,7 @@ def _evaluate(s1, d, s2, method, kw) -> Tilt:
 
 
 def _jacobian(pts, method, kw, sig, step_m) -> np.ndarray:
-    jac = np.zeros(9)
-    for k in range(9):
-        if sig[k] == 0:
-            continue
-        vals = []
-        for sign in (1.0, -1.0):
-            p = [v.copy() for v in pts]
-            p[k // 3][k % 3] += sign * step_m
-            vals.append(_evaluate(*p, method, kw).alpha)
-        jac[k] = (vals[0] - vals[1]) / (2 * step_m)
-    return jac
+    return tilt_jacobian(*pts, step_m=step_m, active=sig != 0, method=method, **kw)
 
 
 def tilt_readings(s1, d, s2, *, sigma_s1=0.0, sigma_d=0.0, sigma_s2=0.0, times=None, mu=None, vertical=None,

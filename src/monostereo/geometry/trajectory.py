@@ -52,6 +52,7 @@ from monostereo.geometry.kepler import propagate_kepler
 from monostereo.geometry.rotation import rotation_from_axis_angle
 
 __all__ = [
+    "tilt_jacobian",
     "METHODS",
     "Tilt",
     "tilt_from_three_points",
@@ -743,3 +744,35 @@ def tilt_all_methods(s1, d, s2, times=None, mu=None, vertical=None, *, frame_rot
         except DegenerateGeometryError as exc:
             out[method] = str(exc)
     return out
+
+
+def tilt_jacobian(s1, d, s2, *, step_m: float = 0.01, active=None, **options) -> np.ndarray:
+    """d alpha / d (S1, D, S2): the (9,) central-difference gradient of the tilt (rad/m).
+
+    Parameters
+    ----------
+    s1, d, s2 : (3,) array_like
+        The three trajectory points (m), as for :func:`tilt_from_three_points`.
+    step_m : float, keyword-only
+        Central-difference step (m).
+    active : (9,) array_like of bool, optional, keyword-only
+        Which of the nine coordinates to differentiate (the others get 0: e.g. those with a
+        zero sigma); default all.
+    **options
+        ``method``, ``times``, ``mu``, ``vertical``, ``frame_rotation`` of
+        :func:`tilt_from_three_points`.
+
+    Convention: coordinates ordered S1 x, y, z, D x, y, z, S2 x, y, z of the input frame;
+    alpha as in :func:`tilt_from_three_points`.
+    """
+    pts = [np.asarray(v, dtype=float) for v in (s1, d, s2)]
+    use = np.ones(9, bool) if active is None else np.asarray(active, bool)
+    jac = np.zeros(9)
+    for k in np.flatnonzero(use):
+        alphas = []
+        for sign in (1.0, -1.0):
+            p = [v.copy() for v in pts]
+            p[k // 3][k % 3] += sign * step_m
+            alphas.append(tilt_from_three_points(*p, **options).alpha)
+        jac[k] = (alphas[0] - alphas[1]) / (2 * step_m)
+    return jac

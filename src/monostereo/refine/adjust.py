@@ -128,7 +128,7 @@ def tilt_prior(
     Convention: alpha is the rotation about the conventional +Y from frame 1 to frame 2
     (positive turns +X towards -Z), as in ``tilt_from_three_points``.
     """
-    from monostereo.geometry.trajectory import tilt_from_three_points
+    from monostereo.geometry.trajectory import tilt_from_three_points, tilt_jacobian
 
     pts = [np.asarray(v, dtype=float) for v in (s1, d, s2)]
     sig = np.concatenate([_sigma3("sigma_s1", sigma_s1), _sigma3("sigma_d", sigma_d), _sigma3("sigma_s2", sigma_s2)])
@@ -136,16 +136,7 @@ def tilt_prior(
     if frame_rotation is not None:
         kw["frame_rotation"] = frame_rotation
     tilt = tilt_from_three_points(*pts, **kw)
-    jac = np.zeros(9)
-    for k in range(9):
-        if sig[k] == 0:
-            continue
-        vals = []
-        for sign in (1.0, -1.0):
-            p = [v.copy() for v in pts]
-            p[k // 3][k % 3] += sign * step_m
-            vals.append(tilt_from_three_points(*p, **kw).alpha)
-        jac[k] = (vals[0] - vals[1]) / (2 * step_m)
+    jac = tilt_jacobian(*pts, step_m=step_m, active=sig != 0, **kw)
     sigma = float(np.sqrt(np.sum((jac * sig) ** 2)))
     return TiltPrior(alpha=float(tilt.alpha), sigma=sigma, jacobian=jac, tilt=tilt)
 

@@ -704,7 +704,7 @@ def reconstruction_budget(
             raise InputError(f"image_sigma_px = {image_sigma_px!r}: give a finite sigma >= 0 in pixels (e.g. 0.3)")
         if camera.pixel_pitch is None:
             raise InputError("image_sigma_px needs the camera's pixel_pitch: give Camera(..., pixel_pitch=7e-6) or sources.image in m")
-        pitch = float(np.mean(camera.pixel_pitch))
+        pitch = camera.pitch_m
         sources = sources.with_(image=image_sigma_px * pitch)
     if velocities is None and times is not None:
         tilt_t = tilt_from_three_points(s1, d, s2, method="parabola", times=times)

@@ -180,6 +180,20 @@ def _las_scale_offset(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return scales, offsets
 
 
+def _las_header(scales, offsets, fields: dict, crs):
+    """A LAS 1.4 point-format-6 header: scales and offsets (m), extra-bytes fields (name -> dtype), CRS VLR."""
+    import laspy
+
+    header = laspy.LasHeader(point_format=6, version="1.4")
+    header.scales, header.offsets = scales, offsets
+    header.add_extra_dims([laspy.ExtraBytesParams(name=name, type=dt, description=_FIELD_DOC.get(name, name)[:31])
+                           for name, dt in fields.items()])
+    pcrs = as_pyproj_crs(crs)
+    if pcrs is not None:
+        header.add_crs(pcrs)
+    return header
+
+
 def write_las(path: str | os.PathLike, xyz, *, sigma=None, miss=None, angle=None, crs=None, **fields) -> Path:
     """Write points and their precision as a LAS 1.4 file (point format 6), atomically.
 
@@ -205,20 +219,8 @@ def write_las(path: str | os.PathLike, xyz, *, sigma=None, miss=None, angle=None
 
     a = _xyz(xyz)
     cols = point_fields(len(a), sigma=sigma, miss=miss, angle=angle, **fields)
-    header = laspy.LasHeader(point_format=6, version="1.4")
-    if len(a):
-        header.scales, header.offsets = _las_scale_offset(a)
-    else:
-        header.scales, header.offsets = np.full(3, LAS_SCALE_M), np.zeros(3)
-    header.add_extra_dims(
-        [
-            laspy.ExtraBytesParams(name=name, type=v.dtype, description=_FIELD_DOC.get(name, name)[:31])
-            for name, v in cols.items()
-        ]
-    )
-    pcrs = as_pyproj_crs(crs)
-    if pcrs is not None:
-        header.add_crs(pcrs)
+    scales, offsets = _las_scale_offset(a) if len(a) else (np.full(3, LAS_SCALE_M), np.zeros(3))
+    header = _las_header(scales, offsets, {name: v.dtype for name, v in cols.items()}, crs)
     # the record allocated at its final size: assigning to an empty LasData grows it by
     # np.append (a copy of every dimension, ~0.3 s for 2.7 M points)
     las = laspy.LasData(header, points=laspy.ScaleAwarePointRecord.zeros(len(a), header=header))
@@ -375,15 +377,7 @@ class LasStream:
         if not (math.isfinite(scale) and scale > 0):
             raise InputError(f"scale = {scale!r} m: give a positive resolution, e.g. 0.001")
         self.fields = {name: np.dtype(dt) for name, dt in fields.items()}
-        self.header = laspy.LasHeader(point_format=6, version="1.4")
-        self.header.scales, self.header.offsets = np.full(3, float(scale)), np.round(off)
-        self.header.add_extra_dims([
-            laspy.ExtraBytesParams(name=name, type=dt, description=_FIELD_DOC.get(name, name)[:31])
-            for name, dt in self.fields.items()
-        ])
-        pcrs = as_pyproj_crs(crs)
-        if pcrs is not None:
-            self.header.add_crs(pcrs)
+        self.header = _las_header(np.full(3, float(scale)), np.round(off), self.fields, crs)
         self.count = 0
         self._compress = suffix == ".laz"
         self._tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")

@@ -14,7 +14,6 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-import matplotlib.image as mimage
 import numpy as np
 
 from monostereo.errors import ConfigError, DataError, InputError
@@ -273,6 +272,8 @@ def write_hillshade_png(
     -------
     Path
     """
+    import matplotlib.image as mimage  # matplotlib loads only when a hillshade is written
+
     z = _check(z, spacing)
     shade = hillshade(
         z, spacing, azimuth_deg=azimuth_deg, altitude_deg=altitude_deg, vertical_exaggeration=vertical_exaggeration

@@ -436,7 +436,7 @@ def _sigma_scalar(v) -> float:
 def _pitch(camera: Camera) -> float:
     if camera.pixel_pitch is None or camera.image_size is None:
         raise ConfigError("camera.pixel_pitch_um and camera.image_size_px are required to match images")
-    return float(np.mean(camera.pixel_pitch))
+    return camera.pitch_m
 
 
 # ----------------------------------------------------------------------------------------

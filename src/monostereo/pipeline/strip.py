@@ -40,6 +40,7 @@ from monostereo.errors import ConfigError, DataError, MonostereoError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose, project
 from monostereo.io.strip_job import StripJob, load_strip_job
+from monostereo.pipeline.executor import InProcessExecutor
 from monostereo.pipeline.stages import json_ready, save_stage
 
 __all__ = ["STRIP_STAGES", "StripPriors", "PairWork", "PairResult", "pair_dem", "strip_priors", "reconstruct_strip",
@@ -398,8 +399,9 @@ def reconstruct_strip(job, out_dir, *, progress: ProgressFn | None = None, map_p
     progress : callable, optional
         ``progress(stage, n_stages, name, seconds)`` (None at a stage's start).
     map_pairs : callable, optional
-        ``map_pairs(pair_dem, works) -> results``: how the pairs' work items run (default the
-        builtin ``map``; e.g. a dask or process-pool map: the items are picklable).
+        ``map_pairs(pair_dem, works) -> results``: how the pairs' work items run (default in
+        this process; the items are picklable, so ``DaskExecutor(workers=2).map`` of
+        :mod:`monostereo.pipeline.executor` runs them on a dask.distributed cluster).
 
     Raises
     ------
@@ -433,7 +435,7 @@ def reconstruct_strip(job, out_dir, *, progress: ProgressFn | None = None, map_p
         return r
 
     try:
-        summary = _run(job, camera, tmp, run, map_pairs or map)
+        summary = _run(job, camera, tmp, run, map_pairs or InProcessExecutor().map)
         summary["timings_s"] = timings
         (tmp / "summary.json").write_text(json.dumps(json_ready(summary), indent=1), encoding="utf-8")
         _install(tmp, out)

@@ -1,0 +1,84 @@
+"""The frame the products (cloud, DEM, ortho) are written in, and its CRS.
+
+Convention: ``local = (object - origin) @ R_object_from_local``; the columns of
+``R_object_from_local`` are the product axes (x, y, z up) in object coordinates. A
+planet-centred (body-fixed) object frame gives the body's
+:class:`~monostereo.planet.frames.LocalTangentFrame` on the sphere (x east, y north, z up);
+any other object frame gives the conventional frame of S1 (x along the motion, z the
+vertical at S1), whose CRS the caller supplies (``io.raster.conventional_frame_crs``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from monostereo.geometry.rows import rows_dot
+from monostereo.planet.crs import local_tangent_crs
+from monostereo.planet.frames import LocalTangentFrame
+
+__all__ = ["ProductFrame", "local_tangent_product_frame", "conventional_product_frame"]
+
+
+@dataclass(frozen=True, eq=False)
+class ProductFrame:
+    """The frame the products are written in: ``local = (object - origin) @ R_object_from_local``.
+
+    Attributes
+    ----------
+    R_object_from_local : (3, 3) array
+        Columns = the product axes (x, y, z up) in object coordinates.
+    origin : (3,) array
+        Its origin in object coordinates (m).
+    crs : pyproj.CRS
+        The CRS of the products' horizontal coordinates.
+    sphere_radius : float or None
+        Radius of the reference sphere (m) when the object frame is planet-centred.
+    name : str
+
+    Convention: see the module docstring (active rotation, columns = local axes in object
+    coordinates; :func:`monostereo.geometry.rows.rows_dot` does the products).
+
+    >>> pf = conventional_product_frame(np.eye(3), [10.0, 0.0, 0.0], crs=None)
+    >>> pf.local_from_object([[11.0, 2.0, 3.0]]).tolist()
+    [[1.0, 2.0, 3.0]]
+    """
+
+    R_object_from_local: np.ndarray
+    origin: np.ndarray
+    crs: object
+    sphere_radius: float | None
+    name: str
+
+    def local_from_object(self, xyz) -> np.ndarray:
+        """(N, 3) object points (m) -> product-frame points (m)."""
+        return rows_dot(np.asarray(xyz, float), self.R_object_from_local, before=self.origin)
+
+    def object_from_local(self, xyz) -> np.ndarray:
+        """(N, 3) product-frame points (m) -> object points (m)."""
+        return rows_dot(np.asarray(xyz, float), self.R_object_from_local.T, after=self.origin)
+
+
+def local_tangent_product_frame(body, lat: float, lon: float, h: float = 0.0) -> ProductFrame:
+    """The product frame of a planet-centred job: ``LocalTangentFrame(body, lat, lon, h, "sphere")``.
+
+    ``lat``, ``lon`` in rad (planetocentric), ``h`` in m. Convention: x east, y north, z up,
+    object frame = the body-fixed frame; CRS :func:`~monostereo.planet.crs.local_tangent_crs`.
+    """
+    lt = LocalTangentFrame(body, lat, lon, h, "sphere")
+    return ProductFrame(np.asarray(lt.R_fixed_from_local, float), np.asarray(lt.origin_fixed, float),
+                        local_tangent_crs(lt), float(np.linalg.norm(lt.origin_fixed)),
+                        f"{lt.body.name} local tangent frame")
+
+
+def conventional_product_frame(tilt_frame, s1, *, crs) -> ProductFrame:
+    """The conventional frame of S1: origin S1 (m), axes the rows of ``tilt_frame`` (X, Y, Z).
+
+    Convention: ``tilt_frame`` rows = the conventional X (along the motion), Y, Z (up) in
+    object coordinates (``geometry.trajectory.Tilt.frame``), so ``R_object_from_local =
+    tilt_frame.T``.
+    """
+    return ProductFrame(np.asarray(tilt_frame, float).T, np.asarray(s1, float), crs, None, "conventional frame of S1")
+
+

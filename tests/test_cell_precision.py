@@ -73,7 +73,7 @@ def test_mars_nadir_pipeline_auto_kepler_attitude_prior_and_predicted_parts(tmp_
     inter = res.records["intersect"]
     prod = res.records["products"]
     up_sens = np.asarray(inter.alpha_sensitivity, float) @ np.asarray(
-        __import__("monostereo.pipeline.reconstruct", fromlist=["product_frame_of"]).product_frame_of(
+        __import__("monostereo.io.reconstruct_inputs", fromlist=["product_frame_of"]).product_frame_of(
             load_reconstruct_job(job)).R_object_from_local[:, 2])
     ok = inter.flags == 0
     want = s["alpha_sigma_rad"] * float(np.sqrt(np.mean(up_sens[ok] ** 2)))

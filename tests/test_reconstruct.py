@@ -24,7 +24,9 @@ from typer.testing import CliRunner
 
 from monostereo import DataError, DegenerateGeometryError, Pose, project
 from monostereo.cli.main import app
+from monostereo.io.reconstruct_inputs import product_frame_of, reconstruct_inputs
 from monostereo.io.reconstruct_job import load_reconstruct_job
+from monostereo.orbit.attitude import follow_poses as job_poses
 from monostereo.pipeline.demo import write_job_from_manifest
 from monostereo.pipeline.reconstruct import (
     STAGES,
@@ -33,8 +35,6 @@ from monostereo.pipeline.reconstruct import (
     RefineStage,
     TieStage,
     _stage_intersect,
-    job_poses,
-    product_frame_of,
     reconstruct,
 )
 from monostereo.pipeline.simulate import simulate_default
@@ -326,7 +326,7 @@ def test_too_little_parallax_names_the_intersection_angle():
     dense = DenseStage(colrow[0], colrow[1], 1.0, [4e4, 6e4], "test", 0)
     tie = TieStage(colrow[0], colrow[1], np.zeros(len(pts)), [])
     with pytest.raises(DegenerateGeometryError, match=r"median intersection angle 0\.00\d+ deg"):
-        _stage_intersect(job, camera, refine, dense, tie, np.eye(3))
+        _stage_intersect(reconstruct_inputs(job), camera, refine, dense, tie, np.eye(3))
     assert IntersectStage  # the record type the stage returns otherwise
 
 

@@ -21,6 +21,7 @@ import pytest
 from monostereo.errors import ConfigError
 from monostereo.io.reconstruct_job import load_reconstruct_job, parse_reconstruct_job
 from monostereo.pipeline.demo import manifest_ephemeris, write_job_from_manifest
+from monostereo.io.reconstruct_inputs import reconstruct_inputs
 from monostereo.pipeline.reconstruct import _refine_setup, _stage_tilt, reconstruct
 from monostereo.pipeline.simulate import simulate_default
 from monostereo.units import METRE, MILLIMETRE
@@ -69,7 +70,7 @@ def test_ephemeris_job_gives_the_s1_d_s2_job_points_and_tilt(sim):
         assert np.linalg.norm(np.subtract(getattr(eph_job.trajectory, key), tr[ref])) < 1 * MILLIMETRE, key
     assert eph_job.trajectory.times_s == pytest.approx([tr["t_S1_s"], tr["t_D_s"], tr["t_S2_s"]], abs=1e-9)
     assert eph_job.trajectory.velocities_m_s[0] == pytest.approx(m.frames[0]["velocity_m_s"], abs=1e-6)
-    a, b = _stage_tilt(eph_job), _stage_tilt(pts_job)
+    a, b = _stage_tilt(reconstruct_inputs(eph_job)), _stage_tilt(reconstruct_inputs(pts_job))
     assert set(a.alphas) == {"parabola", "circle", "kepler"}
     for method in a.alphas:
         assert abs(a.alphas[method] - b.alphas[method]) < 1e-9, method
@@ -150,7 +151,7 @@ def test_tle_job_equals_sgp4_teme_turned_to_pef():
         assert np.linalg.norm(np.asarray(got) - ref) < 1 * METRE
     # frame time 0 in s after J2000 TT: 2000-06-27T19:00Z is 177.5 d + 19 h after 2000-01-01T12:00Z (+ 64.184 s TT - UTC)
     assert tr.epoch_s == pytest.approx((177.5 + 19 / 24) * 86400 + 64.184, abs=1e-3)
-    tilt = _stage_tilt(job)
+    tilt = _stage_tilt(reconstruct_inputs(job))
     assert set(tilt.alphas) >= {"parabola", "circle"} and np.isfinite(tilt.alpha)
 
 
@@ -208,8 +209,8 @@ def test_attitude_keys_and_the_refinement_mode():
     pts = {"s1_m": [7e6, -6e3, 0], "d_m": [7.0000026e6, 0, 0], "s2_m": [7e6, 6e3, 0]}
     job = parse_reconstruct_job({**_base_job(**pts), "attitude": {"law": "nadir"}})
     assert job.refine_mode == "eo" and job.options.refine_mode == "tilt"
-    tilt = _stage_tilt(job)
-    mode, extra, notes = _refine_setup(job, tilt)
+    tilt = _stage_tilt(reconstruct_inputs(job))
+    mode, extra, notes = _refine_setup(reconstruct_inputs(job), tilt)
     assert mode == "eo" and "mode 'eo'" in notes[0]
     # every frame's law-implied attitude is a prior (issue 12): attitude.sigma_deg per axis
     np.testing.assert_allclose(extra["frame_attitude_sigma"], np.radians([0.002] * 3))
@@ -227,7 +228,7 @@ def test_attitude_keys_and_the_refinement_mode():
         parse_reconstruct_job({**_base_job(**pts), "attitude": {"mode": "nadir"}})
     table = parse_reconstruct_job({**_base_job(**pts), "attitude": {"law": "table", "table": "nowhere.csv"}})
     with pytest.raises(ConfigError, match=r"attitude.law = 'table': attitude table '.*nowhere.csv' does not exist"):
-        _stage_tilt(table)
+        _stage_tilt(reconstruct_inputs(table))
 
 
 def test_inertial_and_table_laws_carried_by_job_from_manifest(tmp_path):
@@ -251,7 +252,7 @@ def test_inertial_and_table_laws_carried_by_job_from_manifest(tmp_path):
         m = simulate_default(tmp_path / name, size=64, attitude=att, **tiny)
         job = load_reconstruct_job(write_job_from_manifest(m, tmp_path / f"{name}.toml"))
         assert job.attitude.law == name and job.options.refine_mode == "eo"
-        tilt = _stage_tilt(job)
+        tilt = _stage_tilt(reconstruct_inputs(job))
         for k, pose in enumerate(m.poses()):
             assert np.abs(tilt.rotations[k] - pose.rotation).max() < 1e-9, (name, k)
     assert np.abs(m.poses()[0].rotation - rotation_from_quaternion([0.5, 0.5, 0.5, 0.5])).max() < 1e-12

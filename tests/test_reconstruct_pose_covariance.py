@@ -21,11 +21,11 @@ from scipy.spatial.transform import Rotation
 from monostereo.errors import DataError
 from monostereo.geometry.intersection import intersect, rigorous_covariance
 from monostereo.geometry.pose import Pose, project
+from monostereo.budget.points import point_covariance
 from monostereo.pipeline.reconstruct import (
     DenseStage,
     RefineStage,
     TieStage,
-    _point_covariance,
     _stage_intersect,
 )
 from monostereo.pipeline.stages import load_stage, save_stage
@@ -109,7 +109,7 @@ def test_point_covariance_matches_monte_carlo_over_poses(eo_refinement, model):
     pick = np.array([0, 50, 100, 150, 200])
     sub = xy[:, pick]
     res = intersect(sub, poses, CAMERA, model=model, sigma=1e-15)
-    cov, sens = _point_covariance(sub, poses, CAMERA, res, model, 1e-15, F, list(names), C, 0.0)
+    cov, sens = point_covariance(sub, poses, CAMERA, res, model, 1e-15, F, list(names), C, 0.0)
     rng = np.random.default_rng(3)
     draws = rng.multivariate_normal(np.zeros(len(names)), C, size=4000)
     xs = np.stack([intersect(sub, _moved(poses, F, _q(names, p)), CAMERA, model="rigorous").xyz for p in draws])
@@ -136,7 +136,9 @@ def _intersect_inputs(F, mode_names=None):
     })
     dense = DenseStage(colrow[0], colrow[1], 1.0, [4e4, 6e4], "test", 0)
     tie = TieStage(colrow[0][:10], colrow[1][:10], np.zeros(10), [])
-    return job, truth, dense, tie
+    from monostereo.io.reconstruct_inputs import reconstruct_inputs
+
+    return reconstruct_inputs(job), truth, dense, tie
 
 
 def test_mode_tilt_reproduces_the_tilt_only_covariance():

@@ -1,6 +1,7 @@
 """Evaluation against truth: stereo disparity maps and DEMs (layer beside products/refine/budget).
 
 Plain ndarrays in, plain dicts of floats out; imports only geometry / planet / match.
+:mod:`~monostereo.evaluate.reconstruction`: a reconstructed pair against its truth.
 """
 
 from monostereo.evaluate.stereo import (
@@ -11,6 +12,7 @@ from monostereo.evaluate.stereo import (
     occlusion_mask,
     region_masks,
 )
+from monostereo.evaluate.reconstruction import dem_evaluation, paper_model_evaluation, seen_by_both, tilt_evaluation
 
 __all__ = [
     "THRESHOLDS_PX",
@@ -19,4 +21,8 @@ __all__ = [
     "lr_check_precision_recall",
     "occlusion_mask",
     "region_masks",
+    "tilt_evaluation",
+    "paper_model_evaluation",
+    "seen_by_both",
+    "dem_evaluation",
 ]

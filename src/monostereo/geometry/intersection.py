@@ -44,6 +44,7 @@ from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose
 
 __all__ = [
+    "paper_points",
     "FLAG_BEHIND",
     "FLAG_NEAR_PARALLEL",
     "FLAG_NOT_CONVERGED",
@@ -1405,3 +1406,19 @@ def pose_covariance(xy, poses, camera: Camera, xyz, translations, rotations, cov
         _pose_cov_kernel(obs, *_cam(camera), R, S, np.ascontiguousarray(P - origin),
                          np.ascontiguousarray(np.asarray(sig, float) ** 2), gt, gw, active, L, col, cov, sens)
     return cov, sens
+
+
+def paper_points(xy, poses, camera: Camera) -> np.ndarray:
+    """The paper's model (eqs. 9, 10, 13, 14) in the conventional frame of S1, back in object coordinates.
+
+    ``xy`` (2, N, 2) photo coordinates (m) of the pair ``poses``; returns (N, 3) m, NaN where
+    the model does not apply. Convention: the conventional frame of S1 = camera 1's axes with
+    origin S1 (``R1.T (X - S1)``), as :func:`intersect` with ``model="paper"`` expects.
+    """
+    from monostereo.geometry.rows import rows_dot
+
+    p1, p2 = poses
+    R1 = p1.rotation
+    conv = [Pose(np.zeros(3), np.eye(3)), Pose(R1.T @ (p2.position - p1.position), R1.T @ p2.rotation)]
+    res = intersect(xy, conv, camera, model="paper")
+    return p1.position + rows_dot(res.xyz, R1.T)

@@ -20,7 +20,7 @@ from monostereo.errors import InputError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.rotation import opk_from_rotation, rotation_from_opk
 
-__all__ = ["Pose", "project", "depth", "ray", "as_pose_list"]
+__all__ = ["Pose", "project", "depth", "ray", "as_pose_list", "residuals_px", "ground_pixel", "poses_from_arrays"]
 
 
 @dataclass(frozen=True)
@@ -129,3 +129,32 @@ def ray(xy, pose: Pose, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
     removed.
     """
     return pose.position.copy(), np.einsum("ij,...j->...i", pose.rotation, camera.ray_from_photo(xy))
+
+
+def residuals_px(xyz, pose: Pose, camera: Camera, xy_observed) -> np.ndarray:
+    """Reprojection residuals (N, 2) in pixels, ``(d col, d row)`` = observed - projected.
+
+    ``xy_observed`` (N, 2): photo coordinates (m) of the points' observations in this frame.
+    Convention: photo y is up, rows go down (so d row = -d y / pitch_y); needs
+    ``camera.pixel_pitch``.
+    """
+    pred = project(xyz, pose, camera)
+    pitch = np.asarray(camera.pixel_pitch, float)
+    r = (np.asarray(xy_observed, float) - pred) / pitch
+    return np.stack([r[:, 0], -r[:, 1]], -1)
+
+
+def ground_pixel(camera: Camera, pose: Pose, xyz) -> float:
+    """The ground size (m) of one pixel at the median depth of object points in front of ``pose``.
+
+    ``median depth * pitch / fx``, the median over a regular subsample of at most ~100 000
+    points; needs ``camera.pixel_pitch``.
+    """
+    xyz = np.asarray(xyz, float)
+    dep = depth(xyz[:: max(1, len(xyz) // 100_000)], pose)
+    return float(np.median(dep) * camera.pitch_m / camera.fx)
+
+
+def poses_from_arrays(positions, rotations) -> list[Pose]:
+    """Poses from stacked projection centres (n, 3) m and R_object_from_camera (n, 3, 3)."""
+    return [Pose(positions[k], rotations[k]) for k in range(len(positions))]

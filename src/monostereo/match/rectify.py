@@ -40,7 +40,8 @@ from monostereo.errors import DataError, DegenerateGeometryError, InputError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose
 
-__all__ = ["RectifiedPair", "rectify_pair", "rectifying_rotation", "disparity_search_range", "depth_range_of_points"]
+__all__ = ["RectifiedPair", "rectify_pair", "rectifying_rotation", "disparity_search_range", "depth_range_of_points",
+           "depth_range_from_heights"]
 
 _INTERPOLATION = {"nearest": cv2.INTER_NEAREST, "linear": cv2.INTER_LINEAR, "cubic": cv2.INTER_CUBIC}
 
@@ -142,6 +143,59 @@ def depth_range_of_points(xyz, pose1: Pose, *, margin: float = 0.02) -> tuple[fl
     span = d.max() - d.min()
     near = max(d.min() - margin * max(span, 0.01 * d.min()), 1e-3 * d.min())
     return float(near), float(d.max() + margin * max(span, 0.01 * d.min()))
+
+
+def _frame_rays(camera: Camera, pose: Pose, n: int = 17) -> np.ndarray:
+    """Unit object-frame directions (n*n, 3) of a regular n x n grid of the frame's pixels."""
+    w, h = camera.image_size
+    cols, rows = np.meshgrid(np.linspace(0, w - 1, n), np.linspace(0, h - 1, n))
+    xy = camera.photo_from_pixel(np.stack([cols.ravel(), rows.ravel()], -1))
+    return camera.ray_from_photo(xy) @ pose.rotation.T
+
+
+def depth_range_from_heights(camera: Camera, pose1: Pose, pf, heights) -> tuple[float, float]:
+    """``(near, far)`` depth (m, in front of camera 1) of the terrain between two heights.
+
+    ``pf``: the :class:`~monostereo.planet.product_frame.ProductFrame` the heights are z of.
+    The rays of a 17 x 17 grid of frame-1 pixels are cut with the surfaces of the lowest and
+    highest height (spheres of radius R + h for a planet, planes z = h in the conventional
+    frame); their depths, widened by 2 %, bound the terrain.
+
+    Convention: product frame ``local = (object - origin) @ R_object_from_local``, z up.
+
+    Raises
+    ------
+    DegenerateGeometryError
+        Some rays miss the lowest surface (the camera sees beyond the limb) or the surfaces
+        are behind the camera.
+    """
+    d = _frame_rays(camera, pose1)
+    s = pose1.position
+    pts = []
+    for h in heights:
+        if pf.sphere_radius is not None:
+            rc = pf.sphere_radius + float(h)
+            c0 = pf.origin - pf.R_object_from_local[:, 2] * pf.sphere_radius  # planet centre
+            o = s - c0
+            b = d @ o
+            disc = b * b - (o @ o - rc * rc)
+            if np.any(disc < 0):
+                raise DegenerateGeometryError(
+                    f"frame 1 sees beyond the limb of the sphere at height {h:g} m: narrow options.height_range_m "
+                    "or give options.depth_range_m"
+                )
+            t = -b - np.sqrt(disc)
+        else:
+            up = pf.R_object_from_local[:, 2]
+            denom = d @ up
+            t = (pf.origin @ up + float(h) - s @ up) / np.where(np.abs(denom) > 1e-12, denom, np.nan)
+        if not np.all(np.isfinite(t)) or np.any(t <= 0):
+            raise DegenerateGeometryError(
+                f"the surface at height {h:g} m is not in front of camera 1 for every pixel: check "
+                "options.height_range_m (product-frame z, m) or give options.depth_range_m"
+            )
+        pts.append(s + t[:, None] * d)
+    return depth_range_of_points(np.concatenate(pts), pose1)
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")

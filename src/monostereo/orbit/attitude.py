@@ -19,7 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from monostereo.errors import DegenerateGeometryError, InputError
-from monostereo.geometry.rotation import quaternion_from_rotation, rotation_from_quaternion
+from monostereo.geometry.pose import Pose
+from monostereo.geometry.rotation import quaternion_from_rotation, rotation_from_quaternion, ry
 from monostereo.planet.bodies import get_body
 from monostereo.planet.frames import R_inertial_from_fixed
 
@@ -32,6 +33,8 @@ __all__ = [
     "AttitudeTable",
     "slerp",
     "law_key_error",
+    "follow_poses",
+    "law_poses",
 ]
 
 #: The attitude laws :func:`attitude` understands.
@@ -379,3 +382,49 @@ def attitude(
             raise InputError("attitude law 'table' needs table=AttitudeTable(...) and t")
         return _apply_mount(table.rotation(t, body), mount)
     raise InputError(f"attitude law = {law!r}: choose one of {', '.join(LAWS)}")
+
+
+def follow_poses(tilt_frame, alpha: float, s1, s2) -> list[Pose]:
+    """The paper's one-angle poses (law "follow"): ``Pose(S1, F.T)`` and ``Pose(S2, F.T @ Ry(alpha))``.
+
+    Convention: ``tilt_frame`` F rows = conventional X, Y, Z in object coordinates; the
+    camera of frame 1 has the conventional axes (looking down along -Z); a positive alpha
+    turns +X towards -Z (docs/conventions.md).
+
+    >>> p1, p2 = follow_poses(np.eye(3), 0.0, [0.0, 0.0, 1.0], [1.0, 0.0, 1.0])
+    >>> p2.rotation.tolist() == np.eye(3).tolist()
+    True
+    """
+    F = np.asarray(tilt_frame, float)
+    return [Pose(np.asarray(s1, float), F.T), Pose(np.asarray(s2, float), F.T @ ry(alpha))]
+
+
+def law_poses(law: str, s1, s2, *, tilt=None, velocities=None, times=None, mount=None, R_inertial=None,
+              table: AttitudeTable | None = None, body=None, rotations=None) -> list[Pose]:
+    """The poses at S1 and S2 (m) by an attitude law other than "follow" (paper §2.4).
+
+    ``velocity`` / ``nadir`` need the velocities: ``velocities`` (2, 3) m/s at S1 and S2 (an
+    ephemeris, a TLE), else the curve's (``tilt.velocity_s1``/``_s2``,
+    :class:`monostereo.geometry.trajectory.Tilt` with times), else its unit tangents (the
+    laws use only the direction). ``inertial`` / ``table`` take the frames' ``times`` (s after
+    J2000 TDB / the table's scale). ``source``: the frames' own ``rotations`` (2, 3, 3).
+
+    Convention: R_object_from_camera = R_law @ mount (R_body_from_camera), object frame =
+    body-fixed; :func:`attitude`.
+    """
+    s = np.stack([np.asarray(s1, float), np.asarray(s2, float)])
+    if law == "source":  # the frames' own attitude (cube / ISD / SPICE, mount applied)
+        return [Pose(s[k], np.asarray(rotations[k], float)) for k in (0, 1)]
+    if law in ("velocity", "nadir"):
+        if velocities is not None:
+            v = np.asarray(velocities, float)
+        elif tilt.velocity_s1 is not None and tilt.velocity_s2 is not None:
+            v = np.stack([tilt.velocity_s1, tilt.velocity_s2])
+        else:
+            v = np.stack([tilt.tangent_s1, tilt.tangent_s2])
+        R = attitude(law, s, v, mount=mount)
+    elif law == "inertial":
+        R = attitude("inertial", t=times, R_inertial=R_inertial, body=body, mount=mount)
+    else:
+        R = attitude(law, t=times, table=table, body=body, mount=mount)
+    return [Pose(s[0], R[0]), Pose(s[1], R[1])]

@@ -23,7 +23,15 @@ The poses (paper §1): frame 1 at S1 with its camera axes equal to the conventio
 (``R = Tilt.frame.T``: camera X along the motion, camera Z the vertical, looking down
 along -Z), frame 2 at S2 turned by the tilt alpha about Y (``R = Tilt.frame.T @ Ry(alpha)``) for the
 attitude law "follow"; for any other law (``[attitude]``: velocity, nadir, inertial, table)
-the law at S1 and S2 (:func:`law_poses`), refined in mode "eo" (paper §2.4).
+the law at S1 and S2 (:func:`monostereo.orbit.attitude.law_poses`), refined in mode "eo" (paper §2.4).
+
+The job is turned into typed SI inputs once (:func:`monostereo.io.reconstruct_inputs.reconstruct_inputs`);
+the stages receive those and call the domain code: the tilt readings
+(``budget.readings.choose_tilt``), the poses (``orbit.attitude.follow_poses`` / ``law_poses``), the
+product frame (``planet.product_frame``), the depth range (``match.rectify.depth_range_from_heights``),
+the refinement's priors (``refine.priors``), the paper model (``geometry.intersection.paper_points``),
+the point covariance (``budget.points``), the DEM sigmas (``products.dem.axis_sigmas``), the
+budget (``budget.points.pair_budget``) and the truth figures (``evaluate.reconstruction``).
 
 Convention: object frame = the trajectory's frame (body-fixed planet-centred, or the user's
 conventional frame); products in the product frame (x east, y north, z up for a planet,
@@ -38,23 +46,23 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
-import numba
 import numpy as np
 
+from monostereo.budget.points import pair_budget, point_covariance, pose_unknowns
 from monostereo.errors import ConfigError, DataError, DegenerateGeometryError, MonostereoError
-from monostereo.geometry.camera import Camera
-from monostereo.geometry.pose import Pose, depth, project
+from monostereo.geometry.intersection import paper_points
+from monostereo.geometry.pose import depth, ground_pixel, poses_from_arrays, project, residuals_px
+from monostereo.io.reconstruct_inputs import ReconstructInputs, product_frame_of, reconstruct_inputs
 from monostereo.io.reconstruct_job import ReconstructJob, load_reconstruct_job
+from monostereo.match.rectify import depth_range_from_heights
+from monostereo.planet.product_frame import ProductFrame
+from monostereo.products.dem import axis_sigmas
 from monostereo.pipeline.stages import clear_stages_from, inputs_digest, load_stage, recorded_inputs, save_stage
 
 __all__ = [
     "STAGES",
-    "ProductFrame",
     "ReconstructionResult",
     "reconstruct",
-    "job_poses",
-    "law_poses",
-    "product_frame_of",
     "LoadStage",
     "TiltStage",
     "TieStage",
@@ -78,9 +86,6 @@ STAGES = (
 )
 
 METHODS = ("parabola", "circle", "kepler")
-
-#: Largest number of points the error budget is evaluated at (a regular subsample).
-_BUDGET_POINTS = 1500
 
 #: Largest number of matches the paper's model is compared on (a fixed random subset).
 _PAPER_POINTS = 200_000
@@ -241,268 +246,15 @@ class ReportStage:
 
 
 # ----------------------------------------------------------------------------------------
-# frames and poses
-# ----------------------------------------------------------------------------------------
-@dataclass(frozen=True, eq=False)
-class ProductFrame:
-    """The frame the products are written in: ``local = (object - origin) @ R_object_from_local``.
-
-    Attributes
-    ----------
-    R_object_from_local : (3, 3) array
-        Columns = the product axes (x, y, z up) in object coordinates.
-    origin : (3,) array
-        Its origin in object coordinates (m).
-    crs : pyproj.CRS
-        The CRS of the products' horizontal coordinates.
-    sphere_radius : float or None
-        Radius of the reference sphere (m) when the object frame is planet-centred.
-    name : str
-    """
-
-    R_object_from_local: np.ndarray
-    origin: np.ndarray
-    crs: object
-    sphere_radius: float | None
-    name: str
-
-    # a numba loop, not @ or np.dot: for (N, 3) x (3, 3) numpy's matmul takes a slow path (~10x),
-    # BLAS's threads make np.dot 0.1-1 s for 2.7 M points on a busy 2-core machine, einsum and
-    # the origin's subtraction take 0.1-0.3 s; the loop ~0.02 s
-    def local_from_object(self, xyz) -> np.ndarray:
-        return _rows_dot(np.asarray(xyz, float), self.R_object_from_local, before=self.origin)
-
-    def object_from_local(self, xyz) -> np.ndarray:
-        return _rows_dot(np.asarray(xyz, float), self.R_object_from_local.T, after=self.origin)
-
-
-def _rows_dot(a: np.ndarray, M: np.ndarray, *, before=None, after=None) -> np.ndarray:
-    """``(a - before) @ M + after`` for (N, k) rows and a small (k, m) matrix (see ProductFrame).
-
-    Float32 rows with a float32 matrix stay float32 (as einsum); otherwise float64.
-    """
-    a = np.asarray(a)
-    dt = np.float32 if (a.dtype == np.float32 and np.asarray(M).dtype == np.float32) else np.float64
-    a = np.ascontiguousarray(a, dtype=dt)
-    M = np.ascontiguousarray(M, dtype=dt)
-    k, m = M.shape
-    if a.ndim != 2 or a.shape[1] != k:
-        raise DataError(f"rows of shape {a.shape} do not fit a ({k}, {m}) matrix: give (N, {k}) rows")
-    b = np.zeros(k, dt) if before is None else np.asarray(before, dt)
-    c = np.zeros(m, dt) if after is None else np.asarray(after, dt)
-    return _rows_dot_kernel(a, M, b, c)
-
-
-@numba.njit(cache=True)
-def _rows_dot_kernel(a, M, before, after):  # pragma: no cover - compiled
-    n, k = a.shape
-    m = M.shape[1]
-    out = np.empty((n, m), a.dtype)
-    zero = M[0, 0] - M[0, 0]  # 0 in the rows' precision (float32 stays float32)
-    for i in range(n):
-        for j in range(m):
-            s = zero
-            for q in range(k):
-                s += (a[i, q] - before[q]) * M[q, j]
-            out[i, j] = s + after[j]
-    return out
-
-
-def product_frame_of(job: ReconstructJob, tilt_frame: np.ndarray | None = None) -> ProductFrame:
-    """The product frame of a job: the planet's local tangent frame, or the conventional frame.
-
-    Convention: body-fixed jobs -> ``LocalTangentFrame(planet, lat, lon, h)`` (x east, y
-    north, z up, sphere); conventional jobs -> origin S1, axes the rows of ``tilt_frame``.
-    """
-    if job.trajectory.frame == "body_fixed":
-        from monostereo.planet import LocalTangentFrame, get_body, local_tangent_crs
-
-        p = job.planet
-        try:
-            body = get_body(p.name)
-        except MonostereoError as exc:
-            raise ConfigError(f"planet.name = {p.name!r}: {exc}") from None
-        lt = LocalTangentFrame(body, math.radians(p.lat_deg), math.radians(p.lon_deg), p.h_m, "sphere")
-        return ProductFrame(np.asarray(lt.R_fixed_from_local, float), np.asarray(lt.origin_fixed, float), local_tangent_crs(lt),
-                            float(np.linalg.norm(lt.origin_fixed)), f"{body.name} local tangent frame")
-    from monostereo.io.raster import conventional_frame_crs
-
-    if tilt_frame is None:
-        raise ConfigError("a conventional-frame job needs the tilt frame (stage 2) for its products")
-    return ProductFrame(np.asarray(tilt_frame, float).T, np.asarray(job.trajectory.s1_m, float),
-                        conventional_frame_crs("origin at S1"), None, "conventional frame of S1")
-
-
-def _vertical(job: ReconstructJob) -> np.ndarray:
-    tr = job.trajectory
-    if tr.vertical is not None:
-        v = np.asarray(tr.vertical, float)
-    elif tr.frame == "body_fixed":
-        v = np.asarray(tr.s1_m, float)  # radial at S1: the camera Z of the velocity attitude
-    else:
-        v = np.array([0.0, 0.0, 1.0])
-    n = np.linalg.norm(v)
-    if not n > 0:
-        raise ConfigError(f"trajectory.vertical = {list(v)}: give a non-zero up vector at S1")
-    return v / n
-
-
-def _mu(job: ReconstructJob) -> float | None:
-    if job.trajectory.frame != "body_fixed":
-        return None
-    from monostereo.planet import get_body
-
-    return float(get_body(job.planet.name).gm_m3_s2)
-
-
-def _planet_rotation(job: ReconstructJob) -> np.ndarray:
-    """The planet's angular velocity (rad/s) in body-fixed coordinates."""
-    from monostereo.planet import angular_velocity_fixed
-
-    return angular_velocity_fixed(job.planet.name)
-
-
-def job_poses(tilt_frame, alpha: float, s1, s2) -> list[Pose]:
-    """The paper's one-angle poses: ``Pose(S1, F.T)`` and ``Pose(S2, F.T @ Ry(alpha))``.
-
-    Convention: ``tilt_frame`` F rows = conventional X, Y, Z in object coordinates; the
-    camera of frame 1 has the conventional axes (looking down along -Z); a positive alpha
-    turns +X towards -Z (docs/conventions.md).
-    """
-    from monostereo.geometry.rotation import ry
-
-    F = np.asarray(tilt_frame, float)
-    return [Pose(np.asarray(s1, float), F.T), Pose(np.asarray(s2, float), F.T @ ry(alpha))]
-
-
-def law_poses(job: ReconstructJob, tilt, s1, s2) -> list[Pose]:
-    """The initial poses of a job whose attitude law is not "follow": the law at S1 and S2.
-
-    ``velocity`` / ``nadir`` need the velocities: ``trajectory.velocities_m_s`` (given, or
-    from the ephemeris / TLE), else the curve's (``tilt.velocity_s1``/``_s2`` with times),
-    else its unit tangents (the laws use only the direction). ``inertial`` / ``table`` use
-    the frames' times on the scale ``trajectory.epoch_s + time_s`` (s after J2000 TDB).
-
-    Convention: R_object_from_camera = R_law @ R_mount (``attitude.mount_opk_deg``, Rx Ry Rz),
-    object frame = the trajectory's (body-fixed); :func:`monostereo.orbit.attitude`.
-
-    Raises
-    ------
-    ConfigError
-        Naming ``attitude.law`` and why the law cannot be evaluated.
-    """
-    from monostereo.geometry.rotation import rotation_from_opk
-    from monostereo.io.reconstruct_job import frame_times
-    from monostereo.orbit import AttitudeTable, attitude
-
-    att, tr = job.attitude, job.trajectory
-    s = np.stack([np.asarray(s1, float), np.asarray(s2, float)])
-    if att.law == "source":  # the frames' own attitude (cube / ISD / SPICE, mount applied): io.sensor_job
-        return [Pose(s[k], np.asarray(job.frames[k].R_object_from_camera, float)) for k in (0, 1)]
-    mount = rotation_from_opk(*np.radians(att.mount_opk_deg))
-    body = None if job.planet is None else job.planet.name
-    try:
-        if att.law in ("velocity", "nadir"):
-            if tr.velocities_m_s is not None:
-                v = np.asarray(tr.velocities_m_s, float)[[0, 2]]
-            elif tilt.velocity_s1 is not None and tilt.velocity_s2 is not None:
-                v = np.stack([tilt.velocity_s1, tilt.velocity_s2])
-            else:
-                v = np.stack([tilt.tangent_s1, tilt.tangent_s2])
-            R = attitude(att.law, s, v, mount=mount)
-        else:
-            t = tr.epoch_s + np.asarray(frame_times(job), float)
-            if att.law == "inertial":
-                R = attitude("inertial", t=t, R_inertial=rotation_from_opk(*np.radians(att.inertial_opk_deg)),
-                             body=body, mount=mount)
-            else:
-                path = job.resolve(att.table)
-                table = AttitudeTable.from_csv(path, frame=att.table_frame, time_offset_s=tr.epoch_s)
-                R = attitude("table", t=t, table=table, body=body, mount=mount)
-    except MonostereoError as exc:
-        raise ConfigError(f"attitude.law = {att.law!r}: {exc}") from None
-    return [Pose(s[0], R[0]), Pose(s[1], R[1])]
-
-
-def _poses_from(positions, rotations) -> list[Pose]:
-    return [Pose(positions[k], rotations[k]) for k in range(len(positions))]
-
-
-def _sigma_scalar(v) -> float:
-    a = np.broadcast_to(np.asarray(v, float), (3,))
-    return float(np.sqrt(np.mean(a**2)))
-
-
-def _pitch(camera: Camera) -> float:
-    if camera.pixel_pitch is None or camera.image_size is None:
-        raise ConfigError("camera.pixel_pitch_um and camera.image_size_px are required to match images")
-    return camera.pitch_m
-
-
-# ----------------------------------------------------------------------------------------
-# depth range from the height range
-# ----------------------------------------------------------------------------------------
-def _frame_rays(camera: Camera, pose: Pose, n: int = 17) -> np.ndarray:
-    w, h = camera.image_size
-    cols, rows = np.meshgrid(np.linspace(0, w - 1, n), np.linspace(0, h - 1, n))
-    xy = camera.photo_from_pixel(np.stack([cols.ravel(), rows.ravel()], -1))
-    return camera.ray_from_photo(xy) @ pose.rotation.T
-
-
-def depth_range_from_heights(camera: Camera, pose1: Pose, pf: ProductFrame, heights) -> tuple[float, float]:
-    """``(near, far)`` depth (m, in front of camera 1) of the terrain between two heights.
-
-    The rays of a 17 x 17 grid of frame-1 pixels are cut with the surfaces of the lowest and
-    highest height (spheres of radius R + h for a planet, planes z = h in the conventional
-    frame); their depths, widened by 2 %, bound the terrain.
-
-    Raises
-    ------
-    DegenerateGeometryError
-        Some rays miss the lowest surface (the camera sees beyond the limb) or the surfaces
-        are behind the camera.
-    """
-    d = _frame_rays(camera, pose1)
-    s = pose1.position
-    pts = []
-    for h in heights:
-        if pf.sphere_radius is not None:
-            rc = pf.sphere_radius + float(h)
-            c0 = pf.origin - pf.R_object_from_local[:, 2] * pf.sphere_radius  # planet centre
-            o = s - c0
-            b = d @ o
-            disc = b * b - (o @ o - rc * rc)
-            if np.any(disc < 0):
-                raise DegenerateGeometryError(
-                    f"frame 1 sees beyond the limb of the sphere at height {h:g} m: narrow options.height_range_m "
-                    "or give options.depth_range_m"
-                )
-            t = -b - np.sqrt(disc)
-        else:
-            up = pf.R_object_from_local[:, 2]
-            denom = d @ up
-            t = (pf.origin @ up + float(h) - s @ up) / np.where(np.abs(denom) > 1e-12, denom, np.nan)
-        if not np.all(np.isfinite(t)) or np.any(t <= 0):
-            raise DegenerateGeometryError(
-                f"the surface at height {h:g} m is not in front of camera 1 for every pixel: check "
-                "options.height_range_m (product-frame z, m) or give options.depth_range_m"
-            )
-        pts.append(s + t[:, None] * d)
-    from monostereo.match import depth_range_of_points
-
-    return depth_range_of_points(np.concatenate(pts), pose1)
-
-
-# ----------------------------------------------------------------------------------------
 # the stages
 # ----------------------------------------------------------------------------------------
-def _read_images(job: ReconstructJob, camera: Camera) -> list[np.ndarray]:
+def _read_images(inputs: ReconstructInputs) -> list[np.ndarray]:
     from monostereo.io.raster import read_image
 
     images = []
-    for fr, path in zip(job.frames, job.image_paths):
+    for name, key, path in zip(inputs.frame_names, inputs.frame_images, inputs.image_paths):
         if not path.is_file():
-            raise DataError(f"frames[{fr.name}].image = {fr.image!r}: file {str(path)!r} does not exist; check the path "
+            raise DataError(f"frames[{name}].image = {key!r}: file {str(path)!r} does not exist; check the path "
                             "(relative to the job file)")
         try:
             if path.suffix.lower() == ".cub":  # an ISIS3 cube's own pixels (special pixels -> the lowest value)
@@ -513,178 +265,152 @@ def _read_images(job: ReconstructJob, camera: Camera) -> list[np.ndarray]:
             else:
                 img = read_image(path)
         except MonostereoError as exc:
-            raise DataError(f"frame {fr.name!r}: cannot read {str(path)!r}: {exc}") from None
+            raise DataError(f"frame {name!r}: cannot read {str(path)!r}: {exc}") from None
         if img.ndim != 2:
-            raise DataError(f"frame {fr.name!r}: {str(path)!r} has shape {img.shape}; give single-band grey images")
-        w, h = camera.image_size
+            raise DataError(f"frame {name!r}: {str(path)!r} has shape {img.shape}; give single-band grey images")
+        w, h = inputs.camera.image_size
         if img.shape != (h, w):
             raise DataError(
-                f"frame {fr.name!r}: {str(path)!r} is {img.shape[1]} x {img.shape[0]} px but camera.image_size_px = "
+                f"frame {name!r}: {str(path)!r} is {img.shape[1]} x {img.shape[0]} px but camera.image_size_px = "
                 f"[{w}, {h}]: give frames of the camera's size (or fix image_size_px)"
             )
         images.append(img)
     return images
 
 
-def _stage_load(job, camera) -> tuple[LoadStage, list]:
-    images = _read_images(job, camera)
-    rec = LoadStage(job.digest, job.frame_names, [str(p) for p in job.image_paths],
+def _stage_load(inputs: ReconstructInputs) -> tuple[LoadStage, list]:
+    images = _read_images(inputs)
+    rec = LoadStage(inputs.digest, inputs.frame_names, [str(p) for p in inputs.image_paths],
                     [list(i.shape) for i in images], [str(i.dtype) for i in images])
     return rec, images
 
 
-def _stage_tilt(job) -> TiltStage:
+def _stage_tilt(inputs: ReconstructInputs) -> TiltStage:
     """The tilt readings, the chosen one (``trajectory.method``, default "auto": the most precise
     by the budget's figures, :func:`monostereo.budget.readings.choose_tilt`) and its poses."""
     from monostereo.budget.readings import choose_tilt
+    from monostereo.orbit.attitude import follow_poses, law_poses
+    from monostereo.planet import angular_velocity_fixed
 
-    tr = job.trajectory
-    s1, d, s2 = (np.asarray(v, float) for v in (tr.s1_m, tr.d_m, tr.s2_m))
-    vertical = _vertical(job)
-    mu = _mu(job)
-    times = tr.times_s
-    body = {}
-    rotation = None
-    if tr.frame == "body_fixed":
-        from monostereo.planet import get_body
-
-        b = get_body(job.planet.name)
-        body = {"body_radius": float(b.mean_radius_m), "body_name": b.name}
-        # body-fixed positions with times: the conic is fitted in inertial space (the planet turns)
-        rotation = _planet_rotation(job)
+    tr, att = inputs.trajectory, inputs.attitude
+    b = inputs.body if tr.frame == "body_fixed" else None  # body-fixed with times: the conic in inertial space
+    planet = {} if b is None else {"body_radius": float(b.mean_radius_m), "body_name": b.name,
+                                   "mu": float(b.gm_m3_s2), "frame_rotation": angular_velocity_fixed(b)}
     try:
-        choice = choose_tilt(s1, d, s2, method=tr.method, sigma_s1=tr.s1_sigma_m, sigma_d=tr.d_sigma_m,
-                             sigma_s2=tr.s2_sigma_m, times=times, mu=mu, vertical=vertical, frame_rotation=rotation,
-                             **body)
+        choice = choose_tilt(tr.s1, tr.d, tr.s2, method=tr.method, sigma_s1=tr.sigma_s1, sigma_d=tr.sigma_d,
+                             sigma_s2=tr.sigma_s2, times=tr.times, vertical=tr.vertical, **planet)
     except MonostereoError as exc:
         raise type(exc)(f"trajectory (method {tr.method!r}): {exc}") from None
     p = choice.reading
-    alphas = {m: r.alpha for m, r in choice.readings.items()}
-    sigmas = {m: r.sigma for m, r in choice.readings.items()}
-    if job.attitude.law == "follow":
-        poses = job_poses(p.tilt.frame, p.alpha, s1, s2)
+    if att.law == "follow":
+        poses = follow_poses(p.tilt.frame, p.alpha, tr.s1, tr.s2)
     else:  # paper §2.4: the law at S1 and S2; alpha stays the paper's quantity (reported, the refinement's prior)
-        poses = law_poses(job, p.tilt, s1, s2)
-    return TiltStage(choice.method, p.alpha, p.sigma, alphas, sigmas, dict(choice.errors), np.asarray(p.tilt.frame, float),
-                     vertical, np.stack([q.position for q in poses]), np.stack([q.rotation for q in poses]),
-                     choice.reason, list(choice.warnings), {m: r.sigma_model for m, r in choice.readings.items()})
+        try:
+            poses = law_poses(att.law, tr.s1, tr.s2, tilt=p.tilt, mount=att.mount, R_inertial=att.R_inertial,
+                              velocities=None if tr.velocities is None else tr.velocities[[0, 2]], body=inputs.body,
+                              times=None if tr.frame_times is None else tr.epoch_s + tr.frame_times,
+                              table=att.table, rotations=att.source_rotations)
+        except MonostereoError as exc:
+            raise ConfigError(f"attitude.law = {att.law!r}: {exc}") from None
+    readings = choice.readings.items()
+    return TiltStage(choice.method, p.alpha, p.sigma, {m: r.alpha for m, r in readings}, {m: r.sigma for m, r in readings},
+                     dict(choice.errors), np.asarray(p.tilt.frame, float), tr.vertical,
+                     np.stack([q.position for q in poses]), np.stack([q.rotation for q in poses]),
+                     choice.reason, list(choice.warnings), {m: r.sigma_model for m, r in readings})
 
 
-def _depth_range_option(job, camera, pose1, pf) -> tuple[tuple[float, float] | None, str]:
-    o = job.options
+def _depth_range_option(inputs: ReconstructInputs, pose1, pf) -> tuple[tuple[float, float] | None, str]:
+    o = inputs.options
     if o.depth_range_m is not None:
         return (float(o.depth_range_m[0]), float(o.depth_range_m[1])), "options.depth_range_m"
     if o.height_range_m is not None:
-        return depth_range_from_heights(camera, pose1, pf, o.height_range_m), "options.height_range_m"
+        return depth_range_from_heights(inputs.camera, pose1, pf, o.height_range_m), "options.height_range_m"
     return None, ""
 
 
-def _stage_tiepoints(job, camera, images, tilt: TiltStage, pf) -> TieStage:
+def _stage_tiepoints(inputs: ReconstructInputs, images, tilt: TiltStage, pf) -> TieStage:
     from monostereo.match import match_tie_points
+    from monostereo.match.tiepoints import diagnose_pair
 
-    poses = _poses_from(tilt.positions, tilt.rotations)
-    rng, key = _depth_range_option(job, camera, poses[0], pf)
+    camera, n_max = inputs.camera, inputs.options.max_features
+    p1, p2 = poses_from_arrays(tilt.positions, tilt.rotations)
+    rng, key = _depth_range_option(inputs, p1, pf)
     try:
-        tp = match_tie_points(images[0], images[1], camera=camera, pose1=poses[0], pose2=poses[1],
-                              depth_range_m=rng, max_features=job.options.max_features)
+        tp = match_tie_points(images[0], images[1], camera=camera, pose1=p1, pose2=p2, depth_range_m=rng,
+                              max_features=n_max)
     except DataError as exc:  # name the cause and a fix in job keys (the matcher's words name its parameters)
-        from monostereo.match.tiepoints import diagnose_pair
-
-        why = diagnose_pair(images[0], images[1], camera=camera, pose1=poses[0], pose2=poses[1], depth_range_m=rng,
-                            range_key=key or "options.height_range_m", names=tuple(job.frame_names),
-                            max_features=job.options.max_features)
+        why = diagnose_pair(images[0], images[1], camera=camera, pose1=p1, pose2=p2, depth_range_m=rng,
+                            range_key=key or "options.height_range_m", names=tuple(inputs.frame_names),
+                            max_features=n_max)
         raise DataError(f"stage 3 (tie points): {why or str(exc)}") from None
     return TieStage(np.asarray(tp.colrow1, float), np.asarray(tp.colrow2, float),
                     np.asarray(tp.epipolar_residual_px, float), [] if rng is None else list(rng))
 
 
-def _residuals_px(camera, poses, xyz, xy_obs, which: int) -> np.ndarray:
-    pred = project(xyz, poses[which], camera)
-    pitch = np.asarray(camera.pixel_pitch, float)
-    r = (xy_obs[which] - pred) / pitch
-    return np.stack([r[:, 0], -r[:, 1]], -1)  # (d col, d row): photo y is up, rows go down
+def _fixed_subset(n: int, n_max: int) -> np.ndarray:
+    """All of ``range(n)``, or a sorted uniform random subset of ``n_max`` of them (seed 0)."""
+    if n <= n_max:
+        return np.arange(n)
+    return np.sort(np.random.default_rng(0).choice(n, n_max, replace=False))
 
 
-def _stage_refine(job, camera, tilt: TiltStage, tie: TieStage) -> RefineStage:
+def _stage_refine(inputs: ReconstructInputs, tilt: TiltStage, tie: TieStage) -> RefineStage:
     from monostereo.geometry.intersection import intersect
     from monostereo.refine import refine_poses
 
-    poses = _poses_from(tilt.positions, tilt.rotations)
-    n_max = job.options.refine_max_points
-    sel = np.arange(len(tie.colrow1))
-    if len(sel) > n_max:
-        # a uniform random subset (fixed seed): the adjustment's cost grows faster than linearly
-        sel = np.sort(np.random.default_rng(0).choice(len(sel), n_max, replace=False))
-    c1, c2 = tie.colrow1[sel], tie.colrow2[sel]
-    xy = np.stack([camera.photo_from_pixel(c1), camera.photo_from_pixel(c2)])
-    pitch = _pitch(camera)
+    camera, o = inputs.camera, inputs.options
+    poses = poses_from_arrays(tilt.positions, tilt.rotations)
+    # a uniform random subset (fixed seed): the adjustment's cost grows faster than linearly
+    sel = _fixed_subset(len(tie.colrow1), o.refine_max_points)
+    c2 = tie.colrow2[sel]
+    xy = np.stack([camera.photo_from_pixel(tie.colrow1[sel]), camera.photo_from_pixel(c2)])
     before = intersect(xy, poses, camera, model="optimal")
-    ok = before.ok
-    res_before = _residuals_px(camera, poses, before.xyz[ok], xy[:, ok], 1) if ok.any() else np.zeros((0, 2))
-    if not job.options.refine:
+    if not o.refine:
+        ok = before.ok
+        res = residuals_px(before.xyz[ok], poses[1], camera, xy[1, ok]) if ok.any() else np.zeros((0, 2))
         a_var = tilt.alpha_sigma**2 if math.isfinite(tilt.alpha_sigma) else 0.0
-        return RefineStage(False, tilt.alpha, tilt.alpha_sigma, tilt.positions, tilt.rotations,
-                           {"mode": "off"}, sel, res_before, res_before, c2[ok],
-                           {"names": ["frame2.dtheta_y"], "covariance": [[a_var]]})
-    alpha_sigma = tilt.alpha_sigma if tilt.alpha_sigma > 0 else math.inf
-    mode, extra, notes = _refine_setup(job, tilt)
-    alpha_sigma = extra.pop("alpha_sigma", alpha_sigma)
-    ref = refine_poses(xy, poses, camera, frame=tilt.frame, sigma_image=job.options.tie_sigma_px * pitch,
-                       alpha_sigma=alpha_sigma, mode=mode, **extra)
+        return RefineStage(False, tilt.alpha, tilt.alpha_sigma, tilt.positions, tilt.rotations, {"mode": "off"}, sel,
+                           res, res, c2[ok], {"names": ["frame2.dtheta_y"], "covariance": [[a_var]]})
+    mode, extra, notes = _refine_setup(inputs, tilt)
+    ref = refine_poses(xy, poses, camera, frame=tilt.frame, sigma_image=o.tie_sigma_px * camera.pitch_m,
+                       alpha_sigma=tilt.alpha_sigma if tilt.alpha_sigma > 0 else math.inf, mode=mode, **extra)
     inl = np.asarray(ref.inliers, bool)
-    new = ref.poses
-    res_after = _residuals_px(camera, new, ref.points, xy[:, inl], 1)
-    ok_inl = ok & inl
-    res_before = _residuals_px(camera, poses, before.xyz[ok_inl], xy[:, ok_inl], 1)
+    both = before.ok & inl
     summary = ref.summary()
     summary["notes"] = notes + summary.get("notes", [])
     return RefineStage(True, float(ref.alpha), float(ref.alpha_sigma),
-                       np.stack([q.position for q in new]), np.stack([q.rotation for q in new]),
-                       {**summary, "attitude_law": job.attitude.law, "tie_points_used": int(len(sel))}, sel[inl],
-                       res_after, res_before, c2[inl],
+                       np.stack([q.position for q in ref.poses]), np.stack([q.rotation for q in ref.poses]),
+                       {**summary, "attitude_law": inputs.attitude.law, "tie_points_used": int(len(sel))}, sel[inl],
+                       residuals_px(ref.points, ref.poses[1], camera, xy[1, inl]),
+                       residuals_px(before.xyz[both], poses[1], camera, xy[1, both]), c2[inl],
                        {"names": list(ref.parameter_names), "covariance": np.asarray(ref.covariance, float).tolist()})
 
 
-def _refine_setup(job, tilt: TiltStage) -> tuple[str, dict, list]:
-    """The refinement mode, the extra keywords of ``refine_poses`` and notes for the summary.
+def _refine_setup(inputs: ReconstructInputs, tilt: TiltStage) -> tuple[str, dict, list]:
+    """The refinement mode, the extra keywords of ``refine_poses`` (:func:`monostereo.refine.priors.law_priors`)
+    and notes for the summary.
 
-    "follow": ``options.refine_mode`` as given; the law-implied attitude is the tangent frame of
-    the trajectory, so the tilt's prior is the chosen reading's sigma (with its model error) and
-    the common pitch half of it. Any other law (paper
-    §2.4): mode "eo" (switched automatically when the job leaves ``refine_mode`` out; an explicit
-    "tilt" is refused when the job is loaded) with the law-implied attitude of EACH frame as a
-    prior of ``attitude.sigma_deg`` per axis, the mount's shared ``mount_sigma_deg``, and the
-    positions of S1 and S2 within their sigmas (conventional axes; 0 holds them: the datum).
+    "follow": ``options.refine_mode`` as given, the tilt's prior the chosen reading's sigma.
+    Any other law (paper §2.4): mode "eo" (switched automatically when the job leaves
+    ``refine_mode`` out; an explicit "tilt" is refused when the job is loaded), the law's priors.
     """
-    law = job.attitude.law
-    mode = job.refine_mode
-    if law == "follow":
-        # the law-implied attitude is the trajectory's tangent frame: its sigma is the tilt reading's
-        # (with its model error); a star tracker's sigma says nothing about a tangent computed from D
-        return mode, {}, []
+    from monostereo.refine.priors import law_priors
+
+    att, tr = inputs.attitude, inputs.trajectory
     notes = []
-    if "refine_mode" not in job.options.model_fields_set:
-        notes.append(f"attitude.law = {law!r}: the refinement adjusts frame 2's full exterior orientation "
+    if att.law != "follow" and not inputs.refine_mode_given:
+        notes.append(f"attitude.law = {att.law!r}: the refinement adjusts frame 2's full exterior orientation "
                      "(mode 'eo'; one angle is enough only for the 'follow' law, paper §2.4)")
-    F = np.asarray(tilt.frame, float)
-    sig = np.asarray(job.attitude.sigma_rad, float)
-
-    def conventional(v):  # per-axis object sigmas -> conventional axes
-        a = np.broadcast_to(np.asarray(v, float), (3,))
-        return np.sqrt(np.maximum((F**2) @ (a**2), 0.0))
-
-    tr = job.trajectory
-    return mode, {"frame_attitude_sigma": sig, "mount_sigma": np.asarray(job.attitude.mount_sigma_rad, float),
-                  "position_sigma": conventional(tr.s2_sigma_m),
-                  "frame1_position_sigma": conventional(tr.s1_sigma_m)}, notes
+    return inputs.refine_mode, law_priors(att.law, tilt.frame, attitude_sigma=att.sigma, mount_sigma=att.mount_sigma,
+                                          s1_sigma=tr.sigma_s1, s2_sigma=tr.sigma_s2), notes
 
 
-def _stage_dense(job, camera, images, refine: RefineStage, tie: TieStage, pf) -> DenseStage:
+def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage, tie: TieStage, pf) -> DenseStage:
     from monostereo.geometry.intersection import intersect
     from monostereo.match import dense_match, depth_range_of_points
 
-    poses = _poses_from(refine.positions, refine.rotations)
-    rng, source = _depth_range_option(job, camera, poses[0], pf)
+    poses = poses_from_arrays(refine.positions, refine.rotations)
+    rng, source = _depth_range_option(inputs, poses[0], pf)
     if rng is None:
         xy = np.stack([camera.photo_from_pixel(tie.colrow1), camera.photo_from_pixel(tie.colrow2)])
         res = intersect(xy, poses, camera, model="optimal")
@@ -697,7 +423,7 @@ def _stage_dense(job, camera, images, refine: RefineStage, tie: TieStage, pf) ->
         near, far = depth_range_of_points(pts, poses[0])
         widen = 0.25 * (far - near)  # the tie points need not reach the highest and lowest terrain
         rng, source = (max(near - widen, 1e-3), far + widen), "tie points"
-    o = job.options
+    o = inputs.options
     dm = dense_match(images[0], images[1], camera=camera, pose1=poses[0], pose2=poses[1], depth_range_m=rng,
                      block_size=o.dense_block_px, matcher=o.matcher)
     c1, c2 = np.asarray(dm.colrow1, float), np.asarray(dm.colrow2, float)
@@ -715,34 +441,23 @@ def _stage_dense(job, camera, images, refine: RefineStage, tie: TieStage, pf) ->
                       conf, list(dm.diagnostics))
 
 
-def _paper_points(xy, poses, camera) -> np.ndarray:
-    """The paper's model (eqs. 9, 10, 13, 14) in the conventional frame of S1, back in object coordinates."""
+def _stage_intersect(inputs: ReconstructInputs, camera, refine: RefineStage, dense: DenseStage, tie: TieStage, tilt_frame) -> IntersectStage:
     from monostereo.geometry.intersection import intersect
 
-    p1, p2 = poses
-    R1 = p1.rotation
-    conv = [Pose(np.zeros(3), np.eye(3)), Pose(R1.T @ (p2.position - p1.position), R1.T @ p2.rotation)]
-    res = intersect(xy, conv, camera, model="paper")
-    return p1.position + _rows_dot(res.xyz, R1.T)  # see ProductFrame
-
-
-def _stage_intersect(job, camera, refine: RefineStage, dense: DenseStage, tie: TieStage, tilt_frame) -> IntersectStage:
-    from monostereo.geometry.intersection import intersect
-
-    poses = _poses_from(refine.positions, refine.rotations)
-    pitch = _pitch(camera)
+    poses = poses_from_arrays(refine.positions, refine.rotations)
+    pitch = camera.pitch_m
     xy = np.stack([camera.photo_from_pixel(dense.colrow1), camera.photo_from_pixel(dense.colrow2)])
-    o = job.options
+    o = inputs.options
     F = np.asarray(tilt_frame, float)
     a_sig = refine.alpha_sigma if math.isfinite(refine.alpha_sigma) else 0.0
     sigma = o.dense_sigma_px * pitch
     min_angle = math.radians(o.min_angle_deg)
-    names, C = _pose_unknowns(refine, a_sig)
+    names, C = pose_unknowns(refine.pose_covariance, refine.summary.get("mode"), a_sig)
     if o.model == "rigorous":
         res = intersect(xy, poses, camera, model="rigorous", min_angle_rad=min_angle)
     else:
         res = intersect(xy, poses, camera, model=o.model, sigma=sigma, min_angle_rad=min_angle)
-    covariance, sens = _point_covariance(xy, poses, camera, res, o.model, sigma, F, names, C, a_sig)
+    covariance, sens = point_covariance(xy, poses, camera, res, o.model, sigma, F, names, C, a_sig)
     conf = getattr(dense, "confidence", None)
     if conf is not None and len(conf) == len(covariance) and names == ["frame2.dtheta_y"]:
         # the image part (total - tilt part) grows as 1 / confidence^2 (confidence 1: dense_sigma_px)
@@ -760,7 +475,7 @@ def _stage_intersect(job, camera, refine: RefineStage, dense: DenseStage, tie: T
     if n > _PAPER_POINTS:  # only statistics are reported: a fixed random subset (IntersectStage)
         paper_index = np.sort(np.random.default_rng(0).choice(n, _PAPER_POINTS, replace=False))
     try:
-        xyz_paper = _paper_points(xy[:, paper_index], poses, camera)
+        xyz_paper = paper_points(xy[:, paper_index], poses, camera)
     except MonostereoError:
         xyz_paper = np.full((len(paper_index), 3), np.nan)
     txy = np.stack([camera.photo_from_pixel(tie.colrow1), camera.photo_from_pixel(tie.colrow2)])
@@ -771,129 +486,24 @@ def _stage_intersect(job, camera, refine: RefineStage, dense: DenseStage, tie: T
                           med, sens.astype(np.float32, copy=False), a_sig)
 
 
-def _pose_unknowns(refine: RefineStage, a_sig: float) -> tuple[list, np.ndarray]:
-    """The pose unknowns whose covariance stage 6 propagates: mode "eo", all the refinement
-    estimated (frame 2's position and angles, the common pitch); mode "tilt", refinement off
-    or an empty ``pose_covariance``: the tilt alone (``["frame2.dtheta_y"]``, a_sig^2)."""
-    pc = refine.pose_covariance or {}
-    names = list(pc.get("names", []))
-    if refine.summary.get("mode") == "eo" and names:
-        return names, np.asarray(pc["covariance"], float).reshape(len(names), len(names))
-    return ["frame2.dtheta_y"], np.array([[a_sig**2]])
-
-
-def _pose_generators(names, F: np.ndarray, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
-    """(K, n_frames, 3) object-frame translations (m/m) and rotation vectors (rad/rad) of each
-    pose unknown (``RefineStage.pose_covariance`` convention: corrections along/about the rows
-    of the conventional frame F)."""
-    K = len(names)
-    gt = np.zeros((K, n_frames, 3))
-    gw = np.zeros((K, n_frames, 3))
-    axes = F / np.linalg.norm(F, axis=1, keepdims=True)
-    for k, name in enumerate(names):
-        who, par = name.split(".", 1)
-        frames = range(n_frames) if who in ("common", "mount") else [int(who.removeprefix("frame")) - 1]
-        j = "xyz".index(par[-1])
-        for f in frames:
-            (gt if par.startswith("dS_") else gw)[k, f] = axes[j]
-    return gt, gw
-
-
-def _point_covariance(xy, poses, camera, res, model: str, sigma: float, F, names, C, a_sig: float):
-    """Per-point covariance (N, 3, 3) m^2, float32, = image part + pose part S C S^T, and the
-    tilt sensitivity s = dP/dalpha (N, 3) m/rad.
-
-    S = dP/d(pose unknowns) (:func:`_pose_generators`). The tilt alone (k = 1) is the
-    historical path: ``rigorous_covariance(rotation_frame=1, rotation_axis=F[1])`` (rigorous)
-    or a forward difference of 1e-6 rad (other models). More unknowns (mode "eo"): analytic
-    ``pose_covariance`` (rigorous) or central differences of the intersection (other models).
-    """
-    from monostereo.geometry.intersection import intersect, pose_covariance, rigorous_covariance
-
-    axis = F[1] / np.linalg.norm(F[1])
-    if names == ["frame2.dtheta_y"]:
-        # how a tilt error moves each point (m/rad: camera 2 turned about the conventional Y,
-        # i.e. R2 -> F^T Ry(t) F R2, a rotation about the object-frame axis F[1]), and the tilt's
-        # share of the covariance: alpha_sigma^2 s s^T
-        if model == "rigorous":
-            # analytic, in one pass over the points (float32: 7 digits are plenty for sigmas)
-            return rigorous_covariance(xy, poses, camera, res.xyz, sigma, rotation_frame=1, rotation_axis=axis,
-                                       rotation_sigma=a_sig, dtype=np.float32)
-        from monostereo.geometry.rotation import ry
-
-        step = 1e-6
-        turned = [poses[0], Pose(poses[1].position, F.T @ ry(step) @ F @ poses[1].rotation)]
-        sens = (intersect(xy, turned, camera, model=model).xyz - res.xyz) / step
-        sens = np.where(np.isfinite(sens), sens, 0.0)
-        return res.covariance + a_sig**2 * sens[:, :, None] * sens[:, None, :], sens
-    gt, gw = _pose_generators(names, F, len(poses))
-    ia = names.index("frame2.dtheta_y") if "frame2.dtheta_y" in names else None
-    if model == "rigorous":
-        # image part and pose part in one analytic pass over the points
-        return pose_covariance(xy, poses, camera, res.xyz, gt, gw, C, sigma=sigma, sensitivity_index=ia,
-                               dtype=np.float32)
-    from scipy.spatial.transform import Rotation
-
-    Sm = np.zeros((xy.shape[1], 3, len(names)))
-    for k in range(len(names)):
-        h = 1e-6 if np.any(gw[k]) else 1e-3  # rad or m: truncation and rounding far below the sigmas
-        xs = []
-        for sgn in (1.0, -1.0):
-            moved = [Pose(p.position + sgn * h * gt[k, f], Rotation.from_rotvec(sgn * h * gw[k, f]).as_matrix() @ p.rotation)
-                     for f, p in enumerate(poses)]
-            xs.append(intersect(xy, moved, camera, model=model).xyz)
-        Sm[:, :, k] = np.where(np.isfinite(xs[0] - xs[1]), (xs[0] - xs[1]) / (2 * h), 0.0)
-    sens = Sm[:, :, ia] if ia is not None else np.zeros((xy.shape[1], 3))
-    return res.covariance + np.einsum("nik,kl,njl->nij", Sm, C, Sm), sens
-
-
-def _ground_pixel(camera: Camera, pose1: Pose, pts_object) -> float:
-    # the median depth of a regular subsample of at most ~100 000 points (rounded by nice_spacing)
-    dep = depth(pts_object[:: max(1, len(pts_object) // 100_000)], pose1)
-    return float(np.median(dep) * _pitch(camera) / camera.fx)
-
-
-def _write_lonlat_dem(job, pts_object, sigma_z, spacing: float, out: Path) -> dict:
+def _write_lonlat_dem(inputs: ReconstructInputs, pts_object, sigma_z, spacing: float, out: Path) -> dict:
     """``dem_lonlat.tif`` + ``_sigma.tif`` of a planet-centred job: the points, spacing (as the
     meridian arc), statistics and hole filling of ``dem.tif``, on the body's IAU lon/lat grid,
     heights above its reference (sigma: the points' sigma along the product frame's up)."""
-    from monostereo.planet import get_body
     from monostereo.io.products import write_lonlat_dem_products
     from monostereo.products.dem import cell_random_sigma, grid_lonlat, lonlat_points
 
-    body = get_body(job.planet.name)
+    body, o = inputs.body, inputs.options
     llh, centre = lonlat_points(pts_object, body)  # wrapped about the scene's mean longitude
     ll = grid_lonlat(llh, body, lon_centre_deg=centre, sigma_h=np.maximum(sigma_z, 1e-6), spacing_m=spacing,
-                     fill_holes=job.options.fill_holes_cells)
-    corr = cell_random_sigma(ll.dem.grid, llh, sigma_z, ll.dem.z.shape, step_px=job.options.dense_step_px,
-                             window_px=job.options.dense_block_px)  # as dem.tif's (random part, per cell)
+                     fill_holes=o.fill_holes_cells)
+    corr = cell_random_sigma(ll.dem.grid, llh, sigma_z, ll.dem.z.shape, step_px=o.dense_step_px,
+                             window_px=o.dense_block_px)  # as dem.tif's (random part, per cell)
     corr[~np.isfinite(ll.dem.z) | ll.dem.filled] = np.nan
     return write_lonlat_dem_products(out, replace(ll, dem=replace(ll.dem, sigma=corr)))
 
 
-@numba.njit(cache=True)
-def _product_sigmas(cov9, weights):  # pragma: no cover - compiled
-    """``(sigma_xyz, sigma_z)`` from the (N, 9) float32 covariances: the variances along the
-    product axes ``v = cov9 @ weights`` (float32, as ``_rows_dot``), then in float64
-    ``sigma_xyz = sqrt(|v|)`` where ``v >= 0`` (NaN elsewhere) and ``sigma_z = sqrt(max(v_z, 0))``:
-    one pass instead of four array operations (0.5 s -> 0.03 s for 2.7 M points)."""
-    n = cov9.shape[0]
-    sig = np.empty((n, 3))
-    sz = np.empty(n)
-    zero = np.float32(0.0)
-    for i in range(n):
-        for j in range(3):
-            s = zero
-            for q in range(9):
-                s += cov9[i, q] * weights[q, j]
-            v = np.float64(s + zero)
-            sig[i, j] = np.sqrt(abs(v)) if v >= 0 else np.nan
-            if j == 2:
-                sz[i] = np.sqrt(v) if v > 0 else (0.0 if v <= 0 else np.nan)
-    return sig, sz
-
-
-def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectStage, pf: ProductFrame,
+def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineStage, inter: IntersectStage, pf: ProductFrame,
                     out: Path, writers) -> tuple[ProductsStage, dict]:
     """The DEM arrays, and every product file submitted to the executor ``writers``.
 
@@ -905,7 +515,7 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
     from monostereo.io.products import write_dem_products
     from monostereo.products.dem import GridSpec, cell_random_sigma, grid_points, nice_spacing, slope_match_factor
 
-    poses = _poses_from(refine.positions, refine.rotations)
+    poses = poses_from_arrays(refine.positions, refine.rotations)
     ok = (inter.flags == 0) & np.all(np.isfinite(inter.xyz), axis=1)
     if ok.sum() < 3:
         raise DataError(f"only {int(ok.sum())} points passed the intersection checks (flags {inter.flag_counts}): "
@@ -914,14 +524,10 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
     pts_object = inter.xyz if every else inter.xyz[ok]
     xyz = pf.local_from_object(pts_object)
     R = pf.R_object_from_local
-    # the diagonal of R^T C R (the variances along the product axes; nothing uses the rest):
-    # var_i = sum_jk R_ji R_ki C_jk, one (N, 9) x (9, 3) product (float32: see IntersectStage)
-    weights = (R[:, None, :] * R[None, :, :]).reshape(9, 3)
-    cov_ok = inter.covariance if every else inter.covariance[ok]
-    sig_xyz, sigma_z = _product_sigmas(np.ascontiguousarray(cov_ok.reshape(-1, 9), np.float32),
-                                       np.ascontiguousarray(weights, np.float32))
-    outs = job.outputs
-    o = job.options
+    # the sigmas along the product axes (products.dem.axis_sigmas; float32: see IntersectStage)
+    sig_xyz, sigma_z = axis_sigmas(inter.covariance if every else inter.covariance[ok], R)
+    outs = inputs.outputs
+    o = inputs.options
     futures: dict = {}
     # the writers are independent: the clouds (the longest: LAS 0.6 s, PLY 0.5 s on the 2048 px
     # scene) start first, while this thread grids the DEM; laspy/numpy, GDAL and zlib release the GIL
@@ -933,7 +539,7 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
     if o.dem_spacing_m is not None:
         spacing = float(o.dem_spacing_m)
     else:  # two ground pixels (x the dense step), rounded up to 1, 2, 2.5, 5 x 10^k m
-        spacing = nice_spacing(2.0 * o.dense_step_px * _ground_pixel(camera, poses[0], pts_object))
+        spacing = nice_spacing(2.0 * o.dense_step_px * ground_pixel(camera, poses[0], pts_object))
     grid = GridSpec.from_points(xyz[:, :2], spacing)
     dem = grid_points(xyz, sigma_z=np.maximum(sigma_z, 1e-6), grid=grid, fill_holes=o.fill_holes_cells)
     # the shared part (issue 12): the tilt's share of each point's height variance, a_sig^2 (s . up)^2,
@@ -956,8 +562,8 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
     systematic = float(np.sqrt(np.mean(shared))) if len(shared) else float("nan")
     bias_sigma = float(a_sig * abs(np.mean(s_up))) if len(s_up) else float("nan")
     jobs: dict[str, Callable[[], object]] = {}
-    if outs.dem_lonlat and job.trajectory.frame == "body_fixed":  # the longest of these (0.6 s) first
-        jobs["dem_lonlat"] = lambda: _write_lonlat_dem(job, pts_object, sigma_random, spacing, out)
+    if outs.dem_lonlat and inputs.trajectory.frame == "body_fixed":  # the longest of these (0.6 s) first
+        jobs["dem_lonlat"] = lambda: _write_lonlat_dem(inputs, pts_object, sigma_random, spacing, out)
     if outs.dem:
         jobs["dem"] = lambda: write_dem_products(out, dem, crs=pf.crs)
     if outs.ortho:
@@ -999,12 +605,12 @@ def _finish_products(rec: ProductsStage, futures: dict) -> None:
     rec.paths.update({**paths, **extra})
 
 
-def _write_tie_observations(job, camera, tie: TieStage, out: Path) -> str:
+def _write_tie_observations(inputs: ReconstructInputs, camera, tie: TieStage, out: Path) -> str:
     from monostereo.io.observations import write_observations
 
     xy = np.stack([camera.photo_from_pixel(tie.colrow1), camera.photo_from_pixel(tie.colrow2)])
     ids = [f"t{k + 1}" for k in range(xy.shape[1])]
-    return str(write_observations(out / "tiepoints.csv", xy, ids, job.frame_names, camera=camera, units="px"))
+    return str(write_observations(out / "tiepoints.csv", xy, ids, inputs.frame_names, camera=camera, units="px"))
 
 
 def _dem_of(rec: ProductsStage):
@@ -1016,149 +622,59 @@ def _dem_of(rec: ProductsStage):
                weighted=True, n_points=rec.n_points)
 
 
-def _truth_poses(job) -> list[Pose] | None:
-    t = job.truth
-    if t is None or not t.poses:
-        return None
-    by = {p.name: p for p in t.poses}
-    missing = [n for n in job.frame_names if n not in by]
-    if missing:
-        raise ConfigError(f"truth.poses lacks frame(s) {missing}: give one pose per [[frames]] name")
-    return [Pose(by[n].position_m, np.asarray(by[n].R_object_from_camera, float)) for n in job.frame_names]
-
-
-def seen_by_both(grid, truth_z, pf: ProductFrame, camera: Camera, poses) -> np.ndarray:
-    """(H, W) bool: DEM cells whose (true) ground point projects inside both frames, in front.
-
-    Occlusions are not tested (a cell hidden behind relief in one frame still counts).
-    """
-    xs, ys = grid.cell_centres()
-    X, Y = np.meshgrid(xs, ys) if np.ndim(xs) == 1 else (xs, ys)
-    pts = np.stack([X.ravel(), Y.ravel(), np.nan_to_num(np.asarray(truth_z, float)).ravel()], -1)
-    obj = pf.object_from_local(pts)
-    w, h = camera.image_size
-    seen = np.isfinite(np.asarray(truth_z, float)).ravel()
-    for p in poses:
-        cr = camera.pixel_from_photo(project(obj, p, camera))
-        seen &= (depth(obj, p) > 0) & (cr[:, 0] >= 0) & (cr[:, 0] <= w - 1) & (cr[:, 1] >= 0) & (cr[:, 1] <= h - 1)
-    return seen.reshape(np.shape(truth_z))
-
-
-def _evaluate(job, camera, tilt, refine, inter, prod, pf) -> tuple[dict, np.ndarray | None]:
-    """Truth comparisons (only with [truth]): tilt errors, DEM statistics, fill, paper model."""
+def _evaluate(inputs: ReconstructInputs, tilt, refine, inter, prod, pf) -> tuple[dict, np.ndarray | None]:
+    """Truth comparisons (only with [truth]): tilt errors, DEM statistics, fill, paper model
+    (:mod:`monostereo.evaluate.reconstruction`); the predicted precision."""
+    from monostereo.evaluate.reconstruction import dem_evaluation, paper_model_evaluation, seen_by_both, tilt_evaluation
     from monostereo.refine import relative_tilt
 
+    truth = inputs.truth
     ev: dict = {}
-    truth_poses = _truth_poses(job)
-    true_tilt = None
-    if job.truth is not None and job.truth.tilt_rad is not None:
-        true_tilt = float(job.truth.tilt_rad)
-    elif truth_poses is not None:
-        true_tilt = relative_tilt(truth_poses[0], truth_poses[1], tilt.frame)
+    true_tilt = None if truth is None else truth.tilt
+    if true_tilt is None and truth is not None and truth.poses is not None:
+        true_tilt = relative_tilt(truth.poses[0], truth.poses[1], tilt.frame)
     if true_tilt is not None:
-        ev["tilt_truth_rad"] = true_tilt
-        err = {m: a - true_tilt for m, a in tilt.alphas.items()}
-        err["refined"] = refine.alpha - true_tilt
-        ev["tilt_error_rad"] = err
-        ev["refined_alpha_error_sigmas"] = (refine.alpha - true_tilt) / refine.alpha_sigma if refine.alpha_sigma > 0 else None
-    pi = inter.paper_index
-    ok = (inter.flags[pi] == 0) & np.all(np.isfinite(inter.xyz[pi]), axis=1)
-    diff = inter.xyz_paper[ok] - inter.xyz[pi[ok]]
-    if np.isfinite(diff).all() and ok.any():
-        # local(paper) - local(rigorous) = (paper - rigorous) R: one product, no origin
-        d_local = _rows_dot(diff, pf.R_object_from_local)
-        ev["paper_model_error_m"] = float(np.sqrt(np.mean(np.sum(d_local**2, axis=1))))
-        ev["paper_model_height_error_rms_m"] = float(np.sqrt(np.mean(d_local[:, 2] ** 2)))
-        ev["paper_model_height_error_mean_m"] = float(np.mean(d_local[:, 2]))
+        ev.update(tilt_evaluation(tilt.alphas, refine.alpha, refine.alpha_sigma, true_tilt))
+    ev.update(paper_model_evaluation(inter.xyz, inter.xyz_paper, inter.paper_index, inter.flags, pf.R_object_from_local))
     truth_on_grid = None
-    if job.truth is not None and job.truth.dem is not None:
+    if truth is not None and truth.dem_path is not None:
         from monostereo.io.products import read_dem
         from monostereo.products.dem import dem_error_stats, resample_to_grid
 
-        path = job.resolve(job.truth.dem)
-        if not path.is_file():
-            raise ConfigError(f"truth.dem = {job.truth.dem!r}: file {str(path)!r} does not exist; check the path")
         dem = _dem_of(prod)
-        truth = read_dem(path, bounds=dem.grid.bounds, georeferenced=True)
-        tgrid, tz = truth.grid, truth.z  # only the part under the DEM (+2 cells)
-        truth_on_grid = resample_to_grid(tgrid, tz, dem.grid)
-        stats = dem_error_stats(dem.z, truth_on_grid)
-        seen = seen_by_both(dem.grid, truth_on_grid, pf, camera, truth_poses or _poses_from(refine.positions,
-                                                                                             refine.rotations))
-        filled_seen = np.isfinite(dem.z) & seen
-        ev["dem"] = {k: float(v) for k, v in stats.items()}
-        ev["dem_fill_fraction"] = float(filled_seen.sum() / max(int(seen.sum()), 1))
-        ev["dem_cells_seen"] = int(seen.sum())
-        # the same on the cells with an own point (not hole-filled) only
-        e = dem.z - truth_on_grid
-        own = np.isfinite(e) & (prod.count > 0)
-        ev["dem_rmse_own_cells_m"] = float(np.sqrt(np.mean(e[own] ** 2))) if own.any() else float("nan")
-        ev["dem_mean_error_m"] = float(stats["mean"])
-    ev["predicted_sigma_z_m"] = prod.predicted_sigma_z_m
-    ev["predicted_systematic_sigma_z_m"] = prod.predicted_systematic_sigma_z_m
-    ev["predicted_bias_sigma_m"] = prod.predicted_bias_sigma_m
-    ev["predicted_sigma_z_rms_m"] = prod.predicted_sigma_z_rms_m
+        t = read_dem(truth.dem_path, bounds=dem.grid.bounds, georeferenced=True)  # the part under the DEM (+2 cells)
+        truth_on_grid = resample_to_grid(t.grid, t.z, dem.grid)
+        seen = seen_by_both(dem.grid, truth_on_grid, pf, inputs.camera,
+                            truth.poses or poses_from_arrays(refine.positions, refine.rotations))
+        ev.update(dem_evaluation(dem.z, truth_on_grid, prod.count, seen, dem_error_stats(dem.z, truth_on_grid)))
+    for key in ("predicted_sigma_z_m", "predicted_systematic_sigma_z_m", "predicted_bias_sigma_m",
+                "predicted_sigma_z_rms_m"):
+        ev[key] = getattr(prod, key)
     return ev, truth_on_grid
 
 
-@numba.njit(cache=True)
-def _good_local_xy(xyz, flags, origin, R2):  # pragma: no cover - compiled
-    """Indices of the points with flag 0 and finite xyz, and their (x, y) = (xyz - origin) R2."""
-    n = xyz.shape[0]
-    idx = np.empty(n, np.int64)
-    m = 0
-    for i in range(n):
-        if flags[i] == 0 and np.isfinite(xyz[i, 0]) and np.isfinite(xyz[i, 1]) and np.isfinite(xyz[i, 2]):
-            idx[m] = i
-            m += 1
-    out = np.empty((m, 2))
-    for k in range(m):
-        i = idx[k]
-        a, b, c = xyz[i, 0] - origin[0], xyz[i, 1] - origin[1], xyz[i, 2] - origin[2]
-        for j in range(2):
-            out[k, j] = a * R2[0, j] + b * R2[1, j] + c * R2[2, j]
-    return idx[:m].copy(), out
+def _budget(inputs: ReconstructInputs, tilt: TiltStage, inter: IntersectStage, pf: ProductFrame):
+    """The error budget of the trajectory-only tilt at the reconstructed points (:func:`monostereo.budget.points.pair_budget`)."""
+    tr, b = inputs.trajectory, inputs.body
+    return pair_budget(inputs.camera, poses_from_arrays(tilt.positions, tilt.rotations), tr.s1, tr.d, tr.s2,
+                       sigma_s1=tr.sigma_s1, sigma_d=tr.sigma_d, sigma_s2=tr.sigma_s2,
+                       image_sigma_px=inputs.options.dense_sigma_px, method=tilt.method, xyz=inter.xyz,
+                       flags=inter.flags, origin=pf.origin, R_object_from_local=pf.R_object_from_local,
+                       mu=float(b.gm_m3_s2) if tr.frame == "body_fixed" else None, times=tr.times)
 
 
-@numba.njit(cache=True)
-def _nearest(xy, cx, cy):  # pragma: no cover - compiled
-    """Index of the row of xy nearest (cx, cy) (the first of equals)."""
-    best, k = np.inf, 0
-    for i in range(xy.shape[0]):
-        d = (xy[i, 0] - cx) ** 2 + (xy[i, 1] - cy) ** 2
-        if d < best:
-            best, k = d, i
-    return k
-
-
-def _budget(job, camera, tilt: TiltStage, inter: IntersectStage, pf: ProductFrame):
-    from monostereo.budget import ErrorSources, reconstruction_budget
-
-    tr = job.trajectory
-    poses = _poses_from(tilt.positions, tilt.rotations)
-    # the point nearest the median product-frame x, y of the good points, and a regular subsample
-    ok, xy = _good_local_xy(inter.xyz, inter.flags, pf.origin, np.ascontiguousarray(pf.R_object_from_local[:, :2]))
-    centre = np.median(xy, axis=0)
-    ref = ok[_nearest(xy, centre[0], centre[1])]
-    step = max(1, len(ok) // _BUDGET_POINTS)
-    sample = np.concatenate([inter.xyz[ref:ref + 1], inter.xyz[ok[::step]]])
-    sources = ErrorSources(s1=_sigma_scalar(tr.s1_sigma_m), d=_sigma_scalar(tr.d_sigma_m), s2=_sigma_scalar(tr.s2_sigma_m))
-    return reconstruction_budget(camera, poses, tr.s1_m, tr.d_m, tr.s2_m, sources=sources,
-                                 image_sigma_px=job.options.dense_sigma_px, method=tilt.method, points=sample,
-                                 frame=pf.R_object_from_local.T, mu=_mu(job), times=tr.times_s)
-
-
-def _stage_report(job, camera, images, tilt, tie, refine, dense, inter, prod, pf, out: Path, timings: dict) -> ReportStage:
+def _stage_report(inputs: ReconstructInputs, images, tilt, tie, refine, dense, inter, prod, pf, out: Path,
+                  timings: dict) -> ReportStage:
     from monostereo.report.reconstruction import ReportInputs, write_report
 
-    ev, truth_on_grid = _evaluate(job, camera, tilt, refine, inter, prod, pf)
+    ev, truth_on_grid = _evaluate(inputs, tilt, refine, inter, prod, pf)
     notes = []
     try:
-        budget = _budget(job, camera, tilt, inter, pf)
+        budget = _budget(inputs, tilt, inter, pf)
         bsum = budget.summary()
         table = budget.report_table()
         notes.append(
-            f"Error budget of the trajectory-only tilt ({tilt.method}), image sigma {job.options.dense_sigma_px:g} px: "
+            f"Error budget of the trajectory-only tilt ({tilt.method}), image sigma {inputs.options.dense_sigma_px:g} px: "
             f"dominant source {budget.dominant_source}."
         )
     except MonostereoError as exc:
@@ -1180,7 +696,7 @@ def _stage_report(job, camera, images, tilt, tie, refine, dense, inter, prod, pf
         tilt_rad["refined"] = refine.alpha
         tilt_sigma["refined"] = refine.alpha_sigma
     summary = {
-        "frames": ", ".join(job.frame_names),
+        "frames": ", ".join(inputs.frame_names),
         "tilt method": tilt.method,
         "tilt alpha (rad)": refine.alpha,
         "tilt sigma (rad)": refine.alpha_sigma,
@@ -1198,10 +714,10 @@ def _stage_report(job, camera, images, tilt, tie, refine, dense, inter, prod, pf
     for k, v in timings.items():
         summary[f"time {k} (s)"] = round(v, 2)
     rep = None
-    if job.outputs.report:
+    if inputs.outputs.report:
         inputs = ReportInputs(
             title="monostereo reconstruction", summary=summary, notes=notes, frames=images,
-            frame_names=job.frame_names, tilt_rad=tilt_rad, tilt_truth_rad=ev.get("tilt_truth_rad"),
+            frame_names=inputs.frame_names, tilt_rad=tilt_rad, tilt_truth_rad=ev.get("tilt_truth_rad"),
             tilt_sigma_rad=tilt_sigma, residuals_px=refine.residuals_px,
             residuals_before_px=refine.residuals_before_px, residual_colrow=refine.residual_colrow, residual_frame=1,
             dem=_dem_of(prod), truth_dem=truth_on_grid, budget=table,
@@ -1338,13 +854,15 @@ def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = N
     from monostereo.io.jobfile import camera_from_config
 
     camera = camera_from_config(job.camera)
-    _pitch(camera)
+    if camera.pixel_pitch is None or camera.image_size is None:
+        raise ConfigError("camera.pixel_pitch_um and camera.image_size_px are required to match images")
     if job.truth is not None and job.truth.dem and not job.resolve(job.truth.dem).is_file():
         raise ConfigError(f"truth.dem = {job.truth.dem!r}: file {str(job.resolve(job.truth.dem))!r} does not exist; "
                           "check the path (relative to the job file) or remove the key")
     _check_station_order(job)
+    inputs = reconstruct_inputs(job, camera)  # the job as typed SI inputs, once: the stages read these
     with OutputFolder(out, command="reconstruct", overwrite=overwrite, internal=("stages",)) as folder:
-        return _run_stages(job, camera, out, folder, start, progress)
+        return _run_stages(job, inputs, out, folder, start, progress)
 
 
 def _check_station_order(job: ReconstructJob) -> None:
@@ -1376,10 +894,11 @@ def _check_station_order(job: ReconstructJob) -> None:
             f"({same:.4g} m off as given, {swapped:.4g} m exchanged); give S1 as the position of the first frame")
 
 
-def _run_stages(job, camera, out: Path, folder, start: int, progress) -> ReconstructionResult:
+def _run_stages(job, inputs: ReconstructInputs, out: Path, folder, start: int, progress) -> ReconstructionResult:
     """The stages of :func:`reconstruct` inside its locked output folder: records in
     ``OUT/stages``, products in the run folder, switched in at the end."""
     n = len(STAGES)
+    camera = inputs.camera
     records: dict = {}
     classes = {"load": LoadStage, "tilt": TiltStage, "tiepoints": TieStage, "refine": RefineStage, "dense": DenseStage,
                "intersect": IntersectStage, "products": ProductsStage, "report": ReportStage}
@@ -1405,10 +924,10 @@ def _run_stages(job, camera, out: Path, folder, start: int, progress) -> Reconst
     timings: dict[str, float] = {}
     images = None
     if start > 1:
-        images = _read_images(job, camera)
+        images = _read_images(inputs)
     pf = None
     if "tilt" in records:
-        pf = product_frame_of(job, records["tilt"].frame)
+        pf = product_frame_of(inputs, records["tilt"].frame)
 
     from concurrent.futures import ThreadPoolExecutor
 
@@ -1448,35 +967,35 @@ def _run_stages(job, camera, out: Path, folder, start: int, progress) -> Reconst
                 holder = {}
 
                 def _load():
-                    rec, imgs = _stage_load(job, camera)
+                    rec, imgs = _stage_load(inputs)
                     holder["images"] = imgs
                     return rec
 
                 run(k, name, _load)
                 images = holder["images"]
             elif name == "tilt":
-                run(k, name, lambda: _stage_tilt(job))
-                pf = product_frame_of(job, r["tilt"].frame)
+                run(k, name, lambda: _stage_tilt(inputs))
+                pf = product_frame_of(inputs, r["tilt"].frame)
             elif name == "tiepoints":
-                run(k, name, lambda: _stage_tiepoints(job, camera, images, r["tilt"], pf))
+                run(k, name, lambda: _stage_tiepoints(inputs, images, r["tilt"], pf))
             elif name == "refine":
-                run(k, name, lambda: _stage_refine(job, camera, r["tilt"], r["tiepoints"]))
+                run(k, name, lambda: _stage_refine(inputs, r["tilt"], r["tiepoints"]))
             elif name == "dense":
-                run(k, name, lambda: _stage_dense(job, camera, images, r["refine"], r["tiepoints"], pf))
+                run(k, name, lambda: _stage_dense(inputs, camera, images, r["refine"], r["tiepoints"], pf))
             elif name == "intersect":
-                run(k, name, lambda: _stage_intersect(job, camera, r["refine"], r["dense"], r["tiepoints"],
+                run(k, name, lambda: _stage_intersect(inputs, camera, r["refine"], r["dense"], r["tiepoints"],
                                                       r["tilt"].frame))
             elif name == "products":
                 def _products():
-                    rec, files = _stage_products(job, camera, images, r["refine"], r["intersect"], pf, prod_dir, writers)
+                    rec, files = _stage_products(inputs, camera, images, r["refine"], r["intersect"], pf, prod_dir, writers)
                     product_files.update(files)
-                    if job.outputs.observations:
-                        rec.paths["tiepoints_csv"] = _write_tie_observations(job, camera, r["tiepoints"], prod_dir)
+                    if inputs.outputs.observations:
+                        rec.paths["tiepoints_csv"] = _write_tie_observations(inputs, camera, r["tiepoints"], prod_dir)
                     return rec
 
                 run(k, name, _products, save_record=False)  # saved when its files are complete (below)
             elif name == "report":
-                run(k, name, lambda: _stage_report(job, camera, images, r["tilt"], r["tiepoints"], r["refine"],
+                run(k, name, lambda: _stage_report(inputs, images, r["tilt"], r["tiepoints"], r["refine"],
                                                    r["dense"], r["intersect"], r["products"], pf, prod_dir, timings),
                     save_record=False)
                 if start <= 7:  # join the product writers; the time waited counts for the products

@@ -318,14 +318,12 @@ ProgressFn = Callable[[int, int, str, float | None], None]
 
 
 def _product_frame(job: StripJob):
-    from monostereo.pipeline.reconstruct import ProductFrame
-    from monostereo.planet import LocalTangentFrame, get_body, local_tangent_crs
+    from monostereo.planet import get_body
+    from monostereo.planet.product_frame import local_tangent_product_frame
 
     p = job.planet
     body = get_body(p.name)
-    lt = LocalTangentFrame(body, math.radians(p.lat_deg), math.radians(p.lon_deg), p.h_m, "sphere")
-    return ProductFrame(np.asarray(lt.R_fixed_from_local, float), np.asarray(lt.origin_fixed, float), local_tangent_crs(lt),
-                        float(np.linalg.norm(lt.origin_fixed)), f"{body.name} local tangent frame"), body
+    return local_tangent_product_frame(body, math.radians(p.lat_deg), math.radians(p.lon_deg), p.h_m), body
 
 
 def _observations(tracks_xy: np.ndarray, sigma: float, frames: list[int]):

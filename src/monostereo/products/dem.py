@@ -38,6 +38,7 @@ from monostereo.errors import InputError
 
 __all__ = [
     "nice_spacing",
+    "axis_sigmas",
     "slope_match_factor",
     "window_correlation",
     "cell_random_sigma",
@@ -946,3 +947,44 @@ def slope_match_factor(dem: "Dem", xy, base_to_depth, *, sigma_px: float, window
     s = np.where(np.isfinite(s), s, 0.0)
     extra = SLOPE_MATCH_GAIN * np.asarray(base_to_depth, float) * s * float(window_px) / 5.0
     return np.sqrt(1.0 + (extra / float(sigma_px)) ** 2)
+
+
+def axis_sigmas(covariance, R_object_from_local) -> tuple[np.ndarray, np.ndarray]:
+    """``(sigma_xyz (N, 3), sigma_z (N,))`` m of (N, 3, 3) object-frame point covariances along
+    the product axes: the diagonal of ``R^T C R`` (nothing uses the rest).
+
+    ``var_i = sum_jk R_ji R_ki C_jk``, one (N, 9) x (9, 3) product in float32 (7 digits are
+    plenty for sigmas), then in float64 ``sigma_xyz = sqrt(|v|)`` where ``v >= 0`` (NaN
+    elsewhere) and ``sigma_z = sqrt(max(v_z, 0))``.
+
+    Convention: columns of ``R_object_from_local`` = the product axes (x, y, z up) in object
+    coordinates (:class:`monostereo.planet.product_frame.ProductFrame`).
+
+    >>> s, sz = axis_sigmas(np.diag([4.0, 9.0, 16.0])[None], np.eye(3))
+    >>> s.tolist(), sz.tolist()
+    ([[2.0, 3.0, 4.0]], [4.0])
+    """
+    R = np.asarray(R_object_from_local, float)
+    weights = (R[:, None, :] * R[None, :, :]).reshape(9, 3)
+    return _axis_sigmas_kernel(np.ascontiguousarray(np.asarray(covariance).reshape(-1, 9), np.float32),
+                               np.ascontiguousarray(weights, np.float32))
+
+
+@numba.njit(cache=True)
+def _axis_sigmas_kernel(cov9, weights):  # pragma: no cover - compiled
+    """The loop of :func:`axis_sigmas`: one pass instead of four array operations (0.5 s ->
+    0.03 s for 2.7 M points)."""
+    n = cov9.shape[0]
+    sig = np.empty((n, 3))
+    sz = np.empty(n)
+    zero = np.float32(0.0)
+    for i in range(n):
+        for j in range(3):
+            s = zero
+            for q in range(9):
+                s += cov9[i, q] * weights[q, j]
+            v = np.float64(s + zero)
+            sig[i, j] = np.sqrt(abs(v)) if v >= 0 else np.nan
+            if j == 2:
+                sz[i] = np.sqrt(v) if v > 0 else (0.0 if v <= 0 else np.nan)
+    return sig, sz

@@ -27,7 +27,7 @@ from monostereo.io.reconstruct_job import OptionsConfig, OutputsConfig, Reconstr
 from monostereo.planet.product_frame import ProductFrame, conventional_product_frame, local_tangent_product_frame
 
 __all__ = ["TrajectoryInputs", "AttitudeInputs", "TruthInputs", "ReconstructInputs", "reconstruct_inputs",
-           "product_frame_of"]
+           "product_frame_of", "check_station_order"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -37,6 +37,9 @@ class TrajectoryInputs:
     ``frame``: "body_fixed" or "conventional"; ``vertical``: the unit up vector at S1
     (``trajectory.vertical``, else the radial at S1 for a body-fixed frame, else +Z);
     ``frame_times``: the two frames' times (s) or None; ``epoch_s``: s after J2000 of time 0.
+    A body-fixed frame also gives the planet's ``mu`` (GM, m^3/s^2), ``frame_rotation`` (its
+    angular velocity, rad/s, body-fixed: the conic is fitted in inertial space), ``body_radius``
+    (mean, m) and ``body_name``; None (and "the body") otherwise.
     """
 
     frame: str
@@ -52,6 +55,10 @@ class TrajectoryInputs:
     method: str
     vertical: np.ndarray | None
     frame_times: np.ndarray | None
+    mu: float | None = None
+    frame_rotation: np.ndarray | None = None
+    body_radius: float | None = None
+    body_name: str = "the body"
 
 
 @dataclass(frozen=True, eq=False)
@@ -185,17 +192,24 @@ def reconstruct_inputs(job: ReconstructJob, camera: Camera | None = None) -> Rec
 
     tr = job.trajectory
     ft = frame_times(job)
+    body = _body(job)
+    planet = {}
+    if tr.frame == "body_fixed":
+        from monostereo.planet import angular_velocity_fixed
+
+        planet = dict(mu=float(body.gm_m3_s2), frame_rotation=angular_velocity_fixed(body),
+                      body_radius=float(body.mean_radius_m), body_name=body.name)
     trajectory = TrajectoryInputs(
         tr.frame, *(None if v is None else np.asarray(v, float) for v in (tr.s1_m, tr.d_m, tr.s2_m)),
         tr.s1_sigma_m, tr.d_sigma_m, tr.s2_sigma_m, tr.times_s,
         None if tr.velocities_m_s is None else np.asarray(tr.velocities_m_s, float), float(tr.epoch_s), tr.method,
-        _vertical(tr), None if ft is None else np.asarray(ft, float))
+        _vertical(tr), None if ft is None else np.asarray(ft, float), **planet)
     p = job.planet
     return ReconstructInputs(
         camera=camera_from_config(job.camera) if camera is None else camera,
         frame_names=job.frame_names, frame_images=[f.image for f in job.frames],
         image_paths=job.image_paths, trajectory=trajectory, attitude=_attitude(job),
-        body=_body(job), origin_lat=0.0 if p is None else math.radians(p.lat_deg),
+        body=body, origin_lat=0.0 if p is None else math.radians(p.lat_deg),
         origin_lon=0.0 if p is None else math.radians(p.lon_deg), origin_h=0.0 if p is None else p.h_m,
         options=job.options, outputs=job.outputs, refine_mode=job.refine_mode,
         refine_mode_given="refine_mode" in job.options.model_fields_set, truth=_truth(job), digest=job.digest)
@@ -217,3 +231,38 @@ def product_frame_of(inputs: ReconstructInputs | ReconstructJob, tilt_frame=None
     if tilt_frame is None:
         raise ConfigError("a conventional-frame job needs the tilt frame (stage 2) for its products")
     return conventional_product_frame(tilt_frame, inputs.trajectory.s1, crs=conventional_frame_crs("origin at S1"))
+
+
+def check_station_order(job: ReconstructJob) -> None:
+    """S1 and S2 exchanged in the trajectory give a consistent pair (with an attitude that
+    follows the trajectory the two views are congruent) and a DEM turned by 180 deg, so the
+    images cannot tell. The velocities of the trajectory (an ephemeris, the inertial unit), when
+    given, can: the chord S1 -> S2 points along the motion; so can the true poses of [truth].
+
+    Raises
+    ------
+    ConfigError
+        S1 and S2 look exchanged (naming the keys and the fix).
+    """
+    tr = job.trajectory
+    if tr.velocities_m_s is not None and tr.s1_m is not None and tr.s2_m is not None:
+        chord = np.asarray(tr.s2_m, float) - np.asarray(tr.s1_m, float)
+        v1, _, v2 = (np.asarray(v, float) for v in tr.velocities_m_s)
+        if float(chord @ v1) < 0 and float(chord @ v2) < 0:
+            raise ConfigError(
+                "trajectory.s1_m and s2_m look exchanged: the chord S1 -> S2 points against the velocity at both "
+                "stations (trajectory.velocities_m_s); give S1 as the position of the first frame, S2 of the second")
+    t = job.truth
+    if t is None or not t.poses or job.trajectory.s1_m is None or job.trajectory.s2_m is None:
+        return
+    by = {p.name: np.asarray(p.position_m, float) for p in t.poses}
+    n1, n2 = job.frame_names
+    if n1 not in by or n2 not in by:
+        return
+    s1, s2 = np.asarray(job.trajectory.s1_m, float), np.asarray(job.trajectory.s2_m, float)
+    same = np.linalg.norm(s1 - by[n1]) + np.linalg.norm(s2 - by[n2])
+    swapped = np.linalg.norm(s1 - by[n2]) + np.linalg.norm(s2 - by[n1])
+    if swapped < 0.1 * same:
+        raise ConfigError(
+            f"trajectory.s1_m and s2_m are exchanged: [truth] puts frame {n1!r} at s2_m and frame {n2!r} at s1_m "
+            f"({same:.4g} m off as given, {swapped:.4g} m exchanged); give S1 as the position of the first frame")

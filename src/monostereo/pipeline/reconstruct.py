@@ -52,7 +52,7 @@ from monostereo.budget.points import pair_budget, point_covariance, pose_unknown
 from monostereo.errors import ConfigError, DataError, DegenerateGeometryError, MonostereoError
 from monostereo.geometry.intersection import paper_points
 from monostereo.geometry.pose import depth, ground_pixel, poses_from_arrays, project, residuals_px
-from monostereo.io.reconstruct_inputs import ReconstructInputs, product_frame_of, reconstruct_inputs
+from monostereo.io.reconstruct_inputs import ReconstructInputs, check_station_order, product_frame_of, reconstruct_inputs
 from monostereo.io.reconstruct_job import ReconstructJob, load_reconstruct_job
 from monostereo.match.rectify import depth_range_from_heights
 from monostereo.planet.product_frame import ProductFrame
@@ -290,15 +290,12 @@ def _stage_tilt(inputs: ReconstructInputs) -> TiltStage:
     by the budget's figures, :func:`monostereo.budget.readings.choose_tilt`) and its poses."""
     from monostereo.budget.readings import choose_tilt
     from monostereo.orbit.attitude import follow_poses, law_poses
-    from monostereo.planet import angular_velocity_fixed
 
     tr, att = inputs.trajectory, inputs.attitude
-    b = inputs.body if tr.frame == "body_fixed" else None  # body-fixed with times: the conic in inertial space
-    planet = {} if b is None else {"body_radius": float(b.mean_radius_m), "body_name": b.name,
-                                   "mu": float(b.gm_m3_s2), "frame_rotation": angular_velocity_fixed(b)}
     try:
         choice = choose_tilt(tr.s1, tr.d, tr.s2, method=tr.method, sigma_s1=tr.sigma_s1, sigma_d=tr.sigma_d,
-                             sigma_s2=tr.sigma_s2, times=tr.times, vertical=tr.vertical, **planet)
+                             sigma_s2=tr.sigma_s2, times=tr.times, mu=tr.mu, vertical=tr.vertical,
+                             frame_rotation=tr.frame_rotation, body_radius=tr.body_radius, body_name=tr.body_name)
     except MonostereoError as exc:
         raise type(exc)(f"trajectory (method {tr.method!r}): {exc}") from None
     p = choice.reading
@@ -655,75 +652,40 @@ def _evaluate(inputs: ReconstructInputs, tilt, refine, inter, prod, pf) -> tuple
 
 def _budget(inputs: ReconstructInputs, tilt: TiltStage, inter: IntersectStage, pf: ProductFrame):
     """The error budget of the trajectory-only tilt at the reconstructed points (:func:`monostereo.budget.points.pair_budget`)."""
-    tr, b = inputs.trajectory, inputs.body
+    tr = inputs.trajectory
     return pair_budget(inputs.camera, poses_from_arrays(tilt.positions, tilt.rotations), tr.s1, tr.d, tr.s2,
                        sigma_s1=tr.sigma_s1, sigma_d=tr.sigma_d, sigma_s2=tr.sigma_s2,
                        image_sigma_px=inputs.options.dense_sigma_px, method=tilt.method, xyz=inter.xyz,
                        flags=inter.flags, origin=pf.origin, R_object_from_local=pf.R_object_from_local,
-                       mu=float(b.gm_m3_s2) if tr.frame == "body_fixed" else None, times=tr.times)
+                       mu=tr.mu, times=tr.times)
 
 
 def _stage_report(inputs: ReconstructInputs, images, tilt, tie, refine, dense, inter, prod, pf, out: Path,
                   timings: dict) -> ReportStage:
-    from monostereo.report.reconstruction import ReportInputs, write_report
+    from monostereo.report.reconstruction import ReportInputs, pair_notes, pair_summary, write_report
 
     ev, truth_on_grid = _evaluate(inputs, tilt, refine, inter, prod, pf)
-    notes = []
     try:
         budget = _budget(inputs, tilt, inter, pf)
-        bsum = budget.summary()
-        table = budget.report_table()
-        notes.append(
-            f"Error budget of the trajectory-only tilt ({tilt.method}), image sigma {inputs.options.dense_sigma_px:g} px: "
-            f"dominant source {budget.dominant_source}."
-        )
+        bsum, table = budget.summary(), budget.report_table()
+        first = (f"Error budget of the trajectory-only tilt ({tilt.method}), image sigma "
+                 f"{inputs.options.dense_sigma_px:g} px: dominant source {budget.dominant_source}.")
     except MonostereoError as exc:
-        bsum, table = {"error": str(exc)}, None
-        notes.append(f"error budget omitted: {exc}")
-    for m, e in tilt.errors.items():
-        notes.append(f"tilt method {m} not available: {e}")
-    notes.extend(getattr(dense, "diagnostics", None) or [])
-    if dense.depth_range_source:
-        notes.append(f"disparity search from {dense.depth_range_source}: depth {dense.depth_range_m[0]:.0f}-"
-                     f"{dense.depth_range_m[1]:.0f} m")
-    notes.append("The DEM sigma raster is the random part per cell: the mean of its matches, whose errors are "
-                 "correlated through the shared matching window; the pose/tilt part is common to all cells and "
-                 f"given apart (systematic sigma {prod.predicted_systematic_sigma_z_m:.3g} m).")
-    notes.extend(f"warning: {w}" for w in tilt.warnings)
-    tilt_rad = dict(tilt.alphas)
-    tilt_sigma = dict(tilt.sigmas)
+        bsum, table, first = {"error": str(exc)}, None, f"error budget omitted: {exc}"
+    if not inputs.outputs.report:
+        return ReportStage(ev, bsum, "")
+    tilt_rad, tilt_sigma = dict(tilt.alphas), dict(tilt.sigmas)
     if refine.refined:
-        tilt_rad["refined"] = refine.alpha
-        tilt_sigma["refined"] = refine.alpha_sigma
-    summary = {
-        "frames": ", ".join(inputs.frame_names),
-        "tilt method": tilt.method,
-        "tilt alpha (rad)": refine.alpha,
-        "tilt sigma (rad)": refine.alpha_sigma,
-        "tie points": len(tie.colrow1),
-        "dense matches": len(dense.colrow1),
-        "dense fraction valid": dense.fraction_valid,
-        "points in the cloud": prod.n_points,
-        "median intersection angle (deg)": inter.median_angle_deg,
-        "DEM spacing (m)": prod.spacing,
-        "predicted sigma_z, median (m)": prod.predicted_sigma_z_m,
-        "predicted systematic sigma_z (m)": prod.predicted_systematic_sigma_z_m,
-        "predicted sigma of the DEM's mean error (m)": prod.predicted_bias_sigma_m,
-        "tilt choice": tilt.reason,
-    }
-    for k, v in timings.items():
-        summary[f"time {k} (s)"] = round(v, 2)
-    rep = None
-    if inputs.outputs.report:
-        inputs = ReportInputs(
-            title="monostereo reconstruction", summary=summary, notes=notes, frames=images,
-            frame_names=inputs.frame_names, tilt_rad=tilt_rad, tilt_truth_rad=ev.get("tilt_truth_rad"),
-            tilt_sigma_rad=tilt_sigma, residuals_px=refine.residuals_px,
-            residuals_before_px=refine.residuals_before_px, residual_colrow=refine.residual_colrow, residual_frame=1,
-            dem=_dem_of(prod), truth_dem=truth_on_grid, budget=table,
-        )
-        rep = write_report(out, inputs)
-    return ReportStage(ev, bsum, "" if rep is None else str(rep.html))
+        tilt_rad["refined"], tilt_sigma["refined"] = refine.alpha, refine.alpha_sigma
+    rep = write_report(out, ReportInputs(
+        title="monostereo reconstruction", summary=pair_summary(inputs.frame_names, tilt, tie, refine, dense, inter,
+                                                                prod, timings),
+        notes=[first, *pair_notes(tilt, dense, prod)], frames=images, frame_names=inputs.frame_names,
+        tilt_rad=tilt_rad, tilt_truth_rad=ev.get("tilt_truth_rad"), tilt_sigma_rad=tilt_sigma,
+        residuals_px=refine.residuals_px, residuals_before_px=refine.residuals_before_px,
+        residual_colrow=refine.residual_colrow, residual_frame=1, dem=_dem_of(prod), truth_dem=truth_on_grid,
+        budget=table))
+    return ReportStage(ev, bsum, str(rep.html))
 
 
 # ----------------------------------------------------------------------------------------
@@ -859,39 +821,10 @@ def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = N
     if job.truth is not None and job.truth.dem and not job.resolve(job.truth.dem).is_file():
         raise ConfigError(f"truth.dem = {job.truth.dem!r}: file {str(job.resolve(job.truth.dem))!r} does not exist; "
                           "check the path (relative to the job file) or remove the key")
-    _check_station_order(job)
+    check_station_order(job)
     inputs = reconstruct_inputs(job, camera)  # the job as typed SI inputs, once: the stages read these
     with OutputFolder(out, command="reconstruct", overwrite=overwrite, internal=("stages",)) as folder:
         return _run_stages(job, inputs, out, folder, start, progress)
-
-
-def _check_station_order(job: ReconstructJob) -> None:
-    """S1 and S2 exchanged in the trajectory give a consistent pair (with an attitude that
-    follows the trajectory the two views are congruent) and a DEM turned by 180 deg, so the
-    images cannot tell. The velocities of the trajectory (an ephemeris, the inertial unit), when
-    given, can: the chord S1 -> S2 points along the motion; so can the true poses of [truth]."""
-    tr = job.trajectory
-    if tr.velocities_m_s is not None and tr.s1_m is not None and tr.s2_m is not None:
-        chord = np.asarray(tr.s2_m, float) - np.asarray(tr.s1_m, float)
-        v1, _, v2 = (np.asarray(v, float) for v in tr.velocities_m_s)
-        if float(chord @ v1) < 0 and float(chord @ v2) < 0:
-            raise ConfigError(
-                "trajectory.s1_m and s2_m look exchanged: the chord S1 -> S2 points against the velocity at both "
-                "stations (trajectory.velocities_m_s); give S1 as the position of the first frame, S2 of the second")
-    t = job.truth
-    if t is None or not t.poses or job.trajectory.s1_m is None or job.trajectory.s2_m is None:
-        return
-    by = {p.name: np.asarray(p.position_m, float) for p in t.poses}
-    n1, n2 = job.frame_names
-    if n1 not in by or n2 not in by:
-        return
-    s1, s2 = np.asarray(job.trajectory.s1_m, float), np.asarray(job.trajectory.s2_m, float)
-    same = np.linalg.norm(s1 - by[n1]) + np.linalg.norm(s2 - by[n2])
-    swapped = np.linalg.norm(s1 - by[n2]) + np.linalg.norm(s2 - by[n1])
-    if swapped < 0.1 * same:
-        raise ConfigError(
-            f"trajectory.s1_m and s2_m are exchanged: [truth] puts frame {n1!r} at s2_m and frame {n2!r} at s1_m "
-            f"({same:.4g} m off as given, {swapped:.4g} m exchanged); give S1 as the position of the first frame")
 
 
 def _run_stages(job, inputs: ReconstructInputs, out: Path, folder, start: int, progress) -> ReconstructionResult:

@@ -38,7 +38,7 @@ from monostereo.errors import InputError, MonostereoError
 from monostereo.io.atomic import atomic_path, atomic_write_text
 from monostereo.products.dem import NMAD_FACTOR, Dem, dem_error_stats
 
-__all__ = ["ReportInputs", "Report", "write_report", "dem_error_stats", "NMAD_FACTOR"]
+__all__ = ["ReportInputs", "Report", "write_report", "dem_error_stats", "NMAD_FACTOR", "pair_notes", "pair_summary"]
 
 MICRORADIAN = 1e-6
 
@@ -662,3 +662,43 @@ def write_report(
     )
     html_path = atomic_write_text(out / filename, page)
     return Report(html=html_path, figures=figures, omitted=omitted, stats=stats)
+
+
+def pair_notes(tilt, dense, prod) -> list[str]:
+    """The notes of a pair's report from its stage records (``pipeline.reconstruct``'s TiltStage,
+    DenseStage, ProductsStage): unavailable tilt methods, the dense matcher's diagnostics, the
+    disparity search's source, what the DEM sigma raster holds, the tilt's warnings."""
+    notes = [f"tilt method {m} not available: {e}" for m, e in tilt.errors.items()]
+    notes.extend(getattr(dense, "diagnostics", None) or [])
+    if dense.depth_range_source:
+        notes.append(f"disparity search from {dense.depth_range_source}: depth {dense.depth_range_m[0]:.0f}-"
+                     f"{dense.depth_range_m[1]:.0f} m")
+    notes.append("The DEM sigma raster is the random part per cell: the mean of its matches, whose errors are "
+                 "correlated through the shared matching window; the pose/tilt part is common to all cells and "
+                 f"given apart (systematic sigma {prod.predicted_systematic_sigma_z_m:.3g} m).")
+    notes.extend(f"warning: {w}" for w in tilt.warnings)
+    return notes
+
+
+def pair_summary(frame_names, tilt, tie, refine, dense, inter, prod, timings: Mapping) -> dict:
+    """The summary table of a pair's report from its stage records (``pipeline.reconstruct``)
+    and the stage timings (s)."""
+    summary = {
+        "frames": ", ".join(frame_names),
+        "tilt method": tilt.method,
+        "tilt alpha (rad)": refine.alpha,
+        "tilt sigma (rad)": refine.alpha_sigma,
+        "tie points": len(tie.colrow1),
+        "dense matches": len(dense.colrow1),
+        "dense fraction valid": dense.fraction_valid,
+        "points in the cloud": prod.n_points,
+        "median intersection angle (deg)": inter.median_angle_deg,
+        "DEM spacing (m)": prod.spacing,
+        "predicted sigma_z, median (m)": prod.predicted_sigma_z_m,
+        "predicted systematic sigma_z (m)": prod.predicted_systematic_sigma_z_m,
+        "predicted sigma of the DEM's mean error (m)": prod.predicted_bias_sigma_m,
+        "tilt choice": tilt.reason,
+    }
+    for k, v in timings.items():
+        summary[f"time {k} (s)"] = round(v, 2)
+    return summary

@@ -55,9 +55,9 @@ from monostereo.geometry.pose import depth, ground_pixel, poses_from_arrays, pro
 from monostereo.io.reconstruct_inputs import ReconstructInputs, check_station_order, product_frame_of, reconstruct_inputs
 from monostereo.io.reconstruct_job import ReconstructJob, load_reconstruct_job
 from monostereo.match.rectify import depth_range_from_heights
+from monostereo.pipeline.stages import clear_stages_from, inputs_digest, load_stage, recorded_inputs, save_stage
 from monostereo.planet.product_frame import ProductFrame
 from monostereo.products.dem import axis_sigmas
-from monostereo.pipeline.stages import clear_stages_from, inputs_digest, load_stage, recorded_inputs, save_stage
 
 __all__ = [
     "STAGES",

@@ -137,7 +137,7 @@ def print_real(r: dict) -> None:
 
 SCENES = {
     "demo (moon 50 km, B/H 0.25)": {},
-    "mars 120 km, B/H 0.15, 16-bit": {"planet": {"body": "mars"}, "orbit": {"altitude_km": 120.0},
+    "mars 120 km, B/H 0.15, 16-bit": {"planet": {"name": "mars"}, "orbit": {"altitude_km": 120.0},
                                       "frames": {"base_to_height": 0.15}, "render": {"bit_depth": 16}, "seed": 5},
     "moon low sun, B/H 0.4, shadows": {"terrain": {"sun_elevation_deg": 20.0, "shadows": True,
                                                    "relief_scale": 1.5}, "frames": {"base_to_height": 0.4},

@@ -263,8 +263,8 @@ def test_nadir_attitude_with_a_mount_reconstructs_within_the_predicted_precision
     default scene otherwise): the job from its manifest carries the law and the mount, the
     initial poses are the true ones to the curve's velocity error, the refinement runs in
     mode 'eo', and the DEM RMSE is within 1.5 x the predicted sigma_z (about 2.5 s)."""
-    m = simulate_default(tmp_path / "sim", size=256, seed=3, attitude={"law": "nadir"},
-                         camera={"mount_opk_deg": [1.0, 3.0, 0.0]})
+    m = simulate_default(tmp_path / "sim", size=256, seed=3,
+                         attitude={"law": "nadir", "mount_opk_deg": [1.0, 3.0, 0.0]})
     job = write_job_from_manifest(m, tmp_path / "job.toml")
     res = reconstruct(job, tmp_path / "out")
     tilt = res.records["tilt"]

@@ -140,7 +140,7 @@ BAD = {
     "unknown key": ({"exposure_ms = 1.0": "exposure_ms = 1.0\nfocal_lenght_mm = 3.0"}, "camera.focal_lenght_mm"),
     "missing key": ({"focal_length_mm = 14.0": ""}, "camera.focal_length_mm"),
     "missing DEM": ({'dem = "default"': 'dem = "no_such_dem.tif"'}, "terrain.dem"),
-    "camera looking away": ({"exposure_ms = 1.0": "exposure_ms = 1.0\nmount_opk_deg = [180.0, 0.0, 0.0]"},
+    "camera looking away": ({'law = "velocity"': 'law = "velocity"\nmount_opk_deg = [180.0, 0.0, 0.0]'},
                             "looks away"),
     "frames see no terrain": ({"relief_scale = 3.0": "relief_scale = 3.0\ndem_spacing_m = 1.0"}, "sees no terrain"),
     "trajectory below the surface": ({"altitude_km = 50.0": "altitude_km = -2.0"}, "orbit.altitude_km"),
@@ -230,7 +230,7 @@ def test_fixed_frame_state_on_mars_puts_the_product_frame_under_d(tmp_path):
     product frame origin is under D (the nadir of the relative trajectory)."""
     text = """
 [planet]
-body = "mars"
+name = "mars"
 [terrain]
 albedo = 0.3
 [orbit.state]

@@ -29,3 +29,12 @@ class ConvergenceError(MonostereoError, RuntimeError):
 
 class DataError(MonostereoError, RuntimeError):
     """Input data (images, DEMs, matches) cannot support the requested product."""
+
+
+class RenamedKeyError(ConfigError):
+    """A file uses a key's old spelling; ``old`` and ``new`` are the dotted keys (the message names both)."""
+
+    def __init__(self, message: str, *, old: str, new: str):
+        super().__init__(message)
+        self.old = old
+        self.new = new

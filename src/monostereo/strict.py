@@ -24,15 +24,31 @@ True
 ... except ValidationError as exc:
 ...     print(exc.errors()[0]["msg"])
 Value error, 1 is not a boolean: give true or false
+
+A key that moved is named in :attr:`StrictModel.renamed_keys` (old key of this table -> its
+new place, dotted from the top of the file): the old spelling is refused with the error type
+``renamed_key``, whose context names both (``io.config_models`` turns it into a
+:class:`~monostereo.errors.RenamedKeyError`):
+
+>>> class Planet(StrictModel):
+...     renamed_keys = {"body": "planet.name"}
+...     name: str = "moon"
+>>> try:
+...     Planet(body="mars")
+... except ValidationError as exc:
+...     err = exc.errors()[0]
+...     print(err["type"], err["ctx"]["old"], "->", err["ctx"]["new"])
+renamed_key body -> planet.name
 """
 
 from __future__ import annotations
 
 import math
 import typing
-from typing import Any
+from typing import Any, ClassVar
 
-from pydantic import BaseModel, ConfigDict, ValidationInfo, field_validator
+from pydantic import BaseModel, ConfigDict, ValidationInfo, field_validator, model_validator
+from pydantic_core import PydanticCustomError
 
 __all__ = ["StrictModel"]
 
@@ -72,6 +88,19 @@ class StrictModel(BaseModel):
     """Base class of file models: no unknown keys, frozen, no boolean as a number, no NaN/inf."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
+
+    #: Keys this table once had -> where they live now (dotted from the top of the file).
+    renamed_keys: ClassVar[dict[str, str]] = {}
+
+    @model_validator(mode="before")
+    @classmethod
+    def _renamed(cls, data: Any) -> Any:
+        if cls.renamed_keys and isinstance(data, dict):
+            for old, new in cls.renamed_keys.items():
+                if old in data:
+                    raise PydanticCustomError("renamed_key", "{old} is now {new}: rename the key",
+                                              {"old": old, "new": new})
+        return data
 
     @field_validator("*", mode="before")
     @classmethod

@@ -36,13 +36,12 @@ import math
 import os
 import tomllib
 from pathlib import Path
-from typing import Annotated
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
-
-from monostereo.strict import StrictModel
+from pydantic import Field, ValidationError, model_validator
 
 from monostereo.errors import ConfigError, InputError
+from monostereo.io.config_models import CameraConfig, DistortionConfig, FiniteFloat, renamed_key_error
+from monostereo.strict import StrictModel
 from monostereo.geometry.camera import Camera, Distortion
 from monostereo.geometry.pose import Pose
 
@@ -56,56 +55,10 @@ __all__ = [
     "camera_from_config",
     "pose_from_config",
     "validation_message",
+    "config_error",
 ]
 
-FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
-
-
-class _Strict(StrictModel):
-    """No unknown keys, frozen, no boolean as a number, no NaN/inf (:class:`monostereo.strict.StrictModel`)."""
-
-
-class DistortionConfig(_Strict):
-    """Brown-Conrady coefficients in OpenCV's convention (dimensionless)."""
-
-    k1: FiniteFloat = 0.0
-    k2: FiniteFloat = 0.0
-    k3: FiniteFloat = 0.0
-    p1: FiniteFloat = 0.0
-    p2: FiniteFloat = 0.0
-
-
-class CameraConfig(_Strict):
-    """The camera of a job (lengths in the unit of the key name).
-
-    Convention: photo coordinates x right, y up; ``principal_point_mm`` relative to the
-    image centre; the camera looks along its -Z.
-    """
-
-    focal_length_mm: FiniteFloat = Field(gt=0)
-    principal_point_mm: tuple[FiniteFloat, FiniteFloat] = (0.0, 0.0)
-    pixel_pitch_um: FiniteFloat | tuple[FiniteFloat, FiniteFloat] | None = None
-    image_size_px: tuple[int, int] | None = None
-    focal_length_y_mm: FiniteFloat | None = Field(default=None, gt=0)
-    distortion: DistortionConfig = DistortionConfig()
-
-    @field_validator("pixel_pitch_um")
-    @classmethod
-    def _positive_pitch(cls, v):
-        values = v if isinstance(v, tuple) else (v,)
-        if v is not None and any(x <= 0 for x in values):
-            raise ValueError(f"pixel pitch must be positive (um), got {v}")
-        return v
-
-    @field_validator("image_size_px")
-    @classmethod
-    def _positive_size(cls, v):
-        if v is not None and (v[0] < 1 or v[1] < 1):
-            raise ValueError(f"image size must be [width, height] >= 1 pixel, got {list(v)}")
-        return v
-
-
-class FrameConfig(_Strict):
+class FrameConfig(StrictModel):
     """One frame: its name, projection centre (m) and attitude omega, phi, kappa (deg).
 
     ``image`` (a path) and ``time_s`` are optional, for jobs that need them.
@@ -120,7 +73,7 @@ class FrameConfig(_Strict):
     time_s: FiniteFloat | None = None
 
 
-class IntersectJob(_Strict):
+class IntersectJob(StrictModel):
     """``monostereo intersect`` job: one camera, two or more frames with unique names."""
 
     camera: CameraConfig
@@ -164,6 +117,13 @@ def validation_message(exc: ValidationError, source: str) -> str:
     return f"{source}: " + "; ".join(parts)
 
 
+def config_error(exc: ValidationError, source: str) -> ConfigError:
+    """The one ConfigError of a file's validation error: a
+    :class:`~monostereo.errors.RenamedKeyError` for an old spelling (naming the new key), else
+    :func:`validation_message`."""
+    return renamed_key_error(exc, source) or ConfigError(validation_message(exc, source))
+
+
 def load_toml(path: str | os.PathLike) -> dict:
     """Read a TOML file into a dict; ConfigError naming the file and line if it cannot."""
     p = Path(path)
@@ -192,7 +152,7 @@ def load_intersect_job(path: str | os.PathLike) -> IntersectJob:
     try:
         return IntersectJob.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(validation_message(exc, str(path))) from None
+        raise config_error(exc, str(path)) from None
 
 
 def camera_from_config(cfg: CameraConfig) -> Camera:

@@ -78,7 +78,7 @@ The attitude law (``[attitude]``, paper §2.4)::
 
     [attitude]
     law = "nadir"                 # follow (default) | velocity | nadir | inertial | table
-    mount_opk_deg = [1.0, 3.0, 0.0]   # R_body_from_camera (a scene's camera.mount_opk_deg)
+    mount_opk_deg = [1.0, 3.0, 0.0]   # R_body_from_camera (the same key as in a scene)
     sigma_deg = 0.002             # prior sigma of each angle the law gives (per axis X, Y, Z: [sx, sy, sz])
     # mount_sigma_deg = 0.01      # optional: sigma of the mount's angles, shared by both frames
     # inertial_opk_deg = [...]    # law "inertial": R_inertial_from_camera (omega, phi, kappa)
@@ -106,21 +106,27 @@ from __future__ import annotations
 import hashlib
 import os
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
-
-from monostereo.strict import StrictModel
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from monostereo.errors import ConfigError
-from monostereo.io.jobfile import CameraConfig, load_toml, validation_message
-from monostereo.orbit.attitude import law_key_error
+from monostereo.io.config_models import (
+    ATTITUDE_LAWS,
+    CameraConfig,
+    FiniteFloat,
+    JobAttitudeConfig,
+    PlanetConfig,
+    Sigma,
+    Vec3,
+)
+from monostereo.io.jobfile import config_error, load_toml
+from monostereo.strict import StrictModel
 
 __all__ = [
     "ReconstructJob",
     "JobFrame",
     "TrajectoryConfig",
-    "AttitudeConfig",
     "ATTITUDE_LAWS",
     "frame_times",
     "PlanetConfig",
@@ -131,16 +137,7 @@ __all__ = [
     "parse_reconstruct_job",
 ]
 
-FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
-Vec3 = tuple[FiniteFloat, FiniteFloat, FiniteFloat]
-Sigma = Annotated[float, Field(ge=0, allow_inf_nan=False)] | tuple[FiniteFloat, FiniteFloat, FiniteFloat]
-
-
-class _Strict(StrictModel):
-    """No unknown keys, frozen, no boolean as a number, no NaN/inf (:class:`monostereo.strict.StrictModel`)."""
-
-
-class JobFrame(_Strict):
+class JobFrame(StrictModel):
     """One frame: its name, image file (relative to the job file) and time (s).
 
     Real sensor data (:mod:`monostereo.io.sensor_job`): ``cube = "x.cub"`` (an ISIS3 cube
@@ -167,7 +164,7 @@ class JobFrame(_Strict):
         return self
 
 
-class SpiceConfig(_Strict):
+class SpiceConfig(StrictModel):
     """``[trajectory] spice = {...}``: states (and with ``instrument`` the pointing) through SPICE.
 
     ``kernels`` (paths, relative to the job file) or ``meta_kernel``; ``spacecraft``, ``body``
@@ -193,7 +190,7 @@ class SpiceConfig(_Strict):
         return self
 
 
-class TrajectoryConfig(_Strict):
+class TrajectoryConfig(StrictModel):
     """Where S1, D, S2 come from, their sigmas and the curve method.
 
     Exactly one source: ``s1_m, d_m, s2_m`` (what the navigation gives), ``ephemeris`` (a
@@ -278,85 +275,7 @@ def _parse_utc(text: str):
     return t.astimezone(dt.timezone.utc)
 
 
-#: Attitude laws of a job: "follow" is the paper's one-angle model, the others are
-#: :func:`monostereo.orbit.attitude` (spelled as a scene's ``[attitude]``).
-ATTITUDE_LAWS = ("follow", "velocity", "nadir", "inertial", "table", "source")
-
-
-class AttitudeConfig(_Strict):
-    """The camera's attitude law (see the module docstring).
-
-    ``follow`` (default): the paper's model, frame 1 = the conventional axes at S1, frame 2
-    turned by the tilt alpha about Y. ``velocity``, ``nadir``, ``inertial``, ``table``: the
-    laws of :func:`monostereo.orbit.attitude`, with the same keys as a scene's
-    ``[attitude]`` (``inertial_opk_deg``, ``table``, ``table_frame``) plus the camera's
-    mount (a scene's ``camera.mount_opk_deg``) and the prior sigma of the law's angles:
-    ``sigma_deg`` (one number, or per axis [X, Y, Z] of the conventional frame: what the star
-    tracker / the law's control gives each frame, independently) and ``mount_sigma_deg`` (an
-    error of the mount, common to both frames). Every refinement uses the law-implied attitude
-    of each frame as its prior: with these sigmas for the laws other than "follow" (mode "eo",
-    :mod:`monostereo.refine.adjust`), with the tilt reading's sigma for "follow" (its law is the
-    tangent frame of S1, D, S2).
-
-    Convention: R_object_from_camera = R_law @ R_mount, R_mount = Rx(omega) Ry(phi) Rz(kappa)
-    of ``mount_opk_deg`` (R_body_from_camera); the camera looks along -Z.
-    """
-
-    law: Literal["follow", "velocity", "nadir", "inertial", "table", "source"] = "follow"  # source: cubes/ISDs/SPICE
-    mount_opk_deg: Vec3 = (0.0, 0.0, 0.0)
-    inertial_opk_deg: Vec3 | None = None
-    table: str | None = Field(default=None, min_length=1)
-    table_frame: Literal["fixed", "inertial"] = "fixed"
-    sigma_deg: Annotated[float, Field(gt=0, allow_inf_nan=False)] | Vec3 = 0.002
-    mount_sigma_deg: Annotated[float, Field(ge=0, allow_inf_nan=False)] | Vec3 | None = None
-
-    @field_validator("sigma_deg", "mount_sigma_deg")
-    @classmethod
-    def _positive_sigmas(cls, v):
-        if isinstance(v, tuple) and any(x <= 0 for x in v):
-            raise ValueError(f"attitude sigmas are > 0 deg per axis, got {list(v)}")
-        return v
-
-    @property
-    def sigma_rad(self) -> tuple[float, float, float]:
-        """The law-knowledge sigma of each frame's angle about the conventional X, Y, Z (rad)."""
-        import math
-
-        v = self.sigma_deg if isinstance(self.sigma_deg, tuple) else (self.sigma_deg,) * 3
-        return tuple(math.radians(x) for x in v)
-
-    @property
-    def mount_sigma_rad(self) -> tuple[float, float, float]:
-        """The mount's sigma per axis (rad; 0 when not given): an error shared by both frames."""
-        import math
-
-        m = self.mount_sigma_deg
-        if m is None:
-            return (0.0, 0.0, 0.0)
-        v = m if isinstance(m, tuple) else (m,) * 3
-        return tuple(math.radians(x) for x in v)
-
-    @model_validator(mode="after")
-    def _law_keys(self):
-        error = law_key_error(self.law, inertial_opk_deg=self.inertial_opk_deg, table=self.table)
-        if error:
-            raise ValueError(error)
-        if self.law == "follow" and any(self.mount_opk_deg):
-            raise ValueError("attitude.mount_opk_deg needs a law other than 'follow' (the follow law's camera axes "
-                             "are the conventional axes): give attitude.law = 'velocity' with the mount")
-        return self
-
-
-class PlanetConfig(_Strict):
-    """The body and the origin of the product frame (planetocentric latitude/longitude, deg)."""
-
-    name: str = "moon"
-    lat_deg: FiniteFloat = Field(default=0.0, ge=-90, le=90)
-    lon_deg: FiniteFloat = 0.0
-    h_m: FiniteFloat = 0.0
-
-
-class OptionsConfig(_Strict):
+class OptionsConfig(StrictModel):
     """Processing options (units in the key names)."""
 
     height_range_m: tuple[FiniteFloat, FiniteFloat] | None = None
@@ -390,7 +309,7 @@ class OptionsConfig(_Strict):
         return self
 
 
-class OutputsConfig(_Strict):
+class OutputsConfig(StrictModel):
     """Which products to write (all on by default)."""
 
     cloud: bool = True
@@ -402,7 +321,7 @@ class OutputsConfig(_Strict):
     report: bool = True
 
 
-class TruthPose(_Strict):
+class TruthPose(StrictModel):
     """A true pose (evaluation only): projection centre (m) and R_object_from_camera."""
 
     name: str
@@ -410,7 +329,7 @@ class TruthPose(_Strict):
     R_object_from_camera: tuple[Vec3, Vec3, Vec3]
 
 
-class TruthConfig(_Strict):
+class TruthConfig(StrictModel):
     """The truth, used only to evaluate (never to reconstruct)."""
 
     dem: str | None = None
@@ -418,13 +337,13 @@ class TruthConfig(_Strict):
     poses: list[TruthPose] | None = None
 
 
-class ReconstructJob(_Strict):
+class ReconstructJob(StrictModel):
     """A whole reconstruction job (see the module docstring)."""
 
     camera: CameraConfig | None = None  # required unless every frame has a cube or an ISD
     frames: list[JobFrame] = Field(min_length=2, max_length=2)
     trajectory: TrajectoryConfig
-    attitude: AttitudeConfig = AttitudeConfig()
+    attitude: JobAttitudeConfig = JobAttitudeConfig()
     planet: PlanetConfig | None = None
     options: OptionsConfig = OptionsConfig()
     outputs: OutputsConfig = OutputsConfig()
@@ -433,6 +352,11 @@ class ReconstructJob(_Strict):
     base_dir: str = "."
     #: SHA-256 of the job's content (for resuming); not a TOML key.
     digest: str = ""
+
+    @field_validator("planet")
+    @classmethod
+    def _origin(cls, v):
+        return None if v is None else v.with_origin()  # a job's product frame origin defaults to lat 0, lon 0
 
     @model_validator(mode="after")
     def _checks(self):
@@ -681,7 +605,7 @@ def parse_reconstruct_job(data: dict, *, source: str = "job", base_dir: str | os
     try:
         job = ReconstructJob.model_validate({**data, "base_dir": str(base_dir), "digest": digest})
     except ValidationError as exc:
-        raise ConfigError(validation_message(exc, source)) from None
+        raise config_error(exc, source) from None
     if job.trajectory.source in ("frames", "spice") or any(f.cube or f.isd for f in job.frames):
         from monostereo.io.sensor_job import resolve_sensor_frames
 

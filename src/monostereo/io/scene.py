@@ -6,14 +6,17 @@ naming the key and the fix. :func:`default_scene_toml` is the default scene as T
 (what ``monostereo simulate --default`` runs and writes beside its output).
 
 Convention:
-    * Object frame: the body-fixed frame of ``planet.body``; the product frame is the
+    * Object frame: the body-fixed frame of ``planet.name``; the product frame is the
       :class:`~monostereo.planet.LocalTangentFrame` at ``planet.lat_deg, lon_deg``.
     * Times ``time_s`` are seconds after the scene epoch ``orbit.epoch_s`` (s after J2000
       TDB); the orbit's state is given AT the epoch (t = 0).
     * ``orbit.heading_deg``: direction of the inertial velocity at t = 0 over the product
       frame origin, clockwise from north.
-    * ``camera.mount_opk_deg``: the camera's fixed rotation R_body_from_camera in the
+    * ``attitude.mount_opk_deg``: the camera's fixed rotation R_body_from_camera in the
       spacecraft, Rx(omega) Ry(phi) Rz(kappa), applied on the right of the attitude law.
+
+The ``[camera]``, ``[planet]`` and ``[attitude]`` tables are those of every file
+(:mod:`monostereo.io.config_models`); a scene's camera adds ``exposure_ms``.
 """
 
 from __future__ import annotations
@@ -22,14 +25,17 @@ import tomllib
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
-
-from monostereo.strict import StrictModel
+from pydantic import Field, ValidationError, model_validator
 
 from monostereo.errors import ConfigError
-from monostereo.io.jobfile import CameraConfig as JobCameraConfig
-from monostereo.io.jobfile import DistortionConfig
-from monostereo.orbit.attitude import law_key_error
+from monostereo.io.config_models import (
+    AttitudeConfig,
+    DistortionConfig,
+    PlanetConfig,
+    SceneCameraConfig,
+    renamed_key_error,
+)
+from monostereo.strict import StrictModel
 
 __all__ = [
     "SceneConfig",
@@ -39,7 +45,7 @@ __all__ = [
     "ElementsConfig",
     "StateConfig",
     "AttitudeConfig",
-    "CameraConfig",
+    "SceneCameraConfig",
     "DistortionConfig",
     "FramesConfig",
     "InertialUnitConfig",
@@ -53,19 +59,7 @@ __all__ = [
 ]
 
 
-class _Model(StrictModel):
-    """No unknown keys, frozen, no boolean as a number, no NaN/inf (:class:`monostereo.strict.StrictModel`)."""
-
-
-class PlanetConfig(_Model):
-    """The body and the product frame origin (planetocentric latitude, east longitude)."""
-
-    body: str = "moon"
-    lat_deg: float | None = Field(None, ge=-90, le=90)
-    lon_deg: float | None = Field(None, ge=-360, le=360)
-
-
-class TerrainConfig(_Model):
+class TerrainConfig(StrictModel):
     """The height field: a DEM placed on the body, its scales, albedo and sun."""
 
     dem: str = "default"
@@ -79,7 +73,7 @@ class TerrainConfig(_Model):
     footprint_margin: float = Field(0.15, ge=0, le=2)
 
 
-class ElementsConfig(_Model):
+class ElementsConfig(StrictModel):
     """Keplerian elements at the epoch (inertial, body-centred)."""
 
     a_km: float = Field(gt=0)
@@ -90,7 +84,7 @@ class ElementsConfig(_Model):
     nu_deg: float = 0.0
 
 
-class StateConfig(_Model):
+class StateConfig(StrictModel):
     """A state vector at the epoch."""
 
     position_km: tuple[float, float, float]
@@ -98,7 +92,7 @@ class StateConfig(_Model):
     frame: Literal["inertial", "fixed"] = "inertial"
 
 
-class OrbitConfig(_Model):
+class OrbitConfig(StrictModel):
     """Exactly one of a circular orbit over the product frame (``altitude_km``), elements, or a state."""
 
     altitude_km: float | None = None
@@ -117,49 +111,7 @@ class OrbitConfig(_Model):
         return self
 
 
-class AttitudeConfig(_Model):
-    """The attitude law of the camera (see :func:`monostereo.orbit.attitude`).
-
-    ``velocity`` (the paper's case: camera X along the velocity), ``nadir``, ``inertial``
-    (held fixed in inertial space: ``inertial_opk_deg`` = omega, phi, kappa of
-    R_inertial_from_camera, before the mount), or ``table`` (a CSV ``t_s,qw,qx,qy,qz`` of
-    R_object_from_camera against the frame time scale, path relative to the scene file;
-    ``table_frame = "fixed"`` or ``"inertial"``).
-
-    Convention: R = R_law @ R_mount, active; camera looks along -Z.
-    """
-
-    law: Literal["velocity", "nadir", "inertial", "table"] = "velocity"
-    inertial_opk_deg: tuple[float, float, float] | None = None
-    table: str | None = None
-    table_frame: Literal["fixed", "inertial"] = "fixed"
-
-    @model_validator(mode="after")
-    def _law_keys(self):
-        error = law_key_error(self.law, inertial_opk_deg=self.inertial_opk_deg, table=self.table)
-        if error:
-            raise ValueError(error)
-        return self
-
-
-class CameraConfig(JobCameraConfig):
-    """The frame camera of a scene: a job's ``[camera]`` (:class:`monostereo.io.jobfile.CameraConfig`,
-    the same keys and checks) whose pixel grid is required, plus the exposure and the mount.
-    """
-
-    pixel_pitch_um: float = Field(gt=0)
-    image_size_px: tuple[int, int]
-    exposure_ms: float = Field(1.0, gt=0)
-    mount_opk_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
-
-    @model_validator(mode="after")
-    def _size(self):
-        if min(self.image_size_px) < 8:
-            raise ValueError(f"camera.image_size_px = {list(self.image_size_px)}: give at least 8 x 8 pixels")
-        return self
-
-
-class FramesConfig(_Model):
+class FramesConfig(StrictModel):
     """Frame times: ``count`` frames spread over the base, or explicit ``times_s``."""
 
     count: int = Field(2, ge=2, le=16)
@@ -176,7 +128,7 @@ class FramesConfig(_Model):
         return self
 
 
-class InertialUnitConfig(_Model):
+class InertialUnitConfig(StrictModel):
     """Error model of the inertial unit's position of D."""
 
     bias_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -184,7 +136,7 @@ class InertialUnitConfig(_Model):
     noise_sigma_m: float = Field(0.0, ge=0)
 
 
-class NoiseConfig(_Model):
+class NoiseConfig(StrictModel):
     """Sensor noise (see :class:`monostereo.simulate.render.NoiseModel`)."""
 
     enabled: bool = True
@@ -194,7 +146,7 @@ class NoiseConfig(_Model):
     photon_noise: bool = True
 
 
-class RenderConfig(_Model):
+class RenderConfig(StrictModel):
     """Ray casting and digitisation."""
 
     samples_per_pixel: int = Field(4, ge=1, le=64)
@@ -209,13 +161,13 @@ class RenderConfig(_Model):
         return self
 
 
-class CheckPointsConfig(_Model):
+class CheckPointsConfig(StrictModel):
     """Truth correspondences."""
 
     count: int = Field(200, ge=0, le=100000)
 
 
-class SceneConfig(_Model):
+class SceneConfig(StrictModel):
     """A whole scene. ``base_dir`` (not in the file) resolves relative DEM/albedo paths."""
 
     seed: int = Field(1, ge=0)
@@ -223,12 +175,19 @@ class SceneConfig(_Model):
     terrain: TerrainConfig = TerrainConfig()
     orbit: OrbitConfig
     attitude: AttitudeConfig = AttitudeConfig()
-    camera: CameraConfig
+    camera: SceneCameraConfig
     frames: FramesConfig
     inertial_unit: InertialUnitConfig = InertialUnitConfig()
     render: RenderConfig = RenderConfig()
     check_points: CheckPointsConfig = CheckPointsConfig()
     base_dir: str | None = Field(None, exclude=True)
+
+    @model_validator(mode="after")
+    def _scene_planet(self):
+        if self.planet.h_m != 0.0:
+            raise ValueError(f"planet.h_m = {self.planet.h_m}: a scene's product frame sits on the terrain's "
+                             "reference surface; remove planet.h_m")
+        return self
 
     def resolve(self, relative: str) -> Path:
         """A path of the scene file, relative to the scene file's folder."""
@@ -262,7 +221,7 @@ def parse_scene(data: dict, *, base_dir=None, source: str = "<dict>") -> SceneCo
     try:
         return SceneConfig(**data, base_dir=None if base_dir is None else str(base_dir))
     except ValidationError as exc:
-        raise ConfigError(_format_errors(exc, source)) from None
+        raise (renamed_key_error(exc, f"scene {source}") or ConfigError(_format_errors(exc, source))) from None
     except TypeError as exc:
         raise ConfigError(f"scene {source}: {exc}") from None
 
@@ -293,7 +252,7 @@ _DEFAULT_SCENE = """\
 seed = 1
 
 [planet]
-body = "moon"
+name = "moon"
 lat_deg = 0.0            # product frame origin: under the middle of the base
 lon_deg = 0.0
 

@@ -50,26 +50,19 @@ import os
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from monostereo.errors import ConfigError
-from monostereo.io.jobfile import CameraConfig, load_toml, validation_message
-from monostereo.io.reconstruct_job import (
-    AttitudeConfig,
-    FiniteFloat,
-    OptionsConfig,
-    PlanetConfig,
-    Sigma,
-    TruthConfig,
-    Vec3,
-    _Strict,
-)
+from monostereo.io.config_models import CameraConfig, FiniteFloat, JobAttitudeConfig, PlanetConfig, Sigma, Vec3
+from monostereo.io.jobfile import config_error, load_toml
+from monostereo.io.reconstruct_job import OptionsConfig, TruthConfig
+from monostereo.strict import StrictModel
 
 __all__ = ["StripJob", "StripFrame", "StripTrajectory", "StripConfig", "is_strip_job", "load_strip_job",
            "parse_strip_job"]
 
 
-class StripFrame(_Strict):
+class StripFrame(StrictModel):
     """One frame: name, image, time (s), and optionally its a-priori pose with sigmas."""
 
     name: str = Field(min_length=1)
@@ -81,7 +74,7 @@ class StripFrame(_Strict):
     attitude_sigma_deg: FiniteFloat | None = Field(default=None, gt=0)
 
 
-class StripTrajectory(_Strict):
+class StripTrajectory(StrictModel):
     """The positions of the frames: an ephemeris CSV, read at every frame's ``time_s``."""
 
     ephemeris: str = Field(min_length=1)
@@ -94,7 +87,7 @@ class StripTrajectory(_Strict):
     inertial_sigma_m: Sigma = 0.01
 
 
-class StripConfig(_Strict):
+class StripConfig(StrictModel):
     """The block adjustment and the pairs of a strip (units in the key names)."""
 
     drift_degree: int = Field(default=0, ge=0, le=4)
@@ -109,19 +102,24 @@ class StripConfig(_Strict):
     coregister: Literal["none", "offset", "plane"] = "plane"
 
 
-class StripJob(_Strict):
+class StripJob(StrictModel):
     """A whole strip job (see the module docstring)."""
 
     camera: CameraConfig
     frames: list[StripFrame]
     planet: PlanetConfig
     trajectory: StripTrajectory | None = None
-    attitude: AttitudeConfig | None = None
+    attitude: JobAttitudeConfig | None = None
     strip: StripConfig = StripConfig()
     options: OptionsConfig = OptionsConfig()
     truth: TruthConfig | None = None
     base_dir: str = "."
     digest: str = ""
+
+    @field_validator("planet")
+    @classmethod
+    def _origin(cls, v):
+        return v.with_origin()  # a job's product frame origin defaults to lat 0, lon 0
 
     @model_validator(mode="after")
     def _checks(self):
@@ -201,7 +199,7 @@ def parse_strip_job(data: dict, *, source: str = "job", base_dir: str | os.PathL
     try:
         return StripJob.model_validate({**data, "base_dir": str(base_dir), "digest": digest})
     except ValidationError as exc:
-        raise ConfigError(validation_message(exc, source)) from None
+        raise config_error(exc, source) from None
 
 
 def load_strip_job(path: str | os.PathLike) -> StripJob:

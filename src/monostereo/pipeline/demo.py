@@ -109,7 +109,7 @@ def _attitude_lines(m, attitude_table: str | None) -> list[str]:
     lines.append(f"law = {_s(law)}")
     lines.append(f"sigma_deg = {_f(SIMULATED_ATTITUDE_SIGMA_DEG)}   # the law's knowledge: the simulation flies it exactly")
     if any(mount):
-        lines.append(f"mount_opk_deg = {_vec(mount)}   # the scene's camera.mount_opk_deg")
+        lines.append(f"mount_opk_deg = {_vec(mount)}   # the scene's attitude.mount_opk_deg")
     if law == "inertial":
         scene = tomllib.loads((m.out_dir / m.data.get("scene_file", "scene.toml")).read_text(encoding="utf-8"))
         lines.append(f"inertial_opk_deg = {_vec(scene['attitude']['inertial_opk_deg'])}")

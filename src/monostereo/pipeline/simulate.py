@@ -304,11 +304,11 @@ def build_scene(scene: SceneConfig, *, seed: int | None = None) -> SceneGeometry
 
     cfg = scene
     try:
-        body = get_body(cfg.planet.body)
+        body = get_body(cfg.planet.name)
     except MonostereoError as exc:
-        raise ConfigError(f"planet.body = {cfg.planet.body!r}: {exc}") from None
+        raise ConfigError(f"planet.name = {cfg.planet.name!r}: {exc}") from None
     camera = _camera(cfg)
-    mount = rotation_from_opk(*(np.asarray(cfg.camera.mount_opk_deg) * DEGREE))
+    mount = rotation_from_opk(*(np.asarray(cfg.attitude.mount_opk_deg) * DEGREE))
     lat = cfg.planet.lat_deg
     lon = cfg.planet.lon_deg
     if (lat is None) != (lon is None):
@@ -357,13 +357,13 @@ def build_scene(scene: SceneConfig, *, seed: int | None = None) -> SceneGeometry
             raise ConfigError(
                 f"frame {k + 1} (t = {times[k]:.3f} s): the camera looks away from the terrain (optical axis "
                 f"{math.degrees(angle_between(pose.optical_axis, to_origin)):.1f} deg from the direction to it): check "
-                "attitude.law and camera.mount_opk_deg"
+                "attitude.law and attitude.mount_opk_deg"
             )
         fp = _sphere_footprint(frame, rc, pose, camera)
         if fp is None:
             raise ConfigError(
                 f"frame {k + 1} (t = {times[k]:.3f} s) sees beyond the limb of {body.name} (some pixels see "
-                "sky): point the camera closer to nadir (camera.mount_opk_deg) or narrow the field of view"
+                "sky): point the camera closer to nadir (attitude.mount_opk_deg) or narrow the field of view"
             )
         footprints.append(fp)
     fp = np.concatenate(footprints)
@@ -424,7 +424,7 @@ def build_scene(scene: SceneConfig, *, seed: int | None = None) -> SceneGeometry
             raise ConfigError(
                 f"frame {k + 1} (t = {times[k]:.3f} s) sees no terrain: the terrain covers x "
                 f"{terrain.x_range} m, y {terrain.y_range} m of the product frame; enlarge terrain.dem_spacing_m "
-                "(or omit it), or point the camera at the terrain (camera.mount_opk_deg, planet.lat_deg/lon_deg)"
+                "(or omit it), or point the camera at the terrain (attitude.mount_opk_deg, planet.lat_deg/lon_deg)"
             )
     # inertial unit
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
@@ -753,7 +753,7 @@ def _manifest_dict(geom: SceneGeometry, images: list[str], renders, overlap: flo
             "epoch_s": cfg.orbit.epoch_s,
             "base_m": geom.base, "height_m": geom.height, "base_to_height": geom.base / geom.height,
             "tilt_deg": math.degrees(geom.tilt), "attitude_law": cfg.attitude.law,
-            "mount_opk_deg": list(c.mount_opk_deg),
+            "mount_opk_deg": list(cfg.attitude.mount_opk_deg),
         },
         "terrain": {"dem": cfg.terrain.dem, "dem_spacing_m": geom.dem_spacing, "grid_spacing_m": t.spacing,
                     "relief_scale": cfg.terrain.relief_scale,

@@ -108,11 +108,7 @@ FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 Vec3 = tuple[FiniteFloat, FiniteFloat, FiniteFloat]
 
 
-class _Strict(StrictModel):
-    """No unknown keys, frozen, no boolean as a number, no NaN/inf (:class:`monostereo.strict.StrictModel`)."""
-
-
-class PoseConfig(_Strict):
+class PoseConfig(StrictModel):
     """The fixed camera in the lab: projection centre (m) and omega, phi, kappa (deg)."""
 
     position_m: Vec3 = (0.0, 0.0, 0.0)
@@ -123,14 +119,14 @@ class PoseConfig(_Strict):
         return Pose.from_opk(list(self.position_m), *(math.radians(a) for a in self.opk_deg))
 
 
-class SpinFrame(_Strict):
+class SpinFrame(StrictModel):
     """One frame: image path (relative to the job file) and time (s)."""
 
     image: str = Field(min_length=1)
     time_s: FiniteFloat | None = None
 
 
-class ScaleConfig(_Strict):
+class ScaleConfig(StrictModel):
     """The scale: distance (m) from the camera centre to the spin axis, and/or a known
     length (m) between two body points given as pixels [col, row] of one frame."""
 
@@ -157,7 +153,7 @@ class ScaleConfig(_Strict):
         return self
 
 
-class KnownSpin(_Strict):
+class KnownSpin(StrictModel):
     """A known axis (lab frame) and rate: the points are intersected directly."""
 
     axis_point_m: Vec3
@@ -165,7 +161,7 @@ class KnownSpin(_Strict):
     spin_rate_deg_s: FiniteFloat
 
 
-class MatchingConfig(_Strict):
+class MatchingConfig(StrictModel):
     """SIFT tracks (see :func:`monostereo.match.match_tracks`) and the body mask."""
 
     contrast_threshold: FiniteFloat = Field(default=0.01, gt=0)
@@ -180,7 +176,7 @@ class MatchingConfig(_Strict):
     refine_min_correlation: FiniteFloat = Field(default=0.8, gt=0, lt=1)
 
 
-class AdjustConfig(_Strict):
+class AdjustConfig(StrictModel):
     """The bundle adjustment of the spin (see :func:`monostereo.spin.adjust_spin`)."""
 
     enabled: bool = True
@@ -191,7 +187,7 @@ class AdjustConfig(_Strict):
     precession: bool = False  # also fit a steady precession (spin.estimate.adjust_precession): 02_spin.json "precession"
 
 
-class SpinJob(_Strict):
+class SpinJob(StrictModel):
     """A spin job (module docstring). Paths are relative to ``base_dir``."""
 
     camera: CameraConfig
@@ -220,7 +216,7 @@ def load_spin_job(path) -> SpinJob:
 
 
 # --------------------------------------------------------------------------- simulation
-class SpinScene(_Strict):
+class SpinScene(StrictModel):
     """A simulated spinning body in front of one fixed camera (defaults: the demo).
 
     Lengths m, angles deg, times s. The body is :func:`monostereo.spin.potato_body`; the

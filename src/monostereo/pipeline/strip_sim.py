@@ -100,7 +100,7 @@ def simulate_strip(out_dir, *, n_frames: int = 12, size: int = 256, overlap: flo
     h = data["orbit"]["altitude_km"] * 1e3
     from monostereo.planet import get_body
 
-    body = get_body(data["planet"]["body"])
+    body = get_body(data["planet"]["name"])
     r = body.mean_radius_m + h
     v_ground = np.sqrt(body.gm_m3_s2 / r) * body.mean_radius_m / r
     fov = 2 * np.arctan(data["camera"]["image_size_px"][0] * data["camera"]["pixel_pitch_um"] * 1e-6 / 2
@@ -146,7 +146,7 @@ def simulate_strip(out_dir, *, n_frames: int = 12, size: int = 256, overlap: flo
         f"image_size_px = {list(cam['image_size_px'])}",
         "",
         "[planet]",
-        f'name = "{data["planet"]["body"]}"',
+        f'name = "{data["planet"]["name"]}"',
         f"lat_deg = {lat!r}",
         f"lon_deg = {lon!r}",
         "",

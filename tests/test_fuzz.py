@@ -315,11 +315,11 @@ def test_fuzz_observations_damage_loads_or_is_refused(base, data):
 
 
 def _read_eph(base, raw: bytes):
-    from monostereo.orbit.ephemeris import Ephemeris
+    from monostereo.io.tables import read_ephemeris
 
     p = base["root"] / "fuzz_eph.csv"
     p.write_bytes(raw)
-    return Ephemeris.from_csv(p)
+    return read_ephemeris(p)
 
 
 @FUZZ

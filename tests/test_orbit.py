@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 
 from monostereo.errors import DegenerateGeometryError, InputError
 from monostereo.geometry.rotation import opk_from_rotation, rotation_from_opk, ry, rz
+from monostereo.io.tables import read_ephemeris, write_ephemeris
 from monostereo.orbit import (
     AttitudeTable,
     Ephemeris,
@@ -280,8 +281,8 @@ def test_ephemeris_interpolation_accuracy_against_kepler(tmp_path):
     assert np.linalg.norm(rl - r_true, axis=-1).max() < 1 * MILLIMETRE
     assert np.linalg.norm(vl - v_true, axis=-1).max() < 1e-5 * METRE
     path = tmp_path / "eph.csv"
-    herm.to_csv(path)
-    back = Ephemeris.from_csv(path)
+    write_ephemeris(herm, path)
+    back = read_ephemeris(path)
     assert back.method == "hermite"
     np.testing.assert_array_equal(back.r_m, herm.r_m)
     np.testing.assert_array_equal(back.state(tq)[0], rh)
@@ -294,20 +295,20 @@ def test_ephemeris_csv_errors(tmp_path):
     bad = tmp_path / "bad.csv"
     bad.write_text("time,x,y,z\n0,1,2,3\n1,1,2,3\n")
     with pytest.raises(InputError, match="header"):
-        Ephemeris.from_csv(bad)
+        read_ephemeris(bad)
     unsorted = tmp_path / "unsorted.csv"
     unsorted.write_text("# comment\nt_s,x_m,y_m,z_m\n0,1,2,3\n2,1,2,3\n1,1,2,3\n")
     with pytest.raises(InputError, match="not strictly increasing.*t\\[1\\] = 2.0"):
-        Ephemeris.from_csv(unsorted)
+        read_ephemeris(unsorted)
     ok = tmp_path / "ok.csv"
     ok.write_text("t_s,x_m,y_m,z_m\n0,1,2,3\n10,1,2,3\n")
-    eph = Ephemeris.from_csv(ok)
+    eph = read_ephemeris(ok)
     with pytest.raises(InputError, match=r"t = 11.5 s is outside the ephemeris span \[0.0, 10.0\] s"):
         eph.state([1.0, 11.5])
     short = tmp_path / "short.csv"
     short.write_text("t_s,x_m,y_m,z_m\n0,1,2\n")
     with pytest.raises(InputError, match="3 values, expected 4"):
-        Ephemeris.from_csv(short)
+        read_ephemeris(short)
 
 
 # ------------------------------------------------------------------ relative motion

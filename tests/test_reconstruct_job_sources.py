@@ -20,6 +20,7 @@ import pytest
 
 from monostereo.errors import ConfigError
 from monostereo.io.reconstruct_job import load_reconstruct_job, parse_reconstruct_job
+from monostereo.io.tables import write_ephemeris
 from monostereo.pipeline.demo import manifest_ephemeris, write_job_from_manifest
 from monostereo.pipeline.reconstruct import _refine_setup, _stage_tilt, reconstruct
 from monostereo.pipeline.simulate import simulate_default
@@ -90,7 +91,7 @@ def test_inertial_ephemeris_is_turned_into_the_body_fixed_frame(sim, tmp_path):
     eph = manifest_ephemeris(m)
     epoch = 1.0e8  # s after J2000: any epoch, as long as the job says the same
     r, v = inertial_from_fixed_state(eph.r_m, eph.v_m_s, epoch + eph.t_s, "moon")
-    Ephemeris(eph.t_s, r, v).to_csv(tmp_path / "inertial.csv")
+    write_ephemeris(Ephemeris(eph.t_s, r, v), tmp_path / "inertial.csv")
     data = tomllib.loads(write_job_from_manifest(m, root / "eph2.toml", trajectory="ephemeris").read_text())
     data["trajectory"].update(ephemeris=str(tmp_path / "inertial.csv"), ephemeris_frame="inertial", epoch_s=epoch)
     job = parse_reconstruct_job(data, base_dir=root)
@@ -108,7 +109,7 @@ def test_inertial_ephemeris_is_turned_into_the_body_fixed_frame(sim, tmp_path):
 def test_ephemeris_time_outside_the_span_names_the_time_and_the_span(sim, tmp_path):
     """A frame time outside the table: ConfigError naming the frame, its time and the span."""
     _, m = sim
-    manifest_ephemeris(m, margin_s=1.0).to_csv(tmp_path / "orbit.csv")
+    write_ephemeris(manifest_ephemeris(m, margin_s=1.0), tmp_path / "orbit.csv")
     job = _base_job(ephemeris="orbit.csv")
     job["planet"] = {"name": "moon"}
     job["frames"][1]["time_s"] = 60.0

@@ -64,6 +64,7 @@ def write_checked_job(manifest, out: Path, *, trajectory: str, overwrite: bool =
 
     from monostereo.io.atomic import atomic_write_text, check_output_file, is_sealed, seal_text
     from monostereo.io.reconstruct_job import parse_reconstruct_job
+    from monostereo.io.tables import write_ephemeris
     from monostereo.pipeline.demo import _attitude_table_csv, job_toml_from_manifest, manifest_ephemeris
     from monostereo.pipeline.simulate import load_manifest
 
@@ -77,7 +78,7 @@ def write_checked_job(manifest, out: Path, *, trajectory: str, overwrite: bool =
     for q in companions.values():
         check_output_file(q, overwrite=overwrite, ours=lambda f: _is_companion(f))
     if "ephemeris" in companions:
-        manifest_ephemeris(m).to_csv(companions["ephemeris"])
+        write_ephemeris(manifest_ephemeris(m), companions["ephemeris"])
     if "attitude_table" in companions:
         atomic_write_text(companions["attitude_table"], _attitude_table_csv(m))
     text = job_toml_from_manifest(m, p, **options, **{k: v.name for k, v in companions.items()})

@@ -530,11 +530,11 @@ def _resolve_trajectory(job: ReconstructJob, source: str) -> ReconstructJob:
               f"frame {job.frames[1].name!r} time_s")
     update: dict = {}
     if tr.source == "ephemeris":
-        from monostereo.orbit import Ephemeris
+        from monostereo.io.tables import read_ephemeris
 
         path = job.resolve(tr.ephemeris)
         try:
-            eph = Ephemeris.from_csv(path)
+            eph = read_ephemeris(path)
         except MonostereoError as exc:
             raise ConfigError(f"{source}: trajectory.ephemeris = {tr.ephemeris!r}: {exc}") from None
         lo, hi = eph.span

@@ -260,47 +260,6 @@ class AttitudeTable:
         """A table from rotation matrices (n, 3, 3) R_object_from_camera."""
         return cls(t_s, quaternion_from_rotation(rotations), frame)
 
-    @classmethod
-    def from_csv(cls, path, *, frame: str = "fixed", time_offset_s: float = 0.0) -> "AttitudeTable":
-        """Read a CSV ``t_s,qw,qx,qy,qz`` (one header line; ``#`` comment lines allowed).
-
-        ``time_offset_s`` is added to the file's times (e.g. the epoch, s after J2000 TDB,
-        when the file's times are seconds after it and the table is inertial).
-
-        Raises :class:`~monostereo.errors.InputError` naming the file, the line and the fix.
-        """
-        import csv
-        from pathlib import Path
-
-        p = Path(path)
-        if not p.is_file():
-            raise InputError(f"attitude table {str(p)!r} does not exist: check the path")
-        header, rows = None, []
-        with p.open(newline="") as fh:
-            for lineno, row in enumerate(csv.reader(fh), start=1):
-                if not row or not "".join(row).strip() or row[0].lstrip().startswith("#"):
-                    continue
-                cells = [c.strip() for c in row]
-                if header is None:
-                    header = cells
-                    if header != ["t_s", "qw", "qx", "qy", "qz"]:
-                        raise InputError(f"{p}:{lineno}: header {','.join(header)!r} is not 't_s,qw,qx,qy,qz'")
-                    continue
-                try:
-                    values = [float(c) for c in cells]
-                except ValueError:
-                    raise InputError(f"{p}:{lineno}: {row!r} contains a non-number") from None
-                if len(values) != 5:
-                    raise InputError(f"{p}:{lineno}: {len(values)} values, expected 5 (t_s,qw,qx,qy,qz)")
-                rows.append(values)
-        if len(rows) < 2:
-            raise InputError(f"{p}: needs the header t_s,qw,qx,qy,qz and at least 2 rows")
-        a = np.asarray(rows, dtype=float)
-        try:
-            return cls(a[:, 0] + float(time_offset_s), a[:, 1:], frame)
-        except InputError as exc:
-            raise InputError(f"{p}: {exc}") from None
-
     def quaternion(self, t) -> np.ndarray:
         """Slerp-interpolated quaternions (..., 4) at times t (s) inside the table."""
         t = np.asarray(t, dtype=float)

@@ -1,8 +1,7 @@
 """A tabulated ephemeris (positions, optionally velocities, against time) with interpolation.
 
-CSV format (one header line, comma-separated, ``#`` comment lines allowed)::
-
-    t_s,x_m,y_m,z_m[,vx_m_s,vy_m_s,vz_m_s]
+Built from arrays; the CSV file ``t_s,x_m,y_m,z_m[,vx_m_s,vy_m_s,vz_m_s]`` is read and
+written by :mod:`monostereo.io.tables` (``read_ephemeris``, ``write_ephemeris``).
 
 Interpolation: piecewise cubic Hermite when velocities are present (position and velocity
 continuous; error ~ h^4 |r''''| / 384 for a step h), otherwise Lagrange polynomials on a
@@ -16,11 +15,7 @@ class does not rotate anything).
 
 from __future__ import annotations
 
-import csv
-import io
-import os
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -96,61 +91,6 @@ class Ephemeris:
                 a.setflags(write=False)
             object.__setattr__(self, name, a)
         object.__setattr__(self, "method", method)
-
-    # ------------------------------------------------------------------ files
-    @classmethod
-    def from_csv(cls, path, *, method: str | None = None) -> "Ephemeris":
-        """Read ``t_s,x_m,y_m,z_m[,vx_m_s,vy_m_s,vz_m_s]`` (see the module docstring)."""
-        path = Path(path)
-        if not path.is_file():
-            raise InputError(f"ephemeris file {str(path)!r} does not exist: check the path")
-        rows: list[list[float]] = []
-        header = None
-        try:
-            text = path.read_bytes().decode("utf-8-sig")  # a BOM is not part of the header
-        except UnicodeDecodeError as exc:
-            raise InputError(f"ephemeris file {str(path)!r} is not UTF-8 text (byte {exc.start}): save it as UTF-8") from None
-        with io.StringIO(text, newline="") as fh:
-            for lineno, row in enumerate(csv.reader(fh), start=1):
-                if not row or not "".join(row).strip() or row[0].lstrip().startswith("#"):
-                    continue
-                cells = [c.strip() for c in row]
-                if header is None:
-                    header = tuple(cells)
-                    ok = header in (POSITION_COLUMNS, POSITION_COLUMNS + VELOCITY_COLUMNS)
-                    if not ok:
-                        raise InputError(
-                            f"{path}:{lineno}: header {','.join(header)!r} is not "
-                            f"{','.join(POSITION_COLUMNS)!r} or {','.join(POSITION_COLUMNS + VELOCITY_COLUMNS)!r}"
-                        )
-                    continue
-                if len(cells) != len(header):
-                    raise InputError(f"{path}:{lineno}: {len(cells)} values, expected {len(header)} ({','.join(header)})")
-                try:
-                    values = [float(c) for c in cells]
-                except ValueError:
-                    raise InputError(f"{path}:{lineno}: {row!r} contains a non-number") from None
-                rows.append(values)
-        if header is None or len(rows) < 2:
-            raise InputError(f"{path}: needs a header and at least 2 rows of {','.join(POSITION_COLUMNS)}")
-        a = np.array(rows)
-        v = a[:, 4:7] if a.shape[1] == 7 else None
-        try:
-            return cls(a[:, 0], a[:, 1:4], v, method)
-        except InputError as exc:
-            raise InputError(f"{path}: {exc}") from None
-
-    def to_csv(self, path) -> None:
-        """Write the table in the format :meth:`from_csv` reads (atomically; full precision)."""
-        path = Path(path)
-        cols = POSITION_COLUMNS + (VELOCITY_COLUMNS if self.v_m_s is not None else ())
-        data = np.column_stack([self.t_s, self.r_m] + ([self.v_m_s] if self.v_m_s is not None else []))
-        tmp = path.with_name(path.name + ".tmp")
-        with tmp.open("w", newline="") as fh:
-            fh.write(",".join(cols) + "\n")
-            for row in data:
-                fh.write(",".join(repr(float(x)) for x in row) + "\n")
-        os.replace(tmp, path)
 
     # ------------------------------------------------------------ interpolation
     @property

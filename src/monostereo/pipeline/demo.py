@@ -17,6 +17,7 @@ from typing import Callable
 import numpy as np
 
 from monostereo.errors import InputError
+from monostereo.io.tables import write_ephemeris
 
 __all__ = ["DEMO_KEYS", "DEFAULT_DEMO_SIZE", "job_toml_from_manifest", "write_job_from_manifest", "run_demo",
            "demo_figures", "manifest_ephemeris"]
@@ -257,7 +258,7 @@ def write_job_from_manifest(manifest, job_path, *, trajectory: str = "points", *
     p.parent.mkdir(parents=True, exist_ok=True)
     if trajectory == "ephemeris":
         eph_path = p.with_name(f"{p.stem}_ephemeris.csv")
-        manifest_ephemeris(m).to_csv(eph_path)
+        write_ephemeris(manifest_ephemeris(m), eph_path)
         options["ephemeris"] = eph_path.name
     if m.data["trajectory"].get("attitude_law") == "table":
         table_path = p.with_name(f"{p.stem}_attitude.csv")

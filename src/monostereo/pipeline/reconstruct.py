@@ -393,7 +393,8 @@ def law_poses(job: ReconstructJob, tilt, s1, s2) -> list[Pose]:
     """
     from monostereo.geometry.rotation import rotation_from_opk
     from monostereo.io.reconstruct_job import frame_times
-    from monostereo.orbit import AttitudeTable, attitude
+    from monostereo.io.tables import read_attitude_table
+    from monostereo.orbit import attitude
 
     att, tr = job.attitude, job.trajectory
     s = np.stack([np.asarray(s1, float), np.asarray(s2, float)])
@@ -417,7 +418,7 @@ def law_poses(job: ReconstructJob, tilt, s1, s2) -> list[Pose]:
                              body=body, mount=mount)
             else:
                 path = job.resolve(att.table)
-                table = AttitudeTable.from_csv(path, frame=att.table_frame, time_offset_s=tr.epoch_s)
+                table = read_attitude_table(path, frame=att.table_frame, time_offset_s=tr.epoch_s)
                 R = attitude("table", t=t, table=table, body=body, mount=mount)
     except MonostereoError as exc:
         raise ConfigError(f"attitude.law = {att.law!r}: {exc}") from None

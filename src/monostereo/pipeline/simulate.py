@@ -143,23 +143,15 @@ def _camera(cfg) -> Camera:
 
 
 def _read_attitude_table(path: Path, frame: str, epoch_s: float):
-    """An AttitudeTable from a CSV ``t_s,qw,qx,qy,qz`` (times after the scene epoch, s)."""
-    from monostereo.orbit import AttitudeTable
+    """An AttitudeTable from a CSV ``t_s,qw,qx,qy,qz`` (times after the scene epoch, s): :func:`monostereo.io.tables.read_attitude_table`."""
+    from monostereo.io.tables import read_attitude_table
 
     if not path.is_file():
         raise ConfigError(f"attitude.table = {str(path)!r} does not exist: give the CSV path relative to the scene file")
-    with open(path, newline="") as f:
-        rows = list(csv.reader(f))
-    header = [h.strip() for h in rows[0]] if rows else []
-    if header != ["t_s", "qw", "qx", "qy", "qz"]:
-        raise ConfigError(f"attitude.table {str(path)!r}: the header is {header}, expected t_s,qw,qx,qy,qz")
     try:
-        data = np.array([[float(v) for v in r] for r in rows[1:] if r], dtype=float)
-    except ValueError as exc:
+        return read_attitude_table(path, frame=frame, time_offset_s=epoch_s)
+    except MonostereoError as exc:
         raise ConfigError(f"attitude.table {str(path)!r}: {exc}") from None
-    if data.ndim != 2 or data.shape[1] != 5:
-        raise ConfigError(f"attitude.table {str(path)!r}: expected rows of 5 numbers t_s,qw,qx,qy,qz")
-    return AttitudeTable(data[:, 0] + epoch_s, data[:, 1:], frame)
 
 
 def _frame_attitudes(cfg, positions, velocities, times, body, mount) -> np.ndarray:

@@ -117,11 +117,11 @@ def strip_priors(job: StripJob) -> StripPriors:
     except MonostereoError as exc:
         raise ConfigError(f"planet.name = {job.planet.name!r}: {exc}") from None
     if tr is not None:
-        from monostereo.orbit import Ephemeris
+        from monostereo.io.tables import read_ephemeris
 
         path = job.resolve(tr.ephemeris)
         try:
-            eph = Ephemeris.from_csv(path)
+            eph = read_ephemeris(path)
         except MonostereoError as exc:
             raise ConfigError(f"trajectory.ephemeris = {tr.ephemeris!r}: {exc}") from None
         lo, hi = eph.span
@@ -141,7 +141,8 @@ def strip_priors(job: StripJob) -> StripPriors:
     asig = np.full(n, np.nan)
     att = job.attitude
     if att is not None:
-        from monostereo.orbit.attitude import AttitudeTable, attitude
+        from monostereo.io.tables import read_attitude_table
+        from monostereo.orbit.attitude import attitude
 
         mount = rotation_from_opk(*np.radians(att.mount_opk_deg))
         kw: dict = {"mount": mount}
@@ -156,7 +157,7 @@ def strip_priors(job: StripJob) -> StripPriors:
         else:
             path = job.resolve(att.table)
             try:
-                table = AttitudeTable.from_csv(path, frame=att.table_frame)
+                table = read_attitude_table(path, frame=att.table_frame)
             except MonostereoError as exc:
                 raise ConfigError(f"attitude.table = {att.table!r}: {exc}") from None
             lo, hi = float(table.t_s[0]), float(table.t_s[-1])

@@ -26,6 +26,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from monostereo.errors import InputError
+from monostereo.io.tables import write_ephemeris
 
 __all__ = ["simulate_strip", "strip_drift", "DRIFT_RATE_DEG", "DRIFT_ACCEL_DEG"]
 
@@ -127,7 +128,7 @@ def simulate_strip(out_dir, *, n_frames: int = 12, size: int = 256, overlap: flo
             _BLUNDER_AXIS * np.radians(blunder_deg)).as_matrix()
     _table_csv(out / "attitude_archived.csv", *_padded(times, R_arch))
     eph = manifest_ephemeris(m)
-    eph.to_csv(out / "orbit.csv")
+    write_ephemeris(eph, out / "orbit.csv")
     # the inertial unit's points midway between the frames (the paper's D), 1 cm of noise per axis
     t_mid = 0.5 * (np.asarray(times[1:]) + np.asarray(times[:-1]))
     d = eph.state(t_mid)[0] + np.random.default_rng(seed + 1000).normal(0.0, 0.01, (len(t_mid), 3))

@@ -97,7 +97,7 @@ def _loc(loc) -> str:
 
 
 def validation_message(exc: ValidationError, source: str) -> str:
-    """One line naming every bad key of a pydantic error, for a ConfigError.
+    """One line naming every bad key of a pydantic error, for a ConfigError (every file format's).
 
     Unknown keys read ``unknown key 'camera.focal_mm'``, missing ones ``missing key
     'frames[0].position_m'``, bad values ``'camera.focal_length_mm' must be ... (got -1)``.
@@ -113,7 +113,8 @@ def validation_message(exc: ValidationError, source: str) -> str:
         else:
             msg = err["msg"].removeprefix("Value error, ")
             got = err.get("input")
-            parts.append(f"{where or 'job'!s}: {msg} (got {got!r})" if where else f"{msg}")
+            shown = "" if isinstance(got, dict) else f" (got {got!r})"  # a table's own check names its keys
+            parts.append(f"{where}: {msg}{shown}" if where else f"{msg}")
     return f"{source}: " + "; ".join(parts)
 
 

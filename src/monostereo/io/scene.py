@@ -33,8 +33,8 @@ from monostereo.io.config_models import (
     DistortionConfig,
     PlanetConfig,
     SceneCameraConfig,
-    renamed_key_error,
 )
+from monostereo.io.jobfile import config_error
 from monostereo.strict import StrictModel
 
 __all__ = [
@@ -197,23 +197,6 @@ class SceneConfig(StrictModel):
         return p
 
 
-def _format_errors(exc: ValidationError, source: str) -> str:
-    parts = []
-    for err in exc.errors():
-        loc = ".".join(str(x) for x in err["loc"] if not isinstance(x, int)) or "(top level)"
-        typ = err["type"]
-        if typ == "extra_forbidden":
-            parts.append(f"unknown key {loc!r}: remove it or check its spelling")
-        elif typ == "missing":
-            parts.append(f"missing key {loc!r}: add it")
-        else:
-            msg = err["msg"].removeprefix("Value error, ")
-            value = err.get("input")
-            shown = "" if isinstance(value, dict) else f" (got {value!r})"
-            parts.append(f"{loc}: {msg}{shown}")
-    return f"scene {source}: " + "; ".join(parts)
-
-
 def parse_scene(data: dict, *, base_dir=None, source: str = "<dict>") -> SceneConfig:
     """Validate a scene given as a dict (the parsed TOML). Raises ConfigError."""
     if "base_dir" in data:
@@ -221,7 +204,7 @@ def parse_scene(data: dict, *, base_dir=None, source: str = "<dict>") -> SceneCo
     try:
         return SceneConfig(**data, base_dir=None if base_dir is None else str(base_dir))
     except ValidationError as exc:
-        raise (renamed_key_error(exc, f"scene {source}") or ConfigError(_format_errors(exc, source))) from None
+        raise config_error(exc, f"scene {source}") from None
     except TypeError as exc:
         raise ConfigError(f"scene {source}: {exc}") from None
 

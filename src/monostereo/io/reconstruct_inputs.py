@@ -154,11 +154,11 @@ def _attitude(job: ReconstructJob) -> AttitudeInputs:
     elif att.law == "inertial":
         values["R_inertial"] = rotation_from_opk(*np.radians(att.inertial_opk_deg))
     elif att.law == "table":
-        from monostereo.orbit import AttitudeTable
+        from monostereo.io.tables import read_attitude_table
 
         try:
-            values["table"] = AttitudeTable.from_csv(job.resolve(att.table), frame=att.table_frame,
-                                                     time_offset_s=tr.epoch_s)
+            values["table"] = read_attitude_table(job.resolve(att.table), frame=att.table_frame,
+                                                  time_offset_s=tr.epoch_s)
         except MonostereoError as exc:
             raise ConfigError(f"attitude.law = {att.law!r}: {exc}") from None
     return AttitudeInputs(**values)

@@ -143,23 +143,15 @@ def _camera(cfg) -> Camera:
 
 
 def _read_attitude_table(path: Path, frame: str, epoch_s: float):
-    """An AttitudeTable from a CSV ``t_s,qw,qx,qy,qz`` (times after the scene epoch, s)."""
-    from monostereo.orbit import AttitudeTable
+    """An AttitudeTable from a CSV ``t_s,qw,qx,qy,qz`` (times after the scene epoch, s): :func:`monostereo.io.tables.read_attitude_table`."""
+    from monostereo.io.tables import read_attitude_table
 
     if not path.is_file():
         raise ConfigError(f"attitude.table = {str(path)!r} does not exist: give the CSV path relative to the scene file")
-    with open(path, newline="") as f:
-        rows = list(csv.reader(f))
-    header = [h.strip() for h in rows[0]] if rows else []
-    if header != ["t_s", "qw", "qx", "qy", "qz"]:
-        raise ConfigError(f"attitude.table {str(path)!r}: the header is {header}, expected t_s,qw,qx,qy,qz")
     try:
-        data = np.array([[float(v) for v in r] for r in rows[1:] if r], dtype=float)
-    except ValueError as exc:
+        return read_attitude_table(path, frame=frame, time_offset_s=epoch_s)
+    except MonostereoError as exc:
         raise ConfigError(f"attitude.table {str(path)!r}: {exc}") from None
-    if data.ndim != 2 or data.shape[1] != 5:
-        raise ConfigError(f"attitude.table {str(path)!r}: expected rows of 5 numbers t_s,qw,qx,qy,qz")
-    return AttitudeTable(data[:, 0] + epoch_s, data[:, 1:], frame)
 
 
 def _frame_attitudes(cfg, positions, velocities, times, body, mount) -> np.ndarray:
@@ -304,11 +296,11 @@ def build_scene(scene: SceneConfig, *, seed: int | None = None) -> SceneGeometry
 
     cfg = scene
     try:
-        body = get_body(cfg.planet.body)
+        body = get_body(cfg.planet.name)
     except MonostereoError as exc:
-        raise ConfigError(f"planet.body = {cfg.planet.body!r}: {exc}") from None
+        raise ConfigError(f"planet.name = {cfg.planet.name!r}: {exc}") from None
     camera = _camera(cfg)
-    mount = rotation_from_opk(*(np.asarray(cfg.camera.mount_opk_deg) * DEGREE))
+    mount = rotation_from_opk(*(np.asarray(cfg.attitude.mount_opk_deg) * DEGREE))
     lat = cfg.planet.lat_deg
     lon = cfg.planet.lon_deg
     if (lat is None) != (lon is None):
@@ -357,13 +349,13 @@ def build_scene(scene: SceneConfig, *, seed: int | None = None) -> SceneGeometry
             raise ConfigError(
                 f"frame {k + 1} (t = {times[k]:.3f} s): the camera looks away from the terrain (optical axis "
                 f"{math.degrees(angle_between(pose.optical_axis, to_origin)):.1f} deg from the direction to it): check "
-                "attitude.law and camera.mount_opk_deg"
+                "attitude.law and attitude.mount_opk_deg"
             )
         fp = _sphere_footprint(frame, rc, pose, camera)
         if fp is None:
             raise ConfigError(
                 f"frame {k + 1} (t = {times[k]:.3f} s) sees beyond the limb of {body.name} (some pixels see "
-                "sky): point the camera closer to nadir (camera.mount_opk_deg) or narrow the field of view"
+                "sky): point the camera closer to nadir (attitude.mount_opk_deg) or narrow the field of view"
             )
         footprints.append(fp)
     fp = np.concatenate(footprints)
@@ -424,7 +416,7 @@ def build_scene(scene: SceneConfig, *, seed: int | None = None) -> SceneGeometry
             raise ConfigError(
                 f"frame {k + 1} (t = {times[k]:.3f} s) sees no terrain: the terrain covers x "
                 f"{terrain.x_range} m, y {terrain.y_range} m of the product frame; enlarge terrain.dem_spacing_m "
-                "(or omit it), or point the camera at the terrain (camera.mount_opk_deg, planet.lat_deg/lon_deg)"
+                "(or omit it), or point the camera at the terrain (attitude.mount_opk_deg, planet.lat_deg/lon_deg)"
             )
     # inertial unit
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
@@ -753,7 +745,7 @@ def _manifest_dict(geom: SceneGeometry, images: list[str], renders, overlap: flo
             "epoch_s": cfg.orbit.epoch_s,
             "base_m": geom.base, "height_m": geom.height, "base_to_height": geom.base / geom.height,
             "tilt_deg": math.degrees(geom.tilt), "attitude_law": cfg.attitude.law,
-            "mount_opk_deg": list(c.mount_opk_deg),
+            "mount_opk_deg": list(cfg.attitude.mount_opk_deg),
         },
         "terrain": {"dem": cfg.terrain.dem, "dem_spacing_m": geom.dem_spacing, "grid_spacing_m": t.spacing,
                     "relief_scale": cfg.terrain.relief_scale,

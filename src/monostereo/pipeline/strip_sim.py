@@ -26,6 +26,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from monostereo.errors import InputError
+from monostereo.io.tables import write_ephemeris
 
 __all__ = ["simulate_strip", "strip_drift", "DRIFT_RATE_DEG", "DRIFT_ACCEL_DEG"]
 
@@ -100,7 +101,7 @@ def simulate_strip(out_dir, *, n_frames: int = 12, size: int = 256, overlap: flo
     h = data["orbit"]["altitude_km"] * 1e3
     from monostereo.planet import get_body
 
-    body = get_body(data["planet"]["body"])
+    body = get_body(data["planet"]["name"])
     r = body.mean_radius_m + h
     v_ground = np.sqrt(body.gm_m3_s2 / r) * body.mean_radius_m / r
     fov = 2 * np.arctan(data["camera"]["image_size_px"][0] * data["camera"]["pixel_pitch_um"] * 1e-6 / 2
@@ -127,7 +128,7 @@ def simulate_strip(out_dir, *, n_frames: int = 12, size: int = 256, overlap: flo
             _BLUNDER_AXIS * np.radians(blunder_deg)).as_matrix()
     _table_csv(out / "attitude_archived.csv", *_padded(times, R_arch))
     eph = manifest_ephemeris(m)
-    eph.to_csv(out / "orbit.csv")
+    write_ephemeris(eph, out / "orbit.csv")
     # the inertial unit's points midway between the frames (the paper's D), 1 cm of noise per axis
     t_mid = 0.5 * (np.asarray(times[1:]) + np.asarray(times[:-1]))
     d = eph.state(t_mid)[0] + np.random.default_rng(seed + 1000).normal(0.0, 0.01, (len(t_mid), 3))
@@ -146,7 +147,7 @@ def simulate_strip(out_dir, *, n_frames: int = 12, size: int = 256, overlap: flo
         f"image_size_px = {list(cam['image_size_px'])}",
         "",
         "[planet]",
-        f'name = "{data["planet"]["body"]}"',
+        f'name = "{data["planet"]["name"]}"',
         f"lat_deg = {lat!r}",
         f"lon_deg = {lon!r}",
         "",

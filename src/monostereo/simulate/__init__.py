@@ -1,4 +1,7 @@
-"""Scene simulation: terrain height fields on a body, an exact ray-casting renderer (scene files: :mod:`monostereo.io.scene`).
+"""Scene simulation: terrain height fields on a body, the one exact ray-casting renderer (scene files: :mod:`monostereo.io.scene`).
+
+The renderer (:func:`render_surface`, kernels in :mod:`monostereo.simulate.raycast`) draws any
+:class:`Surface`: a terrain here, the spinning body of :mod:`monostereo.spin.body`.
 
 Convention: object frame = the body-fixed frame; the terrain lives in a
 :class:`monostereo.planet.LocalTangentFrame` (x east, y north, z up); poses are
@@ -8,7 +11,18 @@ Running a whole scene (frames + manifest + truth on disk) is the pipeline stage
 :func:`monostereo.pipeline.simulate.run_scene` / :func:`~monostereo.pipeline.simulate.simulate_default`.
 """
 
-from monostereo.simulate.render import NoiseModel, Rendering, camera_rays, cast_rays, digitise, render
+from monostereo.simulate.raycast import RaySurface
+from monostereo.simulate.render import (
+    NoiseModel,
+    Rendering,
+    Surface,
+    camera_rays,
+    cast_rays,
+    cast_surface_rays,
+    digitise,
+    render,
+    render_surface,
+)
 from monostereo.simulate.terrain import (
     Terrain,
     jacksboro_dem,
@@ -26,6 +40,10 @@ __all__ = [
     "moon_albedo",
     "sun_direction",
     "render",
+    "render_surface",
+    "cast_surface_rays",
+    "Surface",
+    "RaySurface",
     "Rendering",
     "NoiseModel",
     "cast_rays",

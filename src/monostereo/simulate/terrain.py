@@ -21,11 +21,13 @@ Convention:
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
 
 from monostereo.errors import ConfigError, DataError, InputError
+from monostereo.simulate.raycast import HEIGHT_FIELD, RaySurface, block_bounds
 
 __all__ = [
     "Terrain",
@@ -93,6 +95,15 @@ class Terrain:
         object.__setattr__(self, "y0", float(self.y0))
 
     # ------------------------------------------------------------------ geometry
+    @functools.cached_property
+    def ray_surface(self) -> RaySurface:
+        """The height field as the ray caster takes it (:data:`~monostereo.simulate.raycast.HEIGHT_FIELD`;
+        block min/max heights computed once per terrain). Convention: product frame."""
+        h = self.heights
+        bmin, bmax = block_bounds(h)
+        return RaySurface(HEIGHT_FIELD, np.array([self.x0, self.y0, self.spacing, float(h.min()), float(h.max())]),
+                          (h, self.albedo, bmin, bmax))
+
     @property
     def shape(self) -> tuple[int, int]:
         """``(rows, cols)`` of the sample grid."""

@@ -10,9 +10,12 @@ less than a quarter of the finest radius-grid spacing (:attr:`SpinningBody.step`
 sign change is refined (regula falsi, Illinois, safeguarded by bisection) until the bracket or
 ``|g|`` is below 1e-12 of the radius. Only a grazing ray that enters and leaves the
 surface within one minimum step is missed. Shading is Lambertian with the normal
-``grad g / |grad g|`` (central differences), optionally with cast shadows; the sensor is
-:func:`monostereo.simulate.render.digitise` and the sample rays are
-:func:`monostereo.simulate.render.camera_rays` (the project camera, distortion included).
+``grad g / |grad g|`` (central differences), optionally with cast shadows. The body is drawn
+by the project's one renderer, :func:`monostereo.simulate.render.render_surface` (the sample
+rays of the project camera, distortion included; the sensor
+:func:`~monostereo.simulate.render.digitise`), as the surface kind
+:data:`~monostereo.simulate.raycast.STAR_SHAPED` of :mod:`monostereo.simulate.raycast`
+(:attr:`SpinningBody.ray_surface`), where the tracing kernels live.
 
 Convention:
     * Body frame = the lab frame at t = 0 (see :mod:`monostereo.geometry.rotating_body`),
@@ -28,18 +31,18 @@ Convention:
 
 from __future__ import annotations
 
+import functools
 import math
-import time
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
 from monostereo.errors import InputError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose
 from monostereo.geometry.rotating_body import SpinAxis, equivalent_pose
-from monostereo.simulate.render import NoiseModel, Rendering, camera_rays, digitise
+from monostereo.simulate.raycast import STAR_SHAPED, RaySurface, star_radius_many
+from monostereo.simulate.render import NoiseModel, Rendering, cast_surface_rays, render_surface
 
 __all__ = ["SpinningBody", "potato_body", "render_body", "cast_body_rays", "lunar_texture"]
 
@@ -123,6 +126,13 @@ class SpinningBody:
         lam = math.hypot(s_lat, s_lon)
         return 1.25 * math.sqrt(1.0 + (lam / float(r.min())) ** 2)
 
+    @functools.cached_property
+    def ray_surface(self) -> RaySurface:
+        """The body as the ray caster takes it (:data:`~monostereo.simulate.raycast.STAR_SHAPED`).
+        Convention: body frame; the grid ``R_shape_from_body = R_body_from_shape.T``."""
+        return RaySurface(STAR_SHAPED, np.array([*self.centre, self.max_radius, self.step, self.lipschitz]),
+                          (self.radius, self.albedo, np.ascontiguousarray(self.R_body_from_shape.T), np.zeros((1, 1))))
+
     def radius_at(self, directions) -> np.ndarray:
         """Surface radius (m) in body-frame directions (..., 3) (any length, non-zero)."""
         d = np.asarray(directions, dtype=float)
@@ -130,7 +140,7 @@ class SpinningBody:
             raise InputError(f"directions have shape {d.shape}: expected finite (..., 3)")
         flat = d.reshape(-1, 3) @ self.R_body_from_shape  # shape-frame components
         out = np.empty(len(flat))
-        _radius_many(flat, self.radius, out)
+        star_radius_many(flat, self.radius, out)
         return out.reshape(d.shape[:-1])
 
     def surface_distance(self, xyz) -> np.ndarray:
@@ -142,193 +152,6 @@ class SpinningBody:
         p = np.asarray(xyz, dtype=float)
         rel = p - self.centre
         return np.linalg.norm(rel, axis=-1) - self.radius_at(rel)
-
-
-# ----------------------------------------------------------------------------- kernels
-@numba.njit(cache=True, nogil=True)
-def _bilerp(grid, ux, uy, uz):
-    n_lat = grid.shape[0]
-    n_lon = grid.shape[1]
-    if uz > 1.0:
-        uz = 1.0
-    elif uz < -1.0:
-        uz = -1.0
-    lat = math.asin(uz)
-    lon = math.atan2(uy, ux)
-    fi = (lat + 0.5 * math.pi) / math.pi * (n_lat - 1)
-    i0 = int(fi)
-    if i0 > n_lat - 2:
-        i0 = n_lat - 2
-    if i0 < 0:
-        i0 = 0
-    fr = fi - i0
-    fj = (lon + math.pi) / (2.0 * math.pi) * n_lon
-    jf = math.floor(fj)
-    fc = fj - jf
-    j0 = int(jf) % n_lon
-    j1 = (j0 + 1) % n_lon
-    a = grid[i0, j0] * (1.0 - fc) + grid[i0, j1] * fc
-    b = grid[i0 + 1, j0] * (1.0 - fc) + grid[i0 + 1, j1] * fc
-    return a * (1.0 - fr) + b * fr
-
-
-@numba.njit(cache=True)
-def _radius_many(dirs, grid, out):  # pragma: no cover - numba
-    for k in range(dirs.shape[0]):
-        n = math.sqrt(dirs[k, 0] ** 2 + dirs[k, 1] ** 2 + dirs[k, 2] ** 2)
-        out[k] = _bilerp(grid, dirs[k, 0] / n, dirs[k, 1] / n, dirs[k, 2] / n)
-
-
-@numba.njit(cache=True, nogil=True)
-def _g(px, py, pz, c, Rsb, rad):
-    vx = px - c[0]
-    vy = py - c[1]
-    vz = pz - c[2]
-    rho = math.sqrt(vx * vx + vy * vy + vz * vz)
-    if rho == 0.0:
-        return -1.0
-    sx = (Rsb[0, 0] * vx + Rsb[0, 1] * vy + Rsb[0, 2] * vz) / rho
-    sy = (Rsb[1, 0] * vx + Rsb[1, 1] * vy + Rsb[1, 2] * vz) / rho
-    sz = (Rsb[2, 0] * vx + Rsb[2, 1] * vy + Rsb[2, 2] * vz) / rho
-    return rho - _bilerp(rad, sx, sy, sz)
-
-
-@numba.njit(cache=True, nogil=True)
-def _cast(ox, oy, oz, dx, dy, dz, c, Rsb, rad, rmax, step, lip, tmin):
-    wx = ox - c[0]
-    wy = oy - c[1]
-    wz = oz - c[2]
-    b = dx * wx + dy * wy + dz * wz
-    cc = wx * wx + wy * wy + wz * wz - rmax * rmax
-    disc = b * b - cc
-    if disc <= 0.0:
-        return -1.0
-    sq = math.sqrt(disc)
-    t1 = -b + sq
-    if t1 <= tmin:
-        return -1.0
-    t = -b - sq
-    if t < tmin:
-        t = tmin
-    g = _g(ox + t * dx, oy + t * dy, oz + t * dz, c, Rsb, rad)
-    if g <= 0.0:
-        return t
-    while t < t1:
-        # g / lip is a lower bound of the distance to the surface (sphere tracing); never
-        # step less than `step`, so a feature thinner than `step` along the ray may be missed
-        adv = g / lip
-        if adv < step:
-            adv = step
-        tn = t + adv
-        if tn > t1:
-            tn = t1
-        gn = _g(ox + tn * dx, oy + tn * dy, oz + tn * dz, c, Rsb, rad)
-        if gn <= 0.0:
-            # bracket [t, tn] with g(lo) > 0 >= g(hi): regula falsi, Illinois variant, with a
-            # bisection step whenever the bracket does not shrink by half
-            lo = t
-            hi = tn
-            glo = g
-            ghi = gn
-            side = 0
-            tol = 1e-12 * rmax
-            for _ in range(100):
-                width = hi - lo
-                if width <= tol:
-                    break
-                den = glo - ghi
-                mid = lo + glo * width / den if den > 0.0 else 0.5 * (lo + hi)
-                if not (lo < mid < hi):
-                    mid = 0.5 * (lo + hi)
-                gm = _g(ox + mid * dx, oy + mid * dy, oz + mid * dz, c, Rsb, rad)
-                if gm <= 0.0:
-                    hi = mid
-                    ghi = gm
-                    if side == -1:
-                        glo *= 0.5
-                    side = -1
-                else:
-                    lo = mid
-                    glo = gm
-                    if side == 1:
-                        ghi *= 0.5
-                    side = 1
-                if abs(gm) <= tol:
-                    return mid
-                if hi - lo > 0.5 * width:
-                    m2 = 0.5 * (lo + hi)
-                    g2 = _g(ox + m2 * dx, oy + m2 * dy, oz + m2 * dz, c, Rsb, rad)
-                    if g2 <= 0.0:
-                        hi = m2
-                        ghi = g2
-                    else:
-                        lo = m2
-                        glo = g2
-            return hi
-        if tn >= t1:
-            break
-        t = tn
-        g = gn
-    return -1.0
-
-
-@numba.njit(cache=True, nogil=True)
-def _shade(px, py, pz, c, Rsb, rad, alb, rmax, step, lip, sun, shadows):
-    h = 1e-6 * rmax
-    nx = _g(px + h, py, pz, c, Rsb, rad) - _g(px - h, py, pz, c, Rsb, rad)
-    ny = _g(px, py + h, pz, c, Rsb, rad) - _g(px, py - h, pz, c, Rsb, rad)
-    nz = _g(px, py, pz + h, c, Rsb, rad) - _g(px, py, pz - h, c, Rsb, rad)
-    nn = math.sqrt(nx * nx + ny * ny + nz * nz)
-    if nn == 0.0:
-        return 0.0
-    nx /= nn
-    ny /= nn
-    nz /= nn
-    cosi = nx * sun[0] + ny * sun[1] + nz * sun[2]
-    if cosi <= 0.0:
-        return 0.0
-    if shadows:
-        e = 4.0 * step
-        if _cast(px + e * nx, py + e * ny, pz + e * nz, sun[0], sun[1], sun[2], c, Rsb, rad, rmax, step, lip, 0.0) >= 0.0:
-            return 0.0
-    vx = px - c[0]
-    vy = py - c[1]
-    vz = pz - c[2]
-    rho = math.sqrt(vx * vx + vy * vy + vz * vz)
-    sx = (Rsb[0, 0] * vx + Rsb[0, 1] * vy + Rsb[0, 2] * vz) / rho
-    sy = (Rsb[1, 0] * vx + Rsb[1, 1] * vy + Rsb[1, 2] * vz) / rho
-    sz = (Rsb[2, 0] * vx + Rsb[2, 1] * vy + Rsb[2, 2] * vz) / rho
-    return _bilerp(alb, sx, sy, sz) * cosi
-
-
-@numba.njit(parallel=True, cache=True)
-def _render_kernel(dirs_cam, nsamp, R, origin, c, Rsb, rad, alb, rmax, step, lip, sun, shadows, out_rad, out_hit):  # pragma: no cover
-    npix = out_rad.shape[0]
-    for p in numba.prange(npix):
-        acc = 0.0
-        hits = 0
-        for s in range(nsamp):
-            k = p * nsamp + s
-            cx = dirs_cam[k, 0]
-            cy = dirs_cam[k, 1]
-            cz = dirs_cam[k, 2]
-            dx = R[0, 0] * cx + R[0, 1] * cy + R[0, 2] * cz
-            dy = R[1, 0] * cx + R[1, 1] * cy + R[1, 2] * cz
-            dz = R[2, 0] * cx + R[2, 1] * cy + R[2, 2] * cz
-            t = _cast(origin[0], origin[1], origin[2], dx, dy, dz, c, Rsb, rad, rmax, step, lip, 0.0)
-            if t >= 0.0:
-                hits += 1
-                acc += _shade(origin[0] + t * dx, origin[1] + t * dy, origin[2] + t * dz, c, Rsb, rad, alb,
-                              rmax, step, lip, sun, shadows)
-        out_rad[p] = acc / nsamp
-        out_hit[p] = hits / nsamp
-
-
-@numba.njit(parallel=True, cache=True)
-def _cast_many(origins, dirs, c, Rsb, rad, rmax, step, lip, out):  # pragma: no cover
-    for k in numba.prange(origins.shape[0]):
-        out[k] = _cast(origins[k, 0], origins[k, 1], origins[k, 2], dirs[k, 0], dirs[k, 1], dirs[k, 2],
-                       c, Rsb, rad, rmax, step, lip, 0.0)
 
 
 # ----------------------------------------------------------------------------- public API
@@ -347,21 +170,7 @@ def cast_body_rays(body: SpinningBody, origins, directions) -> np.ndarray:
     """
     if not isinstance(body, SpinningBody):
         raise InputError(f"body is a {type(body).__name__}: give a monostereo.spin.SpinningBody")
-    d = np.asarray(directions, dtype=float)
-    if d.ndim != 2 or d.shape[1] != 3 or not np.all(np.isfinite(d)):
-        raise InputError(f"directions have shape {d.shape}: expected finite (N, 3)")
-    n = np.linalg.norm(d, axis=1, keepdims=True)
-    if np.any(n == 0):
-        raise InputError("a ray direction is zero: give non-zero directions")
-    d = np.ascontiguousarray(d / n)
-    o = np.ascontiguousarray(np.broadcast_to(np.asarray(origins, dtype=float), d.shape))
-    if not np.all(np.isfinite(o)):
-        raise InputError("ray origins contain NaN or inf")
-    t = np.empty(len(d))
-    Rsb = np.ascontiguousarray(body.R_body_from_shape.T)
-    _cast_many(o, d, body.centre, Rsb, body.radius, body.max_radius, body.step, body.lipschitz, t)
-    t[t < 0] = np.nan
-    return t
+    return cast_surface_rays(body, origins, directions)[0]
 
 
 def render_body(
@@ -436,7 +245,6 @@ def render_body(
         if sun.shape != (3,) or not np.all(np.isfinite(sun)) or np.linalg.norm(sun) == 0:
             raise InputError(f"sun_dir = {sun_dir!r}: give a non-zero 3-vector in the lab frame")
     sun = sun / np.linalg.norm(sun)
-    start = time.perf_counter()
     if body_rotation is None:
         pose = equivalent_pose(camera_pose, float(angle), axis)
         sun_body = np.ascontiguousarray(axis.rotation(-float(angle)) @ sun)
@@ -445,17 +253,8 @@ def render_body(
 
         pose = equivalent_pose_from_body_rotation(camera_pose, body_rotation, axis.point)
         sun_body = np.ascontiguousarray(np.asarray(body_rotation, dtype=float).T @ sun)
-    dirs = camera_rays(camera, samples)
-    w, h = camera.image_size
-    rad = np.empty(w * h)
-    hit = np.empty(w * h)
-    Rsb = np.ascontiguousarray(body.R_body_from_shape.T)
-    _render_kernel(dirs, int(samples), np.ascontiguousarray(pose.rotation), pose.position, body.centre, Rsb,
-                   body.radius, body.albedo, body.max_radius, body.step, body.lipschitz, sun_body, bool(shadows), rad, hit)
-    seconds = time.perf_counter() - start
-    rad = rad.reshape(h, w)
-    image = digitise(rad, noise=noise, bit_depth=bit_depth, seed=seed)
-    return Rendering(image, rad, hit.reshape(h, w), np.zeros((h, w), np.int32), w * h * int(samples), seconds)
+    return render_surface(body, camera, pose.rotation, pose.position, sun_body, samples=samples, shadows=shadows,
+                          noise=noise, bit_depth=bit_depth, seed=seed)
 
 
 def _unit_grid(n_lat: int, n_lon: int) -> np.ndarray:

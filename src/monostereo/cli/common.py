@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import math
@@ -81,3 +82,70 @@ def parse_vector(text: str, *, name: str, length: int = 3) -> np.ndarray:
     if len(values) != length or not all(math.isfinite(v) for v in values):
         fail(f"{name} = {text!r}: expected {length} finite comma-separated numbers, e.g. 0,0,1000")
     return np.array(values)
+
+
+def progress_line(event) -> str | None:
+    """The plain line of a :class:`monostereo.pipeline.stages.ProgressEvent` (None: a stage start).
+
+    >>> from monostereo.pipeline.stages import ProgressEvent
+    >>> progress_line(ProgressEvent("reconstruct", "tilt", 2, 8, seconds=0.25))
+    '[2/8] tilt          0.25 s'
+    >>> progress_line(ProgressEvent("spin", "tracks", 1, 4, message="reused"))
+    '[1/4] tracks: reused'
+    """
+    head = f"[{event.index}/{event.total}] " if event.index and event.total else ""
+    kind = event.kind
+    if kind == "message":
+        return f"{head}{event.stage}: {event.message}"
+    if kind == "end":
+        return f"{head}{event.stage:<10} {event.seconds:7.2f} s"
+    if kind == "item":
+        return f"{head}{event.stage} {event.done}/{event.items}" if event.items else f"{head}{event.stage} {event.done}"
+    return None
+
+
+@contextlib.contextmanager
+def progress_display(enabled: bool = True):
+    """The one progress display of the commands: yields a ``progress(event)`` callable (or None
+    when disabled) for every pipeline (:data:`monostereo.pipeline.stages.Progress`).
+
+    On a terminal, a rich bar per stage with work items (frames, ...) and one line per stage
+    end or message; in logs and pipes, the same lines as plain text (no bar, no control codes).
+    Everything goes to stderr.
+    """
+    if not enabled:
+        yield None
+        return
+    from rich.console import Console
+
+    console = Console(stderr=True, highlight=False)
+    if not console.is_terminal:
+        def plain(event) -> None:
+            if event.kind != "item":  # a log gets the stage ends and the messages
+                line = progress_line(event)
+                if line is not None:
+                    console.print(line, markup=False)
+
+        yield plain
+        return
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=console, transient=True) as bar:
+        tasks: dict = {}
+
+        def live(event) -> None:
+            kind = event.kind
+            if kind == "item":
+                key = (event.command, event.stage)
+                if key not in tasks:
+                    tasks[key] = bar.add_task(event.stage, total=event.items)
+                bar.update(tasks[key], completed=event.done, total=event.items)
+                return
+            if kind == "end" and (event.command, event.stage) in tasks:
+                bar.remove_task(tasks.pop((event.command, event.stage)))
+            line = progress_line(event)
+            if line is not None:
+                bar.console.print(line, markup=False)
+
+        yield live

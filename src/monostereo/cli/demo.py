@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from monostereo.cli.common import print_json, user_errors
+from monostereo.cli.common import print_json, progress_display, user_errors
 
 
 def demo_rows(fig: dict) -> list[tuple[str, str]]:
@@ -46,7 +46,7 @@ def register(app: typer.Typer) -> None:
         Writes OUT/sim (frames + truth), OUT/job.toml (what a user has: S1, the MEASURED D,
         S2), OUT/recon (cloud, DEM, ortho, hillshade, report.html).
         """
-        from monostereo.cli.reconstruct import print_table, stage_printer
+        from monostereo.cli.reconstruct import print_table
         from monostereo.io.atomic import check_output_file
         from monostereo.pipeline.demo import DEFAULT_DEMO_SIZE, DEMO_KEYS, run_demo
 
@@ -58,19 +58,8 @@ def register(app: typer.Typer) -> None:
         # replaced only when it is a job monostereo wrote
         check_output_file(out / "job.toml", ours=_is_monostereo_job)
 
-        show = not (quiet or json_)
-        step_progress = None
-        if show:
-            from rich.console import Console
-
-            console = Console(stderr=True, highlight=False)
-
-            def step_progress(name, seconds):
-                if seconds is not None:
-                    console.print(f"{name:<12} {seconds:7.2f} s")
-
-        fig, result = run_demo(out, size=DEFAULT_DEMO_SIZE if size is None else size, seed=seed,
-                               progress=step_progress, stage_progress=stage_printer(show))
+        with progress_display(not (quiet or json_)) as progress:
+            fig, result = run_demo(out, size=DEFAULT_DEMO_SIZE if size is None else size, seed=seed, progress=progress)
         if json_:
             print_json({k: fig[k] for k in DEMO_KEYS})
             return

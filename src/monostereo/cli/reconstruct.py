@@ -7,20 +7,23 @@ from pathlib import Path
 
 import typer
 
-from monostereo.cli.common import print_json, user_errors
+from monostereo.cli.common import print_json, progress_display, user_errors
 
 
 def stage_printer(enabled: bool):
-    """A progress callable printing one line per stage on stderr (rich), or None."""
+    """A progress callable printing one line per stage end on stderr, or None (kept for callers
+    outside a ``with``; the commands use :func:`monostereo.cli.common.progress_display`)."""
     if not enabled:
         return None
     from rich.console import Console
 
+    from monostereo.cli.common import progress_line
+
     console = Console(stderr=True, highlight=False)
 
-    def progress(stage: int, total: int, name: str, seconds) -> None:
-        if seconds is not None:
-            console.print(f"[{stage}/{total}] {name:<10} {seconds:7.2f} s")
+    def progress(event) -> None:
+        if event.kind in ("end", "message"):
+            console.print(progress_line(event), markup=False)
 
     return progress
 
@@ -113,7 +116,8 @@ def register(app: typer.Typer) -> None:
 
             if from_ != 1:
                 raise ConfigError(f"--from {from_}: a strip job runs from stage 1 (resuming a strip is not supported yet)")
-            res = reconstruct_strip(job, out, progress=stage_printer(not (quiet or json_)))
+            with progress_display(not (quiet or json_)) as progress:
+                res = reconstruct_strip(job, out, progress=progress)
             if json_:
                 print_json(res.summary)
                 return
@@ -121,7 +125,8 @@ def register(app: typer.Typer) -> None:
             return
         from monostereo.pipeline.reconstruct import reconstruct
 
-        result = reconstruct(job, out, start=from_, progress=stage_printer(not (quiet or json_)), overwrite=overwrite)
+        with progress_display(not (quiet or json_)) as progress:
+            result = reconstruct(job, out, start=from_, progress=progress, overwrite=overwrite)
         if not (quiet or json_):
             s = result.summary
             typer.echo(f"stages reused: {', '.join(s['stages_reused']) or 'none'}; rerun: {', '.join(s['stages_rerun'])}",

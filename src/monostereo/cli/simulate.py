@@ -6,22 +6,7 @@ from pathlib import Path
 
 import typer
 
-from monostereo.cli.common import fail, print_json, user_errors
-
-
-def _progress_bar(enabled: bool):
-    """A rich progress bar on stderr advancing per rendered frame; a no-op when disabled."""
-    from contextlib import nullcontext
-
-    if not enabled:
-        return nullcontext(None)
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    console = Console(stderr=True)
-    # Only on a terminal: in logs and pipes a live bar leaves blank lines before messages.
-    return Progress(TextColumn("rendering"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                    console=console, transient=True, disable=not console.is_terminal)
+from monostereo.cli.common import fail, print_json, progress_display, user_errors
 
 
 def register(app: typer.Typer) -> None:
@@ -62,13 +47,7 @@ def register(app: typer.Typer) -> None:
                 return
             typer.echo(f"wrote a strip of {strip} frames to {out}; its job: {job}")
             return
-        with _progress_bar(not (quiet or json_)) as bar:
-            task = bar.add_task("frames", total=None) if bar is not None else None
-
-            def progress(done: int, total: int) -> None:
-                if bar is not None:
-                    bar.update(task, completed=done, total=total)
-
+        with progress_display(not (quiet or json_)) as progress:
             if default:
                 manifest = simulate_default(out, size=1024 if size is None else size, seed=seed, progress=progress,
                                             overwrite=overwrite)

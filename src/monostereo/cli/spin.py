@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from monostereo.cli.common import fail, print_json, user_errors
+from monostereo.cli.common import fail, print_json, progress_display, user_errors
 
 
 def register(app: typer.Typer) -> None:
@@ -35,10 +35,8 @@ def register(app: typer.Typer) -> None:
         neither everything is in units of L.
         """
         from monostereo.pipeline.spin import run_spin, spin_demo
+        from monostereo.pipeline.stages import ProgressEvent
 
-        def say(msg: str) -> None:
-            if not json_:
-                typer.echo(msg, err=True)
 
         if demo == (job is not None):
             fail("give either a JOB file or --demo (not both, not neither)")
@@ -57,13 +55,14 @@ def register(app: typer.Typer) -> None:
             first = spin_job.resolve(spin_job.frames[0].image)
             written.append(write_spin_report(run_dir, frame0=read_image(first) if first.exists() else None))
 
-        if demo:
-            summary = spin_demo(out, n_frames=frames, size_px=size, samples=samples, seed=seed, exposure=exposure,
-                                progress=say, finish=finish, overwrite=overwrite)
-        else:
-            summary = run_spin(job, out, progress=say, finish=finish, overwrite=overwrite)
-        if written:
-            say(f"05 report: {out / written[0].name}")
+        with progress_display(not json_) as progress:
+            if demo:
+                summary = spin_demo(out, n_frames=frames, size_px=size, samples=samples, seed=seed, exposure=exposure,
+                                    progress=progress, finish=finish, overwrite=overwrite)
+            else:
+                summary = run_spin(job, out, progress=progress, finish=finish, overwrite=overwrite)
+            if written and progress is not None:
+                progress(ProgressEvent("spin", "report", 5, 5, message=str(out / written[0].name)))
         if json_:
             print_json(summary)
             return

@@ -12,11 +12,11 @@ from __future__ import annotations
 import os
 import time
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from monostereo.errors import InputError
+from monostereo.pipeline.stages import Progress, report
 
 __all__ = ["DEMO_KEYS", "DEFAULT_DEMO_SIZE", "job_toml_from_manifest", "write_job_from_manifest", "run_demo",
            "demo_figures", "manifest_ephemeris"]
@@ -283,7 +283,7 @@ def demo_figures(result) -> dict:
 
 
 def run_demo(out_dir="demo-out", *, size: int = DEFAULT_DEMO_SIZE, seed: int | None = None,
-             progress: Callable[[str, float | None], None] | None = None, stage_progress=None,
+             progress: Progress | None = None,
              job_options: dict | None = None, **scene_overrides) -> tuple[dict, object]:
     """Simulate the built-in scene into ``OUT/sim``, write ``OUT/job.toml``, reconstruct into ``OUT/recon``.
 
@@ -295,9 +295,9 @@ def run_demo(out_dir="demo-out", *, size: int = DEFAULT_DEMO_SIZE, seed: int | N
     seed : int, optional
         Scene seed (noise, the inertial unit's error).
     progress : callable, optional
-        ``progress(step, seconds)`` for the steps "simulate", "job", "reconstruct".
-    stage_progress : callable, optional
-        Passed to :func:`monostereo.pipeline.reconstruct.reconstruct`.
+        ``progress(ProgressEvent)`` (:mod:`monostereo.pipeline.stages`): the steps "simulate",
+        "job", "reconstruct" (command ``demo``), and the stages of the simulation and of the
+        reconstruction (commands ``simulate``, ``reconstruct``).
     job_options : dict, optional
         Keywords of :func:`job_toml_from_manifest` (``method``, ``refine``, ``d_sigma_m``...).
     **scene_overrides
@@ -318,19 +318,18 @@ def run_demo(out_dir="demo-out", *, size: int = DEFAULT_DEMO_SIZE, seed: int | N
     out.mkdir(parents=True, exist_ok=True)
     timings = {}
 
-    def step(name, fn):
-        if progress:
-            progress(name, None)
+    def step(k, name, fn):
+        report(progress, "demo", name, k, 3)
         t0 = time.perf_counter()
         v = fn()
         timings[name] = time.perf_counter() - t0
-        if progress:
-            progress(name, timings[name])
+        report(progress, "demo", name, k, 3, seconds=timings[name])
         return v
 
-    manifest = step("simulate", lambda: simulate_default(out / "sim", size=size, seed=seed, **scene_overrides))
-    job_path = step("job", lambda: write_job_from_manifest(manifest, out / "job.toml", **(job_options or {})))
-    result = step("reconstruct", lambda: reconstruct(job_path, out / "recon", progress=stage_progress))
+    manifest = step(1, "simulate", lambda: simulate_default(out / "sim", size=size, seed=seed, progress=progress,
+                                                            **scene_overrides))
+    job_path = step(2, "job", lambda: write_job_from_manifest(manifest, out / "job.toml", **(job_options or {})))
+    result = step(3, "reconstruct", lambda: reconstruct(job_path, out / "recon", progress=progress))
     figures = demo_figures(result)
     figures["timings_s"] = {**timings, "stages": result.summary["timings_s"]}
     return figures, result

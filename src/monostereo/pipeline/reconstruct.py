@@ -45,7 +45,7 @@ from monostereo.errors import ConfigError, DataError, DegenerateGeometryError, M
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose, depth, project
 from monostereo.io.reconstruct_job import ReconstructJob, load_reconstruct_job
-from monostereo.pipeline.stages import clear_stages_from, inputs_digest, load_stage, recorded_inputs, save_stage
+from monostereo.pipeline.stages import Progress, clear_stages_from, inputs_digest, load_stage, recorded_inputs, report, save_stage
 
 __all__ = [
     "STAGES",
@@ -1290,7 +1290,7 @@ class ReconstructionResult:
     records: dict = field(default_factory=dict, repr=False)
 
 
-ProgressFn = Callable[[int, int, str, float | None], None]
+ProgressFn = Progress  # progress(ProgressEvent): pipeline.stages
 
 
 def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = None,
@@ -1309,8 +1309,8 @@ def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = N
         :func:`stage_digests`) is rerun, with every stage after it; the summary names the
         stages reused and rerun.
     progress : callable, optional
-        ``progress(stage, n_stages, name, seconds)``: ``seconds`` None when a stage starts,
-        its duration when it ends.
+        ``progress(ProgressEvent)`` (:mod:`monostereo.pipeline.stages`) when a stage starts
+        and when it ends (``seconds``: its duration).
     overwrite : bool
         Accept an output folder holding files reconstruct did not write
         (:class:`monostereo.io.atomic.OutputFolder`; they are left alone).
@@ -1422,16 +1422,14 @@ def _run_stages(job, camera, out: Path, folder, start: int, progress) -> Reconst
         saved.append(recorder.submit(save_stage, out, k, name, rec, inputs=digests[name]))
 
     def run(k: int, name: str, fn, save_record: bool = True):
-        if progress:
-            progress(k, n, name, None)
+        report(progress, "reconstruct", name, k, n)
         t0 = time.perf_counter()
         rec = fn()
         if save_record:
             save(k, name, rec)
         timings[name] = time.perf_counter() - t0
         records[name] = rec
-        if progress:
-            progress(k, n, name, timings[name])
+        report(progress, "reconstruct", name, k, n, seconds=timings[name])
         return rec
 
     # the product files are written by two threads while the report renders (it reads only the

@@ -21,9 +21,9 @@ import csv
 import io
 import json
 import math
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -36,6 +36,7 @@ from monostereo.io.jobfile import CameraConfig, camera_from_config
 from monostereo.io.products import read_dem
 from monostereo.simulate.render import NoiseModel, cast_rays, render
 from monostereo.io.scene import SceneConfig, default_scene_toml, load_scene, parse_scene, scene_to_toml
+from monostereo.pipeline.stages import Progress, report
 from monostereo.planet import local_tangent_crs
 from monostereo.simulate.terrain import (
     Terrain,
@@ -775,7 +776,7 @@ def run_scene(
     out_dir,
     *,
     seed: int | None = None,
-    progress: Callable[[int, int], None] | None = None,
+    progress: Progress | None = None,
     scene_text: str | None = None,
     overwrite: bool = False,
 ) -> Manifest:
@@ -791,7 +792,8 @@ def run_scene(
     seed : int, optional
         Overrides the scene's ``seed`` (noise, inertial unit, check points).
     progress : callable, optional
-        ``progress(done, total)`` after each rendered frame.
+        ``progress(ProgressEvent)`` (:mod:`monostereo.pipeline.stages`): the steps ``scene``,
+        ``render`` (an item per rendered frame) and ``truth``, each with its wall time.
     scene_text : str, optional
         The TOML to write as ``OUT/scene.toml`` (default: the validated scene, with file
         paths made absolute so that the copy runs from anywhere).
@@ -809,7 +811,10 @@ def run_scene(
 
     cfg = scene if isinstance(scene, SceneConfig) else load_scene(scene)
     out_dir = Path(out_dir)
+    t0 = time.perf_counter()
+    report(progress, "simulate", "scene", 1, 3)
     geom = build_scene(cfg, seed=seed)
+    report(progress, "simulate", "scene", 1, 3, seconds=time.perf_counter() - t0)
     if seed is not None:
         cfg = cfg.model_copy(update={"seed": int(seed)})
     if scene_text is None:
@@ -824,6 +829,8 @@ def run_scene(
         seeds = np.random.SeedSequence([geom.rng_seed, 303]).generate_state(len(geom.poses))
         images, renders = [], []
         total = len(geom.poses)
+        t0 = time.perf_counter()
+        report(progress, "simulate", "render", 2, 3, done=0, items=total)
         for k, pose in enumerate(geom.poses):
             r = render(geom.terrain, geom.camera, pose, samples=cfg.render.samples_per_pixel,
                        shadows=cfg.terrain.shadows, sun_dir=geom.sun_local, noise=noise,
@@ -832,8 +839,10 @@ def run_scene(
             write_image(tmp / name, r.image)
             images.append(name)
             renders.append(r)
-            if progress is not None:
-                progress(k + 1, total)
+            report(progress, "simulate", "render", 2, 3, done=k + 1, items=total)
+        report(progress, "simulate", "render", 2, 3, seconds=time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        report(progress, "simulate", "truth", 3, 3)
         overlap = footprint_overlap(geom)
         xyz, px = _check_points(geom, cfg.check_points.count)
         _write_check_points(tmp / "check_points.csv", xyz, px)
@@ -845,6 +854,7 @@ def run_scene(
         data = _manifest_dict(geom, images, renders, overlap)
         atomic_write_text(tmp / "manifest.json", json.dumps(data, indent=2, allow_nan=False))
         folder.commit(seed=geom.rng_seed)
+    report(progress, "simulate", "truth", 3, 3, seconds=time.perf_counter() - t0)
     return Manifest(out_dir / "manifest.json", data)
 
 
@@ -894,7 +904,7 @@ def simulate_default(
     *,
     size: int = 512,
     seed: int | None = None,
-    progress: Callable[[int, int], None] | None = None,
+    progress: Progress | None = None,
     overwrite: bool = False,
     **overrides,
 ) -> Manifest:
@@ -908,7 +918,7 @@ def simulate_default(
         the geometry is the same at every size. 256-512 px renders in well under a second.
     seed : int, optional
     progress : callable, optional
-        ``progress(done, total)`` per frame.
+        ``progress(ProgressEvent)``, as :func:`run_scene`.
     **overrides : dict
         Sections to update, e.g. ``render={"samples_per_pixel": 1}`` or
         ``frames={"count": 3, "base_to_height": 0.3}`` (merged into the default TOML).

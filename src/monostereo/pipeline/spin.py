@@ -93,6 +93,7 @@ from monostereo.geometry.rotating_body import SpinAxis, equivalent_pose, equival
 from monostereo.io.atomic import atomic_path, atomic_write_text
 from monostereo.io.jobfile import CameraConfig, camera_from_config, load_toml, validation_message
 from monostereo.io.jsonable import json_ready
+from monostereo.pipeline.stages import Progress, report
 
 __all__ = [
     "SpinScene",
@@ -292,13 +293,14 @@ class SpinScene(_Strict):
         return [equivalent_pose_from_body_rotation(camera_pose, b, self.axis().point) for b in B]
 
 
-def simulate_spin(scene: SpinScene, out_dir, *, progress: Callable[[int, int], None] | None = None) -> Path:
+def simulate_spin(scene: SpinScene, out_dir, *, progress: Progress | None = None) -> Path:
     """Render the frames of ``scene`` into ``out_dir`` and write ``truth.json`` and ``spin_job.toml``.
 
     Returns the path of the job file, which :func:`run_spin` takes.
 
     The job gets the true L (distance of the camera from the axis) as its scale and the
     truth file, nothing else of the truth: the spin is estimated from the images.
+    ``progress(ProgressEvent)``: an item per rendered frame (stage ``simulate``, number 0).
     """
     import tomli_w
 
@@ -323,8 +325,7 @@ def simulate_spin(scene: SpinScene, out_dir, *, progress: Callable[[int, int], N
         name = f"frames/frame_{i:03d}.png"
         write_image(out / name, r.image)
         frames.append({"image": name, "time_s": float(t)})
-        if progress is not None:
-            progress(i + 1, len(times))
+        report(progress, "spin", "simulate", 0, max(_SPIN_STAGES.values()), done=i + 1, items=len(times))
     L = float(axis.distance(pose.position))
     truth = {"scene": json.loads(scene.model_dump_json()), "L_m": L,
              "axis_point_m": axis.point.tolist(), "axis_direction": axis.direction.tolist(),
@@ -351,6 +352,18 @@ def _lists(v):
 
 
 # --------------------------------------------------------------------------- stages
+#: The numbered stages of a spin run (0: the demo's simulation; 5: the CLI's report), for the progress events.
+_SPIN_STAGES = {"simulate": 0, "tracks": 1, "spin": 2, "points": 3, "accuracy": 4, "report": 5}
+
+
+def _sayer(progress: Progress | None):
+    """``say(stage, text)``: a message event of the spin pipeline."""
+    def say(stage: str, text: str) -> None:
+        report(progress, "spin", stage, _SPIN_STAGES[stage], max(_SPIN_STAGES.values()), message=text)
+
+    return say
+
+
 def _job_hash(job: SpinJob) -> str:
     d = job.model_dump(exclude={"adjust", "known", "scale", "truth", "base_dir"})
     for k in [k for k in d["matching"] if k.startswith("refine_")]:
@@ -394,7 +407,7 @@ def _tracks_stage(job: SpinJob, camera: Camera, out: Path, say) -> np.ndarray:
     if path.exists():
         with np.load(path) as z:
             if str(z["job_hash"]) == h:
-                say("01 tracks: reused")
+                say("tracks", "reused")
                 return z["colrow"]
     images, masks = _frames_and_masks(job, camera)
     mc = job.matching
@@ -406,12 +419,12 @@ def _tracks_stage(job: SpinJob, camera: Camera, out: Path, say) -> np.ndarray:
         # Neither MAGSAC nor RANSAC found a fundamental matrix for some pair (nearly degenerate
         # pairs); the spin estimation has its own RANSAC on essential matrices and a robust
         # bundle adjustment, so match without the epipolar filter.
-        say(f"01 tracks: the epipolar filter found no model ({exc}); matching without it (ratio + mutual test only)")
+        say("tracks", f"the epipolar filter found no model ({exc}); matching without it (ratio + mutual test only)")
         tr = match_tracks(images, filter="none", **opts)
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
             np.savez(f, colrow=tr.colrow, n_features=np.array(tr.n_features), job_hash=np.array(h))
-    say(f"01 tracks: {len(tr)} tracks, features per frame {list(tr.n_features)}")
+    say("tracks", f"{len(tr)} tracks, features per frame {list(tr.n_features)}")
     return tr.colrow
 
 
@@ -430,7 +443,7 @@ def _spin_folder(out_dir, overwrite: bool, *, demo: bool = False):
                         products=SPIN_PRODUCTS + (DEMO_PRODUCTS if demo else ()), keep=() if demo else DEMO_PRODUCTS)
 
 
-def run_spin(job: SpinJob | str | os.PathLike, out_dir, *, progress: Callable[[str], None] | None = None,
+def run_spin(job: SpinJob | str | os.PathLike, out_dir, *, progress: Progress | None = None,
              finish: Callable[[Path], None] | None = None, overwrite: bool = False) -> dict:
     """Run every stage of a spin job; returns the summary (also written to ``summary.json``).
 
@@ -441,8 +454,9 @@ def run_spin(job: SpinJob | str | os.PathLike, out_dir, *, progress: Callable[[s
         Output directory (created; :class:`monostereo.io.atomic.OutputFolder`: locked, the
         products switched in together with ``products.json``; the tracks of the previous
         run are reused when the job is the same).
-    progress : callable(str), optional
-        Told about each stage.
+    progress : callable, optional
+        ``progress(ProgressEvent)`` (:mod:`monostereo.pipeline.stages`): a message per stage
+        result (stages 1 tracks, 2 spin, 3 points, 4 accuracy).
     finish : callable(Path), optional
         Called with the run folder before the switch, to add files (the report).
     overwrite : bool
@@ -461,14 +475,14 @@ def run_spin(job: SpinJob | str | os.PathLike, out_dir, *, progress: Callable[[s
     return summary
 
 
-def _run_spin_in(job: SpinJob, out_dir, *, progress: Callable[[str], None] | None = None) -> dict:
+def _run_spin_in(job: SpinJob, out_dir, *, progress: Progress | None = None) -> dict:
     """The stages of :func:`run_spin`, written into ``out_dir`` (the run folder)."""
     from monostereo.io.cloud import write_ply
     from monostereo.spin.estimate import reconstruct_spin
 
     if not isinstance(job, SpinJob):
         job = load_spin_job(job)
-    say = progress or (lambda _m: None)
+    say = _sayer(progress)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     camera = camera_from_config(job.camera)
@@ -503,7 +517,7 @@ def _run_spin_in(job: SpinJob, out_dir, *, progress: Callable[[str], None] | Non
                            adjust=job.adjust.enabled, model=model, max_gap=job.matching.max_gap,
                            sigma_px=job.adjust.sigma_px, outlier_px=job.adjust.outlier_px,
                            min_observations=min(job.adjust.min_observations, len(job.frames)),
-                           max_nfev=100 if refining else 400, progress=lambda m: say("02 spin: " + m), **kw)
+                           max_nfev=100 if refining else 400, progress=lambda m: say("spin", m), **kw)
     sol, xy, track_source, refine_info = _refine_stage(job, camera, cpose, sol, colrow, times, say, out)
     axis_check = None
     if sol.adjustment is not None:
@@ -511,7 +525,7 @@ def _run_spin_in(job: SpinJob, out_dir, *, progress: Callable[[str], None] | Non
 
         axis_check = fixed_axis_check(xy, camera, cpose, sol.adjustment)
         if axis_check is not None:
-            say(f"02 spin: fixed-axis check: the axes of the two halves differ by {axis_check['axis_drift_deg']:.3g} deg "
+            say("spin", f"fixed-axis check: the axes of the two halves differ by {axis_check['axis_drift_deg']:.3g} deg "
                 f"(sigma {axis_check['axis_drift_sigma_deg'] or float('nan'):.2g} deg)"
                 + ("" if axis_check["consistent"] else ": NOT a fixed axis (precession or nutation?) - the rate and "
                    "axis are those of a fixed-axis fit"))
@@ -521,7 +535,7 @@ def _run_spin_in(job: SpinJob, out_dir, *, progress: Callable[[str], None] | Non
 
         pa = adjust_precession(xy, camera, cpose, sol.adjustment)
         precession = pa.summary()
-        say(f"02 spin: precession: omega {precession['spin_rate_deg_s']:.4g} deg/s, Omega "
+        say("spin", f"precession: omega {precession['spin_rate_deg_s']:.4g} deg/s, Omega "
             f"{precession['precession_rate_deg_s']:.3g} deg/s (sigma {precession['precession_rate_sigma_deg_s'] or math.nan:.2g}),"
             f" RMS {pa.rms_px:.3g} px (fixed axis {sol.adjustment.rms_px:.3g} px)")
     source = "L" if sol.motion.scale_known else None
@@ -535,11 +549,11 @@ def _run_spin_in(job: SpinJob, out_dir, *, progress: Callable[[str], None] | Non
                                      names=(f"scale.a_px (frame {sc.frame!r})", f"scale.b_px (frame {sc.frame!r})"))
         if kl.applied:
             source = "known_length"
-            say(f"02 spin: scale from the known length: L = {sol.motion.L:.6g} m "
+            say("spin", f"scale from the known length: L = {sol.motion.L:.6g} m "
                 f"(1-sigma {100 * (kl.scale_sigma_rel or 0.0):.3g} %)")
         else:
             c = kl.summary()
-            say(f"02 spin: known length check: measured {c['measured_m']:.6g} m for {c['length_m']:.6g} m "
+            say("spin", f"known length check: measured {c['measured_m']:.6g} m for {c['length_m']:.6g} m "
                 f"({c['difference_percent']:+.3g} %)")
     # the sigma of the scale is known only when the length set it (a given L carries none)
     scale_sigma_rel = kl.scale_sigma_rel if (kl is not None and kl.applied) else None
@@ -563,7 +577,7 @@ def _run_spin_in(job: SpinJob, out_dir, *, progress: Callable[[str], None] | Non
     good = inter.ok
     write_ply(out / "03_points.ply", inter.xyz[good], sigma=inter.covariance[good] if inter.covariance is not None else None,
               miss=inter.miss_distance[good], angle=inter.angle[good], track=track_source[sol.track_index[good]].astype(np.int32))
-    say(f"03 points: {int(good.sum())} of {len(good)} tracks intersected without flags")
+    say("points", f"{int(good.sum())} of {len(good)} tracks intersected without flags")
     sig = inter.sigma_xyz[good] if inter.covariance is not None else None
     a = sol.adjustment
     known = sol.motion.scale_known
@@ -592,7 +606,7 @@ def _run_spin_in(job: SpinJob, out_dir, *, progress: Callable[[str], None] | Non
                                     "point_error_median_m": acc["points"]["error_median_m"],
                                     "surface_offset_median_m": acc["points"]["surface_offset_median_m"]})
         summary["paper_base_check"] = acc["paper_base_pair"]
-        say("04 accuracy: written")
+        say("accuracy", "written")
     atomic_write_text(out / "summary.json", json.dumps(json_ready(summary), indent=2))
     return json_ready(summary)
 
@@ -641,7 +655,7 @@ def _refine_stage(job: SpinJob, camera: Camera, cpose: Pose, sol, colrow: np.nda
         rt = refine_tracks(images, masks, camera, poses, xyz, src, half_window_px=mc.refine_half_window_px,
                            min_correlation=mc.refine_min_correlation)
         if len(rt.source) < 10:
-            say(f"02 spin: re-measurement round {k + 1} kept only {len(rt.source)} points: keeping the previous tracks")
+            say("spin", f"re-measurement round {k + 1} kept only {len(rt.source)} points: keeping the previous tracks")
             break
         colrow, track_source = rt.colrow, track_source[rt.source]
         new = reconstruct_spin(photo(colrow), camera, camera_pose=cpose, times=times, adjust=True, model=model,
@@ -651,7 +665,7 @@ def _refine_stage(job: SpinJob, camera: Camera, cpose: Pose, sol, colrow: np.nda
         n_obs = rt.n_observations
         rounds.append({"points": int(len(n_obs)), "observations_per_point_mean": float(n_obs.mean()),
                        "rms_px": sol.adjustment.rms_px})
-        say(f"02 spin: re-measured {len(n_obs)} points in {n_obs.mean():.2f} frames each (round {k + 1}), "
+        say("spin", f"re-measured {len(n_obs)} points in {n_obs.mean():.2f} frames each (round {k + 1}), "
             f"RMS {sol.adjustment.rms_px:.3f} px")
     path = out / "02_tracks.npz"
     with atomic_path(path) as tmp:
@@ -802,7 +816,7 @@ def _paper_pair(camera, camera_pose, body, axis_t, rate_t, scene, xy) -> dict:
 
 
 def spin_demo(out_dir, *, n_frames: int = 12, size_px: int = 320, samples: int = 4, seed: int = 0,
-              exposure: float = 1.5, progress: Callable[[str], None] | None = None,
+              exposure: float = 1.5, progress: Progress | None = None,
               finish: Callable[[Path], None] | None = None, overwrite: bool = False) -> dict:
     """Simulate the demo body (:class:`SpinScene` defaults), then run the job; returns the summary.
 
@@ -812,7 +826,6 @@ def spin_demo(out_dir, *, n_frames: int = 12, size_px: int = 320, samples: int =
     """
     if not (isinstance(size_px, int) and 64 <= size_px <= 4096):
         raise InputError(f"size_px = {size_px!r}: expected an integer 64..4096")
-    say = progress or (lambda _m: None)
     f_mm = 8.0 * size_px / 320
     try:
         scene = SpinScene(camera=CameraConfig(focal_length_mm=f_mm, pixel_pitch_um=10.0, image_size_px=(size_px, size_px)),
@@ -820,7 +833,7 @@ def spin_demo(out_dir, *, n_frames: int = 12, size_px: int = 320, samples: int =
     except ValidationError as exc:
         raise InputError(validation_message(exc, "demo scene")) from None
     with _spin_folder(out_dir, overwrite, demo=True) as folder:
-        job = simulate_spin(scene, folder.run_dir, progress=lambda i, n: say(f"00 simulate: frame {i}/{n}"))
+        job = simulate_spin(scene, folder.run_dir, progress=progress)
         summary = _run_spin_in(load_spin_job(job), folder.run_dir, progress=progress)
         if finish is not None:
             finish(folder.run_dir)

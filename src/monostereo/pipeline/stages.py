@@ -9,6 +9,12 @@ half-written stage that a later ``--from`` would pick up.
 keys) and the digest of the inputs the stage read (``_inputs``, :func:`inputs_digest`): an
 edited record is refused on reading, and a driver compares ``_inputs`` with the digest of
 the current inputs (:func:`recorded_inputs`) to rerun every stage whose inputs changed.
+
+Progress: every pipeline (reconstruct, the strip, simulate, spin, the demo) reports through one
+protocol, a callable taking a :class:`ProgressEvent` (:data:`Progress`): a stage starts, a work
+item of it is done, a stage ends (with its wall time), or a line of information. The CLI shows
+the events (``monostereo.cli.common.progress_display``: a rich bar on a terminal, plain lines
+in logs); the library never prints.
 """
 
 from __future__ import annotations
@@ -20,6 +26,8 @@ import os
 import shutil
 import zlib
 from pathlib import Path
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import numpy as np
@@ -27,10 +35,66 @@ import numpy as np
 from monostereo.errors import DataError
 from monostereo.io.jsonable import json_ready, plain_data
 
-__all__ = ["json_ready", "stage_dir", "save_stage", "load_stage", "clear_stages_from", "inputs_digest",
+__all__ = ["ProgressEvent", "Progress", "report", "json_ready", "stage_dir", "save_stage", "load_stage", "clear_stages_from", "inputs_digest",
            "recorded_inputs"]
 
 T = TypeVar("T")
+
+
+# --------------------------------------------------------------------------- progress
+@dataclass(frozen=True)
+class ProgressEvent:
+    """One progress report of a pipeline (the one protocol: ``progress(event)``).
+
+    Attributes
+    ----------
+    command : str
+        The pipeline: ``"reconstruct"``, ``"strip"``, ``"simulate"``, ``"spin"``, ``"demo"``.
+    stage : str
+        The stage (or step) name, e.g. ``"tilt"``, ``"render"``, ``"tracks"``.
+    index, total : int
+        1-based stage number and number of stages (0 when not numbered / not known).
+    done, items : int or None
+        Work items of the stage done so far, and their number (frames rendered, ...).
+    seconds : float or None
+        Set when the stage ends: its wall time (s).
+    message : str or None
+        A line of information about the stage.
+
+    >>> e = ProgressEvent("simulate", "render", 2, 3, done=1, items=2)
+    >>> e.kind, ProgressEvent("spin", "tracks", 1, 4, message="reused").kind
+    ('item', 'message')
+    """
+
+    command: str
+    stage: str
+    index: int = 0
+    total: int = 0
+    done: int | None = None
+    items: int | None = None
+    seconds: float | None = None
+    message: str | None = None
+
+    @property
+    def kind(self) -> str:
+        """``"message"``, ``"end"`` (seconds set), ``"item"`` (done set) or ``"start"``."""
+        if self.message is not None:
+            return "message"
+        if self.seconds is not None:
+            return "end"
+        if self.done is not None:
+            return "item"
+        return "start"
+
+
+#: The progress callable every pipeline takes (``None``: silent).
+Progress = Callable[[ProgressEvent], None]
+
+
+def report(progress: Progress | None, command: str, stage: str, index: int = 0, total: int = 0, **fields) -> None:
+    """Send ``ProgressEvent(command, stage, index, total, **fields)`` to ``progress`` (if any)."""
+    if progress is not None:
+        progress(ProgressEvent(command, stage, index, total, **fields))
 
 
 def stage_dir(out_dir: str | os.PathLike, number: int, name: str) -> Path:

@@ -41,7 +41,7 @@ from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose, project
 from monostereo.io.strip_job import StripJob, load_strip_job
 from monostereo.pipeline.executor import InProcessExecutor
-from monostereo.pipeline.stages import json_ready, save_stage
+from monostereo.pipeline.stages import Progress, json_ready, report, save_stage
 
 __all__ = ["STRIP_STAGES", "StripPriors", "PairWork", "PairResult", "pair_dem", "strip_priors", "reconstruct_strip",
            "StripResult", "block_priors", "adjust_observations", "run_adjust"]
@@ -314,7 +314,7 @@ class StripResult:
     summary: dict = field(default_factory=dict)
 
 
-ProgressFn = Callable[[int, int, str, float | None], None]
+ProgressFn = Progress  # progress(ProgressEvent): pipeline.stages
 
 
 def _product_frame(job: StripJob):
@@ -397,7 +397,7 @@ def reconstruct_strip(job, out_dir, *, progress: ProgressFn | None = None, map_p
         Output folder: dem.tif, dem_sigma.tif, dem_count.tif, ortho.tif, pair_differences.csv,
         poses.csv, adjusted_job.toml, tiepoints.csv, summary.json, figures (report/), stages/.
     progress : callable, optional
-        ``progress(stage, n_stages, name, seconds)`` (None at a stage's start).
+        ``progress(ProgressEvent)`` (:mod:`monostereo.pipeline.stages`) at each stage's start and end.
     map_pairs : callable, optional
         ``map_pairs(pair_dem, works) -> results``: how the pairs' work items run (default in
         this process; the items are picklable, so ``DaskExecutor(workers=2).map`` of
@@ -425,13 +425,11 @@ def reconstruct_strip(job, out_dir, *, progress: ProgressFn | None = None, map_p
     n_st = len(STRIP_STAGES)
 
     def run(k, name, fn):
-        if progress:
-            progress(k, n_st, name, None)
+        report(progress, "strip", name, k, n_st)
         t0 = time.perf_counter()
         r = fn()
         timings[name] = time.perf_counter() - t0
-        if progress:
-            progress(k, n_st, name, timings[name])
+        report(progress, "strip", name, k, n_st, seconds=timings[name])
         return r
 
     try:

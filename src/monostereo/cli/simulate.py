@@ -23,6 +23,8 @@ def register(app: typer.Typer) -> None:
         strip: int = typer.Option(None, "--strip", help="With --default: a strip of N frames (2-16; drifting attitude, "
                                                          "frame 7's archived attitude 1 deg off) and its strip_job.toml."),
         overwrite: bool = typer.Option(False, "--overwrite", help="Accept an --out holding other files: replace only simulate's own products, leave the rest."),
+        from_: int = typer.Option(1, "--from", help="Resume: 2 reuses the frames of OUT/stages when the scene is unchanged "
+                                                    "(else they are rendered again); 1 renders everything."),
     ) -> None:
         """Render the frames of one camera on a moving spacecraft, with the truth.
 
@@ -50,12 +52,12 @@ def register(app: typer.Typer) -> None:
         with progress_display(not (quiet or json_)) as progress:
             if default:
                 manifest = simulate_default(out, size=1024 if size is None else size, seed=seed, progress=progress,
-                                            overwrite=overwrite)
+                                            overwrite=overwrite, start=from_)
             else:
                 cfg = load_scene(scene)
                 if size is not None:
                     cfg = with_image_size(cfg, size)
-                manifest = run_scene(cfg, out, seed=seed, progress=progress, overwrite=overwrite)
+                manifest = run_scene(cfg, out, seed=seed, progress=progress, overwrite=overwrite, start=from_)
         summary = manifest.summary()
         if json_:
             print_json(summary)

@@ -24,6 +24,8 @@ def register(app: typer.Typer) -> None:
         report: bool = typer.Option(True, "--report/--no-report", help="Write 05_report.png (4 panels)."),
         json_: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
         overwrite: bool = typer.Option(False, "--overwrite", help="Replace files of the products' names that spin did not write."),
+        from_: int = typer.Option(None, "--from", help="Resume: 1 reruns every stage; 2 reuses the tracks of OUT/stages "
+                                                       "(inputs unchanged). Default: 2 when the record is there."),
     ) -> None:
         """Estimate the spin axis and rate from SIFT tracks, intersect the body points, score.
 
@@ -60,9 +62,9 @@ def register(app: typer.Typer) -> None:
                 summary = spin_demo(out, n_frames=frames, size_px=size, samples=samples, seed=seed, exposure=exposure,
                                     progress=progress, finish=finish, overwrite=overwrite)
             else:
-                summary = run_spin(job, out, progress=progress, finish=finish, overwrite=overwrite)
+                summary = run_spin(job, out, progress=progress, finish=finish, overwrite=overwrite, start=from_)
             if written and progress is not None:
-                progress(ProgressEvent("spin", "report", 5, 5, message=str(out / written[0].name)))
+                progress(ProgressEvent("spin", "report", message=str(out / written[0].name)))
         if json_:
             print_json(summary)
             return

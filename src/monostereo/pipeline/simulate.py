@@ -36,7 +36,7 @@ from monostereo.io.jobfile import CameraConfig, camera_from_config
 from monostereo.io.products import read_dem
 from monostereo.simulate.render import NoiseModel, cast_rays, render
 from monostereo.io.scene import SceneConfig, default_scene_toml, load_scene, parse_scene, scene_to_toml
-from monostereo.pipeline.stages import Progress, report
+from monostereo.pipeline.stages import Progress, StageRunner, chained_digests, file_digest, report
 from monostereo.planet import local_tangent_crs
 from monostereo.simulate.terrain import (
     Terrain,
@@ -699,7 +699,7 @@ def _vec(a) -> list:
     return [float(v) for v in np.asarray(a, float).ravel()]
 
 
-def _manifest_dict(geom: SceneGeometry, images: list[str], renders, overlap: float) -> dict:
+def _manifest_dict(geom: SceneGeometry, images: list[str], rend, overlap: float) -> dict:
     from monostereo import __version__
 
     cfg = geom.scene
@@ -719,13 +719,12 @@ def _manifest_dict(geom: SceneGeometry, images: list[str], renders, overlap: flo
             "opk_deg": _vec(np.degrees(pose.opk)),
             "quaternion_wxyz": _vec(quaternion_from_rotation(pose.rotation)),
             "R_object_from_camera": pose.rotation.tolist(),
-            "terrain_coverage": float(renders[k].hit.mean()),
+            "terrain_coverage": float(rend.coverage[k]),
         })
     body = geom.body
     c = cfg.camera
     nz = cfg.render.noise
-    rays = sum(r.rays for r in renders)
-    secs = sum(r.seconds for r in renders)
+    rays, secs = int(rend.rays), float(rend.seconds)
     t = geom.terrain
     return {
         "schema": SCHEMA,
@@ -771,6 +770,69 @@ def _manifest_dict(geom: SceneGeometry, images: list[str], renders, overlap: flo
     }
 
 
+#: The stages of a simulation on the one runner (:class:`monostereo.pipeline.stages.StageRunner`):
+#: records in ``OUT/stages/NN_name``; ``--from 2`` reuses the frames when the scene is unchanged.
+STAGES = ((1, "render"), (2, "truth"))
+
+
+@dataclass
+class RenderRecord:
+    """Stage 1: the frames (n, H, W) as written, their terrain coverage, primary rays and ray-casting time (s)."""
+
+    images: np.ndarray
+    coverage: list
+    rays: int
+    seconds: float
+
+
+@dataclass
+class TruthRecord:
+    """Stage 2: the footprint overlap, the check points (body-fixed m) and their pixels (n_frames, N, 2)."""
+
+    overlap: float
+    xyz: np.ndarray
+    px: np.ndarray
+
+
+_RECORDS = {"render": RenderRecord, "truth": TruthRecord}
+
+
+def stage_digests(cfg: SceneConfig) -> dict[str, str]:
+    """The inputs digest of the two stages (chained): the whole validated scene (seed included)
+    and the DEM and albedo files by content; the truth stage reads nothing more."""
+    t = cfg.terrain
+    files = [file_digest(cfg.resolve(t.dem)) if t.dem != "default" else "default",
+             file_digest(cfg.resolve(t.albedo)) if isinstance(t.albedo, str) and t.albedo != "moon" else None]
+    return chained_digests(STAGES, {"render": [cfg.model_dump(mode="json"), files]})
+
+
+def _render_stage(geom: SceneGeometry, cfg: SceneConfig, noise, out: Path, names: list, progress) -> RenderRecord:
+    """Render every frame (seeded per frame), write it to ``out``; an item event per frame."""
+    from monostereo.io.raster import write_image
+
+    seeds = np.random.SeedSequence([geom.rng_seed, 303]).generate_state(len(geom.poses))
+    images, coverage, rays, secs = [], [], 0, 0.0
+    total = len(geom.poses)
+    for k, pose in enumerate(geom.poses):
+        r = render(geom.terrain, geom.camera, pose, samples=cfg.render.samples_per_pixel,
+                   shadows=cfg.terrain.shadows, sun_dir=geom.sun_local, noise=noise,
+                   bit_depth=cfg.render.bit_depth, seed=int(seeds[k]))
+        write_image(out / names[k], r.image)
+        images.append(r.image)
+        coverage.append(float(r.hit.mean()))
+        rays += r.rays
+        secs += r.seconds
+        report(progress, "simulate", "render", 1, len(STAGES), done=k + 1, items=total)
+    return RenderRecord(np.stack(images), coverage, rays, secs)
+
+
+def _truth_stage(geom: SceneGeometry, cfg: SceneConfig) -> TruthRecord:
+    """The footprint overlap and the visible check points."""
+    overlap = footprint_overlap(geom)
+    xyz, px = _check_points(geom, cfg.check_points.count)
+    return TruthRecord(overlap, np.asarray(xyz, dtype=float), np.asarray(px, dtype=float))
+
+
 def run_scene(
     scene,
     out_dir,
@@ -779,6 +841,7 @@ def run_scene(
     progress: Progress | None = None,
     scene_text: str | None = None,
     overwrite: bool = False,
+    start: int = 1,
 ) -> Manifest:
     """Run a scene: render every frame and write the output folder (atomically).
 
@@ -792,13 +855,16 @@ def run_scene(
     seed : int, optional
         Overrides the scene's ``seed`` (noise, inertial unit, check points).
     progress : callable, optional
-        ``progress(ProgressEvent)`` (:mod:`monostereo.pipeline.stages`): the steps ``scene``,
-        ``render`` (an item per rendered frame) and ``truth``, each with its wall time.
+        ``progress(ProgressEvent)`` (:mod:`monostereo.pipeline.stages`): the scene's geometry,
+        the stages ``render`` (an item per rendered frame) and ``truth``, each with its wall time.
     scene_text : str, optional
         The TOML to write as ``OUT/scene.toml`` (default: the validated scene, with file
         paths made absolute so that the copy runs from anywhere).
     overwrite : bool
         Accept an output folder holding files simulate did not write (``--overwrite``).
+    start : int
+        ``--from``: 2 reuses the rendered frames of ``OUT/stages`` when the scene (and its
+        files) are unchanged (else they are rendered again); 1 renders everything.
 
     Returns
     -------
@@ -812,49 +878,40 @@ def run_scene(
     cfg = scene if isinstance(scene, SceneConfig) else load_scene(scene)
     out_dir = Path(out_dir)
     t0 = time.perf_counter()
-    report(progress, "simulate", "scene", 1, 3)
+    report(progress, "simulate", "scene")
     geom = build_scene(cfg, seed=seed)
-    report(progress, "simulate", "scene", 1, 3, seconds=time.perf_counter() - t0)
+    report(progress, "simulate", "scene", seconds=time.perf_counter() - t0)
     if seed is not None:
         cfg = cfg.model_copy(update={"seed": int(seed)})
     if scene_text is None:
         scene_text = scene_to_toml(_absolute_paths(cfg))
     from monostereo.io.atomic import OutputFolder
 
-    with OutputFolder(out_dir, command="simulate", overwrite=overwrite) as folder:
+    nz = cfg.render.noise
+    noise = NoiseModel(nz.signal_e, nz.full_well_e, nz.read_noise_e, nz.photon_noise) if nz.enabled else None
+    ext = "png" if cfg.render.bit_depth == 8 else "tif"
+    names = [f"frame_{k + 1:02d}.{ext}" for k in range(len(geom.poses))]
+    with OutputFolder(out_dir, command="simulate", overwrite=overwrite, internal=("stages",)) as folder:
         tmp = folder.run_dir
-        nz = cfg.render.noise
-        noise = NoiseModel(nz.signal_e, nz.full_well_e, nz.read_noise_e, nz.photon_noise) if nz.enabled else None
-        ext = "png" if cfg.render.bit_depth == 8 else "tif"
-        seeds = np.random.SeedSequence([geom.rng_seed, 303]).generate_state(len(geom.poses))
-        images, renders = [], []
-        total = len(geom.poses)
-        t0 = time.perf_counter()
-        report(progress, "simulate", "render", 2, 3, done=0, items=total)
-        for k, pose in enumerate(geom.poses):
-            r = render(geom.terrain, geom.camera, pose, samples=cfg.render.samples_per_pixel,
-                       shadows=cfg.terrain.shadows, sun_dir=geom.sun_local, noise=noise,
-                       bit_depth=cfg.render.bit_depth, seed=int(seeds[k]))
-            name = f"frame_{k + 1:02d}.{ext}"
-            write_image(tmp / name, r.image)
-            images.append(name)
-            renders.append(r)
-            report(progress, "simulate", "render", 2, 3, done=k + 1, items=total)
-        report(progress, "simulate", "render", 2, 3, seconds=time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        report(progress, "simulate", "truth", 3, 3)
-        overlap = footprint_overlap(geom)
-        xyz, px = _check_points(geom, cfg.check_points.count)
-        _write_check_points(tmp / "check_points.csv", xyz, px)
+        with StageRunner(out_dir, command="simulate", stages=STAGES, classes=_RECORDS, digests=stage_digests(cfg),
+                         start=start, progress=progress) as runner:
+            if "render" in runner.reused:  # the frames of the reused stage, unchanged
+                folder.carry(names)
+                for name, img in zip(names, runner.records["render"].images):
+                    if not (tmp / name).exists():
+                        write_image(tmp / name, img)
+            rend = runner.run("render", lambda: _render_stage(geom, cfg, noise, tmp, names, progress))
+            truth = runner.run("truth", lambda: _truth_stage(geom, cfg))
+        runner.announce()
+        _write_check_points(tmp / "check_points.csv", truth.xyz, truth.px)
         heights, transform = geom.terrain.north_up()
         write_geotiff(tmp / "truth_dem.tif", heights, transform, local_tangent_crs(geom.frame), nodata=None, dtype="float64",
                       units="metre", band_descriptions=["z_up (m) in the product frame"],
                       tags={"MONOSTEREO_SCHEMA": SCHEMA})
         atomic_write_text(tmp / "scene.toml", scene_text)
-        data = _manifest_dict(geom, images, renders, overlap)
+        data = _manifest_dict(geom, names, rend, truth.overlap)
         atomic_write_text(tmp / "manifest.json", json.dumps(data, indent=2, allow_nan=False))
-        folder.commit(seed=geom.rng_seed)
-    report(progress, "simulate", "truth", 3, 3, seconds=time.perf_counter() - t0)
+        folder.commit(seed=geom.rng_seed, stages_reused=runner.reused, stages_rerun=runner.rerun)
     return Manifest(out_dir / "manifest.json", data)
 
 
@@ -906,6 +963,7 @@ def simulate_default(
     seed: int | None = None,
     progress: Progress | None = None,
     overwrite: bool = False,
+    start: int = 1,
     **overrides,
 ) -> Manifest:
     """Write the default scene (the Moon, 50 km, two velocity-attitude frames) to ``out_dir``.
@@ -919,6 +977,8 @@ def simulate_default(
     seed : int, optional
     progress : callable, optional
         ``progress(ProgressEvent)``, as :func:`run_scene`.
+    start : int
+        ``--from``, as :func:`run_scene`.
     **overrides : dict
         Sections to update, e.g. ``render={"samples_per_pixel": 1}`` or
         ``frames={"count": 3, "base_to_height": 0.3}`` (merged into the default TOML).
@@ -944,4 +1004,4 @@ def simulate_default(
     if seed is not None:
         text = text.replace(f"seed = {cfg.seed}", f"seed = {int(seed)}", 1)
     return run_scene(cfg, out_dir, seed=seed, progress=progress, scene_text=None if overrides else text,
-                     overwrite=overwrite)
+                     overwrite=overwrite, start=start)

@@ -1,9 +1,12 @@
 """The spinning-body pipeline: simulate a body, match tracks, estimate the spin, intersect, score.
 
-Stages (files in the output directory; a stage whose file exists for the same job is
-reused, so an interrupted run resumes):
+Stages run on the one stage runner (:class:`monostereo.pipeline.stages.StageRunner`, as
+reconstruct and simulate): records in ``OUT/stages/NN_name`` with checksums and the digest of
+their inputs; the tracks (stage 1) are reused when their inputs (camera, frames by content,
+``[matching]`` but ``refine_*``) are unchanged, ``--from 1`` reruns them. Files in the output
+directory:
 
-    01_tracks.npz      SIFT tracks of the frames (pixels), keyed by the job's hash
+    01_tracks.npz      SIFT tracks of the frames (pixels) and the digest of their inputs
     02_tracks.npz      the tracks re-measured in every frame that sees them (pixels; source =
                        their 01 track), when [matching] refine_rounds > 0
     02_spin.json       the spin: closed-form start, bundle adjustment, the paper's base
@@ -70,11 +73,11 @@ right-handed about +axis_direction (see :mod:`monostereo.geometry.rotating_body`
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import os
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -93,7 +96,7 @@ from monostereo.geometry.rotating_body import SpinAxis, equivalent_pose, equival
 from monostereo.io.atomic import atomic_path, atomic_write_text
 from monostereo.io.jobfile import CameraConfig, camera_from_config, load_toml, validation_message
 from monostereo.io.jsonable import json_ready
-from monostereo.pipeline.stages import Progress, report
+from monostereo.pipeline.stages import Progress, StageRunner, chained_digests, file_digest, report
 
 __all__ = [
     "SpinScene",
@@ -325,7 +328,7 @@ def simulate_spin(scene: SpinScene, out_dir, *, progress: Progress | None = None
         name = f"frames/frame_{i:03d}.png"
         write_image(out / name, r.image)
         frames.append({"image": name, "time_s": float(t)})
-        report(progress, "spin", "simulate", 0, max(_SPIN_STAGES.values()), done=i + 1, items=len(times))
+        report(progress, "spin", "simulate", 0, len(STAGES), done=i + 1, items=len(times))
     L = float(axis.distance(pose.position))
     truth = {"scene": json.loads(scene.model_dump_json()), "L_m": L,
              "axis_point_m": axis.point.tolist(), "axis_direction": axis.direction.tolist(),
@@ -352,26 +355,72 @@ def _lists(v):
 
 
 # --------------------------------------------------------------------------- stages
-#: The numbered stages of a spin run (0: the demo's simulation; 5: the CLI's report), for the progress events.
-_SPIN_STAGES = {"simulate": 0, "tracks": 1, "spin": 2, "points": 3, "accuracy": 4, "report": 5}
+#: The numbered stages of a spin run (0: the demo's simulation), for the progress events.
+_SPIN_STAGES = {"simulate": 0, "tracks": 1, "spin": 2, "points": 3, "accuracy": 4}
 
 
 def _sayer(progress: Progress | None):
     """``say(stage, text)``: a message event of the spin pipeline."""
     def say(stage: str, text: str) -> None:
-        report(progress, "spin", stage, _SPIN_STAGES[stage], max(_SPIN_STAGES.values()), message=text)
+        report(progress, "spin", stage, _SPIN_STAGES[stage], len(STAGES), message=text)
 
     return say
 
 
-def _job_hash(job: SpinJob) -> str:
-    d = job.model_dump(exclude={"adjust", "known", "scale", "truth", "base_dir"})
+#: The stages of a spin run on the one runner (:class:`monostereo.pipeline.stages.StageRunner`),
+#: records in ``OUT/stages/NN_name``; a run resumes from stage 2 (``--from 2``, the default:
+#: the tracks are reused when their inputs are unchanged) or reruns all (``--from 1``).
+STAGES = ((1, "tracks"), (2, "spin"), (3, "points"), (4, "accuracy"))
+
+
+@dataclass
+class TracksRecord:
+    """Stage 1: SIFT tracks ``colrow`` (n_frames, N, 2) px (NaN: absent), features per frame."""
+
+    colrow: np.ndarray
+    n_features: np.ndarray
+
+
+@dataclass
+class SpinRecord:
+    """Stage 2: the spin (``02_spin.json``), the tracks of the solution (re-measured, px) and the
+    01 track of each."""
+
+    spin: dict
+    colrow: np.ndarray
+    track_source: np.ndarray
+
+
+@dataclass
+class PointsRecord:
+    """Stage 3: the body points without flags (body frame, m) and the share of tracks they are."""
+
+    xyz: np.ndarray
+    points: int
+    tracks: int
+
+
+@dataclass
+class AccuracyRecord:
+    """Stage 4: the score against the truth (``04_accuracy.json``; None without a truth file)."""
+
+    accuracy: dict | None = None
+
+
+_RECORDS = {"tracks": TracksRecord, "spin": SpinRecord, "points": PointsRecord, "accuracy": AccuracyRecord}
+
+
+def stage_digests(job: SpinJob) -> dict[str, str]:
+    """The inputs digest of every spin stage (chained): stage 1 reads the camera, the frames
+    (by content) and ``[matching]`` but its ``refine_*`` keys; stage 2 the rest of the job;
+    stage 4 the truth file (by content)."""
+    d = job.model_dump(mode="json", exclude={"adjust", "known", "scale", "truth", "base_dir"})
     for k in [k for k in d["matching"] if k.startswith("refine_")]:
         del d["matching"][k]  # the re-measurement comes after stage 01
-    for f, fr in zip(d["frames"], job.frames):
-        p = job.resolve(fr.image)
-        f["mtime"] = p.stat().st_mtime_ns if p.exists() else None
-    return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+    tracks = [d, [file_digest(job.resolve(fr.image)) for fr in job.frames]]
+    rest = job.model_dump(mode="json", exclude={"base_dir", "truth"})
+    truth = None if job.truth is None else [job.truth, file_digest(job.resolve(job.truth))]
+    return chained_digests(STAGES, {"tracks": tracks, "spin": rest, "accuracy": truth})
 
 
 def _frames_and_masks(job: SpinJob, camera: Camera) -> tuple[list, list]:
@@ -399,16 +448,9 @@ def _frames_and_masks(job: SpinJob, camera: Camera) -> tuple[list, list]:
     return images, masks
 
 
-def _tracks_stage(job: SpinJob, camera: Camera, out: Path, say) -> np.ndarray:
+def _tracks_stage(job: SpinJob, camera: Camera, say) -> TracksRecord:
     from monostereo.match.tracks import match_tracks
 
-    path = out / "01_tracks.npz"
-    h = _job_hash(job)
-    if path.exists():
-        with np.load(path) as z:
-            if str(z["job_hash"]) == h:
-                say("tracks", "reused")
-                return z["colrow"]
     images, masks = _frames_and_masks(job, camera)
     mc = job.matching
     opts = dict(camera=camera, masks=masks, max_gap=mc.max_gap, min_length=2,
@@ -421,11 +463,14 @@ def _tracks_stage(job: SpinJob, camera: Camera, out: Path, say) -> np.ndarray:
         # bundle adjustment, so match without the epipolar filter.
         say("tracks", f"the epipolar filter found no model ({exc}); matching without it (ratio + mutual test only)")
         tr = match_tracks(images, filter="none", **opts)
+    say("tracks", f"{len(tr)} tracks, features per frame {list(tr.n_features)}")
+    return TracksRecord(np.asarray(tr.colrow, dtype=float), np.asarray(tr.n_features, dtype=np.int64))
+
+
+def _write_tracks(path: Path, rec: TracksRecord, digest: str) -> None:
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
-            np.savez(f, colrow=tr.colrow, n_features=np.array(tr.n_features), job_hash=np.array(h))
-    say("tracks", f"{len(tr)} tracks, features per frame {list(tr.n_features)}")
-    return tr.colrow
+            np.savez(f, colrow=rec.colrow, n_features=rec.n_features, inputs=np.array(digest))
 
 
 #: The entries a spin run writes in its output folder (the demo adds DEMO_PRODUCTS).
@@ -439,12 +484,12 @@ def _spin_folder(out_dir, overwrite: bool, *, demo: bool = False):
 
     # the folder may hold the job and its frames (the demo writes them there): other files
     # are allowed, those of the products' names are not (unless overwrite)
-    return OutputFolder(out_dir, command="spin", overwrite=overwrite, allow_foreign=True,
+    return OutputFolder(out_dir, command="spin", overwrite=overwrite, allow_foreign=True, internal=("stages",),
                         products=SPIN_PRODUCTS + (DEMO_PRODUCTS if demo else ()), keep=() if demo else DEMO_PRODUCTS)
 
 
 def run_spin(job: SpinJob | str | os.PathLike, out_dir, *, progress: Progress | None = None,
-             finish: Callable[[Path], None] | None = None, overwrite: bool = False) -> dict:
+             finish: Callable[[Path], None] | None = None, overwrite: bool = False, start: int | None = None) -> dict:
     """Run every stage of a spin job; returns the summary (also written to ``summary.json``).
 
     Parameters
@@ -452,8 +497,8 @@ def run_spin(job: SpinJob | str | os.PathLike, out_dir, *, progress: Progress | 
     job : SpinJob or path of a TOML job
     out_dir : path
         Output directory (created; :class:`monostereo.io.atomic.OutputFolder`: locked, the
-        products switched in together with ``products.json``; the tracks of the previous
-        run are reused when the job is the same).
+        products switched in together with ``products.json``; the stage records in
+        ``OUT/stages``).
     progress : callable, optional
         ``progress(ProgressEvent)`` (:mod:`monostereo.pipeline.stages`): a message per stage
         result (stages 1 tracks, 2 spin, 3 points, 4 accuracy).
@@ -461,40 +506,126 @@ def run_spin(job: SpinJob | str | os.PathLike, out_dir, *, progress: Progress | 
         Called with the run folder before the switch, to add files (the report).
     overwrite : bool
         Replace files of the products' names that spin did not write.
+    start : {None, 1, 2}
+        ``--from``: 1 reruns every stage; 2 reuses the tracks of the last run when their
+        inputs are unchanged (an error without a record); None (default): as 2, but a missing
+        record makes stage 1 run.
 
     Convention: module docstring; points in the body frame (= lab frame at frame 0), m.
     """
     if not isinstance(job, SpinJob):
         job = load_spin_job(job)
     with _spin_folder(out_dir, overwrite) as folder:
-        folder.carry(["01_tracks.npz", "02_tracks.npz"])
-        summary = _run_spin_in(job, folder.run_dir, progress=progress)
+        summary = _run_spin_in(job, folder, progress=progress, start=start)
         if finish is not None:
             finish(folder.run_dir)
         folder.commit()
     return summary
 
 
-def _run_spin_in(job: SpinJob, out_dir, *, progress: Progress | None = None) -> dict:
-    """The stages of :func:`run_spin`, written into ``out_dir`` (the run folder)."""
-    from monostereo.io.cloud import write_ply
-    from monostereo.spin.estimate import reconstruct_spin
-
+def _run_spin_in(job: SpinJob, folder, *, progress: Progress | None = None, start: int | None = None) -> dict:
+    """The stages of :func:`run_spin` on the stage runner: records in ``folder.out/stages``,
+    products written into ``folder.run_dir``."""
     if not isinstance(job, SpinJob):
         job = load_spin_job(job)
     say = _sayer(progress)
-    out = Path(out_dir)
+    out = Path(folder.run_dir)
     out.mkdir(parents=True, exist_ok=True)
     camera = camera_from_config(job.camera)
     if camera.pixel_pitch is None or camera.image_size is None:
         raise ConfigError("camera: a spin job needs pixel_pitch_um and image_size_px (the tracks are in pixels)")
+    if start not in (None, 1, 2):
+        raise ConfigError(f"--from {start!r}: a spin run resumes from stage 1 (tracks) or 2 (spin; the tracks reused "
+                          "when their inputs are unchanged)")
     cpose = job.camera_pose.pose()
     kl_frame = _known_length_frame(job, camera)
     times = [f.time_s for f in job.frames]
     times = None if any(t is None for t in times) else np.array(times)
-    colrow = _tracks_stage(job, camera, out, say)
+    digests = stage_digests(job)
+    with StageRunner(folder.out, command="spin", stages=STAGES, classes=_RECORDS, digests=digests,
+                     start=2 if start is None else start, missing="rerun" if start is None else "error",
+                     progress=progress) as runner:
+        summary = _spin_stages(job, camera, cpose, kl_frame, times, runner, folder, out, say)
+    runner.announce()
+    summary = {**summary, "stages": runner.summary()}
+    atomic_write_text(out / "summary.json", json.dumps(json_ready(summary), indent=2))
+    return json_ready(summary)
+
+
+def _spin_stages(job: SpinJob, camera: Camera, cpose: Pose, kl_frame, times, runner, folder, out: Path, say) -> dict:
+    from monostereo.io.cloud import write_ply
+
+    if "tracks" in runner.reused:
+        folder.carry(["01_tracks.npz"])  # the product of the reused stage, unchanged
+        if not (out / "01_tracks.npz").exists():
+            _write_tracks(out / "01_tracks.npz", runner.records["tracks"], runner.digests["tracks"])
+    tracks = runner.run("tracks", lambda: _tracks_stage(job, camera, say))
+    if "tracks" in runner.rerun:
+        _write_tracks(out / "01_tracks.npz", tracks, runner.digests["tracks"])
+    colrow = tracks.colrow
     if kl_frame is not None:
         _check_near_tracks(job, colrow, kl_frame)
+    st: dict = {}
+    runner.run("spin", lambda: _spin_stage(job, camera, cpose, kl_frame, times, colrow, say, out, st))
+    sol, xy, track_source, axis_check, precession, scale = (st[k] for k in ("sol", "xy", "track_source", "axis_check",
+                                                                           "precession", "scale"))
+    spin, source = st["spin"], scale["source"]
+    inter = sol.intersection
+    good = inter.ok
+
+    def points() -> PointsRecord:
+        write_ply(out / "03_points.ply", inter.xyz[good],
+                  sigma=inter.covariance[good] if inter.covariance is not None else None,
+                  miss=inter.miss_distance[good], angle=inter.angle[good],
+                  track=track_source[sol.track_index[good]].astype(np.int32))
+        say("points", f"{int(good.sum())} of {len(good)} tracks intersected without flags")
+        return PointsRecord(np.ascontiguousarray(inter.xyz[good]), int(good.sum()), int(len(good)))
+
+    runner.run("points", points)
+    sig = inter.sigma_xyz[good] if inter.covariance is not None else None
+    a = sol.adjustment
+    known = sol.motion.scale_known
+    summary = {
+        "frames": len(job.frames), "tracks": int(colrow.shape[1]), "points": int(good.sum()),
+        "rate_rad_s": sol.motion.spin_rate, "rate_sigma_rad_s": None if a is None else a.sigma_rate,
+        "spin_rate_deg_s": spin["motion"]["spin_rate_deg_s"], "axis_direction": spin["motion"]["axis_direction"],
+        "axis_point_m": spin["motion"]["axis_point_m"] if known else None,
+        "axis_point_units_of_L": None if known else spin["motion"]["axis_point_m"],
+        "L_m": sol.motion.L, "scale_known": known, "scale_source": source,
+        "scale_sigma_rel": scale["scale_sigma_rel"], "L_sigma_m": scale["L_sigma_m"],
+        "known_length": scale["known_length"],
+        "rms_px": None if sol.adjustment is None else sol.adjustment.rms_px,
+        "median_sigma_m": None if sig is None else float(np.median(np.linalg.norm(sig, axis=1))),
+        "paper_base_scale_error": sol.paper_base[0]["scale_error"] if sol.paper_base else None,
+        "fixed_axis_consistent": None if axis_check is None else axis_check["consistent"],
+        "fixed_axis_check": axis_check,
+        "precession": precession,
+    }
+
+    def accuracy() -> AccuracyRecord:
+        if job.truth is None:
+            return AccuracyRecord(None)
+        acc = json_ready(spin_accuracy(sol, camera, cpose, json.loads(job.resolve(job.truth).read_text()), xy=xy))
+        atomic_write_text(out / "04_accuracy.json", json.dumps(acc, indent=2))
+        say("accuracy", "written")
+        return AccuracyRecord(acc)
+
+    acc = runner.run("accuracy", accuracy).accuracy
+    if acc is not None:
+        summary["accuracy"] = {k: acc[k] for k in ("axis_direction_error_deg", "axis_offset_m", "spin_rate_error_deg_s",
+                                                   "spin_rate_error_percent")}
+        summary["accuracy"].update({"point_error_rms_m": acc["points"]["error_rms_m"],
+                                    "point_error_median_m": acc["points"]["error_median_m"],
+                                    "surface_offset_median_m": acc["points"]["surface_offset_median_m"]})
+        summary["paper_base_check"] = acc["paper_base_pair"]
+    return summary
+
+
+def _spin_stage(job: SpinJob, camera: Camera, cpose: Pose, kl_frame, times, colrow, say, out: Path, st: dict) -> SpinRecord:
+    """Stage 2: the spin from the tracks (closed form, adjustment, re-measurement rounds, the
+    known length); writes ``02_spin.json`` (and ``02_tracks.npz``); its objects go to ``st``."""
+    from monostereo.spin.estimate import reconstruct_spin
+
     ok = np.all(np.isfinite(colrow), axis=2)
     xy = np.full(colrow.shape, np.nan)
     xy[ok] = camera.photo_from_pixel(colrow[ok])
@@ -573,42 +704,13 @@ def _run_spin_in(job: SpinJob, out_dir, *, progress: Progress | None = None) -> 
                               "sigma_rate_deg_s": None if a.sigma_rate is None else math.degrees(a.sigma_rate),
                               "observations_kept": int(a.inlier.sum()), "evaluations": a.n_iterations}
     atomic_write_text(out / "02_spin.json", json.dumps(json_ready(spin), indent=2))
-    inter = sol.intersection
-    good = inter.ok
-    write_ply(out / "03_points.ply", inter.xyz[good], sigma=inter.covariance[good] if inter.covariance is not None else None,
-              miss=inter.miss_distance[good], angle=inter.angle[good], track=track_source[sol.track_index[good]].astype(np.int32))
-    say("points", f"{int(good.sum())} of {len(good)} tracks intersected without flags")
-    sig = inter.sigma_xyz[good] if inter.covariance is not None else None
-    a = sol.adjustment
-    known = sol.motion.scale_known
-    summary = {
-        "frames": len(job.frames), "tracks": int(colrow.shape[1]), "points": int(good.sum()),
-        "rate_rad_s": sol.motion.spin_rate, "rate_sigma_rad_s": None if a is None else a.sigma_rate,
-        "spin_rate_deg_s": spin["motion"]["spin_rate_deg_s"], "axis_direction": spin["motion"]["axis_direction"],
-        "axis_point_m": spin["motion"]["axis_point_m"] if known else None,
-        "axis_point_units_of_L": None if known else spin["motion"]["axis_point_m"],
-        "L_m": sol.motion.L, "scale_known": known, "scale_source": source,
-        "scale_sigma_rel": scale["scale_sigma_rel"], "L_sigma_m": scale["L_sigma_m"],
-        "known_length": scale["known_length"],
-        "rms_px": None if sol.adjustment is None else sol.adjustment.rms_px,
-        "median_sigma_m": None if sig is None else float(np.median(np.linalg.norm(sig, axis=1))),
-        "paper_base_scale_error": sol.paper_base[0]["scale_error"] if sol.paper_base else None,
-        "fixed_axis_consistent": None if axis_check is None else axis_check["consistent"],
-        "fixed_axis_check": axis_check,
-        "precession": precession,
-    }
-    if job.truth is not None:
-        acc = spin_accuracy(sol, camera, cpose, json.loads(job.resolve(job.truth).read_text()), xy=xy)
-        atomic_write_text(out / "04_accuracy.json", json.dumps(json_ready(acc), indent=2))
-        summary["accuracy"] = {k: acc[k] for k in ("axis_direction_error_deg", "axis_offset_m", "spin_rate_error_deg_s",
-                                                   "spin_rate_error_percent")}
-        summary["accuracy"].update({"point_error_rms_m": acc["points"]["error_rms_m"],
-                                    "point_error_median_m": acc["points"]["error_median_m"],
-                                    "surface_offset_median_m": acc["points"]["surface_offset_median_m"]})
-        summary["paper_base_check"] = acc["paper_base_pair"]
-        say("accuracy", "written")
-    atomic_write_text(out / "summary.json", json.dumps(json_ready(summary), indent=2))
-    return json_ready(summary)
+    st.update(sol=sol, xy=xy, track_source=track_source, axis_check=axis_check, precession=precession, scale=scale,
+              spin=spin)
+    # the tracks of the solution (re-measured or the 01 tracks), in pixels
+    ok = np.all(np.isfinite(xy), axis=2)
+    px = np.full(xy.shape, np.nan)
+    px[ok] = camera.pixel_from_photo(xy[ok])
+    return SpinRecord(json_ready(spin), px, np.asarray(track_source, dtype=np.int64))
 
 
 def _refine_stage(job: SpinJob, camera: Camera, cpose: Pose, sol, colrow: np.ndarray, times, say, out: Path):
@@ -834,7 +936,7 @@ def spin_demo(out_dir, *, n_frames: int = 12, size_px: int = 320, samples: int =
         raise InputError(validation_message(exc, "demo scene")) from None
     with _spin_folder(out_dir, overwrite, demo=True) as folder:
         job = simulate_spin(scene, folder.run_dir, progress=progress)
-        summary = _run_spin_in(load_spin_job(job), folder.run_dir, progress=progress)
+        summary = _run_spin_in(load_spin_job(job), folder, progress=progress)
         if finish is not None:
             finish(folder.run_dir)
         folder.commit()

@@ -24,6 +24,7 @@ import hashlib
 import json
 import os
 import shutil
+import time
 import zlib
 from pathlib import Path
 from collections.abc import Callable
@@ -36,7 +37,7 @@ from monostereo.errors import DataError
 from monostereo.io.jsonable import json_ready, plain_data
 
 __all__ = ["ProgressEvent", "Progress", "report", "json_ready", "stage_dir", "save_stage", "load_stage", "clear_stages_from", "inputs_digest",
-           "recorded_inputs"]
+           "recorded_inputs", "file_digest", "chained_digests", "StageRunner"]
 
 T = TypeVar("T")
 
@@ -242,3 +243,147 @@ def clear_stages_from(out_dir, number: int) -> None:
         head = d.name.split("_", 1)[0]
         if d.is_dir() and head.isdigit() and int(head) >= number:
             shutil.rmtree(d)
+
+
+# --------------------------------------------------------------------------- the runner
+def file_digest(path) -> str:
+    """SHA-256 (hex) of a file's bytes, ``"missing"`` when it cannot be read (an input digest part)."""
+    from monostereo.io.atomic import sha256_of
+
+    try:
+        return sha256_of(Path(path))
+    except OSError:
+        return "missing"
+
+
+def chained_digests(stages, parts: dict) -> dict[str, str]:
+    """``{name: digest}``: each stage's digest covers its own input ``parts[name]`` and the
+    digest of the stage before it (so a changed input reruns every later stage)."""
+    out, previous = {}, ""
+    for _k, name in stages:
+        previous = out[name] = inputs_digest(name, parts.get(name), previous)
+    return out
+
+
+class StageRunner:
+    """Runs the declared stages of a pipeline over records in ``OUT/stages`` (one runner for
+    reconstruct's semantics in every pipeline: simulate, spin).
+
+    A stage before ``start`` is reused (its record read, CRC- and SHA-checked) only when the
+    digest of its inputs is the recorded one; otherwise the run resumes from it. A missing
+    record before ``start`` is an error naming ``--from`` (``missing="error"``, the semantics
+    of an explicit ``--from``) or makes the stage rerun (``missing="rerun"``, a pipeline's
+    implicit resume). Every stage from there on runs through :meth:`run`: progress events at
+    its start and end (and a ``reused`` message for each reused stage), its wall time, and its
+    record written by one background thread in stage order while the next stage computes.
+
+    Parameters
+    ----------
+    out_dir : path
+        The folder holding ``stages/``.
+    command : str
+        The pipeline, for the progress events.
+    stages : sequence of (int, str)
+        The stages in order: number (1-based) and name.
+    classes : dict
+        The record dataclass of every stage, by name.
+    digests : dict
+        The inputs digest of every stage, by name (:func:`chained_digests`).
+    start : int
+        The first stage to run (``--from``).
+    missing : {"error", "rerun"}
+    progress : callable, optional
+        ``progress(ProgressEvent)``.
+    """
+
+    def __init__(self, out_dir, *, command: str, stages, classes: dict, digests: dict, start: int = 1,
+                 missing: str = "error", progress: Progress | None = None):
+        from monostereo.errors import ConfigError
+
+        self.out = Path(out_dir)
+        self.command = command
+        self.stages = [(int(k), str(n)) for k, n in stages]
+        self.numbers = {n: k for k, n in self.stages}
+        self.total = len(self.stages)
+        self.digests = dict(digests)
+        self.progress = progress
+        listed = ", ".join(f"{k} {n}" for k, n in self.stages)
+        if not (isinstance(start, int) and 1 <= start <= self.total):
+            raise ConfigError(f"--from {start!r}: give a stage number 1-{self.total} ({listed})")
+        self.requested = start
+        for k, name in self.stages:  # a stage before --from is reused only when its inputs are the same
+            if k >= start:
+                break
+            recorded = recorded_inputs(self.out, k, name)
+            if recorded is None and missing == "rerun":
+                start = k
+                break
+            if recorded is not None and recorded != self.digests[name]:  # (a missing record is an error below)
+                start = k
+                break
+        self.records: dict = {}
+        for k, name in self.stages:
+            if k < start:
+                self.records[name] = load_stage(self.out, k, name, classes[name])
+        clear_stages_from(self.out, start)
+        self.start = start
+        self.reused = [n for k, n in self.stages if k < start]
+        self.rerun = [n for k, n in self.stages if k >= start]
+        self.timings: dict[str, float] = {}
+        for name in self.reused:
+            report(progress, command, name, self.numbers[name], self.total, message="reused (inputs unchanged)")
+        from concurrent.futures import ThreadPoolExecutor
+
+        self._recorder = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"{command}-records")
+        self._saved: list = []
+
+    def __enter__(self) -> "StageRunner":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close(raise_errors=exc[0] is None)
+
+    def close(self, *, raise_errors: bool = True) -> None:
+        """Wait for the records being written (a failed write re-raised, unless an error is on its way)."""
+        self._recorder.shutdown(wait=True)
+        if raise_errors:
+            for f in self._saved:
+                f.result()
+
+    def reused_record(self, name: str):
+        """The record of a reused stage, or None when the stage runs."""
+        return self.records.get(name) if name in self.reused else None
+
+    def save(self, name: str, record) -> None:
+        """Write a stage's record (background thread, in order) with its inputs digest."""
+        self._saved.append(self._recorder.submit(save_stage, self.out, self.numbers[name], name, record,
+                                                 inputs=self.digests[name]))
+
+    def say(self, name: str, message: str) -> None:
+        """A message event of stage ``name``."""
+        report(self.progress, self.command, name, self.numbers.get(name, 0), self.total, message=message)
+
+    def run(self, name: str, fn, *, save: bool = True):
+        """Run stage ``name`` (``fn()`` returns its record) unless it is reused; returns the record."""
+        if name in self.reused:
+            return self.records[name]
+        k = self.numbers[name]
+        report(self.progress, self.command, name, k, self.total)
+        t0 = time.perf_counter()
+        rec = fn()
+        if save:
+            self.save(name, rec)
+        self.timings[name] = time.perf_counter() - t0
+        self.records[name] = rec
+        report(self.progress, self.command, name, k, self.total, seconds=self.timings[name])
+        return rec
+
+    def announce(self) -> None:
+        """A message event (stage ``stages``) naming the stages reused and those that reran."""
+        report(self.progress, self.command, "stages",
+               message=f"reused: {', '.join(self.reused) or 'none'}; rerun: {', '.join(self.rerun) or 'none'}")
+
+    def summary(self) -> dict:
+        """``resumed_from_stage``, ``requested_from_stage``, ``stages_reused``, ``stages_rerun``, ``timings_s``."""
+        return {"resumed_from_stage": self.start, "requested_from_stage": self.requested,
+                "stages_reused": list(self.reused), "stages_rerun": list(self.rerun), "timings_s": dict(self.timings)}

@@ -166,7 +166,7 @@ def cast_surface_rays(surface, origins, directions) -> tuple[np.ndarray, np.ndar
     if np.any(n == 0):
         raise InputError("a ray direction is zero: give non-zero directions")
     d = np.ascontiguousarray(d / n)
-    o = np.ascontiguousarray(o)
+    o = np.array(o, dtype=float, order="C")  # writable copies: one kernel specialisation for every caller
     t = np.empty(len(d))
     steps = np.empty(len(d), dtype=np.int32)
     cast_kernel(o, d, rs.kind, rs.params, *rs.grids, t, steps)
@@ -340,9 +340,10 @@ def render_surface(
     rad = np.empty(w * h)
     hit = np.empty(w * h)
     steps = np.empty(w * h, dtype=np.int32)
-    render_kernel(dirs, int(samples), np.ascontiguousarray(R_surface_from_camera, dtype=float),
-                  np.ascontiguousarray(centre, dtype=float), rs.kind, rs.params, *rs.grids,
-                  np.ascontiguousarray(sun_dir, dtype=float), bool(shadows), rad, hit, steps)
+    # writable C copies of the small arrays (a read-only pose array would compile a second specialisation)
+    render_kernel(dirs, int(samples), np.array(R_surface_from_camera, dtype=float, order="C"),
+                  np.array(centre, dtype=float, order="C"), rs.kind, rs.params, *rs.grids,
+                  np.array(sun_dir, dtype=float, order="C"), bool(shadows), rad, hit, steps)
     seconds = time.perf_counter() - start
     rad = rad.reshape(h, w)
     image = digitise(rad, noise=noise, bit_depth=bit_depth, seed=seed)

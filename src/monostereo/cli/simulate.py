@@ -6,22 +6,7 @@ from pathlib import Path
 
 import typer
 
-from monostereo.cli.common import fail, print_json, user_errors
-
-
-def _progress_bar(enabled: bool):
-    """A rich progress bar on stderr advancing per rendered frame; a no-op when disabled."""
-    from contextlib import nullcontext
-
-    if not enabled:
-        return nullcontext(None)
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    console = Console(stderr=True)
-    # Only on a terminal: in logs and pipes a live bar leaves blank lines before messages.
-    return Progress(TextColumn("rendering"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                    console=console, transient=True, disable=not console.is_terminal)
+from monostereo.cli.common import fail, print_json, progress_display, user_errors
 
 
 def register(app: typer.Typer) -> None:
@@ -38,6 +23,8 @@ def register(app: typer.Typer) -> None:
         strip: int = typer.Option(None, "--strip", help="With --default: a strip of N frames (2-16; drifting attitude, "
                                                          "frame 7's archived attitude 1 deg off) and its strip_job.toml."),
         overwrite: bool = typer.Option(False, "--overwrite", help="Accept an --out holding other files: replace only simulate's own products, leave the rest."),
+        from_: int = typer.Option(1, "--from", help="Resume: 2 reuses the frames of OUT/stages when the scene is unchanged "
+                                                    "(else they are rendered again); 1 renders everything."),
     ) -> None:
         """Render the frames of one camera on a moving spacecraft, with the truth.
 
@@ -62,21 +49,15 @@ def register(app: typer.Typer) -> None:
                 return
             typer.echo(f"wrote a strip of {strip} frames to {out}; its job: {job}")
             return
-        with _progress_bar(not (quiet or json_)) as bar:
-            task = bar.add_task("frames", total=None) if bar is not None else None
-
-            def progress(done: int, total: int) -> None:
-                if bar is not None:
-                    bar.update(task, completed=done, total=total)
-
+        with progress_display(not (quiet or json_)) as progress:
             if default:
                 manifest = simulate_default(out, size=1024 if size is None else size, seed=seed, progress=progress,
-                                            overwrite=overwrite)
+                                            overwrite=overwrite, start=from_)
             else:
                 cfg = load_scene(scene)
                 if size is not None:
                     cfg = with_image_size(cfg, size)
-                manifest = run_scene(cfg, out, seed=seed, progress=progress, overwrite=overwrite)
+                manifest = run_scene(cfg, out, seed=seed, progress=progress, overwrite=overwrite, start=from_)
         summary = manifest.summary()
         if json_:
             print_json(summary)

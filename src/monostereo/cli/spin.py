@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from monostereo.cli.common import fail, print_json, user_errors
+from monostereo.cli.common import fail, print_json, progress_display, user_errors
 
 
 def register(app: typer.Typer) -> None:
@@ -24,6 +24,8 @@ def register(app: typer.Typer) -> None:
         report: bool = typer.Option(True, "--report/--no-report", help="Write 05_report.png (4 panels)."),
         json_: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
         overwrite: bool = typer.Option(False, "--overwrite", help="Replace files of the products' names that spin did not write."),
+        from_: int = typer.Option(None, "--from", help="Resume: 1 reruns every stage; 2 reuses the tracks of OUT/stages "
+                                                       "(inputs unchanged). Default: 2 when the record is there."),
     ) -> None:
         """Estimate the spin axis and rate from SIFT tracks, intersect the body points, score.
 
@@ -35,10 +37,8 @@ def register(app: typer.Typer) -> None:
         neither everything is in units of L.
         """
         from monostereo.pipeline.spin import run_spin, spin_demo
+        from monostereo.pipeline.stages import ProgressEvent
 
-        def say(msg: str) -> None:
-            if not json_:
-                typer.echo(msg, err=True)
 
         if demo == (job is not None):
             fail("give either a JOB file or --demo (not both, not neither)")
@@ -57,13 +57,14 @@ def register(app: typer.Typer) -> None:
             first = spin_job.resolve(spin_job.frames[0].image)
             written.append(write_spin_report(run_dir, frame0=read_image(first) if first.exists() else None))
 
-        if demo:
-            summary = spin_demo(out, n_frames=frames, size_px=size, samples=samples, seed=seed, exposure=exposure,
-                                progress=say, finish=finish, overwrite=overwrite)
-        else:
-            summary = run_spin(job, out, progress=say, finish=finish, overwrite=overwrite)
-        if written:
-            say(f"05 report: {out / written[0].name}")
+        with progress_display(not json_) as progress:
+            if demo:
+                summary = spin_demo(out, n_frames=frames, size_px=size, samples=samples, seed=seed, exposure=exposure,
+                                    progress=progress, finish=finish, overwrite=overwrite)
+            else:
+                summary = run_spin(job, out, progress=progress, finish=finish, overwrite=overwrite, start=from_)
+            if written and progress is not None:
+                progress(ProgressEvent("spin", "report", message=str(out / written[0].name)))
         if json_:
             print_json(summary)
             return

@@ -55,7 +55,7 @@ from monostereo.geometry.pose import depth, ground_pixel, poses_from_arrays, pro
 from monostereo.io.reconstruct_inputs import ReconstructInputs, check_station_order, product_frame_of, reconstruct_inputs
 from monostereo.io.reconstruct_job import ReconstructJob, load_reconstruct_job
 from monostereo.match.rectify import depth_range_from_heights
-from monostereo.pipeline.stages import clear_stages_from, inputs_digest, load_stage, recorded_inputs, save_stage
+from monostereo.pipeline.stages import Progress, clear_stages_from, inputs_digest, load_stage, recorded_inputs, report, save_stage
 from monostereo.planet.product_frame import ProductFrame
 from monostereo.products.dem import axis_sigmas
 
@@ -768,7 +768,7 @@ class ReconstructionResult:
     records: dict = field(default_factory=dict, repr=False)
 
 
-ProgressFn = Callable[[int, int, str, float | None], None]
+ProgressFn = Progress  # progress(ProgressEvent): pipeline.stages
 
 
 def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = None,
@@ -787,8 +787,8 @@ def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = N
         :func:`stage_digests`) is rerun, with every stage after it; the summary names the
         stages reused and rerun.
     progress : callable, optional
-        ``progress(stage, n_stages, name, seconds)``: ``seconds`` None when a stage starts,
-        its duration when it ends.
+        ``progress(ProgressEvent)`` (:mod:`monostereo.pipeline.stages`) when a stage starts
+        and when it ends (``seconds``: its duration).
     overwrite : bool
         Accept an output folder holding files reconstruct did not write
         (:class:`monostereo.io.atomic.OutputFolder`; they are left alone).
@@ -874,16 +874,14 @@ def _run_stages(job, inputs: ReconstructInputs, out: Path, folder, start: int, p
         saved.append(recorder.submit(save_stage, out, k, name, rec, inputs=digests[name]))
 
     def run(k: int, name: str, fn, save_record: bool = True):
-        if progress:
-            progress(k, n, name, None)
+        report(progress, "reconstruct", name, k, n)
         t0 = time.perf_counter()
         rec = fn()
         if save_record:
             save(k, name, rec)
         timings[name] = time.perf_counter() - t0
         records[name] = rec
-        if progress:
-            progress(k, n, name, timings[name])
+        report(progress, "reconstruct", name, k, n, seconds=timings[name])
         return rec
 
     # the product files are written by two threads while the report renders (it reads only the

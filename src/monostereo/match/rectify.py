@@ -508,7 +508,7 @@ def rectify_pair(
 
     K = camera.camera_matrix_px()
     f_px = 0.5 * (K[0, 0] + K[1, 1])
-    pitch = camera.pixel_pitch[0]
+    pitch = camera.pitch_m  # the rectified camera's square pixels (any length: f and x0, y0 scale with it)
     # normalised coordinates (u, v) = (x / -z, y / -z) of the frame edges in the rectified frame
     uv = []
     for pose in (pose1, pose2):

@@ -5,7 +5,8 @@ with chord c a position error dD of D perpendicular to the chord moves alpha by 
 ``8 dD / c`` (1 cm on a 10 km chord: 8e-6 rad). The images carry independent information on
 the relative rotation of the two frames: a wrong tilt leaves a y-parallax ``x y dalpha / f``
 in every tie point. :func:`refine_poses` combines both in one least-squares adjustment
-(``scipy.optimize.least_squares``, method "trf", sparse Jacobian pattern ``jac_sparsity``):
+(Levenberg-Marquardt on the normal equations reduced over the points by the Schur complement,
+the shared solver :mod:`monostereo.geometry.lsq`; central-difference Jacobians):
 
 unknowns
     the tilt correction ``dalpha`` of frame 2 (mode ``"tilt"``), or its full exterior
@@ -41,12 +42,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from monostereo.errors import ConvergenceError, DataError, InputError
 from monostereo.geometry.camera import Camera
+from monostereo.geometry.lsq import back_substitute, levenberg_marquardt, point_normals, schur_reduce, solve_reduced
 from monostereo.geometry.pose import Pose, as_pose_list
 from monostereo.geometry.rotation import opk_from_rotation
 
@@ -209,7 +209,7 @@ class Refinement:
         Reprojection RMS per frame (pixels if the camera has a pixel grid, else m / sigma).
     n_points, n_outliers : int
     nfev : int
-        Function evaluations of the final solve.
+        Residual evaluations of the final solve (one per tried Levenberg-Marquardt step).
     """
 
     poses: list
@@ -342,7 +342,8 @@ def refine_poses(
         A tie point whose largest normalised residual (residual / sigma) after a robust
         first solve exceeds this is dropped before the final solve.
     max_nfev : int, optional
-        Limit on function evaluations per solve.
+        Limit on the Levenberg-Marquardt iterations per solve (default 100; each is one
+        linearisation and one or more evaluations).
 
     Returns
     -------
@@ -475,113 +476,98 @@ def refine_poses(
             "check the matcher settings (more features, wider search) or switch refinement off"
         )
 
-    pix = camera.pixel_pitch[0] if camera.pixel_pitch is not None else None
+    pix = np.asarray(camera.pixel_pitch, float) if camera.pixel_pitch is not None else None  # per axis (col, row)
 
-    def build(sel: np.ndarray):
-        """Residual function, sparsity pattern and row bookkeeping for the points ``sel``."""
-        idx = np.flatnonzero(sel)
-        n = idx.size
-        obs = observed[:, idx]
-        X0 = start[idx]
-        meas = xy[:, idx]
-        row_frame, row_point = np.nonzero(obs)
-        n_obs = row_frame.size
-        m = 2 * n_obs + prior_rows.size
-        rows, cols = [], []
-        for half in (0, 1):
-            rr = 2 * np.arange(n_obs) + half
-            for c in range(3):
-                rows.append(rr)
-                cols.append(n_pose + 3 * row_point + c)
-            for k in range(n_pose):  # through the decoupling G every observation sees every pose unknown
-                rows.append(rr)
-                cols.append(np.full(n_obs, k))
-        rows.append(2 * n_obs + np.arange(prior_rows.size))
-        cols.append(prior_rows)
-        rows, cols = np.concatenate(rows), np.concatenate(cols)
-        pattern = sp.csr_matrix((np.ones(rows.size, np.int8), (rows, cols)), shape=(m, n_pose + 3 * n))
-        w = 1.0 / sig_img
+    w_img = 1.0 / sig_img
+    prior_w = np.zeros(n_pose)
+    prior_w[prior_rows] = 1.0 / free_sigma[prior_rows]
+    rng_m = float(np.median(np.linalg.norm(start[keep] - poses[0].position, axis=1)))
+    hx = 1e-6 * rng_m  # central-difference steps: points and positions (m), angles (rad)
+    hp = np.array([1e-7 if targets[0][1] >= 3 else hx for targets in index])
 
-        def raw(p_pose, X):
+    class _Bundle:
+        """The tie points ``sel``: normalised residuals, their normal equations (shared Schur solver)."""
+
+        def __init__(self, sel: np.ndarray):
+            idx = np.flatnonzero(sel)
+            self.n = idx.size
+            self.obs = observed[:, idx]
+            self.meas = xy[:, idx]
+            self.row_frame, self.row_point = np.nonzero(self.obs)
+            self.n_obs = self.row_frame.size
+            self.block = np.zeros(self.n_obs, np.int64)  # every observation sees every pose unknown
+            self.nfev = 0
+
+        def raw(self, p_pose, X) -> np.ndarray:
             q = corrections(p_pose)
-            res = np.empty((n_frames, n, 2))
+            res = np.empty((n_frames, self.n, 2))
             for f in range(n_frames):
                 S, R = _apply(poses[f], q[f], F)
-                res[f] = (camera.photo_from_camera((X - S) @ R) - meas[f]) * w[f]
-            return np.where(obs[..., None], res, 0.0)
+                res[f] = (camera.photo_from_camera((X - S) @ R) - self.meas[f]) * w_img[f]
+            return res
 
-        # Decoupling: X = X0 + G dp + dX, with G = d(optimal point)/d(pose unknowns) at the
-        # start (a per-point Gauss-Newton step). This linear change of variables leaves the
-        # estimate and the marginal covariance of dp unchanged but removes the strong
-        # coupling of the tilt with every depth, so the trust-region solver converges fast.
-        zero = np.zeros(n_pose)
-        hx = 1e-6 * rng_m
-        Jx = np.stack(
-            [(raw(zero, X0 + hx * e) - raw(zero, X0 - hx * e)) / (2 * hx) for e in np.eye(3)], axis=-1
-        )  # (n_frames, n, 2, 3)
-        Jp = []
-        for k, targets in enumerate(index):
-            hp = 1e-7 if targets[0][1] >= 3 else 1e-6 * rng_m
-            e = np.zeros(n_pose)
-            e[k] = hp
-            Jp.append((raw(e, X0) - raw(-e, X0)) / (2 * hp))
-        Jp = np.stack(Jp, axis=-1)  # (n_frames, n, 2, k)
-        Jx_ = np.moveaxis(Jx, 1, 0).reshape(n, 2 * n_frames, 3)
-        Jp_ = np.moveaxis(Jp, 1, 0).reshape(n, 2 * n_frames, n_pose)
-        N_ = np.einsum("nri,nrj->nij", Jx_, Jx_)
-        # a relative ridge of 1e-12 keeps a (near-)degenerate point from stopping the solve
-        N_ = N_ + 1e-12 * np.trace(N_, axis1=1, axis2=2)[:, None, None] * np.eye(3) + 1e-300 * np.eye(3)
-        G = -np.linalg.solve(N_, np.einsum("nri,nrk->nik", Jx_, Jp_))  # (n, 3, k)
+        def fun(self, state) -> np.ndarray:
+            """Observation residuals (row pairs in (frame, point) order), then the priors."""
+            p_pose, X = state
+            self.nfev += 1
+            res = self.raw(p_pose, X)[self.row_frame, self.row_point].ravel()
+            return np.concatenate([res, p_pose[prior_rows] / free_sigma[prior_rows]])
 
-        def fun(p):
-            X = X0 + G @ p[:n_pose] + p[n_pose:].reshape(n, 3)
-            res = raw(p[:n_pose], X)
-            out = res[row_frame, row_point].ravel()
-            return np.concatenate([out, p[prior_rows] / free_sigma[prior_rows]])
+        def cost(self, state):
+            r = self.fun(state)
+            return float(r @ r), None
 
-        fun.G = G
-        fun.points = lambda p: X0 + G @ p[:n_pose] + p[n_pose:].reshape(n, 3)
-        return fun, pattern, row_frame, row_point, n_obs
+        def normals(self, state, _aux=None):
+            p_pose, X = state
+            rf, rp = self.row_frame, self.row_point
+            Jx = np.stack([(self.raw(p_pose, X + hx * e) - self.raw(p_pose, X - hx * e))[rf, rp] / (2 * hx)
+                           for e in np.eye(3)], axis=-1)  # (M, 2, 3)
+            Jp = np.stack([(self.raw(p_pose + h * e, X) - self.raw(p_pose - h * e, X))[rf, rp] / (2 * h)
+                           for h, e in zip(hp, np.eye(n_pose))], axis=-1)  # (M, 2, k)
+            r = self.raw(p_pose, X)[rf, rp]
+            Ub, gb, V, g_pt, W = point_normals(Jp, Jx, r, self.block, rp, 1, self.n)
+            U, g = Ub[0], gb[0]
+            U[np.diag_indices(n_pose)] += prior_w**2
+            g = g + prior_w**2 * p_pose
+            return U, g, V, g_pt, W
 
-    def solve(problem, x0: np.ndarray, loss: str):
-        fun, pattern = problem[:2]
-        try:
-            result = least_squares(
-                fun, x0, jac_sparsity=pattern, method="trf", tr_solver="lsmr", loss=loss,
-                x_scale=np.concatenate([pose_scale, np.full(x0.size - n_pose, point_scale)]),
-                max_nfev=max_nfev, xtol=1e-9, ftol=1e-9, gtol=1e-9,
-            )
-        except (ValueError, np.linalg.LinAlgError) as exc:  # pragma: no cover - defensive
-            raise ConvergenceError(f"refinement least squares failed: {exc}") from exc
-        if result.status < 0 or not np.all(np.isfinite(result.x)):
-            raise ConvergenceError(f"refinement did not converge: {result.message}")
-        return result
+        def step(self, state, system, lam):
+            U, g, V, g_pt, W = system
+            Sm, rhs, Vinv, _ = schur_reduce(U, g, V, g_pt, W, self.block, self.row_point, 1, lam)
+            dp = solve_reduced(Sm, rhs)
+            if dp is None:
+                return None
+            dX = back_substitute(dp, g_pt, W, Vinv, self.block, self.row_point, 1)
+            return state[0] + dp, state[1] + dX
+
+        def solve(self, state):
+            self.nfev = 0
+            try:
+                state, _, _, _ = levenberg_marquardt(state, self.cost, self.normals, self.step,
+                                                     max_iterations=max_nfev or 100, tolerance=1e-12)
+            except (ValueError, np.linalg.LinAlgError) as exc:  # pragma: no cover - defensive
+                raise ConvergenceError(f"refinement least squares failed: {exc}") from exc
+            if not all(np.all(np.isfinite(v)) for v in state):
+                raise ConvergenceError("refinement did not converge: non-finite parameters; check the start poses")
+            return state
 
     def rms(resid, row_frame, n_obs):
         res = resid[: 2 * n_obs].reshape(n_obs, 2)
         out = np.zeros(n_frames)
         for f in range(n_frames):
-            rf = res[row_frame == f] * sig_img[f]
-            v = float(np.sqrt(np.mean(rf**2))) if rf.size else np.nan
-            out[f] = v / pix if pix else v / sig_img[f]
+            rf = res[row_frame == f] * sig_img[f]  # m
+            rf = rf / pix if pix is not None else rf / sig_img[f]  # pixels along col and row, or sigmas
+            out[f] = float(np.sqrt(np.mean(rf**2))) if rf.size else np.nan
         return out
-
-    # ---- variable scales: the prior sigmas for the pose, the depth sigma for the points
-    pose_scale = np.where(np.isfinite(free_sigma), free_sigma, 1.0)
-    for k, targets in enumerate(index):
-        is_angle = targets[0][1] >= 3
-        pose_scale[k] = np.clip(pose_scale[k], 1e-7, 1e-2) if is_angle else max(pose_scale[k], 1e-3)
-    rng_m = float(np.median(np.linalg.norm(start[keep] - poses[0].position, axis=1)))
-    base_m = max(float(np.linalg.norm(poses[1].position - poses[0].position)), 1e-9 * rng_m)
-    point_scale = float(np.mean(sig_img) * rng_m / camera.fx * max(rng_m / base_m, 1.0))
 
     # ---- first solve, outlier removal (robust scale of the residuals), final solve
     sel = keep.copy()
-    prob1 = build(sel)
-    fun1, _, row_frame, row_point, n_obs = prob1
-    resid_before = fun1(np.zeros(n_pose + 3 * int(sel.sum())))
-    res1 = solve(prob1, np.zeros(n_pose + 3 * int(sel.sum())), "linear")
-    comp = np.abs(res1.fun[: 2 * n_obs])
+    b1 = _Bundle(sel)
+    zero = np.zeros(n_pose)
+    resid_before = b1.fun((zero, start[sel]))
+    st1 = b1.solve((zero, start[sel].copy()))
+    n_obs, row_point = b1.n_obs, b1.row_point
+    comp = np.abs(b1.fun(st1)[: 2 * n_obs])
     robust = max(1.4826 * float(np.median(comp)) * np.sqrt(2.0), 1.0)  # ~ sigma0, >= 1
     worst = np.zeros(int(sel.sum()))
     np.maximum.at(worst, row_point, comp.reshape(n_obs, 2).max(axis=1))
@@ -593,49 +579,34 @@ def refine_poses(
             "remain: check sigma_image and the matches"
         )
     if n_out == 0:
-        result, fun2 = res1, fun1
+        bundle, state = b1, st1
         sel2 = sel
     else:
         idx_sel = np.flatnonzero(sel)
         sel2 = np.zeros(n_all, bool)
         sel2[idx_sel[good]] = True
-        prob2 = build(sel2)
-        fun2, _, row_frame, row_point, n_obs = prob2
-        resid_before = fun2(np.zeros(n_pose + 3 * int(sel2.sum())))
-        # start of the final solve: the first solution, points moved into the new variables
-        X1 = fun1.points(res1.x)[good]
-        x1 = np.concatenate([res1.x[:n_pose], (X1 - start[sel2] - fun2.G @ res1.x[:n_pose]).ravel()])
-        result = solve(prob2, x1, "linear")
+        bundle = _Bundle(sel2)
+        resid_before = bundle.fun((zero, start[sel2]))
+        # start of the final solve: the first solution without the outliers
+        state = bundle.solve((st1[0].copy(), st1[1][good].copy()))
+    nfev = bundle.nfev
+    final = bundle.fun(state)
+    row_frame, n_obs = bundle.row_frame, bundle.n_obs
 
-    # ---- covariance of the pose unknowns: Schur complement over the point blocks
-    J = sp.csr_matrix(result.jac)
-    m, ncol = J.shape
-    dof = max(m - ncol, 1)
-    sigma0 = float(np.sqrt(2 * result.cost / dof))
-    Jp = J[:, :n_pose].toarray()
-    Jx = J[:, n_pose:]
-    A = Jp.T @ Jp
-    B = (Jx.T @ Jp).T  # (k, 3n)
-    C = (Jx.T @ Jx).tocsr()
-    npts = (ncol - n_pose) // 3
-    Cd = np.zeros((npts, 3, 3))
-    Cc = C.tocoo()
-    blk_r, blk_c = Cc.row // 3, Cc.col // 3
-    same = blk_r == blk_c
-    Cd[blk_r[same], Cc.row[same] % 3, Cc.col[same] % 3] = Cc.data[same]
+    # ---- covariance of the pose unknowns: the reduced (Schur complement) normal matrix at the solution
+    dof = max(final.size - (n_pose + 3 * bundle.n), 1)
+    sigma0 = float(np.sqrt(float(final @ final) / dof))
+    U, g, V, g_pt, W = bundle.normals(state)
+    if np.any(np.abs(np.linalg.det(V)) == 0):
+        raise ConvergenceError("refinement normal matrix is singular for a tie point: points too close to a camera?")
+    Sm, *_ = schur_reduce(U, g, V, g_pt, W, bundle.block, bundle.row_point, 1)
     try:
-        Cinv = np.linalg.inv(Cd)
-    except np.linalg.LinAlgError as exc:
-        raise ConvergenceError("refinement normal matrix is singular for a tie point: points too close to a camera?") from exc
-    Bb = B.reshape(n_pose, npts, 3)
-    S = A - np.einsum("kni,nij,lnj->kl", Bb, Cinv, Bb)
-    try:
-        cov = np.linalg.inv(S) * max(sigma0, 1e-300) ** 2
+        cov = np.linalg.inv(Sm) * max(sigma0, 1e-300) ** 2
     except np.linalg.LinAlgError as exc:
         raise ConvergenceError("refinement normal matrix is singular: the pose unknowns are not determined") from exc
     cov = 0.5 * (cov + cov.T)  # exactly symmetric (the diagonal is unchanged)
 
-    p = result.x[:n_pose]
+    p, X = state[0], state[1]
     q = corrections(p)
     new_poses = []
     for f in range(n_frames):
@@ -648,7 +619,6 @@ def refine_poses(
                   for targets in index])
     g_prior = np.where(np.isfinite(free_sigma), free_sigma, 0.0) ** 2
     alpha_sigma_prior = float(np.sqrt(np.sum(g**2 * g_prior))) if absolute else float(alpha_sigma)
-    X = fun2.points(result.x)
     if sigma0 > 3:
         notes.append(f"sigma0 = {sigma0:.2f}: the image sigma is too optimistic or the model misses something")
     pulled = [n_ for n_, v, sg in zip(names, p, free_sigma) if np.isfinite(sg) and sg > 0 and abs(v) > 3 * sg]
@@ -669,9 +639,9 @@ def refine_poses(
         inliers=sel2,
         sigma0=sigma0,
         rms_before_px=rms(resid_before, row_frame, n_obs),
-        rms_after_px=rms(result.fun, row_frame, n_obs),
+        rms_after_px=rms(final, row_frame, n_obs),
         n_points=int(sel2.sum()),
         n_outliers=n_out,
-        nfev=int(result.nfev),
+        nfev=int(nfev),
         notes=notes,
     )

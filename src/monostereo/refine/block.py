@@ -45,12 +45,22 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg
 from scipy.spatial.transform import Rotation
 
 from monostereo.errors import ConvergenceError, DataError, InputError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.intersection import projection_jacobians
+from monostereo.geometry.lsq import (
+    back_substitute,
+    huber_rho,
+    huber_weights,
+    levenberg_marquardt,
+    point_covariances,
+    point_normals,
+    robust_sigma_2d,
+    schur_reduce,
+    solve_reduced,
+)
 from monostereo.geometry.pose import Pose, as_pose_list
 
 __all__ = ["BlockObservations", "BlockPriors", "BlockAdjustment", "adjust_block", "attitude_errors"]
@@ -278,24 +288,6 @@ def _jr_inv(e: np.ndarray) -> np.ndarray:
     return np.eye(3) + 0.5 * K + c[:, None, None] * (K @ K)
 
 
-def _sum_by(idx: np.ndarray, vals: np.ndarray, size: int) -> np.ndarray:
-    """``out[k] = sum of vals[m] where idx[m] == k`` for (M, ...) values (bincount per component)."""
-    flat = vals.reshape(vals.shape[0], -1)
-    out = np.empty((size, flat.shape[1]))
-    for c in range(flat.shape[1]):
-        out[:, c] = np.bincount(idx, flat[:, c], minlength=size)
-    return out.reshape((size,) + vals.shape[1:])
-
-
-def _huber(z: np.ndarray, k: float) -> np.ndarray:
-    """IRLS weights of Huber's loss for normalised residual norms z."""
-    return np.where(z <= k, 1.0, k / np.maximum(z, 1e-300))
-
-
-def _huber_rho(z: np.ndarray, k: float) -> np.ndarray:
-    return np.where(z <= k, z * z, 2 * k * z - k * k)
-
-
 class _Problem:
     """The state and the linearisation of one block adjustment."""
 
@@ -375,13 +367,9 @@ class _Problem:
         Jw = Jx @ _skew(r)
         Jpose = np.concatenate([-Jx, Jw], axis=2)  # (M, 2, 6)
         r_obs, r_pos, r_att, r_coef, e = self.residuals(S, R, X, c, obs_sel)
-        wo = w_obs[:, None, None]
-        # pose-pose (block diagonal from the observations)
+        Ub, gp, V, g_pt, W = point_normals(Jpose, Jx, r_obs, f, p, n, N, w_obs)
         U = np.zeros((self.n_pose, self.n_pose))
-        JpT = np.swapaxes(Jpose * wo, 1, 2)  # (M, 6, 2)
-        Ub = _sum_by(f, JpT @ Jpose, n)
         g_pose = np.zeros(self.n_pose)
-        gp = _sum_by(f, (JpT @ r_obs[:, :, None])[:, :, 0], n)
         for k in range(n):
             U[_NP * k:_NP * k + _NP, _NP * k:_NP * k + _NP] = Ub[k]
         g_pose[: _NP * n] = gp.ravel()
@@ -416,53 +404,11 @@ class _Problem:
         if self.ip_y.size:
             U += self.ip_A.T @ self.ip_A
             g_pose += self.ip_A.T @ r_coef[self.n_coef:]
-        # point-point and pose-point
-        JxT = np.swapaxes(Jx * wo, 1, 2)  # (M, 3, 2)
-        V = _sum_by(p, JxT @ Jx, N)
-        g_pt = _sum_by(p, (JxT @ r_obs[:, :, None])[:, :, 0], N)
-        W = JpT @ Jx  # (M, 6, 3)
         return U, V, W, g_pose, g_pt, f, p
 
     def reduced(self, U, V, W, g_pose, g_pt, f, p, lam, used_points):
-        """Schur complement S = U - W V^-1 W^T and the reduced right-hand side."""
-        n = self.n
-        Vd = V + lam * np.einsum("nii->ni", V)[:, :, None] * np.eye(3) + 1e-300 * np.eye(3)
-        Vd[~used_points] = np.eye(3)
-        Vinv = np.linalg.inv(Vd)
-        Y = W @ Vinv[p]  # (M, 6, 3)
-        Sm = U + lam * np.diag(np.diag(U))
-        rhs = -g_pose.copy()
-        # -sum W V^-1 g_pt into the rhs; pairs of observations of one point into S
-        corr = _sum_by(f, (Y @ g_pt[p][:, :, None])[:, :, 0], n)
-        rhs[: _NP * n] += corr.ravel()
-        a, b = _obs_pairs(p)
-        Sb = _sum_by(f[a] * n + f[b], Y[a] @ np.swapaxes(W[b], 1, 2), n * n)
-        Sb = Sb.reshape(n, n, _NP, _NP).transpose(0, 2, 1, 3).reshape(_NP * n, _NP * n)
-        Sm[: _NP * n, : _NP * n] -= Sb
-        idle = np.flatnonzero(np.diag(U) <= 0)  # unknowns nothing constrains (a dropped frame): held
-        Sm[idle, idle] += 1.0
-        return Sm, rhs, Vinv, Y
-
-
-def _obs_pairs(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """All ordered pairs (a, b) of observation indices that share a point (a == b included)."""
-    order = np.argsort(p, kind="stable")
-    ps = p[order]
-    starts = np.flatnonzero(np.r_[True, ps[1:] != ps[:-1]])
-    counts = np.diff(np.r_[starts, ps.size])
-    pos = np.arange(ps.size) - np.repeat(starts, counts)
-    cnt = np.repeat(counts, counts)
-    A, B = [], []
-    for d in range(int(counts.max()) if counts.size else 0):
-        i = np.flatnonzero(pos + d < cnt)
-        A.append(order[i])
-        B.append(order[i + d])
-        if d:
-            A.append(order[i + d])
-            B.append(order[i])
-    if not A:
-        return np.zeros(0, int), np.zeros(0, int)
-    return np.concatenate(A), np.concatenate(B)
+        """Schur complement S = U - W V^-1 W^T and the reduced right-hand side (:func:`schur_reduce`)."""
+        return schur_reduce(U, g_pose, V, g_pt, W, f, p, self.n, lam, used_points)
 
 
 def _start_points(poses, camera, obs: BlockObservations, n_points: int) -> np.ndarray:
@@ -599,59 +545,38 @@ def adjust_block(
         sel, used = tidy(sel)
         if not sel.any():
             raise DataError("no point is observed in two frames: the frames share no tie points; check the matches")
-        lam = 1e-6
-        it = 0
 
         def weights(r_obs, r_att):
             if not robust:
                 return np.ones(r_obs.shape[0]), np.ones(n)
-            return _huber(np.linalg.norm(r_obs, axis=1), huber_k), _huber(np.linalg.norm(r_att, axis=1), huber_k)
+            return huber_weights(np.linalg.norm(r_obs, axis=1), huber_k), huber_weights(np.linalg.norm(r_att, axis=1), huber_k)
 
-        def cost(S, R, X, c):
+        def cost(state):
+            S, R, X, c = state
             r_obs, r_pos, r_att, r_coef, _ = prob.residuals(S, R, X, c, sel)
             if robust:
-                ro = _huber_rho(np.linalg.norm(r_obs, axis=1), huber_k).sum()
-                ra = _huber_rho(np.linalg.norm(r_att, axis=1), huber_k).sum()
+                ro = huber_rho(np.linalg.norm(r_obs, axis=1), huber_k).sum()
+                ra = huber_rho(np.linalg.norm(r_att, axis=1), huber_k).sum()
             else:
                 ro, ra = np.sum(r_obs**2), np.sum(r_att**2)
-            return ro + ra + np.sum(r_pos**2) + np.sum(r_coef**2), r_obs, r_att
+            return ro + ra + np.sum(r_pos**2) + np.sum(r_coef**2), (r_obs, r_att)
 
-        cur, r_obs, r_att = cost(S, R, X, c)
-        for it in range(1, max_iter + 1):
-            w_obs, w_att = weights(r_obs, r_att)
-            U, V, W, g_pose, g_pt, f, p = prob.normals(S, R, X, c, sel, w_obs, w_att)
-            accepted = False
-            for _ in range(12):
-                Sm, rhs, Vinv, Y = prob.reduced(U, V, W, g_pose, g_pt, f, p, lam, used)
-                try:
-                    dp = scipy.linalg.solve(Sm, rhs, assume_a="sym")
-                except (np.linalg.LinAlgError, ValueError):
-                    dp = None
-                if dp is None or not np.all(np.isfinite(dp)):
-                    lam *= 10
-                    continue
-                # back-substitution of the points: dX = -V^-1 (g_pt + W^T dp)
-                dpf = dp[: _NP * n].reshape(n, _NP)
-                h = g_pt + _sum_by(p, (np.swapaxes(W, 1, 2) @ dpf[f][:, :, None])[:, :, 0], N)
-                dX = -(Vinv @ h[:, :, None])[:, :, 0]
-                dX[~used] = 0
-                S2 = S + dpf[:, :3]
-                R2 = Rotation.from_rotvec(dpf[:, 3:]).as_matrix() @ R
-                X2 = X + dX
-                c2 = c + dp[_NP * n:]
-                new, r_obs2, r_att2 = cost(S2, R2, X2, c2)
-                if np.isfinite(new) and new <= cur:
-                    accepted = True
-                    break
-                lam *= 10
-            if not accepted:
-                break
-            rel = (cur - new) / max(cur, 1e-300)
-            S, R, X, c = S2, R2, X2, c2
-            cur, r_obs, r_att = new, r_obs2, r_att2
-            lam = max(lam / 10, 1e-12)
-            if rel < tol:
-                break
+        def normals(state, aux):
+            return prob.normals(*state, sel, *weights(*aux))
+
+        def step(state, system, lam):
+            S, R, X, c = state
+            U, V, W, g_pose, g_pt, f, p = system
+            Sm, rhs, Vinv, Y = prob.reduced(U, V, W, g_pose, g_pt, f, p, lam, used)
+            dp = solve_reduced(Sm, rhs)
+            if dp is None:
+                return None
+            dX = back_substitute(dp, g_pt, W, Vinv, f, p, n, used)
+            dpf = dp[: _NP * n].reshape(n, _NP)
+            return (S + dpf[:, :3], Rotation.from_rotvec(dpf[:, 3:]).as_matrix() @ R, X + dX, c + dp[_NP * n:])
+
+        (S, R, X, c), _, _, it = levenberg_marquardt((S, R, X, c), cost, normals, step, max_iterations=max_iter,
+                                                     tolerance=tol)
         return S, R, X, c, sel, used, it
 
     # ---- pass 1: robust
@@ -663,7 +588,7 @@ def adjust_block(
     z = np.linalg.norm(r_obs_all, axis=1)
     zs = z[sel]
     # the median of a 2-D normal's norm is sqrt(2 ln 2) sigma
-    robust_s0 = max(float(np.median(zs)) / np.sqrt(np.log(4.0)), 1.0) if zs.size else 1.0
+    robust_s0 = max(robust_sigma_2d(zs), 1.0) if zs.size else 1.0
     outlier = sel & (z > observation_threshold * robust_s0)
     n_out = int(outlier.sum())
     sel = sel & ~outlier
@@ -782,18 +707,15 @@ def adjust_block(
         raise ConvergenceError("the block's pose covariance is not positive: the poses are not determined; "
                                "check the priors and that every frame has tie points")
     s02 = sigma0**2
-    C = np.full((prob.n_pose, prob.n_pose), np.nan)
-    C[np.ix_(live, live)] = Cl
-    C *= s02
-    Cf = C[: _NP * n, : _NP * n]
+    Cu = np.full((prob.n_pose, prob.n_pose), np.nan)  # without the variance factor
+    Cu[np.ix_(live, live)] = Cl
+    Cf = Cu[: _NP * n, : _NP * n] * s02
     pos_cov = np.stack([Cf[_NP * k:_NP * k + 3, _NP * k:_NP * k + 3] for k in range(n)])
     w_cov = np.stack([Cf[_NP * k + 3:_NP * k + 6, _NP * k + 3:_NP * k + 6] for k in range(n)])
     att_cov = np.einsum("nji,njk,nkl->nil", R, w_cov, R)
     # points: V^-1 + V^-1 W^T C W V^-1 (pairs of observations of one point)
-    Cpp = np.nan_to_num(Cf).reshape(n, _NP, n, _NP).transpose(0, 2, 1, 3)
-    a, b = _obs_pairs(p)
-    pcov = Vinv * s02
-    pcov = pcov + _sum_by(p[a], np.swapaxes(Y[a], 1, 2) @ Cpp[f[a], f[b]] @ Y[b], N)
+    Cpp = np.nan_to_num(Cu[: _NP * n, : _NP * n]).reshape(n, _NP, n, _NP).transpose(0, 2, 1, 3)
+    pcov = point_covariances(Cpp, Vinv, Y, f, p, s02)
     pcov[~used] = np.nan
     Xo = X.copy()
     Xo[~used] = np.nan

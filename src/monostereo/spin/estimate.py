@@ -59,6 +59,7 @@ from monostereo.errors import ConvergenceError, DataError, DegenerateGeometryErr
 from monostereo.geometry.angles import angle_between
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.intersection import Intersection, intersect
+from monostereo.geometry.lsq import robust_sigma_2d, schur_covariance
 from monostereo.geometry.pose import Pose
 from monostereo.geometry.rotating_body import SpinAxis, chord_base, equivalent_pose, paper_base
 from monostereo.geometry.rotation import axis_angle_from_rotation, rotation_from_axis_angle
@@ -429,7 +430,7 @@ def pair_motions(
         raise InputError("pair_motions needs Camera(..., pixel_pitch=...): its threshold is in pixels")
     if pairs is None:
         pairs = [(i, j) for i in range(n) for j in range(i + 1, min(i + max_gap, n - 1) + 1)]
-    thr = float(threshold_px) * float(np.mean(camera.pixel_pitch)) / math.sqrt(camera.fx * camera.fy)
+    thr = float(threshold_px) * camera.pitch_m / math.sqrt(camera.fx * camera.fy)
     cv2.setRNGSeed(int(seed))
     out = []
     for i, j in pairs:
@@ -651,26 +652,10 @@ def _sparsity(n_global: int, n_points: int, obs_point: np.ndarray) -> scipy.spar
 
 
 def _global_covariance(J, n_global: int, n_points: int, variance: float) -> np.ndarray | None:
-    """Covariance of the global parameters: Schur complement of the block-diagonal points."""
-    J = scipy.sparse.csr_matrix(J)
-    Jg = J[:, :n_global].toarray()
-    Jp = J[:, n_global:]
-    Hgg = Jg.T @ Jg
-    Hgp = (Jp.T @ Jg).T  # (n_global, 3 N)
-    Hpp = (Jp.T @ Jp).tocsr()
-    S = Hgg.copy()
-    for q in range(n_points):
-        sl = slice(3 * q, 3 * q + 3)
-        B = Hpp[sl, sl].toarray()
-        try:
-            Binv = np.linalg.inv(B)
-        except np.linalg.LinAlgError:
-            continue
-        C = Hgp[:, sl]
-        S -= C @ Binv @ C.T
+    """Covariance of the global parameters: the shared Schur complement over the points (None if singular)."""
     try:
-        return np.linalg.inv(S) * variance
-    except np.linalg.LinAlgError:
+        return schur_covariance(J, n_global, variance, skip_singular_points=True)
+    except ConvergenceError:
         return None
 
 
@@ -775,7 +760,7 @@ def adjust_spin(
         After a first solve, observations with a reprojection error above this (pixels)
         are dropped and the problem is solved again.
     outlier_sigmas : float
-        ... and those above ``outlier_sigmas`` robust sigmas (sigma = median error / 1.1774,
+        ... and those above ``outlier_sigmas`` robust sigmas (sigma = median error / sqrt(ln 4),
         the median of a 2-D Gaussian error; errors divided by the square root of their
         point's redundancy ``(2m - 3) / 2m``), and whole points whose RMS error exceeds
         ``0.6 outlier_sigmas`` sigmas (a point measured consistently on the wrong texture);
@@ -867,7 +852,7 @@ def adjust_spin(
         m_obs = np.bincount(pt, minlength=N)[pt]
         e = np.hypot(r[:, 0], r[:, 1]) / np.sqrt(np.clip((2 * m_obs - 3) / (2 * m_obs), 0.1, 1.0))
         ref = e[m_obs >= 3] if np.any(m_obs >= 3) else e
-        sigma = float(np.median(ref)) / 1.1774 if len(ref) else 0.0
+        sigma = robust_sigma_2d(ref)
         thr = min(outlier_px, outlier_sigmas * sigma) if sigma > 0 else outlier_px
         bad = e > thr
         # whole points whose RMS error is large: measured on the wrong texture in every frame
@@ -1339,7 +1324,7 @@ def reconstruct_spin(
             f"no track is observed in {min_observations} or more frames: nothing to intersect; lower "
             "min_observations or match more frames (max_gap)"
         )
-    sigma = float(sigma_px) * float(np.mean(camera.pixel_pitch)) if camera.pixel_pitch is not None else None
+    sigma = float(sigma_px) * camera.pitch_m if camera.pixel_pitch is not None else None
     inter = intersect(obs[:, keep], poses, camera, model="optimal", sigma=sigma, min_angle_rad=min_angle_rad)
     good = np.mean(inter.angle >= min_angle_rad)
     if good < 0.1:

@@ -1,0 +1,354 @@
+"""Sparse least squares for bundle adjustments: robust loss, point-block Schur complement, LM.
+
+The one home of the numerics the adjusters share (``refine.adjust`` for a pair,
+``refine.block`` for a strip, ``spin.estimate`` for a spinning body). Raw arrays only.
+
+The problems have two kinds of unknowns: *pose* unknowns (a few, or a few per frame) and
+*points* (three coordinates each, many). An observation ``a`` (a row pair, or any number of
+rows ``d``) depends on one point ``obs_point[a]`` and on one block of ``b`` pose unknowns
+``obs_block[a]`` (columns ``b * obs_block[a] ... b * obs_block[a] + b - 1``; a problem whose
+every observation sees every pose unknown has one block of all of them). Further pose
+unknowns after the blocks (drift coefficients, a prior's columns) are seen by priors only.
+
+With per-observation Jacobians ``A_a`` (pose block) and ``B_a`` (point) and residuals
+``r_a``, the normal equations are
+
+    [ U   W ] [dp]     [g_pose]      U = sum A^T A (+ priors),  V_q = sum_{a in q} B^T B,
+    [ W^T V ] [dX] = - [g_pt  ],     W_a = A_a^T B_a,  g = J^T r,
+
+and the points are eliminated block by block (the Schur complement)
+
+    S = U - sum_q (sum_{a in q} W_a) V_q^-1 (sum_{b in q} W_b)^T,
+    S dp = -g_pose + sum_a W_a V_q^-1 g_pt,q,    dX_q = -V_q^-1 (g_pt,q + sum_{a in q} W_a^T dp).
+
+The covariance of the pose unknowns is ``S^-1`` (times the variance factor), that of a point
+``V^-1 + V^-1 W^T S^-1 W V^-1`` (:func:`point_covariances`).
+
+>>> import numpy as np
+>>> float(huber_weights(np.array([3.0]), 2.0)[0])  # k / z beyond the threshold
+0.6666666666666666
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse
+
+from monostereo.errors import ConvergenceError
+
+__all__ = [
+    "huber_weights",
+    "huber_rho",
+    "robust_sigma_2d",
+    "sum_by",
+    "observation_pairs",
+    "point_normals",
+    "schur_reduce",
+    "solve_reduced",
+    "back_substitute",
+    "point_covariances",
+    "levenberg_marquardt",
+    "jacobian_blocks",
+    "schur_covariance",
+]
+
+#: The median of the norm of a 2-D standard normal vector: sqrt(2 ln 2) = sqrt(ln 4).
+MEDIAN_NORM_2D = float(np.sqrt(np.log(4.0)))
+
+
+# --------------------------------------------------------------------------- robust loss
+def huber_weights(z: np.ndarray, k: float) -> np.ndarray:
+    """IRLS weights of Huber's loss for normalised residual norms ``z`` (1 inside ``k``, ``k / z`` beyond)."""
+    return np.where(z <= k, 1.0, k / np.maximum(z, 1e-300))
+
+
+def huber_rho(z: np.ndarray, k: float) -> np.ndarray:
+    """Huber's loss of normalised residual norms ``z``: ``z^2`` inside ``k``, ``2 k z - k^2`` beyond."""
+    return np.where(z <= k, z * z, 2 * k * z - k * k)
+
+
+def robust_sigma_2d(norms: np.ndarray) -> float:
+    """The sigma of one coordinate from the median of 2-D residual norms (``median / sqrt(ln 4)``).
+
+    >>> rng = np.random.default_rng(1)
+    >>> round(robust_sigma_2d(np.linalg.norm(rng.normal(0, 2.0, (20000, 2)), axis=1)), 1)
+    2.0
+    """
+    norms = np.asarray(norms, float)
+    return float(np.median(norms)) / MEDIAN_NORM_2D if norms.size else 0.0
+
+
+# --------------------------------------------------------------------------- bookkeeping
+def sum_by(idx: np.ndarray, vals: np.ndarray, size: int) -> np.ndarray:
+    """``out[k] = sum of vals[m] where idx[m] == k`` for (M, ...) values (bincount per component)."""
+    flat = vals.reshape(vals.shape[0], -1)
+    out = np.empty((size, flat.shape[1]))
+    for c in range(flat.shape[1]):
+        out[:, c] = np.bincount(idx, flat[:, c], minlength=size)
+    return out.reshape((size,) + vals.shape[1:])
+
+
+def observation_pairs(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """All ordered pairs (a, b) of observation indices that share a point (a == b included).
+
+    >>> a, b = observation_pairs(np.array([0, 1, 0]))
+    >>> sorted(zip(a.tolist(), b.tolist()))
+    [(0, 0), (0, 2), (1, 1), (2, 0), (2, 2)]
+    """
+    order = np.argsort(p, kind="stable")
+    ps = p[order]
+    starts = np.flatnonzero(np.r_[True, ps[1:] != ps[:-1]])
+    counts = np.diff(np.r_[starts, ps.size])
+    pos = np.arange(ps.size) - np.repeat(starts, counts)
+    cnt = np.repeat(counts, counts)
+    A, B = [], []
+    for d in range(int(counts.max()) if counts.size else 0):
+        i = np.flatnonzero(pos + d < cnt)
+        A.append(order[i])
+        B.append(order[i + d])
+        if d:
+            A.append(order[i + d])
+            B.append(order[i])
+    if not A:
+        return np.zeros(0, int), np.zeros(0, int)
+    return np.concatenate(A), np.concatenate(B)
+
+
+# --------------------------------------------------------------------------- normal equations
+def point_normals(J_pose: np.ndarray, J_point: np.ndarray, r: np.ndarray, obs_block: np.ndarray,
+                  obs_point: np.ndarray, n_blocks: int, n_points: int, weights: np.ndarray | None = None):
+    """The observation part of the normal equations from per-observation Jacobians.
+
+    Parameters
+    ----------
+    J_pose : (M, d, b)
+        Jacobian of each observation's ``d`` residuals by its pose block's ``b`` unknowns.
+    J_point : (M, d, 3)
+        ... by its point's coordinates.
+    r : (M, d)
+        Residuals (normalised: divided by their sigmas).
+    obs_block, obs_point : (M,) int
+        The pose block and the point of each observation.
+    n_blocks, n_points : int
+    weights : (M,), optional
+        IRLS weights of the observations (robust loss).
+
+    Returns
+    -------
+    U_blocks : (n_blocks, b, b)
+        ``sum A^T w A`` per pose block.
+    g_blocks : (n_blocks, b)
+        ``sum A^T w r`` per pose block.
+    V : (n_points, 3, 3), g_pt : (n_points, 3)
+        ``sum B^T w B`` and ``sum B^T w r`` per point.
+    W : (M, b, 3)
+        ``A^T w B`` per observation.
+    """
+    wo = 1.0 if weights is None else np.asarray(weights, float)[:, None, None]
+    JpT = np.swapaxes(J_pose * wo, 1, 2)  # (M, b, d)
+    U_blocks = sum_by(obs_block, JpT @ J_pose, n_blocks)
+    g_blocks = sum_by(obs_block, (JpT @ r[:, :, None])[:, :, 0], n_blocks)
+    JxT = np.swapaxes(J_point * wo, 1, 2)  # (M, 3, d)
+    V = sum_by(obs_point, JxT @ J_point, n_points)
+    g_pt = sum_by(obs_point, (JxT @ r[:, :, None])[:, :, 0], n_points)
+    W = JpT @ J_point
+    return U_blocks, g_blocks, V, g_pt, W
+
+
+def schur_reduce(U: np.ndarray, g_pose: np.ndarray, V: np.ndarray, g_pt: np.ndarray, W: np.ndarray,
+                 obs_block: np.ndarray, obs_point: np.ndarray, n_blocks: int, lam: float = 0.0,
+                 used: np.ndarray | None = None):
+    """The reduced system ``S dp = rhs`` of the pose unknowns, the points eliminated (Levenberg-Marquardt damped).
+
+    Parameters
+    ----------
+    U : (P, P)
+        Pose-pose normal matrix (observations and priors); the first ``n_blocks * b`` unknowns
+        are the blocks the observations see (``b = W.shape[1]``), frame-major.
+    g_pose : (P,)
+        Pose gradient ``J^T r``.
+    V, g_pt, W, obs_block, obs_point
+        As :func:`point_normals` returns them.
+    n_blocks : int
+        The number of pose blocks (``n_blocks * b <= P``).
+    lam : float
+        Marquardt's damping: ``lam * diag`` added to U and to every V block.
+    used : (N,) bool, optional
+        Points that take part; the others are held (their V is replaced by the identity).
+
+    Returns
+    -------
+    S : (P, P), rhs : (P,)
+        The reduced matrix and right-hand side (``-g_pose + sum W V^-1 g_pt``).
+    Vinv : (N, 3, 3)
+        The inverses of the (damped) point blocks.
+    Y : (M, b, 3)
+        ``W V^-1`` per observation (for the back-substitution and the point covariances).
+
+    A pose unknown that nothing constrains (a zero diagonal, e.g. a dropped frame) is held:
+    1 is added to its diagonal.
+    """
+    b = W.shape[1]
+    nb = int(n_blocks)
+    Vd = V + lam * np.einsum("nii->ni", V)[:, :, None] * np.eye(3) + 1e-300 * np.eye(3)
+    if used is not None:
+        Vd[~used] = np.eye(3)
+    Vinv = np.linalg.inv(Vd)
+    Y = W @ Vinv[obs_point]  # (M, b, 3)
+    Sm = U + lam * np.diag(np.diag(U))
+    rhs = -np.asarray(g_pose, float).copy()
+    corr = sum_by(obs_block, (Y @ g_pt[obs_point][:, :, None])[:, :, 0], nb)
+    rhs[: b * nb] += corr.ravel()
+    a, c = observation_pairs(obs_point)
+    Sb = sum_by(obs_block[a] * nb + obs_block[c], Y[a] @ np.swapaxes(W[c], 1, 2), nb * nb)
+    Sb = Sb.reshape(nb, nb, b, b).transpose(0, 2, 1, 3).reshape(b * nb, b * nb)
+    Sm[: b * nb, : b * nb] -= Sb
+    idle = np.flatnonzero(np.diag(U) <= 0)  # unknowns nothing constrains (a dropped frame): held
+    Sm[idle, idle] += 1.0
+    return Sm, rhs, Vinv, Y
+
+
+def solve_reduced(S: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:
+    """The step of the reduced system (symmetric solve); None when S is singular or the step not finite."""
+    try:
+        dp = scipy.linalg.solve(S, rhs, assume_a="sym")
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+    return dp if np.all(np.isfinite(dp)) else None
+
+
+def back_substitute(dp: np.ndarray, g_pt: np.ndarray, W: np.ndarray, Vinv: np.ndarray, obs_block: np.ndarray,
+                    obs_point: np.ndarray, n_blocks: int, used: np.ndarray | None = None) -> np.ndarray:
+    """The point steps ``dX = -V^-1 (g_pt + sum W^T dp)`` (N, 3); held points (``~used``) do not move."""
+    b = W.shape[1]
+    dpb = dp[: b * n_blocks].reshape(n_blocks, b)
+    h = g_pt + sum_by(obs_point, (np.swapaxes(W, 1, 2) @ dpb[obs_block][:, :, None])[:, :, 0], g_pt.shape[0])
+    dX = -(Vinv @ h[:, :, None])[:, :, 0]
+    if used is not None:
+        dX[~used] = 0
+    return dX
+
+
+def point_covariances(C_blocks: np.ndarray, Vinv: np.ndarray, Y: np.ndarray, obs_block: np.ndarray,
+                      obs_point: np.ndarray, variance: float = 1.0) -> np.ndarray:
+    """Covariances of the points ``variance * (V^-1 + V^-1 W^T C W V^-1)`` (N, 3, 3).
+
+    ``C_blocks`` is the covariance of the pose blocks (n_blocks, n_blocks, b, b) WITHOUT the
+    variance factor (the inverse reduced matrix), ``Vinv`` and ``Y`` from :func:`schur_reduce`
+    at ``lam = 0``.
+    """
+    a, c = observation_pairs(obs_point)
+    N = Vinv.shape[0]
+    return variance * (Vinv + sum_by(obs_point[a], np.swapaxes(Y[a], 1, 2) @ C_blocks[obs_block[a], obs_block[c]] @ Y[c], N))
+
+
+# --------------------------------------------------------------------------- the damped iteration
+def levenberg_marquardt(state, cost: Callable, normals: Callable, step: Callable, *, max_iterations: int = 50,
+                        tolerance: float = 1e-9, lam: float = 1e-6, tries: int = 12):
+    """Levenberg-Marquardt over any state, with the damping of Marquardt (``lam * diag``).
+
+    Parameters
+    ----------
+    state
+        The start (any object).
+    cost : callable(state) -> (float, aux)
+        The objective (sum of squared normalised residuals, or a robust loss) and whatever
+        ``normals`` needs of the residuals.
+    normals : callable(state, aux) -> system
+        The linearisation at ``state`` (e.g. the pieces for :func:`schur_reduce`).
+    step : callable(state, system, lam) -> new state or None
+        The damped step (None: the damped system is singular; the damping grows).
+    max_iterations, tolerance
+        Stop after so many accepted steps, or when the relative decrease of the cost is
+        below ``tolerance``.
+    lam, tries
+        Start damping; rejected steps per iteration before giving up (the damping grows
+        tenfold on each, shrinks tenfold after an accepted step, not below 1e-12).
+
+    Returns
+    -------
+    state, cost, aux, iterations
+    """
+    cur, aux = cost(state)
+    it = 0
+    for it in range(1, max_iterations + 1):
+        system = normals(state, aux)
+        accepted = False
+        for _ in range(tries):
+            new_state = step(state, system, lam)
+            if new_state is None:
+                lam *= 10
+                continue
+            new, aux2 = cost(new_state)
+            if np.isfinite(new) and new <= cur:
+                accepted = True
+                break
+            lam *= 10
+        if not accepted:
+            break
+        rel = (cur - new) / max(cur, 1e-300)
+        state, cur, aux = new_state, new, aux2
+        lam = max(lam / 10, 1e-12)
+        if rel < tolerance:
+            break
+    return state, cur, aux, it
+
+
+# --------------------------------------------------------------------------- from a sparse Jacobian
+def jacobian_blocks(J, n_global: int):
+    """Split a sparse Jacobian with ``n_global`` dense leading columns and 3-column point blocks.
+
+    Returns ``A = Jg^T Jg`` (n_global, n_global), ``V`` (N, 3, 3) the diagonal point blocks
+    and ``W`` (N, n_global, 3) the pose-point blocks (``N = (columns - n_global) / 3``).
+    """
+    J = scipy.sparse.csr_matrix(J)
+    ncol = J.shape[1]
+    npts = (ncol - n_global) // 3
+    Jg = J[:, :n_global].toarray()
+    Jx = J[:, n_global:]
+    A = Jg.T @ Jg
+    W = np.asarray((Jx.T @ Jg)).reshape(npts, 3, n_global).transpose(0, 2, 1)
+    C = (Jx.T @ Jx).tocoo()
+    V = np.zeros((npts, 3, 3))
+    br, bc = C.row // 3, C.col // 3
+    same = br == bc
+    V[br[same], C.row[same] % 3, C.col[same] % 3] = C.data[same]
+    return A, V, W
+
+
+def schur_covariance(J, n_global: int, variance: float = 1.0, *, skip_singular_points: bool = False) -> np.ndarray:
+    """Covariance of the ``n_global`` leading unknowns of a sparse least-squares Jacobian, points eliminated.
+
+    ``variance * (A - sum_q W_q V_q^-1 W_q^T)^-1`` over the 3-column point blocks of ``J``
+    (a point's columns must not be shared with another point). A singular point block raises
+    :class:`~monostereo.errors.ConvergenceError`, or is left out with ``skip_singular_points``;
+    a singular reduced matrix raises it too.
+    """
+    A, V, W = jacobian_blocks(J, n_global)
+    if skip_singular_points:
+        ok = np.abs(np.linalg.det(V)) > 0
+        Vinv = np.zeros_like(V)
+        if ok.any():
+            try:
+                Vinv[ok] = np.linalg.inv(V[ok])
+            except np.linalg.LinAlgError:  # pragma: no cover - det > 0 but numerically singular
+                for q in np.flatnonzero(ok):
+                    try:
+                        Vinv[q] = np.linalg.inv(V[q])
+                    except np.linalg.LinAlgError:
+                        pass
+    else:
+        try:
+            Vinv = np.linalg.inv(V)
+        except np.linalg.LinAlgError as exc:
+            raise ConvergenceError("the normal matrix is singular for a point: points too close to a camera, or "
+                                   "seen along one ray?") from exc
+    S = A - np.einsum("nki,nij,nlj->kl", W, Vinv, W)
+    try:
+        cov = np.linalg.inv(S) * variance
+    except np.linalg.LinAlgError as exc:
+        raise ConvergenceError("the reduced normal matrix is singular: the pose unknowns are not determined") from exc
+    return cov

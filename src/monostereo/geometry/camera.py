@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from monostereo.errors import InputError
+from monostereo.geometry.camera_kernels import distort_kernel, photo_from_camera_kernel, undistort_kernel
 
 __all__ = ["Camera", "Distortion"]
 
@@ -103,38 +104,40 @@ class Distortion:
         return np.array([self.k1, self.k2, self.p1, self.p2, self.k3])
 
     def apply(self, u, v):
-        """Distort normalised coordinates of this camera (y up). Returns ``(u_d, v_d)``."""
+        """Distort normalised coordinates of this camera (y up). Returns ``(u_d, v_d)``.
+
+        The kernel :func:`monostereo.geometry.camera_kernels.distort_one` over the elements.
+        """
         if self.is_zero:
             return np.asarray(u, float), np.asarray(v, float)
-        x, y = np.asarray(u, float), -np.asarray(v, float)
-        r2 = x * x + y * y
-        radial = 1 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
-        xd = x * radial + 2 * self.p1 * x * y + self.p2 * (r2 + 2 * x * x)
-        yd = y * radial + self.p1 * (r2 + 2 * y * y) + 2 * self.p2 * x * y
-        return xd, -yd
+        return _elementwise(distort_kernel, u, v, self)
 
-    def remove(self, u_d, v_d, *, iterations: int = 20, tolerance: float = 1e-15):
-        """Invert :meth:`apply` by Newton's method (normalised coordinates, y up).
+    def remove(self, u_d, v_d):
+        """Invert :meth:`apply` (normalised coordinates, y up): Newton's method with the analytic Jacobian.
 
-        Converges to ``tolerance`` (dimensionless, about 1e-15 f in the image) for any
-        distortion whose mapping is monotonic over the frame.
+        The kernel :func:`monostereo.geometry.camera_kernels.undistort_one`; converges to 1e-15
+        (dimensionless, about 1e-15 f in the image) for any distortion whose mapping is
+        monotonic over the frame.
         """
         u_d, v_d = np.asarray(u_d, float), np.asarray(v_d, float)
         if self.is_zero:
             return u_d, v_d
-        u, v = u_d.copy(), v_d.copy()
-        h = 1e-7
-        for _ in range(iterations):
-            fu, fv = self.apply(u, v)
-            ru, rv = fu - u_d, fv - v_d
-            if np.all(np.abs(ru) < tolerance) and np.all(np.abs(rv) < tolerance):
-                break
-            a, c = [(d - f) / h for d, f in zip(self.apply(u + h, v), (fu, fv))]
-            b, d = [(dd - f) / h for dd, f in zip(self.apply(u, v + h), (fu, fv))]
-            det = a * d - b * c
-            u = u - (d * ru - b * rv) / det
-            v = v - (-c * ru + a * rv) / det
-        return u, v
+        return _elementwise(undistort_kernel, u_d, v_d, self)
+
+    def coefficients(self) -> tuple[float, float, float, float, float]:
+        """``(k1, k2, k3, p1, p2)``: the order of the kernels' arguments."""
+        return (float(self.k1), float(self.k2), float(self.k3), float(self.p1), float(self.p2))
+
+
+def _elementwise(kernel, a, b, dist: Distortion):
+    """Run a (u, v) -> (u', v') kernel over broadcast arrays of any shape."""
+    a, b = np.broadcast_arrays(np.asarray(a, float), np.asarray(b, float))
+    shape = a.shape
+    fa, fb = np.ascontiguousarray(a).reshape(-1), np.ascontiguousarray(b).reshape(-1)
+    oa, ob = np.empty(fa.size), np.empty(fb.size)
+    kernel(fa, fb, *dist.coefficients(), oa, ob)
+    oa, ob = oa.reshape(shape), ob.reshape(shape)
+    return (oa, ob) if shape else (oa[()], ob[()])
 
 
 @dataclass(frozen=True)
@@ -284,16 +287,22 @@ class Camera:
     def photo_from_camera(self, p_cam) -> np.ndarray:
         """Photo coordinates (m) of points in the camera frame (..., 3); distortion applied.
 
+        The kernel :func:`monostereo.geometry.camera_kernels.photo_from_camera_one` per point.
+
         Points must lie in front of the camera (z < 0); behind it the result is the
         mirror image and carries no meaning (check the depth first).
         """
         p = np.asarray(p_cam, dtype=float)
-        depth = -p[..., 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            u, v = p[..., 0] / depth, p[..., 1] / depth
-        ud, vd = self.distortion.apply(u, v)
+        flat = np.ascontiguousarray(p.reshape(-1, 3))
+        out = np.empty((flat.shape[0], 2))
+        photo_from_camera_kernel(flat, self.kernel_parameters(), out)
+        return out.reshape(p.shape[:-1] + (2,))
+
+    def kernel_parameters(self) -> np.ndarray:
+        """``(fx, fy, x0, y0, k1, k2, k3, p1, p2)``: the camera of the raw-array kernels
+        (:mod:`monostereo.geometry.camera_kernels`; m, then OpenCV's coefficients)."""
         x0, y0 = self.principal_point
-        return np.stack([x0 + self.fx * ud, y0 + self.fy * vd], axis=-1)
+        return np.array([self.fx, self.fy, x0, y0, *self.distortion.coefficients()], float)
 
     def ray_from_photo(self, xy) -> np.ndarray:
         """Unit ray directions (..., 3) in the camera frame of photo coordinates (m).

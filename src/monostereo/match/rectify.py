@@ -38,6 +38,7 @@ import numpy as np
 
 from monostereo.errors import DataError, DegenerateGeometryError, InputError
 from monostereo.geometry.camera import Camera
+from monostereo.geometry.camera_kernels import distort_one
 from monostereo.geometry.pose import Pose
 
 __all__ = ["RectifiedPair", "rectify_pair", "rectifying_rotation", "disparity_search_range", "depth_range_of_points"]
@@ -155,13 +156,8 @@ def _original_one(col, row, M, par):  # pragma: no cover - compiled
     pz = M[2, 0] * u + M[2, 1] * v - M[2, 2]
     if not pz < 0:  # behind the original camera
         return np.nan, np.nan
-    x = px / -pz
-    y = -(py / -pz)  # OpenCV's y down
-    r2 = x * x + y * y
-    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-    return xd * fxo + cxo, cyo + yd * fyo  # row = cy - v_d fy with v_d = -yd
+    ud, vd = distort_one(px / -pz, py / -pz, k1, k2, k3, p1, p2)  # the camera model's kernel
+    return ud * fxo + cxo, cyo - vd * fyo  # pixels: row = cy - v_d fy
 
 
 @numba.njit(cache=True, error_model="numpy")

@@ -110,3 +110,20 @@ def test_refinement_reports_true_pixels_for_non_square_pixels():
                        mode="tilt")
     assert ref.n_points == xy.shape[1]
     assert np.all(np.abs(ref.rms_after_px - 0.15) < 0.01)
+
+
+def test_distortion_jacobian_kernel_is_the_central_difference_of_distort():
+    """The analytic Jacobian of the kernel (used by Newton and by the adjusters' projection
+    Jacobians) = central differences of cv2.projectPoints' model (our Distortion.apply), 1e-8."""
+    from monostereo.geometry.camera_kernels import distort_jacobian_kernel
+
+    p = _points(n=200, seed=2)
+    u, v = p[:, 0] / -p[:, 2], p[:, 1] / -p[:, 2]
+    J = np.empty((u.size, 2, 2))
+    distort_jacobian_kernel(u, v, *CAM.distortion.coefficients(), J)
+    h = 1e-6
+    d = CAM.distortion
+    for j, (du, dv) in enumerate(((h, 0.0), (0.0, h))):
+        plus, minus = d.apply(u + du, v + dv), d.apply(u - du, v - dv)
+        for i in range(2):
+            assert np.abs((plus[i] - minus[i]) / (2 * h) - J[:, i, j]).max() < 1e-8

@@ -27,9 +27,11 @@ import numpy as np
 
 __all__ = [
     "distort_one",
+    "distort_jacobian_one",
     "undistort_one",
     "photo_from_camera_one",
     "distort_kernel",
+    "distort_jacobian_kernel",
     "undistort_kernel",
     "photo_from_camera_kernel",
 ]
@@ -54,6 +56,24 @@ def distort_one(u, v, k1, k2, k3, p1, p2):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
+def distort_jacobian_one(u, v, k1, k2, k3, p1, p2):  # pragma: no cover - compiled
+    """:func:`distort_one` and its Jacobian: ``(u_d, v_d, du_d/du, du_d/dv, dv_d/du, dv_d/dv)`` (y up)."""
+    x = u
+    y = -v  # OpenCV's y is down
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    dr = k1 + r2 * (2.0 * k2 + 3.0 * r2 * k3)  # d radial / d r2
+    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    dxd_dx = radial + 2.0 * x * x * dr + 2.0 * p1 * y + 6.0 * p2 * x
+    dxd_dy = 2.0 * x * y * dr + 2.0 * p1 * x + 2.0 * p2 * y
+    dyd_dx = 2.0 * x * y * dr + 2.0 * p1 * x + 2.0 * p2 * y
+    dyd_dy = radial + 2.0 * y * y * dr + 6.0 * p1 * y + 2.0 * p2 * x
+    # back to y up: v = -y, v_d = -y_d
+    return xd, -yd, dxd_dx, -dxd_dy, -dyd_dx, dyd_dy
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def undistort_one(ud, vd, k1, k2, k3, p1, p2):  # pragma: no cover - compiled
     """Invert :func:`distort_one` by Newton's method with the analytic Jacobian (normalised, y up).
 
@@ -62,27 +82,18 @@ def undistort_one(ud, vd, k1, k2, k3, p1, p2):  # pragma: no cover - compiled
     """
     if k1 == 0.0 and k2 == 0.0 and k3 == 0.0 and p1 == 0.0 and p2 == 0.0:
         return ud, vd
-    # in OpenCV's frame (y down): solve f(x, y) = (xd, yd)
-    xd = ud
-    yd = -vd
-    x = xd
-    y = yd
+    u = ud
+    v = vd
     for _ in range(UNDISTORT_ITERATIONS):
-        r2 = x * x + y * y
-        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        fx = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) - xd
-        fy = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y - yd
-        if abs(fx) < UNDISTORT_TOLERANCE and abs(fy) < UNDISTORT_TOLERANCE:
+        fu, fv, a, b, c, d = distort_jacobian_one(u, v, k1, k2, k3, p1, p2)
+        ru = fu - ud
+        rv = fv - vd
+        if abs(ru) < UNDISTORT_TOLERANCE and abs(rv) < UNDISTORT_TOLERANCE:
             break
-        dr = k1 + r2 * (2.0 * k2 + 3.0 * r2 * k3)  # d radial / d r2
-        a = radial + 2.0 * x * x * dr + 2.0 * p1 * y + 6.0 * p2 * x  # d fx / dx
-        b = 2.0 * x * y * dr + 2.0 * p1 * x + 2.0 * p2 * y  # d fx / dy
-        c = 2.0 * x * y * dr + 2.0 * p1 * x + 2.0 * p2 * y  # d fy / dx
-        d = radial + 2.0 * y * y * dr + 6.0 * p1 * y + 2.0 * p2 * x  # d fy / dy
         det = a * d - b * c
-        x = x - (d * fx - b * fy) / det
-        y = y - (-c * fx + a * fy) / det
-    return x, -y
+        u = u - (d * ru - b * rv) / det
+        v = v - (-c * ru + a * rv) / det
+    return u, v
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
@@ -107,6 +118,17 @@ def distort_kernel(u, v, k1, k2, k3, p1, p2, out_u, out_v):  # pragma: no cover 
     """:func:`distort_one` over (N,) arrays."""
     for k in range(u.shape[0]):
         out_u[k], out_v[k] = distort_one(u[k], v[k], k1, k2, k3, p1, p2)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def distort_jacobian_kernel(u, v, k1, k2, k3, p1, p2, out):  # pragma: no cover - compiled
+    """The Jacobians ``d(u_d, v_d)/d(u, v)`` (N, 2, 2) of :func:`distort_one` at (N,) points (y up)."""
+    for k in range(u.shape[0]):
+        _, _, a, b, c, d = distort_jacobian_one(u[k], v[k], k1, k2, k3, p1, p2)
+        out[k, 0, 0] = a
+        out[k, 0, 1] = b
+        out[k, 1, 0] = c
+        out[k, 1, 1] = d
 
 
 @numba.njit(cache=True, error_model="numpy")

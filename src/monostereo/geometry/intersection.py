@@ -41,6 +41,7 @@ import numpy as np
 
 from monostereo.errors import InputError
 from monostereo.geometry.camera import Camera
+from monostereo.geometry.camera_kernels import distort_jacobian_kernel
 from monostereo.geometry.pose import Pose
 
 __all__ = [
@@ -1202,25 +1203,14 @@ def projection_jacobians(xyz, pose: Pose, camera: Camera) -> tuple[np.ndarray, n
 
 
 def _distortion_jacobian(u: np.ndarray, v: np.ndarray, camera: Camera) -> np.ndarray:
-    """d(u_d, v_d)/d(u, v) of :meth:`Distortion.apply` (normalised, y up), (N, 2, 2)."""
+    """d(u_d, v_d)/d(u, v) of :meth:`Distortion.apply` (normalised, y up), (N, 2, 2): the camera kernel's."""
     d = camera.distortion
     N = u.shape[0]
     J = np.zeros((N, 2, 2))
     if d.is_zero:
         J[:, 0, 0] = J[:, 1, 1] = 1.0
         return J
-    x, y = u, -v
-    r2 = x * x + y * y
-    rad = 1 + r2 * (d.k1 + r2 * (d.k2 + r2 * d.k3))
-    drad = d.k1 + r2 * (2 * d.k2 + 3 * d.k3 * r2)
-    dxd_dx = rad + 2 * x * x * drad + 2 * d.p1 * y + 6 * d.p2 * x
-    dxd_dy = 2 * x * y * drad + 2 * d.p1 * x + 2 * d.p2 * y
-    dyd_dx = 2 * x * y * drad + 2 * d.p1 * x + 2 * d.p2 * y
-    dyd_dy = rad + 2 * y * y * drad + 6 * d.p1 * y + 2 * d.p2 * x
-    J[:, 0, 0] = dxd_dx
-    J[:, 0, 1] = -dxd_dy
-    J[:, 1, 0] = -dyd_dx
-    J[:, 1, 1] = dyd_dy
+    distort_jacobian_kernel(np.ascontiguousarray(u, float), np.ascontiguousarray(v, float), *d.coefficients(), J)
     return J
 
 

@@ -174,13 +174,18 @@ def main(argv=None) -> int:
     ap.add_argument("--size", type=int, default=384, help="frame size (px; the field of view is kept)")
     ap.add_argument("--only", nargs="*", help="run only these scenes")
     ap.add_argument("--json", action="store_true", help="print the rows as JSON")
+    ap.add_argument("--keep", type=Path, help="keep each scene's sim/, job.toml and recon/ in KEEP/<scene>")
     args = ap.parse_args(argv)
     names = args.only or list(SCENES)
     rows = []
     for name in names:
         with tempfile.TemporaryDirectory(prefix="ms-cal-") as tmp:
+            where = Path(tmp)
+            if args.keep is not None:
+                where = args.keep / name
+                where.mkdir(parents=True, exist_ok=True)
             try:
-                rows.append(run_scene(name, SCENES[name], Path(tmp), args.size))
+                rows.append(run_scene(name, SCENES[name], where, args.size))
             except Exception as exc:  # a scene that fails is a row, not the end of the suite
                 rows.append({"scene": name, "error": f"{type(exc).__name__}: {exc}", "ok": "NO:error"})
         if not args.json:

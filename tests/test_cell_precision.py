@@ -47,7 +47,8 @@ def test_mars_nadir_pipeline_auto_kepler_attitude_prior_and_predicted_parts(tmp_
     frame with the planet's rotation); the refinement holds both frames' law-implied attitudes
     as priors (frame1/frame2 angles), so the refined tilt's sigma stays at the prior's
     sqrt(2) x sigma_deg instead of the images' ~1e-4 rad; the summary gives the random per-cell
-    and the systematic part, the latter = alpha_sigma x RMS of dz/dalpha."""
+    and the systematic part, the latter the RMS of every pose unknown's share (>= alpha_sigma x RMS
+    of dz/dalpha, the tilt's)."""
     from monostereo.pipeline.demo import write_job_from_manifest
     from monostereo.pipeline.reconstruct import reconstruct
     from monostereo.pipeline.simulate import simulate_default
@@ -76,7 +77,10 @@ def test_mars_nadir_pipeline_auto_kepler_attitude_prior_and_predicted_parts(tmp_
         __import__("monostereo.pipeline.reconstruct", fromlist=["product_frame_of"]).product_frame_of(
             load_reconstruct_job(job)).R_object_from_local[:, 2])
     ok = inter.flags == 0
-    want = s["alpha_sigma_rad"] * float(np.sqrt(np.mean(up_sens[ok] ** 2)))
+    tilt_part = s["alpha_sigma_rad"] * float(np.sqrt(np.mean(up_sens[ok] ** 2)))
+    # mode "eo": every pose unknown's part is shared (budget.shared), the tilt's among them
+    want = float(np.sqrt(np.mean(np.asarray(inter.shared_variance_up, float)[ok])))
     assert s["predicted_systematic_sigma_z_m"] == pytest.approx(want, rel=1e-3)
+    assert s["predicted_systematic_sigma_z_m"] >= 0.999 * tilt_part
     assert 0 < s["predicted_sigma_z_m"] and math.isfinite(s["predicted_bias_sigma_m"])
     assert prod.predicted_sigma_z_m == s["predicted_sigma_z_m"]

@@ -211,6 +211,10 @@ class IntersectStage:
     median_angle_deg: float
     alpha_sensitivity: np.ndarray
     alpha_sigma: float
+    # mode "eo": the pose part of each point's height variance (m^2, product up; float32) and the
+    # sigma of the points' mean height from it (budget.shared); None: the tilt alone (alpha_sensitivity)
+    shared_variance_up: np.ndarray | None = None
+    shared_bias_sigma: float = float("nan")
 
 
 @dataclass
@@ -743,6 +747,13 @@ def _stage_intersect(job, camera, refine: RefineStage, dense: DenseStage, tie: T
     else:
         res = intersect(xy, poses, camera, model=o.model, sigma=sigma, min_angle_rad=min_angle)
     covariance, sens = _point_covariance(xy, poses, camera, res, o.model, sigma, F, names, C, a_sig)
+    shared = None
+    if names != ["frame2.dtheta_y"]:  # every pose unknown's part is shared by all points (issue 12)
+        from monostereo.budget.shared import shared_height_part
+
+        gt, gw = _pose_generators(names, F, len(poses))
+        shared = shared_height_part(xy, poses, camera, res.xyz, gt, gw, C,
+                                    product_frame_of(job, F).R_object_from_local[:, 2])
     conf = getattr(dense, "confidence", None)
     if conf is not None and len(conf) == len(covariance) and names == ["frame2.dtheta_y"]:
         # the image part (total - tilt part) grows as 1 / confidence^2 (confidence 1: dense_sigma_px)
@@ -768,7 +779,9 @@ def _stage_intersect(job, camera, refine: RefineStage, dense: DenseStage, tie: T
     # float32 for the (N, 3, 3) covariance and the sensitivity: 7 digits are plenty for sigmas
     return IntersectStage(res.xyz, covariance.astype(np.float32, copy=False), res.miss_distance, res.angle,
                           res.flags.astype(np.int32, copy=False), xyz_paper, paper_index, tie_xyz, res.flag_counts(),
-                          med, sens.astype(np.float32, copy=False), a_sig)
+                          med, sens.astype(np.float32, copy=False), a_sig,
+                          None if shared is None else shared.variance_up,
+                          float("nan") if shared is None else shared.bias_sigma)
 
 
 def _pose_unknowns(refine: RefineStage, a_sig: float) -> tuple[list, np.ndarray]:
@@ -942,6 +955,9 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
     s_up = np.asarray(inter.alpha_sensitivity if every else inter.alpha_sensitivity[ok], float) @ up
     a_sig = float(inter.alpha_sigma) if math.isfinite(inter.alpha_sigma) else 0.0
     shared = (a_sig * s_up) ** 2
+    pose_var = getattr(inter, "shared_variance_up", None)  # mode "eo": every pose unknown's part
+    if pose_var is not None:
+        shared = np.asarray(pose_var if every else pose_var[ok], float)
     sigma_random = np.sqrt(np.maximum(sigma_z**2 - shared, 0.0))
     # slopes: a window of b px on terrain whose parallax changes by gamma px per px (gamma = B/H x
     # slope) is matched with an extra error of ~ gamma b / 5 px (products.dem.slope_match_factor)
@@ -955,6 +971,8 @@ def _stage_products(job, camera, images, refine: RefineStage, inter: IntersectSt
     dem = replace(dem, sigma=corr)
     systematic = float(np.sqrt(np.mean(shared))) if len(shared) else float("nan")
     bias_sigma = float(a_sig * abs(np.mean(s_up))) if len(s_up) else float("nan")
+    if pose_var is not None:
+        bias_sigma = float(inter.shared_bias_sigma)
     jobs: dict[str, Callable[[], object]] = {}
     if outs.dem_lonlat and job.trajectory.frame == "body_fixed":  # the longest of these (0.6 s) first
         jobs["dem_lonlat"] = lambda: _write_lonlat_dem(job, pts_object, sigma_random, spacing, out)

@@ -1,0 +1,156 @@
+"""Stage-by-stage error decomposition of calibration scenes (issue 12): which term dominates?
+
+For a reconstructed calibration scene (``benchmarks/calibration.py --keep DIR``), every dense
+match's first pixel is cast through the TRUE pose 1 onto the TRUE terrain (the simulator's
+exact ray caster, ``simulate.render.cast_rays``) and the hit projected into the TRUE pose 2:
+the true correspondence. Then, against the truth height of each point:
+
+* ``total``: the pipeline's point (refined poses, dense matches), as in ``cloud.las``;
+* ``pose``: the true correspondence intersected with the refined poses (pose/tilt part alone);
+* ``match``: the dense match intersected with the true poses (matcher part alone);
+* ``grid``: the DEM's mean error minus the points' mean error (gridding part).
+
+And the matcher's error itself in px (frame 2, along the base and across), its mean in bins of
+distance from the image centre and of terrain slope.
+
+Run: ``.venv/bin/python benchmarks/calibration_stages.py DIR [DIR ...]`` where each DIR holds
+``sim/`` and ``recon/`` (``calibration.py --keep``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def _stats(e) -> dict:
+    e = np.asarray(e, float)
+    e = e[np.isfinite(e)]
+    if e.size == 0:
+        return {"n": 0}
+    med = float(np.median(e))
+    return {"n": int(e.size), "mean": float(e.mean()), "median": med,
+            "nmad": float(1.4826 * np.median(np.abs(e - med))), "rmse": float(np.sqrt(np.mean(e**2)))}
+
+
+def decompose(folder: Path, n_points: int = 60000) -> dict:
+    from monostereo.geometry.intersection import intersect
+    from monostereo.geometry.pose import Pose
+    from monostereo.io.reconstruct_job import load_reconstruct_job as load_job
+    from monostereo.io.scene import load_scene
+    from monostereo.pipeline import reconstruct as rc
+    from monostereo.pipeline.simulate import _local_rays, build_scene, load_manifest
+    from monostereo.pipeline.stages import load_stage
+    from monostereo.simulate.render import cast_rays
+
+    m = load_manifest(folder / "sim")
+    geom = build_scene(load_scene(m.out_dir / "scene.toml"), seed=m.data.get("seed"))
+    terrain, cam = geom.terrain, geom.camera
+    tp = m.poses()
+    out = folder / "recon"
+    job = load_job(folder / "job.toml")
+    dense = load_stage(out, 5, "dense", rc.DenseStage)
+    refine = load_stage(out, 4, "refine", rc.RefineStage)
+    inter = load_stage(out, 6, "intersect", rc.IntersectStage)
+    prod = load_stage(out, 7, "products", rc.ProductsStage)
+    tilt = load_stage(out, 2, "tilt", rc.TiltStage)
+    pf = rc.product_frame_of(job, tilt.frame)
+    poses = rc._poses_from(refine.positions, refine.rotations)
+    n = len(dense.colrow1)
+    idx = np.sort(np.random.default_rng(0).choice(n, min(n, n_points), replace=False))
+    c1, c2 = dense.colrow1[idx], dense.colrow2[idx]
+    # the true correspondence of c1
+    o, d = _local_rays(terrain, cam, tp[0], c1)
+    t, _ = cast_rays(terrain, o, d)
+    dn = d / np.linalg.norm(d, axis=1, keepdims=True)
+    P_loc = o + t[:, None] * dn
+    ok = np.isfinite(t)
+    P_fix = terrain.fixed_from_local(np.where(ok[:, None], P_loc, 0.0))
+    from monostereo.geometry.pose import project
+
+    c2t = cam.pixel_from_photo(project(P_fix, tp[1], cam))
+    # visible from camera 2: the ray of c2t hits the terrain at P
+    o2, d2 = _local_rays(terrain, cam, tp[1], c2t)
+    t2, _ = cast_rays(terrain, o2, d2)
+    vis = ok & np.isfinite(t2) & (np.abs(t2 - np.linalg.norm(P_loc - o2, axis=1)) < 5.0 * terrain.spacing * 0.01 + 1.0)
+    # truth frame vs product frame
+    def z_err(xyz_obj):
+        loc_pf = pf.local_from_object(xyz_obj)
+        loc_t = terrain.local_from_fixed(xyz_obj)
+        xr, yr = terrain.x_range, terrain.y_range
+        inside = (loc_t[:, 0] > xr[0]) & (loc_t[:, 0] < xr[1]) & (loc_t[:, 1] > yr[0]) & (loc_t[:, 1] < yr[1])
+        zt = np.full(len(loc_t), np.nan)
+        zt[inside] = terrain.height_at(loc_t[inside, 0], loc_t[inside, 1])
+        return loc_t[:, 2] - zt, loc_pf, loc_t
+
+    xy1 = cam.photo_from_pixel(c1)
+    tot = inter.xyz[idx]
+    e_tot, loc_pf, loc_t = z_err(tot)
+    pose_res = intersect(np.stack([xy1, cam.photo_from_pixel(c2t)]), poses, cam, model="rigorous")
+    e_pose, _, _ = z_err(pose_res.xyz)
+    match_res = intersect(np.stack([xy1, cam.photo_from_pixel(c2)]), tp, cam, model="rigorous")
+    e_match, _, _ = z_err(match_res.xyz)
+    good = vis & (inter.flags[idx] == 0)
+    # matcher error in px, frame 2: along the base direction in the image and across
+    b_img = cam.pixel_from_photo(project(tp[1].position + (tp[1].position - tp[0].position) * 0.0 + (P_fix - tp[0].position) * 0.0 + 0, tp[1], cam)) if False else None
+    dc = c2 - c2t
+    # the parallax direction in frame 2: how c2 moves with the height of P (finite difference)
+    up = terrain.R_fixed_from_local[:, 2]
+    c2u = cam.pixel_from_photo(project(P_fix + 10.0 * up, tp[1], cam))
+    c1u = cam.pixel_from_photo(project(P_fix + 10.0 * up, tp[0], cam))
+    par = (c2u - c2t) - (c1u - c1)  # parallax change per 10 m of height (px)
+    pdir = par / np.linalg.norm(par, axis=1, keepdims=True)
+    along = np.sum(dc * pdir, axis=1)
+    across = dc[:, 0] * (-pdir[:, 1]) + dc[:, 1] * pdir[:, 0]
+    w, h = cam.image_size
+    r = np.hypot(c1[:, 0] - (w - 1) / 2, c1[:, 1] - (h - 1) / 2) / (0.5 * w)
+    # slope of the truth at P
+    gs = terrain.spacing
+    xx, yy = P_loc[:, 0], P_loc[:, 1]
+    inside = good & (xx > terrain.x_range[0] + gs) & (xx < terrain.x_range[1] - gs) & (yy > terrain.y_range[0] + gs) \
+        & (yy < terrain.y_range[1] - gs)
+    slope = np.full(len(xx), np.nan)
+    zx = (terrain.height_at(xx[inside] + gs, yy[inside]) - terrain.height_at(xx[inside] - gs, yy[inside])) / (2 * gs)
+    zy = (terrain.height_at(xx[inside], yy[inside] + gs) - terrain.height_at(xx[inside], yy[inside] - gs)) / (2 * gs)
+    slope[inside] = np.hypot(zx, zy)
+    res = {
+        "scene": folder.name,
+        "n": int(good.sum()),
+        "z_total": _stats(e_tot[good]),
+        "z_pose": _stats(e_pose[good]),
+        "z_match": _stats(e_match[good]),
+        "match_along_px": _stats(along[good]),
+        "match_across_px": _stats(across[good]),
+        "dem_bias": float(np.nanmean(prod.z - 0)) if False else None,
+        "pf_vs_truth_frame_dz": _stats(loc_pf[:, 2] - loc_t[:, 2]),
+        "height_per_px": float(np.median(10.0 / np.linalg.norm(par[good], axis=1))),
+    }
+    bins = [0, 0.25, 0.5, 0.75, 1.0, 1.5]
+    res["by_radius"] = [{"r": f"{a}-{b}", **{k: v for k, v in _stats(along[good & (r >= a) & (r < b)]).items() if k in ("n", "mean", "nmad")},
+                         "z_match_mean": _stats(e_match[good & (r >= a) & (r < b)]).get("mean"),
+                         "z_pose_mean": _stats(e_pose[good & (r >= a) & (r < b)]).get("mean")}
+                        for a, b in zip(bins[:-1], bins[1:])]
+    sb = [0, 0.02, 0.05, 0.1, 0.2, 0.4, 10]
+    res["by_slope"] = [{"slope": f"{a}-{b}", **{k: v for k, v in _stats(along[good & (slope >= a) & (slope < b)]).items() if k in ("n", "mean", "nmad")},
+                        "z_match_mean": _stats(e_match[good & (slope >= a) & (slope < b)]).get("mean"),
+                        "z_match_nmad": _stats(e_match[good & (slope >= a) & (slope < b)]).get("nmad")}
+                       for a, b in zip(sb[:-1], sb[1:])]
+    return res
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("folders", nargs="+", type=Path)
+    ap.add_argument("--points", type=int, default=60000)
+    args = ap.parse_args(argv)
+    for f in args.folders:
+        print(json.dumps(decompose(f, args.points), indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

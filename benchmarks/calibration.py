@@ -15,7 +15,15 @@ hypot(random, systematic). The targets of issue 12 per scene: |bias| < 0.25 NMAD
 predicted systematic sigmas; RMSE / predicted in [0.8, 1.25]; |refined tilt error| <= |best
 reading's error| + its sigma. The PEER of the ratio is the achieved RMSE of the same run.
 
-Run: ``.venv/bin/python benchmarks/calibration.py [--size 384] [--only NAME ...] [--json]``.
+The three ``holdout-`` scenes (``HOLDOUT``) were added after the two fitted parameters of the
+precision model (``options.dense_sigma_px`` = 0.09 px, ``products.dem.SLOPE_MATCH_GAIN`` = 1.0,
+fitted on eight of the first twelve scenes) and were never used to fit anything: they validate
+that fit. ``--stages`` adds, per scene, the decomposition of the height error against the truth
+(``benchmarks/calibration_stages.py``: the pose part, the matcher's part and its bias in px,
+the gridding part).
+
+Run: ``.venv/bin/python benchmarks/calibration.py [--size 384] [--only NAME ...] [--json] [--stages]
+[--keep DIR]``.
 """
 
 from __future__ import annotations
@@ -69,7 +77,24 @@ SCENES: dict[str, dict] = {
                                                        frames={"count": 2, "base_to_height": 0.25},
                                                        inertial_unit={"noise_sigma_m": 0.05}, render={"bit_depth": 16},
                                                        terrain={"dem": "topobathy", "relief_scale": 1.5}),
+    # held out: added after dense_sigma_px (0.09 px) and products.dem.SLOPE_MATCH_GAIN (1.0) were fitted
+    # on eight of the twelve scenes above; nothing was fitted on these (HOLDOUT)
+    "holdout-mars-nadir-60km-bh0.3-topobathy": dict(planet={"body": "mars"}, orbit={"altitude_km": 60.0, "heading_deg": 200.0},
+                                                   attitude={"law": "nadir"}, frames={"count": 2, "base_to_height": 0.3},
+                                                   inertial_unit={"noise_sigma_m": 0.05},
+                                                   terrain={"dem": "topobathy", "relief_scale": 2.0}),
+    "holdout-moon-velocity-150km-bh0.45-16bit-distortion": dict(orbit={"altitude_km": 150.0},
+                                                               frames={"count": 2, "base_to_height": 0.45},
+                                                               inertial_unit={"noise_sigma_m": 0.2}, render={"bit_depth": 16},
+                                                               camera={"distortion": {"k1": -0.02}},
+                                                               terrain={"relief_scale": 3.0}),
+    "holdout-earth-inertial-300km-bh0.15-50cm": dict(planet={"body": "earth"}, orbit={"altitude_km": 300.0, "heading_deg": 300.0},
+                                                     attitude={"law": "inertial"}, frames={"count": 2, "base_to_height": 0.15},
+                                                     inertial_unit={"noise_sigma_m": 0.5}, terrain={"relief_scale": 4.0}),
 }
+
+#: Scenes on which no parameter of the precision model was fitted (validation, issue 12).
+HOLDOUT = tuple(k for k in SCENES if k.startswith("holdout-"))
 
 COLUMNS = ("scene", "method", "tilt_err", "tilt_sig", "best_err", "bias_m", "nmad_m", "rmse_m", "rmse_own_m",
            "pred_rand_m", "pred_rms_m", "pred_sys_m", "rmse/pred", "ok")
@@ -163,6 +188,24 @@ def run_scene(name: str, over: dict, tmp: Path, size: int) -> dict:
     return row
 
 
+STAGE_COLUMNS = ("scene", "z_pose_mean_m", "z_match_mean_m", "match_bias_px", "match_nmad_px", "height_per_px_m",
+                 "points_mean_m", "grid_m")
+
+
+def _stage_columns(folder: Path, row: dict) -> dict:
+    """Which term makes the height error: the pose part (true matches, refined poses), the
+    matcher's (its matches, true poses; its bias along the parallax in px) and the gridding
+    (the DEM's bias minus the points' mean error). See benchmarks/calibration_stages.py."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    from calibration_stages import decompose
+
+    d = decompose(folder)
+    return {"z_pose_mean_m": d["z_pose"]["mean"], "z_match_mean_m": d["z_match"]["mean"],
+            "match_bias_px": d["match_along_px"]["mean"], "match_nmad_px": d["match_along_px"]["nmad"],
+            "height_per_px_m": d["height_per_px"], "points_mean_m": d["z_total"]["mean"],
+            "grid_m": row["bias_m"] - d["z_total"]["mean"]}
+
+
 def _fmt(v) -> str:
     if isinstance(v, float):
         return f"{v:.3g}"
@@ -175,6 +218,8 @@ def main(argv=None) -> int:
     ap.add_argument("--only", nargs="*", help="run only these scenes")
     ap.add_argument("--json", action="store_true", help="print the rows as JSON")
     ap.add_argument("--keep", type=Path, help="keep each scene's sim/, job.toml and recon/ in KEEP/<scene>")
+    ap.add_argument("--stages", action="store_true",
+                    help="also decompose each scene's height error against the truth (benchmarks/calibration_stages.py)")
     args = ap.parse_args(argv)
     names = args.only or list(SCENES)
     rows = []
@@ -186,6 +231,8 @@ def main(argv=None) -> int:
                 where.mkdir(parents=True, exist_ok=True)
             try:
                 rows.append(run_scene(name, SCENES[name], where, args.size))
+                if args.stages:
+                    rows[-1].update(_stage_columns(where, rows[-1]))
             except Exception as exc:  # a scene that fails is a row, not the end of the suite
                 rows.append({"scene": name, "error": f"{type(exc).__name__}: {exc}", "ok": "NO:error"})
         if not args.json:
@@ -200,8 +247,16 @@ def main(argv=None) -> int:
         print("|" + "---|" * len(COLUMNS))
         for r in rows:
             print("| " + " | ".join(_fmt(r.get(c, r.get("error", ""))) for c in COLUMNS) + " |")
+        if args.stages:
+            print("\n| " + " | ".join(STAGE_COLUMNS) + " |")
+            print("|" + "---|" * len(STAGE_COLUMNS))
+            for r in rows:
+                print("| " + " | ".join(_fmt(r.get(c, "")) for c in STAGE_COLUMNS) + " |")
         n_ok = sum(r.get("ok") == "yes" for r in rows)
         print(f"\n{n_ok} / {len(rows)} scenes meet every target (peer: each scene's achieved RMSE, same run)")
+        held = [r for r in rows if r["scene"] in HOLDOUT]
+        if held:
+            print(f"held out (nothing fitted on them): {sum(r.get('ok') == 'yes' for r in held)} / {len(held)} meet every target")
     return 0
 
 

@@ -56,7 +56,6 @@ def decompose(folder: Path, n_points: int = 60000) -> dict:
     dense = load_stage(out, 5, "dense", rc.DenseStage)
     refine = load_stage(out, 4, "refine", rc.RefineStage)
     inter = load_stage(out, 6, "intersect", rc.IntersectStage)
-    prod = load_stage(out, 7, "products", rc.ProductsStage)
     tilt = load_stage(out, 2, "tilt", rc.TiltStage)
     pf = rc.product_frame_of(job, tilt.frame)
     poses = rc._poses_from(refine.positions, refine.rotations)
@@ -76,9 +75,9 @@ def decompose(folder: Path, n_points: int = 60000) -> dict:
     # visible from camera 2: the ray of c2t hits the terrain at P
     o2, d2 = _local_rays(terrain, cam, tp[1], c2t)
     t2, _ = cast_rays(terrain, o2, d2)
-    vis = ok & np.isfinite(t2) & (np.abs(t2 - np.linalg.norm(P_loc - o2, axis=1)) < 5.0 * terrain.spacing * 0.01 + 1.0)
-    # truth frame vs product frame
-    def z_err(xyz_obj):
+    vis = ok & np.isfinite(t2) & (np.abs(t2 - np.linalg.norm(P_loc - o2, axis=1)) < 1.0 + 0.05 * terrain.spacing)
+
+    def z_err(xyz_obj):  # height above the truth terrain at the point's x, y (product frame)
         loc_pf = pf.local_from_object(xyz_obj)
         loc_t = terrain.local_from_fixed(xyz_obj)
         xr, yr = terrain.x_range, terrain.y_range
@@ -95,8 +94,7 @@ def decompose(folder: Path, n_points: int = 60000) -> dict:
     match_res = intersect(np.stack([xy1, cam.photo_from_pixel(c2)]), tp, cam, model="rigorous")
     e_match, _, _ = z_err(match_res.xyz)
     good = vis & (inter.flags[idx] == 0)
-    # matcher error in px, frame 2: along the base direction in the image and across
-    b_img = cam.pixel_from_photo(project(tp[1].position + (tp[1].position - tp[0].position) * 0.0 + (P_fix - tp[0].position) * 0.0 + 0, tp[1], cam)) if False else None
+    # matcher error in px, frame 2: along the parallax direction in the image and across
     dc = c2 - c2t
     # the parallax direction in frame 2: how c2 moves with the height of P (finite difference)
     up = terrain.R_fixed_from_local[:, 2]
@@ -125,7 +123,6 @@ def decompose(folder: Path, n_points: int = 60000) -> dict:
         "z_match": _stats(e_match[good]),
         "match_along_px": _stats(along[good]),
         "match_across_px": _stats(across[good]),
-        "dem_bias": float(np.nanmean(prod.z - 0)) if False else None,
         "pf_vs_truth_frame_dz": _stats(loc_pf[:, 2] - loc_t[:, 2]),
         "height_per_px": float(np.median(10.0 / np.linalg.norm(par[good], axis=1))),
     }

@@ -79,7 +79,7 @@ SCENES: dict[str, dict] = {
                                                        terrain={"dem": "topobathy", "relief_scale": 1.5}),
     # held out: added after dense_sigma_px (0.09 px) and products.dem.SLOPE_MATCH_GAIN (1.0) were fitted
     # on eight of the twelve scenes above; nothing was fitted on these (HOLDOUT)
-    "holdout-mars-nadir-60km-bh0.3-topobathy": dict(planet={"body": "mars"}, orbit={"altitude_km": 60.0, "heading_deg": 200.0},
+    "holdout-mars-nadir-60km-bh0.3-topobathy": dict(planet={"name": "mars"}, orbit={"altitude_km": 60.0, "heading_deg": 200.0},
                                                    attitude={"law": "nadir"}, frames={"count": 2, "base_to_height": 0.3},
                                                    inertial_unit={"noise_sigma_m": 0.05},
                                                    terrain={"dem": "topobathy", "relief_scale": 2.0}),
@@ -88,7 +88,7 @@ SCENES: dict[str, dict] = {
                                                                inertial_unit={"noise_sigma_m": 0.2}, render={"bit_depth": 16},
                                                                camera={"distortion": {"k1": -0.02}},
                                                                terrain={"relief_scale": 3.0}),
-    "holdout-earth-inertial-300km-bh0.15-50cm": dict(planet={"body": "earth"}, orbit={"altitude_km": 300.0, "heading_deg": 300.0},
+    "holdout-earth-inertial-300km-bh0.15-50cm": dict(planet={"name": "earth"}, orbit={"altitude_km": 300.0, "heading_deg": 300.0},
                                                      attitude={"law": "inertial"}, frames={"count": 2, "base_to_height": 0.15},
                                                      inertial_unit={"noise_sigma_m": 0.5}, terrain={"relief_scale": 4.0}),
 }

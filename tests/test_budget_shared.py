@@ -77,7 +77,7 @@ def test_eo_random_part_does_not_grow_with_the_attitude_prior(tmp_path):
     from monostereo.pipeline.reconstruct import reconstruct
     from monostereo.pipeline.simulate import simulate_default
 
-    m = simulate_default(tmp_path / "sim", size=128, planet={"body": "mars"}, orbit={"altitude_km": 120.0},
+    m = simulate_default(tmp_path / "sim", size=128, planet={"name": "mars"}, orbit={"altitude_km": 120.0},
                          attitude={"law": "nadir"}, frames={"count": 2, "base_to_height": 0.2},
                          inertial_unit={"noise_sigma_m": 0.02}, render={"samples_per_pixel": 1})
     job = write_job_from_manifest(m, tmp_path / "job.toml")

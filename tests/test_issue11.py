@@ -101,7 +101,8 @@ def test_3_out_is_locked_and_products_json_lists_every_file(sim, tmp_path):
     assert rec["command"] == "simulate" and rec["run_id"]
     for rel, info in rec["files"].items():
         assert hashlib.sha256((sim / "sim" / rel).read_bytes()).hexdigest() == info["sha256"]
-    assert set(rec["files"]) == {p.name for p in (sim / "sim").iterdir()} - {"products.json"}
+    # every entry is a product but products.json and the stage records (internal, as reconstruct's)
+    assert set(rec["files"]) == {p.name for p in (sim / "sim").iterdir()} - {"products.json", "stages"}
 
 
 # 4 ---------------------------------------------------------------------------------------

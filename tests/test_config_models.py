@@ -160,9 +160,6 @@ OLD = {
                           "rename the key"),
     "job planet.body": (lambda: parse_reconstruct_job(_job(planet={"body": "moon"})), "planet.body", "planet.name",
                         "rename the key"),
-    "job camera.mount_opk_deg": (
-        lambda: parse_reconstruct_job(_job(camera={**_job()["camera"], "mount_opk_deg": [1.0, 0.0, 0.0]})),
-        "camera.mount_opk_deg", "attitude.mount_opk_deg", "move it to the [attitude] table"),
     "strip job planet.body": (
         lambda: parse_strip_job(_job(planet={"body": "moon"}, attitude={"law": "velocity"},
                                      frames=[{"name": f"F{k}", "position_m": [0, 0, 1.8e6], "time_s": float(k)}
@@ -192,6 +189,14 @@ def test_old_spelling_is_one_line_and_exit_2_from_the_cli(tmp_path):
     assert res.stderr.strip().count("\n") == 0
     assert "'camera.mount_opk_deg' is now 'attitude.mount_opk_deg'" in res.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_a_mount_in_a_job_camera_is_an_unknown_key():
+    """Only a scene ever had ``camera.mount_opk_deg``: in a job's [camera] (which is exactly the
+    Camera) it is an unknown key, as in an intersection job that has no [attitude]."""
+    with pytest.raises(ConfigError, match="unknown key 'camera.mount_opk_deg'") as info:
+        parse_reconstruct_job(_job(camera={**_job()["camera"], "mount_opk_deg": [1.0, 0.0, 0.0]}))
+    assert not isinstance(info.value, RenamedKeyError)
 
 
 def test_the_mount_of_a_scene_and_a_job_is_the_same_key():

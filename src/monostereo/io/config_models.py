@@ -29,7 +29,7 @@ key (``camera.mount_opk_deg`` -> ``attitude.mount_opk_deg``, ``planet.body`` ->
 >>> from pydantic import ValidationError
 >>> class File(StrictModel):
 ...     planet: PlanetConfig = PlanetConfig()
-...     camera: CameraConfig | None = None
+...     camera: SceneCameraConfig | None = None
 >>> try:
 ...     File.model_validate({"planet": {"body": "mars"}})
 ... except ValidationError as exc:
@@ -104,8 +104,6 @@ class CameraConfig(StrictModel):
     image centre; the camera looks along its -Z.
     """
 
-    renamed_keys = {"mount_opk_deg": "attitude.mount_opk_deg"}
-
     focal_length_mm: FiniteFloat = Field(gt=0)
     principal_point_mm: tuple[FiniteFloat, FiniteFloat] = (0.0, 0.0)
     pixel_pitch_um: FiniteFloat | tuple[FiniteFloat, FiniteFloat] | None = None
@@ -132,6 +130,8 @@ class CameraConfig(StrictModel):
 class SceneCameraConfig(CameraConfig):
     """A scene's ``[camera]``: the same keys and checks, plus the exposure; the pixel grid
     (one square ``pixel_pitch_um``, ``image_size_px`` of at least 8 x 8) is required."""
+
+    renamed_keys = {"mount_opk_deg": "attitude.mount_opk_deg"}  # where a scene had it
 
     exposure_ms: FiniteFloat = Field(1.0, gt=0)
 

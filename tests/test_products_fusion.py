@@ -16,7 +16,7 @@ from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose
 from monostereo.geometry.rotation import ry
 from monostereo.match.strip import overlap_matrix, strip_layout
-from monostereo.products.fusion import coregister_planes, fuse_dems, mosaic, nmad, pair_differences
+from monostereo.products.fusion import clean_pair_dem, coregister_planes, fuse_dems, mosaic, nmad, pair_differences
 
 
 def test_fusion_is_the_inverse_variance_mean_after_rejection():
@@ -63,6 +63,35 @@ def test_pair_differences_and_plane_coregistration():
     dd = zc[1] - zc[0]
     assert abs(float(np.mean(dd))) < 0.1 and np.std(dd) < 1.6  # sqrt(2) x 1 m of noise left
     assert float(np.mean(corr[0] + corr[1])) == pytest.approx(0.0, abs=0.05)  # equal weights: symmetric
+
+
+def test_clean_pair_dem_removes_edge_ring_islands_and_spikes_not_terrain():
+    """A pair's DEM of a smooth surface (a 200 m bump, 2 m noise) with what a matcher leaves: an
+    edge ring biased by -150 m, a 6-cell island 5 km off, 10 spikes of 800 m. Cleaned, the
+    mean error against the surface is within 0.5 m (it was tens of metres), every spike and the
+    island are gone, and the interior (the terrain itself) keeps > 95 % of its cells."""
+    rng = np.random.default_rng(3)
+    H, W = 40, 60
+    yy, xx = np.mgrid[0:H, 0:W]
+    surface = 200.0 * np.exp(-((xx - 30.0) ** 2 + (yy - 20.0) ** 2) / 150.0)
+    z = surface + rng.normal(0.0, 2.0, (H, W))
+    z[:3, :] = np.nan
+    ground = np.isfinite(z)
+    ring = ground & ~np.pad(ground[1:-1, 1:-1] & ground[:-2, 1:-1] & ground[2:, 1:-1] & ground[1:-1, :-2]
+                            & ground[1:-1, 2:], 1)
+    z[ring] -= 150.0
+    z[1, 50:56] = -5000.0  # an island in the removed rows: cut off from the pair's ground
+    spikes = (rng.integers(8, 32, 10), rng.integers(8, 52, 10))
+    z[spikes] += 800.0
+    before = float(np.nanmean(z - surface))
+    c = clean_pair_dem(z)
+    e = c - surface
+    assert abs(before) > 10.0 and abs(float(np.nanmean(e))) < 0.5
+    assert np.all(np.isnan(c[spikes])) and np.all(np.isnan(c[1, 50:56])) and np.all(np.isnan(c[ring]))
+    interior = ground & ~ring
+    assert np.isfinite(c[interior]).mean() > 0.95
+    with pytest.raises(InputError, match="one"):
+        clean_pair_dem(np.zeros((2, 3, 4)))
 
 
 def test_mosaic_takes_the_nearest_frame():

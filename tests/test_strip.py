@@ -293,3 +293,84 @@ def test_pair_work_item_is_picklable_and_pure(strip_sim):
     assert a.error is None and a.n_points > 1000
     assert np.array_equal(a.z, b.z, equal_nan=True) and np.array_equal(a.sigma, b.sigma, equal_nan=True)
     pickle.loads(pickle.dumps(a))
+
+
+# ---------------------------------------------------------------------------------------
+# frames from a glob
+# ---------------------------------------------------------------------------------------
+def test_frames_from_a_glob_with_a_times_csv(strip_sim):
+    """``frames = "frame_*.png"`` with ``frame_times`` (a CSV name,time_s written in reverse order) lists
+    the simulated strip's 12 frames by file stem, in time order, with the times of the job."""
+    data = _job_dict(strip_sim)
+    times = {Path(f["image"]).stem: f["time_s"] for f in data["frames"]}
+    rows = ["name,time_s"] + [f"{n},{t!r}" for n, t in sorted(times.items(), reverse=True)]
+    (strip_sim.parent / "times.csv").write_text("\n".join(rows) + "\n")
+    g = {k: v for k, v in data.items() if k != "truth"}
+    g["frames"], g["frame_times"] = "frame_*.png", "times.csv"
+    job = load_strip_job(_write(strip_sim.parent / "job_glob.toml", g))
+    assert [f.name for f in job.frames] == sorted(times)
+    assert [f.time_s for f in job.frames] == [times[n] for n in sorted(times)]
+    assert [p.name for p in job.image_paths] == [Path(f["image"]).name for f in data["frames"]]
+
+
+def test_frames_from_a_glob_times_from_the_label_or_one_message(tmp_path):
+    """Frame times from a GeoTIFF's TIME_S tag (written by rasterio: GDAL metadata); a file without a tag
+    and without frame_times is named, with the fix; a glob that matches nothing is named."""
+    import warnings
+
+    import rasterio
+    from rasterio.errors import NotGeoreferencedWarning
+
+    geo = dict(driver="GTiff", width=8, height=8, count=1, dtype="uint8")
+
+    def write(name, t=None):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", NotGeoreferencedWarning)  # a plain frame, no map
+            with rasterio.open(tmp_path / name, "w", **geo) as ds:
+                ds.write(np.zeros((1, 8, 8), np.uint8))
+                if t is not None:
+                    ds.update_tags(TIME_S=repr(t))
+
+    for k, t in enumerate((12.5, 2.5, 7.5)):
+        write(f"img_{k}.tif", t)
+    job = parse_strip_job({**BASE, "frames": "img_*.tif"}, base_dir=tmp_path)
+    assert [(f.name, f.time_s) for f in job.frames] == [("img_1", 2.5), ("img_2", 7.5), ("img_0", 12.5)]
+    write("img_3.tif")
+    with pytest.raises(ConfigError, match=r"frame 'img_3' \(img_3.tif\) has no time: give frame_times"):
+        parse_strip_job({**BASE, "frames": "img_*.tif"}, base_dir=tmp_path)
+    with pytest.raises(ConfigError, match="matches no file"):
+        parse_strip_job({**BASE, "frames": "none_*.tif"}, base_dir=tmp_path)
+    with pytest.raises(ConfigError, match="frame_times goes with frames"):
+        parse_strip_job({**BASE, "frames": _frames([0.0, 1.0, 2.0]), "frame_times": "t.csv"}, base_dir=tmp_path)
+
+
+def test_strip_of_cubes_from_the_cubes_spice_tables():
+    """Frames with ``cube`` and the whole SML frames as ``image``, ``trajectory.from_frames`` and
+    ``attitude.law = "source"``: four frames AS15-M-0297 .. 0300, their times the cubes' ET (25.2 s
+    apart, the shared data's README), positions and attitudes from the cubes' SPICE tables (ISIS3,
+    read by io.isis), the camera the cubes' on the 1012 px grid (76.054 mm, 5 um x 22900 / 1012).
+    A glob over the crops themselves (``*.cub``: four windows of the scan, four principal points) is
+    refused in one message: a strip takes one camera."""
+    from monostereo.geometry.rotation import rotation_from_opk
+    from monostereo.io.isis import AlphaCube, read_isis_cube
+
+    root = Path(__file__).resolve().parents[1] / "data" / "apollo15"
+    src = {"trajectory": {"from_frames": True, "position_sigma_m": 10.0}, "attitude": {"law": "source", "sigma_deg": 0.1},
+           "planet": {"name": "moon"}}
+    frames = [{"name": f"AS15-M-{n:04d}", "image": f"AS15-M-{n:04d}_SML.png", "cube": f"AS15-M-{n:04d}_crop.cub"}
+              for n in range(297, 301)]
+    job = parse_strip_job({**src, "frames": frames}, base_dir=root)
+    assert [f.name for f in job.frames] == [f"AS15-M-{n:04d}" for n in range(297, 301)]
+    assert np.diff([f.time_s for f in job.frames]) == pytest.approx([25.2] * 3, abs=0.1)
+    assert job.camera.focal_length_mm == pytest.approx(76.054, abs=1e-6)
+    assert job.camera.pixel_pitch_um[0] == pytest.approx(5.0 * 22900 / 1012, rel=1e-9)
+    c = read_isis_cube(root / "AS15-M-0299_crop.cub")
+    whole = c.for_grid(AlphaCube.reduced(22900, 22900, 1012, 1012))
+    assert np.allclose(job.frames[2].position_m, c.pose.position, atol=1e-6, rtol=0)
+    R = rotation_from_opk(*np.radians(job.frames[2].opk_deg))
+    assert np.allclose(R, whole.pose.rotation, atol=1e-12)
+    assert job.frames[2].position_sigma_m == 10.0 and job.frames[2].attitude_sigma_deg == 0.1
+    with pytest.raises(ConfigError, match="camera differs from frame 1's"):
+        parse_strip_job({**src, "frames": "*.cub"}, base_dir=root)
+    with pytest.raises(ConfigError, match="remove \\[camera\\]"):
+        parse_strip_job({**src, "frames": frames, "camera": {"focal_length_mm": 76.0}}, base_dir=root)

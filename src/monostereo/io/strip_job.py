@@ -35,6 +35,20 @@ or each frame carries its a-priori pose (``position_m``, ``opk_deg``, with
     image = "frame_01.png"
     time_s = -37.9
 
+Real sensor data: every frame may be ``cube = "x.cub"`` (an ISIS3 cube with its SPICE tables)
+or ``isd = "x_isd.json"`` (a CSM ISD, with its ``image``) instead: the camera (on the grid of the
+frame's ``image``: the SML frames are the whole scan reduced), the exposure time (SPICE ET) and,
+with ``[trajectory] from_frames = true`` (and its ``position_sigma_m``), the position, with
+``[attitude] law = "source"`` (and its ``sigma_deg``, ``mount_opk_deg``), the attitude come from
+it (:func:`resolve_strip_sources`): the SPICE-derived trajectory and pointing are the a-priori
+poses of the block adjustment.
+
+Frames from a folder: ``frames = "images/*.tif"`` (a glob, relative to the job file; each frame
+named by its file's stem) with ``frame_times = "times.csv"`` (``name,time_s`` or
+``image,time_s``), or without it the time from each file's label: a cube's exposure (``*.cub``:
+the frames are then cubes) or a raster's ``TIME_S`` metadata tag (``gdal_edit -mo TIME_S=...``);
+the frames are taken in time order (:func:`expand_frame_glob`).
+
 A job whose ``[[frames]]`` count is not 2, or that has a ``[strip]`` table, is a strip job
 (:func:`is_strip_job`); ``monostereo reconstruct`` routes it to
 :func:`monostereo.pipeline.strip.reconstruct_strip`.
@@ -66,7 +80,7 @@ from monostereo.io.reconstruct_job import (
 )
 
 __all__ = ["StripJob", "StripFrame", "StripTrajectory", "StripConfig", "is_strip_job", "load_strip_job",
-           "parse_strip_job"]
+           "parse_strip_job", "resolve_strip_sources", "expand_frame_glob"]
 
 
 class StripFrame(_Strict):
@@ -107,6 +121,9 @@ class StripConfig(_Strict):
     on_unrescued: Literal["raise", "drop"] = "raise"
     dense_pairs: Literal["consecutive", "all"] = "all"
     coregister: Literal["none", "offset", "plane"] = "plane"
+    #: Each pair's DEM without its edge ring, islands and spikes before the fusion
+    #: (:func:`monostereo.products.fusion.clean_pair_dem`).
+    clean_pairs: bool = True
 
 
 class StripJob(_Strict):
@@ -181,13 +198,185 @@ class StripJob(_Strict):
 
 
 def is_strip_job(data: dict) -> bool:
-    """True for a parsed job TOML that is a strip (more than 2 frames, or a [strip] table).
+    """True for a parsed job TOML that is a strip (more than 2 frames, frames given as a glob, or a [strip] table).
 
     A job with fewer than two frames (or no frames list) is not a strip: the two-frame job's
     validation names ``frames`` and the fix.
     """
     frames = data.get("frames")
-    return "strip" in data or (isinstance(frames, list) and len(frames) > 2)
+    return "strip" in data or isinstance(frames, str) or (isinstance(frames, list) and len(frames) > 2)
+
+
+def _label_time(path: Path) -> float | None:
+    """A raster's ``TIME_S`` metadata tag (s), or None."""
+    import warnings
+
+    import rasterio
+    from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", NotGeoreferencedWarning)
+            with rasterio.open(path) as ds:
+                tags = {k.upper(): v for k, v in ds.tags().items()}
+    except RasterioIOError as exc:
+        raise ConfigError(f"frame file {str(path)!r} cannot be opened ({exc}): check the glob") from None
+    if "TIME_S" not in tags:
+        return None
+    try:
+        return float(tags["TIME_S"])
+    except ValueError:
+        raise ConfigError(f"frame file {str(path)!r}: its TIME_S tag {tags['TIME_S']!r} is not a number (s)") from None
+
+
+def _times_csv(path: Path, source: str) -> dict:
+    import csv
+
+    if not path.is_file():
+        raise ConfigError(f"{source}: frame_times = {str(path)!r} does not exist: give a CSV name,time_s (or image,time_s)")
+    with open(path, newline="", encoding="utf-8") as f:
+        rows = list(csv.DictReader(ln for ln in f if ln.strip() and not ln.startswith("#")))
+    if not rows or "time_s" not in rows[0] or not ({"name", "image"} & set(rows[0])):
+        raise ConfigError(f"{source}: {str(path)!r}: the header must be name,time_s or image,time_s")
+    key = "name" if "name" in rows[0] else "image"
+    out = {}
+    for k, r in enumerate(rows, start=2):
+        try:
+            t = float(r["time_s"])
+        except (TypeError, ValueError):
+            raise ConfigError(f"{source}: {str(path)!r} line {k}: time_s {r['time_s']!r} is not a number") from None
+        nm = Path(r[key]).stem if key == "image" else r[key]
+        if nm in out:
+            raise ConfigError(f"{source}: {str(path)!r} line {k}: frame {nm!r} is listed twice: give one time per frame")
+        out[nm] = t
+    return out
+
+
+def expand_frame_glob(data: dict, *, source: str = "job", base_dir: str | os.PathLike = ".") -> dict:
+    """A job dict whose ``frames`` is a glob, with the frames listed (see the module docstring);
+    any other job is returned unchanged.
+
+    Raises
+    ------
+    ConfigError
+        A glob that matches nothing, a file without a time (named, with the fix), a CSV without
+        the file's frame.
+    """
+    frames = data.get("frames")
+    if not isinstance(frames, str):
+        if "frame_times" in data:
+            raise ConfigError(f"{source}: frame_times goes with frames = \"folder/*.ext\" (a glob): remove it, or give "
+                              "each [[frames]] its time_s")
+        return data
+    base = Path(base_dir)
+    pattern = frames if Path(frames).is_absolute() else str(base / frames)
+    import glob as _glob
+
+    files = sorted(Path(p) for p in _glob.glob(pattern) if Path(p).is_file())
+    if not files:
+        raise ConfigError(f"{source}: frames = {frames!r} matches no file (relative to {str(base)!r}): check the pattern")
+    times = _times_csv(base / data["frame_times"], source) if data.get("frame_times") else None
+    out_frames = []
+    for path in files:
+        name = path.stem
+        rel = os.path.relpath(path, base)
+        cube = path.suffix.lower() == ".cub"
+        fr: dict = {"name": name, ("cube" if cube else "image"): rel}
+        if times is not None:
+            if name not in times:
+                raise ConfigError(f"{source}: frame {name!r} ({rel}) has no row in frame_times = {data['frame_times']!r}: "
+                                  "add its time_s, or move the file out of the folder")
+            fr["time_s"] = times[name]
+        elif not cube:
+            t = _label_time(path)
+            if t is None:
+                raise ConfigError(f"{source}: frame {name!r} ({rel}) has no time: give frame_times = \"times.csv\" "
+                                  "(name,time_s), or a TIME_S tag in the file")
+            fr["time_s"] = t
+        out_frames.append(fr)
+    if all("time_s" in f for f in out_frames):
+        out_frames.sort(key=lambda f: f["time_s"])
+    out = {k: v for k, v in data.items() if k not in ("frames", "frame_times")}
+    out["frames"] = out_frames
+    return out
+
+
+def resolve_strip_sources(data: dict, *, source: str = "job", base_dir: str | os.PathLike = ".") -> dict:
+    """A strip job dict whose frames have a ``cube`` / ``isd``, with the camera, the frames' times,
+    positions and attitudes (and their sigmas) written out from the sources (see the module
+    docstring); a job without sources is returned unchanged.
+
+    Raises
+    ------
+    ConfigError
+        Some frames with a source and some without, a frame time that contradicts its source,
+        cameras that differ, [camera] given as well, keys that do not go with the sources.
+    """
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from monostereo.geometry.rotation import opk_from_rotation, rotation_from_opk
+    from monostereo.io.sensor_job import _camera_config, _same_camera, read_frame_source
+
+    frames = data.get("frames")
+    if not isinstance(frames, list) or not any(isinstance(f, dict) and ("cube" in f or "isd" in f) for f in frames):
+        return data
+    lacking = [f.get("name") for f in frames if not isinstance(f, dict) or ("cube" not in f and "isd" not in f)]
+    if lacking:
+        raise ConfigError(f"{source}: frame(s) {lacking} have no cube or isd but others have: give every frame of the "
+                          "strip its cube / isd, or none (and [camera], [trajectory], [attitude])")
+    if "camera" in data:
+        raise ConfigError(f"{source}: [camera] and the frames' cube/isd both give the camera: remove [camera]")
+    base = Path(base_dir)
+    shim = SimpleNamespace(resolve=lambda p: Path(p) if Path(p).is_absolute() else base / p)
+    tr = dict(data.get("trajectory") or {})
+    att = dict(data.get("attitude") or {})
+    from_frames = bool(tr.pop("from_frames", False))
+    if tr.get("ephemeris") is None and not from_frames and "trajectory" in data:
+        raise ConfigError(f"{source}: [trajectory] of a strip of cubes: give from_frames = true (the positions of "
+                          "the cubes) or an ephemeris")
+    if from_frames and ("ephemeris" in tr or "inertial_points" in tr):
+        raise ConfigError(f"{source}: trajectory.from_frames = true takes the positions from the frames: remove "
+                          "trajectory.ephemeris / inertial_points")
+    pos_sigma = tr.pop("position_sigma_m", 1.0)
+    source_att = att.get("law") == "source"
+    mount = rotation_from_opk(*np.radians(att.get("mount_opk_deg", (0.0, 0.0, 0.0))))
+    out_frames, cam0 = [], None
+    for k, f in enumerate(frames):
+        fr = SimpleNamespace(name=f.get("name", f"#{k + 1}"), cube=f.get("cube"), isd=f.get("isd"), image=f.get("image"))
+        src = read_frame_source(shim, fr, source=source)
+        if cam0 is None:
+            cam0 = src.camera
+        elif not _same_camera(cam0, src.camera):
+            raise ConfigError(f"{source}: frame {fr.name!r}: its camera differs from frame 1's (size "
+                              f"{src.camera.image_size} vs {cam0.image_size}, principal point "
+                              f"{np.round(np.asarray(src.camera.principal_point) * 1e3, 4)} vs "
+                              f"{np.round(np.asarray(cam0.principal_point) * 1e3, 4)} mm): a strip takes one camera; "
+                              "give the whole frames (image = the full scan, e.g. the SML PNGs) or crops of one window")
+        g = {k2: v for k2, v in f.items() if k2 not in ("cube", "isd")}
+        if g.get("image") is None:
+            g["image"] = f.get("cube")
+        if g.get("time_s") is not None and abs(float(g["time_s"]) - src.et) > 1e-3:
+            raise ConfigError(f"{source}: frame {fr.name!r} time_s = {g['time_s']} but its source is exposed at ET "
+                              f"{src.et!r} s: remove time_s (it comes from the source)")
+        g["time_s"] = float(src.et)
+        if from_frames:
+            g.setdefault("position_m", [float(x) for x in src.pose.position])
+            g.setdefault("position_sigma_m", pos_sigma)
+        if source_att:
+            g.setdefault("opk_deg", [float(x) for x in np.degrees(opk_from_rotation(src.pose.rotation @ mount))])
+            sd = att.get("sigma_deg", 0.05)
+            g.setdefault("attitude_sigma_deg", float(np.max(sd)) if isinstance(sd, (list, tuple)) else float(sd))
+        out_frames.append(g)
+    out = {k: v for k, v in data.items() if k not in ("frames", "trajectory", "attitude")}
+    out["camera"] = _camera_config(cam0, source).model_dump(exclude_none=True)
+    out["frames"] = out_frames
+    if not from_frames and "trajectory" in data:
+        out["trajectory"] = data["trajectory"]
+    if not source_att and "attitude" in data:
+        out["attitude"] = data["attitude"]
+    return out
 
 
 def parse_strip_job(data: dict, *, source: str = "job", base_dir: str | os.PathLike = ".") -> StripJob:
@@ -198,6 +387,8 @@ def parse_strip_job(data: dict, *, source: str = "job", base_dir: str | os.PathL
         if k in data:
             raise ConfigError(f"{source}: unknown key {k!r} (check its spelling and unit suffix)")
     digest = hashlib.sha256(repr(sorted(data.items(), key=lambda kv: kv[0])).encode()).hexdigest()
+    data = expand_frame_glob(data, source=source, base_dir=base_dir)
+    data = resolve_strip_sources(data, source=source, base_dir=base_dir)
     try:
         return StripJob.model_validate({**data, "base_dir": str(base_dir), "digest": digest})
     except ValidationError as exc:

@@ -620,6 +620,7 @@ def _run(job: StripJob, camera: Camera, out: Path, run, map_pairs) -> dict:
         dense_pairs=[[pri.names[r.i], pri.names[r.j]] for r in good], dem_spacing_m=spacing,
         dem_shape=[Hg, Wg], notes=notes, **fused_info,
     )
+    summary.update(_ray_misses(camera, prior_poses, adjusted, obs_arr))
     ev = _evaluate_poses(job, pri, adjusted, att_cov)
     if ev:
         summary.setdefault("evaluation", {}).update(ev)
@@ -632,13 +633,16 @@ def _run(job: StripJob, camera: Camera, out: Path, run, map_pairs) -> dict:
 def _fuse(job, camera, images, poses, good, grid_t, pf, out: Path, pri) -> dict:
     from monostereo.io.products import write_dem_products
     from monostereo.products.dem import Dem
-    from monostereo.products.fusion import coregister_offsets, coregister_planes, fuse_dems, mosaic, nmad, pair_differences
+    from monostereo.products.fusion import (clean_pair_dem, coregister_offsets, coregister_planes, fuse_dems, mosaic, nmad,
+                                             pair_differences)
     from monostereo.io.products import write_orthoimage
     from monostereo.products.ortho import orthoimage
 
     grid = _grid_from(grid_t)
     Z = np.stack([r.z for r in good])
-    S = np.stack([r.sigma for r in good])
+    if job.strip.clean_pairs:  # each pair without its edge ring, islands and spikes (products.fusion)
+        Z = np.stack([clean_pair_dem(z) for z in Z])
+    S = np.where(np.isfinite(Z), np.stack([r.sigma for r in good]), np.nan)
     pairs = [(r.i, r.j) for r in good]
     raw_diffs = pair_differences(Z, pairs)
     corr = np.zeros_like(Z)
@@ -667,10 +671,10 @@ def _fuse(job, camera, images, poses, good, grid_t, pf, out: Path, pri) -> dict:
     ortho, src = mosaic(np.stack(orthos), np.stack(dist))
     write_orthoimage(out / "ortho.tif", ortho, grid, crs=pf.crs)
     with open(out / "pair_differences.csv", "w", encoding="utf-8") as f:
-        f.write("pair_a,pair_b,cells,mean_m,median_m,nmad_m,rmse_m,neighbours,raw_mean_m,raw_nmad_m\n")
+        f.write("pair_a,pair_b,cells,mean_m,mean_se_m,median_m,nmad_m,rmse_m,neighbours,raw_mean_m,raw_nmad_m\n")
         for d, d0 in zip(diffs, raw_diffs):
             f.write(f"{pri.names[d['pair_a'][0]]}-{pri.names[d['pair_a'][1]]},{pri.names[d['pair_b'][0]]}-"
-                    f"{pri.names[d['pair_b'][1]]},{d['cells']},{d['mean_m']:.4f},{d['median_m']:.4f},"
+                    f"{pri.names[d['pair_b'][1]]},{d['cells']},{d['mean_m']:.4f},{d['mean_se_m']:.4f},{d['median_m']:.4f},"
                     f"{d['nmad_m']:.4f},{d['rmse_m']:.4f},{int(d['neighbours'])},{d0['mean_m']:.4f},{d0['nmad_m']:.4f}\n")
     info = dict(dem_cells=int(np.isfinite(fused.z).sum()), dem_sigma_median_m=float(np.nanmedian(fused.sigma)),
                 dem_pairs_per_cell_median=float(np.median(fused.count[fused.count > 0])) if (fused.count > 0).any() else 0.0,
@@ -678,11 +682,16 @@ def _fuse(job, camera, images, poses, good, grid_t, pf, out: Path, pri) -> dict:
                                        pair_b=[pri.names[x] for x in d["pair_b"]]) for d in diffs])
     info["pair_offsets_m"] = {f"{pri.names[i]}-{pri.names[j]}": float(o) for (i, j), o in zip(pairs, offsets)}
     for key, dd in (("seam", diffs), ("seam_raw", raw_diffs)):
-        nb = [d for d in dd if d["neighbours"]]
+        nb = [d for d in dd if d["neighbours"] and d["nmad_m"] > 0]
         if nb:
             info[f"{key}_max_abs_mean_m"] = float(max(abs(d["mean_m"]) for d in nb))
-            info[f"{key}_max_abs_mean_over_nmad"] = float(max(abs(d["mean_m"]) / d["nmad_m"] for d in nb
-                                                              if d["nmad_m"] > 0))
+            info[f"{key}_max_abs_mean_over_nmad"] = float(max(abs(d["mean_m"]) / d["nmad_m"] for d in nb))
+            for span in sorted({d["pair_a"][1] - d["pair_a"][0] for d in nb}):
+                sp = [abs(d["mean_m"]) / d["nmad_m"] for d in nb if d["pair_a"][1] - d["pair_a"][0] == span]
+                info.setdefault(f"{key}_max_abs_mean_over_nmad_by_span", {})[str(span)] = float(max(sp))
+            se = [abs(d["mean_m"]) / d["mean_se_m"] for d in nb if d["mean_se_m"] > 0]
+            if se:  # how many of its standard errors the largest mean difference is (about 2: noise)
+                info[f"{key}_max_abs_mean_over_se"] = float(max(se))
     if job.truth is not None and job.truth.dem is not None:
         from monostereo.io.products import read_dem
         from monostereo.products.dem import resample_to_grid
@@ -695,11 +704,11 @@ def _fuse(job, camera, images, poses, good, grid_t, pf, out: Path, pri) -> dict:
         truth = resample_to_grid(tgrid, tz, grid)
         e_f = fused.z - truth
         per_pair = []
-        for r in good:
-            cells = np.isfinite(r.z) & np.isfinite(truth) & np.isfinite(fused.z)
+        for p, r in enumerate(good):  # each pair's own DEM (cleaned like the fusion's input, not co-registered)
+            cells = np.isfinite(Z[p]) & np.isfinite(truth) & np.isfinite(fused.z)
             if cells.sum() < 10:
                 continue
-            ep, ef = (r.z - truth)[cells], e_f[cells]
+            ep, ef = (Z[p] - truth)[cells], e_f[cells]
             per_pair.append(dict(pair=[pri.names[r.i], pri.names[r.j]], cells=int(cells.sum()),
                                  rmse_m=float(np.sqrt(np.mean(ep**2))), fused_rmse_m=float(np.sqrt(np.mean(ef**2))),
                                  mean_m=float(ep.mean()), nmad_m=nmad(ep)))
@@ -715,6 +724,30 @@ def _fuse(job, camera, images, poses, good, grid_t, pf, out: Path, pri) -> dict:
         np.save(out / "truth_on_grid.npy", truth.astype(np.float32))
         info["evaluation"] = ev
     return info
+
+
+def _ray_misses(camera, prior_poses, adjusted, obs_arr) -> dict:
+    """The tracks' ray miss distances (m) with the a-priori and the adjusted poses, over the
+    observations the adjustment kept (:func:`monostereo.geometry.intersection.intersect`: for two
+    rays their shortest distance, for more the RMS distance of the point from its rays)."""
+    from monostereo.geometry.intersection import intersect
+
+    ok = obs_arr[:, 7] > 0 if obs_arr.size else np.zeros(0, bool)
+    if not ok.any():
+        return {}
+    pts, p_idx = np.unique(obs_arr[ok, 0].astype(int), return_inverse=True)
+    xy = np.full((len(adjusted), len(pts), 2), np.nan)
+    xy[obs_arr[ok, 1].astype(int), p_idx] = obs_arr[ok, 2:4]
+    seen = np.isfinite(xy[..., 0]).sum(axis=0) >= 2
+    xy = xy[:, seen]
+    out = {}
+    for key, poses in (("prior", prior_poses), ("adjusted", adjusted)):
+        m = intersect(xy, list(poses), camera, "rigorous").miss_distance
+        m = m[np.isfinite(m)]
+        if m.size:
+            out[f"ray_miss_{key}_median_m"] = float(np.median(m))
+            out[f"ray_miss_{key}_p90_m"] = float(np.percentile(m, 90))
+    return out
 
 
 def _evaluate_poses(job, pri, adjusted, att_cov) -> dict:

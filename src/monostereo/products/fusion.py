@@ -19,6 +19,14 @@ largest neighbouring-pair mean difference from 0.43 to 0.17 NMAD, fused RMSE 28.
 :func:`mosaic` picks per cell the frame seen
 closest to its centre.
 
+Before the fusion :func:`clean_pair_dem` removes what a pair's own DEM cannot know: its outermost
+ring of cells (cells that its points cover only in part, on the edge of its matches: on the
+simulated 12-frame strip at 256 px their height NMAD against the truth is 2-3 times that of the
+interior and their mean off by up to 150 m), islands of cells cut off from the pair's ground
+(blunders of the matcher, kilometres off), and spikes against the pair's own local median. Their
+tails, not a bias of the pairs, made the seam check fail (the mean difference of two pairs is
+not robust; the median was within 0.17 NMAD).
+
 Convention: grids are :class:`monostereo.products.dem.GridSpec` (product frame, row 0 north);
 heights z up (m); NaN = no data.
 """
@@ -31,7 +39,7 @@ import numpy as np
 
 from monostereo.errors import InputError
 
-__all__ = ["FusedDem", "fuse_dems", "pair_differences", "coregister_offsets", "coregister_planes", "mosaic", "nmad"]
+__all__ = ["FusedDem", "fuse_dems", "clean_pair_dem", "pair_differences", "coregister_offsets", "coregister_planes", "mosaic", "nmad"]
 
 
 def nmad(values) -> float:
@@ -128,7 +136,76 @@ def fuse_dems(z, sigma, *, k: float = 3.0) -> FusedDem:
                     rejected.reshape(H, W).astype(np.int32), keep.reshape(P, H, W))
 
 
-def pair_differences(z, pairs, *, min_cells: int = 50) -> list[dict]:
+def clean_pair_dem(z, *, edge_cells: int = 1, min_island: float = 0.05, spike_k: float = 4.0,
+                   window: int = 7) -> np.ndarray:
+    """One pair's DEM without its edge ring, its islands and its spikes (NaN where removed).
+
+    Parameters
+    ----------
+    z : (H, W)
+        The pair's heights (m), NaN = no data.
+    edge_cells : int
+        Rings of cells removed along the border of the pair's ground (cells its matches cover
+        only in part).
+    min_island : float
+        Connected parts of the pair's ground smaller than this share of its cells are removed.
+    spike_k : float
+        Cells further than ``spike_k`` NMAD (of all the cells' residuals) from the median of
+        their ``window`` x ``window`` neighbourhood are removed (0: no spike test).
+    window : int
+
+    Returns
+    -------
+    (H, W) array, a copy.
+
+    >>> z = np.zeros((12, 12)); z[5, 5] = 500.0; z[0, :] = np.nan
+    >>> c = clean_pair_dem(z, spike_k=4.0)
+    >>> bool(np.isnan(c[5, 5])), bool(np.isnan(c[1, 5])), int(np.isfinite(c).sum())
+    (True, True, 89)
+    """
+    import warnings
+
+    from scipy import ndimage
+
+    z = np.array(z, float)
+    if z.ndim != 2:
+        raise InputError(f"z has shape {z.shape}: expected one (H, W) DEM")
+    keep = np.isfinite(z)
+    if edge_cells > 0 and keep.any():
+        keep = ndimage.binary_erosion(keep, iterations=int(edge_cells), border_value=0)
+    if min_island > 0 and keep.any():
+        lab, n = ndimage.label(keep)
+        sizes = ndimage.sum(keep, lab, np.arange(1, n + 1))
+        keep = np.r_[False, sizes >= min_island * keep.sum()][lab]
+    if spike_k > 0 and keep.sum() > window * window:
+        h = int(window) // 2
+        zf = np.pad(np.where(keep, z, np.nan), h, constant_values=np.nan)
+        win = np.lib.stride_tricks.sliding_window_view(zf, (int(window), int(window)))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows outside the ground
+            med = np.nanmedian(win.reshape(*z.shape, -1), axis=-1)
+        r = np.where(keep, z - med, np.nan)
+        keep &= ~(np.abs(r) > spike_k * max(nmad(r), 1e-9))
+    return np.where(keep, z, np.nan)
+
+
+def _block_mean_se(d: np.ndarray, block: int) -> float:
+    """Standard error of the mean of a spatially correlated (H, W) field (NaN = none): the scatter
+    of its ``block`` x ``block`` block means over sqrt(their number) (blocks at least a quarter full)."""
+    H, W = d.shape
+    means = []
+    for i in range(0, H, block):
+        for j in range(0, W, block):
+            b = d[i:i + block, j:j + block]
+            b = b[np.isfinite(b)]
+            if b.size >= max(block * block // 4, 1):
+                means.append(b.mean())
+    if len(means) < 3:
+        return float("nan")
+    return float(np.std(means, ddof=1) / np.sqrt(len(means)))
+
+
+def pair_differences(z, pairs, *, min_cells: int = 50, block: int = 8) -> list[dict]:
     """Height differences between the pairs' DEMs over their common cells (the seam check).
 
     Parameters
@@ -144,7 +221,10 @@ def pair_differences(z, pairs, *, min_cells: int = 50) -> list[dict]:
     -------
     list of dict
         One per compared couple ``a``, ``b`` (indices into z) with ``pair_a``, ``pair_b``,
-        ``cells``, ``mean_m`` (b - a), ``median_m``, ``nmad_m``, ``rmse_m``, ``neighbours``
+        ``cells``, ``mean_m`` (b - a), ``mean_se_m`` (its standard error from the scatter of
+        ``block`` x ``block``-cell block means: a matcher's errors are correlated over many cells,
+        so the mean of thousands of cells is only as certain as that of its blocks),
+        ``median_m``, ``nmad_m``, ``rmse_m``, ``neighbours``
         (True for neighbours along the strip: pairs of the same span one frame apart,
         ``(i, i + s)`` and ``(i + 1, i + 1 + s)``, where one pair's ground ends and the next
         one's begins: the seam).
@@ -160,6 +240,7 @@ def pair_differences(z, pairs, *, min_cells: int = 50) -> list[dict]:
             d = z[b][both] - z[a][both]
             pa, pb = tuple(pairs[a]), tuple(pairs[b])
             out.append(dict(a=a, b=b, pair_a=list(pa), pair_b=list(pb), cells=n, mean_m=float(d.mean()),
+                            mean_se_m=_block_mean_se(np.where(both, z[b] - z[a], np.nan), block),
                             median_m=float(np.median(d)), nmad_m=nmad(d), rmse_m=float(np.sqrt(np.mean(d**2))),
                             neighbours=(pb[1] - pb[0] == pa[1] - pa[0]) and abs(pb[0] - pa[0]) == 1))
     return out

@@ -105,9 +105,10 @@ def test_strip_pipeline_blunder_attitudes_fusion(strip_sim, strip_run, tmp_path)
     """The 12-frame strip: F07 (1 deg archived blunder) flagged and corrected by ~1 deg; every adjusted
     attitude within 2 sigma of the simulator's truth; the fused DEM's RMSE at most the best single
     pair's over its cells; every product written; and ``monostereo adjust`` on the exported tie points
-    reproduces the adjusted poses (below). The bias: 0.26 NMAD measured at 256 px (the dense
-    matcher's own bias at this size: the two-frame demo at 256 px has -19.4 m over 93.9 m NMAD, see
-    the README), 0.006 NMAD at 512 px (docs/strips.md); asserted < 0.35 here."""
+    reproduces the adjusted poses (below). The bias: 0.30 NMAD measured at 256 px (+14 m: every pair
+    is biased alike, see docs/strips.md), 0.02 NMAD at 512 px; asserted < 0.35 here. No seam: the
+    consecutive pairs' neighbours differ by less than 0.1 NMAD (0.088 measured) and every
+    neighbouring couple's mean difference is within 3 of its standard errors (1.2 measured: noise)."""
     out, s = strip_run
     assert [f["name"] for f in s["flagged"]] == ["F07"]
     fl = s["flagged"][0]
@@ -117,6 +118,9 @@ def test_strip_pipeline_blunder_attitudes_fusion(strip_sim, strip_run, tmp_path)
     assert ev["attitude_error_prior_deg"][6] > 0.99 and ev["attitude_error_deg"][6] < 0.1
     assert ev["fused_rmse_on_best_pair_cells_m"] <= ev["best_pair_rmse_m"]
     assert ev["dem_bias_over_nmad"] < 0.35
+    assert s["seam_max_abs_mean_over_nmad_by_span"]["1"] < 0.1
+    assert s["seam_max_abs_mean_over_se"] < 3.0
+    assert s["ray_miss_adjusted_median_m"] < s["ray_miss_prior_median_m"]
     for name in ("dem.tif", "dem_sigma.tif", "dem_count.tif", "ortho.tif", "pair_differences.csv", "poses.csv",
                  "adjusted_job.toml", "adjusted_intersect.toml", "tiepoints.csv", "summary.json",
                  "report/footprints.png", "report/residuals.png", "report/fused_dem.png", "report/pair_difference.png"):
@@ -126,6 +130,36 @@ def test_strip_pipeline_blunder_attitudes_fusion(strip_sim, strip_run, tmp_path)
     assert spans == {1, 2}
     # one module fixture per xdist worker: the adjust check runs here, on the same run
     _adjust_reproduces_the_pipeline_poses(strip_sim, strip_run, tmp_path)
+
+
+@pytest.mark.slow
+def test_strip_resume_from_reuses_unchanged_stages(strip_sim, strip_run, tmp_path):
+    """``--from 6`` on the strip's output folder with a fusion-only change (strip.coregister) reuses
+    load, tracks, adjust and dense (same poses, same pair DEMs); with strip.max_pair_span = 1 (the
+    dense stage's input) dense is rerun (consecutive pairs only), tracks and adjust still reused."""
+    import shutil
+
+    out, s0 = strip_run
+    work = tmp_path / "out"
+    shutil.copytree(out, work)
+    data = _job_dict(strip_sim)
+    data.setdefault("strip", {})["coregister"] = "offset"
+    job = _write(strip_sim.parent / "job_resume.toml", data)
+    res = RUNNER.invoke(app, ["reconstruct", str(job), "--out", str(work), "--from", "6", "--json"])
+    assert res.exit_code == 0, res.output
+    s = json.loads(res.output)
+    assert s["stages_reused"] == ["load", "tracks", "adjust", "dense"]
+    assert s["dense_pairs"] == s0["dense_pairs"] and s["flagged"] == s0["flagged"]
+    assert (work / "poses.csv").read_text() == (out / "poses.csv").read_text()
+    data["strip"]["max_pair_span"] = 1
+    job = _write(strip_sim.parent / "job_resume.toml", data)
+    res = RUNNER.invoke(app, ["reconstruct", str(job), "--out", str(work), "--from", "6", "--json"])
+    assert res.exit_code == 0, res.output
+    s = json.loads(res.output)
+    assert s["stages_reused"] == ["load", "tracks", "adjust"] and "dense" in s["stages_rerun"]
+    assert {int(b[1:]) - int(a[1:]) for a, b in s["dense_pairs"]} == {1}
+    res = RUNNER.invoke(app, ["reconstruct", str(job), "--out", str(work), "--from", "9"])
+    assert res.exit_code == 2 and "--from 9" in res.output
 
 
 def _adjust_reproduces_the_pipeline_poses(strip_sim, strip_run, tmp_path):

@@ -108,12 +108,13 @@ def register(app: typer.Typer) -> None:
 
         if is_strip_job(load_toml(job)):  # N != 2 frames or a [strip] table: the strip pipeline
             from monostereo.cli.strip import strip_rows
-            from monostereo.errors import ConfigError
             from monostereo.pipeline.strip import reconstruct_strip
 
-            if from_ != 1:
-                raise ConfigError(f"--from {from_}: a strip job runs from stage 1 (resuming a strip is not supported yet)")
-            res = reconstruct_strip(job, out, progress=stage_printer(not (quiet or json_)))
+            res = reconstruct_strip(job, out, progress=stage_printer(not (quiet or json_)), start=from_)
+            if not (quiet or json_):
+                s = res.summary
+                typer.echo(f"stages reused: {', '.join(s['stages_reused']) or 'none'}; rerun: {', '.join(s['stages_rerun'])}",
+                           err=True)
             if json_:
                 print_json(res.summary)
                 return

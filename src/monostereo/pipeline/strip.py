@@ -304,6 +304,83 @@ def _grid_from(g):
 
 
 # ----------------------------------------------------------------------------------------
+# stage records (OUT/stages/NN_name) and the inputs each stage reads (for --from)
+# ----------------------------------------------------------------------------------------
+@dataclass
+class LayoutRecord:
+    overlap: np.ndarray
+    pairs: list
+    substrips: list
+    gaps: list
+
+
+@dataclass
+class TracksRecord:
+    colrow: np.ndarray
+    pairs: list
+
+
+@dataclass
+class AdjustRecord:
+    positions: np.ndarray
+    rotations: np.ndarray
+    position_covariance: np.ndarray
+    attitude_covariance: np.ndarray
+    observations: np.ndarray  # point, frame, x, y, sigma, z_before, z_after, ok
+    flagged: list
+    frame_stats: list
+    sigma0: list
+    epipolar_outlier_tracks: list
+    points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # the adjusted track points (m)
+
+
+@dataclass
+class DenseRecord:
+    z: np.ndarray
+    sigma: np.ndarray
+    count: np.ndarray
+    pairs: list
+    stats: list
+
+
+def _file_digest(path: Path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    try:
+        with open(path, "rb") as f:
+            for chunk in iter(lambda: f.read(1 << 20), b""):
+                h.update(chunk)
+    except OSError:
+        return "missing"
+    return h.hexdigest()
+
+
+def stage_inputs(job: StripJob) -> dict[int, str]:
+    """The digest of the inputs of the strip's stages 1, 3, 4 and 5 (each includes its upstream's):
+    the job keys each reads and the SHA-256 of the files (images, ephemeris, tables) it reads.
+    Stages 2 (layout, milliseconds), 6 (fuse) and 7 (report) always run."""
+    from monostereo.pipeline.stages import inputs_digest
+
+    jd = job.model_dump(mode="json")
+    files = [f.image for f in job.frames if f.image]
+    tr, att = job.trajectory, job.attitude
+    files += [x for x in (tr.ephemeris if tr else None, tr.inertial_points if tr else None,
+                          att.table if att else None) if x]
+    d1 = inputs_digest("strip-load", {k: jd.get(k) for k in ("camera", "planet", "trajectory", "attitude", "frames")},
+                       {f: _file_digest(job.resolve(f)) for f in files})
+    st, o = jd["strip"], jd["options"]
+    d3 = inputs_digest(d1, st["min_overlap"], o.get("max_features"))
+    d4 = inputs_digest(d3, {k: st[k] for k in ("drift_degree", "drift_sigma_deg", "frame_threshold",
+                                               "observation_threshold", "min_frame_points", "on_unrescued")},
+                       o.get("tie_sigma_px"))
+    d5 = inputs_digest(d4, st["max_pair_span"], st["dense_pairs"],
+                       {k: o.get(k) for k in ("dense_step_px", "dem_spacing_m", "dense_sigma_px", "dense_block_px",
+                                              "min_angle_deg", "height_range_m")})
+    return {1: d1, 3: d3, 4: d4, 5: d5}
+
+
+# ----------------------------------------------------------------------------------------
 # the run
 # ----------------------------------------------------------------------------------------
 @dataclass
@@ -387,7 +464,8 @@ def _adjust_substrip(job, camera, pri: StripPriors, frames: list[int], tracks_co
     return adj, obs, cols, n_epi
 
 
-def reconstruct_strip(job, out_dir, *, progress: ProgressFn | None = None, map_pairs=None) -> StripResult:
+def reconstruct_strip(job, out_dir, *, progress: ProgressFn | None = None, map_pairs=None, start: int = 1
+                      ) -> StripResult:
     """Run the strip stages 1-7 (see the module docstring).
 
     Parameters
@@ -402,6 +480,11 @@ def reconstruct_strip(job, out_dir, *, progress: ProgressFn | None = None, map_p
         ``map_pairs(pair_dem, works) -> results``: how the pairs' work items run (default in
         this process; the items are picklable, so ``DaskExecutor(workers=2).map`` of
         :mod:`monostereo.pipeline.executor` runs them on a dask.distributed cluster).
+    start : int
+        ``--from``: the first stage to run (1 .. 7). A stage before it (tracks, adjust, dense) is
+        read from ``OUT/stages`` when its record's inputs (:func:`stage_inputs`) are those of
+        this job, else rerun, and so are all after it; ``summary["stages_reused"]`` and
+        ``["stages_rerun"]`` say which.
 
     Raises
     ------
@@ -415,6 +498,8 @@ def reconstruct_strip(job, out_dir, *, progress: ProgressFn | None = None, map_p
         job = load_strip_job(job)
     from monostereo.io.jobfile import camera_from_config
 
+    if not (isinstance(start, int) and 1 <= start <= len(STRIP_STAGES)):
+        raise ConfigError(f"--from {start!r}: a strip has stages 1 (load) .. {len(STRIP_STAGES)} (report)")
     camera = camera_from_config(job.camera)
     if camera.pixel_pitch is None or camera.image_size is None:
         raise ConfigError("camera: a strip needs pixel_pitch_um and image_size_px")
@@ -435,7 +520,7 @@ def reconstruct_strip(job, out_dir, *, progress: ProgressFn | None = None, map_p
         return r
 
     try:
-        summary = _run(job, camera, tmp, run, map_pairs or InProcessExecutor().map)
+        summary = _run(job, camera, tmp, run, map_pairs or InProcessExecutor().map, start=start, previous=out)
         summary["timings_s"] = timings
         (tmp / "summary.json").write_text(json.dumps(json_ready(summary), indent=1), encoding="utf-8")
         _install(tmp, out)
@@ -459,11 +544,36 @@ def _install(tmp: Path, out: Path) -> None:
     shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _run(job: StripJob, camera: Camera, out: Path, run, map_pairs) -> dict:
+def _run(job: StripJob, camera: Camera, out: Path, run, map_pairs, *, start: int = 1, previous: Path | None = None
+         ) -> dict:
     from monostereo.match.strip import match_strip, strip_layout
+    from monostereo.pipeline.stages import load_stage, recorded_inputs
 
-    pri, images = run(1, "load", lambda: (strip_priors(job), _read_images(job, camera)))
-    save_stage(out, 1, "load", pri)
+    digests = stage_inputs(job)
+    reused: list = []
+    rerun: list = []
+    chain = [True]  # every stage so far reused
+
+    def staged(k, name, cls, compute, record_of=lambda r: r, result_of=lambda r: r):
+        """Stage k: its record from ``previous`` when k < start, the chain is intact and the inputs
+        are unchanged; else computed (and recorded)."""
+        if (k < start and chain[0] and previous is not None and k in digests
+                and recorded_inputs(previous, k, name) == digests[k]):
+            try:
+                rec = load_stage(previous, k, name, cls)
+            except DataError:
+                rec = None
+            if rec is not None:
+                reused.append(name)
+                return result_of(rec)
+        chain[0] = False
+        rerun.append(name)
+        r = run(k, name, compute)
+        save_stage(out, k, name, record_of(r), inputs=digests.get(k))
+        return r
+
+    pri = staged(1, "load", StripPriors, lambda: strip_priors(job))
+    images = _read_images(job, camera)
     pf, body = _product_frame(job)
     o = job.options
     h_mean = 0.5 * sum(o.height_range_m) if o.height_range_m else 0.0
@@ -472,18 +582,12 @@ def _run(job: StripJob, camera: Camera, out: Path, run, map_pairs) -> dict:
     prior_poses = [Pose(pri.positions[k], pri.rotations[k]) for k in range(len(pri.names))]
     layout = run(2, "layout", lambda: strip_layout(prior_poses, camera, names=pri.names, centre=np.zeros(3),
                                                    radius=radius, min_overlap=st.min_overlap))
+    rerun.append("layout")
     notes = []
     if len(layout.substrips) > 1:
         parts = "; ".join(f"{pri.names[s[0]]}..{pri.names[s[-1]]}" for s in layout.substrips)
         notes.append(f"the strip has {len(layout.gaps)} gap(s) ({', '.join(f'{pri.names[a]}|{pri.names[b]}' for a, b in layout.gaps)}): "
                      f"processed as {len(layout.substrips)} sub-strips ({parts}), adjusted separately")
-
-    @dataclass
-    class LayoutRecord:
-        overlap: np.ndarray
-        pairs: list
-        substrips: list
-        gaps: list
 
     save_stage(out, 2, "layout", LayoutRecord(layout.overlap, [list(p) for p in layout.pairs],
                                               layout.substrips, [list(g) for g in layout.gaps]))
@@ -504,14 +608,10 @@ def _run(job: StripJob, camera: Camera, out: Path, run, map_pairs) -> dict:
             pairs_info += [dict(p, i=sub[p["i"]], j=sub[p["j"]]) for p in tr.pairs]
         return Tracks(np.concatenate(cols, axis=1), pairs_info)
 
-    tr = run(3, "tracks", tracks)
+    from monostereo.match.tracks import Tracks
 
-    @dataclass
-    class TracksRecord:
-        colrow: np.ndarray
-        pairs: list
-
-    save_stage(out, 3, "tracks", TracksRecord(tr.colrow, tr.pairs))
+    tr = staged(3, "tracks", TracksRecord, tracks, lambda t: TracksRecord(t.colrow, t.pairs),
+                lambda r: Tracks(r.colrow, r.pairs))
     # ---- 4 adjust
     sigma = o.tie_sigma_px * camera.pixel_pitch[0]
 
@@ -521,49 +621,42 @@ def _run(job: StripJob, camera: Camera, out: Path, run, map_pairs) -> dict:
             res.append((sub, *_adjust_substrip(job, camera, pri, sub, tr.colrow, sigma)))
         return res
 
-    adjs = run(4, "adjust", adjust)
+    def adjust_record():
+        adjs = adjust()
+        n = len(pri.names)
+        adj_pos = pri.positions.copy()
+        adj_rot = pri.rotations.copy()
+        pos_cov = np.full((n, 3, 3), np.nan)
+        att_cov = np.full((n, 3, 3), np.nan)
+        flagged, frame_stats = [], [None] * n
+        obs_rows = []
+        points_all = []
+        for sub, adj, obs, cols, n_epi in adjs:
+            for a, f in enumerate(sub):
+                adj_pos[f] = adj.poses[a].position
+                adj_rot[f] = adj.poses[a].rotation
+                pos_cov[f] = adj.position_covariance[a]
+                att_cov[f] = adj.attitude_covariance[a]
+                frame_stats[f] = dict(adj.frame_stats[a], frame=f)
+            flagged += [dict(fl, frame=sub[fl["frame"]]) for fl in adj.flagged]
+            points_all.append(adj.points[adj.point_ok])
+            for m in range(len(obs)):
+                obs_rows.append((int(cols[obs.point[m]]), sub[int(obs.frame[m])], *obs.xy[m], float(obs.sigma[m]),
+                                 float(adj.normalised_residuals_before[m]), float(adj.normalised_residuals[m]),
+                                 bool(adj.observation_ok[m])))
+        obs_arr = np.array(obs_rows, float).reshape(-1, 8)
+        return AdjustRecord(adj_pos, adj_rot, pos_cov, att_cov, obs_arr, flagged, frame_stats,
+                            [a[1].sigma0 for a in adjs], [a[4] for a in adjs], np.concatenate(points_all))
+
+    ar = staged(4, "adjust", AdjustRecord, adjust_record)
     n = len(pri.names)
-    adj_pos = pri.positions.copy()
-    adj_rot = pri.rotations.copy()
-    pos_cov = np.full((n, 3, 3), np.nan)
-    att_cov = np.full((n, 3, 3), np.nan)
-    flagged, frame_stats = [], [None] * n
-    obs_rows = []
-    points_all = []
-    for sub, adj, obs, cols, n_epi in adjs:
-        for a, f in enumerate(sub):
-            adj_pos[f] = adj.poses[a].position
-            adj_rot[f] = adj.poses[a].rotation
-            pos_cov[f] = adj.position_covariance[a]
-            att_cov[f] = adj.attitude_covariance[a]
-            frame_stats[f] = dict(adj.frame_stats[a], frame=f)
-        flagged += [dict(fl, frame=sub[fl["frame"]]) for fl in adj.flagged]
-        points_all.append(adj.points[adj.point_ok])
-        for m in range(len(obs)):
-            obs_rows.append((int(cols[obs.point[m]]), sub[int(obs.frame[m])], *obs.xy[m], float(obs.sigma[m]),
-                             float(adj.normalised_residuals_before[m]), float(adj.normalised_residuals[m]),
-                             bool(adj.observation_ok[m])))
+    adj_pos, adj_rot, pos_cov, att_cov = ar.positions, ar.rotations, ar.position_covariance, ar.attitude_covariance
+    flagged, frame_stats, obs_arr = ar.flagged, ar.frame_stats, ar.observations
     adjusted = [Pose(adj_pos[k], adj_rot[k]) for k in range(n)]
-
-    @dataclass
-    class AdjustRecord:
-        positions: np.ndarray
-        rotations: np.ndarray
-        position_covariance: np.ndarray
-        attitude_covariance: np.ndarray
-        observations: np.ndarray  # point, frame, x, y, sigma, z_before, z_after, ok
-        flagged: list
-        frame_stats: list
-        sigma0: list
-        epipolar_outlier_tracks: list
-
-    obs_arr = np.array(obs_rows, float).reshape(-1, 8)
-    save_stage(out, 4, "adjust", AdjustRecord(adj_pos, adj_rot, pos_cov, att_cov, obs_arr, flagged, frame_stats,
-                                              [a[1].sigma0 for a in adjs], [a[4] for a in adjs]))
     # ---- 5 dense: the pairs, independent work items
     from monostereo.products.dem import nice_spacing
 
-    pts = np.concatenate(points_all)
+    pts = ar.points
     gsd = float(np.median([np.linalg.norm(p.position) - radius for p in adjusted])) * camera.pitch_m / camera.fx
     spacing = float(o.dem_spacing_m) if o.dem_spacing_m else nice_spacing(2.0 * o.dense_step_px * gsd)
     from monostereo.match.strip import footprint_outline
@@ -586,26 +679,26 @@ def _run(job: StripJob, camera: Camera, out: Path, run, map_pairs) -> dict:
         works.append(PairWork(i, j, images[i], images[j], camera, adjusted[i], adjusted[j], (max(near - widen, 1.0),
                               far + widen), pf.R_object_from_local, pf.origin, grid_t, o.dense_sigma_px,
                               o.dense_block_px, o.min_angle_deg))
-    results = run(5, "dense", lambda: list(map_pairs(pair_dem, works)))
-    failed = [r for r in results if r.error]
-    good = [r for r in results if not r.error]
-    if not good:
-        raise DataError(f"dense matching failed for every pair ({failed[0].error}): check the frames and the poses")
-    for r in failed:
-        notes.append(f"pair {pri.names[r.i]}-{pri.names[r.j]}: dense matching failed ({r.error}); left out of the DEM")
+    def dense():
+        results = list(map_pairs(pair_dem, works))
+        failed = [r for r in results if r.error]
+        good = [r for r in results if not r.error]
+        if not good:
+            raise DataError(f"dense matching failed for every pair ({failed[0].error}): check the frames and the poses")
+        return DenseRecord(np.stack([r.z for r in good]), np.stack([r.sigma for r in good]),
+                           np.stack([r.count for r in good]), [[r.i, r.j] for r in good],
+                           [dict(pair=[r.i, r.j], points=r.n_points, fraction_valid=r.fraction_valid,
+                                 median_angle_deg=r.median_angle_deg, base_m=r.base_m) for r in good]
+                           + [dict(pair=[r.i, r.j], error=r.error) for r in failed])
 
-    @dataclass
-    class DenseRecord:
-        z: np.ndarray
-        sigma: np.ndarray
-        count: np.ndarray
-        pairs: list
-        stats: list
-
-    save_stage(out, 5, "dense", DenseRecord(np.stack([r.z for r in good]), np.stack([r.sigma for r in good]),
-                                            np.stack([r.count for r in good]), [[r.i, r.j] for r in good],
-                                            [dict(pair=[r.i, r.j], points=r.n_points, fraction_valid=r.fraction_valid,
-                                                  median_angle_deg=r.median_angle_deg, base_m=r.base_m) for r in good]))
+    dr = staged(5, "dense", DenseRecord, dense)
+    good = [PairResult(int(st_["pair"][0]), int(st_["pair"][1]), dr.z[k], dr.sigma[k], dr.count[k], int(st_["points"]),
+                       float(st_["fraction_valid"]), float(st_["median_angle_deg"]), float(st_["base_m"]))
+            for k, st_ in enumerate(x for x in dr.stats if "error" not in x)]
+    for x in dr.stats:
+        if "error" in x:
+            notes.append(f"pair {pri.names[x['pair'][0]]}-{pri.names[x['pair'][1]]}: dense matching failed "
+                         f"({x['error']}); left out of the DEM")
     # ---- 6 fuse
     fused_info = run(6, "fuse", lambda: _fuse(job, camera, images, adjusted, good, grid_t, pf, out, pri))
     # ---- 7 report
@@ -615,7 +708,7 @@ def _run(job: StripJob, camera: Camera, out: Path, run, map_pairs) -> dict:
                                                                               for a, b in layout.gaps],
         tracks=int(tr.colrow.shape[1]), observations=int(obs_arr.shape[0]),
         observations_rejected=int((obs_arr[:, 7] == 0).sum()) if obs_arr.size else 0,
-        epipolar_outlier_tracks=[a[4] for a in adjs], sigma0=[a[1].sigma0 for a in adjs],
+        epipolar_outlier_tracks=ar.epipolar_outlier_tracks, sigma0=ar.sigma0,
         flagged=[dict(fl, name=pri.names[fl["frame"]]) for fl in flagged], frame_stats=frame_stats,
         dense_pairs=[[pri.names[r.i], pri.names[r.j]] for r in good], dem_spacing_m=spacing,
         dem_shape=[Hg, Wg], notes=notes, **fused_info,
@@ -624,6 +717,8 @@ def _run(job: StripJob, camera: Camera, out: Path, run, map_pairs) -> dict:
     ev = _evaluate_poses(job, pri, adjusted, att_cov)
     if ev:
         summary.setdefault("evaluation", {}).update(ev)
+    rerun += ["fuse", "report"]
+    summary["stages_reused"], summary["stages_rerun"] = reused, rerun
     run(7, "report", lambda: _report(out, camera, pri, layout, adjusted, obs_arr, summary, radius, pf))
     _write_poses(out, job, camera, pri, adjusted, pos_cov, att_cov)
     _write_tiepoints(out, camera, pri, obs_arr)

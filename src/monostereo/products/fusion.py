@@ -163,8 +163,6 @@ def clean_pair_dem(z, *, edge_cells: int = 1, min_island: float = 0.05, spike_k:
     >>> bool(np.isnan(c[5, 5])), bool(np.isnan(c[1, 5])), int(np.isfinite(c).sum())
     (True, True, 89)
     """
-    import warnings
-
     from scipy import ndimage
 
     z = np.array(z, float)
@@ -178,14 +176,18 @@ def clean_pair_dem(z, *, edge_cells: int = 1, min_island: float = 0.05, spike_k:
         sizes = ndimage.sum(keep, lab, np.arange(1, n + 1))
         keep = np.r_[False, sizes >= min_island * keep.sum()][lab]
     if spike_k > 0 and keep.sum() > window * window:
-        h = int(window) // 2
-        zf = np.pad(np.where(keep, z, np.nan), h, constant_values=np.nan)
-        win = np.lib.stride_tricks.sliding_window_view(zf, (int(window), int(window)))
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows outside the ground
-            med = np.nanmedian(win.reshape(*z.shape, -1), axis=-1)
-        r = np.where(keep, z - med, np.nan)
-        keep &= ~(np.abs(r) > spike_k * max(nmad(r), 1e-9))
+        # the local median over the pair's bounding box, the cells off its ground filled by their
+        # nearest ground cell (ndimage's median filter in C; windows at the ground's edge see the
+        # edge's heights repeated)
+        rows, cols = np.flatnonzero(keep.any(axis=1)), np.flatnonzero(keep.any(axis=0))
+        box = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
+        k_box, z_box = keep[box], z[box]
+        near = ndimage.distance_transform_edt(~k_box, return_distances=False, return_indices=True)
+        filled = z_box[near[0], near[1]]
+        med = ndimage.median_filter(filled, size=int(window), mode="nearest")
+        r = np.where(k_box, z_box - med, np.nan)
+        k_box &= ~(np.abs(r) > spike_k * max(nmad(r), 1e-9))
+        keep[box] = k_box
     return np.where(keep, z, np.nan)
 
 

@@ -96,8 +96,9 @@ def strip_figures(out_dir, *, camera, names, layout, prior_poses, poses, observa
     grid, z = dem.grid, dem.z
     s = read_dem(Path(out_dir) / "dem_sigma.tif", georeferenced=True).z
     ext = np.array(grid.bounds)[[0, 2, 1, 3]] / 1e3
-    fig = Figure(figsize=(9, 5), layout="constrained")
-    a1, a2 = fig.subplots(2, 1)
+    wide = grid.height < 0.5 * grid.width  # a long strip: the DEM over its sigma; a block: side by side
+    fig = Figure(figsize=(9, 5) if wide else (10, 4.6), layout="constrained")
+    a1, a2 = fig.subplots(2, 1) if wide else fig.subplots(1, 2)
     from monostereo.products.hillshade import hillshade
 
     hs = hillshade(z, grid.spacing)
@@ -124,7 +125,7 @@ def strip_figures(out_dir, *, camera, names, layout, prior_poses, poses, observa
                 d = Z[b] - Z[a]
                 put = np.isfinite(d) & ~np.isfinite(diff)
                 diff[put] = d[put]
-    fig = Figure(figsize=(9, 3.2), layout="constrained")
+    fig = Figure(figsize=(9, 3.2) if wide else (6.5, 5), layout="constrained")
     ax = fig.add_subplot()
     lim = float(np.nanpercentile(np.abs(diff), 98)) if np.isfinite(diff).any() else 1.0
     im = ax.imshow(diff, cmap="RdBu_r", vmin=-lim, vmax=lim, extent=ext, interpolation="nearest")

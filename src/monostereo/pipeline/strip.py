@@ -745,7 +745,8 @@ def _fuse(job, camera, images, poses, good, grid_t, pf, out: Path, pri) -> dict:
         corr += coregister_offsets(Z, S)[0][:, None, None]
     elif job.strip.coregister == "plane":
         corr = coregister_planes(Z, S, iterations=10)
-    offsets = np.array([float(np.nanmean(np.where(np.isfinite(Z[p]), corr[p], np.nan))) for p in range(len(Z))])
+    offsets = np.array([float(corr[p][np.isfinite(Z[p])].mean()) if np.isfinite(Z[p]).any() else 0.0
+                        for p in range(len(Z))])
     Zc = Z - corr
     fused = fuse_dems(Zc, S)
     diffs = pair_differences(Zc, pairs)

@@ -105,9 +105,10 @@ def test_strip_pipeline_blunder_attitudes_fusion(strip_sim, strip_run, tmp_path)
     """The 12-frame strip: F07 (1 deg archived blunder) flagged and corrected by ~1 deg; every adjusted
     attitude within 2 sigma of the simulator's truth; the fused DEM's RMSE at most the best single
     pair's over its cells; every product written; and ``monostereo adjust`` on the exported tie points
-    reproduces the adjusted poses (below). The bias: 0.26 NMAD measured at 256 px (the dense
-    matcher's own bias at this size: the two-frame demo at 256 px has -19.4 m over 93.9 m NMAD, see
-    the README), 0.006 NMAD at 512 px (docs/strips.md); asserted < 0.35 here."""
+    reproduces the adjusted poses (below). The bias: 0.30 NMAD measured at 256 px (+14 m: every pair
+    is biased alike, see docs/strips.md), 0.02 NMAD at 512 px; asserted < 0.35 here. No seam: the
+    consecutive pairs' neighbours differ by less than 0.1 NMAD (0.078 measured) and every
+    neighbouring couple's mean difference is within 3 of its standard errors (1.2 measured: noise)."""
     out, s = strip_run
     assert [f["name"] for f in s["flagged"]] == ["F07"]
     fl = s["flagged"][0]
@@ -117,6 +118,9 @@ def test_strip_pipeline_blunder_attitudes_fusion(strip_sim, strip_run, tmp_path)
     assert ev["attitude_error_prior_deg"][6] > 0.99 and ev["attitude_error_deg"][6] < 0.1
     assert ev["fused_rmse_on_best_pair_cells_m"] <= ev["best_pair_rmse_m"]
     assert ev["dem_bias_over_nmad"] < 0.35
+    assert s["seam_max_abs_mean_over_nmad_by_span"]["1"] < 0.1
+    assert s["seam_max_abs_mean_over_se"] < 3.0
+    assert s["ray_miss_adjusted_median_m"] < s["ray_miss_prior_median_m"]
     for name in ("dem.tif", "dem_sigma.tif", "dem_count.tif", "ortho.tif", "pair_differences.csv", "poses.csv",
                  "adjusted_job.toml", "adjusted_intersect.toml", "tiepoints.csv", "summary.json",
                  "report/footprints.png", "report/residuals.png", "report/fused_dem.png", "report/pair_difference.png"):
@@ -126,6 +130,36 @@ def test_strip_pipeline_blunder_attitudes_fusion(strip_sim, strip_run, tmp_path)
     assert spans == {1, 2}
     # one module fixture per xdist worker: the adjust check runs here, on the same run
     _adjust_reproduces_the_pipeline_poses(strip_sim, strip_run, tmp_path)
+
+
+@pytest.mark.slow
+def test_strip_resume_from_reuses_unchanged_stages(strip_sim, strip_run, tmp_path):
+    """``--from 6`` on the strip's output folder with a fusion-only change (strip.coregister) reuses
+    load, tracks, adjust and dense (same poses, same pair DEMs); with strip.max_pair_span = 1 (the
+    dense stage's input) dense is rerun (consecutive pairs only), tracks and adjust still reused."""
+    import shutil
+
+    out, s0 = strip_run
+    work = tmp_path / "out"
+    shutil.copytree(out, work)
+    data = _job_dict(strip_sim)
+    data.setdefault("strip", {})["coregister"] = "offset"
+    job = _write(strip_sim.parent / "job_resume.toml", data)
+    res = RUNNER.invoke(app, ["reconstruct", str(job), "--out", str(work), "--from", "6", "--json"])
+    assert res.exit_code == 0, res.output
+    s = json.loads(res.output)
+    assert s["stages_reused"] == ["load", "tracks", "adjust", "dense"]
+    assert s["dense_pairs"] == s0["dense_pairs"] and s["flagged"] == s0["flagged"]
+    assert (work / "poses.csv").read_text() == (out / "poses.csv").read_text()
+    data["strip"]["max_pair_span"] = 1
+    job = _write(strip_sim.parent / "job_resume.toml", data)
+    res = RUNNER.invoke(app, ["reconstruct", str(job), "--out", str(work), "--from", "6", "--json"])
+    assert res.exit_code == 0, res.output
+    s = json.loads(res.output)
+    assert s["stages_reused"] == ["load", "tracks", "adjust"] and "dense" in s["stages_rerun"]
+    assert {int(b[1:]) - int(a[1:]) for a, b in s["dense_pairs"]} == {1}
+    res = RUNNER.invoke(app, ["reconstruct", str(job), "--out", str(work), "--from", "9"])
+    assert res.exit_code == 2 and "--from 9" in res.output
 
 
 def _adjust_reproduces_the_pipeline_poses(strip_sim, strip_run, tmp_path):
@@ -293,3 +327,84 @@ def test_pair_work_item_is_picklable_and_pure(strip_sim):
     assert a.error is None and a.n_points > 1000
     assert np.array_equal(a.z, b.z, equal_nan=True) and np.array_equal(a.sigma, b.sigma, equal_nan=True)
     pickle.loads(pickle.dumps(a))
+
+
+# ---------------------------------------------------------------------------------------
+# frames from a glob
+# ---------------------------------------------------------------------------------------
+def test_frames_from_a_glob_with_a_times_csv(strip_sim):
+    """``frames = "frame_*.png"`` with ``frame_times`` (a CSV name,time_s written in reverse order) lists
+    the simulated strip's 12 frames by file stem, in time order, with the times of the job."""
+    data = _job_dict(strip_sim)
+    times = {Path(f["image"]).stem: f["time_s"] for f in data["frames"]}
+    rows = ["name,time_s"] + [f"{n},{t!r}" for n, t in sorted(times.items(), reverse=True)]
+    (strip_sim.parent / "times.csv").write_text("\n".join(rows) + "\n")
+    g = {k: v for k, v in data.items() if k != "truth"}
+    g["frames"], g["frame_times"] = "frame_*.png", "times.csv"
+    job = load_strip_job(_write(strip_sim.parent / "job_glob.toml", g))
+    assert [f.name for f in job.frames] == sorted(times)
+    assert [f.time_s for f in job.frames] == [times[n] for n in sorted(times)]
+    assert [p.name for p in job.image_paths] == [Path(f["image"]).name for f in data["frames"]]
+
+
+def test_frames_from_a_glob_times_from_the_label_or_one_message(tmp_path):
+    """Frame times from a GeoTIFF's TIME_S tag (written by rasterio: GDAL metadata); a file without a tag
+    and without frame_times is named, with the fix; a glob that matches nothing is named."""
+    import warnings
+
+    import rasterio
+    from rasterio.errors import NotGeoreferencedWarning
+
+    geo = dict(driver="GTiff", width=8, height=8, count=1, dtype="uint8")
+
+    def write(name, t=None):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", NotGeoreferencedWarning)  # a plain frame, no map
+            with rasterio.open(tmp_path / name, "w", **geo) as ds:
+                ds.write(np.zeros((1, 8, 8), np.uint8))
+                if t is not None:
+                    ds.update_tags(TIME_S=repr(t))
+
+    for k, t in enumerate((12.5, 2.5, 7.5)):
+        write(f"img_{k}.tif", t)
+    job = parse_strip_job({**BASE, "frames": "img_*.tif"}, base_dir=tmp_path)
+    assert [(f.name, f.time_s) for f in job.frames] == [("img_1", 2.5), ("img_2", 7.5), ("img_0", 12.5)]
+    write("img_3.tif")
+    with pytest.raises(ConfigError, match=r"frame 'img_3' \(img_3.tif\) has no time: give frame_times"):
+        parse_strip_job({**BASE, "frames": "img_*.tif"}, base_dir=tmp_path)
+    with pytest.raises(ConfigError, match="matches no file"):
+        parse_strip_job({**BASE, "frames": "none_*.tif"}, base_dir=tmp_path)
+    with pytest.raises(ConfigError, match="frame_times goes with frames"):
+        parse_strip_job({**BASE, "frames": _frames([0.0, 1.0, 2.0]), "frame_times": "t.csv"}, base_dir=tmp_path)
+
+
+def test_strip_of_cubes_from_the_cubes_spice_tables():
+    """Frames with ``cube`` and the whole SML frames as ``image``, ``trajectory.from_frames`` and
+    ``attitude.law = "source"``: four frames AS15-M-0297 .. 0300, their times the cubes' ET (25.2 s
+    apart, the shared data's README), positions and attitudes from the cubes' SPICE tables (ISIS3,
+    read by io.isis), the camera the cubes' on the 1012 px grid (76.054 mm, 5 um x 22900 / 1012).
+    A glob over the crops themselves (``*.cub``: four windows of the scan, four principal points) is
+    refused in one message: a strip takes one camera."""
+    from monostereo.geometry.rotation import rotation_from_opk
+    from monostereo.io.isis import AlphaCube, read_isis_cube
+
+    root = Path(__file__).resolve().parents[1] / "data" / "apollo15"
+    src = {"trajectory": {"from_frames": True, "position_sigma_m": 10.0}, "attitude": {"law": "source", "sigma_deg": 0.1},
+           "planet": {"name": "moon"}}
+    frames = [{"name": f"AS15-M-{n:04d}", "image": f"AS15-M-{n:04d}_SML.png", "cube": f"AS15-M-{n:04d}_crop.cub"}
+              for n in range(297, 301)]
+    job = parse_strip_job({**src, "frames": frames}, base_dir=root)
+    assert [f.name for f in job.frames] == [f"AS15-M-{n:04d}" for n in range(297, 301)]
+    assert np.diff([f.time_s for f in job.frames]) == pytest.approx([25.2] * 3, abs=0.1)
+    assert job.camera.focal_length_mm == pytest.approx(76.054, abs=1e-6)
+    assert job.camera.pixel_pitch_um[0] == pytest.approx(5.0 * 22900 / 1012, rel=1e-9)
+    c = read_isis_cube(root / "AS15-M-0299_crop.cub")
+    whole = c.for_grid(AlphaCube.reduced(22900, 22900, 1012, 1012))
+    assert np.allclose(job.frames[2].position_m, c.pose.position, atol=1e-6, rtol=0)
+    R = rotation_from_opk(*np.radians(job.frames[2].opk_deg))
+    assert np.allclose(R, whole.pose.rotation, atol=1e-12)
+    assert job.frames[2].position_sigma_m == 10.0 and job.frames[2].attitude_sigma_deg == 0.1
+    with pytest.raises(ConfigError, match="camera differs from frame 1's"):
+        parse_strip_job({**src, "frames": "*.cub"}, base_dir=root)
+    with pytest.raises(ConfigError, match="remove \\[camera\\]"):
+        parse_strip_job({**src, "frames": frames, "camera": {"focal_length_mm": 76.0}}, base_dir=root)

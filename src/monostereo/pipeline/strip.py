@@ -305,6 +305,83 @@ def _grid_from(g):
 
 
 # ----------------------------------------------------------------------------------------
+# stage records (OUT/stages/NN_name) and the inputs each stage reads (for --from)
+# ----------------------------------------------------------------------------------------
+@dataclass
+class LayoutRecord:
+    overlap: np.ndarray
+    pairs: list
+    substrips: list
+    gaps: list
+
+
+@dataclass
+class TracksRecord:
+    colrow: np.ndarray
+    pairs: list
+
+
+@dataclass
+class AdjustRecord:
+    positions: np.ndarray
+    rotations: np.ndarray
+    position_covariance: np.ndarray
+    attitude_covariance: np.ndarray
+    observations: np.ndarray  # point, frame, x, y, sigma, z_before, z_after, ok
+    flagged: list
+    frame_stats: list
+    sigma0: list
+    epipolar_outlier_tracks: list
+    points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # the adjusted track points (m)
+
+
+@dataclass
+class DenseRecord:
+    z: np.ndarray
+    sigma: np.ndarray
+    count: np.ndarray
+    pairs: list
+    stats: list
+
+
+def _file_digest(path: Path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    try:
+        with open(path, "rb") as f:
+            for chunk in iter(lambda: f.read(1 << 20), b""):
+                h.update(chunk)
+    except OSError:
+        return "missing"
+    return h.hexdigest()
+
+
+def stage_inputs(job: StripJob) -> dict[int, str]:
+    """The digest of the inputs of the strip's stages 1, 3, 4 and 5 (each includes its upstream's):
+    the job keys each reads and the SHA-256 of the files (images, ephemeris, tables) it reads.
+    Stages 2 (layout, milliseconds), 6 (fuse) and 7 (report) always run."""
+    from monostereo.pipeline.stages import inputs_digest
+
+    jd = job.model_dump(mode="json")
+    files = [f.image for f in job.frames if f.image]
+    tr, att = job.trajectory, job.attitude
+    files += [x for x in (tr.ephemeris if tr else None, tr.inertial_points if tr else None,
+                          att.table if att else None) if x]
+    d1 = inputs_digest("strip-load", {k: jd.get(k) for k in ("camera", "planet", "trajectory", "attitude", "frames")},
+                       {f: _file_digest(job.resolve(f)) for f in files})
+    st, o = jd["strip"], jd["options"]
+    d3 = inputs_digest(d1, st["min_overlap"], o.get("max_features"))
+    d4 = inputs_digest(d3, {k: st[k] for k in ("drift_degree", "drift_sigma_deg", "frame_threshold",
+                                               "observation_threshold", "min_frame_points", "on_unrescued")},
+                       o.get("tie_sigma_px"))
+    d5 = inputs_digest(d4, st["max_pair_span"], st["dense_pairs"],
+                       {k: o.get(k) for k in ("dense_step_px", "dem_spacing_m", "dense_sigma_px", "dense_block_px",
+                                              "min_angle_deg", "height_range_m")})
+    return {1: d1, 3: d3, 4: d4, 5: d5}
+
+
+# ----------------------------------------------------------------------------------------
 # the run
 # ----------------------------------------------------------------------------------------
 @dataclass
@@ -386,7 +463,8 @@ def _adjust_substrip(job, camera, pri: StripPriors, frames: list[int], tracks_co
     return adj, obs, cols, n_epi
 
 
-def reconstruct_strip(job, out_dir, *, progress: ProgressFn | None = None, map_pairs=None) -> StripResult:
+def reconstruct_strip(job, out_dir, *, progress: ProgressFn | None = None, map_pairs=None, start: int = 1
+                      ) -> StripResult:
     """Run the strip stages 1-7 (see the module docstring).
 
     Parameters
@@ -401,6 +479,11 @@ def reconstruct_strip(job, out_dir, *, progress: ProgressFn | None = None, map_p
         ``map_pairs(pair_dem, works) -> results``: how the pairs' work items run (default in
         this process; the items are picklable, so ``DaskExecutor(workers=2).map`` of
         :mod:`monostereo.pipeline.executor` runs them on a dask.distributed cluster).
+    start : int
+        ``--from``: the first stage to run (1 .. 7). A stage before it (tracks, adjust, dense) is
+        read from ``OUT/stages`` when its record's inputs (:func:`stage_inputs`) are those of
+        this job, else rerun, and so are all after it; ``summary["stages_reused"]`` and
+        ``["stages_rerun"]`` say which.
 
     Raises
     ------
@@ -414,6 +497,8 @@ def reconstruct_strip(job, out_dir, *, progress: ProgressFn | None = None, map_p
         job = load_strip_job(job)
     from monostereo.io.jobfile import camera_from_config
 
+    if not (isinstance(start, int) and 1 <= start <= len(STRIP_STAGES)):
+        raise ConfigError(f"--from {start!r}: a strip has stages 1 (load) .. {len(STRIP_STAGES)} (report)")
     camera = camera_from_config(job.camera)
     if camera.pixel_pitch is None or camera.image_size is None:
         raise ConfigError("camera: a strip needs pixel_pitch_um and image_size_px")
@@ -432,7 +517,7 @@ def reconstruct_strip(job, out_dir, *, progress: ProgressFn | None = None, map_p
         return r
 
     try:
-        summary = _run(job, camera, tmp, run, map_pairs or InProcessExecutor().map)
+        summary = _run(job, camera, tmp, run, map_pairs or InProcessExecutor().map, start=start, previous=out)
         summary["timings_s"] = timings
         (tmp / "summary.json").write_text(json.dumps(json_ready(summary), indent=1), encoding="utf-8")
         _install(tmp, out)
@@ -456,11 +541,36 @@ def _install(tmp: Path, out: Path) -> None:
     shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _run(job: StripJob, camera: Camera, out: Path, run, map_pairs) -> dict:
+def _run(job: StripJob, camera: Camera, out: Path, run, map_pairs, *, start: int = 1, previous: Path | None = None
+         ) -> dict:
     from monostereo.match.strip import match_strip, strip_layout
+    from monostereo.pipeline.stages import load_stage, recorded_inputs
 
-    pri, images = run(1, "load", lambda: (strip_priors(job), _read_images(job, camera)))
-    save_stage(out, 1, "load", pri)
+    digests = stage_inputs(job)
+    reused: list = []
+    rerun: list = []
+    chain = [True]  # every stage so far reused
+
+    def staged(k, name, cls, compute, record_of=lambda r: r, result_of=lambda r: r):
+        """Stage k: its record from ``previous`` when k < start, the chain is intact and the inputs
+        are unchanged; else computed (and recorded)."""
+        if (k < start and chain[0] and previous is not None and k in digests
+                and recorded_inputs(previous, k, name) == digests[k]):
+            try:
+                rec = load_stage(previous, k, name, cls)
+            except DataError:
+                rec = None
+            if rec is not None:
+                reused.append(name)
+                return result_of(rec)
+        chain[0] = False
+        rerun.append(name)
+        r = run(k, name, compute)
+        save_stage(out, k, name, record_of(r), inputs=digests.get(k))
+        return r
+
+    pri = staged(1, "load", StripPriors, lambda: strip_priors(job))
+    images = _read_images(job, camera)
     pf, body = _product_frame(job)
     o = job.options
     h_mean = 0.5 * sum(o.height_range_m) if o.height_range_m else 0.0
@@ -469,18 +579,12 @@ def _run(job: StripJob, camera: Camera, out: Path, run, map_pairs) -> dict:
     prior_poses = [Pose(pri.positions[k], pri.rotations[k]) for k in range(len(pri.names))]
     layout = run(2, "layout", lambda: strip_layout(prior_poses, camera, names=pri.names, centre=np.zeros(3),
                                                    radius=radius, min_overlap=st.min_overlap))
+    rerun.append("layout")
     notes = []
     if len(layout.substrips) > 1:
         parts = "; ".join(f"{pri.names[s[0]]}..{pri.names[s[-1]]}" for s in layout.substrips)
         notes.append(f"the strip has {len(layout.gaps)} gap(s) ({', '.join(f'{pri.names[a]}|{pri.names[b]}' for a, b in layout.gaps)}): "
                      f"processed as {len(layout.substrips)} sub-strips ({parts}), adjusted separately")
-
-    @dataclass
-    class LayoutRecord:
-        overlap: np.ndarray
-        pairs: list
-        substrips: list
-        gaps: list
 
     save_stage(out, 2, "layout", LayoutRecord(layout.overlap, [list(p) for p in layout.pairs],
                                               layout.substrips, [list(g) for g in layout.gaps]))
@@ -501,14 +605,10 @@ def _run(job: StripJob, camera: Camera, out: Path, run, map_pairs) -> dict:
             pairs_info += [dict(p, i=sub[p["i"]], j=sub[p["j"]]) for p in tr.pairs]
         return Tracks(np.concatenate(cols, axis=1), pairs_info)
 
-    tr = run(3, "tracks", tracks)
+    from monostereo.match.tracks import Tracks
 
-    @dataclass
-    class TracksRecord:
-        colrow: np.ndarray
-        pairs: list
-
-    save_stage(out, 3, "tracks", TracksRecord(tr.colrow, tr.pairs))
+    tr = staged(3, "tracks", TracksRecord, tracks, lambda t: TracksRecord(t.colrow, t.pairs),
+                lambda r: Tracks(r.colrow, r.pairs))
     # ---- 4 adjust
     sigma = o.tie_sigma_px * camera.pixel_pitch[0]
 
@@ -518,49 +618,42 @@ def _run(job: StripJob, camera: Camera, out: Path, run, map_pairs) -> dict:
             res.append((sub, *_adjust_substrip(job, camera, pri, sub, tr.colrow, sigma)))
         return res
 
-    adjs = run(4, "adjust", adjust)
+    def adjust_record():
+        adjs = adjust()
+        n = len(pri.names)
+        adj_pos = pri.positions.copy()
+        adj_rot = pri.rotations.copy()
+        pos_cov = np.full((n, 3, 3), np.nan)
+        att_cov = np.full((n, 3, 3), np.nan)
+        flagged, frame_stats = [], [None] * n
+        obs_rows = []
+        points_all = []
+        for sub, adj, obs, cols, n_epi in adjs:
+            for a, f in enumerate(sub):
+                adj_pos[f] = adj.poses[a].position
+                adj_rot[f] = adj.poses[a].rotation
+                pos_cov[f] = adj.position_covariance[a]
+                att_cov[f] = adj.attitude_covariance[a]
+                frame_stats[f] = dict(adj.frame_stats[a], frame=f)
+            flagged += [dict(fl, frame=sub[fl["frame"]]) for fl in adj.flagged]
+            points_all.append(adj.points[adj.point_ok])
+            for m in range(len(obs)):
+                obs_rows.append((int(cols[obs.point[m]]), sub[int(obs.frame[m])], *obs.xy[m], float(obs.sigma[m]),
+                                 float(adj.normalised_residuals_before[m]), float(adj.normalised_residuals[m]),
+                                 bool(adj.observation_ok[m])))
+        obs_arr = np.array(obs_rows, float).reshape(-1, 8)
+        return AdjustRecord(adj_pos, adj_rot, pos_cov, att_cov, obs_arr, flagged, frame_stats,
+                            [a[1].sigma0 for a in adjs], [a[4] for a in adjs], np.concatenate(points_all))
+
+    ar = staged(4, "adjust", AdjustRecord, adjust_record)
     n = len(pri.names)
-    adj_pos = pri.positions.copy()
-    adj_rot = pri.rotations.copy()
-    pos_cov = np.full((n, 3, 3), np.nan)
-    att_cov = np.full((n, 3, 3), np.nan)
-    flagged, frame_stats = [], [None] * n
-    obs_rows = []
-    points_all = []
-    for sub, adj, obs, cols, n_epi in adjs:
-        for a, f in enumerate(sub):
-            adj_pos[f] = adj.poses[a].position
-            adj_rot[f] = adj.poses[a].rotation
-            pos_cov[f] = adj.position_covariance[a]
-            att_cov[f] = adj.attitude_covariance[a]
-            frame_stats[f] = dict(adj.frame_stats[a], frame=f)
-        flagged += [dict(fl, frame=sub[fl["frame"]]) for fl in adj.flagged]
-        points_all.append(adj.points[adj.point_ok])
-        for m in range(len(obs)):
-            obs_rows.append((int(cols[obs.point[m]]), sub[int(obs.frame[m])], *obs.xy[m], float(obs.sigma[m]),
-                             float(adj.normalised_residuals_before[m]), float(adj.normalised_residuals[m]),
-                             bool(adj.observation_ok[m])))
+    adj_pos, adj_rot, pos_cov, att_cov = ar.positions, ar.rotations, ar.position_covariance, ar.attitude_covariance
+    flagged, frame_stats, obs_arr = ar.flagged, ar.frame_stats, ar.observations
     adjusted = [Pose(adj_pos[k], adj_rot[k]) for k in range(n)]
-
-    @dataclass
-    class AdjustRecord:
-        positions: np.ndarray
-        rotations: np.ndarray
-        position_covariance: np.ndarray
-        attitude_covariance: np.ndarray
-        observations: np.ndarray  # point, frame, x, y, sigma, z_before, z_after, ok
-        flagged: list
-        frame_stats: list
-        sigma0: list
-        epipolar_outlier_tracks: list
-
-    obs_arr = np.array(obs_rows, float).reshape(-1, 8)
-    save_stage(out, 4, "adjust", AdjustRecord(adj_pos, adj_rot, pos_cov, att_cov, obs_arr, flagged, frame_stats,
-                                              [a[1].sigma0 for a in adjs], [a[4] for a in adjs]))
     # ---- 5 dense: the pairs, independent work items
     from monostereo.products.dem import nice_spacing
 
-    pts = np.concatenate(points_all)
+    pts = ar.points
     gsd = float(np.median([np.linalg.norm(p.position) - radius for p in adjusted])) * camera.pitch_m / camera.fx
     spacing = float(o.dem_spacing_m) if o.dem_spacing_m else nice_spacing(2.0 * o.dense_step_px * gsd)
     from monostereo.match.strip import footprint_outline
@@ -583,26 +676,26 @@ def _run(job: StripJob, camera: Camera, out: Path, run, map_pairs) -> dict:
         works.append(PairWork(i, j, images[i], images[j], camera, adjusted[i], adjusted[j], (max(near - widen, 1.0),
                               far + widen), pf.R_object_from_local, pf.origin, grid_t, o.dense_sigma_px,
                               o.dense_block_px, o.min_angle_deg))
-    results = run(5, "dense", lambda: list(map_pairs(pair_dem, works)))
-    failed = [r for r in results if r.error]
-    good = [r for r in results if not r.error]
-    if not good:
-        raise DataError(f"dense matching failed for every pair ({failed[0].error}): check the frames and the poses")
-    for r in failed:
-        notes.append(f"pair {pri.names[r.i]}-{pri.names[r.j]}: dense matching failed ({r.error}); left out of the DEM")
+    def dense():
+        results = list(map_pairs(pair_dem, works))
+        failed = [r for r in results if r.error]
+        good = [r for r in results if not r.error]
+        if not good:
+            raise DataError(f"dense matching failed for every pair ({failed[0].error}): check the frames and the poses")
+        return DenseRecord(np.stack([r.z for r in good]), np.stack([r.sigma for r in good]),
+                           np.stack([r.count for r in good]), [[r.i, r.j] for r in good],
+                           [dict(pair=[r.i, r.j], points=r.n_points, fraction_valid=r.fraction_valid,
+                                 median_angle_deg=r.median_angle_deg, base_m=r.base_m) for r in good]
+                           + [dict(pair=[r.i, r.j], error=r.error) for r in failed])
 
-    @dataclass
-    class DenseRecord:
-        z: np.ndarray
-        sigma: np.ndarray
-        count: np.ndarray
-        pairs: list
-        stats: list
-
-    save_stage(out, 5, "dense", DenseRecord(np.stack([r.z for r in good]), np.stack([r.sigma for r in good]),
-                                            np.stack([r.count for r in good]), [[r.i, r.j] for r in good],
-                                            [dict(pair=[r.i, r.j], points=r.n_points, fraction_valid=r.fraction_valid,
-                                                  median_angle_deg=r.median_angle_deg, base_m=r.base_m) for r in good]))
+    dr = staged(5, "dense", DenseRecord, dense)
+    good = [PairResult(int(st_["pair"][0]), int(st_["pair"][1]), dr.z[k], dr.sigma[k], dr.count[k], int(st_["points"]),
+                       float(st_["fraction_valid"]), float(st_["median_angle_deg"]), float(st_["base_m"]))
+            for k, st_ in enumerate(x for x in dr.stats if "error" not in x)]
+    for x in dr.stats:
+        if "error" in x:
+            notes.append(f"pair {pri.names[x['pair'][0]]}-{pri.names[x['pair'][1]]}: dense matching failed "
+                         f"({x['error']}); left out of the DEM")
     # ---- 6 fuse
     fused_info = run(6, "fuse", lambda: _fuse(job, camera, images, adjusted, good, grid_t, pf, out, pri))
     # ---- 7 report
@@ -612,14 +705,17 @@ def _run(job: StripJob, camera: Camera, out: Path, run, map_pairs) -> dict:
                                                                               for a, b in layout.gaps],
         tracks=int(tr.colrow.shape[1]), observations=int(obs_arr.shape[0]),
         observations_rejected=int((obs_arr[:, 7] == 0).sum()) if obs_arr.size else 0,
-        epipolar_outlier_tracks=[a[4] for a in adjs], sigma0=[a[1].sigma0 for a in adjs],
+        epipolar_outlier_tracks=ar.epipolar_outlier_tracks, sigma0=ar.sigma0,
         flagged=[dict(fl, name=pri.names[fl["frame"]]) for fl in flagged], frame_stats=frame_stats,
         dense_pairs=[[pri.names[r.i], pri.names[r.j]] for r in good], dem_spacing_m=spacing,
         dem_shape=[Hg, Wg], notes=notes, **fused_info,
     )
+    summary.update(_ray_misses(camera, prior_poses, adjusted, obs_arr))
     ev = _evaluate_poses(job, pri, adjusted, att_cov)
     if ev:
         summary.setdefault("evaluation", {}).update(ev)
+    rerun += ["fuse", "report"]
+    summary["stages_reused"], summary["stages_rerun"] = reused, rerun
     run(7, "report", lambda: _report(out, camera, pri, layout, adjusted, obs_arr, summary, radius, pf))
     _write_poses(out, job, camera, pri, adjusted, pos_cov, att_cov)
     _write_tiepoints(out, camera, pri, obs_arr)
@@ -629,13 +725,16 @@ def _run(job: StripJob, camera: Camera, out: Path, run, map_pairs) -> dict:
 def _fuse(job, camera, images, poses, good, grid_t, pf, out: Path, pri) -> dict:
     from monostereo.io.products import write_dem_products
     from monostereo.products.dem import Dem
-    from monostereo.products.fusion import coregister_offsets, coregister_planes, fuse_dems, mosaic, nmad, pair_differences
+    from monostereo.products.fusion import (clean_pair_dem, coregister_offsets, coregister_planes, fuse_dems, mosaic, nmad,
+                                             pair_differences)
     from monostereo.io.products import write_orthoimage
     from monostereo.products.ortho import orthoimage
 
     grid = _grid_from(grid_t)
     Z = np.stack([r.z for r in good])
-    S = np.stack([r.sigma for r in good])
+    if job.strip.clean_pairs:  # each pair without its edge ring, islands and spikes (products.fusion)
+        Z = np.stack([clean_pair_dem(z) for z in Z])
+    S = np.where(np.isfinite(Z), np.stack([r.sigma for r in good]), np.nan)
     pairs = [(r.i, r.j) for r in good]
     raw_diffs = pair_differences(Z, pairs)
     corr = np.zeros_like(Z)
@@ -643,7 +742,8 @@ def _fuse(job, camera, images, poses, good, grid_t, pf, out: Path, pri) -> dict:
         corr += coregister_offsets(Z, S)[0][:, None, None]
     elif job.strip.coregister == "plane":
         corr = coregister_planes(Z, S, iterations=10)
-    offsets = np.array([float(np.nanmean(np.where(np.isfinite(Z[p]), corr[p], np.nan))) for p in range(len(Z))])
+    offsets = np.array([float(corr[p][np.isfinite(Z[p])].mean()) if np.isfinite(Z[p]).any() else 0.0
+                        for p in range(len(Z))])
     Zc = Z - corr
     fused = fuse_dems(Zc, S)
     diffs = pair_differences(Zc, pairs)
@@ -664,10 +764,10 @@ def _fuse(job, camera, images, poses, good, grid_t, pf, out: Path, pri) -> dict:
     ortho, src = mosaic(np.stack(orthos), np.stack(dist))
     write_orthoimage(out / "ortho.tif", ortho, grid, crs=pf.crs)
     with open(out / "pair_differences.csv", "w", encoding="utf-8") as f:
-        f.write("pair_a,pair_b,cells,mean_m,median_m,nmad_m,rmse_m,neighbours,raw_mean_m,raw_nmad_m\n")
+        f.write("pair_a,pair_b,cells,mean_m,mean_se_m,median_m,nmad_m,rmse_m,neighbours,raw_mean_m,raw_nmad_m\n")
         for d, d0 in zip(diffs, raw_diffs):
             f.write(f"{pri.names[d['pair_a'][0]]}-{pri.names[d['pair_a'][1]]},{pri.names[d['pair_b'][0]]}-"
-                    f"{pri.names[d['pair_b'][1]]},{d['cells']},{d['mean_m']:.4f},{d['median_m']:.4f},"
+                    f"{pri.names[d['pair_b'][1]]},{d['cells']},{d['mean_m']:.4f},{d['mean_se_m']:.4f},{d['median_m']:.4f},"
                     f"{d['nmad_m']:.4f},{d['rmse_m']:.4f},{int(d['neighbours'])},{d0['mean_m']:.4f},{d0['nmad_m']:.4f}\n")
     info = dict(dem_cells=int(np.isfinite(fused.z).sum()), dem_sigma_median_m=float(np.nanmedian(fused.sigma)),
                 dem_pairs_per_cell_median=float(np.median(fused.count[fused.count > 0])) if (fused.count > 0).any() else 0.0,
@@ -675,11 +775,16 @@ def _fuse(job, camera, images, poses, good, grid_t, pf, out: Path, pri) -> dict:
                                        pair_b=[pri.names[x] for x in d["pair_b"]]) for d in diffs])
     info["pair_offsets_m"] = {f"{pri.names[i]}-{pri.names[j]}": float(o) for (i, j), o in zip(pairs, offsets)}
     for key, dd in (("seam", diffs), ("seam_raw", raw_diffs)):
-        nb = [d for d in dd if d["neighbours"]]
+        nb = [d for d in dd if d["neighbours"] and d["nmad_m"] > 0]
         if nb:
             info[f"{key}_max_abs_mean_m"] = float(max(abs(d["mean_m"]) for d in nb))
-            info[f"{key}_max_abs_mean_over_nmad"] = float(max(abs(d["mean_m"]) / d["nmad_m"] for d in nb
-                                                              if d["nmad_m"] > 0))
+            info[f"{key}_max_abs_mean_over_nmad"] = float(max(abs(d["mean_m"]) / d["nmad_m"] for d in nb))
+            for span in sorted({d["pair_a"][1] - d["pair_a"][0] for d in nb}):
+                sp = [abs(d["mean_m"]) / d["nmad_m"] for d in nb if d["pair_a"][1] - d["pair_a"][0] == span]
+                info.setdefault(f"{key}_max_abs_mean_over_nmad_by_span", {})[str(span)] = float(max(sp))
+            se = [abs(d["mean_m"]) / d["mean_se_m"] for d in nb if d["mean_se_m"] > 0]
+            if se:  # how many of its standard errors the largest mean difference is (about 2: noise)
+                info[f"{key}_max_abs_mean_over_se"] = float(max(se))
     if job.truth is not None and job.truth.dem is not None:
         from monostereo.io.products import read_dem
         from monostereo.products.dem import resample_to_grid
@@ -692,11 +797,11 @@ def _fuse(job, camera, images, poses, good, grid_t, pf, out: Path, pri) -> dict:
         truth = resample_to_grid(tgrid, tz, grid)
         e_f = fused.z - truth
         per_pair = []
-        for r in good:
-            cells = np.isfinite(r.z) & np.isfinite(truth) & np.isfinite(fused.z)
+        for p, r in enumerate(good):  # each pair's own DEM (cleaned like the fusion's input, not co-registered)
+            cells = np.isfinite(Z[p]) & np.isfinite(truth) & np.isfinite(fused.z)
             if cells.sum() < 10:
                 continue
-            ep, ef = (r.z - truth)[cells], e_f[cells]
+            ep, ef = (Z[p] - truth)[cells], e_f[cells]
             per_pair.append(dict(pair=[pri.names[r.i], pri.names[r.j]], cells=int(cells.sum()),
                                  rmse_m=float(np.sqrt(np.mean(ep**2))), fused_rmse_m=float(np.sqrt(np.mean(ef**2))),
                                  mean_m=float(ep.mean()), nmad_m=nmad(ep)))
@@ -712,6 +817,30 @@ def _fuse(job, camera, images, poses, good, grid_t, pf, out: Path, pri) -> dict:
         np.save(out / "truth_on_grid.npy", truth.astype(np.float32))
         info["evaluation"] = ev
     return info
+
+
+def _ray_misses(camera, prior_poses, adjusted, obs_arr) -> dict:
+    """The tracks' ray miss distances (m) with the a-priori and the adjusted poses, over the
+    observations the adjustment kept (:func:`monostereo.geometry.intersection.intersect`: for two
+    rays their shortest distance, for more the RMS distance of the point from its rays)."""
+    from monostereo.geometry.intersection import intersect
+
+    ok = obs_arr[:, 7] > 0 if obs_arr.size else np.zeros(0, bool)
+    if not ok.any():
+        return {}
+    pts, p_idx = np.unique(obs_arr[ok, 0].astype(int), return_inverse=True)
+    xy = np.full((len(adjusted), len(pts), 2), np.nan)
+    xy[obs_arr[ok, 1].astype(int), p_idx] = obs_arr[ok, 2:4]
+    seen = np.isfinite(xy[..., 0]).sum(axis=0) >= 2
+    xy = xy[:, seen]
+    out = {}
+    for key, poses in (("prior", prior_poses), ("adjusted", adjusted)):
+        m = intersect(xy, list(poses), camera, "rigorous").miss_distance
+        m = m[np.isfinite(m)]
+        if m.size:
+            out[f"ray_miss_{key}_median_m"] = float(np.median(m))
+            out[f"ray_miss_{key}_p90_m"] = float(np.percentile(m, 90))
+    return out
 
 
 def _evaluate_poses(job, pri, adjusted, att_cov) -> dict:

@@ -73,8 +73,54 @@ def test_mgm_on_a_constant_cost_slope_keeps_the_winner():
     """With P1 = P2 = 0 aggregation adds the same (zero) message everywhere: S = 8 C, exactly
     (the 8 recursions each add C)."""
     rng = np.random.default_rng(2)
-    C = rng.random((7, 11, 5)).astype(np.float32)
-    np.testing.assert_allclose(mgm_aggregate(C, P1=0.0, P2=0.0), 8 * C, rtol=1e-5)
+    C = rng.integers(0, 49, (7, 11, 5)).astype(np.uint8)
+    np.testing.assert_array_equal(mgm_aggregate(C, P1=0.0, P2=0.0), 8.0 * C)
+
+
+def _mgm_by_recursion(C, P1, P2, directions):
+    """An independent, direct implementation of Facciolo et al. (2015), eq. 4: for each
+    direction r, L_r(p) = C(p) + 1/n sum over the n predecessors p - r, p - r_perp inside the
+    image of [min_d' (L_r(q, d') + V(d, d')) - min L_r(q)], r_perp = r turned by +90 degrees
+    (image y down), by memoised recursion in float64."""
+    import functools
+
+    h, w, nd = C.shape
+    S = np.zeros(C.shape)
+    for rx, ry in directions:
+        px, py = -ry, rx
+
+        @functools.lru_cache(None)
+        def L(y, x, rx=rx, ry=ry, px=px, py=py):
+            out = C[y, x].astype(float)
+            preds = [(y - dy, x - dx) for dx, dy in ((rx, ry), (px, py)) if 0 <= y - dy < h and 0 <= x - dx < w]
+            for q in preds:
+                Lq = L(*q)
+                m = Lq.min()
+                up = np.concatenate([Lq[1:], [np.inf]])
+                dn = np.concatenate([[np.inf], Lq[:-1]])
+                out = out + (np.minimum(np.minimum(Lq, np.minimum(up, dn) + P1), m + P2) - m) / len(preds)
+            return out
+
+        for y in range(h):
+            for x in range(w):
+                S[y, x] += L(y, x)
+    return S
+
+
+@pytest.mark.parametrize("n_paths", [8, 4])
+def test_mgm_matches_a_direct_implementation_of_the_recursion(n_paths):
+    """The vectorised sweeps (int16 fixed point, 1/4 cost unit) against the direct recursion
+    above, on random census-like costs: the same S to within the fixed-point rounding (each
+    halving rounds down by < 1/4 unit; measured max 0.53 on a sum of ~300), the same winners
+    almost everywhere."""
+    rng = np.random.default_rng(3)
+    C = rng.integers(0, 30, (9, 12, 6)).astype(np.uint8)
+    dirs = [(1, 0), (0, 1), (-1, 0), (0, -1), (1, 1), (-1, 1), (-1, -1), (1, -1)][:n_paths]
+    ref = _mgm_by_recursion(C, 3.0, 11.0, dirs)
+    for threads in (1, 2):
+        S = mgm_aggregate(C, P1=3, P2=11, n_paths=n_paths, threads=threads)
+        assert np.abs(S - ref).max() <= 0.25 * n_paths
+        assert (np.argmin(S, axis=2) == np.argmin(ref, axis=2)).mean() > 0.95
 
 
 @pytest.mark.slow

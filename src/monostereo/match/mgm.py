@@ -36,7 +36,8 @@ import numpy as np
 
 from monostereo.errors import InputError
 
-__all__ = ["RectifiedDisparity", "diagnose", "searchable_pixels", "census_transform", "match_rectified", "mgm_aggregate", "cost_volume"]
+__all__ = ["RectifiedDisparity", "diagnose", "searchable_pixels", "census_transform", "match_rectified", "mgm_aggregate",
+           "cost_volume"]
 
 
 @dataclass(frozen=True)
@@ -90,20 +91,20 @@ def _popcount64(x):  # pragma: no cover - compiled
 def _census_kernel(img, hw, hh, out):  # pragma: no cover - compiled
     """Census codes: one bit per neighbour of a (2 hw + 1) x (2 hh + 1) window, set where the
     neighbour is darker than the centre; the window is clamped at the image border (edge
-    replication)."""
-    h, w = img.shape
+    replication). ``img`` is the image padded by (hh, hw) replicated pixels; the loop over
+    columns is innermost and branch-free (vectorised)."""
+    h, w = out.shape
     for r in range(h):
-        for c in range(w):
-            v = img[r, c]
-            code = np.uint64(0)
-            for dr in range(-hh, hh + 1):
-                rr = min(max(r + dr, 0), h - 1)
-                for dc in range(-hw, hw + 1):
-                    if dr == 0 and dc == 0:
-                        continue
-                    cc = min(max(c + dc, 0), w - 1)
-                    code = (code << np.uint64(1)) | np.uint64(img[rr, cc] < v)
-            out[r, c] = code
+        row = out[r]
+        row[:] = 0
+        centre = img[r + hh, hw : hw + w]
+        for dr in range(-hh, hh + 1):
+            src = img[r + hh + dr]
+            for dc in range(-hw, hw + 1):
+                if dr == 0 and dc == 0:
+                    continue
+                for c in range(w):
+                    row[c] = (row[c] << np.uint64(1)) | np.uint64(src[hw + dc + c] < centre[c])
 
 
 def census_transform(image, *, window=(7, 7)) -> np.ndarray:
@@ -119,155 +120,285 @@ def census_transform(image, *, window=(7, 7)) -> np.ndarray:
     wc, wr = (int(v) for v in window)
     if wc % 2 == 0 or wr % 2 == 0 or wc < 3 or wr < 3 or wc * wr - 1 > 63:
         raise InputError(f"window = {window!r}: expected odd (cols, rows) >= 3 with cols * rows - 1 <= 63, e.g. (7, 7)")
-    a = np.ascontiguousarray(np.nan_to_num(np.asarray(image, dtype=np.float32), nan=0.0))
+    a = np.nan_to_num(np.asarray(image, dtype=np.float32), nan=0.0)
+    padded = np.ascontiguousarray(np.pad(a, ((wr // 2, wr // 2), (wc // 2, wc // 2)), mode="edge"))
     out = np.empty(a.shape, np.uint64)
-    _census_kernel(a, wc // 2, wr // 2, out)
+    _census_kernel(padded, wc // 2, wr // 2, out)
     return out
 
 
 @numba.njit(cache=True)
 def _cost_kernel(cl, cr, ml, mr, lo, num, outside, out):  # pragma: no cover - compiled
+    """``out[r, c, i]`` = popcount(cl[r, c] ^ cr[r, c - lo - i]) where both pixels are usable,
+    ``outside`` elsewhere. The right row is copied into a padded buffer (codes and usability),
+    so the loop over disparities has no branch."""
     h, w = cl.shape
+    pad = abs(lo) + num + 1
+    codes = np.zeros(w + 2 * pad, np.uint64)
+    usable = np.zeros(w + 2 * pad, np.uint8)
     for r in range(h):
+        usable[:] = 0
+        for x in range(w):
+            codes[pad + x] = cr[r, x]
+            usable[pad + x] = np.uint8(mr[r, x])
         for c in range(w):
+            o = out[r, c]
+            if not ml[r, c]:
+                o[:] = outside
+                continue
             a = cl[r, c]
+            base = pad + c - lo
             for i in range(num):
-                xr = c - (lo + i)
-                if 0 <= xr < w and ml[r, c] and mr[r, xr]:
-                    out[r, c, i] = np.float32(_popcount64(a ^ cr[r, xr]))
-                else:
-                    out[r, c, i] = outside
+                k = base - i
+                v = np.uint8(_popcount64(a ^ codes[k]))
+                o[i] = v if usable[k] else outside
 
 
 def cost_volume(census_left, census_right, *, min_disparity: int, num_disparities: int, bits: int,
                 mask_left=None, mask_right=None) -> np.ndarray:
-    """Census matching cost ``C[row, col, i]`` (float32) of disparity ``min_disparity + i``.
+    """Census matching cost ``C[row, col, i]`` (uint8, disparity innermost) of disparity ``min_disparity + i``.
 
     Where the right pixel ``col - d`` leaves the image, or either pixel is outside its mask,
-    the cost is ``bits / 2`` (what a random code pair costs on average): neutral, so the
+    the cost is ``bits // 2`` (what a random code pair costs on average): neutral, so the
     aggregation carries the neighbours' disparity in and nothing is matched to the filled
     (made-up) grey values outside a footprint.
     """
     h, w = census_left.shape
     ml = np.ones((h, w), np.bool_) if mask_left is None else np.ascontiguousarray(mask_left, dtype=np.bool_)
     mr = np.ones((h, w), np.bool_) if mask_right is None else np.ascontiguousarray(mask_right, dtype=np.bool_)
-    out = np.empty((h, w, int(num_disparities)), np.float32)
-    _cost_kernel(census_left, census_right, ml, mr, int(min_disparity), int(num_disparities), np.float32(0.5 * bits),
-                 out)
+    out = np.empty((h, w, int(num_disparities)), np.uint8)
+    _cost_kernel(np.ascontiguousarray(census_left), np.ascontiguousarray(census_right), ml, mr, int(min_disparity),
+                 int(num_disparities), np.uint8(int(bits) // 2), out)
     return out
 
 
+#: Sentinel of the padded path buffers (index 0 and nd + 1): larger than any path cost.
+_BIG = 16000
+#: Fixed-point scale of the path costs: ``L`` is stored as the integer ``_SCALE * L`` (int16),
+#: the halving of MGM's two messages rounded down to 1 / _SCALE of a cost unit.
+_SCALE = 4
+
+
+_I32 = np.int32
+
+
 @numba.njit(cache=True, inline="always")
-def _message(Lq, mq, acc, P1, P2):  # pragma: no cover - compiled
-    """acc[d] += min(Lq[d], Lq[d -+ 1] + P1, min Lq + P2) - min Lq."""
-    n = Lq.shape[0]  # >= 3
-    cap = mq + P2
-    acc[0] += min(min(Lq[0], Lq[1] + P1), cap) - mq
-    for d in range(1, n - 1):  # branch-free: vectorised by LLVM
-        acc[d] += min(min(Lq[d], min(Lq[d - 1], Lq[d + 1]) + P1), cap) - mq
-    acc[n - 1] += min(min(Lq[n - 1], Lq[n - 2] + P1), cap) - mq
+def _update2(La, ma, Lb, mb, Cx, Sx, Lo, P1, P2, nd):  # pragma: no cover - compiled
+    """Two predecessors: ``Lo[1 + d] = s C[d] + (m_a(d) + m_b(d)) / 2`` (s = _SCALE, the halving
+    rounded down), ``Sx += Lo``; returns min Lo.
+
+    ``m_q(d) = min(L_q[d], L_q[d -+ 1] + P1, min L_q + P2) - min L_q`` (the SGM message); the
+    buffers ``L`` (int32) hold ``nd + 2`` values with ``_BIG`` at both ends, so the loop is
+    branch-free. Every intermediate is cast to int32: numba widens integer arithmetic to
+    int64, which LLVM vectorises at 4 lanes instead of 8 (3x slower, measured)."""
+    capa = _I32(ma + P2)
+    capb = _I32(mb + P2)
+    mab = _I32(ma + mb)
+    mn = _I32(_BIG)
+    for d in range(nd):
+        ta = _I32(min(_I32(min(_I32(La[d]), _I32(La[d + 2])) + P1), _I32(La[d + 1])))
+        tb = _I32(min(_I32(min(_I32(Lb[d]), _I32(Lb[d + 2])) + P1), _I32(Lb[d + 1])))
+        t = _I32(_I32(_I32(min(ta, capa)) + _I32(min(tb, capb))) - mab)
+        v = _I32(_I32(_SCALE * _I32(Cx[d])) + _I32(t >> 1))
+        Lo[d + 1] = v
+        Sx[d] = np.int16(_I32(Sx[d]) + v)
+        mn = _I32(min(mn, v))
+    return mn
 
 
-@numba.njit(cache=True, fastmath=True, nogil=True)
-def _mgm_pass(C, S, sy, sx, oax, oay, obx, oby, P1, P2):  # pragma: no cover - compiled
-    """One MGM recursion on a row-major scan (rows in the order ``sy``, columns ``sx``).
+@numba.njit(cache=True, inline="always")
+def _update1(La, ma, Cx, Sx, Lo, P1, P2, nd):  # pragma: no cover - compiled
+    """One predecessor (at the image border): ``Lo = s C + m_a``."""
+    capa = _I32(ma + P2)
+    mn = _I32(_BIG)
+    for d in range(nd):
+        ta = _I32(min(_I32(min(_I32(La[d]), _I32(La[d + 2])) + P1), _I32(La[d + 1])))
+        v = _I32(_I32(_SCALE * _I32(Cx[d])) + _I32(_I32(min(ta, capa)) - ma))
+        Lo[d + 1] = v
+        Sx[d] = np.int16(_I32(Sx[d]) + v)
+        mn = _I32(min(mn, v))
+    return mn
 
-    The predecessors of p = (col, row) are p + (oax, oay) and p + (obx, oby); each offset is
-    either in the previous row (``oy = -sy``) or the previous column of the same row
-    (``oy = 0, ox = -sx``), so both are already computed. Adds ``L_r`` into ``S``.
-    """
+
+@numba.njit(cache=True, inline="always")
+def _update0(Cx, Sx, Lo, nd):  # pragma: no cover - compiled
+    """No predecessor (the first pixel of a path): ``Lo = s C``."""
+    mn = _I32(_BIG)
+    for d in range(nd):
+        v = _I32(_SCALE * _I32(Cx[d]))
+        Lo[d + 1] = v
+        Sx[d] = np.int16(_I32(Sx[d]) + v)
+        mn = _I32(min(mn, v))
+    return mn
+
+
+@numba.njit(cache=True, nogil=True)
+def _sweep_along(C, S, down, forward, P1, P2):  # pragma: no cover - compiled
+    """One MGM recursion sweeping the rows (``down``: s = +1, top to bottom, else -1) and
+    each row (``forward``: left to right, t = +1, else -1): predecessors (x - t, y) and
+    (x, y - s) (r = (t, 0) with r_perp = (0, s), or the pair the other way round).
+
+    Serial along the row (each pixel needs its neighbour's minimum). The same-row
+    predecessor is read from a small int32 ping-pong buffer, then copied into the row
+    buffer: read back from the row buffer it was just written to, LLVM's vectorised loop
+    falls back to its scalar version (4x slower, measured); two such recursions interleaved
+    in one loop were slower than one after the other (measured)."""
     h, w, nd = C.shape
-    Lprev = np.zeros((w, nd), np.float32)
-    Lcur = np.zeros((w, nd), np.float32)
-    mprev = np.zeros(w, np.float32)
-    mcur = np.zeros(w, np.float32)
-    acc = np.empty(nd, np.float32)
-    y0 = 0 if sy > 0 else h - 1
-    x0 = 0 if sx > 0 else w - 1
+    Lp = np.full((w, nd + 2), _BIG, np.int32)
+    Lc = np.full((w, nd + 2), _BIG, np.int32)
+    t0 = np.full(nd + 2, _BIG, np.int32)
+    t1 = np.full(nd + 2, _BIG, np.int32)
+    mp = np.zeros(w, np.int32)
+    mc = np.zeros(w, np.int32)
     for iy in range(h):
-        y = y0 + sy * iy
+        y = iy if down else h - 1 - iy
+        Cy = C[y]
+        Sy = S[y]
+        m0 = _I32(0)
         for ix in range(w):
-            x = x0 + sx * ix
-            acc[:] = 0.0
-            n = 0
-            qx, qy = x + oax, y + oay
-            if 0 <= qx < w and 0 <= qy < h:
-                if oay == 0:
-                    _message(Lcur[qx], mcur[qx], acc, P1, P2)
+            x = ix if forward else w - 1 - ix
+            if iy == 0:
+                if ix == 0:
+                    m1 = _update0(Cy[x], Sy[x], t1, nd)
                 else:
-                    _message(Lprev[qx], mprev[qx], acc, P1, P2)
-                n += 1
-            qx, qy = x + obx, y + oby
-            if 0 <= qx < w and 0 <= qy < h:
-                if oby == 0:
-                    _message(Lcur[qx], mcur[qx], acc, P1, P2)
-                else:
-                    _message(Lprev[qx], mprev[qx], acc, P1, P2)
-                n += 1
-            scale = np.float32(1.0 / n) if n > 0 else np.float32(0.0)
-            mn = np.float32(np.inf)
-            Lc = Lcur[x]
-            for d in range(nd):
-                v = C[y, x, d] + acc[d] * scale
-                Lc[d] = v
-                S[y, x, d] += v
-                mn = min(mn, v)
-            mcur[x] = mn
-        Lprev, Lcur = Lcur, Lprev
-        mprev, mcur = mcur, mprev
+                    m1 = _update1(t0, m0, Cy[x], Sy[x], t1, P1, P2, nd)
+            elif ix == 0:
+                m1 = _update1(Lp[x], mp[x], Cy[x], Sy[x], t1, P1, P2, nd)
+            else:
+                m1 = _update2(t0, m0, Lp[x], mp[x], Cy[x], Sy[x], t1, P1, P2, nd)
+            Lc[x, :] = t1
+            mc[x] = m1
+            m0 = m1
+            t0, t1 = t1, t0
+        Lp, Lc = Lc, Lp
+        mp, mc = mc, mp
 
 
-#: The 8 MGM recursions: (transposed, sy, sx, predecessor a (dx, dy), predecessor b (dx, dy)).
-#: Directions r (with image y down) and r_perp: (1,0)+(0,1), (0,1)+(-1,0), (-1,0)+(0,-1),
-#: (0,-1)+(1,0) (raster scans from the four corners); (1,1)+(-1,1), (-1,-1)+(1,-1) (row scans);
-#: (-1,1)+(-1,-1), (1,-1)+(1,1) (column scans, run on the transposed volume).
-_PASSES = (
-    (False, 1, 1, (-1, 0), (0, -1)),
-    (False, 1, -1, (0, -1), (1, 0)),
-    (False, -1, -1, (1, 0), (0, 1)),
-    (False, -1, 1, (0, 1), (-1, 0)),
-    (False, 1, 1, (-1, -1), (1, -1)),
-    (False, -1, 1, (1, 1), (-1, 1)),
-    (True, -1, 1, (-1, 1), (1, 1)),
-    (True, 1, 1, (1, -1), (-1, -1)),
-)
+@numba.njit(cache=True, nogil=True)
+def _sweep_diagonal(C, S, down, P1, P2):  # pragma: no cover - compiled
+    """One MGM recursion sweeping the rows (``down``: s = +1, else -1): r = (1, s) with
+    r_perp = (-1, s), predecessors (x - 1, y - s) and (x + 1, y - s), both in the previous row
+    (every pixel of a row is independent of the others)."""
+    h, w, nd = C.shape
+    Lp = np.full((w, nd + 2), _BIG, np.int16)
+    Lc = np.full((w, nd + 2), _BIG, np.int16)
+    mp = np.zeros(w, np.int32)
+    mc = np.zeros(w, np.int32)
+    for iy in range(h):
+        y = iy if down else h - 1 - iy
+        Cy = C[y]
+        Sy = S[y]
+        for x in range(w):
+            if iy == 0 or w == 1:
+                mc[x] = _update0(Cy[x], Sy[x], Lc[x], nd)
+            elif x == 0:
+                mc[x] = _update1(Lp[x + 1], mp[x + 1], Cy[x], Sy[x], Lc[x], P1, P2, nd)
+            elif x == w - 1:
+                mc[x] = _update1(Lp[x - 1], mp[x - 1], Cy[x], Sy[x], Lc[x], P1, P2, nd)
+            else:
+                mc[x] = _update2(Lp[x - 1], mp[x - 1], Lp[x + 1], mp[x + 1], Cy[x], Sy[x], Lc[x], P1, P2, nd)
+        Lp, Lc = Lc, Lp
+        mp, mc = mc, mp
+
+
+@numba.njit(cache=True, nogil=True)
+def _transpose_copy(C, out):  # pragma: no cover - compiled
+    """``out[x, y, :] = C[y, x, :]`` in 32 x 32 pixel blocks (the disparities stay contiguous)."""
+    h, w, nd = C.shape
+    for y0 in range(0, h, 32):
+        for x0 in range(0, w, 32):
+            for y in range(y0, min(y0 + 32, h)):
+                for x in range(x0, min(x0 + 32, w)):
+                    out[x, y, :] = C[y, x, :]
+
+
+@numba.njit(cache=True, nogil=True)
+def _add_transposed(S, ST):  # pragma: no cover - compiled
+    """``S[y, x, :] += ST[x, y, :]`` in 32 x 32 pixel blocks."""
+    h, w, nd = S.shape
+    for y0 in range(0, h, 32):
+        for x0 in range(0, w, 32):
+            for y in range(y0, min(y0 + 32, h)):
+                for x in range(x0, min(x0 + 32, w)):
+                    a = S[y, x]
+                    b = ST[x, y]
+                    for d in range(nd):
+                        a[d] = np.int16(_I32(a[d]) + _I32(b[d]))
+
+
+def _aggregate_int(C, P1: int, P2: int, n_paths: int, threads: int) -> np.ndarray:
+    """``_SCALE S`` (int16) of the integer cost volume ``C`` (uint8), penalties in cost units.
+
+    One sweep per recursion (8: along the rows 4, the row diagonals 2, the columns 2 as the
+    row diagonals of the transposed volume: swept column by column in place, every step
+    touches a new memory page, 3-4x slower, measured; 4: along the rows); with 2 threads
+    each half of the sweeps adds into its own volume (the kernels release the GIL). A sweep keeps only its two row buffers (``nd + 2`` values per pixel),
+    which stay in the processor's L2 cache (three recursions' buffers in one sweep did not:
+    2-5x slower, measured)."""
+    h, w, nd = C.shape
+    p1, p2 = np.int32(_SCALE * P1), np.int32(_SCALE * P2)
+    jobs = [lambda S: _sweep_along(C, S, True, True, p1, p2), lambda S: _sweep_along(C, S, True, False, p1, p2),
+            lambda S: _sweep_along(C, S, False, True, p1, p2), lambda S: _sweep_along(C, S, False, False, p1, p2)]
+    if n_paths == 8:
+        def columns(S):
+            CT = np.empty((w, h, nd), C.dtype)
+            _transpose_copy(C, CT)
+            ST = np.zeros((w, h, nd), np.int16)
+            _sweep_diagonal(CT, ST, True, p1, p2)
+            _sweep_diagonal(CT, ST, False, p1, p2)
+            _add_transposed(S, ST)
+
+        jobs = jobs[:2] + [lambda S: _sweep_diagonal(C, S, True, p1, p2), lambda S: _sweep_diagonal(C, S, False, p1, p2)] \
+            + jobs[2:] + [columns]
+    if threads <= 1:
+        S = np.zeros((h, w, nd), np.int16)
+        for job in jobs:
+            job(S)
+        return S
+    from concurrent.futures import ThreadPoolExecutor
+
+    half = (len(jobs) + 1) // 2
+    groups = [jobs[:half], jobs[half:]]
+
+    def run(group):
+        S = np.zeros((h, w, nd), np.int16)
+        for job in group:
+            job(S)
+        return S
+
+    with ThreadPoolExecutor(2) as pool:
+        a, b = pool.map(run, groups)
+    a += b
+    return a
+
+
+def _check_penalties(P1, P2, bits):
+    if not (0 <= P1 <= P2):
+        raise InputError(f"P1 = {P1!r}, P2 = {P2!r}: expected 0 <= P1 <= P2")
+    # _SCALE S <= 8 _SCALE (max cost + P2) must fit in int16
+    if 8 * _SCALE * (int(bits) + P2) > 32000:
+        raise InputError(f"P2 = {P2!r}: expected at most {32000 // (8 * _SCALE) - int(bits)} (the aggregated cost "
+                         "is int16)")
 
 
 def mgm_aggregate(cost, *, P1: float, P2: float, n_paths: int = 8, threads: int | None = None) -> np.ndarray:
     """MGM aggregation ``S = sum_r L_r`` (float32, the shape of ``cost``) over 4 or 8 recursions.
 
-    ``cost[row, col, i]``: the matching cost of disparity index i. ``threads`` (default: 2 if
-    the machine has 2 or more cores, else 1): the recursions run in that many threads (the
-    kernels release the GIL), each adding into its own volume (one more volume per thread).
+    ``cost[row, col, i]``: the matching cost of disparity index i, an integer from 0 to 255
+    (a census cost; other values are rounded), P1 and P2 rounded to integers. The sum is
+    computed in int16 fixed point, to 1/4 of a cost unit per step of a path (the halving of
+    the two messages rounded down; at most 32 (max cost + P2) < 32000). ``threads``
+    (default: 2 if the machine has 2 or more cores, else 1): the sweeps run in that many
+    threads, each adding into its own volume.
     """
     if n_paths not in (4, 8):
         raise InputError(f"n_paths = {n_paths!r}: expected 4 or 8")
-    if not (0 <= P1 <= P2):
-        raise InputError(f"P1 = {P1!r}, P2 = {P2!r}: expected 0 <= P1 <= P2")
-    C = np.ascontiguousarray(cost, dtype=np.float32)
-    passes = _PASSES if n_paths == 8 else _PASSES[:4]
+    c = np.asarray(cost)
+    C = np.ascontiguousarray(np.clip(np.rint(c), 0, 255).astype(np.uint8))
+    p1, p2 = int(round(P1)), int(round(P2))
+    _check_penalties(p1, p2, int(C.max()) if C.size else 0)
     n_threads = min(2, os.cpu_count() or 1) if threads is None else max(1, int(threads))
-
-    def run(group, S):
-        for transposed, sy, sx, (ax, ay), (bx, by) in group:
-            if transposed:  # rows <-> cols: the offsets' (dx, dy) swap too
-                _mgm_pass(C.transpose(1, 0, 2), S.transpose(1, 0, 2), sy, sx, ay, ax, by, bx, np.float32(P1),
-                          np.float32(P2))
-            else:
-                _mgm_pass(C, S, sy, sx, ax, ay, bx, by, np.float32(P1), np.float32(P2))
-        return S
-
-    if n_threads == 1:
-        return run(passes, np.zeros_like(C))
-    from concurrent.futures import ThreadPoolExecutor
-
-    groups = [passes[k::n_threads] for k in range(n_threads)]
-    with ThreadPoolExecutor(n_threads) as pool:
-        parts = list(pool.map(lambda g: run(g, np.zeros_like(C)), groups))
-    S = parts[0]
-    for part in parts[1:]:
-        S += part
-    return S
+    return _aggregate_int(C, p1, p2, n_paths, n_threads).astype(np.float32) * np.float32(1.0 / _SCALE)
 
 
 @numba.njit(cache=True)
@@ -294,7 +425,7 @@ def _select(S, C, max_cost, lo, uniq, tol, min_curv, ok_l, ok_r, ext_r, use_ext,
             for i in range(nd):
                 c = xr + lo + i
                 if 0 <= c < w:
-                    v = S[r, c, i]
+                    v = np.float32(S[r, c, i])
                     if v < bv:
                         bv = v
                         bi = i
@@ -306,16 +437,16 @@ def _select(S, C, max_cost, lo, uniq, tol, min_curv, ok_l, ok_r, ext_r, use_ext,
                 continue
             s = S[r, c]
             bi = 0
-            bv = s[0]
+            bv = np.float32(s[0])
             for i in range(1, nd):
                 if s[i] < bv:
-                    bv = s[i]
+                    bv = np.float32(s[i])
                     bi = i
             # second best outside the winner's neighbourhood (+-1)
             sv = np.float32(np.inf)
             for i in range(nd):
                 if abs(i - bi) > 1 and s[i] < sv:
-                    sv = s[i]
+                    sv = np.float32(s[i])
             if sv < np.inf and bv > uniq * sv:  # best not clearly below the second
                 n_un += 1
                 continue
@@ -337,7 +468,7 @@ def _select(S, C, max_cost, lo, uniq, tol, min_curv, ok_l, ok_r, ext_r, use_ext,
             # sub-pixel: the equiangular (V-shaped) fit, only where the curve is well-conditioned
             off = 0.0
             curv = 0.0
-            cm, cp = s[bi - 1], s[bi + 1]
+            cm, cp = np.float32(s[bi - 1]), np.float32(s[bi + 1])
             slope = max(cm - bv, cp - bv)
             curv = slope
             if slope > min_curv:
@@ -434,6 +565,11 @@ def match_rectified(
     mr = np.isfinite(b) if mask_right is None else (np.asarray(mask_right, bool) & np.isfinite(b))
     fa, fb = _fill_rows(a, ml), _fill_rows(b, mr)
     bits = int(census_window[0]) * int(census_window[1]) - 1
+    p1, p2 = int(round(P1)), int(round(P2))
+    _check_penalties(p1, p2, bits)
+    if n_paths not in (4, 8):
+        raise InputError(f"n_paths = {n_paths!r}: expected 4 or 8")
+    n_threads = min(2, os.cpu_count() or 1)
     cl = census_transform(fa, window=census_window)
     cr = census_transform(fb, window=census_window)
     C = cost_volume(cl, cr, min_disparity=int(min_disparity), num_disparities=num, bits=bits, mask_left=ml,
@@ -441,17 +577,17 @@ def match_rectified(
     if lr_check == "full":  # the right-to-left winners of the mirrored pair (same disparity range)
         Cm = cost_volume(np.ascontiguousarray(cr[:, ::-1]), np.ascontiguousarray(cl[:, ::-1]), min_disparity=int(min_disparity),
                          num_disparities=num, bits=bits, mask_left=mr[:, ::-1], mask_right=ml[:, ::-1])
-        ext = np.ascontiguousarray(np.argmin(mgm_aggregate(Cm, P1=P1, P2=P2, n_paths=n_paths), axis=2)[:, ::-1])
+        ext = np.ascontiguousarray(np.argmin(_aggregate_int(Cm, p1, p2, n_paths, n_threads), axis=2)[:, ::-1])
         del Cm
     elif lr_check == "volume":
         ext = np.zeros((1, 1), np.int64)
     else:
         raise InputError(f"lr_check = {lr_check!r}: expected 'full' (the mirrored pair, 2x the time) or 'volume'")
-    S = mgm_aggregate(C, P1=P1, P2=P2, n_paths=n_paths)
+    S = _aggregate_int(C, p1, p2, n_paths, n_threads)  # _SCALE S, int16
     disp = np.empty((h, w), np.float32)
     conf = np.empty((h, w), np.float32)
     n_lr, n_un, n_edge = _select(S, C, np.float32(max_cost * bits), int(min_disparity), np.float32(uniqueness),
-                                 int(lr_max_diff_px), np.float32(min_curvature * n_paths), ml, mr,
+                                 int(lr_max_diff_px), np.float32(_SCALE * min_curvature * n_paths), ml, mr,
                                  ext.astype(np.int64), lr_check == "full", disp, conf)
     rr, cc = np.nonzero(np.isfinite(disp))
     idx = np.clip(np.rint(disp[rr, cc]).astype(np.int64) - int(min_disparity), 0, num - 1)

@@ -10,11 +10,15 @@ in the same run, each best of ``--repeat``:
 * the PEERS: ``cv2.StereoSGBM`` (MODE_SGBM_3WAY, block 5, P1 = 8 b^2, P2 = 32 b^2,
   uniqueness 10, speckle 100 / 2) and ``cv2.StereoBM`` (block 15), one call each;
 * ours: ``match_rectified_pair(matcher="sgbm")`` (SGBM both ways + left-right check +
-  Lucas-Kanade sub-pixel where continuous) and ``matcher="mgm"`` (census + MGM, 8 paths).
+  Lucas-Kanade sub-pixel where continuous) and ``matcher="mgm"`` (census + MGM, 8 paths,
+  the left-right check from the one aggregated volume), and MGM with ``lr_check="full"``
+  (the right-to-left winners from MGM on the mirrored pair: twice the work).
 
 Per region (all pixels with a true disparity; visible = not occluded, by the truth's
 z-buffer; occluded): coverage, bad-0.5/1/2/4 on matched pixels and with holes counted as bad,
-MAE, RMS, median; the left-right check's precision / recall against the truth; time / SGBM.
+MAE, RMS, median; the left-right check's precision / recall against the truth; time / SGBM
+(wall, best of ``--repeat``) and CPU time / SGBM's (process time of all threads, best of
+``--repeat``: steadier than the wall time on a loaded machine).
 
 Part 2, rendered scenes with exact truth (``monostereo.pipeline.simulate``): the demo scene
 (the Moon, 50 km, B/H 0.25), a Mars scene (120 km, B/H 0.15, 16-bit) and a low-sun lunar
@@ -61,12 +65,15 @@ def motorcycle():
     return left, right, np.load(f"{d}/motorcycle_disp.npz")["arr_0"]
 
 
-def best_of(fn, n):
+def best_of(fn, n, cpu=False):
+    """Best wall time (s) of n runs, or with ``cpu`` the best process CPU time (all threads):
+    on a loaded machine the CPU time is the steadier measure of the work done."""
+    clock = time.process_time if cpu else time.perf_counter
     best, out = np.inf, None
     for _ in range(n):
-        t = time.perf_counter()
+        t = clock()
         out = fn()
-        best = min(best, time.perf_counter() - t)
+        best = min(best, clock() - t)
     return best, out
 
 
@@ -92,16 +99,20 @@ def real_pairs(repeat: int) -> dict:
                                                   matcher="sgbm").disparity,
         "ours mgm": lambda: match_rectified_pair(left, right, min_disparity=LO, num_disparities=NUM,
                                                  matcher="mgm").disparity,
+        "ours mgm, lr full": lambda: match_rectified_pair(left, right, min_disparity=LO, num_disparities=NUM,
+                                                          matcher="mgm", mgm_options={"lr_check": "full"}).disparity,
     }
     runs["ours mgm"]()  # compile
     regions = region_masks(gt)
     out = {"pair": "middlebury motorcycle (skimage)", "shape": list(left.shape), "range": [LO, LO + NUM],
            "region_share": {k: float(v.mean()) for k, v in regions.items()}, "matchers": {}}
-    t_ref = None
+    t_ref = c_ref = None
     for name, fn in runs.items():
         t, d = best_of(fn, repeat)
+        c, _ = best_of(fn, repeat, cpu=True)
         t_ref = t if t_ref is None else t_ref
-        out["matchers"][name] = {"time_s": t, "time_vs_sgbm": t / t_ref,
+        c_ref = c if c_ref is None else c_ref
+        out["matchers"][name] = {"time_s": t, "time_vs_sgbm": t / t_ref, "cpu_s": c, "cpu_vs_sgbm": c / c_ref,
                                  **{k: disparity_metrics(d, gt, region=m) for k, m in regions.items()}}
     # the left-right checks against the truth: ours with and without the check
     no_lr = match_rectified_pair(left, right, min_disparity=LO, num_disparities=NUM, matcher="sgbm", lr_check="none",
@@ -125,10 +136,11 @@ def print_real(r: dict) -> None:
     short = ["cov", "b.5m", "b1m", "b2m", "b4m", "b.5h", "b1h", "b2h", "b4h", "mae", "rms", "med"]
     for region in ("all", "visible", "occluded"):
         print(f"-- region {region}")
-        print(f"{'matcher':<24s} {'time s':>7s} {'x sgbm':>6s} " + " ".join(f"{s:>6s}" for s in short))
+        print(f"{'matcher':<24s} {'time s':>7s} {'x sgbm':>6s} {'cpu x':>6s} " + " ".join(f"{s:>6s}" for s in short))
         for name, m in r["matchers"].items():
             v = m[region]
-            print(f"{name:<24s} {m['time_s']:7.3f} {m['time_vs_sgbm']:6.2f} " + " ".join(f"{v[c]:6.3f}" for c in cols))
+            print(f"{name:<24s} {m['time_s']:7.3f} {m['time_vs_sgbm']:6.2f} {m.get('cpu_vs_sgbm', np.nan):6.2f} "
+                  + " ".join(f"{v[c]:6.3f}" for c in cols))
     for k in ("lr_check_sgbm", "lr_check_mgm"):
         p = r[k]
         print(f"{k}: rejected {p['rejected']}, precision {p['precision']:.3f} (share of the rejected that were "

@@ -31,6 +31,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
+import cv2
 import numba
 import numpy as np
 
@@ -420,15 +421,13 @@ def _select(S, C, max_cost, lo, uniq, tol, min_curv, ok_l, ok_r, ext_r, use_ext,
                 best_r[r, xr] = ext_r[r, xr]
         # right-to-left winners from the same volume: for right pixel xr, min_i S[r, xr + lo + i, i]
         for xr in range(w if not use_ext else 0):
-            bv = np.float32(np.inf)
+            bv = _I32(1 << 30)
             bi = -1
-            for i in range(nd):
-                c = xr + lo + i
-                if 0 <= c < w:
-                    v = np.float32(S[r, c, i])
-                    if v < bv:
-                        bv = v
-                        bi = i
+            for i in range(max(0, -(xr + lo)), min(nd, w - xr - lo)):
+                v = _I32(S[r, xr + lo + i, i])
+                if v < bv:
+                    bv = v
+                    bi = i
             best_r[r, xr] = bi
         for c in range(w):
             disp[r, c] = np.nan
@@ -436,17 +435,21 @@ def _select(S, C, max_cost, lo, uniq, tol, min_curv, ok_l, ok_r, ext_r, use_ext,
             if not ok_l[r, c]:
                 continue
             s = S[r, c]
-            bi = 0
-            bv = np.float32(s[0])
-            for i in range(1, nd):
-                if s[i] < bv:
-                    bv = np.float32(s[i])
-                    bi = i
-            # second best outside the winner's neighbourhood (+-1)
-            sv = np.float32(np.inf)
+            # the winner: a vectorised minimum, then its first index
+            m = _I32(1 << 30)
             for i in range(nd):
-                if abs(i - bi) > 1 and s[i] < sv:
-                    sv = np.float32(s[i])
+                m = _I32(min(m, _I32(s[i])))
+            bi = 0
+            while _I32(s[bi]) != m:
+                bi += 1
+            bv = np.float32(m)
+            # second best outside the winner's neighbourhood (+-1): two vectorised minima
+            m2 = _I32(1 << 30)
+            for i in range(0, max(bi - 1, 0)):
+                m2 = _I32(min(m2, _I32(s[i])))
+            for i in range(min(bi + 2, nd), nd):
+                m2 = _I32(min(m2, _I32(s[i])))
+            sv = np.float32(m2) if m2 < (1 << 30) else np.float32(np.inf)
             if sv < np.inf and bv > uniq * sv:  # best not clearly below the second
                 n_un += 1
                 continue
@@ -500,7 +503,7 @@ def match_rectified(
     min_curvature: float = 2.0,
     median_size: int = 5,
     max_cost: float = 0.5,
-    lr_check: str = "full",
+    lr_check: str = "volume",
 ) -> RectifiedDisparity:
     """MGM disparities of a rectified pair (or tile): plain arrays in, disparity + confidence out.
 
@@ -535,11 +538,12 @@ def match_rectified(
         Reject a winner whose own census cost exceeds this share of the census bits (two
         unrelated pixels differ in half the bits): it was chosen by the smoothness alone,
         e.g. a pixel whose match lies outside the other frame.
-    lr_check : {"full", "volume"}
-        ``"full"``: the right-to-left winners from MGM on the mirrored pair (twice the time;
-        the only check that catches pixels whose match lies just outside the other frame's
-        footprint, where one volume's two winners agree); ``"volume"``: from the same
-        aggregated volume (Hirschmüller 2008, free).
+    lr_check : {"volume", "full"}
+        ``"volume"`` (default): the right-to-left winners from the same aggregated volume
+        (Hirschmüller 2008, no extra aggregation); ``"full"``: from MGM on the mirrored pair
+        (twice the time). Measured on Middlebury's motorcycle (visible pixels, against the
+        truth): coverage 0.981 vs 0.980, bad-1 with holes 0.067 vs 0.066, bad-2 with holes
+        0.048 for both, at half the time (``benchmarks/dense_quality.py``).
     median_size : int
         Odd window (px) of the NaN-aware median filter applied to the valid disparities
         (1 = none): it removes the noise of the V-shaped fit without moving depth edges
@@ -596,9 +600,7 @@ def match_rectified(
     if median_size > 1:
         if median_size % 2 == 0:
             raise InputError(f"median_size = {median_size!r}: expected an odd window (px), e.g. 5, or 1 for none")
-        out = np.empty_like(disp)
-        _nan_median(disp, median_size // 2, out)
-        disp = out
+        disp = _nan_median_filter(disp, median_size)
     n_valid = int(np.isfinite(disp).sum())
     edge = n_edge / (n_valid + n_edge) if n_valid + n_edge else 0.0
     frac = n_valid / max(searchable_pixels(ml, mr, int(min_disparity), num), 1)
@@ -657,6 +659,46 @@ def _nan_median(d, half, out):  # pragma: no cover - compiled
                         buf[j] = v
                         n += 1
             out[r, c] = buf[n // 2] if n % 2 == 1 else np.float32(0.5 * (buf[n // 2 - 1] + buf[n // 2]))
+
+
+@numba.njit(cache=True)
+def _nan_median_at(d, half, rows, cols, out):  # pragma: no cover - compiled
+    """:func:`_nan_median` at the listed pixels only."""
+    h, w = d.shape
+    buf = np.empty((2 * half + 1) ** 2, np.float32)
+    for k in range(rows.shape[0]):
+        r, c = rows[k], cols[k]
+        n = 0
+        for rr in range(max(r - half, 0), min(r + half + 1, h)):
+            for cc in range(max(c - half, 0), min(c + half + 1, w)):
+                v = d[rr, cc]
+                if np.isfinite(v):
+                    j = n
+                    while j > 0 and buf[j - 1] > v:
+                        buf[j] = buf[j - 1]
+                        j -= 1
+                    buf[j] = v
+                    n += 1
+        out[r, c] = buf[n // 2] if n % 2 == 1 else np.float32(0.5 * (buf[n // 2 - 1] + buf[n // 2]))
+
+
+def _nan_median_filter(disp, size: int) -> np.ndarray:
+    """The NaN-aware median (:func:`_nan_median`), 4-5x faster: OpenCV's median (float32, 3 or
+    5 px) where the window is all finite and inside the image, the compiled insertion sort
+    at the other finite pixels (near holes and the image border); identical results."""
+    half = size // 2
+    if size not in (3, 5):
+        out = np.empty_like(disp)
+        _nan_median(disp, half, out)
+        return out
+    fin = np.isfinite(disp)
+    out = cv2.medianBlur(np.where(fin, disp, np.float32(0.0)).astype(np.float32), size)
+    holes = cv2.copyMakeBorder((~fin).astype(np.uint8), half, half, half, half, cv2.BORDER_CONSTANT, value=1)
+    near = cv2.dilate(holes, np.ones((size, size), np.uint8))[half:-half, half:-half].astype(bool)
+    rr, cc = np.nonzero(near & fin)
+    _nan_median_at(disp, half, rr.astype(np.int64), cc.astype(np.int64), out)
+    out[~fin] = np.nan
+    return out
 
 
 #: Diagnostic thresholds: share of matches at the ends of the search range (measured on

@@ -189,3 +189,19 @@ def test_reversed_base_warns(crop, matcher):
         res = match_rectified_pair(right, left, min_disparity=0, num_disparities=64, matcher=matcher)
     assert any("reversed base" in str(w.message) for w in record)
     assert res.fraction_valid < 0.25 or res.at_range_edge > 0.01
+
+
+def test_fast_nan_median_equals_the_direct_one():
+    """The median through OpenCV where the 5 x 5 window is complete (and the insertion sort
+    elsewhere) gives the same values as the direct NaN-aware median everywhere, holes and
+    the image border included."""
+    from monostereo.match.mgm import _nan_median, _nan_median_filter
+
+    rng = np.random.default_rng(4)
+    d = (20 + 5 * rng.random((40, 57))).astype(np.float32)
+    d[rng.random(d.shape) < 0.05] = np.nan
+    d[10:18, 20:31] = np.nan  # a hole
+    for size in (3, 5, 7):
+        ref = np.empty_like(d)
+        _nan_median(d, size // 2, ref)
+        np.testing.assert_array_equal(_nan_median_filter(d, size), ref)

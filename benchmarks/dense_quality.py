@@ -11,8 +11,8 @@ in the same run, each best of ``--repeat``:
   uniqueness 10, speckle 100 / 2) and ``cv2.StereoBM`` (block 15), one call each;
 * ours: ``match_rectified_pair(matcher="sgbm")`` (SGBM both ways + left-right check +
   Lucas-Kanade sub-pixel where continuous) and ``matcher="mgm"`` (census + MGM, 8 paths,
-  the left-right check from the one aggregated volume), and MGM with ``lr_check="full"``
-  (the right-to-left winners from MGM on the mirrored pair: twice the work).
+  the left-right check from MGM on the mirrored pair), and MGM with ``lr_check="volume"``
+  (the right-to-left winners from the one aggregated volume: half the work).
 
 Per region (all pixels with a true disparity; visible = not occluded, by the truth's
 z-buffer; occluded): coverage, bad-0.5/1/2/4 on matched pixels and with holes counted as bad,
@@ -99,8 +99,8 @@ def real_pairs(repeat: int) -> dict:
                                                   matcher="sgbm").disparity,
         "ours mgm": lambda: match_rectified_pair(left, right, min_disparity=LO, num_disparities=NUM,
                                                  matcher="mgm").disparity,
-        "ours mgm, lr full": lambda: match_rectified_pair(left, right, min_disparity=LO, num_disparities=NUM,
-                                                          matcher="mgm", mgm_options={"lr_check": "full"}).disparity,
+        "ours mgm, lr volume": lambda: match_rectified_pair(left, right, min_disparity=LO, num_disparities=NUM,
+                                                            matcher="mgm", mgm_options={"lr_check": "volume"}).disparity,
     }
     runs["ours mgm"]()  # compile
     regions = region_masks(gt)

@@ -630,8 +630,8 @@ def dense_match(
     percentiles : (float, float)
         Per-frame 8-bit stretch (each rectified image on its own valid pixels).
     max_memory_bytes : int
-        Refuse search volumes larger than this (:func:`sgbm_memory_bytes`; MGM keeps two
-        float32 volumes, 4 times that).
+        Refuse search volumes larger than this (:func:`sgbm_memory_bytes`; MGM keeps a uint8
+        cost volume, its transposed copy and up to three int16 sums: 4 times that).
     interpolation : {"linear", "cubic", "nearest"}
         Resampling used by the rectification.
     mgm_options : dict, optional

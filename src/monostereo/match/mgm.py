@@ -503,7 +503,7 @@ def match_rectified(
     min_curvature: float = 2.0,
     median_size: int = 5,
     max_cost: float = 0.5,
-    lr_check: str = "volume",
+    lr_check: str = "full",
 ) -> RectifiedDisparity:
     """MGM disparities of a rectified pair (or tile): plain arrays in, disparity + confidence out.
 
@@ -538,12 +538,15 @@ def match_rectified(
         Reject a winner whose own census cost exceeds this share of the census bits (two
         unrelated pixels differ in half the bits): it was chosen by the smoothness alone,
         e.g. a pixel whose match lies outside the other frame.
-    lr_check : {"volume", "full"}
-        ``"volume"`` (default): the right-to-left winners from the same aggregated volume
-        (Hirschmüller 2008, no extra aggregation); ``"full"``: from MGM on the mirrored pair
-        (twice the time). Measured on Middlebury's motorcycle (visible pixels, against the
-        truth): coverage 0.981 vs 0.980, bad-1 with holes 0.067 vs 0.066, bad-2 with holes
-        0.048 for both, at half the time (``benchmarks/dense_quality.py``).
+    lr_check : {"full", "volume"}
+        ``"full"`` (default): the right-to-left winners from MGM on the mirrored pair (twice
+        the time; the only check that catches pixels whose match lies just outside the other
+        frame's footprint, where one volume's two winners agree); ``"volume"``: from the same
+        aggregated volume (Hirschmüller 2008, no extra aggregation). On Middlebury's
+        motorcycle (no footprint edges) both give the same figures to within 0.002; on the
+        rendered scenes of ``benchmarks/dense_quality.py`` ``"volume"`` lets through gross
+        mismatches at the footprint edges (DEM RMSE 48 -> 330 m on the demo scene, NMAD
+        unchanged).
     median_size : int
         Odd window (px) of the NaN-aware median filter applied to the valid disparities
         (1 = none): it removes the noise of the V-shaped fit without moving depth edges

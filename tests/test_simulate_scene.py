@@ -62,7 +62,7 @@ def test_default_manifest_matches_the_truth(tmp_path):
     m = simulate_default(tmp_path / "sim", size=96, render={"samples_per_pixel": 1}, check_points={"count": 20})
     assert listing(tmp_path) == ["sim"]  # no temporary folder left behind
     assert listing(tmp_path / "sim") == ["check_points.csv", "frame_01.png", "frame_02.png", "manifest.json", "products.json",
-                                         "scene.toml", "truth_dem.tif"]
+                                         "scene.toml", "stages", "truth_dem.tif"]  # stages: the records (--from)
     data = json.loads((tmp_path / "sim" / "manifest.json").read_text())
     assert data["schema"] == "monostereo.simulation/1" and data["product_frame"]["body"] == "Moon"
     tr = data["trajectory"]

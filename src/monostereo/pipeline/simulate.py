@@ -472,9 +472,8 @@ def run_scene(
     cfg = scene if isinstance(scene, SceneConfig) else load_scene(scene)
     out_dir = Path(out_dir)
     t0 = time.perf_counter()
-    report(progress, "simulate", "scene")
     geom = build_scene(cfg, seed=seed)
-    report(progress, "simulate", "scene", seconds=time.perf_counter() - t0)
+    scene_seconds = time.perf_counter() - t0
     if seed is not None:
         cfg = cfg.model_copy(update={"seed": int(seed)})
     if scene_text is None:
@@ -486,6 +485,8 @@ def run_scene(
     ext = "png" if cfg.render.bit_depth == 8 else "tif"
     names = [f"frame_{k + 1:02d}.{ext}" for k in range(len(geom.poses))]
     with OutputFolder(out_dir, command="simulate", overwrite=overwrite, internal=("stages",)) as folder:
+        # reported once the output folder is accepted: a refused folder is one line of error, nothing else
+        report(progress, "simulate", "scene", seconds=scene_seconds)
         tmp = folder.run_dir
         with StageRunner(out_dir, command="simulate", stages=STAGES, classes=_RECORDS, digests=stage_digests(cfg),
                          start=start, progress=progress) as runner:

@@ -405,6 +405,7 @@ def match_rectified_pair(
     percentiles=(0.5, 99.5),
     mgm_options: dict | None = None,
     warn: bool = True,
+    limits=None,
 ) -> RectifiedDisparity:
     """Disparity and confidence of a rectified pair or tile: plain arrays in, plain arrays out.
 
@@ -437,6 +438,10 @@ def match_rectified_pair(
         Per-frame 8-bit stretch (each frame on its own valid pixels).
     warn : bool
         Issue a :class:`DenseMatchWarning` for each diagnostic.
+    limits : ((float, float), (float, float)), optional
+        The 8-bit stretch limits of the left and the right image, instead of ``percentiles``
+        of the images given (a tile of a pair passes those of the whole pair, so that every
+        tile sees the grey scale of the untiled run: :mod:`monostereo.match.tiles`).
 
     Returns
     -------
@@ -465,7 +470,10 @@ def match_rectified_pair(
     mr = np.isfinite(b) if mask_right is None else (np.asarray(mask_right, bool) & np.isfinite(b))
     lo, num = int(min_disparity), int(num_disparities)
     h, w = a.shape
-    lims = [stretch_limits([img], [m], percentiles=percentiles) for img, m in ((a, ml), (b, mr))]
+    if limits is None:
+        lims = [stretch_limits([img], [m], percentiles=percentiles) for img, m in ((a, ml), (b, mr))]
+    else:
+        lims = [(float(lim[0]), float(lim[1])) for lim in limits]
     for which, lim in zip(("left", "right"), lims):
         if is_flat(*lim):
             raise DataError(

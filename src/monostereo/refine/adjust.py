@@ -545,12 +545,17 @@ def refine_poses(
 
     def solve(problem, x0: np.ndarray, loss: str):
         fun, pattern = problem[:2]
+        from threadpoolctl import threadpool_limits
+
+        # one BLAS thread: LSMR's vector norms (10^4 elements) took 30 ms each with OpenBLAS's
+        # threads on a busy 2-core machine (296 of them: 9 s of a 14 s solve), microseconds without
         try:
-            result = least_squares(
-                fun, x0, jac_sparsity=pattern, method="trf", tr_solver="lsmr", loss=loss,
-                x_scale=np.concatenate([pose_scale, np.full(x0.size - n_pose, point_scale)]),
-                max_nfev=max_nfev, xtol=1e-9, ftol=1e-9, gtol=1e-9,
-            )
+            with threadpool_limits(limits=1, user_api="blas"):
+                result = least_squares(
+                    fun, x0, jac_sparsity=pattern, method="trf", tr_solver="lsmr", loss=loss,
+                    x_scale=np.concatenate([pose_scale, np.full(x0.size - n_pose, point_scale)]),
+                    max_nfev=max_nfev, xtol=1e-9, ftol=1e-9, gtol=1e-9,
+                )
         except (ValueError, np.linalg.LinAlgError) as exc:  # pragma: no cover - defensive
             raise ConvergenceError(f"refinement least squares failed: {exc}") from exc
         if result.status < 0 or not np.all(np.isfinite(result.x)):
@@ -570,7 +575,10 @@ def refine_poses(
     pose_scale = np.where(np.isfinite(free_sigma), free_sigma, 1.0)
     for k, targets in enumerate(index):
         is_angle = targets[0][1] >= 3
-        pose_scale[k] = np.clip(pose_scale[k], 1e-7, 1e-2) if is_angle else max(pose_scale[k], 1e-3)
+        # the scale of an angle is its prior sigma down to 1e-12 rad: a floor above the sigma (it
+        # was 1e-7) leaves the prior row 1e-7 / sigma times stiffer than the variable's scale, and
+        # a tilt known to 1e-12 rad (Kepler from exact S1, S2, times) took 81 evaluations, not 18
+        pose_scale[k] = np.clip(pose_scale[k], 1e-12, 1e-2) if is_angle else max(pose_scale[k], 1e-3)
     rng_m = float(np.median(np.linalg.norm(start[keep] - poses[0].position, axis=1)))
     base_m = max(float(np.linalg.norm(poses[1].position - poses[0].position)), 1e-9 * rng_m)
     point_scale = float(np.mean(sig_img) * rng_m / camera.fx * max(rng_m / base_m, 1.0))

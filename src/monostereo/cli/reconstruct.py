@@ -25,6 +25,36 @@ def stage_printer(enabled: bool):
     return progress
 
 
+def task_printer(enabled: bool):
+    """A ``tasks(stage, done, total, dashboard)`` callable: a rich progress bar over the work
+    items of a stage on stderr (the dask dashboard's link printed once), or None."""
+    if not enabled:
+        return None
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    console = Console(stderr=True, highlight=False)
+    state: dict = {}
+
+    def tasks(stage: str, done: int, total: int, dashboard) -> None:
+        if dashboard and dashboard not in state.setdefault("links", set()):
+            state["links"].add(dashboard)
+            console.print(f"dask dashboard: {dashboard}")
+        if total <= 1:
+            return
+        if stage not in state:
+            bar = Progress(TextColumn(f"{stage} tiles"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                           console=console, transient=False)
+            bar.start()
+            state[stage] = (bar, bar.add_task(stage, total=total, completed=done))
+        bar, task = state[stage]
+        bar.update(task, completed=done)
+        if done >= total:
+            bar.stop()
+
+    return tasks
+
+
 def _fmt(v, spec: str = ".4g") -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "-"
@@ -92,6 +122,9 @@ def register(app: typer.Typer) -> None:
         json_: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
         quiet: bool = typer.Option(False, "--quiet", help="No progress lines."),
         overwrite: bool = typer.Option(False, "--overwrite", help="Accept an --out holding other files: replace only reconstruct's own products, leave the rest."),
+        memory_gb: float = typer.Option(4.0, "--memory-gb", help="Memory budget (GB) of the dense stage: sets its tile size; refused up front, with the figure, when one tile cannot fit."),
+        workers: int = typer.Option(None, "--workers", help="Run the dense tiles on a dask LocalCluster of N worker processes (default: in this process; same products bit for bit)."),
+        scheduler: str = typer.Option(None, "--scheduler", help="Run the dense tiles on an existing dask cluster (tcp://host:port; workers that see the same files)."),
     ) -> None:
         """Reconstruct the surface from two frames of one camera and its trajectory
         (S1, D, S2, an ephemeris CSV or a TLE).
@@ -121,7 +154,9 @@ def register(app: typer.Typer) -> None:
             return
         from monostereo.pipeline.reconstruct import reconstruct
 
-        result = reconstruct(job, out, start=from_, progress=stage_printer(not (quiet or json_)), overwrite=overwrite)
+        result = reconstruct(job, out, start=from_, progress=stage_printer(not (quiet or json_)), overwrite=overwrite,
+                             memory_gb=memory_gb, workers=workers, scheduler=scheduler,
+                             tasks=task_printer(not (quiet or json_)))
         if not (quiet or json_):
             s = result.summary
             typer.echo(f"stages reused: {', '.join(s['stages_reused']) or 'none'}; rerun: {', '.join(s['stages_rerun'])}",
@@ -132,4 +167,4 @@ def register(app: typer.Typer) -> None:
         print_table(f"monostereo reconstruct -> {out}", summary_rows(result.summary))
 
 
-__all__ = ["register", "summary_rows", "print_table", "stage_printer"]
+__all__ = ["register", "summary_rows", "print_table", "stage_printer", "task_printer"]

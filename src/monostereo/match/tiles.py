@@ -20,7 +20,8 @@ import numpy as np
 
 from monostereo.errors import InputError
 
-__all__ = ["Tile", "plan_tiles", "tile_size_for_memory", "crop_pair", "stitch"]
+__all__ = ["Tile", "plan_tiles", "tile_size_for_memory", "crop_pair", "stitch", "TileSearch", "TileMatches",
+           "match_tile", "merge_tile_matches", "dense_bytes_per_pixel"]
 
 
 @dataclass(frozen=True)
@@ -143,3 +144,151 @@ def stitch(shape, tiles: list[Tile], cores: list[np.ndarray], *, fill=np.nan, dt
                              f"or its read window {tile.read_shape}")
         out[slice(*tile.core_rows), slice(*tile.core_cols)] = part
     return out
+
+
+# ----------------------------------------------------------------------------------------
+# dense matching of one tile of a rectified pair (a work item of the pipeline's dense stage)
+# ----------------------------------------------------------------------------------------
+def dense_bytes_per_pixel(matcher: str, num_disparities: int) -> float:
+    """Working memory (bytes) of :func:`monostereo.match.dense.match_rectified_pair` per pixel
+    of its window: measured for SGBM (peak RSS growth, 1024 and 2048 px windows, 64
+    disparities: 158 and 121 B/px; rounded up to 200), MGM adds its two float32 cost volumes
+    (8 B per pixel and disparity)."""
+    return 200.0 + (8.0 * num_disparities if matcher == "mgm" else 0.0)
+
+
+@dataclass(frozen=True)
+class TileSearch:
+    """What every tile of one rectified pair shares (small and picklable: a work item's context).
+
+    Attributes
+    ----------
+    shape : (int, int)
+        Rows and columns of the whole rectified pair.
+    min_disparity, num_disparities : int
+        The search range of the whole pair (``d = col_left - col_right``, px).
+    mid_disparity : int
+        The middle of the geometric disparity bounds: a pixel can have a match when it is in
+        both footprints at this disparity (the denominator of ``fraction_valid``).
+    limits : ((float, float), (float, float))
+        The 8-bit stretch of the left and the right image, from the WHOLE pair.
+    back1, back2 : (M (3, 3), par (13,)) arrays
+        Rectified -> original pixel parameters of frame 1 and 2
+        (``RectifiedPair._kernel_parameters``).
+    original_size : (int, int)
+        ``(width, height)`` of the original frames (px).
+    step_px : int
+        Keep the matches whose rectified column and row are multiples of it.
+    options : dict
+        Keywords of ``match_rectified_pair`` (matcher, block_size, lr_check, ...).
+    """
+
+    shape: tuple
+    min_disparity: int
+    num_disparities: int
+    mid_disparity: int
+    limits: tuple
+    back1: tuple
+    back2: tuple
+    original_size: tuple
+    step_px: int = 1
+    options: dict | None = None
+
+
+@dataclass
+class TileMatches:
+    """The matches of one tile's core, in the ORIGINAL frames' pixels (row-major in the core).
+
+    ``n_valid`` / ``n_overlap``: valid matches inside the overlap / overlap pixels of the core
+    (before the step); ``n_at_edge``: valid matches at the first or last disparity searched;
+    ``n_rejected_lr``: left-right rejections counted on the tile's whole read window.
+    """
+
+    index: int
+    colrow1: np.ndarray
+    colrow2: np.ndarray
+    confidence: np.ndarray
+    n_valid: int
+    n_overlap: int
+    n_at_edge: int
+    n_matched: int
+    n_rejected_lr: int
+
+
+def _empty_matches(index: int) -> TileMatches:
+    z = np.empty((0, 2))
+    return TileMatches(index, z, z.copy(), np.empty(0, np.float32), 0, 0, 0, 0, 0)
+
+
+def match_tile(search: TileSearch, tile: Tile, left, right, mask_left, mask_right) -> TileMatches:
+    """Dense matches of one tile: the matcher on its read window (the whole pair's grey
+    stretch), then only its core, mapped back to the original frames.
+
+    ``left``, ``right``, ``mask_left``, ``mask_right``: the tile's read window of the rectified
+    images and their footprints (:func:`crop_pair`). Deterministic: the same inputs give the
+    same matches in any process.
+
+    Convention: rectified pixels (col, row), row down; ``d = col_left - col_right``; output
+    pixels of the original (distorted) frames.
+    """
+    from monostereo.match.dense import _inside_both, match_rectified_pair
+    from monostereo.match.rectify import _original_kernel
+
+    ml, mr = np.asarray(mask_left, bool), np.asarray(mask_right, bool)
+    core = tile.core_in_read
+    if ml.shape != tile.read_shape or mr.shape != tile.read_shape:
+        raise InputError(f"tile {tile.index}: masks of shape {ml.shape}, {mr.shape}; expected its read window "
+                         f"{tile.read_shape}")
+    lo, num = int(search.min_disparity), int(search.num_disparities)
+    H, W = (int(v) for v in search.shape)
+    r0, c0 = tile.core_rows[0], tile.core_cols[0]
+    rc0 = tile.read_cols[0]
+    # the overlap of the core (untiled: dense_match's ``overlap``): in both footprints at mid
+    cr = np.arange(tile.core_cols[0], tile.core_cols[1])
+    xm = cr - int(search.mid_disparity)
+    inside_w = (xm >= 0) & (xm < W)
+    xm_read = np.clip(xm - rc0, 0, tile.read_shape[1] - 1)
+    overlap = ml[core] & inside_w[None, :] & mr[core[0]][:, xm_read]
+    if not ml[core].any() or not mr.any():
+        out = _empty_matches(tile.index)
+        out.n_overlap = int(overlap.sum())
+        return out
+    res = match_rectified_pair(left, right, min_disparity=lo, num_disparities=num, mask_left=ml, mask_right=mr,
+                               limits=search.limits, warn=False, **(search.options or {}))
+    d = res.disparity[core]
+    conf = res.confidence[core]
+    rr, cc = np.nonzero(np.isfinite(d))
+    dv = d[rr, cc].astype(float)
+    rows, cols = (rr + r0).astype(float), (cc + c0).astype(float)
+    n_at_edge = int(((np.abs(dv - lo) < 1.0) | (np.abs(dv - (lo + num - 1)) < 1.0)).sum())
+    out1 = np.empty((len(rr), 2))
+    out2 = np.empty((len(rr), 2))
+    cols2 = cols - dv
+    _original_kernel(cols, rows, search.back1[0], search.back1[1], out1[:, 0], out1[:, 1])
+    _original_kernel(cols2, rows, search.back2[0], search.back2[1], out2[:, 0], out2[:, 1])
+    wo, ho = search.original_size
+    inside = _inside_both(out1, out2, float(wo), float(ho))
+    n_valid = int((inside & overlap[rr, cc]).sum())
+    keep = inside
+    step = int(search.step_px)
+    if step > 1:
+        keep = keep & (np.rint(cols).astype(np.int64) % step == 0) & (np.rint(rows).astype(np.int64) % step == 0)
+    return TileMatches(tile.index, out1[keep], out2[keep], conf[rr, cc][keep].astype(np.float32), n_valid,
+                       int(overlap.sum()), n_at_edge, int(inside.sum()), int(res.n_rejected_lr))
+
+
+def merge_tile_matches(parts: list[TileMatches]) -> dict:
+    """The tiles' matches concatenated in tile order, and the pair's statistics:
+    ``fraction_valid`` (valid in the overlap / overlap) and ``at_range_edge`` (share of the
+    valid matches at the first or last disparity searched)."""
+    parts = sorted(parts, key=lambda p: p.index)
+    n_overlap = sum(p.n_overlap for p in parts)
+    n_matched = sum(p.n_matched for p in parts)
+    return {
+        "colrow1": np.concatenate([p.colrow1 for p in parts]) if parts else np.empty((0, 2)),
+        "colrow2": np.concatenate([p.colrow2 for p in parts]) if parts else np.empty((0, 2)),
+        "confidence": np.concatenate([p.confidence for p in parts]).astype(np.float32) if parts else np.empty(0, np.float32),
+        "fraction_valid": float(sum(p.n_valid for p in parts) / n_overlap) if n_overlap else 0.0,
+        "at_range_edge": float(sum(p.n_at_edge for p in parts) / max(n_matched, 1)),
+        "n_rejected_lr": int(sum(p.n_rejected_lr for p in parts)),
+    }

@@ -51,6 +51,7 @@ __all__ = [
     "STAGES",
     "ProductFrame",
     "ReconstructionResult",
+    "RunOptions",
     "reconstruct",
     "job_poses",
     "law_poses",
@@ -177,6 +178,7 @@ class DenseStage:
     n_rejected_lr: int
     confidence: np.ndarray | None = None  # (N,) in [0, 1] per match (match.dense); None in old records
     diagnostics: list | None = None  # the dense matcher's warnings (match.dense.DenseMatchWarning)
+    tiles: dict | None = None  # the tile plan and how it ran (count, core, margin, run here / reused, executor)
 
 
 @dataclass
@@ -679,9 +681,35 @@ def _refine_setup(job, tilt: TiltStage) -> tuple[str, dict, list]:
                   "frame1_position_sigma": conventional(tr.s1_sigma_m)}, notes
 
 
-def _stage_dense(job, camera, images, refine: RefineStage, tie: TieStage, pf) -> DenseStage:
+#: Context (px) on every side of a dense tile's core: SGBM's paths carry costs across the
+#: image; at 96 px a tiled SGBM equals the untiled one on all but 2e-5 of the pixels (> 0.25 px;
+#: tests/test_match_tiles.py, and the DEM comparison of docs/scale.md).
+DENSE_TILE_MARGIN_PX = 96
+
+#: Smallest tile core (px) the dense stage accepts before it refuses the memory budget.
+DENSE_MIN_TILE_PX = 128
+
+
+@dataclass
+class RunOptions:
+    """How a run executes (not what it computes: the products do not depend on these, except
+    through the tile size that ``memory_gb`` sets).
+
+    ``memory_gb``: the budget of the dense stage (frames, rectified pair, matches, one tile per
+    worker); ``workers``: a dask LocalCluster of that many worker processes (None: in this
+    process); ``scheduler``: an existing dask cluster; ``tasks``: ``tasks(stage, done, total,
+    dashboard_link)`` as work items finish.
+    """
+
+    memory_gb: float = 4.0
+    workers: int | None = None
+    scheduler: str | None = None
+    tasks: Callable | None = None
+
+
+def _dense_range(job, camera, refine: RefineStage, tie: TieStage, pf):
     from monostereo.geometry.intersection import intersect
-    from monostereo.match import dense_match, depth_range_of_points
+    from monostereo.match import depth_range_of_points
 
     poses = _poses_from(refine.positions, refine.rotations)
     rng, source = _depth_range_option(job, camera, poses[0], pf)
@@ -697,22 +725,175 @@ def _stage_dense(job, camera, images, refine: RefineStage, tie: TieStage, pf) ->
         near, far = depth_range_of_points(pts, poses[0])
         widen = 0.25 * (far - near)  # the tie points need not reach the highest and lowest terrain
         rng, source = (max(near - widen, 1e-3), far + widen), "tie points"
+    return poses, rng, source
+
+
+class _TileCrops:
+    """The work items of the dense stage, cut on demand: ``(tile, left, right, mask_l, mask_r)``."""
+
+    def __init__(self, rp, tiles):
+        self.rp, self.tiles = rp, tiles
+
+    def __len__(self) -> int:
+        return len(self.tiles)
+
+    def __getitem__(self, k):
+        from monostereo.match.tiles import crop_pair
+
+        t = self.tiles[k]
+        a, b = crop_pair(self.rp.image1, self.rp.image2, t)
+        ma, mb = crop_pair(self.rp.mask1, self.rp.mask2, t)
+        return t, a, b, ma, mb
+
+
+def _dense_tile_item(search, item):
+    """One work item of the dense stage (top level: picklable for the dask workers)."""
+    from monostereo.match.tiles import match_tile
+
+    return match_tile(search, *item)
+
+
+def _stage_dense(job, camera, images, refine: RefineStage, tie: TieStage, pf, *, out: Path | None = None,
+                 digest: str = "", run: RunOptions | None = None) -> DenseStage:
+    """Dense matching on tiles of the rectified pair (each tile a work item of the executor).
+
+    The tile core follows from ``run.memory_gb`` (:func:`_dense_tile_plan`); a pair that fits
+    is one tile (the untiled match). Each finished tile is written to ``OUT/stages/dense_tiles``
+    (with the digest of its inputs), so a run killed in this stage reruns only the tiles that
+    had not finished.
+    """
+    import functools
+    import warnings
+
+    from monostereo.match import rectify_pair, stretch_limits
+    from monostereo.match.dense import DenseMatchWarning
+    from monostereo.match.mgm import diagnose
+    from monostereo.match.tiles import TileSearch, merge_tile_matches, plan_tiles
+    from monostereo.pipeline.executor import InProcessExecutor, make_executor
+
+    run = run or RunOptions()
+    poses, rng, source = _dense_range(job, camera, refine, tie, pf)
     o = job.options
-    dm = dense_match(images[0], images[1], camera=camera, pose1=poses[0], pose2=poses[1], depth_range_m=rng,
-                     block_size=o.dense_block_px, matcher=o.matcher)
-    c1, c2 = np.asarray(dm.colrow1, float), np.asarray(dm.colrow2, float)
-    conf = np.asarray(dm.confidence, np.float32)
-    if o.dense_step_px > 1:
-        rc = np.rint(np.asarray(dm.rect_colrow1)).astype(np.int64)
-        keep = (rc[:, 0] % o.dense_step_px == 0) & (rc[:, 1] % o.dense_step_px == 0)
-        c1, c2, conf = c1[keep], c2[keep], conf[keep]
+    rp = rectify_pair(images[0], images[1], camera=camera, pose1=poses[0], pose2=poses[1], depth_range_m=rng)
+    h, w = rp.shape
+    lo, num = rp.min_disparity, rp.num_disparities
+    w_frame = int(rp.camera.image_size[0])
+    if num >= min(w, w_frame):
+        raise DataError(
+            f"the disparity search range [{lo}, {lo + num}) px ({num} disparities, from the depth range "
+            f"{rng[0]:.0f}-{rng[1]:.0f} m, {source}) must be narrower than the image ({min(w, w_frame)} px): "
+            "narrow options.height_range_m to "
+            "the terrain actually expected"
+        )
+    tile_px = _dense_tile_plan(job, images, rp, run)
+    tiles = plan_tiles((h, w), tile_px=tile_px, margin_px=DENSE_TILE_MARGIN_PX,
+                       disparity_range=(lo, lo + num - 1))
+    lims = tuple(stretch_limits([img], [m & np.isfinite(img)]) for img, m in ((rp.image1, rp.mask1),
+                                                                               (rp.image2, rp.mask2)))
+    mid = int(round(0.5 * (rp.disparity_bounds[0] + rp.disparity_bounds[1])))
+    search = TileSearch((h, w), int(lo), int(num), mid, lims, rp._kernel_parameters(1), rp._kernel_parameters(2),
+                        tuple(int(v) for v in rp.camera.image_size), int(o.dense_step_px),
+                        {"matcher": o.matcher, "block_size": int(o.dense_block_px)})
+    # resume at tile granularity: the tiles finished by an earlier run of the same inputs
+    from monostereo.match.tiles import TileMatches
+    from monostereo.pipeline.stages import inputs_digest, load_stage, recorded_inputs, save_stage
+
+    tile_digest = inputs_digest("dense tiles", digest, refine.positions, refine.rotations, list(rng), tile_px,
+                                DENSE_TILE_MARGIN_PX, o.matcher, o.dense_block_px, o.dense_step_px)
+    part_root = None if out is None else Path(out) / "stages" / "dense_tiles"
+    done: dict[int, TileMatches] = {}
+    if part_root is not None and (part_root / "stages").is_dir():
+        for t in tiles:
+            if recorded_inputs(part_root, t.index, "tile") == tile_digest:
+                try:
+                    done[t.index] = load_stage(part_root, t.index, "tile", TileMatches)
+                except DataError:
+                    pass  # unreadable: rerun it
+    pending = [t for t in tiles if t.index not in done]
+    total = len(tiles)
+
+    work = [0.0]
+
+    def finished(item) -> None:
+        res = item.result
+        work[0] += item.seconds
+        done[res.index] = res
+        if part_root is not None and total > 1:
+            save_stage(part_root, res.index, "tile", res, inputs=tile_digest)
+        if run.tasks:
+            run.tasks("dense", len(done), total, getattr(ex, "dashboard_link", None))
+
+    ex = InProcessExecutor()
+    if pending and (run.workers is not None or run.scheduler is not None):
+        ex = make_executor(workers=run.workers, scheduler=run.scheduler)
+    t_wall = time.perf_counter()
+    with ex:
+        t_map = time.perf_counter()
+        if run.tasks:
+            run.tasks("dense", len(done), total, getattr(ex, "dashboard_link", None))
+        ex.map(functools.partial(_dense_tile_item, search), _TileCrops(rp, pending), on_result=finished)
+        executor = ex.description
+        t_end = time.perf_counter()
+    del rp
+    merged = merge_tile_matches([done[t.index] for t in tiles])
+    c1, c2, conf = merged["colrow1"], merged["colrow2"], merged["confidence"]
     if len(c1) == 0:
         raise DataError(
             f"dense matching found no valid match in the overlap (depth range {rng[0]:.0f}-{rng[1]:.0f} m from "
             f"{source}): check the frames overlap, the poses, and options.height_range_m"
         )
-    return DenseStage(c1, c2, float(dm.fraction_valid), [float(rng[0]), float(rng[1])], source, int(dm.n_rejected_lr),
-                      conf, list(dm.diagnostics))
+    diags = diagnose(merged["at_range_edge"], merged["fraction_valid"], lo, num)
+    for msg in diags:
+        warnings.warn(msg, DenseMatchWarning, stacklevel=2)
+    info = {"count": total, "core_px": int(tile_px), "margin_px": DENSE_TILE_MARGIN_PX, "run": len(pending),
+            "reused": total - len(pending), "executor": executor, "memory_gb": float(run.memory_gb),
+            "items_s": work[0], "map_s": t_end - t_map, "startup_s": t_map - t_wall}
+    return DenseStage(c1, c2, merged["fraction_valid"], [float(rng[0]), float(rng[1])], source,
+                      merged["n_rejected_lr"], conf, list(diags), info)
+
+
+def _dense_tile_plan(job, images, rp, run: RunOptions) -> int:
+    """The tile core (px) of the dense stage from the memory budget ``run.memory_gb``.
+
+    The budget holds what the stage keeps (the frames, the rectified pair: 10 B per canvas
+    pixel, the matches: 36 B per match, counted as one per canvas pixel over the step squared)
+    and one tile per core of this machine (or per worker, when more workers are asked;
+    :func:`monostereo.match.tiles.dense_bytes_per_pixel` of its read window: the core plus
+    ``DENSE_TILE_MARGIN_PX`` on every side and the disparity span).
+
+    Raises
+    ------
+    ConfigError
+        Not even a ``DENSE_MIN_TILE_PX`` core fits: the message gives the figure needed.
+    """
+    from monostereo.match.tiles import dense_bytes_per_pixel, tile_size_for_memory
+
+    h, w = rp.shape
+    o = job.options
+    if not (isinstance(run.memory_gb, (int, float)) and math.isfinite(run.memory_gb) and run.memory_gb > 0):
+        raise ConfigError(f"--memory-gb {run.memory_gb!r}: give a positive budget in GB, e.g. 4")
+    budget = float(run.memory_gb) * 1e9
+    resident = sum(int(i.nbytes) for i in images) + 10.0 * h * w + 36.0 * h * w / o.dense_step_px**2
+    # tiles in flight at once: the cores of this machine (or more workers, if asked). The plan
+    # does not depend on how the tiles run, so 1 process or N <= cores workers give the same
+    # tiles and the same products bit for bit; a remote cluster's workers each hold one tile
+    import os
+
+    per_worker = max(int(run.workers or 1), os.cpu_count() or 1)
+    bpp = dense_bytes_per_pixel(o.matcher, rp.num_disparities)
+    m, span = DENSE_TILE_MARGIN_PX, rp.num_disparities
+    need_tile = bpp * (DENSE_MIN_TILE_PX + 2 * m) * (DENSE_MIN_TILE_PX + 2 * m + span)
+    item_budget = (budget - resident) / per_worker
+    if item_budget < need_tile:
+        need = (resident + per_worker * need_tile) / 1e9
+        raise ConfigError(
+            f"--memory-gb {run.memory_gb:g}: the dense stage needs at least {need:.2f} GB here (frames and the "
+            f"{w} x {h} px rectified pair {resident / 1e9:.2f} GB, and {per_worker} tile(s) of a "
+            f"{DENSE_MIN_TILE_PX} px core with {m} px margins and {span} disparities at {bpp:.0f} B/px, "
+            f"{need_tile / 1e9:.2f} GB each): raise --memory-gb to {math.ceil(need * 10) / 10:g} or more"
+        )
+    tile = tile_size_for_memory(item_budget, bytes_per_pixel=bpp, margin_px=m, disparity_span_px=span)
+    return int(min(tile, max(h, w)))
 
 
 def _paper_points(xy, poses, camera) -> np.ndarray:
@@ -1294,7 +1475,8 @@ ProgressFn = Callable[[int, int, str, float | None], None]
 
 
 def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = None,
-                overwrite: bool = False) -> ReconstructionResult:
+                overwrite: bool = False, memory_gb: float = 4.0, workers: int | None = None,
+                scheduler: str | None = None, tasks: Callable | None = None) -> ReconstructionResult:
     """Run the reconstruction stages ``start`` .. 8 (earlier stages are read from ``OUT/stages``).
 
     Parameters
@@ -1314,6 +1496,16 @@ def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = N
     overwrite : bool
         Accept an output folder holding files reconstruct did not write
         (:class:`monostereo.io.atomic.OutputFolder`; they are left alone).
+    memory_gb : float
+        Memory budget (GB) of the dense stage: it sets the tile size (:class:`RunOptions`); a
+        budget that cannot hold one tile is refused before any work, with the figure needed.
+    workers : int, optional
+        Run the dense tiles on a dask.distributed LocalCluster of this many worker processes
+        (default: in this process). The results are the same bit for bit.
+    scheduler : str, optional
+        ``tcp://host:port`` of an existing dask cluster (workers that see the same files).
+    tasks : callable, optional
+        ``tasks(stage_name, done, total, dashboard_link)`` as the work items of a stage finish.
 
     Returns
     -------
@@ -1343,8 +1535,41 @@ def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = N
         raise ConfigError(f"truth.dem = {job.truth.dem!r}: file {str(job.resolve(job.truth.dem))!r} does not exist; "
                           "check the path (relative to the job file) or remove the key")
     _check_station_order(job)
+    run = RunOptions(memory_gb, workers, scheduler, tasks)
+    _check_run_options(job, camera, run)
     with OutputFolder(out, command="reconstruct", overwrite=overwrite, internal=("stages",)) as folder:
-        return _run_stages(job, camera, out, folder, start, progress)
+        return _run_stages(job, camera, out, folder, start, progress, run)
+
+
+def _check_run_options(job, camera, run: RunOptions) -> None:
+    """Refuse, before any stage, a budget that cannot hold the frames and one smallest tile."""
+    from monostereo.match.tiles import dense_bytes_per_pixel
+
+    if isinstance(run.memory_gb, bool) or not isinstance(run.memory_gb, (int, float)) or not (
+            math.isfinite(run.memory_gb) and run.memory_gb > 0):
+        raise ConfigError(f"--memory-gb {run.memory_gb!r}: give a positive budget in GB, e.g. 4")
+    if run.workers is not None and (isinstance(run.workers, bool) or not isinstance(run.workers, int) or run.workers < 1):
+        raise ConfigError(f"--workers {run.workers!r}: give a positive number of worker processes, e.g. 2")
+    if run.workers is not None and run.scheduler is not None:
+        raise ConfigError(f"--workers {run.workers} with --scheduler {run.scheduler}: an existing cluster brings its "
+                          "own workers; give one of them")
+    if run.scheduler is not None and not str(run.scheduler).startswith(("tcp://", "tls://", "inproc://", "ws://")):
+        raise ConfigError(f"--scheduler {run.scheduler!r}: give the scheduler's address, e.g. tcp://10.0.0.5:8786")
+    w, h = camera.image_size
+    o = job.options
+    frames = 2.0 * w * h * 2  # at most 16-bit frames (a lower bound of the stage's own figure)
+    resident = frames + 10.0 * w * h + 36.0 * w * h / o.dense_step_px**2
+    m = DENSE_TILE_MARGIN_PX
+    tile = dense_bytes_per_pixel(o.matcher, 16) * (DENSE_MIN_TILE_PX + 2 * m) * (DENSE_MIN_TILE_PX + 2 * m + 16)
+    import os
+
+    need = resident + max(run.workers or 1, os.cpu_count() or 1) * tile
+    if need > run.memory_gb * 1e9:
+        raise ConfigError(
+            f"--memory-gb {run.memory_gb:g}: a {w} x {h} px pair needs at least {need / 1e9:.2f} GB in the dense stage "
+            f"(frames, rectified pair and matches {resident / 1e9:.2f} GB, one smallest tile per worker): raise "
+            f"--memory-gb to {math.ceil(need / 1e8) / 10:g} or more"
+        )
 
 
 def _check_station_order(job: ReconstructJob) -> None:
@@ -1376,10 +1601,12 @@ def _check_station_order(job: ReconstructJob) -> None:
             f"({same:.4g} m off as given, {swapped:.4g} m exchanged); give S1 as the position of the first frame")
 
 
-def _run_stages(job, camera, out: Path, folder, start: int, progress) -> ReconstructionResult:
+def _run_stages(job, camera, out: Path, folder, start: int, progress, run: RunOptions | None = None
+                ) -> ReconstructionResult:
     """The stages of :func:`reconstruct` inside its locked output folder: records in
     ``OUT/stages``, products in the run folder, switched in at the end."""
     n = len(STAGES)
+    run_opts = run or RunOptions()
     records: dict = {}
     classes = {"load": LoadStage, "tilt": TiltStage, "tiepoints": TieStage, "refine": RefineStage, "dense": DenseStage,
                "intersect": IntersectStage, "products": ProductsStage, "report": ReportStage}
@@ -1462,7 +1689,8 @@ def _run_stages(job, camera, out: Path, folder, start: int, progress) -> Reconst
             elif name == "refine":
                 run(k, name, lambda: _stage_refine(job, camera, r["tilt"], r["tiepoints"]))
             elif name == "dense":
-                run(k, name, lambda: _stage_dense(job, camera, images, r["refine"], r["tiepoints"], pf))
+                run(k, name, lambda: _stage_dense(job, camera, images, r["refine"], r["tiepoints"], pf, out=out,
+                                                  digest=digests["dense"], run=run_opts))
             elif name == "intersect":
                 run(k, name, lambda: _stage_intersect(job, camera, r["refine"], r["dense"], r["tiepoints"],
                                                       r["tilt"].frame))
@@ -1495,6 +1723,10 @@ def _run_stages(job, camera, out: Path, folder, start: int, progress) -> Reconst
         recorder.shutdown(wait=True)  # and the records of the stages that completed are written
     for f in saved:
         f.result()  # re-raises a failed write
+    if start <= 5:  # the dense record is on disk: its tiles are no longer needed for a resume
+        import shutil
+
+        shutil.rmtree(out / "stages" / "dense_tiles", ignore_errors=True)
     summary = _summary(job, records, timings, out)
     summary["resumed_from_stage"] = start
     summary["requested_from_stage"] = asked
@@ -1528,6 +1760,7 @@ def _summary(job, r: dict, timings: dict, out: Path) -> dict:
         "tie_points": int(len(tie.colrow1)),
         "dense_matches": int(len(dense.colrow1)),
         "dense_fraction_valid": dense.fraction_valid,
+        "dense_tiles": getattr(dense, "tiles", None),
         "depth_range_m": dense.depth_range_m,
         "depth_range_source": dense.depth_range_source,
         "points": prod.n_points,

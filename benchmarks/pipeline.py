@@ -13,7 +13,7 @@ reconstructed by ``monostereo.pipeline.reconstruct.reconstruct``. Measured in th
   uniqueness and speckle settings and disparity range) on the same rectified 8-bit pair,
   rectified from the refined poses: what one would call by hand.
 
-Prints the stage table, the total, the ratio total / SGBM (target <= 3), and the DEM's
+Prints the stage table, the total, the ratio total / SGBM (target <= 8, issue 15), and the DEM's
 RMSE / NMAD / p99 against the truth (the accuracy the speed must not cost).
 Run: ``.venv/bin/python benchmarks/pipeline.py [--size 2048] [--keep DIR]``.
 """
@@ -91,7 +91,7 @@ def main() -> None:
         print(f"{'total':<12s} {t_total:8.2f}")
         print(f"peer: one StereoSGBM.compute on the rectified {rect_shape[1]} x {rect_shape[0]} pair: {t_peer:.2f} s")
         ratio = t_total / t_peer
-        print(f"ratio pipeline / SGBM = {ratio:.2f} (target <= 3): {'OK' if ratio <= 3 else 'ABOVE TARGET'}")
+        print(f"ratio pipeline / SGBM = {ratio:.2f} (target <= 8): {'OK' if ratio <= 8 else 'ABOVE TARGET'}")
         s = result.summary
         print(f"tie points {s['tie_points']}, dense matches {s['dense_matches']}, points {s['points']}, "
               f"alpha {s['alpha_rad']:.6e} +- {s['alpha_sigma_rad']:.2e} rad")

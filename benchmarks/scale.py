@@ -10,7 +10,16 @@ reconstruction, the ratio to the SGBM call, peak RSS, bytes per frame pixel, the
 size on disk; then the growth exponents of time and memory fitted in log-log over the sizes
 (1.0 = linear in the pixel count).
 
-Run: ``.venv/bin/python benchmarks/scale.py [--sizes 1024,2048] [--json]``.
+With ``--memory-gb G`` the run gets that budget (the dense stage's tile size follows from it;
+default 4) and ``--workers N`` runs the dense tiles on a LocalCluster of N worker processes
+(their peak RSS is the children's, ``RUSAGE_CHILDREN``: the largest one, printed apart).
+``--compare-workers GB`` then reruns the dense stage onwards (``start=5``) with that budget (so
+that it has tiles) on 1 and on 2 workers of a LocalCluster, same tiles: the wall time of the
+tile loop of each (the peer of the 2-worker figure is the 1-worker one, in the same process),
+whether their DEM and LAS are identical, and the tiled DEM against the first run's (seams).
+
+Run: ``.venv/bin/python benchmarks/scale.py [--sizes 1024,2048] [--memory-gb 4] [--workers N]
+[--compare-workers GB] [--json]``.
 """
 
 from __future__ import annotations
@@ -30,7 +39,14 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 
 
-def one_size(size: int, root: Path) -> dict:
+def _sha(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def one_size(size: int, root: Path, memory_gb: float = 4.0, workers: int | None = None,
+             compare_workers: float = 0.0) -> dict:
     """Simulate, build the job and reconstruct at ``size`` px, in this process; the figures."""
     sys.path.insert(0, str(HERE))
     from pipeline import peer_sgbm
@@ -46,7 +62,7 @@ def one_size(size: int, root: Path) -> dict:
     rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     t0 = time.perf_counter()
     try:
-        result = reconstruct(job, root / "recon")
+        result = reconstruct(job, root / "recon", memory_gb=memory_gb, workers=workers)
     except MonostereoError as exc:
         return {"size": size, "refused": str(exc), "peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024}
     seconds = time.perf_counter() - t0
@@ -55,7 +71,32 @@ def one_size(size: int, root: Path) -> dict:
     products = sum(p.stat().st_size for p in (root / "recon").rglob("*") if p.is_file() and "stages" not in p.parts)
     records = sum(p.stat().st_size for p in (root / "recon" / "stages").rglob("*") if p.is_file())
     rmse = (result.summary.get("evaluation") or {}).get("dem", {}).get("rmse")
-    return {"size": size, "seconds": seconds, "sgbm_seconds": t_peer, "ratio_to_sgbm": seconds / t_peer,
+    children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
+    tiles = result.summary.get("dense_tiles") or {}
+    compare = {}
+    if compare_workers:
+        import numpy as np
+
+        from monostereo.io.products import read_dem
+
+        untiled = read_dem(root / "recon" / "dem.tif").z
+        sigma = read_dem(root / "recon" / "dem_sigma.tif").z
+        shas = {}
+        for w in (1, 2):
+            r = reconstruct(job, root / "recon", start=5, memory_gb=compare_workers, workers=w)
+            t = r.summary["dense_tiles"]
+            shas[w] = {f: _sha(root / "recon" / f) for f in ("dem.tif", "cloud.las")}
+            compare[w] = {"tile_loop_s": t["map_s"], "startup_s": t["startup_s"], "items_s": t["items_s"],
+                          "tiles": t["count"], "core_px": t["core_px"], "dense_stage_s": r.summary["timings_s"]["dense"],
+                          "identical_to_1_worker": shas[w] == shas[1]}
+        tiled = read_dem(root / "recon" / "dem.tif").z
+        both = np.isfinite(untiled) & np.isfinite(tiled) & np.isfinite(sigma)
+        d = np.abs(tiled - untiled)[both]
+        compare["seams"] = {"cells": int(both.sum()), "median_m": float(np.median(d)), "p99_m": float(np.percentile(d, 99)),
+                            "max_m": float(d.max()), "over_half_sigma": float(np.mean(d > 0.5 * sigma[both])),
+                            "median_sigma_m": float(np.median(sigma[both]))}
+    return {"size": size, "stage_s": result.summary["timings_s"], "tiles": tiles, "children_peak_rss_bytes": children,
+            "compare_workers": compare, "seconds": seconds, "sgbm_seconds": t_peer, "ratio_to_sgbm": seconds / t_peer,
             "rectified_shape": list(shape), "peak_rss_bytes": peak, "rss_before_bytes": rss_before,
             "bytes_per_frame_pixel": peak / (size * size), "products_bytes": products, "records_bytes": records,
             "dem_rmse_m": rmse}
@@ -72,17 +113,23 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="1024,2048", help="comma-separated square frame sizes (px)")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
+    ap.add_argument("--memory-gb", type=float, default=4.0, help="memory budget of the run (GB, default 4)")
+    ap.add_argument("--workers", type=int, default=None, help="dense tiles on a LocalCluster of N workers")
+    ap.add_argument("--compare-workers", type=float, default=0.0, metavar="GB",
+                    help="then the dense stage onwards on 1 and on 2 workers with this budget (tiles), against the first run")
     ap.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)  # the child process
     ap.add_argument("--root", type=Path, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one is not None:
-        print(json.dumps(one_size(args.one, args.root)))
+        print(json.dumps(one_size(args.one, args.root, args.memory_gb, args.workers, args.compare_workers)))
         return
     rows = []
     for size in (int(s) for s in args.sizes.split(",")):
         root = Path(tempfile.mkdtemp(prefix=f"monostereo-scale-{size}-"))
         try:
-            out = subprocess.run([sys.executable, __file__, "--one", str(size), "--root", str(root)],
+            extra = ["--memory-gb", str(args.memory_gb)] + (["--workers", str(args.workers)] if args.workers else [])
+            extra += ["--compare-workers", str(args.compare_workers)] if args.compare_workers else []
+            out = subprocess.run([sys.executable, __file__, "--one", str(size), "--root", str(root), *extra],
                                  capture_output=True, text=True, check=False)
             if out.returncode != 0:
                 print(out.stderr[-2000:], file=sys.stderr)
@@ -100,14 +147,30 @@ def main() -> None:
         print(json.dumps({"sizes": rows, "fit": fit, "load_average": os.getloadavg()[0]}, indent=2))
         return
     print(f"{'size':>6s} {'wall s':>8s} {'SGBM s':>7s} {'ratio':>6s} {'peak RSS':>10s} {'B/px':>6s} "
-          f"{'products':>10s} {'records':>10s} {'RMSE m':>7s}")
+          f"{'products':>10s} {'records':>10s} {'RMSE m':>7s} {'tiles':>6s} {'core':>5s}")
     for r in rows:
         if "refused" in r:
             print(f"{r['size']:>6d} refused: {r['refused'][:100]}")
             continue
         print(f"{r['size']:>6d} {r['seconds']:8.2f} {r['sgbm_seconds']:7.2f} {r['ratio_to_sgbm']:6.1f} "
               f"{r['peak_rss_bytes'] / 2**30:8.2f} G {r['bytes_per_frame_pixel']:6.0f} "
-              f"{r['products_bytes'] / 2**20:8.1f} M {r['records_bytes'] / 2**20:8.1f} M {r['dem_rmse_m'] or float('nan'):7.2f}")
+              f"{r['products_bytes'] / 2**20:8.1f} M {r['records_bytes'] / 2**20:8.1f} M {r['dem_rmse_m'] or float('nan'):7.2f}"
+              f" {r['tiles'].get('count', 0):6d} {r['tiles'].get('core_px', 0):5d}")
+        print("        stages (s): " + ", ".join(f"{k} {v:.1f}" for k, v in r["stage_s"].items())
+              + f"; largest child process {r['children_peak_rss_bytes'] / 2**30:.2f} G")
+        cw = {str(k): v for k, v in r["compare_workers"].items()}
+        for w in ("1", "2"):
+            if w in cw:
+                c = cw[w]
+                print(f"        {c['tiles']} tiles of {c['core_px']} px on {w} worker(s): tile loop {c['tile_loop_s']:.1f} s "
+                      f"(cluster start {c['startup_s']:.1f} s, sum of items {c['items_s']:.1f} s); DEM and LAS "
+                      f"identical to 1 worker's: {c['identical_to_1_worker']}")
+        if "2" in cw:
+            print(f"        speed-up of the tile loop, 2 workers / 1 worker: {cw['1']['tile_loop_s'] / cw['2']['tile_loop_s']:.2f}x")
+            sm = cw["seams"]
+            print(f"        tiled DEM - untiled DEM over {sm['cells']} cells: median {sm['median_m']:.4f} m, p99 "
+                  f"{sm['p99_m']:.3f} m, max {sm['max_m']:.2f} m; {100 * sm['over_half_sigma']:.2f} % of the cells "
+                  f"beyond 0.5 sigma (median sigma {sm['median_sigma_m']:.3f} m)")
     if fit:
         print(f"growth in pixel count: time ^{fit['time_exponent']:.2f}, peak memory ^{fit['memory_exponent']:.2f} "
               "(target: time <= 1.1, memory flat)")

@@ -10,24 +10,6 @@ import typer
 from monostereo.cli.common import print_json, progress_display, user_errors
 
 
-def stage_printer(enabled: bool):
-    """A progress callable printing one line per stage end on stderr, or None (kept for callers
-    outside a ``with``; the commands use :func:`monostereo.cli.common.progress_display`)."""
-    if not enabled:
-        return None
-    from rich.console import Console
-
-    from monostereo.cli.common import progress_line
-
-    console = Console(stderr=True, highlight=False)
-
-    def progress(event) -> None:
-        if event.kind in ("end", "message"):
-            console.print(progress_line(event), markup=False)
-
-    return progress
-
-
 def _fmt(v, spec: str = ".4g") -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "-"
@@ -95,6 +77,9 @@ def register(app: typer.Typer) -> None:
         json_: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
         quiet: bool = typer.Option(False, "--quiet", help="No progress lines."),
         overwrite: bool = typer.Option(False, "--overwrite", help="Accept an --out holding other files: replace only reconstruct's own products, leave the rest."),
+        memory_gb: float = typer.Option(4.0, "--memory-gb", help="Memory budget (GB) of the dense stage: sets its tile size; refused up front, with the figure, when one tile cannot fit."),
+        workers: int = typer.Option(None, "--workers", help="Run the dense tiles on a dask LocalCluster of N worker processes (default: in this process; same products bit for bit)."),
+        scheduler: str = typer.Option(None, "--scheduler", help="Run the dense tiles on an existing dask cluster (tcp://host:port; workers that see the same files)."),
     ) -> None:
         """Reconstruct the surface from two frames of one camera and its trajectory
         (S1, D, S2, an ephemeris CSV or a TLE).
@@ -127,7 +112,8 @@ def register(app: typer.Typer) -> None:
         from monostereo.pipeline.reconstruct import reconstruct
 
         with progress_display(not (quiet or json_)) as progress:
-            result = reconstruct(job, out, start=from_, progress=progress, overwrite=overwrite)
+            result = reconstruct(job, out, start=from_, progress=progress, overwrite=overwrite,
+                                 memory_gb=memory_gb, workers=workers, scheduler=scheduler)
         if not (quiet or json_):
             s = result.summary
             typer.echo(f"stages reused: {', '.join(s['stages_reused']) or 'none'}; rerun: {', '.join(s['stages_rerun'])}",
@@ -138,4 +124,4 @@ def register(app: typer.Typer) -> None:
         print_table(f"monostereo reconstruct -> {out}", summary_rows(result.summary))
 
 
-__all__ = ["register", "summary_rows", "print_table", "stage_printer"]
+__all__ = ["register", "summary_rows", "print_table"]

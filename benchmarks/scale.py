@@ -72,7 +72,7 @@ def one_size(size: int, root: Path, memory_gb: float = 4.0, workers: int | None 
     records = sum(p.stat().st_size for p in (root / "recon" / "stages").rglob("*") if p.is_file())
     rmse = (result.summary.get("evaluation") or {}).get("dem", {}).get("rmse")
     children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
-    tiles = result.summary.get("dense_tiles") or {}
+    tiles = dict(getattr(result.records.get("dense"), "tiles", None) or {})
     compare = {}
     if compare_workers:
         import numpy as np
@@ -84,7 +84,7 @@ def one_size(size: int, root: Path, memory_gb: float = 4.0, workers: int | None 
         shas = {}
         for w in (1, 2):
             r = reconstruct(job, root / "recon", start=5, memory_gb=compare_workers, workers=w)
-            t = r.summary["dense_tiles"]
+            t = r.records["dense"].tiles
             shas[w] = {f: _sha(root / "recon" / f) for f in ("dem.tif", "cloud.las")}
             compare[w] = {"tile_loop_s": t["map_s"], "startup_s": t["startup_s"], "items_s": t["items_s"],
                           "tiles": t["count"], "core_px": t["core_px"], "dense_stage_s": r.summary["timings_s"]["dense"],

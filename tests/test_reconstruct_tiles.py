@@ -61,8 +61,9 @@ def tiled(job, tmp_path_factory):
 
 
 def test_the_default_budget_matches_the_pair_as_one_tile(untiled):
-    tiles = untiled[1].summary["dense_tiles"]
+    tiles = untiled[1].records["dense"].tiles
     assert tiles["count"] == 1 and tiles["run"] == 1 and tiles["executor"] == "in process"
+    assert set(untiled[1].summary["dense_tiles"]) == {"count", "core_px", "margin_px", "memory_gb"}
 
 
 @pytest.mark.slow
@@ -95,12 +96,13 @@ def test_two_dask_workers_give_the_in_process_products_bit_for_bit(job, tiled, t
     out = tmp_path / "dask"
     seen = []
     res = reconstruct(job, out, memory_gb=TILED_GB, workers=2, tasks=lambda *a: seen.append(a))
-    info = res.summary["dense_tiles"]
+    info = res.records["dense"].tiles
     assert info["executor"].startswith("dask.distributed") and info["count"] == tiled[1].summary["dense_tiles"]["count"]
     assert seen[-1][1] == seen[-1][2] == info["count"]
     assert any(str(a[3]).startswith("http") for a in seen)  # the dashboard link
     for f in PRODUCTS:
         assert _sha(out / f) == _sha(tiled[0] / f), f
+    assert res.summary["dense_tiles"] == tiled[1].summary["dense_tiles"]
 
 
 def test_a_budget_that_cannot_hold_one_tile_is_refused_before_any_stage(job, tmp_path):
@@ -140,7 +142,7 @@ def test_kill9_in_the_dense_stage_then_from_5_reruns_only_the_unfinished_tiles(j
     total = tiled[1].summary["dense_tiles"]["count"]
     assert 2 <= n_done < total
     res = reconstruct(job, out, start=5, memory_gb=TILED_GB)
-    info = res.summary["dense_tiles"]
+    info = res.records["dense"].tiles
     assert info["reused"] == n_done and info["run"] == total - n_done
     assert res.summary["stages_reused"] == ["load", "tilt", "tiepoints", "refine"]
     for f in PRODUCTS:

@@ -1760,7 +1760,10 @@ def _summary(job, r: dict, timings: dict, out: Path) -> dict:
         "tie_points": int(len(tie.colrow1)),
         "dense_matches": int(len(dense.colrow1)),
         "dense_fraction_valid": dense.fraction_valid,
-        "dense_tiles": getattr(dense, "tiles", None),
+        # the tile plan only: how the tiles ran (executor, reused, seconds) is in the dense record,
+        # so that a resumed or distributed run writes the same summary.json as a plain one
+        "dense_tiles": {k: v for k, v in (getattr(dense, "tiles", None) or {}).items()
+                        if k in ("count", "core_px", "margin_px", "memory_gb")} or None,
         "depth_range_m": dense.depth_range_m,
         "depth_range_source": dense.depth_range_source,
         "points": prod.n_points,

@@ -19,6 +19,7 @@ nav:
   - Matching: matching.md
   - Dense matching: dense-matching.md
   - Products: products.md
+  - Scale and clusters: scale.md
   - Planets and orbits: planets.md
   - "Real data: Apollo 15": real-data-apollo15.md
   - Calibration: calibration.md

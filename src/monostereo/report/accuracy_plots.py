@@ -60,7 +60,7 @@ def _finish(fig: Figure, ax, *, xlabel: str, ylabel: str, title: str) -> Figure:
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(loc="upper right", fontsize=8)  # a fixed place: "best" can be slow
     return fig
 
 

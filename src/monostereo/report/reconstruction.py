@@ -339,7 +339,7 @@ def _section_residuals(inp: ReportInputs, frames_cache: dict):
         ax.hist(np.clip(before, 0, top), bins=bins, alpha=0.5, color="tab:orange", label="before refinement")
     ax.hist(np.clip(mag, 0, top), bins=bins, alpha=0.7, color="tab:blue", label="after" if before is not None else None)
     if before is not None:
-        ax.legend(fontsize=8)
+        ax.legend(loc="upper right", fontsize=8)  # a fixed place: "best" is slow on 10^5 bins
     ax.set_xlabel("|residual| (px)")
     ax.set_ylabel("tie points")
     ax.set_title("Tie-point residuals", fontsize=10)

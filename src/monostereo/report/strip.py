@@ -89,7 +89,7 @@ def strip_figures(out_dir, *, camera, names, layout, prior_poses, poses, observa
     ax.axhline(1.0, color="k", lw=0.6, ls=":")
     ax.set_xticks(x, names, fontsize=7, rotation=45)
     ax.set_ylabel("rms residual / sigma")
-    ax.legend(fontsize=8)
+    ax.legend(loc="upper right", fontsize=8)
     paths["residuals"] = _save(fig, out / "residuals.png", dpi)
     # 3 fused DEM
     dem = read_dem(Path(out_dir) / "dem.tif", georeferenced=True)

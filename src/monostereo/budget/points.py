@@ -22,8 +22,8 @@ from monostereo.geometry.intersection import intersect, pose_covariance, rigorou
 from monostereo.geometry.pose import Pose
 from monostereo.geometry.rotation import ry
 
-__all__ = ["TILT_UNKNOWN", "BUDGET_POINTS", "pose_unknowns", "pose_generators", "point_covariance", "budget_sample",
-           "pair_budget"]
+__all__ = ["TILT_UNKNOWN", "BUDGET_POINTS", "pose_unknowns", "pose_generators", "point_covariance",
+           "dense_point_precision", "budget_sample", "pair_budget"]
 
 #: The name of the tilt's pose unknown (camera 2 turned about the conventional Y).
 TILT_UNKNOWN = "frame2.dtheta_y"
@@ -179,3 +179,29 @@ def pair_budget(camera: Camera, poses, s1, d, s2, *, sigma_s1, sigma_d, sigma_s2
     return reconstruction_budget(camera, poses, s1, d, s2, sources=sources, image_sigma_px=image_sigma_px,
                                  method=method, points=sample, frame=np.asarray(R_object_from_local).T, mu=mu,
                                  times=times)
+
+
+def dense_point_precision(xy, poses, camera: Camera, res, *, model: str, sigma: float, F, names, C,
+                          a_sig: float, up, confidence=None):
+    """Per-point covariance, tilt sensitivity and shared (pose) part of the dense points.
+
+    :func:`point_covariance`, then: with more pose unknowns than the tilt (mode "eo") the pose
+    part of every height (:func:`monostereo.budget.shared.shared_height_part`, along ``up``, the
+    product frame's z in object coordinates); with the tilt alone and a match ``confidence``
+    (0-1], the image part (total minus the tilt's) grows as 1 / confidence^2 (confidence 1: the
+    image sigma ``sigma``, m). Returns ``(covariance (N, 3, 3) float32 m^2, sensitivity (N, 3)
+    m/rad, SharedPart or None)``.
+
+    Convention: ``F`` rows = the conventional X, Y, Z axes in object coordinates (the tilt frame).
+    """
+    from monostereo.budget.shared import shared_height_part
+
+    covariance, sens = point_covariance(xy, poses, camera, res, model, sigma, F, names, C, a_sig)
+    shared = None
+    if list(names) != [TILT_UNKNOWN]:  # every pose unknown's part is shared by all points (issue 12)
+        gt, gw = pose_generators(names, F, len(poses))
+        shared = shared_height_part(xy, poses, camera, res.xyz, gt, gw, C, up)
+    elif confidence is not None and len(confidence) == len(covariance):
+        k = (1.0 / np.clip(confidence, 0.25, 1.0) ** 2 - 1.0).astype(np.float32)
+        covariance = covariance + k[:, None, None] * (covariance - (a_sig**2 * sens[:, :, None] * sens[:, None, :]))
+    return covariance, sens, shared

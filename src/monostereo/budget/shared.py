@@ -27,11 +27,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
 
 from monostereo.errors import InputError
 
-__all__ = ["SharedPart", "shared_height_part"]
+__all__ = ["SharedPart", "shared_height_part", "tilt_shared_part"]
 
 
 @dataclass(frozen=True)
@@ -127,3 +129,23 @@ def shared_height_part(xy, poses, camera, xyz, translations, rotations, covarian
         s_bar[k] = float(np.mean(su)) if su.size else 0.0
     bias = float(np.sqrt(max(s_bar @ C @ s_bar, 0.0)))
     return SharedPart(var, bias, rms)
+
+
+def tilt_shared_part(alpha_sensitivity, alpha_sigma: float, up) -> SharedPart:
+    """The shared part of the heights when the tilt is the only pose unknown.
+
+    Each point's height moves by ``s . up`` per radian of tilt (``alpha_sensitivity`` s, (N, 3)
+    m/rad); a tilt error is common to all points, so ``(alpha_sigma s . up)^2`` (m^2) of each
+    point's height variance is shared and ``alpha_sigma |mean(s . up)|`` (m) is the sigma of
+    the points' mean height. A non-finite ``alpha_sigma`` counts as 0 (no tilt reading sigma).
+
+    >>> sp = tilt_shared_part([[0.0, 0.0, 2000.0], [0.0, 0.0, 1000.0]], 1e-3, [0, 0, 1.0])
+    >>> [round(float(v), 6) for v in sp.variance_up], round(sp.bias_sigma, 6)
+    ([4.0, 1.0], 1.5)
+    """
+    a_sig = float(alpha_sigma) if math.isfinite(alpha_sigma) else 0.0
+    s_up = np.asarray(alpha_sensitivity, dtype=float) @ np.asarray(up, dtype=float)
+    var = (a_sig * s_up) ** 2
+    if len(s_up) == 0:
+        return SharedPart(var, float("nan"), float("nan"))
+    return SharedPart(var, float(a_sig * abs(np.mean(s_up))), float(np.sqrt(np.mean(var))))

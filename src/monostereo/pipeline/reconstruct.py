@@ -48,7 +48,7 @@ from typing import Callable
 
 import numpy as np
 
-from monostereo.budget.points import pair_budget, point_covariance, pose_generators, pose_unknowns
+from monostereo.budget.points import dense_point_precision, pair_budget, pose_unknowns
 from monostereo.errors import ConfigError, DataError, DegenerateGeometryError, MonostereoError
 from monostereo.geometry.intersection import paper_points
 from monostereo.geometry.pose import depth, ground_pixel, poses_from_arrays, project, residuals_px
@@ -642,19 +642,10 @@ def _stage_intersect(inputs: ReconstructInputs, camera, refine: RefineStage, den
         res = intersect(xy, poses, camera, model="rigorous", min_angle_rad=min_angle)
     else:
         res = intersect(xy, poses, camera, model=o.model, sigma=sigma, min_angle_rad=min_angle)
-    covariance, sens = point_covariance(xy, poses, camera, res, o.model, sigma, F, names, C, a_sig)
-    shared = None
-    if names != ["frame2.dtheta_y"]:  # every pose unknown's part is shared by all points (issue 12)
-        from monostereo.budget.shared import shared_height_part
-
-        gt, gw = pose_generators(names, F, len(poses))
-        shared = shared_height_part(xy, poses, camera, res.xyz, gt, gw, C,
-                                    product_frame_of(inputs, F).R_object_from_local[:, 2])
-    conf = getattr(dense, "confidence", None)
-    if conf is not None and len(conf) == len(covariance) and names == ["frame2.dtheta_y"]:
-        # the image part (total - tilt part) grows as 1 / confidence^2 (confidence 1: dense_sigma_px)
-        k = (1.0 / np.clip(conf, 0.25, 1.0) ** 2 - 1.0).astype(np.float32)
-        covariance = covariance + k[:, None, None] * (covariance - (a_sig**2 * sens[:, :, None] * sens[:, None, :]))
+    up = product_frame_of(inputs, F).R_object_from_local[:, 2]
+    covariance, sens, shared = dense_point_precision(xy, poses, camera, res, model=o.model, sigma=sigma, F=F,
+                                                     names=names, C=C, a_sig=a_sig, up=up,
+                                                     confidence=getattr(dense, "confidence", None))
     fin = np.isfinite(res.angle)
     med = float(np.degrees(np.median(res.angle[fin]))) if fin.any() else float("nan")
     if not (med >= o.min_angle_deg):
@@ -707,7 +698,8 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
     """
     from monostereo.io.cloud import write_las, write_ply
     from monostereo.io.products import write_dem_products
-    from monostereo.products.dem import GridSpec, cell_random_sigma, grid_points, nice_spacing, slope_match_factor
+    from monostereo.budget.shared import SharedPart, tilt_shared_part
+    from monostereo.products.dem import GridSpec, dem_random_sigma, grid_points, nice_spacing
 
     poses = poses_from_arrays(refine.positions, refine.rotations)
     ok = (inter.flags == 0) & np.all(np.isfinite(inter.xyz), axis=1)
@@ -736,30 +728,20 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
         spacing = nice_spacing(2.0 * o.dense_step_px * ground_pixel(camera, poses[0], pts_object))
     grid = GridSpec.from_points(xyz[:, :2], spacing)
     dem = grid_points(xyz, sigma_z=np.maximum(sigma_z, 1e-6), grid=grid, fill_holes=o.fill_holes_cells)
-    # the shared part (issue 12): the tilt's share of each point's height variance, a_sig^2 (s . up)^2,
-    # is common to all points (a bias with a known sigma); the rest is random per point
-    up = R[:, 2]
-    s_up = np.asarray(inter.alpha_sensitivity if every else inter.alpha_sensitivity[ok], float) @ up
-    a_sig = float(inter.alpha_sigma) if math.isfinite(inter.alpha_sigma) else 0.0
-    shared = (a_sig * s_up) ** 2
-    pose_var = getattr(inter, "shared_variance_up", None)  # mode "eo": every pose unknown's part
-    if pose_var is not None:
-        shared = np.asarray(pose_var if every else pose_var[ok], float)
-    sigma_random = np.sqrt(np.maximum(sigma_z**2 - shared, 0.0))
-    # slopes: a window of b px on terrain whose parallax changes by gamma px per px (gamma = B/H x
-    # slope) is matched with an extra error of ~ gamma b / 5 px (products.dem.slope_match_factor)
+    # the shared part (issue 12): common to all points (a bias with a known sigma); the rest is random
+    if getattr(inter, "shared_variance_up", None) is not None:  # mode "eo": every pose unknown's part
+        shared = SharedPart(inter.shared_variance_up if every else inter.shared_variance_up[ok],
+                            float(inter.shared_bias_sigma), float("nan"))
+    else:  # the tilt's: alpha_sigma^2 (s . up)^2
+        shared = tilt_shared_part(inter.alpha_sensitivity if every else inter.alpha_sensitivity[ok],
+                                  inter.alpha_sigma, R[:, 2])
     base = float(np.linalg.norm(poses[1].position - poses[0].position))
-    dep = depth(pts_object, poses[0])
-    sigma_random = sigma_random * slope_match_factor(dem, xyz, base / np.maximum(dep, 1e-9),
-                                                     sigma_px=o.dense_sigma_px, window_px=o.dense_block_px)
-    corr = cell_random_sigma(grid, xyz, sigma_random, dem.z.shape, step_px=o.dense_step_px,
-                             window_px=o.dense_block_px)
-    corr[~np.isfinite(dem.z) | dem.filled] = np.nan
-    dem = replace(dem, sigma=corr)
-    systematic = float(np.sqrt(np.mean(shared))) if len(shared) else float("nan")
-    bias_sigma = float(a_sig * abs(np.mean(s_up))) if len(s_up) else float("nan")
-    if pose_var is not None:
-        bias_sigma = float(inter.shared_bias_sigma)
+    dem, sigma_random = dem_random_sigma(dem, xyz, sigma_z, shared.variance_up,
+                                         base / np.maximum(depth(pts_object, poses[0]), 1e-9),
+                                         sigma_px=o.dense_sigma_px, window_px=o.dense_block_px, step_px=o.dense_step_px)
+    shared_var = np.asarray(shared.variance_up, float)
+    systematic = float(np.sqrt(np.mean(shared_var))) if len(shared_var) else float("nan")
+    bias_sigma = shared.bias_sigma
     jobs: dict[str, Callable[[], object]] = {}
     if outs.dem_lonlat and inputs.trajectory.frame == "body_fixed":  # the longest of these (0.6 s) first
         jobs["dem_lonlat"] = lambda: _write_lonlat_dem(inputs, pts_object, sigma_random, spacing, out)

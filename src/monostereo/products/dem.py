@@ -38,6 +38,7 @@ from monostereo.errors import InputError
 
 __all__ = [
     "nice_spacing",
+    "dem_random_sigma",
     "axis_sigmas",
     "slope_match_factor",
     "window_correlation",
@@ -988,3 +989,25 @@ def _axis_sigmas_kernel(cov9, weights):  # pragma: no cover - compiled
             if j == 2:
                 sz[i] = np.sqrt(v) if v > 0 else (0.0 if v <= 0 else np.nan)
     return sig, sz
+
+
+def dem_random_sigma(dem: "Dem", xyz, sigma_z, shared_variance, base_to_depth, *, sigma_px: float,
+                     window_px: float, step_px: float) -> tuple["Dem", np.ndarray]:
+    """The DEM with its per-cell random sigma, and the points' random sigma (m).
+
+    A point's random height sigma is what is left of ``sigma_z`` (m, its total) once the
+    ``shared_variance`` (m^2, the pose part common to all points) is taken out, raised on slopes
+    (:func:`slope_match_factor`, with ``base_to_depth`` B / depth per point); a cell's sigma is
+    that of the mean of its points (:func:`cell_random_sigma`), NaN where the DEM has no height
+    or was filled. ``xyz`` (N, 3) are the points in the product frame (m).
+    """
+    sigma_z = np.asarray(sigma_z, dtype=float)
+    sigma_random = np.sqrt(np.maximum(sigma_z**2 - np.asarray(shared_variance, dtype=float), 0.0))
+    # slopes: a window of b px on terrain whose parallax changes by gamma px per px (gamma = B/H x
+    # slope) is matched with an extra error of ~ gamma b / 5 px
+    sigma_random = sigma_random * slope_match_factor(dem, xyz, base_to_depth, sigma_px=sigma_px, window_px=window_px)
+    cell = cell_random_sigma(dem.grid, xyz, sigma_random, dem.z.shape, step_px=step_px, window_px=window_px)
+    cell[~np.isfinite(dem.z) | dem.filled] = np.nan
+    from dataclasses import replace
+
+    return replace(dem, sigma=cell), sigma_random

@@ -112,7 +112,7 @@ def register(app: typer.Typer) -> None:
                 fail(f"--sigma-px {sigma_px!r}: give a positive number of pixels, e.g. 0.3")
             if camera.pixel_pitch is None:
                 fail("--sigma-px needs camera.pixel_pitch_um in the job to convert pixels to metres")
-            sigma = sigma_px * float(np.mean(camera.pixel_pitch))
+            sigma = sigma_px * camera.pitch_m
         res = intersect(xy, poses, camera, model=model, sigma=sigma, min_angle_rad=math.radians(min_angle_deg))
         write_points_csv(out, point_ids, res)
         ok = np.isfinite(res.miss_distance)

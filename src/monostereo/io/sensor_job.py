@@ -108,7 +108,7 @@ def _camera_config(cam, source: str):
 
 
 def _same_camera(a, b) -> bool:
-    pitch = float(np.mean(a.pixel_pitch))
+    pitch = a.pitch_m
     return (a.image_size == b.image_size and abs(a.focal_length - b.focal_length) < 1e-9
             and np.allclose(a.principal_point, b.principal_point, atol=0.01 * pitch, rtol=0)
             and np.allclose(a.pixel_pitch, b.pixel_pitch, rtol=1e-9, atol=0)

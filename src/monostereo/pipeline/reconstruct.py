@@ -55,7 +55,8 @@ from monostereo.geometry.pose import depth, ground_pixel, poses_from_arrays, pro
 from monostereo.io.reconstruct_inputs import ReconstructInputs, check_station_order, product_frame_of, reconstruct_inputs
 from monostereo.io.reconstruct_job import ReconstructJob, load_reconstruct_job
 from monostereo.match.rectify import depth_range_from_heights
-from monostereo.pipeline.stages import Progress, clear_stages_from, inputs_digest, load_stage, recorded_inputs, report, save_stage
+from monostereo.pipeline.stages import (Progress, clear_stages_from, file_digest, inputs_digest, load_stage, recorded_inputs,
+                                        report, save_stage)
 from monostereo.planet.product_frame import ProductFrame
 from monostereo.products.dem import axis_sigmas
 
@@ -891,15 +892,6 @@ STAGE_INPUTS: dict[str, tuple[str, ...]] = {
 }
 
 
-def _file_digest(path: Path) -> str:
-    from monostereo.io.atomic import sha256_of
-
-    try:
-        return sha256_of(path)
-    except OSError:
-        return "missing"
-
-
 def stage_digests(job: ReconstructJob) -> dict[str, str]:
     """The digest of the inputs of every stage (:data:`STAGE_INPUTS`, chained), by name.
 
@@ -908,11 +900,11 @@ def stage_digests(job: ReconstructJob) -> dict[str, str]:
     dump = job.model_dump(mode="json")
     named = {k.split(".", 1)[1] for keys in STAGE_INPUTS.values() for k in keys if k.startswith("options.")}
     unnamed = sorted(set(dump.get("options", {})) - named)
-    extra = {"load": [_file_digest(p) for p in job.image_paths]}
+    extra = {"load": [file_digest(p) for p in job.image_paths]}
     if job.attitude.table:
-        extra["tilt"] = [_file_digest(job.resolve(job.attitude.table))]
+        extra["tilt"] = [file_digest(job.resolve(job.attitude.table))]
     if job.truth is not None and job.truth.dem:
-        extra["report"] = [_file_digest(job.resolve(job.truth.dem))]
+        extra["report"] = [file_digest(job.resolve(job.truth.dem))]
     out, previous = {}, ""
     for k, name in STAGES:
         parts = {}

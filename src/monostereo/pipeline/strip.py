@@ -30,7 +30,6 @@ import os
 import shutil
 import tempfile
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -41,7 +40,7 @@ from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose, project
 from monostereo.io.strip_job import StripJob, load_strip_job
 from monostereo.pipeline.executor import InProcessExecutor
-from monostereo.pipeline.stages import Progress, json_ready, report, save_stage
+from monostereo.pipeline.stages import Progress, file_digest, json_ready, report, save_stage
 
 __all__ = ["STRIP_STAGES", "StripPriors", "PairWork", "PairResult", "pair_dem", "strip_priors", "reconstruct_strip",
            "StripResult", "block_priors", "adjust_observations", "run_adjust"]
@@ -269,7 +268,7 @@ def pair_dem(work: PairWork) -> PairResult:
     except MonostereoError as exc:
         return PairResult(work.i, work.j, empty, empty.copy(), np.zeros_like(empty, np.int32), 0, 0.0, float("nan"),
                           base, str(exc))
-    pitch = work.camera.pixel_pitch[0]
+    pitch = work.camera.pitch_m
     xy = dm.photo_xy(work.camera)
     res = intersect(xy, [work.pose_i, work.pose_j], work.camera, "rigorous", sigma=work.sigma_px * pitch,
                     min_angle_rad=math.radians(work.min_angle_deg))
@@ -344,19 +343,6 @@ class DenseRecord:
     stats: list
 
 
-def _file_digest(path: Path) -> str:
-    import hashlib
-
-    h = hashlib.sha256()
-    try:
-        with open(path, "rb") as f:
-            for chunk in iter(lambda: f.read(1 << 20), b""):
-                h.update(chunk)
-    except OSError:
-        return "missing"
-    return h.hexdigest()
-
-
 def stage_inputs(job: StripJob) -> dict[int, str]:
     """The digest of the inputs of the strip's stages 1, 3, 4 and 5 (each includes its upstream's):
     the job keys each reads and the SHA-256 of the files (images, ephemeris, tables) it reads.
@@ -369,7 +355,7 @@ def stage_inputs(job: StripJob) -> dict[int, str]:
     files += [x for x in (tr.ephemeris if tr else None, tr.inertial_points if tr else None,
                           att.table if att else None) if x]
     d1 = inputs_digest("strip-load", {k: jd.get(k) for k in ("camera", "planet", "trajectory", "attitude", "frames")},
-                       {f: _file_digest(job.resolve(f)) for f in files})
+                       {f: file_digest(job.resolve(f)) for f in files})
     st, o = jd["strip"], jd["options"]
     d3 = inputs_digest(d1, st["min_overlap"], o.get("max_features"))
     d4 = inputs_digest(d3, {k: st[k] for k in ("drift_degree", "drift_sigma_deg", "frame_threshold",
@@ -610,7 +596,7 @@ def _run(job: StripJob, camera: Camera, out: Path, run, map_pairs, *, start: int
     tr = staged(3, "tracks", TracksRecord, tracks, lambda t: TracksRecord(t.colrow, t.pairs),
                 lambda r: Tracks(r.colrow, r.pairs))
     # ---- 4 adjust
-    sigma = o.tie_sigma_px * camera.pixel_pitch[0]
+    sigma = o.tie_sigma_px * camera.pitch_m
 
     def adjust():
         res = []
@@ -875,7 +861,7 @@ def _write_poses(out: Path, job, camera, pri, poses, pos_cov, att_cov) -> None:
 def _write_tiepoints(out: Path, camera, pri, obs_arr) -> None:
     """tiepoints.csv: the tracks the adjustment used (point_id, frame, x_mm, y_mm, sigma_px): what
     ``monostereo adjust`` reads."""
-    pitch = camera.pixel_pitch[0]
+    pitch = camera.pitch_m
     with open(out / "tiepoints.csv", "w", encoding="utf-8") as f:
         f.write("point_id,frame,x_mm,y_mm,sigma_px\n")
         for row in obs_arr:
@@ -959,7 +945,7 @@ def run_adjust(job, observations, out_dir) -> dict:
         raise ConfigError(f"frame {bad[0]!r} has no a-priori pose: give the job a [trajectory] and an [attitude], "
                           "or the frame's position_m and opk_deg")
     xy, point_ids, frame_names = read_observations(observations, camera, frames=pri.names)
-    pitch = camera.pixel_pitch[0] if camera.pixel_pitch is not None else None
+    pitch = camera.pitch_m if camera.pixel_pitch is not None else None
     default_sigma = job.options.tie_sigma_px * pitch if pitch else None
     sig = read_observation_sigmas(observations, point_ids, frame_names, pitch)
     seen = np.all(np.isfinite(xy), axis=-1)

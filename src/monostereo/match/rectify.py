@@ -40,6 +40,7 @@ from monostereo.errors import DataError, DegenerateGeometryError, InputError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.camera_kernels import distort_one
 from monostereo.geometry.pose import Pose
+from monostereo.geometry.rows import rows_dot
 
 __all__ = ["RectifiedPair", "rectify_pair", "rectifying_rotation", "disparity_search_range", "depth_range_of_points",
            "depth_range_from_heights"]
@@ -104,23 +105,14 @@ def rectifying_rotation(pose1: Pose, pose2: Pose) -> tuple[np.ndarray, int]:
     return np.column_stack([x, y, z]), s
 
 
-def _rows_times(a: np.ndarray, M: np.ndarray) -> np.ndarray:
-    """``a @ M`` for (N, 3) rows and a 3x3 matrix, by broadcasting.
-
-    numpy's matmul with an inner dimension of 3 takes ~10x longer on large N (measured
-    150 ms vs 12 ms for N = 262144 with numpy 2.4), and it is the hot path of the warp.
-    """
-    return a[:, 0:1] * M[0] + a[:, 1:2] * M[1] + a[:, 2:3] * M[2]
-
-
 def _rays_object(colrow, camera: Camera, pose: Pose) -> np.ndarray:
     """Unit object-frame directions of original pixels (distortion removed)."""
-    return _rows_times(camera.ray_from_photo(camera.photo_from_pixel(colrow)), pose.rotation.T)
+    return rows_dot(camera.ray_from_photo(camera.photo_from_pixel(colrow)), pose.rotation.T)
 
 
 def _rect_pixels(dirs_object, rect_camera: Camera, rect_pose: Pose) -> np.ndarray:
     """Rectified pixels of object-frame directions; NaN behind the rectified camera."""
-    p = _rows_times(dirs_object, rect_pose.rotation)
+    p = rows_dot(dirs_object, rect_pose.rotation)
     behind = p[:, 2] >= 0
     p = np.where(behind[:, None], np.nan, p)
     return rect_camera.pixel_from_photo(rect_camera.photo_from_camera(p))

@@ -187,6 +187,23 @@ def test_depth_range_of_points_brackets_the_terrain_box():
     assert near < d.min() and d.max() < far
 
 
+def test_depth_range_from_tie_points_brackets_the_terrain_they_see():
+    """Exact correspondences on the hills (the synthetic scene's analytic truth) as tie points:
+    the range holds the depth of every surface point they see (with depth_range_of_points'
+    2 % margin), widened by a quarter of its span on each side; fewer than 8 clean points is a DataError naming options.height_range_m."""
+    from monostereo.match.rectify import depth_range_from_tie_points
+
+    cam, p1, p2, _, _ = _pair()
+    c1, c2 = _truth_in_both(cam, p1, p2, hills, step=97)
+    near, far = depth_range_from_tie_points(c1, c2, cam, [p1, p2])
+    d = -p1.camera_from_object(surface_points(c1, cam, p1, hills))[:, 2]
+    n0, f0 = d.min() - 0.02 * (d.max() - d.min()), d.max() + 0.02 * (d.max() - d.min())  # depth_range_of_points' margin
+    span = f0 - n0
+    assert near == pytest.approx(n0 - 0.25 * span, abs=0.05) and far == pytest.approx(f0 + 0.25 * span, abs=0.05)
+    with pytest.raises(DataError, match="options.height_range_m"):
+        depth_range_from_tie_points(c1[:5], c2[:5], cam, [p1, p2])
+
+
 def test_large_disparity_offset_is_handled_by_the_principal_point_shift():
     """Two nadir frames 135 m apart (no convergence): the disparities are about 150 px, far
     from 0. The rectified principal point of frame 2 is shifted by a whole number of pixels

@@ -39,11 +39,12 @@ import numpy as np
 from monostereo.errors import DataError, DegenerateGeometryError, InputError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.camera_kernels import distort_one
+from monostereo.geometry.intersection import intersect
 from monostereo.geometry.pose import Pose
 from monostereo.geometry.rows import rows_dot
 
 __all__ = ["RectifiedPair", "rectify_pair", "rectifying_rotation", "disparity_search_range", "depth_range_of_points",
-           "depth_range_from_heights"]
+           "depth_range_from_heights", "depth_range_from_tie_points"]
 
 _INTERPOLATION = {"nearest": cv2.INTER_NEAREST, "linear": cv2.INTER_LINEAR, "cubic": cv2.INTER_CUBIC}
 
@@ -136,6 +137,35 @@ def depth_range_of_points(xyz, pose1: Pose, *, margin: float = 0.02) -> tuple[fl
     span = d.max() - d.min()
     near = max(d.min() - margin * max(span, 0.01 * d.min()), 1e-3 * d.min())
     return float(near), float(d.max() + margin * max(span, 0.01 * d.min()))
+
+
+def depth_range_from_tie_points(colrow1, colrow2, camera: Camera, poses, *, widen: float = 0.25) -> tuple[float, float]:
+    """``(near, far)`` depth (m) in front of camera 1 of the terrain the tie points see.
+
+    The tie points (pixels ``colrow1`` in frame 1, ``colrow2`` in frame 2) are intersected
+    (optimal model); their depth range (:func:`depth_range_of_points`, with its margin) is
+    widened by ``widen`` of its span on both sides: the tie points need not reach the highest
+    and lowest terrain.
+
+    Raises
+    ------
+    DataError
+        Fewer than 8 tie points intersect cleanly (give a height range instead).
+
+    Convention: depth along camera 1's optical axis (its -Z), metres; ``poses`` as for
+    :func:`~monostereo.geometry.intersection.intersect`.
+    """
+    xy = np.stack([camera.photo_from_pixel(colrow1), camera.photo_from_pixel(colrow2)])
+    res = intersect(xy, poses, camera, model="optimal")
+    pts = res.xyz[res.ok]
+    if len(pts) < 8:
+        raise DataError(
+            f"only {len(pts)} tie points intersect cleanly, too few to bound the terrain's depth: give "
+            "options.height_range_m (product-frame z of the terrain, m)"
+        )
+    near, far = depth_range_of_points(pts, poses[0])
+    pad = widen * (far - near)
+    return max(near - pad, 1e-3), far + pad
 
 
 def _frame_rays(camera: Camera, pose: Pose, n: int = 17) -> np.ndarray:

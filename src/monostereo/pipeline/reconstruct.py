@@ -436,23 +436,13 @@ class RunOptions:
 
 
 def _dense_range(inputs: ReconstructInputs, camera, refine: RefineStage, tie: TieStage, pf):
-    from monostereo.geometry.intersection import intersect
-    from monostereo.match import depth_range_of_points
+    """The refined poses and the dense search's depth range: the job's, or the tie points'."""
+    from monostereo.match.rectify import depth_range_from_tie_points
 
     poses = poses_from_arrays(refine.positions, refine.rotations)
     rng, source = _depth_range_option(inputs, poses[0], pf)
     if rng is None:
-        xy = np.stack([camera.photo_from_pixel(tie.colrow1), camera.photo_from_pixel(tie.colrow2)])
-        res = intersect(xy, poses, camera, model="optimal")
-        pts = res.xyz[res.ok]
-        if len(pts) < 8:
-            raise DataError(
-                f"only {len(pts)} tie points intersect cleanly, too few to bound the terrain's depth: give "
-                "options.height_range_m (product-frame z of the terrain, m)"
-            )
-        near, far = depth_range_of_points(pts, poses[0])
-        widen = 0.25 * (far - near)  # the tie points need not reach the highest and lowest terrain
-        rng, source = (max(near - widen, 1e-3), far + widen), "tie points"
+        rng, source = depth_range_from_tie_points(tie.colrow1, tie.colrow2, camera, poses), "tie points"
     return poses, rng, source
 
 

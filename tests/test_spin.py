@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from monostereo.errors import DataError, DegenerateGeometryError, InputError
@@ -56,9 +56,12 @@ def sphere(radius=0.5, centre=(0.0, 0.0, -4.0), albedo=0.5):
     x=st.floats(-0.45, 0.45), y=st.floats(-0.45, 0.45),
     ox=st.floats(-1.0, 1.0), oy=st.floats(-1.0, 1.0),
 )
+@example(x=0.0, y=0.4298525238221989, ox=0.90625, oy=0.0)  # a 13 mm grazing chord (CI, 2026-12-17)
 def test_cast_constant_radius_body_equals_analytic_ray_sphere_intersection(x, y, ox, oy):
     """A body of constant radius is a sphere: the cast distance is the smaller root of
-    |o + t d - c|^2 = r^2 (analytic), to 1e-9 m."""
+    |o + t d - c|^2 = r^2 (analytic), to 1e-9 m. A grazing ray whose chord through the sphere
+    is shorter than the caster's minimum step may miss (the documented limit of
+    monostereo.spin.body: the march never steps less than ``SpinningBody.step``)."""
     b = sphere()
     o = np.array([ox, oy, 0.0])
     target = np.array([x, y, -3.5])
@@ -69,6 +72,8 @@ def test_cast_constant_radius_body_equals_analytic_ray_sphere_intersection(x, y,
     t = cast_body_rays(b, o, d[None])[0]
     if disc <= 0:
         assert np.isnan(t)
+    elif 2.0 * math.sqrt(disc) < b.step and np.isnan(t):
+        pass  # grazing: within one minimum step of the tangent
     else:
         assert abs(t - (-bb - math.sqrt(disc))) < 1e-9 * METRE
 

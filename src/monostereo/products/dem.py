@@ -29,7 +29,7 @@ times the slope) without moving anything on flat ground.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numba
 import numpy as np
@@ -1008,6 +1008,4 @@ def dem_random_sigma(dem: "Dem", xyz, sigma_z, shared_variance, base_to_depth, *
     sigma_random = sigma_random * slope_match_factor(dem, xyz, base_to_depth, sigma_px=sigma_px, window_px=window_px)
     cell = cell_random_sigma(dem.grid, xyz, sigma_random, dem.z.shape, step_px=step_px, window_px=window_px)
     cell[~np.isfinite(dem.z) | dem.filled] = np.nan
-    from dataclasses import replace
-
     return replace(dem, sigma=cell), sigma_random

@@ -100,28 +100,25 @@ def register(app: typer.Typer) -> None:
 
             with progress_display(not (quiet or json_)) as progress:
                 res = reconstruct_strip(job, out, progress=progress, start=from_)
-            if not (quiet or json_):
-                s = res.summary
-                typer.echo(f"stages reused: {', '.join(s['stages_reused']) or 'none'}; rerun: {', '.join(s['stages_rerun'])}",
-                           err=True)
-            if json_:
-                print_json(res.summary)
-                return
-            print_table(f"monostereo reconstruct (strip) -> {out}", strip_rows(res.summary))
+            _show(res.summary, f"monostereo reconstruct (strip) -> {out}", strip_rows, quiet=quiet, json_=json_)
             return
         from monostereo.pipeline.reconstruct import reconstruct
 
         with progress_display(not (quiet or json_)) as progress:
             result = reconstruct(job, out, start=from_, progress=progress, overwrite=overwrite,
                                  memory_gb=memory_gb, workers=workers, scheduler=scheduler)
-        if not (quiet or json_):
-            s = result.summary
-            typer.echo(f"stages reused: {', '.join(s['stages_reused']) or 'none'}; rerun: {', '.join(s['stages_rerun'])}",
-                       err=True)
-        if json_:
-            print_json(result.summary)
-            return
-        print_table(f"monostereo reconstruct -> {out}", summary_rows(result.summary))
+        _show(result.summary, f"monostereo reconstruct -> {out}", summary_rows, quiet=quiet, json_=json_)
+
+
+def _show(summary: dict, title: str, rows, *, quiet: bool, json_: bool) -> None:
+    """The stages reused and rerun (stderr), then the summary as JSON or as a table."""
+    if not (quiet or json_):
+        typer.echo(f"stages reused: {', '.join(summary['stages_reused']) or 'none'}; "
+                   f"rerun: {', '.join(summary['stages_rerun'])}", err=True)
+    if json_:
+        print_json(summary)
+        return
+    print_table(title, rows(summary))
 
 
 __all__ = ["register", "summary_rows", "print_table"]

@@ -39,13 +39,16 @@ def _stats(e) -> dict:
 
 def decompose(folder: Path, n_points: int = 60000) -> dict:
     from monostereo.geometry.intersection import intersect
-    from monostereo.geometry.pose import Pose
+    from monostereo.geometry.pose import poses_from_arrays
+    from monostereo.io.reconstruct_inputs import product_frame_of
     from monostereo.io.reconstruct_job import load_reconstruct_job as load_job
     from monostereo.io.scene import load_scene
+    from monostereo.io.simulation import load_manifest
     from monostereo.pipeline import reconstruct as rc
-    from monostereo.pipeline.simulate import _local_rays, build_scene, load_manifest
+    from monostereo.pipeline.simulate import build_scene
     from monostereo.pipeline.stages import load_stage
     from monostereo.simulate.render import cast_rays
+    from monostereo.simulate.scene import _local_rays
 
     m = load_manifest(folder / "sim")
     geom = build_scene(load_scene(m.out_dir / "scene.toml"), seed=m.data.get("seed"))
@@ -57,8 +60,8 @@ def decompose(folder: Path, n_points: int = 60000) -> dict:
     refine = load_stage(out, 4, "refine", rc.RefineStage)
     inter = load_stage(out, 6, "intersect", rc.IntersectStage)
     tilt = load_stage(out, 2, "tilt", rc.TiltStage)
-    pf = rc.product_frame_of(job, tilt.frame)
-    poses = rc._poses_from(refine.positions, refine.rotations)
+    pf = product_frame_of(job, tilt.frame)
+    poses = poses_from_arrays(refine.positions, refine.rotations)
     n = len(dense.colrow1)
     idx = np.sort(np.random.default_rng(0).choice(n, min(n, n_points), replace=False))
     c1, c2 = dense.colrow1[idx], dense.colrow2[idx]

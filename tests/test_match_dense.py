@@ -220,3 +220,62 @@ def test_large_disparity_offset_is_handled_by_the_principal_point_shift():
     assert rp.num_disparities <= 32
     err = np.linalg.norm(dm.colrow2 - true_colrow2(dm.colrow1, cam, p1, p2, hills), axis=1)
     assert np.median(err) < 0.3 and len(dm) > 0.3 * 256 * 256
+
+
+def _read_phases(rp) -> list[tuple[float, float]]:
+    """Circular mean (px in [-0.5, 0.5)) and coherence of where each frame is read, cols and rows."""
+    out = []
+    for which in (1, 2):
+        mx, my = rp._warp_maps(which)
+        ok = mx > -1e5
+        for m in (mx[ok], my[ok]):
+            z = np.mean(np.exp(2j * np.pi * m.astype(float)))
+            out.append((float(np.angle(z) / (2 * np.pi)), float(abs(z))))
+    return out
+
+
+def test_both_frames_are_read_at_whole_pixels_where_the_map_is_a_translation():
+    """A pair whose rectification is nearly a translation (equal attitudes: an inertial pair)
+    reads every pixel of a frame at nearly one sub-pixel phase, so the cubic kernel's phase
+    bias (Schreier, Braasch & Sutton 2000) would not average out. With ``align_phase`` (the
+    default) the columns of both frames and the rows of frame 1 are read at whole pixels
+    (circular mean of the warp maps within 0.02 px of 0), so the rectified frame is nearly the
+    original; without it at the frame edges' arbitrary phase. The bias this removes is measured
+    by ``benchmarks/calibration.py`` (inertial 300 km scenes: Mars +160 -> +66 m, Earth +104 -> -2 m)."""
+    cam = make_camera(size=(192, 160))
+    p1 = Pose.from_opk([0.0, 0.0, HEIGHT], 0.0, 0.0, 0.0)
+    p2 = Pose.from_opk([0.03 * HEIGHT + 0.37, 0.3, HEIGHT], 0.0, 0.0, 0.0)
+    i1, i2 = render(cam, p1, flat), render(cam, p2, flat)
+    rng = (HEIGHT - 20.0, HEIGHT + 20.0)
+    aligned = rectify_pair(i1, i2, camera=cam, pose1=p1, pose2=p2, depth_range_m=rng)
+    (c1, k1), (r1, _), (c2, k2), _ = _read_phases(aligned)
+    assert k1 > 0.7 and k2 > 0.7  # a near-translation: nearly one phase per frame
+    for phase in (c1, r1, c2):
+        assert abs(phase) < 0.02
+    plain = rectify_pair(i1, i2, camera=cam, pose1=p1, pose2=p2, depth_range_m=rng, align_phase=False)
+    assert abs(_read_phases(plain)[0][0]) > 0.05  # this pair's frame edge is elsewhere
+    # the grids moved by less than a pixel and the canvas grew by one: the frames' footprints are
+    # kept (to the few border pixels whose interpolation window now falls across the frame edge)
+    assert aligned.mask1.sum() >= 0.995 * plain.mask1.sum() and aligned.mask2.sum() >= 0.995 * plain.mask2.sum()
+    c1t, c2t = _truth_in_both(cam, p1, p2, flat)
+    a1, a2 = aligned.rectified_from_original(c1t, 1), aligned.rectified_from_original(c2t, 2)
+    assert np.max(np.abs(a1[:, 1] - a2[:, 1])) < 0.1
+
+
+def test_row_spline_sampling_matches_scipy_map_coordinates():
+    """The sub-pixel refinement's row sampler (prefilter + cubic B-spline, numba) against
+    ``scipy.ndimage.map_coordinates(order=3, mode="mirror")`` on the same rows: equal to 1e-3 DN
+    (float32) at interior columns, and exact at whole columns (an interpolating spline)."""
+    import scipy.ndimage
+
+    from monostereo.match.dense import _row_spline, _sample_rows
+
+    rng = np.random.default_rng(3)
+    img = rng.uniform(0, 255, (7, 40)).astype(np.float32)
+    cols = np.broadcast_to(np.linspace(2.0, 36.0, 40, dtype=np.float32), (7, 40)) + rng.uniform(-0.5, 0.5, (7, 40)).astype(np.float32)
+    ours = _sample_rows(_row_spline(img), cols)
+    ref_rows = np.array([scipy.ndimage.map_coordinates(img[r].astype(float), [cols[r].astype(float)], order=3, mode="mirror")
+                         for r in range(7)])
+    np.testing.assert_allclose(ours, ref_rows, atol=1e-3)
+    whole = np.broadcast_to(np.arange(40, dtype=np.float32), (7, 40))
+    np.testing.assert_allclose(_sample_rows(_row_spline(img), whole), img, atol=1e-3)

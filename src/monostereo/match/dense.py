@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import cv2
 import numba
 import numpy as np
+import scipy.ndimage
 
 from monostereo.errors import DataError, InputError
 from monostereo.geometry.camera import Camera
@@ -283,18 +284,59 @@ def _zncc(left, warped, block):
         return cov / np.sqrt(np.maximum(vl, 1e-6) * np.maximum(vw, 1e-6))
 
 
+@numba.njit(cache=True, parallel=True)
+def _bspline_rows_kernel(coef, cols, out):  # pragma: no cover - compiled
+    h, w = coef.shape
+    for r in numba.prange(h):
+        for c in range(w):
+            x = cols[r, c]
+            i = int(np.floor(x))
+            t = x - i
+            t2 = t * t
+            t3 = t2 * t
+            wts = ((1 - t) ** 3 / 6, (3 * t3 - 6 * t2 + 4) / 6, (-3 * t3 + 3 * t2 + 3 * t + 1) / 6, t3 / 6)
+            acc = 0.0
+            for k in range(4):
+                j = i - 1 + k  # mirrored at the ends, as the prefilter assumes; clamped beyond
+                j = -j if j < 0 else j
+                j = 2 * (w - 1) - j if j > w - 1 else j
+                j = min(max(j, 0), w - 1)
+                acc += wts[k] * coef[r, j]
+            out[r, c] = acc
+
+
+def _row_spline(image) -> np.ndarray:
+    """Cubic B-spline coefficients of every row (the prefilter of :func:`_sample_rows`)."""
+    return scipy.ndimage.spline_filter1d(np.asarray(image, np.float64), order=3, axis=1, mode="mirror").astype(np.float32)
+
+
+def _sample_rows(coef, cols) -> np.ndarray:
+    """The rows' cubic B-spline at columns ``cols`` (px, same shape; each row in its own row).
+
+    The sub-pixel refinement reads the right image at ``col - d``; the interpolating cubic
+    B-spline (Unser 1999, IEEE Signal Proc. Mag. 16(6)) has a far smaller phase-dependent
+    shift than the Keys kernel of ``cv2.INTER_CUBIC``, whose bias of a few hundredths of a
+    pixel (Schreier, Braasch & Sutton 2000, Opt. Eng. 39(11)) does not average out when the
+    scene's disparities share their fractional part (flat terrain, a small B/H).
+    """
+    out = np.empty(coef.shape, np.float32)
+    _bspline_rows_kernel(coef, np.ascontiguousarray(cols, np.float32), out)
+    return out
+
+
 def _refine(left, right, disparity, block, method, iterations=3):
     """Sub-pixel refinement of a disparity map (px) by ``"parabola"`` or ``"lk"``.
 
     ``"parabola"``: the vertex of the parabola through the ZNCC of the left window with the
-    right image warped (bicubic) by ``d - 1, d, d + 1`` px. ``"lk"``: Lucas-Kanade steps
+    right image read (cubic B-spline along the row, :func:`_sample_rows`) at ``d - 1, d,
+    d + 1`` px. ``"lk"``: Lucas-Kanade steps
     ``delta = sum(g e) / sum(g^2)`` with g the x-gradient of the warped right image and e the
     zero-mean difference to the left window. A step belongs to the window: it is added to
     the window-mean disparity (over valid pixels). Each step is clipped to 0.5 px, the total
     change to 0.5 px (beyond that the SGBM value is kept: SGBM's own bias is < 0.25 px).
     """
     h, w = left.shape
-    cols, rows = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    cols = np.broadcast_to(np.arange(w, dtype=np.float32), (h, w))
     d0 = np.nan_to_num(disparity, nan=0.0).astype(np.float32)
     d = d0.copy()
     valid = np.isfinite(disparity).astype(np.float32)
@@ -302,18 +344,19 @@ def _refine(left, right, disparity, block, method, iterations=3):
     ml = _box_mean(left, block)
     left_c = left - ml  # the zero-mean left window (the same every iteration)
     n_valid = _box_mean(valid, block)
+    coef = _row_spline(right)
     for _ in range(iterations):
         if method == "parabola":
             c = []
             for k in (-1.0, 0.0, 1.0):
-                warped = cv2.remap(right, cols - d - k, rows, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+                warped = _sample_rows(coef, cols - d - k)
                 c.append(_zncc(left, warped, block))
             cm, c0, cp = c
             den = cm - 2 * c0 + cp
             with np.errstate(divide="ignore", invalid="ignore"):
                 step = np.where(den < -1e-6, 0.5 * (cm - cp) / den, 0.0)
         else:
-            warped = cv2.remap(right, cols - d, rows, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+            warped = _sample_rows(coef, cols - d)
             gx = cv2.Sobel(warped, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
             e = warped - _box_mean(warped, block)
             e -= left_c

@@ -442,6 +442,61 @@ def _grid(size, n=17) -> np.ndarray:
     return np.column_stack([c.ravel(), r.ravel()])
 
 
+#: The sub-pixel phase (px) at which every frame is read by the rectification (see
+#: :func:`_aligned_centres`): 0, so that where the map is a translation the rectified frame
+#: is the original, not a resampled copy. Measured with ``benchmarks/calibration.py --stages``
+#: (15 scenes, with the cubic B-spline sub-pixel refinement of ``match.dense``): frames read
+#: at the frames' own phase left the inertial 300 km scenes biased by +160 m (Mars, 0.54
+#: NMAD) and +104 m (Earth, 0.38); read at 0 they are within 0.25 NMAD (+66 m, -2 m) and
+#: 12 of 15 scenes meet every target (11 before); read at 0.5 (the cubic kernel's smoothest)
+#: Mars 120 km came out +68 m (0.29 NMAD) and 10 of 15 met them.
+READ_PHASE_PX = 0.0
+
+
+def _phase(x: np.ndarray) -> float:
+    """Circular mean (px, in [-0.5, 0.5)) of the offsets of ``x`` from the read phase."""
+    return float(np.angle(np.mean(np.exp(2j * np.pi * (x - READ_PHASE_PX)))) / (2 * np.pi))
+
+
+def _aligned_centres(camera: Camera, poses, rposes, rect_camera, cxs, width, n: int = 9):
+    """Principal points (px) of the two rectified cameras that read both frames at one phase.
+
+    The interpolation kernel's phase bias (a sub-pixel shift of the resampled texture that
+    depends on where between original pixels a sample falls; Schreier, Braasch & Sutton 2000,
+    Opt. Eng. 39(11)) cancels over an image where the phase sweeps all values, but not where
+    the rectification is close to a translation (an inertial or nadir pair): then every pixel
+    of a frame is read at nearly one phase, and the two frames' biases differ by a common
+    disparity offset, i.e. a height bias of the whole DEM. A rectified camera's principal
+    point is free (cx of each frame: the disparity offset absorbs it; cy: shared by both), so
+    it is moved, by less than a pixel, until the original pixel of a whole rectified pixel
+    sits on average (circular mean over an ``n x n`` grid of the frame) at
+    :data:`READ_PHASE_PX` from a whole pixel: columns of both frames, rows of frame 1 (frame
+    2's row phase is fixed by the geometry; a row offset does not bias the disparity).
+
+    Returns
+    -------
+    cx1, cx2, cy : float
+        The principal points (px) of rectified camera 1 and 2 (column) and of both (row).
+    """
+    cx = list(cxs)
+    cy = None
+    grid = _grid(camera.image_size, n)
+    for _ in range(2):  # the map's slope is ~1: a second pass removes what the first left
+        shifts = []
+        for k in range(2):
+            rcam = rect_camera(cx[k], width, cy)
+            rect = np.round(_rect_pixels(_rays_object(grid, camera, poses[k]), rcam, rposes[k]))
+            rect = rect[np.all(np.isfinite(rect), axis=1)]
+            at = [_rect_pixels(_rays_object(rect + d, rcam, rposes[k]), camera, poses[k])
+                  for d in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0))]
+            slope_col = float(np.median(at[1][:, 0] - at[0][:, 0]))
+            slope_row = float(np.median(at[2][:, 1] - at[0][:, 1]))
+            shifts.append((_phase(at[0][:, 0]) / slope_col, _phase(at[0][:, 1]) / slope_row))
+        cy = rect_camera(cx[0], width, cy).camera_matrix_px()[1, 2] + shifts[0][1]
+        cx = [cx[0] + shifts[0][0], cx[1] + shifts[1][0]]
+    return cx[0], cx[1], cy
+
+
 def _check_epipoles(camera: Camera, pose1: Pose, pose2: Pose):
     """Forward motion: the epipole inside a frame makes row-wise rectification impossible."""
     w, h = camera.image_size
@@ -518,6 +573,7 @@ def rectify_pair(
     mask2=None,
     margin_px: float = 2.0,
     interpolation: str = "cubic",
+    align_phase: bool = True,
     max_size_factor: float = 3.0,
 ) -> RectifiedPair:
     """Rectify two frames of one camera from their known poses.
@@ -539,6 +595,10 @@ def rectify_pair(
         Widening of the disparity range (px) on both sides.
     interpolation : {"linear", "cubic", "nearest"}
         Resampling of the images (``cv2.remap``).
+    align_phase : bool
+        Place the rectified grids so that both frames are read at the same sub-pixel phase
+        (:data:`READ_PHASE_PX`; columns of each frame, rows of frame 1): see
+        :func:`_aligned_centres`. Default True; False keeps the grids at the frames' edges.
     max_size_factor : float
         Refuse rectified images more than this many times wider/taller than the original.
 
@@ -597,10 +657,13 @@ def rectify_pair(
     vmax = min(uv[0][:, 1].max(), uv[1][:, 1].max())
     if not vmax > vmin:
         raise DataError("the two frames share no rows after rectification: they do not overlap; give overlapping frames")
-    height = int(math.ceil(f_px * (vmax - vmin)))
-    cy = -0.5 + f_px * vmax
+    # aligning the phase moves the grids by up to half a pixel: one more row and column keep every pixel
+    slack = 1 if align_phase else 0
+    height = int(math.ceil(f_px * (vmax - vmin))) + slack
+    cy0 = -0.5 + f_px * vmax + 0.5 * slack
 
-    def rect_camera(cx, width):
+    def rect_camera(cx, width, cy_px=None):
+        cy = cy_px if cy_px is not None else cy0
         x0 = (cx - (width - 1) / 2) * pitch
         y0 = ((height - 1) / 2 - cy) * pitch
         return Camera(f_px * pitch, principal_point=(x0, y0), pixel_pitch=pitch, image_size=(width, height))
@@ -620,7 +683,7 @@ def rectify_pair(
     reach = 0.5 * (d_hi - d_lo) + margin_px + 1.0
     left_edge = max(min(f_px * u1min, shift + f_px * u2min), f_px * u1min - reach)
     right_edge = min(max(f_px * u1max, shift + f_px * u2max), f_px * u1max + reach)
-    width = int(math.ceil(right_edge - left_edge))
+    width = int(math.ceil(right_edge - left_edge)) + slack
     if width > max_size_factor * w:  # an absurd depth range: keep frame 1's columns (dense_match refuses it)
         left_edge, right_edge = f_px * u1min, f_px * u1max
         width = int(math.ceil(right_edge - left_edge))
@@ -630,9 +693,13 @@ def rectify_pair(
             f"than max_size_factor = {max_size_factor} times larger): the frames are too oblique "
             "to the base; raise max_size_factor or use tie points"
         )
-    cx1 = -0.5 - left_edge
-    cam1 = rect_camera(cx1, width)
-    cam2 = rect_camera(cx1 + shift, width)
+    cx1 = -0.5 - left_edge + 0.5 * slack
+    cx2 = cx1 + shift
+    cy = None
+    if align_phase:
+        cx1, cx2, cy = _aligned_centres(camera, (pose1, pose2), (rpose1, rpose2), rect_camera, (cx1, cx2), width)
+    cam1 = rect_camera(cx1, width, cy)
+    cam2 = rect_camera(cx2, width, cy)
     d_min, d_max, lo, num = disparity_search_range(
         camera=camera, pose1=pose1, rect_camera1=cam1, rect_camera2=cam2, rect_pose1=rpose1,
         rect_pose2=rpose2, depth_range_m=(near, far), margin_px=margin_px,

@@ -217,10 +217,11 @@ def test_unrescuable_blunder_one_message_nothing_written(strip_sim, tmp_path):
 def test_frame_that_overlaps_nothing(strip_sim, tmp_path):
     """A frame whose (own) position puts it 100 km further down the orbit overlaps nothing: one message
     naming it."""
-    from monostereo.pipeline.strip import strip_priors
+    from monostereo.io.strip_inputs import strip_inputs
+    from monostereo.pipeline.strip import priors_of
 
     data = _job_dict(strip_sim)
-    pri = strip_priors(load_strip_job(strip_sim))
+    pri = priors_of(strip_inputs(load_strip_job(strip_sim)))
     step = pri.positions[-1] - pri.positions[-2]
     data["frames"][-1]["position_m"] = [float(v) for v in pri.positions[-1] + 100e3 * step / np.linalg.norm(step)]
     job = _write(strip_sim.parent / "job_far.toml", data)
@@ -310,14 +311,15 @@ def test_pair_work_item_is_picklable_and_pure(strip_sim):
     import pickle
 
     from monostereo.geometry.pose import Pose
-    from monostereo.io.jobfile import camera_from_config
-    from monostereo.pipeline import strip as S
+    from monostereo.io.strip_inputs import read_strip_images, strip_inputs
+    from monostereo.pipeline.strip import priors_of
+    from monostereo.products import pair_dem as S
 
-    job = load_strip_job(strip_sim)
-    cam = camera_from_config(job.camera)
-    pri = S.strip_priors(job)
-    imgs = S._read_images(job, cam)
-    pf, _ = S._product_frame(job)
+    inputs = strip_inputs(load_strip_job(strip_sim))
+    cam = inputs.camera
+    pri = priors_of(inputs)
+    imgs = read_strip_images(inputs)
+    pf = inputs.product_frame
     p0, p1 = (Pose(pri.positions[k], pri.rotations[k]) for k in (0, 1))
     d = float(np.dot(pf.origin - p0.position, p0.optical_axis))
     work = S.PairWork(0, 1, imgs[0], imgs[1], cam, p0, p1, (d - 6000.0, d + 6000.0), pf.R_object_from_local,

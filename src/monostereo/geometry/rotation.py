@@ -30,6 +30,7 @@ __all__ = [
     "quaternion_from_rotation",
     "rotation_from_axis_angle",
     "axis_angle_from_rotation",
+    "attitude_errors",
     "GIMBAL_LOCK_TOLERANCE",
 ]
 
@@ -237,3 +238,19 @@ def axis_angle_from_rotation(R) -> tuple[np.ndarray, np.ndarray]:
     safe = s > 1e-300
     axis = np.where(safe[..., None], vec / np.where(safe, s, 1.0)[..., None], [0.0, 0.0, 1.0])
     return axis, angle
+
+
+def attitude_errors(poses, reference) -> np.ndarray:
+    """``Log(R_ref^T R)`` per frame: the attitude difference as a rotation vector in camera axes (rad), (n, 3).
+
+    Convention: R = R_object_from_camera of ``poses`` and of ``reference`` (lists of objects with
+    a ``rotation``, e.g. Pose, or (n, 3, 3) arrays).
+
+    >>> np.round(attitude_errors(rz(0.1)[None], np.eye(3)[None]), 12).tolist()
+    [[0.0, 0.0, 0.1]]
+    """
+    from scipy.spatial.transform import Rotation
+
+    Ra = np.stack([p.rotation for p in poses]) if not isinstance(poses, np.ndarray) else poses
+    Rb = np.stack([p.rotation for p in reference]) if not isinstance(reference, np.ndarray) else reference
+    return Rotation.from_matrix(np.einsum("nji,njk->nik", Rb, Ra)).as_rotvec()

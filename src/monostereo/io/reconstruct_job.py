@@ -125,10 +125,12 @@ from monostereo.strict import StrictModel
 
 __all__ = [
     "ReconstructJob",
+    "JobFileModel",
     "JobFrame",
     "TrajectoryConfig",
     "ATTITUDE_LAWS",
     "frame_times",
+    "read_job_ephemeris",
     "PlanetConfig",
     "OptionsConfig",
     "OutputsConfig",
@@ -337,7 +339,30 @@ class TruthConfig(StrictModel):
     poses: list[TruthPose] | None = None
 
 
-class ReconstructJob(StrictModel):
+class JobFileModel(StrictModel):
+    """What the pair's and the strip's job models share beside their tables: the folder relative
+    paths are resolved against (the job file's) and the SHA-256 of the job's content (for
+    resuming), neither a TOML key; the product frame origin's default (lat 0, lon 0)."""
+
+    base_dir: str = "."
+    digest: str = ""
+
+    @field_validator("planet", check_fields=False)
+    @classmethod
+    def _origin(cls, v):
+        return None if v is None else v.with_origin()  # a job's product frame origin defaults to lat 0, lon 0
+
+    def resolve(self, path: str) -> Path:
+        """A path of the job, relative to the job file's folder."""
+        p = Path(path)
+        return p if p.is_absolute() else Path(self.base_dir) / p
+
+    @property
+    def frame_names(self) -> list[str]:
+        return [f.name for f in self.frames]
+
+
+class ReconstructJob(JobFileModel):
     """A whole reconstruction job (see the module docstring)."""
 
     camera: CameraConfig | None = None  # required unless every frame has a cube or an ISD
@@ -348,15 +373,6 @@ class ReconstructJob(StrictModel):
     options: OptionsConfig = OptionsConfig()
     outputs: OutputsConfig = OutputsConfig()
     truth: TruthConfig | None = None
-    #: Folder relative paths are resolved against (the job file's); not a TOML key.
-    base_dir: str = "."
-    #: SHA-256 of the job's content (for resuming); not a TOML key.
-    digest: str = ""
-
-    @field_validator("planet")
-    @classmethod
-    def _origin(cls, v):
-        return None if v is None else v.with_origin()  # a job's product frame origin defaults to lat 0, lon 0
 
     @model_validator(mode="after")
     def _checks(self):
@@ -385,18 +401,9 @@ class ReconstructJob(StrictModel):
             return "eo"
         return self.options.refine_mode
 
-    def resolve(self, path: str) -> Path:
-        """A path of the job, relative to the job file's folder."""
-        p = Path(path)
-        return p if p.is_absolute() else Path(self.base_dir) / p
-
     @property
     def image_paths(self) -> list[Path]:
         return [self.resolve(f.image if f.image is not None else f.cube) for f in self.frames]
-
-    @property
-    def frame_names(self) -> list[str]:
-        return [f.name for f in self.frames]
 
 
 def _check_sources(job: "ReconstructJob") -> None:
@@ -505,6 +512,34 @@ def frame_times(job: "ReconstructJob") -> tuple[float, float] | None:
     return None if tt is None else (float(tt[0]), float(tt[2]))
 
 
+def read_job_ephemeris(path: Path, key: str, times, labels, *, source: str = ""):
+    """The ephemeris of ``trajectory.ephemeris = key`` (read from ``path``), checked to cover
+    ``times`` (s; ``labels`` name them in the message, in that order): the pair's and the strip's.
+
+    Raises
+    ------
+    ConfigError
+        An unreadable table; a time outside its span (the first such label named).
+    """
+    from monostereo.errors import MonostereoError
+    from monostereo.io.tables import read_ephemeris
+
+    pre = f"{source}: " if source else ""
+    try:
+        eph = read_ephemeris(path)
+    except MonostereoError as exc:
+        raise ConfigError(f"{pre}trajectory.ephemeris = {key!r}: {exc}") from None
+    lo, hi = eph.span
+    for label, t in zip(labels, times):
+        if not lo <= float(t) <= hi:
+            raise ConfigError(
+                f"{pre}{label} = {float(t)!r} s is outside the ephemeris span [{lo!r}, {hi!r}] s of "
+                f"{str(path)!r}: extend the table or give times inside it (the frames' time_s are on the "
+                "table's time scale)"
+            )
+    return eph
+
+
 def _resolve_trajectory(job: ReconstructJob, source: str) -> ReconstructJob:
     """The job with S1, D, S2, their times, sigmas and velocities filled in from the
     ephemeris or the TLE (unchanged for s1_m/d_m/s2_m).
@@ -530,22 +565,8 @@ def _resolve_trajectory(job: ReconstructJob, source: str) -> ReconstructJob:
               f"frame {job.frames[1].name!r} time_s")
     update: dict = {}
     if tr.source == "ephemeris":
-        from monostereo.io.tables import read_ephemeris
-
-        path = job.resolve(tr.ephemeris)
-        try:
-            eph = read_ephemeris(path)
-        except MonostereoError as exc:
-            raise ConfigError(f"{source}: trajectory.ephemeris = {tr.ephemeris!r}: {exc}") from None
-        lo, hi = eph.span
-        for k in (0, 2, 1):  # the frames first
-            label, t = labels[k], float(times[k])
-            if not lo <= t <= hi:
-                raise ConfigError(
-                    f"{source}: {label} = {t!r} s is outside the ephemeris span [{lo!r}, {hi!r}] s of "
-                    f"{str(path)!r}: extend the table or give times inside it (the frames' time_s are on the "
-                    "table's time scale)"
-                )
+        eph = read_job_ephemeris(job.resolve(tr.ephemeris), tr.ephemeris, times[[0, 2, 1]],  # the frames first
+                                 [labels[k] for k in (0, 2, 1)], source=source)
         r, v = eph.state(times)
         if tr.ephemeris_frame == "inertial":
             from monostereo.orbit import fixed_from_inertial_state

@@ -21,7 +21,8 @@ import numpy as np
 
 from monostereo.io.atomic import atomic_write_text
 
-__all__ = ["write_adjusted_poses", "read_observation_sigmas", "write_adjust_tables", "POSE_COLUMNS"]
+__all__ = ["write_adjusted_poses", "read_observation_sigmas", "write_adjust_tables", "write_tiepoints", "read_block_observations",
+           "write_pair_differences", "POSE_COLUMNS"]
 
 POSE_COLUMNS = ("frame", "time_s", "x_m", "y_m", "z_m", "omega_deg", "phi_deg", "kappa_deg", "sigma_x_m", "sigma_y_m",
                 "sigma_z_m", "sigma_rx_deg", "sigma_ry_deg", "sigma_rz_deg")
@@ -178,3 +179,66 @@ def write_adjust_tables(out_dir, *, names, point_ids, obs, adj_points, point_cov
                             *(f"{v:.6g}" for v in st["attitude_sigma_deg"]), str(int(st["dropped"]))]))
     atomic_write_text(paths["frames"], "\n".join(fl) + "\n")
     return paths
+
+
+def write_tiepoints(path, names, observations, pixel_pitch: float) -> Path:
+    """``tiepoints.csv``: the tracks the adjustment used (``point_id,frame,x_mm,y_mm,sigma_px``):
+    what ``monostereo adjust`` reads. ``observations``: rows track, frame index, x (m), y (m),
+    sigma (m), ... (the strip's stage 4 record); ``pixel_pitch`` (m)."""
+    path = Path(path)
+    with open(path, "w", encoding="utf-8") as f:
+        f.write("point_id,frame,x_mm,y_mm,sigma_px\n")
+        for row in observations:
+            f.write(f"{int(row[0])},{names[int(row[1])]},{float(row[2]) * 1e3!r},{float(row[3]) * 1e3!r},"
+                    f"{float(row[4]) / pixel_pitch!r}\n")
+    return path
+
+
+def write_pair_differences(path, names, differences, raw_differences) -> Path:
+    """``pair_differences.csv``: every couple of pairs' DEMs over their common cells, after the
+    co-registration (mean, its standard error, median, NMAD, RMSE, m; neighbours 1/0) and before
+    (raw mean, raw NMAD). ``names``: the frames' names (the pairs hold frame indices)."""
+    path = Path(path)
+    with open(path, "w", encoding="utf-8") as f:
+        f.write("pair_a,pair_b,cells,mean_m,mean_se_m,median_m,nmad_m,rmse_m,neighbours,raw_mean_m,raw_nmad_m\n")
+        for d, d0 in zip(differences, raw_differences):
+            f.write(f"{names[d['pair_a'][0]]}-{names[d['pair_a'][1]]},{names[d['pair_b'][0]]}-"
+                    f"{names[d['pair_b'][1]]},{d['cells']},{d['mean_m']:.4f},{d['mean_se_m']:.4f},{d['median_m']:.4f},"
+                    f"{d['nmad_m']:.4f},{d['rmse_m']:.4f},{int(d['neighbours'])},{d0['mean_m']:.4f},{d0['nmad_m']:.4f}\n")
+    return path
+
+
+def read_block_observations(path, camera, names, tie_sigma_px: float):
+    """The tie observations of ``monostereo adjust`` as
+    :class:`~monostereo.refine.block.BlockObservations` (frames indexed as ``names``) and the
+    point ids: photo coordinates (m) and sigmas (``sigma_px`` / ``sigma_mm`` columns, else
+    ``tie_sigma_px`` pixels).
+
+    Raises
+    ------
+    ConfigError
+        No sigma column and a camera without pixel pitch.
+    DataError
+        A frame without any observation (named).
+    """
+    from monostereo.errors import ConfigError, DataError
+    from monostereo.io.observations import read_observations
+    from monostereo.refine.block import BlockObservations
+
+    xy, point_ids, frame_names = read_observations(path, camera, frames=names)
+    pitch = camera.pitch_m if camera.pixel_pitch is not None else None
+    default_sigma = tie_sigma_px * pitch if pitch else None
+    sig = read_observation_sigmas(path, point_ids, frame_names, pitch)
+    seen = np.all(np.isfinite(xy), axis=-1)
+    if sig is None:
+        sig = np.full(seen.shape, np.nan)
+    if np.any(seen & ~np.isfinite(sig)):
+        if default_sigma is None:
+            raise ConfigError(f"{path}: no sigma_mm column and the camera has no pixel pitch: give sigma_mm")
+        sig = np.where(np.isfinite(sig), sig, default_sigma)
+    f_idx, p_idx = np.nonzero(seen)
+    lonely = [names[k] for k in range(len(names)) if not seen[k].any()]
+    if lonely:
+        raise DataError(f"frame {lonely[0]!r} has no observation in {str(path)!r}: give its tie points, or "
+                        "remove the frame from the job")
+    return BlockObservations(f_idx, p_idx, xy[f_idx, p_idx], sig[f_idx, p_idx]), point_ids

@@ -64,12 +64,12 @@ import os
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, model_validator
 
 from monostereo.errors import ConfigError
 from monostereo.io.config_models import CameraConfig, FiniteFloat, JobAttitudeConfig, PlanetConfig, Sigma, Vec3
 from monostereo.io.jobfile import config_error, load_toml
-from monostereo.io.reconstruct_job import OptionsConfig, TruthConfig
+from monostereo.io.reconstruct_job import JobFileModel, OptionsConfig, TruthConfig
 from monostereo.strict import StrictModel
 
 __all__ = ["StripJob", "StripFrame", "StripTrajectory", "StripConfig", "is_strip_job", "load_strip_job",
@@ -119,7 +119,7 @@ class StripConfig(StrictModel):
     clean_pairs: bool = True
 
 
-class StripJob(StrictModel):
+class StripJob(JobFileModel):
     """A whole strip job (see the module docstring)."""
 
     camera: CameraConfig
@@ -130,13 +130,6 @@ class StripJob(StrictModel):
     strip: StripConfig = StripConfig()
     options: OptionsConfig = OptionsConfig()
     truth: TruthConfig | None = None
-    base_dir: str = "."
-    digest: str = ""
-
-    @field_validator("planet")
-    @classmethod
-    def _origin(cls, v):
-        return v.with_origin()  # a job's product frame origin defaults to lat 0, lon 0
 
     @model_validator(mode="after")
     def _checks(self):
@@ -178,14 +171,6 @@ class StripJob(StrictModel):
                         f"(time_s = {times[k - 1]}): list the frames in time order (sort [[frames]] by time_s)"
                     )
         return self
-
-    def resolve(self, path: str) -> Path:
-        p = Path(path)
-        return p if p.is_absolute() else Path(self.base_dir) / p
-
-    @property
-    def frame_names(self) -> list[str]:
-        return [f.name for f in self.frames]
 
     @property
     def image_paths(self) -> list[Path]:

@@ -25,10 +25,10 @@ from monostereo.errors import DataError, InputError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose, as_pose_list, project
 from monostereo.match.epipolar import fundamental_from_poses, sampson_distance, undistort_pixels
-from monostereo.match.tracks import Tracks, match_tracks
+from monostereo.match.tracks import Tracks, _UnionFind, match_tracks
 
-__all__ = ["StripLayout", "ground_points", "footprint_outline", "overlap_matrix", "strip_layout", "match_strip",
-           "epipolar_outlier_tracks"]
+__all__ = ["StripLayout", "frame_components", "ground_points", "footprint_outline", "overlap_matrix", "strip_layout",
+           "match_strip", "match_substrips", "epipolar_outlier_tracks"]
 
 
 def ground_points(colrow, pose: Pose, camera: Camera, *, centre, radius: float) -> np.ndarray:
@@ -169,25 +169,25 @@ def strip_layout(poses, camera: Camera, *, names=None, centre, radius: float, mi
             f"{100 * min_overlap:.0f} %)" + (f"; so do {lonely[1:]}" if len(lonely) > 1 else "")
             + ": remove it from the job, check its time and attitude, or add the frames that cover the ground between"
         )
-    # sub-strips: connected components over the pairs
-    parent = list(range(F))
-
-    def find(a):
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
-
-    for i, j in pairs:
-        ri, rj = find(i), find(j)
-        if ri != rj:
-            parent[max(ri, rj)] = min(ri, rj)
-    groups: dict = {}
-    for k in range(F):
-        groups.setdefault(find(k), []).append(k)
-    subs = sorted(groups.values(), key=lambda g: g[0])
+    subs = frame_components(pairs, F)  # sub-strips: connected components over the pairs
     gaps = [(k, k + 1) for k in range(F - 1) if not any(i <= k < j for i, j in pairs)]
     return StripLayout(names, ov, pairs, subs, gaps)
+
+
+def frame_components(edges, n_frames: int) -> list[list[int]]:
+    """The connected components of frames ``0 .. n_frames - 1`` joined by ``edges`` (pairs of
+    frame indices): each component's frames ascending, the components by their first frame.
+
+    >>> frame_components([(0, 1), (3, 4), (1, 2)], 6)
+    [[0, 1, 2], [3, 4], [5]]
+    """
+    uf = _UnionFind(n_frames)
+    for i, j in edges:
+        uf.union(int(i), int(j))
+    groups: dict = {}
+    for k in range(n_frames):
+        groups.setdefault(uf.find(k), []).append(k)
+    return sorted(groups.values(), key=lambda g: g[0])
 
 
 def match_strip(images: Sequence, *, camera: Camera, layout: StripLayout, pairs=None, max_features: int = 4000,
@@ -224,6 +224,25 @@ def match_strip(images: Sequence, *, camera: Camera, layout: StripLayout, pairs=
             raise DataError(f"frames {a!r} and {b!r} overlap but share no tie points ({p['error']}): check that "
                             f"{b!r} is the frame taken after {a!r} and that its image is not blank")
     return tr
+
+
+def match_substrips(images: Sequence, *, camera: Camera, layout: StripLayout, max_features: int = 4000) -> Tracks:
+    """:func:`match_strip` of every sub-strip of ``layout`` on its own, the tracks side by side:
+    ``colrow`` (F, N, 2) of all the strip's frames (NaN outside a track's sub-strip), ``pairs``
+    with the strip's frame indices."""
+    F = len(layout.names)
+    cols, pairs_info = [], []
+    for sub in layout.substrips:
+        idx = {f: a for a, f in enumerate(sub)}
+        pairs = [(idx[i], idx[j]) for i, j in layout.pairs if i in idx and j in idx]
+        sublayout = StripLayout([layout.names[f] for f in sub], layout.overlap[np.ix_(sub, sub)], pairs,
+                                [list(range(len(sub)))])
+        tr = match_strip([images[f] for f in sub], camera=camera, layout=sublayout, max_features=max_features)
+        full = np.full((F, tr.colrow.shape[1], 2), np.nan)
+        full[sub] = tr.colrow
+        cols.append(full)
+        pairs_info += [dict(p, i=sub[p["i"]], j=sub[p["j"]]) for p in tr.pairs]
+    return Tracks(np.concatenate(cols, axis=1), pairs_info)
 
 
 def epipolar_outlier_tracks(colrow: np.ndarray, poses, camera: Camera, *, max_px: float = 2.0) -> np.ndarray:

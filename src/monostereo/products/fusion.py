@@ -38,17 +38,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from monostereo.errors import InputError
+from monostereo.geometry.statistics import nmad
 
-__all__ = ["FusedDem", "fuse_dems", "clean_pair_dem", "pair_differences", "coregister_offsets", "coregister_planes", "mosaic", "nmad"]
-
-
-def nmad(values) -> float:
-    """Normalised median absolute deviation, 1.4826 median |v - median v| (NaN for no values)."""
-    v = np.asarray(values, float)
-    v = v[np.isfinite(v)]
-    if not v.size:
-        return float("nan")
-    return float(1.4826 * np.median(np.abs(v - np.median(v))))
+__all__ = ["FusedDem", "fuse_dems", "clean_pair_dem", "pair_differences", "coregister_offsets", "coregister_planes", "mosaic", "nmad",
+           "PairFusion", "fuse_pair_dems", "seam_statistics"]
 
 
 @dataclass(frozen=True)
@@ -373,3 +366,66 @@ def mosaic(orthos, distances) -> tuple[np.ndarray, np.ndarray]:
     none = ~np.isfinite(np.min(d, axis=0))
     src = np.where(none, -1, src)
     return np.where(none, np.nan, img), src.astype(np.int32)
+
+
+@dataclass(frozen=True)
+class PairFusion:
+    """:func:`fuse_pair_dems`' result: the fused DEM, each pair's DEM after cleaning (``cleaned``)
+    and after cleaning and co-registration (``corrected``; (P, H, W), m), each pair's mean
+    correction (m), the pair differences after (``differences``) and before
+    (``raw_differences``) the co-registration."""
+
+    fused: FusedDem
+    cleaned: np.ndarray
+    corrected: np.ndarray
+    offsets: np.ndarray
+    differences: list
+    raw_differences: list
+
+
+def fuse_pair_dems(z, sigma, pairs, *, clean: bool = True, coregister: str = "plane") -> PairFusion:
+    """The strip's fusion of its pairs' DEMs (each (H, W) on the common grid, m).
+
+    Each pair's DEM is cleaned (:func:`clean_pair_dem`, ``clean``), the pair differences
+    measured (:func:`pair_differences`), each pair co-registered to the others
+    (``coregister``: ``"none"``, ``"offset"`` (:func:`coregister_offsets`) or ``"plane"``
+    (:func:`coregister_planes`, 10 iterations)), fused (:func:`fuse_dems`) and measured again.
+    ``pairs``: the frames (i, j) of each DEM.
+    """
+    Z = np.asarray(z, float)
+    if clean:  # each pair without its edge ring, islands and spikes
+        Z = np.stack([clean_pair_dem(zz) for zz in Z])
+    S = np.where(np.isfinite(Z), np.asarray(sigma, float), np.nan)
+    pairs = [tuple(p) for p in pairs]
+    raw_diffs = pair_differences(Z, pairs)
+    corr = np.zeros_like(Z)
+    if coregister == "offset":
+        corr += coregister_offsets(Z, S)[0][:, None, None]
+    elif coregister == "plane":
+        corr = coregister_planes(Z, S, iterations=10)
+    elif coregister != "none":
+        raise InputError(f"coregister = {coregister!r}: give 'none', 'offset' or 'plane'")
+    offsets = np.array([float(corr[p][np.isfinite(Z[p])].mean()) if np.isfinite(Z[p]).any() else 0.0
+                        for p in range(len(Z))])
+    Zc = Z - corr
+    return PairFusion(fuse_dems(Zc, S), Z, Zc, offsets, pair_differences(Zc, pairs), raw_diffs)
+
+
+def seam_statistics(differences: list, prefix: str = "seam") -> dict:
+    """The seam check of a strip's pair differences (:func:`pair_differences`): over the
+    neighbouring couples, the largest absolute mean difference (``{prefix}_max_abs_mean_m``), the
+    largest over its NMAD (``_over_nmad``, overall and ``_by_span`` of pair a, the frames it
+    spans) and over its standard error (``_over_se``: about 2 is noise)."""
+    info: dict = {}
+    nb = [d for d in differences if d["neighbours"] and d["nmad_m"] > 0]
+    if not nb:
+        return info
+    info[f"{prefix}_max_abs_mean_m"] = float(max(abs(d["mean_m"]) for d in nb))
+    info[f"{prefix}_max_abs_mean_over_nmad"] = float(max(abs(d["mean_m"]) / d["nmad_m"] for d in nb))
+    for span in sorted({d["pair_a"][1] - d["pair_a"][0] for d in nb}):
+        sp = [abs(d["mean_m"]) / d["nmad_m"] for d in nb if d["pair_a"][1] - d["pair_a"][0] == span]
+        info.setdefault(f"{prefix}_max_abs_mean_over_nmad_by_span", {})[str(span)] = float(max(sp))
+    se = [abs(d["mean_m"]) / d["mean_se_m"] for d in nb if d["mean_se_m"] > 0]
+    if se:  # how many of its standard errors the largest mean difference is (about 2: noise)
+        info[f"{prefix}_max_abs_mean_over_se"] = float(max(se))
+    return info

@@ -26,7 +26,7 @@ import numpy as np
 from monostereo.errors import InputError
 from monostereo.products.dem import Dem, GridSpec, bilinear_sample
 
-__all__ = ["orthoimage"]
+__all__ = ["orthoimage", "orthomosaic"]
 
 
 def orthoimage(
@@ -110,3 +110,27 @@ def orthoimage(
     return out
 
 
+
+
+def orthomosaic(images, poses, camera, dem: Dem, product_frame) -> np.ndarray:
+    """Every frame resampled onto the DEM (:func:`orthoimage`), one image: per cell the frame whose
+    footprint centre (its projection centre in the product frame's x, y) is nearest wins
+    (:func:`monostereo.products.fusion.mosaic`).
+
+    Convention: ``poses`` R_object_from_camera in the body-fixed object frame; ``product_frame``
+    maps it to the DEM's local frame (x east, y north, z up, m).
+    """
+    from monostereo.geometry.pose import project as project_point
+    from monostereo.products.fusion import mosaic
+
+    pf = product_frame
+    X, Y = dem.grid.cell_centres()
+    orthos, dist = [], []
+    for k, p in enumerate(poses):
+        def to_px(xyz, p=p):
+            return camera.pixel_from_photo(project_point(pf.object_from_local(xyz), p, camera))
+
+        orthos.append(orthoimage(images[k], dem, None, to_px))
+        c = pf.local_from_object(p.position[None])[0]
+        dist.append(np.hypot(X - c[0], Y - c[1]))
+    return mosaic(np.stack(orthos), np.stack(dist))[0]

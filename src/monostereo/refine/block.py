@@ -62,6 +62,7 @@ from monostereo.geometry.lsq import (
     solve_reduced,
 )
 from monostereo.geometry.pose import Pose, as_pose_list
+from monostereo.geometry.rotation import attitude_errors  # noqa: F401  (its home; re-exported)
 
 __all__ = ["BlockObservations", "BlockPriors", "BlockAdjustment", "adjust_block", "attitude_errors"]
 
@@ -259,16 +260,6 @@ class BlockAdjustment:
     def point_sigma(self) -> np.ndarray:
         """(N, 3) sigmas of the points (m)."""
         return np.sqrt(np.maximum(np.diagonal(self.point_covariance, axis1=1, axis2=2), 0))
-
-
-def attitude_errors(poses, reference) -> np.ndarray:
-    """``Log(R_ref^T R)`` per frame: the attitude difference as a rotation vector in camera axes (rad), (n, 3).
-
-    Convention: R = R_object_from_camera of ``poses`` and of ``reference`` (lists of Pose or (n, 3, 3)).
-    """
-    Ra = np.stack([p.rotation for p in poses]) if not isinstance(poses, np.ndarray) else poses
-    Rb = np.stack([p.rotation for p in reference]) if not isinstance(reference, np.ndarray) else reference
-    return Rotation.from_matrix(np.einsum("nji,njk->nik", Rb, Ra)).as_rotvec()
 
 
 def _skew(v: np.ndarray) -> np.ndarray:

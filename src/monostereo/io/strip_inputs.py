@@ -26,8 +26,8 @@ import numpy as np
 
 from monostereo.errors import ConfigError, DataError, MonostereoError
 from monostereo.geometry.camera import Camera
-from monostereo.geometry.pose import Pose
 from monostereo.io.reconstruct_inputs import AttitudeInputs, TruthInputs
+from monostereo.io.reconstruct_inputs import _truth as truth_inputs  # the pair's: one pose of every frame
 from monostereo.io.reconstruct_job import OptionsConfig, read_job_ephemeris
 from monostereo.io.strip_job import StripConfig, StripJob
 from monostereo.planet.product_frame import ProductFrame, local_tangent_product_frame
@@ -205,20 +205,6 @@ def _law_sigma_deg(att) -> float:
     return float(max(s)) if isinstance(s, tuple) else float(s)
 
 
-def _truth(job: StripJob) -> TruthInputs | None:
-    """The truth; its poses only when it gives one of every frame (else None)."""
-    t = job.truth
-    if t is None:
-        return None
-    poses = None
-    if t.poses:
-        by = {p.name: p for p in t.poses}
-        if all(nm in by for nm in job.frame_names):
-            poses = [Pose(by[nm].position_m, np.asarray(by[nm].R_object_from_camera, float)) for nm in job.frame_names]
-    return TruthInputs(None if t.tilt_rad is None else float(t.tilt_rad), poses,
-                       None if t.dem is None else job.resolve(t.dem))
-
-
 def strip_inputs(job: StripJob, camera: Camera | None = None) -> StripInputs:
     """The typed SI inputs of a strip job (see the module docstring); ``camera``: the job's, if built.
 
@@ -227,7 +213,7 @@ def strip_inputs(job: StripJob, camera: Camera | None = None) -> StripInputs:
     ConfigError
         Naming the key: an unknown planet, an unreadable ephemeris, attitude table or inertial
         unit table, a frame time outside them (the frame named), a law that needs velocities
-        the ephemeris lacks.
+        the ephemeris lacks, a ``[truth]`` without a pose of every frame.
     """
     from monostereo.io.jobfile import camera_from_config
     from monostereo.planet import get_body
@@ -251,7 +237,7 @@ def strip_inputs(job: StripJob, camera: Camera | None = None) -> StripInputs:
         options=job.options, strip=st,
         block=BlockSettings(st.drift_degree, math.radians(st.drift_sigma_deg), st.observation_threshold,
                             st.frame_threshold, st.min_frame_points, st.on_unrescued),
-        truth=_truth(job), digest=job.digest)
+        truth=truth_inputs(job), digest=job.digest)
 
 
 def read_strip_images(inputs: StripInputs) -> list[np.ndarray]:

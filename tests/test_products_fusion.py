@@ -145,3 +145,29 @@ def test_layout_gap_and_lonely_frame():
                      radius=R_MOON)
     with pytest.raises(InputError, match="at least 2 frames"):
         strip_layout(_poses([0.0]), CAM, centre=CENTRE, radius=R_MOON)
+
+
+def test_seam_noise_floor_of_white_and_correlated_differences():
+    """The seam check's noise floor over bands of n cells: for independent N(0, 1) differences the
+    band mean is N(0, 1 / sqrt(n)) and the NMAD 1, so the median of |mean| / NMAD is
+    Phi^-1(3/4) / sqrt(n) = 0.6745 / sqrt(n) (the median of |N(0, 1)|, analytic); differences
+    constant over runs of 10 cells across the strip (a matcher's errors correlated along its
+    epipolar lines) leave n / 10 independent values per band: 0.6745 / sqrt(n / 10)."""
+    from monostereo.products.fusion import seam_noise_floor
+
+    rng = np.random.default_rng(3)
+    H, W, n = 400, 600, 400
+
+    def pair_dems(d):
+        z = np.stack([np.zeros((H, W)), d])
+        z[0, :, 500:] = np.nan  # pair (0, 1) ends where pair (1, 2) goes on: the strip runs along +x
+        z[1, :, :100] = np.nan
+        return z
+
+    white = seam_noise_floor(pair_dems(rng.normal(0.0, 1.0, (H, W))), [(0, 1), (1, 2)], cells=n)
+    assert white["bands"] > 700
+    assert white["median"] == pytest.approx(0.6745 / np.sqrt(n), rel=0.2)
+    runs = np.repeat(rng.normal(0.0, 1.0, (H // 10, W)), 10, axis=0)
+    corr = seam_noise_floor(pair_dems(runs), [(0, 1), (1, 2)], cells=n)
+    assert corr["median"] == pytest.approx(0.6745 / np.sqrt(n / 10), rel=0.2)
+    assert corr["share_above_0_1"] > white["share_above_0_1"]

@@ -41,7 +41,7 @@ from monostereo.errors import InputError
 from monostereo.geometry.statistics import nmad
 
 __all__ = ["FusedDem", "fuse_dems", "clean_pair_dem", "pair_differences", "coregister_offsets", "coregister_planes", "mosaic", "nmad",
-           "PairFusion", "fuse_pair_dems", "seam_statistics"]
+           "PairFusion", "fuse_pair_dems", "seam_statistics", "seam_noise_floor"]
 
 
 @dataclass(frozen=True)
@@ -429,3 +429,71 @@ def seam_statistics(differences: list, prefix: str = "seam") -> dict:
     if se:  # how many of its standard errors the largest mean difference is (about 2: noise)
         info[f"{prefix}_max_abs_mean_over_se"] = float(max(se))
     return info
+
+
+def seam_noise_floor(z, pairs, *, cells: int, span: int = 1, min_cells: int = 50) -> dict:
+    """The seam check's own noise: |mean| / NMAD of the height differences of the neighbouring
+    couples of ``span`` (default the consecutive pairs, ``(i, i + span)`` against ``(i + 1, i + 1 +
+    span)``) over bands of ``cells`` of their common cells, thin along the strip and across it
+    (as the common ground of wider couples is: ``F_i`` to ``F_{i+3}`` for span 2), half-overlapping.
+
+    The matcher's errors are correlated over many cells, so the mean difference of two pairs over
+    a band does not shrink as ``1 / sqrt(cells)``: the share of bands above a threshold (e.g. the
+    issue's 0.1 NMAD) is what the check on couples that share only such a band can pass by chance.
+    The along-strip direction of a couple is that from the centroid of one pair's ground to the
+    other's.
+
+    Parameters
+    ----------
+    z : (P, H, W)
+        The pairs' DEMs (m, NaN = no data), e.g. after the co-registration.
+    pairs : list of (i, j)
+        The frames of each DEM.
+    cells : int
+        Cells per band (e.g. the median number the couples of span 2 share).
+
+    Returns
+    -------
+    dict
+        ``cells``, ``bands`` (their number), ``median``, ``p90``, ``max`` of |mean| / NMAD over the
+        bands, ``share_above_0_1``; the figures NaN when no couple has ``cells`` common cells.
+
+    >>> rng = np.random.default_rng(0)
+    >>> z = np.stack([np.zeros((40, 60)), rng.normal(0.0, 1.0, (40, 60))])
+    >>> z[0, :, :10] = z[1, :, 50:] = np.nan
+    >>> r = seam_noise_floor(z, [(0, 1), (1, 2)], cells=400)
+    >>> r["bands"], bool(r["median"] < 0.1)
+    (7, True)
+    """
+    z = np.asarray(z, float)
+    pairs = [tuple(int(v) for v in p) for p in pairs]
+    if cells < 2:
+        raise InputError(f"cells = {cells!r}: give a band of 2 cells or more")
+    H, W = z.shape[1:]
+    rr, cc = np.mgrid[0:H, 0:W]
+    vals = []
+    for a, pa in enumerate(pairs):
+        for b, pb in enumerate(pairs):
+            if not (pa[1] - pa[0] == span and pb[1] - pb[0] == span and pb[0] == pa[0] + 1):
+                continue
+            both = np.isfinite(z[a]) & np.isfinite(z[b])
+            if both.sum() < max(cells, min_cells):
+                continue
+            ga, gb = np.isfinite(z[a]), np.isfinite(z[b])
+            u = np.array([rr[gb].mean() - rr[ga].mean(), cc[gb].mean() - cc[ga].mean()])
+            if not np.linalg.norm(u) > 0:
+                continue
+            u /= np.linalg.norm(u)
+            order = np.argsort(rr[both] * u[0] + cc[both] * u[1], kind="stable")
+            d = (z[b] - z[a])[both][order]
+            for k in range(0, len(d) - cells + 1, max(cells // 2, 1)):
+                band = d[k:k + cells]
+                s = nmad(band)
+                if s > 0:
+                    vals.append(abs(float(band.mean())) / s)
+    v = np.array(vals)
+    if not v.size:
+        nan = float("nan")
+        return dict(cells=int(cells), bands=0, median=nan, p90=nan, max=nan, share_above_0_1=nan)
+    return dict(cells=int(cells), bands=int(v.size), median=float(np.median(v)), p90=float(np.percentile(v, 90)),
+                max=float(v.max()), share_above_0_1=float(np.mean(v > 0.1)))

@@ -33,7 +33,7 @@ from monostereo.io.strip_job import StripConfig, StripJob
 from monostereo.planet.product_frame import ProductFrame, local_tangent_product_frame
 
 __all__ = ["StripTrajectoryInputs", "FramePriorInputs", "BlockSettings", "StripInputs", "strip_inputs",
-           "read_strip_images", "read_truth_on_grid"]
+           "read_strip_images", "read_truth_on_grid", "write_inertial_points"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -288,3 +288,13 @@ def read_truth_on_grid(path: Path, grid) -> np.ndarray:
         raise ConfigError(f"truth.dem = {str(path)!r}: file {str(path)!r} does not exist; check the path")
     t = read_dem(path, bounds=grid.bounds, georeferenced=True)
     return resample_to_grid(t.grid, t.z, grid)
+
+
+def write_inertial_points(path, times, positions) -> Path:
+    """The inertial unit's points as ``t_s,x_m,y_m,z_m`` (s, body-fixed m; full precision): what
+    ``trajectory.inertial_points`` reads."""
+    path = Path(path)
+    path.write_text("t_s,x_m,y_m,z_m\n" + "".join(
+        f"{float(t)!r},{float(p[0])!r},{float(p[1])!r},{float(p[2])!r}\n" for t, p in zip(times, positions)),
+        encoding="utf-8")
+    return path

@@ -73,7 +73,7 @@ from monostereo.io.reconstruct_job import JobFileModel, OptionsConfig, TruthConf
 from monostereo.strict import StrictModel
 
 __all__ = ["StripJob", "StripFrame", "StripTrajectory", "StripConfig", "is_strip_job", "load_strip_job",
-           "parse_strip_job", "resolve_strip_sources", "expand_frame_glob"]
+           "parse_strip_job", "resolve_strip_sources", "expand_frame_glob", "write_simulated_strip_job"]
 
 
 class StripFrame(StrictModel):
@@ -382,3 +382,58 @@ def load_strip_job(path: str | os.PathLike) -> StripJob:
     """Load and validate a strip job file (TOML); paths relative to its folder."""
     p = Path(path)
     return parse_strip_job(load_toml(p), source=str(p), base_dir=p.resolve().parent)
+
+
+def write_simulated_strip_job(path, *, camera: dict, planet: dict, position_sigma_m: float, attitude_sigma_deg: float,
+                              blunder_frame: int | None, blunder_deg: float, truth_poses, frames) -> Path:
+    """The job of a simulated strip (:func:`monostereo.pipeline.strip_sim.simulate_strip`): the
+    trajectory ``orbit.csv`` with ``position_sigma_m`` and the inertial unit's points
+    ``inertial_unit.csv`` (1 cm), the archived attitude table ``attitude_archived.csv`` with
+    ``attitude_sigma_deg``, a drift model of degree 2, the truth (``truth_dem.tif`` and
+    ``truth_poses``: (position, R_object_from_camera) per frame) and the frames ``F01`` ...
+    (``frames``: (image, time_s) each). ``camera`` / ``planet``: the scene's tables."""
+    n_frames = len(frames)
+    lines = [
+        f"# A simulated strip of {n_frames} frames (monostereo.pipeline.strip_sim.simulate_strip): the archived",
+        "# attitude is the velocity law (the true one drifts from it)"
+        + (f"; frame F{blunder_frame:02d}'s is off by {blunder_deg:g} deg." if blunder_frame else "."),
+        "",
+        "[camera]",
+        f"focal_length_mm = {camera['focal_length_mm']!r}",
+        f"pixel_pitch_um = {camera['pixel_pitch_um']!r}",
+        f"image_size_px = {list(camera['image_size_px'])}",
+        "",
+        "[planet]",
+        f'name = "{planet["name"]}"',
+        f"lat_deg = {planet['lat_deg']!r}",
+        f"lon_deg = {planet['lon_deg']!r}",
+        "",
+        "[trajectory]",
+        'ephemeris = "orbit.csv"',
+        f"position_sigma_m = {position_sigma_m!r}",
+        'inertial_points = "inertial_unit.csv"   # D midway between the frames',
+        "inertial_sigma_m = 0.01",
+        "",
+        "[attitude]",
+        'law = "table"',
+        'table = "attitude_archived.csv"',
+        f"sigma_deg = {attitude_sigma_deg!r}",
+        "",
+        "[strip]",
+        "drift_degree = 2",
+        "drift_sigma_deg = 0.5",
+        "",
+        "[options]",
+        "height_range_m = [-3000.0, 3000.0]",
+        "",
+        "[truth]",
+        'dem = "truth_dem.tif"',
+    ]
+    for k, (position, rotation) in enumerate(truth_poses):
+        lines += ["", "[[truth.poses]]", f'name = "F{k + 1:02d}"', f"position_m = {[float(x) for x in position]}",
+                  f"R_object_from_camera = {[[float(x) for x in row] for row in rotation]}"]
+    for k, (image, time_s) in enumerate(frames):
+        lines += ["", "[[frames]]", f'name = "F{k + 1:02d}"', f'image = "{image}"', f"time_s = {float(time_s)!r}"]
+    path = Path(path)
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path

@@ -42,6 +42,7 @@ __all__ = [
     "write_ephemeris",
     "read_attitude_table",
     "write_attitude_table",
+    "write_attitude_nodes",
 ]
 
 #: The columns of an attitude table.
@@ -139,4 +140,10 @@ def read_attitude_table(path, *, frame: str = "fixed", time_offset_s: float = 0.
 
 def write_attitude_table(table: AttitudeTable, path, *, time_offset_s: float = 0.0) -> None:
     """Write ``table`` as ``t_s,qw,qx,qy,qz`` (times minus ``time_offset_s``; atomically, full precision)."""
-    _write_numbers(path, ATTITUDE_COLUMNS, np.column_stack([table.t_s - float(time_offset_s), table.quaternions_wxyz]))
+    write_attitude_nodes(path, table.t_s - float(time_offset_s), table.quaternions_wxyz)
+
+
+def write_attitude_nodes(path, t_s, quaternions_wxyz) -> None:
+    """Write times (s) and quaternions (w, x, y, z) as given as an attitude table ``t_s,qw,qx,qy,qz``
+    (atomically, full precision; what :func:`read_attitude_table` reads)."""
+    _write_numbers(path, ATTITUDE_COLUMNS, np.column_stack([np.asarray(t_s, float), np.asarray(quaternions_wxyz, float)]))

@@ -198,9 +198,10 @@ def _stage_report(out: Path, camera: Camera, pri: StripPriors, layout, poses, ob
                   pf) -> None:
     from monostereo.report.strip import strip_figures
 
-    summary["figures"] = strip_figures(out, camera=camera, names=pri.names, layout=layout, prior_poses=prior_poses(pri),
-                                       poses=poses, observations=obs_arr, radius=radius, product_frame=pf,
-                                       summary=summary)
+    figs = strip_figures(out, camera=camera, names=pri.names, layout=layout, prior_poses=prior_poses(pri), poses=poses,
+                         observations=obs_arr, radius=radius, product_frame=pf, summary=summary)
+    # relative to the output folder (``out`` is the run's temporary folder, moved into place at the end)
+    summary["figures"] = {k: Path(v).relative_to(out).as_posix() for k, v in figs.items()}
 
 
 # ----------------------------------------------------------------------------------------

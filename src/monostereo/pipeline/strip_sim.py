@@ -23,40 +23,22 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from monostereo.errors import InputError
-from monostereo.io.tables import write_ephemeris
+from monostereo.io.tables import write_attitude_nodes, write_ephemeris
+from monostereo.simulate.strip import DRIFT_ACCEL_DEG, DRIFT_RATE_DEG, strip_drift
 
 __all__ = ["simulate_strip", "strip_drift", "DRIFT_RATE_DEG", "DRIFT_ACCEL_DEG"]
 
-#: Drift per camera angle at the ends of the strip (deg): rate x tau + accel x tau^2, tau in [-1, 1].
-DRIFT_RATE_DEG = (0.06, -0.10, 0.05)
-DRIFT_ACCEL_DEG = (0.03, 0.0, -0.02)
-_BLUNDER_AXIS = np.array([1.0, 1.0, 0.0]) / np.sqrt(2.0)
 
-
-def strip_drift(times, *, rate_deg=DRIFT_RATE_DEG, accel_deg=DRIFT_ACCEL_DEG) -> np.ndarray:
-    """The true attitude drift (camera axes, rad) at ``times`` (s), (n, 3)."""
-    t = np.asarray(times, float)
-    mid, half = 0.5 * (t.max() + t.min()), max(0.5 * (t.max() - t.min()), 1e-9)
-    tau = ((t - mid) / half)[:, None]
-    return np.radians(np.asarray(rate_deg) * tau + np.asarray(accel_deg) * tau**2)
-
-
-def _table_csv(path: Path, t, R) -> None:
+def _write_table(path: Path, t, R) -> None:
+    """An attitude table (``t_s,qw,qx,qy,qz``, body-fixed) of the rotations ``R`` at ``t``,
+    padded one node beyond each end (:func:`monostereo.simulate.strip.padded_nodes`)."""
     from monostereo.geometry.rotation import quaternion_from_rotation
+    from monostereo.simulate.strip import padded_nodes
 
-    q = quaternion_from_rotation(np.asarray(R))
-    rows = ["t_s,qw,qx,qy,qz"] + [",".join(repr(float(x)) for x in (tk, *qk)) for tk, qk in zip(t, q)]
-    path.write_text("\n".join(rows) + "\n", encoding="utf-8")
-
-
-def _padded(t, R):
-    """Table nodes at the frame times plus one node 1 s beyond each end (same rotation: the
-    exposure is 1 ms, so the frames never read the padding)."""
-    t = np.asarray(t, float)
-    return np.r_[t[0] - 1.0, t, t[-1] + 1.0], np.concatenate([R[:1], R, R[-1:]])
+    tt, RR = padded_nodes(t, np.asarray(R))
+    write_attitude_nodes(path, tt, quaternion_from_rotation(RR))
 
 
 def simulate_strip(out_dir, *, n_frames: int = 12, size: int = 256, overlap: float = 0.7, blunder_frame: int | None = 7,
@@ -81,10 +63,15 @@ def simulate_strip(out_dir, *, n_frames: int = 12, size: int = 256, overlap: flo
     position_sigma_m, attitude_sigma_deg
         The sigmas the job declares.
     """
+    import tomllib
+
+    from monostereo.io.scene import default_scene_toml, parse_scene
+    from monostereo.io.strip_inputs import write_inertial_points
+    from monostereo.io.strip_job import write_simulated_strip_job
     from monostereo.pipeline.demo import manifest_ephemeris
     from monostereo.pipeline.simulate import build_scene, run_scene
-    from monostereo.io.scene import default_scene_toml, parse_scene
-    import tomllib
+    from monostereo.planet import get_body
+    from monostereo.simulate.strip import drifted, inertial_unit_points, strip_frame_times, with_blunder
 
     if not (isinstance(n_frames, int) and 2 <= n_frames <= 16):
         raise InputError(f"n_frames = {n_frames!r}: give 2 to 16 frames (the simulator's limit)")
@@ -97,86 +84,28 @@ def simulate_strip(out_dir, *, n_frames: int = 12, size: int = 256, overlap: flo
     data["seed"] = int(seed)
     data["render"]["samples_per_pixel"] = int(samples_per_pixel)
     data["check_points"]["count"] = 0
-    # frame spacing: (1 - overlap) of the 40 deg footprint (2 H tan 20 deg) at the ground speed
-    h = data["orbit"]["altitude_km"] * 1e3
-    from monostereo.planet import get_body
-
-    body = get_body(data["planet"]["name"])
-    r = body.mean_radius_m + h
-    v_ground = np.sqrt(body.gm_m3_s2 / r) * body.mean_radius_m / r
-    fov = 2 * np.arctan(data["camera"]["image_size_px"][0] * data["camera"]["pixel_pitch_um"] * 1e-6 / 2
-                        / (data["camera"]["focal_length_mm"] * 1e-3))
-    step = (1 - overlap) * 2 * h * np.tan(fov / 2) / v_ground
-    times = [float(x) for x in (np.arange(n_frames) - (n_frames - 1) / 2) * step]
+    cam = data["camera"]
+    fov = 2 * np.arctan(cam["image_size_px"][0] * cam["pixel_pitch_um"] * 1e-6 / 2 / (cam["focal_length_mm"] * 1e-3))
+    times = strip_frame_times(n_frames, overlap=overlap, altitude_m=data["orbit"]["altitude_km"] * 1e3,
+                              body=get_body(data["planet"]["name"]), fov_rad=fov)
     data["frames"] = {"times_s": times}
-    law_cfg = parse_scene(data)
-    geom = build_scene(law_cfg)
-    R_law = np.stack([p.rotation for p in geom.poses])
-    d = strip_drift(times) if drift else np.zeros((n_frames, 3))
-    R_true = R_law @ Rotation.from_rotvec(d).as_matrix()
+    R_law = np.stack([p.rotation for p in build_scene(parse_scene(data)).poses])
+    R_true = drifted(R_law, strip_drift(times) if drift else np.zeros((n_frames, 3)))
     tmp = Path(tempfile.mkdtemp(prefix=".strip-sim-"))
     try:
-        _table_csv(tmp / "attitude_truth.csv", *_padded(times, R_true))
+        _write_table(tmp / "attitude_truth.csv", times, R_true)
         data["attitude"] = {"law": "table", "table": str(tmp / "attitude_truth.csv"), "table_frame": "fixed"}
         m = run_scene(parse_scene(data), out, progress=progress)
         shutil.copy(tmp / "attitude_truth.csv", out / "attitude_truth.csv")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    R_arch = R_law.copy()
-    if blunder_frame is not None:
-        R_arch[blunder_frame - 1] = R_arch[blunder_frame - 1] @ Rotation.from_rotvec(
-            _BLUNDER_AXIS * np.radians(blunder_deg)).as_matrix()
-    _table_csv(out / "attitude_archived.csv", *_padded(times, R_arch))
+    _write_table(out / "attitude_archived.csv", times,
+                 with_blunder(R_law, None if blunder_frame is None else blunder_frame - 1, blunder_deg))
     eph = manifest_ephemeris(m)
     write_ephemeris(eph, out / "orbit.csv")
-    # the inertial unit's points midway between the frames (the paper's D), 1 cm of noise per axis
-    t_mid = 0.5 * (np.asarray(times[1:]) + np.asarray(times[:-1]))
-    d = eph.state(t_mid)[0] + np.random.default_rng(seed + 1000).normal(0.0, 0.01, (len(t_mid), 3))
-    (out / "inertial_unit.csv").write_text("t_s,x_m,y_m,z_m\n" + "".join(
-        f"{float(t)!r},{float(p[0])!r},{float(p[1])!r},{float(p[2])!r}\n" for t, p in zip(t_mid, d)), encoding="utf-8")
-    lat, lon = data["planet"]["lat_deg"], data["planet"]["lon_deg"]
-    cam = data["camera"]
-    lines = [
-        f"# A simulated strip of {n_frames} frames (monostereo.pipeline.strip_sim.simulate_strip): the archived",
-        "# attitude is the velocity law (the true one drifts from it)"
-        + (f"; frame F{blunder_frame:02d}'s is off by {blunder_deg:g} deg." if blunder_frame else "."),
-        "",
-        "[camera]",
-        f"focal_length_mm = {cam['focal_length_mm']!r}",
-        f"pixel_pitch_um = {cam['pixel_pitch_um']!r}",
-        f"image_size_px = {list(cam['image_size_px'])}",
-        "",
-        "[planet]",
-        f'name = "{data["planet"]["name"]}"',
-        f"lat_deg = {lat!r}",
-        f"lon_deg = {lon!r}",
-        "",
-        "[trajectory]",
-        'ephemeris = "orbit.csv"',
-        f"position_sigma_m = {position_sigma_m!r}",
-        'inertial_points = "inertial_unit.csv"   # D midway between the frames',
-        "inertial_sigma_m = 0.01",
-        "",
-        "[attitude]",
-        'law = "table"',
-        'table = "attitude_archived.csv"',
-        f"sigma_deg = {attitude_sigma_deg!r}",
-        "",
-        "[strip]",
-        "drift_degree = 2",
-        "drift_sigma_deg = 0.5",
-        "",
-        "[options]",
-        "height_range_m = [-3000.0, 3000.0]",
-        "",
-        "[truth]",
-        'dem = "truth_dem.tif"',
-    ]
-    for k, (fr, p) in enumerate(zip(m.frames, m.poses())):
-        lines += ["", "[[truth.poses]]", f'name = "F{k + 1:02d}"', f"position_m = {[float(x) for x in p.position]}",
-                  f"R_object_from_camera = {[[float(x) for x in row] for row in p.rotation]}"]
-    for k, fr in enumerate(m.frames):
-        lines += ["", "[[frames]]", f'name = "F{k + 1:02d}"', f'image = "{fr["image"]}"', f"time_s = {float(fr['time_s'])!r}"]
-    path = out / "strip_job.toml"
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
-    return path
+    write_inertial_points(out / "inertial_unit.csv", *inertial_unit_points(eph, times, sigma_m=0.01, seed=seed + 1000))
+    return write_simulated_strip_job(
+        out / "strip_job.toml", camera=cam, planet=data["planet"], position_sigma_m=position_sigma_m,
+        attitude_sigma_deg=attitude_sigma_deg, blunder_frame=blunder_frame, blunder_deg=blunder_deg,
+        truth_poses=[(p.position, p.rotation) for p in m.poses()],
+        frames=[(fr["image"], fr["time_s"]) for fr in m.frames])

@@ -1,22 +1,34 @@
 """The strip pipeline: N frames -> tracks -> one block adjustment -> a DEM per pair -> one fused DEM.
 
-Stages (records in ``OUT/stages/NN_name/``, :mod:`monostereo.pipeline.stages`):
+The job becomes typed SI inputs once (:func:`monostereo.io.strip_inputs.strip_inputs`); each
+stage body below is a short call of its domain code with what it needs (records in
+``OUT/stages/NN_name/``, :mod:`monostereo.pipeline.stages`):
 
-1. ``load``: the frames, the a-priori poses (ephemeris at every ``time_s``, the attitude law
-   or table) and their sigmas;
+1. ``load``: the a-priori poses (ephemeris at every ``time_s``, the attitude law or table, the
+   frames' own poses) and their sigmas (:func:`monostereo.refine.strip.strip_priors`); the frames
+   (:func:`monostereo.io.strip_inputs.read_strip_images`);
 2. ``layout``: the footprints on the reference sphere, the overlapping pairs, the sub-strips
-   (a gap splits the strip: both parts are processed, the summary says so);
-3. ``tracks``: SIFT tie points of every overlapping pair, linked into tracks across the strip
-   (:func:`monostereo.match.strip.match_strip`);
-4. ``adjust``: the block adjustment of each sub-strip (:func:`monostereo.refine.block.
-   adjust_block`: trajectory and attitude priors, drift model, per-frame blunder test), the
-   tracks that contradict the adjusted epipolar geometry removed, adjusted again;
+   (a gap splits the strip: both parts are processed, the summary says so;
+   :func:`monostereo.match.strip.strip_layout`);
+3. ``tracks``: SIFT tie points of every overlapping pair, linked into tracks across each
+   sub-strip (:func:`monostereo.match.strip.match_substrips`);
+4. ``adjust``: the block adjustment of each sub-strip (:func:`monostereo.refine.strip.adjust_strip`
+   over :func:`monostereo.refine.block.adjust_block`: trajectory and attitude priors, drift model,
+   per-frame blunder test), the tracks that contradict the adjusted epipolar geometry removed,
+   adjusted again;
 5. ``dense``: every pair (consecutive, and ``strip.max_pair_span`` apart) densely matched and
    intersected into a DEM on the strip's common grid: each pair an independent work item
-   (:class:`PairWork` -> :func:`pair_dem` -> :class:`PairResult`, picklable, no shared state);
-6. ``fuse``: one DEM (:func:`monostereo.products.fusion.fuse_dems`) with its sigma and count, the
-   pair-difference check, one orthomosaic; the truth comparison when the job has ``[truth]``;
-7. ``report``: ``summary.json``, ``poses.csv`` and the figures (``report/strip.py``).
+   (:mod:`monostereo.products.pair_dem`: :class:`PairWork` -> :func:`pair_dem` ->
+   :class:`PairResult`, picklable, no shared state);
+6. ``fuse``: one DEM (:func:`monostereo.products.fusion.fuse_pair_dems`) with its sigma and
+   count, the pair-difference check, one orthomosaic (:func:`monostereo.products.ortho.
+   orthomosaic`); the truth comparison when the job has ``[truth]``
+   (:mod:`monostereo.evaluate.strip`);
+7. ``report``: ``summary.json``, ``poses.csv``, ``tiepoints.csv`` and the figures
+   (``report/strip.py``).
+
+:func:`run_adjust` (``monostereo adjust``) is the block adjustment alone
+(:func:`monostereo.refine.strip.adjust_components`).
 
 Convention: body-fixed object frame of ``[planet]``; products in the planet's local tangent
 frame at ``planet.lat_deg, lon_deg`` (x east, y north, z up, m); R_object_from_camera.

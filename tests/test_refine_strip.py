@@ -1,0 +1,89 @@
+"""Tests of a strip's a-priori poses and block set-up (monostereo.refine.strip) on small hand-made inputs.
+
+References: hand computation (which frames share points; which pose and sigma a frame gets from the
+job's rules: its own pose wins, a held position is 1 mm); the velocity law of
+:func:`monostereo.orbit.attitude.attitude`, called directly, for the law-implied rotations.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from monostereo.geometry.rotation import rotation_from_opk
+from monostereo.io.reconstruct_inputs import AttitudeInputs
+from monostereo.io.strip_inputs import FramePriorInputs, StripTrajectoryInputs
+from monostereo.orbit.attitude import attitude
+from monostereo.planet import get_body
+from monostereo.refine.block import BlockObservations
+from monostereo.refine.strip import block_priors, observation_components, strip_priors
+
+
+def _trajectory(n):
+    moon = get_body("moon")
+    r = moon.mean_radius_m + 50e3
+    ang = np.linspace(-0.01, 0.01, n)
+    pos = np.column_stack([r * np.cos(ang), r * np.sin(ang), np.zeros(n)])
+    vel = np.column_stack([-np.sin(ang), np.cos(ang), np.zeros(n)]) * 1600.0
+    pts_t = np.array([0.5, 1.5])
+    return moon, StripTrajectoryInputs(pos, vel, np.array([1.0, 2.0, 3.0]), 0.0, pts_t, np.zeros((2, 3)),
+                                       np.full((2, 3), 0.01))
+
+
+def test_observation_components_are_the_frames_joined_by_shared_points():
+    """Frames 0-1 share point 0, frames 1-2 point 1, frames 3-4 point 2, frame 5 sees point 3 alone:
+    three blocks, [0, 1, 2], [3, 4], [5] (by hand)."""
+    frame = np.array([0, 1, 1, 2, 3, 4, 5])
+    point = np.array([0, 0, 1, 1, 2, 2, 3])
+    obs = BlockObservations(frame, point, np.zeros((7, 2)), np.full(7, 1e-5))
+    assert observation_components(obs, 6) == [[0, 1, 2], [3, 4], [5]]
+
+
+def test_strip_priors_law_and_the_frames_own_poses():
+    """The velocity law gives every frame its rotation (the same as the law called directly) and the
+    trajectory its position and sigma; frame 1's own position (sigma 0: held, 1 mm) and frame 2's own
+    attitude (0.2 deg) win; the inertial unit's points pass through."""
+    n = 4
+    moon, tr = _trajectory(n)
+    att = AttitudeInputs("velocity", np.eye(3), np.full(3, math.radians(0.05)), np.zeros(3))
+    own_pos = np.full((n, 3), np.nan)
+    own_pos[1] = [1.0, 2.0, 3.0]
+    own_psig = np.full((n, 3), np.nan)
+    own_psig[1] = 0.0
+    own_rot = np.full((n, 3, 3), np.nan)
+    own_rot[2] = rotation_from_opk(0.1, 0.2, 0.3)
+    own_asig = np.full(n, np.nan)
+    own_asig[2] = math.radians(0.2)
+    pri = strip_priors([f"F{k}" for k in range(n)], np.arange(n, dtype=float), trajectory=tr, attitude=att,
+                       attitude_sigma=math.radians(0.05), frames=FramePriorInputs(own_pos, own_psig, own_rot, own_asig),
+                       body=moon)
+    law = attitude("velocity", tr.positions, tr.velocities, mount=np.eye(3))
+    for k in (0, 1, 3):
+        assert np.allclose(pri.rotations[k], law[k], atol=1e-15)
+    assert np.allclose(pri.rotations[2], rotation_from_opk(0.1, 0.2, 0.3))
+    assert np.array_equal(pri.positions[1], [1.0, 2.0, 3.0])
+    assert np.array_equal(pri.positions[[0, 2, 3]], tr.positions[[0, 2, 3]])
+    assert np.array_equal(pri.position_sigma[1], [1e-3] * 3)
+    assert np.array_equal(pri.position_sigma[0], [1.0, 2.0, 3.0])
+    assert np.allclose(pri.attitude_sigma, np.radians([0.05, 0.05, 0.2, 0.05]))
+    assert np.array_equal(pri.point_times, [0.5, 1.5])
+
+
+def test_block_priors_drift_and_inertial_points_of_a_substrip():
+    """A sub-strip of frames 1..3 (times 1, 2, 3 s) keeps the inertial point at 1.5 s only (the one
+    inside its span) and the drift of degree 2 (3 frames > 2 + 1 is false: no drift); all four frames
+    keep degree 2 and both points."""
+    n = 4
+    moon, tr = _trajectory(n)
+    att = AttitudeInputs("velocity", np.eye(3), np.full(3, 1e-3), np.zeros(3))
+    none = FramePriorInputs(np.full((n, 3), np.nan), np.full((n, 3), np.nan), np.full((n, 3, 3), np.nan),
+                            np.full(n, np.nan))
+    pri = strip_priors([f"F{k}" for k in range(n)], np.arange(n, dtype=float), trajectory=tr, attitude=att,
+                       attitude_sigma=1e-3, frames=none, body=moon)
+    sub = block_priors(pri, [1, 2, 3], drift_degree=2, drift_sigma=0.01)
+    assert sub.drift_degree == 0
+    assert np.array_equal(sub.point_times, [1.5])
+    whole = block_priors(pri, [0, 1, 2, 3], drift_degree=2, drift_sigma=0.01)
+    assert whole.drift_degree == 2 and whole.drift_sigma == 0.01
+    assert np.array_equal(whole.point_times, [0.5, 1.5])

@@ -28,7 +28,8 @@ from monostereo.budget.montecarlo import intersect_batch, monte_carlo, tilt_batc
 from monostereo.budget.plan import PlanConfig, build_geometry, load_plan, local_frames, validate_plan
 from monostereo.budget.study import analytic_at, plan_study, sources_from_plan, sweep_base, tilt_error_vs_arc
 from monostereo.errors import ConfigError, InputError
-from monostereo.geometry.intersection import intersect, projection_jacobians
+from monostereo.geometry.intersection import intersect
+from monostereo.geometry.jacobians import projection_jacobians
 from monostereo.geometry.rotation import ry
 from monostereo.geometry.trajectory import tilt_from_three_points
 from monostereo.units import DEGREE, KILOMETRE, METRE, MICROMETRE

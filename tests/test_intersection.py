@@ -394,7 +394,7 @@ def test_rigorous_covariance_rotation_sensitivity_matches_central_differences():
     """rigorous_covariance's dP/dtheta for frame 2 turned about an axis equals central
     differences of the intersection with the turned pose (1e-6 relative), and its share
     sigma^2 s s^T is added to the image covariance."""
-    from monostereo.geometry.intersection import rigorous_covariance
+    from monostereo.geometry.point_covariance import rigorous_covariance
     from monostereo.geometry.rotation import rotation_from_opk
 
     rng = np.random.default_rng(5)

@@ -19,7 +19,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from monostereo.errors import DataError
-from monostereo.geometry.intersection import intersect, rigorous_covariance
+from monostereo.geometry.intersection import intersect
+from monostereo.geometry.point_covariance import rigorous_covariance
 from monostereo.geometry.pose import Pose, project
 from monostereo.budget.points import point_covariance
 from monostereo.pipeline.reconstruct import (
@@ -146,7 +147,7 @@ def test_mode_tilt_reproduces_the_tilt_only_covariance():
     historical covariance, image part + alpha_sigma^2 s s^T (rigorous_covariance with
     rotation_frame=1 about the conventional Y), even though the record carries the common
     pitch too; the new multi-parameter kernel with the tilt alone agrees to float32 rounding."""
-    from monostereo.geometry.intersection import pose_covariance
+    from monostereo.geometry.point_covariance import pose_covariance
 
     _, _, F = _truth()
     job, truth, dense, tie = _intersect_inputs(F)

@@ -32,8 +32,8 @@ from monostereo.geometry.intersection import (
     FLAG_TOO_FEW_RAYS,
     Intersection,
     intersect,
-    projection_jacobians,
 )
+from monostereo.geometry.jacobians import projection_jacobians
 from monostereo.geometry.rotation import (
     opk_from_rotation,
     quaternion_from_rotation,

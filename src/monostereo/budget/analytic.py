@@ -7,7 +7,7 @@ intersected points through the linearised optimal (minimum reprojection error) e
 
     dP = (J^T J)^-1 J^T (e - J_theta d_theta),
 
-where J = d(photo)/d(P) of both frames (:func:`~monostereo.geometry.intersection.projection_jacobians`),
+where J = d(photo)/d(P) of both frames (:func:`~monostereo.geometry.jacobians.projection_jacobians`),
 e the image noise and J_theta the photo-coordinate Jacobian of the parameters the
 estimator assumes (station positions, tilt, focal length, principal point). The tilt
 is coupled: an error of S1, D or S2 changes alpha (its gradient by central differences of
@@ -38,7 +38,8 @@ import numpy as np
 
 from monostereo.errors import InputError
 from monostereo.geometry.camera import Camera
-from monostereo.geometry.intersection import intersect, projection_jacobians
+from monostereo.geometry.intersection import intersect
+from monostereo.geometry.jacobians import projection_jacobians
 from monostereo.geometry.pose import Pose, project
 from monostereo.geometry.trajectory import tilt_from_three_points
 

@@ -18,7 +18,8 @@ import numba
 import numpy as np
 
 from monostereo.geometry.camera import Camera
-from monostereo.geometry.intersection import intersect, pose_covariance, rigorous_covariance
+from monostereo.geometry.intersection import intersect
+from monostereo.geometry.point_covariance import pose_covariance, rigorous_covariance
 from monostereo.geometry.pose import Pose
 from monostereo.geometry.rotation import ry
 

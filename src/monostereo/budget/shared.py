@@ -9,7 +9,7 @@ per point, so that the random part of a DEM cell is the image part only (issue 1
 
 * :func:`shared_height_part`: per point the pose part of the variance along ``up``
   (``u^T S C S^T u``, S = dP/d(pose unknowns) from
-  :func:`monostereo.geometry.intersection.pose_covariance`, first order), and the sigma of
+  :func:`monostereo.geometry.point_covariance.pose_covariance`, first order), and the sigma of
   the mean height over the points (``sqrt(s_bar^T C s_bar)``, ``s_bar`` the mean over the
   points of ``u^T S``: the sigma of the DEM's bias).
 
@@ -19,7 +19,7 @@ by ``theta (Y - Y_S1)`` exactly to first order (the two rays turn about the base
 intersection with them).
 
 Convention: object-frame vectors; ``up`` a unit object-frame vector (the product frame's z);
-generators as :func:`~monostereo.geometry.intersection.pose_covariance` (translations m/unit,
+generators as :func:`~monostereo.geometry.point_covariance.pose_covariance` (translations m/unit,
 rotation vectors rad/unit, active ``R -> Exp(w dp) R``).
 """
 
@@ -70,7 +70,7 @@ def shared_height_part(xy, poses, camera, xyz, translations, rotations, covarian
     xyz : (N, 3) array_like
         The points (m, object frame).
     translations, rotations : (K, n_frames, 3) array_like
-        Generators of the K pose unknowns (see :func:`~monostereo.geometry.intersection.pose_covariance`).
+        Generators of the K pose unknowns (see :func:`~monostereo.geometry.point_covariance.pose_covariance`).
     covariance : (K, K) array_like
         Their covariance (units^2).
     up : (3,) array_like
@@ -97,7 +97,7 @@ def shared_height_part(xy, poses, camera, xyz, translations, rotations, covarian
     >>> round(float(np.sqrt(sp.variance_up[0])), 6)       # theta |Y - Y_S1| = 1e-3 rad x 1000 m
     1.0
     """
-    from monostereo.geometry.intersection import pose_covariance
+    from monostereo.geometry.point_covariance import pose_covariance
 
     u = np.asarray(up, dtype=float).reshape(3)
     nu = float(np.linalg.norm(u))

@@ -23,7 +23,6 @@ Convention (docs/conventions.md, as :mod:`monostereo.geometry.camera`):
 from __future__ import annotations
 
 import numba
-import numpy as np
 
 __all__ = [
     "distort_one",

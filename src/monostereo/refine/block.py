@@ -18,7 +18,7 @@ priors
 The normal equations are solved by Levenberg-Marquardt on the reduced (Schur complement)
 system of the pose unknowns: each point is a 3x3 block eliminated exactly, the pose system
 is dense (6 n + drift unknowns; a few hundred frames are a few thousand unknowns). The
-projection and its Jacobian are the core's (:func:`monostereo.geometry.intersection.
+projection and its Jacobian are the core's (:func:`monostereo.geometry.jacobians.
 projection_jacobians`); the attitude Jacobian follows from it, ``d x / d w = J_point [X - S]_x``.
 
 Robustness, in three passes: (1) a Huber-weighted solve (observations by their 2-D
@@ -49,7 +49,7 @@ from scipy.spatial.transform import Rotation
 
 from monostereo.errors import ConvergenceError, DataError, InputError
 from monostereo.geometry.camera import Camera
-from monostereo.geometry.intersection import projection_jacobians
+from monostereo.geometry.jacobians import projection_jacobians
 from monostereo.geometry.lsq import (
     back_substitute,
     huber_rho,

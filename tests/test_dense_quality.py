@@ -13,7 +13,8 @@ import cv2
 import numpy as np
 import pytest
 
-from monostereo.evaluate import dem_errors, disparity_metrics, lr_check_precision_recall, occlusion_mask
+from monostereo.evaluate import disparity_metrics, lr_check_precision_recall, occlusion_mask
+from monostereo.products.dem import dem_error_stats
 from monostereo.match import dense_match, rectify_pair
 from test_match_dense import DEPTHS, _pair
 from test_match_synthetic import hills, true_colrow2
@@ -149,13 +150,15 @@ def test_occlusion_mask_of_a_fronto_parallel_step():
     assert occ[0, 22:30].all() and not occ[0, 30:].any()
 
 
-def test_dem_errors_nmad_of_a_normal_sample():
+def test_dem_error_stats_nmad_of_a_normal_sample():
     """NMAD (1.4826 x MAD) of a normal sample is its sigma (Hoehle & Hoehle 2009): 2.0 m to 2 %
-    on 20 000 cells; a gap counts against the fill, not the statistics."""
+    on 20 000 cells; a gap counts against the fill, not the statistics (products.dem.dem_error_stats,
+    the one home of the DEM error statistics)."""
     rng = np.random.default_rng(0)
     zt = rng.random(20000) * 100
     z = zt + 3.0 + rng.normal(0, 2.0, zt.size)
     z[:100] = np.nan
-    r = dem_errors(z, zt)
-    assert r["nmad_m"] == pytest.approx(2.0, rel=0.02) and r["bias_m"] == pytest.approx(3.0, abs=0.05)
-    assert r["fill"] == pytest.approx(1 - 100 / 20000)
+    r = dem_error_stats(z, zt)
+    assert r["nmad"] == pytest.approx(2.0, rel=0.02) and r["median"] == pytest.approx(3.0, abs=0.05)
+    assert r["rmse"] == pytest.approx(np.sqrt(3.0**2 + 2.0**2), rel=0.02)
+    assert r["fill_fraction"] == pytest.approx(1 - 100 / 20000) and r["n"] == 20000 - 100

@@ -38,6 +38,7 @@ import numpy as np
 
 from monostereo.errors import InputError
 from monostereo.geometry.camera import Camera
+from monostereo.geometry.checks import check_vector3
 from monostereo.geometry.intersection import intersect
 from monostereo.geometry.jacobians import projection_jacobians
 from monostereo.geometry.pose import Pose, project
@@ -201,11 +202,6 @@ class PointBudget:
 # --------------------------------------------------------------------------------------------
 # helpers
 # --------------------------------------------------------------------------------------------
-def _vec3(name: str, value) -> np.ndarray:
-    a = np.asarray(value, dtype=float)
-    if a.shape != (3,) or not np.all(np.isfinite(a)):
-        raise InputError(f"{name} = {value!r}: expected 3 finite numbers (m)")
-    return a
 
 
 def _points(points) -> np.ndarray:
@@ -225,6 +221,20 @@ def _two_poses(poses) -> tuple[Pose, Pose]:
             f"({', '.join(type(p).__name__ for p in poses)})"
         )
     return poses[0], poses[1]
+
+
+def _pair_inputs(points, poses, sources, tilt_coupled: bool, d) -> tuple[np.ndarray, Pose, Pose, np.ndarray | None]:
+    """The checked inputs of a point budget (analytic or Monte Carlo): points (N, 3), the two
+    poses, and D (3,) when the tilt is coupled (None otherwise)."""
+    P = _points(points)
+    pose1, pose2 = _two_poses(poses)
+    if not isinstance(sources, ErrorSources):
+        raise InputError(f"sources is a {type(sources).__name__}: give an ErrorSources")
+    if not tilt_coupled:
+        return P, pose1, pose2, None
+    if d is None:
+        raise InputError("tilt_coupled=True needs d, the auxiliary point D (m); or give tilt_coupled=False")
+    return P, pose1, pose2, check_vector3("d", d)
 
 
 def radial_frames(points) -> np.ndarray:
@@ -287,7 +297,7 @@ def tilt_gradient(s1, d, s2, *, method: str = "parabola", mu=None, step: float |
     >>> round(alpha, 12), round(float(g[1, 2] * (2 * R * np.sin(th / 2)) / 8), 3)
     (0.01, 1.0)
     """
-    pts = np.stack([_vec3("s1", s1), _vec3("d", d), _vec3("s2", s2)])
+    pts = np.stack([check_vector3("s1", s1), check_vector3("d", d), check_vector3("s2", s2)])
     if step is None:
         step = 1e-6 * float(np.linalg.norm(pts[2] - pts[0]))
     if not (math.isfinite(step) and step > 0):
@@ -442,10 +452,7 @@ def point_budget(
     Convention: see the module docstring (tilt error turns camera 2 about its own +Y;
     frame 1 is the attitude reference). Photo coordinates in m, x right, y up.
     """
-    P = _points(points)
-    pose1, pose2 = _two_poses(poses)
-    if not isinstance(sources, ErrorSources):
-        raise InputError(f"sources is a {type(sources).__name__}: give an ErrorSources")
+    P, pose1, pose2, d = _pair_inputs(points, poses, sources, tilt_coupled, d)
     N = P.shape[0]
     J1, K1 = projection_jacobians(P, pose1, camera)
     J2, K2 = projection_jacobians(P, pose2, camera)
@@ -459,8 +466,6 @@ def point_budget(
     j_alpha = np.concatenate([np.zeros((N, 2)), _alpha_jacobian(P, pose2, J2)], axis=1)  # (N, 4)
     tilt = None
     if tilt_coupled:
-        if d is None:
-            raise InputError("tilt_coupled=True needs d, the auxiliary point D (m); or give tilt_coupled=False")
         tilt = tilt_sigma(pose1.position, d, pose2.position, sources, method=method, mu=mu,
                           velocities=velocities if sources.timing > 0 else None, times=times)
         g = tilt.gradient
@@ -688,7 +693,7 @@ def reconstruction_budget(
     Rz(kappa); the tilt error turns camera 2 about its own +Y (module docstring).
     """
     pose1, pose2 = _two_poses(poses)
-    s1, d, s2 = _vec3("s1", s1), _vec3("d", d), _vec3("s2", s2)
+    s1, d, s2 = check_vector3("s1", s1), check_vector3("d", d), check_vector3("s2", s2)
     tol = 1e-4 * float(np.linalg.norm(s2 - s1))
     for name, s, p in (("s1", s1, pose1), ("s2", s2, pose2)):
         gap = float(np.linalg.norm(s - p.position))

@@ -37,7 +37,7 @@ from typing import Callable
 
 import numpy as np
 
-from monostereo.budget.analytic import ErrorSources, _frames, _points, _two_poses, _vec3
+from monostereo.budget.analytic import ErrorSources, _frames, _pair_inputs, _velocities
 from monostereo.errors import InputError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import project
@@ -273,10 +273,7 @@ def monte_carlo(
     Convention: object frame of the poses, local frames for the statistics;
     R2 -> R2 @ Ry(alpha_trial - alpha_true).
     """
-    P = _points(points)
-    pose1, pose2 = _two_poses(poses)
-    if not isinstance(sources, ErrorSources):
-        raise InputError(f"sources is a {type(sources).__name__}: give an ErrorSources")
+    P, pose1, pose2, dn = _pair_inputs(points, poses, sources, tilt_coupled, d)
     if abs(camera.fy - camera.fx) > 1e-12 * camera.fx:
         raise InputError(f"focal_length_y = {camera.fy!r} m differs from focal_length = {camera.fx!r} m: the Monte "
                          "Carlo models square-pixel (metric) cameras; use the analytic budget for an anamorphic one")
@@ -288,9 +285,6 @@ def monte_carlo(
     frames = _frames(frame, M, P)
     s1n, s2n = pose1.position, pose2.position
     if tilt_coupled:
-        if d is None:
-            raise InputError("tilt_coupled=True needs d, the auxiliary point D (m); or give tilt_coupled=False")
-        dn = _vec3("d", d)
         alpha_nominal = tilt_from_three_points(s1n, dn, s2n, method=method, mu=mu).alpha  # validates the geometry
         check = tilt_batch(s1n[None], dn[None], s2n[None], method=method)[0]
         if abs(check - alpha_nominal) > 1e-9 * max(1.0, abs(alpha_nominal)):
@@ -300,12 +294,9 @@ def monte_carlo(
             )
         alpha_true = alpha_nominal if true_tilt is None else float(true_tilt)
     else:
-        dn = None
         alpha_true = 0.0
     v = None
     if sources.timing > 0:
-        from monostereo.budget.analytic import _velocities
-
         v = _velocities(velocities)
     xy_true = project(P, [pose1, pose2], camera)  # (2, M, 2)
     x0, y0 = camera.principal_point

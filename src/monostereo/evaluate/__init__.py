@@ -6,7 +6,6 @@ Plain ndarrays in, plain dicts of floats out; imports only geometry / planet / m
 
 from monostereo.evaluate.stereo import (
     THRESHOLDS_PX,
-    dem_errors,
     disparity_metrics,
     lr_check_precision_recall,
     occlusion_mask,
@@ -16,7 +15,6 @@ from monostereo.evaluate.reconstruction import dem_evaluation, paper_model_evalu
 
 __all__ = [
     "THRESHOLDS_PX",
-    "dem_errors",
     "disparity_metrics",
     "lr_check_precision_recall",
     "occlusion_mask",

@@ -1,4 +1,7 @@
-"""Quality of a disparity map against ground truth, and of a DEM against a true height grid.
+"""Quality of a disparity map against ground truth.
+
+(A DEM against a true height grid: :func:`monostereo.products.dem.dem_error_stats`, the one home
+of the DEM error statistics.)
 
 Definitions (Scharstein & Szeliski 2002, the Middlebury evaluation):
 
@@ -22,8 +25,7 @@ import numpy as np
 
 from monostereo.errors import InputError
 
-__all__ = ["THRESHOLDS_PX", "disparity_metrics", "occlusion_mask", "region_masks", "lr_check_precision_recall",
-           "dem_errors"]
+__all__ = ["THRESHOLDS_PX", "disparity_metrics", "occlusion_mask", "region_masks", "lr_check_precision_recall"]
 
 #: The error thresholds (px) of the bad-t figures.
 THRESHOLDS_PX = (0.5, 1.0, 2.0, 4.0)
@@ -145,40 +147,4 @@ def lr_check_precision_recall(before, after, true_disparity, *, tol_px: float = 
         "precision": float((rejected & wrong).sum() / n_rej) if n_rej else float("nan"),
         "recall": float((rejected & wrong).sum() / n_wrong) if n_wrong else float("nan"),
         "kept_correct": float((ev & ~wrong & ~rejected).sum() / n_right) if n_right else float("nan"),
-    }
-
-
-def dem_errors(z, z_true, *, mask=None) -> dict:
-    """Height errors of a DEM against a true grid on the same cells (m).
-
-    Returns ``n``, ``bias_m`` (median), ``nmad_m`` (1.4826 x median absolute deviation from
-    the median error), ``rmse_m``, ``p95_abs_m`` and ``fill`` (share of the cells with a
-    true height that have an estimate); NaN cells of ``z`` are holes. ``mask``: cells to
-    evaluate (e.g. to exclude gap-filled cells from the statistics).
-
-    >>> r = dem_errors(np.array([1.0, 2.0, 3.0, np.nan]), np.array([1.0, 1.0, 1.0, 1.0]))
-    >>> r["bias_m"], r["fill"], round(r["nmad_m"], 4)
-    (1.0, 0.75, 1.4826)
-    """
-    z = np.asarray(z, float)
-    zt = np.asarray(z_true, float)
-    if z.shape != zt.shape:
-        raise InputError(f"z {z.shape} and z_true {zt.shape}: expected the same grid")
-    ev = np.isfinite(zt)
-    if mask is not None:
-        ev &= np.asarray(mask, bool)
-    ok = ev & np.isfinite(z)
-    e = z[ok] - zt[ok]
-    n = int(ok.sum())
-    if n == 0:
-        return {"n": 0, "bias_m": float("nan"), "nmad_m": float("nan"), "rmse_m": float("nan"),
-                "p95_abs_m": float("nan"), "fill": 0.0}
-    med = float(np.median(e))
-    return {
-        "n": n,
-        "bias_m": med,
-        "nmad_m": float(1.4826 * np.median(np.abs(e - med))),
-        "rmse_m": float(np.sqrt(np.mean(e**2))),
-        "p95_abs_m": float(np.percentile(np.abs(e), 95)),
-        "fill": n / int(ev.sum()) if ev.any() else float("nan"),
     }

@@ -57,8 +57,10 @@ from monostereo.geometry.ray_kernels import (
     add_projector,
     camera_coords,
     camera_constants,
-    observed_ray,
+    n_chunks,
+    ray_scratch,
     solve_sym3,
+    store_ray,
     stacked_poses,
     undistorted,
 )
@@ -177,28 +179,34 @@ def _no_solution(k, flag, xyz, flags, miss, angle, rms):
     miss[k] = angle[k] = rms[k] = np.nan
 
 
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _store_solved(k, ok, q0, q1, q2, xyz, flags):
+    """Solved (ok): flags[k] = 0 and xyz[k] = q; else flags[k] = FLAG_SINGULAR (xyz untouched)."""
+    if ok:
+        flags[k] = 0
+        xyz[k, 0] = q0
+        xyz[k, 1] = q1
+        xyz[k, 2] = q2
+    else:
+        flags[k] = 16
+
+
 @numba.njit(parallel=True, cache=True, error_model="numpy")
 def _rigorous_kernel(obs, x0, y0, fx, fy, R, S, min_angle, solve, xyz, flags, miss, angle, rms):  # pragma: no cover
     """solve=True: rigorous solution + diagnostics; solve=False: diagnostics of the given xyz."""
     n, N = obs.shape[0], obs.shape[1]
     ifx = 1.0 / fx
     ify = 1.0 / fy
-    n_chunks = (N + CHUNK - 1) // CHUNK
-    for c in numba.prange(n_chunks):
-        d = np.empty((n, 3))
-        seen = np.empty(n, dtype=np.bool_)
+    for c in numba.prange(n_chunks(N)):
+        d, _, seen = ray_scratch(n)
         for k in range(c * CHUNK, min(N, (c + 1) * CHUNK)):
             a00 = a01 = a02 = a11 = a12 = a22 = 0.0
             b0 = b1 = b2 = 0.0
             m = 0
             for i in range(n):
-                ok, uu, vv, dx, dy, dz = observed_ray(obs, i, k, x0, y0, ifx, ify, R)
-                seen[i] = ok
+                ok, uu, vv, dx, dy, dz = store_ray(obs, i, k, x0, y0, ifx, ify, R, d, seen)
                 if not ok:
                     continue
-                d[i, 0] = dx
-                d[i, 1] = dy
-                d[i, 2] = dz
                 m += 1
                 if solve:
                     # b += (I - d d^T) S_i, A += I - d d^T
@@ -216,13 +224,7 @@ def _rigorous_kernel(obs, x0, y0, fx, fy, R, S, min_angle, solve, xyz, flags, mi
                     ok, q0, q1, q2, det, c00, c01, c02, c11, c12, c22 = solve_sym3(
                         a00, a01, a02, a11, a12, a22, b0, b1, b2
                     )
-                    if ok:
-                        flags[k] = 0
-                        xyz[k, 0] = q0
-                        xyz[k, 1] = q1
-                        xyz[k, 2] = q2
-                    else:
-                        flags[k] = 16
+                    _store_solved(k, ok, q0, q1, q2, xyz, flags)
             px = xyz[k, 0]
             py = xyz[k, 1]
             pz = xyz[k, 2]
@@ -515,13 +517,8 @@ def _paper_kernel(u1, v1, u2, v2, ca, sa, S, xyz, flags):  # pragma: no cover
             2.0, 0.0, a1 + k2, 2.0, b1 + b2, a1 * a1 + k2 * k2 + b1 * b1 + b2 * b2,
             r9 + r13, r10 + r14, a1 * r9 + k2 * r13 + b1 * r10 + b2 * r14,
         )
-        if ok:
-            flags[k] = 0
-            xyz[k, 0] = q0
-            xyz[k, 1] = q1
-            xyz[k, 2] = q2
-        else:
-            flags[k] = 16
+        _store_solved(k, ok, q0, q1, q2, xyz, flags)
+        if not ok:
             xyz[k, 0] = xyz[k, 1] = xyz[k, 2] = np.nan
 
 

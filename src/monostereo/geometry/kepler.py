@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from monostereo.errors import ConvergenceError, DegenerateGeometryError, InputError
+from monostereo.geometry.checks import check_gm, check_vectors3
 
 __all__ = [
     "stumpff_c",
@@ -43,23 +44,22 @@ PARABOLIC_TOLERANCE = 1e-10
 CIRCULAR_TOLERANCE = 1e-11
 
 
-def _vec(name, value) -> np.ndarray:
-    a = np.asarray(value, dtype=float)
-    if a.shape[-1:] != (3,):
-        raise InputError(f"{name} has shape {a.shape}: expected (..., 3)")
-    if not np.all(np.isfinite(a)):
-        raise InputError(f"{name} = {value!r} contains NaN or inf: give finite SI values")
-    return a
 
 
-def _mu(mu) -> float:
-    try:
-        mu = float(mu)
-    except (TypeError, ValueError):
-        raise InputError(f"mu = {mu!r}: give GM as one number in m^3/s^2 (e.g. body.gm_m3_s2)") from None
-    if not np.isfinite(mu) or mu <= 0:
-        raise InputError(f"mu = {mu!r} must be a positive GM in m^3/s^2 (e.g. body.gm_m3_s2)")
-    return mu
+
+
+def _stumpff(z, series, positive, negative) -> np.ndarray:
+    """A Stumpff function of z by three branches: ``series(z)`` for |z| < _STUMPFF_SERIES,
+    ``positive(sqrt z, z)`` above, ``negative(sqrt -z, z)`` below (cancellation otherwise)."""
+    z = np.asarray(z, dtype=float)
+    out = np.empty_like(z)
+    small = np.abs(z) < _STUMPFF_SERIES
+    pos = (z >= _STUMPFF_SERIES)
+    neg = (z <= -_STUMPFF_SERIES)
+    out[small] = series(z[small])
+    out[pos] = positive(np.sqrt(z[pos]), z[pos])
+    out[neg] = negative(np.sqrt(-z[neg]), z[neg])
+    return out
 
 
 def stumpff_c(z) -> np.ndarray:
@@ -68,19 +68,13 @@ def stumpff_c(z) -> np.ndarray:
     >>> float(stumpff_c(0.0))
     0.5
     """
-    z = np.asarray(z, dtype=float)
-    out = np.empty_like(z)
-    small = np.abs(z) < _STUMPFF_SERIES
-    pos = (z >= _STUMPFF_SERIES)
-    neg = (z <= -_STUMPFF_SERIES)
-    zs = z[small]
-    # Taylor series: sum (-z)^k / (2k+2)!
-    out[small] = 1 / 2 - zs / 24 + zs**2 / 720 - zs**3 / 40320 + zs**4 / 3628800 - zs**5 / 479001600 + zs**6 / 87178291200
-    sp = np.sqrt(z[pos])
-    out[pos] = (1 - np.cos(sp)) / z[pos]
-    sn = np.sqrt(-z[neg])
-    out[neg] = (np.cosh(sn) - 1) / -z[neg]
-    return out
+    return _stumpff(
+        z,
+        # Taylor series: sum (-z)^k / (2k+2)!
+        lambda zs: 1 / 2 - zs / 24 + zs**2 / 720 - zs**3 / 40320 + zs**4 / 3628800 - zs**5 / 479001600 + zs**6 / 87178291200,
+        lambda sp, zp: (1 - np.cos(sp)) / zp,
+        lambda sn, zn: (np.cosh(sn) - 1) / -zn,
+    )
 
 
 def stumpff_s(z) -> np.ndarray:
@@ -89,19 +83,13 @@ def stumpff_s(z) -> np.ndarray:
     >>> round(float(stumpff_s(0.0)), 15)
     0.166666666666667
     """
-    z = np.asarray(z, dtype=float)
-    out = np.empty_like(z)
-    small = np.abs(z) < _STUMPFF_SERIES
-    pos = (z >= _STUMPFF_SERIES)
-    neg = (z <= -_STUMPFF_SERIES)
-    zs = z[small]
-    # Taylor series: sum (-z)^k / (2k+3)!
-    out[small] = 1 / 6 - zs / 120 + zs**2 / 5040 - zs**3 / 362880 + zs**4 / 39916800 - zs**5 / 6227020800 + zs**6 / 1307674368000
-    sp = np.sqrt(z[pos])
-    out[pos] = (sp - np.sin(sp)) / sp**3
-    sn = np.sqrt(-z[neg])
-    out[neg] = (np.sinh(sn) - sn) / sn**3
-    return out
+    return _stumpff(
+        z,
+        # Taylor series: sum (-z)^k / (2k+3)!
+        lambda zs: 1 / 6 - zs / 120 + zs**2 / 5040 - zs**3 / 362880 + zs**4 / 39916800 - zs**5 / 6227020800 + zs**6 / 1307674368000,
+        lambda sp, zp: (sp - np.sin(sp)) / sp**3,
+        lambda sn, zn: (np.sinh(sn) - sn) / sn**3,
+    )
 
 
 def orbital_period(a, mu) -> np.ndarray:
@@ -109,7 +97,7 @@ def orbital_period(a, mu) -> np.ndarray:
     a = np.asarray(a, dtype=float)
     if np.any(~(a > 0)):
         raise InputError(f"semi-major axis {a!r} m: a period exists only for an ellipse (a > 0)")
-    return 2 * np.pi * np.sqrt(a**3 / _mu(mu))
+    return 2 * np.pi * np.sqrt(a**3 / check_gm(mu))
 
 
 def propagate_kepler(r0, v0, dt, mu) -> tuple[np.ndarray, np.ndarray]:
@@ -144,11 +132,11 @@ def propagate_kepler(r0, v0, dt, mu) -> tuple[np.ndarray, np.ndarray]:
     >>> (r / 1000).round(3).tolist()
     [-4219.753, 4363.029, -3958.767]
     """
-    r0 = _vec("r0", r0)
-    v0 = _vec("v0", v0)
+    r0 = check_vectors3("r0", r0)
+    v0 = check_vectors3("v0", v0)
     if r0.shape != (3,) or v0.shape != (3,):
         raise InputError(f"r0 {r0.shape} and v0 {v0.shape} must each be one 3-vector; dt may be an array")
-    mu = _mu(mu)
+    mu = check_gm(mu)
     dt_in = np.asarray(dt, dtype=float)
     if not np.all(np.isfinite(dt_in)):
         raise InputError(f"dt = {dt!r} contains NaN or inf: give finite times in seconds")
@@ -275,7 +263,7 @@ def state_from_elements(a, e, i, raan, argp, nu, mu, *, p=None) -> tuple[np.ndar
     """
     from monostereo.geometry.rotation import rx, rz
 
-    mu = _mu(mu)
+    mu = check_gm(mu)
     vals = dict(a=a, e=e, i=i, raan=raan, argp=argp, nu=nu)
     for k, val in vals.items():
         if np.ndim(val) != 0:
@@ -329,11 +317,11 @@ def elements_from_state(r, v, mu) -> KeplerElements:
     >>> round(el.a / 1e3, 3), round(el.e, 6)
     (7000.0, 0.0)
     """
-    r = _vec("r", r)
-    v = _vec("v", v)
+    r = check_vectors3("r", r)
+    v = check_vectors3("v", v)
     if r.shape != (3,) or v.shape != (3,):
         raise InputError("elements_from_state takes one state: r and v of shape (3,)")
-    mu = _mu(mu)
+    mu = check_gm(mu)
     rn, vn = np.linalg.norm(r), np.linalg.norm(v)
     h = np.cross(r, v)
     hn = np.linalg.norm(h)

@@ -30,10 +30,12 @@ from monostereo.geometry.ray_kernels import (
     cross,
     neg_solve,
     no_point,
+    n_chunks,
     photo_ray_change,
     point_system,
     ray_lever,
     ray_rhs,
+    ray_scratch,
     stacked_poses,
     store_sym,
     undistorted,
@@ -56,11 +58,8 @@ def _rigorous_cov_kernel(obs, x0, y0, fx, fy, R, S, sig2, xyz, rot_frame, ax, ay
     n, N = obs.shape[0], obs.shape[1]
     ifx = 1.0 / fx
     ify = 1.0 / fy
-    n_chunks = (N + CHUNK - 1) // CHUNK
-    for ch in numba.prange(n_chunks):
-        d = np.empty((n, 3))
-        im = np.empty(n)
-        seen = np.empty(n, dtype=np.bool_)
+    for ch in numba.prange(n_chunks(N)):
+        d, im, seen = ray_scratch(n)
         for k in range(ch * CHUNK, min(N, (ch + 1) * CHUNK)):
             ok, px, py, pz, c00, c01, c02, c11, c12, c22, idet = point_system(obs, xyz, k, x0, y0, ifx, ify,
                                                                                 R, d, im, seen)
@@ -202,11 +201,8 @@ def _pose_cov_kernel(obs, x0, y0, fx, fy, R, S, xyz, sig2, gt, gw, active, L, co
     M = L.shape[1]
     ifx = 1.0 / fx
     ify = 1.0 / fy
-    n_chunks = (N + CHUNK - 1) // CHUNK
-    for ch in numba.prange(n_chunks):
-        d = np.empty((n, 3))
-        im = np.empty(n)
-        seen = np.empty(n, dtype=np.bool_)
+    for ch in numba.prange(n_chunks(N)):
+        d, im, seen = ray_scratch(n)
         h = np.empty((K, 3))
         for k in range(ch * CHUNK, min(N, (ch + 1) * CHUNK)):
             ok, px, py, pz, c00, c01, c02, c11, c12, c22, idet = point_system(obs, xyz, k, x0, y0, ifx, ify,

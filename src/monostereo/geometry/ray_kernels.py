@@ -35,6 +35,9 @@ __all__ = [
     "KERNEL_LOCK",
     "unit_ray",
     "observed_ray",
+    "store_ray",
+    "ray_scratch",
+    "n_chunks",
     "add_projector",
     "solve_sym3",
     "adjugate",
@@ -91,6 +94,30 @@ def observed_ray(obs, i, k, x0, y0, ifx, ify, R):
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
+def store_ray(obs, i, k, x0, y0, ifx, ify, R, d, seen):
+    """observed_ray, with seen[i] set and the unit ray stored in d[i] where seen."""
+    ok, uu, vv, dx, dy, dz = observed_ray(obs, i, k, x0, y0, ifx, ify, R)
+    seen[i] = ok
+    if ok:
+        d[i, 0] = dx
+        d[i, 1] = dy
+        d[i, 2] = dz
+    return ok, uu, vv, dx, dy, dz
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def n_chunks(N):
+    """Number of parallel tasks of CHUNK points for N points."""
+    return (N + CHUNK - 1) // CHUNK
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def ray_scratch(n):
+    """One task's scratch arrays for n frames: unit rays d (n, 3), 1/|m| im (n,), seen (n,)."""
+    return np.empty((n, 3)), np.empty(n), np.empty(n, dtype=np.bool_)
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def add_projector(a00, a01, a02, a11, a12, a22, dx, dy, dz):
     """Upper a + (I - d d^T): one ray's share of the normal matrix."""
     return (a00 + (1.0 - dx * dx), a01 + (-dx * dy), a02 + (-dx * dz),
@@ -128,13 +155,9 @@ def normal_matrix(obs, k, x0, y0, ifx, ify, R, d, im, seen):
     """Unit rays d[i], 1/|m_i| im[i] and seen[i] of point k; the upper A = sum_i (I - d_i d_i^T)."""
     a00 = a01 = a02 = a11 = a12 = a22 = 0.0
     for i in range(obs.shape[0]):
-        ok, uu, vv, dx, dy, dz = observed_ray(obs, i, k, x0, y0, ifx, ify, R)
-        seen[i] = ok
+        ok, uu, vv, dx, dy, dz = store_ray(obs, i, k, x0, y0, ifx, ify, R, d, seen)
         if not ok:
             continue
-        d[i, 0] = dx
-        d[i, 1] = dy
-        d[i, 2] = dz
         im[i] = 1.0 / math.sqrt(uu * uu + vv * vv + 1.0)
         a00, a01, a02, a11, a12, a22 = add_projector(a00, a01, a02, a11, a12, a22, dx, dy, dz)
     return a00, a01, a02, a11, a12, a22

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from monostereo.errors import InputError
+from monostereo.geometry.checks import check_vector3
 from monostereo.geometry.pose import Pose
 from monostereo.geometry.rotation import opk_from_rotation, rotation_from_axis_angle
 
@@ -52,14 +53,6 @@ __all__ = [
 ]
 
 
-def _vec(name: str, value) -> np.ndarray:
-    try:
-        a = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} = {value!r} is not numeric: give 3 finite numbers") from None
-    if a.shape != (3,) or not np.all(np.isfinite(a)):
-        raise InputError(f"{name} = {value!r}: expected 3 finite numbers (x, y, z)")
-    return a
 
 
 def _angle(name: str, value) -> np.ndarray:
@@ -86,8 +79,8 @@ class SpinAxis:
     direction: np.ndarray
 
     def __post_init__(self):
-        p = _vec("axis point", self.point)
-        d = _vec("axis direction", self.direction)
+        p = check_vector3("axis point", self.point)
+        d = check_vector3("axis direction", self.direction, "any length")
         n = float(np.linalg.norm(d))
         if n == 0.0:
             raise InputError("axis direction = [0, 0, 0] has no direction: give a non-zero 3-vector")
@@ -329,7 +322,7 @@ def equivalent_pose_from_body_rotation(camera_pose: Pose, body_rotation, axis_po
     """
     if not isinstance(camera_pose, Pose):
         raise InputError(f"camera_pose must be a Pose, got {type(camera_pose).__name__}")
-    o = _vec("axis point", axis_point)
+    o = check_vector3("axis point", axis_point)
     B = np.asarray(body_rotation, dtype=float)
     if B.shape != (3, 3) or not np.all(np.isfinite(B)) or np.abs(B.T @ B - np.eye(3)).max() > 1e-9 or np.linalg.det(B) < 0:
         raise InputError(f"body_rotation must be a finite 3x3 rotation matrix, got shape {B.shape}")

@@ -48,6 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from monostereo.errors import ConvergenceError, DegenerateGeometryError, InputError
+from monostereo.geometry.checks import check_gm, check_vector3
 from monostereo.geometry.kepler import propagate_kepler
 from monostereo.geometry.rotation import rotation_from_axis_angle
 
@@ -167,16 +168,6 @@ class Tilt:
 # --------------------------------------------------------------------------------------------
 # validation helpers
 # --------------------------------------------------------------------------------------------
-def _vector(name: str, value) -> np.ndarray:
-    try:
-        a = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} = {value!r} is not numeric: give 3 finite numbers (m)") from None
-    if a.shape != (3,):
-        raise InputError(f"{name} = {value!r} has shape {a.shape}: expected 3 numbers (x, y, z)")
-    if not np.all(np.isfinite(a)):
-        raise InputError(f"{name} = {value!r} is not finite: give 3 finite numbers")
-    return a
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -200,14 +191,6 @@ def _times(times) -> np.ndarray | None:
     return t
 
 
-def _mu(mu) -> float:
-    try:
-        m = float(mu)
-    except (TypeError, ValueError):
-        raise InputError(f"mu = {mu!r} is not a number: give GM in m^3/s^2 (Moon 4.9028e12)") from None
-    if not math.isfinite(m) or m <= 0:
-        raise InputError(f"mu = {mu!r} must be a finite positive GM in m^3/s^2 (Moon 4.9028e12)")
-    return m
 
 
 def _signed_angle(a: np.ndarray, b: np.ndarray, axis: np.ndarray) -> float:
@@ -245,7 +228,7 @@ def circle_through_three_points(a, b, c) -> tuple[np.ndarray, float]:
     >>> np.round(centre, 12) + 0.0, round(r, 12)
     (array([0., 0., 0.]), 1.0)
     """
-    a, b, c = (_vector(n, v) for n, v in (("a", a), ("b", b), ("c", c)))
+    a, b, c = (check_vector3(n, v) for n, v in (("a", a), ("b", b), ("c", c)))
     u, w = a - c, b - c
     uxw = np.cross(u, w)
     den = 2.0 * float(np.dot(uxw, uxw))
@@ -338,8 +321,8 @@ def gibbs(r1, r2, r3, mu: float) -> np.ndarray:
     >>> np.round(v, 4).tolist()
     [-6.2174, -4.0122, 1.599]
     """
-    r1, r2, r3 = (_vector(n, v) for n, v in (("r1", r1), ("r2", r2), ("r3", r3)))
-    mu = _mu(mu)
+    r1, r2, r3 = (check_vector3(n, v) for n, v in (("r1", r1), ("r2", r2), ("r3", r3)))
+    mu = check_gm(mu)
     _check_coplanar_with_centre(r1, r2, r3)
     n1, n2, n3 = (float(np.linalg.norm(r)) for r in (r1, r2, r3))
     n = n1 * np.cross(r2, r3) + n2 * np.cross(r3, r1) + n3 * np.cross(r1, r2)
@@ -374,9 +357,9 @@ def herrick_gibbs(r1, r2, r3, t1: float, t2: float, t3: float, mu: float) -> np.
 
     Convention: planet-centred Cartesian frame (Vallado 2013, Algorithm 55, eq. 7-26).
     """
-    r1, r2, r3 = (_vector(n, v) for n, v in (("r1", r1), ("r2", r2), ("r3", r3)))
+    r1, r2, r3 = (check_vector3(n, v) for n, v in (("r1", r1), ("r2", r2), ("r3", r3)))
     t = _times([t1, t2, t3])
-    mu = _mu(mu)
+    mu = check_gm(mu)
     _check_coplanar_with_centre(r1, r2, r3)
     dt21, dt31, dt32 = t[1] - t[0], t[2] - t[0], t[2] - t[1]
     n1, n2, n3 = (float(np.linalg.norm(r)) for r in (r1, r2, r3))
@@ -426,8 +409,8 @@ def lambert(r1, r2, dt: float, mu: float, *, tolerance_m: float = 1e-7, max_iter
     >>> bool(abs(v[1] - R * n) < 1e-6 and abs(v[0]) < 1e-6)
     True
     """
-    r1, r2 = _vector("r1", r1), _vector("r2", r2)
-    mu = _mu(mu)
+    r1, r2 = check_vector3("r1", r1), check_vector3("r2", r2)
+    mu = check_gm(mu)
     dt = float(dt)
     if not (math.isfinite(dt) and dt > 0):
         raise InputError(f"dt = {dt!r} s: Lambert's problem needs a positive time of flight")
@@ -471,8 +454,8 @@ def conic_velocity(r0, v0, r, mu: float) -> np.ndarray:
 
     Convention: planet-centred Cartesian frame; motion in the sense of h = r0 x v0.
     """
-    r0, v0, r = _vector("r0", r0), _vector("v0", v0), _vector("r", r)
-    mu = _mu(mu)
+    r0, v0, r = check_vector3("r0", r0), check_vector3("v0", v0, "m/s"), check_vector3("r", r)
+    mu = check_gm(mu)
     h = np.cross(r0, v0)
     hn = float(np.linalg.norm(h))
     if hn == 0.0:
@@ -590,11 +573,11 @@ def tilt_from_three_points(
     >>> bool(tilt_from_three_points(*pts).alpha < 0.01)   # the parabola underestimates
     True
     """
-    s1, d, s2 = _vector("s1", s1), _vector("d", d), _vector("s2", s2)
+    s1, d, s2 = check_vector3("s1", s1), check_vector3("d", d), check_vector3("s2", s2)
     if method not in METHODS:
         raise InputError(f"method = {method!r} is unknown: choose one of {', '.join(METHODS)}")
     t = _times(times)
-    vert = None if vertical is None else _vector("vertical", vertical)
+    vert = None if vertical is None else check_vector3("vertical", vertical, "any length")
     if vert is not None and np.linalg.norm(vert) == 0.0:
         raise InputError("vertical = [0, 0, 0] has no direction: give the local up vector at S1")
     if method == "kepler":
@@ -603,10 +586,10 @@ def tilt_from_three_points(
                 "method 'kepler' needs mu (GM of the planet, m^3/s^2, e.g. Moon 4.9028e12) and "
                 "planet-centred positions; give mu, or use method='circle' or 'parabola'"
             )
-        mu = _mu(mu)
+        mu = check_gm(mu)
     omega = None
     if frame_rotation is not None:
-        omega = _vector("frame_rotation", frame_rotation)
+        omega = check_vector3("frame_rotation", frame_rotation, "rad/s")
         if method != "kepler" or t is None:
             raise InputError(
                 "frame_rotation (rad/s) is used only by method='kepler' with times: give times=[t1, tD, t2] "

@@ -19,10 +19,11 @@ import time
 import numpy as np
 
 from monostereo import Camera, Pose, intersect, project
-from monostereo.budget import PlanConfig, build_geometry, local_frames, monte_carlo, sources_from_plan
+from monostereo.budget import build_geometry, local_frames, monte_carlo
 from monostereo.budget.study import analytic_at
 from monostereo.geometry.rotation import ry
 from monostereo.geometry.trajectory import tilt_from_three_points
+from monostereo.io.plan_file import plan_from_dict
 
 TRIALS = 100_000
 PEER_TRIALS = 500
@@ -51,9 +52,9 @@ def peer(g, src, trials: int, seed: int = 0) -> np.ndarray:
 
 
 def main() -> None:
-    plan = PlanConfig()
+    plan = plan_from_dict({})  # the default plan
     g = build_geometry(plan)
-    src = sources_from_plan(plan)
+    src = plan.sources
     analytic = analytic_at(g, src, g.point).sigma_local[0, 2]
     kw = dict(d=g.d, velocities=g.velocities[[0, 2]], frame=local_frames(g.point), true_tilt=g.theta)
     monte_carlo(g.point, g.camera, g.poses, src, trials=1000, **kw)  # warm-up

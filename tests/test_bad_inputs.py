@@ -168,16 +168,17 @@ case("acc-plan-missing", ACC + ["--plan", "nosuch_plan.toml"], "nosuch_plan.toml
 case("acc-plots-file", ACC + ["--plots", "notes.txt"], "notes.txt")
 case("acc-plots-foreign", ACC + ["--plots", "sim"], "'sim'")
 for vid, text, expect in (
-        ("bool", "focal_length_mm = true\n", "focal_length_mm"),
-        ("nan", "altitude_km = nan\n", "altitude_km"),
-        ("text", "altitude_km = \"high\"\n", "altitude_km"),
-        ("unknown", "focal_mm = 100.0\n", "focal_mm"),
-        ("trials-few", "trials = 50\n", "trials"),
-        ("seed-negative", "seed = -1\n", "seed"),
-        ("syntax", "altitude_km = = 3\n", "plan_syntax.toml"),
-        ("image-bool", "image_size_px = true\n", "image_size_px"),
-        ("sigma-negative", "d_sigma_m = -0.01\n", "d_sigma_m"),
-        ("inf", "base_km = inf\n", "base_km")):
+        ("bool", "[camera]\nfocal_length_mm = true\n", "focal_length_mm"),
+        ("nan", "[orbit]\naltitude_km = nan\n", "altitude_km"),
+        ("text", "[orbit]\naltitude_km = \"high\"\n", "altitude_km"),
+        ("unknown", "[camera]\nfocal_mm = 100.0\n", "focal_mm"),
+        ("trials-few", "[study]\ntrials = 50\n", "trials"),
+        ("seed-negative", "[study]\nseed = -1\n", "seed"),
+        ("syntax", "[orbit]\naltitude_km = = 3\n", "plan_syntax.toml"),
+        ("image-bool", "[camera]\nfocal_length_mm = 100.0\npixel_pitch_um = 7.0\nimage_size_px = true\n", "image_size_px"),
+        ("sigma-negative", "[trajectory]\nd_sigma_m = -0.01\n", "d_sigma_m"),
+        ("inf", "[orbit]\nbase_km = inf\n", "base_km"),
+        ("old-flat-key", "altitude_km = 100.0\n", "'altitude_km' is now 'orbit.altitude_km'")):
     name = "plan_syntax.toml" if vid == "syntax" else f"plan_{vid}.toml"
     case(f"acc-plan-{vid}", ACC + ["--plan", name], expect, {name: text})
 

@@ -25,8 +25,9 @@ from monostereo.budget.analytic import (
     tilt_sigma,
 )
 from monostereo.budget.montecarlo import intersect_batch, monte_carlo, tilt_batch
-from monostereo.budget.plan import PlanConfig, build_geometry, load_plan, local_frames, validate_plan
-from monostereo.budget.study import analytic_at, plan_study, sources_from_plan, sweep_base, tilt_error_vs_arc
+from monostereo.budget.plan import build_geometry, local_frames
+from monostereo.budget.study import analytic_at, plan_study, sweep_base, tilt_error_vs_arc
+from monostereo.io.plan_file import PlanFile, load_plan, plan_from_dict, validate_plan_file
 from monostereo.errors import ConfigError, InputError
 from monostereo.geometry.intersection import intersect
 from monostereo.geometry.jacobians import projection_jacobians
@@ -46,12 +47,12 @@ def _arc(r, theta):
 
 @pytest.fixture(scope="module")
 def plan_geometry():
-    return build_geometry(PlanConfig())
+    return build_geometry(plan_from_dict({}))
 
 
 @pytest.fixture(scope="module")
 def sources():
-    return sources_from_plan(PlanConfig())
+    return plan_from_dict({}).sources
 
 
 # ---------------------------------------------------------------------------------------------
@@ -125,9 +126,9 @@ def test_kraus_normal_case_sigma_z_flat():
 def test_kraus_normal_case_on_the_lunar_orbit(attitude):
     """The plan's pair (Moon, H = 100 km, B = 10 km): image-only sigma_Z within 2 % of the normal
     case formula, for the parallel (inertial) and the velocity-following attitude."""
-    plan = PlanConfig(attitude=attitude)
+    plan = plan_from_dict({"attitude": {"law": attitude}})
     g = build_geometry(plan)
-    src = sources_from_plan(plan)
+    src = plan.sources
     pb = analytic_at(g, src.only("image"), g.point)
     expected = (g.altitude / g.base) * (g.altitude / g.camera.focal_length) * math.sqrt(2) * src.image
     assert pb.sigma_local[0, 2] == pytest.approx(expected, rel=0.02)
@@ -186,14 +187,14 @@ def test_spec_2_1_paper_model_error_is_236_m():
 
 def test_paper_model_error_vanishes_for_the_inertial_pair():
     """Without a tilt the paper's cosines are exact: error below 1 um."""
-    g = build_geometry(PlanConfig(attitude="inertial", grid=3))
+    g = build_geometry(plan_from_dict({"attitude": {"law": "inertial"}, "study": {"grid": 3}}))
     assert np.abs(paper_model_error(g.grid, g.camera, g.poses)).max() < 1e-6 * METRE
 
 
 def test_curve_methods_against_the_true_tilt():
     """Circle and kepler are exact on a circular orbit (1e-11 rad); the parabola follows
     theta^3 / 16 (5 % at a 1000 km arc)."""
-    data = tilt_error_vs_arc(PlanConfig(), arcs_km=[10.0, 100.0, 1000.0])
+    data = tilt_error_vs_arc(plan_from_dict({}), arcs_km=[10.0, 100.0, 1000.0])
     assert np.all(data["error_rad"]["circle"] < 1e-11) and np.all(data["error_rad"]["kepler"] < 1e-11)
     np.testing.assert_allclose(data["error_rad"]["parabola"], data["theta_rad"] ** 3 / 16, rtol=0.05)
 
@@ -243,7 +244,7 @@ def test_monte_carlo_is_reproducible_and_chunked(plan_geometry, sources):
 def test_plan_defaults_study_matches_analytic_and_monte_carlo():
     """The default plan (Moon, 100 km, f = 100 mm, 10 km base): MC (10^4) within 10 % of analytic,
     B/H = 0.1, about 6.1 s between frames; D does not dominate with 1 cm."""
-    out = plan_study(PlanConfig(), monte_carlo_trials=10_000)
+    out = plan_study(plan_from_dict({}), monte_carlo_trials=10_000)
     for key in ("sigma_alpha_rad", "sigma_x_m", "sigma_y_m", "sigma_z_m"):
         assert out["monte_carlo"][key] == pytest.approx(out[key], rel=0.10)
     assert out["geometry"]["b_over_h"] == pytest.approx(0.1, rel=1e-9)
@@ -253,9 +254,9 @@ def test_plan_defaults_study_matches_analytic_and_monte_carlo():
 
 def test_time_between_frames_gives_the_same_pair_as_its_base():
     """time_between_frames_s = theta / n and base_km = 2 r sin(theta / 2) describe the same pair (1 um)."""
-    g = build_geometry(PlanConfig(base_km=10.0, grid=1))
+    g = build_geometry(plan_from_dict({"orbit": {"base_km": 10.0}, "study": {"grid": 1}}))
     dt = g.times[2] - g.times[0]
-    h = build_geometry(PlanConfig(time_between_frames_s=float(dt), grid=1))
+    h = build_geometry(plan_from_dict({"orbit": {"time_between_frames_s": float(dt)}, "study": {"grid": 1}}))
     assert abs(h.base - g.base) < 1e-6 * METRE
 
 
@@ -304,21 +305,21 @@ def test_reconstruction_budget_rejects_stations_off_the_poses(plan_geometry):
 
 
 def test_sweep_base_sigma_z_falls_with_the_base():
-    data = sweep_base(PlanConfig(), bases_km=[2.0, 5.0, 10.0, 20.0])
+    data = sweep_base(plan_from_dict({}), bases_km=[2.0, 5.0, 10.0, 20.0])
     assert np.all(np.diff(data["sigma_z_m"]) < 0)
 
 
 def test_plan_errors_name_the_value(tmp_path):
-    with pytest.raises(ConfigError, match="unknown key 'altitude'"):
+    with pytest.raises(ConfigError, match="unknown key 'orbit.altitude'"):
         p = tmp_path / "p.toml"
-        p.write_text("altitude = 100\n")
+        p.write_text("[orbit]\naltitude = 100\n")
         load_plan(p)
     with pytest.raises(ConfigError, match="not both"):
-        validate_plan({"base_km": 5, "time_between_frames_s": 3})
-    with pytest.raises(InputError, match="base_km = 4000"):
-        build_geometry(PlanConfig(base_km=4000.0))
+        validate_plan_file({"orbit": {"base_km": 5, "time_between_frames_s": 3}})
+    with pytest.raises(InputError, match="base 4000 km: longer than"):
+        build_geometry(plan_from_dict({"orbit": {"base_km": 4000.0}}))
     with pytest.raises(ConfigError, match="--altitude-km = -1"):
-        PlanConfig().updated(labels={"altitude_km": "--altitude-km"}, altitude_km=-1.0)
+        PlanFile().updated({"orbit.altitude_km": -1.0}, labels={"orbit.altitude_km": "--altitude-km"})
     with pytest.raises(InputError, match="error source d = -1"):
         ErrorSources(d=-1)
 
@@ -344,3 +345,51 @@ def test_monte_carlo_models_the_distorted_camera_like_the_analytic_budget(plan_g
     assert np.all(np.abs(mc.mean_error) < 4 * mc.sigma_local / np.sqrt(mc.trials))
     shift_px = np.abs(project(pts, g.poses[0], cam) - project(pts, g.poses[0], cam.without_distortion())).max() / 7e-6
     assert shift_px > 3  # the lens matters here (7 um pixels)
+
+
+@pytest.mark.parametrize("flat, value, new", [
+    ("altitude_km", 120.0, "orbit.altitude_km"),
+    ("planet", "mars", "planet.name"),
+    ("attitude", "inertial", "attitude.law"),
+    ("focal_length_mm", 50.0, "camera.focal_length_mm"),
+    ("d_sigma_m", 0.1, "trajectory.d_sigma_m"),
+    ("image_sigma_px", 0.5, "errors.image_sigma_px"),
+    ("trials", 0, "study.trials"),
+])
+def test_old_flat_plan_keys_name_the_new_key(tmp_path, flat, value, new):
+    """Plan files use the [planet], [camera], [attitude] tables of scene and job files (issue 10):
+    every flat key of the old plan files is refused with a RenamedKeyError naming its new place,
+    also inside the old [plan] table."""
+    import tomli_w
+
+    from monostereo.errors import RenamedKeyError
+
+    for data in ({flat: value}, {"plan": {flat: value}}):
+        p = tmp_path / "old.toml"
+        p.write_text(tomli_w.dumps(data))
+        with pytest.raises(RenamedKeyError, match=f"'{flat}' is now '{new}'") as info:
+            load_plan(p)
+        assert info.value.old == flat and info.value.new == new
+
+
+def test_plan_file_tables_are_the_scene_and_job_models(tmp_path):
+    """The plan's [camera] is the one CameraConfig (a job's keys: image_size_px [w, h], a pitch per
+    axis), its [planet] the one PlanetConfig (planet.body is refused naming planet.name); the SI
+    plan equals the default's where the file repeats the defaults."""
+    from monostereo.errors import RenamedKeyError
+    from monostereo.io.config_models import CameraConfig, PlanetConfig
+
+    assert PlanFile.model_fields["camera"].annotation is CameraConfig
+    assert PlanFile.model_fields["planet"].annotation is PlanetConfig
+    p = tmp_path / "plan.toml"
+    p.write_text('[planet]\nname = "moon"\n[orbit]\naltitude_km = 100.0\nbase_km = 10.0\n'
+                 '[camera]\nfocal_length_mm = 100.0\npixel_pitch_um = 7.0\nimage_size_px = [4096, 4096]\n'
+                 '[attitude]\nlaw = "velocity"\n')
+    a, b = load_plan(p), plan_from_dict({})
+    assert a.camera == b.camera and a.altitude == b.altitude == 100e3 and a.base == b.base == 10e3
+    with pytest.raises(RenamedKeyError, match="'planet.body' is now 'planet.name'"):
+        plan_from_dict({"planet": {"body": "mars"}})
+    with pytest.raises(ConfigError, match="camera.pixel_pitch_um"):
+        plan_from_dict({"camera": {"focal_length_mm": 50.0, "image_size_px": [100, 100]}})
+    with pytest.raises(ConfigError, match="attitude.mount_opk_deg"):
+        plan_from_dict({"attitude": {"law": "nadir", "mount_opk_deg": [0, 1, 0]}})

@@ -10,8 +10,8 @@ import json
 import pytest
 from typer.testing import CliRunner
 
-from monostereo.budget.plan import PlanConfig
 from monostereo.budget.study import plan_study
+from monostereo.io.plan_file import plan_from_dict
 from monostereo.cli.main import app
 from monostereo.report.accuracy_plots import PLOT_NAMES
 
@@ -25,7 +25,7 @@ def test_accuracy_json_keys_and_values():
     res = runner.invoke(app, ["accuracy", "--trials", "2000", "--seed", "3", "--json"])
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout)
-    lib = plan_study(PlanConfig(trials=2000, seed=3))
+    lib = plan_study(plan_from_dict({"study": {"trials": 2000, "seed": 3}}))
     for key in KEYS:
         assert key in out and key in out["monte_carlo"]
         assert out[key] == pytest.approx(lib[key], rel=1e-12)
@@ -38,12 +38,12 @@ def test_accuracy_json_keys_and_values():
 def test_accuracy_flags_override_the_plan_file(tmp_path):
     """A plan TOML sets H = 50 km and D sigma 0.2 m; --altitude-km 80 overrides H, D sigma stays."""
     plan = tmp_path / "plan.toml"
-    plan.write_text('planet = "moon"\naltitude_km = 50.0\nd_sigma_m = 0.2\nbase_km = 8.0\n')
+    plan.write_text('[planet]\nname = "moon"\n[orbit]\naltitude_km = 50.0\nbase_km = 8.0\n[trajectory]\nd_sigma_m = 0.2\n')
     res = runner.invoke(app, ["accuracy", "--plan", str(plan), "--altitude-km", "80", "--trials", "0", "--json"])
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout)
     assert out["geometry"]["altitude_m"] == pytest.approx(80e3)
-    assert out["plan"]["d_sigma_m"] == 0.2 and out["geometry"]["base_m"] == pytest.approx(8e3)
+    assert out["plan"]["sources"]["d"] == 0.2 and out["geometry"]["base_m"] == pytest.approx(8e3)
     assert out["monte_carlo"] is None
     assert out["dominant_source"] == "d"  # 20 cm on D dominates the height
 
@@ -77,7 +77,7 @@ def test_accuracy_table_and_plots(tmp_path):
         (["--planet", "pluto"], "pluto"),
         (["--trials", "5"], "--trials = 5"),
         (["--trials", "1.5"], "--trials = '1.5'"),
-        (["--base-km", "5000"], "base_km = 5000"),
+        (["--base-km", "5000"], "base 5000 km"),
         (["--base-km", "5", "--time-s", "3"], "--base-km = 5 and --time-s = 3"),
         (["--image-sigma-px", "-1"], "--image-sigma-px = -1"),
         (["--plan", "no-such-plan.toml"], "no-such-plan.toml"),
@@ -92,10 +92,10 @@ def test_accuracy_bad_flags_are_one_line_exit_2(args, needle):
 
 def test_accuracy_unknown_plan_key_is_one_line_exit_2(tmp_path):
     plan = tmp_path / "bad.toml"
-    plan.write_text("altitude = 100\n")
+    plan.write_text("[orbit]\naltitude = 100\n")
     res = runner.invoke(app, ["accuracy", "--plan", str(plan), "--trials", "0"])
     assert res.exit_code == 2
-    assert res.stderr.strip().count("\n") == 0 and "unknown key 'altitude'" in res.stderr
+    assert res.stderr.strip().count("\n") == 0 and "unknown key 'orbit.altitude'" in res.stderr
 
 
 def test_accuracy_without_errors_gives_zero_sigmas_and_no_warning():

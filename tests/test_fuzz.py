@@ -61,8 +61,9 @@ def base(tmp_path_factory):
         "root": root,
         "job": tomllib.loads((root / "job.toml").read_text()),
         "scene": tomllib.loads(default_scene_toml(size=64)),
-        "plan": {"planet": "moon", "altitude_km": 100.0, "focal_length_mm": 100.0, "pixel_pitch_um": 7.0,
-                 "image_size_px": 4096, "base_km": 10.0, "d_sigma_m": 0.01, "trials": 0, "seed": 0},
+        "plan": {"planet": {"name": "moon"}, "orbit": {"altitude_km": 100.0, "base_km": 10.0},
+                 "camera": {"focal_length_mm": 100.0, "pixel_pitch_um": 7.0, "image_size_px": [4096, 4096]},
+                 "trajectory": {"d_sigma_m": 0.01}, "study": {"trials": 0, "seed": 0}},
         "manifest": json.loads((root / "sim" / "manifest.json").read_text()),
         "ephemeris": (root / "eph_ephemeris.csv").read_text(),
         "observations": "point_id,frame,x_mm,y_mm\np1,S1,1.0,0.5\np1,S2,-2.0,0.5\np2,S1,-2.0,1.0\np2,S2,-4.0,1.0\n",
@@ -252,7 +253,7 @@ def test_fuzz_scene_arbitrary_changes_load_or_are_refused(base, data):
 
 
 def _load_plan_text(base, raw: bytes):
-    from monostereo.budget.plan import load_plan
+    from monostereo.io.plan_file import load_plan
 
     p = base["root"] / "fuzz_plan.toml"
     p.write_bytes(raw)

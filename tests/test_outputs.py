@@ -233,15 +233,17 @@ def test_a_truncated_or_flipped_png_is_refused_at_load(tmp_path):
 
 def test_strict_models_refuse_bool_as_number_and_number_as_bool():
     """Issue 11 item 9: focal_length_mm = true became f = 1 mm."""
-    from monostereo.budget.plan import PlanConfig
     from monostereo.io.jobfile import CameraConfig
+    from monostereo.io.plan_file import PlanStudyConfig
     from pydantic import ValidationError
 
     for bad in ({"focal_length_mm": True}, {"focal_length_mm": float("nan")}, {"focal_length_mm": float("inf")}):
         with pytest.raises(ValidationError):
             CameraConfig(**bad)
     with pytest.raises(ValidationError):
-        PlanConfig(seed=-1)
-    assert PlanConfig(trials=0).trials == 0
+        PlanStudyConfig(seed=-1)
+    assert PlanStudyConfig(trials=0).trials == 0
     with pytest.raises(ValidationError):
-        PlanConfig(trials=50)
+        PlanStudyConfig(trials=50)
+    with pytest.raises(ValidationError):
+        PlanStudyConfig(trials=True)

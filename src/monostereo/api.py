@@ -15,10 +15,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from monostereo.errors import InputError
-from monostereo.budget.plan import PlanConfig, load_plan, validate_plan
+from monostereo.budget.plan import Plan
 from monostereo.budget.study import plan_study
 from monostereo.geometry.intersection import intersect
 from monostereo.geometry.trajectory import tilt_from_three_points
+from monostereo.io.plan_file import PlanFile, load_plan_file, plan_from_file
 from monostereo.pipeline.reconstruct import ReconstructionResult
 from monostereo.pipeline.reconstruct import reconstruct as _reconstruct
 from monostereo.pipeline.simulate import Manifest, run_scene, simulate_default
@@ -77,19 +78,27 @@ class BudgetStudy:
     details: dict = field(repr=False)
 
 
-def accuracy(plan: str | os.PathLike | PlanConfig | None = None, *, trials: int | None = None, **keys) -> BudgetStudy:
-    """The error budget before launch: a plan file, a :class:`PlanConfig`, or plan keys.
+def accuracy(plan: str | os.PathLike | Plan | None = None, *, trials: int | None = None, **tables) -> BudgetStudy:
+    """The error budget before launch: a plan file, a :class:`~monostereo.budget.plan.Plan` (SI), or plan tables.
 
-    ``keys`` are the plan's own (``altitude_km=120``, ``d_sigma_m=0.02``, ...; see
-    ``monostereo accuracy --help``); they override the file's. ``trials`` overrides the plan's
-    Monte Carlo trials (0 skips it).
+    ``tables`` are the plan file's tables as dicts (``orbit={"altitude_km": 120}``,
+    ``trajectory={"d_sigma_m": 0.02}``, ...; docs/budget.md); they override the file's keys.
+    ``trials`` overrides the plan's Monte Carlo trials (0 skips it).
     """
-    if plan is None:
-        cfg = validate_plan(keys, source="ms.accuracy")
+    if isinstance(plan, Plan):
+        if tables:
+            raise InputError("ms.accuracy: give plan tables with a plan file or alone, not with a Plan "
+                             "(change a Plan with plan.with_(...))")
+        cfg = plan
     else:
-        cfg = plan if isinstance(plan, PlanConfig) else load_plan(Path(plan))
-        if keys:
-            cfg = validate_plan({**cfg.model_dump(), **keys}, source="ms.accuracy")
+        model = PlanFile() if plan is None else load_plan_file(Path(plan))
+        changes = {}
+        for table, keys in tables.items():
+            if not isinstance(keys, dict):
+                raise InputError(f"ms.accuracy: {table}={keys!r}: give a plan table as a dict, e.g. "
+                                 "orbit={'altitude_km': 120}")
+            changes.update({f"{table}.{k}": v for k, v in keys.items()})
+        cfg = plan_from_file(model.updated(changes, source="ms.accuracy") if changes else model)
     study = plan_study(cfg, monte_carlo_trials=trials)
     return BudgetStudy(
         sigma_alpha_rad=float(study["sigma_alpha_rad"]),

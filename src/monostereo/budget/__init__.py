@@ -3,7 +3,8 @@
 Modules: :mod:`~monostereo.budget.analytic` (sigmas of the tilt and covariances of points, per
 source; the paper model's and the curve methods' systematic errors;
 :func:`reconstruction_budget`), :mod:`~monostereo.budget.montecarlo` (the same by simulation),
-:mod:`~monostereo.budget.plan` (the plan file and its geometry) and
+:mod:`~monostereo.budget.plan` (a plan in SI units and its geometry; plan files are read by
+:mod:`monostereo.io.plan_file`) and
 :mod:`~monostereo.budget.study` (:func:`plan_study` and the sweeps behind the plots).
 
 Convention: SI units; ``R_object_from_camera = Rx(omega) Ry(phi) Rz(kappa)``; a tilt error
@@ -26,8 +27,8 @@ from monostereo.budget.analytic import (
 )
 from monostereo.budget.readings import TiltChoice, TiltReading, check_positions, choose_tilt, tilt_readings
 from monostereo.budget.montecarlo import MonteCarloResult, intersect_batch, monte_carlo, tilt_batch
-from monostereo.budget.plan import PlanConfig, PlanGeometry, build_geometry, load_plan, local_frames
-from monostereo.budget.study import plan_study, plot_data, sources_from_plan
+from monostereo.budget.plan import Plan, PlanGeometry, build_geometry, local_frames
+from monostereo.budget.study import plan_study, plot_data
 
 __all__ = [
     "SOURCES",
@@ -36,7 +37,7 @@ __all__ = [
     "PointBudget",
     "ReconstructionBudget",
     "MonteCarloResult",
-    "PlanConfig",
+    "Plan",
     "PlanGeometry",
     "tilt_gradient",
     "tilt_sigma",
@@ -49,11 +50,9 @@ __all__ = [
     "tilt_batch",
     "intersect_batch",
     "build_geometry",
-    "load_plan",
     "local_frames",
     "plan_study",
     "plot_data",
-    "sources_from_plan",
     "TiltChoice",
     "TiltReading",
     "check_positions",

@@ -1,4 +1,4 @@
-"""The planning study: a validated plan (pydantic) and the geometry it describes.
+"""The planning study: a plan (SI) and the geometry it describes.
 
 A plan is what a mission engineer knows before launch: the body, the orbit altitude, the
 camera (focal length, pixel pitch, image size), the base between two frames (or the time
@@ -26,23 +26,18 @@ kappa = 0): a positive tilt psi2 - psi1 turns +X towards -Z as docs/conventions.
 from __future__ import annotations
 
 import math
-import tomllib
-from dataclasses import dataclass
-from pathlib import Path
-from typing import Literal
+from dataclasses import dataclass, replace
 
 import numpy as np
-from pydantic import ConfigDict, Field, ValidationError, model_validator
 
-from monostereo.strict import StrictModel
-
-from monostereo.errors import ConfigError, DegenerateGeometryError, InputError
+from monostereo.budget.analytic import ErrorSources
+from monostereo.errors import DegenerateGeometryError, InputError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose, project
 from monostereo.geometry.rotation import ry
-from monostereo.units import KILOMETRE, MICROMETRE, MILLIMETRE
+from monostereo.units import KILOMETRE
 
-__all__ = ["PlanConfig", "PlanGeometry", "build_geometry", "load_plan", "local_frames", "ATTITUDE_LAWS", "METHODS"]
+__all__ = ["Plan", "PlanGeometry", "build_geometry", "local_frames", "ATTITUDE_LAWS", "METHODS"]
 
 #: Attitude laws a plan may use.
 ATTITUDE_LAWS = ("velocity", "nadir", "inertial")
@@ -50,122 +45,94 @@ ATTITUDE_LAWS = ("velocity", "nadir", "inertial")
 METHODS = ("parabola", "circle", "kepler")
 
 
-class PlanConfig(StrictModel):
-    """A planning study (units in the key names; defaults: a lunar mapping camera).
+@dataclass(frozen=True)
+class Plan:
+    """A planning study in SI units: what :func:`build_geometry` and
+    :func:`~monostereo.budget.study.plan_study` take.
 
-    Defaults and why
-    ----------------
-    * ``altitude_km = 100``: the mapping orbit of SELENE/Kaguya and Chandrayaan-2.
-    * ``focal_length_mm = 100``, ``pixel_pitch_um = 7``, ``image_size_px = 4096``: a
-      28.7 mm square frame, 16.3 deg field of view, 28.7 km footprint and 7 m ground
-      sample distance at 100 km. (A 500 mm lens gives 1.4 m pixels but a 5.7 km frame:
-      60 % overlap then allows only B/H = 0.023, and since sigma_Z ~ sqrt(2) H sigma_px /
-      (q N) for an overlap fraction 1 - q, the height error in metres is the same; the
-      shorter lens keeps B/H = 0.1 and a 10 km base, the chord of paper §2.6.)
-    * ``base_km = 10``: 65 % overlap, B/H = 0.1, about 6 s between frames.
-    * ``d_sigma_m = s1_sigma_m = s2_sigma_m = 0.01``: 1 cm per axis, the relative
-      accuracy an inertial unit keeps over a few seconds (paper §2.6's example).
-    * ``timing_sigma_s = 1e-5``: 10 us exposure time tags (1.6 cm along track at 1.6 km/s).
-    * ``focal_sigma_um = 2`` (2e-5 of f, a stellar in-flight calibration),
-      ``principal_point_sigma_um = 1`` (0.14 px), ``image_sigma_px = 0.3`` (image matching).
-    * ``trials = 100000`` Monte Carlo trials, ``seed = 0``, ``grid = 9`` points per side of
-      the overlap grid.
+    A plan file (``[planet]``, ``[orbit]``, ``[camera]``, ``[attitude]``, ``[trajectory]``,
+    ``[errors]``, ``[study]``; units in the key names) is read into one by
+    :func:`monostereo.io.plan_file.load_plan`, which also holds the defaults and why.
+
+    Attributes
+    ----------
+    body : monostereo.planet.Body
+    altitude : float
+        Orbit altitude H over the body's mean sphere (m).
+    camera : Camera
+        The frame camera (with its pixel grid).
+    base, time_between_frames : float or None
+        Exactly one: the chord |S2 - S1| (m) or the time between the frames (s).
+    attitude : {"velocity", "nadir", "inertial"}
+    method : {"auto", "parabola", "circle", "kepler"}
+        The tilt curve (``"auto"``: the most precise reading for the plan's sigmas).
+    sources : ErrorSources
+        One-sigma errors of every input (SI).
+    trials : int
+        Monte Carlo trials (0 = analytic only, else >= 100).
+    seed : int
+        Seed of the Monte Carlo.
+    grid : int
+        Points per side of the overlap grid (1..101).
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    body: object
+    altitude: float
+    camera: Camera
+    base: float | None
+    time_between_frames: float | None
+    attitude: str
+    method: str
+    sources: ErrorSources
+    trials: int
+    seed: int
+    grid: int
 
-    planet: str = "moon"
-    altitude_km: float = Field(100.0, gt=0)
-    focal_length_mm: float = Field(100.0, gt=0)
-    pixel_pitch_um: float = Field(7.0, gt=0)
-    image_size_px: int = Field(4096, ge=16)
-    base_km: float | None = Field(None, gt=0)
-    time_between_frames_s: float | None = Field(None, gt=0)
-    attitude: Literal["velocity", "nadir", "inertial"] = "velocity"
-    method: Literal["auto", "parabola", "circle", "kepler"] = "auto"
-    d_sigma_m: float = Field(0.01, ge=0)
-    s1_sigma_m: float = Field(0.01, ge=0)
-    s2_sigma_m: float = Field(0.01, ge=0)
-    timing_sigma_s: float = Field(1e-5, ge=0)
-    focal_sigma_um: float = Field(2.0, ge=0)
-    principal_point_sigma_um: float = Field(1.0, ge=0)
-    image_sigma_px: float = Field(0.3, ge=0)
-    trials: int = Field(100_000, ge=0, le=10_000_000)  # 0 = analytic only; else >= 100 (checked below)
-    seed: int = Field(0, ge=0)
-    grid: int = Field(9, ge=1, le=101)
+    def __post_init__(self):
+        if (self.base is None) == (self.time_between_frames is None):
+            raise InputError(f"base = {self.base!r} m, time_between_frames = {self.time_between_frames!r} s: "
+                             "give exactly one of them")
+        for name in ("altitude", "base", "time_between_frames"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and v > 0):
+                raise InputError(f"{name} = {v!r}: give a finite positive value (SI)")
+        if self.attitude not in ATTITUDE_LAWS:
+            raise InputError(f"attitude = {self.attitude!r}: choose one of {', '.join(ATTITUDE_LAWS)}")
+        if self.method not in ("auto",) + METHODS:
+            raise InputError(f"method = {self.method!r}: choose auto or one of {', '.join(METHODS)}")
+        if not isinstance(self.sources, ErrorSources):
+            raise InputError(f"sources is a {type(self.sources).__name__}: give an ErrorSources")
+        if not (self.trials == 0 or 100 <= self.trials <= 10_000_000):
+            raise InputError(f"trials = {self.trials}: give 0 (analytic only) or 100 to 10000000 trials")
+        if not 1 <= self.grid <= 101:
+            raise InputError(f"grid = {self.grid}: give 1 to 101 points per side")
 
-    @model_validator(mode="after")
-    def _one_base(self):
-        if 0 < self.trials < 100:
-            raise ValueError(f"trials = {self.trials}: give 0 (analytic only) or at least 100 trials")
-        if self.base_km is not None and self.time_between_frames_s is not None:
-            raise ValueError(
-                f"give base_km ({self.base_km}) or time_between_frames_s ({self.time_between_frames_s}), not both"
-            )
-        return self
+    def with_(self, **changes) -> "Plan":
+        """A copy with some fields changed; giving ``base`` clears ``time_between_frames`` and vice versa."""
+        if changes.get("base") is not None:
+            changes.setdefault("time_between_frames", None)
+        if changes.get("time_between_frames") is not None:
+            changes.setdefault("base", None)
+        return replace(self, **changes)
 
-    @property
-    def effective_base_km(self) -> float | None:
-        """``base_km``, or the default 10 km when neither base nor time is given."""
-        if self.base_km is None and self.time_between_frames_s is None:
-            return 10.0
-        return self.base_km
-
-    def updated(self, labels: dict | None = None, **changes) -> "PlanConfig":
-        """A copy with ``changes`` applied and validated (None values are ignored).
-
-        Giving ``base_km`` clears ``time_between_frames_s`` and vice versa. ``labels`` maps
-        keys to the names shown in error messages (the CLI's flags).
-        """
-        changes = {k: v for k, v in changes.items() if v is not None}
-        data = self.model_dump()
-        if "base_km" in changes:
-            data["time_between_frames_s"] = None
-        if "time_between_frames_s" in changes:
-            data["base_km"] = None
-        data.update(changes)
-        return validate_plan(data, source="options", labels=labels)
-
-
-def validate_plan(data: dict, *, source: str = "plan", labels: dict | None = None) -> PlanConfig:
-    """``PlanConfig`` from a dict; pydantic errors become one-line :class:`ConfigError`.
-
-    ``labels`` maps keys to the names used in the message (e.g. ``--altitude-km``).
-    """
-    try:
-        return PlanConfig.model_validate(data)
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        key = ".".join(str(p) for p in err["loc"]) or "plan"
-        value = err.get("input")
-        if labels and key in labels:
-            key = labels[key]
-        if not err["loc"]:  # a model-level check: its message names the values
-            raise ConfigError(f"{source}: {err['msg'].removeprefix('Value error, ')}") from None
-        if err["type"] == "extra_forbidden":
-            known = ", ".join(PlanConfig.model_fields)
-            raise ConfigError(f"{source}: unknown key {key!r}: the plan keys are {known}") from None
-        raise ConfigError(f"{source}: {key} = {value!r}: {err['msg']}") from None
-
-
-def load_plan(path: str | Path) -> PlanConfig:
-    """Read a plan TOML file (flat keys of :class:`PlanConfig`; a ``[plan]`` table also works)."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"plan file {str(path)!r} not found: check the path") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"plan file {str(path)!r} is not UTF-8 text: save it as UTF-8") from None
-    except IsADirectoryError:
-        raise ConfigError(f"plan file {str(path)!r} is a folder: give the plan's .toml file") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"plan file {str(path)!r} is not valid TOML: {exc}") from None
-    if set(data) == {"plan"} and isinstance(data["plan"], dict):
-        data = data["plan"]
-    return validate_plan(data, source=str(path))
+    def summary(self) -> dict:
+        """JSON-ready: the plan in SI units (``sources`` in m and s)."""
+        cam = self.camera
+        return {
+            "planet": self.body.name,
+            "altitude_m": self.altitude,
+            "focal_length_m": cam.focal_length,
+            "pixel_pitch_m": cam.pitch_m,
+            "image_size_px": list(cam.image_size),
+            "base_m": self.base,
+            "time_between_frames_s": self.time_between_frames,
+            "attitude": self.attitude,
+            "method": self.method,
+            "sources": self.sources.as_dict(),
+            "trials": self.trials,
+            "seed": self.seed,
+            "grid": self.grid,
+        }
 
 
 @dataclass(frozen=True)
@@ -240,12 +207,6 @@ class PlanGeometry:
         return float(self.body.gm_m3_s2)
 
 
-def _get_body(name: str):
-    from monostereo.planet import get_body
-
-    return get_body(name)
-
-
 def _surface(radius: float, along, cross) -> np.ndarray:
     """Surface points at along-track angle ``along`` and cross-track angle ``cross`` (rad)."""
     a, b = np.asarray(along, float), np.asarray(cross, float)
@@ -278,7 +239,7 @@ def local_frames(points) -> np.ndarray:
     return np.stack([along, cross, up], axis=-2)
 
 
-def build_geometry(plan: PlanConfig) -> PlanGeometry:
+def build_geometry(plan: Plan) -> PlanGeometry:
     """The stereo pair of ``plan`` (see the module docstring).
 
     Raises
@@ -289,21 +250,20 @@ def build_geometry(plan: PlanConfig) -> PlanGeometry:
     Convention: planet-centred object frame, orbit in XZ, motion along +X at the middle
     station, ``R_object_from_camera = Ry(psi)`` under the velocity law.
     """
-    body = _get_body(plan.planet)
+    body = plan.body
     radius = float(body.mean_radius_m)
-    r = radius + plan.altitude_km * KILOMETRE
+    r = radius + plan.altitude
     n = math.sqrt(body.gm_m3_s2 / r**3)
-    base_km = plan.effective_base_km
-    if base_km is not None:
-        base = base_km * KILOMETRE
+    if plan.base is not None:
+        base = plan.base
         if base >= 2 * r:
-            raise InputError(f"base_km = {base_km}: longer than the orbit's diameter {2 * r / KILOMETRE:.1f} km")
+            raise InputError(f"base {base / KILOMETRE:g} km: longer than the orbit's diameter {2 * r / KILOMETRE:.1f} km")
         theta = 2 * math.asin(base / (2 * r))
     else:
-        theta = n * plan.time_between_frames_s
+        theta = n * plan.time_between_frames
         if theta >= math.pi:
             raise InputError(
-                f"time_between_frames_s = {plan.time_between_frames_s}: the stations are more than half an "
+                f"time between the frames {plan.time_between_frames:g} s: the stations are more than half an "
                 f"orbit apart (period {2 * math.pi / n:.0f} s); use a shorter time"
             )
         base = 2 * r * math.sin(theta / 2)
@@ -311,8 +271,7 @@ def build_geometry(plan: PlanConfig) -> PlanGeometry:
     psi = np.array([-theta / 2, 0.0, theta / 2])
     positions = r * np.stack([np.sin(psi), np.zeros(3), np.cos(psi)], axis=-1)
     velocities = r * n * np.stack([np.cos(psi), np.zeros(3), -np.sin(psi)], axis=-1)
-    size = plan.image_size_px
-    camera = Camera(plan.focal_length_mm * MILLIMETRE, pixel_pitch=plan.pixel_pitch_um * MICROMETRE, image_size=(size, size))
+    camera = plan.camera
     if plan.attitude == "inertial":
         rotations = (ry(0.0), ry(0.0))
         tilt = 0.0
@@ -324,11 +283,12 @@ def build_geometry(plan: PlanConfig) -> PlanGeometry:
     if not _inside(point[None], poses, camera)[0]:
         raise InputError(
             f"base {base / KILOMETRE:.3f} km: the point under the middle of the base is outside a frame "
-            f"(footprint about {2 * camera.frame_half_size[0] * plan.altitude_km / camera.focal_length:.1f} km); "
+            f"(footprint about {2 * camera.frame_half_size[0] * plan.altitude / camera.focal_length / KILOMETRE:.1f} km); "
             "shorten the base or the focal length"
         )
     # overlap extent along the two axes, then a regular grid inside it
-    span = 4 * camera.frame_half_size[0] / camera.focal_length * plan.altitude_km * KILOMETRE / radius
+    # (in the order of the original km form: the probe, and so the grid, to the last bit)
+    span = 4 * camera.frame_half_size[0] / camera.focal_length * (plan.altitude / KILOMETRE) * KILOMETRE / radius
     probe = np.linspace(-span, span, 2001)
     along_ok = probe[_inside(_surface(radius, probe, 0 * probe), poses, camera)]
     cross_ok = probe[_inside(_surface(radius, 0 * probe, probe), poses, camera)]
@@ -353,8 +313,8 @@ def build_geometry(plan: PlanConfig) -> PlanGeometry:
         # Carlo draws D without times (budget.montecarlo.tilt_batch), so the curves through D compete
         from monostereo.budget.readings import choose_tilt
 
-        method = choose_tilt(positions[0], positions[1], positions[2], sigma_s1=plan.s1_sigma_m, sigma_d=plan.d_sigma_m,
-                             sigma_s2=plan.s2_sigma_m).method
+        method = choose_tilt(positions[0], positions[1], positions[2], sigma_s1=plan.sources.s1, sigma_d=plan.sources.d,
+                             sigma_s2=plan.sources.s2).method
     return PlanGeometry(
         body=body, radius=radius, orbit_radius=r, mean_motion=n, theta=theta, base=base,
         times=np.array([-dt / 2, 0.0, dt / 2]), s1=positions[0], d=positions[1], s2=positions[2],

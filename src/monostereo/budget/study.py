@@ -1,6 +1,6 @@
 """The planning study: analytic budget, Monte Carlo check and the sweeps behind the plots.
 
-:func:`plan_study` answers, for one :class:`~monostereo.budget.plan.PlanConfig`: how precise
+:func:`plan_study` answers, for one :class:`~monostereo.budget.plan.Plan`: how precise
 are the tilt and the point under the middle of the base (analytic, confirmed by Monte
 Carlo), which source dominates, what D sigma would halve the height error, how far off the
 paper's model and the curve methods are. The ``sweep_*`` functions vary one input for the
@@ -28,13 +28,12 @@ from monostereo.budget.analytic import (
     tilt_method_bias,
 )
 from monostereo.budget.montecarlo import monte_carlo
-from monostereo.budget.plan import METHODS, PlanConfig, PlanGeometry, build_geometry, local_frames
+from monostereo.budget.plan import METHODS, Plan, PlanGeometry, build_geometry, local_frames
 from monostereo.errors import InputError
 from monostereo.geometry.trajectory import tilt_from_three_points
-from monostereo.units import KILOMETRE, MICROMETRE
+from monostereo.units import KILOMETRE
 
 __all__ = [
-    "sources_from_plan",
     "analytic_at",
     "plan_study",
     "sweep_base",
@@ -44,19 +43,6 @@ __all__ = [
     "overlap_map",
     "plot_data",
 ]
-
-
-def sources_from_plan(plan: PlanConfig) -> ErrorSources:
-    """The plan's one-sigma errors in SI units (pixels converted with the pixel pitch)."""
-    return ErrorSources(
-        image=plan.image_sigma_px * plan.pixel_pitch_um * MICROMETRE,
-        s1=plan.s1_sigma_m,
-        d=plan.d_sigma_m,
-        s2=plan.s2_sigma_m,
-        timing=plan.timing_sigma_s,
-        focal_length=plan.focal_sigma_um * MICROMETRE,
-        principal_point=plan.principal_point_sigma_um * MICROMETRE,
-    )
 
 
 def _coupled(geometry: PlanGeometry) -> bool:
@@ -76,7 +62,7 @@ def analytic_at(geometry: PlanGeometry, sources: ErrorSources, points=None):
 
 
 def plan_study(
-    plan: PlanConfig,
+    plan: Plan,
     *,
     monte_carlo_trials: int | None = None,
     progress: Callable[[int, int], None] | None = None,
@@ -85,7 +71,8 @@ def plan_study(
 
     Parameters
     ----------
-    plan : PlanConfig
+    plan : Plan
+        In SI units (:func:`monostereo.io.plan_file.load_plan` reads one from a plan file).
     monte_carlo_trials : int, optional
         Overrides ``plan.trials``; 0 skips the Monte Carlo.
     progress : callable, optional
@@ -102,7 +89,7 @@ def plan_study(
     """
     t0 = time.perf_counter()
     geometry = build_geometry(plan)
-    sources = sources_from_plan(plan)
+    sources = plan.sources
     pb = analytic_at(geometry, sources)
     sig = pb.sigma_local
     by = pb.sigma_local_by_source()
@@ -156,7 +143,7 @@ def plan_study(
             "overlap_fraction": max(0.0, 1 - B / footprint),
             "speed_m_s": float(np.linalg.norm(geometry.velocities[1])),
         },
-        "plan": plan.model_dump(),
+        "plan": plan.summary(),
     }
     trials = plan.trials if monte_carlo_trials is None else int(monte_carlo_trials)
     if trials:
@@ -192,13 +179,13 @@ def plan_study(
 # --------------------------------------------------------------------------------------------
 # sweeps for the plots (analytic; cheap)
 # --------------------------------------------------------------------------------------------
-def _max_base_km(plan: PlanConfig) -> float:
+def _max_base_km(plan: Plan) -> float:
     """The longest base (km) whose middle point is still in both frames (about the footprint)."""
-    cam_half = plan.image_size_px * plan.pixel_pitch_um * MICROMETRE / 2
-    return 2 * plan.altitude_km * cam_half / (plan.focal_length_mm * 1e-3) * 0.95
+    cam_half = plan.camera.frame_half_size[0]
+    return 2 * plan.altitude * cam_half / plan.camera.focal_length * 0.95 / KILOMETRE
 
 
-def sweep_base(plan: PlanConfig, bases_km=None) -> dict:
+def sweep_base(plan: Plan, bases_km=None) -> dict:
     """sigma_Z and sigma_XY (m) at the middle point against the base (km).
 
     Default bases: 40 values from 2 % to 95 % of the footprint (the longest base whose
@@ -208,11 +195,11 @@ def sweep_base(plan: PlanConfig, bases_km=None) -> dict:
         top = _max_base_km(plan)
         bases_km = np.linspace(0.02 * top, top, 40)
     bases_km = np.asarray(bases_km, dtype=float)
-    sources = sources_from_plan(plan)
+    sources = plan.sources
     z, xy, zsrc = [], [], {k: [] for k in SOURCES}
     normal = []
     for b in bases_km:
-        g = build_geometry(plan.updated(base_km=float(b), grid=1))
+        g = build_geometry(plan.with_(base=float(b) * KILOMETRE, grid=1))
         pb = analytic_at(g, sources, g.point)
         z.append(pb.sigma_local[0, 2])
         xy.append(pb.sigma_xy[0])
@@ -224,11 +211,11 @@ def sweep_base(plan: PlanConfig, bases_km=None) -> dict:
             "normal_case_sigma_z_m": np.array(normal), "plan_base_km": _plan_base_km(plan)}
 
 
-def _plan_base_km(plan: PlanConfig) -> float:
-    return build_geometry(plan.updated(grid=1)).base / KILOMETRE
+def _plan_base_km(plan: Plan) -> float:
+    return build_geometry(plan.with_(grid=1)).base / KILOMETRE
 
 
-def sweep_d_sigma(plan: PlanConfig, d_sigmas_m=None) -> dict:
+def sweep_d_sigma(plan: Plan, d_sigmas_m=None) -> dict:
     """sigma_Z, sigma_XY (m) at the middle point and sigma_alpha (rad) against D's sigma (m).
 
     Default: 41 values from 0.1 mm to 10 m (log-spaced).
@@ -236,8 +223,8 @@ def sweep_d_sigma(plan: PlanConfig, d_sigmas_m=None) -> dict:
     d_sigmas_m = np.logspace(-4, 1, 41) if d_sigmas_m is None else np.asarray(d_sigmas_m, dtype=float)
     if np.any(d_sigmas_m < 0):
         raise InputError(f"D sigmas {d_sigmas_m.tolist()}: give values >= 0 in metres")
-    g = build_geometry(plan.updated(grid=1))
-    base_sources = sources_from_plan(plan)
+    g = build_geometry(plan.with_(grid=1))
+    base_sources = plan.sources
     z, xy, a = [], [], []
     for s in d_sigmas_m:
         pb = analytic_at(g, base_sources.with_(d=float(s)), g.point)
@@ -245,39 +232,39 @@ def sweep_d_sigma(plan: PlanConfig, d_sigmas_m=None) -> dict:
         xy.append(pb.sigma_xy[0])
         a.append(pb.tilt.sigma if pb.tilt is not None else 0.0)
     return {"d_sigma_m": d_sigmas_m, "sigma_z_m": np.array(z), "sigma_xy_m": np.array(xy),
-            "sigma_alpha_rad": np.array(a), "plan_d_sigma_m": plan.d_sigma_m}
+            "sigma_alpha_rad": np.array(a), "plan_d_sigma_m": plan.sources.d}
 
 
-def paper_error_vs_tilt(plan: PlanConfig, tilts_rad=None) -> dict:
+def paper_error_vs_tilt(plan: Plan, tilts_rad=None) -> dict:
     """The paper model's error (m) against the tilt between the frames (rad).
 
     The tilt is varied through the base on the plan's orbit (velocity attitude), up to the
     longest base the frames allow; for each, the error at the middle point and the largest
     over a 5 x 5 grid of the overlap.
     """
-    r = (build_geometry(plan.updated(grid=1))).orbit_radius
+    r = (build_geometry(plan.with_(grid=1))).orbit_radius
     top = 2 * math.asin(min(1.0, _max_base_km(plan) * KILOMETRE / (2 * r)))
     tilts_rad = np.geomspace(top / 300, top, 30) if tilts_rad is None else np.asarray(tilts_rad, dtype=float)
     mid, worst, mid_z = [], [], []
     for th in tilts_rad:
         base_km = 2 * r * math.sin(th / 2) / KILOMETRE
-        g = build_geometry(plan.updated(base_km=base_km, grid=5, attitude="velocity"))
+        g = build_geometry(plan.with_(base=base_km * KILOMETRE, grid=5, attitude="velocity"))
         e = paper_model_error(g.grid, g.camera, g.poses)
         n = np.linalg.norm(e, axis=1)
         mid.append(n[0])
         worst.append(n.max())
         mid_z.append(abs((local_frames(g.point)[0] @ e[0])[2]))
     return {"tilt_rad": tilts_rad, "error_middle_m": np.array(mid), "error_middle_z_m": np.array(mid_z),
-            "error_max_m": np.array(worst), "plan_tilt_rad": build_geometry(plan.updated(grid=1)).theta}
+            "error_max_m": np.array(worst), "plan_tilt_rad": build_geometry(plan.with_(grid=1)).theta}
 
 
-def tilt_error_vs_arc(plan: PlanConfig, arcs_km=None) -> dict:
+def tilt_error_vs_arc(plan: Plan, arcs_km=None) -> dict:
     """|alpha_method - theta| (rad) of each curve method against the arc length (km).
 
     Exact points on the plan's circular orbit, D at the middle time; arcs from 1 km to a
     quarter of the orbit by default. Also the closed form theta^3 / 16 of the parabola.
     """
-    g = build_geometry(plan.updated(grid=1))
+    g = build_geometry(plan.with_(grid=1))
     r, mu = g.orbit_radius, g.gm
     arcs_km = np.geomspace(1.0, 0.5 * math.pi * r / KILOMETRE, 40) if arcs_km is None else np.asarray(arcs_km, float)
     errors = {m: [] for m in METHODS}
@@ -292,14 +279,14 @@ def tilt_error_vs_arc(plan: PlanConfig, arcs_km=None) -> dict:
             "plan_arc_km": g.theta * r / KILOMETRE}
 
 
-def overlap_map(plan: PlanConfig) -> dict:
+def overlap_map(plan: Plan) -> dict:
     """sigma_Z (m, analytic, all sources) and the paper model's error (m) over the overlap grid.
 
     Returns the along-track and cross-track positions (km, along the surface from the point
     under the middle of the base) of the grid points, with both values per point.
     """
     g = build_geometry(plan)
-    pb = analytic_at(g, sources_from_plan(plan))
+    pb = analytic_at(g, plan.sources)
     paper = np.linalg.norm(paper_model_error(g.grid, g.camera, g.poses), axis=1)
     unit = g.grid / np.linalg.norm(g.grid, axis=1, keepdims=True)
     along = np.arctan2(unit[:, 0], unit[:, 2]) * g.radius / KILOMETRE
@@ -308,7 +295,7 @@ def overlap_map(plan: PlanConfig) -> dict:
             "base_km": g.base / KILOMETRE}
 
 
-def plot_data(plan: PlanConfig) -> dict:
+def plot_data(plan: Plan) -> dict:
     """All sweeps: ``{"base", "d_sigma", "paper", "methods", "map"}`` (see each function)."""
     return {
         "base": sweep_base(plan),

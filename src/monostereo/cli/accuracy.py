@@ -13,24 +13,24 @@ from monostereo.cli.common import fail, print_json, user_errors
 
 #: Flag of each plan key (error messages name the flag the user typed).
 _FLAGS = {
-    "planet": "--planet",
-    "altitude_km": "--altitude-km",
-    "focal_length_mm": "--focal-mm",
-    "pixel_pitch_um": "--pixel-um",
-    "image_size_px": "--image-px",
-    "base_km": "--base-km",
-    "time_between_frames_s": "--time-s",
-    "attitude": "--attitude",
-    "method": "--method",
-    "d_sigma_m": "--d-sigma-m",
-    "s1_sigma_m": "--s-sigma-m",
-    "s2_sigma_m": "--s-sigma-m",
-    "timing_sigma_s": "--timing-sigma-s",
-    "focal_sigma_um": "--focal-sigma-um",
-    "principal_point_sigma_um": "--pp-sigma-um",
-    "image_sigma_px": "--image-sigma-px",
-    "trials": "--trials",
-    "seed": "--seed",
+    "planet.name": "--planet",
+    "orbit.altitude_km": "--altitude-km",
+    "camera.focal_length_mm": "--focal-mm",
+    "camera.pixel_pitch_um": "--pixel-um",
+    "camera.image_size_px": "--image-px",
+    "orbit.base_km": "--base-km",
+    "orbit.time_between_frames_s": "--time-s",
+    "attitude.law": "--attitude",
+    "trajectory.method": "--method",
+    "trajectory.d_sigma_m": "--d-sigma-m",
+    "trajectory.s1_sigma_m": "--s-sigma-m",
+    "trajectory.s2_sigma_m": "--s-sigma-m",
+    "trajectory.timing_sigma_s": "--timing-sigma-s",
+    "errors.focal_sigma_um": "--focal-sigma-um",
+    "errors.principal_point_sigma_um": "--pp-sigma-um",
+    "errors.image_sigma_px": "--image-sigma-px",
+    "study.trials": "--trials",
+    "study.seed": "--seed",
 }
 
 
@@ -62,9 +62,10 @@ def _print_tables(study: dict, plots: list[Path]) -> None:
 
     console = Console()
     g, plan, mc = study["geometry"], study["plan"], study["monte_carlo"]
+    size = plan["image_size_px"]
     console.print(
-        f"[bold]{plan['planet'].capitalize()}[/bold]: H = {g['altitude_m'] / 1e3:g} km, f = {plan['focal_length_mm']:g} mm, "
-        f"{plan['image_size_px']} px of {plan['pixel_pitch_um']:g} um (GSD {g['gsd_m']:.3g} m, footprint "
+        f"[bold]{plan['planet']}[/bold]: H = {g['altitude_m'] / 1e3:g} km, f = {plan['focal_length_m'] * 1e3:g} mm, "
+        f"{size[0]} x {size[1]} px of {plan['pixel_pitch_m'] * 1e6:g} um (GSD {g['gsd_m']:.3g} m, footprint "
         f"{g['footprint_m'] / 1e3:.3g} km); B = {g['base_m'] / 1e3:.4g} km (B/H = {g['b_over_h']:.3g}, "
         f"{g['time_between_frames_s']:.3g} s, overlap {100 * g['overlap_fraction']:.0f} %); tilt "
         f"{math.degrees(g['true_tilt_rad']):.4g} deg; attitude {plan['attitude']}, method {plan['method']}"
@@ -111,7 +112,7 @@ def register(app: typer.Typer) -> None:
     @app.command()
     @user_errors
     def accuracy(
-        plan_file: Path = typer.Option(None, "--plan", help="Plan TOML file (the keys of the flags below, e.g. altitude_km, focal_length_mm); flags override it."),
+        plan_file: Path = typer.Option(None, "--plan", help="Plan TOML file (tables planet, orbit, camera, attitude, trajectory, errors, study: the manual's Error budget page); flags override it."),
         planet: str = typer.Option(None, "--planet", metavar="BODY", help="Body: moon, mars, earth (default moon)."),
         altitude_km: str = typer.Option(None, "--altitude-km", metavar="NUMBER", help="Orbit altitude H (km; default 100)."),
         focal_mm: str = typer.Option(None, "--focal-mm", metavar="NUMBER", help="Focal length (mm; default 100)."),
@@ -137,10 +138,10 @@ def register(app: typer.Typer) -> None:
         middle of the base, analytic (first order) and by Monte Carlo; sources, systematic
         errors, plots.
         """
-        from monostereo.budget.plan import PlanConfig, load_plan
         from monostereo.budget.study import plan_study, plot_data
+        from monostereo.io.plan_file import PlanFile, load_plan_file, plan_from_file
 
-        plan = load_plan(plan_file) if plan_file is not None else PlanConfig()
+        plan_cfg = load_plan_file(plan_file) if plan_file is not None else PlanFile()
         n_trials = _number(trials, "--trials", integer=True)
         if n_trials is not None and n_trials != 0 and n_trials < 100:
             fail(f"--trials = {n_trials}: give 0 (analytic only) or at least 100 trials")
@@ -150,29 +151,32 @@ def register(app: typer.Typer) -> None:
         if n_seed is not None and n_seed < 0:
             fail(f"--seed = {n_seed}: give a seed >= 0")
         s_sigma = _number(s_sigma_m, "--s-sigma-m")
+        image_size = _number(image_px, "--image-px", integer=True)
         changes = {
-            "planet": planet,
-            "altitude_km": _number(altitude_km, "--altitude-km"),
-            "focal_length_mm": _number(focal_mm, "--focal-mm"),
-            "pixel_pitch_um": _number(pixel_um, "--pixel-um"),
-            "image_size_px": _number(image_px, "--image-px", integer=True),
-            "base_km": _number(base_km, "--base-km"),
-            "time_between_frames_s": _number(time_s, "--time-s"),
-            "attitude": attitude,
-            "method": method,
-            "d_sigma_m": _number(d_sigma_m, "--d-sigma-m"),
-            "s1_sigma_m": s_sigma,
-            "s2_sigma_m": s_sigma,
-            "timing_sigma_s": _number(timing_sigma_s, "--timing-sigma-s"),
-            "focal_sigma_um": _number(focal_sigma_um, "--focal-sigma-um"),
-            "principal_point_sigma_um": _number(pp_sigma_um, "--pp-sigma-um"),
-            "image_sigma_px": _number(image_sigma_px, "--image-sigma-px"),
-            "trials": n_trials,
-            "seed": n_seed,
+            "planet.name": planet,
+            "orbit.altitude_km": _number(altitude_km, "--altitude-km"),
+            "camera.focal_length_mm": _number(focal_mm, "--focal-mm"),
+            "camera.pixel_pitch_um": _number(pixel_um, "--pixel-um"),
+            "camera.image_size_px": None if image_size is None else (image_size, image_size),
+            "orbit.base_km": _number(base_km, "--base-km"),
+            "orbit.time_between_frames_s": _number(time_s, "--time-s"),
+            "attitude.law": attitude,
+            "trajectory.method": method,
+            "trajectory.d_sigma_m": _number(d_sigma_m, "--d-sigma-m"),
+            "trajectory.s1_sigma_m": s_sigma,
+            "trajectory.s2_sigma_m": s_sigma,
+            "trajectory.timing_sigma_s": _number(timing_sigma_s, "--timing-sigma-s"),
+            "errors.focal_sigma_um": _number(focal_sigma_um, "--focal-sigma-um"),
+            "errors.principal_point_sigma_um": _number(pp_sigma_um, "--pp-sigma-um"),
+            "errors.image_sigma_px": _number(image_sigma_px, "--image-sigma-px"),
+            "study.trials": n_trials,
+            "study.seed": n_seed,
         }
         if base_km is not None and time_s is not None:
             fail(f"--base-km = {base_km} and --time-s = {time_s}: give one of them")
-        plan = plan.updated(labels=_FLAGS, **changes)
+        if image_size is not None and image_size < 16:
+            fail(f"--image-px = {image_size}: give at least 16 pixels")
+        plan = plan_from_file(plan_cfg.updated(changes, labels=_FLAGS))
         progress = None
         bar = None
         if plan.trials and not json_ and sys.stderr.isatty():
@@ -202,8 +206,9 @@ def register(app: typer.Typer) -> None:
             if folder is not None:
                 from monostereo.report.accuracy_plots import write_accuracy_plots
 
-                label = (f"{plan.planet.capitalize()}, H = {plan.altitude_km:g} km, f = {plan.focal_length_mm:g} mm, "
-                         f"{plan.image_size_px} px x {plan.pixel_pitch_um:g} um")
+                w, h = plan.camera.image_size
+                label = (f"{plan.body.name}, H = {plan.altitude / 1e3:g} km, f = {plan.camera.focal_length * 1e3:g} mm, "
+                         f"{w} x {h} px x {plan.camera.pitch_m * 1e6:g} um")
                 written = write_accuracy_plots(plot_data(plan), folder.run_dir, label=label)
                 folder.commit()
                 written = [folder.final_path(p) for p in written]

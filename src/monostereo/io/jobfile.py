@@ -125,20 +125,20 @@ def config_error(exc: ValidationError, source: str) -> ConfigError:
     return renamed_key_error(exc, source) or ConfigError(validation_message(exc, source))
 
 
-def load_toml(path: str | os.PathLike) -> dict:
-    """Read a TOML file into a dict; ConfigError naming the file and line if it cannot."""
+def load_toml(path: str | os.PathLike, *, what: str = "job file") -> dict:
+    """Read a TOML file into a dict; ConfigError naming the file (``what`` it is) and line if it cannot."""
     p = Path(path)
     try:
         with open(p, "rb") as f:
             return tomllib.load(f)
     except FileNotFoundError:
-        raise ConfigError(f"job file {str(p)!r} not found: check the path") from None
+        raise ConfigError(f"{what} {str(p)!r} not found: check the path") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: not valid TOML ({exc})") from None
     except UnicodeDecodeError:
         raise ConfigError(f"{p}: not UTF-8 text: save the file as UTF-8") from None
     except IsADirectoryError:
-        raise ConfigError(f"{str(p)!r} is a directory: give the job file (.toml)") from None
+        raise ConfigError(f"{str(p)!r} is a directory: give the {what} (.toml)") from None
 
 
 def load_intersect_job(path: str | os.PathLike) -> IntersectJob:

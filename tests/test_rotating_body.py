@@ -170,7 +170,7 @@ def test_bad_inputs_are_typed_errors():
         equivalent_pose(cam, float("nan"), [0, 0, 0], [0, 0, 1])
     with pytest.raises(InputError, match="3 finite"):
         equivalent_pose(cam, 0.1, [0, 0], [0, 0, 1])
-    with pytest.raises(InputError, match="must be a Pose"):
+    with pytest.raises(InputError, match="camera_pose is a list, not a Pose"):
         equivalent_pose([0, 0, 5.0], 0.1, [0, 0, 0], [0, 0, 1])
     with pytest.raises(InputError, match="1-D"):
         equivalent_poses(cam, [[0.1, 0.2]], [0, 0, 0], [0, 0, 1])

@@ -38,7 +38,7 @@ import numpy as np
 
 from monostereo.errors import InputError
 from monostereo.geometry.camera import Camera
-from monostereo.geometry.checks import check_vector3
+from monostereo.geometry.checks import check_poses, check_vector3
 from monostereo.geometry.intersection import intersect
 from monostereo.geometry.jacobians import projection_jacobians
 from monostereo.geometry.pose import Pose, project
@@ -214,12 +214,9 @@ def _points(points) -> np.ndarray:
 
 
 def _two_poses(poses) -> tuple[Pose, Pose]:
-    poses = list(poses) if not isinstance(poses, Pose) else [poses]
-    if len(poses) != 2 or not all(isinstance(p, Pose) for p in poses):
-        raise InputError(
-            f"the error budget takes exactly 2 poses (the stereo pair), got {len(poses)} "
-            f"({', '.join(type(p).__name__ for p in poses)})"
-        )
+    poses = check_poses(poses)
+    if len(poses) != 2:
+        raise InputError(f"the error budget takes exactly 2 poses (the stereo pair), got {len(poses)}")
     return poses[0], poses[1]
 
 

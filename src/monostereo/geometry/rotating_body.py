@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from monostereo.errors import InputError
-from monostereo.geometry.checks import check_vector3
+from monostereo.geometry.checks import check_pose, check_vector3
 from monostereo.geometry.pose import Pose
 from monostereo.geometry.rotation import opk_from_rotation, rotation_from_axis_angle
 
@@ -160,8 +160,7 @@ def equivalent_pose(camera_pose: Pose, angle: float, axis_point, axis_direction=
     >>> np.round(p.position, 12).tolist()
     [0.0, -10.0, 0.0]
     """
-    if not isinstance(camera_pose, Pose):
-        raise InputError(f"camera_pose must be a Pose, got {type(camera_pose).__name__}")
+    check_pose(camera_pose, "camera_pose")
     ax = _axis(axis_point, axis_direction)
     a = _angle("angle", angle)
     if a.shape != ():
@@ -254,8 +253,7 @@ def spin_geometry(camera_pose: Pose, angle: float, axis_point, axis_direction=No
     >>> round(g.L, 12), round(g.base_ratio, 9)
     (5.0, 1.003819838)
     """
-    if not isinstance(camera_pose, Pose):
-        raise InputError(f"camera_pose must be a Pose, got {type(camera_pose).__name__}")
+    check_pose(camera_pose, "camera_pose")
     ax = _axis(axis_point, axis_direction)
     a = float(_angle("angle", angle))
     if not 0.0 < abs(a) < math.pi:
@@ -320,8 +318,7 @@ def equivalent_pose_from_body_rotation(camera_pose: Pose, body_rotation, axis_po
 
     Convention: module docstring; ``body_rotation`` is a (3, 3) rotation (lab from body).
     """
-    if not isinstance(camera_pose, Pose):
-        raise InputError(f"camera_pose must be a Pose, got {type(camera_pose).__name__}")
+    check_pose(camera_pose, "camera_pose")
     o = check_vector3("axis point", axis_point)
     B = np.asarray(body_rotation, dtype=float)
     if B.shape != (3, 3) or not np.all(np.isfinite(B)) or np.abs(B.T @ B - np.eye(3)).max() > 1e-9 or np.linalg.det(B) < 0:

@@ -49,12 +49,14 @@ centre.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Annotated, Literal
 
-from pydantic import Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, create_model, field_validator, model_validator
 
 from monostereo.errors import RenamedKeyError
+from monostereo.geometry.camera import Distortion
 from monostereo.orbit.attitude import law_key_error
 from monostereo.strict import StrictModel
 
@@ -84,14 +86,15 @@ FLOWN_LAWS = ("velocity", "nadir", "inertial", "table")
 ATTITUDE_LAWS = ("follow", "velocity", "nadir", "inertial", "table", "source")
 
 
-class DistortionConfig(StrictModel):
-    """Brown-Conrady coefficients in OpenCV's convention (dimensionless)."""
-
-    k1: FiniteFloat = 0.0
-    k2: FiniteFloat = 0.0
-    k3: FiniteFloat = 0.0
-    p1: FiniteFloat = 0.0
-    p2: FiniteFloat = 0.0
+#: ``[camera.distortion]``: the coefficients of :class:`monostereo.geometry.camera.Distortion` (their one
+#: home: the names and defaults come from it), Brown-Conrady in OpenCV's convention (dimensionless).
+DistortionConfig = create_model(
+    "DistortionConfig",
+    __base__=StrictModel,
+    __doc__="Brown-Conrady coefficients in OpenCV's convention (dimensionless): the fields of geometry.camera.Distortion.",
+    __module__=__name__,
+    **{f.name: (FiniteFloat, f.default) for f in dataclasses.fields(Distortion)},
+)
 
 
 class CameraConfig(StrictModel):

@@ -174,7 +174,7 @@ def camera_from_config(cfg: CameraConfig) -> Camera:
             pixel_pitch=pitch,
             image_size=cfg.image_size_px,
             focal_length_y=None if cfg.focal_length_y_mm is None else cfg.focal_length_y_mm * 1e-3,
-            distortion=Distortion(d.k1, d.k2, d.k3, d.p1, d.p2),
+            distortion=Distortion(**d.model_dump()),
         )
     except InputError as exc:
         raise ConfigError(f"camera: {exc}") from None

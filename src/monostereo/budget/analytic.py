@@ -58,6 +58,7 @@ __all__ = [
     "d_sigma_to_halve",
     "reconstruction_budget",
     "radial_frames",
+    "sigmas_of",
 ]
 
 #: Names of the error sources, in report order.
@@ -186,11 +187,11 @@ class PointBudget:
     @property
     def sigma_local(self) -> np.ndarray:
         """Total sigma (N, 3) along the local x, y, z (m)."""
-        return np.sqrt(np.clip(np.diagonal(self.local(), axis1=-2, axis2=-1), 0.0, None))
+        return sigmas_of(self.local())
 
     def sigma_local_by_source(self) -> dict:
         """``{source: (N, 3) sigma in the local frame (m)}``."""
-        return {k: np.sqrt(np.clip(np.diagonal(self.local(c), axis1=-2, axis2=-1), 0, None)) for k, c in self.by_source.items()}
+        return {k: sigmas_of(self.local(c)) for k, c in self.by_source.items()}
 
     @property
     def sigma_xy(self) -> np.ndarray:
@@ -218,6 +219,16 @@ def _two_poses(poses) -> tuple[Pose, Pose]:
     if len(poses) != 2:
         raise InputError(f"the error budget takes exactly 2 poses (the stereo pair), got {len(poses)}")
     return poses[0], poses[1]
+
+
+def sigmas_of(covariance) -> np.ndarray:
+    """Standard deviations (..., 3) of covariances (..., 3, 3): the square roots of the diagonal,
+    rounding below zero clipped to 0.
+
+    >>> sigmas_of(np.diag([4.0, 1.0, -1e-30])).tolist()
+    [2.0, 1.0, 0.0]
+    """
+    return np.sqrt(np.clip(np.diagonal(covariance, axis1=-2, axis2=-1), 0.0, None))
 
 
 def _pair_inputs(points, poses, sources, tilt_coupled: bool, d) -> tuple[np.ndarray, Pose, Pose, np.ndarray | None]:

@@ -37,7 +37,7 @@ from typing import Callable
 
 import numpy as np
 
-from monostereo.budget.analytic import ErrorSources, _frames, _pair_inputs, _velocities
+from monostereo.budget.analytic import ErrorSources, _frames, _pair_inputs, _velocities, sigmas_of
 from monostereo.errors import InputError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import project
@@ -225,7 +225,7 @@ class MonteCarloResult:
     @property
     def sigma_local(self) -> np.ndarray:
         """Sigma (M, 3) along the local x, y, z (m) (rounding below zero clipped)."""
-        return np.sqrt(np.clip(np.diagonal(self.covariance, axis1=-2, axis2=-1), 0.0, None))
+        return sigmas_of(self.covariance)
 
 
 def monte_carlo(

@@ -95,6 +95,14 @@ def _rigorous_cov_kernel(obs, x0, y0, fx, fy, R, S, sig2, xyz, rot_frame, ax, ay
             store_sym(cov, k, s00, s01, s02, s11, s12, s22)
 
 
+def _points(xyz, n: int) -> np.ndarray:
+    """The (n, 3) points (m) as floats, one per column of xy (NaN = no point)."""
+    P = np.asarray(xyz, dtype=float)
+    if P.shape != (n, 3):
+        raise InputError(f"xyz has shape {P.shape}: expected ({n}, 3), one point per column of xy")
+    return P
+
+
 def propagate_rigorous(obs, R, S, camera, sigma, xyz_rel, rot_frame=-1, rot_axis=None, rot_sigma=0.0,
                          dtype=np.float64):
     """Analytic first-order covariance (N, 3, 3) of the rigorous points and the sensitivity (N, 3).
@@ -169,9 +177,7 @@ def rigorous_covariance(xy, poses, camera: Camera, xyz, sigma, *, rotation_frame
     sig = check_image_sigma(sigma, xy.shape[0])
     if sig is None:
         raise InputError("sigma = None: give the image-measurement sigma in metres")
-    P = np.asarray(xyz, dtype=float)
-    if P.shape != (xy.shape[1], 3):
-        raise InputError(f"xyz has shape {P.shape}: expected ({xy.shape[1]}, 3), one point per column of xy")
+    P = _points(xyz, xy.shape[1])
     if rotation_frame is not None:
         if not (isinstance(rotation_frame, (int, np.integer)) and 0 <= rotation_frame < len(poses)):
             raise InputError(f"rotation_frame = {rotation_frame!r}: give a frame index 0-{len(poses) - 1}")
@@ -331,9 +337,7 @@ def pose_covariance(xy, poses, camera: Camera, xyz, translations, rotations, cov
     xy = check_photo_xy(xy)
     poses = check_poses(poses, xy.shape[0])
     n = len(poses)
-    P = np.asarray(xyz, dtype=float)
-    if P.shape != (xy.shape[1], 3):
-        raise InputError(f"xyz has shape {P.shape}: expected ({xy.shape[1]}, 3), one point per column of xy")
+    P = _points(xyz, xy.shape[1])
     gt = np.ascontiguousarray(np.asarray(translations, dtype=float))
     gw = np.ascontiguousarray(np.asarray(rotations, dtype=float))
     if gt.ndim != 3 or gt.shape[1:] != (n, 3) or gw.shape != gt.shape or gt.shape[0] < 1:

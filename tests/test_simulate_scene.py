@@ -25,9 +25,8 @@ from monostereo.errors import ConfigError, InputError
 from monostereo.geometry.angles import angle_between
 from monostereo.io.raster import read_geotiff, read_image
 from monostereo.geometry.rotation import axis_angle_from_rotation
+from monostereo.io.scene_inputs import scene_spec
 from monostereo.pipeline.simulate import (
-    _fixed_states,
-    _inertial_state_at_epoch,
     build_scene,
     load_manifest,
     run_scene,
@@ -36,6 +35,7 @@ from monostereo.pipeline.simulate import (
 from monostereo.io.scene import default_scene_toml, load_scene, parse_scene
 from monostereo.simulate.terrain import jacksboro_dem
 from monostereo.planet import local_tangent_crs
+from monostereo.simulate.build import fixed_states, inertial_state_at_epoch
 from monostereo.units import DEGREE, METRE
 
 SMALL = 64
@@ -250,8 +250,8 @@ times_s = [-2.0, 0.5, 3.0]
     assert np.allclose(np.cross(up, geom.d_true), 0, atol=1e-6 * METRE)
     assert geom.height == pytest.approx(np.linalg.norm(geom.d_true) - 3396.19e3, abs=1e-6)
     # propagated back to t = 0 the body-fixed state is the one given
-    r_i, v_i, key = _inertial_state_at_epoch(geom.scene, geom.body, (None, None))
-    r0, v0 = _fixed_states(r_i, v_i, [0.0], geom.scene, geom.body)
+    r_i, v_i, key = inertial_state_at_epoch(geom.body, scene_spec(geom.scene).orbit, (None, None))
+    r0, v0 = fixed_states(r_i, v_i, [0.0], geom.scene.orbit.epoch_s, geom.body)
     assert key == "orbit.state"
     assert np.allclose(r0[0], [3696.19e3, 0, 0], atol=1e-6 * METRE)
     assert np.allclose(v0[0], [0, 0, 3.4e3], atol=1e-9)

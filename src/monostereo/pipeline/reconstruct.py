@@ -55,8 +55,7 @@ from monostereo.geometry.pose import depth, ground_pixel, poses_from_arrays, pro
 from monostereo.io.reconstruct_inputs import ReconstructInputs, check_station_order, product_frame_of, reconstruct_inputs
 from monostereo.io.reconstruct_job import ReconstructJob, load_reconstruct_job
 from monostereo.match.rectify import depth_range_from_heights
-from monostereo.pipeline.stages import (Progress, clear_stages_from, file_digest, inputs_digest, load_stage, recorded_inputs,
-                                        report, save_stage)
+from monostereo.pipeline.stages import Progress, StageRunner, chained_digests, check_start, file_digest, report
 from monostereo.planet.product_frame import ProductFrame
 from monostereo.products.dem import axis_sigmas
 
@@ -795,34 +794,25 @@ def _dem_of(rec: ProductsStage):
 
 
 def _evaluate(inputs: ReconstructInputs, tilt, refine, inter, prod, pf) -> tuple[dict, np.ndarray | None]:
-    """Truth comparisons (only with [truth]): tilt errors, DEM statistics, fill, paper model
-    (:mod:`monostereo.evaluate.reconstruction`); the predicted precision."""
-    from monostereo.evaluate.reconstruction import dem_evaluation, paper_model_evaluation, seen_by_both, tilt_evaluation
-    from monostereo.refine import relative_tilt
+    """Truth comparisons (only with [truth]; :func:`monostereo.evaluate.pair.evaluate_pair`) and
+    the predicted precision; the truth DEM (the part under the DEM, + 2 cells) read here."""
+    from monostereo.evaluate.pair import evaluate_pair
 
-    truth = inputs.truth
-    ev: dict = {}
-    true_tilt = None if truth is None else truth.tilt
-    if true_tilt is None and truth is not None and truth.poses is not None:
-        true_tilt = relative_tilt(truth.poses[0], truth.poses[1], tilt.frame)
-    if true_tilt is not None:
-        ev.update(tilt_evaluation(tilt.alphas, refine.alpha, refine.alpha_sigma, true_tilt))
-    ev.update(paper_model_evaluation(inter.xyz, inter.xyz_paper, inter.paper_index, inter.flags, pf.R_object_from_local))
-    truth_on_grid = None
+    truth, dem = inputs.truth, _dem_of(prod)
+    t = None
     if truth is not None and truth.dem_path is not None:
         from monostereo.io.products import read_dem
-        from monostereo.products.dem import dem_error_stats, resample_to_grid
 
-        dem = _dem_of(prod)
-        t = read_dem(truth.dem_path, bounds=dem.grid.bounds, georeferenced=True)  # the part under the DEM (+2 cells)
-        truth_on_grid = resample_to_grid(t.grid, t.z, dem.grid)
-        seen = seen_by_both(dem.grid, truth_on_grid, pf, inputs.camera,
-                            truth.poses or poses_from_arrays(refine.positions, refine.rotations))
-        ev.update(dem_evaluation(dem.z, truth_on_grid, prod.count, seen, dem_error_stats(dem.z, truth_on_grid)))
-    for key in ("predicted_sigma_z_m", "predicted_systematic_sigma_z_m", "predicted_bias_sigma_m",
-                "predicted_sigma_z_rms_m"):
-        ev[key] = getattr(prod, key)
-    return ev, truth_on_grid
+        t = read_dem(truth.dem_path, bounds=dem.grid.bounds, georeferenced=True)
+    predicted = {key: getattr(prod, key) for key in ("predicted_sigma_z_m", "predicted_systematic_sigma_z_m",
+                                                     "predicted_bias_sigma_m", "predicted_sigma_z_rms_m")}
+    return evaluate_pair(alphas=tilt.alphas, refined_alpha=refine.alpha, refined_sigma=refine.alpha_sigma,
+                         frame=tilt.frame, xyz=inter.xyz, xyz_paper=inter.xyz_paper, paper_index=inter.paper_index,
+                         flags=inter.flags, pf=pf, camera=inputs.camera,
+                         poses=poses_from_arrays(refine.positions, refine.rotations), dem=dem, predicted=predicted,
+                         true_tilt=None if truth is None else truth.tilt,
+                         true_poses=None if truth is None else truth.poses,
+                         truth_grid=None if t is None else t.grid, truth_z=None if t is None else t.z)
 
 
 def _budget(inputs: ReconstructInputs, tilt: TiltStage, inter: IntersectStage, pf: ProductFrame):
@@ -895,17 +885,17 @@ def stage_digests(job: ReconstructJob) -> dict[str, str]:
         extra["tilt"] = [file_digest(job.resolve(job.attitude.table))]
     if job.truth is not None and job.truth.dem:
         extra["report"] = [file_digest(job.resolve(job.truth.dem))]
-    out, previous = {}, ""
+    parts = {}
     for k, name in STAGES:
-        parts = {}
+        keys = {}
         for key in STAGE_INPUTS[name]:
             sec, _, sub = key.partition(".")
             v = dump.get(sec)
-            parts[key] = v.get(sub) if sub and isinstance(v, dict) else v
+            keys[key] = v.get(sub) if sub and isinstance(v, dict) else v
         if k >= 3:
-            parts.update({f"options.{u}": dump["options"][u] for u in unnamed})
-        previous = out[name] = inputs_digest(name, parts, extra.get(name, []), previous)
-    return out
+            keys.update({f"options.{u}": dump["options"][u] for u in unnamed})
+        parts[name] = [keys, extra.get(name, [])]
+    return chained_digests(STAGES, parts)
 
 
 #: Files the report stage writes (a resume from stage 8 carries the other products over).
@@ -984,9 +974,7 @@ def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = N
     """
     if not isinstance(job, ReconstructJob):
         job = load_reconstruct_job(job)
-    n = len(STAGES)
-    if not (isinstance(start, int) and 1 <= start <= n):
-        raise ConfigError(f"--from {start!r}: give a stage number 1-{n} ({', '.join(f'{k} {s}' for k, s in STAGES)})")
+    check_start(start, STAGES)
     out = Path(out_dir)
     from monostereo.io.atomic import OutputFolder
     from monostereo.io.jobfile import camera_from_config
@@ -1036,136 +1024,75 @@ def _check_run_options(inputs: ReconstructInputs, camera, run: RunOptions) -> No
         )
 
 
+#: The record dataclass of every stage.
+_RECORDS = {"load": LoadStage, "tilt": TiltStage, "tiepoints": TieStage, "refine": RefineStage, "dense": DenseStage,
+            "intersect": IntersectStage, "products": ProductsStage, "report": ReportStage}
+
+
 def _run_stages(job, inputs: ReconstructInputs, out: Path, folder, start: int, progress,
                 run: RunOptions | None = None) -> ReconstructionResult:
-    """The stages of :func:`reconstruct` inside its locked output folder: records in
-    ``OUT/stages``, products in the run folder, switched in at the end."""
-    n = len(STAGES)
+    """The stages of :func:`reconstruct` on the one stage runner (:class:`~monostereo.pipeline.stages.StageRunner`)
+    inside its locked output folder: records in ``OUT/stages``, products in the run folder,
+    switched in at the end.
+
+    The records are written by the runner's background thread, in stage order (a record is
+    never on disk without those of the stages before it), while the next stage computes (the
+    intersect record is 250 MB, 0.1-0.4 s). The product files are written by the runner's two
+    file writers while the report renders (it reads only the records): the products record is
+    saved once they are all complete (each file is atomic), just before the report's, so that a
+    crash before leaves no products record (``--from 7`` redoes it).
+    """
     camera = inputs.camera
     run_opts = run or RunOptions(progress=progress)
-    records: dict = {}
-    classes = {"load": LoadStage, "tilt": TiltStage, "tiepoints": TieStage, "refine": RefineStage, "dense": DenseStage,
-               "intersect": IntersectStage, "products": ProductsStage, "report": ReportStage}
     digests = stage_digests(job)
-    asked = start
-    for k, name in STAGES:  # a stage before --from is reused only when its inputs are the same
-        if k >= start:
-            break
-        recorded = recorded_inputs(out, k, name)
-        if recorded is not None and recorded != digests[name]:  # (a missing record is an error below)
-            start = k
-            break
-    for k, name in STAGES:
-        if k < start:
-            records[name] = load_stage(out, k, name, classes[name])
-    clear_stages_from(out, start)
-    reused = [name for k, name in STAGES if k < start]
-    rerun = [name for k, name in STAGES if k >= start]
     prod_dir = folder.run_dir
-    if start > 7:  # the products stage is reused: its files come over unchanged
-        prev = folder.previous or {"files": {}}
-        folder.carry(f for f in prev["files"] if f.split("/", 1)[0] not in _REPORT_FILES)
-    timings: dict[str, float] = {}
-    images = None
-    if start > 1:
-        images = _read_images(inputs)
-    pf = None
-    if "tilt" in records:
-        pf = product_frame_of(inputs, records["tilt"].frame)
+    with StageRunner(out, command="reconstruct", stages=STAGES, classes=_RECORDS, digests=digests, start=start,
+                     progress=progress, writers=2) as runner:
+        if runner.start > 7:  # the products stage is reused: its files come over unchanged
+            prev = folder.previous or {"files": {}}
+            folder.carry(f for f in prev["files"] if f.split("/", 1)[0] not in _REPORT_FILES)
+        images = None if runner.start == 1 else _read_images(inputs)
 
-    from concurrent.futures import ThreadPoolExecutor
+        def _load():
+            nonlocal images
+            rec, images = _stage_load(inputs)
+            return rec
 
-    # the records are written by one background thread, in stage order (a record is never on
-    # disk without those of the stages before it), while the next stage computes (the intersect
-    # record is 250 MB, 0.1-0.4 s); the records are not modified once saved; joined at the end
-    recorder = ThreadPoolExecutor(max_workers=1, thread_name_prefix="records")
-    saved: list = []
+        runner.run("load", _load)
+        tilt = runner.run("tilt", lambda: _stage_tilt(inputs))
+        pf = product_frame_of(inputs, tilt.frame)
+        tie = runner.run("tiepoints", lambda: _stage_tiepoints(inputs, images, tilt, pf))
+        ref = runner.run("refine", lambda: _stage_refine(inputs, tilt, tie))
+        dense = runner.run("dense", lambda: _stage_dense(inputs, camera, images, ref, tie, pf, out=out,
+                                                         digest=digests["dense"], run=run_opts))
+        inter = runner.run("intersect", lambda: _stage_intersect(inputs, camera, ref, dense, tie, tilt.frame))
+        product_files: dict = {}  # writer -> future, of the products stage run here
 
-    def save(k: int, name: str, rec) -> None:
-        saved.append(recorder.submit(save_stage, out, k, name, rec, inputs=digests[name]))
+        def _products():
+            rec, files = _stage_products(inputs, camera, images, ref, inter, pf, prod_dir, runner.writers)
+            product_files.update(files)
+            if inputs.outputs.observations:
+                rec.paths["tiepoints_csv"] = _write_tie_observations(inputs, camera, tie, prod_dir)
+            return rec
 
-    def run(k: int, name: str, fn, save_record: bool = True):
-        report(progress, "reconstruct", name, k, n)
-        t0 = time.perf_counter()
-        rec = fn()
-        if save_record:
-            save(k, name, rec)
-        timings[name] = time.perf_counter() - t0
-        records[name] = rec
-        report(progress, "reconstruct", name, k, n, seconds=timings[name])
-        return rec
-
-    # the product files are written by two threads while the report renders (it reads only the
-    # records): the products record is saved once they are all complete (each file is atomic),
-    # just before the report's, so that a crash before leaves no products record (--from 7 redoes it)
-    writers = ThreadPoolExecutor(max_workers=2, thread_name_prefix="products")
-    product_files: dict = {}  # writer -> future, of the products stage run here
-    try:
-        for k, name in STAGES:
-            if k < start:
-                continue
-            r = records
-            if name == "load":
-                holder = {}
-
-                def _load():
-                    rec, imgs = _stage_load(inputs)
-                    holder["images"] = imgs
-                    return rec
-
-                run(k, name, _load)
-                images = holder["images"]
-            elif name == "tilt":
-                run(k, name, lambda: _stage_tilt(inputs))
-                pf = product_frame_of(inputs, r["tilt"].frame)
-            elif name == "tiepoints":
-                run(k, name, lambda: _stage_tiepoints(inputs, images, r["tilt"], pf))
-            elif name == "refine":
-                run(k, name, lambda: _stage_refine(inputs, r["tilt"], r["tiepoints"]))
-            elif name == "dense":
-                run(k, name, lambda: _stage_dense(inputs, camera, images, r["refine"], r["tiepoints"], pf, out=out,
-                                                  digest=digests["dense"], run=run_opts))
-            elif name == "intersect":
-                run(k, name, lambda: _stage_intersect(inputs, camera, r["refine"], r["dense"], r["tiepoints"],
-                                                      r["tilt"].frame))
-            elif name == "products":
-                def _products():
-                    rec, files = _stage_products(inputs, camera, images, r["refine"], r["intersect"], pf, prod_dir, writers)
-                    product_files.update(files)
-                    if inputs.outputs.observations:
-                        rec.paths["tiepoints_csv"] = _write_tie_observations(inputs, camera, r["tiepoints"], prod_dir)
-                    return rec
-
-                run(k, name, _products, save_record=False)  # saved when its files are complete (below)
-            elif name == "report":
-                run(k, name, lambda: _stage_report(inputs, images, r["tilt"], r["tiepoints"], r["refine"],
-                                                   r["dense"], r["intersect"], r["products"], pf, prod_dir, timings),
-                    save_record=False)
-                if start <= 7:  # join the product writers; the time waited counts for the products
-                    t0 = time.perf_counter()
-                    _finish_products(records["products"], product_files)
-                    paths = records["products"].paths
-                    paths.update({key: str(folder.final_path(v)) for key, v in paths.items()})
-                    save(7, "products", records["products"])
-                    timings["products"] += time.perf_counter() - t0
-                rep = records["report"]
-                if rep.report:
-                    rep.report = str(folder.final_path(rep.report))
-                save(k, name, rep)
-    finally:
-        writers.shutdown(wait=True)  # after an error: the running writers end (atomic files) first
-        recorder.shutdown(wait=True)  # and the records of the stages that completed are written
-    for f in saved:
-        f.result()  # re-raises a failed write
-    if start <= 5:  # the dense record is on disk: its tiles are no longer needed for a resume
+        prod = runner.run("products", _products, save=False)  # saved when its files are complete (below)
+        rep = runner.run("report", lambda: _stage_report(inputs, images, tilt, tie, ref, dense, inter, prod, pf,
+                                                         prod_dir, runner.timings), save=False)
+        if "products" in runner.rerun:  # join the product writers; the time waited counts for the products
+            t0 = time.perf_counter()
+            _finish_products(prod, product_files)
+            prod.paths.update({key: str(folder.final_path(v)) for key, v in prod.paths.items()})
+            runner.save("products", prod)
+            runner.timings["products"] += time.perf_counter() - t0
+        if rep.report:
+            rep.report = str(folder.final_path(rep.report))
+        runner.save("report", rep)
+    if runner.start <= 5:  # the dense record is on disk: its tiles are no longer needed for a resume
         import shutil
 
         shutil.rmtree(out / "stages" / "dense_tiles", ignore_errors=True)
-    summary = _summary(job, records, timings, out)
-    summary["resumed_from_stage"] = start
-    summary["requested_from_stage"] = asked
-    summary["stages_reused"] = reused
-    summary["stages_rerun"] = rerun
+    summary = _summary(job, runner.records, runner.timings, out)
+    summary.update(runner.summary())
     summary["run_id"] = folder.run_id
     import json
 
@@ -1173,8 +1100,8 @@ def _run_stages(job, inputs: ReconstructInputs, out: Path, folder, start: int, p
     from monostereo.pipeline.stages import json_ready
 
     atomic_write_text(prod_dir / "summary.json", json.dumps(json_ready(summary), indent=2, allow_nan=False))
-    folder.commit(stages_reused=reused, stages_rerun=rerun)
-    return ReconstructionResult(out, summary, records)
+    folder.commit(stages_reused=runner.reused, stages_rerun=runner.rerun)
+    return ReconstructionResult(out, summary, runner.records)
 
 
 def _summary(job, r: dict, timings: dict, out: Path) -> dict:

@@ -37,7 +37,7 @@ from monostereo.errors import DataError
 from monostereo.io.jsonable import json_ready, plain_data
 
 __all__ = ["ProgressEvent", "Progress", "report", "json_ready", "stage_dir", "save_stage", "load_stage", "clear_stages_from", "inputs_digest",
-           "recorded_inputs", "file_digest", "chained_digests", "StageRunner"]
+           "recorded_inputs", "file_digest", "chained_digests", "check_start", "StageRunner"]
 
 T = TypeVar("T")
 
@@ -265,6 +265,21 @@ def chained_digests(stages, parts: dict) -> dict[str, str]:
     return out
 
 
+def check_start(start, stages) -> None:
+    """Refuse a ``--from`` that is not one of the stage numbers of ``stages`` ((number, name) pairs).
+
+    >>> check_start(3, ((1, "a"), (2, "b")))
+    Traceback (most recent call last):
+    ...
+    monostereo.errors.ConfigError: --from 3: give a stage number 1-2 (1 a, 2 b)
+    """
+    from monostereo.errors import ConfigError
+
+    n = len(stages)
+    if not (isinstance(start, int) and 1 <= start <= n):
+        raise ConfigError(f"--from {start!r}: give a stage number 1-{n} ({', '.join(f'{k} {s}' for k, s in stages)})")
+
+
 class StageRunner:
     """Runs the declared stages of a pipeline over records in ``OUT/stages`` (one runner for
     reconstruct's semantics in every pipeline: simulate, spin).
@@ -294,12 +309,14 @@ class StageRunner:
     missing : {"error", "rerun"}
     progress : callable, optional
         ``progress(ProgressEvent)``.
+    writers : int
+        Threads of a pool for a stage's output files (:attr:`writers`, None when 0): a stage
+        submits its files there and the next stage computes meanwhile; the pool is joined
+        when the runner closes, before the records' writer.
     """
 
     def __init__(self, out_dir, *, command: str, stages, classes: dict, digests: dict, start: int = 1,
-                 missing: str = "error", progress: Progress | None = None):
-        from monostereo.errors import ConfigError
-
+                 missing: str = "error", progress: Progress | None = None, writers: int = 0):
         self.out = Path(out_dir)
         self.command = command
         self.stages = [(int(k), str(n)) for k, n in stages]
@@ -307,9 +324,7 @@ class StageRunner:
         self.total = len(self.stages)
         self.digests = dict(digests)
         self.progress = progress
-        listed = ", ".join(f"{k} {n}" for k, n in self.stages)
-        if not (isinstance(start, int) and 1 <= start <= self.total):
-            raise ConfigError(f"--from {start!r}: give a stage number 1-{self.total} ({listed})")
+        check_start(start, self.stages)
         self.requested = start
         for k, name in self.stages:  # a stage before --from is reused only when its inputs are the same
             if k >= start:
@@ -336,6 +351,7 @@ class StageRunner:
 
         self._recorder = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"{command}-records")
         self._saved: list = []
+        self.writers = ThreadPoolExecutor(max_workers=writers, thread_name_prefix=f"{command}-files") if writers else None
 
     def __enter__(self) -> "StageRunner":
         return self
@@ -344,7 +360,11 @@ class StageRunner:
         self.close(raise_errors=exc[0] is None)
 
     def close(self, *, raise_errors: bool = True) -> None:
-        """Wait for the records being written (a failed write re-raised, unless an error is on its way)."""
+        """Wait for the files and records being written (a failed write re-raised, unless an error
+        is on its way); after an error the running writers end (atomic files) first, then the
+        records of the stages that completed are written."""
+        if self.writers is not None:
+            self.writers.shutdown(wait=True)
         self._recorder.shutdown(wait=True)
         if raise_errors:
             for f in self._saved:
@@ -358,6 +378,10 @@ class StageRunner:
         """Write a stage's record (background thread, in order) with its inputs digest."""
         self._saved.append(self._recorder.submit(save_stage, self.out, self.numbers[name], name, record,
                                                  inputs=self.digests[name]))
+
+    def item(self, name: str, done: int, items: int) -> None:
+        """An item event of stage ``name``: ``done`` of its ``items`` work items are finished."""
+        report(self.progress, self.command, name, self.numbers.get(name, 0), self.total, done=done, items=items)
 
     def say(self, name: str, message: str) -> None:
         """A message event of stage ``name``."""

@@ -1,6 +1,6 @@
 """The geometry of a simulated scene once built: poses, trajectory, terrain; what each frame sees.
 
-:class:`SceneGeometry` is what :func:`monostereo.pipeline.simulate.build_scene` makes of a
+:class:`SceneGeometry` is what :func:`monostereo.simulate.build.build_scene_geometry` makes of a
 scene file (camera, body-fixed poses, the trajectory points, the terrain); the functions here
 answer geometric questions about it with the project's one ray caster
 (:func:`monostereo.simulate.render.cast_rays`): the footprint on the sphere, the overlap of

@@ -290,15 +290,14 @@ def test_cube_pixels_are_read_when_a_frame_has_no_image():
     (500 x 500 float32, ISIS special pixels replaced, finite)."""
     from monostereo.io.jobfile import camera_from_config
     from monostereo.io.reconstruct_job import ReconstructJob
-    from monostereo.io.reconstruct_inputs import reconstruct_inputs
-    from monostereo.pipeline.reconstruct import _read_images
+    from monostereo.io.reconstruct_inputs import read_frames, reconstruct_inputs
 
     job = ReconstructJob.model_validate({
         "camera": {"focal_length_mm": 76.054, "pixel_pitch_um": 79.88, "image_size_px": [500, 500]},
         "frames": [{"name": "A", "cube": str(A15 / "AS15-M-0297_crop.cub")},
                    {"name": "B", "cube": str(A15 / "AS15-M-0298_crop.cub")}],
         "trajectory": {"from_frames": True}, "planet": {"name": "moon"}})
-    imgs = _read_images(reconstruct_inputs(job, camera_from_config(job.camera)))
+    imgs = read_frames(reconstruct_inputs(job, camera_from_config(job.camera)))
     assert [i.shape for i in imgs] == [(500, 500), (500, 500)]
     assert all(np.all(np.isfinite(i)) and i.std() > 0 for i in imgs)
 

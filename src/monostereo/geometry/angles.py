@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["angle_between"]
+__all__ = ["angle_between", "median_angle_deg"]
 
 
 def angle_between(a, b, *, axis: int = -1) -> np.ndarray | float:
@@ -40,3 +40,14 @@ def angle_between(a, b, *, axis: int = -1) -> np.ndarray | float:
     cosine = np.sum(a * b, axis=axis)
     angle = np.arctan2(sine, cosine)
     return float(angle) if np.ndim(angle) == 0 else angle
+
+
+def median_angle_deg(angles) -> float:
+    """The median (deg) of the finite ``angles`` (rad); NaN when none is finite.
+
+    >>> median_angle_deg(np.radians([10.0, 20.0, np.nan, 40.0]))
+    20.0
+    """
+    a = np.asarray(angles)
+    fin = np.isfinite(a)
+    return float(np.degrees(np.median(a[fin]))) if fin.any() else float("nan")

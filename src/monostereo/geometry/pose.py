@@ -20,7 +20,7 @@ from monostereo.errors import InputError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.rotation import opk_from_rotation, rotation_from_opk
 
-__all__ = ["Pose", "project", "depth", "ray", "as_pose_list", "residuals_px", "ground_pixel", "poses_from_arrays"]
+__all__ = ["Pose", "project", "depth", "ray", "as_pose_list", "residuals_px", "ground_pixel", "poses_from_arrays", "base_to_depth"]
 
 
 @dataclass(frozen=True)
@@ -158,3 +158,15 @@ def ground_pixel(camera: Camera, pose: Pose, xyz) -> float:
 def poses_from_arrays(positions, rotations) -> list[Pose]:
     """Poses from stacked projection centres (n, 3) m and R_object_from_camera (n, 3, 3)."""
     return [Pose(positions[k], rotations[k]) for k in range(len(positions))]
+
+
+def base_to_depth(xyz, pose1: Pose, pose2: Pose) -> np.ndarray:
+    """(N,) the base |S2 - S1| over each point's depth in frame 1 (the depth floored at 1 nm).
+
+    >>> import numpy as np
+    >>> p1, p2 = Pose(np.zeros(3), np.eye(3)), Pose(np.array([100.0, 0, 0]), np.eye(3))
+    >>> base_to_depth(np.array([[0.0, 0, -1000.0]]), p1, p2).tolist()
+    [0.1]
+    """
+    base = float(np.linalg.norm(pose2.position - pose1.position))
+    return base / np.maximum(depth(xyz, pose1), 1e-9)

@@ -17,7 +17,7 @@ import numpy as np
 
 from monostereo.errors import DataError
 
-__all__ = ["rows_dot"]
+__all__ = ["rows_dot", "fixed_subset"]
 
 
 def rows_dot(a, M, *, before=None, after=None) -> np.ndarray:
@@ -58,3 +58,15 @@ def _rows_dot_kernel(a, M, before, after):  # pragma: no cover - compiled
                 s += (a[i, q] - before[q]) * M[q, j]
             out[i, j] = s + after[j]
     return out
+
+
+def fixed_subset(n: int, n_max: int) -> np.ndarray:
+    """All of ``range(n)``, or a sorted uniform random subset of ``n_max`` of them (seed 0: the
+    same rows on every run).
+
+    >>> fixed_subset(3, 5).tolist(), len(fixed_subset(10, 4)), bool(np.all(np.diff(fixed_subset(10, 4)) > 0))
+    ([0, 1, 2], 4, True)
+    """
+    if n <= n_max:
+        return np.arange(n)
+    return np.sort(np.random.default_rng(0).choice(n, n_max, replace=False))

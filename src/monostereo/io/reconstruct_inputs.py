@@ -20,14 +20,14 @@ from pathlib import Path
 
 import numpy as np
 
-from monostereo.errors import ConfigError, MonostereoError
+from monostereo.errors import ConfigError, DataError, MonostereoError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose
 from monostereo.io.reconstruct_job import OptionsConfig, OutputsConfig, ReconstructJob, frame_times
 from monostereo.planet.product_frame import ProductFrame, conventional_product_frame, local_tangent_product_frame
 
 __all__ = ["TrajectoryInputs", "AttitudeInputs", "TruthInputs", "ReconstructInputs", "reconstruct_inputs",
-           "product_frame_of", "check_station_order"]
+           "product_frame_of", "check_station_order", "read_frames"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -266,3 +266,41 @@ def check_station_order(job: ReconstructJob) -> None:
         raise ConfigError(
             f"trajectory.s1_m and s2_m are exchanged: [truth] puts frame {n1!r} at s2_m and frame {n2!r} at s1_m "
             f"({same:.4g} m off as given, {swapped:.4g} m exchanged); give S1 as the position of the first frame")
+
+
+def read_frames(inputs: ReconstructInputs) -> list[np.ndarray]:
+    """The frames of the job (grey, 2-D, of the camera's size): any image GDAL reads, or an ISIS3
+    cube's own pixels (its special pixels set to the lowest valid value).
+
+    Raises
+    ------
+    DataError
+        A missing or unreadable file, a multi-band image, a size other than the camera's.
+    """
+    from monostereo.io.raster import read_image
+
+    images = []
+    for name, key, path in zip(inputs.frame_names, inputs.frame_images, inputs.image_paths):
+        if not path.is_file():
+            raise DataError(f"frames[{name}].image = {key!r}: file {str(path)!r} does not exist; check the path "
+                            "(relative to the job file)")
+        try:
+            if path.suffix.lower() == ".cub":  # an ISIS3 cube's own pixels (special pixels -> the lowest value)
+                from monostereo.io.isis import read_isis_pixels
+
+                img = read_isis_pixels(path)
+                img[~np.isfinite(img)] = np.nanmin(img) if np.isfinite(img).any() else 0.0
+            else:
+                img = read_image(path)
+        except MonostereoError as exc:
+            raise DataError(f"frame {name!r}: cannot read {str(path)!r}: {exc}") from None
+        if img.ndim != 2:
+            raise DataError(f"frame {name!r}: {str(path)!r} has shape {img.shape}; give single-band grey images")
+        w, h = inputs.camera.image_size
+        if img.shape != (h, w):
+            raise DataError(
+                f"frame {name!r}: {str(path)!r} is {img.shape[1]} x {img.shape[0]} px but camera.image_size_px = "
+                f"[{w}, {h}]: give frames of the camera's size (or fix image_size_px)"
+            )
+        images.append(img)
+    return images

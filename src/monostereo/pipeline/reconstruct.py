@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -51,8 +51,11 @@ import numpy as np
 from monostereo.budget.points import dense_point_precision, pair_budget, pose_unknowns
 from monostereo.errors import ConfigError, DataError, DegenerateGeometryError, MonostereoError
 from monostereo.geometry.intersection import paper_points
-from monostereo.geometry.pose import depth, ground_pixel, poses_from_arrays, project, residuals_px
-from monostereo.io.reconstruct_inputs import ReconstructInputs, check_station_order, product_frame_of, reconstruct_inputs
+from monostereo.geometry.angles import median_angle_deg
+from monostereo.geometry.pose import base_to_depth, ground_pixel, poses_from_arrays, project, residuals_px
+from monostereo.geometry.rows import fixed_subset
+from monostereo.io.reconstruct_inputs import (ReconstructInputs, check_station_order, product_frame_of, read_frames,
+                                              reconstruct_inputs)
 from monostereo.io.reconstruct_job import ReconstructJob, load_reconstruct_job
 from monostereo.match.rectify import depth_range_from_heights
 from monostereo.pipeline.stages import Progress, StageRunner, chained_digests, check_start, file_digest, report
@@ -254,38 +257,13 @@ class ReportStage:
 # ----------------------------------------------------------------------------------------
 # the stages
 # ----------------------------------------------------------------------------------------
-def _read_images(inputs: ReconstructInputs) -> list[np.ndarray]:
-    from monostereo.io.raster import read_image
-
-    images = []
-    for name, key, path in zip(inputs.frame_names, inputs.frame_images, inputs.image_paths):
-        if not path.is_file():
-            raise DataError(f"frames[{name}].image = {key!r}: file {str(path)!r} does not exist; check the path "
-                            "(relative to the job file)")
-        try:
-            if path.suffix.lower() == ".cub":  # an ISIS3 cube's own pixels (special pixels -> the lowest value)
-                from monostereo.io.isis import read_isis_pixels
-
-                img = read_isis_pixels(path)
-                img[~np.isfinite(img)] = np.nanmin(img) if np.isfinite(img).any() else 0.0
-            else:
-                img = read_image(path)
-        except MonostereoError as exc:
-            raise DataError(f"frame {name!r}: cannot read {str(path)!r}: {exc}") from None
-        if img.ndim != 2:
-            raise DataError(f"frame {name!r}: {str(path)!r} has shape {img.shape}; give single-band grey images")
-        w, h = inputs.camera.image_size
-        if img.shape != (h, w):
-            raise DataError(
-                f"frame {name!r}: {str(path)!r} is {img.shape[1]} x {img.shape[0]} px but camera.image_size_px = "
-                f"[{w}, {h}]: give frames of the camera's size (or fix image_size_px)"
-            )
-        images.append(img)
-    return images
+def _photo(camera, colrow1, colrow2) -> np.ndarray:
+    """(2, N, 2) photo coordinates (m) of matched pixels in the two frames."""
+    return np.stack([camera.photo_from_pixel(colrow1), camera.photo_from_pixel(colrow2)])
 
 
 def _stage_load(inputs: ReconstructInputs) -> tuple[LoadStage, list]:
-    images = _read_images(inputs)
+    images = read_frames(inputs)
     rec = LoadStage(inputs.digest, inputs.frame_names, [str(p) for p in inputs.image_paths],
                     [list(i.shape) for i in images], [str(i.dtype) for i in images])
     return rec, images
@@ -350,13 +328,6 @@ def _stage_tiepoints(inputs: ReconstructInputs, images, tilt: TiltStage, pf) -> 
                     np.asarray(tp.epipolar_residual_px, float), [] if rng is None else list(rng))
 
 
-def _fixed_subset(n: int, n_max: int) -> np.ndarray:
-    """All of ``range(n)``, or a sorted uniform random subset of ``n_max`` of them (seed 0)."""
-    if n <= n_max:
-        return np.arange(n)
-    return np.sort(np.random.default_rng(0).choice(n, n_max, replace=False))
-
-
 def _stage_refine(inputs: ReconstructInputs, tilt: TiltStage, tie: TieStage) -> RefineStage:
     from monostereo.geometry.intersection import intersect
     from monostereo.refine import refine_poses
@@ -364,16 +335,17 @@ def _stage_refine(inputs: ReconstructInputs, tilt: TiltStage, tie: TieStage) -> 
     camera, o = inputs.camera, inputs.options
     poses = poses_from_arrays(tilt.positions, tilt.rotations)
     # a uniform random subset (fixed seed): the adjustment's cost grows faster than linearly
-    sel = _fixed_subset(len(tie.colrow1), o.refine_max_points)
+    sel = fixed_subset(len(tie.colrow1), o.refine_max_points)
     c2 = tie.colrow2[sel]
-    xy = np.stack([camera.photo_from_pixel(tie.colrow1[sel]), camera.photo_from_pixel(c2)])
+    xy = _photo(camera, tie.colrow1[sel], c2)
     before = intersect(xy, poses, camera, model="optimal")
     if not o.refine:
+        from monostereo.refine.priors import tilt_covariance
+
         ok = before.ok
         res = residuals_px(before.xyz[ok], poses[1], camera, xy[1, ok]) if ok.any() else np.zeros((0, 2))
-        a_var = tilt.alpha_sigma**2 if math.isfinite(tilt.alpha_sigma) else 0.0
         return RefineStage(False, tilt.alpha, tilt.alpha_sigma, tilt.positions, tilt.rotations, {"mode": "off"}, sel,
-                           res, res, c2[ok], {"names": ["frame2.dtheta_y"], "covariance": [[a_var]]})
+                           res, res, c2[ok], tilt_covariance(tilt.alpha_sigma))
     mode, extra, notes = _refine_setup(inputs, tilt)
     ref = refine_poses(xy, poses, camera, frame=tilt.frame, sigma_image=o.tie_sigma_px * camera.pitch_m,
                        alpha_sigma=tilt.alpha_sigma if tilt.alpha_sigma > 0 else math.inf, mode=mode, **extra)
@@ -621,7 +593,7 @@ def _stage_intersect(inputs: ReconstructInputs, camera, refine: RefineStage, den
 
     poses = poses_from_arrays(refine.positions, refine.rotations)
     pitch = camera.pitch_m
-    xy = np.stack([camera.photo_from_pixel(dense.colrow1), camera.photo_from_pixel(dense.colrow2)])
+    xy = _photo(camera, dense.colrow1, dense.colrow2)
     o = inputs.options
     F = np.asarray(tilt_frame, float)
     a_sig = refine.alpha_sigma if math.isfinite(refine.alpha_sigma) else 0.0
@@ -636,22 +608,18 @@ def _stage_intersect(inputs: ReconstructInputs, camera, refine: RefineStage, den
     covariance, sens, shared = dense_point_precision(xy, poses, camera, res, model=o.model, sigma=sigma, F=F,
                                                      names=names, C=C, a_sig=a_sig, up=up,
                                                      confidence=getattr(dense, "confidence", None))
-    fin = np.isfinite(res.angle)
-    med = float(np.degrees(np.median(res.angle[fin]))) if fin.any() else float("nan")
+    med = median_angle_deg(res.angle)
     if not (med >= o.min_angle_deg):
         raise DegenerateGeometryError(
             f"median intersection angle {med:.4g} deg is below options.min_angle_deg = {o.min_angle_deg:g} deg: "
             "too little parallax for heights; use frames further apart (a longer base S1-S2)"
         )
-    n = xy.shape[1]
-    paper_index = np.arange(n)
-    if n > _PAPER_POINTS:  # only statistics are reported: a fixed random subset (IntersectStage)
-        paper_index = np.sort(np.random.default_rng(0).choice(n, _PAPER_POINTS, replace=False))
+    paper_index = fixed_subset(xy.shape[1], _PAPER_POINTS)  # only statistics are reported (IntersectStage)
     try:
         xyz_paper = paper_points(xy[:, paper_index], poses, camera)
     except MonostereoError:
         xyz_paper = np.full((len(paper_index), 3), np.nan)
-    txy = np.stack([camera.photo_from_pixel(tie.colrow1), camera.photo_from_pixel(tie.colrow2)])
+    txy = _photo(camera, tie.colrow1, tie.colrow2)
     tie_xyz = intersect(txy, poses, camera, model=o.model).xyz
     # float32 for the (N, 3, 3) covariance and the sensitivity: 7 digits are plenty for sigmas
     return IntersectStage(res.xyz, covariance.astype(np.float32, copy=False), res.miss_distance, res.angle,
@@ -666,16 +634,15 @@ def _write_lonlat_dem(inputs: ReconstructInputs, pts_object, sigma_z, spacing: f
     meridian arc), statistics and hole filling of ``dem.tif``, on the body's IAU lon/lat grid,
     heights above its reference (sigma: the points' sigma along the product frame's up)."""
     from monostereo.io.products import write_lonlat_dem_products
-    from monostereo.products.dem import cell_random_sigma, grid_lonlat, lonlat_points
+    from monostereo.products.dem import grid_lonlat, lonlat_points, lonlat_random_sigma
 
     body, o = inputs.body, inputs.options
     llh, centre = lonlat_points(pts_object, body)  # wrapped about the scene's mean longitude
     ll = grid_lonlat(llh, body, lon_centre_deg=centre, sigma_h=np.maximum(sigma_z, 1e-6), spacing_m=spacing,
                      fill_holes=o.fill_holes_cells)
-    corr = cell_random_sigma(ll.dem.grid, llh, sigma_z, ll.dem.z.shape, step_px=o.dense_step_px,
-                             window_px=o.dense_block_px)  # as dem.tif's (random part, per cell)
-    corr[~np.isfinite(ll.dem.z) | ll.dem.filled] = np.nan
-    return write_lonlat_dem_products(out, replace(ll, dem=replace(ll.dem, sigma=corr)))
+    # the sigma as dem.tif's (random part, per cell)
+    return write_lonlat_dem_products(out, lonlat_random_sigma(ll, llh, sigma_z, step_px=o.dense_step_px,
+                                                              window_px=o.dense_block_px))
 
 
 def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineStage, inter: IntersectStage, pf: ProductFrame,
@@ -689,7 +656,7 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
     from monostereo.io.cloud import write_las, write_ply
     from monostereo.io.products import write_dem_products
     from monostereo.budget.shared import SharedPart, tilt_shared_part
-    from monostereo.products.dem import GridSpec, dem_random_sigma, grid_points, nice_spacing
+    from monostereo.products.dem import GridSpec, dem_precision_figures, dem_random_sigma, grid_points, nice_spacing
 
     poses = poses_from_arrays(refine.positions, refine.rotations)
     ok = (inter.flags == 0) & np.all(np.isfinite(inter.xyz), axis=1)
@@ -725,13 +692,8 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
     else:  # the tilt's: alpha_sigma^2 (s . up)^2
         shared = tilt_shared_part(inter.alpha_sensitivity if every else inter.alpha_sensitivity[ok],
                                   inter.alpha_sigma, R[:, 2])
-    base = float(np.linalg.norm(poses[1].position - poses[0].position))
-    dem, sigma_random = dem_random_sigma(dem, xyz, sigma_z, shared.variance_up,
-                                         base / np.maximum(depth(pts_object, poses[0]), 1e-9),
+    dem, sigma_random = dem_random_sigma(dem, xyz, sigma_z, shared.variance_up, base_to_depth(pts_object, *poses),
                                          sigma_px=o.dense_sigma_px, window_px=o.dense_block_px, step_px=o.dense_step_px)
-    shared_var = np.asarray(shared.variance_up, float)
-    systematic = float(np.sqrt(np.mean(shared_var))) if len(shared_var) else float("nan")
-    bias_sigma = shared.bias_sigma
     jobs: dict[str, Callable[[], object]] = {}
     if outs.dem_lonlat and inputs.trajectory.frame == "body_fixed":  # the longest of these (0.6 s) first
         jobs["dem_lonlat"] = lambda: _write_lonlat_dem(inputs, pts_object, sigma_random, spacing, out)
@@ -752,11 +714,9 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
 
         jobs["hillshade"] = lambda: write_hillshade_png(out / "hillshade.png", dem.z, dem.spacing)
     futures.update({k: writers.submit(fn) for k, fn in jobs.items()})
-    valid_sigma = dem.sigma[np.isfinite(dem.sigma)]
-    predicted = float(np.median(valid_sigma)) if valid_sigma.size else float("nan")
     rec = ProductsStage(dem.grid.x_min, dem.grid.y_max, dem.grid.spacing, dem.z, dem.sigma,
-                        dem.count.astype(np.int32), {}, int(ok.sum()), predicted, systematic, bias_sigma,
-                        float(np.sqrt(np.mean(valid_sigma**2))) if valid_sigma.size else float("nan"))
+                        dem.count.astype(np.int32), {}, int(ok.sum()),
+                        predicted_bias_sigma_m=shared.bias_sigma, **dem_precision_figures(dem.sigma, shared.variance_up))
     return rec, futures
 
 
@@ -779,7 +739,7 @@ def _finish_products(rec: ProductsStage, futures: dict) -> None:
 def _write_tie_observations(inputs: ReconstructInputs, camera, tie: TieStage, out: Path) -> str:
     from monostereo.io.observations import write_observations
 
-    xy = np.stack([camera.photo_from_pixel(tie.colrow1), camera.photo_from_pixel(tie.colrow2)])
+    xy = _photo(camera, tie.colrow1, tie.colrow2)
     ids = [f"t{k + 1}" for k in range(xy.shape[1])]
     return str(write_observations(out / "tiepoints.csv", xy, ids, inputs.frame_names, camera=camera, units="px"))
 
@@ -1051,7 +1011,7 @@ def _run_stages(job, inputs: ReconstructInputs, out: Path, folder, start: int, p
         if runner.start > 7:  # the products stage is reused: its files come over unchanged
             prev = folder.previous or {"files": {}}
             folder.carry(f for f in prev["files"] if f.split("/", 1)[0] not in _REPORT_FILES)
-        images = None if runner.start == 1 else _read_images(inputs)
+        images = None if runner.start == 1 else read_frames(inputs)
 
         def _load():
             nonlocal images

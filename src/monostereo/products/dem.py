@@ -39,6 +39,8 @@ from monostereo.errors import InputError
 __all__ = [
     "nice_spacing",
     "dem_random_sigma",
+    "dem_precision_figures",
+    "lonlat_random_sigma",
     "axis_sigmas",
     "slope_match_factor",
     "window_correlation",
@@ -1009,3 +1011,30 @@ def dem_random_sigma(dem: "Dem", xyz, sigma_z, shared_variance, base_to_depth, *
     cell = cell_random_sigma(dem.grid, xyz, sigma_random, dem.z.shape, step_px=step_px, window_px=window_px)
     cell[~np.isfinite(dem.z) | dem.filled] = np.nan
     return replace(dem, sigma=cell), sigma_random
+
+
+def dem_precision_figures(sigma, shared_variance) -> dict[str, float]:
+    """The predicted precision of a DEM (m): ``predicted_sigma_z_m`` (median over the cells of
+    the random per-cell ``sigma``), ``predicted_sigma_z_rms_m`` (their RMS) and
+    ``predicted_systematic_sigma_z_m`` (RMS over the points of the shared part, the square
+    root of the mean ``shared_variance``, m^2); NaN where there is nothing to average.
+
+    >>> f = dem_precision_figures(np.array([[1.0, 3.0], [np.nan, 2.0]]), np.array([4.0, 4.0]))
+    >>> f["predicted_sigma_z_m"], round(f["predicted_sigma_z_rms_m"], 6), f["predicted_systematic_sigma_z_m"]
+    (2.0, 2.160247, 2.0)
+    """
+    shared_var = np.asarray(shared_variance, float)
+    valid = np.asarray(sigma)[np.isfinite(sigma)]
+    nan = float("nan")
+    return {"predicted_sigma_z_m": float(np.median(valid)) if valid.size else nan,
+            "predicted_systematic_sigma_z_m": float(np.sqrt(np.mean(shared_var))) if len(shared_var) else nan,
+            "predicted_sigma_z_rms_m": float(np.sqrt(np.mean(valid**2))) if valid.size else nan}
+
+
+def lonlat_random_sigma(ll: "LonLatDem", llh, sigma_z, *, step_px: float, window_px: float) -> "LonLatDem":
+    """The lon/lat DEM ``ll`` of the points ``llh`` (:func:`lonlat_points`) with the random
+    per-cell sigma of :func:`cell_random_sigma` (as a product-frame DEM's, from the points'
+    random ``sigma_z``, m), NaN where the DEM has no height or was filled."""
+    corr = cell_random_sigma(ll.dem.grid, llh, sigma_z, ll.dem.z.shape, step_px=step_px, window_px=window_px)
+    corr[~np.isfinite(ll.dem.z) | ll.dem.filled] = np.nan
+    return replace(ll, dem=replace(ll.dem, sigma=corr))

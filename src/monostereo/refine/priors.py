@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["conventional_sigmas", "law_priors"]
+__all__ = ["conventional_sigmas", "law_priors", "tilt_covariance"]
 
 
 def conventional_sigmas(F, sigma) -> np.ndarray:
@@ -39,3 +39,15 @@ def law_priors(law: str, F, *, attitude_sigma, mount_sigma, s1_sigma, s2_sigma) 
         return {}
     return {"frame_attitude_sigma": np.asarray(attitude_sigma, float), "mount_sigma": np.asarray(mount_sigma, float),
             "position_sigma": conventional_sigmas(F, s2_sigma), "frame1_position_sigma": conventional_sigmas(F, s1_sigma)}
+
+
+def tilt_covariance(alpha_sigma: float) -> dict:
+    """The pose covariance of a pair that is not refined: the tilt's alone,
+    ``{"names": ["frame2.dtheta_y"], "covariance": [[alpha_sigma^2]]}`` (rad^2; 0 for a
+    sigma that is not finite), in the layout of ``RefineStage.pose_covariance``.
+
+    >>> tilt_covariance(1e-3)["covariance"], tilt_covariance(float("inf"))["covariance"]
+    ([[1e-06]], [[0.0]])
+    """
+    a_var = alpha_sigma**2 if np.isfinite(alpha_sigma) else 0.0
+    return {"names": ["frame2.dtheta_y"], "covariance": [[a_var]]}

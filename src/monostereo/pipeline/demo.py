@@ -62,14 +62,15 @@ def manifest_ephemeris(manifest, *, step_s: float = 1.0, margin_s: float = 10.0)
     """The simulated trajectory as an :class:`~monostereo.orbit.Ephemeris` (body-fixed, with velocities).
 
     The simulator's own model: frame 1's body-fixed state turned into the inertial frame at
-    ``epoch_s + time_s``, propagated two-body (:func:`monostereo.orbit.propagate_kepler`) and
-    turned back (:func:`monostereo.orbit.fixed_from_inertial_state`), sampled every
-    ``step_s`` from ``margin_s`` before the first frame to ``margin_s`` after the last.
+    ``epoch_s + time_s``, propagated two-body and turned back
+    (:func:`monostereo.orbit.relative.fixed_trajectory_kepler`), sampled every ``step_s`` from
+    ``margin_s`` before the first frame to ``margin_s`` after the last.
 
     Convention: object frame = the manifest's body-fixed frame (m, m/s); table times on the
     frames' time scale (s after the scene epoch).
     """
-    from monostereo.orbit import fixed_from_inertial_state, inertial_from_fixed_state, propagate_kepler
+    from monostereo.orbit import inertial_from_fixed_state
+    from monostereo.orbit.relative import fixed_trajectory_kepler
     from monostereo.pipeline.simulate import Manifest, load_manifest
     from monostereo.planet import get_body
 
@@ -85,8 +86,7 @@ def manifest_ephemeris(manifest, *, step_s: float = 1.0, margin_s: float = 10.0)
     t = np.arange(t0 - margin_s, float(m.frames[-1]["time_s"]) + margin_s + step_s / 2, step_s)
     r0, v0 = inertial_from_fixed_state(np.asarray(f1["position_m"], float), np.asarray(f1["velocity_m_s"], float),
                                        epoch + t0, body)
-    r, v = propagate_kepler(r0, v0, t - t0, body.gm_m3_s2)
-    rf, vf = fixed_from_inertial_state(np.asarray(r).reshape(-1, 3), np.asarray(v).reshape(-1, 3), epoch + t, body)
+    rf, vf = fixed_trajectory_kepler(r0, v0, epoch + t, body, t0=epoch + t0)
     return Ephemeris(t, rf, vf)
 
 

@@ -887,9 +887,8 @@ class ReconstructionResult:
 ProgressFn = Progress  # progress(ProgressEvent): pipeline.stages
 
 
-def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = None,
-                overwrite: bool = False, memory_gb: float = 4.0, workers: int | None = None,
-                scheduler: str | None = None) -> ReconstructionResult:
+def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = None, overwrite: bool = False,
+                memory_gb: float = 4.0, workers: int | None = None, scheduler: str | None = None) -> ReconstructionResult:
     """Run the reconstruction stages ``start`` .. 8 (earlier stages are read from ``OUT/stages``).
 
     Parameters

@@ -235,16 +235,8 @@ def with_image_size(cfg: SceneConfig, width: int) -> SceneConfig:
     return cfg.model_copy(update={"camera": cam})
 
 
-def simulate_default(
-    out_dir,
-    *,
-    size: int = 512,
-    seed: int | None = None,
-    progress: Progress | None = None,
-    overwrite: bool = False,
-    start: int = 1,
-    **overrides,
-) -> Manifest:
+def simulate_default(out_dir, *, size: int = 512, seed: int | None = None, progress: Progress | None = None,
+                     overwrite: bool = False, start: int = 1, **overrides) -> Manifest:
     """Write the default scene (the Moon, 50 km, two velocity-attitude frames) to ``out_dir``.
 
     Parameters

@@ -72,7 +72,7 @@ def inertial_from_fixed_state(r_fixed, v_fixed, t, body) -> tuple[np.ndarray, np
     return r, v
 
 
-def fixed_trajectory_kepler(r0, v0, t, body, *, t0: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def fixed_trajectory_kepler(r0, v0, t, body, *, t0: float = 0.0, epoch: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Two-body trajectory in the body-fixed frame: inertial (r0, v0) at t0, states at times t.
 
     Parameters
@@ -80,17 +80,21 @@ def fixed_trajectory_kepler(r0, v0, t, body, *, t0: float = 0.0) -> tuple[np.nda
     r0, v0 : (3,) array_like
         Inertial position (m) and velocity (m/s) at time ``t0``.
     t : array_like
-        Times (s since J2000.0 TDB) of the output.
+        Times (s after ``epoch``) of the output.
     body : Body or str
         Gives GM and the rotation.
     t0 : float
-        Epoch of (r0, v0) (s since J2000.0 TDB).
+        Time of (r0, v0) (s after ``epoch``).
+    epoch : float
+        The time origin of ``t`` and ``t0`` (s since J2000.0 TDB; default 0: ``t`` is since
+        J2000). A scene's times after its epoch: the propagation uses ``t - t0`` as given, the
+        body's rotation ``epoch + t``.
 
     Convention: propagate by :func:`~monostereo.geometry.kepler.propagate_kepler` with
-    ``body.gm_m3_s2``, then :func:`fixed_from_inertial_state`. Returns ``(r_f, v_f)`` of
-    shape ``t.shape + (3,)``.
+    ``body.gm_m3_s2``, then :func:`fixed_from_inertial_state` at ``epoch + t``. Returns
+    ``(r_f, v_f)`` of shape ``t.shape + (3,)``.
     """
     body = get_body(body)
     t = np.asarray(t, dtype=float)
     r, v = propagate_kepler(r0, v0, t - t0, body.gm_m3_s2)
-    return fixed_from_inertial_state(r, v, t, body)
+    return fixed_from_inertial_state(r, v, epoch + t, body)

@@ -86,7 +86,7 @@ def manifest_ephemeris(manifest, *, step_s: float = 1.0, margin_s: float = 10.0)
     t = np.arange(t0 - margin_s, float(m.frames[-1]["time_s"]) + margin_s + step_s / 2, step_s)
     r0, v0 = inertial_from_fixed_state(np.asarray(f1["position_m"], float), np.asarray(f1["velocity_m_s"], float),
                                        epoch + t0, body)
-    rf, vf = fixed_trajectory_kepler(r0, v0, epoch + t, body, t0=epoch + t0)
+    rf, vf = fixed_trajectory_kepler(r0, v0, t, body, t0=t0, epoch=epoch)
     return Ephemeris(t, rf, vf)
 
 

@@ -158,14 +158,10 @@ def inertial_state_at_epoch(body, orbit: OrbitSpec, frame_lat_lon):
 
 def fixed_states(r0, v0, t, epoch_s: float, body):
     """Body-fixed (r, v) (n, 3) at scene times t (s after the epoch) of the inertial state (r0, v0) at t = 0."""
-    from monostereo.orbit import propagate_kepler
-    from monostereo.orbit.relative import fixed_from_inertial_state
+    from monostereo.orbit.relative import fixed_trajectory_kepler
 
     t = np.atleast_1d(np.asarray(t, dtype=float))
-    r_i, v_i = propagate_kepler(r0, v0, t, body.gm_m3_s2)
-    r_i = np.asarray(r_i).reshape(len(t), 3)
-    v_i = np.asarray(v_i).reshape(len(t), 3)
-    r_f, v_f = fixed_from_inertial_state(r_i, v_i, epoch_s + t, body)
+    r_f, v_f = fixed_trajectory_kepler(r0, v0, t, body, epoch=epoch_s)
     return np.asarray(r_f).reshape(len(t), 3), np.asarray(v_f).reshape(len(t), 3)
 
 

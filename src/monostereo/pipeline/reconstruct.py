@@ -58,7 +58,8 @@ from monostereo.io.reconstruct_inputs import (ReconstructInputs, check_station_o
                                               reconstruct_inputs)
 from monostereo.io.reconstruct_job import ReconstructJob, load_reconstruct_job
 from monostereo.match.rectify import depth_range_from_heights
-from monostereo.pipeline.stages import Progress, StageRunner, chained_digests, check_start, file_digest, report
+from monostereo.pipeline.stages import (ItemRecords, Progress, StageRunner, chained_digests, check_start, file_digest,
+                                        inputs_digest, report)
 from monostereo.planet.product_frame import ProductFrame
 from monostereo.products.dem import axis_sigmas
 
@@ -486,19 +487,11 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
                         {"matcher": o.matcher, "block_size": int(o.dense_block_px)})
     # resume at tile granularity: the tiles finished by an earlier run of the same inputs
     from monostereo.match.tiles import TileMatches
-    from monostereo.pipeline.stages import inputs_digest, load_stage, recorded_inputs, save_stage
 
-    tile_digest = inputs_digest("dense tiles", digest, refine.positions, refine.rotations, list(rng), tile_px,
-                                DENSE_TILE_MARGIN_PX, o.matcher, o.dense_block_px, o.dense_step_px)
-    part_root = None if out is None else Path(out) / "stages" / "dense_tiles"
-    done: dict[int, TileMatches] = {}
-    if part_root is not None and (part_root / "stages").is_dir():
-        for t in tiles:
-            if recorded_inputs(part_root, t.index, "tile") == tile_digest:
-                try:
-                    done[t.index] = load_stage(part_root, t.index, "tile", TileMatches)
-                except DataError:
-                    pass  # unreadable: rerun it
+    kept = ItemRecords(out, "dense_tiles", inputs_digest("dense tiles", digest, refine.positions, refine.rotations,
+                                                         list(rng), tile_px, DENSE_TILE_MARGIN_PX, o.matcher,
+                                                         o.dense_block_px, o.dense_step_px), item="tile")
+    done: dict[int, TileMatches] = kept.finished([t.index for t in tiles], TileMatches)
     pending = [t for t in tiles if t.index not in done]
     total = len(tiles)
 
@@ -508,8 +501,8 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
         res = item.result
         work[0] += item.seconds
         done[res.index] = res
-        if part_root is not None and total > 1:
-            save_stage(part_root, res.index, "tile", res, inputs=tile_digest)
+        if total > 1:
+            kept.save(res.index, res)
         report(run.progress, "reconstruct", "dense", 5, len(STAGES), done=len(done), items=total)
 
     ex = InProcessExecutor()
@@ -544,6 +537,27 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
                       merged["n_rejected_lr"], conf, list(diags), info)
 
 
+def _dense_memory(frames_bytes: float, w: int, h: int, step_px, matcher: str, span: int, workers):
+    """The dense stage's memory model (B): what it keeps (``frames_bytes``, the rectified
+    ``w`` x ``h`` canvas at 10 B per pixel, the matches at 36 B, one per canvas pixel over the
+    step squared), the tiles in flight at once (the cores of this machine, or more workers if
+    asked: the plan does not depend on how the tiles run, so 1 process or N <= cores workers
+    give the same tiles and the same products bit for bit; a remote cluster's workers each hold
+    one tile), the bytes per pixel of a tile's read window
+    (:func:`monostereo.match.tiles.dense_bytes_per_pixel` for ``span`` disparities) and the
+    bytes of one smallest tile (a ``DENSE_MIN_TILE_PX`` core, its margins and the span).
+    Returns ``(resident, per_worker, bytes_per_pixel, smallest_tile)``."""
+    import os
+
+    from monostereo.match.tiles import dense_bytes_per_pixel
+
+    resident = frames_bytes + 10.0 * h * w + 36.0 * h * w / step_px**2
+    per_worker = max(int(workers or 1), os.cpu_count() or 1)
+    bpp = dense_bytes_per_pixel(matcher, span)
+    m = DENSE_TILE_MARGIN_PX
+    return resident, per_worker, bpp, bpp * (DENSE_MIN_TILE_PX + 2 * m) * (DENSE_MIN_TILE_PX + 2 * m + span)
+
+
 def _dense_tile_plan(inputs: ReconstructInputs, images, rp, run: RunOptions) -> int:
     """The tile core (px) of the dense stage from the memory budget ``run.memory_gb``.
 
@@ -558,23 +572,16 @@ def _dense_tile_plan(inputs: ReconstructInputs, images, rp, run: RunOptions) -> 
     ConfigError
         Not even a ``DENSE_MIN_TILE_PX`` core fits: the message gives the figure needed.
     """
-    from monostereo.match.tiles import dense_bytes_per_pixel, tile_size_for_memory
+    from monostereo.match.tiles import tile_size_for_memory
 
     h, w = rp.shape
     o = inputs.options
     if not (isinstance(run.memory_gb, (int, float)) and math.isfinite(run.memory_gb) and run.memory_gb > 0):
         raise ConfigError(f"--memory-gb {run.memory_gb!r}: give a positive budget in GB, e.g. 4")
     budget = float(run.memory_gb) * 1e9
-    resident = sum(int(i.nbytes) for i in images) + 10.0 * h * w + 36.0 * h * w / o.dense_step_px**2
-    # tiles in flight at once: the cores of this machine (or more workers, if asked). The plan
-    # does not depend on how the tiles run, so 1 process or N <= cores workers give the same
-    # tiles and the same products bit for bit; a remote cluster's workers each hold one tile
-    import os
-
-    per_worker = max(int(run.workers or 1), os.cpu_count() or 1)
-    bpp = dense_bytes_per_pixel(o.matcher, rp.num_disparities)
     m, span = DENSE_TILE_MARGIN_PX, rp.num_disparities
-    need_tile = bpp * (DENSE_MIN_TILE_PX + 2 * m) * (DENSE_MIN_TILE_PX + 2 * m + span)
+    resident, per_worker, bpp, need_tile = _dense_memory(sum(int(i.nbytes) for i in images), w, h, o.dense_step_px,
+                                                         o.matcher, span, run.workers)
     item_budget = (budget - resident) / per_worker
     if item_budget < need_tile:
         need = (resident + per_worker * need_tile) / 1e9
@@ -954,8 +961,6 @@ def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = N
 
 def _check_run_options(inputs: ReconstructInputs, camera, run: RunOptions) -> None:
     """Refuse, before any stage, a budget that cannot hold the frames and one smallest tile."""
-    from monostereo.match.tiles import dense_bytes_per_pixel
-
     if isinstance(run.memory_gb, bool) or not isinstance(run.memory_gb, (int, float)) or not (
             math.isfinite(run.memory_gb) and run.memory_gb > 0):
         raise ConfigError(f"--memory-gb {run.memory_gb!r}: give a positive budget in GB, e.g. 4")
@@ -967,14 +972,10 @@ def _check_run_options(inputs: ReconstructInputs, camera, run: RunOptions) -> No
     if run.scheduler is not None and not str(run.scheduler).startswith(("tcp://", "tls://", "inproc://", "ws://")):
         raise ConfigError(f"--scheduler {run.scheduler!r}: give the scheduler's address, e.g. tcp://10.0.0.5:8786")
     w, h = camera.image_size
-    o = inputs.options
-    frames = 2.0 * w * h * 2  # at most 16-bit frames (a lower bound of the stage's own figure)
-    resident = frames + 10.0 * w * h + 36.0 * w * h / o.dense_step_px**2
-    m = DENSE_TILE_MARGIN_PX
-    tile = dense_bytes_per_pixel(o.matcher, 16) * (DENSE_MIN_TILE_PX + 2 * m) * (DENSE_MIN_TILE_PX + 2 * m + 16)
-    import os
-
-    need = resident + max(run.workers or 1, os.cpu_count() or 1) * tile
+    # at most 16-bit frames, the frame's size for the canvas, 16 disparities: a lower bound of the stage's own figure
+    resident, per_worker, _, tile = _dense_memory(2.0 * w * h * 2, w, h, inputs.options.dense_step_px,
+                                                  inputs.options.matcher, 16, run.workers)
+    need = resident + per_worker * tile
     if need > run.memory_gb * 1e9:
         raise ConfigError(
             f"--memory-gb {run.memory_gb:g}: a {w} x {h} px pair needs at least {need / 1e9:.2f} GB in the dense stage "
@@ -1047,9 +1048,7 @@ def _run_stages(job, inputs: ReconstructInputs, out: Path, folder, start: int, p
             rep.report = str(folder.final_path(rep.report))
         runner.save("report", rep)
     if runner.start <= 5:  # the dense record is on disk: its tiles are no longer needed for a resume
-        import shutil
-
-        shutil.rmtree(out / "stages" / "dense_tiles", ignore_errors=True)
+        ItemRecords(out, "dense_tiles", "").clear()
     summary = _summary(job, runner.records, runner.timings, out)
     summary.update(runner.summary())
     summary["run_id"] = folder.run_id

@@ -37,7 +37,7 @@ from monostereo.errors import DataError
 from monostereo.io.jsonable import json_ready, plain_data
 
 __all__ = ["ProgressEvent", "Progress", "report", "json_ready", "stage_dir", "save_stage", "load_stage", "clear_stages_from", "inputs_digest",
-           "recorded_inputs", "file_digest", "chained_digests", "check_start", "StageRunner"]
+           "recorded_inputs", "file_digest", "chained_digests", "check_start", "StageRunner", "ItemRecords"]
 
 T = TypeVar("T")
 
@@ -411,3 +411,41 @@ class StageRunner:
         """``resumed_from_stage``, ``requested_from_stage``, ``stages_reused``, ``stages_rerun``, ``timings_s``."""
         return {"resumed_from_stage": self.start, "requested_from_stage": self.requested,
                 "stages_reused": list(self.reused), "stages_rerun": list(self.rerun), "timings_s": dict(self.timings)}
+
+
+class ItemRecords:
+    """The finished work items of a stage that fans out, each a record with the digest of the
+    stage's inputs in ``OUT/stages/FOLDER/stages/NN_item`` (:func:`save_stage`): a run killed
+    in the stage resumes with only the items that had not finished.
+
+    ``out_dir`` None keeps nothing (every item runs). The records of other inputs (another
+    ``digest``) and unreadable ones are not reused. :meth:`clear` removes the folder once the
+    stage's own record is on disk.
+    """
+
+    def __init__(self, out_dir, folder: str, digest: str, *, item: str = "item"):
+        self.root = None if out_dir is None else Path(out_dir) / "stages" / folder
+        self.digest, self.item = digest, item
+
+    def finished(self, indices, cls: type[T]) -> dict[int, T]:
+        """The records of the items ``indices`` written with this digest, by index."""
+        done: dict = {}
+        if self.root is None or not (self.root / "stages").is_dir():
+            return done
+        for k in indices:
+            if recorded_inputs(self.root, k, self.item) == self.digest:
+                try:
+                    done[k] = load_stage(self.root, k, self.item, cls)
+                except DataError:
+                    pass  # unreadable: rerun it
+        return done
+
+    def save(self, index: int, record) -> None:
+        """Keep a finished item's record (atomically)."""
+        if self.root is not None:
+            save_stage(self.root, index, self.item, record, inputs=self.digest)
+
+    def clear(self) -> None:
+        """Remove the item records (the stage's own record holds them all)."""
+        if self.root is not None:
+            shutil.rmtree(self.root, ignore_errors=True)

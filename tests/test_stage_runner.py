@@ -99,3 +99,45 @@ def test_simulate_from_2_reuses_the_frames_byte_for_byte(tmp_path):
     simulate_default(tmp_path / "s", start=2, progress=events.append, **{**kw, "terrain": {"sun_elevation_deg": 20.0}})
     assert "reused: none; rerun: render, truth" in [e.message for e in events if e.kind == "message"]
     assert [e.done for e in events if e.kind == "item"] == [1, 2]
+
+
+def test_item_records_resume_only_the_unfinished_items_of_the_same_inputs(tmp_path):
+    """A stage that fans out keeps each finished item (stages.ItemRecords): a rerun with the same
+    digest gets them back (CRC-checked records), another digest or a damaged record reruns the
+    item, and clear() removes them; without an output folder nothing is kept."""
+    from monostereo.pipeline.stages import ItemRecords
+
+    kept = ItemRecords(tmp_path, "work", "digest-a", item="tile")
+    for k in (1, 3):
+        kept.save(k, Rec(np.full(2, float(k)), f"item {k}"))
+    done = ItemRecords(tmp_path, "work", "digest-a", item="tile").finished([1, 2, 3], Rec)
+    assert sorted(done) == [1, 3] and done[3].values.tolist() == [3.0, 3.0] and done[1].note == "item 1"
+    assert ItemRecords(tmp_path, "work", "digest-b", item="tile").finished([1, 2, 3], Rec) == {}
+    npy = tmp_path / "stages" / "work" / "stages" / "03_tile" / "values.npy"
+    npy.write_bytes(npy.read_bytes()[:-8] + b"\x00" * 8)  # a damaged item reruns
+    assert sorted(ItemRecords(tmp_path, "work", "digest-a", item="tile").finished([1, 2, 3], Rec)) == [1]
+    kept.clear()
+    assert not (tmp_path / "stages" / "work").exists()
+    nowhere = ItemRecords(None, "work", "digest-a")
+    nowhere.save(1, Rec(np.zeros(1), "x"))
+    assert nowhere.finished([1], Rec) == {}
+
+
+def test_file_writers_are_joined_before_the_records(tmp_path):
+    """A stage's files submitted to the runner's writer pool are complete when the runner closes
+    (the pool is joined first), and a runner without writers has none."""
+    import time
+
+    def slow_write(path):
+        time.sleep(0.2)
+        path.write_text("done")
+        return path
+
+    with StageRunner(tmp_path, command="test", stages=STAGES, classes={"first": Rec, "second": Rec},
+                     digests=chained_digests(STAGES, {}), writers=2) as r:
+        future = r.writers.submit(slow_write, tmp_path / "file.txt")
+        r.run("first", lambda: Rec(np.zeros(1), "first"))
+    assert future.done() and (tmp_path / "file.txt").read_text() == "done"
+    with StageRunner(tmp_path, command="test", stages=STAGES, classes={"first": Rec, "second": Rec},
+                     digests=chained_digests(STAGES, {})) as r:
+        assert r.writers is None

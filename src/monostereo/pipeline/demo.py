@@ -10,14 +10,13 @@ table (:data:`DEMO_KEYS`).
 from __future__ import annotations
 
 import os
-import time
 from pathlib import Path
 
 import numpy as np
 
 from monostereo.errors import InputError
 from monostereo.io.tables import write_ephemeris
-from monostereo.pipeline.stages import Progress, report
+from monostereo.pipeline.stages import Progress, timed
 
 __all__ = ["DEMO_KEYS", "DEFAULT_DEMO_SIZE", "job_toml_from_manifest", "write_job_from_manifest", "run_demo",
            "demo_figures", "manifest_ephemeris"]
@@ -317,15 +316,10 @@ def run_demo(out_dir="demo-out", *, size: int = DEFAULT_DEMO_SIZE, seed: int | N
         raise InputError(f"--size {size!r}: give a frame width of at least 64 px (e.g. 512)")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    timings = {}
+    timings: dict = {}
 
     def step(k, name, fn):
-        report(progress, "demo", name, k, 3)
-        t0 = time.perf_counter()
-        v = fn()
-        timings[name] = time.perf_counter() - t0
-        report(progress, "demo", name, k, 3, seconds=timings[name])
-        return v
+        return timed(progress, "demo", name, k, 3, fn, timings)
 
     manifest = step(1, "simulate", lambda: simulate_default(out / "sim", size=size, seed=seed, progress=progress,
                                                             **scene_overrides))

@@ -36,7 +36,7 @@ import numpy as np
 from monostereo.errors import DataError
 from monostereo.io.jsonable import json_ready, plain_data
 
-__all__ = ["ProgressEvent", "Progress", "report", "json_ready", "stage_dir", "save_stage", "load_stage", "clear_stages_from", "inputs_digest",
+__all__ = ["ProgressEvent", "Progress", "report", "timed", "json_ready", "stage_dir", "save_stage", "load_stage", "clear_stages_from", "inputs_digest",
            "recorded_inputs", "file_digest", "chained_digests", "check_start", "StageRunner", "ItemRecords"]
 
 T = TypeVar("T")
@@ -96,6 +96,22 @@ def report(progress: Progress | None, command: str, stage: str, index: int = 0, 
     """Send ``ProgressEvent(command, stage, index, total, **fields)`` to ``progress`` (if any)."""
     if progress is not None:
         progress(ProgressEvent(command, stage, index, total, **fields))
+
+
+def timed(progress: Progress | None, command: str, stage: str, index: int, total: int, fn, timings: dict):
+    """``fn()`` between a start and an end event of ``stage`` (the end with its wall time, also
+    put in ``timings[stage]``); returns what ``fn`` returns.
+
+    >>> seen, times = [], {}
+    >>> timed(seen.append, "demo", "job", 2, 3, lambda: 42, times), [e.kind for e in seen], list(times)
+    (42, ['start', 'end'], ['job'])
+    """
+    report(progress, command, stage, index, total)
+    t0 = time.perf_counter()
+    value = fn()
+    timings[stage] = time.perf_counter() - t0
+    report(progress, command, stage, index, total, seconds=timings[stage])
+    return value
 
 
 def stage_dir(out_dir: str | os.PathLike, number: int, name: str) -> Path:
@@ -391,16 +407,14 @@ class StageRunner:
         """Run stage ``name`` (``fn()`` returns its record) unless it is reused; returns the record."""
         if name in self.reused:
             return self.records[name]
-        k = self.numbers[name]
-        report(self.progress, self.command, name, k, self.total)
-        t0 = time.perf_counter()
-        rec = fn()
-        if save:
-            self.save(name, rec)
-        self.timings[name] = time.perf_counter() - t0
-        self.records[name] = rec
-        report(self.progress, self.command, name, k, self.total, seconds=self.timings[name])
-        return rec
+
+        def stage():
+            rec = self.records[name] = fn()
+            if save:
+                self.save(name, rec)
+            return rec
+
+        return timed(self.progress, self.command, name, self.numbers[name], self.total, stage, self.timings)
 
     def announce(self) -> None:
         """A message event (stage ``stages``) naming the stages reused and those that reran."""

@@ -36,7 +36,7 @@ from monostereo.io.scene import default_scene_toml, load_scene, parse_scene
 from monostereo.simulate.terrain import jacksboro_dem
 from monostereo.planet import local_tangent_crs
 from monostereo.simulate.build import fixed_states, inertial_state_at_epoch
-from monostereo.units import DEGREE, METRE
+from monostereo.units import METRE
 
 SMALL = 64
 

@@ -10,14 +10,13 @@ table (:data:`DEMO_KEYS`).
 from __future__ import annotations
 
 import os
-import time
 from pathlib import Path
 
 import numpy as np
 
 from monostereo.errors import InputError
 from monostereo.io.tables import write_ephemeris
-from monostereo.pipeline.stages import Progress, report
+from monostereo.pipeline.stages import Progress, timed
 
 __all__ = ["DEMO_KEYS", "DEFAULT_DEMO_SIZE", "job_toml_from_manifest", "write_job_from_manifest", "run_demo",
            "demo_figures", "manifest_ephemeris"]
@@ -62,14 +61,15 @@ def manifest_ephemeris(manifest, *, step_s: float = 1.0, margin_s: float = 10.0)
     """The simulated trajectory as an :class:`~monostereo.orbit.Ephemeris` (body-fixed, with velocities).
 
     The simulator's own model: frame 1's body-fixed state turned into the inertial frame at
-    ``epoch_s + time_s``, propagated two-body (:func:`monostereo.orbit.propagate_kepler`) and
-    turned back (:func:`monostereo.orbit.fixed_from_inertial_state`), sampled every
-    ``step_s`` from ``margin_s`` before the first frame to ``margin_s`` after the last.
+    ``epoch_s + time_s``, propagated two-body and turned back
+    (:func:`monostereo.orbit.relative.fixed_trajectory_kepler`), sampled every ``step_s`` from
+    ``margin_s`` before the first frame to ``margin_s`` after the last.
 
     Convention: object frame = the manifest's body-fixed frame (m, m/s); table times on the
     frames' time scale (s after the scene epoch).
     """
-    from monostereo.orbit import fixed_from_inertial_state, inertial_from_fixed_state, propagate_kepler
+    from monostereo.orbit import inertial_from_fixed_state
+    from monostereo.orbit.relative import fixed_trajectory_kepler
     from monostereo.pipeline.simulate import Manifest, load_manifest
     from monostereo.planet import get_body
 
@@ -85,8 +85,7 @@ def manifest_ephemeris(manifest, *, step_s: float = 1.0, margin_s: float = 10.0)
     t = np.arange(t0 - margin_s, float(m.frames[-1]["time_s"]) + margin_s + step_s / 2, step_s)
     r0, v0 = inertial_from_fixed_state(np.asarray(f1["position_m"], float), np.asarray(f1["velocity_m_s"], float),
                                        epoch + t0, body)
-    r, v = propagate_kepler(r0, v0, t - t0, body.gm_m3_s2)
-    rf, vf = fixed_from_inertial_state(np.asarray(r).reshape(-1, 3), np.asarray(v).reshape(-1, 3), epoch + t, body)
+    rf, vf = fixed_trajectory_kepler(r0, v0, t, body, t0=t0, epoch=epoch)
     return Ephemeris(t, rf, vf)
 
 
@@ -317,15 +316,10 @@ def run_demo(out_dir="demo-out", *, size: int = DEFAULT_DEMO_SIZE, seed: int | N
         raise InputError(f"--size {size!r}: give a frame width of at least 64 px (e.g. 512)")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    timings = {}
+    timings: dict = {}
 
     def step(k, name, fn):
-        report(progress, "demo", name, k, 3)
-        t0 = time.perf_counter()
-        v = fn()
-        timings[name] = time.perf_counter() - t0
-        report(progress, "demo", name, k, 3, seconds=timings[name])
-        return v
+        return timed(progress, "demo", name, k, 3, fn, timings)
 
     manifest = step(1, "simulate", lambda: simulate_default(out / "sim", size=size, seed=seed, progress=progress,
                                                             **scene_overrides))

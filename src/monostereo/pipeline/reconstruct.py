@@ -199,7 +199,7 @@ class IntersectStage:
     mode "eo" all the refinement estimated (frame 2's position and three angles, the common
     pitch); mode "tilt" or refinement off the tilt alone, ``alpha_sigma^2 s s^T``.
     ``alpha_sensitivity`` s = dP/dalpha (N, 3) m/rad. Model "rigorous": analytic, first order
-    (``geometry.intersection.rigorous_covariance`` / ``pose_covariance``); "optimal": s by a
+    (``geometry.point_covariance.rigorous_covariance`` / ``pose_covariance``); "optimal": s by a
     forward difference of 1e-6 rad (tilt), central differences (eo).
 
     ``xyz_paper``: the matches ``paper_index`` (a fixed random subset of at most

@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -51,12 +51,15 @@ import numpy as np
 from monostereo.budget.points import dense_point_precision, pair_budget, pose_unknowns
 from monostereo.errors import ConfigError, DataError, DegenerateGeometryError, MonostereoError
 from monostereo.geometry.intersection import paper_points
-from monostereo.geometry.pose import depth, ground_pixel, poses_from_arrays, project, residuals_px
-from monostereo.io.reconstruct_inputs import ReconstructInputs, check_station_order, product_frame_of, reconstruct_inputs
+from monostereo.geometry.angles import median_angle_deg
+from monostereo.geometry.pose import base_to_depth, ground_pixel, poses_from_arrays, project, residuals_px
+from monostereo.geometry.rows import fixed_subset
+from monostereo.io.reconstruct_inputs import (ReconstructInputs, check_station_order, product_frame_of, read_frames,
+                                              reconstruct_inputs)
 from monostereo.io.reconstruct_job import ReconstructJob, load_reconstruct_job
 from monostereo.match.rectify import depth_range_from_heights
-from monostereo.pipeline.stages import (Progress, clear_stages_from, file_digest, inputs_digest, load_stage, recorded_inputs,
-                                        report, save_stage)
+from monostereo.pipeline.stages import (ItemRecords, Progress, StageRunner, chained_digests, check_start, file_digest,
+                                        inputs_digest, report)
 from monostereo.planet.product_frame import ProductFrame
 from monostereo.products.dem import axis_sigmas
 
@@ -196,7 +199,7 @@ class IntersectStage:
     mode "eo" all the refinement estimated (frame 2's position and three angles, the common
     pitch); mode "tilt" or refinement off the tilt alone, ``alpha_sigma^2 s s^T``.
     ``alpha_sensitivity`` s = dP/dalpha (N, 3) m/rad. Model "rigorous": analytic, first order
-    (``geometry.intersection.rigorous_covariance`` / ``pose_covariance``); "optimal": s by a
+    (``geometry.point_covariance.rigorous_covariance`` / ``pose_covariance``); "optimal": s by a
     forward difference of 1e-6 rad (tilt), central differences (eo).
 
     ``xyz_paper``: the matches ``paper_index`` (a fixed random subset of at most
@@ -255,38 +258,13 @@ class ReportStage:
 # ----------------------------------------------------------------------------------------
 # the stages
 # ----------------------------------------------------------------------------------------
-def _read_images(inputs: ReconstructInputs) -> list[np.ndarray]:
-    from monostereo.io.raster import read_image
-
-    images = []
-    for name, key, path in zip(inputs.frame_names, inputs.frame_images, inputs.image_paths):
-        if not path.is_file():
-            raise DataError(f"frames[{name}].image = {key!r}: file {str(path)!r} does not exist; check the path "
-                            "(relative to the job file)")
-        try:
-            if path.suffix.lower() == ".cub":  # an ISIS3 cube's own pixels (special pixels -> the lowest value)
-                from monostereo.io.isis import read_isis_pixels
-
-                img = read_isis_pixels(path)
-                img[~np.isfinite(img)] = np.nanmin(img) if np.isfinite(img).any() else 0.0
-            else:
-                img = read_image(path)
-        except MonostereoError as exc:
-            raise DataError(f"frame {name!r}: cannot read {str(path)!r}: {exc}") from None
-        if img.ndim != 2:
-            raise DataError(f"frame {name!r}: {str(path)!r} has shape {img.shape}; give single-band grey images")
-        w, h = inputs.camera.image_size
-        if img.shape != (h, w):
-            raise DataError(
-                f"frame {name!r}: {str(path)!r} is {img.shape[1]} x {img.shape[0]} px but camera.image_size_px = "
-                f"[{w}, {h}]: give frames of the camera's size (or fix image_size_px)"
-            )
-        images.append(img)
-    return images
+def _photo(camera, colrow1, colrow2) -> np.ndarray:
+    """(2, N, 2) photo coordinates (m) of matched pixels in the two frames."""
+    return np.stack([camera.photo_from_pixel(colrow1), camera.photo_from_pixel(colrow2)])
 
 
 def _stage_load(inputs: ReconstructInputs) -> tuple[LoadStage, list]:
-    images = _read_images(inputs)
+    images = read_frames(inputs)
     rec = LoadStage(inputs.digest, inputs.frame_names, [str(p) for p in inputs.image_paths],
                     [list(i.shape) for i in images], [str(i.dtype) for i in images])
     return rec, images
@@ -351,13 +329,6 @@ def _stage_tiepoints(inputs: ReconstructInputs, images, tilt: TiltStage, pf) -> 
                     np.asarray(tp.epipolar_residual_px, float), [] if rng is None else list(rng))
 
 
-def _fixed_subset(n: int, n_max: int) -> np.ndarray:
-    """All of ``range(n)``, or a sorted uniform random subset of ``n_max`` of them (seed 0)."""
-    if n <= n_max:
-        return np.arange(n)
-    return np.sort(np.random.default_rng(0).choice(n, n_max, replace=False))
-
-
 def _stage_refine(inputs: ReconstructInputs, tilt: TiltStage, tie: TieStage) -> RefineStage:
     from monostereo.geometry.intersection import intersect
     from monostereo.refine import refine_poses
@@ -365,16 +336,17 @@ def _stage_refine(inputs: ReconstructInputs, tilt: TiltStage, tie: TieStage) -> 
     camera, o = inputs.camera, inputs.options
     poses = poses_from_arrays(tilt.positions, tilt.rotations)
     # a uniform random subset (fixed seed): the adjustment's cost grows faster than linearly
-    sel = _fixed_subset(len(tie.colrow1), o.refine_max_points)
+    sel = fixed_subset(len(tie.colrow1), o.refine_max_points)
     c2 = tie.colrow2[sel]
-    xy = np.stack([camera.photo_from_pixel(tie.colrow1[sel]), camera.photo_from_pixel(c2)])
+    xy = _photo(camera, tie.colrow1[sel], c2)
     before = intersect(xy, poses, camera, model="optimal")
     if not o.refine:
+        from monostereo.refine.priors import tilt_covariance
+
         ok = before.ok
         res = residuals_px(before.xyz[ok], poses[1], camera, xy[1, ok]) if ok.any() else np.zeros((0, 2))
-        a_var = tilt.alpha_sigma**2 if math.isfinite(tilt.alpha_sigma) else 0.0
         return RefineStage(False, tilt.alpha, tilt.alpha_sigma, tilt.positions, tilt.rotations, {"mode": "off"}, sel,
-                           res, res, c2[ok], {"names": ["frame2.dtheta_y"], "covariance": [[a_var]]})
+                           res, res, c2[ok], tilt_covariance(tilt.alpha_sigma))
     mode, extra, notes = _refine_setup(inputs, tilt)
     ref = refine_poses(xy, poses, camera, frame=tilt.frame, sigma_image=o.tie_sigma_px * camera.pitch_m,
                        alpha_sigma=tilt.alpha_sigma if tilt.alpha_sigma > 0 else math.inf, mode=mode, **extra)
@@ -515,19 +487,11 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
                         {"matcher": o.matcher, "block_size": int(o.dense_block_px)})
     # resume at tile granularity: the tiles finished by an earlier run of the same inputs
     from monostereo.match.tiles import TileMatches
-    from monostereo.pipeline.stages import inputs_digest, load_stage, recorded_inputs, save_stage
 
-    tile_digest = inputs_digest("dense tiles", digest, refine.positions, refine.rotations, list(rng), tile_px,
-                                DENSE_TILE_MARGIN_PX, o.matcher, o.dense_block_px, o.dense_step_px)
-    part_root = None if out is None else Path(out) / "stages" / "dense_tiles"
-    done: dict[int, TileMatches] = {}
-    if part_root is not None and (part_root / "stages").is_dir():
-        for t in tiles:
-            if recorded_inputs(part_root, t.index, "tile") == tile_digest:
-                try:
-                    done[t.index] = load_stage(part_root, t.index, "tile", TileMatches)
-                except DataError:
-                    pass  # unreadable: rerun it
+    kept = ItemRecords(out, "dense_tiles", inputs_digest("dense tiles", digest, refine.positions, refine.rotations,
+                                                         list(rng), tile_px, DENSE_TILE_MARGIN_PX, o.matcher,
+                                                         o.dense_block_px, o.dense_step_px), item="tile")
+    done: dict[int, TileMatches] = kept.finished([t.index for t in tiles], TileMatches)
     pending = [t for t in tiles if t.index not in done]
     total = len(tiles)
 
@@ -537,8 +501,8 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
         res = item.result
         work[0] += item.seconds
         done[res.index] = res
-        if part_root is not None and total > 1:
-            save_stage(part_root, res.index, "tile", res, inputs=tile_digest)
+        if total > 1:
+            kept.save(res.index, res)
         report(run.progress, "reconstruct", "dense", 5, len(STAGES), done=len(done), items=total)
 
     ex = InProcessExecutor()
@@ -573,6 +537,27 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
                       merged["n_rejected_lr"], conf, list(diags), info)
 
 
+def _dense_memory(frames_bytes: float, w: int, h: int, step_px, matcher: str, span: int, workers):
+    """The dense stage's memory model (B): what it keeps (``frames_bytes``, the rectified
+    ``w`` x ``h`` canvas at 10 B per pixel, the matches at 36 B, one per canvas pixel over the
+    step squared), the tiles in flight at once (the cores of this machine, or more workers if
+    asked: the plan does not depend on how the tiles run, so 1 process or N <= cores workers
+    give the same tiles and the same products bit for bit; a remote cluster's workers each hold
+    one tile), the bytes per pixel of a tile's read window
+    (:func:`monostereo.match.tiles.dense_bytes_per_pixel` for ``span`` disparities) and the
+    bytes of one smallest tile (a ``DENSE_MIN_TILE_PX`` core, its margins and the span).
+    Returns ``(resident, per_worker, bytes_per_pixel, smallest_tile)``."""
+    import os
+
+    from monostereo.match.tiles import dense_bytes_per_pixel
+
+    resident = frames_bytes + 10.0 * h * w + 36.0 * h * w / step_px**2
+    per_worker = max(int(workers or 1), os.cpu_count() or 1)
+    bpp = dense_bytes_per_pixel(matcher, span)
+    m = DENSE_TILE_MARGIN_PX
+    return resident, per_worker, bpp, bpp * (DENSE_MIN_TILE_PX + 2 * m) * (DENSE_MIN_TILE_PX + 2 * m + span)
+
+
 def _dense_tile_plan(inputs: ReconstructInputs, images, rp, run: RunOptions) -> int:
     """The tile core (px) of the dense stage from the memory budget ``run.memory_gb``.
 
@@ -587,23 +572,16 @@ def _dense_tile_plan(inputs: ReconstructInputs, images, rp, run: RunOptions) -> 
     ConfigError
         Not even a ``DENSE_MIN_TILE_PX`` core fits: the message gives the figure needed.
     """
-    from monostereo.match.tiles import dense_bytes_per_pixel, tile_size_for_memory
+    from monostereo.match.tiles import tile_size_for_memory
 
     h, w = rp.shape
     o = inputs.options
     if not (isinstance(run.memory_gb, (int, float)) and math.isfinite(run.memory_gb) and run.memory_gb > 0):
         raise ConfigError(f"--memory-gb {run.memory_gb!r}: give a positive budget in GB, e.g. 4")
     budget = float(run.memory_gb) * 1e9
-    resident = sum(int(i.nbytes) for i in images) + 10.0 * h * w + 36.0 * h * w / o.dense_step_px**2
-    # tiles in flight at once: the cores of this machine (or more workers, if asked). The plan
-    # does not depend on how the tiles run, so 1 process or N <= cores workers give the same
-    # tiles and the same products bit for bit; a remote cluster's workers each hold one tile
-    import os
-
-    per_worker = max(int(run.workers or 1), os.cpu_count() or 1)
-    bpp = dense_bytes_per_pixel(o.matcher, rp.num_disparities)
     m, span = DENSE_TILE_MARGIN_PX, rp.num_disparities
-    need_tile = bpp * (DENSE_MIN_TILE_PX + 2 * m) * (DENSE_MIN_TILE_PX + 2 * m + span)
+    resident, per_worker, bpp, need_tile = _dense_memory(sum(int(i.nbytes) for i in images), w, h, o.dense_step_px,
+                                                         o.matcher, span, run.workers)
     item_budget = (budget - resident) / per_worker
     if item_budget < need_tile:
         need = (resident + per_worker * need_tile) / 1e9
@@ -622,7 +600,7 @@ def _stage_intersect(inputs: ReconstructInputs, camera, refine: RefineStage, den
 
     poses = poses_from_arrays(refine.positions, refine.rotations)
     pitch = camera.pitch_m
-    xy = np.stack([camera.photo_from_pixel(dense.colrow1), camera.photo_from_pixel(dense.colrow2)])
+    xy = _photo(camera, dense.colrow1, dense.colrow2)
     o = inputs.options
     F = np.asarray(tilt_frame, float)
     a_sig = refine.alpha_sigma if math.isfinite(refine.alpha_sigma) else 0.0
@@ -637,22 +615,18 @@ def _stage_intersect(inputs: ReconstructInputs, camera, refine: RefineStage, den
     covariance, sens, shared = dense_point_precision(xy, poses, camera, res, model=o.model, sigma=sigma, F=F,
                                                      names=names, C=C, a_sig=a_sig, up=up,
                                                      confidence=getattr(dense, "confidence", None))
-    fin = np.isfinite(res.angle)
-    med = float(np.degrees(np.median(res.angle[fin]))) if fin.any() else float("nan")
+    med = median_angle_deg(res.angle)
     if not (med >= o.min_angle_deg):
         raise DegenerateGeometryError(
             f"median intersection angle {med:.4g} deg is below options.min_angle_deg = {o.min_angle_deg:g} deg: "
             "too little parallax for heights; use frames further apart (a longer base S1-S2)"
         )
-    n = xy.shape[1]
-    paper_index = np.arange(n)
-    if n > _PAPER_POINTS:  # only statistics are reported: a fixed random subset (IntersectStage)
-        paper_index = np.sort(np.random.default_rng(0).choice(n, _PAPER_POINTS, replace=False))
+    paper_index = fixed_subset(xy.shape[1], _PAPER_POINTS)  # only statistics are reported (IntersectStage)
     try:
         xyz_paper = paper_points(xy[:, paper_index], poses, camera)
     except MonostereoError:
         xyz_paper = np.full((len(paper_index), 3), np.nan)
-    txy = np.stack([camera.photo_from_pixel(tie.colrow1), camera.photo_from_pixel(tie.colrow2)])
+    txy = _photo(camera, tie.colrow1, tie.colrow2)
     tie_xyz = intersect(txy, poses, camera, model=o.model).xyz
     # float32 for the (N, 3, 3) covariance and the sensitivity: 7 digits are plenty for sigmas
     return IntersectStage(res.xyz, covariance.astype(np.float32, copy=False), res.miss_distance, res.angle,
@@ -667,16 +641,15 @@ def _write_lonlat_dem(inputs: ReconstructInputs, pts_object, sigma_z, spacing: f
     meridian arc), statistics and hole filling of ``dem.tif``, on the body's IAU lon/lat grid,
     heights above its reference (sigma: the points' sigma along the product frame's up)."""
     from monostereo.io.products import write_lonlat_dem_products
-    from monostereo.products.dem import cell_random_sigma, grid_lonlat, lonlat_points
+    from monostereo.products.dem import grid_lonlat, lonlat_points, lonlat_random_sigma
 
     body, o = inputs.body, inputs.options
     llh, centre = lonlat_points(pts_object, body)  # wrapped about the scene's mean longitude
     ll = grid_lonlat(llh, body, lon_centre_deg=centre, sigma_h=np.maximum(sigma_z, 1e-6), spacing_m=spacing,
                      fill_holes=o.fill_holes_cells)
-    corr = cell_random_sigma(ll.dem.grid, llh, sigma_z, ll.dem.z.shape, step_px=o.dense_step_px,
-                             window_px=o.dense_block_px)  # as dem.tif's (random part, per cell)
-    corr[~np.isfinite(ll.dem.z) | ll.dem.filled] = np.nan
-    return write_lonlat_dem_products(out, replace(ll, dem=replace(ll.dem, sigma=corr)))
+    # the sigma as dem.tif's (random part, per cell)
+    return write_lonlat_dem_products(out, lonlat_random_sigma(ll, llh, sigma_z, step_px=o.dense_step_px,
+                                                              window_px=o.dense_block_px))
 
 
 def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineStage, inter: IntersectStage, pf: ProductFrame,
@@ -690,7 +663,7 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
     from monostereo.io.cloud import write_las, write_ply
     from monostereo.io.products import write_dem_products
     from monostereo.budget.shared import SharedPart, tilt_shared_part
-    from monostereo.products.dem import GridSpec, dem_random_sigma, grid_points, nice_spacing
+    from monostereo.products.dem import GridSpec, dem_precision_figures, dem_random_sigma, grid_points, nice_spacing
 
     poses = poses_from_arrays(refine.positions, refine.rotations)
     ok = (inter.flags == 0) & np.all(np.isfinite(inter.xyz), axis=1)
@@ -726,13 +699,8 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
     else:  # the tilt's: alpha_sigma^2 (s . up)^2
         shared = tilt_shared_part(inter.alpha_sensitivity if every else inter.alpha_sensitivity[ok],
                                   inter.alpha_sigma, R[:, 2])
-    base = float(np.linalg.norm(poses[1].position - poses[0].position))
-    dem, sigma_random = dem_random_sigma(dem, xyz, sigma_z, shared.variance_up,
-                                         base / np.maximum(depth(pts_object, poses[0]), 1e-9),
+    dem, sigma_random = dem_random_sigma(dem, xyz, sigma_z, shared.variance_up, base_to_depth(pts_object, *poses),
                                          sigma_px=o.dense_sigma_px, window_px=o.dense_block_px, step_px=o.dense_step_px)
-    shared_var = np.asarray(shared.variance_up, float)
-    systematic = float(np.sqrt(np.mean(shared_var))) if len(shared_var) else float("nan")
-    bias_sigma = shared.bias_sigma
     jobs: dict[str, Callable[[], object]] = {}
     if outs.dem_lonlat and inputs.trajectory.frame == "body_fixed":  # the longest of these (0.6 s) first
         jobs["dem_lonlat"] = lambda: _write_lonlat_dem(inputs, pts_object, sigma_random, spacing, out)
@@ -753,11 +721,9 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
 
         jobs["hillshade"] = lambda: write_hillshade_png(out / "hillshade.png", dem.z, dem.spacing)
     futures.update({k: writers.submit(fn) for k, fn in jobs.items()})
-    valid_sigma = dem.sigma[np.isfinite(dem.sigma)]
-    predicted = float(np.median(valid_sigma)) if valid_sigma.size else float("nan")
     rec = ProductsStage(dem.grid.x_min, dem.grid.y_max, dem.grid.spacing, dem.z, dem.sigma,
-                        dem.count.astype(np.int32), {}, int(ok.sum()), predicted, systematic, bias_sigma,
-                        float(np.sqrt(np.mean(valid_sigma**2))) if valid_sigma.size else float("nan"))
+                        dem.count.astype(np.int32), {}, int(ok.sum()),
+                        predicted_bias_sigma_m=shared.bias_sigma, **dem_precision_figures(dem.sigma, shared.variance_up))
     return rec, futures
 
 
@@ -780,7 +746,7 @@ def _finish_products(rec: ProductsStage, futures: dict) -> None:
 def _write_tie_observations(inputs: ReconstructInputs, camera, tie: TieStage, out: Path) -> str:
     from monostereo.io.observations import write_observations
 
-    xy = np.stack([camera.photo_from_pixel(tie.colrow1), camera.photo_from_pixel(tie.colrow2)])
+    xy = _photo(camera, tie.colrow1, tie.colrow2)
     ids = [f"t{k + 1}" for k in range(xy.shape[1])]
     return str(write_observations(out / "tiepoints.csv", xy, ids, inputs.frame_names, camera=camera, units="px"))
 
@@ -795,34 +761,25 @@ def _dem_of(rec: ProductsStage):
 
 
 def _evaluate(inputs: ReconstructInputs, tilt, refine, inter, prod, pf) -> tuple[dict, np.ndarray | None]:
-    """Truth comparisons (only with [truth]): tilt errors, DEM statistics, fill, paper model
-    (:mod:`monostereo.evaluate.reconstruction`); the predicted precision."""
-    from monostereo.evaluate.reconstruction import dem_evaluation, paper_model_evaluation, seen_by_both, tilt_evaluation
-    from monostereo.refine import relative_tilt
+    """Truth comparisons (only with [truth]; :func:`monostereo.evaluate.pair.evaluate_pair`) and
+    the predicted precision; the truth DEM (the part under the DEM, + 2 cells) read here."""
+    from monostereo.evaluate.pair import evaluate_pair
 
-    truth = inputs.truth
-    ev: dict = {}
-    true_tilt = None if truth is None else truth.tilt
-    if true_tilt is None and truth is not None and truth.poses is not None:
-        true_tilt = relative_tilt(truth.poses[0], truth.poses[1], tilt.frame)
-    if true_tilt is not None:
-        ev.update(tilt_evaluation(tilt.alphas, refine.alpha, refine.alpha_sigma, true_tilt))
-    ev.update(paper_model_evaluation(inter.xyz, inter.xyz_paper, inter.paper_index, inter.flags, pf.R_object_from_local))
-    truth_on_grid = None
+    truth, dem = inputs.truth, _dem_of(prod)
+    t = None
     if truth is not None and truth.dem_path is not None:
         from monostereo.io.products import read_dem
-        from monostereo.products.dem import dem_error_stats, resample_to_grid
 
-        dem = _dem_of(prod)
-        t = read_dem(truth.dem_path, bounds=dem.grid.bounds, georeferenced=True)  # the part under the DEM (+2 cells)
-        truth_on_grid = resample_to_grid(t.grid, t.z, dem.grid)
-        seen = seen_by_both(dem.grid, truth_on_grid, pf, inputs.camera,
-                            truth.poses or poses_from_arrays(refine.positions, refine.rotations))
-        ev.update(dem_evaluation(dem.z, truth_on_grid, prod.count, seen, dem_error_stats(dem.z, truth_on_grid)))
-    for key in ("predicted_sigma_z_m", "predicted_systematic_sigma_z_m", "predicted_bias_sigma_m",
-                "predicted_sigma_z_rms_m"):
-        ev[key] = getattr(prod, key)
-    return ev, truth_on_grid
+        t = read_dem(truth.dem_path, bounds=dem.grid.bounds, georeferenced=True)
+    predicted = {key: getattr(prod, key) for key in ("predicted_sigma_z_m", "predicted_systematic_sigma_z_m",
+                                                     "predicted_bias_sigma_m", "predicted_sigma_z_rms_m")}
+    return evaluate_pair(alphas=tilt.alphas, refined_alpha=refine.alpha, refined_sigma=refine.alpha_sigma,
+                         frame=tilt.frame, xyz=inter.xyz, xyz_paper=inter.xyz_paper, paper_index=inter.paper_index,
+                         flags=inter.flags, pf=pf, camera=inputs.camera,
+                         poses=poses_from_arrays(refine.positions, refine.rotations), dem=dem, predicted=predicted,
+                         true_tilt=None if truth is None else truth.tilt,
+                         true_poses=None if truth is None else truth.poses,
+                         truth_grid=None if t is None else t.grid, truth_z=None if t is None else t.z)
 
 
 def _budget(inputs: ReconstructInputs, tilt: TiltStage, inter: IntersectStage, pf: ProductFrame):
@@ -895,17 +852,17 @@ def stage_digests(job: ReconstructJob) -> dict[str, str]:
         extra["tilt"] = [file_digest(job.resolve(job.attitude.table))]
     if job.truth is not None and job.truth.dem:
         extra["report"] = [file_digest(job.resolve(job.truth.dem))]
-    out, previous = {}, ""
+    parts = {}
     for k, name in STAGES:
-        parts = {}
+        keys = {}
         for key in STAGE_INPUTS[name]:
             sec, _, sub = key.partition(".")
             v = dump.get(sec)
-            parts[key] = v.get(sub) if sub and isinstance(v, dict) else v
+            keys[key] = v.get(sub) if sub and isinstance(v, dict) else v
         if k >= 3:
-            parts.update({f"options.{u}": dump["options"][u] for u in unnamed})
-        previous = out[name] = inputs_digest(name, parts, extra.get(name, []), previous)
-    return out
+            keys.update({f"options.{u}": dump["options"][u] for u in unnamed})
+        parts[name] = [keys, extra.get(name, [])]
+    return chained_digests(STAGES, parts)
 
 
 #: Files the report stage writes (a resume from stage 8 carries the other products over).
@@ -937,9 +894,8 @@ class ReconstructionResult:
 ProgressFn = Progress  # progress(ProgressEvent): pipeline.stages
 
 
-def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = None,
-                overwrite: bool = False, memory_gb: float = 4.0, workers: int | None = None,
-                scheduler: str | None = None) -> ReconstructionResult:
+def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = None, overwrite: bool = False,
+                memory_gb: float = 4.0, workers: int | None = None, scheduler: str | None = None) -> ReconstructionResult:
     """Run the reconstruction stages ``start`` .. 8 (earlier stages are read from ``OUT/stages``).
 
     Parameters
@@ -984,9 +940,7 @@ def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = N
     """
     if not isinstance(job, ReconstructJob):
         job = load_reconstruct_job(job)
-    n = len(STAGES)
-    if not (isinstance(start, int) and 1 <= start <= n):
-        raise ConfigError(f"--from {start!r}: give a stage number 1-{n} ({', '.join(f'{k} {s}' for k, s in STAGES)})")
+    check_start(start, STAGES)
     out = Path(out_dir)
     from monostereo.io.atomic import OutputFolder
     from monostereo.io.jobfile import camera_from_config
@@ -1007,8 +961,6 @@ def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = N
 
 def _check_run_options(inputs: ReconstructInputs, camera, run: RunOptions) -> None:
     """Refuse, before any stage, a budget that cannot hold the frames and one smallest tile."""
-    from monostereo.match.tiles import dense_bytes_per_pixel
-
     if isinstance(run.memory_gb, bool) or not isinstance(run.memory_gb, (int, float)) or not (
             math.isfinite(run.memory_gb) and run.memory_gb > 0):
         raise ConfigError(f"--memory-gb {run.memory_gb!r}: give a positive budget in GB, e.g. 4")
@@ -1020,14 +972,10 @@ def _check_run_options(inputs: ReconstructInputs, camera, run: RunOptions) -> No
     if run.scheduler is not None and not str(run.scheduler).startswith(("tcp://", "tls://", "inproc://", "ws://")):
         raise ConfigError(f"--scheduler {run.scheduler!r}: give the scheduler's address, e.g. tcp://10.0.0.5:8786")
     w, h = camera.image_size
-    o = inputs.options
-    frames = 2.0 * w * h * 2  # at most 16-bit frames (a lower bound of the stage's own figure)
-    resident = frames + 10.0 * w * h + 36.0 * w * h / o.dense_step_px**2
-    m = DENSE_TILE_MARGIN_PX
-    tile = dense_bytes_per_pixel(o.matcher, 16) * (DENSE_MIN_TILE_PX + 2 * m) * (DENSE_MIN_TILE_PX + 2 * m + 16)
-    import os
-
-    need = resident + max(run.workers or 1, os.cpu_count() or 1) * tile
+    # at most 16-bit frames, the frame's size for the canvas, 16 disparities: a lower bound of the stage's own figure
+    resident, per_worker, _, tile = _dense_memory(2.0 * w * h * 2, w, h, inputs.options.dense_step_px,
+                                                  inputs.options.matcher, 16, run.workers)
+    need = resident + per_worker * tile
     if need > run.memory_gb * 1e9:
         raise ConfigError(
             f"--memory-gb {run.memory_gb:g}: a {w} x {h} px pair needs at least {need / 1e9:.2f} GB in the dense stage "
@@ -1036,136 +984,73 @@ def _check_run_options(inputs: ReconstructInputs, camera, run: RunOptions) -> No
         )
 
 
+#: The record dataclass of every stage.
+_RECORDS = {"load": LoadStage, "tilt": TiltStage, "tiepoints": TieStage, "refine": RefineStage, "dense": DenseStage,
+            "intersect": IntersectStage, "products": ProductsStage, "report": ReportStage}
+
+
 def _run_stages(job, inputs: ReconstructInputs, out: Path, folder, start: int, progress,
                 run: RunOptions | None = None) -> ReconstructionResult:
-    """The stages of :func:`reconstruct` inside its locked output folder: records in
-    ``OUT/stages``, products in the run folder, switched in at the end."""
-    n = len(STAGES)
+    """The stages of :func:`reconstruct` on the one stage runner (:class:`~monostereo.pipeline.stages.StageRunner`)
+    inside its locked output folder: records in ``OUT/stages``, products in the run folder,
+    switched in at the end.
+
+    The records are written by the runner's background thread, in stage order (a record is
+    never on disk without those of the stages before it), while the next stage computes (the
+    intersect record is 250 MB, 0.1-0.4 s). The product files are written by the runner's two
+    file writers while the report renders (it reads only the records): the products record is
+    saved once they are all complete (each file is atomic), just before the report's, so that a
+    crash before leaves no products record (``--from 7`` redoes it).
+    """
     camera = inputs.camera
     run_opts = run or RunOptions(progress=progress)
-    records: dict = {}
-    classes = {"load": LoadStage, "tilt": TiltStage, "tiepoints": TieStage, "refine": RefineStage, "dense": DenseStage,
-               "intersect": IntersectStage, "products": ProductsStage, "report": ReportStage}
     digests = stage_digests(job)
-    asked = start
-    for k, name in STAGES:  # a stage before --from is reused only when its inputs are the same
-        if k >= start:
-            break
-        recorded = recorded_inputs(out, k, name)
-        if recorded is not None and recorded != digests[name]:  # (a missing record is an error below)
-            start = k
-            break
-    for k, name in STAGES:
-        if k < start:
-            records[name] = load_stage(out, k, name, classes[name])
-    clear_stages_from(out, start)
-    reused = [name for k, name in STAGES if k < start]
-    rerun = [name for k, name in STAGES if k >= start]
     prod_dir = folder.run_dir
-    if start > 7:  # the products stage is reused: its files come over unchanged
-        prev = folder.previous or {"files": {}}
-        folder.carry(f for f in prev["files"] if f.split("/", 1)[0] not in _REPORT_FILES)
-    timings: dict[str, float] = {}
-    images = None
-    if start > 1:
-        images = _read_images(inputs)
-    pf = None
-    if "tilt" in records:
-        pf = product_frame_of(inputs, records["tilt"].frame)
+    with StageRunner(out, command="reconstruct", stages=STAGES, classes=_RECORDS, digests=digests, start=start,
+                     progress=progress, writers=2) as runner:
+        if runner.start > 7:  # the products stage is reused: its files come over unchanged
+            prev = folder.previous or {"files": {}}
+            folder.carry(f for f in prev["files"] if f.split("/", 1)[0] not in _REPORT_FILES)
+        images = None if runner.start == 1 else read_frames(inputs)
 
-    from concurrent.futures import ThreadPoolExecutor
+        def _load():
+            nonlocal images
+            rec, images = _stage_load(inputs)
+            return rec
 
-    # the records are written by one background thread, in stage order (a record is never on
-    # disk without those of the stages before it), while the next stage computes (the intersect
-    # record is 250 MB, 0.1-0.4 s); the records are not modified once saved; joined at the end
-    recorder = ThreadPoolExecutor(max_workers=1, thread_name_prefix="records")
-    saved: list = []
+        runner.run("load", _load)
+        tilt = runner.run("tilt", lambda: _stage_tilt(inputs))
+        pf = product_frame_of(inputs, tilt.frame)
+        tie = runner.run("tiepoints", lambda: _stage_tiepoints(inputs, images, tilt, pf))
+        ref = runner.run("refine", lambda: _stage_refine(inputs, tilt, tie))
+        dense = runner.run("dense", lambda: _stage_dense(inputs, camera, images, ref, tie, pf, out=out,
+                                                         digest=digests["dense"], run=run_opts))
+        inter = runner.run("intersect", lambda: _stage_intersect(inputs, camera, ref, dense, tie, tilt.frame))
+        product_files: dict = {}  # writer -> future, of the products stage run here
 
-    def save(k: int, name: str, rec) -> None:
-        saved.append(recorder.submit(save_stage, out, k, name, rec, inputs=digests[name]))
+        def _products():
+            rec, files = _stage_products(inputs, camera, images, ref, inter, pf, prod_dir, runner.writers)
+            product_files.update(files)
+            if inputs.outputs.observations:
+                rec.paths["tiepoints_csv"] = _write_tie_observations(inputs, camera, tie, prod_dir)
+            return rec
 
-    def run(k: int, name: str, fn, save_record: bool = True):
-        report(progress, "reconstruct", name, k, n)
-        t0 = time.perf_counter()
-        rec = fn()
-        if save_record:
-            save(k, name, rec)
-        timings[name] = time.perf_counter() - t0
-        records[name] = rec
-        report(progress, "reconstruct", name, k, n, seconds=timings[name])
-        return rec
-
-    # the product files are written by two threads while the report renders (it reads only the
-    # records): the products record is saved once they are all complete (each file is atomic),
-    # just before the report's, so that a crash before leaves no products record (--from 7 redoes it)
-    writers = ThreadPoolExecutor(max_workers=2, thread_name_prefix="products")
-    product_files: dict = {}  # writer -> future, of the products stage run here
-    try:
-        for k, name in STAGES:
-            if k < start:
-                continue
-            r = records
-            if name == "load":
-                holder = {}
-
-                def _load():
-                    rec, imgs = _stage_load(inputs)
-                    holder["images"] = imgs
-                    return rec
-
-                run(k, name, _load)
-                images = holder["images"]
-            elif name == "tilt":
-                run(k, name, lambda: _stage_tilt(inputs))
-                pf = product_frame_of(inputs, r["tilt"].frame)
-            elif name == "tiepoints":
-                run(k, name, lambda: _stage_tiepoints(inputs, images, r["tilt"], pf))
-            elif name == "refine":
-                run(k, name, lambda: _stage_refine(inputs, r["tilt"], r["tiepoints"]))
-            elif name == "dense":
-                run(k, name, lambda: _stage_dense(inputs, camera, images, r["refine"], r["tiepoints"], pf, out=out,
-                                                  digest=digests["dense"], run=run_opts))
-            elif name == "intersect":
-                run(k, name, lambda: _stage_intersect(inputs, camera, r["refine"], r["dense"], r["tiepoints"],
-                                                      r["tilt"].frame))
-            elif name == "products":
-                def _products():
-                    rec, files = _stage_products(inputs, camera, images, r["refine"], r["intersect"], pf, prod_dir, writers)
-                    product_files.update(files)
-                    if inputs.outputs.observations:
-                        rec.paths["tiepoints_csv"] = _write_tie_observations(inputs, camera, r["tiepoints"], prod_dir)
-                    return rec
-
-                run(k, name, _products, save_record=False)  # saved when its files are complete (below)
-            elif name == "report":
-                run(k, name, lambda: _stage_report(inputs, images, r["tilt"], r["tiepoints"], r["refine"],
-                                                   r["dense"], r["intersect"], r["products"], pf, prod_dir, timings),
-                    save_record=False)
-                if start <= 7:  # join the product writers; the time waited counts for the products
-                    t0 = time.perf_counter()
-                    _finish_products(records["products"], product_files)
-                    paths = records["products"].paths
-                    paths.update({key: str(folder.final_path(v)) for key, v in paths.items()})
-                    save(7, "products", records["products"])
-                    timings["products"] += time.perf_counter() - t0
-                rep = records["report"]
-                if rep.report:
-                    rep.report = str(folder.final_path(rep.report))
-                save(k, name, rep)
-    finally:
-        writers.shutdown(wait=True)  # after an error: the running writers end (atomic files) first
-        recorder.shutdown(wait=True)  # and the records of the stages that completed are written
-    for f in saved:
-        f.result()  # re-raises a failed write
-    if start <= 5:  # the dense record is on disk: its tiles are no longer needed for a resume
-        import shutil
-
-        shutil.rmtree(out / "stages" / "dense_tiles", ignore_errors=True)
-    summary = _summary(job, records, timings, out)
-    summary["resumed_from_stage"] = start
-    summary["requested_from_stage"] = asked
-    summary["stages_reused"] = reused
-    summary["stages_rerun"] = rerun
+        prod = runner.run("products", _products, save=False)  # saved when its files are complete (below)
+        rep = runner.run("report", lambda: _stage_report(inputs, images, tilt, tie, ref, dense, inter, prod, pf,
+                                                         prod_dir, runner.timings), save=False)
+        if "products" in runner.rerun:  # join the product writers; the time waited counts for the products
+            t0 = time.perf_counter()
+            _finish_products(prod, product_files)
+            prod.paths.update({key: str(folder.final_path(v)) for key, v in prod.paths.items()})
+            runner.save("products", prod)
+            runner.timings["products"] += time.perf_counter() - t0
+        if rep.report:
+            rep.report = str(folder.final_path(rep.report))
+        runner.save("report", rep)
+    if runner.start <= 5:  # the dense record is on disk: its tiles are no longer needed for a resume
+        ItemRecords(out, "dense_tiles", "").clear()
+    summary = _summary(job, runner.records, runner.timings, out)
+    summary.update(runner.summary())
     summary["run_id"] = folder.run_id
     import json
 
@@ -1173,8 +1058,8 @@ def _run_stages(job, inputs: ReconstructInputs, out: Path, folder, start: int, p
     from monostereo.pipeline.stages import json_ready
 
     atomic_write_text(prod_dir / "summary.json", json.dumps(json_ready(summary), indent=2, allow_nan=False))
-    folder.commit(stages_reused=reused, stages_rerun=rerun)
-    return ReconstructionResult(out, summary, records)
+    folder.commit(stages_reused=runner.reused, stages_rerun=runner.rerun)
+    return ReconstructionResult(out, summary, runner.records)
 
 
 def _summary(job, r: dict, timings: dict, out: Path) -> dict:

@@ -36,8 +36,8 @@ import numpy as np
 from monostereo.errors import DataError
 from monostereo.io.jsonable import json_ready, plain_data
 
-__all__ = ["ProgressEvent", "Progress", "report", "json_ready", "stage_dir", "save_stage", "load_stage", "clear_stages_from", "inputs_digest",
-           "recorded_inputs", "file_digest", "chained_digests", "StageRunner"]
+__all__ = ["ProgressEvent", "Progress", "report", "timed", "json_ready", "stage_dir", "save_stage", "load_stage", "clear_stages_from", "inputs_digest",
+           "recorded_inputs", "file_digest", "chained_digests", "check_start", "StageRunner", "ItemRecords"]
 
 T = TypeVar("T")
 
@@ -96,6 +96,22 @@ def report(progress: Progress | None, command: str, stage: str, index: int = 0, 
     """Send ``ProgressEvent(command, stage, index, total, **fields)`` to ``progress`` (if any)."""
     if progress is not None:
         progress(ProgressEvent(command, stage, index, total, **fields))
+
+
+def timed(progress: Progress | None, command: str, stage: str, index: int, total: int, fn, timings: dict):
+    """``fn()`` between a start and an end event of ``stage`` (the end with its wall time, also
+    put in ``timings[stage]``); returns what ``fn`` returns.
+
+    >>> seen, times = [], {}
+    >>> timed(seen.append, "demo", "job", 2, 3, lambda: 42, times), [e.kind for e in seen], list(times)
+    (42, ['start', 'end'], ['job'])
+    """
+    report(progress, command, stage, index, total)
+    t0 = time.perf_counter()
+    value = fn()
+    timings[stage] = time.perf_counter() - t0
+    report(progress, command, stage, index, total, seconds=timings[stage])
+    return value
 
 
 def stage_dir(out_dir: str | os.PathLike, number: int, name: str) -> Path:
@@ -265,6 +281,21 @@ def chained_digests(stages, parts: dict) -> dict[str, str]:
     return out
 
 
+def check_start(start, stages) -> None:
+    """Refuse a ``--from`` that is not one of the stage numbers of ``stages`` ((number, name) pairs).
+
+    >>> check_start(3, ((1, "a"), (2, "b")))
+    Traceback (most recent call last):
+    ...
+    monostereo.errors.ConfigError: --from 3: give a stage number 1-2 (1 a, 2 b)
+    """
+    from monostereo.errors import ConfigError
+
+    n = len(stages)
+    if not (isinstance(start, int) and 1 <= start <= n):
+        raise ConfigError(f"--from {start!r}: give a stage number 1-{n} ({', '.join(f'{k} {s}' for k, s in stages)})")
+
+
 class StageRunner:
     """Runs the declared stages of a pipeline over records in ``OUT/stages`` (one runner for
     reconstruct's semantics in every pipeline: simulate, spin).
@@ -294,12 +325,14 @@ class StageRunner:
     missing : {"error", "rerun"}
     progress : callable, optional
         ``progress(ProgressEvent)``.
+    writers : int
+        Threads of a pool for a stage's output files (:attr:`writers`, None when 0): a stage
+        submits its files there and the next stage computes meanwhile; the pool is joined
+        when the runner closes, before the records' writer.
     """
 
     def __init__(self, out_dir, *, command: str, stages, classes: dict, digests: dict, start: int = 1,
-                 missing: str = "error", progress: Progress | None = None):
-        from monostereo.errors import ConfigError
-
+                 missing: str = "error", progress: Progress | None = None, writers: int = 0):
         self.out = Path(out_dir)
         self.command = command
         self.stages = [(int(k), str(n)) for k, n in stages]
@@ -307,9 +340,7 @@ class StageRunner:
         self.total = len(self.stages)
         self.digests = dict(digests)
         self.progress = progress
-        listed = ", ".join(f"{k} {n}" for k, n in self.stages)
-        if not (isinstance(start, int) and 1 <= start <= self.total):
-            raise ConfigError(f"--from {start!r}: give a stage number 1-{self.total} ({listed})")
+        check_start(start, self.stages)
         self.requested = start
         for k, name in self.stages:  # a stage before --from is reused only when its inputs are the same
             if k >= start:
@@ -336,6 +367,7 @@ class StageRunner:
 
         self._recorder = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"{command}-records")
         self._saved: list = []
+        self.writers = ThreadPoolExecutor(max_workers=writers, thread_name_prefix=f"{command}-files") if writers else None
 
     def __enter__(self) -> "StageRunner":
         return self
@@ -344,7 +376,11 @@ class StageRunner:
         self.close(raise_errors=exc[0] is None)
 
     def close(self, *, raise_errors: bool = True) -> None:
-        """Wait for the records being written (a failed write re-raised, unless an error is on its way)."""
+        """Wait for the files and records being written (a failed write re-raised, unless an error
+        is on its way); after an error the running writers end (atomic files) first, then the
+        records of the stages that completed are written."""
+        if self.writers is not None:
+            self.writers.shutdown(wait=True)
         self._recorder.shutdown(wait=True)
         if raise_errors:
             for f in self._saved:
@@ -359,6 +395,10 @@ class StageRunner:
         self._saved.append(self._recorder.submit(save_stage, self.out, self.numbers[name], name, record,
                                                  inputs=self.digests[name]))
 
+    def item(self, name: str, done: int, items: int) -> None:
+        """An item event of stage ``name``: ``done`` of its ``items`` work items are finished."""
+        report(self.progress, self.command, name, self.numbers.get(name, 0), self.total, done=done, items=items)
+
     def say(self, name: str, message: str) -> None:
         """A message event of stage ``name``."""
         report(self.progress, self.command, name, self.numbers.get(name, 0), self.total, message=message)
@@ -367,16 +407,14 @@ class StageRunner:
         """Run stage ``name`` (``fn()`` returns its record) unless it is reused; returns the record."""
         if name in self.reused:
             return self.records[name]
-        k = self.numbers[name]
-        report(self.progress, self.command, name, k, self.total)
-        t0 = time.perf_counter()
-        rec = fn()
-        if save:
-            self.save(name, rec)
-        self.timings[name] = time.perf_counter() - t0
-        self.records[name] = rec
-        report(self.progress, self.command, name, k, self.total, seconds=self.timings[name])
-        return rec
+
+        def stage():
+            rec = self.records[name] = fn()
+            if save:
+                self.save(name, rec)
+            return rec
+
+        return timed(self.progress, self.command, name, self.numbers[name], self.total, stage, self.timings)
 
     def announce(self) -> None:
         """A message event (stage ``stages``) naming the stages reused and those that reran."""
@@ -387,3 +425,41 @@ class StageRunner:
         """``resumed_from_stage``, ``requested_from_stage``, ``stages_reused``, ``stages_rerun``, ``timings_s``."""
         return {"resumed_from_stage": self.start, "requested_from_stage": self.requested,
                 "stages_reused": list(self.reused), "stages_rerun": list(self.rerun), "timings_s": dict(self.timings)}
+
+
+class ItemRecords:
+    """The finished work items of a stage that fans out, each a record with the digest of the
+    stage's inputs in ``OUT/stages/FOLDER/stages/NN_item`` (:func:`save_stage`): a run killed
+    in the stage resumes with only the items that had not finished.
+
+    ``out_dir`` None keeps nothing (every item runs). The records of other inputs (another
+    ``digest``) and unreadable ones are not reused. :meth:`clear` removes the folder once the
+    stage's own record is on disk.
+    """
+
+    def __init__(self, out_dir, folder: str, digest: str, *, item: str = "item"):
+        self.root = None if out_dir is None else Path(out_dir) / "stages" / folder
+        self.digest, self.item = digest, item
+
+    def finished(self, indices, cls: type[T]) -> dict[int, T]:
+        """The records of the items ``indices`` written with this digest, by index."""
+        done: dict = {}
+        if self.root is None or not (self.root / "stages").is_dir():
+            return done
+        for k in indices:
+            if recorded_inputs(self.root, k, self.item) == self.digest:
+                try:
+                    done[k] = load_stage(self.root, k, self.item, cls)
+                except DataError:
+                    pass  # unreadable: rerun it
+        return done
+
+    def save(self, index: int, record) -> None:
+        """Keep a finished item's record (atomically)."""
+        if self.root is not None:
+            save_stage(self.root, index, self.item, record, inputs=self.digest)
+
+    def clear(self) -> None:
+        """Remove the item records (the stage's own record holds them all)."""
+        if self.root is not None:
+            shutil.rmtree(self.root, ignore_errors=True)

@@ -18,7 +18,7 @@ priors
 The normal equations are solved by Levenberg-Marquardt on the reduced (Schur complement)
 system of the pose unknowns: each point is a 3x3 block eliminated exactly, the pose system
 is dense (6 n + drift unknowns; a few hundred frames are a few thousand unknowns). The
-projection and its Jacobian are the core's (:func:`monostereo.geometry.intersection.
+projection and its Jacobian are the core's (:func:`monostereo.geometry.jacobians.
 projection_jacobians`); the attitude Jacobian follows from it, ``d x / d w = J_point [X - S]_x``.
 
 Robustness, in three passes: (1) a Huber-weighted solve (observations by their 2-D
@@ -49,7 +49,7 @@ from scipy.spatial.transform import Rotation
 
 from monostereo.errors import ConvergenceError, DataError, InputError
 from monostereo.geometry.camera import Camera
-from monostereo.geometry.intersection import projection_jacobians
+from monostereo.geometry.jacobians import projection_jacobians
 from monostereo.geometry.lsq import (
     back_substitute,
     huber_rho,
@@ -62,6 +62,7 @@ from monostereo.geometry.lsq import (
     solve_reduced,
 )
 from monostereo.geometry.pose import Pose, as_pose_list
+from monostereo.geometry.rotation import attitude_errors  # noqa: F401  (its home; re-exported)
 
 __all__ = ["BlockObservations", "BlockPriors", "BlockAdjustment", "adjust_block", "attitude_errors"]
 
@@ -259,16 +260,6 @@ class BlockAdjustment:
     def point_sigma(self) -> np.ndarray:
         """(N, 3) sigmas of the points (m)."""
         return np.sqrt(np.maximum(np.diagonal(self.point_covariance, axis1=1, axis2=2), 0))
-
-
-def attitude_errors(poses, reference) -> np.ndarray:
-    """``Log(R_ref^T R)`` per frame: the attitude difference as a rotation vector in camera axes (rad), (n, 3).
-
-    Convention: R = R_object_from_camera of ``poses`` and of ``reference`` (lists of Pose or (n, 3, 3)).
-    """
-    Ra = np.stack([p.rotation for p in poses]) if not isinstance(poses, np.ndarray) else poses
-    Rb = np.stack([p.rotation for p in reference]) if not isinstance(reference, np.ndarray) else reference
-    return Rotation.from_matrix(np.einsum("nji,njk->nik", Rb, Ra)).as_rotvec()
 
 
 def _skew(v: np.ndarray) -> np.ndarray:

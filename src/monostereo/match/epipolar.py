@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from monostereo.geometry.checks import check_pose
 from monostereo.errors import DegenerateGeometryError, InputError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose
@@ -65,8 +66,7 @@ def opencv_extrinsics(pose: Pose) -> tuple[np.ndarray, np.ndarray]:
     >>> (R @ [10.0, 0.0, 0.0] + t).tolist()   # 1000 m in front (+Z), y flipped
     [10.0, 0.0, 1000.0]
     """
-    if not isinstance(pose, Pose):
-        raise InputError(f"expected a Pose, got {type(pose).__name__}")
+    check_pose(pose)
     R = OPENCV_FROM_CAMERA @ pose.rotation.T
     return R, -R @ pose.position
 

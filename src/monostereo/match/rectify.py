@@ -36,6 +36,7 @@ import cv2
 import numba
 import numpy as np
 
+from monostereo.geometry.checks import check_camera, check_pose
 from monostereo.errors import DataError, DegenerateGeometryError, InputError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.camera_kernels import distort_one
@@ -406,11 +407,9 @@ class RectifiedPair:
 
 
 def _check_inputs(camera, pose1, pose2, depth_range_m):
-    if not isinstance(camera, Camera):
-        raise InputError(f"camera must be a monostereo Camera, got {type(camera).__name__}")
-    for name, p in (("pose1", pose1), ("pose2", pose2)):
-        if not isinstance(p, Pose):
-            raise InputError(f"{name} must be a Pose (dense matching needs the known poses), got {type(p).__name__}")
+    check_camera(camera)
+    check_pose(pose1, "pose1")
+    check_pose(pose2, "pose2")
     dr = np.asarray(depth_range_m, float)
     if dr.shape != (2,) or not np.all(np.isfinite(dr)) or not (0 < dr[0] < dr[1]):
         raise InputError(

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from monostereo.geometry.checks import check_camera, check_pose
 from monostereo.errors import DataError, InputError, MonostereoError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose, ray
@@ -384,12 +385,10 @@ def _check_choice(name, value, choices):
 
 
 def _check_camera_poses(camera, pose1, pose2):
-    if not isinstance(camera, Camera):
-        raise InputError(f"camera must be a monostereo Camera, got {type(camera).__name__}")
-    camera.camera_matrix_px()  # InputError if pixel_pitch / image_size are missing
+    check_camera(camera).camera_matrix_px()  # InputError if pixel_pitch / image_size are missing
     for name, p in (("pose1", pose1), ("pose2", pose2)):
-        if p is not None and not isinstance(p, Pose):
-            raise InputError(f"{name} must be a Pose or None, got {type(p).__name__}")
+        if p is not None:
+            check_pose(p, name)
 
 
 def _find_fundamental(und1, und2, threshold_px, confidence, max_iterations):

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from monostereo.geometry.checks import check_camera, check_pose
 from monostereo.errors import DataError, InputError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose
@@ -170,12 +171,12 @@ def match_tracks(
     n = len(images)
     if n < 2:
         raise InputError(f"match_tracks got {n} image(s): give at least 2 frames")
-    if not isinstance(camera, Camera):
-        raise InputError(f"camera must be a monostereo Camera, got {type(camera).__name__}")
+    check_camera(camera)
     if poses is not None:
         poses = list(poses)
-        if len(poses) != n or not all(isinstance(p, Pose) for p in poses):
+        if len(poses) != n:
             raise InputError(f"poses must be {n} Pose objects (one per image), got {len(poses)} items")
+        poses = [check_pose(p, f"poses[{i}]") for i, p in enumerate(poses)]
     if masks is not None and len(masks) != n:
         raise InputError(f"masks must be {n} arrays or None (one per image), got {len(masks)}")
     if not (isinstance(max_gap, (int, np.integer)) and max_gap >= 1):

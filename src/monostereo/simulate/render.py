@@ -31,6 +31,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from monostereo.geometry.checks import check_pose
 from monostereo.errors import InputError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose
@@ -282,8 +283,7 @@ def render(
     """
     if not isinstance(terrain, Terrain):
         raise InputError(f"terrain is a {type(terrain).__name__}: give a monostereo.simulate.Terrain")
-    if not isinstance(pose, Pose):
-        raise InputError(f"pose is a {type(pose).__name__}: give a monostereo.Pose")
+    check_pose(pose)
     if bit_depth not in (8, 16):
         raise InputError(f"bit_depth = {bit_depth!r}: give 8 or 16")
     sun = np.asarray(sun_dir, dtype=float)

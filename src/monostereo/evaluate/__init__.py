@@ -1,7 +1,11 @@
-"""Evaluation against truth: stereo disparity maps and DEMs (layer beside products/refine/budget).
+"""Evaluation against truth: stereo disparity maps, DEMs, tilts, poses and spin solutions.
 
-Plain ndarrays in, plain dicts of floats out; imports only geometry / planet / match.
-:mod:`~monostereo.evaluate.reconstruction`: a reconstructed pair against its truth.
+The layer above the domain packages (products, spin, budget, refine: it grids the truth
+through :mod:`monostereo.products.dem`) and below io (pyproject.toml's import-linter
+contract). Plain ndarrays in, plain dicts of floats out.
+:mod:`~monostereo.evaluate.stereo`: disparity maps; :mod:`~monostereo.evaluate.reconstruction`
+and :mod:`~monostereo.evaluate.pair`: a reconstructed pair against its truth;
+:mod:`~monostereo.evaluate.strip`: a strip's DEM and attitudes.
 """
 
 from monostereo.evaluate.stereo import (

@@ -416,3 +416,30 @@ def test_dem_error_stats_edge_cases():
     assert s["n"] == 0 and s["fill_fraction"] == 0.0 and np.isnan(s["rmse"])
     with pytest.raises(InputError, match="resample the truth"):
         dem_error_stats(np.zeros((2, 2)), np.zeros((3, 2)))
+
+
+def test_without_outlier_cells_removes_spikes_and_the_ring_then_fills_small_holes():
+    """``products.dem.without_outlier_cells`` on a gridded noisy plane (0.5 m) with a gross error:
+    the spike cell and the outer ring go (``removed``), the spike's one-cell hole is filled from
+    its rim (``filled``, within 1 m of its neighbours' median), the other cells are kept to the last bit,
+    and a DEM filled before cleaning is refused (the filled cells would hide the removed)."""
+    from monostereo.errors import InputError
+    from monostereo.products.dem import grid_points, without_outlier_cells
+
+    x, y = np.meshgrid(np.arange(0.5, 30.0), np.arange(0.5, 30.0))
+    z = 0.2 * x - 0.1 * y + np.random.default_rng(5).normal(0.0, 0.5, x.shape)  # a noisy plane (m)
+    z_spiked = z.copy()
+    z_spiked[15, 15] += 500.0
+    pts = np.column_stack([x.ravel(), y.ravel(), z_spiked.ravel()])
+    dem = grid_points(pts, spacing=1.0, bounds=(0.0, 0.0, 30.0, 30.0), slope_correction=False)
+    clean = without_outlier_cells(dem, fill_holes=4)
+    spike = np.unravel_index(np.nanargmax(dem.z), dem.z.shape)
+    assert clean.filled[spike] and abs(clean.z[spike] - np.nanmedian(dem.z[spike[0] - 1:spike[0] + 2, spike[1] - 1:spike[1] + 2])) < 1.0
+    assert clean.removed[0].all() and clean.removed[-1].all() and not clean.removed[1:-1, 1:-1].any()
+    inner = np.zeros(dem.z.shape, bool)
+    inner[1:-1, 1:-1] = True
+    inner[spike] = False
+    np.testing.assert_array_equal(clean.z[inner], dem.z[inner])
+    assert np.isnan(clean.sigma[clean.removed]).all() and (clean.count[clean.removed] == 0).all()
+    with pytest.raises(InputError, match="fill_holes=0"):
+        without_outlier_cells(clean, fill_holes=0)

@@ -663,7 +663,8 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
     from monostereo.io.cloud import write_las, write_ply
     from monostereo.io.products import write_dem_products
     from monostereo.budget.shared import SharedPart, tilt_shared_part
-    from monostereo.products.dem import GridSpec, dem_precision_figures, dem_random_sigma, grid_points, nice_spacing
+    from monostereo.products.dem import (GridSpec, dem_precision_figures, dem_random_sigma, grid_points, nice_spacing,
+                                         without_outlier_cells)
 
     poses = poses_from_arrays(refine.positions, refine.rotations)
     ok = (inter.flags == 0) & np.all(np.isfinite(inter.xyz), axis=1)
@@ -691,7 +692,9 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
     else:  # two ground pixels (x the dense step), rounded up to 1, 2, 2.5, 5 x 10^k m
         spacing = nice_spacing(2.0 * o.dense_step_px * ground_pixel(camera, poses[0], pts_object))
     grid = GridSpec.from_points(xyz[:, :2], spacing)
-    dem = grid_points(xyz, sigma_z=np.maximum(sigma_z, 1e-6), grid=grid, fill_holes=o.fill_holes_cells)
+    dem = grid_points(xyz, sigma_z=np.maximum(sigma_z, 1e-6), grid=grid, fill_holes=0 if o.clean_dem else o.fill_holes_cells)
+    if o.clean_dem:
+        dem = without_outlier_cells(dem, fill_holes=o.fill_holes_cells)
     # the shared part (issue 12): common to all points (a bias with a known sigma); the rest is random
     if getattr(inter, "shared_variance_up", None) is not None:  # mode "eo": every pose unknown's part
         shared = SharedPart(inter.shared_variance_up if every else inter.shared_variance_up[ok],

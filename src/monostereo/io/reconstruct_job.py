@@ -295,7 +295,7 @@ class OptionsConfig(StrictModel):
     max_features: int = Field(default=8000, ge=0)
     min_angle_deg: FiniteFloat = Field(default=0.1, ge=0)
     fill_holes_cells: int = Field(default=16, ge=0)
-    clean_dem: bool = True  # remove the DEM's edge ring, islands and spikes (products.dem.without_outlier_cells)
+    clean_dem: bool = False  # remove the DEM's edge ring, islands and spikes (products.dem.without_outlier_cells)
 
     @model_validator(mode="after")
     def _ranges(self):

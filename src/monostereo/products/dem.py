@@ -351,11 +351,16 @@ def without_outlier_cells(dem: Dem, *, fill_holes: int = 0) -> Dem:
     islands of matches outside the common footprint and the cells far from their
     neighbourhood's median are gross matching errors more often than not (their errors are
     not in the points' covariance): :func:`monostereo.products.fusion.clean_pair_dem` removes
-    them, as the strip does for each of its pairs. Measured on ``benchmarks/calibration.py``
-    (15 scenes): RMSE / predicted of the scenes with gross errors 1.69 -> 1.23 (Earth nadir
-    200 km), 1.30 -> 1.09 (Moon nadir 100 km), 2.52 -> 1.16 (Earth inertial 120 km), at 4-11 %
-    fewer cells. Removed cells have no height, sigma or count, and ``removed`` True; holes of
-    at most ``fill_holes`` cells are then filled (``filled``), as in :func:`grid_points`.
+    them, as the strip does for each of its pairs. Removed cells have no height, sigma or
+    count, and ``removed`` True; holes of at most ``fill_holes`` cells are then filled
+    (``filled``), as in :func:`grid_points`.
+
+    Not the pair's default (``options.clean_dem = false``), by the figures of
+    ``benchmarks/calibration.py`` (15 scenes): it brings the scenes with gross errors within
+    the ratio target (RMSE / predicted 1.69 -> 1.36 Earth nadir 200 km, 2.52 -> 1.27 Earth
+    inertial 120 km; the demo's RMSE 24.7 -> 23.6 m at 1.4 % fewer cells), but the predicted
+    precision is calibrated on DEMs with their tails, so other scenes fall below 0.8 (Mars
+    20 km 0.79, Earth 300 km 0.76) and 9 of 15 scenes met every target against 12 without.
 
     Parameters
     ----------

@@ -314,7 +314,7 @@ def test_10_messages(sim, tmp_path):
     obs.write_bytes(b"\xef\xbb\xbfpoint_id,frame,x_mm,y_mm\np1,A,5.0,0.5\np1,B,-5.0,0.5\n")
     ok(["intersect", job, "--observations", obs, "--out", tmp_path / "p.csv"])
     plan = tmp_path / "plan.toml"
-    plan.write_text("trials = 0\n")
+    plan.write_text("[study]\ntrials = 0\n")
     s = json.loads(ok(["accuracy", "--plan", plan, "--json"]).stdout)
     assert s["monte_carlo"] is None
     nodem = _job(sim, "nodem.toml", lambda d: d["truth"].update(dem="nosuch.tif"))

@@ -112,7 +112,7 @@ def test_spin_other_body_axis_and_size_meets_issue_6_accuracy(tmp_path):
 def test_spin_precession_option_recovers_the_rates_and_axis_within_their_sigmas(tmp_path):
     """[adjust] precession = true on a rendered body whose axis cones at 3 deg/s about the lab
     vertical (12 frames of 256 px, one sample per pixel, 33 deg of the cone;
-    geometry.rotating_body.precessing_body_rotation is the truth): spin.estimate.
+    geometry.rotating_body.precessing_body_rotation is the truth): spin.precession.
     adjust_precession fits the frames to less than half the fixed-axis RMS, and omega, Omega
     and the precession axis lie within 3 of its own sigmas of the truth."""
     from monostereo.io.jobfile import CameraConfig

@@ -174,7 +174,7 @@ def test_6_unchecked_values_are_refused(sim, tmp_path):
 
 @pytest.mark.slow
 def test_6_spin_frames_without_rotation_are_refused(sim, tmp_path):
-    """Spin frames with no rotation: cv2.error from spin/estimate.py:pair_motions."""
+    """Spin frames with no rotation: cv2.error from spin/motion.py:pair_motions."""
     job = tmp_path / "spin.toml"
     frame = (sim / "sim" / "frame_01.png").as_posix()
     job.write_text(f'[camera]\nfocal_length_mm = 14.0\npixel_pitch_um = 160.0\nimage_size_px = [64, 64]\n\n'

@@ -2,7 +2,7 @@
 
 References: the analytic ray-sphere intersection and Lambert's law for the renderer; the
 relativity of motion of Gospodinov (2021, §1) for the equivalent poses; the derivation in
-:mod:`monostereo.spin.estimate` (p_j = R_ji p_i + t_ji) for the closed-form spin.
+:mod:`monostereo.spin.motion` (p_j = R_ji p_i + t_ji) for the closed-form spin.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from monostereo.spin import (
     reconstruct_spin,
     render_body,
 )
-from monostereo.spin.estimate import SpinMotion
+from monostereo.spin.motion import SpinMotion
 from monostereo.units import DEGREE, METRE, MILLIMETRE
 
 CAM = Camera(0.008, pixel_pitch=10e-6, image_size=(160, 160))
@@ -376,7 +376,7 @@ def test_adjust_precession_recovers_a_steady_precession_within_its_sigmas(body):
     fit is flagged (fixed_axis_check) and leaves 0.29 px RMS; the precession model fits to the
     noise and gives omega, Omega and p within 3 of its own sigmas, starting from the halves."""
     from monostereo.geometry.rotating_body import equivalent_pose_from_body_rotation, precessing_body_rotation
-    from monostereo.spin.estimate import adjust_precession, fixed_axis_check
+    from monostereo.spin.precession import adjust_precession, fixed_axis_check
 
     times = np.arange(12) * 1.0
     P, W = np.array([0.0, 1.0, 0.0]), 3 * DEGREE

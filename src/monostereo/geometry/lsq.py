@@ -1,7 +1,7 @@
 """Sparse least squares for bundle adjustments: robust loss, point-block Schur complement, LM.
 
 The one home of the numerics the adjusters share (``refine.adjust`` for a pair,
-``refine.block`` for a strip, ``spin.estimate`` for a spinning body). Raw arrays only.
+``refine.block`` for a strip, ``spin.adjust`` and ``spin.precession`` for a spinning body). Raw arrays only.
 
 The problems have two kinds of unknowns: *pose* unknowns (a few, or a few per frame) and
 *points* (three coordinates each, many). An observation ``a`` (a row pair, or any number of

@@ -188,7 +188,7 @@ class AdjustConfig(StrictModel):
     sigma_px: FiniteFloat = Field(default=0.3, gt=0)
     outlier_px: FiniteFloat = Field(default=2.0, gt=0)
     min_observations: int = Field(default=3, ge=2)
-    precession: bool = False  # also fit a steady precession (spin.estimate.adjust_precession): 02_spin.json "precession"
+    precession: bool = False  # also fit a steady precession (spin.precession.adjust_precession): 02_spin.json "precession"
 
 
 class SpinJob(StrictModel):
@@ -422,7 +422,7 @@ def stage_digests(job: SpinJob) -> dict[str, str]:
 def _frames_and_masks(job: SpinJob, camera: Camera) -> tuple[list, list]:
     """The frames (checked against the camera) and their body masks (``[matching]``)."""
     from monostereo.io.raster import read_image
-    from monostereo.spin.estimate import body_mask
+    from monostereo.spin.mask import body_mask
 
     images = []
     for fr in job.frames:
@@ -620,7 +620,7 @@ def _spin_stages(job: SpinJob, camera: Camera, cpose: Pose, kl_frame, times, run
 def _spin_stage(job: SpinJob, camera: Camera, cpose: Pose, kl_frame, times, colrow, say, out: Path, st: dict) -> SpinRecord:
     """Stage 2: the spin from the tracks (closed form, adjustment, re-measurement rounds, the
     known length); writes ``02_spin.json`` (and ``02_tracks.npz``); its objects go to ``st``."""
-    from monostereo.spin.estimate import reconstruct_spin
+    from monostereo.spin.reconstruct import reconstruct_spin
 
     ok = np.all(np.isfinite(colrow), axis=2)
     xy = np.full(colrow.shape, np.nan)
@@ -648,7 +648,7 @@ def _spin_stage(job: SpinJob, camera: Camera, cpose: Pose, kl_frame, times, colr
     sol, xy, track_source, refine_info = _refine_stage(job, camera, cpose, sol, colrow, times, say, out)
     axis_check = None
     if sol.adjustment is not None:
-        from monostereo.spin.estimate import fixed_axis_check
+        from monostereo.spin.precession import fixed_axis_check
 
         axis_check = fixed_axis_check(xy, camera, cpose, sol.adjustment)
         if axis_check is not None:
@@ -658,7 +658,7 @@ def _spin_stage(job: SpinJob, camera: Camera, cpose: Pose, kl_frame, times, colr
                    "axis are those of a fixed-axis fit"))
     precession = None
     if job.adjust.precession and sol.adjustment is not None and times is not None and len(job.frames) >= 6:
-        from monostereo.spin.estimate import adjust_precession
+        from monostereo.spin.precession import adjust_precession
 
         pa = adjust_precession(xy, camera, cpose, sol.adjustment)
         precession = pa.summary()
@@ -720,7 +720,7 @@ def _refine_stage(job: SpinJob, camera: Camera, cpose: Pose, sol, colrow: np.nda
     """
     from dataclasses import replace
 
-    from monostereo.spin.estimate import reconstruct_spin
+    from monostereo.spin.reconstruct import reconstruct_spin
     from monostereo.spin.refine import refine_tracks
 
     mc, ad = job.matching, job.adjust

@@ -2,9 +2,14 @@
 
 * :mod:`monostereo.spin.body` - a star-shaped body with a real lunar albedo and an exact ray
   caster that renders it, turned about its axis, through the project camera.
-* :mod:`monostereo.spin.estimate` - the spin axis, the angles and the rate from SIFT tracks
-  (essential matrices, then a bundle adjustment of axis, rate and points), the shape by
-  intersection with the equivalent poses, the scale from the camera-to-axis distance L.
+* :mod:`monostereo.spin.mask` - where features may be taken (the body without its limb).
+* :mod:`monostereo.spin.motion` - the spin axis, the angles and the rate from SIFT tracks in
+  closed form (essential matrices of frame pairs, then the initial motion).
+* :mod:`monostereo.spin.adjust` - the bundle adjustment of axis, rate (or angles) and points.
+* :mod:`monostereo.spin.precession` - the fixed-axis check (two halves) and the adjustment of
+  a steady precession.
+* :mod:`monostereo.spin.reconstruct` - all of it: the shape by intersection with the
+  equivalent poses, the scale from the camera-to-axis distance L.
 * :mod:`monostereo.spin.refine` - long tracks: every point re-measured in every frame that
   sees it (correlation of a patch cast on the local surface), for a second adjustment.
 * :mod:`monostereo.spin.scale` - the scale from a known length between two body points
@@ -20,19 +25,11 @@ frame at the first frame (it turns with the body); the body turns right-handed a
 """
 
 from monostereo.spin.body import SpinningBody, cast_body_rays, potato_body, render_body
-from monostereo.spin.estimate import (
-    PairMotion,
-    PrecessionAdjustment,
-    SpinMotion,
-    SpinSolution,
-    adjust_precession,
-    adjust_spin,
-    body_mask,
-    fixed_axis_check,
-    initial_motion,
-    pair_motions,
-    reconstruct_spin,
-)
+from monostereo.spin.adjust import SpinAdjustment, adjust_spin
+from monostereo.spin.mask import body_mask
+from monostereo.spin.motion import PairMotion, SpinMotion, initial_motion, pair_motions
+from monostereo.spin.precession import PrecessionAdjustment, adjust_precession, fixed_axis_check
+from monostereo.spin.reconstruct import SpinSolution, paper_base_effect, reconstruct_spin
 from monostereo.spin.refine import RefinedTracks, refine_tracks
 from monostereo.spin.scale import KnownLength, apply_known_length, locate_point, scale_solution
 
@@ -43,7 +40,9 @@ __all__ = [
     "cast_body_rays",
     "PairMotion",
     "SpinMotion",
+    "SpinAdjustment",
     "SpinSolution",
+    "paper_base_effect",
     "pair_motions",
     "initial_motion",
     "adjust_spin",

@@ -30,7 +30,7 @@ correlated on the wrong texture.
 
 Convention: pixels (col, row), row down, origin at the centre of the top-left pixel; points
 in the body frame (= lab frame at frame 0), m; frame i seen by the equivalent pose of the
-spin (:mod:`monostereo.spin.estimate`).
+spin (:mod:`monostereo.spin.adjust`).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """The scale of a spin solution from a known length on the body.
 
 One fixed camera sees the turning body only up to a similarity: every length of
-:func:`~monostereo.spin.estimate.reconstruct_spin` is in units of L (the camera-to-axis
+:func:`~monostereo.spin.reconstruct.reconstruct_spin` is in units of L (the camera-to-axis
 distance) unless L is given. A known distance between two body points fixes it as well:
 the two ends are picked as pixels of one frame, each is the reconstructed point whose track
 is nearest to its pixel in that frame, and the solution is scaled about the camera centre
@@ -31,7 +31,8 @@ from monostereo.errors import DataError, InputError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose
 from monostereo.geometry.rotating_body import SpinAxis
-from monostereo.spin.estimate import SpinMotion, SpinSolution, paper_base_effect
+from monostereo.spin.motion import SpinMotion
+from monostereo.spin.reconstruct import SpinSolution, paper_base_effect
 
 __all__ = ["KnownLength", "locate_point", "scale_solution", "apply_known_length"]
 

@@ -1,7 +1,8 @@
 """Sparse least squares for bundle adjustments: robust loss, point-block Schur complement, LM.
 
 The one home of the numerics the adjusters share (``refine.adjust`` for a pair,
-``refine.block`` for a strip, ``spin.adjust`` and ``spin.precession`` for a spinning body). Raw arrays only.
+``refine.block`` for a strip, ``spin.adjust`` and ``spin.precession`` for a spinning body,
+through :func:`fit_points_and_globals`). Raw arrays only.
 
 The problems have two kinds of unknowns: *pose* unknowns (a few, or a few per frame) and
 *points* (three coordinates each, many). An observation ``a`` (a row pair, or any number of
@@ -22,7 +23,9 @@ and the points are eliminated block by block (the Schur complement)
     S dp = -g_pose + sum_a W_a V_q^-1 g_pt,q,    dX_q = -V_q^-1 (g_pt,q + sum_{a in q} W_a^T dp).
 
 The covariance of the pose unknowns is ``S^-1`` (times the variance factor), that of a point
-``V^-1 + V^-1 W^T S^-1 W V^-1`` (:func:`point_covariances`).
+``V^-1 + V^-1 W^T S^-1 W V^-1`` (:func:`point_covariances`); :func:`reduced_covariance` gives
+``S^-1`` from per-observation Jacobians, :func:`clustered_covariance` the sandwich robust to
+errors correlated within a point and between neighbouring points of a frame.
 
 >>> import numpy as np
 >>> float(huber_weights(np.array([3.0]), 2.0)[0])  # k / z beyond the threshold
@@ -31,6 +34,7 @@ The covariance of the pose unknowns is ``S^-1`` (times the variance factor), tha
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -42,6 +46,8 @@ from monostereo.errors import ConvergenceError
 __all__ = [
     "huber_weights",
     "huber_rho",
+    "soft_l1_weights",
+    "soft_l1_rho",
     "robust_sigma_2d",
     "sum_by",
     "observation_pairs",
@@ -53,6 +59,10 @@ __all__ = [
     "levenberg_marquardt",
     "jacobian_blocks",
     "schur_covariance",
+    "reduced_covariance",
+    "clustered_covariance",
+    "PointBundleFit",
+    "fit_points_and_globals",
 ]
 
 #: The median of the norm of a 2-D standard normal vector: sqrt(2 ln 2) = sqrt(ln 4).
@@ -68,6 +78,26 @@ def huber_weights(z: np.ndarray, k: float) -> np.ndarray:
 def huber_rho(z: np.ndarray, k: float) -> np.ndarray:
     """Huber's loss of normalised residual norms ``z``: ``z^2`` inside ``k``, ``2 k z - k^2`` beyond."""
     return np.where(z <= k, z * z, 2 * k * z - k * k)
+
+
+def soft_l1_weights(z: np.ndarray) -> np.ndarray:
+    """IRLS weights of the soft-L1 loss for normalised residuals ``z``: ``1 / sqrt(1 + z^2)``.
+
+    >>> round(float(soft_l1_weights(np.array([0.0, 3.0 ** 0.5]))[1]), 12)
+    0.5
+    """
+    z = np.asarray(z, float)
+    return 1.0 / np.sqrt(1.0 + z * z)
+
+
+def soft_l1_rho(z: np.ndarray) -> np.ndarray:
+    """The soft-L1 loss of normalised residuals ``z``: ``2 (sqrt(1 + z^2) - 1)`` (``z^2`` near 0, ``2 |z|`` far out).
+
+    The loss ``scipy.optimize.least_squares(loss="soft_l1")`` applies to each residual
+    divided by its ``f_scale``.
+    """
+    z = np.asarray(z, float)
+    return 2.0 * (np.sqrt(1.0 + z * z) - 1.0)
 
 
 def robust_sigma_2d(norms: np.ndarray) -> float:
@@ -352,3 +382,220 @@ def schur_covariance(J, n_global: int, variance: float = 1.0, *, skip_singular_p
     except np.linalg.LinAlgError as exc:
         raise ConvergenceError("the reduced normal matrix is singular: the pose unknowns are not determined") from exc
     return cov
+
+
+# --------------------------------------------------------------------------- from per-observation Jacobians
+def reduced_covariance(J_pose: np.ndarray, J_point: np.ndarray, obs_point: np.ndarray, n_points: int,
+                       variance: float = 1.0) -> np.ndarray | None:
+    """Covariance of the pose unknowns of a one-block problem, the points eliminated: ``variance * S^-1``.
+
+    The per-observation form of :func:`schur_covariance` with ``skip_singular_points``:
+    ``J_pose`` (M, d, b) and ``J_point`` (M, d, 3) as :func:`point_normals` takes them (every
+    observation sees the one block of ``b`` unknowns); a point whose normal block is singular
+    is left out of the reduction. None when the reduced matrix is singular.
+    """
+    M = J_pose.shape[0]
+    block = np.zeros(M, np.int64)
+    r0 = np.zeros(J_pose.shape[:2])
+    Ub, gb, V, g_pt, W = point_normals(J_pose, J_point, r0, block, obs_point, 1, n_points)
+    ok = np.abs(np.linalg.det(V)) > 0
+    W = np.where(ok[obs_point][:, None, None], W, 0.0)
+    S, *_ = schur_reduce(Ub[0], gb[0], V, g_pt, W, block, obs_point, 1, used=ok)
+    try:
+        return np.linalg.inv(S) * variance
+    except np.linalg.LinAlgError:
+        return None
+
+
+def clustered_covariance(J_pose: np.ndarray, J_point: np.ndarray, r: np.ndarray, obs_point: np.ndarray,
+                         n_points: int, obs_frame: np.ndarray | None = None, obs_px: np.ndarray | None = None,
+                         neighbour_px: float = 0.0) -> np.ndarray | None:
+    """Covariance of the pose unknowns robust to correlated errors (a one-block problem).
+
+    The sandwich ``S^-1 M S^-1 P / (P - 1)`` with the points profiled out (``s_a`` the score
+    of observation a's reduced Jacobian ``A_a - B_a V_q^-1 sum_{b in q} B_b^T A_b``, S their
+    normal matrix, P the points) and
+
+        M = sum_a sum_b K_ab s_a s_b^T,    K_ab = 1 for two observations of one point (any
+        frames) and for two points of one frame less than ``neighbour_px`` apart,
+
+    i.e. clustered by point and, with ``neighbour_px`` > 0, the spatial correlation between
+    neighbouring points of a frame (Conley 1999, J. Econometrics 92, 1, with the truncated
+    kernel). M need not be positive definite: callers use the diagonal, never below that of
+    least squares. ``J_pose`` (M, d, b), ``J_point`` (M, d, 3) and the residuals ``r``
+    (M, d) as :func:`point_normals`; ``obs_frame`` and ``obs_px`` (M, 2; pixels, any
+    origin) the frame and image position of each observation. None with fewer than 10
+    points or a singular S.
+    """
+    if n_points < 10:
+        return None
+    b = J_pose.shape[2]
+    JxT = np.swapaxes(J_point, 1, 2)  # (M, 3, d)
+    V = sum_by(obs_point, JxT @ J_point, n_points)
+    Wq = sum_by(obs_point, JxT @ J_pose, n_points)  # (N, 3, b): sum B^T A per point
+    ok = np.abs(np.linalg.det(V)) > 0
+    Vinv = np.zeros_like(V)
+    Vinv[ok] = np.linalg.inv(V[ok])
+    red = J_pose - J_point @ (Vinv @ Wq)[obs_point]  # (M, d, b)
+    red = np.where(ok[obs_point][:, None, None], red, 0.0)
+    S = np.einsum("mdi,mdj->ij", red, red)
+    s_obs = np.einsum("mdi,md->mi", red, r)  # (M, b)
+    s_pt = sum_by(obs_point, s_obs, n_points)
+    Mm = s_pt.T @ s_pt
+    if neighbour_px > 0 and obs_frame is not None and obs_px is not None:
+        from scipy.spatial import cKDTree
+
+        for f in np.unique(obs_frame):
+            idx = np.flatnonzero(obs_frame == f)
+            pairs = cKDTree(obs_px[idx]).query_pairs(neighbour_px, output_type="ndarray")
+            if len(pairs) == 0:
+                continue
+            a, c = idx[pairs[:, 0]], idx[pairs[:, 1]]
+            keep = obs_point[a] != obs_point[c]
+            C = s_obs[a[keep]].T @ s_obs[c[keep]]
+            Mm += C + C.T
+    try:
+        Si = np.linalg.inv(S)
+    except np.linalg.LinAlgError:
+        return None
+    del b
+    return Si @ Mm @ Si * (n_points / (n_points - 1))
+
+
+# --------------------------------------------------------------------------- one block and points
+@dataclass
+class PointBundleFit:
+    """The result of :func:`fit_points_and_globals`.
+
+    Attributes
+    ----------
+    g : (b,) ndarray
+        The global unknowns.
+    X : (N, 3) ndarray
+        The points.
+    r : (M, d) ndarray
+        The residuals (normalised) of the observations at the solution.
+    cost : float
+        Half the sum of the loss at the solution (``0.5 sum r^2`` for the linear loss, the
+        cost ``scipy.optimize.least_squares`` reports).
+    iterations : int
+        Accepted Levenberg-Marquardt steps.
+    J_global : (M, d, b) ndarray
+        Jacobian of the residuals by the global unknowns at the solution (no loss weights).
+    J_point : (M, d, 3) ndarray
+        ... by each observation's point.
+    """
+
+    g: np.ndarray
+    X: np.ndarray
+    r: np.ndarray
+    cost: float
+    iterations: int
+    J_global: np.ndarray
+    J_point: np.ndarray
+
+
+def _loss_weights(loss: str, z: np.ndarray) -> np.ndarray:
+    if loss == "linear":
+        return np.ones_like(z)
+    if loss == "soft_l1":
+        return soft_l1_weights(z)
+    return huber_weights(np.abs(z), 1.0)
+
+
+def _loss_rho(loss: str, z: np.ndarray) -> np.ndarray:
+    if loss == "linear":
+        return z * z
+    if loss == "soft_l1":
+        return soft_l1_rho(z)
+    return huber_rho(np.abs(z), 1.0)
+
+
+LOSSES = ("linear", "soft_l1", "huber")
+
+
+def fit_points_and_globals(raw: Callable, g0: np.ndarray, X0: np.ndarray, obs_point: np.ndarray, *,
+                           global_steps: np.ndarray, point_step: float, loss: str = "linear", f_scale: float = 1.0,
+                           max_iterations: int = 100, tolerance: float = 1e-12) -> PointBundleFit:
+    """Least squares of a few global unknowns seen by every observation and of the points.
+
+    Levenberg-Marquardt (:func:`levenberg_marquardt`) on the Schur complement over the 3 x 3
+    point blocks (:func:`schur_reduce`, :func:`back_substitute`), Jacobians by central
+    differences, a robust loss applied to every residual as ``scipy.optimize.least_squares``
+    does (iteratively reweighted: the same minimum).
+
+    Parameters
+    ----------
+    raw : callable(g, X) -> (M, d) ndarray
+        The residuals (normalised: divided by their sigmas, e.g. pixels) of the M
+        observations; observation a depends on the globals and on the point ``obs_point[a]``
+        only (the point Jacobian is taken by moving every point at once).
+    g0 : (b,) array_like, X0 : (N, 3) array_like
+        The start.
+    obs_point : (M,) int
+        The point of every observation.
+    global_steps : (b,) array_like
+        Central-difference steps of the globals; ``point_step`` that of the coordinates.
+    loss : {"linear", "soft_l1", "huber"}
+        The loss of each residual divided by ``f_scale`` (``soft_l1``: ``2 (sqrt(1 + z^2) - 1)``;
+        ``huber``: ``z^2`` inside 1, ``2 |z| - 1`` beyond).
+    max_iterations, tolerance
+        As :func:`levenberg_marquardt`.
+
+    Returns
+    -------
+    PointBundleFit
+
+    >>> # a line through points seen with an offset: y_obs = X + g
+    >>> rng = np.random.default_rng(0)
+    >>> X_true = rng.normal(size=(5, 3)); obs_point = np.repeat(np.arange(5), 2)
+    >>> shift = np.array([[0.0, 0, 0], [0.5, 0, 0]])[np.tile([0, 1], 5)]
+    >>> meas = X_true[obs_point] + shift
+    >>> raw = lambda g, X: X[obs_point] + np.outer(np.tile([0, 1], 5), g) - meas
+    >>> fit = fit_points_and_globals(raw, np.zeros(3), np.zeros((5, 3)), obs_point,
+    ...                              global_steps=np.full(3, 1e-6), point_step=1e-6)
+    >>> (np.round(fit.g, 9) + 0.0).tolist(), bool(np.allclose(fit.X, X_true))
+    ([0.5, 0.0, 0.0], True)
+    """
+    if loss not in LOSSES:
+        raise ValueError(f"loss = {loss!r}: expected one of {LOSSES}")
+    obs_point = np.asarray(obs_point, np.int64)
+    n_points = int(np.asarray(X0).shape[0])
+    block = np.zeros(obs_point.size, np.int64)
+    hg = np.asarray(global_steps, float)
+    eye_g, eye_x = np.eye(hg.size), np.eye(3)
+    C = float(f_scale)
+
+    def cost(state):
+        r = raw(*state)
+        return float(C * C * _loss_rho(loss, r / C).sum()), r
+
+    def jacobians(state):
+        g, X = state
+        Jx = np.stack([(raw(g, X + point_step * e) - raw(g, X - point_step * e)) / (2 * point_step) for e in eye_x],
+                      axis=-1)  # (M, d, 3)
+        Jg = np.stack([(raw(g + h * e, X) - raw(g - h * e, X)) / (2 * h) for h, e in zip(hg, eye_g)],
+                      axis=-1)  # (M, d, b)
+        return Jg, Jx
+
+    def normals(state, r):
+        Jg, Jx = jacobians(state)
+        sw = np.sqrt(_loss_weights(loss, r / C))  # per residual: J and r scaled by sqrt(w)
+        Ub, gb, V, g_pt, W = point_normals(Jg * sw[:, :, None], Jx * sw[:, :, None], r * sw, block, obs_point, 1,
+                                           n_points)
+        return Ub[0], gb[0], V, g_pt, W
+
+    def step(state, system, lam):
+        U, g, V, g_pt, W = system
+        S, rhs, Vinv, _ = schur_reduce(U, g, V, g_pt, W, block, obs_point, 1, lam)
+        dp = solve_reduced(S, rhs)
+        if dp is None:
+            return None
+        dX = back_substitute(dp, g_pt, W, Vinv, block, obs_point, 1)
+        return state[0] + dp, state[1] + dX
+
+    state = (np.asarray(g0, float).copy(), np.asarray(X0, float).copy())
+    state, cur, r, it = levenberg_marquardt(state, cost, normals, step, max_iterations=max_iterations,
+                                            tolerance=tolerance)
+    Jg, Jx = jacobians(state)
+    return PointBundleFit(state[0], state[1], r, 0.5 * cur, it, Jg, Jx)

@@ -4,6 +4,8 @@
 :func:`~monostereo.geometry.rotating_body.equivalent_pose` over the axis direction (2), the
 azimuth of O about it (1), the rate (1) or the angles (n - 1) and the body points (3 N).
 Gauge: ``a_0 = 0``, O is the foot of the perpendicular from S0 to the axis, ``|O - S0| = L``.
+The numerics (Levenberg-Marquardt on the Schur complement over the points, the robust loss,
+the covariances) are the project's one bundle solver, :mod:`monostereo.geometry.lsq`.
 
 Convention: :mod:`monostereo.spin.motion` (lab frame, body frame = lab frame at frame 0).
 """
@@ -15,13 +17,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.optimize
-import scipy.sparse
 
 from monostereo.errors import ConvergenceError, DataError, InputError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.intersection import intersect
-from monostereo.geometry.lsq import robust_sigma_2d, schur_covariance
+from monostereo.geometry.lsq import (LOSSES, clustered_covariance, fit_points_and_globals, reduced_covariance,
+                                     robust_sigma_2d)
 from monostereo.geometry.pose import Pose
 from monostereo.geometry.rotating_body import SpinAxis
 from monostereo.spin.motion import SpinMotion, _check_camera_pose, _check_xy, _perp_basis
@@ -58,7 +59,7 @@ class SpinAdjustment:
         ambiguity of structure from motion), so these can be much larger than the image
         noise suggests; more frames and a wider total turn shrink them.
     n_iterations : int
-        Function evaluations of the final solve.
+        Levenberg-Marquardt iterations of the final solve.
     model : str
         ``"rate"`` or ``"angles"``.
     """
@@ -117,9 +118,9 @@ class _Model:
                 rate = float(dt @ angles / (dt @ dt))
         return SpinMotion(SpinAxis(O, k), angles, rate, self.times, self.L, self.scale_known)
 
-    def residuals(self, x, obs_frame, obs_point, obs_xy) -> np.ndarray:
-        m = self.motion(x[: self.n_global])
-        X = x[self.n_global:].reshape(-1, 3)
+    def residuals(self, g, X, obs_frame, obs_point, obs_xy) -> np.ndarray:
+        """Reprojection errors (M, 2) in pixels of the observations (frame, point, photo xy)."""
+        m = self.motion(g)
         out = np.empty((len(obs_frame), 2))
         for i in range(self.n):
             sel = obs_frame == i
@@ -130,84 +131,34 @@ class _Model:
             S = m.axis.point + Rm @ (self.S0 - m.axis.point)
             p = (X[obs_point[sel]] - S) @ R
             out[sel] = self.camera.photo_from_camera(p) - obs_xy[sel]
-        return (out / self.pitch).ravel()
+        return out / self.pitch
+
+    def global_steps(self) -> np.ndarray:
+        """Central-difference steps: 1e-6 rad for the tilts, the azimuth and the angles, 1e-6 of the rate."""
+        h = np.full(self.n_global, 1e-6)
+        if self.model == "rate":
+            h[3] = 1e-6 * max(abs(float(self.g0[3])), 1e-3)
+        return h
 
 
-def _sparsity(n_global: int, n_points: int, obs_point: np.ndarray) -> scipy.sparse.csr_matrix:
-    m = len(obs_point)
-    rows = np.repeat(np.arange(2 * m), n_global + 3)
-    pt_cols = n_global + 3 * np.repeat(obs_point, 2)[:, None] + np.arange(3)
-    g_cols = np.broadcast_to(np.arange(n_global), (2 * m, n_global))
-    cols = np.concatenate([g_cols, pt_cols], axis=1).ravel()
-    return scipy.sparse.csr_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(2 * m, n_global + 3 * n_points))
-
-
-def _global_covariance(J, n_global: int, n_points: int, variance: float) -> np.ndarray | None:
-    """Covariance of the global parameters: the shared Schur complement over the points (None if singular)."""
-    try:
-        return schur_covariance(J, n_global, variance, skip_singular_points=True)
-    except ConvergenceError:
+def _sigmas_of_globals(fit, obs_point: np.ndarray, n_points: int, obs_frame: np.ndarray, obs_px: np.ndarray,
+                       neighbour_px: float) -> np.ndarray | None:
+    """The covariance of the global unknowns (least squares' scaled by the residual variance, its
+    diagonal raised to the sandwich's where that is larger; :mod:`monostereo.geometry.lsq`)."""
+    n_global = fit.g.size
+    dof = max(fit.r.size - n_global - 3 * n_points, 1)
+    variance = float((fit.r**2).sum() / dof)
+    cov = reduced_covariance(fit.J_global, fit.J_point, obs_point, n_points, variance)
+    if cov is None:
         return None
-
-
-def _clustered_covariance(J, fun, n_global: int, n_points: int, obs_point: np.ndarray,
-                          obs_frame: np.ndarray | None = None,
-                          obs_px: np.ndarray | None = None, neighbour_px: float = 0.0) -> np.ndarray | None:
-    """Covariance of the global parameters robust to correlated errors: the sandwich
-    ``S^-1 M S^-1 P / (P - 1)`` with the points profiled out (``s_a`` the score of
-    observation a's reduced Jacobian, S their normal matrix) and
-
-        M = sum_a sum_b K_ab s_a s_b^T,    K_ab = 1 for two observations of one point (any
-        frames) and for two points of one frame less than ``neighbour_px`` apart,
-
-    i.e. clustered by point and, with ``neighbour_px`` > 0, the spatial correlation between
-    neighbouring points of a frame (Conley 1999, with the truncated kernel: the Bartlett
-    kernel's down-weighting left the rate's sigma 10-20 % short on sequences with
-    correlated errors; M need not be positive definite, so only the diagonal is used, never
-    below that of least squares). ``obs_frame`` and
-    ``obs_px`` (pixels, any origin) are the frame and image position of each observation
-    (one per residual pair), ``obs_point`` its point (column block)."""
-    J = scipy.sparse.csc_matrix(J)
-    Jg = J[:, :n_global].toarray()
-    Jp = J[:, n_global:].tocsc()
-    S = np.zeros((n_global, n_global))
-    red_all = np.zeros_like(Jg)
-    for q in range(n_points):
-        blk = Jp[:, 3 * q:3 * q + 3]
-        rows = np.unique(blk.indices)
-        if len(rows) == 0:
-            continue
-        Jx = blk[rows].toarray()
-        G = Jg[rows]
-        try:
-            red = G - Jx @ np.linalg.solve(Jx.T @ Jx, Jx.T @ G)
-        except np.linalg.LinAlgError:
-            continue
-        red_all[rows] = red
-        S += red.T @ red
-    if n_points < 10:
-        return None
-    s_obs = (red_all * fun[:, None]).reshape(-1, 2, n_global).sum(axis=1)  # (n_obs, n_global)
-    s_pt = np.zeros((n_points, n_global))
-    np.add.at(s_pt, obs_point, s_obs)
-    M = s_pt.T @ s_pt
-    if neighbour_px > 0 and obs_frame is not None and obs_px is not None:
-        from scipy.spatial import cKDTree
-
-        for f in np.unique(obs_frame):
-            idx = np.flatnonzero(obs_frame == f)
-            pairs = cKDTree(obs_px[idx]).query_pairs(neighbour_px, output_type="ndarray")
-            if len(pairs) == 0:
-                continue
-            a, b = idx[pairs[:, 0]], idx[pairs[:, 1]]
-            keep = obs_point[a] != obs_point[b]
-            C = s_obs[a[keep]].T @ s_obs[b[keep]]
-            M += C + C.T
-    try:
-        Si = np.linalg.inv(S)
-    except np.linalg.LinAlgError:
-        return None
-    return Si @ M @ Si * (n_points / (n_points - 1))
+    # the errors of one point's measurements are correlated (one template, one piece of
+    # surface): the covariance robust to that (clustered by point) when it is larger
+    # ... and across neighbouring points of one frame (their patches overlap and see the
+    # same shading): a spatial kernel over the points within neighbour_px of each other
+    cl = clustered_covariance(fit.J_global, fit.J_point, fit.r, obs_point, n_points, obs_frame, obs_px, neighbour_px)
+    if cl is not None:
+        cov = np.where(np.eye(n_global, dtype=bool), np.maximum(np.diag(cov), np.diag(cl)), cov)
+    return cov
 
 
 def adjust_spin(
@@ -243,8 +194,9 @@ def adjust_spin(
     model : {"rate", "angles"}
         ``rate``: ``a_i = spin_rate (t_i - t_0)`` (needs times; the shutter is regular);
         ``angles``: a free angle per frame (irregular shutter, or no times).
-    loss : str
-        ``scipy.optimize.least_squares`` loss (``"linear"``, ``"soft_l1"``, ``"huber"``, ...).
+    loss : {"soft_l1", "huber", "linear"}
+        The loss of each residual divided by ``f_scale_px`` (as ``scipy.optimize.least_squares``
+        names them; :func:`monostereo.geometry.lsq.fit_points_and_globals`).
     f_scale_px : float
         Soft margin of the robust loss (pixels).
     outlier_px : float
@@ -259,7 +211,7 @@ def adjust_spin(
         linear loss, so the covariance is that of least squares on the kept observations,
         scaled by their residual variance.
     max_nfev : int
-        Function evaluations per solve.
+        At most this many Levenberg-Marquardt iterations per solve.
     neighbour_px : float
         The sigmas are the larger of least squares' and a sandwich robust to errors
         correlated within a point (all its frames) and between the points of a frame less
@@ -287,6 +239,8 @@ def adjust_spin(
     _check_camera_pose(camera, camera_pose)
     if camera.pixel_pitch is None:
         raise InputError("adjust_spin needs Camera(..., pixel_pitch=...): residuals are in pixels")
+    if loss not in LOSSES:
+        raise InputError(f"loss = {loss!r}: expected one of {', '.join(LOSSES)}")
     if model not in ("rate", "angles"):
         raise InputError(f"model = {model!r}: expected 'rate' (regular shutter, needs times) or 'angles'")
     if not (np.isscalar(neighbour_px) and np.isfinite(neighbour_px) and neighbour_px >= 0):
@@ -308,36 +262,32 @@ def adjust_spin(
     mdl = _Model(motion, camera_pose, camera, model)
     inlier = seen & usable[None, :]
 
-    def solve(inl, x_start, loss=loss):
+    point_step = 1e-6 * float(np.median(np.linalg.norm(xyz0[usable] - camera_pose.position, axis=1)))
+
+    def solve(inl, g, X_all, loss=loss):
         pts = np.flatnonzero(inl.any(axis=0))
         remap = -np.ones(N, dtype=int)
         remap[pts] = np.arange(len(pts))
         fr, pt = np.nonzero(inl)
         obs_xy = xy[fr, pt]
         obs_point = remap[pt]
-        g = x_start[: mdl.n_global]
-        X = x_start[mdl.n_global:].reshape(-1, 3)[pts]
-        x0 = np.concatenate([g, X.ravel()])
-        sp = _sparsity(mdl.n_global, len(pts), obs_point)
         try:
-            res = scipy.optimize.least_squares(
-                mdl.residuals, x0, jac_sparsity=sp, method="trf", loss=loss, f_scale=f_scale_px,
-                x_scale="jac", max_nfev=max_nfev, args=(fr, obs_point, obs_xy), tr_solver="lsmr",
-            )
+            fit = fit_points_and_globals(lambda gg, XX: mdl.residuals(gg, XX, fr, obs_point, obs_xy), g,
+                                         X_all[pts], obs_point, global_steps=mdl.global_steps(), point_step=point_step,
+                                         loss=loss, f_scale=f_scale_px, max_iterations=max_nfev)
         except (ValueError, np.linalg.LinAlgError) as exc:
             raise ConvergenceError(f"the spin bundle adjustment failed ({exc}): check the tracks and the start values") from exc
-        if not np.all(np.isfinite(res.x)):
+        if not (np.all(np.isfinite(fit.g)) and np.all(np.isfinite(fit.X))):
             raise ConvergenceError("the spin bundle adjustment diverged (non-finite parameters): give better start values")
         full = np.full((N, 3), np.nan)
-        full[pts] = res.x[mdl.n_global:].reshape(-1, 3)
-        return res, fr, pt, full, pts
+        full[pts] = fit.X
+        return fit, fr, pt, full, pts
 
-    x_start = np.concatenate([mdl.g0, np.where(np.isfinite(xyz0), xyz0, 0.0).ravel()])
-    res, fr, pt, X, pts = solve(inlier, x_start)
+    res, fr, pt, X, pts = solve(inlier, mdl.g0, np.where(np.isfinite(xyz0), xyz0, 0.0))
     if progress is not None:
-        progress(f"first solve: {res.nfev} evaluations, cost {res.cost:.4g}")
+        progress(f"first solve: {res.iterations} iterations, cost {res.cost:.4g}")
     for rnd in range(4):
-        r = res.fun.reshape(-1, 2)
+        r = res.r
         # errors normalised by the redundancy of their point ((2m - 3) / 2m for m observations):
         # a point seen twice fits its 4 coordinates with 3 unknowns and shows little error
         m_obs = np.bincount(pt, minlength=N)[pt]
@@ -355,32 +305,18 @@ def adjust_spin(
         inlier = inlier.copy()
         inlier[fr[bad], pt[bad]] = False
         inlier &= (inlier.sum(axis=0) >= 2)[None, :]
-        x_start = np.concatenate([res.x[: mdl.n_global], np.where(np.isfinite(X), X, 0.0).ravel()])
-        res, fr, pt, X, pts = solve(inlier, x_start)
+        res, fr, pt, X, pts = solve(inlier, res.g, np.where(np.isfinite(X), X, 0.0))
         if progress is not None:
-            progress(f"after dropping {int(bad.sum())} outliers (> {thr:.3g} px): {res.nfev} evaluations, "
+            progress(f"after dropping {int(bad.sum())} outliers (> {thr:.3g} px): {res.iterations} iterations, "
                      f"cost {res.cost:.4g}")
     if loss != "linear":
         # least squares on the kept observations: the covariance below is its own
-        x_start = np.concatenate([res.x[: mdl.n_global], np.where(np.isfinite(X), X, 0.0).ravel()])
-        res, fr, pt, X, pts = solve(inlier, x_start, loss="linear")
-    r = res.fun.reshape(-1, 2)
+        res, fr, pt, X, pts = solve(inlier, res.g, np.where(np.isfinite(X), X, 0.0), loss="linear")
+    r = res.r
     e2 = (r**2).sum(axis=1)
     rms = float(math.sqrt(e2.mean()))
     per = np.array([math.sqrt(e2[fr == i].mean()) if np.any(fr == i) else math.nan for i in range(n)])
-    dof = max(res.fun.size - res.x.size, 1)
-    variance = float((res.fun**2).sum() / dof)
-    cov = _global_covariance(res.jac, mdl.n_global, len(pts), variance)
-    if cov is not None:
-        # the errors of one point's measurements are correlated (one template, one piece of
-        # surface): the covariance robust to that (clustered by point) when it is larger
-        # ... and across neighbouring points of one frame (their patches overlap and see the
-        # same shading): a spatial kernel over the points within neighbour_px of each other
-        cl = _clustered_covariance(res.jac, res.fun, mdl.n_global, len(pts), np.searchsorted(pts, pt), fr,
-                                   xy[fr, pt] / mdl.pitch,
-                                   neighbour_px)
-        if cl is not None:
-            cov = np.where(np.eye(len(cov), dtype=bool), np.maximum(np.diag(cov), np.diag(cl)), cov)
+    cov = _sigmas_of_globals(res, np.searchsorted(pts, pt), len(pts), fr, xy[fr, pt] / mdl.pitch, neighbour_px)
     sig_axis = sig_rate = sig_angles = None
     if cov is not None:
         sig_axis = float(math.sqrt(max(cov[0, 0], cov[1, 1])))
@@ -390,5 +326,5 @@ def adjust_spin(
         else:
             sig_angles = np.concatenate([[0.0], np.sqrt(np.diag(cov)[3:])])
     X[~inlier.any(axis=0)] = np.nan
-    return SpinAdjustment(mdl.motion(res.x[: mdl.n_global]), X, inlier, rms, per, sig_axis, sig_rate, int(res.nfev),
+    return SpinAdjustment(mdl.motion(res.g), X, inlier, rms, per, sig_axis, sig_rate, int(res.iterations),
                           model, sig_angles)

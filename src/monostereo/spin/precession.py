@@ -11,15 +11,15 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.optimize
 
 from monostereo.errors import ConvergenceError, DataError, InputError
 from monostereo.geometry.angles import angle_between
 from monostereo.geometry.camera import Camera
+from monostereo.geometry.lsq import fit_points_and_globals
 from monostereo.geometry.pose import Pose
 from monostereo.geometry.rotating_body import SpinAxis
 from monostereo.geometry.rotation import rotation_from_axis_angle
-from monostereo.spin.adjust import SpinAdjustment, _clustered_covariance, _global_covariance, _Model, _sparsity, adjust_spin
+from monostereo.spin.adjust import SpinAdjustment, _Model, _sigmas_of_globals, adjust_spin
 from monostereo.spin.motion import SpinMotion, _check_camera_pose, _check_xy, _perp_basis
 
 __all__ = ["fixed_axis_check", "PrecessionAdjustment", "adjust_precession"]
@@ -109,7 +109,7 @@ class PrecessionAdjustment:
     rms_px : float
         RMS reprojection error of the observations (pixels, as :attr:`SpinAdjustment.rms_px`).
     n_iterations : int
-        Function evaluations.
+        Levenberg-Marquardt iterations.
     times : (n,) ndarray
         Frame times (s).
 
@@ -235,9 +235,8 @@ def adjust_precession(xy, camera: Camera, camera_pose: Pose, adjustment: SpinAdj
         p = p0 + g[5] * q1 + g[6] * q2
         return k, C, float(g[4]), p / np.linalg.norm(p), float(g[7])
 
-    def fun(x):
-        k, C, w, p, W = unpack(x[:8])
-        X = x[8:].reshape(-1, 3)
+    def raw(g, X):
+        k, C, w, p, W = unpack(g)
         out = np.empty((len(fr), 2))
         for i in range(n):
             sel = fr == i
@@ -246,31 +245,28 @@ def adjust_precession(xy, camera: Camera, camera_pose: Pose, adjustment: SpinAdj
             B = rotation_from_axis_angle(p, W * t[i]) @ rotation_from_axis_angle(k, w * t[i])
             S = C + B.T @ (S0 - C)
             out[sel] = camera.photo_from_camera((X[pt[sel]] - S) @ (B.T @ R0)) - obs_xy[sel]
-        return (out / mdl.pitch).ravel()
+        return out / mdl.pitch
 
-    x0 = np.concatenate([[0.0, 0.0, 0.0, 0.0, m0.spin_rate, 0.0, 0.0, float(precession_rate)],
-                         adjustment.xyz[pts].ravel()])
-    sp = _sparsity(8, len(pts), pt)
+    g0 = np.array([0.0, 0.0, 0.0, 0.0, m0.spin_rate, 0.0, 0.0, float(precession_rate)])
+    steps = 1e-6 * np.array([1.0, 1.0, 1.0, mdl.L, max(abs(m0.spin_rate), 1e-3), 1.0, 1.0,
+                             max(abs(float(precession_rate)), 1e-3)])
+    X0 = adjustment.xyz[pts]
+    point_step = 1e-6 * float(np.median(np.linalg.norm(X0 - S0, axis=1)))
     try:
-        res = scipy.optimize.least_squares(fun, x0, jac_sparsity=sp, method="trf", x_scale="jac", max_nfev=max_nfev,
-                                           tr_solver="lsmr")
+        res = fit_points_and_globals(raw, g0, X0, pt, global_steps=steps, point_step=point_step,
+                                     max_iterations=max_nfev)
     except (ValueError, np.linalg.LinAlgError) as exc:
         raise ConvergenceError(f"the precession bundle adjustment failed ({exc}): check the start values") from exc
-    if not np.all(np.isfinite(res.x)):
+    if not (np.all(np.isfinite(res.g)) and np.all(np.isfinite(res.X))):
         raise ConvergenceError("the precession bundle adjustment diverged: give precession_axis and precession_rate")
-    k, C, w, p, W = unpack(res.x[:8])
-    dof = max(res.fun.size - res.x.size, 1)
-    cov = _global_covariance(res.jac, 8, len(pts), float((res.fun**2).sum() / dof))
-    if cov is not None:
-        cl = _clustered_covariance(res.jac, res.fun, 8, len(pts), pt, fr, obs_xy / mdl.pitch, neighbour_px)
-        if cl is not None:
-            cov = np.where(np.eye(8, dtype=bool), np.maximum(np.diag(cov), np.diag(cl)), cov)
+    k, C, w, p, W = unpack(res.g)
+    cov = _sigmas_of_globals(res, pt, len(pts), fr, obs_xy / mdl.pitch, neighbour_px)
     sd = None if cov is None else np.sqrt(np.abs(np.diag(cov)))
     X = np.full((N, 3), np.nan)
-    X[pts] = res.x[8:].reshape(-1, 3)
+    X[pts] = res.X
     return PrecessionAdjustment(
         SpinAxis(C, k), w, p, W,
         None if sd is None else float(sd[4]), None if sd is None else float(sd[7]),
         None if sd is None else float(max(sd[0], sd[1])),
-        None if sd is None else float(max(sd[5], sd[6]) / np.linalg.norm(p0 + res.x[5] * q1 + res.x[6] * q2)),
-        X, float(math.sqrt(np.mean(res.fun**2) * 2)), int(res.nfev), m0.times.copy())
+        None if sd is None else float(max(sd[5], sd[6]) / np.linalg.norm(p0 + res.g[5] * q1 + res.g[6] * q2)),
+        X, float(math.sqrt(np.mean(res.r**2) * 2)), int(res.iterations), m0.times.copy())

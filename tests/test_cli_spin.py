@@ -1,7 +1,7 @@
 """CLI and pipeline: ``monostereo spin`` (real rendering, real OpenCV SIFT, typer CliRunner).
 
 References: the stage files and JSON keys of docs/spin.md; docs/developing.md (one-line
-errors, exit code 2); the truth is the simulated scene (pipeline.spin.SpinScene).
+errors, exit code 2); the truth is the simulated scene (io.spin_job.SpinScene).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 
 from monostereo.cli.main import app
 from monostereo.errors import ConfigError, DataError
-from monostereo.pipeline.spin import load_spin_job
+from monostereo.io.spin_job import load_spin_job
 
 runner = CliRunner()
 
@@ -49,7 +49,7 @@ def _assert_issue_6_accuracy(s):
 def test_spin_demo_twelve_frames_meets_issue_6_accuracy(demo):
     """The demo body, twelve 320 px frames 8 deg apart, L = 3.6 m, L given: issue 6's numbers
     (rate 0.1 %, axis 0.1 deg, shape RMSE 0.5 % of the 1 m body), scored against the
-    simulated truth (pipeline.spin.spin_accuracy); every point re-measured in most frames."""
+    simulated truth (evaluate.spin.spin_accuracy); every point re-measured in most frames."""
     out, s = demo
     for name in ("01_tracks.npz", "02_spin.json", "03_points.ply", "04_accuracy.json", "summary.json",
                  "spin_job.toml", "truth.json", "frames/frame_011.png", "05_report.png"):
@@ -91,7 +91,8 @@ def test_spin_job_rerun_reuses_tracks_and_known_spin_mode(demo, tmp_path):
 
 def _simulated_run(tmp_path, **scene):
     from monostereo.io.jobfile import CameraConfig
-    from monostereo.pipeline.spin import SpinScene, run_spin, simulate_spin
+    from monostereo.io.spin_job import SpinScene
+    from monostereo.pipeline.spin import run_spin, simulate_spin
 
     size = scene.pop("size_px")
     sc = SpinScene(camera=CameraConfig(focal_length_mm=8.0 * size / 320, pixel_pitch_um=10.0,
@@ -116,7 +117,8 @@ def test_spin_precession_option_recovers_the_rates_and_axis_within_their_sigmas(
     adjust_precession fits the frames to less than half the fixed-axis RMS, and omega, Omega
     and the precession axis lie within 3 of its own sigmas of the truth."""
     from monostereo.io.jobfile import CameraConfig
-    from monostereo.pipeline.spin import SpinScene, run_spin, simulate_spin
+    from monostereo.io.spin_job import SpinScene
+    from monostereo.pipeline.spin import run_spin, simulate_spin
 
     sc = SpinScene(camera=CameraConfig(focal_length_mm=6.4, pixel_pitch_um=10.0, image_size_px=(256, 256)),
                    n_frames=12, samples=1, precession_rate_deg_s=3.0)
@@ -208,12 +210,12 @@ def test_spin_job_without_times_or_scale_gives_angles_in_units_of_L(demo):
 def _demo_far_pair(out):
     """Two well-separated, well-determined reconstructed tracks seen in frame 0 of the demo:
     their observed pixels there, and the true distance of the surface points those pixels show (rays of
-    the fixed camera cast on the true body, as pipeline.spin.spin_accuracy scores)."""
+    the fixed camera cast on the true body, as evaluate.spin.spin_accuracy scores)."""
     import numpy as np
 
     from monostereo.io.cloud import read_ply
     from monostereo.io.jobfile import camera_from_config
-    from monostereo.pipeline.spin import SpinScene
+    from monostereo.io.spin_job import SpinScene
     from monostereo.spin import cast_body_rays
 
     truth = json.loads((out / "truth.json").read_text())

@@ -197,3 +197,83 @@ def test_shared_huber_matches_scipy_huber_loss():
     # the blunders are down-weighted, not fitted: the plain least-squares solution differs
     ls, *_ = _shared_solve(pr, x0)
     assert np.abs(ls[:n6] - x[:n6]).max() > 10 * np.abs(x[:n6] - ref.x[:n6]).max()
+
+
+# ----------------------------------------------------------------------------- one block of globals
+def _spin_like(seed=3, n_frames=5, n_points=30, blunders=4):
+    """A few globals every observation sees (a translation per frame and a turn, in units of
+    the frame index; the sideways step fixed at 1 so there is no gauge) and points 10 units away,
+    residuals in sigmas (0.01 normalised units); some gross errors."""
+    rng = np.random.default_rng(seed)
+    X = np.stack([rng.uniform(-3, 3, n_points), rng.uniform(-3, 3, n_points), rng.uniform(8, 12, n_points)], -1)
+    f, p = np.meshgrid(np.arange(n_frames), np.arange(n_points), indexing="ij")
+    keep = rng.uniform(size=f.shape) < 0.8
+    keep[:2] = True
+    f, p = f[keep], p[keep]
+    g_true = np.array([0.3, -0.1, 0.05])
+    sig = 0.01
+
+    def raw(g, XX):
+        c, s = np.cos(f * g[2]), np.sin(f * g[2])
+        q = XX[p] + f[:, None] * np.array([1.0, g[0], g[1]])
+        u = np.stack([c * q[:, 0] - s * q[:, 1], s * q[:, 0] + c * q[:, 1]], -1) / q[:, 2:]
+        return (u - meas) / sig
+
+    meas = 0.0
+    meas = raw(g_true, X) * sig + rng.normal(0, sig, (f.size, 2))
+    meas[rng.choice(f.size, blunders, replace=False)] += 20 * sig
+    X0 = X + rng.normal(0, 0.2, X.shape)
+    return raw, X0, p, f, n_points
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("loss", ["linear", "soft_l1", "huber"])
+def test_fit_points_and_globals_reaches_scipys_minimum(loss):
+    """fit_points_and_globals (LM on the Schur complement, the loss per residual by IRLS)
+    against scipy.optimize.least_squares (trust region on the full Jacobian, its own loss
+    implementation) on the same problem: the same minimum to 1e-4 of the globals' sigma."""
+    from monostereo.geometry.lsq import fit_points_and_globals, reduced_covariance
+
+    raw, X0, p, f, n = _spin_like(n_points=20)
+    fit = fit_points_and_globals(raw, np.zeros(3), X0, p, global_steps=np.full(3, 1e-6), point_step=1e-6, loss=loss)
+
+    def fun(x):
+        return raw(x[:3], x[3:].reshape(-1, 3)).ravel()
+
+    ref = least_squares(fun, np.concatenate([np.zeros(3), X0.ravel()]), loss=loss, f_scale=1.0, method="trf",
+                        xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=500)
+    cov = reduced_covariance(fit.J_global, fit.J_point, p, n)
+    sd = np.sqrt(np.diag(cov))
+    assert np.all(np.abs(fit.g - ref.x[:3]) < 1e-4 * sd)
+    assert fit.cost == pytest.approx(ref.cost, rel=1e-9)
+
+
+def test_reduced_and_clustered_covariance_match_the_dense_formulas():
+    """reduced_covariance is the globals' block of (J^T J)^-1 on the full Jacobian (dense,
+    numpy); clustered_covariance (neighbour_px = 0) the sandwich clustered by point computed
+    point by point from the dense Jacobian (the profiled Jacobian G - Jx (Jx^T Jx)^-1 Jx^T G)."""
+    from monostereo.geometry.lsq import clustered_covariance, fit_points_and_globals, reduced_covariance
+
+    raw, X0, p, f, n = _spin_like(blunders=0)
+    fit = fit_points_and_globals(raw, np.zeros(3), X0, p, global_steps=np.full(3, 1e-6), point_step=1e-6)
+    M = p.size
+    J = np.zeros((2 * M, 3 + 3 * n))
+    J[:, :3] = fit.J_global.reshape(2 * M, 3)
+    for a in range(M):
+        J[2 * a:2 * a + 2, 3 + 3 * p[a]:6 + 3 * p[a]] = fit.J_point[a]
+    dense = np.linalg.inv(J.T @ J)[:3, :3]
+    assert np.allclose(reduced_covariance(fit.J_global, fit.J_point, p, n), dense, rtol=1e-8, atol=0)
+    r = fit.r.ravel()
+    rows = np.repeat(p, 2)
+    S = np.zeros((3, 3))
+    scores = np.zeros((n, 3))
+    for q in range(n):
+        sel = rows == q
+        G, Jx = J[sel, :3], J[sel, 3 + 3 * q:6 + 3 * q]
+        red = G - Jx @ np.linalg.solve(Jx.T @ Jx, Jx.T @ G)
+        S += red.T @ red
+        scores[q] = red.T @ r[sel]
+    Si = np.linalg.inv(S)
+    sandwich = Si @ (scores.T @ scores) @ Si * n / (n - 1)
+    got = clustered_covariance(fit.J_global, fit.J_point, fit.r, p, n)
+    assert np.allclose(got, sandwich, rtol=1e-8, atol=1e-12 * np.abs(sandwich).max())

@@ -50,7 +50,7 @@ def register(app: typer.Typer) -> None:
             if not report:
                 return
             from monostereo.io.raster import read_image
-            from monostereo.pipeline.spin import load_spin_job
+            from monostereo.io.spin_job import load_spin_job
             from monostereo.report.spin import write_spin_report
 
             spin_job = load_spin_job(run_dir / "spin_job.toml" if demo else job)

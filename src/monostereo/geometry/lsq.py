@@ -495,20 +495,32 @@ class PointBundleFit:
     J_point: np.ndarray
 
 
-def _loss_weights(loss: str, z: np.ndarray) -> np.ndarray:
-    if loss == "linear":
-        return np.ones_like(z)
-    if loss == "soft_l1":
-        return soft_l1_weights(z)
-    return huber_weights(np.abs(z), 1.0)
-
-
 def _loss_rho(loss: str, z: np.ndarray) -> np.ndarray:
     if loss == "linear":
         return z * z
     if loss == "soft_l1":
         return soft_l1_rho(z)
     return huber_rho(np.abs(z), 1.0)
+
+
+def _loss_scaling(loss: str, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per residual: the factors of the Jacobian row and of the residual that make the normal
+    equations the Gauss-Newton ones of the robust cost (Triggs et al. 2000, as
+    ``scipy.optimize.least_squares`` scales them): with ``s = z^2`` and the loss
+    ``rho(s)``, the row is scaled by ``sqrt(rho' + 2 s rho'')``, the residual by
+    ``rho' / sqrt(rho' + 2 s rho'')`` (gradient ``rho' J^T r``). Huber's loss, whose
+    ``rho' + 2 s rho''`` vanishes beyond the threshold, is reweighted (both by ``sqrt(rho')``)."""
+    if loss == "linear":
+        one = np.ones_like(z)
+        return one, one
+    s = z * z
+    if loss == "huber":  # rho'' = 0 beyond the threshold: the corrected row vanishes; reweighted instead
+        w = np.sqrt(huber_weights(np.abs(z), 1.0))
+        return w, w
+    rho1 = 1.0 / np.sqrt(1.0 + s)  # soft_l1
+    rho2 = -0.5 * rho1**3
+    js = np.sqrt(np.maximum(rho1 + 2.0 * rho2 * s, np.finfo(float).eps))
+    return js, rho1 / js
 
 
 LOSSES = ("linear", "soft_l1", "huber")
@@ -522,7 +534,7 @@ def fit_points_and_globals(raw: Callable, g0: np.ndarray, X0: np.ndarray, obs_po
     Levenberg-Marquardt (:func:`levenberg_marquardt`) on the Schur complement over the 3 x 3
     point blocks (:func:`schur_reduce`, :func:`back_substitute`), Jacobians by central
     differences, a robust loss applied to every residual as ``scipy.optimize.least_squares``
-    does (iteratively reweighted: the same minimum).
+    does (the same cost, and its Gauss-Newton scaling of the rows: the same minimum).
 
     Parameters
     ----------
@@ -580,8 +592,8 @@ def fit_points_and_globals(raw: Callable, g0: np.ndarray, X0: np.ndarray, obs_po
 
     def normals(state, r):
         Jg, Jx = jacobians(state)
-        sw = np.sqrt(_loss_weights(loss, r / C))  # per residual: J and r scaled by sqrt(w)
-        Ub, gb, V, g_pt, W = point_normals(Jg * sw[:, :, None], Jx * sw[:, :, None], r * sw, block, obs_point, 1,
+        js, rs = _loss_scaling(loss, r / C)  # per residual
+        Ub, gb, V, g_pt, W = point_normals(Jg * js[:, :, None], Jx * js[:, :, None], r * rs, block, obs_point, 1,
                                            n_points)
         return Ub[0], gb[0], V, g_pt, W
 

@@ -14,57 +14,9 @@ directory:
     04_accuracy.json   only when the job names a truth file (simulated scenes)
     summary.json       the headline numbers of all stages
 
-A spin job (TOML; units in the key names)::
-
-    truth = "truth.json"           # optional (simulated scenes): scored in 04_accuracy.json;
-                                   # top-level keys go before the first [table]
-    [camera]                       # as every monostereo job (io.jobfile.CameraConfig)
-    focal_length_mm = 8.0
-    pixel_pitch_um = 10.0
-    image_size_px = [320, 320]
-
-    [camera_pose]                  # the fixed camera in the lab (default: origin, lab axes)
-    position_m = [0.0, 0.0, 0.0]
-    opk_deg = [0.0, 0.0, 0.0]
-
-    [[frames]]                     # in order; times give the rate
-    image = "frames/frame_000.png"
-    time_s = 0.0
-
-    [scale]                        # optional: the camera-to-axis distance L (else L = 1) ...
-    distance_to_axis_m = 4.0
-    known_length_m = 0.25          # ... and/or a known distance between two body points
-    frame = "frames/frame_000.png" # the frame (as in frames[].image, or its 0-based index)
-    a_px = [120.0, 88.5]           # the two ends in that frame, [col, row] px; each is the
-    b_px = [201.0, 140.0]          # reconstructed point whose track is nearest to it there,
-    tolerance_px = 3.0             # within this distance (px)
-                                   # L and a length: L scales, the length is a check
-
-    [known]                        # optional: a known axis and rate (the paper's case)
-    axis_point_m = [0.0, 0.0, -4.0]
-    axis_direction = [0.0, 0.906, 0.423]
-    spin_rate_deg_s = 8.0
-
-    [matching]                     # optional
-    contrast_threshold = 0.01
-    max_gap = 2
-    background_dn = 8              # pixels above it (holes filled) are the body
-    limb_margin_px = 6             # features this close to the silhouette are dropped
-    saturated_dn = 255             # and those within saturation_margin_px = 3 of a saturated pixel
-    refine_rounds = 2              # re-measure every point in every frame that sees it and adjust
-                                   # again (monostereo.spin.refine); 0 = the SIFT tracks only
-    refine_half_window_px = 4      # the correlation patch is 2 x 4 + 1 = 9 px wide
-    refine_min_correlation = 0.8
-
-    [adjust]                       # optional
-    enabled = true
-    model = "auto"                 # "rate" (regular shutter), "angles", "auto"
-    sigma_px = 0.3
-    outlier_px = 2.0
-    min_observations = 3           # points need >= 3 frames (2-ray mismatches are undetectable)
-    precession = false             # also fit B(t) = R_p(Omega t) R_k0(omega t) (>= 6 frames with
-                                   # times): 02_spin.json / summary.json "precession"; the points
-                                   # stay those of the fixed-axis fit
+The job file and the simulated scene are :mod:`monostereo.io.spin_job` (validated once,
+typed); the score against the truth :mod:`monostereo.evaluate.spin`; every stage body calls
+domain code (:mod:`monostereo.match`, :mod:`monostereo.spin`).
 
 Convention: lab frame of the camera pose and the axis; body frame = lab frame at frame 0;
 ``R_object_from_camera = Rx(omega) Ry(phi) Rz(kappa)`` from ``opk_deg``; the body turns
@@ -79,219 +31,32 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Literal
 
 import numpy as np
-
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
-
-from monostereo.strict import StrictModel
+from pydantic import ValidationError
 
 from monostereo.errors import ConfigError, DataError, InputError
-from monostereo.geometry.angles import angle_between
+from monostereo.evaluate.spin import spin_accuracy
 from monostereo.geometry.camera import Camera
-from monostereo.geometry.intersection import intersect
 from monostereo.geometry.pose import Pose
-from monostereo.geometry.rotating_body import SpinAxis, equivalent_pose, equivalent_poses
+from monostereo.geometry.rotating_body import SpinAxis
 from monostereo.io.atomic import atomic_path, atomic_write_text
-from monostereo.io.jobfile import CameraConfig, camera_from_config, load_toml, validation_message
+from monostereo.io.jobfile import CameraConfig, camera_from_config, validation_message
 from monostereo.io.jsonable import json_ready
+from monostereo.io.spin_job import (SpinJob, SpinScene, known_length_frame, load_spin_job, load_spin_truth,
+                                    read_frames_and_masks)
+from monostereo.match.tracks import photo_xy_of_tracks
+from monostereo.spin.scale import check_ends_near_tracks
 from monostereo.pipeline.stages import Progress, StageRunner, chained_digests, file_digest, report
 
 __all__ = [
-    "SpinScene",
-    "SpinJob",
-    "load_spin_job",
     "simulate_spin",
     "run_spin",
     "spin_demo",
-    "spin_accuracy",
+    "stage_digests",
 ]
 
-FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
-Vec3 = tuple[FiniteFloat, FiniteFloat, FiniteFloat]
-
-
-class PoseConfig(StrictModel):
-    """The fixed camera in the lab: projection centre (m) and omega, phi, kappa (deg)."""
-
-    position_m: Vec3 = (0.0, 0.0, 0.0)
-    opk_deg: Vec3 = (0.0, 0.0, 0.0)
-
-    def pose(self) -> Pose:
-        """Convention: R_object_from_camera = Rx(omega) Ry(phi) Rz(kappa), degrees -> rad."""
-        return Pose.from_opk(list(self.position_m), *(math.radians(a) for a in self.opk_deg))
-
-
-class SpinFrame(StrictModel):
-    """One frame: image path (relative to the job file) and time (s)."""
-
-    image: str = Field(min_length=1)
-    time_s: FiniteFloat | None = None
-
-
-class ScaleConfig(StrictModel):
-    """The scale: distance (m) from the camera centre to the spin axis, and/or a known
-    length (m) between two body points given as pixels [col, row] of one frame."""
-
-    distance_to_axis_m: FiniteFloat | None = Field(default=None, gt=0)
-    known_length_m: FiniteFloat | None = Field(default=None, gt=0)
-    frame: str | int | None = None
-    a_px: tuple[FiniteFloat, FiniteFloat] | None = None
-    b_px: tuple[FiniteFloat, FiniteFloat] | None = None
-    tolerance_px: FiniteFloat = Field(default=3.0, gt=0)
-
-    @model_validator(mode="after")
-    def _known_length_complete(self):
-        ends = {"frame": self.frame, "a_px": self.a_px, "b_px": self.b_px}
-        if self.known_length_m is not None:
-            missing = [k for k, v in ends.items() if v is None]
-            if missing:
-                raise ValueError(f"known_length_m needs {', '.join('scale.' + k for k in missing)} "
-                                 "(the frame and the two ends [col, row] px)")
-        else:
-            given = [k for k, v in ends.items() if v is not None]
-            if given:
-                raise ValueError(f"{', '.join('scale.' + k for k in given)} given without scale.known_length_m "
-                                 "(the length between the two ends, m)")
-        return self
-
-
-class KnownSpin(StrictModel):
-    """A known axis (lab frame) and rate: the points are intersected directly."""
-
-    axis_point_m: Vec3
-    axis_direction: Vec3
-    spin_rate_deg_s: FiniteFloat
-
-
-class MatchingConfig(StrictModel):
-    """SIFT tracks (see :func:`monostereo.match.match_tracks`) and the body mask."""
-
-    contrast_threshold: FiniteFloat = Field(default=0.01, gt=0)
-    max_gap: int = Field(default=2, ge=1)
-    max_features: int = Field(default=8000, ge=0)
-    background_dn: FiniteFloat = 8.0
-    limb_margin_px: int = Field(default=6, ge=0)
-    saturated_dn: FiniteFloat | None = 255.0
-    saturation_margin_px: int = Field(default=3, ge=0)
-    refine_rounds: int = Field(default=2, ge=0, le=5)
-    refine_half_window_px: int = Field(default=4, ge=2, le=15)
-    refine_min_correlation: FiniteFloat = Field(default=0.8, gt=0, lt=1)
-
-
-class AdjustConfig(StrictModel):
-    """The bundle adjustment of the spin (see :func:`monostereo.spin.adjust_spin`)."""
-
-    enabled: bool = True
-    model: Literal["auto", "rate", "angles"] = "auto"
-    sigma_px: FiniteFloat = Field(default=0.3, gt=0)
-    outlier_px: FiniteFloat = Field(default=2.0, gt=0)
-    min_observations: int = Field(default=3, ge=2)
-    precession: bool = False  # also fit a steady precession (spin.precession.adjust_precession): 02_spin.json "precession"
-
-
-class SpinJob(StrictModel):
-    """A spin job (module docstring). Paths are relative to ``base_dir``."""
-
-    camera: CameraConfig
-    camera_pose: PoseConfig = PoseConfig()
-    frames: list[SpinFrame] = Field(min_length=2)
-    scale: ScaleConfig = ScaleConfig()
-    known: KnownSpin | None = None
-    matching: MatchingConfig = MatchingConfig()
-    adjust: AdjustConfig = AdjustConfig()
-    truth: str | None = None
-    base_dir: str = "."
-
-    def resolve(self, relative: str) -> Path:
-        p = Path(relative)
-        return p if p.is_absolute() else Path(self.base_dir) / p
-
-
-def load_spin_job(path) -> SpinJob:
-    """Read and validate a spin job (TOML); ConfigError naming every bad key."""
-    data = load_toml(path)
-    data.setdefault("base_dir", str(Path(path).resolve().parent))
-    try:
-        return SpinJob.model_validate(data)
-    except ValidationError as exc:
-        raise ConfigError(validation_message(exc, str(path))) from None
-
-
 # --------------------------------------------------------------------------- simulation
-class SpinScene(StrictModel):
-    """A simulated spinning body in front of one fixed camera (defaults: the demo).
-
-    Lengths m, angles deg, times s. The body is :func:`monostereo.spin.potato_body`; the
-    frames are rendered by :func:`monostereo.spin.render_body` with photon and read noise.
-    The light is fixed in the lab (by default just behind the camera, see
-    :func:`monostereo.spin.render_body`), so the shading slides over the turning body; the
-    exposure (``exposure`` = 1.5 x the NoiseModel default) keeps the photon noise of the dark
-    body low while saturating little of it (docs/spin.md gives the numbers).
-
-    With ``precession_rate_deg_s`` the spin axis itself turns about ``precession_axis``
-    (``B(t) = R_p(Omega t) R_k0(omega t)``, :func:`~monostereo.geometry.rotating_body.precessing_body_rotation`):
-    the fixed-axis estimate must then flag its own inconsistency (``02_spin.json`` ``fixed_axis_check``).
-
-    Convention: lab frame; camera at ``camera_pose``; the body turns right-handed about
-    ``+axis_direction`` by ``spin_rate_deg_s * time``.
-    """
-
-    camera: CameraConfig = CameraConfig(focal_length_mm=8.0, pixel_pitch_um=10.0, image_size_px=(320, 320))
-    camera_pose: PoseConfig = PoseConfig()
-    body_centre_m: Vec3 = (0.0, 0.0, -4.0)
-    mean_radius_m: FiniteFloat = Field(default=0.5, gt=0)
-    axes: Vec3 = (1.0, 0.85, 0.72)
-    roughness: FiniteFloat = Field(default=0.06, ge=0, lt=0.3)
-    body_seed: int = Field(7, ge=0)
-    axis_point_m: Vec3 = (0.03, 0.0, -4.0)
-    axis_direction: Vec3 = (0.0, 0.9063077870366499, 0.42261826174069944)  # 25 deg towards the camera
-    spin_rate_deg_s: FiniteFloat = 8.0
-    precession_axis: Vec3 = (0.0, 1.0, 0.0)  # lab frame: the spin axis cones about it ...
-    precession_rate_deg_s: FiniteFloat = 0.0  # ... at this rate (0: a fixed axis)
-    frame_interval_s: FiniteFloat = Field(default=1.0, gt=0)
-    n_frames: int = Field(default=8, ge=2, le=200)
-    samples: int = 4
-    shadows: bool = True
-    sun_direction: Vec3 | None = None  # lab frame; None: render_body's default (behind the camera)
-    noise: bool = True
-    exposure: FiniteFloat = Field(default=1.5, gt=0)  # electrons per unit radiance / 15000 (NoiseModel)
-    seed: int = Field(0, ge=0)
-
-    def body(self):
-        from monostereo.spin.body import potato_body
-
-        return potato_body(mean_radius=self.mean_radius_m, axes=self.axes, roughness=self.roughness,
-                           centre=self.body_centre_m, seed=self.body_seed)
-
-    def axis(self) -> SpinAxis:
-        return SpinAxis(self.axis_point_m, self.axis_direction)
-
-    def times(self) -> np.ndarray:
-        return np.arange(self.n_frames) * self.frame_interval_s
-
-    def body_rotations(self) -> np.ndarray | None:
-        """Attitudes (n, 3, 3), lab from body about ``axis_point_m``, of a precessing spin
-        (:func:`~monostereo.geometry.rotating_body.precessing_body_rotation`); None without precession."""
-        if self.precession_rate_deg_s == 0:
-            return None
-        from monostereo.geometry.rotating_body import precessing_body_rotation
-
-        return precessing_body_rotation(self.axis_direction, math.radians(self.spin_rate_deg_s), self.precession_axis,
-                                        math.radians(self.precession_rate_deg_s), self.times())
-
-    def poses(self, camera_pose: Pose) -> list[Pose]:
-        """The true equivalent poses of the frames (body frame = lab frame at frame 0)."""
-        from monostereo.geometry.rotating_body import equivalent_pose_from_body_rotation
-
-        B = self.body_rotations()
-        if B is None:
-            rate = math.radians(self.spin_rate_deg_s)
-            return [equivalent_pose(camera_pose, rate * (t - self.times()[0]), self.axis()) for t in self.times()]
-        return [equivalent_pose_from_body_rotation(camera_pose, b, self.axis().point) for b in B]
-
-
 def simulate_spin(scene: SpinScene, out_dir, *, progress: Progress | None = None) -> Path:
     """Render the frames of ``scene`` into ``out_dir`` and write ``truth.json`` and ``spin_job.toml``.
 
@@ -419,35 +184,10 @@ def stage_digests(job: SpinJob) -> dict[str, str]:
     return chained_digests(STAGES, {"tracks": tracks, "spin": rest, "accuracy": truth})
 
 
-def _frames_and_masks(job: SpinJob, camera: Camera) -> tuple[list, list]:
-    """The frames (checked against the camera) and their body masks (``[matching]``)."""
-    from monostereo.io.raster import read_image
-    from monostereo.spin.mask import body_mask
-
-    images = []
-    for fr in job.frames:
-        p = job.resolve(fr.image)
-        if not p.exists():
-            raise ConfigError(f"frame image {str(p)!r} does not exist: check frames[].image (relative to the job file)")
-        img = read_image(p)
-        if img.ndim != 2:
-            raise DataError(f"frame {str(p)!r} has shape {img.shape}: give single-band (grey) frames")
-        if camera.image_size is not None and tuple(img.shape[::-1]) != tuple(camera.image_size):
-            raise ConfigError(
-                f"frame {str(p)!r} is {img.shape[1]} x {img.shape[0]} px but camera.image_size_px is "
-                f"{list(camera.image_size)}: fix the camera or the frames"
-            )
-        images.append(img)
-    mc = job.matching
-    masks = [body_mask(im, background_dn=mc.background_dn, limb_margin_px=mc.limb_margin_px,
-                       saturated_dn=mc.saturated_dn, saturation_margin_px=mc.saturation_margin_px) for im in images]
-    return images, masks
-
-
 def _tracks_stage(job: SpinJob, camera: Camera, say) -> TracksRecord:
     from monostereo.match.tracks import match_tracks
 
-    images, masks = _frames_and_masks(job, camera)
+    images, masks = read_frames_and_masks(job, camera)
     mc = job.matching
     opts = dict(camera=camera, masks=masks, max_gap=mc.max_gap, min_length=2,
                 contrast_threshold=mc.contrast_threshold, max_features=mc.max_features)
@@ -534,7 +274,7 @@ def _run_spin_in(job: SpinJob, folder, *, progress: Progress | None = None, star
         raise ConfigError(f"--from {start!r}: a spin run resumes from stage 1 (tracks) or 2 (spin; the tracks reused "
                           "when their inputs are unchanged)")
     cpose = job.camera_pose.pose()
-    kl_frame = _known_length_frame(job, camera)
+    kl_frame = known_length_frame(job, camera)
     times = [f.time_s for f in job.frames]
     times = None if any(t is None for t in times) else np.array(times)
     digests = stage_digests(job)
@@ -560,7 +300,9 @@ def _spin_stages(job: SpinJob, camera: Camera, cpose: Pose, kl_frame, times, run
         _write_tracks(out / "01_tracks.npz", tracks, runner.digests["tracks"])
     colrow = tracks.colrow
     if kl_frame is not None:
-        _check_near_tracks(job, colrow, kl_frame)
+        sc = job.scale
+        check_ends_near_tracks(colrow[kl_frame], {"scale.a_px": sc.a_px, "scale.b_px": sc.b_px}, sc.tolerance_px,
+                               frame=kl_frame, label=f"(frame {sc.frame!r})")
     st: dict = {}
     runner.run("spin", lambda: _spin_stage(job, camera, cpose, kl_frame, times, colrow, say, out, st))
     sol, xy, track_source, axis_check, precession, scale = (st[k] for k in ("sol", "xy", "track_source", "axis_check",
@@ -601,7 +343,7 @@ def _spin_stages(job: SpinJob, camera: Camera, cpose: Pose, kl_frame, times, run
     def accuracy() -> AccuracyRecord:
         if job.truth is None:
             return AccuracyRecord(None)
-        acc = json_ready(spin_accuracy(sol, camera, cpose, json.loads(job.resolve(job.truth).read_text()), xy=xy))
+        acc = json_ready(spin_accuracy(sol, camera, cpose, load_spin_truth(job.resolve(job.truth), cpose), xy=xy))
         atomic_write_text(out / "04_accuracy.json", json.dumps(acc, indent=2))
         say("accuracy", "written")
         return AccuracyRecord(acc)
@@ -623,8 +365,7 @@ def _spin_stage(job: SpinJob, camera: Camera, cpose: Pose, kl_frame, times, colr
     from monostereo.spin.reconstruct import reconstruct_spin
 
     ok = np.all(np.isfinite(colrow), axis=2)
-    xy = np.full(colrow.shape, np.nan)
-    xy[ok] = camera.photo_from_pixel(colrow[ok])
+    xy = photo_xy_of_tracks(colrow, camera)
     kw = {}
     if job.known is not None:
         kw = dict(axis=SpinAxis(job.known.axis_point_m, job.known.axis_direction),
@@ -710,207 +451,31 @@ def _spin_stage(job: SpinJob, camera: Camera, cpose: Pose, kl_frame, times, colr
 
 
 def _refine_stage(job: SpinJob, camera: Camera, cpose: Pose, sol, colrow: np.ndarray, times, say, out: Path):
-    """Re-measure every point in every frame that sees it (:func:`monostereo.spin.refine.refine_tracks`)
-    and adjust again from the previous spin, ``[matching] refine_rounds`` times.
+    """``[matching] refine_rounds`` re-measurements and adjustments
+    (:func:`monostereo.spin.refine.refine_and_adjust`).
 
     Returns the solution, the photo coordinates of its tracks, the 01 track of each of them
     and a summary (None when there was no round: no adjustment, or ``refine_rounds = 0``).
     Writes the re-measured tracks to ``02_tracks.npz`` (``colrow``, and ``source``: the 01
     track of each), or removes a stale one when there was no round.
     """
-    from dataclasses import replace
-
-    from monostereo.spin.reconstruct import reconstruct_spin
-    from monostereo.spin.refine import refine_tracks
+    from monostereo.spin.refine import refine_and_adjust
 
     mc, ad = job.matching, job.adjust
-
-    def photo(c):
-        ok = np.all(np.isfinite(c), axis=2)
-        out = np.full(c.shape, np.nan)
-        out[ok] = camera.photo_from_pixel(c[ok])
-        return out
-
-    track_source = np.arange(colrow.shape[1])
     if mc.refine_rounds == 0 or sol.adjustment is None:
         (out / "02_tracks.npz").unlink(missing_ok=True)
-        return sol, photo(colrow), track_source, None
-    images, masks = _frames_and_masks(job, camera)
-    model = None if ad.model == "auto" else ad.model
-    rounds = []
-    for k in range(mc.refine_rounds):
-        a = sol.adjustment
-        poses = sol.motion.poses(cpose)
-        src = np.where(a.inlier[..., None], colrow, np.nan)
-        xyz = a.xyz.copy()
-        if k == 0:
-            # tracks the first adjustment did not use (2 frames): intersected with its spin
-            ok = np.all(np.isfinite(colrow), axis=2)
-            rest = ~np.all(np.isfinite(xyz), axis=1) & (ok.sum(axis=0) == 2)
-            if np.any(rest):
-                xyz[rest] = intersect(photo(colrow[:, rest]), poses, camera, model="rigorous").xyz
-                src[:, rest] = colrow[:, rest]
-        rt = refine_tracks(images, masks, camera, poses, xyz, src, half_window_px=mc.refine_half_window_px,
-                           min_correlation=mc.refine_min_correlation)
-        if len(rt.source) < 10:
-            say("spin", f"re-measurement round {k + 1} kept only {len(rt.source)} points: keeping the previous tracks")
-            break
-        colrow, track_source = rt.colrow, track_source[rt.source]
-        new = reconstruct_spin(photo(colrow), camera, camera_pose=cpose, times=times, adjust=True, model=model,
-                               sigma_px=ad.sigma_px, outlier_px=ad.outlier_px,
-                               min_observations=min(ad.min_observations, len(job.frames)), start=sol.motion)
-        sol = replace(new, initial=sol.initial, pairs=sol.pairs)
-        n_obs = rt.n_observations
-        rounds.append({"points": int(len(n_obs)), "observations_per_point_mean": float(n_obs.mean()),
-                       "rms_px": sol.adjustment.rms_px})
-        say("spin", f"re-measured {len(n_obs)} points in {n_obs.mean():.2f} frames each (round {k + 1}), "
-            f"RMS {sol.adjustment.rms_px:.3f} px")
+        return sol, photo_xy_of_tracks(colrow, camera), np.arange(colrow.shape[1]), None
+    images, masks = read_frames_and_masks(job, camera)
+    sol, colrow, track_source, rounds = refine_and_adjust(
+        images, masks, camera, cpose, sol, colrow, rounds=mc.refine_rounds, times=times,
+        model=None if ad.model == "auto" else ad.model, sigma_px=ad.sigma_px, outlier_px=ad.outlier_px,
+        min_observations=min(ad.min_observations, len(job.frames)), half_window_px=mc.refine_half_window_px,
+        min_correlation=mc.refine_min_correlation, progress=lambda m: say("spin", m))
     path = out / "02_tracks.npz"
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
             np.savez(f, colrow=colrow, source=track_source)
-    return sol, photo(colrow), track_source, {"rounds": rounds}
-
-
-def _known_length_frame(job: SpinJob, camera: Camera) -> int | None:
-    """The frame index of ``[scale] frame`` (image as in frames[].image, or 0-based index);
-    checks that a_px and b_px lie in the image. None without a known length."""
-    sc = job.scale
-    if sc.known_length_m is None:
-        return None
-    names = [f.image for f in job.frames]
-    if isinstance(sc.frame, int):
-        if not 0 <= sc.frame < len(names):
-            raise ConfigError(f"scale.frame = {sc.frame}: expected a frame index 0..{len(names) - 1} or a frames[].image")
-        i = sc.frame
-    else:
-        hits = [k for k, n in enumerate(names) if n == sc.frame or job.resolve(n).resolve() == job.resolve(sc.frame).resolve()]
-        if not hits:
-            shown = ", ".join(repr(n) for n in names[:3]) + (", ..." if len(names) > 3 else "")
-            raise ConfigError(f"scale.frame = {sc.frame!r} is none of the frames ({shown}): give a frames[].image or its index")
-        i = hits[0]
-    w, h = camera.image_size
-    for key in ("a_px", "b_px"):
-        c, r = getattr(sc, key)
-        if not (-0.5 <= c <= w - 0.5 and -0.5 <= r <= h - 0.5):
-            raise ConfigError(f"scale.{key} = [{c:g}, {r:g}] px is outside the {w} x {h} px frame: give [col, row] "
-                              f"with -0.5 <= col <= {w - 0.5:g}, -0.5 <= row <= {h - 0.5:g}")
-    return i
-
-
-def _check_near_tracks(job: SpinJob, colrow: np.ndarray, frame: int) -> None:
-    """Before the estimation: a DataError when no track at all (of 01_tracks) is observed
-    within ``scale.tolerance_px`` of a_px or b_px in the frame (the reconstructed points
-    are a subset of these; :func:`monostereo.spin.apply_known_length` checks those)."""
-    sc = job.scale
-    obs = colrow[frame]
-    obs = obs[np.all(np.isfinite(obs), axis=1)]
-    for key in ("a_px", "b_px"):
-        p = np.asarray(getattr(sc, key), dtype=float)
-        d = float(np.hypot(*(obs - p).T).min()) if len(obs) else math.inf
-        if d > sc.tolerance_px:
-            raise DataError(
-                f"scale.{key} (frame {sc.frame!r}) = {p.tolist()} in frame {frame}: the nearest track is {d:.1f} px away, "
-                f"more than the tolerance {sc.tolerance_px:g} px (scale.tolerance_px); pick a pixel on a tracked "
-                "feature (01_tracks.npz colrow, 03_points.ply track) or raise the tolerance"
-            )
-
-
-def spin_accuracy(sol, camera: Camera, camera_pose: Pose, truth: dict, *, xy: np.ndarray) -> dict:
-    """Score a solution against the truth of a simulated scene.
-
-    Point error: for each track, the distance (m) between its point and the surface point
-    the true body shows at its pixel in the first frame that sees it (the ray of that pixel
-    from the true equivalent pose, cast on the true body).
-    Surface offset: the radial offset ``|p - c| - r(u)`` (m) of every point from the true
-    surface. The paper's base: tracks of frames 0 and 1 are intersected with the exact pair
-    of poses and with frame 1 moved so that the base is ``2 L tan(a/2)`` (eq. 1); both are
-    scored against the truth. A solution in relative units (no L given) is first scaled by
-    the true L about the camera centre (``scaled_by_true_L``).
-
-    Convention: body frame (lab at frame 0), m; angles reported in degrees.
-    """
-    from monostereo.spin.body import cast_body_rays
-
-    scene = SpinScene.model_validate(truth["scene"])
-    body = scene.body()
-    axis_t = SpinAxis(truth["axis_point_m"], truth["axis_direction"])
-    rate_t = math.radians(truth["spin_rate_deg_s"])
-    m = sol.motion
-    S0 = camera_pose.position
-    # a solution in units of L is scored after scaling it about the camera centre by the true L
-    scale = 1.0 if m.scale_known else float(truth["L_m"]) / m.L
-    axis_m = SpinAxis(S0 + scale * (m.axis.point - S0), m.axis.direction)
-    k = m.axis.direction
-    ang_err = math.degrees(min(angle_between(k, axis_t.direction), angle_between(-k, axis_t.direction)))
-    offset = _line_distance(axis_m, axis_t, body.centre)
-    res = {"axis_direction_error_deg": ang_err, "axis_offset_m": offset,
-           "L_true_m": truth["L_m"], "L_used_m": m.L, "scaled_by_true_L": not m.scale_known}
-    if m.spin_rate is not None:
-        res["spin_rate_error_deg_s"] = math.degrees(m.spin_rate - rate_t)
-        res["spin_rate_error_percent"] = 100 * (m.spin_rate - rate_t) / rate_t
-    else:
-        res["spin_rate_error_deg_s"] = res["spin_rate_error_percent"] = None
-    if m.times is not None:
-        res["angle_error_deg"] = np.degrees(m.angles - rate_t * (m.times - m.times[0]))
-    inter = sol.intersection
-    good = inter.ok
-    X = S0 + scale * (inter.xyz[good] - S0)
-    obs = xy[:, sol.track_index[good]]
-    seen = np.all(np.isfinite(obs), axis=2)
-    first = np.argmax(seen, axis=0)
-    true_poses = scene.poses(camera_pose)
-    e = np.full(len(X), np.nan)
-    for i in np.unique(first):
-        sel = first == i
-        p_true = true_poses[i]
-        d = camera.ray_from_photo(obs[i, sel]) @ p_true.rotation.T
-        t = cast_body_rays(body, p_true.position, d)
-        e[sel] = np.linalg.norm(X[sel] - (p_true.position + t[:, None] * d), axis=1)
-    n_obs = seen.sum(axis=0)
-    e = e[np.isfinite(e)]
-    off = np.abs(body.surface_distance(X))
-    res["points"] = {"n": int(len(X)), "n_scored": int(len(e)),
-                     "error_rms_m": float(np.sqrt(np.mean(e**2))) if len(e) else None,
-                     "error_median_m": float(np.median(e)) if len(e) else None,
-                     "error_p90_m": float(np.percentile(e, 90)) if len(e) else None,
-                     "surface_offset_median_m": float(np.median(off)) if len(off) else None,
-                     "surface_offset_p90_m": float(np.percentile(off, 90)) if len(off) else None,
-                     "observations_per_point_median": float(np.median(n_obs)) if len(n_obs) else None}
-    res["paper_base_pair"] = _paper_pair(camera, camera_pose, body, axis_t, rate_t, scene, xy)
-    return res
-
-
-def _line_distance(a: SpinAxis, b: SpinAxis, near) -> float:
-    """Distance (m) at the point of ``a`` closest to ``near`` from the line ``b``."""
-    p = a.point + ((np.asarray(near) - a.point) @ a.direction) * a.direction
-    return float(b.distance(p))
-
-
-def _paper_pair(camera, camera_pose, body, axis_t, rate_t, scene, xy) -> dict:
-    """Frames 0 and 1 with the TRUE spin: the exact chord base vs the paper's 2 L tan(a/2)."""
-    from monostereo.geometry.rotating_body import chord_base, paper_base
-    from monostereo.spin.body import cast_body_rays
-
-    times = scene.times()
-    a = rate_t * (times[1] - times[0])
-    p1, p2 = equivalent_poses(camera_pose, [0.0, a], axis_t)
-    L = float(axis_t.distance(camera_pose.position))
-    ratio = float(paper_base(L, abs(a)) / chord_base(L, abs(a)))
-    p2_paper = Pose(p1.position + ratio * (p2.position - p1.position), p2.rotation)
-    both = np.all(np.isfinite(xy[0]), axis=1) & np.all(np.isfinite(xy[1]), axis=1)
-    pair = xy[:2, both]
-    d = camera.ray_from_photo(pair[0]) @ camera_pose.rotation.T
-    t = cast_body_rays(body, camera_pose.position, d)
-    P = camera_pose.position + t[:, None] * d
-    out = {"turn_deg": math.degrees(a), "base_ratio_sec_half_turn": ratio, "n": int(both.sum())}
-    for name, poses in (("exact", [p1, p2]), ("paper", [p1, p2_paper])):
-        inter = intersect(pair, poses, camera, model="optimal")
-        ok = inter.ok & np.isfinite(t)
-        e = np.linalg.norm(inter.xyz[ok] - P[ok], axis=1)
-        out[f"{name}_error_median_m"] = float(np.median(e)) if len(e) else None
-        out[f"{name}_error_rms_m"] = float(np.sqrt(np.mean(e**2))) if len(e) else None
-    return out
+    return sol, photo_xy_of_tracks(colrow, camera), track_source, {"rounds": rounds}
 
 
 def spin_demo(out_dir, *, n_frames: int = 12, size_px: int = 320, samples: int = 4, seed: int = 0,

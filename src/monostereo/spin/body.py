@@ -234,8 +234,7 @@ def render_body(
         raise InputError(f"body is a {type(body).__name__}: give a monostereo.spin.SpinningBody")
     if not isinstance(axis, SpinAxis):
         raise InputError(f"axis is a {type(axis).__name__}: give a monostereo.geometry.rotating_body.SpinAxis")
-    if bit_depth not in (8, 16):
-        raise InputError(f"bit_depth = {bit_depth!r}: give 8 or 16")
+    # bit_depth is checked by render_surface, the one renderer
     if sun_dir is None:
         from monostereo.geometry.rotation import rx, ry
 

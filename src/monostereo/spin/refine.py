@@ -45,9 +45,9 @@ import numpy as np
 from monostereo.errors import InputError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose, project
-from monostereo.match.tracks import TrackPixels
+from monostereo.match.tracks import TrackPixels, photo_xy_of_tracks
 
-__all__ = ["RefinedTracks", "refine_tracks"]
+__all__ = ["RefinedTracks", "refine_tracks", "refine_and_adjust"]
 
 
 @dataclass(frozen=True)
@@ -334,3 +334,84 @@ def refine_tracks(
             corr[i, q] = cc
     rows = np.flatnonzero(keep & (np.sum(np.all(np.isfinite(out), axis=2), axis=0) >= 2))
     return RefinedTracks(out[:, rows], rows, ref[rows], corr[:, rows])
+
+
+def refine_and_adjust(images: Sequence, masks: Sequence, camera: Camera, camera_pose: Pose, sol, colrow, *,
+                      rounds: int, times=None, model: str | None = None, sigma_px: float = 0.3,
+                      outlier_px: float = 2.0, min_observations: int = 3, half_window_px: int = 4,
+                      min_correlation: float = 0.8, progress=None):
+    """``rounds`` times: every point of ``sol`` re-measured in every frame that sees it
+    (:func:`refine_tracks`), then the spin adjusted again from the previous one
+    (:func:`monostereo.spin.reconstruct_spin` with ``start``).
+
+    In the first round the tracks the adjustment did not use because they are seen in 2
+    frames only are intersected with its spin and re-measured like the others. A round that
+    keeps fewer than 10 points stops the rounds (the previous tracks are kept).
+
+    Parameters
+    ----------
+    images, masks
+        The frames and their body masks.
+    camera, camera_pose
+        As :func:`monostereo.spin.reconstruct_spin`.
+    sol : SpinSolution
+        A solution with an adjustment (its inliers and points start the re-measurement).
+    colrow : (n_frames, N, 2) ndarray
+        The pixels [col, row] of the tracks ``sol`` was computed from (NaN: absent).
+    rounds : int
+    times, model, sigma_px, outlier_px, min_observations
+        As :func:`monostereo.spin.reconstruct_spin`.
+    half_window_px, min_correlation
+        As :func:`refine_tracks`.
+    progress : callable(str), optional
+
+    Returns
+    -------
+    sol : SpinSolution
+        The last solution (its ``initial`` and ``pairs`` those of ``sol``).
+    colrow : (n_frames, M, 2) ndarray
+        Its tracks (pixels).
+    source : (M,) ndarray of int
+        The track of the input ``colrow`` each is re-measured from.
+    summary : list of dict
+        Per round: points, mean observations per point, RMS (px).
+
+    Convention: :mod:`monostereo.spin.motion`.
+    """
+    from dataclasses import replace
+
+    from monostereo.geometry.intersection import intersect
+    from monostereo.spin.reconstruct import reconstruct_spin
+
+    say = progress or (lambda _msg: None)
+    colrow = np.asarray(colrow, dtype=float)
+    track_source = np.arange(colrow.shape[1])
+    out = []
+    for k in range(int(rounds)):
+        a = sol.adjustment
+        poses = sol.motion.poses(camera_pose)
+        src = np.where(a.inlier[..., None], colrow, np.nan)
+        xyz = a.xyz.copy()
+        if k == 0:
+            # tracks the first adjustment did not use (2 frames): intersected with its spin
+            ok = np.all(np.isfinite(colrow), axis=2)
+            rest = ~np.all(np.isfinite(xyz), axis=1) & (ok.sum(axis=0) == 2)
+            if np.any(rest):
+                xyz[rest] = intersect(photo_xy_of_tracks(colrow[:, rest], camera), poses, camera, model="rigorous").xyz
+                src[:, rest] = colrow[:, rest]
+        rt = refine_tracks(images, masks, camera, poses, xyz, src, half_window_px=half_window_px,
+                           min_correlation=min_correlation)
+        if len(rt.source) < 10:
+            say(f"re-measurement round {k + 1} kept only {len(rt.source)} points: keeping the previous tracks")
+            break
+        colrow, track_source = rt.colrow, track_source[rt.source]
+        new = reconstruct_spin(photo_xy_of_tracks(colrow, camera), camera, camera_pose=camera_pose, times=times, adjust=True,
+                               model=model, sigma_px=sigma_px, outlier_px=outlier_px,
+                               min_observations=min_observations, start=sol.motion)
+        sol = replace(new, initial=sol.initial, pairs=sol.pairs)
+        n_obs = rt.n_observations
+        out.append({"points": int(len(n_obs)), "observations_per_point_mean": float(n_obs.mean()),
+                    "rms_px": sol.adjustment.rms_px})
+        say(f"re-measured {len(n_obs)} points in {n_obs.mean():.2f} frames each (round {k + 1}), "
+            f"RMS {sol.adjustment.rms_px:.3f} px")
+    return sol, colrow, track_source, out

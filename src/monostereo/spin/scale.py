@@ -34,7 +34,7 @@ from monostereo.geometry.rotating_body import SpinAxis
 from monostereo.spin.motion import SpinMotion
 from monostereo.spin.reconstruct import SpinSolution, paper_base_effect
 
-__all__ = ["KnownLength", "locate_point", "scale_solution", "apply_known_length"]
+__all__ = ["KnownLength", "locate_point", "scale_solution", "apply_known_length", "check_ends_near_tracks"]
 
 
 @dataclass(frozen=True)
@@ -265,3 +265,32 @@ def apply_known_length(solution: SpinSolution, xy, camera: Camera, camera_pose: 
     factor = float(length) / d
     return scale_solution(solution, camera_pose, factor), KnownLength(float(length), d, sigma, pts, tracks, dpx,
                                                                        True, factor, rel)
+
+
+def check_ends_near_tracks(colrow_frame, ends: dict, tolerance_px: float, *, frame: int, label: str = "") -> None:
+    """Before the estimation: a DataError when no track at all is observed within
+    ``tolerance_px`` of an end of the known length in its frame (the reconstructed points are
+    a subset of these tracks; :func:`apply_known_length` checks those).
+
+    ``colrow_frame`` (N, 2) are the tracks' pixels [col, row] in that frame (NaN: absent),
+    ``ends`` maps the name of each end (for the message, e.g. ``"scale.a_px"``) to its pixel.
+
+    >>> check_ends_near_tracks(np.array([[10.0, 10.0]]), {"a": (11.0, 10.0)}, 3.0, frame=0)
+    >>> try:
+    ...     check_ends_near_tracks(np.array([[10.0, 10.0]]), {"a": (20.0, 10.0)}, 3.0, frame=0)
+    ... except DataError as exc:
+    ...     print(str(exc)[:60])
+    a = [20.0, 10.0] in frame 0: the nearest track is 10.0 px away
+    """
+    obs = np.asarray(colrow_frame, dtype=float)
+    obs = obs[np.all(np.isfinite(obs), axis=1)]
+    for key, end in ends.items():
+        p = np.asarray(end, dtype=float)
+        d = float(np.hypot(*(obs - p).T).min()) if len(obs) else math.inf
+        if d > tolerance_px:
+            name = f"{key} {label}".rstrip()
+            raise DataError(
+                f"{name} = {p.tolist()} in frame {frame}: the nearest track is {d:.1f} px away, "
+                f"more than the tolerance {tolerance_px:g} px (scale.tolerance_px); pick a pixel on a tracked "
+                "feature (01_tracks.npz colrow, 03_points.ply track) or raise the tolerance"
+            )

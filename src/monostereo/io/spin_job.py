@@ -97,6 +97,7 @@ __all__ = [
     "load_spin_truth",
     "known_length_frame",
     "read_frames_and_masks",
+    "write_simulated_job",
 ]
 
 
@@ -334,3 +335,41 @@ def load_spin_truth(path, camera_pose: Pose) -> SpinTruth:
     return SpinTruth(scene.body(), SpinAxis(truth["axis_point_m"], truth["axis_direction"]),
                      math.radians(truth["spin_rate_deg_s"]), float(truth["L_m"]), scene.poses(camera_pose),
                      scene.times())
+
+
+def write_simulated_job(out: Path, scene: SpinScene, frames: list[dict]) -> Path:
+    """``truth.json`` and ``spin_job.toml`` of a simulated scene whose frames (``{"image",
+    "time_s"}`` relative to ``out``) are rendered; returns the job's path.
+
+    The job gets the true L (distance of the camera from the axis) as its scale and the
+    truth file, nothing else of the truth: the spin is estimated from the images.
+    """
+    import tomli_w
+
+    from monostereo.io.atomic import atomic_write_text
+
+    out = Path(out)
+    axis, pose = scene.axis(), scene.camera_pose.pose()
+    L = float(axis.distance(pose.position))
+    truth = {"scene": json.loads(scene.model_dump_json()), "L_m": L,
+             "axis_point_m": axis.point.tolist(), "axis_direction": axis.direction.tolist(),
+             "spin_rate_deg_s": scene.spin_rate_deg_s, "precession_rate_deg_s": scene.precession_rate_deg_s,
+             "precession_axis": list(scene.precession_axis)}
+    atomic_write_text(out / "truth.json", json.dumps(truth, indent=2))
+    job = {"camera": scene.camera.model_dump(exclude_none=True),
+           "camera_pose": scene.camera_pose.model_dump(),
+           "frames": frames, "scale": {"distance_to_axis_m": L}, "truth": "truth.json"}
+    job["camera"]["distortion"] = {k: v for k, v in job["camera"]["distortion"].items() if v}
+    if not job["camera"]["distortion"]:
+        del job["camera"]["distortion"]
+    text = "# spin job written by monostereo spin --demo (simulated frames)\n" + tomli_w.dumps(_lists(job))
+    atomic_write_text(out / "spin_job.toml", text)
+    return out / "spin_job.toml"
+
+
+def _lists(v):
+    if isinstance(v, dict):
+        return {k: _lists(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_lists(x) for x in v]
+    return v

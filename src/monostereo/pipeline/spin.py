@@ -18,9 +18,7 @@ The job file and the simulated scene are :mod:`monostereo.io.spin_job` (validate
 typed); the score against the truth :mod:`monostereo.evaluate.spin`; every stage body calls
 domain code (:mod:`monostereo.match`, :mod:`monostereo.spin`).
 
-Convention: lab frame of the camera pose and the axis; body frame = lab frame at frame 0;
-``R_object_from_camera = Rx(omega) Ry(phi) Rz(kappa)`` from ``opk_deg``; the body turns
-right-handed about +axis_direction (see :mod:`monostereo.geometry.rotating_body`).
+Convention: :mod:`monostereo.io.spin_job` (lab frame, body frame = lab frame at frame 0).
 """
 
 from __future__ import annotations
@@ -44,7 +42,7 @@ from monostereo.io.atomic import atomic_path, atomic_write_text
 from monostereo.io.jobfile import CameraConfig, camera_from_config, validation_message
 from monostereo.io.jsonable import json_ready
 from monostereo.io.spin_job import (SpinJob, SpinScene, known_length_frame, load_spin_job, load_spin_truth,
-                                    read_frames_and_masks)
+                                    read_frames_and_masks, write_simulated_job)
 from monostereo.match.tracks import photo_xy_of_tracks
 from monostereo.spin.scale import check_ends_near_tracks
 from monostereo.pipeline.stages import Progress, StageRunner, chained_digests, file_digest, report
@@ -66,8 +64,6 @@ def simulate_spin(scene: SpinScene, out_dir, *, progress: Progress | None = None
     truth file, nothing else of the truth: the spin is estimated from the images.
     ``progress(ProgressEvent)``: an item per rendered frame (stage ``simulate``, number 0).
     """
-    import tomli_w
-
     from monostereo.io.raster import write_image
     from monostereo.simulate.render import NoiseModel
     from monostereo.spin.body import render_body
@@ -90,29 +86,7 @@ def simulate_spin(scene: SpinScene, out_dir, *, progress: Progress | None = None
         write_image(out / name, r.image)
         frames.append({"image": name, "time_s": float(t)})
         report(progress, "spin", "simulate", 0, len(STAGES), done=i + 1, items=len(times))
-    L = float(axis.distance(pose.position))
-    truth = {"scene": json.loads(scene.model_dump_json()), "L_m": L,
-             "axis_point_m": axis.point.tolist(), "axis_direction": axis.direction.tolist(),
-             "spin_rate_deg_s": scene.spin_rate_deg_s, "precession_rate_deg_s": scene.precession_rate_deg_s,
-             "precession_axis": list(scene.precession_axis)}
-    atomic_write_text(out / "truth.json", json.dumps(truth, indent=2))
-    job = {"camera": scene.camera.model_dump(exclude_none=True),
-           "camera_pose": scene.camera_pose.model_dump(),
-           "frames": frames, "scale": {"distance_to_axis_m": L}, "truth": "truth.json"}
-    job["camera"]["distortion"] = {k: v for k, v in job["camera"]["distortion"].items() if v}
-    if not job["camera"]["distortion"]:
-        del job["camera"]["distortion"]
-    text = "# spin job written by monostereo spin --demo (simulated frames)\n" + tomli_w.dumps(_lists(job))
-    atomic_write_text(out / "spin_job.toml", text)
-    return out / "spin_job.toml"
-
-
-def _lists(v):
-    if isinstance(v, dict):
-        return {k: _lists(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_lists(x) for x in v]
-    return v
+    return write_simulated_job(out, scene, frames)
 
 
 # --------------------------------------------------------------------------- stages
@@ -320,7 +294,6 @@ def _spin_stages(job: SpinJob, camera: Camera, cpose: Pose, kl_frame, times, run
         return PointsRecord(np.ascontiguousarray(inter.xyz[good]), int(good.sum()), int(len(good)))
 
     runner.run("points", points)
-    sig = inter.sigma_xyz[good] if inter.covariance is not None else None
     a = sol.adjustment
     known = sol.motion.scale_known
     summary = {
@@ -333,7 +306,7 @@ def _spin_stages(job: SpinJob, camera: Camera, cpose: Pose, kl_frame, times, run
         "scale_sigma_rel": scale["scale_sigma_rel"], "L_sigma_m": scale["L_sigma_m"],
         "known_length": scale["known_length"],
         "rms_px": None if sol.adjustment is None else sol.adjustment.rms_px,
-        "median_sigma_m": None if sig is None else float(np.median(np.linalg.norm(sig, axis=1))),
+        "median_sigma_m": sol.median_sigma_m(),
         "paper_base_scale_error": sol.paper_base[0]["scale_error"] if sol.paper_base else None,
         "fixed_axis_consistent": None if axis_check is None else axis_check["consistent"],
         "fixed_axis_check": axis_check,

@@ -63,6 +63,14 @@ class SpinSolution:
     track_index: np.ndarray
     paper_base: list = field(default_factory=list)
 
+    def median_sigma_m(self) -> float | None:
+        """The median length (m) of the 1-sigma vectors of the points without flags (None
+        without a covariance)."""
+        inter = self.intersection
+        if inter.covariance is None:
+            return None
+        return float(np.median(np.linalg.norm(inter.sigma_xyz[inter.ok], axis=1)))
+
 
 def paper_base_effect(motion: SpinMotion) -> list[dict]:
     """For each consecutive frame pair: the turn, the chord ``2 L sin(a/2)`` and the paper's

@@ -412,7 +412,7 @@ def _spin_stage(job: SpinJob, camera: Camera, cpose: Pose, kl_frame, times, colr
         spin["adjustment"] = {"model": a.model, "rms_px": a.rms_px, "rms_px_per_frame": a.rms_px_per_frame,
                               "sigma_axis_deg": None if a.sigma_axis_rad is None else math.degrees(a.sigma_axis_rad),
                               "sigma_rate_deg_s": None if a.sigma_rate is None else math.degrees(a.sigma_rate),
-                              "observations_kept": int(a.inlier.sum()), "evaluations": a.n_iterations}
+                              "observations_kept": int(a.inlier.sum()), "iterations": a.n_iterations}
     atomic_write_text(out / "02_spin.json", json.dumps(json_ready(spin), indent=2))
     st.update(sol=sol, xy=xy, track_source=track_source, axis_check=axis_check, precession=precession, scale=scale,
               spin=spin)

@@ -279,8 +279,8 @@ def check_ends_near_tracks(colrow_frame, ends: dict, tolerance_px: float, *, fra
     >>> try:
     ...     check_ends_near_tracks(np.array([[10.0, 10.0]]), {"a": (20.0, 10.0)}, 3.0, frame=0)
     ... except DataError as exc:
-    ...     print(str(exc)[:60])
-    a = [20.0, 10.0] in frame 0: the nearest track is 10.0 px away
+    ...     print(str(exc).split(" away")[0])
+    a = [20.0, 10.0] in frame 0: the nearest track is 10.0 px
     """
     obs = np.asarray(colrow_frame, dtype=float)
     obs = obs[np.all(np.isfinite(obs), axis=1)]

@@ -325,3 +325,17 @@ def test_spin_job_known_length_bad_values_are_config_errors_naming_them(tmp_path
     job = _tiny_job(tmp_path, 'known_length_m = 0.25\nframe = "f9.png"\na_px = [7.0, 10.0]\nb_px = [50.0, 40.0]\n')
     res = runner.invoke(app, ["spin", str(job), "--out", str(tmp_path / "o")])
     assert res.exit_code == 2 and "scale.frame = 'f9.png' is none of the frames" in res.stderr
+
+
+def test_spin_truth_file_not_written_by_the_demo_is_a_config_error_naming_it(tmp_path):
+    """io.spin_job.load_spin_truth reads only what simulate_spin writes: anything else is a
+    ConfigError that names the file (no KeyError traceback)."""
+    import numpy as np
+
+    from monostereo.geometry.pose import Pose
+    from monostereo.io.spin_job import load_spin_truth
+
+    path = tmp_path / "truth.json"
+    path.write_text(json.dumps({"L_m": 4.0}))
+    with pytest.raises(ConfigError, match="truth.json: not a spin truth file"):
+        load_spin_truth(path, Pose(np.zeros(3), np.eye(3)))

@@ -232,9 +232,13 @@ def schur_reduce(U: np.ndarray, g_pose: np.ndarray, V: np.ndarray, g_pt: np.ndar
     rhs = -np.asarray(g_pose, float).copy()
     corr = sum_by(obs_block, (Y @ g_pt[obs_point][:, :, None])[:, :, 0], nb)
     rhs[: b * nb] += corr.ravel()
-    a, c = observation_pairs(obs_point)
-    Sb = sum_by(obs_block[a] * nb + obs_block[c], Y[a] @ np.swapaxes(W[c], 1, 2), nb * nb)
-    Sb = Sb.reshape(nb, nb, b, b).transpose(0, 2, 1, 3).reshape(b * nb, b * nb)
+    if nb == 1:  # one block: sum over the points of (sum W) V^-1 (sum W)^T, no pairs needed
+        Wq = sum_by(obs_point, W, Vinv.shape[0])
+        Sb = np.einsum("nij,njk,nlk->il", Wq, Vinv, Wq)
+    else:
+        a, c = observation_pairs(obs_point)
+        Sb = sum_by(obs_block[a] * nb + obs_block[c], Y[a] @ np.swapaxes(W[c], 1, 2), nb * nb)
+        Sb = Sb.reshape(nb, nb, b, b).transpose(0, 2, 1, 3).reshape(b * nb, b * nb)
     Sm[: b * nb, : b * nb] -= Sb
     idle = np.flatnonzero(np.diag(U) <= 0)  # unknowns nothing constrains (a dropped frame): held
     Sm[idle, idle] += 1.0

@@ -99,6 +99,7 @@ class _Model:
         else:
             self.g0 = np.concatenate([[0.0, 0.0, 0.0], motion.angles[1:]])
         self.n_global = len(self.g0)
+        self._poses_key, self._poses = None, None
 
     def motion(self, g: np.ndarray) -> SpinMotion:
         k = self.k0 + g[0] * self.u1 + g[1] * self.u2
@@ -118,20 +119,26 @@ class _Model:
                 rate = float(dt @ angles / (dt @ dt))
         return SpinMotion(SpinAxis(O, k), angles, rate, self.times, self.L, self.scale_known)
 
+    def frame_poses(self, g) -> tuple[np.ndarray, np.ndarray]:
+        """The equivalent poses of the frames for the globals ``g``: R (n, 3, 3), S (n, 3)
+        (the last ones are kept: moving only the points does not recompute them)."""
+        key = np.asarray(g, float).tobytes()
+        if self._poses_key != key:
+            m = self.motion(g)
+            R = np.empty((self.n, 3, 3))
+            S = np.empty((self.n, 3))
+            for i in range(self.n):
+                Rm = m.axis.rotation(-float(m.angles[i]))
+                R[i] = Rm @ self.R0
+                S[i] = m.axis.point + Rm @ (self.S0 - m.axis.point)
+            self._poses_key, self._poses = key, (R, S)
+        return self._poses
+
     def residuals(self, g, X, obs_frame, obs_point, obs_xy) -> np.ndarray:
         """Reprojection errors (M, 2) in pixels of the observations (frame, point, photo xy)."""
-        m = self.motion(g)
-        out = np.empty((len(obs_frame), 2))
-        for i in range(self.n):
-            sel = obs_frame == i
-            if not np.any(sel):
-                continue
-            Rm = m.axis.rotation(-float(m.angles[i]))
-            R = Rm @ self.R0
-            S = m.axis.point + Rm @ (self.S0 - m.axis.point)
-            p = (X[obs_point[sel]] - S) @ R
-            out[sel] = self.camera.photo_from_camera(p) - obs_xy[sel]
-        return out / self.pitch
+        R, S = self.frame_poses(g)
+        p = np.einsum("mi,mij->mj", X[obs_point] - S[obs_frame], R[obs_frame])
+        return (self.camera.photo_from_camera(p) - obs_xy) / self.pitch
 
     def global_steps(self) -> np.ndarray:
         """Central-difference steps: 1e-6 rad for the tilts, the azimuth and the angles, 1e-6 of the rate."""

@@ -174,7 +174,7 @@ def test_6_unchecked_values_are_refused(sim, tmp_path):
 
 @pytest.mark.slow
 def test_6_spin_frames_without_rotation_are_refused(sim, tmp_path):
-    """Spin frames with no rotation: cv2.error from spin/estimate.py:pair_motions."""
+    """Spin frames with no rotation: cv2.error from spin/motion.py:pair_motions."""
     job = tmp_path / "spin.toml"
     frame = (sim / "sim" / "frame_01.png").as_posix()
     job.write_text(f'[camera]\nfocal_length_mm = 14.0\npixel_pitch_um = 160.0\nimage_size_px = [64, 64]\n\n'
@@ -314,7 +314,7 @@ def test_10_messages(sim, tmp_path):
     obs.write_bytes(b"\xef\xbb\xbfpoint_id,frame,x_mm,y_mm\np1,A,5.0,0.5\np1,B,-5.0,0.5\n")
     ok(["intersect", job, "--observations", obs, "--out", tmp_path / "p.csv"])
     plan = tmp_path / "plan.toml"
-    plan.write_text("trials = 0\n")
+    plan.write_text("[study]\ntrials = 0\n")
     s = json.loads(ok(["accuracy", "--plan", plan, "--json"]).stdout)
     assert s["monte_carlo"] is None
     nodem = _job(sim, "nodem.toml", lambda d: d["truth"].update(dem="nosuch.tif"))

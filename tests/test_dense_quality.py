@@ -114,8 +114,8 @@ def test_underexposed_second_frame_keeps_the_accuracy(pair, exposure):
     at one phase, ``match.rectify.align_phase``): this noise-free scene has no noise but the
     quantisation, which underexposure makes coarser (frame 2 keeps 102 of 256 grey levels at
     40 %), so the match error must grow; the issue's 10 % target is the end-to-end DEM RMSE
-    with sensor noise, 0.99 of the equal-exposure run at 40 % on the rendered demo scene
-    (benchmarks/dense_quality.py --exposure). With one joint stretch, frame 2 at 40 % was 35x
+    with sensor noise, 0.99 of the equal-exposure run at 40 % on the rendered demo scene (before
+    this change; benchmarks/dense_quality.py --exposure). With one joint stretch, frame 2 at 40 % was 35x
     worse in DEM RMSE (issue 12)."""
     cam, p1, p2, i1, i2 = pair
     lo, hi = np.percentile(i1, [0.5, 99.5])  # frame 1 exposed to fill the 8 bits, frame 2 at `exposure`

@@ -23,7 +23,8 @@ from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose
 from monostereo.match.tiepoints import FILTERS, check_image_size, detect_features, match_features
 
-__all__ = ["Tracks", "TrackPixels", "match_tracks", "observation_counts", "photo_xy_of_tracks"]
+__all__ = ["Tracks", "TrackPixels", "match_tracks", "observation_counts", "photo_xy_of_tracks", "pixel_colrow_of_tracks",
+           "tracks_seen_at_least"]
 
 
 class TrackPixels:
@@ -91,6 +92,31 @@ def photo_xy_of_tracks(colrow: np.ndarray, camera: Camera) -> np.ndarray:
     ok = np.all(np.isfinite(colrow), axis=2)
     out[ok] = camera.photo_from_pixel(colrow[ok])
     return out
+
+
+def pixel_colrow_of_tracks(xy: np.ndarray, camera: Camera) -> np.ndarray:
+    """Pixels ``(col, row)`` of track photo coordinates ``xy`` (n_frames, N, 2; m), NaN kept:
+    the inverse of :func:`photo_xy_of_tracks` (``camera.pixel_from_photo``)."""
+    out = np.full(xy.shape, np.nan)
+    ok = np.all(np.isfinite(xy), axis=2)
+    out[ok] = camera.pixel_from_photo(xy[ok])
+    return out
+
+
+def tracks_seen_at_least(xy: np.ndarray, n_frames: int, *, min_tracks: int = 0) -> np.ndarray:
+    """``xy`` (n_frames, N, 2) with the tracks seen in fewer than ``n_frames`` frames set to NaN;
+    ``xy`` itself when fewer than ``min_tracks`` tracks would be left.
+
+    >>> xy = np.zeros((3, 2, 2)); xy[2, 1] = np.nan  # track 1 is seen in 2 of 3 frames
+    >>> np.isnan(tracks_seen_at_least(xy, 3)[:, :, 0]).sum(axis=0).tolist()
+    [0, 3]
+    >>> tracks_seen_at_least(xy, 3, min_tracks=2) is xy
+    True
+    """
+    long = observation_counts(xy) >= n_frames
+    if long.sum() < min_tracks:
+        return xy
+    return np.where(long[None, :, None], xy, np.nan)
 
 
 class _UnionFind:

@@ -43,7 +43,7 @@ from monostereo.io.jobfile import CameraConfig, camera_from_config, validation_m
 from monostereo.io.jsonable import json_ready
 from monostereo.io.spin_job import (SpinJob, SpinScene, known_length_frame, load_spin_job, load_spin_truth,
                                     read_frames_and_masks, write_simulated_job)
-from monostereo.match.tracks import photo_xy_of_tracks
+from monostereo.match.tracks import photo_xy_of_tracks, pixel_colrow_of_tracks, tracks_seen_at_least
 from monostereo.spin.scale import check_ends_near_tracks
 from monostereo.pipeline.stages import Progress, StageRunner, chained_digests, file_digest, report
 
@@ -337,7 +337,6 @@ def _spin_stage(job: SpinJob, camera: Camera, cpose: Pose, kl_frame, times, colr
     known length); writes ``02_spin.json`` (and ``02_tracks.npz``); its objects go to ``st``."""
     from monostereo.spin.reconstruct import reconstruct_spin
 
-    ok = np.all(np.isfinite(colrow), axis=2)
     xy = photo_xy_of_tracks(colrow, camera)
     kw = {}
     if job.known is not None:
@@ -347,13 +346,9 @@ def _spin_stage(job: SpinJob, camera: Camera, cpose: Pose, kl_frame, times, colr
             raise ConfigError("known.spin_rate_deg_s needs frames[].time_s for every frame")
     model = None if job.adjust.model == "auto" else job.adjust.model
     refining = job.matching.refine_rounds > 0 and job.adjust.enabled
-    first = xy
-    if refining and len(job.frames) >= 3:
-        # the first pass only starts the re-measurement: tracks of >= 3 frames, fewer evaluations
-        # (the 2-frame tracks are intersected with its spin and re-measured like the others)
-        first = np.where((ok.sum(axis=0) >= 3)[None, :, None], xy, np.nan)
-        if np.sum(ok.sum(axis=0) >= 3) < 20:
-            first = xy
+    # the first pass only starts the re-measurement: tracks of >= 3 frames, fewer evaluations
+    # (the 2-frame tracks are intersected with its spin and re-measured like the others)
+    first = tracks_seen_at_least(xy, 3, min_tracks=20) if refining and len(job.frames) >= 3 else xy
     sol = reconstruct_spin(first, camera, camera_pose=cpose, times=times, L=job.scale.distance_to_axis_m,
                            adjust=job.adjust.enabled, model=model, max_gap=job.matching.max_gap,
                            sigma_px=job.adjust.sigma_px, outlier_px=job.adjust.outlier_px,
@@ -417,10 +412,7 @@ def _spin_stage(job: SpinJob, camera: Camera, cpose: Pose, kl_frame, times, colr
     st.update(sol=sol, xy=xy, track_source=track_source, axis_check=axis_check, precession=precession, scale=scale,
               spin=spin)
     # the tracks of the solution (re-measured or the 01 tracks), in pixels
-    ok = np.all(np.isfinite(xy), axis=2)
-    px = np.full(xy.shape, np.nan)
-    px[ok] = camera.pixel_from_photo(xy[ok])
-    return SpinRecord(json_ready(spin), px, np.asarray(track_source, dtype=np.int64))
+    return SpinRecord(json_ready(spin), pixel_colrow_of_tracks(xy, camera), np.asarray(track_source, dtype=np.int64))
 
 
 def _refine_stage(job: SpinJob, camera: Camera, cpose: Pose, sol, colrow: np.ndarray, times, say, out: Path):

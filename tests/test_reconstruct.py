@@ -241,7 +241,7 @@ def test_failed_product_writer_leaves_no_products_record(recon, tmp_path, monkey
     def boom(*args, **kwargs):
         raise DataError("disk full (test)")
 
-    monkeypatch.setattr(cloud, "write_ply", boom)
+    monkeypatch.setattr(cloud, "PlyStream", boom)  # the PLY writer (io.cloud.write_cloud_chunks)
     with pytest.raises(DataError, match="disk full"):
         reconstruct(job, out, start=7)
     assert sorted(p.name for p in (out / "stages").iterdir()) == [f"{k:02d}_{n}" for k, n in STAGES if k < 7]

@@ -24,7 +24,7 @@ from monostereo.geometry.pose import Pose
 from monostereo.geometry.rotation import ry
 
 __all__ = ["TILT_UNKNOWN", "BUDGET_POINTS", "pose_unknowns", "pose_generators", "point_covariance",
-           "dense_point_precision", "budget_sample", "pair_budget"]
+           "dense_point_precision", "dense_shared_bias", "budget_sample", "pair_budget"]
 
 #: The name of the tilt's pose unknown (camera 2 turned about the conventional Y).
 TILT_UNKNOWN = "frame2.dtheta_y"
@@ -180,6 +180,22 @@ def pair_budget(camera: Camera, poses, s1, d, s2, *, sigma_s1, sigma_d, sigma_s2
     return reconstruction_budget(camera, poses, s1, d, s2, sources=sources, image_sigma_px=image_sigma_px,
                                  method=method, points=sample, frame=np.asarray(R_object_from_local).T, mu=mu,
                                  times=times)
+
+
+def dense_shared_bias(xy, poses, camera: Camera, xyz, *, names, F, C, up) -> float:
+    """The sigma (m) of the mean height of the dense points from the pose part (mode "eo"),
+    from the points of :func:`monostereo.budget.shared.bias_subset` only: ``xy`` (n_frames, n, 2)
+    and ``xyz`` (n, 3) of those points. The same figure as the ``bias_sigma`` of
+    :func:`dense_point_precision` over all the points (which averages over the same subset),
+    for points whose precision was computed chunk by chunk. NaN without pose unknowns other
+    than the tilt."""
+    from monostereo.budget.shared import shared_height_part
+
+    if list(names) == [TILT_UNKNOWN]:
+        return float("nan")
+    gt, gw = pose_generators(names, F, len(poses))
+    xyz = np.asarray(xyz, float)
+    return shared_height_part(xy, poses, camera, xyz, gt, gw, C, up, bias_points=max(len(xyz), 1)).bias_sigma
 
 
 def dense_point_precision(xy, poses, camera: Camera, res, *, model: str, sigma: float, F, names, C,

@@ -33,7 +33,7 @@ import numpy as np
 
 from monostereo.errors import InputError
 
-__all__ = ["SharedPart", "shared_height_part", "tilt_shared_part"]
+__all__ = ["SharedPart", "SharedSums", "bias_subset", "shared_height_part", "tilt_shared_part"]
 
 
 @dataclass(frozen=True)
@@ -54,6 +54,18 @@ class SharedPart:
     variance_up: np.ndarray
     bias_sigma: float
     rms: float
+
+
+def bias_subset(n: int, bias_points: int = 20000, seed: int = 0) -> np.ndarray:
+    """The sorted indices of the points :func:`shared_height_part` averages ``s_bar`` over: all
+    ``n`` when ``n <= bias_points``, else a fixed random subset (``seed``) of ``bias_points``.
+
+    >>> bias_subset(3).tolist(), len(bias_subset(50_000))
+    ([0, 1, 2], 20000)
+    """
+    if n > bias_points:
+        return np.sort(np.random.default_rng(seed).choice(n, bias_points, replace=False))
+    return np.arange(n)
 
 
 def shared_height_part(xy, poses, camera, xyz, translations, rotations, covariance, up, *,
@@ -115,9 +127,7 @@ def shared_height_part(xy, poses, camera, xyz, translations, rotations, covarian
         return SharedPart(var, float("nan"), rms)
     # s_bar: the mean of u^T S over a subset of the points, one column per unknown
     xy = np.asarray(xy, dtype=float)
-    sub = np.arange(n)
-    if n > bias_points:
-        sub = np.sort(np.random.default_rng(seed).choice(n, bias_points, replace=False))
+    sub = bias_subset(n, bias_points, seed)
     K = C.shape[0]
     s_bar = np.zeros(K)
     eye = np.eye(K)
@@ -149,3 +159,43 @@ def tilt_shared_part(alpha_sensitivity, alpha_sigma: float, up) -> SharedPart:
     if len(s_up) == 0:
         return SharedPart(var, float("nan"), float("nan"))
     return SharedPart(var, float(a_sig * abs(np.mean(s_up))), float(np.sqrt(np.mean(var))))
+class SharedSums:
+    """The figures of a :class:`SharedPart` over points that come chunk by chunk: each chunk's
+    ``variance_up`` (returned, per point) and the sums for ``rms`` and the tilt's ``bias_sigma``.
+
+    ``add_tilt``: the tilt alone (:func:`tilt_shared_part` of the chunk); ``add``: a chunk's
+    variance from elsewhere (mode "eo", whose bias comes from :func:`shared_height_part`'s subset).
+
+    >>> t = SharedSums(1e-3, [0, 0, 1.0])
+    >>> _ = t.add_tilt([[0.0, 0.0, 2000.0]]); _ = t.add_tilt([[0.0, 0.0, 1000.0]])
+    >>> round(t.bias_sigma(), 6), round(t.rms(), 6)
+    (1.5, 1.581139)
+    """
+
+    def __init__(self, alpha_sigma: float = float("nan"), up=None):
+        self.alpha_sigma = float(alpha_sigma) if math.isfinite(alpha_sigma) else 0.0
+        self.up = None if up is None else np.asarray(up, dtype=float)
+        self.n, self.sum_var, self.sum_s_up = 0, 0.0, 0.0
+
+    def add_tilt(self, alpha_sensitivity) -> np.ndarray:
+        """A chunk's points with their tilt sensitivity s (n, 3) m/rad: their shared variance (m^2)."""
+        s_up = np.asarray(alpha_sensitivity, dtype=float) @ self.up
+        self.sum_s_up += float(np.sum(s_up))
+        return self.add((self.alpha_sigma * s_up) ** 2)
+
+    def add(self, variance_up) -> np.ndarray:
+        """A chunk's shared variances (n,) m^2 (returned)."""
+        v = np.asarray(variance_up)
+        self.n += len(v)
+        self.sum_var += float(np.sum(v, dtype=np.float64))
+        return v
+
+    def rms(self) -> float:
+        """``sqrt(mean(variance_up))`` over every point added (m); NaN without points."""
+        return float(np.sqrt(self.sum_var / self.n)) if self.n else float("nan")
+
+    def bias_sigma(self) -> float:
+        """The tilt's ``alpha_sigma |mean(s . up)|`` (m) over every point of :meth:`add_tilt`."""
+        return float(self.alpha_sigma * abs(self.sum_s_up / self.n)) if self.n else float("nan")
+
+

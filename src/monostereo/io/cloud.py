@@ -46,7 +46,8 @@ from monostereo.errors import DataError, InputError
 from monostereo.io.atomic import atomic_open
 from monostereo.io.raster import as_pyproj_crs
 
-__all__ = ["PointCloud", "point_fields", "write_las", "read_las", "write_ply", "read_ply", "LasStream", "LAS_SCALE_M"]
+__all__ = ["PointCloud", "point_fields", "write_las", "read_las", "write_ply", "read_ply", "LasStream", "PlyStream",
+           "write_cloud_chunks", "las_scale_offset", "LAS_SCALE_M"]
 
 #: The LAS coordinate resolution used whenever the extent allows it (m).
 LAS_SCALE_M = 0.001
@@ -170,6 +171,17 @@ def _las_scale_offset(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     # column by column: numpy's axis-0 reduction of an (N, 3) array is ~10x slower
     lo = np.array([a[:, i].min() for i in range(3)])
     hi = np.array([a[:, i].max() for i in range(3)])
+    return las_scale_offset(lo, hi)
+
+
+def las_scale_offset(lo, hi) -> tuple[np.ndarray, np.ndarray]:
+    """LAS ``(scales, offsets)`` (3,) m of a cloud with the box ``lo``..``hi`` (3,) m: offsets at the
+    box centre rounded to a metre, scale :data:`LAS_SCALE_M` unless an axis needs a coarser one.
+
+    >>> las_scale_offset([0.0, 0.0, -10.0], [100.0, 50.0, 10.0])
+    (array([0.001, 0.001, 0.001]), array([50., 25.,  0.]))
+    """
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     offsets = np.round((lo + hi) / 2)
     half = np.maximum(np.abs(hi - offsets), np.abs(lo - offsets))
     limit = 2.0e9  # below 2**31 - 1 with margin
@@ -356,8 +368,8 @@ class LasStream:
     offsets : (3,) array_like
         LAS offsets (m), e.g. the centre of the product frame's box; with ``scale`` they fix
         the representable extent (about +-2000 km at 1 mm), which chunks must not leave.
-    scale : float
-        Coordinate resolution (m), :data:`LAS_SCALE_M` by default.
+    scale : float or (3,) array_like
+        Coordinate resolution (m), :data:`LAS_SCALE_M` by default (per axis: :func:`las_scale_offset`).
     crs : optional
         As :func:`write_las`.
 
@@ -365,8 +377,6 @@ class LasStream:
     """
 
     def __init__(self, path: str | os.PathLike, *, fields: dict, offsets, scale: float = LAS_SCALE_M, crs=None):
-        import laspy
-
         self.path = Path(path)
         suffix = self.path.suffix.lower()
         if suffix not in (".las", ".laz"):
@@ -374,10 +384,11 @@ class LasStream:
         off = np.asarray(offsets, dtype=float)
         if off.shape != (3,) or not np.all(np.isfinite(off)):
             raise InputError(f"offsets = {offsets!r}: give 3 finite numbers (m)")
-        if not (math.isfinite(scale) and scale > 0):
+        sc = np.broadcast_to(np.asarray(scale, dtype=float), (3,)).copy()
+        if not (np.all(np.isfinite(sc)) and np.all(sc > 0)):
             raise InputError(f"scale = {scale!r} m: give a positive resolution, e.g. 0.001")
         self.fields = {name: np.dtype(dt) for name, dt in fields.items()}
-        self.header = _las_header(np.full(3, float(scale)), np.round(off), self.fields, crs)
+        self.header = _las_header(sc, np.round(off), self.fields, crs)
         self.count = 0
         self._compress = suffix == ".laz"
         self._tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
@@ -426,3 +437,117 @@ class LasStream:
             else:
                 self._tmp.unlink(missing_ok=True)
         return False
+
+
+_PLY_TYPES = {"f8": "double", "f4": "float", "i4": "int", "u4": "uint", "i2": "short", "u2": "ushort", "i1": "char",
+              "u1": "uchar"}
+
+
+class PlyStream:
+    """Write a binary little-endian PLY cloud chunk by chunk, in bounded memory, atomically.
+
+    The same file as :func:`write_ply` (float64 x, y, z, then the fields; the same header
+    comments) for a cloud whose number of points is known before its chunks come: the header
+    is written first, each :meth:`write` appends its vertices. The file appears at ``path``
+    when the stream closes without error, and only if exactly ``count`` points were written.
+
+    Convention: as :func:`write_ply`.
+    """
+
+    def __init__(self, path: str | os.PathLike, *, count: int, fields: dict, crs=None):
+        self.path = Path(path)
+        self.count = int(count)
+        self.fields = {name: np.dtype(dt).newbyteorder("<") for name, dt in fields.items()}
+        bad = [k for k, v in self.fields.items() if v.str[1:] not in _PLY_TYPES]
+        if bad:
+            raise InputError(f"PLY fields {bad} have no PLY type: give float32/64 or (u)int8-32 arrays")
+        self.dtype = np.dtype([("x", "<f8"), ("y", "<f8"), ("z", "<f8")] + [(k, v.str) for k, v in self.fields.items()])
+        comments = ["monostereo point cloud; x y z in metres"]
+        comments += [f"{k}: {_FIELD_DOC[k]}" for k in self.fields if k in _FIELD_DOC]
+        pcrs = as_pyproj_crs(crs)
+        if pcrs is not None:
+            comments.append("crs_wkt " + pcrs.to_wkt(pretty=False))
+        lines = ["ply", "format binary_little_endian 1.0", *(f"comment {c}" for c in comments),
+                 f"element vertex {self.count}"]
+        lines += [f"property {_PLY_TYPES[t.str[1:]]} {k}" for k, t in
+                  [("x", np.dtype("<f8")), ("y", np.dtype("<f8")), ("z", np.dtype("<f8")), *self.fields.items()]]
+        self._header = ("\n".join(lines + ["end_header"]) + "\n").encode("ascii")
+        self.written = 0
+        self._tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
+        self._fh = None
+
+    def __enter__(self) -> "PlyStream":
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fh = open(self._tmp, "wb")
+        self._fh.write(self._header)
+        return self
+
+    def write(self, xyz, **fields) -> None:
+        """Append one chunk: ``xyz`` (n, 3) m and the declared fields, (n,) each."""
+        if self._fh is None:
+            raise InputError("PlyStream is not open: use it as `with PlyStream(...) as cloud:`")
+        a = _xyz(xyz)
+        if set(fields) != set(self.fields):
+            raise InputError(f"chunk fields {sorted(fields)} differ from the stream's {sorted(self.fields)}")
+        if self.written + len(a) > self.count:
+            raise InputError(f"{self.written + len(a)} points for a PLY declared with {self.count}")
+        v = np.empty(len(a), dtype=self.dtype)
+        v["x"], v["y"], v["z"] = a[:, 0], a[:, 1], a[:, 2]
+        for k, col in fields.items():
+            v[k] = col
+        self._fh.write(memoryview(v).cast("B") if len(v) else b"")
+        self.written += len(a)
+
+    def __exit__(self, exc_type, exc, tb):
+        fh, self._fh = self._fh, None
+        ok = exc_type is None
+        try:
+            if fh is not None:
+                fh.close()
+            if ok and self.written != self.count:
+                raise InputError(f"PLY {str(self.path)!r}: {self.written} points written, {self.count} declared")
+        except BaseException:
+            self._tmp.unlink(missing_ok=True)
+            raise
+        if ok:
+            os.replace(self._tmp, self.path)
+        else:
+            self._tmp.unlink(missing_ok=True)
+        return False
+
+
+def write_cloud_chunks(path: str | os.PathLike, chunks, *, lo, hi, count: int, crs=None) -> Path:
+    """Write a LAS (``.las``/``.laz``: :class:`LasStream`) or PLY (``.ply``: :class:`PlyStream`)
+    cloud from an iterable of chunks ``(xyz (n, 3) m, {"sigma": ..., "miss": ..., "angle": ...})``
+    (the keywords of :func:`point_fields`), holding one chunk at a time.
+
+    ``lo``, ``hi`` (3,) m: the box of all the points (the LAS scales and offsets,
+    :func:`las_scale_offset`, as :func:`write_las` chooses them); ``count``: their number.
+    The fields of the first chunk fix the file's. Returns the path.
+
+    Convention: as :func:`write_las` / :func:`write_ply`.
+    """
+    p = Path(path)
+    it = iter(chunks)
+    first = next(it, None)
+    if first is None:
+        raise InputError(f"cloud {str(p)!r}: no chunk of points to write")
+
+    def named(chunk):
+        xyz, kw = chunk
+        return _xyz(xyz), point_fields(len(xyz), **kw)
+
+    a, cols = named(first)
+    dtypes = {k: v.dtype for k, v in cols.items()}
+    if p.suffix.lower() == ".ply":
+        stream = PlyStream(p, count=count, fields=dtypes, crs=crs)
+    else:
+        scales, offsets = las_scale_offset(lo, hi) if count else (np.full(3, LAS_SCALE_M), np.zeros(3))
+        stream = LasStream(p, fields=dtypes, offsets=offsets, scale=scales, crs=crs)
+    with stream:
+        stream.write(a, **cols)
+        del a, cols
+        for chunk in it:
+            a, cols = named(chunk)
+            stream.write(a, **cols)
+    return p

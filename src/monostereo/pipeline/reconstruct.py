@@ -194,7 +194,9 @@ class DenseStage:
 class IntersectStage:
     """Stage 6: object points (m, object frame) with covariance, miss, angle, flags.
 
-    ``covariance`` (N, 3, 3) m^2 = the image part (``options.dense_sigma_px``) plus the pose
+    ``covariance`` (N, 6) float32 m^2, the upper triangles (xx, xy, xz, yy, yz, zz;
+    ``products.dem.covariance_full`` gives the (N, 3, 3); a record of an earlier version holds
+    them whole, which the products stage reads too) of the image part (``options.dense_sigma_px``) plus the pose
     part ``S C S^T``, S = dP/d(pose unknowns) (N, 3, k), C = ``RefineStage.pose_covariance``:
     mode "eo" all the refinement estimated (frame 2's position and three angles, the common
     pitch); mode "tilt" or refinement off the tilt alone, ``alpha_sigma^2 s s^T``.
@@ -595,45 +597,92 @@ def _dense_tile_plan(inputs: ReconstructInputs, images, rp, run: RunOptions) -> 
     return int(min(tile, max(h, w)))
 
 
-def _stage_intersect(inputs: ReconstructInputs, camera, refine: RefineStage, dense: DenseStage, tie: TieStage, tilt_frame) -> IntersectStage:
+#: Bytes per point of the intersect and products stages' work on one chunk (the intersection, the
+#: covariance and its sensitivities, the cloud rows, float64 temporaries; measured ~1.2 kB at the
+#: default options): the chunk holds ``POINT_CHUNK_SHARE`` of the budget.
+POINT_CHUNK_BYTES = 2000
+POINT_CHUNK_SHARE = 0.05
+#: Bytes per match of the records the run keeps to its end (dense 36, intersect 80: xyz, the
+#: float32 upper-triangle covariance and sensitivity, miss, angle, flags, the shared variance).
+RECORD_BYTES_PER_MATCH = 116
+
+
+def point_chunk(memory_gb: float) -> int:
+    """Points per chunk of the intersect and products stages for a budget of ``memory_gb``:
+    ``POINT_CHUNK_SHARE`` of it at ``POINT_CHUNK_BYTES`` per point, 16 384 to 4 194 304.
+    The products do not depend on it (every per-point result is computed point by point, every
+    per-cell sum in the order of the points).
+
+    >>> point_chunk(4.0), point_chunk(1.0), point_chunk(0.001)
+    (100000, 25000, 16384)
+    """
+    return int(min(max(POINT_CHUNK_SHARE * float(memory_gb) * 1e9 / POINT_CHUNK_BYTES, 16384), 4_194_304))
+
+
+def _chunks(n: int, size: int):
+    """Slices of ``size`` points covering ``0..n``."""
+    return [slice(a, min(a + size, n)) for a in range(0, n, size)]
+
+
+def _stage_intersect(inputs: ReconstructInputs, camera, refine: RefineStage, dense: DenseStage, tie: TieStage,
+                     tilt_frame, chunk: int = 1 << 20) -> IntersectStage:
+    """Intersection and precision of the dense matches, ``chunk`` matches at a time (the same
+    values as all at once: point by point; the eo bias from its fixed subset, afterwards)."""
+    from monostereo.budget.points import dense_shared_bias
+    from monostereo.budget.shared import bias_subset
     from monostereo.geometry.intersection import intersect
+    from monostereo.products.dem import covariance_upper
 
     poses = poses_from_arrays(refine.positions, refine.rotations)
     pitch = camera.pitch_m
-    xy = _photo(camera, dense.colrow1, dense.colrow2)
     o = inputs.options
     F = np.asarray(tilt_frame, float)
     a_sig = refine.alpha_sigma if math.isfinite(refine.alpha_sigma) else 0.0
     sigma = o.dense_sigma_px * pitch
     min_angle = math.radians(o.min_angle_deg)
     names, C = pose_unknowns(refine.pose_covariance, refine.summary.get("mode"), a_sig)
-    if o.model == "rigorous":
-        res = intersect(xy, poses, camera, model="rigorous", min_angle_rad=min_angle)
-    else:
-        res = intersect(xy, poses, camera, model=o.model, sigma=sigma, min_angle_rad=min_angle)
     up = product_frame_of(inputs, F).R_object_from_local[:, 2]
-    covariance, sens, shared = dense_point_precision(xy, poses, camera, res, model=o.model, sigma=sigma, F=F,
-                                                     names=names, C=C, a_sig=a_sig, up=up,
-                                                     confidence=getattr(dense, "confidence", None))
-    med = median_angle_deg(res.angle)
+    conf = getattr(dense, "confidence", None)
+    n = len(dense.colrow1)
+    xyz, miss, angle = np.empty((n, 3)), np.empty(n), np.empty(n)
+    cov, sens, flags = np.empty((n, 6), np.float32), np.empty((n, 3), np.float32), np.empty(n, np.int32)
+    shared_up, counts = None, {}
+    for s in _chunks(n, chunk):
+        xy = _photo(camera, dense.colrow1[s], dense.colrow2[s])
+        kw = {} if o.model == "rigorous" else {"sigma": sigma}
+        res = intersect(xy, poses, camera, model=o.model, min_angle_rad=min_angle, **kw)
+        c, sn, shared = dense_point_precision(xy, poses, camera, res, model=o.model, sigma=sigma, F=F, names=names,
+                                              C=C, a_sig=a_sig, up=up, confidence=None if conf is None else conf[s])
+        xyz[s], miss[s], angle[s], flags[s] = res.xyz, res.miss_distance, res.angle, res.flags
+        cov[s], sens[s] = covariance_upper(c), sn
+        if shared is not None:
+            if shared_up is None:
+                shared_up = np.empty(n, np.float32)
+            shared_up[s] = shared.variance_up
+        for k, v in res.flag_counts().items():
+            counts[k] = counts.get(k, 0) + v
+        del xy, res, c, sn, shared
+    med = median_angle_deg(angle)
     if not (med >= o.min_angle_deg):
         raise DegenerateGeometryError(
             f"median intersection angle {med:.4g} deg is below options.min_angle_deg = {o.min_angle_deg:g} deg: "
             "too little parallax for heights; use frames further apart (a longer base S1-S2)"
         )
-    paper_index = fixed_subset(xy.shape[1], _PAPER_POINTS)  # only statistics are reported (IntersectStage)
+    bias = float("nan")
+    if shared_up is not None:  # the sigma of the mean height: over a fixed subset of all the points
+        sub = bias_subset(n)
+        bias = dense_shared_bias(_photo(camera, dense.colrow1[sub], dense.colrow2[sub]), poses, camera, xyz[sub],
+                                 names=names, F=F, C=C, up=up)
+    paper_index = fixed_subset(n, _PAPER_POINTS)  # only statistics are reported (IntersectStage)
     try:
-        xyz_paper = paper_points(xy[:, paper_index], poses, camera)
+        xyz_paper = paper_points(_photo(camera, dense.colrow1[paper_index], dense.colrow2[paper_index]), poses, camera)
     except MonostereoError:
         xyz_paper = np.full((len(paper_index), 3), np.nan)
     txy = _photo(camera, tie.colrow1, tie.colrow2)
     tie_xyz = intersect(txy, poses, camera, model=o.model).xyz
-    # float32 for the (N, 3, 3) covariance and the sensitivity: 7 digits are plenty for sigmas
-    return IntersectStage(res.xyz, covariance.astype(np.float32, copy=False), res.miss_distance, res.angle,
-                          res.flags.astype(np.int32, copy=False), xyz_paper, paper_index, tie_xyz, res.flag_counts(),
-                          med, sens.astype(np.float32, copy=False), a_sig,
-                          None if shared is None else shared.variance_up,
-                          float("nan") if shared is None else shared.bias_sigma)
+    # float32 for the covariance (upper triangle) and the sensitivity: 7 digits are plenty for sigmas
+    return IntersectStage(xyz, cov, miss, angle, flags, xyz_paper, paper_index, tie_xyz, counts, med, sens, a_sig,
+                          shared_up, bias)
 
 
 def _write_lonlat_dem(inputs: ReconstructInputs, pts_object, sigma_z, spacing: float, out: Path) -> dict:
@@ -653,56 +702,93 @@ def _write_lonlat_dem(inputs: ReconstructInputs, pts_object, sigma_z, spacing: f
 
 
 def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineStage, inter: IntersectStage, pf: ProductFrame,
-                    out: Path, writers) -> tuple[ProductsStage, dict]:
+                    out: Path, writers, chunk: int = 1 << 20) -> tuple[ProductsStage, dict]:
     """The DEM arrays, and every product file submitted to the executor ``writers``.
+
+    The points are read from the intersect record ``chunk`` at a time, in three passes: their
+    box and ground pixel (the grid, the LAS offsets), the DEM's per-cell sums
+    (:class:`~monostereo.products.dem.DemAccumulator`), the random sigma's per-cell sums
+    (:class:`~monostereo.products.dem.CellSigmaAccumulator`); each cloud writer makes its own
+    pass (:func:`~monostereo.io.cloud.write_cloud_chunks`). Every per-cell sum is added in the
+    order of the points, so the products do not depend on ``chunk``.
 
     Returns the record (its ``paths`` are filled by :func:`_finish_products`) and the futures
     of the writers: the caller joins them (before it saves the record) so that the files are
     written while the next stage works. Each file is written atomically.
     """
-    from monostereo.io.cloud import write_las, write_ply
+    from monostereo.budget.shared import SharedSums
+    from monostereo.io.cloud import write_cloud_chunks
     from monostereo.io.products import write_dem_products
-    from monostereo.budget.shared import SharedPart, tilt_shared_part
-    from monostereo.products.dem import GridSpec, dem_precision_figures, dem_random_sigma, grid_points, nice_spacing
+    from monostereo.products.dem import (CellSigmaAccumulator, DemAccumulator, GridSpec, dem_precision_figures,
+                                         dem_slope, nice_spacing, point_random_sigma)
 
     poses = poses_from_arrays(refine.positions, refine.rotations)
     ok = (inter.flags == 0) & np.all(np.isfinite(inter.xyz), axis=1)
-    if ok.sum() < 3:
-        raise DataError(f"only {int(ok.sum())} points passed the intersection checks (flags {inter.flag_counts}): "
+    n_ok = int(ok.sum())
+    if n_ok < 3:
+        raise DataError(f"only {n_ok} points passed the intersection checks (flags {inter.flag_counts}): "
                         "no products can be made; check the poses and the matches")
-    every = bool(ok.all())  # the usual case: no copies of the (N, 3) and (N, 3, 3) arrays
-    pts_object = inter.xyz if every else inter.xyz[ok]
-    xyz = pf.local_from_object(pts_object)
+    every = bool(ok.all())  # the usual case: no copies of the per-point arrays
+    parts = _chunks(len(ok), chunk)
     R = pf.R_object_from_local
-    # the sigmas along the product axes (products.dem.axis_sigmas; float32: see IntersectStage)
-    sig_xyz, sigma_z = axis_sigmas(inter.covariance if every else inter.covariance[ok], R)
-    outs = inputs.outputs
-    o = inputs.options
+    outs, o = inputs.outputs, inputs.options
+
+    def take(a, s):  # the good points of the chunk s of a per-point array
+        return a[s] if every else a[s][ok[s]]
+
+    def local(s):  # the chunk's points in the product frame, and their sigmas along its axes (products.dem)
+        sig, sz = axis_sigmas(take(inter.covariance, s), R)
+        return pf.local_from_object(take(inter.xyz, s)), sig, sz
+
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    for s in parts:  # pass 1: the box (the grid, the LAS offsets)
+        x = pf.local_from_object(take(inter.xyz, s))
+        if len(x):
+            lo = np.minimum(lo, [x[:, k].min() for k in range(3)])
+            hi = np.maximum(hi, [x[:, k].max() for k in range(3)])
     futures: dict = {}
     # the writers are independent: the clouds (the longest: LAS 0.6 s, PLY 0.5 s on the 2048 px
-    # scene) start first, while this thread grids the DEM; laspy/numpy, GDAL and zlib release the GIL
+    # scene) start first, each with its own pass over the chunks, while this thread grids the DEM
     if outs.cloud:
-        fields = dict(sigma=sig_xyz, miss=inter.miss if every else inter.miss[ok],
-                      angle=inter.angle if every else inter.angle[ok], crs=pf.crs)
-        futures["las"] = writers.submit(write_las, out / "cloud.las", xyz, **fields)
-        futures["ply"] = writers.submit(write_ply, out / "cloud.ply", xyz, **fields)
+        def cloud_chunks():
+            for s in parts:
+                x, sig, _ = local(s)
+                yield x, {"sigma": sig, "miss": take(inter.miss, s), "angle": take(inter.angle, s)}
+
+        for key in ("las", "ply"):
+            futures[key] = writers.submit(write_cloud_chunks, out / f"cloud.{key}", cloud_chunks(), lo=lo, hi=hi,
+                                          count=n_ok, crs=pf.crs)
     if o.dem_spacing_m is not None:
         spacing = float(o.dem_spacing_m)
-    else:  # two ground pixels (x the dense step), rounded up to 1, 2, 2.5, 5 x 10^k m
-        spacing = nice_spacing(2.0 * o.dense_step_px * ground_pixel(camera, poses[0], pts_object))
-    grid = GridSpec.from_points(xyz[:, :2], spacing)
-    dem = grid_points(xyz, sigma_z=np.maximum(sigma_z, 1e-6), grid=grid, fill_holes=o.fill_holes_cells)
+    else:  # two ground pixels (x the dense step), rounded up to 1, 2, 2.5, 5 x 10^k m (the points of ground_pixel's
+        # own subsample of the good points)
+        sub = np.flatnonzero(ok)[:: max(1, n_ok // 100_000)]
+        spacing = nice_spacing(2.0 * o.dense_step_px * ground_pixel(camera, poses[0], inter.xyz[sub]))
+    grid = GridSpec.from_bounds(lo[0], lo[1], hi[0], hi[1], spacing)
+    acc = DemAccumulator(grid, weighted=True)
+    for s in parts:  # pass 2: the DEM's sums
+        x, _, sz = local(s)
+        acc.add(x, np.maximum(sz, 1e-6))
+    dem = acc.dem(fill_holes=o.fill_holes_cells)
+    del acc
     # the shared part (issue 12): common to all points (a bias with a known sigma); the rest is random
-    if getattr(inter, "shared_variance_up", None) is not None:  # mode "eo": every pose unknown's part
-        shared = SharedPart(inter.shared_variance_up if every else inter.shared_variance_up[ok],
-                            float(inter.shared_bias_sigma), float("nan"))
-    else:  # the tilt's: alpha_sigma^2 (s . up)^2
-        shared = tilt_shared_part(inter.alpha_sensitivity if every else inter.alpha_sensitivity[ok],
-                                  inter.alpha_sigma, R[:, 2])
-    dem, sigma_random = dem_random_sigma(dem, xyz, sigma_z, shared.variance_up, base_to_depth(pts_object, *poses),
-                                         sigma_px=o.dense_sigma_px, window_px=o.dense_block_px, step_px=o.dense_step_px)
+    eo = getattr(inter, "shared_variance_up", None) is not None  # mode "eo": every pose unknown's part
+    shared = SharedSums(inter.alpha_sigma, R[:, 2])
+    lonlat = outs.dem_lonlat and inputs.trajectory.frame == "body_fixed"
+    slope, cells, random_parts = dem_slope(dem), CellSigmaAccumulator(dem.grid, dem.z.shape), []
+    for s in parts:  # pass 3: the points' random sigma and its per-cell sums
+        x, _, sz = local(s)
+        var = shared.add(take(inter.shared_variance_up, s)) if eo else shared.add_tilt(take(inter.alpha_sensitivity, s))
+        sr = point_random_sigma(dem, x, sz, var, base_to_depth(take(inter.xyz, s), *poses), sigma_px=o.dense_sigma_px,
+                                window_px=o.dense_block_px, slope=slope)
+        cells.add(x, sr)
+        if lonlat:
+            random_parts.append(sr)
+    dem = cells.dem(dem, step_px=o.dense_step_px, window_px=o.dense_block_px)
     jobs: dict[str, Callable[[], object]] = {}
-    if outs.dem_lonlat and inputs.trajectory.frame == "body_fixed":  # the longest of these (0.6 s) first
+    if lonlat:  # the longest of these (0.6 s) first; it grids all the good points at once (not chunked yet)
+        pts_object = inter.xyz if every else inter.xyz[ok]
+        sigma_random = np.concatenate(random_parts)
         jobs["dem_lonlat"] = lambda: _write_lonlat_dem(inputs, pts_object, sigma_random, spacing, out)
     if outs.dem:
         jobs["dem"] = lambda: write_dem_products(out, dem, crs=pf.crs)
@@ -721,9 +807,10 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
 
         jobs["hillshade"] = lambda: write_hillshade_png(out / "hillshade.png", dem.z, dem.spacing)
     futures.update({k: writers.submit(fn) for k, fn in jobs.items()})
+    bias = float(inter.shared_bias_sigma) if eo else shared.bias_sigma()
     rec = ProductsStage(dem.grid.x_min, dem.grid.y_max, dem.grid.spacing, dem.z, dem.sigma,
-                        dem.count.astype(np.int32), {}, int(ok.sum()),
-                        predicted_bias_sigma_m=shared.bias_sigma, **dem_precision_figures(dem.sigma, shared.variance_up))
+                        dem.count.astype(np.int32), {}, n_ok, predicted_bias_sigma_m=bias,
+                        **dem_precision_figures(dem.sigma, np.empty(0), shared_rms=shared.rms()))
     return rec, futures
 
 
@@ -1025,11 +1112,12 @@ def _run_stages(job, inputs: ReconstructInputs, out: Path, folder, start: int, p
         ref = runner.run("refine", lambda: _stage_refine(inputs, tilt, tie))
         dense = runner.run("dense", lambda: _stage_dense(inputs, camera, images, ref, tie, pf, out=out,
                                                          digest=digests["dense"], run=run_opts))
-        inter = runner.run("intersect", lambda: _stage_intersect(inputs, camera, ref, dense, tie, tilt.frame))
+        chunk = point_chunk(run_opts.memory_gb)
+        inter = runner.run("intersect", lambda: _stage_intersect(inputs, camera, ref, dense, tie, tilt.frame, chunk))
         product_files: dict = {}  # writer -> future, of the products stage run here
 
         def _products():
-            rec, files = _stage_products(inputs, camera, images, ref, inter, pf, prod_dir, runner.writers)
+            rec, files = _stage_products(inputs, camera, images, ref, inter, pf, prod_dir, runner.writers, chunk)
             product_files.update(files)
             if inputs.outputs.observations:
                 rec.paths["tiepoints_csv"] = _write_tie_observations(inputs, camera, tie, prod_dir)

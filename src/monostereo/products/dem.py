@@ -45,6 +45,12 @@ __all__ = [
     "slope_match_factor",
     "window_correlation",
     "cell_random_sigma",
+    "CellSigmaAccumulator",
+    "DemAccumulator",
+    "point_random_sigma",
+    "dem_slope",
+    "covariance_upper",
+    "covariance_full",
     "GridSpec",
     "Dem",
     "grid_points",
@@ -391,7 +397,6 @@ def grid_points(
         raise InputError(
             f"{int((~finite).sum())} of {len(a)} points are NaN or inf: grid only finite points (xyz[intersection.ok])"
         )
-    x, y, z = a[:, 0], a[:, 1], a[:, 2]
     w = None
     if sigma_z is not None:
         s = np.asarray(sigma_z, dtype=np.float64)
@@ -414,74 +419,142 @@ def grid_points(
     elif not isinstance(grid, GridSpec):
         raise InputError(f"grid is a {type(grid).__name__}: give a monostereo.products.dem.GridSpec")
 
-    h, wd, sp = grid.height, grid.width, grid.spacing
-    size = h * wd
-    # one compiled pass for the per-cell sums (the same sums, in the same order, as np.bincount
-    # over the points: ~10x faster and no (N,) temporaries), one more for the scatter
-    weighted = w is not None
-    flat, count, sw, swz, sdx, sdy, n_outside = _cell_sums(
-        a, w if weighted else np.empty(0), weighted, float(grid.x_min), float(grid.y_max), float(sp), h, wd)
-    if not weighted:
-        sw = count.astype(np.float64)
-    keep = count >= min_count
+    acc = DemAccumulator(grid, weighted=w is not None)
+    flat = acc.add(a, None if w is None else sigma_z, _weights=w)
     with np.errstate(invalid="ignore", divide="ignore"):
-        mean = np.where(keep, swz / sw, np.nan)
-        ss = _cell_scatter(flat, a, mean)
-        scatter = np.where(keep & (count >= 2), np.sqrt(ss / (count - 1)), np.nan)
-        if w is not None:
-            sigma = np.where(keep, 1.0 / np.sqrt(sw), np.nan)
-        else:
-            sigma = scatter / np.sqrt(count)
-    zg = mean.reshape(h, wd)
-    if slope_correction and np.isfinite(zg).any():
-        # (weighted) mean position of the points in the cell, relative to its centre, in m
-        # (sums from _cell_sums: dx = (fc - col - 0.5) s, dy = -(fr - row - 0.5) s, north positive)
+        ss = _cell_scatter(flat, a, acc.mean())
+    return acc.dem(fill_holes=fill_holes, min_count=min_count, slope_correction=slope_correction, scatter_sums=ss)
+
+
+class DemAccumulator:
+    """The per-cell sums of :func:`grid_points`, added chunk by chunk: a DEM of any number of
+    points in the memory of its grid (5 float64/int64 arrays of the grid's size) and one chunk.
+
+    The sums are the same, added in the same order, as :func:`grid_points` over all the points
+    at once (one compiled loop over the points, chunk after chunk): the DEM of the chunks is
+    bit for bit the DEM of the concatenated points. The cell assignment is the same code.
+
+    The scatter (and with it the unweighted sigma) needs the cell means before it can be
+    summed: :func:`grid_points` does it from the points; a chunked DEM has it only if
+    ``scatter_sums`` are given to :meth:`dem` (else NaN). The weighted sigma needs no scatter.
+
+    Convention: as :func:`grid_points` (product frame, m; row 0 north).
+
+    >>> g = GridSpec.from_bounds(0.0, 0.0, 20.0, 10.0, 10.0)
+    >>> pts = np.array([[1.0, 1.0, 5.0], [2.0, 2.0, 7.0], [15.0, 5.0, 1.0]])
+    >>> acc = DemAccumulator(g, weighted=True)
+    >>> _ = acc.add(pts[:2], np.ones(2)); _ = acc.add(pts[2:], np.ones(1))
+    >>> acc.dem(slope_correction=False).z.tolist() == grid_points(pts, sigma_z=np.ones(3), grid=g,
+    ...                                                            slope_correction=False).z.tolist()
+    True
+    """
+
+    def __init__(self, grid: GridSpec, *, weighted: bool = True):
+        if not isinstance(grid, GridSpec):
+            raise InputError(f"grid is a {type(grid).__name__}: give a monostereo.products.dem.GridSpec")
+        self.grid, self.weighted = grid, bool(weighted)
+        size = grid.height * grid.width
+        self.count = np.zeros(size, np.int64)
+        self.sw, self.swz, self.sdx, self.sdy = (np.zeros(size) for _ in range(4))
+        self.n_points = self.n_outside = 0
+
+    def add(self, xyz, sigma_z=None, *, _weights=None) -> np.ndarray:
+        """Add the points ``xyz`` (n, 3) m (finite) with their ``sigma_z`` (n,) m (> 0; required
+        when weighted). Returns each point's flat cell index (-1 outside the grid)."""
+        a = np.asarray(xyz, dtype=np.float64)
+        if a.ndim != 2 or a.shape[1] != 3:
+            raise InputError(f"points have shape {np.shape(xyz)}: expected (N, 3) x y z in metres")
+        w = _weights
+        if self.weighted and w is None:
+            if sigma_z is None:
+                raise InputError("a weighted DEM needs each point's sigma_z (m): give sigma_z=")
+            s = np.asarray(sigma_z, dtype=np.float64)
+            if s.shape != (len(a),) or not (np.isfinite(s).all() and (s > 0).all()):
+                raise InputError(f"sigma_z (shape {s.shape}) for {len(a)} points: give each point's 1-sigma > 0 in m")
+            w = 1.0 / (s * s)
+        g = self.grid
+        flat, n_out = _cell_sums_into(a, w if self.weighted else np.empty(0), self.weighted, float(g.x_min),
+                                      float(g.y_max), float(g.spacing), g.height, g.width, self.count, self.sw,
+                                      self.swz, self.sdx, self.sdy)
+        self.n_points += len(a) - n_out
+        self.n_outside += n_out
+        return flat
+
+    def _sw(self) -> np.ndarray:
+        return self.sw if self.weighted else self.count.astype(np.float64)
+
+    def mean(self, min_count: int = 1) -> np.ndarray:
+        """(H*W,) the (weighted) mean height of each cell with at least ``min_count`` points (NaN elsewhere)."""
         with np.errstate(invalid="ignore", divide="ignore"):
-            mdx = sdx / sw
-            mdy = sdy / sw
-        mdx, mdy = mdx.reshape(h, wd), mdy.reshape(h, wd)
-        z_mean = zg
-        last = np.inf
-        for _ in range(_SLOPE_ITERATIONS):  # fixed point: the gradient of the corrected surface
-            gx, gy = _nan_gradient(zg, sp)
-            # a component without neighbours on either side (isolated in x or y) is left out
-            corr = np.where(np.isfinite(gx), gx * mdx, 0.0) + np.where(np.isfinite(gy), gy * mdy, 0.0)
-            z_new = z_mean - corr
-            change = float(np.nanmax(np.abs(z_new - zg)))
-            if change > last:  # not contracting (sparse, isolated cells): keep the last iterate
-                break
-            zg, last = z_new, change
-            if change <= 1e-7 * sp:
-                break
-    filled = np.zeros((h, wd), bool)
-    if fill_holes:
-        filled = _fill_small_holes(zg, int(fill_holes))
-    return Dem(
-        grid=grid,
-        z=zg,
-        sigma=sigma.reshape(h, wd),
-        count=count.reshape(h, wd).astype(np.int32),
-        scatter=scatter.reshape(h, wd),
-        filled=filled,
-        weighted=w is not None,
-        n_points=int(len(z)) - n_outside,
-        n_outside=n_outside,
-    )
+            return np.where(self.count >= min_count, self.swz / self._sw(), np.nan)
+
+    def dem(self, *, fill_holes: int = 0, min_count: int = 1, slope_correction: bool = True,
+            scatter_sums=None) -> "Dem":
+        """The DEM of the points added so far: as :func:`grid_points` (same estimator, same
+        slope correction and hole filling). ``scatter_sums``: per cell sum((z - mean)^2)
+        (``_cell_scatter``), for the scatter raster and the unweighted sigma."""
+        if min_count < 1 or int(min_count) != min_count:
+            raise InputError(f"min_count = {min_count!r}: must be a whole number >= 1")
+        if fill_holes < 0 or int(fill_holes) != fill_holes:
+            raise InputError(f"fill_holes = {fill_holes!r}: give the largest hole to fill in cells (0 = none)")
+        grid, count = self.grid, self.count
+        h, wd, sp = grid.height, grid.width, grid.spacing
+        sw = self._sw()
+        keep = count >= min_count
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = np.where(keep, self.swz / sw, np.nan)
+            if scatter_sums is None:
+                scatter = np.full(h * wd, np.nan)
+            else:
+                scatter = np.where(keep & (count >= 2), np.sqrt(scatter_sums / (count - 1)), np.nan)
+            if self.weighted:
+                sigma = np.where(keep, 1.0 / np.sqrt(sw), np.nan)
+            else:
+                sigma = scatter / np.sqrt(count)
+        zg = mean.reshape(h, wd)
+        if slope_correction and np.isfinite(zg).any():
+            # (weighted) mean position of the points in the cell, relative to its centre, in m
+            # (sums from _cell_sums: dx = (fc - col - 0.5) s, dy = -(fr - row - 0.5) s, north positive)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                mdx = self.sdx / sw
+                mdy = self.sdy / sw
+            mdx, mdy = mdx.reshape(h, wd), mdy.reshape(h, wd)
+            z_mean = zg
+            last = np.inf
+            for _ in range(_SLOPE_ITERATIONS):  # fixed point: the gradient of the corrected surface
+                gx, gy = _nan_gradient(zg, sp)
+                # a component without neighbours on either side (isolated in x or y) is left out
+                corr = np.where(np.isfinite(gx), gx * mdx, 0.0) + np.where(np.isfinite(gy), gy * mdy, 0.0)
+                z_new = z_mean - corr
+                change = float(np.nanmax(np.abs(z_new - zg)))
+                if change > last:  # not contracting (sparse, isolated cells): keep the last iterate
+                    break
+                zg, last = z_new, change
+                if change <= 1e-7 * sp:
+                    break
+        filled = np.zeros((h, wd), bool)
+        if fill_holes:
+            filled = _fill_small_holes(zg, int(fill_holes))
+        return Dem(
+            grid=grid,
+            z=zg,
+            sigma=sigma.reshape(h, wd),
+            count=count.reshape(h, wd).astype(np.int32),
+            scatter=scatter.reshape(h, wd),
+            filled=filled,
+            weighted=self.weighted,
+            n_points=self.n_points,
+            n_outside=self.n_outside,
+        )
 
 
 @numba.njit(cache=True)
-def _cell_sums(a, w, weighted, x_min, y_max, sp, h, wd):  # pragma: no cover - compiled
-    """Per cell of the points ``a`` (N, 3) (row-major, row 0 north): count, sum w, sum w z, sum w dx, sum w dy (w = 1
-    unweighted) and each point's cell (-1 outside); points exactly on the eastern / southern
-    outer edge belong to the last cell. Returns also the number of points outside."""
+def _cell_sums_into(a, w, weighted, x_min, y_max, sp, h, wd, count, sw, swz, sdx, sdy):  # pragma: no cover - compiled
+    """Add to the per-cell sums (row-major, row 0 north) of count, sum w, sum w z, sum w dx, sum w dy (w = 1
+    unweighted: ``sw`` is left alone) the points ``a`` (N, 3), in order; each point's cell (-1 outside)
+    and the number outside. Points exactly on the eastern / southern outer edge belong to the last cell."""
     n = a.shape[0]
-    size = h * wd
     flat = np.empty(n, np.int64)
-    count = np.zeros(size, np.int64)
-    sw = np.zeros(size)
-    swz = np.zeros(size)
-    sdx = np.zeros(size)
-    sdy = np.zeros(size)
     n_out = 0
     for i in range(n):
         fc = (a[i, 0] - x_min) / sp
@@ -511,7 +584,7 @@ def _cell_sums(a, w, weighted, x_min, y_max, sp, h, wd):  # pragma: no cover - c
             swz[k] += a[i, 2]
             sdx[k] += dx
             sdy[k] += dy
-    return flat, count, sw, swz, sdx, sdy, n_out
+    return flat, n_out
 
 
 @numba.njit(cache=True)
@@ -892,27 +965,62 @@ def cell_random_sigma(grid: GridSpec, xy, sigma_z, shape, *, step_px: float, win
     the cell: the averaging of the points in the cell, with the correlation of neighbouring
     dense matches through their shared matching window (:func:`window_correlation`). NaN for
     empty cells. The part every point shares (the pose / tilt) is not in it: it is a common
-    bias, reported on its own.
+    bias, reported on its own. Chunk by chunk: :class:`CellSigmaAccumulator` (the same sums).
 
     Convention: ``xy`` (N, 2) product-frame x, y (m); cells as :class:`GridSpec`.
     """
-    xy = np.asarray(xy, float)
-    sz = np.asarray(sigma_z, float)
-    col, row = grid.colrow_from_xy(xy[:, 0], xy[:, 1])
-    col = np.floor(np.asarray(col) + 0.5).astype(np.int64)
-    row = np.floor(np.asarray(row) + 0.5).astype(np.int64)
-    h, w = shape
-    inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
-    idx = row[inside] * w + col[inside]
-    n = np.bincount(idx, minlength=h * w)
-    s2 = np.bincount(idx, weights=sz[inside] ** 2, minlength=h * w)
-    k = np.rint(np.sqrt(np.maximum(n, 1))).astype(int)
-    table = np.array([window_correlation(j, step_px, window_px) for j in range(int(k.max()) + 1)])
-    with np.errstate(invalid="ignore", divide="ignore"):
-        out = np.sqrt(s2 / n * table[k])
-    out[n == 0] = np.nan
-    return out.reshape(h, w)
+    acc = CellSigmaAccumulator(grid, shape)
+    acc.add(xy, sigma_z)
+    return acc.sigma(step_px=step_px, window_px=window_px)
 
+
+class CellSigmaAccumulator:
+    """The sums of :func:`cell_random_sigma` (points and sum of sigma_z^2 per cell), added chunk
+    by chunk in the order of the points: the same float64 sums as one pass over all of them.
+
+    Convention: cells as :class:`GridSpec` (the cell of a point: its nearest cell centre).
+    """
+
+    def __init__(self, grid: GridSpec, shape):
+        self.grid, self.shape = grid, (int(shape[0]), int(shape[1]))
+        self.n = np.zeros(self.shape[0] * self.shape[1], np.int64)
+        self.s2 = np.zeros(self.shape[0] * self.shape[1])
+
+    def add(self, xy, sigma_z) -> None:
+        """Add points ``xy`` (n, >=2) m with their random sigma ``sigma_z`` (n,) m."""
+        xy = np.asarray(xy, float)
+        sz = np.asarray(sigma_z, float)
+        col, row = self.grid.colrow_from_xy(xy[:, 0], xy[:, 1])
+        col = np.floor(np.asarray(col) + 0.5).astype(np.int64)
+        row = np.floor(np.asarray(row) + 0.5).astype(np.int64)
+        h, w = self.shape
+        inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
+        _add_at(row[inside] * w + col[inside], sz[inside] ** 2, self.n, self.s2)
+
+    def sigma(self, *, step_px: float, window_px: float) -> np.ndarray:
+        """(H, W) the per-cell random sigma (m) of :func:`cell_random_sigma`; NaN for empty cells."""
+        n, s2 = self.n, self.s2
+        k = np.rint(np.sqrt(np.maximum(n, 1))).astype(int)
+        table = np.array([window_correlation(j, step_px, window_px) for j in range(int(k.max()) + 1)])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out = np.sqrt(s2 / n * table[k])
+        out[n == 0] = np.nan
+        return out.reshape(self.shape)
+
+    def dem(self, dem: "Dem", *, step_px: float, window_px: float) -> "Dem":
+        """``dem`` with this per-cell random sigma, NaN where it has no height or was filled
+        (as :func:`dem_random_sigma`)."""
+        cell = self.sigma(step_px=step_px, window_px=window_px)
+        cell[~np.isfinite(dem.z) | dem.filled] = np.nan
+        return replace(dem, sigma=cell)
+
+
+@numba.njit(cache=True)
+def _add_at(idx, v, n, s):  # pragma: no cover - compiled
+    """``n[idx] += 1; s[idx] += v`` point by point, in order (as ``np.bincount`` sums)."""
+    for i in range(len(idx)):
+        n[idx[i]] += 1
+        s[idx[i]] += v[i]
 
 
 #: The matcher's extra sigma on slopes, in px per (px of parallax change per px) x window / 5:
@@ -920,7 +1028,17 @@ def cell_random_sigma(grid: GridSpec, xy, sigma_z, shape, *, step_px: float, win
 SLOPE_MATCH_GAIN = 1.0
 
 
-def slope_match_factor(dem: "Dem", xy, base_to_depth, *, sigma_px: float, window_px: float) -> np.ndarray:
+def dem_slope(dem: "Dem") -> np.ndarray | None:
+    """(H, W) the slope magnitude of the DEM (central differences, ``np.gradient``); None below 2 x 2 cells."""
+    z = np.asarray(dem.z, float)
+    if z.shape[0] < 2 or z.shape[1] < 2:
+        return None
+    gy, gx = np.gradient(z, dem.grid.spacing)
+    return np.sqrt(gx**2 + gy**2)
+
+
+def slope_match_factor(dem: "Dem", xy, base_to_depth, *, sigma_px: float, window_px: float,
+                       slope=None) -> np.ndarray:
     """Per point: the factor by which slopes raise a dense match's sigma.
 
     A matching window of ``window_px`` on terrain of slope s seen with base/depth B/H has a
@@ -939,10 +1057,9 @@ def slope_match_factor(dem: "Dem", xy, base_to_depth, *, sigma_px: float, window
     """
     z = np.asarray(dem.z, float)
     xy = np.asarray(xy, float)
-    if z.shape[0] < 2 or z.shape[1] < 2:
+    slope = dem_slope(dem) if slope is None else slope
+    if slope is None:
         return np.ones(len(xy))
-    gy, gx = np.gradient(z, dem.grid.spacing)
-    slope = np.sqrt(gx**2 + gy**2)
     col, row = dem.grid.colrow_from_xy(xy[:, 0], xy[:, 1])
     col = np.clip(np.floor(np.asarray(col) + 0.5).astype(np.int64), 0, z.shape[1] - 1)
     row = np.clip(np.floor(np.asarray(row) + 0.5).astype(np.int64), 0, z.shape[0] - 1)
@@ -952,8 +1069,41 @@ def slope_match_factor(dem: "Dem", xy, base_to_depth, *, sigma_px: float, window
     return np.sqrt(1.0 + (extra / float(sigma_px)) ** 2)
 
 
+#: The (row, col) of the 6 stored elements of a symmetric 3 x 3 covariance: xx, xy, xz, yy, yz, zz.
+_UPPER = (np.array([0, 0, 0, 1, 1, 2]), np.array([0, 1, 2, 1, 2, 2]))
+
+
+def covariance_upper(covariance) -> np.ndarray:
+    """(N, 6) the upper triangles (xx, xy, xz, yy, yz, zz) of (N, 3, 3) symmetric covariances, in
+    their dtype: 2/3 of the bytes, the same values (:func:`covariance_full` gives them back).
+
+    >>> c = np.array([[[1.0, 2, 3], [2, 4, 5], [3, 5, 6]]])
+    >>> covariance_upper(c).tolist(), bool((covariance_full(covariance_upper(c)) == c).all())
+    ([[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]], True)
+    """
+    c = np.asarray(covariance)
+    if c.ndim != 3 or c.shape[1:] != (3, 3):
+        raise InputError(f"covariance has shape {c.shape}: expected (N, 3, 3)")
+    return np.ascontiguousarray(c[:, _UPPER[0], _UPPER[1]])
+
+
+def covariance_full(covariance) -> np.ndarray:
+    """(N, 3, 3) symmetric covariances from their (N, 6) upper triangles (:func:`covariance_upper`);
+    (N, 3, 3) input is returned as it is."""
+    c = np.asarray(covariance)
+    if c.ndim == 3 and c.shape[1:] == (3, 3):
+        return c
+    if c.ndim != 2 or c.shape[1] != 6:
+        raise InputError(f"covariance has shape {c.shape}: expected (N, 6) upper triangles or (N, 3, 3)")
+    full = np.empty((len(c), 3, 3), c.dtype)
+    full[:, _UPPER[0], _UPPER[1]] = c
+    full[:, _UPPER[1], _UPPER[0]] = c
+    return full
+
+
 def axis_sigmas(covariance, R_object_from_local) -> tuple[np.ndarray, np.ndarray]:
-    """``(sigma_xyz (N, 3), sigma_z (N,))`` m of (N, 3, 3) object-frame point covariances along
+    """``(sigma_xyz (N, 3), sigma_z (N,))`` m of (N, 3, 3) (or (N, 6) upper-triangle,
+    :func:`covariance_upper`) object-frame point covariances along
     the product axes: the diagonal of ``R^T C R`` (nothing uses the rest).
 
     ``var_i = sum_jk R_ji R_ki C_jk``, one (N, 9) x (9, 3) product in float32 (7 digits are
@@ -969,7 +1119,7 @@ def axis_sigmas(covariance, R_object_from_local) -> tuple[np.ndarray, np.ndarray
     """
     R = np.asarray(R_object_from_local, float)
     weights = (R[:, None, :] * R[None, :, :]).reshape(9, 3)
-    return _axis_sigmas_kernel(np.ascontiguousarray(np.asarray(covariance).reshape(-1, 9), np.float32),
+    return _axis_sigmas_kernel(np.ascontiguousarray(covariance_full(covariance).reshape(-1, 9), np.float32),
                                np.ascontiguousarray(weights, np.float32))
 
 
@@ -993,6 +1143,20 @@ def _axis_sigmas_kernel(cov9, weights):  # pragma: no cover - compiled
     return sig, sz
 
 
+def point_random_sigma(dem: "Dem", xyz, sigma_z, shared_variance, base_to_depth, *, sigma_px: float,
+                       window_px: float, slope=None) -> np.ndarray:
+    """The points' random height sigma (m) of :func:`dem_random_sigma`: ``sigma_z`` (m, the
+    total) without the ``shared_variance`` (m^2), raised on slopes (:func:`slope_match_factor`).
+    Point by point: chunks of the points give the same values. ``slope``: :func:`dem_slope` of
+    ``dem``, computed once for many chunks (default: here)."""
+    sigma_z = np.asarray(sigma_z, dtype=float)
+    sigma_random = np.sqrt(np.maximum(sigma_z**2 - np.asarray(shared_variance, dtype=float), 0.0))
+    # slopes: a window of b px on terrain whose parallax changes by gamma px per px (gamma = B/H x
+    # slope) is matched with an extra error of ~ gamma b / 5 px
+    return sigma_random * slope_match_factor(dem, xyz, base_to_depth, sigma_px=sigma_px, window_px=window_px,
+                                             slope=slope)
+
+
 def dem_random_sigma(dem: "Dem", xyz, sigma_z, shared_variance, base_to_depth, *, sigma_px: float,
                      window_px: float, step_px: float) -> tuple["Dem", np.ndarray]:
     """The DEM with its per-cell random sigma, and the points' random sigma (m).
@@ -1003,21 +1167,19 @@ def dem_random_sigma(dem: "Dem", xyz, sigma_z, shared_variance, base_to_depth, *
     that of the mean of its points (:func:`cell_random_sigma`), NaN where the DEM has no height
     or was filled. ``xyz`` (N, 3) are the points in the product frame (m).
     """
-    sigma_z = np.asarray(sigma_z, dtype=float)
-    sigma_random = np.sqrt(np.maximum(sigma_z**2 - np.asarray(shared_variance, dtype=float), 0.0))
-    # slopes: a window of b px on terrain whose parallax changes by gamma px per px (gamma = B/H x
-    # slope) is matched with an extra error of ~ gamma b / 5 px
-    sigma_random = sigma_random * slope_match_factor(dem, xyz, base_to_depth, sigma_px=sigma_px, window_px=window_px)
-    cell = cell_random_sigma(dem.grid, xyz, sigma_random, dem.z.shape, step_px=step_px, window_px=window_px)
-    cell[~np.isfinite(dem.z) | dem.filled] = np.nan
-    return replace(dem, sigma=cell), sigma_random
+    sigma_random = point_random_sigma(dem, xyz, sigma_z, shared_variance, base_to_depth, sigma_px=sigma_px,
+                                      window_px=window_px)
+    acc = CellSigmaAccumulator(dem.grid, dem.z.shape)
+    acc.add(xyz, sigma_random)
+    return acc.dem(dem, step_px=step_px, window_px=window_px), sigma_random
 
 
-def dem_precision_figures(sigma, shared_variance) -> dict[str, float]:
+def dem_precision_figures(sigma, shared_variance, *, shared_rms: float | None = None) -> dict[str, float]:
     """The predicted precision of a DEM (m): ``predicted_sigma_z_m`` (median over the cells of
     the random per-cell ``sigma``), ``predicted_sigma_z_rms_m`` (their RMS) and
     ``predicted_systematic_sigma_z_m`` (RMS over the points of the shared part, the square
-    root of the mean ``shared_variance``, m^2); NaN where there is nothing to average.
+    root of the mean ``shared_variance``, m^2, or ``shared_rms`` (m) when the points came in
+    chunks, :class:`monostereo.budget.shared.SharedSums`); NaN where there is nothing to average.
 
     >>> f = dem_precision_figures(np.array([[1.0, 3.0], [np.nan, 2.0]]), np.array([4.0, 4.0]))
     >>> f["predicted_sigma_z_m"], round(f["predicted_sigma_z_rms_m"], 6), f["predicted_systematic_sigma_z_m"]
@@ -1026,8 +1188,9 @@ def dem_precision_figures(sigma, shared_variance) -> dict[str, float]:
     shared_var = np.asarray(shared_variance, float)
     valid = np.asarray(sigma)[np.isfinite(sigma)]
     nan = float("nan")
+    systematic = float(np.sqrt(np.mean(shared_var))) if len(shared_var) else nan
     return {"predicted_sigma_z_m": float(np.median(valid)) if valid.size else nan,
-            "predicted_systematic_sigma_z_m": float(np.sqrt(np.mean(shared_var))) if len(shared_var) else nan,
+            "predicted_systematic_sigma_z_m": systematic if shared_rms is None else float(shared_rms),
             "predicted_sigma_z_rms_m": float(np.sqrt(np.mean(valid**2))) if valid.size else nan}
 
 

@@ -149,3 +149,32 @@ def test_kill9_in_the_dense_stage_then_from_5_reruns_only_the_unfinished_tiles(j
     for f in PRODUCTS:
         assert _sha(out / f) == _sha(tiled[0] / f), f
     assert not (out / "stages" / "dense_tiles").exists()  # removed once the dense record is on disk
+
+
+@pytest.mark.slow
+def test_the_products_do_not_depend_on_the_point_chunk(job, untiled, tmp_path, monkeypatch):
+    """The intersect and products stages read the matches 5 000 at a time (the run's default
+    chunk holds the whole 320 px pair): every per-point value is computed point by point and
+    every per-cell sum in the order of the points, so every product file has the SHA-256 of the
+    one-chunk run's (the LAS: the same point records), and the intersect records are equal."""
+    import monostereo.pipeline.reconstruct as rec
+
+    monkeypatch.setattr(rec, "point_chunk", lambda memory_gb: 5000)
+    out = tmp_path / "chunks"
+    res = reconstruct(job, out)
+    assert res.summary["points"] > 3 * 5000
+    for f in PRODUCTS:
+        if f != "cloud.las":
+            assert _sha(out / f) == _sha(untiled[0] / f), f
+    # LAS: the same points and fields (laspy keeps running per-field min/max statistics in the
+    # extra-bytes VLR as chunks are written, so the header bytes depend on the chunks)
+    import laspy
+
+    la, lb = laspy.read(out / "cloud.las"), laspy.read(untiled[0] / "cloud.las")
+    assert np.array_equal(la.points.array, lb.points.array)
+    assert np.array_equal(la.header.offsets, lb.header.offsets) and np.array_equal(la.header.mins, lb.header.mins)
+    a, b = res.records["intersect"], untiled[1].records["intersect"]
+    for name in ("xyz", "covariance", "alpha_sensitivity", "flags"):
+        assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), name
+    assert a.covariance.shape == (len(a.xyz), 6)  # float32 upper triangles
+    assert res.summary["predicted_sigma_z_m"] == untiled[1].summary["predicted_sigma_z_m"]

@@ -1,8 +1,9 @@
 """Product files: DEM, sigma, count, orthoimage and hillshade rasters; the one DEM reader.
 
 The products layer computes grids and images as arrays (:mod:`monostereo.products`); this
-module is where they become files (tiled, DEFLATE-compressed GeoTIFFs written atomically
-through :func:`monostereo.io.raster.write_geotiff`, PNGs) and where a DEM file becomes a grid.
+module is where they become files (tiled, DEFLATE-compressed Cloud-Optimized GeoTIFFs with
+overviews, written atomically by windows through :func:`monostereo.io.raster.write_cog`; PNGs)
+and where a DEM file becomes a grid.
 
 Convention: north-up rasters (row 0 north, x east), heights z up (m), geotransform
 ``Affine(s, 0, x_min, 0, -s, y_max)``.
@@ -18,7 +19,7 @@ import numpy as np
 
 from monostereo.errors import ConfigError, DataError, InputError
 from monostereo.io.atomic import atomic_path
-from monostereo.io.raster import DEFAULT_NODATA, read_raster, write_geotiff
+from monostereo.io.raster import DEFAULT_NODATA, read_raster, write_cog
 from monostereo.products.dem import Dem, GridSpec, LonLatDem
 from monostereo.products.hillshade import _check, hillshade, hillshade_figure
 
@@ -113,7 +114,7 @@ def read_dem(path: str | os.PathLike, *, bounds=None, georeferenced: bool = Fals
 
 
 def write_dem(path: str | os.PathLike, dem: Dem, *, crs, nodata: float | None = None, dtype: str = "float32") -> Path:
-    """Write the heights of a DEM as a tiled, DEFLATE-compressed GeoTIFF, atomically.
+    """Write the heights of a DEM as a tiled, DEFLATE-compressed Cloud-Optimized GeoTIFF with overviews, atomically.
 
     Parameters
     ----------
@@ -129,7 +130,7 @@ def write_dem(path: str | os.PathLike, dem: Dem, *, crs, nodata: float | None = 
 
     Convention: heights z up (m); geotransform ``Affine(s, 0, x_min, 0, -s, y_max)``.
     """
-    return write_geotiff(
+    return write_cog(
         path,
         dem.z,
         dem.grid.transform,
@@ -153,7 +154,7 @@ def write_dem_products(
     out = Path(out_dir)
     nd = DEFAULT_NODATA if nodata is None else nodata
     paths = {"dem": write_dem(out / f"{stem}.tif", dem, crs=crs, nodata=nd)}
-    paths["sigma"] = write_geotiff(
+    paths["sigma"] = write_cog(
         out / f"{stem}_sigma.tif",
         dem.sigma,
         dem.grid.transform,
@@ -164,7 +165,7 @@ def write_dem_products(
         units="metre",
         tags={"MONOSTEREO_PRODUCT": "dem_sigma"},
     )
-    paths["count"] = write_geotiff(
+    paths["count"] = write_cog(
         out / f"{stem}_count.tif",
         dem.count,
         dem.grid.transform,
@@ -182,7 +183,7 @@ def write_lonlat_dem_products(
 ) -> dict[str, Path]:
     """Write ``<stem>.tif`` (height above the reference, m) and ``<stem>_sigma.tif`` (1-sigma, m).
 
-    Tiled, DEFLATE-compressed float32 GeoTIFFs (:func:`monostereo.io.raster.write_geotiff`),
+    Tiled, DEFLATE-compressed float32 COGs with overviews (:func:`monostereo.io.raster.write_cog`),
     atomically, with the body's geographic CRS (WKT, also in the tag ``MONOSTEREO_CRS_WKT``),
     the geotransform in degrees and nodata (default -32768). Returns
     ``{"dem_lonlat": path, "dem_lonlat_sigma": path}`` (keys follow ``stem``).
@@ -202,13 +203,13 @@ def write_lonlat_dem_products(
     }
     d = ll.dem
     paths = {
-        stem: write_geotiff(
+        stem: write_cog(
             out / f"{stem}.tif", d.z, d.grid.transform, ref.crs, nd, dtype="float32",
             band_descriptions=[ref.description], units="metre",
             tags={"MONOSTEREO_PRODUCT": "dem_lonlat", "MONOSTEREO_WEIGHTED": str(d.weighted), **tags},
         )
     }
-    paths[f"{stem}_sigma"] = write_geotiff(
+    paths[f"{stem}_sigma"] = write_cog(
         out / f"{stem}_sigma.tif", d.sigma, d.grid.transform, ref.crs, nd, dtype="float32",
         band_descriptions=["1-sigma of the cell height (m)"], units="metre",
         tags={"MONOSTEREO_PRODUCT": "dem_lonlat_sigma", **tags},
@@ -219,8 +220,8 @@ def write_lonlat_dem_products(
 def write_orthoimage(
     path: str | os.PathLike, ortho: np.ndarray, grid: GridSpec, *, crs, nodata: float | None = None
 ) -> Path:
-    """Write an orthoimage (float32, NaN -> nodata) as a tiled, compressed GeoTIFF, atomically."""
-    return write_geotiff(
+    """Write an orthoimage (float32, NaN -> nodata) as a tiled, compressed COG with overviews, atomically."""
+    return write_cog(
         path,
         ortho,
         grid.transform,

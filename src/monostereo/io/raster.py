@@ -38,6 +38,7 @@ __all__ = [
     "read_image",
     "write_image",
     "write_geotiff",
+    "write_cog",
     "GeoTiffStream",
     "read_geotiff",
     "as_pyproj_crs",
@@ -666,8 +667,12 @@ class GeoTiffStream:
     def __enter__(self) -> "GeoTiffStream":
         import rasterio
 
+        from rasterio.errors import NotGeoreferencedWarning
+
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        with _write_env():
+        with _write_env(), warnings.catch_warnings():
+            # as write_geotiff: GTiff stores any explicit geotransform, even a (flipped) identity one
+            warnings.simplefilter("ignore", NotGeoreferencedWarning)
             self._ds = rasterio.open(self._tmp, "w", **self.profile)
         if self.nodata is not None:  # cells no window reaches stay nodata
             fill = np.full((self.blocksize, self.blocksize), self.nodata, dtype=self.dtype)
@@ -709,21 +714,49 @@ class GeoTiffStream:
         import rasterio
         import rasterio.shutil
         from rasterio.enums import Resampling
+        from rasterio.errors import NotGeoreferencedWarning
 
         if not self.cog:
             os.replace(self._tmp, self.path)
             return
-        with _write_env(), rasterio.open(self._tmp, "r+") as ds:
+        with _write_env(), warnings.catch_warnings(), rasterio.open(self._tmp, "r+") as ds:
+            warnings.simplefilter("ignore", NotGeoreferencedWarning)
             factors, f = [], 2
             while max(self.shape) / f >= self.blocksize / 2:
                 factors.append(f)
                 f *= 2
             if factors:
                 ds.build_overviews(factors, Resampling.average)
-        with _write_env(), atomic_path(self.path) as final:
+        with _write_env(), warnings.catch_warnings(), atomic_path(self.path) as final:
+            warnings.simplefilter("ignore", NotGeoreferencedWarning)
             rasterio.shutil.copy(self._tmp, final, driver="COG", COMPRESS="DEFLATE", LEVEL=1,
                                  PREDICTOR="YES", BLOCKSIZE=self.blocksize, OVERVIEWS="FORCE_USE_EXISTING",
                                  BIGTIFF="IF_SAFER")
+
+
+def write_cog(path: str | os.PathLike, array: np.ndarray, transform, crs, nodata: float | None = DEFAULT_NODATA, *,
+              dtype: str | None = None, tags: dict | None = None, band_descriptions: list[str] | None = None,
+              units: str | None = None, blocksize: int = 256, rows: int = 1024) -> Path:
+    """Write a 2-D raster as a Cloud-Optimized GeoTIFF (tiled, DEFLATE, with overviews),
+    atomically, ``rows`` rows at a time (:class:`GeoTiffStream`): the memory of one band of
+    ``rows`` rows besides the array. The values, CRS, tags and nodata are those of
+    :func:`write_geotiff` of the same array.
+
+    Convention: as :func:`write_geotiff`.
+    """
+    a = np.asarray(array)
+    if a.ndim != 2 or 0 in a.shape:
+        raise InputError(f"raster has shape {np.shape(array)}: expected (H, W)")
+    out_dtype = np.dtype(dtype) if dtype is not None else a.dtype
+    if out_dtype == np.bool_:
+        out_dtype = np.dtype(np.uint8)
+    step = max(blocksize, (int(rows) // blocksize) * blocksize)
+    with GeoTiffStream(path, shape=a.shape, transform=_as_transform(transform), crs=crs, nodata=nodata,
+                       dtype=out_dtype.name, tags=tags, band_descriptions=band_descriptions, units=units,
+                       blocksize=blocksize) as out:
+        for r in range(0, a.shape[0], step):
+            out.write(r, 0, a[r:r + step])
+    return Path(path)
 
 
 @dataclass(frozen=True)

@@ -1069,6 +1069,23 @@ def _check_run_options(inputs: ReconstructInputs, camera, run: RunOptions) -> No
             f"(frames, rectified pair and matches {resident / 1e9:.2f} GB, one smallest tile per worker): raise "
             f"--memory-gb to {math.ceil(need / 1e8) / 10:g} or more"
         )
+    frames, matches, chunk_bytes = _points_memory(w, h, inputs.options.dense_step_px, run.memory_gb)
+    need = frames + RECORD_BYTES_PER_MATCH * matches + chunk_bytes
+    if need > run.memory_gb * 1e9:
+        step = inputs.options.dense_step_px
+        raise ConfigError(
+            f"--memory-gb {run.memory_gb:g}: a {w} x {h} px pair at options.dense_step_px = {step} keeps up to "
+            f"{matches / 1e6:.1f} M matches, whose records (dense and intersect, {RECORD_BYTES_PER_MATCH} B each) and the "
+            f"frames need {need / 1e9:.2f} GB from the intersect stage on: raise --memory-gb to "
+            f"{math.ceil(need / 1e8) / 10:g} or more, or set options.dense_step_px = {2 * step} (a quarter of the matches)"
+        )
+
+
+def _points_memory(w: int, h: int, step_px, memory_gb: float) -> tuple[float, float, float]:
+    """The memory (B) of the stages after the dense one: the frames (at most 16-bit), the most
+    matches there can be (one per frame pixel over the step squared), the bytes of one point
+    chunk at work (:func:`point_chunk`)."""
+    return 2.0 * w * h * 2, w * h / float(step_px) ** 2, POINT_CHUNK_BYTES * point_chunk(memory_gb)
 
 
 #: The record dataclass of every stage.

@@ -1,8 +1,8 @@
 """How the whole reconstruction grows with the frame size: wall time, peak memory, products.
 
 For each square size (default 1024 and 2048; ``--sizes 1024,2048,4096,8192``) the default
-simulated scene is rendered, turned into a job (``write_job_from_manifest``) and
-reconstructed in a FRESH process, whose peak resident memory is measured by the kernel
+simulated scene is rendered and turned into a job (``write_job_from_manifest``) in one
+process, and reconstructed in another, FRESH process, whose peak resident memory is measured by the kernel
 (``resource.getrusage(RUSAGE_SELF).ru_maxrss`` at its end; measured, not estimated). The
 peer, in the same process: one ``cv2.StereoSGBM.compute`` on the same rectified pair
 (``benchmarks/pipeline.py``'s ``peer_sgbm``). Printed per size: wall time of the
@@ -18,8 +18,13 @@ that it has tiles) on 1 and on 2 workers of a LocalCluster, same tiles: the wall
 tile loop of each (the peer of the 2-worker figure is the 1-worker one, in the same process),
 whether their DEM and LAS are identical, and the tiled DEM against the first run's (seams).
 
+``--dense-step N`` sets ``options.dense_step_px`` (a match every N-th pixel: N^2 fewer
+matches and records) and ``--spp N`` the render's samples per pixel (1: a cheap scene). The
+rows also give the RSS of the process before the run (the interpreter and the simulation),
+the number of matches and the size of each stage's record on disk.
+
 Run: ``.venv/bin/python benchmarks/scale.py [--sizes 1024,2048] [--memory-gb 4] [--workers N]
-[--compare-workers GB] [--json]``.
+[--compare-workers GB] [--dense-step N] [--spp N] [--json]``.
 """
 
 from __future__ import annotations
@@ -46,19 +51,19 @@ def _sha(path: Path) -> str:
 
 
 def one_size(size: int, root: Path, memory_gb: float = 4.0, workers: int | None = None,
-             compare_workers: float = 0.0) -> dict:
+             compare_workers: float = 0.0, dense_step: int = 1, spp: int | None = None) -> dict:
     """Simulate, build the job and reconstruct at ``size`` px, in this process; the figures."""
     sys.path.insert(0, str(HERE))
     from pipeline import peer_sgbm
 
     from monostereo.errors import MonostereoError
     from monostereo.io.reconstruct_job import load_reconstruct_job
-    from monostereo.pipeline.demo import write_job_from_manifest
     from monostereo.pipeline.reconstruct import reconstruct
-    from monostereo.pipeline.simulate import simulate_default
 
-    manifest = simulate_default(root / "sim", size=size)
-    job = load_reconstruct_job(write_job_from_manifest(manifest, root / "job.toml"))
+    path = root / "job.toml"
+    if not path.is_file():  # else simulated by an earlier process (so that its memory is not this one's)
+        simulate(size, root, dense_step, spp)
+    job = load_reconstruct_job(path)
     rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     t0 = time.perf_counter()
     try:
@@ -70,6 +75,8 @@ def one_size(size: int, root: Path, memory_gb: float = 4.0, workers: int | None 
     t_peer, shape = peer_sgbm(result, job)
     products = sum(p.stat().st_size for p in (root / "recon").rglob("*") if p.is_file() and "stages" not in p.parts)
     records = sum(p.stat().st_size for p in (root / "recon" / "stages").rglob("*") if p.is_file())
+    record_sizes = {d.name: sum(p.stat().st_size for p in d.rglob("*") if p.is_file())
+                    for d in sorted((root / "recon" / "stages").iterdir()) if d.is_dir()}
     rmse = (result.summary.get("evaluation") or {}).get("dem", {}).get("rmse")
     children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
     tiles = dict(getattr(result.records.get("dense"), "tiles", None) or {})
@@ -99,7 +106,20 @@ def one_size(size: int, root: Path, memory_gb: float = 4.0, workers: int | None 
             "compare_workers": compare, "seconds": seconds, "sgbm_seconds": t_peer, "ratio_to_sgbm": seconds / t_peer,
             "rectified_shape": list(shape), "peak_rss_bytes": peak, "rss_before_bytes": rss_before,
             "bytes_per_frame_pixel": peak / (size * size), "products_bytes": products, "records_bytes": records,
-            "dem_rmse_m": rmse}
+            "dem_rmse_m": rmse, "record_bytes": record_sizes, "dense_step_px": dense_step,
+            "matches": result.summary["dense_matches"]}
+
+
+def simulate(size: int, root: Path, dense_step: int = 1, spp: int | None = None) -> Path:
+    """The default scene at ``size`` px in ``root/sim`` and its job ``root/job.toml``."""
+    from monostereo.pipeline.demo import write_job_from_manifest
+    from monostereo.pipeline.simulate import simulate_default
+
+    manifest = simulate_default(root / "sim", size=size, **({"render": {"samples_per_pixel": spp}} if spp else {}))
+    path = write_job_from_manifest(manifest, root / "job.toml")
+    if dense_step != 1:  # a match every dense_step-th pixel (options.dense_step_px)
+        path.write_text(path.read_text().replace("[options]\n", f"[options]\ndense_step_px = {dense_step}\n", 1))
+    return path
 
 
 def _exponent(xs, ys) -> float:
@@ -117,11 +137,18 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=None, help="dense tiles on a LocalCluster of N workers")
     ap.add_argument("--compare-workers", type=float, default=0.0, metavar="GB",
                     help="then the dense stage onwards on 1 and on 2 workers with this budget (tiles), against the first run")
+    ap.add_argument("--dense-step", type=int, default=1, help="options.dense_step_px of the jobs (default 1)")
+    ap.add_argument("--spp", type=int, default=None, help="render samples per pixel (default: the scene's)")
     ap.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)  # the child process
     ap.add_argument("--root", type=Path, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--simulate", type=int, default=None, help=argparse.SUPPRESS)  # the simulating child
     args = ap.parse_args()
+    if args.simulate is not None:
+        simulate(args.simulate, args.root, args.dense_step, args.spp)
+        return
     if args.one is not None:
-        print(json.dumps(one_size(args.one, args.root, args.memory_gb, args.workers, args.compare_workers)))
+        print(json.dumps(one_size(args.one, args.root, args.memory_gb, args.workers, args.compare_workers,
+                                  args.dense_step, args.spp)))
         return
     rows = []
     for size in (int(s) for s in args.sizes.split(",")):
@@ -129,6 +156,12 @@ def main() -> None:
         try:
             extra = ["--memory-gb", str(args.memory_gb)] + (["--workers", str(args.workers)] if args.workers else [])
             extra += ["--compare-workers", str(args.compare_workers)] if args.compare_workers else []
+            extra += ["--dense-step", str(args.dense_step)] + (["--spp", str(args.spp)] if args.spp else [])
+            sim = subprocess.run([sys.executable, __file__, "--simulate", str(size), "--root", str(root), *extra],
+                                 capture_output=True, text=True, check=False)
+            if sim.returncode != 0:
+                print(sim.stderr[-2000:], file=sys.stderr)
+                raise SystemExit(f"size {size}: the simulation failed (exit {sim.returncode})")
             out = subprocess.run([sys.executable, __file__, "--one", str(size), "--root", str(root), *extra],
                                  capture_output=True, text=True, check=False)
             if out.returncode != 0:
@@ -158,6 +191,9 @@ def main() -> None:
               f" {r['tiles'].get('count', 0):6d} {r['tiles'].get('core_px', 0):5d}")
         print("        stages (s): " + ", ".join(f"{k} {v:.1f}" for k, v in r["stage_s"].items())
               + f"; largest child process {r['children_peak_rss_bytes'] / 2**30:.2f} G")
+        print(f"        {r.get('matches', 0)} matches (step {r.get('dense_step_px', 1)} px); RSS before the run "
+              f"{r['rss_before_bytes'] / 2**30:.2f} G; records: "
+              + ", ".join(f"{k} {v / 2**20:.0f} M" for k, v in r.get("record_bytes", {}).items()))
         cw = {str(k): v for k, v in r["compare_workers"].items()}
         for w in ("1", "2"):
             if w in cw:

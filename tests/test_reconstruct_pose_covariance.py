@@ -164,8 +164,10 @@ def test_mode_tilt_reproduces_the_tilt_only_covariance():
     ref_cov, ref_s = rigorous_covariance(xy, truth, CAMERA, got.xyz, sigma, rotation_frame=1,
                                          rotation_axis=F[1] / np.linalg.norm(F[1]), rotation_sigma=a_sig,
                                          dtype=np.float32)
-    np.testing.assert_array_equal(got.covariance, ref_cov)
-    np.testing.assert_array_equal(got_old.covariance, ref_cov)
+    from monostereo.products.dem import covariance_full  # the record keeps upper triangles
+
+    np.testing.assert_array_equal(covariance_full(got.covariance), ref_cov)
+    np.testing.assert_array_equal(covariance_full(got_old.covariance), ref_cov)
     np.testing.assert_array_equal(got.alpha_sensitivity, ref_s)
     # the general kernel, k = 1, reproduces the historical tilt share
     img, _ = rigorous_covariance(xy, truth, CAMERA, got.xyz, sigma, dtype=np.float64)
@@ -179,7 +181,7 @@ def test_mode_tilt_reproduces_the_tilt_only_covariance():
     # mode eo with the same record adds the pitch's share: larger sigmas, not equal
     eo = _stage_intersect(job, CAMERA, RefineStage(True, 0.007, a_sig, pos, rot, {"mode": "eo"}, *args, pc),
                           dense, tie, F)
-    assert np.all(np.trace(eo.covariance, axis1=1, axis2=2) > np.trace(ref_cov, axis1=1, axis2=2))
+    assert np.all(np.trace(covariance_full(eo.covariance), axis1=1, axis2=2) > np.trace(ref_cov, axis1=1, axis2=2))
 
 
 def test_old_refine_record_asks_to_rerun_from_stage_4(tmp_path):

@@ -13,9 +13,9 @@ stage N with the records of the stages before it:
  4    refine          the tilt (or frame 2's orientation) refined from the tie points + prior
  5    dense           dense matching (SGBM + Lucas-Kanade), disparity range from the heights
  6    intersect       rigorous (or optimal) intersection, per-point covariance, flags; the
-                      paper's model on the same matches for comparison
- 7    products        LAS + PLY cloud, DEM + sigma + count GeoTIFFs (+ a lon/lat DEM of a
-                      planet-centred job), ortho, hillshade, CSV
+                      paper's model on the same matches for comparison (in point chunks)
+ 7    products        LAS + PLY cloud (streamed), DEM + sigma + count COGs (per-cell sums over
+                      point chunks; + a lon/lat DEM of a planet-centred job), ortho, hillshade, CSV
  8    report          HTML report with the error budget, and the truth comparison if given
 ====  ==============  ===========================================================================
 
@@ -397,8 +397,8 @@ class RunOptions:
     """How a run executes (not what it computes: the products do not depend on these, except
     through the tile size that ``memory_gb`` sets).
 
-    ``memory_gb``: the budget of the dense stage (frames, rectified pair, matches, one tile per
-    worker); ``workers``: a dask LocalCluster of that many worker processes (None: in this
+    ``memory_gb``: the budget of the run: the dense stage's (frames, rectified pair, matches, one
+    tile per worker) and, from the intersect stage on, the records and one point chunk; ``workers``: a dask LocalCluster of that many worker processes (None: in this
     process); ``scheduler``: an existing dask cluster; ``progress``: the run's progress callable,
     which gets an item event per finished tile and a message with the dask dashboard's link.
     """
@@ -1004,8 +1004,12 @@ def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = N
         Accept an output folder holding files reconstruct did not write
         (:class:`monostereo.io.atomic.OutputFolder`; they are left alone).
     memory_gb : float
-        Memory budget (GB) of the dense stage: it sets the tile size (:class:`RunOptions`); a
-        budget that cannot hold one tile is refused before any work, with the figure needed.
+        Memory budget (GB) of the run: it sets the dense stage's tile size (:class:`RunOptions`)
+        and the point chunk of the intersect and products stages (:func:`point_chunk`); a budget
+        that cannot hold one tile, or the per-point records of the most matches the pair can
+        give (:data:`RECORD_BYTES_PER_MATCH` each, with the frames and a chunk), is refused
+        before any work, with the figure needed. The interpreter and its libraries (~0.2 GB)
+        come on top (docs/scale.md).
     workers : int, optional
         Run the dense tiles on a dask.distributed LocalCluster of this many worker processes
         (default: in this process). The results are the same bit for bit.

@@ -119,3 +119,34 @@ def test_a_las_of_chunks_holds_write_lass_points(tmp_path):
     for name in ("X", "Y", "Z", "sigma_x", "sigma_z", "miss_distance", "angle"):
         assert np.array_equal(np.asarray(a[name]), np.asarray(b[name])), name
     assert np.allclose(b.header.mins, xyz.min(0), atol=1e-3)
+
+
+def test_a_lonlat_dem_of_chunks_is_the_one_shot_lonlat_dem():
+    """Points on the Moon around lon 180 (the antimeridian: the wrap about the mean longitude
+    matters): the chunked lon/lat DEM has the one-shot grid (to 1e-12 deg), the same counts, and
+    heights and sigmas within 1e-9 m (the centre longitude is summed chunk by chunk)."""
+    from monostereo.planet import MOON, ecef_from_lla
+    from monostereo.products.dem import grid_lonlat, grid_lonlat_chunks, lonlat_points, lonlat_random_sigma
+
+    rng = np.random.default_rng(5)
+    n = 30_000
+    lat, lon = rng.uniform(-0.3, 0.3, n), rng.uniform(179.6, 180.4, n)
+    h = 300 * np.sin(np.radians(lat) * 900) + rng.normal(0, 2, n)
+    xyz = ecef_from_lla(np.radians(lat), np.radians(lon), h, MOON, shape="sphere")
+    sig = rng.uniform(1.0, 5.0, n)
+    llh, c = lonlat_points(xyz, MOON)
+    want = lonlat_random_sigma(grid_lonlat(llh, MOON, lon_centre_deg=c, sigma_h=np.maximum(sig, 1e-6), spacing_m=500.0,
+                                           fill_holes=4), llh, sig, step_px=1.0, window_px=5.0)
+
+    def chunks():
+        return ((xyz[a:a + 4000], sig[a:a + 4000]) for a in range(0, n, 4000))
+
+    got = grid_lonlat_chunks(chunks, MOON, count=n, spacing_m=500.0, fill_holes=4, step_px=1.0, window_px=5.0)
+    gw, gg = want.dem.grid, got.dem.grid
+    assert gg.shape == gw.shape and abs(gg.x_min - gw.x_min) < 1e-12 and gg.spacing == gw.spacing
+    assert abs(got.lon_centre_deg - want.lon_centre_deg) < 1e-12
+    assert np.array_equal(got.dem.count, want.dem.count)
+    assert np.allclose(got.dem.z, want.dem.z, atol=1e-9, rtol=0, equal_nan=True)
+    assert np.allclose(got.dem.sigma, want.dem.sigma, atol=1e-9, rtol=0, equal_nan=True)
+    with pytest.raises(InputError, match="count"):
+        grid_lonlat_chunks(chunks, MOON, count=n + 1, spacing_m=500.0, step_px=1.0, window_px=5.0)

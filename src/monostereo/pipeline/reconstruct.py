@@ -685,20 +685,18 @@ def _stage_intersect(inputs: ReconstructInputs, camera, refine: RefineStage, den
                           shared_up, bias)
 
 
-def _write_lonlat_dem(inputs: ReconstructInputs, pts_object, sigma_z, spacing: float, out: Path) -> dict:
+def _write_lonlat_dem(inputs: ReconstructInputs, chunks, count: int, spacing: float, out: Path) -> dict:
     """``dem_lonlat.tif`` + ``_sigma.tif`` of a planet-centred job: the points, spacing (as the
     meridian arc), statistics and hole filling of ``dem.tif``, on the body's IAU lon/lat grid,
-    heights above its reference (sigma: the points' sigma along the product frame's up)."""
+    heights above its reference (sigma: the points' random sigma along the product frame's up,
+    per cell as ``dem.tif``'s). ``chunks()``: a new iterator over (object points, random sigma)."""
     from monostereo.io.products import write_lonlat_dem_products
-    from monostereo.products.dem import grid_lonlat, lonlat_points, lonlat_random_sigma
+    from monostereo.products.dem import grid_lonlat_chunks
 
-    body, o = inputs.body, inputs.options
-    llh, centre = lonlat_points(pts_object, body)  # wrapped about the scene's mean longitude
-    ll = grid_lonlat(llh, body, lon_centre_deg=centre, sigma_h=np.maximum(sigma_z, 1e-6), spacing_m=spacing,
-                     fill_holes=o.fill_holes_cells)
-    # the sigma as dem.tif's (random part, per cell)
-    return write_lonlat_dem_products(out, lonlat_random_sigma(ll, llh, sigma_z, step_px=o.dense_step_px,
-                                                              window_px=o.dense_block_px))
+    o = inputs.options
+    return write_lonlat_dem_products(out, grid_lonlat_chunks(chunks, inputs.body, count=count, spacing_m=spacing,
+                                                             fill_holes=o.fill_holes_cells, step_px=o.dense_step_px,
+                                                             window_px=o.dense_block_px))
 
 
 def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineStage, inter: IntersectStage, pf: ProductFrame,
@@ -774,22 +772,26 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
     # the shared part (issue 12): common to all points (a bias with a known sigma); the rest is random
     eo = getattr(inter, "shared_variance_up", None) is not None  # mode "eo": every pose unknown's part
     shared = SharedSums(inter.alpha_sigma, R[:, 2])
-    lonlat = outs.dem_lonlat and inputs.trajectory.frame == "body_fixed"
-    slope, cells, random_parts = dem_slope(dem), CellSigmaAccumulator(dem.grid, dem.z.shape), []
-    for s in parts:  # pass 3: the points' random sigma and its per-cell sums
-        x, _, sz = local(s)
-        var = shared.add(take(inter.shared_variance_up, s)) if eo else shared.add_tilt(take(inter.alpha_sensitivity, s))
-        sr = point_random_sigma(dem, x, sz, var, base_to_depth(take(inter.xyz, s), *poses), sigma_px=o.dense_sigma_px,
-                                window_px=o.dense_block_px, slope=slope)
+    slope, cells = dem_slope(dem), CellSigmaAccumulator(dem.grid, dem.z.shape)
+
+    def random_chunks(sums):  # per chunk: the object points, the product-frame ones, their random sigma (the
+        # slopes of the DEM's heights, which the sigma's pass leaves as they are)
+        for s in parts:
+            x, _, sz = local(s)
+            var = sums.add(take(inter.shared_variance_up, s)) if eo else sums.add_tilt(take(inter.alpha_sensitivity, s))
+            pts = take(inter.xyz, s)
+            yield pts, x, point_random_sigma(dem, x, sz, var, base_to_depth(pts, *poses), sigma_px=o.dense_sigma_px,
+                                             window_px=o.dense_block_px, slope=slope)
+
+    for _, x, sr in random_chunks(shared):  # pass 3: the per-cell sums of the random sigma
         cells.add(x, sr)
-        if lonlat:
-            random_parts.append(sr)
     dem = cells.dem(dem, step_px=o.dense_step_px, window_px=o.dense_block_px)
     jobs: dict[str, Callable[[], object]] = {}
-    if lonlat:  # the longest of these (0.6 s) first; it grids all the good points at once (not chunked yet)
-        pts_object = inter.xyz if every else inter.xyz[ok]
-        sigma_random = np.concatenate(random_parts)
-        jobs["dem_lonlat"] = lambda: _write_lonlat_dem(inputs, pts_object, sigma_random, spacing, out)
+    if outs.dem_lonlat and inputs.trajectory.frame == "body_fixed":  # the longest of these first
+        def lonlat_chunks():
+            return ((pts, sr) for pts, _, sr in random_chunks(SharedSums(inter.alpha_sigma, R[:, 2])))
+
+        jobs["dem_lonlat"] = lambda: _write_lonlat_dem(inputs, lonlat_chunks, n_ok, spacing, out)
     if outs.dem:
         jobs["dem"] = lambda: write_dem_products(out, dem, crs=pf.crs)
     if outs.ortho:

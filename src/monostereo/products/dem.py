@@ -64,6 +64,7 @@ __all__ = [
     "lonlat_points",
     "grid_lonlat",
     "grid_points_lonlat",
+    "grid_lonlat_chunks",
 ]
 
 #: NMAD = NMAD_FACTOR * median(|e - median(e)|); 1.4826 = 1 / Phi^-1(3/4) makes it equal
@@ -900,6 +901,63 @@ def grid_lonlat(
     dem = grid_points(llh, sigma_z=sigma_h, grid=grid, fill_holes=fill_holes, min_count=min_count,
                       slope_correction=slope_correction)
     return LonLatDem(dem, ref, body, float(lon_centre_deg))
+
+
+def grid_lonlat_chunks(chunks, body, *, count: int, spacing_m: float, fill_holes: int = 0, step_px: float,
+                       window_px: float) -> LonLatDem:
+    """The lon/lat DEM of body-fixed points that come in chunks, with its random per-cell sigma:
+    what :func:`lonlat_points`, :func:`grid_lonlat` (``sigma_h`` = the points' random sigma,
+    floored at 1e-6 m) and :func:`lonlat_random_sigma` give for all the points at once, in the
+    memory of the grid, one chunk and one float64 latitude per point (the exact median latitude
+    that sets the spacing).
+
+    ``chunks()`` returns a new iterator over ``(xyz_fixed (n, 3) m, sigma (n,) m)`` on every call
+    (four passes: the mean longitude, the box, the DEM's sums, the sigma's sums); ``count``: the
+    number of points. The longitudes' centre is the circular mean of sums chunk by chunk (the
+    one-shot ``np.mean`` sums pairwise: the centre agrees to ~1e-14 deg); the per-cell sums are
+    the one-shot ones, in the same order.
+
+    Convention: as :func:`grid_points_lonlat` (body-fixed in, degrees of the body's
+    :func:`monostereo.planet.geographic_reference` out, heights in m above its surface).
+    """
+    from monostereo.planet import geographic_from_fixed, geographic_reference, get_body
+
+    body = get_body(body)
+    ref = geographic_reference(body)
+    lat = np.empty(int(count))
+    ssin = scos = 0.0
+    k = 0
+    for xyz, _ in chunks():  # pass 1: the circular mean longitude, every latitude
+        lon, la, _h = geographic_from_fixed(np.asarray(xyz, np.float64), body)
+        r = np.radians(lon)
+        ssin, scos = ssin + float(np.sum(np.sin(r))), scos + float(np.sum(np.cos(r)))
+        lat[k:k + len(la)] = la
+        k += len(la)
+    if k != count or count == 0:
+        raise InputError(f"{k} points in the chunks for count = {count}: give the number of points the chunks hold")
+    c = 180.0 - float(np.mod(180.0 - float(np.degrees(np.arctan2(ssin / k, scos / k))), 360.0))  # in (-180, 180]
+    spacing_deg = lonlat_spacing_deg(spacing_m, body, float(np.median(lat)), shape=ref.shape)
+    del lat
+
+    def llh_chunks():
+        for xyz, sig in chunks():
+            llh, _c = lonlat_points(xyz, body, lon_centre_deg=c)
+            yield llh, np.asarray(sig, float)
+
+    lo, hi = np.full(2, np.inf), np.full(2, -np.inf)
+    for llh, _s in llh_chunks():  # pass 2: the box
+        lo = np.minimum(lo, [llh[:, 0].min(), llh[:, 1].min()])
+        hi = np.maximum(hi, [llh[:, 0].max(), llh[:, 1].max()])
+    grid = GridSpec.from_bounds(lo[0], lo[1], hi[0], hi[1], spacing_deg)
+    acc = DemAccumulator(grid, weighted=True)
+    for llh, sig in llh_chunks():  # pass 3: the DEM's sums
+        acc.add(llh, np.maximum(sig, 1e-6))
+    dem = acc.dem(fill_holes=fill_holes)
+    del acc
+    cells = CellSigmaAccumulator(grid, dem.z.shape)
+    for llh, sig in llh_chunks():  # pass 4: the random sigma's sums
+        cells.add(llh, sig)
+    return LonLatDem(cells.dem(dem, step_px=step_px, window_px=window_px), ref, body, c)
 
 
 def grid_points_lonlat(

@@ -77,7 +77,7 @@ def register(app: typer.Typer) -> None:
         json_: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
         quiet: bool = typer.Option(False, "--quiet", help="No progress lines."),
         overwrite: bool = typer.Option(False, "--overwrite", help="Accept an --out holding other files: replace only reconstruct's own products, leave the rest."),
-        memory_gb: float = typer.Option(4.0, "--memory-gb", help="Memory budget (GB) of the dense stage: sets its tile size; refused up front, with the figure, when one tile cannot fit."),
+        memory_gb: float = typer.Option(4.0, "--memory-gb", help="Memory budget (GB) of the run: sets the dense tile size and the point chunk; refused up front, with the figure, when one tile or the per-point records cannot fit."),
         workers: int = typer.Option(None, "--workers", help="Run the dense tiles on a dask LocalCluster of N worker processes (default: in this process; same products bit for bit)."),
         scheduler: str = typer.Option(None, "--scheduler", help="Run the dense tiles on an existing dask cluster (tcp://host:port; workers that see the same files)."),
     ) -> None:

@@ -194,6 +194,20 @@ class TileSearch:
     step_px: int = 1
     options: dict | None = None
 
+    @classmethod
+    def of_pair(cls, rp, *, step_px: int = 1, options: dict | None = None) -> "TileSearch":
+        """The search of a whole :class:`~monostereo.match.rectify.RectifiedPair` ``rp``: its
+        range, the middle of its geometric bounds, the 8-bit stretch of each whole image
+        (:func:`monostereo.match.tiepoints.stretch_limits`) and its back-mapping parameters."""
+        from monostereo.match.tiepoints import stretch_limits
+
+        lims = tuple(stretch_limits([img], [m & np.isfinite(img)]) for img, m in ((rp.image1, rp.mask1),
+                                                                                   (rp.image2, rp.mask2)))
+        mid = int(round(0.5 * (rp.disparity_bounds[0] + rp.disparity_bounds[1])))
+        return cls(tuple(rp.shape), int(rp.min_disparity), int(rp.num_disparities), mid, lims,
+                   rp._kernel_parameters(1), rp._kernel_parameters(2), tuple(int(v) for v in rp.camera.image_size),
+                   int(step_px), options)
+
 
 @dataclass
 class TileMatches:

@@ -456,7 +456,7 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
     import functools
     import warnings
 
-    from monostereo.match import rectify_pair, stretch_limits
+    from monostereo.match import rectify_pair
     from monostereo.match.dense import DenseMatchWarning
     from monostereo.match.mgm import diagnose
     from monostereo.match.tiles import TileSearch, merge_tile_matches, plan_tiles
@@ -479,12 +479,8 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
     tile_px = _dense_tile_plan(inputs, images, rp, run)
     tiles = plan_tiles((h, w), tile_px=tile_px, margin_px=DENSE_TILE_MARGIN_PX,
                        disparity_range=(lo, lo + num - 1))
-    lims = tuple(stretch_limits([img], [m & np.isfinite(img)]) for img, m in ((rp.image1, rp.mask1),
-                                                                               (rp.image2, rp.mask2)))
-    mid = int(round(0.5 * (rp.disparity_bounds[0] + rp.disparity_bounds[1])))
-    search = TileSearch((h, w), int(lo), int(num), mid, lims, rp._kernel_parameters(1), rp._kernel_parameters(2),
-                        tuple(int(v) for v in rp.camera.image_size), int(o.dense_step_px),
-                        {"matcher": o.matcher, "block_size": int(o.dense_block_px)})
+    search = TileSearch.of_pair(rp, step_px=o.dense_step_px,
+                                options={"matcher": o.matcher, "block_size": int(o.dense_block_px)})
     # resume at tile granularity: the tiles finished by an earlier run of the same inputs
     from monostereo.match.tiles import TileMatches
 

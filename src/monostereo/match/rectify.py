@@ -472,6 +472,10 @@ def _aligned_centres(camera: Camera, poses, rposes, rect_camera, cxs, width, n: 
     :data:`READ_PHASE_PX` from a whole pixel: columns of both frames, rows of frame 1 (frame
     2's row phase is fixed by the geometry; a row offset does not bias the disparity).
 
+    The phase is not the whole story: on a coherent velocity pair (Mars 120 km, resultant
+    length 0.96) the alignment moved the DEM's bias from -11 to +38 m (0.17 NMAD, within the
+    calibration target); the default is the calibration suite's (:data:`READ_PHASE_PX`).
+
     Returns
     -------
     cx1, cx2, cy : float

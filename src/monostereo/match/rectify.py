@@ -689,7 +689,7 @@ def rectify_pair(
     width = int(math.ceil(right_edge - left_edge)) + slack
     if width > max_size_factor * w:  # an absurd depth range: keep frame 1's columns (dense_match refuses it)
         left_edge, right_edge = f_px * u1min, f_px * u1max
-        width = int(math.ceil(right_edge - left_edge))
+        width = int(math.ceil(right_edge - left_edge)) + slack
     if width > max_size_factor * w or height > max_size_factor * h:
         raise DegenerateGeometryError(
             f"the rectified images would be {width} x {height} px from {w} x {h} px frames (more "

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from monostereo.errors import InputError
+from monostereo.match.tiepoints import stretch_limits
 
 __all__ = ["Tile", "plan_tiles", "tile_size_for_memory", "crop_pair", "stitch", "TileSearch", "TileMatches",
            "match_tile", "merge_tile_matches", "dense_bytes_per_pixel"]
@@ -199,8 +200,6 @@ class TileSearch:
         """The search of a whole :class:`~monostereo.match.rectify.RectifiedPair` ``rp``: its
         range, the middle of its geometric bounds, the 8-bit stretch of each whole image
         (:func:`monostereo.match.tiepoints.stretch_limits`) and its back-mapping parameters."""
-        from monostereo.match.tiepoints import stretch_limits
-
         lims = tuple(stretch_limits([img], [m & np.isfinite(img)]) for img, m in ((rp.image1, rp.mask1),
                                                                                    (rp.image2, rp.mask2)))
         mid = int(round(0.5 * (rp.disparity_bounds[0] + rp.disparity_bounds[1])))

@@ -179,6 +179,27 @@ def test_disparity_offset_left_out_warns(crop, matcher):
 
 
 @pytest.mark.parametrize("matcher", ["mgm", "sgbm"])
+def test_winners_at_the_range_edge_are_rejected(crop, matcher):
+    """A search range that cuts the true disparities (7-60 px searched in [0, 32)): the pixels
+    whose true disparity lies beyond it win at the range's last disparity (OpenCV's SGBM keeps
+    them: the peer below); the matcher rejects every such winner, marks it in ``range_edge`` and
+    counts it in ``at_range_edge``. Of the rejected winners with a ground truth, 83 % (MGM) and
+    73 % (SGBM) truly lie beyond the range (measured; the rest sit within a px or two of it)."""
+    left, right, gt = crop
+    with pytest.warns(DenseMatchWarning):
+        res = match_rectified_pair(left, right, min_disparity=0, num_disparities=32, matcher=matcher)
+    edge = res.range_edge
+    assert edge.shape == left.shape and not np.any(edge & np.isfinite(res.disparity))
+    assert res.at_range_edge > 0.01
+    known = edge & (gt > 0)  # 0 = no ground truth
+    beyond = gt[known] > 31.0
+    assert beyond.mean() > 0.65
+    if matcher == "sgbm":
+        peer = _sgbm_peer(left, right, 0, 32)
+        assert np.nanmax(peer) > 30.9  # the peer keeps winners at the last disparity
+
+
+@pytest.mark.parametrize("matcher", ["mgm", "sgbm"])
 def test_reversed_base_warns(crop, matcher):
     """Left and right swapped (the base reversed): the true disparities become negative. SGBM:
     almost nothing passes the left-right check (measured 6 %); MGM's smoothness keeps 48 %

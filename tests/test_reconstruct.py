@@ -381,3 +381,37 @@ def test_conventional_frame_job_gives_the_same_surface(recon, tmp_path):
     c = res.records["intersect"].xyz
     assert c.shape == b.shape
     assert np.nanmax(np.abs(s1 + c @ F - b)) < 0.01  # m
+
+
+def test_points_outside_the_height_range_are_flagged():
+    """Points the job's ``options.height_range_m`` excludes (by more than 3 of their own
+    sigma) are flagged ``outside_height_range``; points on the terrain are not. Reference:
+    the points' own heights, projected into both frames with :func:`monostereo.project`
+    (conventional frame: the product frame's origin is S1, so the ground 50 km below is at
+    height -50 km)."""
+    from monostereo import Camera
+    from monostereo.geometry.intersection import FLAG_OUTSIDE_HEIGHT_RANGE
+    from monostereo.io.reconstruct_job import parse_reconstruct_job
+
+    camera = Camera(0.05, pixel_pitch=10e-6, image_size=(256, 256))
+    p1 = Pose([0.0, 0.0, 50e3], np.eye(3))
+    p2 = Pose([10e3, 0.0, 50e3], np.eye(3))
+    g = np.linspace(-3e3, 3e3, 7)
+    ground = np.array([[5e3 + x, y, 0.0] for x in g for y in g])
+    peaks = ground[::5] + [0.0, 0.0, 4000.0]  # 3 km above the range: false matches
+    pts = np.concatenate([ground, peaks])
+    colrow = [camera.pixel_from_photo(project(pts, p, camera)) for p in (p1, p2)]
+    job = parse_reconstruct_job({
+        "camera": {"focal_length_mm": 50.0, "pixel_pitch_um": 10.0, "image_size_px": [256, 256]},
+        "frames": [{"name": "a", "image": "a.png"}, {"name": "b", "image": "b.png"}],
+        "trajectory": {"frame": "conventional", "s1_m": [0, 0, 50e3], "d_m": [5e3, 0, 50e3], "s2_m": [10e3, 0, 50e3]},
+        "options": {"height_range_m": [-51000.0, -49000.0]},
+    })
+    refine = RefineStage(False, 0.0, 0.0, np.stack([p1.position, p2.position]), np.stack([p1.rotation, p2.rotation]),
+                         {}, np.arange(0), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)), {})
+    dense = DenseStage(colrow[0], colrow[1], 1.0, [4e4, 6e4], "test", 0)
+    tie = TieStage(colrow[0], colrow[1], np.zeros(len(pts)), [])
+    inter = _stage_intersect(reconstruct_inputs(job), camera, refine, dense, tie, np.eye(3))
+    flagged = (inter.flags & FLAG_OUTSIDE_HEIGHT_RANGE) != 0
+    assert flagged.tolist() == [False] * len(ground) + [True] * len(peaks)
+    assert inter.flag_counts["outside_height_range"] == len(peaks)

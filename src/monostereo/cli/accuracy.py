@@ -184,8 +184,10 @@ def register(app: typer.Typer) -> None:
 
             bar = tqdm(total=plan.trials, desc="Monte Carlo", unit="trial", file=sys.stderr, leave=False)
 
-            def progress(done, total):
+            def update_bar(done, total):
                 bar.update(done - bar.n)
+
+            progress = update_bar
 
         import contextlib
 

@@ -72,6 +72,7 @@ __all__ = [
     "FLAG_NOT_CONVERGED",
     "FLAG_TOO_FEW_RAYS",
     "FLAG_SINGULAR",
+    "FLAG_OUTSIDE_HEIGHT_RANGE",
     "FLAG_NAMES",
     "MODELS",
     "DEFAULT_MIN_ANGLE_RAD",
@@ -85,6 +86,9 @@ FLAG_NEAR_PARALLEL = 2  #: intersection angle below ``min_angle_rad``
 FLAG_NOT_CONVERGED = 4  #: optimal: Gauss-Newton did not converge
 FLAG_TOO_FEW_RAYS = 8  #: fewer than 2 finite observations
 FLAG_SINGULAR = 16  #: normal equations singular (rays (almost) exactly parallel)
+#: the point's height is outside the terrain's bound (``options.height_range_m``) by more than
+#: its own sigma allows: a false dense match (set by the pipeline, not by :func:`intersect`)
+FLAG_OUTSIDE_HEIGHT_RANGE = 32
 
 #: Flag bit -> name, in bit order.
 FLAG_NAMES = {
@@ -93,6 +97,7 @@ FLAG_NAMES = {
     FLAG_NOT_CONVERGED: "not_converged",
     FLAG_TOO_FEW_RAYS: "too_few_rays",
     FLAG_SINGULAR: "singular",
+    FLAG_OUTSIDE_HEIGHT_RANGE: "outside_height_range",
 }
 
 MODELS = ("paper", "rigorous", "optimal")

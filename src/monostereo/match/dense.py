@@ -531,6 +531,7 @@ def match_rectified_pair(
         res = match_rectified(fa, fb, min_disparity=lo, num_disparities=num, mask_left=ml, mask_right=mr,
                               **(mgm_options or {}))
         d, conf, n_rej, edge = res.disparity, res.confidence, res.n_rejected_lr, res.at_range_edge
+        at_edge = res.range_edge
         valid = np.isfinite(d)
     else:
         if mode not in SGBM_MODES:
@@ -570,8 +571,11 @@ def match_rectified_pair(
         else:
             xr = np.clip(np.rint(cc - d[rr, cc]).astype(np.int64), 0, w - 1)
             conf[rr, cc] = 1.0 - np.abs(disp_r[rr, xr] - d[rr, cc]) / (lr_tol + 1.0)
+        # a winner at the first or last disparity searched: the cost minimum may lie outside
+        # the range (a peak beyond it, or the range too narrow), so the match is rejected
         at_edge = valid & ((np.abs(d - lo) < 1.0) | (np.abs(d - (lo + num - 1)) < 1.0))
         edge = float(at_edge.sum() / max(int(valid.sum()), 1))
+        valid &= ~at_edge
         cont = _continuous(d, refine_block)
         conf = np.where(valid & ~cont, 0.5 * conf, conf).astype(np.float32)
     if subpixel in ("lk", "parabola") and valid.any():
@@ -595,7 +599,7 @@ def match_rectified_pair(
         for msg in diags:
             warnings.warn(msg, DenseMatchWarning, stacklevel=2)
     return RectifiedDisparity(d, conf, int(n_rej), 0 if matcher == "sgbm" else int(res.n_rejected_unique),
-                              edge, frac, diags)
+                              edge, frac, diags, range_edge=at_edge)
 
 
 def dense_match(

@@ -68,6 +68,9 @@ class RectifiedDisparity:
         MGM: the median census cost of the winners as a share of the census bits (0.1-0.2
         when the pair matches; near 0.5, what unrelated pixels cost, when it does not). NaN
         for SGBM.
+    range_edge : (H, W) bool ndarray or None
+        The pixels whose winner sat at the first or last disparity searched: rejected (the
+        cost minimum may lie outside the range), and counted in ``at_range_edge``.
     """
 
     disparity: np.ndarray
@@ -78,6 +81,7 @@ class RectifiedDisparity:
     fraction_valid: float = float("nan")
     diagnostics: tuple = ()
     winner_cost: float = float("nan")
+    range_edge: np.ndarray | None = None
 
 
 @numba.njit(cache=True, inline="always")
@@ -403,12 +407,13 @@ def mgm_aggregate(cost, *, P1: float, P2: float, n_paths: int = 8, threads: int 
 
 
 @numba.njit(cache=True)
-def _select(S, C, max_cost, lo, uniq, tol, min_curv, ok_l, ok_r, ext_r, use_ext, disp, conf):  # pragma: no cover
+def _select(S, C, max_cost, lo, uniq, tol, min_curv, ok_l, ok_r, ext_r, use_ext, disp, conf, at_edge):  # pragma: no cover
     """Winner-take-all, left-right check, sub-pixel and confidence.
 
     The right-to-left winners are ``ext_r`` (disparity indices per right pixel, from the
     mirrored pair) if ``use_ext``, else from the same volume. A winner at the first or last
-    disparity is counted (``n_at_edge``) and rejected: the minimum may lie outside the range.
+    disparity is marked in ``at_edge``, counted (``n_at_edge``) and rejected: the minimum may
+    lie outside the range.
     Returns (n_rejected_lr, n_rejected_unique, n_at_edge)."""
     h, w, nd = S.shape
     best_r = np.full((h, w), -1, np.int64)
@@ -432,6 +437,7 @@ def _select(S, C, max_cost, lo, uniq, tol, min_curv, ok_l, ok_r, ext_r, use_ext,
         for c in range(w):
             disp[r, c] = np.nan
             conf[r, c] = 0.0
+            at_edge[r, c] = False
             if not ok_l[r, c]:
                 continue
             s = S[r, c]
@@ -462,6 +468,7 @@ def _select(S, C, max_cost, lo, uniq, tol, min_curv, ok_l, ok_r, ext_r, use_ext,
                 continue
             if bi == 0 or bi == nd - 1:
                 n_edge += 1
+                at_edge[r, c] = True
                 continue
             br = best_r[r, xr]
             diff = abs(br - bi)
@@ -593,9 +600,10 @@ def match_rectified(
     S = _aggregate_int(C, p1, p2, n_paths, n_threads)  # _SCALE S, int16
     disp = np.empty((h, w), np.float32)
     conf = np.empty((h, w), np.float32)
+    at_edge = np.empty((h, w), np.bool_)
     n_lr, n_un, n_edge = _select(S, C, np.float32(max_cost * bits), int(min_disparity), np.float32(uniqueness),
                                  int(lr_max_diff_px), np.float32(_SCALE * min_curvature * n_paths), ml, mr,
-                                 ext.astype(np.int64), lr_check == "full", disp, conf)
+                                 ext.astype(np.int64), lr_check == "full", disp, conf, at_edge)
     rr, cc = np.nonzero(np.isfinite(disp))
     idx = np.clip(np.rint(disp[rr, cc]).astype(np.int64) - int(min_disparity), 0, num - 1)
     winner_cost = float(np.median(C[rr, cc, idx]) / bits) if len(rr) else 1.0
@@ -608,7 +616,8 @@ def match_rectified(
     edge = n_edge / (n_valid + n_edge) if n_valid + n_edge else 0.0
     frac = n_valid / max(searchable_pixels(ml, mr, int(min_disparity), num), 1)
     return RectifiedDisparity(disp, conf, int(n_lr), int(n_un), edge, frac,
-                              diagnose(edge, frac, int(min_disparity), num, winner_cost=winner_cost), winner_cost)
+                              diagnose(edge, frac, int(min_disparity), num, winner_cost=winner_cost), winner_cost,
+                              at_edge)
 
 
 @numba.njit(cache=True)

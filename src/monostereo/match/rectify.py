@@ -199,8 +199,7 @@ def depth_range_from_heights(camera: Camera, pose1: Pose, pf, heights) -> tuple[
     for h in heights:
         if pf.sphere_radius is not None:
             rc = pf.sphere_radius + float(h)
-            c0 = pf.origin - pf.R_object_from_local[:, 2] * pf.sphere_radius  # planet centre
-            o = s - c0
+            o = s - pf.sphere_centre
             b = d @ o
             disc = b * b - (o @ o - rc * rc)
             if np.any(disc < 0):

@@ -213,7 +213,8 @@ class TileMatches:
     """The matches of one tile's core, in the ORIGINAL frames' pixels (row-major in the core).
 
     ``n_valid`` / ``n_overlap``: valid matches inside the overlap / overlap pixels of the core
-    (before the step); ``n_at_edge``: valid matches at the first or last disparity searched;
+    (before the step); ``n_at_edge``: winners at the first or last disparity searched in the
+    core (rejected by the matcher, :attr:`RectifiedDisparity.range_edge`);
     ``n_rejected_lr``: left-right rejections counted on the tile's whole read window.
     """
 
@@ -273,7 +274,7 @@ def match_tile(search: TileSearch, tile: Tile, left, right, mask_left, mask_righ
     rr, cc = np.nonzero(np.isfinite(d))
     dv = d[rr, cc].astype(float)
     rows, cols = (rr + r0).astype(float), (cc + c0).astype(float)
-    n_at_edge = int(((np.abs(dv - lo) < 1.0) | (np.abs(dv - (lo + num - 1)) < 1.0)).sum())
+    n_at_edge = int(res.range_edge[core].sum())
     out1 = np.empty((len(rr), 2))
     out2 = np.empty((len(rr), 2))
     cols2 = cols - dv
@@ -293,15 +294,16 @@ def match_tile(search: TileSearch, tile: Tile, left, right, mask_left, mask_righ
 def merge_tile_matches(parts: list[TileMatches]) -> dict:
     """The tiles' matches concatenated in tile order, and the pair's statistics:
     ``fraction_valid`` (valid in the overlap / overlap) and ``at_range_edge`` (share of the
-    valid matches at the first or last disparity searched)."""
+    winners at the first or last disparity searched, which the matcher rejected)."""
     parts = sorted(parts, key=lambda p: p.index)
     n_overlap = sum(p.n_overlap for p in parts)
     n_matched = sum(p.n_matched for p in parts)
+    n_at_edge = sum(p.n_at_edge for p in parts)
     return {
         "colrow1": np.concatenate([p.colrow1 for p in parts]) if parts else np.empty((0, 2)),
         "colrow2": np.concatenate([p.colrow2 for p in parts]) if parts else np.empty((0, 2)),
         "confidence": np.concatenate([p.confidence for p in parts]).astype(np.float32) if parts else np.empty(0, np.float32),
         "fraction_valid": float(sum(p.n_valid for p in parts) / n_overlap) if n_overlap else 0.0,
-        "at_range_edge": float(sum(p.n_at_edge for p in parts) / max(n_matched, 1)),
+        "at_range_edge": float(n_at_edge / max(n_matched + n_at_edge, 1)),
         "n_rejected_lr": int(sum(p.n_rejected_lr for p in parts)),
     }

@@ -626,8 +626,8 @@ def _stage_intersect(inputs: ReconstructInputs, camera, refine: RefineStage, den
     values as all at once: point by point; the eo bias from its fixed subset, afterwards)."""
     from monostereo.budget.points import dense_shared_bias
     from monostereo.budget.shared import bias_subset
-    from monostereo.geometry.intersection import intersect
-    from monostereo.products.dem import covariance_upper
+    from monostereo.geometry.intersection import FLAG_OUTSIDE_HEIGHT_RANGE, intersect
+    from monostereo.products.dem import axis_sigmas, covariance_upper
 
     poses = poses_from_arrays(refine.positions, refine.rotations)
     pitch = camera.pitch_m
@@ -637,7 +637,8 @@ def _stage_intersect(inputs: ReconstructInputs, camera, refine: RefineStage, den
     sigma = o.dense_sigma_px * pitch
     min_angle = math.radians(o.min_angle_deg)
     names, C = pose_unknowns(refine.pose_covariance, refine.summary.get("mode"), a_sig)
-    up = product_frame_of(inputs, F).R_object_from_local[:, 2]
+    pf = product_frame_of(inputs, F)
+    up = pf.R_object_from_local[:, 2]
     conf = getattr(dense, "confidence", None)
     n = len(dense.colrow1)
     xyz, miss, angle = np.empty((n, 3)), np.empty(n), np.empty(n)
@@ -650,6 +651,10 @@ def _stage_intersect(inputs: ReconstructInputs, camera, refine: RefineStage, den
         c, sn, shared = dense_point_precision(xy, poses, camera, res, model=o.model, sigma=sigma, F=F, names=names,
                                               C=C, a_sig=a_sig, up=up, confidence=None if conf is None else conf[s])
         xyz[s], miss[s], angle[s], flags[s] = res.xyz, res.miss_distance, res.angle, res.flags
+        if o.height_range_m is not None:
+            out = pf.outside_heights(res.xyz, o.height_range_m, axis_sigmas(c, pf.R_object_from_local)[1])
+            flags[s] |= np.where(out, FLAG_OUTSIDE_HEIGHT_RANGE, 0).astype(np.int32)
+            counts["outside_height_range"] = counts.get("outside_height_range", 0) + int(out.sum())
         cov[s], sens[s] = covariance_upper(c), sn
         if shared is not None:
             if shared_up is None:

@@ -59,6 +59,37 @@ class ProductFrame:
         """(N, 3) product-frame points (m) -> object points (m)."""
         return rows_dot(np.asarray(xyz, float), self.R_object_from_local.T, after=self.origin)
 
+    @property
+    def sphere_centre(self) -> np.ndarray | None:
+        """The centre (m, object frame) of the reference sphere; None without one."""
+        if self.sphere_radius is None:
+            return None
+        return self.origin - self.R_object_from_local[:, 2] * self.sphere_radius
+
+    def heights(self, xyz) -> np.ndarray:
+        """(N,) heights (m) of object points above the reference surface the job's
+        ``options.height_range_m`` bounds: the sphere of ``sphere_radius`` for a planet-centred
+        frame, else the plane z = 0 of the product frame (its local z).
+
+        >>> pf = conventional_product_frame(np.eye(3), [10.0, 0.0, 0.0], crs=None)
+        >>> pf.heights([[11.0, 2.0, 3.0]]).tolist()
+        [3.0]
+        """
+        xyz = np.asarray(xyz, float)
+        if self.sphere_radius is None:
+            return self.local_from_object(xyz)[:, 2]
+        return np.linalg.norm(xyz - self.sphere_centre, axis=1) - self.sphere_radius
+
+    def outside_heights(self, xyz, height_range, sigma_up, *, k: float = 3.0) -> np.ndarray:
+        """(N,) bool: points whose :meth:`heights` lie outside ``height_range`` (lo, hi) m by
+        more than ``k`` times their own height sigma ``sigma_up`` (N,) m: no terrain is there,
+        so the match that made the point was false (NaN heights are not outside)."""
+        lo, hi = (float(v) for v in height_range)
+        h = self.heights(xyz)
+        margin = float(k) * np.asarray(sigma_up, float)
+        with np.errstate(invalid="ignore"):
+            return (h < lo - margin) | (h > hi + margin)
+
 
 def local_tangent_product_frame(body, lat: float, lon: float, h: float = 0.0) -> ProductFrame:
     """The product frame of a planet-centred job: ``LocalTangentFrame(body, lat, lon, h, "sphere")``.

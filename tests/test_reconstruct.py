@@ -383,22 +383,19 @@ def test_conventional_frame_job_gives_the_same_surface(recon, tmp_path):
     assert np.nanmax(np.abs(s1 + c @ F - b)) < 0.01  # m
 
 
-def test_points_outside_the_height_range_are_flagged():
-    """Points the job's ``options.height_range_m`` excludes (by more than 3 of their own
-    sigma) are flagged ``outside_height_range``; points on the terrain are not. Reference:
-    the points' own heights, projected into both frames with :func:`monostereo.project`
-    (conventional frame: the product frame's origin is S1, so the ground 50 km below is at
-    height -50 km)."""
+def _intersect_ground_and_peaks(n_peaks: int):
+    """The intersect stage on 41 x 41 points of the ground 50 km below two frames 10 km apart
+    and ``n_peaks`` of them raised 4 km (3 km above the job's height range), matched exactly
+    (projected with :func:`monostereo.project`). Returns (stage, number of ground points)."""
     from monostereo import Camera
-    from monostereo.geometry.intersection import FLAG_OUTSIDE_HEIGHT_RANGE
     from monostereo.io.reconstruct_job import parse_reconstruct_job
 
     camera = Camera(0.05, pixel_pitch=10e-6, image_size=(256, 256))
     p1 = Pose([0.0, 0.0, 50e3], np.eye(3))
     p2 = Pose([10e3, 0.0, 50e3], np.eye(3))
-    g = np.linspace(-3e3, 3e3, 7)
+    g = np.linspace(-3e3, 3e3, 41)
     ground = np.array([[5e3 + x, y, 0.0] for x in g for y in g])
-    peaks = ground[::5] + [0.0, 0.0, 4000.0]  # 3 km above the range: false matches
+    peaks = ground[:: len(ground) // n_peaks][:n_peaks] + [0.0, 0.0, 4000.0]
     pts = np.concatenate([ground, peaks])
     colrow = [camera.pixel_from_photo(project(pts, p, camera)) for p in (p1, p2)]
     job = parse_reconstruct_job({
@@ -411,7 +408,27 @@ def test_points_outside_the_height_range_are_flagged():
                          {}, np.arange(0), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)), {})
     dense = DenseStage(colrow[0], colrow[1], 1.0, [4e4, 6e4], "test", 0)
     tie = TieStage(colrow[0], colrow[1], np.zeros(len(pts)), [])
-    inter = _stage_intersect(reconstruct_inputs(job), camera, refine, dense, tie, np.eye(3))
+    return _stage_intersect(reconstruct_inputs(job), camera, refine, dense, tie, np.eye(3)), len(ground)
+
+
+def test_points_outside_the_height_range_are_flagged():
+    """A few points (0.6 %) the job's ``options.height_range_m`` excludes by more than 3 of
+    their own sigma are flagged ``outside_height_range`` (false matches); the ground is not.
+    Reference: the points' own heights (conventional frame: the product frame's origin is S1,
+    so the ground 50 km below is at height -50 km)."""
+    from monostereo.geometry.intersection import FLAG_OUTSIDE_HEIGHT_RANGE
+
+    inter, n_ground = _intersect_ground_and_peaks(10)
     flagged = (inter.flags & FLAG_OUTSIDE_HEIGHT_RANGE) != 0
-    assert flagged.tolist() == [False] * len(ground) + [True] * len(peaks)
-    assert inter.flag_counts["outside_height_range"] == len(peaks)
+    assert flagged.tolist() == [False] * n_ground + [True] * 10
+    assert inter.flag_counts["outside_height_range"] == 10 and inter.notes == []
+
+
+def test_a_height_range_the_terrain_does_not_keep_is_reported_not_applied():
+    """Many points outside the bound (50 of 1731, 2.9 %: more than ``MAX_OUTSIDE_SHARE``) mean the bound is
+    wrong: nothing is flagged, and the note names the share, the heights and the wider range."""
+    inter, _ = _intersect_ground_and_peaks(50)
+    assert inter.flag_counts["outside_height_range"] == 0 and not np.any(inter.flags)
+    (note,) = inter.notes
+    assert "2.9 % of the points lie outside options.height_range_m = [-51000, -49000] m" in note
+    assert "heights -46000 to -46000 m" in note and "widen options.height_range_m to [-51000, -45833] m" in note

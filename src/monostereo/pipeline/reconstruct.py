@@ -228,6 +228,7 @@ class IntersectStage:
     # sigma of the points' mean height from it (budget.shared); None: the tilt alone (alpha_sensitivity)
     shared_variance_up: np.ndarray | None = None
     shared_bias_sigma: float = float("nan")
+    notes: list = field(default_factory=list)  # warnings (a height range the terrain does not keep)
 
 
 @dataclass
@@ -626,7 +627,7 @@ def _stage_intersect(inputs: ReconstructInputs, camera, refine: RefineStage, den
     values as all at once: point by point; the eo bias from its fixed subset, afterwards)."""
     from monostereo.budget.points import dense_shared_bias
     from monostereo.budget.shared import bias_subset
-    from monostereo.geometry.intersection import FLAG_OUTSIDE_HEIGHT_RANGE, intersect
+    from monostereo.geometry.intersection import intersect
     from monostereo.products.dem import axis_sigmas, covariance_upper
 
     poses = poses_from_arrays(refine.positions, refine.rotations)
@@ -644,6 +645,7 @@ def _stage_intersect(inputs: ReconstructInputs, camera, refine: RefineStage, den
     xyz, miss, angle = np.empty((n, 3)), np.empty(n), np.empty(n)
     cov, sens, flags = np.empty((n, 6), np.float32), np.empty((n, 3), np.float32), np.empty(n, np.int32)
     shared_up, counts = None, {}
+    outside = None if o.height_range_m is None else np.zeros(n, bool)
     for s in _chunks(n, chunk):
         xy = _photo(camera, dense.colrow1[s], dense.colrow2[s])
         kw = {} if o.model == "rigorous" else {"sigma": sigma}
@@ -651,10 +653,8 @@ def _stage_intersect(inputs: ReconstructInputs, camera, refine: RefineStage, den
         c, sn, shared = dense_point_precision(xy, poses, camera, res, model=o.model, sigma=sigma, F=F, names=names,
                                               C=C, a_sig=a_sig, up=up, confidence=None if conf is None else conf[s])
         xyz[s], miss[s], angle[s], flags[s] = res.xyz, res.miss_distance, res.angle, res.flags
-        if o.height_range_m is not None:
-            out = pf.outside_heights(res.xyz, o.height_range_m, axis_sigmas(c, pf.R_object_from_local)[1])
-            flags[s] |= np.where(out, FLAG_OUTSIDE_HEIGHT_RANGE, 0).astype(np.int32)
-            counts["outside_height_range"] = counts.get("outside_height_range", 0) + int(out.sum())
+        if outside is not None:
+            outside[s] = pf.outside_heights(res.xyz, o.height_range_m, axis_sigmas(c, pf.R_object_from_local)[1])
         cov[s], sens[s] = covariance_upper(c), sn
         if shared is not None:
             if shared_up is None:
@@ -663,6 +663,7 @@ def _stage_intersect(inputs: ReconstructInputs, camera, refine: RefineStage, den
         for k, v in res.flag_counts().items():
             counts[k] = counts.get(k, 0) + v
         del xy, res, c, sn, shared
+    notes = _flag_outside_height_range(pf, xyz, outside, o.height_range_m, flags, counts)
     med = median_angle_deg(angle)
     if not (med >= o.min_angle_deg):
         raise DegenerateGeometryError(
@@ -683,7 +684,27 @@ def _stage_intersect(inputs: ReconstructInputs, camera, refine: RefineStage, den
     tie_xyz = intersect(txy, poses, camera, model=o.model).xyz
     # float32 for the covariance (upper triangle) and the sensitivity: 7 digits are plenty for sigmas
     return IntersectStage(xyz, cov, miss, angle, flags, xyz_paper, paper_index, tie_xyz, counts, med, sens, a_sig,
-                          shared_up, bias)
+                          shared_up, bias, notes)
+
+
+def _flag_outside_height_range(pf, xyz, outside, height_range, flags, counts) -> list[str]:
+    """In place: ``FLAG_OUTSIDE_HEIGHT_RANGE`` on the points ``outside`` the job's bound when
+    they are few (false matches); when they are many the bound is wrong: they are kept and the
+    returned note says so (``planet.product_frame.height_range_note``)."""
+    from monostereo.geometry.intersection import FLAG_OUTSIDE_HEIGHT_RANGE
+    from monostereo.planet.product_frame import height_range_note
+
+    if outside is None:
+        return []
+    n_out = int(outside.sum())
+    h = pf.heights(xyz[outside]) if n_out else np.zeros(1)
+    note = height_range_note(n_out, len(outside), height_range, (float(h.min()), float(h.max())))
+    if note is not None:
+        counts["outside_height_range"] = 0
+        return [note]
+    flags[outside] |= np.int32(FLAG_OUTSIDE_HEIGHT_RANGE)
+    counts["outside_height_range"] = n_out
+    return []
 
 
 def _write_lonlat_dem(inputs: ReconstructInputs, chunks, count: int, spacing: float, out: Path) -> dict:
@@ -1210,7 +1231,7 @@ def _summary(job, r: dict, timings: dict, out: Path) -> dict:
         "predicted_sigma_z_rms_m": prod.predicted_sigma_z_rms_m,
         "tilt_choice": tilt.reason,
         "tilt_model_sigma_rad": dict(tilt.model_sigmas),
-        "warnings": list(tilt.warnings),
+        "warnings": list(tilt.warnings) + list(getattr(inter, "notes", []) or []),
         "products": prod.paths,
         "report": rep.report,
         "budget": rep.budget,

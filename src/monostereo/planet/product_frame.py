@@ -18,7 +18,33 @@ from monostereo.geometry.rows import rows_dot
 from monostereo.planet.crs import local_tangent_crs
 from monostereo.planet.frames import LocalTangentFrame
 
-__all__ = ["ProductFrame", "local_tangent_product_frame", "conventional_product_frame"]
+__all__ = ["ProductFrame", "local_tangent_product_frame", "conventional_product_frame", "height_range_note",
+           "HEIGHT_RANGE_K", "MAX_OUTSIDE_SHARE"]
+
+
+#: A point is outside ``options.height_range_m`` when beyond it by more than this many of its sigmas.
+HEIGHT_RANGE_K = 3.0
+#: Above this share of the points outside the bound, the bound is wrong, not the points: they
+#: are kept, and the run says so (:func:`height_range_note`).
+MAX_OUTSIDE_SHARE = 0.01
+
+
+def height_range_note(n_outside: int, n_points: int, height_range, heights_seen) -> str | None:
+    """The warning for a bound the terrain does not keep (``n_outside`` of ``n_points`` beyond
+    ``height_range`` (lo, hi) m; ``heights_seen`` (min, max) m of them), None when it holds.
+
+    >>> height_range_note(30, 100, (-6000.0, 6000.0), (6100.0, 7958.0))
+    '30.0 % of the points lie outside options.height_range_m = [-6000, 6000] m (heights 6100 to 7958 m): the terrain reaches beyond the bound, so they were kept; widen options.height_range_m to [-6000, 8958] m'
+    """
+    if n_points <= 0 or n_outside <= MAX_OUTSIDE_SHARE * n_points:
+        return None
+    lo, hi = (float(v) for v in height_range)
+    a, b = (float(v) for v in heights_seen)
+    pad = 0.5 * (hi - lo) / 6.0  # a twelfth of the range's width each side
+    new = (min(lo, a - pad), max(hi, b + pad))
+    return (f"{100.0 * n_outside / n_points:.1f} % of the points lie outside options.height_range_m = [{lo:.0f}, {hi:.0f}] m "
+            f"(heights {a:.0f} to {b:.0f} m): the terrain reaches beyond the bound, so they were kept; widen "
+            f"options.height_range_m to [{new[0]:.0f}, {new[1]:.0f}] m")
 
 
 @dataclass(frozen=True, eq=False)
@@ -80,7 +106,7 @@ class ProductFrame:
             return self.local_from_object(xyz)[:, 2]
         return np.linalg.norm(xyz - self.sphere_centre, axis=1) - self.sphere_radius
 
-    def outside_heights(self, xyz, height_range, sigma_up, *, k: float = 3.0) -> np.ndarray:
+    def outside_heights(self, xyz, height_range, sigma_up, *, k: float = HEIGHT_RANGE_K) -> np.ndarray:
         """(N,) bool: points whose :meth:`heights` lie outside ``height_range`` (lo, hi) m by
         more than ``k`` times their own height sigma ``sigma_up`` (N,) m: no terrain is there,
         so the match that made the point was false (NaN heights are not outside)."""

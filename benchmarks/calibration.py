@@ -15,10 +15,11 @@ hypot(random, systematic). The targets of issue 12 per scene: |bias| < 0.25 NMAD
 predicted systematic sigmas; RMSE / predicted in [0.8, 1.25]; |refined tilt error| <= |best
 reading's error| + its sigma. The PEER of the ratio is the achieved RMSE of the same run.
 
-The three ``holdout-`` scenes (``HOLDOUT``) were added after the two fitted parameters of the
-precision model (``options.dense_sigma_px`` = 0.09 px, ``products.dem.SLOPE_MATCH_GAIN`` = 1.0,
-fitted on eight of the first twelve scenes) and were never used to fit anything: they validate
-that fit. ``--stages`` adds, per scene, the decomposition of the height error against the truth
+The four ``holdout-`` scenes (``HOLDOUT``) were added after the fitted parameters of the
+precision model (``options.dense_sigma_px`` = 0.09 px, fitted on eight of the first twelve
+scenes; the curvature term ``match.dense.CURVATURE_GAIN`` / ``CURVATURE_NOISE`` and
+``products.dem.SLOPE_MATCH_GAIN`` = 0.3, fitted on the fifteen others) and were never used to
+fit anything: they validate that fit. ``--stages`` adds, per scene, the decomposition of the height error against the truth
 (``benchmarks/calibration_stages.py``: the pose part, the matcher's part and its bias in px,
 the gridding part).
 
@@ -77,20 +78,38 @@ SCENES: dict[str, dict] = {
                                                        frames={"count": 2, "base_to_height": 0.25},
                                                        inertial_unit={"noise_sigma_m": 0.05}, render={"bit_depth": 16},
                                                        terrain={"dem": "topobathy", "relief_scale": 1.5}),
-    # held out: added after dense_sigma_px (0.09 px) and products.dem.SLOPE_MATCH_GAIN (1.0) were fitted
-    # on eight of the twelve scenes above; nothing was fitted on these (HOLDOUT)
-    "holdout-mars-nadir-60km-bh0.3-topobathy": dict(planet={"name": "mars"}, orbit={"altitude_km": 60.0, "heading_deg": 200.0},
+    # held out of the first fit (dense_sigma_px 0.09 px and products.dem.SLOPE_MATCH_GAIN, on eight of
+    # the twelve scenes above), fitted on in the second (the curvature term, match.dense.CURVATURE_GAIN)
+    "mars-nadir-60km-bh0.3-topobathy": dict(planet={"name": "mars"}, orbit={"altitude_km": 60.0, "heading_deg": 200.0},
                                                    attitude={"law": "nadir"}, frames={"count": 2, "base_to_height": 0.3},
                                                    inertial_unit={"noise_sigma_m": 0.05},
                                                    terrain={"dem": "topobathy", "relief_scale": 2.0}),
-    "holdout-moon-velocity-150km-bh0.45-16bit-distortion": dict(orbit={"altitude_km": 150.0},
+    "moon-velocity-150km-bh0.45-16bit-distortion": dict(orbit={"altitude_km": 150.0},
                                                                frames={"count": 2, "base_to_height": 0.45},
                                                                inertial_unit={"noise_sigma_m": 0.2}, render={"bit_depth": 16},
                                                                camera={"distortion": {"k1": -0.02}},
                                                                terrain={"relief_scale": 3.0}),
-    "holdout-earth-inertial-300km-bh0.15-50cm": dict(planet={"name": "earth"}, orbit={"altitude_km": 300.0, "heading_deg": 300.0},
+    "earth-inertial-300km-bh0.15-50cm": dict(planet={"name": "earth"}, orbit={"altitude_km": 300.0, "heading_deg": 300.0},
                                                      attitude={"law": "inertial"}, frames={"count": 2, "base_to_height": 0.15},
                                                      inertial_unit={"noise_sigma_m": 0.5}, terrain={"relief_scale": 4.0}),
+    # held out: added after the second fit (the curvature term and the slope gain 0.3, on the fifteen
+    # scenes above), and run once with the fitted values; nothing was fitted on these (HOLDOUT)
+    "holdout-mars-velocity-250km-bh0.4-16bit-distortion": dict(planet={"name": "mars"}, orbit={"altitude_km": 250.0},
+                                                              frames={"count": 2, "base_to_height": 0.4},
+                                                              inertial_unit={"noise_sigma_m": 0.3}, render={"bit_depth": 16},
+                                                              camera={"distortion": {"k1": 0.02}},
+                                                              terrain={"relief_scale": 2.0}),
+    "holdout-moon-nadir-40km-bh0.2-topobathy": dict(orbit={"altitude_km": 40.0, "heading_deg": 150.0}, attitude={"law": "nadir"},
+                                                   frames={"count": 2, "base_to_height": 0.2},
+                                                   inertial_unit={"noise_sigma_m": 0.03},
+                                                   terrain={"dem": "topobathy", "relief_scale": 1.0}),
+    "holdout-earth-velocity-150km-bh0.5-20cm": dict(planet={"name": "earth"}, orbit={"altitude_km": 150.0, "heading_deg": 240.0},
+                                                   frames={"count": 2, "base_to_height": 0.5},
+                                                   inertial_unit={"noise_sigma_m": 0.2}, terrain={"relief_scale": 2.0}),
+    "holdout-mars-inertial-80km-bh0.3-topobathy": dict(planet={"name": "mars"}, orbit={"altitude_km": 80.0, "heading_deg": 330.0},
+                                                      attitude={"law": "inertial"}, frames={"count": 2, "base_to_height": 0.3},
+                                                      inertial_unit={"noise_sigma_m": 0.1},
+                                                      terrain={"dem": "topobathy", "relief_scale": 1.0}),
 }
 
 #: Scenes on which no parameter of the precision model was fitted (validation, issue 12).

@@ -37,7 +37,11 @@ def _stats(e) -> dict:
             "nmad": float(1.4826 * np.median(np.abs(e - med))), "rmse": float(np.sqrt(np.mean(e**2)))}
 
 
-def decompose(folder: Path, n_points: int = 60000) -> dict:
+def match_errors(folder: Path, n_points: int = 60000) -> dict:
+    """Per dense match (a fixed random subset of ``n_points``): its pixels ``c1``, ``c2``, the
+    true ``c2t``, the matcher's error ``along`` the parallax (px), ``good`` (seen by both, not
+    flagged), the height errors ``e_tot`` / ``e_pose`` / ``e_match`` (m), the radius ``r`` from
+    the image centre (half widths), the true ``slope``, ``height_per_px`` (m) and ``idx``."""
     from monostereo.geometry.intersection import intersect
     from monostereo.geometry.pose import poses_from_arrays
     from monostereo.io.reconstruct_inputs import product_frame_of
@@ -118,6 +122,14 @@ def decompose(folder: Path, n_points: int = 60000) -> dict:
     zx = (terrain.height_at(xx[inside] + gs, yy[inside]) - terrain.height_at(xx[inside] - gs, yy[inside])) / (2 * gs)
     zy = (terrain.height_at(xx[inside], yy[inside] + gs) - terrain.height_at(xx[inside], yy[inside] - gs)) / (2 * gs)
     slope[inside] = np.hypot(zx, zy)
+    return dict(idx=idx, c1=c1, c2=c2, c2t=c2t, along=along, across=across, good=good, e_tot=e_tot, e_pose=e_pose,
+                e_match=e_match, r=r, slope=slope, par=par, loc_pf=loc_pf, loc_t=loc_t)
+
+
+def decompose(folder: Path, n_points: int = 60000) -> dict:
+    a = match_errors(folder, n_points)
+    good, along, across, r, slope, par = a["good"], a["along"], a["across"], a["r"], a["slope"], a["par"]
+    e_tot, e_pose, e_match, loc_pf, loc_t = a["e_tot"], a["e_pose"], a["e_match"], a["loc_pf"], a["loc_t"]
     res = {
         "scene": folder.name,
         "n": int(good.sum()),

@@ -90,3 +90,30 @@ def test_eo_random_part_does_not_grow_with_the_attitude_prior(tmp_path):
     assert b["predicted_systematic_sigma_z_m"] > 20 * a["predicted_systematic_sigma_z_m"]
     assert b["predicted_systematic_sigma_z_m"] > 0.5 * b["predicted_sigma_z_m"]  # it would have mattered
     assert b["predicted_sigma_z_m"] == pytest.approx(a["predicted_sigma_z_m"], rel=0.05)
+
+
+@pytest.mark.parametrize("model", ["rigorous", "optimal"])
+def test_match_confidence_scales_the_image_part_with_more_pose_unknowns(model):
+    """Mode "eo" (more pose unknowns than the tilt): a match of confidence c gets an image part
+    1 / c^2 times the full-confidence one, and the pose part is untouched. Reference: the
+    image part alone, ``rigorous_covariance`` without a rotation (the propagation of the image
+    sigma through the intersection, first order), and the pose part as the difference of the
+    full-confidence total and it."""
+    from monostereo.budget.points import dense_point_precision
+    from monostereo.geometry.point_covariance import rigorous_covariance
+
+    cam, poses, xy, _ = _pair()
+    sigma = 5e-6
+    res = intersect(xy, poses, cam, model=model, **({} if model == "rigorous" else {"sigma": sigma}))
+    names = ["frame2.dtheta_y", "frame2.dx"]
+    C = np.diag([(2e-5) ** 2, 0.5**2])
+    kw = dict(model=model, sigma=sigma, F=np.eye(3), names=names, C=C, a_sig=2e-5, up=np.array([0.0, 0.0, 1.0]))
+    full, _, shared = dense_point_precision(xy, poses, cam, res, **kw)
+    assert shared is not None
+    conf = np.linspace(0.3, 1.0, len(res.xyz)).astype(np.float32)
+    low, _, _ = dense_point_precision(xy, poses, cam, res, confidence=conf, **kw)
+    image = rigorous_covariance(xy, poses, cam, res.xyz, sigma)[0]
+    pose = full - image
+    want = pose + image / conf[:, None, None] ** 2
+    np.testing.assert_allclose(low[:, 2, 2], want[:, 2, 2], rtol=2e-3)  # float32 (m^2)
+    assert np.all(low[:, 2, 2] >= full[:, 2, 2] * (1 - 1e-5))

@@ -103,18 +103,25 @@ def test_refined_alpha_within_three_sigma_with_a_1m_error_of_d(recon_bad_d):
     assert sigma < 0.5 * result.summary["tilt_sigma_rad"]["circle"]  # the images add information
     assert abs(refined_error) < abs(prior_error)
     ev = result.summary["evaluation"]
-    assert ev["dem"]["rmse"] < 1.5 * ev["predicted_sigma_z_m"], (ev["dem"]["rmse"], ev["predicted_sigma_z_m"])
+    pred = _predicted_rms(result.summary)
+    assert ev["dem"]["rmse"] < 1.5 * pred, (ev["dem"]["rmse"], pred)
+
+
+def _predicted_rms(summary) -> float:
+    """The peer of a DEM's RMSE (benchmarks/calibration.py): hypot(RMS over the cells of the
+    random sigma, the systematic sigma), m."""
+    return math.hypot(summary["predicted_sigma_z_rms_m"], summary["predicted_systematic_sigma_z_m"])
 
 
 @pytest.mark.slow
 def test_dem_accuracy_within_the_predicted_precision(recon):
-    """Height RMSE against the truth DEM within 1.5 x the predicted median sigma_z, and
-    more than 90 % of the cells both frames see filled."""
+    """Height RMSE against the truth DEM within 1.5 x its predicted peer (:func:`_predicted_rms`),
+    and more than 90 % of the cells both frames see filled."""
     _, _, result = recon
     ev = result.summary["evaluation"]
     rmse, pred = ev["dem"]["rmse"], ev["predicted_sigma_z_m"]
     assert math.isfinite(pred) and pred > 0
-    assert rmse < 1.5 * pred, (rmse, pred)
+    assert rmse < 1.5 * _predicted_rms(result.summary), (rmse, _predicted_rms(result.summary))
     assert ev["dem_fill_fraction"] > 0.90
     assert abs(ev["dem"]["mean"]) < 0.3 * pred  # no height bias left by the tilt
     assert result.summary["flags"]["behind"] == 0

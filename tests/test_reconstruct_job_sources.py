@@ -276,5 +276,7 @@ def test_nadir_attitude_with_a_mount_reconstructs_within_the_predicted_precision
     assert res.summary["refinement"]["mode"] == "eo" and res.summary["refinement"]["attitude_law"] == "nadir"
     assert set(res.summary["tilt_rad"]) == {"parabola", "circle", "kepler"}
     ev = res.summary["evaluation"]
-    assert ev["dem"]["rmse"] < 1.5 * ev["predicted_sigma_z_m"], (ev["dem"]["rmse"], ev["predicted_sigma_z_m"])
+    s = res.summary  # the RMSE's peer: the RMS over the cells of the sigma (benchmarks/calibration.py)
+    pred = math.hypot(s["predicted_sigma_z_rms_m"], s["predicted_systematic_sigma_z_m"])
+    assert ev["dem"]["rmse"] < 1.5 * pred, (ev["dem"]["rmse"], pred)
     assert ev["dem_fill_fraction"] > 0.85

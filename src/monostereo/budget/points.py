@@ -198,16 +198,22 @@ def dense_shared_bias(xy, poses, camera: Camera, xyz, *, names, F, C, up) -> flo
     return shared_height_part(xy, poses, camera, xyz, gt, gw, C, up, bias_points=max(len(xyz), 1)).bias_sigma
 
 
+#: The lowest match confidence counted: its image sigma is at most 4 times the flat-ground one.
+CONFIDENCE_FLOOR = 0.25
+
+
 def dense_point_precision(xy, poses, camera: Camera, res, *, model: str, sigma: float, F, names, C,
                           a_sig: float, up, confidence=None):
     """Per-point covariance, tilt sensitivity and shared (pose) part of the dense points.
 
     :func:`point_covariance`, then: with more pose unknowns than the tilt (mode "eo") the pose
     part of every height (:func:`monostereo.budget.shared.shared_height_part`, along ``up``, the
-    product frame's z in object coordinates); with the tilt alone and a match ``confidence``
-    (0-1], the image part (total minus the tilt's) grows as 1 / confidence^2 (confidence 1: the
-    image sigma ``sigma``, m). Returns ``(covariance (N, 3, 3) float32 m^2, sensitivity (N, 3)
-    m/rad, SharedPart or None)``.
+    product frame's z in object coordinates); with a match ``confidence`` (0-1], in either
+    mode, the image part grows as 1 / confidence^2 (confidence 1: the image sigma ``sigma``, m;
+    floored at ``CONFIDENCE_FLOOR``): with the tilt alone the total minus the tilt's part, with
+    more unknowns the image part on its own (``rigorous_covariance`` without a rotation, or the
+    intersection's own covariance for the other models). Returns ``(covariance (N, 3, 3)
+    float32 m^2, sensitivity (N, 3) m/rad, SharedPart or None)``.
 
     Convention: ``F`` rows = the conventional X, Y, Z axes in object coordinates (the tilt frame).
     """
@@ -218,7 +224,13 @@ def dense_point_precision(xy, poses, camera: Camera, res, *, model: str, sigma: 
     if list(names) != [TILT_UNKNOWN]:  # every pose unknown's part is shared by all points (issue 12)
         gt, gw = pose_generators(names, F, len(poses))
         shared = shared_height_part(xy, poses, camera, res.xyz, gt, gw, C, up)
-    elif confidence is not None and len(confidence) == len(covariance):
-        k = (1.0 / np.clip(confidence, 0.25, 1.0) ** 2 - 1.0).astype(np.float32)
-        covariance = covariance + k[:, None, None] * (covariance - (a_sig**2 * sens[:, :, None] * sens[:, None, :]))
+    if confidence is not None and len(confidence) == len(covariance):
+        k = (1.0 / np.clip(confidence, CONFIDENCE_FLOOR, 1.0) ** 2 - 1.0).astype(np.float32)
+        if shared is None:
+            image = covariance - (a_sig**2 * sens[:, :, None] * sens[:, None, :])
+        elif model == "rigorous":
+            image = rigorous_covariance(xy, poses, camera, res.xyz, sigma, dtype=np.float32)[0]
+        else:
+            image = res.covariance
+        covariance = covariance + k[:, None, None] * image
     return covariance, sens, shared

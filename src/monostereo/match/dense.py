@@ -388,6 +388,59 @@ def _continuous(d, block, max_step_px=2.0):
     return fin & ((dmax - dmin) <= max_step_px)
 
 
+#: The Gaussian (sigma, px) that smooths a disparity map before its Laplacian (:func:`curvature_factor`).
+CURVATURE_SMOOTH_PX = 1.5
+#: A match's extra error (px) per px of disparity curvature over its window, ``|lap d| b^2``,
+#: and the curvature (px / px^2) a match's own noise gives the smoothed map (not counted):
+#: fitted with ``products.dem.SLOPE_MATCH_GAIN`` on the fifteen fitted scenes of
+#: benchmarks/calibration.py, validated on its four held-out ones (docs/calibration.md, "A curvature term").
+CURVATURE_GAIN = 0.10
+CURVATURE_NOISE = 0.02
+#: The flat-ground sigma (px) a confidence is relative to (``options.dense_sigma_px``'s default).
+SIGMA_REF_PX = 0.09
+
+
+def disparity_curvature(d, valid) -> np.ndarray:
+    """(H, W) float32 ``|lap d|`` (px / px^2): the 5-point Laplacian of the valid disparities
+    ``d`` (px) smoothed by a Gaussian of ``CURVATURE_SMOOTH_PX`` (normalised by the valid
+    pixels' weight, so holes do not pull it to 0)."""
+    num = cv2.GaussianBlur(np.where(valid, d, 0.0).astype(np.float32), (0, 0), CURVATURE_SMOOTH_PX)
+    den = cv2.GaussianBlur(valid.astype(np.float32), (0, 0), CURVATURE_SMOOTH_PX)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        smooth = np.where(den > 1e-3, num / den, 0.0).astype(np.float32)
+    return np.abs(cv2.Laplacian(smooth, cv2.CV_32F, ksize=1))
+
+
+def curvature_factor(d, valid, *, window_px: int) -> np.ndarray:
+    """(H, W) >= 1: by how much the local curvature of the disparity map raises a match's sigma.
+
+    ``sqrt(1 + (CURVATURE_GAIN max(|lap d| - CURVATURE_NOISE, 0) b^2 / SIGMA_REF_PX)^2)`` with
+    ``|lap d|`` of :func:`disparity_curvature` and b = ``window_px``:
+    a window on a curved disparity surface matches its mean, not its centre, and a rough map
+    is a noisy one. Measured against the ray-cast truth of the nineteen calibration scenes
+    (``benchmarks/calibration_curvature.py``, SGBM + Lucas-Kanade): the matches' error NMAD
+    0.099 px below |lap d| = 0.01, then 0.135, 0.187, 0.257, 0.366, 0.521 and 0.716 px in the
+    bins 0.01-0.02-0.03-0.05-0.08-0.12-inf. 1 where there is no valid disparity.
+
+    >>> y, x = np.mgrid[0:32, 0:32].astype(np.float32)
+    >>> f = curvature_factor(0.01 * (x - 16) ** 2, np.ones((32, 32), bool), window_px=9)
+    >>> round(float(f[16, 16]), 2)   # |lap d| = 0.02: at the noise floor
+    1.0
+    >>> f = curvature_factor(0.05 * (x - 16) ** 2, np.ones((32, 32), bool), window_px=9)
+    >>> round(float(f[16, 16]), 1)   # |lap d| = 0.1: 0.10 x 0.08 x 81 = 0.65 px, 7.3 x 0.09 px
+    7.3
+    """
+    return np.where(valid, sigma_factor_of_curvature(disparity_curvature(d, valid), window_px=window_px),
+                    1.0).astype(np.float32)
+
+
+def sigma_factor_of_curvature(lap, *, window_px: int) -> np.ndarray:
+    """The factor of :func:`curvature_factor` for curvatures ``lap`` (px / px^2, array_like)."""
+    excess = np.maximum(np.asarray(lap, np.float32) - np.float32(CURVATURE_NOISE), np.float32(0.0))
+    extra = np.float32(CURVATURE_GAIN * float(window_px) ** 2 / SIGMA_REF_PX) * excess
+    return np.sqrt(1.0 + extra * extra)
+
+
 def _footprint_distance(mask) -> np.ndarray:
     """Distance (px) of every pixel inside ``mask`` to its nearest pixel outside (the image's
     own border does not count: only footprint edges inside the canvas)."""
@@ -591,6 +644,7 @@ def match_rectified_pair(
         _take_refined(d, refined, inner & (_continuous(d, refine_block) if cont is None else cont), valid)
     valid &= np.isfinite(d)
     _edge_distance_weighting(d, conf, valid, ml, mr)
+    conf = conf / curvature_factor(d, valid, window_px=refine_block)
     d = np.where(valid, d, np.nan).astype(np.float32)
     conf = np.where(valid, conf, 0.0).astype(np.float32)
     frac = float(valid.sum() / max(searchable_pixels(ml, mr, lo, num), 1))

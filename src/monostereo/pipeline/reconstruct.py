@@ -805,15 +805,15 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
             var = sums.add(take(inter.shared_variance_up, s)) if eo else sums.add_tilt(take(inter.alpha_sensitivity, s))
             pts = take(inter.xyz, s)
             yield pts, x, point_random_sigma(dem, x, sz, var, base_to_depth(pts, *poses), sigma_px=o.dense_sigma_px,
-                                             window_px=o.dense_block_px, slope=slope)
+                                             window_px=o.dense_block_px, slope=slope), sz
 
-    for _, x, sr in random_chunks(shared):  # pass 3: the per-cell sums of the random sigma
-        cells.add(x, sr)
+    for _, x, sr, sz in random_chunks(shared):  # pass 3: the per-cell sums of the random sigma (the DEM's weights)
+        cells.add(x, sr, 1.0 / np.maximum(sz, 1e-6) ** 2)
     dem = cells.dem(dem, step_px=o.dense_step_px, window_px=o.dense_block_px)
     jobs: dict[str, Callable[[], object]] = {}
     if outs.dem_lonlat and inputs.trajectory.frame == "body_fixed":  # the longest of these first
         def lonlat_chunks():
-            return ((pts, sr) for pts, _, sr in random_chunks(SharedSums(inter.alpha_sigma, R[:, 2])))
+            return ((pts, sr) for pts, _, sr, _ in random_chunks(SharedSums(inter.alpha_sigma, R[:, 2])))
 
         jobs["dem_lonlat"] = lambda: _write_lonlat_dem(inputs, lonlat_chunks, n_ok, spacing, out)
     if outs.dem:

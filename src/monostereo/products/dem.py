@@ -1002,8 +1002,9 @@ def grid_lonlat_chunks(chunks, body, *, count: int, spacing_m: float, fill_holes
     dem = acc.dem(fill_holes=fill_holes)
     del acc
     cells = CellSigmaAccumulator(grid, dem.z.shape)
-    for llh, sig in llh_chunks():  # pass 4: the random sigma's sums
-        cells.add(llh, sig)
+    for llh, sig in llh_chunks():  # pass 4: the random sigma's sums (weighted as the DEM)
+        sig = np.asarray(sig, float)
+        cells.add(llh, sig, 1.0 / np.maximum(sig, 1e-6) ** 2)
     return LonLatDem(cells.dem(dem, step_px=step_px, window_px=window_px), ref, body, c)
 
 
@@ -1063,11 +1064,13 @@ def window_correlation(k: int, step_px: float, window_px: float) -> float:
     return float(np.mean(np.maximum(0.0, 1.0 - lag)) ** 2)
 
 
-def cell_random_sigma(grid: GridSpec, xy, sigma_z, shape, *, step_px: float, window_px: float) -> np.ndarray:
-    """Per cell: the random sigma (m) of the mean height of its points.
+def cell_random_sigma(grid: GridSpec, xy, sigma_z, shape, *, step_px: float, window_px: float,
+                      weights=None) -> np.ndarray:
+    """Per cell: the random sigma (m) of the (weighted) mean height of its points.
 
-    ``sqrt(mean sigma_z^2 * window_correlation(sqrt(n), step, window))`` for the n points in
-    the cell: the averaging of the points in the cell, with the correlation of neighbouring
+    ``sqrt(n sum(w^2 sigma_z^2) / sum(w)^2 * window_correlation(sqrt(n), step, window))`` for
+    the n points in the cell with the ``weights`` w the DEM gave them (default equal: the mean
+    of sigma_z^2): the averaging of the points in the cell, with the correlation of neighbouring
     dense matches through their shared matching window (:func:`window_correlation`). NaN for
     empty cells. The part every point shares (the pose / tilt) is not in it: it is a common
     bias, reported on its own. Chunk by chunk: :class:`CellSigmaAccumulator` (the same sums).
@@ -1075,40 +1078,53 @@ def cell_random_sigma(grid: GridSpec, xy, sigma_z, shape, *, step_px: float, win
     Convention: ``xy`` (N, 2) product-frame x, y (m); cells as :class:`GridSpec`.
     """
     acc = CellSigmaAccumulator(grid, shape)
-    acc.add(xy, sigma_z)
+    acc.add(xy, sigma_z, weights)
     return acc.sigma(step_px=step_px, window_px=window_px)
 
 
 class CellSigmaAccumulator:
-    """The sums of :func:`cell_random_sigma` (points and sum of sigma_z^2 per cell), added chunk
-    by chunk in the order of the points: the same float64 sums as one pass over all of them.
+    """The sums of :func:`cell_random_sigma` (per cell: the points, the sum of their weights and
+    of weight^2 x sigma_z^2), added chunk by chunk in the order of the points: the same float64
+    sums as one pass over all of them.
+
+    A cell's height is the weighted mean of its points (:class:`DemAccumulator`, weights 1 /
+    sigma_z^2 of their total sigma); its random variance is that of the weighted mean,
+    ``n sum(w^2 sigma^2) / sum(w)^2`` times the window correlation of n neighbouring matches
+    (:func:`window_correlation`): the mean of sigma^2 for equal weights, the harmonic mean for
+    weights 1 / sigma^2, so matches the DEM weights down (a curved disparity map, a frame's edge,
+    a poor left-right agreement) are not counted as if they weighed as much as the others.
 
     Convention: cells as :class:`GridSpec` (the cell of a point: its nearest cell centre).
     """
 
     def __init__(self, grid: GridSpec, shape):
         self.grid, self.shape = grid, (int(shape[0]), int(shape[1]))
-        self.n = np.zeros(self.shape[0] * self.shape[1], np.int64)
-        self.s2 = np.zeros(self.shape[0] * self.shape[1])
+        size = self.shape[0] * self.shape[1]
+        self.n = np.zeros(size, np.int64)
+        self.sw = np.zeros(size)
+        self.sw2s2 = np.zeros(size)
 
-    def add(self, xy, sigma_z) -> None:
-        """Add points ``xy`` (n, >=2) m with their random sigma ``sigma_z`` (n,) m."""
+    def add(self, xy, sigma_z, weights=None) -> None:
+        """Add points ``xy`` (n, >=2) m with their random sigma ``sigma_z`` (n,) m and the weights
+        (n,) the DEM gave them (default: equal)."""
         xy = np.asarray(xy, float)
         sz = np.asarray(sigma_z, float)
+        w = np.ones(len(sz)) if weights is None else np.asarray(weights, float)
         col, row = self.grid.colrow_from_xy(xy[:, 0], xy[:, 1])
         col = np.floor(np.asarray(col) + 0.5).astype(np.int64)
         row = np.floor(np.asarray(row) + 0.5).astype(np.int64)
-        h, w = self.shape
-        inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
-        _add_at(row[inside] * w + col[inside], sz[inside] ** 2, self.n, self.s2)
+        h, wd = self.shape
+        inside = (col >= 0) & (col < wd) & (row >= 0) & (row < h)
+        wi = w[inside]
+        _add_weighted_at(row[inside] * wd + col[inside], wi, wi * wi * sz[inside] ** 2, self.n, self.sw, self.sw2s2)
 
     def sigma(self, *, step_px: float, window_px: float) -> np.ndarray:
         """(H, W) the per-cell random sigma (m) of :func:`cell_random_sigma`; NaN for empty cells."""
-        n, s2 = self.n, self.s2
+        n = self.n
         k = np.rint(np.sqrt(np.maximum(n, 1))).astype(int)
         table = np.array([window_correlation(j, step_px, window_px) for j in range(int(k.max()) + 1)])
         with np.errstate(invalid="ignore", divide="ignore"):
-            out = np.sqrt(s2 / n * table[k])
+            out = np.sqrt(n * self.sw2s2 / (self.sw * self.sw) * table[k])
         out[n == 0] = np.nan
         return out.reshape(self.shape)
 
@@ -1121,16 +1137,18 @@ class CellSigmaAccumulator:
 
 
 @numba.njit(cache=True)
-def _add_at(idx, v, n, s):  # pragma: no cover - compiled
-    """``n[idx] += 1; s[idx] += v`` point by point, in order (as ``np.bincount`` sums)."""
+def _add_weighted_at(idx, w, v, n, sw, sv):  # pragma: no cover - compiled
+    """``n[idx] += 1; sw[idx] += w; sv[idx] += v`` point by point, in order (as ``np.bincount`` sums)."""
     for i in range(len(idx)):
         n[idx[i]] += 1
-        s[idx[i]] += v[i]
+        sw[idx[i]] += w[i]
+        sv[idx[i]] += v[i]
 
 
 #: The matcher's extra sigma on slopes, in px per (px of parallax change per px) x window / 5:
-#: fitted on benchmarks/calibration.py (8 scenes, SGBM + Lucas-Kanade, 5 px windows; docs/calibration.md).
-SLOPE_MATCH_GAIN = 1.0
+#: fitted with ``match.dense.CURVATURE_GAIN`` on the fifteen fitted scenes of benchmarks/calibration.py
+#: (SGBM + Lucas-Kanade, 5 px windows; docs/calibration.md; 1.0 before the curvature term).
+SLOPE_MATCH_GAIN = 0.4
 
 
 def dem_slope(dem: "Dem") -> np.ndarray | None:
@@ -1149,7 +1167,7 @@ def slope_match_factor(dem: "Dem", xy, base_to_depth, *, sigma_px: float, window
     A matching window of ``window_px`` on terrain of slope s seen with base/depth B/H has a
     parallax that changes by ``gamma = (B/H) s`` px per px across it; the windows of the two
     frames then differ by a shear the matcher does not model, which adds ``k gamma b / 5`` px
-    (k = ``SLOPE_MATCH_GAIN``) to the flat-ground sigma ``sigma_px``:
+    (k = ``SLOPE_MATCH_GAIN``, 0.4) to the flat-ground sigma ``sigma_px``:
     ``factor = sqrt(1 + (k gamma b / 5 / sigma_px)^2)`` (1 on flat ground). The slope is that
     of the gridded DEM (central differences) at the point's cell.
 
@@ -1158,7 +1176,7 @@ def slope_match_factor(dem: "Dem", xy, base_to_depth, *, sigma_px: float, window
     >>> x, y = np.meshgrid(np.arange(0.0, 100.0, 2.0), np.arange(0.0, 100.0, 2.0))
     >>> ramp = grid_points(np.stack([x.ravel(), y.ravel(), 0.2 * x.ravel()], -1), spacing=10.0)
     >>> slope_match_factor(ramp, np.array([[50.0, 50.0]]), np.array([0.5]), sigma_px=0.1, window_px=5).round(3).tolist()
-    [1.414]
+    [1.077]
     """
     z = np.asarray(dem.z, float)
     xy = np.asarray(xy, float)
@@ -1275,7 +1293,7 @@ def dem_random_sigma(dem: "Dem", xyz, sigma_z, shared_variance, base_to_depth, *
     sigma_random = point_random_sigma(dem, xyz, sigma_z, shared_variance, base_to_depth, sigma_px=sigma_px,
                                       window_px=window_px)
     acc = CellSigmaAccumulator(dem.grid, dem.z.shape)
-    acc.add(xyz, sigma_random)
+    acc.add(xyz, sigma_random, 1.0 / np.maximum(np.asarray(sigma_z, float), 1e-6) ** 2)  # the DEM's weights
     return acc.dem(dem, step_px=step_px, window_px=window_px), sigma_random
 
 
@@ -1303,6 +1321,8 @@ def lonlat_random_sigma(ll: "LonLatDem", llh, sigma_z, *, step_px: float, window
     """The lon/lat DEM ``ll`` of the points ``llh`` (:func:`lonlat_points`) with the random
     per-cell sigma of :func:`cell_random_sigma` (as a product-frame DEM's, from the points'
     random ``sigma_z``, m), NaN where the DEM has no height or was filled."""
-    corr = cell_random_sigma(ll.dem.grid, llh, sigma_z, ll.dem.z.shape, step_px=step_px, window_px=window_px)
+    sigma_z = np.asarray(sigma_z, float)
+    corr = cell_random_sigma(ll.dem.grid, llh, sigma_z, ll.dem.z.shape, step_px=step_px, window_px=window_px,
+                             weights=1.0 / np.maximum(sigma_z, 1e-6) ** 2)  # the weights of grid_lonlat's DEM
     corr[~np.isfinite(ll.dem.z) | ll.dem.filled] = np.nan
     return replace(ll, dem=replace(ll.dem, sigma=corr))

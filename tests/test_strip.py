@@ -162,6 +162,66 @@ def test_strip_resume_from_reuses_unchanged_stages(strip_sim, strip_run, tmp_pat
     assert res.exit_code == 2 and "--from 9" in res.output
 
 
+def _tree(d: Path) -> dict:
+    """Every file under ``d`` (relative path -> bytes), the lock file aside."""
+    return {p.relative_to(d).as_posix(): p.read_bytes() for p in sorted(d.rglob("*"))
+            if p.is_file() and p.name != ".monostereo.lock"}
+
+
+@pytest.mark.slow
+def test_strip_output_folder_is_an_output_folder(strip_sim, strip_run, tmp_path):
+    """The strip's OUT is an :class:`monostereo.io.atomic.OutputFolder`, as the two-frame reconstruct's:
+    products.json lists the products (not the stage records, kept in OUT/stages); a folder holding a
+    file reconstruct did not write is refused (exit 2, the fix named, nothing written) unless
+    --overwrite, which leaves that file alone; a run that fails (F12 overlapping nothing, stage 2) in
+    an output folder leaves its products and stage records as they were, and no run folder."""
+    import shutil
+
+    out, s0 = strip_run
+    prod = json.loads((out / "products.json").read_text())
+    assert prod["command"] == "reconstruct" and prod["run_id"] == s0["run_id"]
+    assert {"dem.tif", "summary.json", "adjusted_job.toml", "report/fused_dem.png"} <= set(prod["files"])
+    assert not any(f.startswith("stages/") for f in prod["files"])
+    assert sorted(p.name for p in (out / "stages").iterdir()) == ["01_load", "02_layout", "03_tracks", "04_adjust",
+                                                                 "05_dense"]
+    assert not [p.name for p in out.iterdir() if p.name.startswith(".monostereo-run-")]
+    # a folder with someone else's file: refused, untouched
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine\n")
+    res = RUNNER.invoke(app, ["reconstruct", str(strip_sim), "--out", str(other), "--from", "6"])
+    assert res.exit_code == 2 and "--overwrite" in res.output and "notes.txt" in res.output
+    assert _tree(other) == {"notes.txt": b"mine\n"}
+    # a failing run in the strip's own folder: products and records unchanged
+    work = tmp_path / "out"
+    shutil.copytree(out, work)
+    before = _tree(work)
+    from monostereo.io.strip_inputs import strip_inputs
+    from monostereo.pipeline.strip import priors_of
+
+    data = _job_dict(strip_sim)
+    pri = priors_of(strip_inputs(load_strip_job(strip_sim)))
+    step = pri.positions[-1] - pri.positions[-2]
+    data["frames"][-1]["position_m"] = [float(v) for v in pri.positions[-1] + 100e3 * step / np.linalg.norm(step)]
+    bad = _write(strip_sim.parent / "job_far_out.toml", data)
+    res = RUNNER.invoke(app, ["reconstruct", str(bad), "--out", str(work)])
+    assert res.exit_code == 2 and "'F12' overlaps no other frame" in res.output
+    assert _tree(work) == before
+    # --overwrite with a foreign file in the strip's folder: the file stays, the products are replaced
+    (work / "notes.txt").write_text("mine\n")
+    res = RUNNER.invoke(app, ["reconstruct", str(strip_sim), "--out", str(work), "--from", "6", "--json"])
+    assert res.exit_code == 2 and "notes.txt" in res.output
+    res = RUNNER.invoke(app, ["reconstruct", str(strip_sim), "--out", str(work), "--from", "6", "--json", "--overwrite"])
+    assert res.exit_code == 0, res.output
+    s = json.loads(res.output)
+    assert s["stages_reused"] == ["load", "tracks", "adjust", "dense"]
+    assert (work / "notes.txt").read_text() == "mine\n"
+    prod = json.loads((work / "products.json").read_text())
+    assert prod["run_id"] == s["run_id"] != s0["run_id"] and "notes.txt" not in prod["files"]
+    assert (work / "dem.tif").read_bytes() == (out / "dem.tif").read_bytes()  # same records, same fusion
+    assert (work / "stages" / "05_dense" / "meta.json").read_bytes() == (out / "stages" / "05_dense" / "meta.json").read_bytes()
+
+
 def _adjust_reproduces_the_pipeline_poses(strip_sim, strip_run, tmp_path):
     """``monostereo adjust`` on the pipeline's exported tie points (tiepoints.csv) and the same job gives
     the pipeline's adjusted poses to 1e-6 of their sigma."""
@@ -196,6 +256,9 @@ def _adjust_reproduces_the_pipeline_poses(strip_sim, strip_run, tmp_path):
     # the adjusted job is accepted by intersect (its frames) and by adjust again
     job2 = load_strip_job(tmp_path / "adj" / "adjusted_job.toml")
     assert job2.frames[6].opk_deg is not None
+    # its image paths (relative to the folder it is read from, not to the run folder it was written in)
+    assert all(job2.resolve(fr.image).is_file() for fr in job2.frames)
+    assert all(load_strip_job(out / "adjusted_job.toml").resolve(fr.image).is_file() for fr in job2.frames)
     res = RUNNER.invoke(app, ["intersect", str(tmp_path / "adj" / "adjusted_intersect.toml"), "--observations",
                               str(out / "tiepoints.csv"), "--out", str(tmp_path / "pts.csv")])
     assert res.exit_code == 0, res.output
@@ -288,6 +351,16 @@ def test_adjust_cli_network_with_outliers(tmp_path):
         assert (tmp_path / "adj" / f).is_file()
     pts_csv = (tmp_path / "adj" / "points.csv").read_text().splitlines()
     assert pts_csv[0].startswith("point_id,X_m,Y_m,Z_m,sigma_X_m")
+    # OUT is an OutputFolder (products.json): a rerun into it replaces its own products; a folder with
+    # another file is refused (named, untouched) unless --overwrite
+    assert json.loads((tmp_path / "adj" / "products.json").read_text())["command"] == "adjust"
+    args = ["adjust", str(job), "--observations", str(tmp_path / "obs.csv"), "--out", str(tmp_path / "adj")]
+    assert RUNNER.invoke(app, args).exit_code == 0
+    (tmp_path / "adj" / "mine.txt").write_text("x")
+    res = RUNNER.invoke(app, args)
+    assert res.exit_code == 2 and "mine.txt" in res.output and "--overwrite" in res.output
+    assert RUNNER.invoke(app, args + ["--overwrite"]).exit_code == 0
+    assert (tmp_path / "adj" / "mine.txt").read_text() == "x" and (tmp_path / "adj" / "poses.csv").is_file()
 
 
 def test_adjust_cli_bad_observations(tmp_path):

@@ -17,16 +17,18 @@ def register(app: typer.Typer) -> None:
         observations: Path = typer.Option(..., "--observations", help="CSV point_id,frame,x_mm,y_mm (or col,row), optional sigma_px or sigma_mm."),
         out: Path = typer.Option(..., "--out", help="Output folder."),
         json_: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+        overwrite: bool = typer.Option(False, "--overwrite", help="Accept an --out holding other files: replace only adjust's own products, leave the rest."),
     ) -> None:
         """Adjust every frame's pose and every point at once (block adjustment with the trajectory and
         attitude priors, blunder test per frame and per observation).
 
         Writes OUT/poses.csv, adjusted_job.toml (for reconstruct/adjust), adjusted_intersect.toml
-        (for intersect), points.csv (with sigmas), residuals.csv, frames.csv, outliers.csv, summary.json.
+        (for intersect), points.csv (with sigmas), residuals.csv, frames.csv, outliers.csv, summary.json,
+        products.json. They appear together when the run ends; OUT is locked meanwhile.
         """
         from monostereo.pipeline.strip import run_adjust
 
-        s = run_adjust(job, observations, out)
+        s = run_adjust(job, observations, out, overwrite=overwrite)
         if json_:
             print_json(s)
             return

@@ -99,7 +99,7 @@ def register(app: typer.Typer) -> None:
             from monostereo.pipeline.strip import reconstruct_strip
 
             with progress_display(not (quiet or json_)) as progress:
-                res = reconstruct_strip(job, out, progress=progress, start=from_)
+                res = reconstruct_strip(job, out, progress=progress, start=from_, overwrite=overwrite)
             _show(res.summary, f"monostereo reconstruct (strip) -> {out}", strip_rows, quiet=quiet, json_=json_)
             return
         from monostereo.pipeline.reconstruct import reconstruct

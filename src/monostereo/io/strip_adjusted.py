@@ -43,7 +43,8 @@ def _rel(path: Path, to: Path) -> str:
         return str(path)
 
 
-def write_adjusted_poses(out_dir, job, names, times, poses, position_covariance, attitude_covariance) -> dict:
+def write_adjusted_poses(out_dir, job, names, times, poses, position_covariance, attitude_covariance, *,
+                         final_dir=None) -> dict:
     """Write the three files into ``out_dir``; returns their paths.
 
     Parameters
@@ -51,15 +52,19 @@ def write_adjusted_poses(out_dir, job, names, times, poses, position_covariance,
     out_dir : path
     job : StripJob
         The job that was adjusted (camera, planet, strip options, frames' images are copied;
-        image paths are made relative to ``out_dir``).
+        image paths are made relative to ``final_dir``).
     names, times : list, (n,) array
     poses : list of Pose
     position_covariance, attitude_covariance : (n, 3, 3)
         m^2 (object axes), rad^2 (camera axes); NaN for frames that were dropped.
+    final_dir : path, optional
+        The folder the files will be read from (default ``out_dir``; an output folder's run
+        folder is switched into its parent).
     """
     from monostereo.geometry.rotation import opk_from_rotation
 
     out = Path(out_dir)
+    home = Path(final_dir) if final_dir is not None else out
     ps = np.sqrt(np.abs(np.diagonal(position_covariance, axis1=1, axis2=2)))
     asg = np.degrees(np.sqrt(np.abs(np.diagonal(attitude_covariance, axis1=1, axis2=2))))
     lines = [",".join(POSE_COLUMNS)]
@@ -74,7 +79,7 @@ def write_adjusted_poses(out_dir, job, names, times, poses, position_covariance,
         ang = [float(v) for v in opk]
         entry = {"name": nm}
         if fr.image is not None:
-            entry["image"] = _rel(job.resolve(fr.image).resolve(), out.resolve())
+            entry["image"] = _rel(job.resolve(fr.image).resolve(), home.resolve())
         if math.isfinite(t):
             entry["time_s"] = float(t)
         ent_i = dict(entry, position_m=pos, opk_deg=ang)

@@ -39,7 +39,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -230,8 +229,8 @@ class StripResult:
 ProgressFn = Progress  # progress(ProgressEvent): pipeline.stages
 
 
-def reconstruct_strip(job, out_dir, *, progress: ProgressFn | None = None, map_pairs=None, start: int = 1
-                      ) -> StripResult:
+def reconstruct_strip(job, out_dir, *, progress: ProgressFn | None = None, map_pairs=None, start: int = 1,
+                      overwrite: bool = False) -> StripResult:
     """Run the strip stages 1-7 (see the module docstring).
 
     Parameters
@@ -251,14 +250,25 @@ def reconstruct_strip(job, out_dir, *, progress: ProgressFn | None = None, map_p
         read from ``OUT/stages`` when its record's inputs (:func:`stage_inputs`) are those of
         this job, else rerun, and so are all after it; ``summary["stages_reused"]`` and
         ``["stages_rerun"]`` say which.
+    overwrite : bool
+        Accept an ``out_dir`` holding files reconstruct did not write (they are left alone).
 
     Raises
     ------
     ConfigError, DataError
         Each naming the frame and the fix (see :mod:`monostereo.io.strip_job`,
         :func:`monostereo.match.strip.strip_layout`, :func:`monostereo.refine.block.adjust_block`).
-        Products are written into a temporary folder and moved into ``out_dir`` only when every
-        stage has succeeded: a failed run leaves nothing half-written.
+    InputError
+        ``out_dir`` is a file, holds files reconstruct did not write (without ``overwrite``),
+        or is in use by another command.
+
+    Notes
+    -----
+    The output folder is a :class:`monostereo.io.atomic.OutputFolder` (as the two-frame
+    ``reconstruct``'s): locked for the run; products and stage records are written into its run
+    folder, the records moved into ``OUT/stages`` and the products switched in together (with
+    ``products.json``) only when every stage has succeeded: a failed run leaves the folder as it
+    was (a failed first run leaves no folder).
     """
     if not isinstance(job, StripJob):
         job = load_strip_job(job)
@@ -269,8 +279,6 @@ def reconstruct_strip(job, out_dir, *, progress: ProgressFn | None = None, map_p
     if camera.pixel_pitch is None or camera.image_size is None:
         raise ConfigError("camera: a strip needs pixel_pitch_um and image_size_px")
     out = Path(out_dir)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
     timings: dict = {}
     n_st = len(STRIP_STAGES)
 
@@ -282,29 +290,40 @@ def reconstruct_strip(job, out_dir, *, progress: ProgressFn | None = None, map_p
         report(progress, "strip", name, k, n_st, seconds=timings[name])
         return r
 
-    try:
+    from monostereo.io.atomic import OutputFolder, atomic_write_text
+
+    with OutputFolder(out, command="reconstruct", overwrite=overwrite, internal=("stages",)) as folder:
+        tmp = folder.run_dir
         summary = _run(job, inputs, tmp, run, map_pairs or InProcessExecutor().map, start=start, previous=out)
         summary["timings_s"] = timings
-        (tmp / "summary.json").write_text(json.dumps(json_ready(summary), indent=1), encoding="utf-8")
-        _install(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        summary["run_id"] = folder.run_id
+        atomic_write_text(tmp / "summary.json", json.dumps(json_ready(summary), indent=1))
+        _install_stages(tmp, out)
+        folder.commit(stages_reused=summary["stages_reused"], stages_rerun=summary["stages_rerun"])
     return StripResult(out, summary)
 
 
-def _install(tmp: Path, out: Path) -> None:
-    """Move the finished products into ``out`` (files replaced one by one, atomically each)."""
-    out.mkdir(parents=True, exist_ok=True)
-    for p in sorted(tmp.rglob("*")):
-        rel = p.relative_to(tmp)
-        dst = out / rel
-        if p.is_dir():
-            dst.mkdir(parents=True, exist_ok=True)
-        else:
-            dst.parent.mkdir(parents=True, exist_ok=True)
-            os.replace(p, dst)
-    shutil.rmtree(tmp, ignore_errors=True)
+def _install_stages(run_dir: Path, out: Path) -> None:
+    """Move the stage records this run wrote (``run_dir/stages/NN_name``) into ``OUT/stages``, each
+    replacing its previous record (the records of reused stages stay); ``run_dir/stages`` is removed,
+    so the records are not products (``OutputFolder(internal=("stages",))``). Called under the
+    folder's lock, just before the products are switched in: a run that fails before leaves
+    ``OUT/stages`` as it was."""
+    src = run_dir / "stages"
+    if not src.is_dir():
+        return
+    dst = out / "stages"
+    dst.mkdir(parents=True, exist_ok=True)
+    for rec in sorted(src.iterdir()):
+        final = dst / rec.name
+        old = final.with_name(f".{rec.name}.{os.getpid()}.tmp")  # cleaned on entry by OutputFolder if left
+        if final.exists():
+            if old.exists():
+                shutil.rmtree(old)
+            os.replace(final, old)
+        os.replace(rec, final)
+        shutil.rmtree(old, ignore_errors=True)
+    shutil.rmtree(src, ignore_errors=True)
 
 
 def _run(job: StripJob, inputs: StripInputs, out: Path, run, map_pairs, *, start: int = 1,
@@ -392,7 +411,8 @@ def _run(job: StripJob, inputs: StripInputs, out: Path, run, map_pairs, *, start
     rerun += ["fuse", "report"]
     summary["stages_reused"], summary["stages_rerun"] = reused, rerun
     run(7, "report", lambda: _stage_report(out, camera, pri, layout, adjusted, obs_arr, summary, radius, pf))
-    write_adjusted_poses(out, job, names, pri.times, adjusted, ar.position_covariance, ar.attitude_covariance)
+    write_adjusted_poses(out, job, names, pri.times, adjusted, ar.position_covariance, ar.attitude_covariance,
+                         final_dir=previous)
     write_tiepoints(out / "tiepoints.csv", names, obs_arr, camera.pitch_m)
     return summary
 
@@ -400,7 +420,7 @@ def _run(job: StripJob, inputs: StripInputs, out: Path, run, map_pairs, *, start
 # ----------------------------------------------------------------------------------------
 # monostereo adjust: the block adjustment alone
 # ----------------------------------------------------------------------------------------
-def run_adjust(job, observations, out_dir) -> dict:
+def run_adjust(job, observations, out_dir, *, overwrite: bool = False) -> dict:
     """``monostereo adjust``: the block adjustment of a job's frames from tie observations.
 
     Parameters
@@ -413,7 +433,10 @@ def run_adjust(job, observations, out_dir) -> dict:
         ``sigma_px`` or ``sigma_mm`` (default ``options.tie_sigma_px``).
     out_dir : path
         Receives poses.csv, adjusted_job.toml, adjusted_intersect.toml, points.csv,
-        residuals.csv, frames.csv, outliers.csv, summary.json (all or nothing).
+        residuals.csv, frames.csv, outliers.csv, summary.json, products.json (all or nothing:
+        a :class:`monostereo.io.atomic.OutputFolder`, locked, switched in when complete).
+    overwrite : bool
+        Accept an ``out_dir`` holding files adjust did not write (they are left alone).
 
     Returns
     -------
@@ -425,6 +448,9 @@ def run_adjust(job, observations, out_dir) -> dict:
     ConfigError, DataError
         Bad job or observations (named); a frame without observations; a blunder that
         cannot be rescued (the frame named).
+    InputError
+        ``out_dir`` is a file, holds files adjust did not write (without ``overwrite``), or is
+        in use.
     """
     from monostereo.io.strip_adjusted import read_block_observations, write_adjust_tables, write_adjusted_poses
     from monostereo.refine.strip import adjust_components
@@ -442,12 +468,12 @@ def run_adjust(job, observations, out_dir) -> dict:
     pitch = camera.pitch_m if camera.pixel_pitch is not None else None
     all_obs, point_ids = read_block_observations(observations, camera, pri.names, inputs.options.tie_sigma_px)
     r = adjust_components(camera, pri, all_obs, len(point_ids), inputs.block)
-    out = Path(out_dir)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    try:
+    from monostereo.io.atomic import OutputFolder, atomic_write_text
+
+    with OutputFolder(out_dir, command="adjust", overwrite=overwrite) as folder:
+        tmp = folder.run_dir
         files = write_adjusted_poses(tmp, job, pri.names, pri.times, r.poses, r.position_covariance,
-                                     r.attitude_covariance)
+                                     r.attitude_covariance, final_dir=folder.out)
         files.update(write_adjust_tables(tmp, names=pri.names, point_ids=point_ids, obs=all_obs, adj_points=r.points,
                                          point_cov=r.point_covariance, point_ok=r.point_ok, residuals=r.residuals,
                                          z_before=r.z_before, z_after=r.z_after, kept=r.kept, outlier=r.outlier,
@@ -459,9 +485,6 @@ def run_adjust(job, observations, out_dir) -> dict:
                        files=sorted(p.name for p in files.values()) + ["summary.json"])
         if len(comps) > 1:
             summary["notes"] = [f"the observations form {len(comps)} separate blocks (a gap): adjusted separately"]
-        (tmp / "summary.json").write_text(json.dumps(json_ready(summary), indent=1), encoding="utf-8")
-        _install(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        atomic_write_text(tmp / "summary.json", json.dumps(json_ready(summary), indent=1))
+        folder.commit()
     return summary

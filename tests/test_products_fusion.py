@@ -171,3 +171,35 @@ def test_seam_noise_floor_of_white_and_correlated_differences():
     corr = seam_noise_floor(pair_dems(runs), [(0, 1), (1, 2)], cells=n)
     assert corr["median"] == pytest.approx(0.6745 / np.sqrt(n / 10), rel=0.2)
     assert corr["share_above_0_1"] > white["share_above_0_1"]
+
+
+def test_seam_statistics_by_span_in_standard_errors_and_the_noise_floor_of_the_wider_couples():
+    """Four frames along x, pairs (0,1), (1,2), (2,3) and (0,2), (1,3): pair (1,3) is pair (0,2) + 0.5 +
+    N(0, 1) white noise over their 24 x 64 common cells (24 whole 8 x 8 blocks). The mean difference's
+    standard error from the block means is that of a mean of 24 independent block means of 64 cells:
+    (1 / 8) / sqrt(24) = 0.0255 (analytic), the NMAD 1, so the span-2 couple is ~20 standard errors
+    off and its SE / NMAD 0.0255; the noise floor of span 2 is taken over bands of its 1536 cells."""
+    from monostereo.products.fusion import seam_noise_floor_by_span, seam_statistics
+
+    rng = np.random.default_rng(5)
+    H, W = 64, 160
+    pairs = [(0, 1), (1, 2), (2, 3), (0, 2), (1, 3)]
+    ground = {(0, 1): (0, 80), (1, 2): (40, 120), (2, 3): (80, 160), (0, 2): (32, 96), (1, 3): (72, 136)}
+    z = np.full((5, H, W), np.nan)
+    base = rng.normal(0.0, 1.0, (H, W))
+    for p, pr in enumerate(pairs):
+        a, b = ground[pr]
+        z[p, :, a:b] = (base + rng.normal(0.0, 0.1, (H, W)))[:, a:b]
+    z[4, :, 72:96] = z[3, :, 72:96] + 0.5 + rng.normal(0.0, 1.0, (H, 24))
+    diffs = pair_differences(z, pairs)
+    span2 = [d for d in diffs if d["neighbours"] and d["pair_a"] == [0, 2]]
+    assert len(span2) == 1 and span2[0]["cells"] == 24 * 64
+    st = seam_statistics(diffs)
+    assert st["seam_se_over_nmad_by_span"]["2"] == pytest.approx(0.125 / np.sqrt(24), rel=0.35)
+    assert st["seam_max_abs_mean_over_se_by_span"]["2"] == pytest.approx(
+        abs(span2[0]["mean_m"]) / span2[0]["mean_se_m"], rel=1e-12)
+    assert st["seam_max_abs_mean_over_se_by_span"]["2"] > 10
+    assert st["seam_max_abs_mean_over_nmad_by_span"]["2"] == pytest.approx(0.5, abs=0.1)
+    floor = seam_noise_floor_by_span(z, pairs, diffs)
+    assert list(floor) == ["2"] and floor["2"]["cells"] == 24 * 64 and floor["2"]["bands"] >= 1
+    assert floor["2"]["max"] < 0.1  # the consecutive couples differ by N(0, 0.14) white noise only

@@ -173,7 +173,7 @@ def _stage_fuse(inputs: StripInputs, images, poses, good: list[PairResult], grid
     from monostereo.io.products import write_dem_products, write_orthoimage
     from monostereo.io.strip_adjusted import write_pair_differences
     from monostereo.products.dem import Dem
-    from monostereo.products.fusion import fuse_pair_dems, seam_statistics
+    from monostereo.products.fusion import fuse_pair_dems, seam_noise_floor_by_span, seam_statistics
     from monostereo.products.ortho import orthomosaic
     from monostereo.products.pair_dem import grid_spec
 
@@ -195,6 +195,9 @@ def _stage_fuse(inputs: StripInputs, images, poses, good: list[PairResult], grid
     info["pair_offsets_m"] = {f"{names[i]}-{names[j]}": float(o) for (i, j), o in zip(pairs, fu.offsets)}
     info.update(seam_statistics(fu.differences, "seam"))
     info.update(seam_statistics(fu.raw_differences, "seam_raw"))
+    floor = seam_noise_floor_by_span(fu.corrected, pairs, fu.differences)
+    if floor:  # what the consecutive couples read over as few cells as the wider couples share
+        info["seam_noise_floor_by_span"] = floor
     if inputs.truth is not None and inputs.truth.dem_path is not None:
         from monostereo.evaluate.strip import strip_dem_evaluation
         from monostereo.io.strip_inputs import read_truth_on_grid

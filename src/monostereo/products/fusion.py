@@ -41,7 +41,7 @@ from monostereo.errors import InputError
 from monostereo.geometry.statistics import nmad
 
 __all__ = ["FusedDem", "fuse_dems", "clean_pair_dem", "pair_differences", "coregister_offsets", "coregister_planes", "mosaic", "nmad",
-           "PairFusion", "fuse_pair_dems", "seam_statistics", "seam_noise_floor"]
+           "PairFusion", "fuse_pair_dems", "seam_statistics", "seam_noise_floor", "seam_noise_floor_by_span"]
 
 
 @dataclass(frozen=True)
@@ -415,7 +415,9 @@ def seam_statistics(differences: list, prefix: str = "seam") -> dict:
     """The seam check of a strip's pair differences (:func:`pair_differences`): over the
     neighbouring couples, the largest absolute mean difference (``{prefix}_max_abs_mean_m``), the
     largest over its NMAD (``_over_nmad``, overall and ``_by_span`` of pair a, the frames it
-    spans) and over its standard error (``_over_se``: about 2 is noise)."""
+    spans) and over its standard error (``_over_se``: about 2 is noise; ``_over_se_by_span``), and
+    per span the median of the couples' standard error over their NMAD (``{prefix}_se_over_nmad_by_span``:
+    a mean difference below about twice it cannot be told from noise)."""
     info: dict = {}
     nb = [d for d in differences if d["neighbours"] and d["nmad_m"] > 0]
     if not nb:
@@ -428,7 +430,29 @@ def seam_statistics(differences: list, prefix: str = "seam") -> dict:
     se = [abs(d["mean_m"]) / d["mean_se_m"] for d in nb if d["mean_se_m"] > 0]
     if se:  # how many of its standard errors the largest mean difference is (about 2: noise)
         info[f"{prefix}_max_abs_mean_over_se"] = float(max(se))
+    for span in sorted({d["pair_a"][1] - d["pair_a"][0] for d in nb}):
+        sp = [d for d in nb if d["pair_a"][1] - d["pair_a"][0] == span and d["mean_se_m"] > 0]
+        if sp:  # the largest in its standard errors, and the median standard error over the NMAD: the
+            # smallest mean difference the check resolves on those couples (in units of their NMAD)
+            info.setdefault(f"{prefix}_max_abs_mean_over_se_by_span", {})[str(span)] = float(
+                max(abs(d["mean_m"]) / d["mean_se_m"] for d in sp))
+            info.setdefault(f"{prefix}_se_over_nmad_by_span", {})[str(span)] = float(
+                np.median([d["mean_se_m"] / d["nmad_m"] for d in sp]))
     return info
+
+
+def seam_noise_floor_by_span(z, pairs, differences: list) -> dict:
+    """:func:`seam_noise_floor` for every span of neighbouring couples above 1 in ``differences``
+    (:func:`pair_differences` of ``z``): the consecutive couples' |mean| / NMAD over bands of the
+    median number of cells the couples of that span share. ``{span: floor}`` (str keys)."""
+    out = {}
+    nb = [d for d in differences if d["neighbours"]]
+    for span in sorted({d["pair_a"][1] - d["pair_a"][0] for d in nb}):
+        if span < 2:
+            continue
+        cells = int(np.median([d["cells"] for d in nb if d["pair_a"][1] - d["pair_a"][0] == span]))
+        out[str(span)] = seam_noise_floor(z, pairs, cells=max(cells, 2))
+    return out
 
 
 def seam_noise_floor(z, pairs, *, cells: int, span: int = 1, min_cells: int = 50) -> dict:

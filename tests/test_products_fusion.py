@@ -203,3 +203,36 @@ def test_seam_statistics_by_span_in_standard_errors_and_the_noise_floor_of_the_w
     floor = seam_noise_floor_by_span(z, pairs, diffs)
     assert list(floor) == ["2"] and floor["2"]["cells"] == 24 * 64 and floor["2"]["bands"] >= 1
     assert floor["2"]["max"] < 0.1  # the consecutive couples differ by N(0, 0.14) white noise only
+
+
+def test_plane_coregistration_has_no_common_part_and_does_not_drift():
+    """A chain of 8 pairs along x (each 60 cells long, shifted by 20), each with its own plane error
+    (offset N(0, 10) m, tilt N(0, 10) m over the grid) and 1 m noise, of weights 1/sigma^2 (sigma 1
+    or 2 m): the couples' mean differences (up to 25 m) fall below 1 m after 10 iterations and 0.4 m
+    after 40, and in every cell the weighted mean correction is zero, so the fused DEM is the
+    inverse-variance mean of the pairs' own heights (computed here by hand, no rejection: k = 10), the
+    same after 10 and after 40 iterations (the corrections' common part, which the pair differences
+    cannot see, does not drift)."""
+    rng = np.random.default_rng(7)
+    P, H, W = 8, 30, 200
+    yy, xx = np.mgrid[0:H, 0:W]
+    truth = rng.normal(0.0, 30.0, (H, W))
+    z = np.full((P, H, W), np.nan)
+    sig = np.full((P, H, W), np.nan)
+    for p in range(P):
+        a, b = 20 * p, 20 * p + 60
+        plane = rng.normal(0.0, 10.0) + rng.normal(0.0, 10.0) * (xx - W / 2) / W + rng.normal(0.0, 5.0) * (yy - H / 2) / H
+        z[p, :, a:b] = (truth + plane + rng.normal(0.0, 1.0, (H, W)))[:, a:b]
+        sig[p, :, a:b] = 1.0 + p % 2
+    c10 = coregister_planes(z, sig, iterations=10, k=10.0)
+    c40 = coregister_planes(z, sig, iterations=40, k=10.0)
+    pairs = [(p, p + 1) for p in range(P)]
+    assert max(abs(d["mean_m"]) for d in pair_differences(z, pairs)) > 20.0
+    assert max(abs(d["mean_m"]) for d in pair_differences(z - c10, pairs)) < 1.0
+    assert max(abs(d["mean_m"]) for d in pair_differences(z - c40, pairs)) < 0.4
+    w = np.where(np.isfinite(z), 1.0 / sig**2, 0.0)
+    have = w.sum(axis=0) > 0
+    assert np.abs((w * c10).sum(axis=0)[have]).max() < 1e-9
+    by_hand = np.where(have, np.nansum(w * np.nan_to_num(z), axis=0) / np.where(have, w.sum(axis=0), 1.0), np.nan)
+    f10, f40 = fuse_dems(z - c10, sig, k=10.0).z, fuse_dems(z - c40, sig, k=10.0).z
+    assert np.nanmax(np.abs(f10 - by_hand)) < 1e-9 and np.nanmax(np.abs(f40 - f10)) < 1e-9

@@ -14,8 +14,9 @@ orientation error and its matcher's bias leave) before the fusion, so that the f
 steps where a pair's ground ends (on the simulated 12-frame strip, 256 px, offsets alone chained a
 drift through the network and raised the fused RMSE on the best pair's cells from 33 m to 52 m: a
 pair's residual error is a tilt, not only an offset); :func:`coregister_planes` fits a plane per
-pair against the consensus of all pairs instead (the strip pipeline's default: at 512 px it cut the
-largest neighbouring-pair mean difference from 0.43 to 0.17 NMAD, fused RMSE 28.1 -> 27.9 m);
+pair against the consensus of all pairs instead, without a common part in any cell (the strip
+pipeline's default: at 512 px it cuts the largest neighbouring-pair mean difference from 0.42 to
+0.12 NMAD while the fused DEM keeps its pairs' own heights);
 :func:`mosaic` picks per cell the frame seen
 closest to its centre.
 
@@ -307,13 +308,21 @@ def coregister_offsets(z, sigma, *, min_cells: int = 50) -> tuple[np.ndarray, li
 
 
 def coregister_planes(z, sigma, *, iterations: int = 4, k: float = 3.0, min_cells: int = 50) -> np.ndarray:
-    """Per pair a plane ``a + b x + c y`` (m) that brings its DEM onto the consensus of all pairs.
+    """Per pair a plane ``a + b x + c y`` (m) that brings its DEM onto the consensus of all pairs,
+    without a common part in any cell.
 
     Iterated: fuse (:func:`fuse_dems`) the corrected DEMs, fit each pair's difference from the
     fusion over the cells the fusion has from two or more pairs (least squares on the cell
-    centres, residuals beyond ``k`` NMAD left out), add it to the pair's correction. The
-    consensus is the inverse-variance mean, so the corrections have no common part: the datum
-    of the fused DEM stays that of the pairs (their precision-weighted mean).
+    centres, residuals beyond ``k`` NMAD left out), add it to the pair's correction; then take
+    from every pair's correction, cell by cell, the inverse-variance weighted mean correction of
+    the pairs there. The pair differences, so the seam check, do not see that common part; the
+    fused DEM does: without it the datum and the shape of the fused DEM drift with the number of
+    iterations (a common tilt that the consensus cannot see: on the simulated 12-frame strip at
+    256 px, 10 / 40 / 80 iterations gave a fused RMSE of 63.6 / 64.9 / 67.0 m and 28.4 / 36.1 /
+    52.0 m on the best pair's cells). With it the fused height of a cell stays the weighted
+    mean of its pairs' own heights (the co-registration moves the pairs only against each other:
+    which cells the fusion rejects, the seam check) and the result does not depend on
+    ``iterations`` once converged.
 
     Parameters
     ----------
@@ -322,12 +331,20 @@ def coregister_planes(z, sigma, *, iterations: int = 4, k: float = 3.0, min_cell
 
     Returns
     -------
-    (P, H, W) corrections to subtract from ``z`` (NaN-free; zero for a pair without common ground).
+    (P, H, W) corrections to subtract from ``z`` (NaN-free; where a pair has no data, its plane).
+
+    >>> z = np.stack([np.zeros((20, 20)), np.full((20, 20), 4.0)]); s = np.full_like(z, 2.0)
+    >>> c = coregister_planes(z, s)
+    >>> float(np.abs((z - c)[1] - (z - c)[0]).max()) < 1e-9, float(np.abs(c[0] + c[1]).max()) < 1e-9
+    (True, True)
     """
     z = np.asarray(z, float)
     P, H, W = z.shape
     yy, xx = np.mgrid[0:H, 0:W]
     xs, ys = (xx - W / 2) / max(W, 1), (yy - H / 2) / max(H, 1)
+    have = np.isfinite(z) & np.isfinite(sigma) & (np.asarray(sigma, float) > 0)
+    wts = np.where(have, 1.0 / np.where(have, sigma, 1.0) ** 2, 0.0)
+    wsum = wts.sum(axis=0)
     corr = np.zeros_like(z)
     for _ in range(iterations):
         f = fuse_dems(z - corr, sigma, k=k)
@@ -341,6 +358,8 @@ def coregister_planes(z, sigma, *, iterations: int = 4, k: float = 3.0, min_cell
             good = np.abs(d - np.median(d)) <= k * max(nmad(d), 1e-9)
             coef = np.linalg.lstsq(A[good], d[good], rcond=None)[0]
             corr[p] += coef[0] + coef[1] * xs + coef[2] * ys
+        # no common part: the weighted mean correction of every cell is zero
+        corr -= np.where(wsum > 0, (wts * corr).sum(axis=0) / np.where(wsum > 0, wsum, 1.0), 0.0)[None]
     return corr
 
 

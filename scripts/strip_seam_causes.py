@@ -1,0 +1,200 @@
+"""The candidate causes of a strip's span-2 seam, each measured on a reconstructed simulated strip.
+
+Usage::
+
+    .venv/bin/python scripts/strip_seam_causes.py STRIP_JOB.toml OUT [--drop 4 6 8 10 12]
+
+``OUT`` is the output folder of ``monostereo reconstruct STRIP_JOB.toml --out OUT`` of a job with
+``[truth]`` (``monostereo simulate --default --strip 12``): its stage records (``OUT/stages``)
+and ``truth_on_grid.npy``. It prints, for each test, the largest mean difference of neighbouring
+couples over their NMAD per pair span (the strip's seam check, :func:`monostereo.products.fusion.
+seam_statistics`) and the fused DEM's RMSE / mean / bias over NMAD against the truth:
+
+* the pipeline's fusion (``fuse_pair_dems``), without co-registration, with a per-pair offset;
+* each pair's plane (and quadratic) fitted to the TRUTH instead of to the other pairs (what a
+  perfect co-registration of that model leaves);
+* each pair fitted to the fusion of the OTHER pairs (leave-one-out);
+* the least squares of all couples' planes at once (datum: their precision-weighted mean);
+* 1, 2, 3 rings of cells cleaned off each pair's DEM;
+* ``--drop``: the pairs matched again (``monostereo.match.dense_match``), the matches within N px
+  of either frame's edge along the strip dropped, gridded as ``products.pair_dem`` does, fused.
+
+docs/strips.md ("Why the span-2 couples disagree") quotes its output for the 256 px and 512 px
+strips.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+import numpy as np
+
+from monostereo.evaluate.strip import strip_dem_evaluation
+from monostereo.pipeline.stages import load_stage
+from monostereo.pipeline.strip import DenseRecord
+from monostereo.products.fusion import (clean_pair_dem, fuse_dems, fuse_pair_dems, nmad, pair_differences,
+                                        seam_statistics)
+
+
+def _show(tag, corrected, sigma, pairs, truth, cleaned):
+    st = seam_statistics(pair_differences(corrected, pairs))
+    fz = fuse_dems(corrected, np.where(np.isfinite(corrected), sigma, np.nan)).z
+    ev = strip_dem_evaluation(cleaned, fz, truth, [list(p) for p in pairs])
+    by = {k: round(v, 3) for k, v in st["seam_max_abs_mean_over_nmad_by_span"].items()}
+    print(f"{tag:34s} seam by span {by}  fused RMSE {ev['dem_rmse_m']:.1f} m, mean {ev['dem_mean_error_m']:+.1f} m, "
+          f"bias/NMAD {ev['dem_bias_over_nmad']:.3f}, on the best pair's cells {ev['fused_rmse_on_best_pair_cells_m']:.1f} "
+          f"(best pair {ev['best_pair_rmse_m']:.1f})")
+
+
+def _basis(H, W, quadratic=False):
+    yy, xx = np.mgrid[0:H, 0:W]
+    xs, ys = (xx - W / 2) / W, (yy - H / 2) / H
+    cols = [np.ones((H, W)), xs, ys] + ([xs * xs, xs * ys, ys * ys] if quadratic else [])
+    return np.stack(cols, axis=-1)
+
+
+def _to_truth(Z, truth, quadratic=False):
+    G = _basis(*truth.shape, quadratic)
+    out = Z.copy()
+    for p in range(len(Z)):
+        m = np.isfinite(Z[p]) & np.isfinite(truth)
+        d = (Z[p] - truth)[m]
+        ok = np.abs(d - np.median(d)) <= 3 * nmad(d)
+        out[p] -= G @ np.linalg.lstsq(G[m][ok], d[ok], rcond=None)[0]
+    return out
+
+
+def _leave_one_out(Z, S, iterations=10, k=3.0, min_cells=50):
+    P, H, W = Z.shape
+    G = _basis(H, W)
+    have = np.isfinite(Z)
+    corr = np.zeros_like(Z)
+    for _ in range(iterations):
+        zc = Z - corr
+        new = corr.copy()
+        for p in range(P):
+            others = [q for q in range(P) if q != p]
+            f = fuse_dems(zc[others], S[others], k=k)
+            m = np.isfinite(f.z) & have[p]
+            if m.sum() < min_cells:
+                continue
+            d = (zc[p] - f.z)[m]
+            ok = np.abs(d - np.median(d)) <= k * max(nmad(d), 1e-9)
+            new[p] += G @ np.linalg.lstsq(G[m][ok], d[ok], rcond=None)[0]
+        corr = new
+    return Z - corr
+
+
+def _network_planes(Z, S, k=3.0, min_cells=50, passes=3):
+    P, H, W = Z.shape
+    G = _basis(H, W)
+    have = np.isfinite(Z)
+    couples = [(a, b, have[a] & have[b]) for a in range(P) for b in range(a + 1, P)
+               if (have[a] & have[b]).sum() >= min_cells]
+    v = np.array([1.0 / float(np.nanmedian(S[p])) ** 2 for p in range(P)])
+    coef = np.zeros((P, 3))
+    for _ in range(passes):
+        N, r = np.zeros((3 * P, 3 * P)), np.zeros(3 * P)
+        for a, b, both in couples:
+            g, dz = G[both], (Z[b] - Z[a])[both]
+            d = dz - g @ (coef[b] - coef[a])
+            s = max(nmad(d), 1e-6)
+            ok = np.abs(d - np.median(d)) <= k * s
+            M, m = g[ok].T @ g[ok] / s**2, g[ok].T @ dz[ok] / s**2
+            ia, ib = slice(3 * a, 3 * a + 3), slice(3 * b, 3 * b + 3)
+            N[ib, ib] += M
+            N[ia, ia] += M
+            N[ia, ib] -= M
+            N[ib, ia] -= M
+            r[ib] += m
+            r[ia] -= m
+        C = np.hstack([v[p] * G[have[p]].T @ G[have[p]] / have[p].sum() for p in range(P)])
+        big = 1e3 * np.abs(N).max() / np.abs(C).max()
+        coef = np.linalg.solve(N + big * C.T @ C, r).reshape(P, 3)
+    return Z - np.einsum("hwk,pk->phw", G, coef)
+
+
+def _dropped(job, out, pairs, grid_z_shape, margins):
+    from monostereo.geometry.intersection import intersect
+    from monostereo.io.strip_inputs import read_strip_images, strip_inputs
+    from monostereo.io.strip_job import load_strip_job
+    from monostereo.match import dense_match
+    from monostereo.pipeline.strip import AdjustRecord
+    from monostereo.products.dem import grid_points
+    from monostereo.products.pair_dem import dem_spacing, grid_spec, pair_depth_range, strip_grid
+
+    inputs = strip_inputs(load_strip_job(job))
+    images, cam, pf, o = read_strip_images(inputs), inputs.camera, inputs.product_frame, inputs.options
+    adj = load_stage(out, 4, "adjust", AdjustRecord)
+    radius = float(np.linalg.norm(pf.origin)) + (0.5 * sum(o.height_range_m) if o.height_range_m else 0.0)
+    spacing = dem_spacing(adj.poses, cam, radius=radius, dense_step_px=o.dense_step_px, spacing_m=o.dem_spacing_m)
+    grid = grid_spec(strip_grid(adj.poses, cam, pf, radius=radius, spacing=spacing))
+    assert grid.shape == grid_z_shape
+    matches = []
+    for i, j in pairs:
+        pi, pj = adj.poses[i], adj.poses[j]
+        dm = dense_match(images[i], images[j], camera=cam, pose1=pi, pose2=pj,
+                         depth_range_m=pair_depth_range(adj.points, pi, spacing), block_size=o.dense_block_px)
+        res = intersect(dm.photo_xy(cam), [pi, pj], cam, "rigorous", sigma=o.dense_sigma_px * cam.pitch_m,
+                        min_angle_rad=math.radians(o.min_angle_deg))
+        ok = (res.flags == 0) & np.all(np.isfinite(res.xyz), axis=1)
+        ez = pf.R_object_from_local[:, 2]
+        sz = np.sqrt(np.maximum(np.einsum("i,nij,j->n", ez, res.covariance[ok], ez), 1e-12))
+        n = cam.image_size[0]
+        c1, c2 = dm.colrow1[ok, 0], dm.colrow2[ok, 0]
+        dist = np.minimum.reduce([c1 + 0.5, n - 0.5 - c1, c2 + 0.5, n - 0.5 - c2])
+        matches.append((pf.local_from_object(res.xyz[ok]), sz, dist))
+    result = {}
+    for m in margins:
+        Z, S = [], []
+        for local, sz, dist in matches:
+            keep = dist >= m
+            dem = grid_points(local[keep], sigma_z=sz[keep], grid=grid, min_count=2)
+            col, row = grid.colrow_from_xy(local[keep, 0], local[keep, 1])
+            c, r = np.rint(col).astype(int), np.rint(row).astype(int)
+            inside = (c >= 0) & (c < grid.width) & (r >= 0) & (r < grid.height)
+            flat = r[inside] * grid.width + c[inside]
+            s2 = np.bincount(flat, sz[keep][inside] ** 2, minlength=grid.height * grid.width)
+            cnt = np.bincount(flat, minlength=grid.height * grid.width)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                cs = np.sqrt(s2 / cnt).reshape(grid.height, grid.width)
+            z = np.where(dem.count >= 2, dem.z, np.nan)
+            Z.append(z)
+            S.append(np.where(np.isfinite(z), cs, np.nan))
+        result[m] = (np.stack(Z), np.stack(S))
+    return result
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("job", type=Path)
+    ap.add_argument("out", type=Path)
+    ap.add_argument("--drop", type=float, nargs="*", default=[], help="px from a frame's edge (e.g. 4 6 8 10 12)")
+    a = ap.parse_args(argv)
+    dense = load_stage(a.out, 5, "dense", DenseRecord)
+    pairs = [tuple(p) for p in dense.pairs]
+    truth = np.load(a.out / "truth_on_grid.npy").astype(float)
+    Z = np.stack([clean_pair_dem(z) for z in dense.z])
+    S = np.where(np.isfinite(Z), dense.sigma, np.nan)
+    for co in ("plane", "none", "offset"):
+        fu = fuse_pair_dems(dense.z, dense.sigma, pairs, coregister=co)
+        _show(f"pipeline, coregister = {co!r}", fu.corrected, S, pairs, truth, Z)
+    _show("planes fitted to the truth", _to_truth(Z, truth), S, pairs, truth, Z)
+    _show("quadratics fitted to the truth", _to_truth(Z, truth, quadratic=True), S, pairs, truth, Z)
+    _show("planes fitted to the others", _leave_one_out(Z, S), S, pairs, truth, Z)
+    _show("least squares of all couples' planes", _network_planes(Z, S), S, pairs, truth, Z)
+    for rings in (1, 2, 3):
+        Zr = np.stack([clean_pair_dem(z, edge_cells=rings) for z in dense.z])
+        fu = fuse_pair_dems(Zr, np.where(np.isfinite(Zr), dense.sigma, np.nan), pairs, clean=False)
+        _show(f"{rings} ring(s) cleaned off", fu.corrected, dense.sigma, pairs, truth, Zr)
+    if a.drop:
+        for m, (Zd, Sd) in _dropped(a.job, a.out, pairs, truth.shape, a.drop).items():
+            Zd = np.stack([clean_pair_dem(z) for z in Zd])
+            fu = fuse_pair_dems(Zd, np.where(np.isfinite(Zd), Sd, np.nan), pairs, clean=False)
+            _show(f"matches within {m:g} px of an edge dropped", fu.corrected, Sd, pairs, truth, Zd)
+
+
+if __name__ == "__main__":
+    main()

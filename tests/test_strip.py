@@ -105,10 +105,11 @@ def test_strip_pipeline_blunder_attitudes_fusion(strip_sim, strip_run, tmp_path)
     """The 12-frame strip: F07 (1 deg archived blunder) flagged and corrected by ~1 deg; every adjusted
     attitude within 2 sigma of the simulator's truth; the fused DEM's RMSE at most the best single
     pair's over its cells; every product written; and ``monostereo adjust`` on the exported tie points
-    reproduces the adjusted poses (below). The bias: 0.30 NMAD measured at 256 px (+14 m: every pair
-    is biased alike, see docs/strips.md), 0.02 NMAD at 512 px; asserted < 0.35 here. No seam: the
-    consecutive pairs' neighbours differ by less than 0.1 NMAD (0.078 measured) and every
-    neighbouring couple's mean difference is within 3 of its standard errors (1.2 measured: noise)."""
+    reproduces the adjusted poses (below). The bias: 0.28 NMAD measured at 256 px (+12.8 m: every pair
+    is biased alike, see docs/strips.md), 0.04 NMAD at 512 px; asserted < 0.35 here. No seam: the
+    consecutive pairs' neighbours differ by less than 0.1 NMAD (0.075 measured) and every
+    neighbouring couple's mean difference is within 3 of its standard errors (2.7 measured, the
+    span-2 couples at their noise floor: docs/strips.md)."""
     out, s = strip_run
     assert [f["name"] for f in s["flagged"]] == ["F07"]
     fl = s["flagged"][0]

@@ -14,9 +14,9 @@ orientation error and its matcher's bias leave) before the fusion, so that the f
 steps where a pair's ground ends (on the simulated 12-frame strip, 256 px, offsets alone chained a
 drift through the network and raised the fused RMSE on the best pair's cells from 33 m to 52 m: a
 pair's residual error is a tilt, not only an offset); :func:`coregister_planes` fits a plane per
-pair against the consensus of all pairs instead, without a common part in any cell (the strip
-pipeline's default: at 512 px it cuts the largest neighbouring-pair mean difference from 0.42 to
-0.12 NMAD while the fused DEM keeps its pairs' own heights);
+pair against the consensus of the other pairs instead, without a common part in any cell (the
+strip pipeline's default: at 512 px it cuts the largest neighbouring-pair mean difference from
+0.42 to 0.10 NMAD while the fused DEM keeps its pairs' own heights);
 :func:`mosaic` picks per cell the frame seen
 closest to its centre.
 
@@ -308,21 +308,28 @@ def coregister_offsets(z, sigma, *, min_cells: int = 50) -> tuple[np.ndarray, li
 
 
 def coregister_planes(z, sigma, *, iterations: int = 4, k: float = 3.0, min_cells: int = 50) -> np.ndarray:
-    """Per pair a plane ``a + b x + c y`` (m) that brings its DEM onto the consensus of all pairs,
-    without a common part in any cell.
+    """Per pair a plane ``a + b x + c y`` (m) that brings its DEM onto the consensus of the other
+    pairs, without a common part in any cell.
 
-    Iterated: fuse (:func:`fuse_dems`) the corrected DEMs, fit each pair's difference from the
-    fusion over the cells the fusion has from two or more pairs (least squares on the cell
-    centres, residuals beyond ``k`` NMAD left out), add it to the pair's correction; then take
-    from every pair's correction, cell by cell, the inverse-variance weighted mean correction of
-    the pairs there. The pair differences, so the seam check, do not see that common part; the
-    fused DEM does: without it the datum and the shape of the fused DEM drift with the number of
-    iterations (a common tilt that the consensus cannot see: on the simulated 12-frame strip at
-    256 px, 10 / 40 / 80 iterations gave a fused RMSE of 63.6 / 64.9 / 67.0 m and 28.4 / 36.1 /
-    52.0 m on the best pair's cells). With it the fused height of a cell stays the weighted
-    mean of its pairs' own heights (the co-registration moves the pairs only against each other:
-    which cells the fusion rejects, the seam check) and the result does not depend on
-    ``iterations`` once converged.
+    Iterated: for one pair after the other, fuse (:func:`fuse_dems`) the other pairs' corrected
+    DEMs over its ground, fit its difference from that fusion (least squares on the cell
+    centres, residuals beyond ``k`` NMAD left out), add it to the pair's correction (a
+    Gauss-Seidel sweep: the next pair sees it); after each sweep take from every pair's
+    correction, cell by cell, the inverse-variance weighted mean correction of the pairs there.
+
+    The consensus leaves the pair out: a fusion that includes it is pulled towards it by its own
+    weight, most for the pairs with the longer base (a span-2 pair weighs four times a
+    consecutive one), which were then hardly moved against each other. On the simulated 12-frame
+    strip (seeds 1, 2, 3) this lowered the span-2 seam at 512 px from 0.115 / 0.123 / 0.080 to
+    0.098 / 0.085 / 0.078 NMAD, at 256 px from 0.305 / 0.222 / 0.367 to 0.316 / 0.159 / 0.343.
+
+    The pair differences, so the seam check, do not see a part common to the pairs of a cell; the
+    fused DEM does: without taking it out the datum and the shape of the fused DEM drifted with
+    the number of iterations (a common tilt the consensus cannot see: at 256 px, 10 / 40 / 80
+    iterations gave a fused RMSE of 63.6 / 64.9 / 67.0 m and 28.4 / 36.1 / 52.0 m on the best
+    pair's cells). Taken out, the fused height of a cell stays the weighted mean of its pairs' own
+    heights (the co-registration moves the pairs only against each other: which of them the
+    fusion rejects in a cell, what the seam check compares), whatever ``iterations``.
 
     Parameters
     ----------
@@ -339,27 +346,39 @@ def coregister_planes(z, sigma, *, iterations: int = 4, k: float = 3.0, min_cell
     (True, True)
     """
     z = np.asarray(z, float)
+    s = np.asarray(sigma, float)
     P, H, W = z.shape
     yy, xx = np.mgrid[0:H, 0:W]
     xs, ys = (xx - W / 2) / max(W, 1), (yy - H / 2) / max(H, 1)
-    have = np.isfinite(z) & np.isfinite(sigma) & (np.asarray(sigma, float) > 0)
-    wts = np.where(have, 1.0 / np.where(have, sigma, 1.0) ** 2, 0.0)
+    have = np.isfinite(z) & np.isfinite(s) & (s > 0)
+    wts = np.where(have, 1.0 / np.where(have, s, 1.0) ** 2, 0.0)
     wsum = wts.sum(axis=0)
+    boxes = []  # each pair's bounding box: the others are fused there only
+    for p in range(P):
+        r, c = np.flatnonzero(have[p].any(axis=1)), np.flatnonzero(have[p].any(axis=0))
+        boxes.append((slice(r[0], r[-1] + 1), slice(c[0], c[-1] + 1)) if r.size else None)
     corr = np.zeros_like(z)
+    zc = z.copy()
     for _ in range(iterations):
-        f = fuse_dems(z - corr, sigma, k=k)
-        common = np.isfinite(f.z) & (f.count >= 2)
-        for p in range(P):
-            m = common & np.isfinite(z[p])
+        for p, box in enumerate(boxes):  # one pair after the other, each against the others as they are now
+            if box is None:
+                continue
+            others = [q for q in range(P) if q != p and have[q][box].any()]
+            if not others:
+                continue
+            f = fuse_dems(zc[others][:, box[0], box[1]], s[others][:, box[0], box[1]], k=k)
+            m = np.isfinite(f.z) & have[p][box]
             if m.sum() < min_cells:
                 continue
-            d = (z[p] - corr[p] - f.z)[m]
-            A = np.column_stack([np.ones(m.sum()), xs[m], ys[m]])
+            d = (zc[p][box] - f.z)[m]
+            A = np.column_stack([np.ones(m.sum()), xs[box][m], ys[box][m]])
             good = np.abs(d - np.median(d)) <= k * max(nmad(d), 1e-9)
             coef = np.linalg.lstsq(A[good], d[good], rcond=None)[0]
             corr[p] += coef[0] + coef[1] * xs + coef[2] * ys
+            zc[p] = z[p] - corr[p]
         # no common part: the weighted mean correction of every cell is zero
         corr -= np.where(wsum > 0, (wts * corr).sum(axis=0) / np.where(wsum > 0, wsum, 1.0), 0.0)[None]
+        zc = z - corr
     return corr
 
 

@@ -13,7 +13,8 @@ seam_statistics`) and the fused DEM's RMSE / mean / bias over NMAD against the t
 * the pipeline's fusion (``fuse_pair_dems``), without co-registration, with a per-pair offset;
 * each pair's plane (and quadratic) fitted to the TRUTH instead of to the other pairs (what a
   perfect co-registration of that model leaves);
-* each pair fitted to the fusion of the OTHER pairs (leave-one-out);
+* each pair fitted to the fusion of ALL pairs, itself included (the co-registration before it
+  left each pair out);
 * the least squares of all couples' planes at once (datum: their precision-weighted mean);
 * 1, 2, 3 rings of cells cleaned off each pair's DEM;
 * ``--drop``: the pairs matched again (``monostereo.match.dense_match``), the matches within N px
@@ -66,24 +67,26 @@ def _to_truth(Z, truth, quadratic=False):
     return out
 
 
-def _leave_one_out(Z, S, iterations=10, k=3.0, min_cells=50):
+def _self_included(Z, S, iterations=10, k=3.0, min_cells=50):
+    """The co-registration before it left each pair out: every pair fitted to the fusion of ALL
+    pairs (itself included), the corrections' common part in a cell taken out."""
     P, H, W = Z.shape
     G = _basis(H, W)
     have = np.isfinite(Z)
+    w = np.where(have, 1.0 / np.where(have, S, 1.0) ** 2, 0.0)
+    wsum = w.sum(axis=0)
     corr = np.zeros_like(Z)
     for _ in range(iterations):
-        zc = Z - corr
-        new = corr.copy()
+        f = fuse_dems(Z - corr, S, k=k)
+        common = np.isfinite(f.z) & (f.count >= 2)
         for p in range(P):
-            others = [q for q in range(P) if q != p]
-            f = fuse_dems(zc[others], S[others], k=k)
-            m = np.isfinite(f.z) & have[p]
+            m = common & have[p]
             if m.sum() < min_cells:
                 continue
-            d = (zc[p] - f.z)[m]
+            d = (Z[p] - corr[p] - f.z)[m]
             ok = np.abs(d - np.median(d)) <= k * max(nmad(d), 1e-9)
-            new[p] += G @ np.linalg.lstsq(G[m][ok], d[ok], rcond=None)[0]
-        corr = new
+            corr[p] += G @ np.linalg.lstsq(G[m][ok], d[ok], rcond=None)[0]
+        corr -= np.where(wsum > 0, (w * corr).sum(axis=0) / np.where(wsum > 0, wsum, 1.0), 0.0)[None]
     return Z - corr
 
 
@@ -183,7 +186,7 @@ def main(argv=None) -> None:
         _show(f"pipeline, coregister = {co!r}", fu.corrected, S, pairs, truth, Z)
     _show("planes fitted to the truth", _to_truth(Z, truth), S, pairs, truth, Z)
     _show("quadratics fitted to the truth", _to_truth(Z, truth, quadratic=True), S, pairs, truth, Z)
-    _show("planes fitted to the others", _leave_one_out(Z, S), S, pairs, truth, Z)
+    _show("planes fitted to all, itself included", _self_included(Z, S), S, pairs, truth, Z)
     _show("least squares of all couples' planes", _network_planes(Z, S), S, pairs, truth, Z)
     for rings in (1, 2, 3):
         Zr = np.stack([clean_pair_dem(z, edge_cells=rings) for z in dense.z])

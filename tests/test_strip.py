@@ -107,8 +107,8 @@ def test_strip_pipeline_blunder_attitudes_fusion(strip_sim, strip_run, tmp_path)
     pair's over its cells; every product written; and ``monostereo adjust`` on the exported tie points
     reproduces the adjusted poses (below). The bias: 0.28 NMAD measured at 256 px (+12.8 m: every pair
     is biased alike, see docs/strips.md), 0.04 NMAD at 512 px; asserted < 0.35 here. No seam: the
-    consecutive pairs' neighbours differ by less than 0.1 NMAD (0.075 measured) and every
-    neighbouring couple's mean difference is within 3 of its standard errors (2.7 measured, the
+    consecutive pairs' neighbours differ by less than 0.1 NMAD (0.067 measured) and every
+    neighbouring couple's mean difference is within 3 of its standard errors (1.9 measured, the
     span-2 couples at their noise floor: docs/strips.md)."""
     out, s = strip_run
     assert [f["name"] for f in s["flagged"]] == ["F07"]

@@ -16,7 +16,7 @@ drift through the network and raised the fused RMSE on the best pair's cells fro
 pair's residual error is a tilt, not only an offset); :func:`coregister_planes` fits a plane per
 pair against the consensus of the other pairs instead, without a common part in any cell (the
 strip pipeline's default: at 512 px it cuts the largest neighbouring-pair mean difference from
-0.42 to 0.10 NMAD while the fused DEM keeps its pairs' own heights);
+0.42 to 0.089 NMAD while the fused DEM keeps its pairs' own heights);
 :func:`mosaic` picks per cell the frame seen
 closest to its centre.
 

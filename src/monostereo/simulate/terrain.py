@@ -265,8 +265,8 @@ def jacksboro_dem() -> np.ndarray:
     """The real SRTM 3" DEM shipped with matplotlib (344 x 403, m, north-up)."""
     from matplotlib import cbook
 
-    data = cbook.get_sample_data("jacksboro_fault_dem.npz")
-    return np.asarray(data["elevation"], dtype=float)
+    with cbook.get_sample_data("jacksboro_fault_dem.npz") as data:  # an NpzFile: closed, not left to the GC
+        return np.asarray(data["elevation"], dtype=float)
 
 
 def moon_albedo(shape: tuple[int, int], *, source=None) -> np.ndarray:

@@ -22,7 +22,7 @@ from monostereo.errors import InputError
 from monostereo.match.tiepoints import stretch_limits
 
 __all__ = ["Tile", "plan_tiles", "tile_size_for_memory", "crop_pair", "stitch", "TileSearch", "TileMatches",
-           "match_tile", "merge_tile_matches", "dense_bytes_per_pixel"]
+           "match_tile", "merge_tile_matches", "merge_tile_counts", "dense_bytes_per_pixel"]
 
 
 @dataclass(frozen=True)
@@ -290,18 +290,28 @@ def match_tile(search: TileSearch, tile: Tile, left, right, mask_left, mask_righ
                        int(overlap.sum()), n_at_edge, int(inside.sum()), int(res.n_rejected_lr))
 
 
-def merge_tile_matches(parts: list[TileMatches]) -> dict:
-    """The tiles' matches concatenated in tile order, and the pair's statistics:
-    ``fraction_valid`` (valid in the overlap / overlap) and ``at_range_edge`` (share of the
-    valid matches at the first or last disparity searched)."""
-    parts = sorted(parts, key=lambda p: p.index)
+def merge_tile_counts(parts: list[TileMatches]) -> dict:
+    """The pair's statistics from its tiles' counts: ``n_matches`` (the matches of all tiles;
+    a part's ``colrow1`` may be its number of matches instead of the array),
+    ``fraction_valid`` (valid in the overlap / overlap), ``at_range_edge`` (share of the valid
+    matches at the first or last disparity searched) and ``n_rejected_lr``."""
     n_overlap = sum(p.n_overlap for p in parts)
     n_matched = sum(p.n_matched for p in parts)
+    return {
+        "n_matches": int(sum(p.colrow1 if isinstance(p.colrow1, int) else len(p.colrow1) for p in parts)),
+        "fraction_valid": float(sum(p.n_valid for p in parts) / n_overlap) if n_overlap else 0.0,
+        "at_range_edge": float(sum(p.n_at_edge for p in parts) / max(n_matched, 1)),
+        "n_rejected_lr": int(sum(p.n_rejected_lr for p in parts)),
+    }
+
+
+def merge_tile_matches(parts: list[TileMatches]) -> dict:
+    """The tiles' matches concatenated in tile order, and the pair's statistics
+    (:func:`merge_tile_counts`)."""
+    parts = sorted(parts, key=lambda p: p.index)
     return {
         "colrow1": np.concatenate([p.colrow1 for p in parts]) if parts else np.empty((0, 2)),
         "colrow2": np.concatenate([p.colrow2 for p in parts]) if parts else np.empty((0, 2)),
         "confidence": np.concatenate([p.confidence for p in parts]).astype(np.float32) if parts else np.empty(0, np.float32),
-        "fraction_valid": float(sum(p.n_valid for p in parts) / n_overlap) if n_overlap else 0.0,
-        "at_range_edge": float(sum(p.n_at_edge for p in parts) / max(n_matched, 1)),
-        "n_rejected_lr": int(sum(p.n_rejected_lr for p in parts)),
+        **merge_tile_counts(parts),
     }

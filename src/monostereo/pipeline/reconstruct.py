@@ -58,8 +58,9 @@ from monostereo.io.reconstruct_inputs import (ReconstructInputs, check_station_o
                                               reconstruct_inputs)
 from monostereo.io.reconstruct_job import ReconstructJob, load_reconstruct_job
 from monostereo.match.rectify import depth_range_from_heights
-from monostereo.pipeline.stages import (ItemRecords, Progress, StageRunner, chained_digests, check_start, file_digest,
-                                        inputs_digest, report)
+from monostereo.pipeline.stages import (ItemRecords, Progress, RecordArrays, StageRunner, chained_digests, check_start,
+                                        chunked_median, file_digest, gather, inputs_digest, release, released_chunks, report,
+                                        rows)
 from monostereo.planet.product_frame import ProductFrame
 from monostereo.products.dem import axis_sigmas
 
@@ -461,7 +462,7 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
     from monostereo.match import rectify_pair
     from monostereo.match.dense import DenseMatchWarning
     from monostereo.match.mgm import diagnose
-    from monostereo.match.tiles import TileSearch, merge_tile_matches, plan_tiles
+    from monostereo.match.tiles import TileSearch, merge_tile_counts, plan_tiles
     from monostereo.pipeline.executor import InProcessExecutor, make_executor
 
     run = run or RunOptions()
@@ -489,18 +490,20 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
     kept = ItemRecords(out, "dense_tiles", inputs_digest("dense tiles", digest, refine.positions, refine.rotations,
                                                          list(rng), tile_px, DENSE_TILE_MARGIN_PX, o.matcher,
                                                          o.dense_block_px, o.dense_step_px), item="tile")
-    done: dict[int, TileMatches] = kept.finished([t.index for t in tiles], TileMatches)
-    pending = [t for t in tiles if t.index not in done]
     total = len(tiles)
+    on_disk = total > 1 and out is not None  # each finished tile is kept on disk, only its counts in memory
+    done: dict[int, TileMatches] = {k: _tile_counts(v) if on_disk else v
+                                    for k, v in kept.finished([t.index for t in tiles], TileMatches).items()}
+    pending = [t for t in tiles if t.index not in done]
 
     work = [0.0]
 
     def finished(item) -> None:
         res = item.result
         work[0] += item.seconds
-        done[res.index] = res
         if total > 1:
             kept.save(res.index, res)
+        done[res.index] = _tile_counts(res) if on_disk else res
         report(run.progress, "reconstruct", "dense", 5, len(STAGES), done=len(done), items=total)
 
     ex = InProcessExecutor()
@@ -518,9 +521,8 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
         executor = ex.description
         t_end = time.perf_counter()
     del rp
-    merged = merge_tile_matches([done[t.index] for t in tiles])
-    c1, c2, conf = merged["colrow1"], merged["colrow2"], merged["confidence"]
-    if len(c1) == 0:
+    merged = merge_tile_counts([done[t.index] for t in tiles])
+    if merged["n_matches"] == 0:
         raise DataError(
             f"dense matching found no valid match in the overlap (depth range {rng[0]:.0f}-{rng[1]:.0f} m from "
             f"{source}): check the frames overlap, the poses, and options.height_range_m"
@@ -531,8 +533,39 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
     info = {"count": total, "core_px": int(tile_px), "margin_px": DENSE_TILE_MARGIN_PX, "run": len(pending),
             "reused": total - len(pending), "executor": executor, "memory_gb": float(run.memory_gb),
             "items_s": work[0], "map_s": t_end - t_map, "startup_s": t_map - t_wall}
+    c1, c2, conf = _merge_tiles(tiles, done, kept, merged["n_matches"], RecordArrays(out, 5, "dense"))
     return DenseStage(c1, c2, merged["fraction_valid"], [float(rng[0]), float(rng[1])], source,
                       merged["n_rejected_lr"], conf, list(diags), info)
+
+
+def _tile_counts(t):
+    """A tile's record without its matches (kept on disk by ``ItemRecords``): its counts, and
+    its number of matches in ``colrow1``'s place (an int)."""
+    import dataclasses
+
+    return dataclasses.replace(t, colrow1=len(t.colrow1), colrow2=None, confidence=None)
+
+
+def _merge_tiles(tiles, done: dict, kept: ItemRecords, n: int, arrays: RecordArrays):
+    """The tiles' matches concatenated in tile order (``match.tiles.merge_tile_matches``'s
+    arrays) into the dense record's arrays, made on disk (:class:`RecordArrays`): one tile in
+    memory at a time (a tile kept on disk is read back from ``kept``)."""
+    from monostereo.match.tiles import TileMatches
+
+    c1, c2 = arrays.empty("colrow1", (n, 2)), arrays.empty("colrow2", (n, 2))
+    conf = arrays.empty("confidence", (n,), np.float32)
+    at = 0
+    for t in tiles:
+        part = done[t.index]
+        if isinstance(part.colrow1, int):
+            part = kept.load(t.index, TileMatches)
+        k = len(part.colrow1)
+        c1[at:at + k], c2[at:at + k], conf[at:at + k] = part.colrow1, part.colrow2, part.confidence
+        at += k
+        release(part.colrow1, part.colrow2, part.confidence)
+        arrays.release()
+        del part
+    return c1, c2, conf
 
 
 def _dense_memory(frames_bytes: float, w: int, h: int, step_px, matcher: str, span: int, workers):
@@ -621,9 +654,12 @@ def _chunks(n: int, size: int):
 
 
 def _stage_intersect(inputs: ReconstructInputs, camera, refine: RefineStage, dense: DenseStage, tie: TieStage,
-                     tilt_frame, chunk: int = 1 << 20) -> IntersectStage:
+                     tilt_frame, chunk: int = 1 << 20, *, out: Path | None = None) -> IntersectStage:
     """Intersection and precision of the dense matches, ``chunk`` matches at a time (the same
-    values as all at once: point by point; the eo bias from its fixed subset, afterwards)."""
+    values as all at once: point by point; the eo bias from its fixed subset, afterwards).
+    The record's per-point arrays are made on disk in ``out``'s stage folder
+    (:class:`~monostereo.pipeline.stages.RecordArrays`) and the dense record read chunk by
+    chunk: one chunk resident (``out`` None: in memory)."""
     from monostereo.budget.points import dense_shared_bias
     from monostereo.budget.shared import bias_subset
     from monostereo.geometry.intersection import intersect
@@ -640,10 +676,12 @@ def _stage_intersect(inputs: ReconstructInputs, camera, refine: RefineStage, den
     up = product_frame_of(inputs, F).R_object_from_local[:, 2]
     conf = getattr(dense, "confidence", None)
     n = len(dense.colrow1)
-    xyz, miss, angle = np.empty((n, 3)), np.empty(n), np.empty(n)
-    cov, sens, flags = np.empty((n, 6), np.float32), np.empty((n, 3), np.float32), np.empty(n, np.int32)
+    arrays = RecordArrays(out, 6, "intersect")
+    xyz, miss, angle = arrays.empty("xyz", (n, 3)), arrays.empty("miss", n), arrays.empty("angle", n)
+    cov, sens = arrays.empty("covariance", (n, 6), np.float32), arrays.empty("alpha_sensitivity", (n, 3), np.float32)
+    flags = arrays.empty("flags", n, np.int32)
     shared_up, counts = None, {}
-    for s in _chunks(n, chunk):
+    for s in released_chunks(n, chunk, arrays, dense.colrow1, dense.colrow2, conf):
         xy = _photo(camera, dense.colrow1[s], dense.colrow2[s])
         kw = {} if o.model == "rigorous" else {"sigma": sigma}
         res = intersect(xy, poses, camera, model=o.model, min_angle_rad=min_angle, **kw)
@@ -653,12 +691,12 @@ def _stage_intersect(inputs: ReconstructInputs, camera, refine: RefineStage, den
         cov[s], sens[s] = covariance_upper(c), sn
         if shared is not None:
             if shared_up is None:
-                shared_up = np.empty(n, np.float32)
+                shared_up = arrays.empty("shared_variance_up", n, np.float32)
             shared_up[s] = shared.variance_up
         for k, v in res.flag_counts().items():
             counts[k] = counts.get(k, 0) + v
         del xy, res, c, sn, shared
-    med = median_angle_deg(angle)
+    med = float(np.degrees(chunked_median(angle))) if isinstance(angle, np.memmap) else median_angle_deg(angle)
     if not (med >= o.min_angle_deg):
         raise DegenerateGeometryError(
             f"median intersection angle {med:.4g} deg is below options.min_angle_deg = {o.min_angle_deg:g} deg: "
@@ -667,11 +705,12 @@ def _stage_intersect(inputs: ReconstructInputs, camera, refine: RefineStage, den
     bias = float("nan")
     if shared_up is not None:  # the sigma of the mean height: over a fixed subset of all the points
         sub = bias_subset(n)
-        bias = dense_shared_bias(_photo(camera, dense.colrow1[sub], dense.colrow2[sub]), poses, camera, xyz[sub],
-                                 names=names, F=F, C=C, up=up)
+        bias = dense_shared_bias(_photo(camera, gather(dense.colrow1, sub), gather(dense.colrow2, sub)), poses, camera,
+                                 gather(xyz, sub), names=names, F=F, C=C, up=up)
     paper_index = fixed_subset(n, _PAPER_POINTS)  # only statistics are reported (IntersectStage)
     try:
-        xyz_paper = paper_points(_photo(camera, dense.colrow1[paper_index], dense.colrow2[paper_index]), poses, camera)
+        xyz_paper = paper_points(_photo(camera, gather(dense.colrow1, paper_index), gather(dense.colrow2, paper_index)),
+                                 poses, camera)
     except MonostereoError:
         xyz_paper = np.full((len(paper_index), 3), np.nan)
     txy = _photo(camera, tie.colrow1, tie.colrow2)
@@ -717,37 +756,44 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
                                          dem_slope, nice_spacing, point_random_sigma, without_outlier_cells)
 
     poses = poses_from_arrays(refine.positions, refine.rotations)
-    ok = (inter.flags == 0) & np.all(np.isfinite(inter.xyz), axis=1)
-    n_ok = int(ok.sum())
-    if n_ok < 3:
-        raise DataError(f"only {n_ok} points passed the intersection checks (flags {inter.flag_counts}): "
-                        "no products can be made; check the poses and the matches")
-    every = bool(ok.all())  # the usual case: no copies of the per-point arrays
-    parts = _chunks(len(ok), chunk)
+    parts = _chunks(len(inter.flags), chunk)
     R = pf.R_object_from_local
     outs, o = inputs.outputs, inputs.options
 
-    def take(a, s):  # the good points of the chunk s of a per-point array
-        return a[s] if every else a[s][ok[s]]
+    def good(s):  # the good points of chunk s (flag 0, finite): their mask (None: all of them), their object points
+        # (the record is read chunk by chunk, memory-mapped: pipeline.stages.rows)
+        xyz = rows(inter.xyz, s)
+        m = (rows(inter.flags, s) == 0) & np.all(np.isfinite(xyz), axis=1)
+        return (None, xyz) if m.all() else (m, xyz[m])
 
-    def local(s):  # the chunk's points in the product frame, and their sigmas along its axes (products.dem)
-        sig, sz = axis_sigmas(take(inter.covariance, s), R)
-        return pf.local_from_object(take(inter.xyz, s)), sig, sz
+    def take(a, s, m):  # the good points (mask m of good()) of the chunk s of a per-point array
+        v = rows(a, s)
+        return v if m is None else v[m]
 
-    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    def local(s):  # the chunk's points in the product frame, their sigmas along its axes (products.dem), the mask
+        # and the object points
+        m, xyz = good(s)
+        sig, sz = axis_sigmas(take(inter.covariance, s, m), R)
+        return pf.local_from_object(xyz), sig, sz, m, xyz
+
+    lo, hi, n_ok = np.full(3, np.inf), np.full(3, -np.inf), 0
     for s in parts:  # pass 1: the box (the grid, the LAS offsets)
-        x = pf.local_from_object(take(inter.xyz, s))
+        x = pf.local_from_object(good(s)[1])
+        n_ok += len(x)
         if len(x):
             lo = np.minimum(lo, [x[:, k].min() for k in range(3)])
             hi = np.maximum(hi, [x[:, k].max() for k in range(3)])
+    if n_ok < 3:
+        raise DataError(f"only {n_ok} points passed the intersection checks (flags {inter.flag_counts}): "
+                        "no products can be made; check the poses and the matches")
     futures: dict = {}
     # the writers are independent: the clouds (the longest: LAS 0.6 s, PLY 0.5 s on the 2048 px
     # scene) start first, each with its own pass over the chunks, while this thread grids the DEM
     if outs.cloud:
         def cloud_chunks():
             for s in parts:
-                x, sig, _ = local(s)
-                yield x, {"sigma": sig, "miss": take(inter.miss, s), "angle": take(inter.angle, s)}
+                x, sig, _, m, _ = local(s)
+                yield x, {"sigma": sig, "miss": take(inter.miss, s, m), "angle": take(inter.angle, s, m)}
 
         for key in ("las", "ply"):
             futures[key] = writers.submit(write_cloud_chunks, out / f"cloud.{key}", cloud_chunks(), lo=lo, hi=hi,
@@ -756,12 +802,17 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
         spacing = float(o.dem_spacing_m)
     else:  # two ground pixels (x the dense step), rounded up to 1, 2, 2.5, 5 x 10^k m (the points of ground_pixel's
         # own subsample of the good points)
-        sub = np.flatnonzero(ok)[:: max(1, n_ok // 100_000)]
-        spacing = nice_spacing(2.0 * o.dense_step_px * ground_pixel(camera, poses[0], inter.xyz[sub]))
+        step, seen, sub = max(1, n_ok // 100_000), 0, []
+        for s in parts:  # every step-th good point (in their order), chunk by chunk
+            pts = good(s)[1]
+            sub.append(pts[(seen + np.arange(len(pts))) % step == 0])
+            seen += len(pts)
+        spacing = nice_spacing(2.0 * o.dense_step_px * ground_pixel(camera, poses[0], np.concatenate(sub)))
+        del sub
     grid = GridSpec.from_bounds(lo[0], lo[1], hi[0], hi[1], spacing)
     acc = DemAccumulator(grid, weighted=True)
     for s in parts:  # pass 2: the DEM's sums
-        x, _, sz = local(s)
+        x, _, sz, _, _ = local(s)
         acc.add(x, np.maximum(sz, 1e-6))
     dem = acc.dem(fill_holes=0 if o.clean_dem else o.fill_holes_cells)
     del acc
@@ -775,9 +826,9 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
     def random_chunks(sums):  # per chunk: the object points, the product-frame ones, their random sigma (the
         # slopes of the DEM's heights, which the sigma's pass leaves as they are)
         for s in parts:
-            x, _, sz = local(s)
-            var = sums.add(take(inter.shared_variance_up, s)) if eo else sums.add_tilt(take(inter.alpha_sensitivity, s))
-            pts = take(inter.xyz, s)
+            x, _, sz, m, pts = local(s)
+            var = (sums.add(take(inter.shared_variance_up, s, m)) if eo else
+                   sums.add_tilt(take(inter.alpha_sensitivity, s, m)))
             yield pts, x, point_random_sigma(dem, x, sz, var, base_to_depth(pts, *poses), sigma_px=o.dense_sigma_px,
                                              window_px=o.dense_block_px, slope=slope)
 
@@ -860,9 +911,10 @@ def _evaluate(inputs: ReconstructInputs, tilt, refine, inter, prod, pf) -> tuple
         t = read_dem(truth.dem_path, bounds=dem.grid.bounds, georeferenced=True)
     predicted = {key: getattr(prod, key) for key in ("predicted_sigma_z_m", "predicted_systematic_sigma_z_m",
                                                      "predicted_bias_sigma_m", "predicted_sigma_z_rms_m")}
+    pi = np.asarray(inter.paper_index)  # the paper model's subset only (the record is not read whole)
     return evaluate_pair(alphas=tilt.alphas, refined_alpha=refine.alpha, refined_sigma=refine.alpha_sigma,
-                         frame=tilt.frame, xyz=inter.xyz, xyz_paper=inter.xyz_paper, paper_index=inter.paper_index,
-                         flags=inter.flags, pf=pf, camera=inputs.camera,
+                         frame=tilt.frame, xyz=gather(inter.xyz, pi), xyz_paper=inter.xyz_paper,
+                         paper_index=np.arange(len(pi)), flags=gather(inter.flags, pi), pf=pf, camera=inputs.camera,
                          poses=poses_from_arrays(refine.positions, refine.rotations), dem=dem, predicted=predicted,
                          true_tilt=None if truth is None else truth.tilt,
                          true_poses=None if truth is None else truth.poses,
@@ -872,11 +924,14 @@ def _evaluate(inputs: ReconstructInputs, tilt, refine, inter, prod, pf) -> tuple
 def _budget(inputs: ReconstructInputs, tilt: TiltStage, inter: IntersectStage, pf: ProductFrame):
     """The error budget of the trajectory-only tilt at the reconstructed points (:func:`monostereo.budget.points.pair_budget`)."""
     tr = inputs.trajectory
-    return pair_budget(inputs.camera, poses_from_arrays(tilt.positions, tilt.rotations), tr.s1, tr.d, tr.s2,
-                       sigma_s1=tr.sigma_s1, sigma_d=tr.sigma_d, sigma_s2=tr.sigma_s2,
-                       image_sigma_px=inputs.options.dense_sigma_px, method=tilt.method, xyz=inter.xyz,
-                       flags=inter.flags, origin=pf.origin, R_object_from_local=pf.R_object_from_local,
-                       mu=tr.mu, times=tr.times)
+    try:  # (budget_sample reads every point's xyz and flags: their pages are released afterwards)
+        return pair_budget(inputs.camera, poses_from_arrays(tilt.positions, tilt.rotations), tr.s1, tr.d, tr.s2,
+                           sigma_s1=tr.sigma_s1, sigma_d=tr.sigma_d, sigma_s2=tr.sigma_s2,
+                           image_sigma_px=inputs.options.dense_sigma_px, method=tilt.method, xyz=inter.xyz,
+                           flags=inter.flags, origin=pf.origin, R_object_from_local=pf.R_object_from_local,
+                           mu=tr.mu, times=tr.times)
+    finally:
+        release(inter.xyz, inter.flags)
 
 
 def _stage_report(inputs: ReconstructInputs, images, tilt, tie, refine, dense, inter, prod, pf, out: Path,
@@ -1134,7 +1189,8 @@ def _run_stages(job, inputs: ReconstructInputs, out: Path, folder, start: int, p
         dense = runner.run("dense", lambda: _stage_dense(inputs, camera, images, ref, tie, pf, out=out,
                                                          digest=digests["dense"], run=run_opts))
         chunk = point_chunk(run_opts.memory_gb)
-        inter = runner.run("intersect", lambda: _stage_intersect(inputs, camera, ref, dense, tie, tilt.frame, chunk))
+        inter = runner.run("intersect", lambda: _stage_intersect(inputs, camera, ref, dense, tie, tilt.frame, chunk,
+                                                                 out=out))
         product_files: dict = {}  # writer -> future, of the products stage run here
 
         def _products():

@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import mmap
 import os
 import shutil
 import time
@@ -37,7 +38,8 @@ from monostereo.errors import DataError
 from monostereo.io.jsonable import json_ready, plain_data
 
 __all__ = ["ProgressEvent", "Progress", "report", "timed", "json_ready", "stage_dir", "save_stage", "load_stage", "clear_stages_from", "inputs_digest",
-           "recorded_inputs", "file_digest", "chained_digests", "check_start", "StageRunner", "ItemRecords"]
+           "recorded_inputs", "file_digest", "chained_digests", "check_start", "StageRunner", "ItemRecords",
+           "RecordArrays", "release", "rows", "gather", "released_chunks", "chunked_median", "MMAP_MIN_BYTES"]
 
 T = TypeVar("T")
 
@@ -119,17 +121,239 @@ def stage_dir(out_dir: str | os.PathLike, number: int, name: str) -> Path:
     return Path(out_dir) / "stages" / f"{number:02d}_{name}"
 
 
+#: Arrays of a stage record of at least this size are read memory-mapped (``np.load(mmap_mode="r")``)
+#: and used chunk by chunk (:func:`rows`, :func:`gather`); smaller ones are read whole.
+MMAP_MIN_BYTES = 1 << 24
+
+#: Bytes per block when an array is written, checked or gathered whole.
+_IO_BLOCK_BYTES = 1 << 26
+
+
+def release(*arrays) -> None:
+    """Drop the pages of memory-mapped arrays (``np.memmap``; others are ignored) from this
+    process's resident set. The pages stay in the kernel's page cache (a later read faults them
+    back in); pages written through a mapping are kept too (the mappings are shared, not
+    private), so this only bounds the resident memory of a pass over a large record."""
+    for a in arrays:
+        mm = getattr(a, "_mmap", None)
+        if mm is not None:
+            try:
+                mm.madvise(mmap.MADV_DONTNEED)
+            except (AttributeError, OSError, ValueError):  # pragma: no cover - closed, or no madvise here
+                pass
+
+
+def rows(a, s) -> np.ndarray:
+    """``a[s]`` in memory: for a memory-mapped ``a`` a copy, its pages released (:func:`release`);
+    else the slice itself (a view).
+
+    >>> rows(np.arange(5), slice(1, 3)).tolist()
+    [1, 2]
+    """
+    if isinstance(a, np.memmap):
+        out = np.array(a[s])
+        release(a)
+        return out
+    return a[s]
+
+
+def gather(a, index) -> np.ndarray:
+    """``a[index]`` in memory; a memory-mapped ``a`` is read block by block over the sorted
+    indices, its pages released after each block (bounded resident memory for a random subset
+    of a large record).
+
+    >>> gather(np.arange(10) * 2, np.array([7, 1, 3])).tolist()
+    [14, 2, 6]
+    """
+    index = np.asarray(index, np.int64)
+    if not isinstance(a, np.memmap):
+        return a[index]
+    order = None
+    if len(index) > 1 and np.any(index[1:] < index[:-1]):
+        order = np.argsort(index, kind="stable")
+        index = index[order]
+    out = np.empty((len(index),) + a.shape[1:], a.dtype)
+    per = max(1, _IO_BLOCK_BYTES // max(1, a.dtype.itemsize * int(np.prod(a.shape[1:], dtype=np.int64))))
+    cuts = np.searchsorted(index, np.arange(0, len(a) + per, per))
+    for i0, i1 in zip(cuts[:-1], cuts[1:]):
+        if i1 > i0:
+            out[i0:i1] = a[index[i0:i1]]
+            release(a)
+    if order is not None:
+        back = np.empty_like(out)
+        back[order] = out
+        out = back
+    return out
+
+
+def released_chunks(n: int, size: int, *holders):
+    """Slices of ``size`` rows covering ``0..n``; after each slice's work (the loop body) the
+    pages of the memory-mapped arrays ``holders`` (arrays, or :class:`RecordArrays`, or None)
+    are released, so a pass over large records keeps one chunk resident.
+
+    >>> [(s.start, s.stop) for s in released_chunks(5, 2)]
+    [(0, 2), (2, 4), (4, 5)]
+    """
+    for a in range(0, n, size):
+        yield slice(a, min(a + size, n))
+        for h in holders:
+            if isinstance(h, RecordArrays):
+                h.release()
+            else:
+                release(h)
+
+
+def chunked_median(a, chunk: int = 1 << 22) -> float:
+    """The median of the finite values of a 1-D array (NaN when none is finite), read ``chunk``
+    at a time: ``np.median(a[np.isfinite(a)])`` exactly (the same order statistics, the mean of
+    the two middle ones for an even count), in memory bounded by the chunk (a large record is
+    memory-mapped). Passes: the count, then histograms narrowing to the middle values.
+
+    >>> chunked_median(np.array([4.0, np.nan, 1.0, 3.0, 2.0]), chunk=2), chunked_median(np.array([np.nan]))
+    (2.5, nan)
+    """
+    n = len(a)
+
+    def chunks():
+        for s in released_chunks(n, chunk, a):
+            v = np.asarray(rows(a, s), dtype=np.float64)
+            yield v[np.isfinite(v)]
+
+    count, lo, hi = 0, np.inf, -np.inf
+    for v in chunks():
+        if len(v):
+            count += len(v)
+            lo, hi = min(lo, float(v.min())), max(hi, float(v.max()))
+    if count == 0:
+        return float("nan")
+    if count <= chunk:  # small: at once
+        return float(np.median(np.concatenate(list(chunks()))))
+    ranks = [(count - 1) // 2, count // 2]  # 0-based order statistics (np.median's middle pair)
+    values = [_order_statistic(chunks, r, lo, hi, chunk) for r in sorted(set(ranks))]
+    got = dict(zip(sorted(set(ranks)), values))
+    return float(np.mean(np.array([got[ranks[0]], got[ranks[1]]])))
+
+
+def _order_statistic(chunks, rank: int, lo: float, hi: float, chunk: int, bins: int = 1 << 16) -> float:
+    """The ``rank``-th smallest (0-based) of the values ``chunks()`` yields, all within
+    ``[lo, hi]``: histograms over a range that narrows to the bin holding the rank, until the
+    values of that bin fit in one chunk (then sorted)."""
+    below = 0  # values < lo (already passed)
+    while True:
+        if lo == hi:
+            return lo
+        edges = np.linspace(lo, hi, bins + 1)
+        counts = np.zeros(bins + 1, np.int64)
+        for v in chunks():
+            v = v[(v >= lo) & (v <= hi)]
+            counts += np.bincount(np.searchsorted(edges, v, side="right") - 1, minlength=bins + 1)[: bins + 1]
+        counts[bins - 1] += counts[bins]  # hi itself: the last bin
+        counts = counts[:bins]
+        cum = np.cumsum(counts)
+        b = int(np.searchsorted(cum, rank - below, side="right"))
+        before = below + (int(cum[b - 1]) if b else 0)
+        b_lo, b_hi = float(edges[b]), float(edges[b + 1])
+        if int(counts[b]) <= chunk or not (b_lo < b_hi):
+            last = b == bins - 1
+            sel = [v[(v >= b_lo) & ((v <= b_hi) if last else (v < b_hi))] for v in chunks()]
+            vals = np.sort(np.concatenate(sel))
+            return float(vals[rank - before])
+        below, lo, hi = before, b_lo, b_hi
+        if b < bins - 1:  # the bin is [b_lo, b_hi): the next histogram excludes b_hi
+            hi = float(np.nextafter(b_hi, -np.inf))
+
+
+def array_dir(out_dir, number: int, name: str) -> Path:
+    """``OUT/stages/.NN_name.arrays``: where a stage creates its record's arrays on disk
+    (:class:`RecordArrays`) before :func:`save_stage` moves them into the record."""
+    return Path(out_dir) / "stages" / f".{number:02d}_{name}.arrays"
+
+
+class RecordArrays:
+    """The arrays of a stage record, created on disk as the stage computes them.
+
+    :meth:`empty` makes a ``.npy`` file in ``OUT/stages/.NN_name.arrays/`` memory-mapped for
+    writing (``np.lib.format.open_memmap``): the stage fills it chunk by chunk, and
+    :meth:`release` (or :func:`released_chunks`) drops the written pages from the resident
+    set. :func:`save_stage` moves the files into the record's folder (no copy; their CRC-32
+    read back from the files, block by block), and the later stages read the same mappings.
+    ``out_dir`` None: in-memory arrays (nothing on disk).
+    """
+
+    def __init__(self, out_dir, number: int, name: str):
+        self.dir = None if out_dir is None else array_dir(out_dir, number, name)
+        self.arrays: list = []
+        if self.dir is not None:
+            shutil.rmtree(self.dir, ignore_errors=True)
+            self.dir.mkdir(parents=True)
+
+    def empty(self, key: str, shape, dtype=np.float64) -> np.ndarray:
+        """A new array ``key`` of ``shape`` (uninitialised; on disk unless it is empty)."""
+        shape = tuple(int(v) for v in np.atleast_1d(shape))
+        if self.dir is None or int(np.prod(shape, dtype=np.int64)) == 0:
+            return np.empty(shape, dtype)
+        a = np.lib.format.open_memmap(self.dir / f"{key}.npy", mode="w+", dtype=np.dtype(dtype), shape=shape)
+        self.arrays.append(a)
+        return a
+
+    def release(self) -> None:
+        """Drop the pages of every array made here from the resident set (:func:`release`)."""
+        release(*self.arrays)
+
+
+def _npy_data_offset(fh) -> tuple[int, tuple, np.dtype]:
+    """Read a ``.npy`` header from ``fh``: the data's offset, the shape and the dtype."""
+    version = np.lib.format.read_magic(fh)
+    shape, fortran, dtype = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                             else np.lib.format.read_array_header_2_0)(fh)
+    if fortran:
+        raise ValueError("Fortran-ordered array (records are C-ordered)")
+    return fh.tell(), shape, dtype
+
+
+def _file_crc(path: Path) -> tuple[int, int]:
+    """CRC-32 of a ``.npy`` file's data (after its header), read block by block; and its byte count."""
+    crc, size = 0, 0
+    with open(path, "rb") as fh:
+        _npy_data_offset(fh)
+        while block := fh.read(_IO_BLOCK_BYTES):
+            crc, size = zlib.crc32(block, crc), size + len(block)
+    return crc, size
+
+
+def _moved_file(a: np.ndarray) -> Path | None:
+    """The file of a whole-file memory map made by :class:`RecordArrays` (else None)."""
+    if isinstance(a, np.memmap) and isinstance(a.base, mmap.mmap) and a.filename:
+        p = Path(a.filename)
+        if p.parent.name.startswith(".") and p.parent.name.endswith(".arrays") and p.is_file():
+            return p
+    return None
+
+
 def _write_npy(path: Path, a: np.ndarray) -> int:
-    """Write ``a`` as ``.npy`` in one pass (header + the array's own buffer, no copy); its CRC-32."""
+    """Write ``a`` as ``.npy`` (header + the array's own buffer, in blocks; a memory-mapped
+    array's pages released after each); its CRC-32. An array made by :class:`RecordArrays` is
+    moved (renamed), not copied."""
+    src = _moved_file(a)
+    if src is not None:
+        os.replace(src, path)
+        return _file_crc(path)[0]
     if not a.flags.c_contiguous:  # the records' arrays are (copies only views)
         a = a.copy(order="C")
     if a.dtype.hasobject:
         raise DataError(f"stage array {path.stem!r} has dtype {a.dtype}: records hold numeric arrays only")
-    buf = memoryview(a.reshape(-1)).cast("B") if a.size else b""
+    crc = 0
     with open(path, "wb") as fh:
         np.lib.format.write_array_header_1_0(fh, np.lib.format.header_data_from_array_1_0(a))
-        fh.write(buf)
-    return zlib.crc32(buf)
+        if a.size:
+            flat = a.reshape(-1)
+            per = max(1, _IO_BLOCK_BYTES // a.dtype.itemsize)
+            for i in range(0, flat.size, per):
+                buf = memoryview(np.ascontiguousarray(flat[i:i + per])).cast("B")
+                fh.write(buf)
+                crc = zlib.crc32(buf, crc)
+                release(a)
+    return crc
 
 
 def inputs_digest(*parts: Any) -> str:
@@ -147,10 +371,12 @@ def _meta_digest(meta: dict) -> str:
 def save_stage(out_dir, number: int, name: str, record, *, inputs: str | None = None) -> Path:
     """Write a stage record atomically (temporary folder, then rename).
 
-    Every array goes to its own ``NAME.npy`` (written straight from the array's buffer: no
-    zip container, no chunked copies), its CRC-32 into ``meta.json`` (``_crc32``), checked
-    by :func:`load_stage`. Measured (2048 px default scene, intersect record 248 MB): 0.3 s
-    with ``np.savez`` -> ~0.1 s.
+    Every array goes to its own ``NAME.npy`` (written straight from the array's buffer, in
+    blocks: no zip container), its CRC-32 into ``meta.json`` (``_crc32``), checked by
+    :func:`load_stage`. Measured (2048 px default scene, intersect record 248 MB): 0.3 s
+    with ``np.savez`` -> ~0.1 s. The arrays a stage made on disk (:class:`RecordArrays`) are
+    moved into the record, their CRC-32 read back from the files: the record is never whole
+    in memory.
     """
     final = stage_dir(out_dir, number, name)
     final.parent.mkdir(parents=True, exist_ok=True)
@@ -173,14 +399,27 @@ def save_stage(out_dir, number: int, name: str, record, *, inputs: str | None = 
     if final.exists():
         shutil.rmtree(final)
     os.replace(tmp, final)
+    shutil.rmtree(array_dir(out_dir, number, name), ignore_errors=True)  # its files were moved in: what is left
     return final
 
 
 def _read_arrays(d: Path, crc: dict) -> dict:
+    """The arrays of a record, their CRC-32 checked: read whole, or memory-mapped (read-only)
+    from :data:`MMAP_MIN_BYTES` on (their CRC then read from the file block by block)."""
     out = {}
     for k, want in crc.items():
-        a = np.load(d / f"{k}.npy", allow_pickle=False)
-        got = zlib.crc32(memoryview(a.reshape(-1)).cast("B") if a.size else b"")
+        path = d / f"{k}.npy"
+        with open(path, "rb") as fh:
+            _, shape, dtype = _npy_data_offset(fh)
+        nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+        if nbytes >= MMAP_MIN_BYTES:
+            got, size = _file_crc(path)
+            if size != nbytes:
+                raise ValueError(f"array {k!r}: {size} bytes of data, its header says {nbytes} (truncated)")
+            a = np.load(path, mmap_mode="r", allow_pickle=False)
+        else:
+            a = np.load(path, allow_pickle=False)
+            got = zlib.crc32(memoryview(a.reshape(-1)).cast("B") if a.size else b"")
         if got != want:
             raise ValueError(f"array {k!r}: CRC-32 {got:#010x} != {want:#010x} (corrupted)")
         out[k] = a
@@ -256,7 +495,7 @@ def clear_stages_from(out_dir, number: int) -> None:
     if not root.is_dir():
         return
     for d in root.iterdir():
-        head = d.name.split("_", 1)[0]
+        head = d.name.lstrip(".").split("_", 1)[0]  # (.NN_name.arrays: the arrays of a stage that did not finish)
         if d.is_dir() and head.isdigit() and int(head) >= number:
             shutil.rmtree(d)
 
@@ -453,6 +692,10 @@ class ItemRecords:
                 except DataError:
                     pass  # unreadable: rerun it
         return done
+
+    def load(self, index: int, cls: type[T]) -> T:
+        """The record of a finished item (:func:`load_stage`; its large arrays memory-mapped)."""
+        return load_stage(self.root, index, self.item, cls)
 
     def save(self, index: int, record) -> None:
         """Keep a finished item's record (atomically)."""

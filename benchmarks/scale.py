@@ -65,9 +65,15 @@ def one_size(size: int, root: Path, memory_gb: float = 4.0, workers: int | None 
         simulate(size, root, dense_step, spp)
     job = load_reconstruct_job(path)
     rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    peak_after: dict = {}  # the peak RSS (ru_maxrss, monotone) when each stage ended: where the peak was reached
+
+    def trace(event) -> None:
+        if event.kind == "end":
+            peak_after[event.stage] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
     t0 = time.perf_counter()
     try:
-        result = reconstruct(job, root / "recon", memory_gb=memory_gb, workers=workers)
+        result = reconstruct(job, root / "recon", memory_gb=memory_gb, workers=workers, progress=trace)
     except MonostereoError as exc:
         return {"size": size, "refused": str(exc), "peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024}
     seconds = time.perf_counter() - t0
@@ -105,6 +111,7 @@ def one_size(size: int, root: Path, memory_gb: float = 4.0, workers: int | None 
     return {"size": size, "stage_s": result.summary["timings_s"], "tiles": tiles, "children_peak_rss_bytes": children,
             "compare_workers": compare, "seconds": seconds, "sgbm_seconds": t_peer, "ratio_to_sgbm": seconds / t_peer,
             "rectified_shape": list(shape), "peak_rss_bytes": peak, "rss_before_bytes": rss_before,
+            "peak_rss_after_stage_bytes": peak_after,
             "bytes_per_frame_pixel": peak / (size * size), "products_bytes": products, "records_bytes": records,
             "dem_rmse_m": rmse, "record_bytes": record_sizes, "dense_step_px": dense_step,
             "matches": result.summary["dense_matches"]}
@@ -191,6 +198,8 @@ def main() -> None:
               f" {r['tiles'].get('count', 0):6d} {r['tiles'].get('core_px', 0):5d}")
         print("        stages (s): " + ", ".join(f"{k} {v:.1f}" for k, v in r["stage_s"].items())
               + f"; largest child process {r['children_peak_rss_bytes'] / 2**30:.2f} G")
+        print("        peak RSS when each stage ended (G): " + ", ".join(
+            f"{k} {v / 2**30:.2f}" for k, v in r.get("peak_rss_after_stage_bytes", {}).items()))
         print(f"        {r.get('matches', 0)} matches (step {r.get('dense_step_px', 1)} px); RSS before the run "
               f"{r['rss_before_bytes'] / 2**30:.2f} G; records: "
               + ", ".join(f"{k} {v / 2**20:.0f} M" for k, v in r.get("record_bytes", {}).items()))

@@ -316,12 +316,22 @@ class OutputsConfig(StrictModel):
     """Which products to write (all on by default)."""
 
     cloud: bool = True
+    # the cloud's files: cloud.las (LAS 1.4), cloud.laz (the same, compressed by laspy's lazrs backend), cloud.ply
+    cloud_formats: list[Literal["las", "laz", "ply"]] = Field(default_factory=lambda: ["las", "ply"])
     dem: bool = True
     dem_lonlat: bool = True  # planet-centred jobs: dem_lonlat(_sigma).tif, lon/lat (deg) in the body's IAU CRS
     ortho: bool = True
     hillshade: bool = True
     observations: bool = True
     report: bool = True
+
+    @field_validator("cloud_formats")
+    @classmethod
+    def _cloud_formats(cls, v):
+        if not v or len(set(v)) != len(v):
+            raise ValueError(f"outputs.cloud_formats = {list(v)}: name each of the cloud's formats once, e.g. "
+                             '["laz"] or ["las", "ply"] (outputs.cloud = false writes no cloud)')
+        return v
 
 
 class TruthPose(StrictModel):

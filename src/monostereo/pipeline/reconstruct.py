@@ -795,7 +795,7 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
                 x, sig, _, m, _ = local(s)
                 yield x, {"sigma": sig, "miss": take(inter.miss, s, m), "angle": take(inter.angle, s, m)}
 
-        for key in ("las", "ply"):
+        for key in outs.cloud_formats:  # las, laz (io.cloud.LasStream compresses by the name), ply
             futures[key] = writers.submit(write_cloud_chunks, out / f"cloud.{key}", cloud_chunks(), lo=lo, hi=hi,
                                           count=n_ok, crs=pf.crs)
     if o.dem_spacing_m is not None:
@@ -868,7 +868,7 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
 def _finish_products(rec: ProductsStage, futures: dict) -> None:
     """Wait for the writers of :func:`_stage_products` (re-raising the first error, in the
     summary's order) and put their paths first in ``rec.paths``."""
-    written = {k: futures[k].result() for k in ("dem", "dem_lonlat", "las", "ply", "ortho", "hillshade")
+    written = {k: futures[k].result() for k in ("dem", "dem_lonlat", "las", "laz", "ply", "ortho", "hillshade")
                if k in futures}
     paths: dict[str, str] = {}
     for k, w in written.items():

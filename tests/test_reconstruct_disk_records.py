@@ -17,8 +17,10 @@ uninterrupted run of the same job for the resume. Scene: the default simulated p
 
 from __future__ import annotations
 
+import gc
 import hashlib
 import json
+import warnings
 import zlib
 from pathlib import Path
 
@@ -48,6 +50,9 @@ def _with_outputs(job: Path, text: str, name: str) -> Path:
 def run(tmp_path_factory):
     root = tmp_path_factory.mktemp("disk_records")
     job = write_job_from_manifest(simulate_default(root / "sim", size=SIZE, seed=3), root / "job.toml")
+    with warnings.catch_warnings():  # simulate.terrain.jacksboro_dem leaves matplotlib's sample .npz to the collector
+        warnings.simplefilter("ignore", ResourceWarning)
+        gc.collect()
     laz_job = _with_outputs(job, 'cloud_formats = ["las", "laz", "ply"]', "job_laz.toml")
     out = root / "out"
     return job, laz_job, out, reconstruct(laz_job, out, memory_gb=BUDGET_GB)

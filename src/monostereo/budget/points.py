@@ -166,16 +166,18 @@ def _sigma_scalar(v) -> float:
 
 
 def pair_budget(camera: Camera, poses, s1, d, s2, *, sigma_s1, sigma_d, sigma_s2, image_sigma_px: float, method: str,
-                xyz, flags, origin, R_object_from_local, mu=None, times=None):
+                xyz, flags, origin, R_object_from_local, mu=None, times=None, sample=None):
     """The error budget (:func:`~monostereo.budget.analytic.reconstruction_budget`) of a
     reconstructed pair at :func:`budget_sample` of its points ``xyz`` (m, object frame).
 
     The position sigmas (m, a number or per axis) enter as their RMS over the axes; sigma_Z
-    is along the product frame's up (``R_object_from_local[:, 2]``).
+    is along the product frame's up (``R_object_from_local[:, 2]``). ``sample``: that sample
+    when the caller has it (the pipeline's, chunk by chunk), else computed here.
     """
     from monostereo.budget.analytic import ErrorSources, reconstruction_budget
 
-    sample = budget_sample(xyz, flags, origin, R_object_from_local)
+    if sample is None:
+        sample = budget_sample(xyz, flags, origin, R_object_from_local)
     sources = ErrorSources(s1=_sigma_scalar(sigma_s1), d=_sigma_scalar(sigma_d), s2=_sigma_scalar(sigma_s2))
     return reconstruction_budget(camera, poses, s1, d, s2, sources=sources, image_sigma_px=image_sigma_px,
                                  method=method, points=sample, frame=np.asarray(R_object_from_local).T, mu=mu,

@@ -399,7 +399,7 @@ class RunOptions:
     through the tile size that ``memory_gb`` sets).
 
     ``memory_gb``: the budget of the run: the dense stage's (frames, rectified pair, matches, one
-    tile per worker) and, from the intersect stage on, the records and one point chunk; ``workers``: a dask LocalCluster of that many worker processes (None: in this
+    tile per worker) and, from the intersect stage on, one point chunk (the records are on disk); ``workers``: a dask LocalCluster of that many worker processes (None: in this
     process); ``scheduler``: an existing dask cluster; ``progress``: the run's progress callable,
     which gets an item event per finished tile and a message with the dask dashboard's link.
     """
@@ -631,8 +631,9 @@ def _dense_tile_plan(inputs: ReconstructInputs, images, rp, run: RunOptions) -> 
 #: default options): the chunk holds ``POINT_CHUNK_SHARE`` of the budget.
 POINT_CHUNK_BYTES = 2000
 POINT_CHUNK_SHARE = 0.05
-#: Bytes per match of the records the run keeps to its end (dense 36, intersect 80: xyz, the
-#: float32 upper-triangle covariance and sensitivity, miss, angle, flags, the shared variance).
+#: Bytes per match of the dense and intersect records on disk (dense 36, intersect 80: xyz, the
+#: float32 upper-triangle covariance and sensitivity, miss, angle, flags, the shared variance):
+#: made there as they are computed and read chunk by chunk, memory-mapped (not resident).
 RECORD_BYTES_PER_MATCH = 116
 
 
@@ -926,17 +927,70 @@ def _evaluate(inputs: ReconstructInputs, tilt, refine, inter, prod, pf) -> tuple
                          truth_grid=None if t is None else t.grid, truth_z=None if t is None else t.z)
 
 
-def _budget(inputs: ReconstructInputs, tilt: TiltStage, inter: IntersectStage, pf: ProductFrame):
-    """The error budget of the trajectory-only tilt at the reconstructed points (:func:`monostereo.budget.points.pair_budget`)."""
+def _budget(inputs: ReconstructInputs, tilt: TiltStage, inter: IntersectStage, pf: ProductFrame,
+            scratch: Path | None = None):
+    """The error budget of the trajectory-only tilt at the reconstructed points (:func:`monostereo.budget.points.pair_budget`);
+    a memory-mapped record's sample chunk by chunk (:func:`_budget_sample`, in a folder of ``scratch``)."""
     tr = inputs.trajectory
-    try:  # (budget_sample reads every point's xyz and flags: their pages are released afterwards)
-        return pair_budget(inputs.camera, poses_from_arrays(tilt.positions, tilt.rotations), tr.s1, tr.d, tr.s2,
-                           sigma_s1=tr.sigma_s1, sigma_d=tr.sigma_d, sigma_s2=tr.sigma_s2,
-                           image_sigma_px=inputs.options.dense_sigma_px, method=tilt.method, xyz=inter.xyz,
-                           flags=inter.flags, origin=pf.origin, R_object_from_local=pf.R_object_from_local,
-                           mu=tr.mu, times=tr.times)
-    finally:
-        release(inter.xyz, inter.flags)
+    sample = None
+    if isinstance(inter.xyz, np.memmap) and scratch is not None:
+        import tempfile
+
+        with tempfile.TemporaryDirectory(prefix=".budget-", dir=scratch) as tmp:
+            sample = _budget_sample(inter, pf, Path(tmp))
+    return pair_budget(inputs.camera, poses_from_arrays(tilt.positions, tilt.rotations), tr.s1, tr.d, tr.s2,
+                       sigma_s1=tr.sigma_s1, sigma_d=tr.sigma_d, sigma_s2=tr.sigma_s2,
+                       image_sigma_px=inputs.options.dense_sigma_px, method=tilt.method, xyz=inter.xyz,
+                       flags=inter.flags, origin=pf.origin, R_object_from_local=pf.R_object_from_local,
+                       mu=tr.mu, times=tr.times, sample=sample)
+
+
+def _budget_sample(inter: IntersectStage, pf: ProductFrame, scratch: Path, chunk: int = 1 << 20) -> np.ndarray:
+    """:func:`monostereo.budget.points.budget_sample` of the intersect record, ``chunk`` points at
+    a time, with its kernels (the same points bit for bit: tests/test_reconstruct_disk_records.py):
+    the good points' product-frame x, y go to a file in ``scratch`` (16 B each), their medians
+    by :func:`~monostereo.pipeline.stages.chunked_median` (``np.median``'s), then a pass for the
+    good point nearest them (the first of equals) and one for the regular subsample."""
+    from monostereo.budget.points import BUDGET_POINTS, _good_local_xy, _nearest
+
+    xyz, flags = inter.xyz, inter.flags
+    R2 = np.ascontiguousarray(np.asarray(pf.R_object_from_local, float)[:, :2])
+    origin = np.asarray(pf.origin, float)
+    parts = _chunks(len(flags), chunk)
+
+    def good(s):  # the chunk's good points: their row indices (in the chunk) and x, y
+        return _good_local_xy(np.ascontiguousarray(rows(xyz, s)), np.ascontiguousarray(rows(flags, s)), origin, R2)
+
+    path, counts = scratch / "xy.f8", []
+    with open(path, "wb") as fh:
+        for s in parts:
+            _, v = good(s)
+            fh.write(v.tobytes())
+            counts.append(len(v))
+    m = sum(counts)
+    if m == 0:
+        raise DataError("no point with flag 0 for the error budget")
+    xy = np.memmap(path, dtype=np.float64, mode="r", shape=(m, 2))
+    cx, cy = chunked_median(xy[:, 0]), chunked_median(xy[:, 1])
+    best = None  # (rank among the good points, its x, y)
+    for a in range(0, m, chunk):
+        v = rows(xy, slice(a, min(a + chunk, m)))
+        k = _nearest(v, cx, cy)
+        if best is None or _nearest(np.array([best[1], v[k]]), cx, cy) == 1:  # strictly nearer (numba's distance)
+            best = (a + k, v[k].copy())
+    del xy
+    step, ref_rank, seen, ref, picked = max(1, m // BUDGET_POINTS), best[0], 0, None, []
+    for s, c in zip(parts, counts):
+        if c == 0:
+            continue
+        idx, _ = good(s)
+        ranks = seen + np.arange(c)
+        pts = rows(xyz, s)
+        picked.append(pts[idx[ranks % step == 0]])
+        if seen <= ref_rank < seen + c:
+            ref = pts[idx[ref_rank - seen]][None, :]
+        seen += c
+    return np.concatenate([ref, *picked])
 
 
 def _stage_report(inputs: ReconstructInputs, images, tilt, tie, refine, dense, inter, prod, pf, out: Path,
@@ -945,7 +999,7 @@ def _stage_report(inputs: ReconstructInputs, images, tilt, tie, refine, dense, i
 
     ev, truth_on_grid = _evaluate(inputs, tilt, refine, inter, prod, pf)
     try:
-        budget = _budget(inputs, tilt, inter, pf)
+        budget = _budget(inputs, tilt, inter, pf, out)
         bsum, table = budget.summary(), budget.report_table()
         first = (f"Error budget of the trajectory-only tilt ({tilt.method}), image sigma "
                  f"{inputs.options.dense_sigma_px:g} px: dominant source {budget.dominant_source}.")
@@ -1066,10 +1120,9 @@ def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = N
     memory_gb : float
         Memory budget (GB) of the run: it sets the dense stage's tile size (:class:`RunOptions`)
         and the point chunk of the intersect and products stages (:func:`point_chunk`); a budget
-        that cannot hold one tile, or the per-point records of the most matches the pair can
-        give (:data:`RECORD_BYTES_PER_MATCH` each, with the frames and a chunk), is refused
-        before any work, with the figure needed. The interpreter and its libraries (~0.2 GB)
-        come on top (docs/scale.md).
+        that cannot hold one tile is refused before any work, with the figure needed. The
+        per-point records (:data:`RECORD_BYTES_PER_MATCH` each) are on disk, read chunk by
+        chunk. The interpreter and its libraries (~0.2 GB) come on top (docs/scale.md).
     workers : int, optional
         Run the dense tiles on a dask.distributed LocalCluster of this many worker processes
         (default: in this process). The results are the same bit for bit.
@@ -1133,23 +1186,8 @@ def _check_run_options(inputs: ReconstructInputs, camera, run: RunOptions) -> No
             f"(frames, rectified pair and matches {resident / 1e9:.2f} GB, one smallest tile per worker): raise "
             f"--memory-gb to {math.ceil(need / 1e8) / 10:g} or more"
         )
-    frames, matches, chunk_bytes = _points_memory(w, h, inputs.options.dense_step_px, run.memory_gb)
-    need = frames + RECORD_BYTES_PER_MATCH * matches + chunk_bytes
-    if need > run.memory_gb * 1e9:
-        step = inputs.options.dense_step_px
-        raise ConfigError(
-            f"--memory-gb {run.memory_gb:g}: a {w} x {h} px pair at options.dense_step_px = {step} keeps up to "
-            f"{matches / 1e6:.1f} M matches, whose records (dense and intersect, {RECORD_BYTES_PER_MATCH} B each) and the "
-            f"frames need {need / 1e9:.2f} GB from the intersect stage on: raise --memory-gb to "
-            f"{math.ceil(need / 1e8) / 10:g} or more, or set options.dense_step_px = {2 * step} (a quarter of the matches)"
-        )
-
-
-def _points_memory(w: int, h: int, step_px, memory_gb: float) -> tuple[float, float, float]:
-    """The memory (B) of the stages after the dense one: the frames (at most 16-bit), the most
-    matches there can be (one per frame pixel over the step squared), the bytes of one point
-    chunk at work (:func:`point_chunk`)."""
-    return 2.0 * w * h * 2, w * h / float(step_px) ** 2, POINT_CHUNK_BYTES * point_chunk(memory_gb)
+    # from the intersect stage on the run holds one point chunk (point_chunk: POINT_CHUNK_SHARE of the budget) and the
+    # frames: the per-point records are on disk (pipeline.stages.RecordArrays), whatever the number of matches
 
 
 #: The record dataclass of every stage.

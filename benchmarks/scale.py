@@ -96,12 +96,14 @@ def one_size(size: int, root: Path, memory_gb: float = 4.0, workers: int | None 
         sigma = read_dem(root / "recon" / "dem_sigma.tif").z
         shas = {}
         for w in (1, 2):
+            load = os.getloadavg()[0]  # the machine is shared: the load next to each figure
             r = reconstruct(job, root / "recon", start=5, memory_gb=compare_workers, workers=w)
             t = r.records["dense"].tiles
             shas[w] = {f: _sha(root / "recon" / f) for f in ("dem.tif", "cloud.las")}
             compare[w] = {"tile_loop_s": t["map_s"], "startup_s": t["startup_s"], "items_s": t["items_s"],
                           "tiles": t["count"], "core_px": t["core_px"], "dense_stage_s": r.summary["timings_s"]["dense"],
-                          "identical_to_1_worker": shas[w] == shas[1]}
+                          "identical_to_1_worker": shas[w] == shas[1], "load_before": load,
+                          "load_after": os.getloadavg()[0]}
         tiled = read_dem(root / "recon" / "dem.tif").z
         both = np.isfinite(untiled) & np.isfinite(tiled) & np.isfinite(sigma)
         d = np.abs(tiled - untiled)[both]
@@ -209,7 +211,8 @@ def main() -> None:
                 c = cw[w]
                 print(f"        {c['tiles']} tiles of {c['core_px']} px on {w} worker(s): tile loop {c['tile_loop_s']:.1f} s "
                       f"(cluster start {c['startup_s']:.1f} s, sum of items {c['items_s']:.1f} s); DEM and LAS "
-                      f"identical to 1 worker's: {c['identical_to_1_worker']}")
+                      f"identical to 1 worker's: {c['identical_to_1_worker']}; load average "
+                      f"{c.get('load_before', float('nan')):.1f} -> {c.get('load_after', float('nan')):.1f}")
         if "2" in cw:
             print(f"        speed-up of the tile loop, 2 workers / 1 worker: {cw['1']['tile_loop_s'] / cw['2']['tile_loop_s']:.2f}x")
             sm = cw["seams"]

@@ -570,8 +570,8 @@ def _merge_tiles(tiles, done: dict, kept: ItemRecords, n: int, arrays: RecordArr
 
 def _dense_memory(frames_bytes: float, w: int, h: int, step_px, matcher: str, span: int, workers):
     """The dense stage's memory model (B): what it keeps (``frames_bytes``, the rectified
-    ``w`` x ``h`` canvas at 10 B per pixel, the matches at 36 B, one per canvas pixel over the
-    step squared), the tiles in flight at once (the cores of this machine, or more workers if
+    ``w`` x ``h`` canvas at 10 B per pixel; the matches are not kept: each finished tile's go to
+    disk, and the record's arrays are made there, :func:`_merge_tiles`), the tiles in flight at once (the cores of this machine, or more workers if
     asked: the plan does not depend on how the tiles run, so 1 process or N <= cores workers
     give the same tiles and the same products bit for bit; a remote cluster's workers each hold
     one tile), the bytes per pixel of a tile's read window
@@ -582,7 +582,7 @@ def _dense_memory(frames_bytes: float, w: int, h: int, step_px, matcher: str, sp
 
     from monostereo.match.tiles import dense_bytes_per_pixel
 
-    resident = frames_bytes + 10.0 * h * w + 36.0 * h * w / step_px**2
+    resident = frames_bytes + 10.0 * h * w
     per_worker = max(int(workers or 1), os.cpu_count() or 1)
     bpp = dense_bytes_per_pixel(matcher, span)
     m = DENSE_TILE_MARGIN_PX
@@ -593,8 +593,7 @@ def _dense_tile_plan(inputs: ReconstructInputs, images, rp, run: RunOptions) -> 
     """The tile core (px) of the dense stage from the memory budget ``run.memory_gb``.
 
     The budget holds what the stage keeps (the frames, the rectified pair: 10 B per canvas
-    pixel, the matches: 36 B per match, counted as one per canvas pixel over the step squared)
-    and one tile per core of this machine (or per worker, when more workers are asked;
+    pixel; the matches are on disk) and one tile per core of this machine (or per worker, when more workers are asked;
     :func:`monostereo.match.tiles.dense_bytes_per_pixel` of its read window: the core plus
     ``DENSE_TILE_MARGIN_PX`` on every side and the disparity span).
 
@@ -1183,7 +1182,7 @@ def _check_run_options(inputs: ReconstructInputs, camera, run: RunOptions) -> No
     if need > run.memory_gb * 1e9:
         raise ConfigError(
             f"--memory-gb {run.memory_gb:g}: a {w} x {h} px pair needs at least {need / 1e9:.2f} GB in the dense stage "
-            f"(frames, rectified pair and matches {resident / 1e9:.2f} GB, one smallest tile per worker): raise "
+            f"(frames and rectified pair {resident / 1e9:.2f} GB, one smallest tile per worker): raise "
             f"--memory-gb to {math.ceil(need / 1e8) / 10:g} or more"
         )
     # from the intersect stage on the run holds one point chunk (point_chunk: POINT_CHUNK_SHARE of the budget) and the

@@ -5,6 +5,14 @@ checked on reading) and whose other fields (numbers, strings, lists, dicts) go t
 under a temporary name and renamed when complete, so a failed run never leaves a
 half-written stage that a later ``--from`` would pick up.
 
+Large records stay on disk: a stage makes its per-point arrays as memory-mapped ``.npy``
+files while it computes them (:class:`RecordArrays`), :func:`save_stage` moves them into the
+record (their CRC-32 read back block by block), :func:`load_stage` opens arrays of
+:data:`MMAP_MIN_BYTES` or more memory-mapped, and the stages read them chunk by chunk
+(:func:`rows`, :func:`gather`, :func:`released_chunks`, :func:`chunked_median`), releasing the
+pages of the maps after each chunk (:func:`release`): the resident memory of a pass is one
+chunk's, whatever the record's size.
+
 ``meta.json`` carries its own SHA-256 (``_meta_sha256``, of the canonical JSON of the other
 keys) and the digest of the inputs the stage read (``_inputs``, :func:`inputs_digest`): an
 edited record is refused on reading, and a driver compares ``_inputs`` with the digest of

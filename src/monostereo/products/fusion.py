@@ -14,8 +14,9 @@ orientation error and its matcher's bias leave) before the fusion, so that the f
 steps where a pair's ground ends (on the simulated 12-frame strip, 256 px, offsets alone chained a
 drift through the network and raised the fused RMSE on the best pair's cells from 33 m to 52 m: a
 pair's residual error is a tilt, not only an offset); :func:`coregister_planes` fits a plane per
-pair against the consensus of all pairs instead (the strip pipeline's default: at 512 px it cut the
-largest neighbouring-pair mean difference from 0.43 to 0.17 NMAD, fused RMSE 28.1 -> 27.9 m);
+pair against the consensus of the other pairs instead, without a common part in any cell (the
+strip pipeline's default: at 512 px it cuts the largest neighbouring-pair mean difference from
+0.42 to 0.089 NMAD while the fused DEM keeps its pairs' own heights);
 :func:`mosaic` picks per cell the frame seen
 closest to its centre.
 
@@ -41,7 +42,7 @@ from monostereo.errors import InputError
 from monostereo.geometry.statistics import nmad
 
 __all__ = ["FusedDem", "fuse_dems", "clean_pair_dem", "pair_differences", "coregister_offsets", "coregister_planes", "mosaic", "nmad",
-           "PairFusion", "fuse_pair_dems", "seam_statistics", "seam_noise_floor"]
+           "PairFusion", "fuse_pair_dems", "seam_statistics", "seam_noise_floor", "seam_noise_floor_by_span"]
 
 
 @dataclass(frozen=True)
@@ -307,13 +308,28 @@ def coregister_offsets(z, sigma, *, min_cells: int = 50) -> tuple[np.ndarray, li
 
 
 def coregister_planes(z, sigma, *, iterations: int = 4, k: float = 3.0, min_cells: int = 50) -> np.ndarray:
-    """Per pair a plane ``a + b x + c y`` (m) that brings its DEM onto the consensus of all pairs.
+    """Per pair a plane ``a + b x + c y`` (m) that brings its DEM onto the consensus of the other
+    pairs, without a common part in any cell.
 
-    Iterated: fuse (:func:`fuse_dems`) the corrected DEMs, fit each pair's difference from the
-    fusion over the cells the fusion has from two or more pairs (least squares on the cell
-    centres, residuals beyond ``k`` NMAD left out), add it to the pair's correction. The
-    consensus is the inverse-variance mean, so the corrections have no common part: the datum
-    of the fused DEM stays that of the pairs (their precision-weighted mean).
+    Iterated: for one pair after the other, fuse (:func:`fuse_dems`) the other pairs' corrected
+    DEMs over its ground, fit its difference from that fusion (least squares on the cell
+    centres, residuals beyond ``k`` NMAD left out), add it to the pair's correction (a
+    Gauss-Seidel sweep: the next pair sees it); after each sweep take from every pair's
+    correction, cell by cell, the inverse-variance weighted mean correction of the pairs there.
+
+    The consensus leaves the pair out: a fusion that includes it is pulled towards it by its own
+    weight, most for the pairs with the longer base (a span-2 pair weighs four times a
+    consecutive one), which were then hardly moved against each other. On the simulated 12-frame
+    strip (seeds 1, 2, 3) this lowered the span-2 seam at 512 px from 0.115 / 0.123 / 0.080 to
+    0.098 / 0.085 / 0.078 NMAD, at 256 px from 0.305 / 0.222 / 0.367 to 0.316 / 0.159 / 0.343.
+
+    The pair differences, so the seam check, do not see a part common to the pairs of a cell; the
+    fused DEM does: without taking it out the datum and the shape of the fused DEM drifted with
+    the number of iterations (a common tilt the consensus cannot see: at 256 px, 10 / 40 / 80
+    iterations gave a fused RMSE of 63.6 / 64.9 / 67.0 m and 28.4 / 36.1 / 52.0 m on the best
+    pair's cells). Taken out, the fused height of a cell stays the weighted mean of its pairs' own
+    heights (the co-registration moves the pairs only against each other: which of them the
+    fusion rejects in a cell, what the seam check compares), whatever ``iterations``.
 
     Parameters
     ----------
@@ -322,25 +338,47 @@ def coregister_planes(z, sigma, *, iterations: int = 4, k: float = 3.0, min_cell
 
     Returns
     -------
-    (P, H, W) corrections to subtract from ``z`` (NaN-free; zero for a pair without common ground).
+    (P, H, W) corrections to subtract from ``z`` (NaN-free; where a pair has no data, its plane).
+
+    >>> z = np.stack([np.zeros((20, 20)), np.full((20, 20), 4.0)]); s = np.full_like(z, 2.0)
+    >>> c = coregister_planes(z, s)
+    >>> float(np.abs((z - c)[1] - (z - c)[0]).max()) < 1e-9, float(np.abs(c[0] + c[1]).max()) < 1e-9
+    (True, True)
     """
     z = np.asarray(z, float)
+    s = np.asarray(sigma, float)
     P, H, W = z.shape
     yy, xx = np.mgrid[0:H, 0:W]
     xs, ys = (xx - W / 2) / max(W, 1), (yy - H / 2) / max(H, 1)
+    have = np.isfinite(z) & np.isfinite(s) & (s > 0)
+    wts = np.where(have, 1.0 / np.where(have, s, 1.0) ** 2, 0.0)
+    wsum = wts.sum(axis=0)
+    boxes = []  # each pair's bounding box: the others are fused there only
+    for p in range(P):
+        r, c = np.flatnonzero(have[p].any(axis=1)), np.flatnonzero(have[p].any(axis=0))
+        boxes.append((slice(r[0], r[-1] + 1), slice(c[0], c[-1] + 1)) if r.size else None)
     corr = np.zeros_like(z)
+    zc = z.copy()
     for _ in range(iterations):
-        f = fuse_dems(z - corr, sigma, k=k)
-        common = np.isfinite(f.z) & (f.count >= 2)
-        for p in range(P):
-            m = common & np.isfinite(z[p])
+        for p, box in enumerate(boxes):  # one pair after the other, each against the others as they are now
+            if box is None:
+                continue
+            others = [q for q in range(P) if q != p and have[q][box].any()]
+            if not others:
+                continue
+            f = fuse_dems(zc[others][:, box[0], box[1]], s[others][:, box[0], box[1]], k=k)
+            m = np.isfinite(f.z) & have[p][box]
             if m.sum() < min_cells:
                 continue
-            d = (z[p] - corr[p] - f.z)[m]
-            A = np.column_stack([np.ones(m.sum()), xs[m], ys[m]])
+            d = (zc[p][box] - f.z)[m]
+            A = np.column_stack([np.ones(m.sum()), xs[box][m], ys[box][m]])
             good = np.abs(d - np.median(d)) <= k * max(nmad(d), 1e-9)
             coef = np.linalg.lstsq(A[good], d[good], rcond=None)[0]
             corr[p] += coef[0] + coef[1] * xs + coef[2] * ys
+            zc[p] = z[p] - corr[p]
+        # no common part: the weighted mean correction of every cell is zero
+        corr -= np.where(wsum > 0, (wts * corr).sum(axis=0) / np.where(wsum > 0, wsum, 1.0), 0.0)[None]
+        zc = z - corr
     return corr
 
 
@@ -415,7 +453,9 @@ def seam_statistics(differences: list, prefix: str = "seam") -> dict:
     """The seam check of a strip's pair differences (:func:`pair_differences`): over the
     neighbouring couples, the largest absolute mean difference (``{prefix}_max_abs_mean_m``), the
     largest over its NMAD (``_over_nmad``, overall and ``_by_span`` of pair a, the frames it
-    spans) and over its standard error (``_over_se``: about 2 is noise)."""
+    spans) and over its standard error (``_over_se``: about 2 is noise; ``_over_se_by_span``), and
+    per span the median of the couples' standard error over their NMAD (``{prefix}_se_over_nmad_by_span``:
+    a mean difference below about twice it cannot be told from noise)."""
     info: dict = {}
     nb = [d for d in differences if d["neighbours"] and d["nmad_m"] > 0]
     if not nb:
@@ -428,7 +468,29 @@ def seam_statistics(differences: list, prefix: str = "seam") -> dict:
     se = [abs(d["mean_m"]) / d["mean_se_m"] for d in nb if d["mean_se_m"] > 0]
     if se:  # how many of its standard errors the largest mean difference is (about 2: noise)
         info[f"{prefix}_max_abs_mean_over_se"] = float(max(se))
+    for span in sorted({d["pair_a"][1] - d["pair_a"][0] for d in nb}):
+        sp = [d for d in nb if d["pair_a"][1] - d["pair_a"][0] == span and d["mean_se_m"] > 0]
+        if sp:  # the largest in its standard errors, and the median standard error over the NMAD: the
+            # smallest mean difference the check resolves on those couples (in units of their NMAD)
+            info.setdefault(f"{prefix}_max_abs_mean_over_se_by_span", {})[str(span)] = float(
+                max(abs(d["mean_m"]) / d["mean_se_m"] for d in sp))
+            info.setdefault(f"{prefix}_se_over_nmad_by_span", {})[str(span)] = float(
+                np.median([d["mean_se_m"] / d["nmad_m"] for d in sp]))
     return info
+
+
+def seam_noise_floor_by_span(z, pairs, differences: list) -> dict:
+    """:func:`seam_noise_floor` for every span of neighbouring couples above 1 in ``differences``
+    (:func:`pair_differences` of ``z``): the consecutive couples' |mean| / NMAD over bands of the
+    median number of cells the couples of that span share. ``{span: floor}`` (str keys)."""
+    out = {}
+    nb = [d for d in differences if d["neighbours"]]
+    for span in sorted({d["pair_a"][1] - d["pair_a"][0] for d in nb}):
+        if span < 2:
+            continue
+        cells = int(np.median([d["cells"] for d in nb if d["pair_a"][1] - d["pair_a"][0] == span]))
+        out[str(span)] = seam_noise_floor(z, pairs, cells=max(cells, 2))
+    return out
 
 
 def seam_noise_floor(z, pairs, *, cells: int, span: int = 1, min_cells: int = 50) -> dict:

@@ -65,9 +65,15 @@ def one_size(size: int, root: Path, memory_gb: float = 4.0, workers: int | None 
         simulate(size, root, dense_step, spp)
     job = load_reconstruct_job(path)
     rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    peak_after: dict = {}  # the peak RSS (ru_maxrss, monotone) when each stage ended: where the peak was reached
+
+    def trace(event) -> None:
+        if event.kind == "end":
+            peak_after[event.stage] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
     t0 = time.perf_counter()
     try:
-        result = reconstruct(job, root / "recon", memory_gb=memory_gb, workers=workers)
+        result = reconstruct(job, root / "recon", memory_gb=memory_gb, workers=workers, progress=trace)
     except MonostereoError as exc:
         return {"size": size, "refused": str(exc), "peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024}
     seconds = time.perf_counter() - t0
@@ -90,12 +96,14 @@ def one_size(size: int, root: Path, memory_gb: float = 4.0, workers: int | None 
         sigma = read_dem(root / "recon" / "dem_sigma.tif").z
         shas = {}
         for w in (1, 2):
+            load = os.getloadavg()[0]  # the machine is shared: the load next to each figure
             r = reconstruct(job, root / "recon", start=5, memory_gb=compare_workers, workers=w)
             t = r.records["dense"].tiles
             shas[w] = {f: _sha(root / "recon" / f) for f in ("dem.tif", "cloud.las")}
             compare[w] = {"tile_loop_s": t["map_s"], "startup_s": t["startup_s"], "items_s": t["items_s"],
                           "tiles": t["count"], "core_px": t["core_px"], "dense_stage_s": r.summary["timings_s"]["dense"],
-                          "identical_to_1_worker": shas[w] == shas[1]}
+                          "identical_to_1_worker": shas[w] == shas[1], "load_before": load,
+                          "load_after": os.getloadavg()[0]}
         tiled = read_dem(root / "recon" / "dem.tif").z
         both = np.isfinite(untiled) & np.isfinite(tiled) & np.isfinite(sigma)
         d = np.abs(tiled - untiled)[both]
@@ -105,6 +113,7 @@ def one_size(size: int, root: Path, memory_gb: float = 4.0, workers: int | None 
     return {"size": size, "stage_s": result.summary["timings_s"], "tiles": tiles, "children_peak_rss_bytes": children,
             "compare_workers": compare, "seconds": seconds, "sgbm_seconds": t_peer, "ratio_to_sgbm": seconds / t_peer,
             "rectified_shape": list(shape), "peak_rss_bytes": peak, "rss_before_bytes": rss_before,
+            "peak_rss_after_stage_bytes": peak_after,
             "bytes_per_frame_pixel": peak / (size * size), "products_bytes": products, "records_bytes": records,
             "dem_rmse_m": rmse, "record_bytes": record_sizes, "dense_step_px": dense_step,
             "matches": result.summary["dense_matches"]}
@@ -191,6 +200,8 @@ def main() -> None:
               f" {r['tiles'].get('count', 0):6d} {r['tiles'].get('core_px', 0):5d}")
         print("        stages (s): " + ", ".join(f"{k} {v:.1f}" for k, v in r["stage_s"].items())
               + f"; largest child process {r['children_peak_rss_bytes'] / 2**30:.2f} G")
+        print("        peak RSS when each stage ended (G): " + ", ".join(
+            f"{k} {v / 2**30:.2f}" for k, v in r.get("peak_rss_after_stage_bytes", {}).items()))
         print(f"        {r.get('matches', 0)} matches (step {r.get('dense_step_px', 1)} px); RSS before the run "
               f"{r['rss_before_bytes'] / 2**30:.2f} G; records: "
               + ", ".join(f"{k} {v / 2**20:.0f} M" for k, v in r.get("record_bytes", {}).items()))
@@ -200,7 +211,8 @@ def main() -> None:
                 c = cw[w]
                 print(f"        {c['tiles']} tiles of {c['core_px']} px on {w} worker(s): tile loop {c['tile_loop_s']:.1f} s "
                       f"(cluster start {c['startup_s']:.1f} s, sum of items {c['items_s']:.1f} s); DEM and LAS "
-                      f"identical to 1 worker's: {c['identical_to_1_worker']}")
+                      f"identical to 1 worker's: {c['identical_to_1_worker']}; load average "
+                      f"{c.get('load_before', float('nan')):.1f} -> {c.get('load_after', float('nan')):.1f}")
         if "2" in cw:
             print(f"        speed-up of the tile loop, 2 workers / 1 worker: {cw['1']['tile_loop_s'] / cw['2']['tile_loop_s']:.2f}x")
             sm = cw["seams"]

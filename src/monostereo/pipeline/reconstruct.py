@@ -58,8 +58,9 @@ from monostereo.io.reconstruct_inputs import (ReconstructInputs, check_station_o
                                               reconstruct_inputs)
 from monostereo.io.reconstruct_job import ReconstructJob, load_reconstruct_job
 from monostereo.match.rectify import depth_range_from_heights
-from monostereo.pipeline.stages import (ItemRecords, Progress, StageRunner, chained_digests, check_start, file_digest,
-                                        inputs_digest, report)
+from monostereo.pipeline.stages import (ItemRecords, Progress, RecordArrays, StageRunner, chained_digests, check_start,
+                                        chunked_median, file_digest, gather, inputs_digest, release, released_chunks, report,
+                                        rows)
 from monostereo.planet.product_frame import ProductFrame
 from monostereo.products.dem import axis_sigmas
 
@@ -399,7 +400,7 @@ class RunOptions:
     through the tile size that ``memory_gb`` sets).
 
     ``memory_gb``: the budget of the run: the dense stage's (frames, rectified pair, matches, one
-    tile per worker) and, from the intersect stage on, the records and one point chunk; ``workers``: a dask LocalCluster of that many worker processes (None: in this
+    tile per worker) and, from the intersect stage on, one point chunk (the records are on disk); ``workers``: a dask LocalCluster of that many worker processes (None: in this
     process); ``scheduler``: an existing dask cluster; ``progress``: the run's progress callable,
     which gets an item event per finished tile and a message with the dask dashboard's link.
     """
@@ -462,7 +463,7 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
     from monostereo.match import rectify_pair
     from monostereo.match.dense import DenseMatchWarning
     from monostereo.match.mgm import diagnose
-    from monostereo.match.tiles import TileSearch, merge_tile_matches, plan_tiles
+    from monostereo.match.tiles import TileSearch, merge_tile_counts, plan_tiles
     from monostereo.pipeline.executor import InProcessExecutor, make_executor
 
     run = run or RunOptions()
@@ -490,18 +491,20 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
     kept = ItemRecords(out, "dense_tiles", inputs_digest("dense tiles", digest, refine.positions, refine.rotations,
                                                          list(rng), tile_px, DENSE_TILE_MARGIN_PX, o.matcher,
                                                          o.dense_block_px, o.dense_step_px), item="tile")
-    done: dict[int, TileMatches] = kept.finished([t.index for t in tiles], TileMatches)
-    pending = [t for t in tiles if t.index not in done]
     total = len(tiles)
+    on_disk = total > 1 and out is not None  # each finished tile is kept on disk, only its counts in memory
+    done: dict[int, TileMatches] = {k: _tile_counts(v) if on_disk else v
+                                    for k, v in kept.finished([t.index for t in tiles], TileMatches).items()}
+    pending = [t for t in tiles if t.index not in done]
 
     work = [0.0]
 
     def finished(item) -> None:
         res = item.result
         work[0] += item.seconds
-        done[res.index] = res
         if total > 1:
             kept.save(res.index, res)
+        done[res.index] = _tile_counts(res) if on_disk else res
         report(run.progress, "reconstruct", "dense", 5, len(STAGES), done=len(done), items=total)
 
     ex = InProcessExecutor()
@@ -519,9 +522,8 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
         executor = ex.description
         t_end = time.perf_counter()
     del rp
-    merged = merge_tile_matches([done[t.index] for t in tiles])
-    c1, c2, conf = merged["colrow1"], merged["colrow2"], merged["confidence"]
-    if len(c1) == 0:
+    merged = merge_tile_counts([done[t.index] for t in tiles])
+    if merged["n_matches"] == 0:
         raise DataError(
             f"dense matching found no valid match in the overlap (depth range {rng[0]:.0f}-{rng[1]:.0f} m from "
             f"{source}): check the frames overlap, the poses, and options.height_range_m"
@@ -532,14 +534,45 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
     info = {"count": total, "core_px": int(tile_px), "margin_px": DENSE_TILE_MARGIN_PX, "run": len(pending),
             "reused": total - len(pending), "executor": executor, "memory_gb": float(run.memory_gb),
             "items_s": work[0], "map_s": t_end - t_map, "startup_s": t_map - t_wall}
+    c1, c2, conf = _merge_tiles(tiles, done, kept, merged["n_matches"], RecordArrays(out, 5, "dense"))
     return DenseStage(c1, c2, merged["fraction_valid"], [float(rng[0]), float(rng[1])], source,
                       merged["n_rejected_lr"], conf, list(diags), info)
 
 
+def _tile_counts(t):
+    """A tile's record without its matches (kept on disk by ``ItemRecords``): its counts, and
+    its number of matches in ``colrow1``'s place (an int)."""
+    import dataclasses
+
+    return dataclasses.replace(t, colrow1=len(t.colrow1), colrow2=None, confidence=None)
+
+
+def _merge_tiles(tiles, done: dict, kept: ItemRecords, n: int, arrays: RecordArrays):
+    """The tiles' matches concatenated in tile order (``match.tiles.merge_tile_matches``'s
+    arrays) into the dense record's arrays, made on disk (:class:`RecordArrays`): one tile in
+    memory at a time (a tile kept on disk is read back from ``kept``)."""
+    from monostereo.match.tiles import TileMatches
+
+    c1, c2 = arrays.empty("colrow1", (n, 2)), arrays.empty("colrow2", (n, 2))
+    conf = arrays.empty("confidence", (n,), np.float32)
+    at = 0
+    for t in tiles:
+        part = done[t.index]
+        if isinstance(part.colrow1, int):
+            part = kept.load(t.index, TileMatches)
+        k = len(part.colrow1)
+        c1[at:at + k], c2[at:at + k], conf[at:at + k] = part.colrow1, part.colrow2, part.confidence
+        at += k
+        release(part.colrow1, part.colrow2, part.confidence)
+        arrays.release()
+        del part
+    return c1, c2, conf
+
+
 def _dense_memory(frames_bytes: float, w: int, h: int, step_px, matcher: str, span: int, workers):
     """The dense stage's memory model (B): what it keeps (``frames_bytes``, the rectified
-    ``w`` x ``h`` canvas at 10 B per pixel, the matches at 36 B, one per canvas pixel over the
-    step squared), the tiles in flight at once (the cores of this machine, or more workers if
+    ``w`` x ``h`` canvas at 10 B per pixel; the matches are not kept: each finished tile's go to
+    disk, and the record's arrays are made there, :func:`_merge_tiles`), the tiles in flight at once (the cores of this machine, or more workers if
     asked: the plan does not depend on how the tiles run, so 1 process or N <= cores workers
     give the same tiles and the same products bit for bit; a remote cluster's workers each hold
     one tile), the bytes per pixel of a tile's read window
@@ -550,7 +583,7 @@ def _dense_memory(frames_bytes: float, w: int, h: int, step_px, matcher: str, sp
 
     from monostereo.match.tiles import dense_bytes_per_pixel
 
-    resident = frames_bytes + 10.0 * h * w + 36.0 * h * w / step_px**2
+    resident = frames_bytes + 10.0 * h * w
     per_worker = max(int(workers or 1), os.cpu_count() or 1)
     bpp = dense_bytes_per_pixel(matcher, span)
     m = DENSE_TILE_MARGIN_PX
@@ -561,8 +594,7 @@ def _dense_tile_plan(inputs: ReconstructInputs, images, rp, run: RunOptions) -> 
     """The tile core (px) of the dense stage from the memory budget ``run.memory_gb``.
 
     The budget holds what the stage keeps (the frames, the rectified pair: 10 B per canvas
-    pixel, the matches: 36 B per match, counted as one per canvas pixel over the step squared)
-    and one tile per core of this machine (or per worker, when more workers are asked;
+    pixel; the matches are on disk) and one tile per core of this machine (or per worker, when more workers are asked;
     :func:`monostereo.match.tiles.dense_bytes_per_pixel` of its read window: the core plus
     ``DENSE_TILE_MARGIN_PX`` on every side and the disparity span).
 
@@ -599,8 +631,9 @@ def _dense_tile_plan(inputs: ReconstructInputs, images, rp, run: RunOptions) -> 
 #: default options): the chunk holds ``POINT_CHUNK_SHARE`` of the budget.
 POINT_CHUNK_BYTES = 2000
 POINT_CHUNK_SHARE = 0.05
-#: Bytes per match of the records the run keeps to its end (dense 36, intersect 80: xyz, the
-#: float32 upper-triangle covariance and sensitivity, miss, angle, flags, the shared variance).
+#: Bytes per match of the dense and intersect records on disk (dense 36, intersect 80: xyz, the
+#: float32 upper-triangle covariance and sensitivity, miss, angle, flags, the shared variance):
+#: made there as they are computed and read chunk by chunk, memory-mapped (not resident).
 RECORD_BYTES_PER_MATCH = 116
 
 
@@ -622,9 +655,12 @@ def _chunks(n: int, size: int):
 
 
 def _stage_intersect(inputs: ReconstructInputs, camera, refine: RefineStage, dense: DenseStage, tie: TieStage,
-                     tilt_frame, chunk: int = 1 << 20) -> IntersectStage:
+                     tilt_frame, chunk: int = 1 << 20, *, out: Path | None = None) -> IntersectStage:
     """Intersection and precision of the dense matches, ``chunk`` matches at a time (the same
-    values as all at once: point by point; the eo bias from its fixed subset, afterwards)."""
+    values as all at once: point by point; the eo bias from its fixed subset, afterwards).
+    The record's per-point arrays are made on disk in ``out``'s stage folder
+    (:class:`~monostereo.pipeline.stages.RecordArrays`) and the dense record read chunk by
+    chunk: one chunk resident (``out`` None: in memory)."""
     from monostereo.budget.points import dense_shared_bias
     from monostereo.budget.shared import bias_subset
     from monostereo.geometry.intersection import intersect
@@ -642,11 +678,13 @@ def _stage_intersect(inputs: ReconstructInputs, camera, refine: RefineStage, den
     up = pf.R_object_from_local[:, 2]
     conf = getattr(dense, "confidence", None)
     n = len(dense.colrow1)
-    xyz, miss, angle = np.empty((n, 3)), np.empty(n), np.empty(n)
-    cov, sens, flags = np.empty((n, 6), np.float32), np.empty((n, 3), np.float32), np.empty(n, np.int32)
+    arrays = RecordArrays(out, 6, "intersect")
+    xyz, miss, angle = arrays.empty("xyz", (n, 3)), arrays.empty("miss", n), arrays.empty("angle", n)
+    cov, sens = arrays.empty("covariance", (n, 6), np.float32), arrays.empty("alpha_sensitivity", (n, 3), np.float32)
+    flags = arrays.empty("flags", n, np.int32)
     shared_up, counts = None, {}
     outside = None if o.height_range_m is None else np.zeros(n, bool)
-    for s in _chunks(n, chunk):
+    for s in released_chunks(n, chunk, arrays, dense.colrow1, dense.colrow2, conf):
         xy = _photo(camera, dense.colrow1[s], dense.colrow2[s])
         kw = {} if o.model == "rigorous" else {"sigma": sigma}
         res = intersect(xy, poses, camera, model=o.model, min_angle_rad=min_angle, **kw)
@@ -658,13 +696,14 @@ def _stage_intersect(inputs: ReconstructInputs, camera, refine: RefineStage, den
         cov[s], sens[s] = covariance_upper(c), sn
         if shared is not None:
             if shared_up is None:
-                shared_up = np.empty(n, np.float32)
+                shared_up = arrays.empty("shared_variance_up", n, np.float32)
             shared_up[s] = shared.variance_up
         for k, v in res.flag_counts().items():
             counts[k] = counts.get(k, 0) + v
         del xy, res, c, sn, shared
     notes = _flag_outside_height_range(pf, xyz, outside, o.height_range_m, flags, counts)
-    med = median_angle_deg(angle)
+    arrays.release()
+    med = float(np.degrees(chunked_median(angle))) if isinstance(angle, np.memmap) else median_angle_deg(angle)
     if not (med >= o.min_angle_deg):
         raise DegenerateGeometryError(
             f"median intersection angle {med:.4g} deg is below options.min_angle_deg = {o.min_angle_deg:g} deg: "
@@ -673,11 +712,12 @@ def _stage_intersect(inputs: ReconstructInputs, camera, refine: RefineStage, den
     bias = float("nan")
     if shared_up is not None:  # the sigma of the mean height: over a fixed subset of all the points
         sub = bias_subset(n)
-        bias = dense_shared_bias(_photo(camera, dense.colrow1[sub], dense.colrow2[sub]), poses, camera, xyz[sub],
-                                 names=names, F=F, C=C, up=up)
+        bias = dense_shared_bias(_photo(camera, gather(dense.colrow1, sub), gather(dense.colrow2, sub)), poses, camera,
+                                 gather(xyz, sub), names=names, F=F, C=C, up=up)
     paper_index = fixed_subset(n, _PAPER_POINTS)  # only statistics are reported (IntersectStage)
     try:
-        xyz_paper = paper_points(_photo(camera, dense.colrow1[paper_index], dense.colrow2[paper_index]), poses, camera)
+        xyz_paper = paper_points(_photo(camera, gather(dense.colrow1, paper_index), gather(dense.colrow2, paper_index)),
+                                 poses, camera)
     except MonostereoError:
         xyz_paper = np.full((len(paper_index), 3), np.nan)
     txy = _photo(camera, tie.colrow1, tie.colrow2)
@@ -743,51 +783,63 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
                                          dem_slope, nice_spacing, point_random_sigma, without_outlier_cells)
 
     poses = poses_from_arrays(refine.positions, refine.rotations)
-    ok = (inter.flags == 0) & np.all(np.isfinite(inter.xyz), axis=1)
-    n_ok = int(ok.sum())
-    if n_ok < 3:
-        raise DataError(f"only {n_ok} points passed the intersection checks (flags {inter.flag_counts}): "
-                        "no products can be made; check the poses and the matches")
-    every = bool(ok.all())  # the usual case: no copies of the per-point arrays
-    parts = _chunks(len(ok), chunk)
+    parts = _chunks(len(inter.flags), chunk)
     R = pf.R_object_from_local
     outs, o = inputs.outputs, inputs.options
 
-    def take(a, s):  # the good points of the chunk s of a per-point array
-        return a[s] if every else a[s][ok[s]]
+    def good(s):  # the good points of chunk s (flag 0, finite): their mask (None: all of them), their object points
+        # (the record is read chunk by chunk, memory-mapped: pipeline.stages.rows)
+        xyz = rows(inter.xyz, s)
+        m = (rows(inter.flags, s) == 0) & np.all(np.isfinite(xyz), axis=1)
+        return (None, xyz) if m.all() else (m, xyz[m])
 
-    def local(s):  # the chunk's points in the product frame, and their sigmas along its axes (products.dem)
-        sig, sz = axis_sigmas(take(inter.covariance, s), R)
-        return pf.local_from_object(take(inter.xyz, s)), sig, sz
+    def take(a, s, m):  # the good points (mask m of good()) of the chunk s of a per-point array
+        v = rows(a, s)
+        return v if m is None else v[m]
 
-    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    def local(s):  # the chunk's points in the product frame, their sigmas along its axes (products.dem), the mask
+        # and the object points
+        m, xyz = good(s)
+        sig, sz = axis_sigmas(take(inter.covariance, s, m), R)
+        return pf.local_from_object(xyz), sig, sz, m, xyz
+
+    lo, hi, n_ok = np.full(3, np.inf), np.full(3, -np.inf), 0
     for s in parts:  # pass 1: the box (the grid, the LAS offsets)
-        x = pf.local_from_object(take(inter.xyz, s))
+        x = pf.local_from_object(good(s)[1])
+        n_ok += len(x)
         if len(x):
             lo = np.minimum(lo, [x[:, k].min() for k in range(3)])
             hi = np.maximum(hi, [x[:, k].max() for k in range(3)])
+    if n_ok < 3:
+        raise DataError(f"only {n_ok} points passed the intersection checks (flags {inter.flag_counts}): "
+                        "no products can be made; check the poses and the matches")
     futures: dict = {}
     # the writers are independent: the clouds (the longest: LAS 0.6 s, PLY 0.5 s on the 2048 px
     # scene) start first, each with its own pass over the chunks, while this thread grids the DEM
     if outs.cloud:
         def cloud_chunks():
             for s in parts:
-                x, sig, _ = local(s)
-                yield x, {"sigma": sig, "miss": take(inter.miss, s), "angle": take(inter.angle, s)}
+                x, sig, _, m, _ = local(s)
+                yield x, {"sigma": sig, "miss": take(inter.miss, s, m), "angle": take(inter.angle, s, m)}
 
-        for key in ("las", "ply"):
+        for key in outs.cloud_formats:  # las, laz (io.cloud.LasStream compresses by the name), ply
             futures[key] = writers.submit(write_cloud_chunks, out / f"cloud.{key}", cloud_chunks(), lo=lo, hi=hi,
                                           count=n_ok, crs=pf.crs)
     if o.dem_spacing_m is not None:
         spacing = float(o.dem_spacing_m)
     else:  # two ground pixels (x the dense step), rounded up to 1, 2, 2.5, 5 x 10^k m (the points of ground_pixel's
         # own subsample of the good points)
-        sub = np.flatnonzero(ok)[:: max(1, n_ok // 100_000)]
-        spacing = nice_spacing(2.0 * o.dense_step_px * ground_pixel(camera, poses[0], inter.xyz[sub]))
+        step, seen, sub = max(1, n_ok // 100_000), 0, []
+        for s in parts:  # every step-th good point (in their order), chunk by chunk
+            pts = good(s)[1]
+            sub.append(pts[(seen + np.arange(len(pts))) % step == 0])
+            seen += len(pts)
+        spacing = nice_spacing(2.0 * o.dense_step_px * ground_pixel(camera, poses[0], np.concatenate(sub)))
+        del sub
     grid = GridSpec.from_bounds(lo[0], lo[1], hi[0], hi[1], spacing)
     acc = DemAccumulator(grid, weighted=True)
     for s in parts:  # pass 2: the DEM's sums
-        x, _, sz = local(s)
+        x, _, sz, _, _ = local(s)
         acc.add(x, np.maximum(sz, 1e-6))
     dem = acc.dem(fill_holes=0 if o.clean_dem else o.fill_holes_cells)
     del acc
@@ -801,9 +853,9 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
     def random_chunks(sums):  # per chunk: the object points, the product-frame ones, their random sigma (the
         # slopes of the DEM's heights, which the sigma's pass leaves as they are)
         for s in parts:
-            x, _, sz = local(s)
-            var = sums.add(take(inter.shared_variance_up, s)) if eo else sums.add_tilt(take(inter.alpha_sensitivity, s))
-            pts = take(inter.xyz, s)
+            x, _, sz, m, pts = local(s)
+            var = (sums.add(take(inter.shared_variance_up, s, m)) if eo else
+                   sums.add_tilt(take(inter.alpha_sensitivity, s, m)))
             yield pts, x, point_random_sigma(dem, x, sz, var, base_to_depth(pts, *poses), sigma_px=o.dense_sigma_px,
                                              window_px=o.dense_block_px, slope=slope), sz
 
@@ -843,7 +895,7 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
 def _finish_products(rec: ProductsStage, futures: dict) -> None:
     """Wait for the writers of :func:`_stage_products` (re-raising the first error, in the
     summary's order) and put their paths first in ``rec.paths``."""
-    written = {k: futures[k].result() for k in ("dem", "dem_lonlat", "las", "ply", "ortho", "hillshade")
+    written = {k: futures[k].result() for k in ("dem", "dem_lonlat", "las", "laz", "ply", "ortho", "hillshade")
                if k in futures}
     paths: dict[str, str] = {}
     for k, w in written.items():
@@ -886,23 +938,80 @@ def _evaluate(inputs: ReconstructInputs, tilt, refine, inter, prod, pf) -> tuple
         t = read_dem(truth.dem_path, bounds=dem.grid.bounds, georeferenced=True)
     predicted = {key: getattr(prod, key) for key in ("predicted_sigma_z_m", "predicted_systematic_sigma_z_m",
                                                      "predicted_bias_sigma_m", "predicted_sigma_z_rms_m")}
+    pi = np.asarray(inter.paper_index)  # the paper model's subset only (the record is not read whole)
     return evaluate_pair(alphas=tilt.alphas, refined_alpha=refine.alpha, refined_sigma=refine.alpha_sigma,
-                         frame=tilt.frame, xyz=inter.xyz, xyz_paper=inter.xyz_paper, paper_index=inter.paper_index,
-                         flags=inter.flags, pf=pf, camera=inputs.camera,
+                         frame=tilt.frame, xyz=gather(inter.xyz, pi), xyz_paper=inter.xyz_paper,
+                         paper_index=np.arange(len(pi)), flags=gather(inter.flags, pi), pf=pf, camera=inputs.camera,
                          poses=poses_from_arrays(refine.positions, refine.rotations), dem=dem, predicted=predicted,
                          true_tilt=None if truth is None else truth.tilt,
                          true_poses=None if truth is None else truth.poses,
                          truth_grid=None if t is None else t.grid, truth_z=None if t is None else t.z)
 
 
-def _budget(inputs: ReconstructInputs, tilt: TiltStage, inter: IntersectStage, pf: ProductFrame):
-    """The error budget of the trajectory-only tilt at the reconstructed points (:func:`monostereo.budget.points.pair_budget`)."""
+def _budget(inputs: ReconstructInputs, tilt: TiltStage, inter: IntersectStage, pf: ProductFrame,
+            scratch: Path | None = None):
+    """The error budget of the trajectory-only tilt at the reconstructed points (:func:`monostereo.budget.points.pair_budget`);
+    a memory-mapped record's sample chunk by chunk (:func:`_budget_sample`, in a folder of ``scratch``)."""
     tr = inputs.trajectory
+    sample = None
+    if isinstance(inter.xyz, np.memmap) and scratch is not None:
+        import tempfile
+
+        with tempfile.TemporaryDirectory(prefix=".budget-", dir=scratch) as tmp:
+            sample = _budget_sample(inter, pf, Path(tmp))
     return pair_budget(inputs.camera, poses_from_arrays(tilt.positions, tilt.rotations), tr.s1, tr.d, tr.s2,
                        sigma_s1=tr.sigma_s1, sigma_d=tr.sigma_d, sigma_s2=tr.sigma_s2,
                        image_sigma_px=inputs.options.dense_sigma_px, method=tilt.method, xyz=inter.xyz,
                        flags=inter.flags, origin=pf.origin, R_object_from_local=pf.R_object_from_local,
-                       mu=tr.mu, times=tr.times)
+                       mu=tr.mu, times=tr.times, sample=sample)
+
+
+def _budget_sample(inter: IntersectStage, pf: ProductFrame, scratch: Path, chunk: int = 1 << 20) -> np.ndarray:
+    """:func:`monostereo.budget.points.budget_sample` of the intersect record, ``chunk`` points at
+    a time, with its kernels (the same points bit for bit: tests/test_reconstruct_disk_records.py):
+    the good points' product-frame x, y go to a file in ``scratch`` (16 B each), their medians
+    by :func:`~monostereo.pipeline.stages.chunked_median` (``np.median``'s), then a pass for the
+    good point nearest them (the first of equals) and one for the regular subsample."""
+    from monostereo.budget.points import BUDGET_POINTS, _good_local_xy, _nearest
+
+    xyz, flags = inter.xyz, inter.flags
+    R2 = np.ascontiguousarray(np.asarray(pf.R_object_from_local, float)[:, :2])
+    origin = np.asarray(pf.origin, float)
+    parts = _chunks(len(flags), chunk)
+
+    def good(s):  # the chunk's good points: their row indices (in the chunk) and x, y
+        return _good_local_xy(np.ascontiguousarray(rows(xyz, s)), np.ascontiguousarray(rows(flags, s)), origin, R2)
+
+    path, counts = scratch / "xy.f8", []
+    with open(path, "wb") as fh:
+        for s in parts:
+            _, v = good(s)
+            fh.write(v.tobytes())
+            counts.append(len(v))
+    m = sum(counts)
+    if m == 0:
+        raise DataError("no point with flag 0 for the error budget")
+    xy = np.memmap(path, dtype=np.float64, mode="r", shape=(m, 2))
+    cx, cy = chunked_median(xy[:, 0]), chunked_median(xy[:, 1])
+    best = None  # (rank among the good points, its x, y)
+    for a in range(0, m, chunk):
+        v = rows(xy, slice(a, min(a + chunk, m)))
+        k = _nearest(v, cx, cy)
+        if best is None or _nearest(np.array([best[1], v[k]]), cx, cy) == 1:  # strictly nearer (numba's distance)
+            best = (a + k, v[k].copy())
+    del xy
+    step, ref_rank, seen, ref, picked = max(1, m // BUDGET_POINTS), best[0], 0, None, []
+    for s, c in zip(parts, counts):
+        if c == 0:
+            continue
+        idx, _ = good(s)
+        ranks = seen + np.arange(c)
+        pts = rows(xyz, s)
+        picked.append(pts[idx[ranks % step == 0]])
+        if seen <= ref_rank < seen + c:
+            ref = pts[idx[ref_rank - seen]][None, :]
+        seen += c
+    return np.concatenate([ref, *picked])
 
 
 def _stage_report(inputs: ReconstructInputs, images, tilt, tie, refine, dense, inter, prod, pf, out: Path,
@@ -911,7 +1020,7 @@ def _stage_report(inputs: ReconstructInputs, images, tilt, tie, refine, dense, i
 
     ev, truth_on_grid = _evaluate(inputs, tilt, refine, inter, prod, pf)
     try:
-        budget = _budget(inputs, tilt, inter, pf)
+        budget = _budget(inputs, tilt, inter, pf, out)
         bsum, table = budget.summary(), budget.report_table()
         first = (f"Error budget of the trajectory-only tilt ({tilt.method}), image sigma "
                  f"{inputs.options.dense_sigma_px:g} px: dominant source {budget.dominant_source}.")
@@ -1032,10 +1141,9 @@ def reconstruct(job, out_dir, *, start: int = 1, progress: ProgressFn | None = N
     memory_gb : float
         Memory budget (GB) of the run: it sets the dense stage's tile size (:class:`RunOptions`)
         and the point chunk of the intersect and products stages (:func:`point_chunk`); a budget
-        that cannot hold one tile, or the per-point records of the most matches the pair can
-        give (:data:`RECORD_BYTES_PER_MATCH` each, with the frames and a chunk), is refused
-        before any work, with the figure needed. The interpreter and its libraries (~0.2 GB)
-        come on top (docs/scale.md).
+        that cannot hold one tile is refused before any work, with the figure needed. The
+        per-point records (:data:`RECORD_BYTES_PER_MATCH` each) are on disk, read chunk by
+        chunk. The interpreter and its libraries (~0.2 GB) come on top (docs/scale.md).
     workers : int, optional
         Run the dense tiles on a dask.distributed LocalCluster of this many worker processes
         (default: in this process). The results are the same bit for bit.
@@ -1096,26 +1204,11 @@ def _check_run_options(inputs: ReconstructInputs, camera, run: RunOptions) -> No
     if need > run.memory_gb * 1e9:
         raise ConfigError(
             f"--memory-gb {run.memory_gb:g}: a {w} x {h} px pair needs at least {need / 1e9:.2f} GB in the dense stage "
-            f"(frames, rectified pair and matches {resident / 1e9:.2f} GB, one smallest tile per worker): raise "
+            f"(frames and rectified pair {resident / 1e9:.2f} GB, one smallest tile per worker): raise "
             f"--memory-gb to {math.ceil(need / 1e8) / 10:g} or more"
         )
-    frames, matches, chunk_bytes = _points_memory(w, h, inputs.options.dense_step_px, run.memory_gb)
-    need = frames + RECORD_BYTES_PER_MATCH * matches + chunk_bytes
-    if need > run.memory_gb * 1e9:
-        step = inputs.options.dense_step_px
-        raise ConfigError(
-            f"--memory-gb {run.memory_gb:g}: a {w} x {h} px pair at options.dense_step_px = {step} keeps up to "
-            f"{matches / 1e6:.1f} M matches, whose records (dense and intersect, {RECORD_BYTES_PER_MATCH} B each) and the "
-            f"frames need {need / 1e9:.2f} GB from the intersect stage on: raise --memory-gb to "
-            f"{math.ceil(need / 1e8) / 10:g} or more, or set options.dense_step_px = {2 * step} (a quarter of the matches)"
-        )
-
-
-def _points_memory(w: int, h: int, step_px, memory_gb: float) -> tuple[float, float, float]:
-    """The memory (B) of the stages after the dense one: the frames (at most 16-bit), the most
-    matches there can be (one per frame pixel over the step squared), the bytes of one point
-    chunk at work (:func:`point_chunk`)."""
-    return 2.0 * w * h * 2, w * h / float(step_px) ** 2, POINT_CHUNK_BYTES * point_chunk(memory_gb)
+    # from the intersect stage on the run holds one point chunk (point_chunk: POINT_CHUNK_SHARE of the budget) and the
+    # frames: the per-point records are on disk (pipeline.stages.RecordArrays), whatever the number of matches
 
 
 #: The record dataclass of every stage.
@@ -1160,7 +1253,8 @@ def _run_stages(job, inputs: ReconstructInputs, out: Path, folder, start: int, p
         dense = runner.run("dense", lambda: _stage_dense(inputs, camera, images, ref, tie, pf, out=out,
                                                          digest=digests["dense"], run=run_opts))
         chunk = point_chunk(run_opts.memory_gb)
-        inter = runner.run("intersect", lambda: _stage_intersect(inputs, camera, ref, dense, tie, tilt.frame, chunk))
+        inter = runner.run("intersect", lambda: _stage_intersect(inputs, camera, ref, dense, tie, tilt.frame, chunk,
+                                                                 out=out))
         product_files: dict = {}  # writer -> future, of the products stage run here
 
         def _products():

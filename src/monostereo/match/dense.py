@@ -19,7 +19,9 @@ Pipeline (:func:`dense_match`):
    (default) or the parabola through the zero-mean normalised cross-correlation (ZNCC) at
    ``d - 1, d, d + 1`` px, both on bicubically warped float images, kept only where the
    disparities in the refinement window are continuous (no depth edge inside);
-7. a confidence in [0, 1] per match, and diagnostics (warnings) for the two silent mistakes:
+7. a confidence in [0, 1] per match (the left-right agreement, the window's continuity, the
+   distance to a footprint edge, the curvature of the disparity map: :func:`curvature_factor`;
+   the point covariance divides the image sigma by it), and diagnostics (warnings) for the two silent mistakes:
    matches piling up at the edge of the search range (a disparity offset left out) and a
    tiny match fraction (a reversed base);
 8. every valid rectified pixel mapped back to the ORIGINAL images (inverse rectifying
@@ -543,8 +545,10 @@ def match_rectified_pair(
     -------
     RectifiedDisparity
         ``disparity`` (NaN = none), ``confidence`` in [0, 1] (SGBM: the left-right agreement
-        ``1 - |d_l - d_r| / (tol + 1)``, halved where the window is not continuous), counts,
-        ``at_range_edge``, ``fraction_valid`` and ``diagnostics``.
+        ``1 - |d_l - d_r| / (tol + 1)``, halved where the window is not continuous; either
+        matcher: lowered within 3.5 px of a footprint edge and divided by
+        :func:`curvature_factor`), counts, ``at_range_edge`` (winners at the search range's
+        ends, rejected, and their map ``range_edge``), ``fraction_valid`` and ``diagnostics``.
 
     Convention: ``d = col_left - col_right`` (px) on the same row.
     """

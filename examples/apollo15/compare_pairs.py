@@ -6,7 +6,8 @@ reads ``dem_lonlat.tif`` and ``dem_lonlat_sigma.tif`` (the Moon's IAU lon/lat CR
 above the 1737.4 km sphere) of two ``monostereo reconstruct`` outputs, resamples B onto A's
 grid, and prints (JSON) the statistics of the difference A - B over the cells both measured
 (their own points, not hole-filled), the predicted sigma of the difference
-sqrt(sigma_A^2 + sigma_B^2), the same after removing the best-fitting plane (the two pairs'
+sqrt(sigma_A^2 + sigma_B^2) (median and RMS over the cells: the RMS is the peer of the
+difference's RMS), the same after removing the best-fitting plane (the two pairs'
 datum tilts: each pair keeps its first frame's archived attitude), and each DEM's mean radius.
 With ``--out`` it writes ``difference.png`` (the difference map) and ``compare.json``.
 """
@@ -48,6 +49,7 @@ def compare(out_a: Path, out_b: Path) -> tuple[dict, np.ndarray, object]:
         "cells_compared": int(ok.sum()),
         "difference_m": {k: raw[k] for k in ("mean", "median", "rmse", "nmad")},
         "predicted_sigma_difference_m_median": float(np.median(sig[ok])),
+        "predicted_sigma_difference_m_rms": float(np.sqrt(np.mean(sig[ok] ** 2))),  # the peer of an RMS
         "fraction_within_2_sigma": float(np.mean(np.abs(z) < 2)),
         "plane_removed": {
             "tilt_m_per_deg_lon": float(coef[1]), "tilt_m_per_deg_lat": float(coef[2]),

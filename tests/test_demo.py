@@ -31,7 +31,8 @@ def test_demo_json_keys_and_figures(tmp_path):
     assert tuple(fig) == DEMO_KEYS
     assert set(fig["tilt_error_rad"]) == {"parabola", "circle", "kepler", "refined"}
     assert all(math.isfinite(v) for v in fig["tilt_error_rad"].values())
-    assert fig["dem_rmse_m"] < 1.5 * fig["predicted_sigma_z_m"]
+    assert fig["dem_rmse_m"] < 1.5 * fig["predicted_sigma_z_rms_m"]  # the RMS over the cells: the RMSE's peer
+    assert math.isfinite(fig["predicted_sigma_z_m"]) and fig["predicted_sigma_z_m"] > 0
     assert fig["dem_fill_fraction"] > 0.90
     assert fig["dem_nmad_m"] <= fig["dem_p99_m"]
     assert fig["paper_model_error_m"] > 10.0  # paper §2.1: the simplified cosines cost tens of metres here

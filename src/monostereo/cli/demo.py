@@ -21,7 +21,8 @@ def demo_rows(fig: dict) -> list[tuple[str, str]]:
         ("DEM fill, cells both frames see", "-" if not math.isfinite(fig["dem_fill_fraction"])
          else f"{100 * fig['dem_fill_fraction']:.1f} %"),
         ("predicted sigma_z, median (m)", f(fig["predicted_sigma_z_m"])),
-        ("RMSE / predicted", f(fig["dem_rmse_m"] / fig["predicted_sigma_z_m"], ".2f")),
+        ("predicted sigma_z, RMS (m)", f(fig["predicted_sigma_z_rms_m"])),
+        ("RMSE / predicted RMS", f(fig["dem_rmse_m"] / fig["predicted_sigma_z_rms_m"], ".2f")),
         ("paper's model error, RMS (m)", f(fig["paper_model_error_m"])),
     ]
     t = fig.get("timings_s", {})

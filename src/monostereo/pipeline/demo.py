@@ -9,6 +9,8 @@ table (:data:`DEMO_KEYS`).
 
 from __future__ import annotations
 
+import math
+
 import os
 from pathlib import Path
 
@@ -29,6 +31,7 @@ DEMO_KEYS = (
     "dem_p99_m",
     "dem_fill_fraction",
     "predicted_sigma_z_m",
+    "predicted_sigma_z_rms_m",
     "paper_model_error_m",
 )
 
@@ -278,6 +281,9 @@ def demo_figures(result) -> dict:
         "dem_p99_m": dem.get("p99", nan),
         "dem_fill_fraction": ev.get("dem_fill_fraction", nan),
         "predicted_sigma_z_m": ev.get("predicted_sigma_z_m", nan),
+        # the RMSE's peer: the RMS over the cells of the random sigma, with the systematic part
+        "predicted_sigma_z_rms_m": math.hypot(result.summary.get("predicted_sigma_z_rms_m", nan),
+                                              result.summary.get("predicted_systematic_sigma_z_m", 0.0) or 0.0),
         "paper_model_error_m": ev.get("paper_model_error_m", nan),
     }
 

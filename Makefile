@@ -31,7 +31,10 @@ kill9: $(STAMP)
 	$(BIN)/python scripts/kill9.py --trials 20 --size 128
 
 bench: $(STAMP)
-	@for b in benchmarks/*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
+	@# calibration_stages.py and calibration_curvature.py analyse the scenes calibration.py keeps
+	@# (--keep DIR; --stages runs the first itself): they take folders, not a benchmark run
+	@for b in benchmarks/*.py; do case $$b in benchmarks/calibration_*.py) continue;; esac; \
+		echo "== $$b"; $(BIN)/python $$b || exit 1; done
 
 clean:
 	rm -rf $(VENV) demo-out site .pytest_cache .hypothesis

@@ -37,7 +37,7 @@ sim --out sim/job.toml`` writes it)::
     lon_deg = 0.0
 
     [options]
-    height_range_m = [-4000.0, 4000.0]  # product-frame z of the terrain (sets the disparity search)
+    height_range_m = [-4000.0, 4000.0]  # heights of the terrain (sets the disparity search, flags points beyond it)
     refine = true
 
 ``method = "auto"`` (the default) takes the most precise reading by the error budget's own
@@ -288,7 +288,7 @@ class OptionsConfig(StrictModel):
     refine_max_points: int = Field(default=5000, ge=6)
     model: Literal["rigorous", "optimal"] = "rigorous"
     tie_sigma_px: FiniteFloat = Field(default=0.3, gt=0)
-    dense_sigma_px: FiniteFloat = Field(default=0.09, gt=0)  # flat ground; slopes add (products.dem, calibrated)
+    dense_sigma_px: FiniteFloat = Field(default=0.09, gt=0)  # flat, smooth ground (match.dense.SIGMA_REF_PX); / confidence
     dense_step_px: int = Field(default=1, ge=1)
     dense_block_px: int = Field(default=5, ge=1)
     matcher: Literal["sgbm", "mgm"] = "sgbm"  # dense matcher (match.dense.MATCHERS); see docs/dense-matching.md

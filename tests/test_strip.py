@@ -386,8 +386,8 @@ def test_pair_work_item_is_picklable_and_pure(strip_sim):
 
     from monostereo.geometry.pose import Pose
     from monostereo.io.strip_inputs import read_strip_images, strip_inputs
-    from monostereo.pipeline.strip import priors_of
-    from monostereo.products import pair_dem as S
+    from monostereo.pipeline.strip import pair_dem, priors_of
+    from monostereo.products.pair_dem import PairWork
 
     inputs = strip_inputs(load_strip_job(strip_sim))
     cam = inputs.camera
@@ -396,13 +396,51 @@ def test_pair_work_item_is_picklable_and_pure(strip_sim):
     pf = inputs.product_frame
     p0, p1 = (Pose(pri.positions[k], pri.rotations[k]) for k in (0, 1))
     d = float(np.dot(pf.origin - p0.position, p0.optical_axis))
-    work = S.PairWork(0, 1, imgs[0], imgs[1], cam, p0, p1, (d - 6000.0, d + 6000.0), pf.R_object_from_local,
-                      pf.origin, (-80e3, 20e3, 1000.0, 40, 60), 0.15, 5, 0.1)
-    a = S.pair_dem(work)
-    b = S.pair_dem(pickle.loads(pickle.dumps(work)))
+    work = PairWork(0, 1, imgs[0], imgs[1], cam, p0, p1, (d - 6000.0, d + 6000.0), pf.R_object_from_local,
+                    pf.origin, (-80e3, 20e3, 1000.0, 40, 60), 0.15, 5, 0.1, (-3000.0, 3000.0), pf.sphere_radius)
+    a = pair_dem(work)
+    b = pair_dem(pickle.loads(pickle.dumps(work)))
     assert a.error is None and a.n_points > 1000
     assert np.array_equal(a.z, b.z, equal_nan=True) and np.array_equal(a.sigma, b.sigma, equal_nan=True)
     pickle.loads(pickle.dumps(a))
+
+
+def test_pair_work_item_flags_heights_as_the_intersect_stage(strip_sim):
+    """The pair's points go through the two-frame intersect stage's own height-range check
+    (``ProductFrame.outside_heights`` then ``height_range_note``): a bound the terrain keeps flags
+    the few false matches beyond it and leaves them out; a bound the terrain crosses (here
+    everything above 0 m of a scene that reaches ~+1.5 km) flags nothing, keeps every point and
+    the pair's note names options.height_range_m and the fix. Cell sigmas come from
+    ``dense_point_precision`` with the match confidence: never below the flat-ground sigma's."""
+    import dataclasses
+
+    from monostereo.geometry.pose import Pose
+    from monostereo.io.strip_inputs import read_strip_images, strip_inputs
+    from monostereo.pipeline.strip import pair_dem, priors_of
+    from monostereo.products.pair_dem import PairWork
+
+    inputs = strip_inputs(load_strip_job(strip_sim))
+    cam, pf = inputs.camera, inputs.product_frame
+    pri = priors_of(inputs)
+    imgs = read_strip_images(inputs)
+    p0, p1 = (Pose(pri.positions[k], pri.rotations[k]) for k in (2, 3))
+    d = float(np.dot(pf.origin - p0.position, p0.optical_axis))
+    base = PairWork(2, 3, imgs[2], imgs[3], cam, p0, p1, (d - 6000.0, d + 6000.0), pf.R_object_from_local,
+                    pf.origin, (-60e3, 30e3, 1000.0, 60, 60), 0.09, 5, 0.1, None, pf.sphere_radius)
+    free = pair_dem(base)
+    kept = pair_dem(dataclasses.replace(base, height_range_m=(-3000.0, 3000.0)))
+    cut = pair_dem(dataclasses.replace(base, height_range_m=(-3000.0, 0.0)))
+    assert free.error is None and free.n_outside_height_range == 0 and free.notes == ()
+    # the job's bound holds: at most 1 % flagged (false matches), no note
+    assert kept.notes == () and kept.n_points + kept.n_outside_height_range == free.n_points
+    assert kept.n_outside_height_range <= 0.01 * free.n_points
+    # a bound the terrain crosses: kept, and said so
+    assert cut.n_outside_height_range == 0 and cut.n_points == free.n_points
+    assert len(cut.notes) == 1 and "options.height_range_m" in cut.notes[0] and "widen" in cut.notes[0]
+    assert np.array_equal(cut.z, free.z, equal_nan=True)
+    # the confidence only grows a match's sigma: 0.09 px on a 50 km, B/H ~0.2 pair is > 20 m of height
+    ok = np.isfinite(free.sigma)
+    assert ok.sum() > 500 and np.nanmin(free.sigma) > 0.0
 
 
 # ---------------------------------------------------------------------------------------

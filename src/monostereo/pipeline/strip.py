@@ -18,8 +18,12 @@ stage body below is a short call of its domain code with what it needs (records 
    adjusted again;
 5. ``dense``: every pair (consecutive, and ``strip.max_pair_span`` apart) densely matched and
    intersected into a DEM on the strip's common grid: each pair an independent work item
-   (:mod:`monostereo.products.pair_dem`: :class:`PairWork` -> :func:`pair_dem` ->
-   :class:`PairResult`, picklable, no shared state);
+   (:class:`~monostereo.products.pair_dem.PairWork` -> :func:`pair_dem` ->
+   :class:`~monostereo.products.pair_dem.PairResult`, picklable, no shared state) that makes
+   the two-frame pipeline's own domain calls: the dense match and its confidence, the rigorous
+   intersection, the points' precision (:func:`monostereo.budget.points.dense_point_precision`),
+   the height-range flag (:meth:`monostereo.planet.product_frame.ProductFrame.outside_heights`,
+   :func:`~monostereo.planet.product_frame.height_range_note`);
 6. ``fuse``: one DEM (:func:`monostereo.products.fusion.fuse_pair_dems`) with its sigma and
    count, the pair-difference check, one orthomosaic (:func:`monostereo.products.ortho.
    orthomosaic`); the truth comparison when the job has ``[truth]``
@@ -53,7 +57,7 @@ from monostereo.match.strip import StripLayout
 from monostereo.match.tracks import Tracks
 from monostereo.pipeline.executor import InProcessExecutor
 from monostereo.pipeline.stages import Progress, file_digest, json_ready, report, save_stage
-from monostereo.products.pair_dem import PairResult, PairWork, pair_dem
+from monostereo.products.pair_dem import PairResult, PairWork
 from monostereo.refine.strip import StripAdjustment, StripPriors, prior_poses, strip_priors as _strip_priors
 
 __all__ = ["STRIP_STAGES", "StripPriors", "PairWork", "PairResult", "pair_dem", "priors_of", "reconstruct_strip",
@@ -145,6 +149,72 @@ def _stage_adjust(inputs: StripInputs, pri: StripPriors, layout: StripLayout, tr
                         max_epipolar_px=max(3.0, 4 * o.tie_sigma_px))
 
 
+def pair_dem(work: PairWork) -> PairResult:
+    """One pair of the strip as a DEM on the common grid (a pure function of its input: the work item).
+
+    The calls of the two-frame pipeline's dense and intersect stages, on this pair: the dense
+    match (:func:`monostereo.match.dense_match`) with its per-match confidence (the left-right
+    agreement, the distance from the footprints' edges, the disparity's curvature:
+    :func:`monostereo.match.dense.curvature_factor`); the rigorous intersection; each point's
+    covariance from the image sigma ``sigma_px`` grown as 1 / confidence^2
+    (:func:`monostereo.budget.points.dense_point_precision`: the image part only, the poses'
+    part is the block adjustment's, shared by the pair's points); the points outside
+    ``height_range_m`` by more than 3 of their sigmas flagged and left out
+    (:meth:`monostereo.planet.product_frame.ProductFrame.outside_heights`), unless so many are
+    that the bound is wrong: then they are kept and the pair's ``notes`` say so
+    (:func:`monostereo.planet.product_frame.height_range_note`); then the gridding
+    (:func:`monostereo.products.pair_dem.grid_pair_points`). A pair whose matching fails, or
+    with fewer than 3 points, gives an empty DEM and its ``error``.
+
+    Convention: object frame body-fixed; ``work.R_object_from_local`` columns = the product axes.
+    """
+    import math
+
+    from monostereo.budget.points import TILT_UNKNOWN, dense_point_precision
+    from monostereo.errors import MonostereoError
+    from monostereo.geometry.intersection import intersect
+    from monostereo.match import dense_match
+    from monostereo.planet.product_frame import ProductFrame, height_range_note
+    from monostereo.products.dem import axis_sigmas
+    from monostereo.products.pair_dem import empty_pair_result, grid_pair_points
+
+    cam, poses = work.camera, [work.pose_i, work.pose_j]
+    try:
+        dm = dense_match(work.image_i, work.image_j, camera=cam, pose1=work.pose_i, pose2=work.pose_j,
+                         depth_range_m=tuple(work.depth_range_m), block_size=work.block_px)
+    except MonostereoError as exc:
+        return empty_pair_result(work, str(exc))
+    xy = dm.photo_xy(cam)
+    res = intersect(xy, poses, cam, "rigorous", min_angle_rad=math.radians(work.min_angle_deg))
+    R = np.asarray(work.R_object_from_local, float)
+    # the image part of every point's covariance (a_sig = 0: no pose unknown is propagated here)
+    cov, _, _ = dense_point_precision(xy, poses, cam, res, model="rigorous", sigma=work.sigma_px * cam.pitch_m, F=R.T,
+                                      names=[TILT_UNKNOWN], C=np.zeros((1, 1)), a_sig=0.0, up=R[:, 2],
+                                      confidence=dm.confidence)
+    sz = axis_sigmas(cov, R)[1]
+    ok = (res.flags == 0) & np.all(np.isfinite(res.xyz), axis=1)
+    n_out, notes = 0, ()
+    if work.height_range_m is not None and ok.any():
+        pf = ProductFrame(R, np.asarray(work.origin, float), None, work.sphere_radius, "strip product frame")
+        outside = ok & pf.outside_heights(res.xyz, work.height_range_m, sz)
+        h = pf.heights(res.xyz[outside]) if outside.any() else np.zeros(1)
+        note = height_range_note(int(outside.sum()), int(ok.sum()), work.height_range_m, (float(h.min()), float(h.max())))
+        if note is None:
+            n_out = int(outside.sum())
+            ok &= ~outside
+        else:
+            notes = (note,)
+    if ok.sum() < 3:
+        return empty_pair_result(work, "fewer than 3 points intersect", n_points=int(ok.sum()),
+                                 fraction_valid=float(dm.fraction_valid))
+    local = (res.xyz[ok] - work.origin) @ R
+    z, cell_sigma, count = grid_pair_points(local, np.maximum(sz[ok], 1e-6), work.grid)
+    ang = np.degrees(res.angle[ok])
+    base = float(np.linalg.norm(work.pose_j.position - work.pose_i.position))
+    return PairResult(work.i, work.j, z, cell_sigma, count, int(ok.sum()), float(dm.fraction_valid),
+                      float(np.median(ang)), base, None, n_out, notes)
+
+
 def _stage_dense(works: list, map_pairs) -> DenseRecord:
     results = list(map_pairs(pair_dem, works))
     failed = [r for r in results if r.error]
@@ -154,7 +224,8 @@ def _stage_dense(works: list, map_pairs) -> DenseRecord:
     return DenseRecord(np.stack([r.z for r in good]), np.stack([r.sigma for r in good]),
                        np.stack([r.count for r in good]), [[r.i, r.j] for r in good],
                        [dict(pair=[r.i, r.j], points=r.n_points, fraction_valid=r.fraction_valid,
-                             median_angle_deg=r.median_angle_deg, base_m=r.base_m) for r in good]
+                             median_angle_deg=r.median_angle_deg, base_m=r.base_m,
+                             outside_height_range=r.n_outside_height_range, notes=list(r.notes)) for r in good]
                        + [dict(pair=[r.i, r.j], error=r.error) for r in failed])
 
 
@@ -164,7 +235,8 @@ def _pair_works(inputs: StripInputs, images, layout: StripLayout, adjusted, poin
     o, st, pf = inputs.options, inputs.strip, inputs.product_frame
     return [PairWork(i, j, images[i], images[j], inputs.camera, adjusted[i], adjusted[j],
                      pair_depth_range(points, adjusted[i], grid_t[2]), pf.R_object_from_local, pf.origin, grid_t,
-                     o.dense_sigma_px, o.dense_block_px, o.min_angle_deg)
+                     o.dense_sigma_px, o.dense_block_px, o.min_angle_deg,
+                     None if o.height_range_m is None else tuple(float(v) for v in o.height_range_m), pf.sphere_radius)
             for i, j in dense_pairs(layout.pairs, max_span=st.max_pair_span, which=st.dense_pairs)]
 
 
@@ -392,6 +464,7 @@ def _run(job: StripJob, inputs: StripInputs, out: Path, run, map_pairs, *, start
             for k, s in enumerate(x for x in dr.stats if "error" not in x)]
     notes += [f"pair {names[x['pair'][0]]}-{names[x['pair'][1]]}: dense matching failed ({x['error']}); left out "
               "of the DEM" for x in dr.stats if "error" in x]
+    notes += [f"pair {names[x['pair'][0]]}-{names[x['pair'][1]]}: {msg}" for x in dr.stats for msg in x.get("notes", [])]
     # ---- 6 fuse
     fused_info = run(6, "fuse", lambda: _stage_fuse(inputs, images, adjusted, good, grid_t, out))
     # ---- 7 report
@@ -403,6 +476,7 @@ def _run(job: StripJob, inputs: StripInputs, out: Path, run, map_pairs, *, start
         epipolar_outlier_tracks=ar.epipolar_outlier_tracks, sigma0=ar.sigma0,
         flagged=[dict(fl, name=names[fl["frame"]]) for fl in ar.flagged], frame_stats=ar.frame_stats,
         dense_pairs=[[names[r.i], names[r.j]] for r in good], dem_spacing_m=spacing,
+        dense_points_outside_height_range=int(sum(x.get("outside_height_range", 0) for x in dr.stats)),
         dem_shape=[grid_t[3], grid_t[4]], notes=notes, **fused_info,
     )
     summary.update(ray_miss_statistics(camera, prior_poses(pri), adjusted, obs_arr))

@@ -1,10 +1,10 @@
 """One pair of a strip as a DEM on the strip's common grid: an independent, picklable work item.
 
 :class:`PairWork` holds everything one pair's dense matching needs (arrays, a Camera, Poses,
-floats: it pickles, so a process pool or dask can run it); :func:`pair_dem` matches the pair
-densely (:func:`monostereo.match.dense_match`), intersects the matches
-(:func:`monostereo.geometry.intersection.intersect`, rigorous, with covariances) and grids the
-points on the common grid (:func:`monostereo.products.dem.grid_points`) into a
+floats: it pickles, so a process pool or dask can run it); the work item itself
+(:func:`monostereo.pipeline.strip.pair_dem`) makes the two-frame pipeline's domain calls on the
+pair (dense matching with its confidence, the intersection, the points' precision, the
+height-range flag) and grids the points with :func:`grid_pair_points` into a
 :class:`PairResult`. :func:`strip_grid` is the common grid (the adjusted footprints' bounding
 box), :func:`dem_spacing` its cell size, :func:`pair_depth_range` the depth search range of a
 pair from the adjusted track points, :func:`dense_pairs` the pairs that are matched densely.
@@ -21,18 +21,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from monostereo.errors import MonostereoError
 from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose
 from monostereo.products.dem import GridSpec
 
-__all__ = ["PairWork", "PairResult", "pair_dem", "grid_spec", "strip_grid", "dem_spacing", "pair_depth_range",
+__all__ = ["PairWork", "PairResult", "empty_pair_result", "grid_pair_points", "grid_spec", "strip_grid", "dem_spacing", "pair_depth_range",
            "dense_pairs"]
 
 
 @dataclass(frozen=True)
 class PairWork:
     """Everything one pair's dense matching needs (picklable: arrays, a Camera, Poses, floats).
+
+    ``sigma_px``: the dense matches' image sigma on flat, smooth ground (``options.dense_sigma_px``,
+    divided by each match's confidence); ``height_range_m`` (lo, hi) m: the job's bound on the
+    heights above the product frame's reference (the sphere of ``sphere_radius`` about the
+    body's centre; None: the plane z = 0), None for none.
 
     Convention: object frame body-fixed; ``R_object_from_local`` columns are the product axes;
     grid in the product frame (x_min, y_max, spacing, shape).
@@ -52,11 +56,15 @@ class PairWork:
     sigma_px: float
     block_px: int
     min_angle_deg: float
+    height_range_m: tuple | None = None
+    sphere_radius: float | None = None
 
 
 @dataclass(frozen=True)
 class PairResult:
-    """One pair's DEM on the common grid: height (m), cell sigma (m), point count; diagnostics."""
+    """One pair's DEM on the common grid: height (m), cell sigma (m), point count; diagnostics
+    (``n_outside_height_range``: the points flagged outside ``height_range_m``, ``notes``: the
+    bound's warning when too many are, kept)."""
 
     i: int
     j: int
@@ -68,6 +76,8 @@ class PairResult:
     median_angle_deg: float
     base_m: float
     error: str | None = None
+    n_outside_height_range: int = 0
+    notes: tuple = ()
 
 
 def grid_spec(g) -> GridSpec:
@@ -76,40 +86,31 @@ def grid_spec(g) -> GridSpec:
     return GridSpec(float(x_min), float(y_max), float(spacing), int(W), int(H))
 
 
-def pair_dem(work: PairWork) -> PairResult:
-    """Dense matching, intersection and gridding of one pair (a pure function of its input).
+def empty_pair_result(work: PairWork, error: str, *, n_points: int = 0, fraction_valid: float = 0.0) -> PairResult:
+    """The empty DEM of a pair whose matching or intersection failed, with its ``error``."""
+    H, W = int(work.grid[3]), int(work.grid[4])
+    empty = np.full((H, W), np.nan)
+    base = float(np.linalg.norm(work.pose_j.position - work.pose_i.position))
+    return PairResult(work.i, work.j, empty, empty.copy(), np.zeros((H, W), np.int32), int(n_points),
+                      float(fraction_valid), float("nan"), base, error)
 
-    The cell height is the inverse-variance mean of the points in the cell; the cell sigma is
-    the rms of their height sigmas (neighbouring dense matches share their correlation window,
-    so their errors are not independent: averaging them does not shrink the sigma). A pair
-    whose matching fails, or with fewer than 3 points, gives an empty DEM and its ``error``.
+
+def grid_pair_points(local: np.ndarray, sigma_z: np.ndarray, grid_t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One pair's points (product frame, m) on the strip's grid: ``(z, cell_sigma, count)``.
+
+    The cell height is the inverse-variance mean of the points in the cell
+    (:func:`monostereo.products.dem.grid_points`, cells with 2 points or more); the cell sigma is
+    the rms of their height sigmas ``sigma_z`` (m): neighbouring dense matches share their
+    correlation window, so their errors are not independent and averaging them does not shrink
+    the sigma.
+
+    Convention: ``local`` in the product frame (x east, y north, z up); grid tuple
+    ``(x_min, y_max, spacing, height, width)``.
     """
-    from monostereo.geometry.intersection import intersect
-    from monostereo.match import dense_match
     from monostereo.products.dem import grid_points
 
-    H, W = int(work.grid[3]), int(work.grid[4])
-    grid = grid_spec(work.grid)
-    base = float(np.linalg.norm(work.pose_j.position - work.pose_i.position))
-    empty = np.full((int(H), int(W)), np.nan)
-    try:
-        dm = dense_match(work.image_i, work.image_j, camera=work.camera, pose1=work.pose_i, pose2=work.pose_j,
-                         depth_range_m=tuple(work.depth_range_m), block_size=work.block_px)
-    except MonostereoError as exc:
-        return PairResult(work.i, work.j, empty, empty.copy(), np.zeros_like(empty, np.int32), 0, 0.0, float("nan"),
-                          base, str(exc))
-    pitch = work.camera.pitch_m
-    xy = dm.photo_xy(work.camera)
-    res = intersect(xy, [work.pose_i, work.pose_j], work.camera, "rigorous", sigma=work.sigma_px * pitch,
-                    min_angle_rad=math.radians(work.min_angle_deg))
-    ok = (res.flags == 0) & np.all(np.isfinite(res.xyz), axis=1)
-    Rl = np.asarray(work.R_object_from_local, float)
-    local = (res.xyz[ok] - work.origin) @ Rl
-    ez = Rl[:, 2]
-    sz = np.sqrt(np.maximum(np.einsum("i,nij,j->n", ez, res.covariance[ok], ez), 1e-12))
-    if local.shape[0] < 3:
-        return PairResult(work.i, work.j, empty, empty.copy(), np.zeros_like(empty, np.int32), int(ok.sum()),
-                          float(dm.fraction_valid), float("nan"), base, "fewer than 3 points intersect")
+    grid = grid_spec(grid_t)
+    sz = np.asarray(sigma_z, float)
     dem = grid_points(local, sigma_z=sz, grid=grid, min_count=2)
     col, row = grid.colrow_from_xy(local[:, 0], local[:, 1])
     c, r = np.rint(col).astype(int), np.rint(row).astype(int)
@@ -121,9 +122,7 @@ def pair_dem(work: PairWork) -> PairResult:
         cell_sigma = np.sqrt(s2 / n).reshape(grid.height, grid.width)
     z = np.where(dem.count >= 2, dem.z, np.nan)
     cell_sigma = np.where(np.isfinite(z), cell_sigma, np.nan)
-    ang = np.degrees(res.angle[ok])
-    return PairResult(work.i, work.j, z, cell_sigma, dem.count.astype(np.int32), int(ok.sum()),
-                      float(dm.fraction_valid), float(np.median(ang)) if ang.size else float("nan"), base)
+    return z, cell_sigma, dem.count.astype(np.int32)
 
 
 def dem_spacing(poses, camera: Camera, *, radius: float, dense_step_px: float, spacing_m: float | None = None) -> float:

@@ -29,8 +29,11 @@ bend the others; (2) the outlier tests: an observation whose normalised residual
 *flagged* and its prior released (the images then fix its pose from its neighbours:
 "corrected"); a frame with fewer than ``min_frame_points`` points left cannot be rescued
 (:class:`~monostereo.errors.DataError` naming it, or dropped with ``on_unrescued="drop"``);
-(3) a final unweighted solve, whose inverse normal matrix, times sigma0^2, is the
-covariance of every pose and point.
+(3) a final unweighted solve, the tie observations re-weighted by their own a-posteriori
+variance factor (Helmert's variance components, the priors' factor held at 1: their sigmas are
+the user's) and solved again until it is 1; the inverse normal matrix of that solve is the
+covariance of every pose and point (no global factor: sigma0^2 of all residuals would scale the
+priors' sigmas with the images').
 
 Convention:
     R = R_object_from_camera (active; docs/conventions.md). A frame's correction ``(dS, w)`` acts as
@@ -213,7 +216,14 @@ class BlockAdjustment:
         2-D norm of the residual over its sigma, at the solution (and before for ``_before``).
     normalised_residuals_before : (M,)
     sigma0 : float
-        A-posteriori standard deviation of unit weight.
+        A-posteriori standard deviation of unit weight of the tie observations (their rms
+        residual over their stated sigma, on their redundancy): the factor their sigmas were
+        re-weighted by (Helmert's variance components, the priors' factor held at 1).
+    sigma0_priors : float
+        The same of the priors (trajectory, inertial unit, attitude, drift) on their redundancy:
+        a check of the stated prior sigmas (below 1: the priors are better than stated), not used.
+    redundancy_observations, redundancy_priors : float
+        The redundancy numbers of the two groups (they add up to the block's degrees of freedom).
     flagged : list of dict
         One per flagged frame: ``frame``, ``name``, ``kind`` ("attitude" / "position"),
         ``prior_residual_sigma`` (how many sigmas the prior was off), ``correction_deg`` /
@@ -245,6 +255,9 @@ class BlockAdjustment:
     n_outliers: int = 0
     iterations: int = 0
     observation_outlier: np.ndarray | None = None
+    sigma0_priors: float = float("nan")
+    redundancy_observations: float = float("nan")
+    redundancy_priors: float = float("nan")
 
     @property
     def position_sigma(self) -> np.ndarray:
@@ -364,7 +377,20 @@ class _Problem:
         for k in range(n):
             U[_NP * k:_NP * k + _NP, _NP * k:_NP * k + _NP] = Ub[k]
         g_pose[: _NP * n] = gp.ravel()
-        # priors (dense rows over the pose unknowns)
+        self._add_priors(U, g_pose, R, e, r_pos, r_att, r_coef, w_att)
+        return U, V, W, g_pose, g_pt, f, p
+
+    def prior_normals(self, S, R, X, c) -> np.ndarray:
+        """The priors' part of the pose normal matrix (n_pose, n_pose), unit weights."""
+        none = np.zeros(len(self.obs), bool)
+        _, r_pos, r_att, r_coef, e = self.residuals(S, R, X, c, none)
+        U = np.zeros((self.n_pose, self.n_pose))
+        self._add_priors(U, np.zeros(self.n_pose), R, e, r_pos, r_att, r_coef, np.ones(self.n))
+        return U
+
+    def _add_priors(self, U, g_pose, R, e, r_pos, r_att, r_coef, w_att) -> None:
+        """In place: the priors' rows (dense over the pose unknowns) into ``U`` and ``g_pose``."""
+        n = self.n
         fin_pos = np.isfinite(self.pos_sigma)
         for k in range(n):
             for a in range(3):
@@ -395,11 +421,37 @@ class _Problem:
         if self.ip_y.size:
             U += self.ip_A.T @ self.ip_A
             g_pose += self.ip_A.T @ r_coef[self.n_coef:]
-        return U, V, W, g_pose, g_pt, f, p
 
     def reduced(self, U, V, W, g_pose, g_pt, f, p, lam, used_points):
         """Schur complement S = U - W V^-1 W^T and the reduced right-hand side (:func:`schur_reduce`)."""
         return schur_reduce(U, g_pose, V, g_pt, W, f, p, self.n, lam, used_points)
+
+
+def _variance_components(prob: _Problem, S, R, X, c, sel, used, live, *, n_unk: int) -> dict:
+    """The a-posteriori variance factors of the tie observations and of the priors, each over its
+    own redundancy (Förstner's estimate of Helmert's variance components at the solution):
+    ``r_priors = n_prior_rows - tr(N^-1 N_priors)`` (the priors act on the pose unknowns only,
+    so the trace is over the reduced system), ``r_observations = (rows - unknowns) - r_priors``.
+    Returns ``s0_observations``, ``s0_priors``, ``r_observations``, ``r_priors``."""
+    n = prob.n
+    U, V, W, g_pose, g_pt, f, p = prob.normals(S, R, X, c, sel, np.ones(int(sel.sum())), np.ones(n))
+    Sm = prob.reduced(U, V, W, g_pose, g_pt, f, p, 0.0, used)[0][np.ix_(live, live)]
+    U_pr = prob.prior_normals(S, R, X, c)[np.ix_(live, live)]
+    n_prior = int(np.isfinite(prob.pos_sigma).sum()) + 3 * int(np.isfinite(prob.att_sigma).sum()) + prob.n_coef \
+        + prob.ip_y.size
+    try:
+        tr = float(np.trace(np.linalg.solve(Sm, U_pr)))
+    except np.linalg.LinAlgError:
+        tr = float(n_prior)
+    dof = max(2 * int(sel.sum()) + n_prior - n_unk, 1)
+    r_pr = min(max(n_prior - tr, 0.0), dof - 1e-9)
+    r_obs = dof - r_pr
+    r_o, r_p, r_a, r_c, _ = prob.residuals(S, R, X, c, sel)
+    chi_o = float(np.sum(r_o**2))
+    chi_p = float(np.sum(r_p**2) + np.sum(r_a**2) + np.sum(r_c**2))
+    return dict(s0_observations=float(np.sqrt(chi_o / r_obs)) if chi_o > 0 else 1.0,
+                s0_priors=float(np.sqrt(chi_p / r_pr)) if r_pr > 1e-6 else float("nan"),
+                r_observations=r_obs, r_priors=r_pr)
 
 
 def _start_points(poses, camera, obs: BlockObservations, n_points: int) -> np.ndarray:
@@ -428,6 +480,7 @@ def adjust_block(
     on_unrescued: str = "raise",
     max_iterations: int = 50,
     tolerance: float = 1e-9,
+    variance_iterations: int = 4,
 ) -> BlockAdjustment:
     """Adjust all frames' poses and all points of a strip (see the module docstring).
 
@@ -457,6 +510,9 @@ def adjust_block(
         it, or drop its observations and keep its a-priori pose (reported in ``flagged``).
     max_iterations, tolerance
         Levenberg-Marquardt limits (relative cost change).
+    variance_iterations : int
+        At most so many re-weightings of the tie observations by their a-posteriori variance
+        factor (each a least-squares solve; 0: none, the observations keep their stated sigmas).
 
     Returns
     -------
@@ -657,15 +713,29 @@ def adjust_block(
             prob.att_sigma[k] = prob.pos_sigma[k] = np.inf
             sel &= ~dropped[obs.frame]
         flagged.append(entry)
-    # every flagged frame must now fit its images
-    r_obs_all = prob.residuals(S, R, np.nan_to_num(X), c, np.ones(len(obs), bool))[0]
+    # ---- the variance factor of the tie observations alone (Helmert's variance components, the
+    # priors' factor held at 1): the tie sigma is a guess (options.tie_sigma_px), the trajectory's
+    # and the attitude law's sigmas are the user's statement of them. One global factor (sigma0^2
+    # of all residuals) would scale the priors' sigmas with the images' (by 0.68 on the simulated
+    # strip, whose images fit to 0.2 of their 0.3 px); instead the observations are re-weighted by
+    # their own factor and the block solved again, until it is 1 (to 0.5 %).
+    live = np.concatenate([np.repeat(~dropped, _NP), np.ones(prob.n_coef, bool)])
+    obs_factor = 1.0
+    for _vce in range(max(int(variance_iterations), 0) + 1):
+        vc = _variance_components(prob, S, R, X, c, sel, used, live, n_unk=_NP * int((~dropped).sum())
+                                  + prob.n_coef + 3 * int(used.sum()))
+        if _vce == variance_iterations or abs(vc["s0_observations"] - 1.0) < 0.005:
+            break
+        obs_factor *= vc["s0_observations"]
+        prob.obs = BlockObservations(obs.frame, obs.point, obs.xy, obs.sigma * obs_factor)
+        S, R, X, c, sel, used, it = solve(sel, False, S, R, X, c)
+        it2 += it
+    # every flagged frame must now fit its images (residuals over the observations' own sigmas)
+    r_obs_all = prob.residuals(S, R, np.nan_to_num(X), c, np.ones(len(obs), bool))[0] * obs_factor
     z_after = np.linalg.norm(r_obs_all, axis=1)
-    dof_rows = 2 * int(sel.sum()) + int(np.isfinite(prob.pos_sigma).sum()) + 3 * int(np.isfinite(prob.att_sigma).sum()) \
-        + prob.n_coef + prob.ip_y.size
     n_unk = _NP * int((~dropped).sum()) + prob.n_coef + 3 * int(used.sum())
-    r_o, r_p, r_a, r_c, e = prob.residuals(S, R, X, c, sel)
-    chi2 = float(np.sum(r_o**2) + np.sum(r_p**2) + np.sum(r_a**2) + np.sum(r_c**2))
-    sigma0 = float(np.sqrt(chi2 / max(dof_rows - n_unk, 1)))
+    sigma0 = float(obs_factor * vc["s0_observations"])
+    sigma0_priors = float(vc["s0_priors"])
     for entry in flagged:
         k = entry["frame"]
         if entry["action"] != "corrected":
@@ -684,9 +754,9 @@ def adjust_block(
         else:
             entry["correction_m"] = float(np.linalg.norm(S[k] - pr.positions[k]))
 
-    # ---- covariance at the solution (unit weights) times sigma0^2
+    # ---- covariance at the solution: the inverse normal matrix with the observations re-weighted
+    # by their variance factor and the priors' own sigmas (no global factor)
     U, V, W, g_pose, g_pt, f, p = prob.normals(S, R, X, c, sel, np.ones(int(sel.sum())), np.ones(n))
-    live = np.concatenate([np.repeat(~dropped, _NP), np.ones(prob.n_coef, bool)])
     Sm, _, Vinv, Y = prob.reduced(U, V, W, g_pose, g_pt, f, p, 0.0, used)
     Sl = Sm[np.ix_(live, live)]
     try:
@@ -697,7 +767,7 @@ def adjust_block(
     if not np.all(np.isfinite(Cl)) or np.any(np.diag(Cl) <= 0):
         raise ConvergenceError("the block's pose covariance is not positive: the poses are not determined; "
                                "check the priors and that every frame has tie points")
-    s02 = sigma0**2
+    s02 = 1.0
     Cu = np.full((prob.n_pose, prob.n_pose), np.nan)  # without the variance factor
     Cu[np.ix_(live, live)] = Cl
     Cf = Cu[: _NP * n, : _NP * n] * s02
@@ -732,4 +802,6 @@ def adjust_block(
         points=Xo, point_covariance=pcov, point_ok=used, observation_ok=sel, residuals=resid,
         normalised_residuals=z_after, normalised_residuals_before=np.linalg.norm(r_before, axis=1), sigma0=sigma0,
         flagged=flagged, frame_stats=stats, n_outliers=n_out, iterations=it1 + it2, observation_outlier=outlier,
+        sigma0_priors=sigma0_priors, redundancy_observations=float(vc["r_observations"]),
+        redundancy_priors=float(vc["r_priors"]),
     )

@@ -29,7 +29,7 @@ from monostereo.geometry.camera import Camera
 from monostereo.geometry.pose import Pose
 from monostereo.refine.block import BlockObservations, BlockPriors, adjust_block
 
-__all__ = ["StripPriors", "strip_priors", "prior_poses", "block_priors", "track_observations", "adjust_observations",
+__all__ = ["StripPriors", "strip_priors", "prior_poses", "block_priors", "unique_observations", "track_observations", "adjust_observations",
            "adjust_substrip", "StripAdjustment", "adjust_strip", "ComponentAdjustment", "observation_components",
            "adjust_components",
            "ray_miss_statistics"]
@@ -118,10 +118,38 @@ def prior_poses(pri: StripPriors, frames=None) -> list[Pose]:
     return [Pose(pri.positions[k], pri.rotations[k]) for k in idx]
 
 
+def unique_observations(tracks_xy: np.ndarray) -> np.ndarray:
+    """(F, N) bool: the track observations that are not a repeat of an earlier track's in the same
+    frame (the very same photo coordinates).
+
+    SIFT gives one keypoint two or more orientations (Lowe 2004, sec. 5: about 15 % of the
+    keypoints), each matched on its own, so one measurement can sit in two tracks; counted twice
+    it would be taken for two independent ones (on the simulated 256 px strip 8-10 % of each
+    frame's observations). The first track keeps it; a track left with one observation is no
+    tie point.
+
+    >>> xy = np.array([[[0.0, 0.0], [0.0, 0.0], [1.0, 2.0]]])
+    >>> unique_observations(xy).tolist()
+    [[True, False, True]]
+    """
+    xy = np.asarray(tracks_xy, float)
+    keep = np.all(np.isfinite(xy), axis=-1)
+    for k in range(xy.shape[0]):
+        idx = np.flatnonzero(keep[k])
+        if idx.size < 2:
+            continue
+        _, first = np.unique(xy[k, idx], axis=0, return_index=True)
+        dup = np.ones(idx.size, bool)
+        dup[first] = False
+        keep[k, idx[dup]] = False
+    return keep
+
+
 def track_observations(tracks_xy: np.ndarray, sigma: float, frames: list[int]):
     """BlockObservations of the tracks (photo xy, (F, N, 2), m) seen twice or more among ``frames``
-    (re-indexed 0..), and the track columns they keep."""
-    sub = tracks_xy[frames]
+    (re-indexed 0..), and the track columns they keep; an observation repeated by a later track
+    in the same frame counts once (:func:`unique_observations`)."""
+    sub = np.where(unique_observations(tracks_xy[frames])[..., None], tracks_xy[frames], np.nan)
     seen = np.all(np.isfinite(sub), axis=-1)
     keep = seen.sum(axis=0) >= 2
     sub = sub[:, keep]

@@ -277,3 +277,18 @@ def test_reduced_and_clustered_covariance_match_the_dense_formulas():
     sandwich = Si @ (scores.T @ scores) @ Si * n / (n - 1)
     got = clustered_covariance(fit.J_global, fit.J_point, fit.r, p, n)
     assert np.allclose(got, sandwich, rtol=1e-8, atol=1e-12 * np.abs(sandwich).max())
+
+
+def test_solve_reduced_scales_mixed_units_without_warning():
+    """A reduced system whose unknowns mix units (diagonal from 1e-14 to 1e14, condition ~1e28 unscaled,
+    ~10 scaled) is solved without LAPACK's ill-conditioning warning (pytest turns it into an error) and
+    reproduces the step it was built from (reference: S dp = rhs by construction) to 1e-9 relative."""
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(6, 6))
+    core = A @ A.T + 6.0 * np.eye(6)  # well conditioned
+    d = 10.0 ** np.array([-7.0, -3.0, 0.0, 2.0, 5.0, 7.0])
+    S = core * np.outer(d, d)
+    dp_true = rng.normal(size=6) / d
+    dp = solve_reduced(S, S @ dp_true)
+    assert dp is not None
+    np.testing.assert_allclose(dp, dp_true, rtol=1e-9)

@@ -246,11 +246,20 @@ def schur_reduce(U: np.ndarray, g_pose: np.ndarray, V: np.ndarray, g_pt: np.ndar
 
 
 def solve_reduced(S: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:
-    """The step of the reduced system (symmetric solve); None when S is singular or the step not finite."""
+    """The step of the reduced system (symmetric solve); None when S is singular or the step not finite.
+
+    The system is solved with Jacobi scaling, ``(D S D) y = D rhs``, ``dp = D y``, ``D = diag(S)^-1/2``:
+    the unknowns mix radians and metres (and priors of very different weight), so ``S`` itself can be
+    scaled badly enough (condition numbers of 1e25 in mode ``eo`` of a velocity-law job) for LAPACK to
+    warn although the scaled system is well conditioned.
+    """
+    d = np.diag(S)
+    scale = np.where(d > 0, 1.0 / np.sqrt(np.where(d > 0, d, 1.0)), 1.0)
     try:
-        dp = scipy.linalg.solve(S, rhs, assume_a="sym")
+        y = scipy.linalg.solve(S * np.outer(scale, scale), rhs * scale, assume_a="sym")
     except (np.linalg.LinAlgError, ValueError):
         return None
+    dp = y * scale
     return dp if np.all(np.isfinite(dp)) else None
 
 

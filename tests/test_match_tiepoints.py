@@ -221,3 +221,39 @@ def test_depth_gate_rejects_matches_sliding_along_the_epipolar_line():
     assert len(kept_gated) >= 0.95 * (len(raw) - len(moved))
     with pytest.raises(InputError, match="depth_range_m needs pose1 and pose2"):
         match_features(f1, f2, camera=cam, filter="ransac", depth_range_m=depths)
+
+
+def _reference_stretch(image, mask, percentiles):
+    """The whole-array float64 stretch (the formula before the chunked, dtype-keeping version)."""
+    a = np.asarray(image, dtype=float)
+    ok = np.isfinite(a) if mask is None else (np.isfinite(a) & mask)
+    v = a[ok]
+    if v.size == 0:
+        return np.zeros(a.shape, np.uint8), (0.0, 0.0)
+    lo, hi = (float(x) for x in np.percentile(v, percentiles))
+    out = np.zeros(a.shape, np.uint8)
+    if not hi - lo > 1e-5 * max(abs(lo), abs(hi)):
+        return out, (lo, hi)
+    finite = np.isfinite(a)
+    out[finite] = np.round(np.clip((a[finite] - lo) * (255.0 / (hi - lo)), 0, 255)).astype(np.uint8)
+    return out, (lo, hi)
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16, np.float32, np.float64])
+@pytest.mark.parametrize("masked", [False, True])
+def test_normalize_in_chunks_equals_the_whole_array_stretch(dtype, masked, monkeypatch):
+    """Chunked normalisation (a few rows at a time) and limits from the integer values themselves
+    give the same bytes and limits as the float64 whole-array formula (reference: that formula,
+    inline above), with NaN in float frames: bounded memory changes nothing."""
+    import monostereo.match.tiepoints as tp
+
+    monkeypatch.setattr(tp, "NORMALIZE_CHUNK_PX", 700)  # 7 rows of 97 columns per chunk
+    rng = np.random.default_rng(11)
+    a = rng.gamma(2.0, 900.0, size=(61, 97))
+    a = np.clip(a, 0, 255).astype(dtype) if dtype == np.uint8 else a.astype(dtype)
+    if np.issubdtype(dtype, np.floating):
+        a[rng.random(a.shape) < 0.03] = np.nan
+    mask = rng.random(a.shape) > 0.2 if masked else None
+    ref, ref_lim = _reference_stretch(a, mask, (0.5, 99.5))
+    assert tp.stretch_limits([a], None if mask is None else [mask]) == ref_lim
+    np.testing.assert_array_equal(tp.normalize_to_uint8(a, mask=mask), ref)

@@ -49,6 +49,7 @@ MATCHERS = ("exact", "flann", "bf")
 
 #: Default longest image side (px) SIFT detects on (larger frames are reduced first).
 DETECT_SIZE_PX = 1024
+NORMALIZE_CHUNK_PX = 1 << 22  # pixels per chunk of normalize_to_uint8 (32 MiB of float64)
 
 
 # ----- image normalisation -----------------------------------------------------------------
@@ -93,16 +94,26 @@ def stretch_limits(images: Sequence[np.ndarray], masks=None, *, percentiles=(0.5
     if not (0 <= lo_p < hi_p <= 100):
         raise InputError(f"percentiles = {percentiles!r}: expected 0 <= low < high <= 100, e.g. (0.5, 99.5)")
     masks = [None] * len(images) if masks is None else masks
-    values = []
-    for img, m in zip(images, masks):
-        a = np.asarray(img, dtype=float)
-        ok = np.isfinite(a) if m is None else (np.isfinite(a) & m)
-        values.append(a[ok])
+    values = [_usable_values(img, m) for img, m in zip(images, masks)]
     v = np.concatenate(values) if values else np.empty(0)
     if v.size == 0:
         return 0.0, 0.0
-    lo, hi = np.percentile(v, [lo_p, hi_p])
+    lo, hi = np.percentile(v, [lo_p, hi_p], overwrite_input=True)
     return float(lo), float(hi)
+
+
+def _usable_values(image, mask) -> np.ndarray:
+    """The finite, unmasked grey values of one image, as a new 1-D array.
+
+    Integer images keep their dtype (1-2 B per pixel instead of 8: a 8192 px frame's stretch then
+    costs 0.13 GB, not 0.5 GB); ``np.percentile`` interpolates integers in float64, so the limits
+    are those of the float64 values exactly.
+    """
+    a = np.asarray(image)
+    if np.issubdtype(a.dtype, np.integer) or a.dtype == bool:
+        return (a.ravel() if mask is None else a[np.asarray(mask, bool)]).astype(np.int64 if a.dtype == bool else a.dtype, copy=True)
+    ok = np.isfinite(a) if mask is None else (np.isfinite(a) & np.asarray(mask, bool))
+    return a[ok].astype(float)
 
 
 def is_flat(lo: float, hi: float, *, rtol: float = 1e-5) -> bool:
@@ -139,15 +150,18 @@ def normalize_to_uint8(image, *, mask=None, percentiles=(0.5, 99.5), limits=None
     >>> normalize_to_uint8(np.array([[0.0, 0.5], [1.0, np.nan]]), percentiles=(0, 100)).tolist()
     [[0, 128], [255, 0]]
     """
-    a = _gray("image", image).astype(float)
+    a = _gray("image", image)
     m = _mask("mask", mask, a.shape)
     lo, hi = limits if limits is not None else stretch_limits([a], None if m is None else [m], percentiles=percentiles)
     out = np.zeros(a.shape, dtype=np.uint8)
     if is_flat(lo, hi):
         return out
-    finite = np.isfinite(a)
-    scaled = np.clip((a[finite] - lo) * (255.0 / (hi - lo)), 0, 255)
-    out[finite] = np.round(scaled).astype(np.uint8)
+    rows = max(1, NORMALIZE_CHUNK_PX // max(1, a.shape[1]))  # bounded float64 temporaries on any frame size
+    for r0 in range(0, a.shape[0], rows):
+        chunk = a[r0:r0 + rows].astype(float)
+        finite = np.isfinite(chunk)
+        scaled = np.clip((chunk[finite] - lo) * (255.0 / (hi - lo)), 0, 255)
+        out[r0:r0 + rows][finite] = np.round(scaled).astype(np.uint8)
     return out
 
 

@@ -18,7 +18,8 @@ seam_statistics`) and the fused DEM's RMSE / mean / bias over NMAD against the t
 * the least squares of all couples' planes at once (datum: their precision-weighted mean);
 * 1, 2, 3 rings of cells cleaned off each pair's DEM;
 * ``--drop``: the pairs matched again (``monostereo.match.dense_match``), the matches within N px
-  of either frame's edge along the strip dropped, gridded as ``products.pair_dem`` does, fused.
+  of either frame's edge along the strip dropped (the pipeline's own pair work item,
+  ``pipeline.strip.pair_points``), gridded as the pipeline does, fused.
 
 docs/strips.md ("Why the span-2 couples disagree") quotes its output for the 256 px and 512 px
 strips.
@@ -27,7 +28,6 @@ strips.
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 
 import numpy as np
@@ -120,52 +120,38 @@ def _network_planes(Z, S, k=3.0, min_cells=50, passes=3):
 
 
 def _dropped(job, out, pairs, grid_z_shape, margins):
-    from monostereo.geometry.intersection import intersect
+    """The pairs matched again by the pipeline's own work item (``pipeline.strip.pair_points``,
+    ``pair_works``), the matches within ``m`` px of either frame's edge along the strip dropped,
+    gridded by ``products.pair_dem.grid_pair_points``."""
     from monostereo.io.strip_inputs import read_strip_images, strip_inputs
     from monostereo.io.strip_job import load_strip_job
-    from monostereo.match import dense_match
-    from monostereo.pipeline.strip import AdjustRecord
-    from monostereo.products.dem import grid_points
-    from monostereo.products.pair_dem import dem_spacing, grid_spec, pair_depth_range, strip_grid
+    from monostereo.pipeline.strip import AdjustRecord, LayoutRecord, pair_works, pair_points
+    from monostereo.products.pair_dem import dem_spacing, grid_pair_points, strip_grid
 
     inputs = strip_inputs(load_strip_job(job))
     images, cam, pf, o = read_strip_images(inputs), inputs.camera, inputs.product_frame, inputs.options
     adj = load_stage(out, 4, "adjust", AdjustRecord)
+    layout = load_stage(out, 2, "layout", LayoutRecord)
     radius = float(np.linalg.norm(pf.origin)) + (0.5 * sum(o.height_range_m) if o.height_range_m else 0.0)
     spacing = dem_spacing(adj.poses, cam, radius=radius, dense_step_px=o.dense_step_px, spacing_m=o.dem_spacing_m)
-    grid = grid_spec(strip_grid(adj.poses, cam, pf, radius=radius, spacing=spacing))
-    assert grid.shape == grid_z_shape
+    grid_t = strip_grid(adj.poses, cam, pf, radius=radius, spacing=spacing)
+    assert (grid_t[3], grid_t[4]) == grid_z_shape
+    layout.pairs = [tuple(p) for p in layout.pairs]
+    works = {(w.i, w.j): w for w in pair_works(inputs, images, layout, adj.poses, adj.points, grid_t)}
     matches = []
+    n = cam.image_size[0]
     for i, j in pairs:
-        pi, pj = adj.poses[i], adj.poses[j]
-        dm = dense_match(images[i], images[j], camera=cam, pose1=pi, pose2=pj,
-                         depth_range_m=pair_depth_range(adj.points, pi, spacing), block_size=o.dense_block_px)
-        res = intersect(dm.photo_xy(cam), [pi, pj], cam, "rigorous", sigma=o.dense_sigma_px * cam.pitch_m,
-                        min_angle_rad=math.radians(o.min_angle_deg))
-        ok = (res.flags == 0) & np.all(np.isfinite(res.xyz), axis=1)
-        ez = pf.R_object_from_local[:, 2]
-        sz = np.sqrt(np.maximum(np.einsum("i,nij,j->n", ez, res.covariance[ok], ez), 1e-12))
-        n = cam.image_size[0]
-        c1, c2 = dm.colrow1[ok, 0], dm.colrow2[ok, 0]
-        dist = np.minimum.reduce([c1 + 0.5, n - 0.5 - c1, c2 + 0.5, n - 0.5 - c2])
-        matches.append((pf.local_from_object(res.xyz[ok]), sz, dist))
+        pts = pair_points(works[(i, j)])
+        c1, c2 = pts.colrow_i[:, 0], pts.colrow_j[:, 0]
+        matches.append((pts.local, pts.sigma_z, np.minimum.reduce([c1 + 0.5, n - 0.5 - c1, c2 + 0.5, n - 0.5 - c2])))
     result = {}
     for m in margins:
         Z, S = [], []
         for local, sz, dist in matches:
             keep = dist >= m
-            dem = grid_points(local[keep], sigma_z=sz[keep], grid=grid, min_count=2)
-            col, row = grid.colrow_from_xy(local[keep, 0], local[keep, 1])
-            c, r = np.rint(col).astype(int), np.rint(row).astype(int)
-            inside = (c >= 0) & (c < grid.width) & (r >= 0) & (r < grid.height)
-            flat = r[inside] * grid.width + c[inside]
-            s2 = np.bincount(flat, sz[keep][inside] ** 2, minlength=grid.height * grid.width)
-            cnt = np.bincount(flat, minlength=grid.height * grid.width)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                cs = np.sqrt(s2 / cnt).reshape(grid.height, grid.width)
-            z = np.where(dem.count >= 2, dem.z, np.nan)
+            z, cs, _ = grid_pair_points(local[keep], sz[keep], grid_t)
             Z.append(z)
-            S.append(np.where(np.isfinite(z), cs, np.nan))
+            S.append(cs)
         result[m] = (np.stack(Z), np.stack(S))
     return result
 

@@ -40,7 +40,7 @@ def _drift(tau):
 
 
 def strip(n_frames=12, *, spacing=11 * KILOMETRE, blunder=6, blunder_deg=1.0, n_points=1500, seed=0,
-          outliers=0):
+          outliers=0, noise_px=SIGMA_PX, attitude_noise=False):
     rng = np.random.default_rng(seed)
     th = (np.arange(n_frames) - (n_frames - 1) / 2) * spacing / (R_MOON + H)
     law = [Pose(CENTRE + (R_MOON + H) * np.array([np.sin(t), 0, np.cos(t)]), ry(t)) for t in th]
@@ -57,7 +57,7 @@ def strip(n_frames=12, *, spacing=11 * KILOMETRE, blunder=6, blunder_deg=1.0, n_
     xy = project(pts, truth, CAMERA)
     inside = np.all(np.abs(xy) < SIZE / 2 * PITCH, axis=-1)
     xy[~inside] = np.nan
-    xy = xy + rng.normal(0, SIGMA_PX * PITCH, xy.shape)
+    xy = xy + rng.normal(0, noise_px * PITCH, xy.shape)
     seen = inside.sum(axis=0) >= 2
     pts, xy = pts[seen], xy[:, seen]
     obs = BlockObservations.from_tracks(xy, SIGMA_PX * PITCH)
@@ -69,6 +69,8 @@ def strip(n_frames=12, *, spacing=11 * KILOMETRE, blunder=6, blunder_deg=1.0, n_
     else:
         bad = np.zeros(0, int)
     prior_R = np.stack([p.rotation for p in law])
+    if attitude_noise:  # the law holds to its sigma, not exactly
+        prior_R = prior_R @ Rotation.from_rotvec(rng.normal(0, ATT_SIGMA, (n_frames, 3))).as_matrix()
     if blunder is not None:
         axis = np.array([1.0, 1.0, 0.0]) / np.sqrt(2)
         prior_R[blunder] = prior_R[blunder] @ Rotation.from_rotvec(axis * np.radians(blunder_deg)).as_matrix()
@@ -165,6 +167,28 @@ def test_covariance_matches_monte_carlo_scatter():
     scatter = np.std(np.array(errs), axis=0)
     ratio = scatter / adj.attitude_sigma
     assert 0.65 < np.median(ratio) < 1.35
+
+
+@pytest.mark.slow
+def test_covariance_when_the_tie_sigma_is_overstated():
+    """Ties of 0.15 px stated as 0.3 px, attitude priors that scatter by their stated sigma:
+    the ties' own variance factor is estimated (0.5) and only they are re-weighted, so the
+    attitude sigmas still agree with the scatter of 30 repetitions on every axis (within 35 %;
+    one global factor sigma0^2 of all residuals would have scaled the attitude priors' part by
+    0.5^2 as well), and the priors' factor reads ~1 (their sigmas were right). Reference: the
+    Monte Carlo scatter itself (Helmert's variance components, Förstner 1979)."""
+    errs, s0, s0p = [], [], []
+    for seed in range(30):
+        truth, pts, obs, priors, start, _ = strip(n_frames=6, blunder=None, n_points=400, seed=100 + seed,
+                                                  noise_px=0.15, attitude_noise=True)
+        adj = adjust_block(start, CAMERA, obs, priors=priors)
+        errs.append(attitude_errors(adj.poses, truth))
+        s0.append(adj.sigma0)
+        s0p.append(adj.sigma0_priors)
+    assert abs(np.median(s0) - 0.5) < 0.03
+    assert 0.6 < np.median(s0p) < 1.4
+    ratio = np.std(np.array(errs), axis=0) / adj.attitude_sigma
+    assert np.all((0.65 < np.median(ratio, axis=0)) & (np.median(ratio, axis=0) < 1.35)), np.median(ratio, axis=0)
 
 
 def test_bad_inputs():

@@ -60,7 +60,7 @@ from monostereo.pipeline.stages import Progress, file_digest, json_ready, report
 from monostereo.products.pair_dem import PairResult, PairWork
 from monostereo.refine.strip import StripAdjustment, StripPriors, prior_poses, strip_priors as _strip_priors
 
-__all__ = ["STRIP_STAGES", "StripPriors", "PairWork", "PairResult", "pair_dem", "priors_of", "reconstruct_strip",
+__all__ = ["STRIP_STAGES", "StripPriors", "PairWork", "PairResult", "PairPoints", "pair_points", "pair_works", "pair_dem", "priors_of", "reconstruct_strip",
            "StripResult", "run_adjust", "stage_inputs"]
 
 STRIP_STAGES = ((1, "load"), (2, "layout"), (3, "tracks"), (4, "adjust"), (5, "dense"), (6, "fuse"), (7, "report"))
@@ -149,41 +149,54 @@ def _stage_adjust(inputs: StripInputs, pri: StripPriors, layout: StripLayout, tr
                         max_epipolar_px=max(3.0, 4 * o.tie_sigma_px))
 
 
-def pair_dem(work: PairWork) -> PairResult:
-    """One pair of the strip as a DEM on the common grid (a pure function of its input: the work item).
+@dataclass
+class PairPoints:
+    """One pair's intersected dense matches (what :func:`pair_dem` grids): product-frame points
+    (m), their height sigmas (m), the matches' pixels in both frames, intersection angles (deg),
+    the matched share, the points flagged outside the height range and the bound's notes."""
 
-    The calls of the two-frame pipeline's dense and intersect stages, on this pair: the dense
-    match (:func:`monostereo.match.dense_match`) with its per-match confidence (the left-right
-    agreement, the distance from the footprints' edges, the disparity's curvature:
+    local: np.ndarray
+    sigma_z: np.ndarray
+    colrow_i: np.ndarray
+    colrow_j: np.ndarray
+    angle_deg: np.ndarray
+    fraction_valid: float
+    n_outside_height_range: int = 0
+    notes: tuple = ()
+
+
+def pair_points(work: PairWork) -> PairPoints:
+    """One pair's dense points: the calls of the two-frame pipeline's dense and intersect stages.
+
+    The dense match (:func:`monostereo.match.dense_match`) with its per-match confidence (the
+    left-right agreement, the distance from the footprints' edges, the disparity's curvature:
     :func:`monostereo.match.dense.curvature_factor`); the rigorous intersection; each point's
-    covariance from the image sigma ``sigma_px`` grown as 1 / confidence^2
-    (:func:`monostereo.budget.points.dense_point_precision`: the image part only, the poses'
-    part is the block adjustment's, shared by the pair's points); the points outside
-    ``height_range_m`` by more than 3 of their sigmas flagged and left out
+    covariance from the image sigma ``work.sigma_px`` grown as 1 / confidence^2
+    (:func:`monostereo.budget.points.dense_point_precision`: the image part; the poses' part is
+    the block adjustment's, shared by the pair's points); the points outside
+    ``work.height_range_m`` by more than 3 of their sigmas flagged and left out
     (:meth:`monostereo.planet.product_frame.ProductFrame.outside_heights`), unless so many are
-    that the bound is wrong: then they are kept and the pair's ``notes`` say so
-    (:func:`monostereo.planet.product_frame.height_range_note`); then the gridding
-    (:func:`monostereo.products.pair_dem.grid_pair_points`). A pair whose matching fails, or
-    with fewer than 3 points, gives an empty DEM and its ``error``.
+    that the bound is wrong: then they are kept and ``notes`` says so
+    (:func:`monostereo.planet.product_frame.height_range_note`).
+
+    Raises
+    ------
+    MonostereoError
+        The dense matching failed (its message).
 
     Convention: object frame body-fixed; ``work.R_object_from_local`` columns = the product axes.
     """
     import math
 
     from monostereo.budget.points import TILT_UNKNOWN, dense_point_precision
-    from monostereo.errors import MonostereoError
     from monostereo.geometry.intersection import intersect
     from monostereo.match import dense_match
     from monostereo.planet.product_frame import ProductFrame, height_range_note
     from monostereo.products.dem import axis_sigmas
-    from monostereo.products.pair_dem import empty_pair_result, grid_pair_points
 
     cam, poses = work.camera, [work.pose_i, work.pose_j]
-    try:
-        dm = dense_match(work.image_i, work.image_j, camera=cam, pose1=work.pose_i, pose2=work.pose_j,
-                         depth_range_m=tuple(work.depth_range_m), block_size=work.block_px)
-    except MonostereoError as exc:
-        return empty_pair_result(work, str(exc))
+    dm = dense_match(work.image_i, work.image_j, camera=cam, pose1=work.pose_i, pose2=work.pose_j,
+                     depth_range_m=tuple(work.depth_range_m), block_size=work.block_px)
     xy = dm.photo_xy(cam)
     res = intersect(xy, poses, cam, "rigorous", min_angle_rad=math.radians(work.min_angle_deg))
     R = np.asarray(work.R_object_from_local, float)
@@ -204,15 +217,28 @@ def pair_dem(work: PairWork) -> PairResult:
             ok &= ~outside
         else:
             notes = (note,)
-    if ok.sum() < 3:
-        return empty_pair_result(work, "fewer than 3 points intersect", n_points=int(ok.sum()),
-                                 fraction_valid=float(dm.fraction_valid))
-    local = (res.xyz[ok] - work.origin) @ R
-    z, cell_sigma, count = grid_pair_points(local, np.maximum(sz[ok], 1e-6), work.grid)
-    ang = np.degrees(res.angle[ok])
+    return PairPoints((res.xyz[ok] - work.origin) @ R, np.maximum(sz[ok], 1e-6), dm.colrow1[ok], dm.colrow2[ok],
+                      np.degrees(res.angle[ok]), float(dm.fraction_valid), n_out, notes)
+
+
+def pair_dem(work: PairWork) -> PairResult:
+    """One pair of the strip as a DEM on the common grid (a pure function of its input: the work
+    item): :func:`pair_points`, gridded (:func:`monostereo.products.pair_dem.grid_pair_points`). A
+    pair whose matching fails, or with fewer than 3 points, gives an empty DEM and its ``error``."""
+    from monostereo.errors import MonostereoError
+    from monostereo.products.pair_dem import empty_pair_result, grid_pair_points
+
+    try:
+        pts = pair_points(work)
+    except MonostereoError as exc:
+        return empty_pair_result(work, str(exc))
+    if len(pts.local) < 3:
+        return empty_pair_result(work, "fewer than 3 points intersect", n_points=len(pts.local),
+                                 fraction_valid=pts.fraction_valid)
+    z, cell_sigma, count = grid_pair_points(pts.local, pts.sigma_z, work.grid)
     base = float(np.linalg.norm(work.pose_j.position - work.pose_i.position))
-    return PairResult(work.i, work.j, z, cell_sigma, count, int(ok.sum()), float(dm.fraction_valid),
-                      float(np.median(ang)), base, None, n_out, notes)
+    return PairResult(work.i, work.j, z, cell_sigma, count, len(pts.local), pts.fraction_valid,
+                      float(np.median(pts.angle_deg)), base, None, pts.n_outside_height_range, pts.notes)
 
 
 def _stage_dense(works: list, map_pairs) -> DenseRecord:
@@ -229,7 +255,10 @@ def _stage_dense(works: list, map_pairs) -> DenseRecord:
                        + [dict(pair=[r.i, r.j], error=r.error) for r in failed])
 
 
-def _pair_works(inputs: StripInputs, images, layout: StripLayout, adjusted, points, grid_t) -> list[PairWork]:
+def pair_works(inputs: StripInputs, images, layout: StripLayout, adjusted, points, grid_t) -> list[PairWork]:
+    """The dense stage's work items: one :class:`PairWork` per pair of ``layout.pairs`` that
+    ``strip.max_pair_span`` and ``strip.dense_pairs`` select, with the ``adjusted`` poses, the
+    depth range from the adjusted track ``points`` and the job's options."""
     from monostereo.products.pair_dem import dense_pairs, pair_depth_range
 
     o, st, pf = inputs.options, inputs.strip, inputs.product_frame
@@ -457,7 +486,7 @@ def _run(job: StripJob, inputs: StripInputs, out: Path, run, map_pairs, *, start
     # ---- 5 dense: the pairs, independent work items on the common grid
     spacing = dem_spacing(adjusted, camera, radius=radius, dense_step_px=o.dense_step_px, spacing_m=o.dem_spacing_m)
     grid_t = strip_grid(adjusted, camera, pf, radius=radius, spacing=spacing)
-    works = _pair_works(inputs, images, layout, adjusted, ar.points, grid_t)
+    works = pair_works(inputs, images, layout, adjusted, ar.points, grid_t)
     dr = staged(5, "dense", DenseRecord, lambda: _stage_dense(works, map_pairs))
     good = [PairResult(int(s["pair"][0]), int(s["pair"][1]), dr.z[k], dr.sigma[k], dr.count[k], int(s["points"]),
                        float(s["fraction_valid"]), float(s["median_angle_deg"]), float(s["base_m"]))
@@ -473,7 +502,7 @@ def _run(job: StripJob, inputs: StripInputs, out: Path, run, map_pairs, *, start
         substrips=[[names[k] for k in s] for s in layout.substrips], gaps=[[names[a], names[b]] for a, b in layout.gaps],
         tracks=int(tr.colrow.shape[1]), observations=int(obs_arr.shape[0]),
         observations_rejected=int((obs_arr[:, 7] == 0).sum()) if obs_arr.size else 0,
-        epipolar_outlier_tracks=ar.epipolar_outlier_tracks, sigma0=ar.sigma0,
+        epipolar_outlier_tracks=ar.epipolar_outlier_tracks, sigma0=ar.sigma0, sigma0_priors=ar.sigma0_priors,
         flagged=[dict(fl, name=names[fl["frame"]]) for fl in ar.flagged], frame_stats=ar.frame_stats,
         dense_pairs=[[names[r.i], names[r.j]] for r in good], dem_spacing_m=spacing,
         dense_points_outside_height_range=int(sum(x.get("outside_height_range", 0) for x in dr.stats)),

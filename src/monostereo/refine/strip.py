@@ -224,6 +224,7 @@ class StripAdjustment:
     sigma0: list
     epipolar_outlier_tracks: list
     points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    sigma0_priors: list = field(default_factory=list)
 
     @property
     def poses(self) -> list[Pose]:
@@ -236,7 +237,7 @@ def adjust_strip(camera: Camera, pri: StripPriors, substrips, tracks_colrow: np.
     n = len(pri.names)
     adj_pos, adj_rot = pri.positions.copy(), pri.rotations.copy()
     pos_cov, att_cov = np.full((n, 3, 3), np.nan), np.full((n, 3, 3), np.nan)
-    flagged, frame_stats, obs_rows, points_all, sigma0, n_epis = [], [None] * n, [], [], [], []
+    flagged, frame_stats, obs_rows, points_all, sigma0, n_epis, s0_pri = [], [None] * n, [], [], [], [], []
     for sub in substrips:
         adj, obs, cols, n_epi = adjust_substrip(camera, pri, sub, tracks_colrow, sigma, settings,
                                                 max_epipolar_px=max_epipolar_px)
@@ -253,10 +254,11 @@ def adjust_strip(camera: Camera, pri: StripPriors, substrips, tracks_colrow: np.
                              float(adj.normalised_residuals_before[m]), float(adj.normalised_residuals[m]),
                              bool(adj.observation_ok[m])))
         sigma0.append(adj.sigma0)
+        s0_pri.append(adj.sigma0_priors)
         n_epis.append(n_epi)
     obs_arr = np.array(obs_rows, float).reshape(-1, 8)
     return StripAdjustment(adj_pos, adj_rot, pos_cov, att_cov, obs_arr, flagged, frame_stats, sigma0, n_epis,
-                           np.concatenate(points_all))
+                           np.concatenate(points_all), s0_pri)
 
 
 @dataclass

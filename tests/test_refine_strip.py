@@ -87,3 +87,21 @@ def test_block_priors_drift_and_inertial_points_of_a_substrip():
     whole = block_priors(pri, [0, 1, 2, 3], drift_degree=2, drift_sigma=0.01)
     assert whole.drift_degree == 2 and whole.drift_sigma == 0.01
     assert np.array_equal(whole.point_times, [0.5, 1.5])
+
+
+def test_a_keypoint_repeated_by_a_second_track_counts_once():
+    """SIFT gives a keypoint two orientations (Lowe 2004, sec. 5), each matched on its own: the
+    same photo coordinates in two tracks of one frame are one measurement. Track 1 repeats track
+    0's observation in frame 0 (and its own in frame 1 is new): it keeps frame 1 and 2 only;
+    track 2 repeats track 0 in both frames it has and is no tie point at all."""
+    from monostereo.refine.strip import track_observations, unique_observations
+
+    nan = np.nan
+    xy = np.array([[[0.1, 0.2], [0.1, 0.2], [0.1, 0.2]],
+                   [[0.3, 0.4], [0.5, 0.6], [0.3, 0.4]],
+                   [[nan, nan], [0.7, 0.8], [nan, nan]]]) * 1e-3  # (frames, tracks, 2) m
+    keep = unique_observations(xy)
+    assert keep.tolist() == [[True, False, False], [True, True, False], [False, True, False]]
+    obs, cols = track_observations(xy, 1e-5, [0, 1, 2])
+    assert cols.tolist() == [0, 1] and len(obs) == 4
+    assert sorted(zip(obs.frame.tolist(), obs.point.tolist())) == [(0, 0), (1, 0), (1, 1), (2, 1)]

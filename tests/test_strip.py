@@ -105,11 +105,12 @@ def test_strip_pipeline_blunder_attitudes_fusion(strip_sim, strip_run, tmp_path)
     """The 12-frame strip: F07 (1 deg archived blunder) flagged and corrected by ~1 deg; every adjusted
     attitude within 2 sigma of the simulator's truth; the fused DEM's RMSE at most the best single
     pair's over its cells; every product written; and ``monostereo adjust`` on the exported tie points
-    reproduces the adjusted poses (below). The bias: 0.28 NMAD measured at 256 px (+12.8 m: every pair
-    is biased alike, see docs/strips.md), 0.04 NMAD at 512 px; asserted < 0.35 here. No seam: the
-    consecutive pairs' neighbours differ by less than 0.1 NMAD (0.067 measured) and every
-    neighbouring couple's mean difference is within 3 of its standard errors (1.9 measured, the
-    span-2 couples at their noise floor: docs/strips.md)."""
+    reproduces the adjusted poses (below). The bias: 0.18 NMAD measured at 256 px (+8.3 m; 0.05-0.38
+    over seeds 1-5, see docs/strips.md), 0.09 NMAD at 512 px; asserted below the issue's 0.25 here.
+    The largest attitude error: 1.42 sigma measured. No seam: the consecutive pairs' neighbours
+    differ by less than 0.1 NMAD (0.080 measured) and every neighbouring couple's mean difference is
+    within 3 of its standard errors (1.8 measured, the span-2 couples at their noise floor:
+    docs/strips.md)."""
     out, s = strip_run
     assert [f["name"] for f in s["flagged"]] == ["F07"]
     fl = s["flagged"][0]
@@ -118,7 +119,13 @@ def test_strip_pipeline_blunder_attitudes_fusion(strip_sim, strip_run, tmp_path)
     assert ev["attitude_error_over_sigma_max"] < 2.0
     assert ev["attitude_error_prior_deg"][6] > 0.99 and ev["attitude_error_deg"][6] < 0.1
     assert ev["fused_rmse_on_best_pair_cells_m"] <= ev["best_pair_rmse_m"]
-    assert ev["dem_bias_over_nmad"] < 0.35
+    assert ev["dem_bias_over_nmad"] < 0.25
+    # the sigmas are the tie observations' own (variance components): the ties fit to ~0.7 of their
+    # 0.3 px (0.695 measured), the simulator's exact priors far better than their sigmas (0.16)
+    assert 0.6 < s["sigma0"][0] < 0.8 and 0.0 < s["sigma0_priors"][0] < 0.5
+    # every pair's points went through the intersect stage's height-range check: a few false matches
+    # beyond [-3000, 3000] m left out (111 measured), no note (the bound holds)
+    assert 0 < s["dense_points_outside_height_range"] < 1000 and s["notes"] == []
     assert s["seam_max_abs_mean_over_nmad_by_span"]["1"] < 0.1
     assert s["seam_max_abs_mean_over_se"] < 3.0
     assert s["ray_miss_adjusted_median_m"] < s["ray_miss_prior_median_m"]

@@ -587,7 +587,8 @@ def run_adjust(job, observations, out_dir, *, overwrite: bool = False) -> dict:
         comps = r.components
         summary = dict(frames=pri.names, substrips=[[pri.names[k] for k in c] for c in comps],
                        points=int(r.point_ok.sum()), observations=len(all_obs), outliers=int(r.outlier.sum()),
-                       not_used=int((~r.kept).sum()), sigma0=r.sigma0, flagged=r.flagged, frame_stats=r.frame_stats,
+                       not_used=int((~r.kept).sum()), sigma0=r.sigma0, sigma0_priors=r.sigma0_priors, flagged=r.flagged,
+                       frame_stats=r.frame_stats,
                        files=sorted(p.name for p in files.values()) + ["summary.json"])
         if len(comps) > 1:
             summary["notes"] = [f"the observations form {len(comps)} separate blocks (a gap): adjusted separately"]

@@ -283,6 +283,7 @@ class ComponentAdjustment:
     flagged: list
     sigma0: list
     components: list
+    sigma0_priors: list = field(default_factory=list)
 
 
 def observation_components(obs: BlockObservations, n_frames: int) -> list[list[int]]:
@@ -335,6 +336,7 @@ def adjust_components(camera: Camera, pri: StripPriors, all_obs: BlockObservatio
         r.outlier[rows] = adj.observation_outlier
         r.flagged += [dict(fl, frame=comp[fl["frame"]]) for fl in adj.flagged]
         r.sigma0.append(adj.sigma0)
+        r.sigma0_priors.append(adj.sigma0_priors)
     return r
 
 

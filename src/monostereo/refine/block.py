@@ -716,15 +716,16 @@ def adjust_block(
     # ---- the variance factor of the tie observations alone (Helmert's variance components, the
     # priors' factor held at 1): the tie sigma is a guess (options.tie_sigma_px), the trajectory's
     # and the attitude law's sigmas are the user's statement of them. One global factor (sigma0^2
-    # of all residuals) would scale the priors' sigmas with the images' (by 0.68 on the simulated
-    # strip, whose images fit to 0.2 of their 0.3 px); instead the observations are re-weighted by
-    # their own factor and the block solved again, until it is 1 (to 0.5 %).
+    # of all residuals) would scale the priors' sigmas with the images' (by 0.7 on the simulated
+    # strip, whose ties fit to 0.2 px of their stated 0.3 px); instead the observations are
+    # re-weighted by their own factor and the block solved again, until it is 1 (to 0.5 %).
     live = np.concatenate([np.repeat(~dropped, _NP), np.ones(prob.n_coef, bool)])
     obs_factor = 1.0
-    for _vce in range(max(int(variance_iterations), 0) + 1):
+    n_vce = max(int(variance_iterations), 0)
+    for _vce in range(n_vce + 1):
         vc = _variance_components(prob, S, R, X, c, sel, used, live, n_unk=_NP * int((~dropped).sum())
                                   + prob.n_coef + 3 * int(used.sum()))
-        if _vce == variance_iterations or abs(vc["s0_observations"] - 1.0) < 0.005:
+        if _vce == n_vce or abs(vc["s0_observations"] - 1.0) < 0.005:
             break
         obs_factor *= vc["s0_observations"]
         prob.obs = BlockObservations(obs.frame, obs.point, obs.xy, obs.sigma * obs_factor)

@@ -17,6 +17,8 @@ seam_statistics`) and the fused DEM's RMSE / mean / bias over NMAD against the t
   left each pair out);
 * the least squares of all couples' planes at once (datum: their precision-weighted mean);
 * 1, 2, 3 rings of cells cleaned off each pair's DEM;
+* ``--parts``: the pairs made again by the pipeline's own work item with and without the match
+  confidence and the height-range flag, fused as the pipeline fuses;
 * ``--drop``: the pairs matched again (``monostereo.match.dense_match``), the matches within N px
   of either frame's edge along the strip dropped (the pipeline's own pair work item,
   ``pipeline.strip.pair_points``), gridded as the pipeline does, fused.
@@ -156,11 +158,46 @@ def _dropped(job, out, pairs, grid_z_shape, margins):
     return result
 
 
+def _parts(job, out, truth, clean, coregister):
+    """The pairs made again by the pipeline's work item (``pipeline.strip.pair_dem``) with and without
+    the match confidence (``confidence = None``: every match at the flat-ground sigma) and the
+    height-range flag (``height_range_m = None``), each fused as the pipeline fuses."""
+    import dataclasses
+
+    import monostereo.match as match
+    from monostereo.io.strip_inputs import read_strip_images, strip_inputs
+    from monostereo.io.strip_job import load_strip_job
+    from monostereo.pipeline.strip import AdjustRecord, LayoutRecord, pair_dem, pair_works
+    from monostereo.products.pair_dem import dem_spacing, strip_grid
+
+    inputs = strip_inputs(load_strip_job(job))
+    images, cam, pf, o = read_strip_images(inputs), inputs.camera, inputs.product_frame, inputs.options
+    adj = load_stage(out, 4, "adjust", AdjustRecord)
+    layout = load_stage(out, 2, "layout", LayoutRecord)
+    radius = float(np.linalg.norm(pf.origin)) + (0.5 * sum(o.height_range_m) if o.height_range_m else 0.0)
+    spacing = dem_spacing(adj.poses, cam, radius=radius, dense_step_px=o.dense_step_px, spacing_m=o.dem_spacing_m)
+    grid_t = strip_grid(adj.poses, cam, pf, radius=radius, spacing=spacing)
+    works = pair_works(inputs, images, layout, adj.poses, adj.points, grid_t)
+    matcher = match.dense_match
+    for tag, flag, conf in (("with both (the pipeline)", True, True), ("without the height-range flag", False, True),
+                            ("without the confidence", True, False), ("without either", False, False)):
+        match.dense_match = matcher if conf else (lambda *a, **k: dataclasses.replace(matcher(*a, **k), confidence=None))
+        try:
+            rs = [pair_dem(w if flag else dataclasses.replace(w, height_range_m=None)) for w in works]
+        finally:
+            match.dense_match = matcher
+        pairs = [(r.i, r.j) for r in rs]
+        fu = fuse_pair_dems(np.stack([r.z for r in rs]), np.stack([r.sigma for r in rs]), pairs, clean=clean,
+                            coregister=coregister)
+        _show(f"pairs {tag}", fu.corrected, np.stack([r.sigma for r in rs]), pairs, truth, fu.cleaned)
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("job", type=Path)
     ap.add_argument("out", type=Path)
     ap.add_argument("--drop", type=float, nargs="*", default=[], help="px from a frame's edge (e.g. 4 6 8 10 12)")
+    ap.add_argument("--parts", action="store_true", help="the pairs again without the confidence / the height flag")
     a = ap.parse_args(argv)
     dense = load_stage(a.out, 5, "dense", DenseRecord)
     pairs = [tuple(p) for p in dense.pairs]
@@ -178,6 +215,12 @@ def main(argv=None) -> None:
         Zr = np.stack([clean_pair_dem(z, edge_cells=rings) for z in dense.z])
         fu = fuse_pair_dems(Zr, np.where(np.isfinite(Zr), dense.sigma, np.nan), pairs, clean=False)
         _show(f"{rings} ring(s) cleaned off", fu.corrected, dense.sigma, pairs, truth, Zr)
+    if a.parts:
+        from monostereo.io.strip_inputs import strip_inputs
+        from monostereo.io.strip_job import load_strip_job
+
+        st = strip_inputs(load_strip_job(a.job)).strip
+        _parts(a.job, a.out, truth, st.clean_pairs, st.coregister)
     if a.drop:
         for m, (Zd, Sd) in _dropped(a.job, a.out, pairs, truth.shape, a.drop).items():
             Zd = np.stack([clean_pair_dem(z) for z in Zd])

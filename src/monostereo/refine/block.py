@@ -734,7 +734,6 @@ def adjust_block(
     # every flagged frame must now fit its images (residuals over the observations' own sigmas)
     r_obs_all = prob.residuals(S, R, np.nan_to_num(X), c, np.ones(len(obs), bool))[0] * obs_factor
     z_after = np.linalg.norm(r_obs_all, axis=1)
-    n_unk = _NP * int((~dropped).sum()) + prob.n_coef + 3 * int(used.sum())
     sigma0 = float(obs_factor * vc["s0_observations"])
     sigma0_priors = float(vc["s0_priors"])
     for entry in flagged:

@@ -279,3 +279,66 @@ def test_row_spline_sampling_matches_scipy_map_coordinates():
     np.testing.assert_allclose(ours, ref_rows, atol=1e-3)
     whole = np.broadcast_to(np.arange(40, dtype=np.float32), (7, 40))
     np.testing.assert_allclose(_sample_rows(_row_spline(img), whole), img, atol=1e-3)
+
+
+def _edge_pair(seed=3, d0=12.35):
+    """A rectified pair with a known constant disparity ``d0`` (the right image is the left
+    texture shifted by a quintic spline, ``scipy.ndimage.map_coordinates``), footprints that
+    end across the rows (the left at column 200, its forward edge; the right from column 40,
+    its backward edge), the right frame at 1.8 x the contrast and a dark strip that only the
+    left frame sees, so that each frame's own 8-bit stretch has a different gain."""
+    import scipy.ndimage as ndi
+
+    h, w = 120, 260
+    rng = np.random.default_rng(seed)
+    tex = ndi.gaussian_filter(rng.normal(size=(h, w + 64)), 1.5) + 0.5 * ndi.gaussian_filter(rng.normal(size=(h, w + 64)), 5)
+    rr, cc = np.meshgrid(np.arange(h, dtype=float), np.arange(w) + 32 + d0, indexing="ij")
+    left = 100.0 + 20.0 * tex[:, 32:32 + w]
+    right = 60.0 + 36.0 * ndi.map_coordinates(tex, [rr, cc], order=5, mode="nearest")
+    left[:, :20] -= 30.0
+    ml = np.zeros((h, w), bool)
+    ml[:, :200] = True
+    mr = np.zeros((h, w), bool)
+    mr[:, 40:] = True
+    return left, right, ml, mr, d0
+
+
+@pytest.mark.parametrize("matcher", ["sgbm", "mgm"])
+def test_subpixel_refinement_is_unbiased_at_footprint_edges_and_across_gains(matcher):
+    """The matches within 8 px of a footprint edge (either frame's) are as unbiased as those
+    inside: the refinement reads only the usable pixels of a clipped window and matches the
+    two frames' contrast per window. Before (commit aa76070): -0.044 px at the left frame's
+    forward edge, -0.092 px at the right frame's backward edge, -0.039 px inside (SGBM)."""
+    from monostereo.match.dense import match_rectified_pair
+
+    left, right, ml, mr, d0 = _edge_pair()
+    res = match_rectified_pair(left, right, min_disparity=-4, num_disparities=32, mask_left=ml, mask_right=mr,
+                               matcher=matcher, warn=False)
+    err = res.disparity - d0
+    h, w = err.shape
+    c = np.broadcast_to(np.arange(w), (h, w))
+    rows = (np.arange(h)[:, None] > 8) & (np.arange(h)[:, None] < h - 8)
+    for name, sel in (("forward edge of the left frame", rows & (c >= 192) & (c < 200)),
+                      ("backward edge of the right frame", rows & (c - d0 >= 40) & (c - d0 < 48)),
+                      ("inside", rows & (c > 80) & (c < 160))):
+        e = err[sel]
+        assert np.isfinite(e).sum() > 0.8 * sel.sum() * (0.75 if "edge" in name else 1.0), name
+        assert abs(np.nanmedian(e)) < 0.015, f"{name}: median error {np.nanmedian(e):+.3f} px"
+
+
+def test_refinement_support_excludes_what_a_window_cannot_see():
+    """A pixel is usable for the refinement only inside its footprint (with the gradient's
+    3 x 3 stencil), with its right pixel 2 px inside the right footprint, and not next to a hole."""
+    from monostereo.match.dense import refinement_support
+
+    h, w = 20, 40
+    d = np.full((h, w), 5.0, np.float32)
+    d[10, 20] = np.nan  # a hole
+    ml = np.ones((h, w), bool)
+    ml[:, 30:] = False
+    mr = np.ones((h, w), bool)
+    mr[:, :10] = False  # right pixel col - 5 >= 10 -> usable from left col 15 (+2 px spare, +1 px stencil)
+    v = refinement_support(d, ml, mr)
+    assert v[10, 19] == 0 and v[10, 21] == 0 and v[9, 20] == 0  # the hole's 3 x 3 neighbourhood
+    assert v[5, 27] == 1 and v[5, 28] == 0                      # left footprint: 2 px short of its edge
+    assert v[5, 17] == 0 and v[5, 18] == 1                      # right footprint: col - d = 13 is the first

@@ -326,7 +326,49 @@ def _sample_rows(coef, cols) -> np.ndarray:
     return out
 
 
-def _refine(left, right, disparity, block, method, iterations=3):
+def _zncc_weighted(left, warped, v, block):
+    """ZNCC of the ``block`` windows over the pixels of weight ``v`` (0/1) only."""
+    n = _box_mean(v, block)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ml, mw = _box_mean(v * left, block) / n, _box_mean(v * warped, block) / n
+        cov = _box_mean(v * left * warped, block) / n - ml * mw
+        vl = _box_mean(v * left * left, block) / n - ml * ml
+        vw = _box_mean(v * warped * warped, block) / n - mw * mw
+        return cov / np.sqrt(np.maximum(vl, 1e-6) * np.maximum(vw, 1e-6))
+
+
+def refinement_support(disparity, mask_left, mask_right) -> np.ndarray:
+    """(H, W) float32 0/1: the left pixels whose data the sub-pixel refinement may use.
+
+    A pixel counts if its disparity is valid, it is inside the left footprint with its 3 x 3
+    neighbours (the x-gradient's stencil), and the right image is read at ``col - d`` inside
+    the right footprint with 2 px to spare on either side along the row and its rows above
+    and below (the cubic B-spline's four coefficients and the gradient's stencil); then the
+    set is eroded by the 3 x 3 gradient stencil once more (the warped right image of an
+    invalid neighbour is read at the wrong disparity). Every other pixel (a hole, the made-up
+    grey values outside a footprint, a neighbour whose match left the other frame) has
+    weight 0: a window clipped by a footprint edge is refined on its valid part alone.
+    """
+    h, w = disparity.shape
+    fin = np.isfinite(disparity)
+    k3 = np.ones((3, 3), np.uint8)
+    ml = cv2.erode(np.asarray(mask_left, np.uint8), k3, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    mr = cv2.erode(np.asarray(mask_right, np.uint8), np.ones((3, 5), np.uint8), borderType=cv2.BORDER_CONSTANT,
+                   borderValue=0)
+    rr, cc = np.nonzero(fin & ml.astype(bool))
+    xr = np.rint(cc - disparity[rr, cc]).astype(np.int64)
+    ok = (xr >= 0) & (xr < w)
+    v = np.zeros((h, w), np.uint8)
+    v[rr[ok], cc[ok]] = mr[rr[ok], xr[ok]]
+    return cv2.erode(v, k3, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(np.float32)
+
+
+#: The least share of a refinement window's pixels that must be usable
+#: (:func:`refinement_support`) for a match to be refined (a 9 x 9 window: 27 of 81 pixels).
+MIN_SUPPORT = 1.0 / 3.0
+
+
+def _refine(left, right, disparity, block, method, iterations=3, support=None):
     """Sub-pixel refinement of a disparity map (px) by ``"parabola"`` or ``"lk"``.
 
     ``"parabola"``: the vertex of the parabola through the ZNCC of the left window with the
@@ -336,6 +378,12 @@ def _refine(left, right, disparity, block, method, iterations=3):
     zero-mean difference to the left window. A step belongs to the window: it is added to
     the window-mean disparity (over valid pixels). Each step is clipped to 0.5 px, the total
     change to 0.5 px (beyond that the SGBM value is kept: SGBM's own bias is < 0.25 px).
+
+    Every sum runs over the pixels of ``support`` (0/1, :func:`refinement_support`; default:
+    the valid disparities) only: a window clipped by a footprint edge or a hole is refined
+    on its valid part, never on filled grey values or on the right image read at a made-up
+    disparity. Pixels whose window holds less than :data:`MIN_SUPPORT` of usable pixels keep
+    the matcher's value.
     """
     h, w = left.shape
     cols = np.broadcast_to(np.arange(w, dtype=np.float32), (h, w))
@@ -343,8 +391,12 @@ def _refine(left, right, disparity, block, method, iterations=3):
     d = d0.copy()
     valid = np.isfinite(disparity).astype(np.float32)
     is_valid = valid > 0
-    ml = _box_mean(left, block)
-    left_c = left - ml  # the zero-mean left window (the same every iteration)
+    v = valid if support is None else np.asarray(support, np.float32)
+    n_v = _box_mean(v, block)
+    inv_n = np.where(n_v > 1e-6, 1.0 / np.maximum(n_v, 1e-6), 0.0).astype(np.float32)  # 0 where no pixel is usable
+    mean_l = _box_mean(v * left, block) * inv_n
+    left_c = left - mean_l  # the zero-mean left window (the same every iteration)
+    var_l = np.maximum(_box_mean(v * left * left, block) * inv_n - mean_l * mean_l, 0.0)
     n_valid = _box_mean(valid, block)
     coef = _row_spline(right)
     for _ in range(iterations):
@@ -352,7 +404,7 @@ def _refine(left, right, disparity, block, method, iterations=3):
             c = []
             for k in (-1.0, 0.0, 1.0):
                 warped = _sample_rows(coef, cols - d - k)
-                c.append(_zncc(left, warped, block))
+                c.append(_zncc_weighted(left, warped, v, block))
             cm, c0, cp = c
             den = cm - 2 * c0 + cp
             with np.errstate(divide="ignore", invalid="ignore"):
@@ -360,22 +412,31 @@ def _refine(left, right, disparity, block, method, iterations=3):
         else:
             warped = _sample_rows(coef, cols - d)
             gx = cv2.Sobel(warped, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
-            e = warped - _box_mean(warped, block)
-            e -= left_c
+            mean_w = _box_mean(v * warped, block) * inv_n
+            var_w = np.maximum(_box_mean(v * warped * warped, block) * inv_n - mean_w * mean_w, 0.0)
+            # the window's contrast ratio: the frames are stretched each on its own, so their
+            # gains differ; an unmatched gain leaves a term (k - 1)(l - mean l) in e that the
+            # gradient does not average out where the window is clipped (a footprint edge)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                gain = np.where(var_l > 1e-6, np.sqrt(var_w / var_l), 1.0).astype(np.float32)
+            e = warped - mean_w
+            e -= gain * left_c
             e *= gx
-            num, den = _box_mean(e, block), _box_mean(gx * gx, block)
+            e *= v
+            gv = gx * gx * v
+            num, den = _box_mean(e, block), _box_mean(gv, block)
             with np.errstate(divide="ignore", invalid="ignore"):
                 num /= den
             step = np.where(den > 1e-6, num, np.float32(0.0))
         # the step is the window's: it corrects the window-mean disparity (updating the
         # pixel's own value instead amplifies high-frequency errors from one iteration to
-        # the next, as 1 - box filter exceeds 1 at some frequencies)
+        # the next, as 1 - box filter exceeds 1 at some frequencies), the mean over the same
+        # usable pixels the step was measured on
         with np.errstate(divide="ignore", invalid="ignore"):
-            d_mean = _box_mean(d * valid, block)
-            d_mean /= n_valid
+            d_mean = np.where(n_v > 1e-6, _box_mean(d * v, block) * inv_n, _box_mean(d * valid, block) / n_valid)
         d = np.where(is_valid, np.nan_to_num(d_mean, copy=False), d)
         d += np.clip(np.nan_to_num(step, copy=False), -0.5, 0.5)
-    d = np.where(np.abs(d - d0) <= 0.5, d, d0)
+    d = np.where((np.abs(d - d0) <= 0.5) & (n_v >= MIN_SUPPORT), d, d0)
     return np.where(np.isfinite(disparity), d, np.nan).astype(np.float32)
 
 
@@ -640,12 +701,10 @@ def match_rectified_pair(
         fl = ((fa - np.float32(lims[0][0])) * scales[0]).astype(np.float32)
         fr = ((fb - np.float32(lims[1][0])) * scales[1]).astype(np.float32)
         d = np.where(valid, d, np.nan).astype(np.float32)
-        refined = _refine(fl, fr, d, refine_block, subpixel)
-        # only where the refinement window is inside frame 1's footprint (the filled grey
-        # values outside it would steer the step) and its disparities are continuous
-        k = np.ones((refine_block, refine_block), np.uint8)
-        inner = cv2.erode(ml.astype(np.uint8), k, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
-        _take_refined(d, refined, inner & (_continuous(d, refine_block) if cont is None else cont), valid)
+        # on the usable pixels of each window only (refinement_support: inside both footprints,
+        # not a hole), and only where the window's disparities are continuous
+        refined = _refine(fl, fr, d, refine_block, subpixel, support=refinement_support(d, ml, mr))
+        _take_refined(d, refined, _continuous(d, refine_block) if cont is None else cont, valid)
     valid &= np.isfinite(d)
     _edge_distance_weighting(d, conf, valid, ml, mr)
     conf = conf / curvature_factor(d, valid, window_px=refine_block)

@@ -23,7 +23,13 @@ With ``slope_correction`` (default) the mean is moved from the (weighted) mean p
 the cell's points to the cell centre along the local gradient of the gridded surface
 (central differences of neighbouring cells): ``z_cell -= grad z . (mean_xy - centre)``.
 This removes the first-order bias of a plain cell mean on slopes (up to half the spacing
-times the slope) without moving anything on flat ground.
+times the slope) without moving anything on flat ground. Where a neighbour is missing (the
+DEM's edge, a hole) the gradient is the one-sided difference of the two next cells inward,
+not of the cell and its neighbour: the edge cell's own error, the largest of the DEM (it holds
+the matches nearest the frames' edges, and fewer of them), stays out of the gradient that
+moves it; planes are still exact. On the 19 scenes of ``benchmarks/calibration.py`` this lowered
+the RMSE of the outermost ring of cells by 2-20 % (Mars 300 km 795 -> 658 m, Earth velocity
+150 km 287 -> 227 m) and every scene's RMSE (docs/calibration.md, "The outer ring").
 """
 
 from __future__ import annotations
@@ -287,20 +293,29 @@ class Dem:
         return self.grid.spacing
 
 
-def _nan_gradient(z: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
-    """dz/dx (east) and dz/dy (north) by central differences; one-sided next to NaN/edges."""
+def _nan_gradient(z: np.ndarray, spacing: float, *, one_sided: str = "own") -> tuple[np.ndarray, np.ndarray]:
+    """dz/dx (east) and dz/dy (north) by central differences; next to NaN/edges one-sided:
+    ``one_sided="own"`` the difference of the cell and its neighbour, ``"inner"`` that of its
+    two next neighbours on the side that has them (the cell's own height left out; exact for
+    planes all the same), NaN where neither exists."""
     h, w = z.shape
-    pad = np.pad(z, 1, constant_values=np.nan)
-    c = pad[1:-1, 1:-1]
-    east, west = pad[1:-1, 2:], pad[1:-1, :-2]
-    north, south = pad[:-2, 1:-1], pad[2:, 1:-1]  # row 0 is north
+    pad = np.pad(z, 2, constant_values=np.nan)
+    c = pad[2:-2, 2:-2]
+    east, west = pad[2:-2, 3:-1], pad[2:-2, 1:-3]
+    north, south = pad[1:-3, 2:-2], pad[3:-1, 2:-2]  # row 0 is north
     with np.errstate(invalid="ignore"):
         gx = np.where(np.isfinite(east) & np.isfinite(west), (east - west) / (2 * spacing), np.nan)
-        gx = np.where(np.isnan(gx), (east - c) / spacing, gx)
-        gx = np.where(np.isnan(gx), (c - west) / spacing, gx)
         gy = np.where(np.isfinite(north) & np.isfinite(south), (north - south) / (2 * spacing), np.nan)
-        gy = np.where(np.isnan(gy), (north - c) / spacing, gy)
-        gy = np.where(np.isnan(gy), (c - south) / spacing, gy)
+        if one_sided == "inner":
+            c_e, c_w, c_n, c_s = east, west, north, south
+            east, west = pad[2:-2, 4:], pad[2:-2, :-4]
+            north, south = pad[:-4, 2:-2], pad[4:, 2:-2]
+        else:
+            c_e = c_w = c_n = c_s = c
+        gx = np.where(np.isnan(gx), (east - c_e) / spacing, gx)
+        gx = np.where(np.isnan(gx), (c_w - west) / spacing, gx)
+        gy = np.where(np.isnan(gy), (north - c_n) / spacing, gy)
+        gy = np.where(np.isnan(gy), (c_s - south) / spacing, gy)
     return gx, gy
 
 
@@ -570,7 +585,10 @@ class DemAccumulator:
             z_mean = zg
             last = np.inf
             for _ in range(_SLOPE_ITERATIONS):  # fixed point: the gradient of the corrected surface
-                gx, gy = _nan_gradient(zg, sp)
+                # at the DEM's edge (and beside a hole) the one-sided difference of the two next
+                # cells inward: the cell's own error, the largest there, is kept out of the
+                # gradient that moves it (the module docstring)
+                gx, gy = _nan_gradient(zg, sp, one_sided="inner")
                 # a component without neighbours on either side (isolated in x or y) is left out
                 corr = np.where(np.isfinite(gx), gx * mdx, 0.0) + np.where(np.isfinite(gy), gy * mdy, 0.0)
                 z_new = z_mean - corr

@@ -110,6 +110,21 @@ SCENES: dict[str, dict] = {
                                                       attitude={"law": "inertial"}, frames={"count": 2, "base_to_height": 0.3},
                                                       inertial_unit={"noise_sigma_m": 0.1},
                                                       terrain={"dem": "topobathy", "relief_scale": 1.0}),
+    # held out: added with the edge fix of the dense matcher (docs/calibration.md, "The frames' edges"),
+    # run with the values above; nothing was fitted on these either (HOLDOUT)
+    "holdout-moon-inertial-250km-bh0.35-50cm": dict(orbit={"altitude_km": 250.0, "heading_deg": 75.0},
+                                                   attitude={"law": "inertial"}, frames={"count": 2, "base_to_height": 0.35},
+                                                   inertial_unit={"noise_sigma_m": 0.5}, terrain={"relief_scale": 3.0}),
+    "holdout-earth-nadir-80km-bh0.2-16bit-topobathy": dict(planet={"name": "earth"},
+                                                          orbit={"altitude_km": 80.0, "heading_deg": 280.0},
+                                                          attitude={"law": "nadir"}, frames={"count": 2, "base_to_height": 0.2},
+                                                          inertial_unit={"noise_sigma_m": 0.03}, render={"bit_depth": 16},
+                                                          terrain={"dem": "topobathy", "relief_scale": 1.5}),
+    "holdout-mars-velocity-40km-bh0.5-distortion": dict(planet={"name": "mars"}, orbit={"altitude_km": 40.0, "heading_deg": 170.0},
+                                                       frames={"count": 2, "base_to_height": 0.5},
+                                                       inertial_unit={"noise_sigma_m": 0.05},
+                                                       camera={"distortion": {"k1": 0.04, "p2": -0.0005}},
+                                                       terrain={"relief_scale": 1.5}),
 }
 
 #: Scenes on which no parameter of the precision model was fitted (validation, issue 12).

@@ -443,3 +443,28 @@ def test_without_outlier_cells_removes_spikes_and_the_ring_then_fills_small_hole
     assert np.isnan(clean.sigma[clean.removed]).all() and (clean.count[clean.removed] == 0).all()
     with pytest.raises(InputError, match="fill_holes=0"):
         without_outlier_cells(clean, fill_holes=0)
+
+
+def test_slope_correction_keeps_an_edge_cell_error_out_of_its_own_gradient():
+    """A plane (slope 0.3 east) whose points fill only the western 40 % of the easternmost
+    column of cells, the points of that column 20 m too high: the column comes out 20 m high
+    (its gradient is the one-sided difference of the two next cells inward, its points' mean
+    15 m west of its centre). With the difference of the cell and its neighbour (the rule
+    before) the cell's own error enters the gradient that moves it by 0.3 spacings, and the
+    iterated correction settles at 20 / (1 - 0.3) = 28.6 m (measured)."""
+    s = 50.0
+
+    def plane(x, y):
+        return 100.0 + 0.3 * x
+
+    # a regular lattice, 5 x 5 points per full cell, symmetric about its centre (no slope
+    # correction there); the last column of cells holds the points at x = 3955 and 3965 only
+    x, y = np.meshgrid(np.arange(5.0, 3970.0, 10.0), np.arange(5.0, 1000.0, 10.0))
+    xyz = np.column_stack([x.ravel(), y.ravel(), plane(x.ravel(), y.ravel())])
+    last = xyz[:, 0] >= 3950.0
+    xyz[last, 2] += 20.0
+    dem = grid_points(xyz, grid=GridSpec(0.0, 1000.0, s, 80, 20))
+    X, Y = dem.grid.cell_centres()
+    err = dem.z - plane(X, Y)
+    np.testing.assert_allclose(err[:, -1], 20.0, atol=1 * MILLIMETRE)
+    assert np.abs(err[:, :-1]).max() < 1 * MILLIMETRE

@@ -513,19 +513,29 @@ def _footprint_distance(mask) -> np.ndarray:
     return cv2.distanceTransform(m, cv2.DIST_L2, 3)[1:-1, 1:-1]
 
 
-def _edge_distance_weighting(d, conf, valid, mask_left, mask_right) -> None:
+def _edge_distance_weighting(d, conf, valid, mask_left, mask_right, *, window_px: int = 9) -> None:
     """In place: matches on the outermost pixel ring of either footprint (distance <= 1.5 px:
-    the 3 x 3 pre-filter already reaches outside) are dropped; within 3.5 px the confidence
-    is scaled by ``clip((dist - 0.5) / 3, 0.5, 1)``.
+    the 3 x 3 pre-filter already reaches outside) are dropped; every other match's confidence
+    is scaled by ``sqrt(n / b^2)``, n the usable pixels (:func:`refinement_support`) of its
+    ``b`` x ``b`` refinement window (``window_px``): a window clipped by a footprint edge (or
+    a hole) measures the match on fewer pixels, so with a sigma larger by ``sqrt(b^2 / n)``.
 
-    Measured on the rendered 512 px scene of ``benchmarks/dense.py`` (errors against the
-    ray-cast truth, by the distance of a match to the nearer footprint edge): <= 1.5 px:
-    3.8 % of the matches off by > 1 px, RMS 0.43 px; 1.5-2.5 px: 0.7 %, 0.34 px; 2.5-3.5 px:
-    0.2 %, 0.27 px; beyond 8 px: 0.2 %, 0.21 px.
+    Measured on the scenes of ``benchmarks/calibration.py`` (the RMS of each match's error
+    against the ray-cast truth over its sigma ``dense_sigma_px / confidence``, by its distance
+    to the nearer edge of the two frames; the median over the scenes of its ratio to that of
+    the matches more than 20 px inside): with the earlier ramp ``clip((dist - 0.5) / 3, 0.5,
+    1)`` within 3.5 px (nineteen scenes), 0.84 at 0-3 px, 0.99 at 3-4, 1.19 at 4-5, 1.18 at
+    5-6, 1.10 at 6-8, 1.01 at 8-12 px: the windows are clipped to about 7 px from the edge, and
+    the ramp over-weighted their errors where it acted and under-weighted them beyond it; with
+    this factor (twenty-two scenes) 1.03, 1.01, 1.00, 0.96, 1.01 and 1.01 (docs/calibration.md,
+    "The frames' edges").
     """
     if not valid.any():
         return
     _edge_weight_kernel(d, conf, valid, _footprint_distance(mask_left), _footprint_distance(mask_right))
+    sup = refinement_support(np.where(valid, d, np.nan).astype(np.float32), mask_left, mask_right)
+    frac = np.clip(_box_mean(sup, int(window_px)), 1.0 / (window_px * window_px), 1.0)
+    conf *= np.where(valid, np.sqrt(frac), 1.0).astype(np.float32)
 
 
 @numba.njit(cache=True)
@@ -536,11 +546,8 @@ def _edge_weight_kernel(d, conf, valid, d1, d2):  # pragma: no cover - compiled
             if not valid[r, c]:
                 continue
             xr = min(max(np.int64(np.rint(c - d[r, c])), 0), w - 1)
-            dist = min(d1[r, c], d2[r, xr])
-            if dist <= 1.5:
+            if min(d1[r, c], d2[r, xr]) <= 1.5:
                 valid[r, c] = False
-            elif dist < 3.5:
-                conf[r, c] *= np.float32(max((dist - 0.5) / 3.0, 0.5))
 
 
 def match_rectified_pair(
@@ -706,7 +713,7 @@ def match_rectified_pair(
         refined = _refine(fl, fr, d, refine_block, subpixel, support=refinement_support(d, ml, mr))
         _take_refined(d, refined, _continuous(d, refine_block) if cont is None else cont, valid)
     valid &= np.isfinite(d)
-    _edge_distance_weighting(d, conf, valid, ml, mr)
+    _edge_distance_weighting(d, conf, valid, ml, mr, window_px=refine_block)
     conf = conf / curvature_factor(d, valid, window_px=refine_block)
     d = np.where(valid, d, np.nan).astype(np.float32)
     conf = np.where(valid, conf, 0.0).astype(np.float32)

@@ -9,14 +9,25 @@ is binned by the distance (px) of the match to the nearest edge of frame 1 (``c1
 frame 2 (``c2``), edge by edge (left, right, top, bottom of the ORIGINAL frame), and printed
 as the median error, its NMAD, the share of gross errors (> 1 px) and the count per bin.
 
-Run: ``.venv/bin/python benchmarks/calibration_edges.py DIR [DIR ...] [--opt key=value ...]``.
+``--summary`` prints one line per scene instead: the median error (px) of the matches by
+their distance to the nearer FOOTPRINT edge of the rectified pair (``match.dense._footprint_distance``
+of frame 1 at the match, of frame 2 at its right pixel), for the matches nearer to frame 1's
+edge and for those nearer to frame 2's, and the NMAD of all matches. The figures of
+docs/calibration.md, "The frames' edges", come from it, run with the code of the two
+versions (``PYTHONPATH=<src of the version before>`` for the earlier one).
+
+``--rings`` prints, per scene, the DEM's RMSE against the truth (resampled onto its grid) and
+the predicted sigma (the RMS over the cells of hypot(``dem_sigma.tif``, the systematic sigma))
+over its outermost ring of cells (chessboard distance 1 to an empty cell or the border), the
+rings 2-3 and the cells further in, from the kept ``recon/`` (no matching).
+
+Run: ``.venv/bin/python benchmarks/calibration_edges.py DIR [DIR ...] [--opt key=value ...] [--summary | --rings]``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -124,7 +135,55 @@ def analyse(folder: Path, options: dict | None = None, n_points: int = 200000) -
            "by_edge": profile(c1, c2, along, vis, cam.image_size)}
     conf = dm.confidence[idx] if dm.confidence is not None else np.ones(len(idx))
     res["_arrays"] = dict(c1=c1, c2=c2, along=along, vis=vis, conf=conf)
+    res["footprint"] = footprint_profile(dm, idx, along, vis)
     return res
+
+
+#: Distance bins (px from the nearer footprint edge) of ``--summary``.
+SUMMARY_BINS = ((1.5, 4), (4, 6), (6, 8), (8, 10), (10, 16), (32, 1e9))
+
+
+def footprint_profile(dm, idx, along, vis) -> dict:
+    """Median error (px) by distance to the nearer footprint edge, nearer frame 1's or frame 2's."""
+    from monostereo.match.dense import _footprint_distance
+
+    rp = dm.rectified
+    rc = dm.rect_colrow1[idx]
+    r, c = rc[:, 1].astype(int), rc[:, 0].astype(int)
+    d1 = _footprint_distance(rp.mask1)[r, c]
+    xr = np.clip(np.rint(c - dm.disparity[r, c]).astype(int), 0, rp.shape[1] - 1)
+    d2 = _footprint_distance(rp.mask2)[r, xr]
+    out = {}
+    for name, dist, other in (("frame1", d1, d2), ("frame2", d2, d1)):
+        row = []
+        for a, b in SUMMARY_BINS:
+            sel = vis & (dist >= a) & (dist < b) & (dist <= other) & np.isfinite(along)
+            row.append(float(np.median(along[sel])) if sel.sum() >= 30 else float("nan"))
+        out[name] = row
+    return out
+
+
+def rings(folder: Path) -> dict:
+    """RMSE, predicted sigma and cell count of the DEM's ring 1, rings 2-3 and the cells further in."""
+    import scipy.ndimage as ndi
+
+    from monostereo.io.products import read_dem
+    from monostereo.products.dem import resample_to_grid
+
+    rec = folder / "recon"
+    dem = read_dem(rec / "dem.tif", georeferenced=True)
+    sig = read_dem(rec / "dem_sigma.tif", georeferenced=True).z
+    truth = read_dem(folder / "sim" / "truth_dem.tif", georeferenced=True)
+    e = dem.z - resample_to_grid(truth.grid, truth.z, dem.grid)
+    sys_ = json.loads((rec / "summary.json").read_text(encoding="utf-8"))["predicted_systematic_sigma_z_m"]
+    dist = ndi.distance_transform_cdt(np.pad(np.isfinite(dem.z), 1), metric="chessboard")[1:-1, 1:-1]
+    ok = np.isfinite(e) & np.isfinite(sig)
+    out = {}
+    for name, sel in (("ring1", dist == 1), ("ring2-3", (dist >= 2) & (dist <= 3)), ("inner", dist >= 4), ("all", dist >= 1)):
+        m = ok & sel
+        rmse, pred = float(np.sqrt(np.mean(e[m] ** 2))), float(np.sqrt(np.mean(sig[m] ** 2 + sys_ ** 2)))
+        out[name] = {"rmse_m": rmse, "pred_m": pred, "ratio": rmse / pred, "cells": int(m.sum())}
+    return out
 
 
 def _table(res: dict) -> str:
@@ -155,11 +214,29 @@ def main(argv=None) -> int:
     ap.add_argument("folders", nargs="+", type=Path)
     ap.add_argument("--opt", nargs="*", help="dense_match options, key=value (JSON values)")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--summary", action="store_true", help="one line per scene (footprint distance)")
+    ap.add_argument("--rings", action="store_true", help="the DEM's RMSE / predicted by ring of cells (no matching)")
     args = ap.parse_args(argv)
+    if args.rings:
+        print("| scene | ring 1: RMSE / pred (m) | ratio | rings 2-3 | ratio | inner | ratio |")
+        print("|---|---|---|---|---|---|---|")
+        for f in args.folders:
+            r = rings(f)
+            print(f"| {f.name} | " + " | ".join(f"{r[k]['rmse_m']:.0f} / {r[k]['pred_m']:.0f} | {r[k]['ratio']:.2f}"
+                                               for k in ("ring1", "ring2-3", "inner")) + " |", flush=True)
+        return 0
+    if args.summary:
+        bins = " ".join(f"{a:g}-{b:g}" for a, b in SUMMARY_BINS)
+        print(f"{'scene':46s} nmad_px | frame 1's edge: {bins} | frame 2's edge: {bins}")
     for f in args.folders:
         res = analyse(f, _parse(args.opt))
         res.pop("_arrays")
-        print(json.dumps(res, indent=1) if args.json else _table(res), flush=True)
+        if args.summary:
+            fp = res["footprint"]
+            cells = [" ".join(f"{v:+.3f}" for v in fp[k]) for k in ("frame1", "frame2")]
+            print(f"{res['scene'][:46]:46s} {res['all'].get('nmad', float('nan')):.3f} | {cells[0]} | {cells[1]}", flush=True)
+        else:
+            print(json.dumps(res, indent=1) if args.json else _table(res), flush=True)
     return 0
 
 

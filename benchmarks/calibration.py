@@ -15,11 +15,12 @@ hypot(random, systematic). The targets of issue 12 per scene: |bias| < 0.25 NMAD
 predicted systematic sigmas; RMSE / predicted in [0.8, 1.25]; |refined tilt error| <= |best
 reading's error| + its sigma. The PEER of the ratio is the achieved RMSE of the same run.
 
-The four ``holdout-`` scenes (``HOLDOUT``) were added after the fitted parameters of the
+The ``holdout-`` scenes (``HOLDOUT``) were added after the fitted parameters of the
 precision model (``options.dense_sigma_px`` = 0.09 px, fitted on eight of the first twelve
 scenes; the curvature term ``match.dense.CURVATURE_GAIN`` / ``CURVATURE_NOISE`` and
-``products.dem.SLOPE_MATCH_GAIN`` = 0.3, fitted on the fifteen others) and were never used to
-fit anything: they validate that fit. ``--stages`` adds, per scene, the decomposition of the height error against the truth
+``products.dem.SLOPE_MATCH_GAIN``, fitted on the fifteen others) and were never used to fit
+anything: they validate that fit (four after the second fit, three more with the fix of the
+matcher at the frames' edges, docs/calibration.md, "The frames' edges"). ``--stages`` adds, per scene, the decomposition of the height error against the truth
 (``benchmarks/calibration_stages.py``: the pose part, the matcher's part and its bias in px,
 the gridding part).
 

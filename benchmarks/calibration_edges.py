@@ -21,7 +21,19 @@ the predicted sigma (the RMS over the cells of hypot(``dem_sigma.tif``, the syst
 over its outermost ring of cells (chessboard distance 1 to an empty cell or the border), the
 rings 2-3 and the cells further in, from the kept ``recon/`` (no matching).
 
-Run: ``.venv/bin/python benchmarks/calibration_edges.py DIR [DIR ...] [--opt key=value ...] [--summary | --rings]``.
+``--confidence`` prints, per scene, the RMS of the pipeline's own matches' z-scores (error
+along the parallax over ``dense_sigma_px / confidence``, clipped to +-50) by their distance to
+the nearer edge of the two ORIGINAL frames, relative to the matches more than 20 px inside,
+and the median over the scenes (the check of ``match.dense._edge_distance_weighting``).
+
+``--regrid`` grids each scene's own points (the intersect record, the pipeline's weights)
+again with both rules of the slope correction's gradient beside a missing neighbour
+(``products.dem._nan_gradient``: ``"own"``, the cell and its neighbour, the rule before;
+``"inner"``, the two next cells inward, the rule now) and prints the RMSE of all cells and of
+the outermost ring against the truth.
+
+Run: ``.venv/bin/python benchmarks/calibration_edges.py DIR [DIR ...] [--opt key=value ...]
+[--summary | --rings | --confidence | --regrid]``.
 """
 
 from __future__ import annotations
@@ -186,6 +198,74 @@ def rings(folder: Path) -> dict:
     return out
 
 
+#: Distance bins (px from the nearer edge of the original frames) of ``--confidence``.
+CONFIDENCE_BINS = ((0, 3), (3, 4), (4, 5), (5, 6), (6, 8), (8, 12), (12, 20))
+
+
+def confidence_profile(folder: Path, n_points: int = 80000) -> list:
+    """RMS z-score of the pipeline's matches by edge distance, over that beyond 20 px (one per bin)."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    from calibration_stages import match_errors
+
+    from monostereo.io.reconstruct_job import load_reconstruct_job as load_job
+    from monostereo.pipeline import reconstruct as rc
+    from monostereo.pipeline.stages import load_stage
+
+    a = match_errors(folder, n_points)
+    dense = load_stage(folder / "recon", 5, "dense", rc.DenseStage)
+    o = load_job(folder / "job.toml").options
+    from monostereo.io.simulation import load_manifest
+
+    size = load_manifest(folder / "sim").camera().image_size
+    dd = np.minimum(edge_distances(a["c1"], size).min(1), edge_distances(a["c2"], size).min(1))
+    g = a["good"] & np.isfinite(a["along"])
+    z = np.clip(a["along"] * dense.confidence[a["idx"]] / o.dense_sigma_px, -50, 50)
+    ref = np.sqrt(np.mean(z[g & (dd >= 20)] ** 2))
+    out = []
+    for lo, hi in CONFIDENCE_BINS:
+        s = g & (dd >= lo) & (dd < hi)
+        out.append(float(np.sqrt(np.mean(z[s] ** 2)) / ref) if s.sum() >= 30 else float("nan"))
+    return out
+
+
+def regrid(folder: Path) -> dict:
+    """RMSE (m) of all cells and of ring 1 with each gradient rule of the slope correction."""
+    import scipy.ndimage as ndi
+
+    import monostereo.products.dem as pd
+    from monostereo.io.products import read_dem
+    from monostereo.io.reconstruct_inputs import product_frame_of
+    from monostereo.io.reconstruct_job import load_reconstruct_job as load_job
+    from monostereo.pipeline import reconstruct as rc
+    from monostereo.pipeline.stages import load_stage
+
+    rec = folder / "recon"
+    dem0 = read_dem(rec / "dem.tif", georeferenced=True)
+    truth = read_dem(folder / "sim" / "truth_dem.tif", georeferenced=True)
+    tz = pd.resample_to_grid(truth.grid, truth.z, dem0.grid)
+    inter = load_stage(rec, 6, "intersect", rc.IntersectStage)
+    tilt = load_stage(rec, 2, "tilt", rc.TiltStage)
+    pf = product_frame_of(load_job(folder / "job.toml"), tilt.frame)
+    ok = (inter.flags == 0) & np.all(np.isfinite(inter.xyz), axis=1)
+    x = pf.local_from_object(inter.xyz[ok])
+    _, sz = pd.axis_sigmas(inter.covariance[ok], pf.R_object_from_local)
+    keep = pd._nan_gradient
+    out = {}
+    try:
+        for rule in ("own", "inner"):
+            pd._nan_gradient = lambda z, sp, one_sided="own", _r=rule: keep(z, sp, one_sided=_r)
+            acc = pd.DemAccumulator(dem0.grid, weighted=True)
+            acc.add(x, np.maximum(sz, 1e-6))
+            z = acc.dem().z
+            e = z - tz
+            dist = ndi.distance_transform_cdt(np.pad(np.isfinite(z), 1), metric="chessboard")[1:-1, 1:-1]
+            m = np.isfinite(e)
+            out[rule] = {"all": float(np.sqrt(np.mean(e[m] ** 2))), "ring1": float(np.sqrt(np.mean(e[m & (dist == 1)] ** 2)))}
+    finally:
+        pd._nan_gradient = keep
+    return out
+
+
 def _table(res: dict) -> str:
     lines = [f"{res['scene']}: {res['n']} matches, {res['height_per_px_m']:.1f} m per px; all: {res['all']}"]
     head = "edge".ljust(16) + "".join(f"{a:g}-{b:g}".rjust(16) for a, b in BINS)
@@ -216,7 +296,24 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--summary", action="store_true", help="one line per scene (footprint distance)")
     ap.add_argument("--rings", action="store_true", help="the DEM's RMSE / predicted by ring of cells (no matching)")
+    ap.add_argument("--confidence", action="store_true", help="z-scores of the matches by edge distance (no matching)")
+    ap.add_argument("--regrid", action="store_true", help="RMSE with each gradient rule of the slope correction")
     args = ap.parse_args(argv)
+    if args.confidence:
+        rows = []
+        print(f"{'scene':46s} " + " ".join(f"{a:g}-{b:g}".rjust(6) for a, b in CONFIDENCE_BINS))
+        for f in args.folders:
+            rows.append(confidence_profile(f))
+            print(f"{f.name[:46]:46s} " + " ".join(f"{v:6.2f}" for v in rows[-1]), flush=True)
+        print(f"{'median over the scenes':46s} " + " ".join(f"{v:6.2f}" for v in np.nanmedian(np.array(rows), axis=0)))
+        return 0
+    if args.regrid:
+        print(f"{'scene':46s} RMSE all: own -> inner | ring 1: own -> inner (m)")
+        for f in args.folders:
+            r = regrid(f)
+            print(f"{f.name[:46]:46s} {r['own']['all']:7.1f} -> {r['inner']['all']:7.1f} | "
+                  f"{r['own']['ring1']:7.1f} -> {r['inner']['ring1']:7.1f}", flush=True)
+        return 0
     if args.rings:
         print("| scene | ring 1: RMSE / pred (m) | ratio | rings 2-3 | ratio | inner | ratio |")
         print("|---|---|---|---|---|---|---|")

@@ -108,14 +108,16 @@ def test_mixed_bit_depths_and_integer_float_pairs_work(pair, kinds):
 @pytest.mark.parametrize("exposure", [0.4, 0.65, 0.8])
 def test_underexposed_second_frame_keeps_the_accuracy(pair, exposure):
     """Issue 12: frame 1 exposed to fill 8 bits, frame 2 at 40-80 % of its exposure, both
-    quantised to 8 bits: the RMS error of the matches (clipped at 5 px) stays within 15 % of
-    the equal-exposure run at 65 % and 80 %, and within 25 % at 40 %. Measured 1.119 / 1.111 /
-    1.189 at 65 / 80 / 40 % (1.099 / 1.083 / 1.157 before the rectification read both frames
-    at one phase, ``match.rectify.align_phase``): this noise-free scene has no noise but the
-    quantisation, which underexposure makes coarser (frame 2 keeps 102 of 256 grey levels at
-    40 %), so the match error must grow; the issue's 10 % target is the end-to-end DEM RMSE
-    with sensor noise, 0.99 of the equal-exposure run at 40 % on the rendered demo scene (before
-    this change; benchmarks/dense_quality.py --exposure). With one joint stretch, frame 2 at 40 % was 35x
+    quantised to 8 bits: the error that underexposure adds to the matches (the RMS error,
+    clipped at 5 px, in quadrature over the equal-exposure run's) stays below 0.04 px at 65 %
+    and 80 % and 0.05 px at 40 %. Measured 0.035 / 0.037 / 0.045 px at 80 / 65 / 40 %, on an
+    equal-exposure RMS of 0.049 px; before the refinement matched the frames' contrast per
+    window (docs/calibration.md, "The frames' edges") 0.036 / 0.037 / 0.046 px on 0.074 px
+    (ratios 1.11 / 1.12 / 1.19, the bound then 15 / 25 % of the RMS): this noise-free scene has no
+    noise but the quantisation, which underexposure makes coarser (frame 2 keeps 102 of 256 grey
+    levels at 40 %), so the match error must grow; the issue's 10 % target is the end-to-end DEM
+    RMSE with sensor noise, 0.99 of the equal-exposure run at 40 % on the rendered demo scene
+    (benchmarks/dense_quality.py --exposure). With one joint stretch, frame 2 at 40 % was 35x
     worse in DEM RMSE (issue 12)."""
     cam, p1, p2, i1, i2 = pair
     lo, hi = np.percentile(i1, [0.5, 99.5])  # frame 1 exposed to fill the 8 bits, frame 2 at `exposure`
@@ -124,7 +126,8 @@ def test_underexposed_second_frame_keeps_the_accuracy(pair, exposure):
     ref = dense_match(q(i1, 1.0), q(i2, 1.0), **kw)
     dm = dense_match(q(i1, 1.0), q(i2, exposure), **kw)
     rms = [np.sqrt(np.mean(np.minimum(_errors(x, cam, p1, p2), 5) ** 2)) for x in (ref, dm)]
-    assert rms[1] <= (1.15 if exposure >= 0.65 else 1.25) * rms[0]
+    added = np.sqrt(max(rms[1] ** 2 - rms[0] ** 2, 0.0))
+    assert added <= (0.04 if exposure >= 0.65 else 0.05), f"{added:.3f} px added to {rms[0]:.3f} px"
     assert len(dm) > 0.97 * len(ref)
 
 

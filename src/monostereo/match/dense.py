@@ -350,17 +350,26 @@ def refinement_support(disparity, mask_left, mask_right) -> np.ndarray:
     weight 0: a window clipped by a footprint edge is refined on its valid part alone.
     """
     h, w = disparity.shape
-    fin = np.isfinite(disparity)
     k3 = np.ones((3, 3), np.uint8)
     ml = cv2.erode(np.asarray(mask_left, np.uint8), k3, borderType=cv2.BORDER_CONSTANT, borderValue=0)
     mr = cv2.erode(np.asarray(mask_right, np.uint8), np.ones((3, 5), np.uint8), borderType=cv2.BORDER_CONSTANT,
                    borderValue=0)
-    rr, cc = np.nonzero(fin & ml.astype(bool))
-    xr = np.rint(cc - disparity[rr, cc]).astype(np.int64)
-    ok = (xr >= 0) & (xr < w)
     v = np.zeros((h, w), np.uint8)
-    v[rr[ok], cc[ok]] = mr[rr[ok], xr[ok]]
+    _support_kernel(np.ascontiguousarray(disparity, np.float32), ml, mr, v)
     return cv2.erode(v, k3, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(np.float32)
+
+
+@numba.njit(cache=True)
+def _support_kernel(d, ml, mr, out):  # pragma: no cover - compiled
+    """``out[r, c] = mr[r, rint(c - d)]`` where ``d`` is finite, ``ml`` holds and the column is inside."""
+    h, w = d.shape
+    for r in range(h):
+        for c in range(w):
+            v = d[r, c]
+            if ml[r, c] and np.isfinite(v):
+                xr = np.int64(np.rint(np.float32(c) - v))
+                if 0 <= xr < w:
+                    out[r, c] = mr[r, xr]
 
 
 #: The least share of a refinement window's pixels that must be usable
@@ -408,36 +417,91 @@ def _refine(left, right, disparity, block, method, iterations=3, support=None):
             cm, c0, cp = c
             den = cm - 2 * c0 + cp
             with np.errstate(divide="ignore", invalid="ignore"):
-                step = np.where(den < -1e-6, 0.5 * (cm - cp) / den, 0.0)
+                step = np.where(den < -1e-6, 0.5 * (cm - cp) / den, 0.0).astype(np.float32)
         else:
             warped = _sample_rows(coef, cols - d)
             gx = cv2.Sobel(warped, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
-            mean_w = _box_mean(v * warped, block) * inv_n
-            var_w = np.maximum(_box_mean(v * warped * warped, block) * inv_n - mean_w * mean_w, 0.0)
-            # the window's contrast ratio: the frames are stretched each on its own, so their
-            # gains differ; an unmatched gain leaves a term (k - 1)(l - mean l) in e that the
-            # gradient does not average out where the window is clipped (a footprint edge)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                gain = np.where(var_l > 1e-6, np.sqrt(var_w / var_l), 1.0).astype(np.float32)
-            e = warped - mean_w
-            e -= gain * left_c
-            e *= gx
-            e *= v
-            gv = gx * gx * v
-            num, den = _box_mean(e, block), _box_mean(gv, block)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                num /= den
-            step = np.where(den > 1e-6, num, np.float32(0.0))
+            # the window's contrast ratio (gain): the frames are stretched each on its own, so
+            # their contrasts differ; an unmatched gain leaves a term (k - 1)(l - mean l) in the
+            # residual that the gradient does not average out where the window is clipped
+            moments = _box_mean(_lk_moments(warped, v), block)
+            sums = _box_mean(_lk_terms(warped, gx, moments, inv_n, var_l, left_c, v), block)
+            step = _lk_step(sums)
         # the step is the window's: it corrects the window-mean disparity (updating the
         # pixel's own value instead amplifies high-frequency errors from one iteration to
         # the next, as 1 - box filter exceeds 1 at some frequencies), the mean over the same
         # usable pixels the step was measured on
-        with np.errstate(divide="ignore", invalid="ignore"):
-            d_mean = np.where(n_v > 1e-6, _box_mean(d * v, block) * inv_n, _box_mean(d * valid, block) / n_valid)
-        d = np.where(is_valid, np.nan_to_num(d_mean, copy=False), d)
-        d += np.clip(np.nan_to_num(step, copy=False), -0.5, 0.5)
+        means = _box_mean(_lk_moments(d, v, valid), block)
+        _lk_update(d, means, step, inv_n, n_v, n_valid, is_valid)
     d = np.where((np.abs(d - d0) <= 0.5) & (n_v >= MIN_SUPPORT), d, d0)
     return np.where(np.isfinite(disparity), d, np.nan).astype(np.float32)
+
+
+@numba.njit(cache=True)
+def _lk_moments(a, v, v2=None):  # pragma: no cover - compiled
+    """(H, W, 2) float32: ``v a`` and ``v a^2`` (or, with ``v2``, ``v a`` and ``v2 a``), to box-filter."""
+    h, w = a.shape
+    out = np.empty((h, w, 2), np.float32)
+    for r in range(h):
+        for c in range(w):
+            x = a[r, c]
+            out[r, c, 0] = v[r, c] * x
+            out[r, c, 1] = v[r, c] * x * x if v2 is None else v2[r, c] * x
+    return out
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _lk_terms(warped, gx, moments, inv_n, var_l, left_c, v):  # pragma: no cover - compiled
+    """(H, W, 2) float32: ``v g e`` and ``v g^2`` of the Lucas-Kanade step, with the residual
+    ``e = (w - mean w) - k (l - mean l)``, ``k = sqrt(var w / var l)`` over the usable pixels."""
+    h, w = warped.shape
+    out = np.empty((h, w, 2), np.float32)
+    for r in range(h):
+        for c in range(w):
+            mw = moments[r, c, 0] * inv_n[r, c]
+            vw = max(moments[r, c, 1] * inv_n[r, c] - mw * mw, np.float32(0.0))
+            vl = var_l[r, c]
+            k = np.float32(np.sqrt(vw / max(vl, np.float32(1e-6)))) if vl > 1e-6 else np.float32(1.0)
+            g = gx[r, c]
+            e = (warped[r, c] - mw) - k * left_c[r, c]
+            out[r, c, 0] = v[r, c] * g * e
+            out[r, c, 1] = v[r, c] * g * g
+    return out
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _lk_step(sums):  # pragma: no cover - compiled
+    """``sum(v g e) / sum(v g^2)`` where the gradient energy is > 1e-6, else 0."""
+    h, w, _ = sums.shape
+    out = np.zeros((h, w), np.float32)
+    for r in range(h):
+        for c in range(w):
+            den = sums[r, c, 1]
+            if den > 1e-6:
+                out[r, c] = sums[r, c, 0] / den
+    return out
+
+
+@numba.njit(cache=True)
+def _lk_update(d, means, step, inv_n, n_v, n_valid, is_valid):  # pragma: no cover - compiled
+    """In place: ``d`` = the window-mean disparity (over the usable pixels, else the valid ones)
+    where valid, plus the step clipped to 0.5 px (NaN counts as 0)."""
+    h, w = d.shape
+    for r in range(h):
+        for c in range(w):
+            x = d[r, c]
+            if is_valid[r, c]:
+                if n_v[r, c] > 1e-6:
+                    m = means[r, c, 0] * inv_n[r, c]
+                elif n_valid[r, c] > 0:
+                    m = means[r, c, 1] / n_valid[r, c]
+                else:
+                    m = np.float32(0.0)
+                x = m if np.isfinite(m) else np.float32(0.0)
+            s = step[r, c]
+            if not np.isfinite(s):
+                s = np.float32(0.0)
+            d[r, c] = x + min(max(s, np.float32(-0.5)), np.float32(0.5))
 
 
 def _continuous(d, block, max_step_px=2.0):
@@ -513,7 +577,7 @@ def _footprint_distance(mask) -> np.ndarray:
     return cv2.distanceTransform(m, cv2.DIST_L2, 3)[1:-1, 1:-1]
 
 
-def _edge_distance_weighting(d, conf, valid, mask_left, mask_right, *, window_px: int = 9) -> None:
+def _edge_distance_weighting(d, conf, valid, mask_left, mask_right, *, window_px: int = 9, support=None) -> None:
     """In place: matches on the outermost pixel ring of either footprint (distance <= 1.5 px:
     the 3 x 3 pre-filter already reaches outside) are dropped; every other match's confidence
     is scaled by ``sqrt(n / b^2)``, n the usable pixels (:func:`refinement_support`) of its
@@ -528,12 +592,16 @@ def _edge_distance_weighting(d, conf, valid, mask_left, mask_right, *, window_px
     5-6, 1.10 at 6-8, 1.01 at 8-12 px: the windows are clipped to about 7 px from the edge, and
     the ramp over-weighted their errors where it acted and under-weighted them beyond it; with
     this factor (twenty-two scenes) 1.03, 1.01, 1.00, 0.96, 1.01 and 1.01 (docs/calibration.md,
-    "The frames' edges").
+    "The frames' edges"). ``support``: the refinement's own (:func:`refinement_support` of the
+    disparities it refined), reused for the matches still valid.
     """
     if not valid.any():
         return
     _edge_weight_kernel(d, conf, valid, _footprint_distance(mask_left), _footprint_distance(mask_right))
-    sup = refinement_support(np.where(valid, d, np.nan).astype(np.float32), mask_left, mask_right)
+    if support is None:
+        sup = refinement_support(np.where(valid, d, np.nan).astype(np.float32), mask_left, mask_right)
+    else:
+        sup = np.where(valid, support, np.float32(0.0)).astype(np.float32)
     frac = np.clip(_box_mean(sup, int(window_px)), 1.0 / (window_px * window_px), 1.0)
     conf *= np.where(valid, np.sqrt(frac), 1.0).astype(np.float32)
 
@@ -703,6 +771,7 @@ def match_rectified_pair(
         valid &= ~at_edge
         cont = _continuous(d, refine_block)
         conf = np.where(valid & ~cont, 0.5 * conf, conf).astype(np.float32)
+    support = None  # the refinement's usable pixels (refinement_support), reused by the confidence
     if subpixel in ("lk", "parabola") and valid.any():
         scales = [np.float32(255.0 / (lim[1] - lim[0])) for lim in lims]
         fl = ((fa - np.float32(lims[0][0])) * scales[0]).astype(np.float32)
@@ -710,10 +779,11 @@ def match_rectified_pair(
         d = np.where(valid, d, np.nan).astype(np.float32)
         # on the usable pixels of each window only (refinement_support: inside both footprints,
         # not a hole), and only where the window's disparities are continuous
-        refined = _refine(fl, fr, d, refine_block, subpixel, support=refinement_support(d, ml, mr))
+        support = refinement_support(d, ml, mr)
+        refined = _refine(fl, fr, d, refine_block, subpixel, support=support)
         _take_refined(d, refined, _continuous(d, refine_block) if cont is None else cont, valid)
     valid &= np.isfinite(d)
-    _edge_distance_weighting(d, conf, valid, ml, mr, window_px=refine_block)
+    _edge_distance_weighting(d, conf, valid, ml, mr, window_px=refine_block, support=support)
     conf = conf / curvature_factor(d, valid, window_px=refine_block)
     d = np.where(valid, d, np.nan).astype(np.float32)
     conf = np.where(valid, conf, 0.0).astype(np.float32)

@@ -27,9 +27,11 @@ times the slope) without moving anything on flat ground. Where a neighbour is mi
 DEM's edge, a hole) the gradient is the one-sided difference of the two next cells inward,
 not of the cell and its neighbour: the edge cell's own error, the largest of the DEM (it holds
 the matches nearest the frames' edges, and fewer of them), stays out of the gradient that
-moves it; planes are still exact. On the 19 scenes of ``benchmarks/calibration.py`` this lowered
-the RMSE of the outermost ring of cells by 2-20 % (Mars 300 km 795 -> 658 m, Earth velocity
-150 km 287 -> 227 m) and every scene's RMSE (docs/calibration.md, "The outer ring").
+moves it; planes are still exact. On 21 of the 22 scenes of ``benchmarks/calibration.py`` this
+lowered the RMSE of the outermost ring of cells by 2-21 % (Mars 300 km 809 -> 639 m, Earth
+velocity 150 km 280 -> 222 m) and the DEM's RMSE with it; on the held-out Moon inertial 250 km
+it rose by 2 % (806 -> 826 m; ``benchmarks/calibration_edges.py KEEP/* --regrid``,
+docs/calibration.md, "The frames' edges").
 """
 
 from __future__ import annotations

@@ -591,7 +591,7 @@ def _edge_distance_weighting(d, conf, valid, mask_left, mask_right, *, window_px
     1)`` within 3.5 px (nineteen scenes), 0.84 at 0-3 px, 0.99 at 3-4, 1.19 at 4-5, 1.18 at
     5-6, 1.10 at 6-8, 1.01 at 8-12 px: the windows are clipped to about 7 px from the edge, and
     the ramp over-weighted their errors where it acted and under-weighted them beyond it; with
-    this factor (twenty-two scenes) 1.03, 1.01, 1.00, 0.96, 1.01 and 1.01 (docs/calibration.md,
+    this factor (twenty-two scenes) 1.04, 1.01, 1.00, 0.96, 1.01 and 1.01 (docs/calibration.md,
     "The frames' edges"). ``support``: the refinement's own (:func:`refinement_support` of the
     disparities it refined), reused for the matches still valid.
     """

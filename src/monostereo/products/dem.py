@@ -28,7 +28,7 @@ DEM's edge, a hole) the gradient is the one-sided difference of the two next cel
 not of the cell and its neighbour: the edge cell's own error, the largest of the DEM (it holds
 the matches nearest the frames' edges, and fewer of them), stays out of the gradient that
 moves it; planes are still exact. On 21 of the 22 scenes of ``benchmarks/calibration.py`` this
-lowered the RMSE of the outermost ring of cells by 2-21 % (Mars 300 km 809 -> 639 m, Earth
+lowered the RMSE of the outermost ring of cells by 2-21 % (Mars 300 km 808 -> 638 m, Earth
 velocity 150 km 280 -> 222 m) and the DEM's RMSE with it; on the held-out Moon inertial 250 km
 it rose by 2 % (806 -> 826 m; ``benchmarks/calibration_edges.py KEEP/* --regrid``,
 docs/calibration.md, "The frames' edges").

@@ -277,15 +277,6 @@ def _box_mean(a, block):
     return cv2.boxFilter(a, cv2.CV_32F, (block, block), normalize=True, borderType=cv2.BORDER_REFLECT)
 
 
-def _zncc(left, warped, block):
-    ml, mw = _box_mean(left, block), _box_mean(warped, block)
-    cov = _box_mean(left * warped, block) - ml * mw
-    vl = _box_mean(left * left, block) - ml * ml
-    vw = _box_mean(warped * warped, block) - mw * mw
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return cov / np.sqrt(np.maximum(vl, 1e-6) * np.maximum(vw, 1e-6))
-
-
 @numba.njit(cache=True, parallel=True)
 def _bspline_rows_kernel(coef, cols, out):  # pragma: no cover - compiled
     h, w = coef.shape

@@ -15,11 +15,12 @@ hypot(random, systematic). The targets of issue 12 per scene: |bias| < 0.25 NMAD
 predicted systematic sigmas; RMSE / predicted in [0.8, 1.25]; |refined tilt error| <= |best
 reading's error| + its sigma. The PEER of the ratio is the achieved RMSE of the same run.
 
-The four ``holdout-`` scenes (``HOLDOUT``) were added after the fitted parameters of the
+The ``holdout-`` scenes (``HOLDOUT``) were added after the fitted parameters of the
 precision model (``options.dense_sigma_px`` = 0.09 px, fitted on eight of the first twelve
 scenes; the curvature term ``match.dense.CURVATURE_GAIN`` / ``CURVATURE_NOISE`` and
-``products.dem.SLOPE_MATCH_GAIN`` = 0.3, fitted on the fifteen others) and were never used to
-fit anything: they validate that fit. ``--stages`` adds, per scene, the decomposition of the height error against the truth
+``products.dem.SLOPE_MATCH_GAIN``, fitted on the fifteen others) and were never used to fit
+anything: they validate that fit (four after the second fit, three more with the fix of the
+matcher at the frames' edges, docs/calibration.md, "The frames' edges"). ``--stages`` adds, per scene, the decomposition of the height error against the truth
 (``benchmarks/calibration_stages.py``: the pose part, the matcher's part and its bias in px,
 the gridding part).
 
@@ -110,6 +111,21 @@ SCENES: dict[str, dict] = {
                                                       attitude={"law": "inertial"}, frames={"count": 2, "base_to_height": 0.3},
                                                       inertial_unit={"noise_sigma_m": 0.1},
                                                       terrain={"dem": "topobathy", "relief_scale": 1.0}),
+    # held out: added with the edge fix of the dense matcher (docs/calibration.md, "The frames' edges"),
+    # run with the values above; nothing was fitted on these either (HOLDOUT)
+    "holdout-moon-inertial-250km-bh0.35-50cm": dict(orbit={"altitude_km": 250.0, "heading_deg": 75.0},
+                                                   attitude={"law": "inertial"}, frames={"count": 2, "base_to_height": 0.35},
+                                                   inertial_unit={"noise_sigma_m": 0.5}, terrain={"relief_scale": 3.0}),
+    "holdout-earth-nadir-80km-bh0.2-16bit-topobathy": dict(planet={"name": "earth"},
+                                                          orbit={"altitude_km": 80.0, "heading_deg": 280.0},
+                                                          attitude={"law": "nadir"}, frames={"count": 2, "base_to_height": 0.2},
+                                                          inertial_unit={"noise_sigma_m": 0.03}, render={"bit_depth": 16},
+                                                          terrain={"dem": "topobathy", "relief_scale": 1.5}),
+    "holdout-mars-velocity-40km-bh0.5-distortion": dict(planet={"name": "mars"}, orbit={"altitude_km": 40.0, "heading_deg": 170.0},
+                                                       frames={"count": 2, "base_to_height": 0.5},
+                                                       inertial_unit={"noise_sigma_m": 0.05},
+                                                       camera={"distortion": {"k1": 0.04, "p2": -0.0005}},
+                                                       terrain={"relief_scale": 1.5}),
 }
 
 #: Scenes on which no parameter of the precision model was fitted (validation, issue 12).

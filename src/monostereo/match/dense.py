@@ -277,15 +277,6 @@ def _box_mean(a, block):
     return cv2.boxFilter(a, cv2.CV_32F, (block, block), normalize=True, borderType=cv2.BORDER_REFLECT)
 
 
-def _zncc(left, warped, block):
-    ml, mw = _box_mean(left, block), _box_mean(warped, block)
-    cov = _box_mean(left * warped, block) - ml * mw
-    vl = _box_mean(left * left, block) - ml * ml
-    vw = _box_mean(warped * warped, block) - mw * mw
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return cov / np.sqrt(np.maximum(vl, 1e-6) * np.maximum(vw, 1e-6))
-
-
 @numba.njit(cache=True, parallel=True)
 def _bspline_rows_kernel(coef, cols, out):  # pragma: no cover - compiled
     h, w = coef.shape
@@ -326,7 +317,58 @@ def _sample_rows(coef, cols) -> np.ndarray:
     return out
 
 
-def _refine(left, right, disparity, block, method, iterations=3):
+def _zncc_weighted(left, warped, v, block):
+    """ZNCC of the ``block`` windows over the pixels of weight ``v`` (0/1) only."""
+    n = _box_mean(v, block)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ml, mw = _box_mean(v * left, block) / n, _box_mean(v * warped, block) / n
+        cov = _box_mean(v * left * warped, block) / n - ml * mw
+        vl = _box_mean(v * left * left, block) / n - ml * ml
+        vw = _box_mean(v * warped * warped, block) / n - mw * mw
+        return cov / np.sqrt(np.maximum(vl, 1e-6) * np.maximum(vw, 1e-6))
+
+
+def refinement_support(disparity, mask_left, mask_right) -> np.ndarray:
+    """(H, W) float32 0/1: the left pixels whose data the sub-pixel refinement may use.
+
+    A pixel counts if its disparity is valid, it is inside the left footprint with its 3 x 3
+    neighbours (the x-gradient's stencil), and the right image is read at ``col - d`` inside
+    the right footprint with 2 px to spare on either side along the row and its rows above
+    and below (the cubic B-spline's four coefficients and the gradient's stencil); then the
+    set is eroded by the 3 x 3 gradient stencil once more (the warped right image of an
+    invalid neighbour is read at the wrong disparity). Every other pixel (a hole, the made-up
+    grey values outside a footprint, a neighbour whose match left the other frame) has
+    weight 0: a window clipped by a footprint edge is refined on its valid part alone.
+    """
+    h, w = disparity.shape
+    k3 = np.ones((3, 3), np.uint8)
+    ml = cv2.erode(np.asarray(mask_left, np.uint8), k3, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    mr = cv2.erode(np.asarray(mask_right, np.uint8), np.ones((3, 5), np.uint8), borderType=cv2.BORDER_CONSTANT,
+                   borderValue=0)
+    v = np.zeros((h, w), np.uint8)
+    _support_kernel(np.ascontiguousarray(disparity, np.float32), ml, mr, v)
+    return cv2.erode(v, k3, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(np.float32)
+
+
+@numba.njit(cache=True)
+def _support_kernel(d, ml, mr, out):  # pragma: no cover - compiled
+    """``out[r, c] = mr[r, rint(c - d)]`` where ``d`` is finite, ``ml`` holds and the column is inside."""
+    h, w = d.shape
+    for r in range(h):
+        for c in range(w):
+            v = d[r, c]
+            if ml[r, c] and np.isfinite(v):
+                xr = np.int64(np.rint(np.float32(c) - v))
+                if 0 <= xr < w:
+                    out[r, c] = mr[r, xr]
+
+
+#: The least share of a refinement window's pixels that must be usable
+#: (:func:`refinement_support`) for a match to be refined (a 9 x 9 window: 27 of 81 pixels).
+MIN_SUPPORT = 1.0 / 3.0
+
+
+def _refine(left, right, disparity, block, method, iterations=3, support=None):
     """Sub-pixel refinement of a disparity map (px) by ``"parabola"`` or ``"lk"``.
 
     ``"parabola"``: the vertex of the parabola through the ZNCC of the left window with the
@@ -336,6 +378,12 @@ def _refine(left, right, disparity, block, method, iterations=3):
     zero-mean difference to the left window. A step belongs to the window: it is added to
     the window-mean disparity (over valid pixels). Each step is clipped to 0.5 px, the total
     change to 0.5 px (beyond that the SGBM value is kept: SGBM's own bias is < 0.25 px).
+
+    Every sum runs over the pixels of ``support`` (0/1, :func:`refinement_support`; default:
+    the valid disparities) only: a window clipped by a footprint edge or a hole is refined
+    on its valid part, never on filled grey values or on the right image read at a made-up
+    disparity. Pixels whose window holds less than :data:`MIN_SUPPORT` of usable pixels keep
+    the matcher's value.
     """
     h, w = left.shape
     cols = np.broadcast_to(np.arange(w, dtype=np.float32), (h, w))
@@ -343,8 +391,12 @@ def _refine(left, right, disparity, block, method, iterations=3):
     d = d0.copy()
     valid = np.isfinite(disparity).astype(np.float32)
     is_valid = valid > 0
-    ml = _box_mean(left, block)
-    left_c = left - ml  # the zero-mean left window (the same every iteration)
+    v = valid if support is None else np.asarray(support, np.float32)
+    n_v = _box_mean(v, block)
+    inv_n = np.where(n_v > 1e-6, 1.0 / np.maximum(n_v, 1e-6), 0.0).astype(np.float32)  # 0 where no pixel is usable
+    mean_l = _box_mean(v * left, block) * inv_n
+    left_c = left - mean_l  # the zero-mean left window (the same every iteration)
+    var_l = np.maximum(_box_mean(v * left * left, block) * inv_n - mean_l * mean_l, 0.0)
     n_valid = _box_mean(valid, block)
     coef = _row_spline(right)
     for _ in range(iterations):
@@ -352,31 +404,95 @@ def _refine(left, right, disparity, block, method, iterations=3):
             c = []
             for k in (-1.0, 0.0, 1.0):
                 warped = _sample_rows(coef, cols - d - k)
-                c.append(_zncc(left, warped, block))
+                c.append(_zncc_weighted(left, warped, v, block))
             cm, c0, cp = c
             den = cm - 2 * c0 + cp
             with np.errstate(divide="ignore", invalid="ignore"):
-                step = np.where(den < -1e-6, 0.5 * (cm - cp) / den, 0.0)
+                step = np.where(den < -1e-6, 0.5 * (cm - cp) / den, 0.0).astype(np.float32)
         else:
             warped = _sample_rows(coef, cols - d)
             gx = cv2.Sobel(warped, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
-            e = warped - _box_mean(warped, block)
-            e -= left_c
-            e *= gx
-            num, den = _box_mean(e, block), _box_mean(gx * gx, block)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                num /= den
-            step = np.where(den > 1e-6, num, np.float32(0.0))
+            # the window's contrast ratio (gain): the frames are stretched each on its own, so
+            # their contrasts differ; an unmatched gain leaves a term (k - 1)(l - mean l) in the
+            # residual that the gradient does not average out where the window is clipped
+            moments = _box_mean(_lk_moments(warped, v), block)
+            sums = _box_mean(_lk_terms(warped, gx, moments, inv_n, var_l, left_c, v), block)
+            step = _lk_step(sums)
         # the step is the window's: it corrects the window-mean disparity (updating the
         # pixel's own value instead amplifies high-frequency errors from one iteration to
-        # the next, as 1 - box filter exceeds 1 at some frequencies)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            d_mean = _box_mean(d * valid, block)
-            d_mean /= n_valid
-        d = np.where(is_valid, np.nan_to_num(d_mean, copy=False), d)
-        d += np.clip(np.nan_to_num(step, copy=False), -0.5, 0.5)
-    d = np.where(np.abs(d - d0) <= 0.5, d, d0)
+        # the next, as 1 - box filter exceeds 1 at some frequencies), the mean over the same
+        # usable pixels the step was measured on
+        means = _box_mean(_lk_moments(d, v, valid), block)
+        _lk_update(d, means, step, inv_n, n_v, n_valid, is_valid)
+    d = np.where((np.abs(d - d0) <= 0.5) & (n_v >= MIN_SUPPORT), d, d0)
     return np.where(np.isfinite(disparity), d, np.nan).astype(np.float32)
+
+
+@numba.njit(cache=True)
+def _lk_moments(a, v, v2=None):  # pragma: no cover - compiled
+    """(H, W, 2) float32: ``v a`` and ``v a^2`` (or, with ``v2``, ``v a`` and ``v2 a``), to box-filter."""
+    h, w = a.shape
+    out = np.empty((h, w, 2), np.float32)
+    for r in range(h):
+        for c in range(w):
+            x = a[r, c]
+            out[r, c, 0] = v[r, c] * x
+            out[r, c, 1] = v[r, c] * x * x if v2 is None else v2[r, c] * x
+    return out
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _lk_terms(warped, gx, moments, inv_n, var_l, left_c, v):  # pragma: no cover - compiled
+    """(H, W, 2) float32: ``v g e`` and ``v g^2`` of the Lucas-Kanade step, with the residual
+    ``e = (w - mean w) - k (l - mean l)``, ``k = sqrt(var w / var l)`` over the usable pixels."""
+    h, w = warped.shape
+    out = np.empty((h, w, 2), np.float32)
+    for r in range(h):
+        for c in range(w):
+            mw = moments[r, c, 0] * inv_n[r, c]
+            vw = max(moments[r, c, 1] * inv_n[r, c] - mw * mw, np.float32(0.0))
+            vl = var_l[r, c]
+            k = np.float32(np.sqrt(vw / max(vl, np.float32(1e-6)))) if vl > 1e-6 else np.float32(1.0)
+            g = gx[r, c]
+            e = (warped[r, c] - mw) - k * left_c[r, c]
+            out[r, c, 0] = v[r, c] * g * e
+            out[r, c, 1] = v[r, c] * g * g
+    return out
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _lk_step(sums):  # pragma: no cover - compiled
+    """``sum(v g e) / sum(v g^2)`` where the gradient energy is > 1e-6, else 0."""
+    h, w, _ = sums.shape
+    out = np.zeros((h, w), np.float32)
+    for r in range(h):
+        for c in range(w):
+            den = sums[r, c, 1]
+            if den > 1e-6:
+                out[r, c] = sums[r, c, 0] / den
+    return out
+
+
+@numba.njit(cache=True)
+def _lk_update(d, means, step, inv_n, n_v, n_valid, is_valid):  # pragma: no cover - compiled
+    """In place: ``d`` = the window-mean disparity (over the usable pixels, else the valid ones)
+    where valid, plus the step clipped to 0.5 px (NaN counts as 0)."""
+    h, w = d.shape
+    for r in range(h):
+        for c in range(w):
+            x = d[r, c]
+            if is_valid[r, c]:
+                if n_v[r, c] > 1e-6:
+                    m = means[r, c, 0] * inv_n[r, c]
+                elif n_valid[r, c] > 0:
+                    m = means[r, c, 1] / n_valid[r, c]
+                else:
+                    m = np.float32(0.0)
+                x = m if np.isfinite(m) else np.float32(0.0)
+            s = step[r, c]
+            if not np.isfinite(s):
+                s = np.float32(0.0)
+            d[r, c] = x + min(max(s, np.float32(-0.5)), np.float32(0.5))
 
 
 def _continuous(d, block, max_step_px=2.0):
@@ -452,19 +568,33 @@ def _footprint_distance(mask) -> np.ndarray:
     return cv2.distanceTransform(m, cv2.DIST_L2, 3)[1:-1, 1:-1]
 
 
-def _edge_distance_weighting(d, conf, valid, mask_left, mask_right) -> None:
+def _edge_distance_weighting(d, conf, valid, mask_left, mask_right, *, window_px: int = 9, support=None) -> None:
     """In place: matches on the outermost pixel ring of either footprint (distance <= 1.5 px:
-    the 3 x 3 pre-filter already reaches outside) are dropped; within 3.5 px the confidence
-    is scaled by ``clip((dist - 0.5) / 3, 0.5, 1)``.
+    the 3 x 3 pre-filter already reaches outside) are dropped; every other match's confidence
+    is scaled by ``sqrt(n / b^2)``, n the usable pixels (:func:`refinement_support`) of its
+    ``b`` x ``b`` refinement window (``window_px``): a window clipped by a footprint edge (or
+    a hole) measures the match on fewer pixels, so with a sigma larger by ``sqrt(b^2 / n)``.
 
-    Measured on the rendered 512 px scene of ``benchmarks/dense.py`` (errors against the
-    ray-cast truth, by the distance of a match to the nearer footprint edge): <= 1.5 px:
-    3.8 % of the matches off by > 1 px, RMS 0.43 px; 1.5-2.5 px: 0.7 %, 0.34 px; 2.5-3.5 px:
-    0.2 %, 0.27 px; beyond 8 px: 0.2 %, 0.21 px.
+    Measured on the scenes of ``benchmarks/calibration.py`` (the RMS of each match's error
+    against the ray-cast truth over its sigma ``dense_sigma_px / confidence``, by its distance
+    to the nearer edge of the two frames; the median over the scenes of its ratio to that of
+    the matches more than 20 px inside): with the earlier ramp ``clip((dist - 0.5) / 3, 0.5,
+    1)`` within 3.5 px (nineteen scenes), 0.84 at 0-3 px, 0.99 at 3-4, 1.19 at 4-5, 1.18 at
+    5-6, 1.10 at 6-8, 1.01 at 8-12 px: the windows are clipped to about 7 px from the edge, and
+    the ramp over-weighted their errors where it acted and under-weighted them beyond it; with
+    this factor (twenty-two scenes) 1.04, 1.01, 1.00, 0.96, 1.01 and 1.01 (docs/calibration.md,
+    "The frames' edges"). ``support``: the refinement's own (:func:`refinement_support` of the
+    disparities it refined), reused for the matches still valid.
     """
     if not valid.any():
         return
     _edge_weight_kernel(d, conf, valid, _footprint_distance(mask_left), _footprint_distance(mask_right))
+    if support is None:
+        sup = refinement_support(np.where(valid, d, np.nan).astype(np.float32), mask_left, mask_right)
+    else:
+        sup = np.where(valid, support, np.float32(0.0)).astype(np.float32)
+    frac = np.clip(_box_mean(sup, int(window_px)), 1.0 / (window_px * window_px), 1.0)
+    conf *= np.where(valid, np.sqrt(frac), 1.0).astype(np.float32)
 
 
 @numba.njit(cache=True)
@@ -475,11 +605,8 @@ def _edge_weight_kernel(d, conf, valid, d1, d2):  # pragma: no cover - compiled
             if not valid[r, c]:
                 continue
             xr = min(max(np.int64(np.rint(c - d[r, c])), 0), w - 1)
-            dist = min(d1[r, c], d2[r, xr])
-            if dist <= 1.5:
+            if min(d1[r, c], d2[r, xr]) <= 1.5:
                 valid[r, c] = False
-            elif dist < 3.5:
-                conf[r, c] *= np.float32(max((dist - 0.5) / 3.0, 0.5))
 
 
 def match_rectified_pair(
@@ -635,19 +762,19 @@ def match_rectified_pair(
         valid &= ~at_edge
         cont = _continuous(d, refine_block)
         conf = np.where(valid & ~cont, 0.5 * conf, conf).astype(np.float32)
+    support = None  # the refinement's usable pixels (refinement_support), reused by the confidence
     if subpixel in ("lk", "parabola") and valid.any():
         scales = [np.float32(255.0 / (lim[1] - lim[0])) for lim in lims]
         fl = ((fa - np.float32(lims[0][0])) * scales[0]).astype(np.float32)
         fr = ((fb - np.float32(lims[1][0])) * scales[1]).astype(np.float32)
         d = np.where(valid, d, np.nan).astype(np.float32)
-        refined = _refine(fl, fr, d, refine_block, subpixel)
-        # only where the refinement window is inside frame 1's footprint (the filled grey
-        # values outside it would steer the step) and its disparities are continuous
-        k = np.ones((refine_block, refine_block), np.uint8)
-        inner = cv2.erode(ml.astype(np.uint8), k, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
-        _take_refined(d, refined, inner & (_continuous(d, refine_block) if cont is None else cont), valid)
+        # on the usable pixels of each window only (refinement_support: inside both footprints,
+        # not a hole), and only where the window's disparities are continuous
+        support = refinement_support(d, ml, mr)
+        refined = _refine(fl, fr, d, refine_block, subpixel, support=support)
+        _take_refined(d, refined, _continuous(d, refine_block) if cont is None else cont, valid)
     valid &= np.isfinite(d)
-    _edge_distance_weighting(d, conf, valid, ml, mr)
+    _edge_distance_weighting(d, conf, valid, ml, mr, window_px=refine_block, support=support)
     conf = conf / curvature_factor(d, valid, window_px=refine_block)
     d = np.where(valid, d, np.nan).astype(np.float32)
     conf = np.where(valid, conf, 0.0).astype(np.float32)

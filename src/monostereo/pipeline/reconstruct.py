@@ -762,15 +762,22 @@ def _write_lonlat_dem(inputs: ReconstructInputs, chunks, count: int, spacing: fl
 
 
 def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineStage, inter: IntersectStage, pf: ProductFrame,
-                    out: Path, writers, chunk: int = 1 << 20) -> tuple[ProductsStage, dict]:
+                    out: Path, writers, chunk: int = 1 << 20, *, scratch: Path | None = None) -> tuple[ProductsStage, dict]:
     """The DEM arrays, and every product file submitted to the executor ``writers``.
 
-    The points are read from the intersect record ``chunk`` at a time, in three passes: their
-    box and ground pixel (the grid, the LAS offsets), the DEM's per-cell sums
-    (:class:`~monostereo.products.dem.DemAccumulator`), the random sigma's per-cell sums
-    (:class:`~monostereo.products.dem.CellSigmaAccumulator`); each cloud writer makes its own
-    pass (:func:`~monostereo.io.cloud.write_cloud_chunks`). Every per-cell sum is added in the
-    order of the points, so the products do not depend on ``chunk``.
+    The intersect record is read once, ``chunk`` points at a time (pass 1): its good points'
+    object and product-frame coordinates, axis sigmas (``products.dem.axis_sigmas``), miss,
+    angle and shared-variance inputs go to per-point arrays made on disk in ``scratch``'s
+    stage folder (:class:`~monostereo.pipeline.stages.RecordArrays`, ``OUT/stages/.07_products.arrays``,
+    removed with the stage's record; ``scratch`` None: in memory), and the box and ground
+    pixel (the grid, the LAS offsets) come from them. The later passes read those arrays in
+    the same chunks: the DEM's per-cell sums (:class:`~monostereo.products.dem.DemAccumulator`),
+    the random sigma's (:class:`~monostereo.products.dem.CellSigmaAccumulator`, its per-point
+    values kept for the lon/lat DEM's four passes), each cloud writer's own pass
+    (:func:`~monostereo.io.cloud.write_cloud_chunks`). Nothing per point is computed twice,
+    and every function sees the arrays it saw when each pass recomputed them (the same chunks,
+    values and order), so the products are the same bit for bit; every per-cell sum is added
+    in the order of the points, so they do not depend on ``chunk``.
 
     Returns the record (its ``paths`` are filled by :func:`_finish_products`) and the futures
     of the writers: the caller joins them (before it saves the record) so that the files are
@@ -783,33 +790,46 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
                                          dem_slope, nice_spacing, point_random_sigma, without_outlier_cells)
 
     poses = poses_from_arrays(refine.positions, refine.rotations)
-    parts = _chunks(len(inter.flags), chunk)
+    n = len(inter.flags)
+    parts = _chunks(n, chunk)
     R = pf.R_object_from_local
     outs, o = inputs.outputs, inputs.options
+    eo = getattr(inter, "shared_variance_up", None) is not None  # mode "eo": every pose unknown's part
 
-    def good(s):  # the good points of chunk s (flag 0, finite): their mask (None: all of them), their object points
-        # (the record is read chunk by chunk, memory-mapped: pipeline.stages.rows)
-        xyz = rows(inter.xyz, s)
-        m = (rows(inter.flags, s) == 0) & np.all(np.isfinite(xyz), axis=1)
-        return (None, xyz) if m.all() else (m, xyz[m])
+    # the good points' per-point values, in the order of the points (rows 0 .. n_ok of arrays sized for all n)
+    arrays = RecordArrays(scratch, 7, "products")
+    c_pts, c_x = arrays.empty("object_xyz", (n, 3)), arrays.empty("local_xyz", (n, 3))
+    c_sz, c_sig = arrays.empty("sigma_z", n), arrays.empty("axis_sigmas", (n, 3), np.float32)
+    c_miss, c_angle = arrays.empty("miss", n, np.float32), arrays.empty("angle", n, np.float32)
+    c_var = arrays.empty("shared_variance_up", n, np.float32) if eo else arrays.empty("alpha_sensitivity", (n, 3),
+                                                                                        np.float32)
+    c_sr = arrays.empty("random_sigma", n)
+    spans = []  # per chunk of the record: its good points' rows in those arrays
 
-    def take(a, s, m):  # the good points (mask m of good()) of the chunk s of a per-point array
+    def take(a, s, m):  # the good points (mask m) of the chunk s of a per-point array
         v = rows(a, s)
         return v if m is None else v[m]
 
-    def local(s):  # the chunk's points in the product frame, their sigmas along its axes (products.dem), the mask
-        # and the object points
-        m, xyz = good(s)
-        sig, sz = axis_sigmas(take(inter.covariance, s, m), R)
-        return pf.local_from_object(xyz), sig, sz, m, xyz
-
     lo, hi, n_ok = np.full(3, np.inf), np.full(3, -np.inf), 0
-    for s in parts:  # pass 1: the box (the grid, the LAS offsets)
-        x = pf.local_from_object(good(s)[1])
-        n_ok += len(x)
+    for s in parts:  # pass 1: the good points (flag 0, finite), the box (the grid, the LAS offsets)
+        pts = rows(inter.xyz, s)
+        m = (rows(inter.flags, s) == 0) & np.all(np.isfinite(pts), axis=1)
+        m = None if m.all() else m
+        if m is not None:
+            pts = pts[m]
+        x = pf.local_from_object(pts)
+        sig, sz = axis_sigmas(take(inter.covariance, s, m), R)
+        a, b = n_ok, n_ok + len(x)
+        spans.append(slice(a, b))
+        c_pts[a:b], c_x[a:b], c_sz[a:b], c_sig[a:b] = pts, x, sz, sig
+        c_miss[a:b], c_angle[a:b] = take(inter.miss, s, m), take(inter.angle, s, m)
+        c_var[a:b] = take(inter.shared_variance_up if eo else inter.alpha_sensitivity, s, m)
+        n_ok = b
         if len(x):
             lo = np.minimum(lo, [x[:, k].min() for k in range(3)])
             hi = np.maximum(hi, [x[:, k].max() for k in range(3)])
+        arrays.release()
+        del pts, x, sig, sz
     if n_ok < 3:
         raise DataError(f"only {n_ok} points passed the intersection checks (flags {inter.flag_counts}): "
                         "no products can be made; check the poses and the matches")
@@ -818,9 +838,8 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
     # scene) start first, each with its own pass over the chunks, while this thread grids the DEM
     if outs.cloud:
         def cloud_chunks():
-            for s in parts:
-                x, sig, _, m, _ = local(s)
-                yield x, {"sigma": sig, "miss": take(inter.miss, s, m), "angle": take(inter.angle, s, m)}
+            for g in spans:
+                yield rows(c_x, g), {"sigma": rows(c_sig, g), "miss": rows(c_miss, g), "angle": rows(c_angle, g)}
 
         for key in outs.cloud_formats:  # las, laz (io.cloud.LasStream compresses by the name), ply
             futures[key] = writers.submit(write_cloud_chunks, out / f"cloud.{key}", cloud_chunks(), lo=lo, hi=hi,
@@ -828,44 +847,34 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
     if o.dem_spacing_m is not None:
         spacing = float(o.dem_spacing_m)
     else:  # two ground pixels (x the dense step), rounded up to 1, 2, 2.5, 5 x 10^k m (the points of ground_pixel's
-        # own subsample of the good points)
-        step, seen, sub = max(1, n_ok // 100_000), 0, []
-        for s in parts:  # every step-th good point (in their order), chunk by chunk
-            pts = good(s)[1]
-            sub.append(pts[(seen + np.arange(len(pts))) % step == 0])
-            seen += len(pts)
-        spacing = nice_spacing(2.0 * o.dense_step_px * ground_pixel(camera, poses[0], np.concatenate(sub)))
-        del sub
+        # own subsample of the good points: every step-th, in their order)
+        step = max(1, n_ok // 100_000)
+        spacing = nice_spacing(2.0 * o.dense_step_px * ground_pixel(camera, poses[0],
+                                                                    rows(c_pts, slice(0, n_ok, step))))
     grid = GridSpec.from_bounds(lo[0], lo[1], hi[0], hi[1], spacing)
     acc = DemAccumulator(grid, weighted=True)
-    for s in parts:  # pass 2: the DEM's sums
-        x, _, sz, _, _ = local(s)
-        acc.add(x, np.maximum(sz, 1e-6))
+    for g in spans:  # pass 2: the DEM's sums
+        acc.add(rows(c_x, g), np.maximum(rows(c_sz, g), 1e-6))
     dem = acc.dem(fill_holes=0 if o.clean_dem else o.fill_holes_cells)
     del acc
     if o.clean_dem:
         dem = without_outlier_cells(dem, fill_holes=o.fill_holes_cells)
     # the shared part (issue 12): common to all points (a bias with a known sigma); the rest is random
-    eo = getattr(inter, "shared_variance_up", None) is not None  # mode "eo": every pose unknown's part
     shared = SharedSums(inter.alpha_sigma, R[:, 2])
     slope, cells = dem_slope(dem), CellSigmaAccumulator(dem.grid, dem.z.shape)
-
-    def random_chunks(sums):  # per chunk: the object points, the product-frame ones, their random sigma (the
-        # slopes of the DEM's heights, which the sigma's pass leaves as they are)
-        for s in parts:
-            x, _, sz, m, pts = local(s)
-            var = (sums.add(take(inter.shared_variance_up, s, m)) if eo else
-                   sums.add_tilt(take(inter.alpha_sensitivity, s, m)))
-            yield pts, x, point_random_sigma(dem, x, sz, var, base_to_depth(pts, *poses), sigma_px=o.dense_sigma_px,
-                                             window_px=o.dense_block_px, slope=slope), sz
-
-    for _, x, sr, sz in random_chunks(shared):  # pass 3: the per-cell sums of the random sigma (the DEM's weights)
-        cells.add(x, sr, 1.0 / np.maximum(sz, 1e-6) ** 2)
+    for g in spans:  # pass 3: the points' random sigma (the slopes of the DEM's heights), its per-cell sums
+        x, sz, pts, v = rows(c_x, g), rows(c_sz, g), rows(c_pts, g), rows(c_var, g)
+        var = shared.add(v) if eo else shared.add_tilt(v)
+        sr = point_random_sigma(dem, x, sz, var, base_to_depth(pts, *poses), sigma_px=o.dense_sigma_px,
+                                window_px=o.dense_block_px, slope=slope)
+        c_sr[g] = sr
+        cells.add(x, sr, 1.0 / np.maximum(sz, 1e-6) ** 2)  # (weighted as the DEM)
+        release(c_sr)
     dem = cells.dem(dem, step_px=o.dense_step_px, window_px=o.dense_block_px)
     jobs: dict[str, Callable[[], object]] = {}
     if outs.dem_lonlat and inputs.trajectory.frame == "body_fixed":  # the longest of these first
         def lonlat_chunks():
-            return ((pts, sr) for pts, _, sr, _ in random_chunks(SharedSums(inter.alpha_sigma, R[:, 2])))
+            return ((rows(c_pts, g), rows(c_sr, g)) for g in spans)
 
         jobs["dem_lonlat"] = lambda: _write_lonlat_dem(inputs, lonlat_chunks, n_ok, spacing, out)
     if outs.dem:
@@ -1258,7 +1267,8 @@ def _run_stages(job, inputs: ReconstructInputs, out: Path, folder, start: int, p
         product_files: dict = {}  # writer -> future, of the products stage run here
 
         def _products():
-            rec, files = _stage_products(inputs, camera, images, ref, inter, pf, prod_dir, runner.writers, chunk)
+            rec, files = _stage_products(inputs, camera, images, ref, inter, pf, prod_dir, runner.writers, chunk,
+                                         scratch=out)
             product_files.update(files)
             if inputs.outputs.observations:
                 rec.paths["tiepoints_csv"] = _write_tie_observations(inputs, camera, tie, prod_dir)

@@ -641,13 +641,16 @@ class GeoTiffStream:
         As :func:`write_geotiff` (one band).
     cog : bool
         Finish as a COG with overviews (default); False keeps the tiled GeoTIFF as written.
+    prefill : bool
+        Write nodata into every tile first (default), so that cells no window reaches are
+        nodata; False when the windows will cover the whole raster (:func:`write_cog`).
 
     Convention: as :func:`write_geotiff`; windows in (row, col) of the raster, row 0 north.
     """
 
     def __init__(self, path, *, shape, transform, crs, nodata: float | None = DEFAULT_NODATA, dtype: str = "float32",
                  tags: dict | None = None, band_descriptions: list[str] | None = None, units: str | None = None,
-                 blocksize: int = 256, cog: bool = True):
+                 blocksize: int = 256, cog: bool = True, prefill: bool = True):
         if len(shape) != 2 or min(int(shape[0]), int(shape[1])) < 1:
             raise InputError(f"shape = {shape!r}: give (rows, cols) of at least one cell")
         if blocksize % 16 or blocksize < 16:
@@ -657,9 +660,14 @@ class GeoTiffStream:
         self.dtype = np.dtype(dtype)
         self.nodata = nodata
         self.cog = bool(cog)
+        self.prefill = bool(prefill)
         self.blocksize = blocksize
         self.profile, self._tags = _geotiff_profile((1,) + self.shape, self.dtype, transform, crs, nodata, tags,
                                                     band_descriptions, blocksize)
+        if self.cog:  # the part file is only the COG's source: uncompressed (the COG driver compresses once, its
+            # bytes the same; DEFLATE here, then decoded for the overviews and the copy, cost ~40 % of the write)
+            for key in ("compress", "zlevel", "predictor"):
+                self.profile.pop(key)
         self._describe = (band_descriptions, units)
         self._tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.part.tif")
         self._ds = None
@@ -674,7 +682,7 @@ class GeoTiffStream:
             # as write_geotiff: GTiff stores any explicit geotransform, even a (flipped) identity one
             warnings.simplefilter("ignore", NotGeoreferencedWarning)
             self._ds = rasterio.open(self._tmp, "w", **self.profile)
-        if self.nodata is not None:  # cells no window reaches stay nodata
+        if self.nodata is not None and self.prefill:  # cells no window reaches stay nodata
             fill = np.full((self.blocksize, self.blocksize), self.nodata, dtype=self.dtype)
             from rasterio.windows import Window
 
@@ -753,7 +761,7 @@ def write_cog(path: str | os.PathLike, array: np.ndarray, transform, crs, nodata
     step = max(blocksize, (int(rows) // blocksize) * blocksize)
     with GeoTiffStream(path, shape=a.shape, transform=_as_transform(transform), crs=crs, nodata=nodata,
                        dtype=out_dtype.name, tags=tags, band_descriptions=band_descriptions, units=units,
-                       blocksize=blocksize) as out:
+                       blocksize=blocksize, prefill=False) as out:  # (the rows cover every cell)
         for r in range(0, a.shape[0], step):
             out.write(r, 0, a[r:r + step])
     return Path(path)

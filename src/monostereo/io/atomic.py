@@ -303,6 +303,7 @@ class OutputFolder:
         self.foreign: list[str] = []
         self._lock_fd: int | None = None
         self.committed = False
+        self._digests: dict[str, tuple[str, int, int]] = {}  # :meth:`digest`: relative path -> (sha256, bytes, mtime)
 
     # -- entry -------------------------------------------------------------------------------
     def __enter__(self) -> "OutputFolder":
@@ -449,8 +450,10 @@ class OutputFolder:
         for p in sorted(run.rglob("*")):
             if p.is_file() and p.name != PRODUCTS_NAME:
                 st = p.stat()
-                files[p.relative_to(run).as_posix()] = {"sha256": sha256_of(p), "bytes": st.st_size,
-                                                        "mtime_ns": st.st_mtime_ns}
+                rel = p.relative_to(run).as_posix()
+                known = self._digests.get(rel)  # hashed when it was written (:meth:`digest`), unchanged since
+                sha = known[0] if known is not None and known[1:] == (st.st_size, st.st_mtime_ns) else sha256_of(p)
+                files[rel] = {"sha256": sha, "bytes": st.st_size, "mtime_ns": st.st_mtime_ns}
         record = {"command": self.command, "run_id": self.run_id,
                   "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), **extra, "files": files}
         atomic_write_text(run / PRODUCTS_NAME, json.dumps(record, indent=1, sort_keys=False))
@@ -467,6 +470,17 @@ class OutputFolder:
         _switch(self.out, journal)
         self.committed = True
         return record
+
+    def digest(self, path) -> None:
+        """Hash a finished file of the run folder now (e.g. in the thread that wrote it, while the
+        run goes on): :meth:`commit` takes this SHA-256 if the file's size and mtime are still
+        those it had, instead of reading the file again at the end."""
+        p = Path(path)
+        before = p.stat()
+        sha = sha256_of(p)
+        after = p.stat()
+        if (before.st_size, before.st_mtime_ns) == (after.st_size, after.st_mtime_ns):
+            self._digests[p.relative_to(self.run_dir).as_posix()] = (sha, after.st_size, after.st_mtime_ns)
 
     def final_path(self, p) -> Path:
         """The path a file of the run folder will have after the switch."""

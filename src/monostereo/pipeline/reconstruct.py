@@ -40,7 +40,10 @@ or the conventional X, Y, Z of S1). R_object_from_camera = Rx(omega) Ry(phi) Rz(
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import math
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,9 +61,9 @@ from monostereo.io.reconstruct_inputs import (ReconstructInputs, check_station_o
                                               reconstruct_inputs)
 from monostereo.io.reconstruct_job import ReconstructJob, load_reconstruct_job
 from monostereo.match.rectify import depth_range_from_heights
-from monostereo.pipeline.stages import (ItemRecords, Progress, RecordArrays, StageRunner, chained_digests, check_start,
-                                        chunked_median, file_digest, gather, inputs_digest, release, released_chunks, report,
-                                        rows)
+from monostereo.pipeline.stages import (ItemRecords, Progress, RecordArrays, StageRunner, array_dir, chained_digests,
+                                        check_start, chunked_median, file_digest, gather, inputs_digest, release,
+                                        released_chunks, report, rows)
 from monostereo.planet.product_frame import ProductFrame
 from monostereo.products.dem import axis_sigmas
 
@@ -457,7 +460,6 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
     (with the digest of its inputs), so a run killed in this stage reruns only the tiles that
     had not finished.
     """
-    import functools
     import warnings
 
     from monostereo.match import rectify_pair
@@ -762,7 +764,8 @@ def _write_lonlat_dem(inputs: ReconstructInputs, chunks, count: int, spacing: fl
 
 
 def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineStage, inter: IntersectStage, pf: ProductFrame,
-                    out: Path, writers, chunk: int = 1 << 20, *, scratch: Path | None = None) -> tuple[ProductsStage, dict]:
+                    out: Path, writers, chunk: int = 1 << 20, *, scratch: Path | None = None,
+                    on_grid: Callable | None = None) -> tuple[ProductsStage, dict]:
     """The DEM arrays, and every product file submitted to the executor ``writers``.
 
     The intersect record is read once, ``chunk`` points at a time (pass 1): its good points'
@@ -778,6 +781,9 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
     and every function sees the arrays it saw when each pass recomputed them (the same chunks,
     values and order), so the products are the same bit for bit; every per-cell sum is added
     in the order of the points, so they do not depend on ``chunk``.
+
+    ``on_grid(grid)`` is called once the DEM's grid is known (the report's truth DEM is read
+    meanwhile: :class:`_ReportPrefetch`).
 
     Returns the record (its ``paths`` are filled by :func:`_finish_products`) and the futures
     of the writers: the caller joins them (before it saves the record) so that the files are
@@ -852,6 +858,8 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
         spacing = nice_spacing(2.0 * o.dense_step_px * ground_pixel(camera, poses[0],
                                                                     rows(c_pts, slice(0, n_ok, step))))
     grid = GridSpec.from_bounds(lo[0], lo[1], hi[0], hi[1], spacing)
+    if on_grid is not None:
+        on_grid(grid)
     acc = DemAccumulator(grid, weighted=True)
     for g in spans:  # pass 2: the DEM's sums
         acc.add(rows(c_x, g), np.maximum(rows(c_sz, g), 1e-6))
@@ -901,6 +909,20 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
     return rec, futures
 
 
+def _digest_written(folder, future) -> None:
+    """The SHA-256 of the files a product writer wrote (``future``'s path, or dict of paths), for the
+    output folder's commit (:meth:`~monostereo.io.atomic.OutputFolder.digest`); a failed writer is
+    left to :func:`_finish_products` (and the commit hashes what it does not know)."""
+    if future.cancelled() or future.exception() is not None:
+        return
+    w = future.result()
+    for p in (w.values() if isinstance(w, dict) else [w]):
+        try:
+            folder.digest(p)
+        except (OSError, ValueError):  # pragma: no cover - not in the run folder, or gone: the commit decides
+            pass
+
+
 def _finish_products(rec: ProductsStage, futures: dict) -> None:
     """Wait for the writers of :func:`_stage_products` (re-raising the first error, in the
     summary's order) and put their paths first in ``rec.paths``."""
@@ -934,9 +956,11 @@ def _dem_of(rec: ProductsStage):
                weighted=True, n_points=rec.n_points)
 
 
-def _evaluate(inputs: ReconstructInputs, tilt, refine, inter, prod, pf) -> tuple[dict, np.ndarray | None]:
+def _evaluate(inputs: ReconstructInputs, tilt, refine, inter, prod, pf,
+              prefetch: "_ReportPrefetch | None" = None) -> tuple[dict, np.ndarray | None]:
     """Truth comparisons (only with [truth]; :func:`monostereo.evaluate.pair.evaluate_pair`) and
-    the predicted precision; the truth DEM (the part under the DEM, + 2 cells) read here."""
+    the predicted precision; the truth DEM (the part under the DEM, + 2 cells) read here, or
+    taken from ``prefetch`` when it read the same part."""
     from monostereo.evaluate.pair import evaluate_pair
 
     truth, dem = inputs.truth, _dem_of(prod)
@@ -944,7 +968,11 @@ def _evaluate(inputs: ReconstructInputs, tilt, refine, inter, prod, pf) -> tuple
     if truth is not None and truth.dem_path is not None:
         from monostereo.io.products import read_dem
 
-        t = read_dem(truth.dem_path, bounds=dem.grid.bounds, georeferenced=True)
+        early = None if prefetch is None else prefetch.truth
+        if early is not None and early[0] == dem.grid.bounds:
+            t = early[1].result()
+        else:
+            t = read_dem(truth.dem_path, bounds=dem.grid.bounds, georeferenced=True)
     predicted = {key: getattr(prod, key) for key in ("predicted_sigma_z_m", "predicted_systematic_sigma_z_m",
                                                      "predicted_bias_sigma_m", "predicted_sigma_z_rms_m")}
     pi = np.asarray(inter.paper_index)  # the paper model's subset only (the record is not read whole)
@@ -1023,13 +1051,62 @@ def _budget_sample(inter: IntersectStage, pf: ProductFrame, scratch: Path, chunk
     return np.concatenate([ref, *picked])
 
 
+@contextlib.contextmanager
+def _removed_after(path: Path):
+    """A context that removes the folder ``path`` when it closes (also on an error)."""
+    try:
+        yield path
+    finally:
+        shutil.rmtree(path, ignore_errors=True)
+
+
+class _ReportPrefetch:
+    """Work of the report stage started early, on two side threads, while the products stage
+    runs: the error budget (:func:`_budget`: it reads only the intersect record) as soon as that
+    record exists, the truth DEM's part under the DEM (:func:`~monostereo.io.products.read_dem`)
+    once the DEM's grid is known. The report takes their results (the same values it would
+    compute: nothing depends on when). Used as a context: closing cancels what has not started
+    and waits for the rest."""
+
+    def __init__(self):
+        self._ex = None
+        self.budget = None  # Future of _budget
+        self.truth = None  # (bounds, Future of read_dem)
+
+    def __enter__(self) -> "_ReportPrefetch":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._ex is not None:
+            self._ex.shutdown(wait=True, cancel_futures=True)
+
+    def _submit(self, fn, *args, **kw):
+        if self._ex is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._ex = ThreadPoolExecutor(max_workers=2, thread_name_prefix="reconstruct-report")
+        return self._ex.submit(fn, *args, **kw)
+
+    def start_budget(self, inputs: ReconstructInputs, tilt, inter, pf, scratch: Path) -> None:
+        self.budget = self._submit(_budget, inputs, tilt, inter, pf, scratch)
+
+    def start_truth(self, inputs: ReconstructInputs, grid) -> None:
+        truth = inputs.truth
+        if truth is not None and truth.dem_path is not None:
+            from monostereo.io.products import read_dem
+
+            bounds = grid.bounds
+            self.truth = (bounds, self._submit(read_dem, truth.dem_path, bounds=bounds, georeferenced=True))
+
+
 def _stage_report(inputs: ReconstructInputs, images, tilt, tie, refine, dense, inter, prod, pf, out: Path,
-                  timings: dict) -> ReportStage:
+                  timings: dict, prefetch: "_ReportPrefetch | None" = None) -> ReportStage:
     from monostereo.report.reconstruction import ReportInputs, pair_notes, pair_summary, write_report
 
-    ev, truth_on_grid = _evaluate(inputs, tilt, refine, inter, prod, pf)
+    ev, truth_on_grid = _evaluate(inputs, tilt, refine, inter, prod, pf, prefetch)
     try:
-        budget = _budget(inputs, tilt, inter, pf, out)
+        early = None if prefetch is None else prefetch.budget
+        budget = early.result() if early is not None else _budget(inputs, tilt, inter, pf, out)
         bsum, table = budget.summary(), budget.report_table()
         first = (f"Error budget of the trajectory-only tilt ({tilt.method}), image sigma "
                  f"{inputs.options.dense_sigma_px:g} px: dominant source {budget.dominant_source}.")
@@ -1243,7 +1320,8 @@ def _run_stages(job, inputs: ReconstructInputs, out: Path, folder, start: int, p
     digests = stage_digests(job)
     prod_dir = folder.run_dir
     with StageRunner(out, command="reconstruct", stages=STAGES, classes=_RECORDS, digests=digests, start=start,
-                     progress=progress, writers=2) as runner:
+                     progress=progress, writers=2) as runner, _ReportPrefetch() as prefetch, \
+            _removed_after(array_dir(out, 7, "products")):  # the products stage's per-point scratch, even on failure
         if runner.start > 7:  # the products stage is reused: its files come over unchanged
             prev = folder.previous or {"files": {}}
             folder.carry(f for f in prev["files"] if f.split("/", 1)[0] not in _REPORT_FILES)
@@ -1265,18 +1343,22 @@ def _run_stages(job, inputs: ReconstructInputs, out: Path, folder, start: int, p
         inter = runner.run("intersect", lambda: _stage_intersect(inputs, camera, ref, dense, tie, tilt.frame, chunk,
                                                                  out=out))
         product_files: dict = {}  # writer -> future, of the products stage run here
+        if "products" in runner.rerun:  # the report's budget meanwhile (it reads only the intersect record)
+            prefetch.start_budget(inputs, tilt, inter, pf, prod_dir)
 
         def _products():
             rec, files = _stage_products(inputs, camera, images, ref, inter, pf, prod_dir, runner.writers, chunk,
-                                         scratch=out)
+                                         scratch=out, on_grid=lambda grid: prefetch.start_truth(inputs, grid))
             product_files.update(files)
+            for f in files.values():  # each file hashed by its writer once written (not at the commit, after the report)
+                f.add_done_callback(functools.partial(_digest_written, folder))
             if inputs.outputs.observations:
                 rec.paths["tiepoints_csv"] = _write_tie_observations(inputs, camera, tie, prod_dir)
             return rec
 
         prod = runner.run("products", _products, save=False)  # saved when its files are complete (below)
         rep = runner.run("report", lambda: _stage_report(inputs, images, tilt, tie, ref, dense, inter, prod, pf,
-                                                         prod_dir, runner.timings), save=False)
+                                                         prod_dir, runner.timings, prefetch), save=False)
         if "products" in runner.rerun:  # join the product writers; the time waited counts for the products
             t0 = time.perf_counter()
             _finish_products(prod, product_files)

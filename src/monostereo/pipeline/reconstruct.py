@@ -909,18 +909,25 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
     return rec, futures
 
 
-def _digest_written(folder, future) -> None:
-    """The SHA-256 of the files a product writer wrote (``future``'s path, or dict of paths), for the
-    output folder's commit (:meth:`~monostereo.io.atomic.OutputFolder.digest`); a failed writer is
-    left to :func:`_finish_products` (and the commit hashes what it does not know)."""
-    if future.cancelled() or future.exception() is not None:
-        return
-    w = future.result()
-    for p in (w.values() if isinstance(w, dict) else [w]):
-        try:
-            folder.digest(p)
-        except (OSError, ValueError):  # pragma: no cover - not in the run folder, or gone: the commit decides
-            pass
+class _HashingWriters:
+    """The product writers' executor, each job followed (in its thread) by the SHA-256 of the files
+    it returns (a path, or a dict of paths) for the output folder's commit
+    (:meth:`~monostereo.io.atomic.OutputFolder.digest`): hashed while the report renders, not after it."""
+
+    def __init__(self, writers, folder):
+        self.writers, self.folder = writers, folder
+
+    def submit(self, fn, *args, **kwargs):
+        return self.writers.submit(self._then_digest, fn, args, kwargs)
+
+    def _then_digest(self, fn, args, kwargs):
+        written = fn(*args, **kwargs)
+        for p in (written.values() if isinstance(written, dict) else [written]):
+            try:
+                self.folder.digest(p)
+            except (OSError, ValueError):  # pragma: no cover - not in the run folder, or gone: the commit hashes it
+                pass
+        return written
 
 
 def _finish_products(rec: ProductsStage, futures: dict) -> None:
@@ -1347,11 +1354,10 @@ def _run_stages(job, inputs: ReconstructInputs, out: Path, folder, start: int, p
             prefetch.start_budget(inputs, tilt, inter, pf, prod_dir)
 
         def _products():
-            rec, files = _stage_products(inputs, camera, images, ref, inter, pf, prod_dir, runner.writers, chunk,
-                                         scratch=out, on_grid=lambda grid: prefetch.start_truth(inputs, grid))
+            rec, files = _stage_products(inputs, camera, images, ref, inter, pf, prod_dir,
+                                         _HashingWriters(runner.writers, folder), chunk, scratch=out,
+                                         on_grid=lambda grid: prefetch.start_truth(inputs, grid))
             product_files.update(files)
-            for f in files.values():  # each file hashed by its writer once written (not at the commit, after the report)
-                f.add_done_callback(functools.partial(_digest_written, folder))
             if inputs.outputs.observations:
                 rec.paths["tiepoints_csv"] = _write_tie_observations(inputs, camera, tie, prod_dir)
             return rec

@@ -1058,6 +1058,19 @@ def _budget_sample(inter: IntersectStage, pf: ProductFrame, scratch: Path, chunk
     return np.concatenate([ref, *picked])
 
 
+#: The modules of the products and report stages that the earlier stages do not import.
+_LATER_MODULES = ("matplotlib.figure", "matplotlib.backends.backend_agg", "matplotlib.image", "laspy", "plyfile",
+                  "monostereo.io.cloud", "monostereo.io.products", "monostereo.evaluate.pair",
+                  "monostereo.report.reconstruction")
+
+
+def _import_modules(names) -> None:
+    import importlib
+
+    for name in names:
+        importlib.import_module(name)
+
+
 @contextlib.contextmanager
 def _removed_after(path: Path):
     """A context that removes the folder ``path`` when it closes (also on an error)."""
@@ -1093,6 +1106,11 @@ class _ReportPrefetch:
 
             self._ex = ThreadPoolExecutor(max_workers=2, thread_name_prefix="reconstruct-report")
         return self._ex.submit(fn, *args, **kw)
+
+    def warm_up(self) -> None:
+        """Import the modules the products and report stages use (:data:`_LATER_MODULES`; matplotlib
+        alone ~0.6 s) on a side thread, meanwhile."""
+        self._submit(_import_modules, _LATER_MODULES)
 
     def start_budget(self, inputs: ReconstructInputs, tilt, inter, pf, scratch: Path) -> None:
         self.budget = self._submit(_budget, inputs, tilt, inter, pf, scratch)
@@ -1344,6 +1362,8 @@ def _run_stages(job, inputs: ReconstructInputs, out: Path, folder, start: int, p
         pf = product_frame_of(inputs, tilt.frame)
         tie = runner.run("tiepoints", lambda: _stage_tiepoints(inputs, images, tilt, pf))
         ref = runner.run("refine", lambda: _stage_refine(inputs, tilt, tie))
+        if runner.start <= 7:  # the modules of the products and report stages, imported while the dense stage matches
+            prefetch.warm_up()
         dense = runner.run("dense", lambda: _stage_dense(inputs, camera, images, ref, tie, pf, out=out,
                                                          digest=digests["dense"], run=run_opts))
         chunk = point_chunk(run_opts.memory_gb)

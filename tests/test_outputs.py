@@ -51,6 +51,26 @@ def test_products_appear_together_with_their_sha256_and_run_id(tmp_path):
         assert rec["files"][rel]["bytes"] == len(text)
 
 
+def test_a_digest_taken_when_written_is_reused_only_while_the_file_is_unchanged(tmp_path):
+    """``OutputFolder.digest`` (a writer thread hashes its file once written): the commit takes
+    that SHA-256 while the file's size and mtime are the same, and hashes a file again whose
+    size or mtime moved since (hashlib recomputation of what is on disk)."""
+    out = tmp_path / "out"
+    with OutputFolder(out, command="reconstruct") as f:
+        _write(f, **{"kept.txt": "alpha", "changed.txt": "one"})
+        kept, changed = f.run_dir / "kept.txt", f.run_dir / "changed.txt"
+        f.digest(kept)
+        f.digest(changed)
+        st = kept.stat()
+        kept.write_text("ALPHA")  # same size; the mtime put back: the commit trusts the digest taken
+        os.utime(kept, ns=(st.st_atime_ns, st.st_mtime_ns))
+        changed.write_text("three")  # another size: hashed again
+        f.commit()
+    files = read_products(out)["files"]
+    assert files["kept.txt"]["sha256"] == hashlib.sha256(b"alpha").hexdigest()
+    assert files["changed.txt"]["sha256"] == hashlib.sha256(b"three").hexdigest()
+
+
 def test_a_failed_run_leaves_the_previous_products_and_nothing_else(tmp_path):
     out = tmp_path / "out"
     with OutputFolder(out, command="simulate") as f:

@@ -259,6 +259,22 @@ def test_failed_product_writer_leaves_no_products_record(recon, tmp_path, monkey
     assert (out / "stages" / "07_products").is_dir() and (out / "cloud.ply").is_file()
 
 
+def test_products_json_holds_each_files_sha256_and_no_scratch_is_left(recon):
+    """The product files are hashed by their writer threads while the report renders
+    (``OutputFolder.digest``): products.json holds each file's SHA-256 all the same (hashlib of
+    the bytes on disk), and the products stage's per-point scratch (``stages/.07_products.arrays``)
+    is gone with the run."""
+    import hashlib
+
+    _, _, result = recon
+    out = result.out_dir
+    files = json.loads((out / "products.json").read_text())["files"]
+    assert {"cloud.las", "cloud.ply", "dem.tif", "report.html"} <= set(files)
+    for rel, v in files.items():
+        assert v["sha256"] == hashlib.sha256((out / rel).read_bytes()).hexdigest(), rel
+    assert not any(p.name.endswith(".arrays") for p in (out / "stages").iterdir())
+
+
 def _job_text(job: Path) -> str:
     return job.read_text(encoding="utf-8")
 

@@ -941,6 +941,9 @@ def _finish_products(rec: ProductsStage, futures: dict) -> None:
             paths.update({name: str(p) for name, p in w.items()})
         else:
             paths[k] = str(w)
+    for k in futures:  # the driver's (tiepoints_csv), after the stage's own
+        if k not in written:
+            rec.paths[k] = str(futures[k].result())
     extra = dict(rec.paths)  # e.g. tiepoints_csv, written by the driver
     rec.paths.clear()
     rec.paths.update({**paths, **extra})
@@ -1362,24 +1365,25 @@ def _run_stages(job, inputs: ReconstructInputs, out: Path, folder, start: int, p
         pf = product_frame_of(inputs, tilt.frame)
         tie = runner.run("tiepoints", lambda: _stage_tiepoints(inputs, images, tilt, pf))
         ref = runner.run("refine", lambda: _stage_refine(inputs, tilt, tie))
-        if runner.start <= 7:  # the modules of the products and report stages, imported while the dense stage matches
-            prefetch.warm_up()
         dense = runner.run("dense", lambda: _stage_dense(inputs, camera, images, ref, tie, pf, out=out,
                                                          digest=digests["dense"], run=run_opts))
         chunk = point_chunk(run_opts.memory_gb)
+        if runner.start <= 7:  # the modules of the products and report stages, imported while stage 6 intersects (after
+            prefetch.warm_up()  # the dense stage: their ~30 MB do not add to its peak)
         inter = runner.run("intersect", lambda: _stage_intersect(inputs, camera, ref, dense, tie, tilt.frame, chunk,
                                                                  out=out))
         product_files: dict = {}  # writer -> future, of the products stage run here
         if "products" in runner.rerun:  # the report's budget meanwhile (it reads only the intersect record)
             prefetch.start_budget(inputs, tilt, inter, pf, prod_dir)
 
+        hashing = _HashingWriters(runner.writers, folder)
+
         def _products():
-            rec, files = _stage_products(inputs, camera, images, ref, inter, pf, prod_dir,
-                                         _HashingWriters(runner.writers, folder), chunk, scratch=out,
+            rec, files = _stage_products(inputs, camera, images, ref, inter, pf, prod_dir, hashing, chunk, scratch=out,
                                          on_grid=lambda grid: prefetch.start_truth(inputs, grid))
             product_files.update(files)
             if inputs.outputs.observations:
-                rec.paths["tiepoints_csv"] = _write_tie_observations(inputs, camera, tie, prod_dir)
+                product_files["tiepoints_csv"] = hashing.submit(_write_tie_observations, inputs, camera, tie, prod_dir)
             return rec
 
         prod = runner.run("products", _products, save=False)  # saved when its files are complete (below)

@@ -15,7 +15,10 @@ reconstructed by ``monostereo.pipeline.reconstruct.reconstruct``. Measured in th
 
 Prints the stage table, the total, the ratio total / SGBM (target <= 8, issue 15), and the DEM's
 RMSE / NMAD / p99 against the truth (the accuracy the speed must not cost).
-Run: ``.venv/bin/python benchmarks/pipeline.py [--size 2048] [--keep DIR]``.
+``--keep DIR`` keeps the simulation and the products in DIR; a DIR that already holds the
+simulation (``job.toml``, from an earlier ``--keep DIR``) is reused, not simulated again (runs of
+two trees taken in turn on the same scene). Run: ``.venv/bin/python benchmarks/pipeline.py
+[--size 2048] [--keep DIR]``.
 """
 
 from __future__ import annotations
@@ -67,14 +70,17 @@ def peer_sgbm(result, job) -> tuple[float, tuple[int, int]]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=2048, help="frame width in pixels (default 2048)")
-    ap.add_argument("--keep", type=Path, default=None, help="keep the simulation and products in this folder")
+    ap.add_argument("--keep", type=Path, default=None,
+                    help="keep the simulation and products in this folder (its simulation reused if there)")
     args = ap.parse_args()
     root = args.keep or Path(tempfile.mkdtemp(prefix="monostereo-bench-"))
     try:
         t0 = time.perf_counter()
-        manifest = simulate_default(root / "sim", size=args.size)
+        job_path = root / "job.toml"
+        if not job_path.is_file():
+            manifest = simulate_default(root / "sim", size=args.size)
+            job_path = write_job_from_manifest(manifest, job_path)
         t_sim = time.perf_counter() - t0
-        job_path = write_job_from_manifest(manifest, root / "job.toml")
         job = load_reconstruct_job(job_path)
         load_before = os.getloadavg()[0]
         t0 = time.perf_counter()

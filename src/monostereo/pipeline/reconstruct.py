@@ -772,7 +772,7 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
     object and product-frame coordinates, axis sigmas (``products.dem.axis_sigmas``), miss,
     angle and shared-variance inputs go to per-point arrays made on disk in ``scratch``'s
     stage folder (:class:`~monostereo.pipeline.stages.RecordArrays`, ``OUT/stages/.07_products.arrays``,
-    removed with the stage's record; ``scratch`` None: in memory), and the box and ground
+    removed when the run ends, also on a failure; ``scratch`` None: in memory), and the box and ground
     pixel (the grid, the LAS offsets) come from them. The later passes read those arrays in
     the same chunks: the DEM's per-cell sums (:class:`~monostereo.products.dem.DemAccumulator`),
     the random sigma's (:class:`~monostereo.products.dem.CellSigmaAccumulator`, its per-point

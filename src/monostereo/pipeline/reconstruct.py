@@ -40,7 +40,10 @@ or the conventional X, Y, Z of S1). R_object_from_camera = Rx(omega) Ry(phi) Rz(
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import math
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,9 +61,9 @@ from monostereo.io.reconstruct_inputs import (ReconstructInputs, check_station_o
                                               reconstruct_inputs)
 from monostereo.io.reconstruct_job import ReconstructJob, load_reconstruct_job
 from monostereo.match.rectify import depth_range_from_heights
-from monostereo.pipeline.stages import (ItemRecords, Progress, RecordArrays, StageRunner, chained_digests, check_start,
-                                        chunked_median, file_digest, gather, inputs_digest, release, released_chunks, report,
-                                        rows)
+from monostereo.pipeline.stages import (ItemRecords, Progress, RecordArrays, StageRunner, array_dir, chained_digests,
+                                        check_start, chunked_median, file_digest, gather, inputs_digest, release,
+                                        released_chunks, report, rows)
 from monostereo.planet.product_frame import ProductFrame
 from monostereo.products.dem import axis_sigmas
 
@@ -457,7 +460,6 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
     (with the digest of its inputs), so a run killed in this stage reruns only the tiles that
     had not finished.
     """
-    import functools
     import warnings
 
     from monostereo.match import rectify_pair
@@ -762,15 +764,26 @@ def _write_lonlat_dem(inputs: ReconstructInputs, chunks, count: int, spacing: fl
 
 
 def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineStage, inter: IntersectStage, pf: ProductFrame,
-                    out: Path, writers, chunk: int = 1 << 20) -> tuple[ProductsStage, dict]:
+                    out: Path, writers, chunk: int = 1 << 20, *, scratch: Path | None = None,
+                    on_grid: Callable | None = None) -> tuple[ProductsStage, dict]:
     """The DEM arrays, and every product file submitted to the executor ``writers``.
 
-    The points are read from the intersect record ``chunk`` at a time, in three passes: their
-    box and ground pixel (the grid, the LAS offsets), the DEM's per-cell sums
-    (:class:`~monostereo.products.dem.DemAccumulator`), the random sigma's per-cell sums
-    (:class:`~monostereo.products.dem.CellSigmaAccumulator`); each cloud writer makes its own
-    pass (:func:`~monostereo.io.cloud.write_cloud_chunks`). Every per-cell sum is added in the
-    order of the points, so the products do not depend on ``chunk``.
+    The intersect record is read once, ``chunk`` points at a time (pass 1): its good points'
+    object and product-frame coordinates, axis sigmas (``products.dem.axis_sigmas``), miss,
+    angle and shared-variance inputs go to per-point arrays made on disk in ``scratch``'s
+    stage folder (:class:`~monostereo.pipeline.stages.RecordArrays`, ``OUT/stages/.07_products.arrays``,
+    removed when the run ends, also on a failure; ``scratch`` None: in memory), and the box and ground
+    pixel (the grid, the LAS offsets) come from them. The later passes read those arrays in
+    the same chunks: the DEM's per-cell sums (:class:`~monostereo.products.dem.DemAccumulator`),
+    the random sigma's (:class:`~monostereo.products.dem.CellSigmaAccumulator`, its per-point
+    values kept for the lon/lat DEM's four passes), each cloud writer's own pass
+    (:func:`~monostereo.io.cloud.write_cloud_chunks`). Nothing per point is computed twice,
+    and every function sees the arrays it saw when each pass recomputed them (the same chunks,
+    values and order), so the products are the same bit for bit; every per-cell sum is added
+    in the order of the points, so they do not depend on ``chunk``.
+
+    ``on_grid(grid)`` is called once the DEM's grid is known (the report's truth DEM is read
+    meanwhile: :class:`_ReportPrefetch`).
 
     Returns the record (its ``paths`` are filled by :func:`_finish_products`) and the futures
     of the writers: the caller joins them (before it saves the record) so that the files are
@@ -783,33 +796,46 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
                                          dem_slope, nice_spacing, point_random_sigma, without_outlier_cells)
 
     poses = poses_from_arrays(refine.positions, refine.rotations)
-    parts = _chunks(len(inter.flags), chunk)
+    n = len(inter.flags)
+    parts = _chunks(n, chunk)
     R = pf.R_object_from_local
     outs, o = inputs.outputs, inputs.options
+    eo = getattr(inter, "shared_variance_up", None) is not None  # mode "eo": every pose unknown's part
 
-    def good(s):  # the good points of chunk s (flag 0, finite): their mask (None: all of them), their object points
-        # (the record is read chunk by chunk, memory-mapped: pipeline.stages.rows)
-        xyz = rows(inter.xyz, s)
-        m = (rows(inter.flags, s) == 0) & np.all(np.isfinite(xyz), axis=1)
-        return (None, xyz) if m.all() else (m, xyz[m])
+    # the good points' per-point values, in the order of the points (rows 0 .. n_ok of arrays sized for all n)
+    arrays = RecordArrays(scratch, 7, "products")
+    c_pts, c_x = arrays.empty("object_xyz", (n, 3)), arrays.empty("local_xyz", (n, 3))
+    c_sz, c_sig = arrays.empty("sigma_z", n), arrays.empty("axis_sigmas", (n, 3), np.float32)
+    c_miss, c_angle = arrays.empty("miss", n, np.float32), arrays.empty("angle", n, np.float32)
+    c_var = arrays.empty("shared_variance_up", n, np.float32) if eo else arrays.empty("alpha_sensitivity", (n, 3),
+                                                                                        np.float32)
+    c_sr = arrays.empty("random_sigma", n)
+    spans = []  # per chunk of the record: its good points' rows in those arrays
 
-    def take(a, s, m):  # the good points (mask m of good()) of the chunk s of a per-point array
+    def take(a, s, m):  # the good points (mask m) of the chunk s of a per-point array
         v = rows(a, s)
         return v if m is None else v[m]
 
-    def local(s):  # the chunk's points in the product frame, their sigmas along its axes (products.dem), the mask
-        # and the object points
-        m, xyz = good(s)
-        sig, sz = axis_sigmas(take(inter.covariance, s, m), R)
-        return pf.local_from_object(xyz), sig, sz, m, xyz
-
     lo, hi, n_ok = np.full(3, np.inf), np.full(3, -np.inf), 0
-    for s in parts:  # pass 1: the box (the grid, the LAS offsets)
-        x = pf.local_from_object(good(s)[1])
-        n_ok += len(x)
+    for s in parts:  # pass 1: the good points (flag 0, finite), the box (the grid, the LAS offsets)
+        pts = rows(inter.xyz, s)
+        m = (rows(inter.flags, s) == 0) & np.all(np.isfinite(pts), axis=1)
+        m = None if m.all() else m
+        if m is not None:
+            pts = pts[m]
+        x = pf.local_from_object(pts)
+        sig, sz = axis_sigmas(take(inter.covariance, s, m), R)
+        a, b = n_ok, n_ok + len(x)
+        spans.append(slice(a, b))
+        c_pts[a:b], c_x[a:b], c_sz[a:b], c_sig[a:b] = pts, x, sz, sig
+        c_miss[a:b], c_angle[a:b] = take(inter.miss, s, m), take(inter.angle, s, m)
+        c_var[a:b] = take(inter.shared_variance_up if eo else inter.alpha_sensitivity, s, m)
+        n_ok = b
         if len(x):
             lo = np.minimum(lo, [x[:, k].min() for k in range(3)])
             hi = np.maximum(hi, [x[:, k].max() for k in range(3)])
+        arrays.release()
+        del pts, x, sig, sz
     if n_ok < 3:
         raise DataError(f"only {n_ok} points passed the intersection checks (flags {inter.flag_counts}): "
                         "no products can be made; check the poses and the matches")
@@ -818,9 +844,8 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
     # scene) start first, each with its own pass over the chunks, while this thread grids the DEM
     if outs.cloud:
         def cloud_chunks():
-            for s in parts:
-                x, sig, _, m, _ = local(s)
-                yield x, {"sigma": sig, "miss": take(inter.miss, s, m), "angle": take(inter.angle, s, m)}
+            for g in spans:
+                yield rows(c_x, g), {"sigma": rows(c_sig, g), "miss": rows(c_miss, g), "angle": rows(c_angle, g)}
 
         for key in outs.cloud_formats:  # las, laz (io.cloud.LasStream compresses by the name), ply
             futures[key] = writers.submit(write_cloud_chunks, out / f"cloud.{key}", cloud_chunks(), lo=lo, hi=hi,
@@ -828,44 +853,36 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
     if o.dem_spacing_m is not None:
         spacing = float(o.dem_spacing_m)
     else:  # two ground pixels (x the dense step), rounded up to 1, 2, 2.5, 5 x 10^k m (the points of ground_pixel's
-        # own subsample of the good points)
-        step, seen, sub = max(1, n_ok // 100_000), 0, []
-        for s in parts:  # every step-th good point (in their order), chunk by chunk
-            pts = good(s)[1]
-            sub.append(pts[(seen + np.arange(len(pts))) % step == 0])
-            seen += len(pts)
-        spacing = nice_spacing(2.0 * o.dense_step_px * ground_pixel(camera, poses[0], np.concatenate(sub)))
-        del sub
+        # own subsample of the good points: every step-th, in their order)
+        step = max(1, n_ok // 100_000)
+        spacing = nice_spacing(2.0 * o.dense_step_px * ground_pixel(camera, poses[0],
+                                                                    rows(c_pts, slice(0, n_ok, step))))
     grid = GridSpec.from_bounds(lo[0], lo[1], hi[0], hi[1], spacing)
+    if on_grid is not None:
+        on_grid(grid)
     acc = DemAccumulator(grid, weighted=True)
-    for s in parts:  # pass 2: the DEM's sums
-        x, _, sz, _, _ = local(s)
-        acc.add(x, np.maximum(sz, 1e-6))
+    for g in spans:  # pass 2: the DEM's sums
+        acc.add(rows(c_x, g), np.maximum(rows(c_sz, g), 1e-6))
     dem = acc.dem(fill_holes=0 if o.clean_dem else o.fill_holes_cells)
     del acc
     if o.clean_dem:
         dem = without_outlier_cells(dem, fill_holes=o.fill_holes_cells)
     # the shared part (issue 12): common to all points (a bias with a known sigma); the rest is random
-    eo = getattr(inter, "shared_variance_up", None) is not None  # mode "eo": every pose unknown's part
     shared = SharedSums(inter.alpha_sigma, R[:, 2])
     slope, cells = dem_slope(dem), CellSigmaAccumulator(dem.grid, dem.z.shape)
-
-    def random_chunks(sums):  # per chunk: the object points, the product-frame ones, their random sigma (the
-        # slopes of the DEM's heights, which the sigma's pass leaves as they are)
-        for s in parts:
-            x, _, sz, m, pts = local(s)
-            var = (sums.add(take(inter.shared_variance_up, s, m)) if eo else
-                   sums.add_tilt(take(inter.alpha_sensitivity, s, m)))
-            yield pts, x, point_random_sigma(dem, x, sz, var, base_to_depth(pts, *poses), sigma_px=o.dense_sigma_px,
-                                             window_px=o.dense_block_px, slope=slope), sz
-
-    for _, x, sr, sz in random_chunks(shared):  # pass 3: the per-cell sums of the random sigma (the DEM's weights)
-        cells.add(x, sr, 1.0 / np.maximum(sz, 1e-6) ** 2)
+    for g in spans:  # pass 3: the points' random sigma (the slopes of the DEM's heights), its per-cell sums
+        x, sz, pts, v = rows(c_x, g), rows(c_sz, g), rows(c_pts, g), rows(c_var, g)
+        var = shared.add(v) if eo else shared.add_tilt(v)
+        sr = point_random_sigma(dem, x, sz, var, base_to_depth(pts, *poses), sigma_px=o.dense_sigma_px,
+                                window_px=o.dense_block_px, slope=slope)
+        c_sr[g] = sr
+        cells.add(x, sr, 1.0 / np.maximum(sz, 1e-6) ** 2)  # (weighted as the DEM)
+        release(c_sr)
     dem = cells.dem(dem, step_px=o.dense_step_px, window_px=o.dense_block_px)
     jobs: dict[str, Callable[[], object]] = {}
     if outs.dem_lonlat and inputs.trajectory.frame == "body_fixed":  # the longest of these first
         def lonlat_chunks():
-            return ((pts, sr) for pts, _, sr, _ in random_chunks(SharedSums(inter.alpha_sigma, R[:, 2])))
+            return ((rows(c_pts, g), rows(c_sr, g)) for g in spans)
 
         jobs["dem_lonlat"] = lambda: _write_lonlat_dem(inputs, lonlat_chunks, n_ok, spacing, out)
     if outs.dem:
@@ -892,6 +909,27 @@ def _stage_products(inputs: ReconstructInputs, camera, images, refine: RefineSta
     return rec, futures
 
 
+class _HashingWriters:
+    """The product writers' executor, each job followed (in its thread) by the SHA-256 of the files
+    it returns (a path, or a dict of paths) for the output folder's commit
+    (:meth:`~monostereo.io.atomic.OutputFolder.digest`): hashed while the report renders, not after it."""
+
+    def __init__(self, writers, folder):
+        self.writers, self.folder = writers, folder
+
+    def submit(self, fn, *args, **kwargs):
+        return self.writers.submit(self._then_digest, fn, args, kwargs)
+
+    def _then_digest(self, fn, args, kwargs):
+        written = fn(*args, **kwargs)
+        for p in (written.values() if isinstance(written, dict) else [written]):
+            try:
+                self.folder.digest(p)
+            except (OSError, ValueError):  # pragma: no cover - not in the run folder, or gone: the commit hashes it
+                pass
+        return written
+
+
 def _finish_products(rec: ProductsStage, futures: dict) -> None:
     """Wait for the writers of :func:`_stage_products` (re-raising the first error, in the
     summary's order) and put their paths first in ``rec.paths``."""
@@ -903,6 +941,9 @@ def _finish_products(rec: ProductsStage, futures: dict) -> None:
             paths.update({name: str(p) for name, p in w.items()})
         else:
             paths[k] = str(w)
+    for k in futures:  # the driver's (tiepoints_csv), after the stage's own
+        if k not in written:
+            rec.paths[k] = str(futures[k].result())
     extra = dict(rec.paths)  # e.g. tiepoints_csv, written by the driver
     rec.paths.clear()
     rec.paths.update({**paths, **extra})
@@ -925,9 +966,11 @@ def _dem_of(rec: ProductsStage):
                weighted=True, n_points=rec.n_points)
 
 
-def _evaluate(inputs: ReconstructInputs, tilt, refine, inter, prod, pf) -> tuple[dict, np.ndarray | None]:
+def _evaluate(inputs: ReconstructInputs, tilt, refine, inter, prod, pf,
+              prefetch: "_ReportPrefetch | None" = None) -> tuple[dict, np.ndarray | None]:
     """Truth comparisons (only with [truth]; :func:`monostereo.evaluate.pair.evaluate_pair`) and
-    the predicted precision; the truth DEM (the part under the DEM, + 2 cells) read here."""
+    the predicted precision; the truth DEM (the part under the DEM, + 2 cells) read here, or
+    taken from ``prefetch`` when it read the same part."""
     from monostereo.evaluate.pair import evaluate_pair
 
     truth, dem = inputs.truth, _dem_of(prod)
@@ -935,7 +978,11 @@ def _evaluate(inputs: ReconstructInputs, tilt, refine, inter, prod, pf) -> tuple
     if truth is not None and truth.dem_path is not None:
         from monostereo.io.products import read_dem
 
-        t = read_dem(truth.dem_path, bounds=dem.grid.bounds, georeferenced=True)
+        early = None if prefetch is None else prefetch.truth
+        if early is not None and early[0] == dem.grid.bounds:
+            t = early[1].result()
+        else:
+            t = read_dem(truth.dem_path, bounds=dem.grid.bounds, georeferenced=True)
     predicted = {key: getattr(prod, key) for key in ("predicted_sigma_z_m", "predicted_systematic_sigma_z_m",
                                                      "predicted_bias_sigma_m", "predicted_sigma_z_rms_m")}
     pi = np.asarray(inter.paper_index)  # the paper model's subset only (the record is not read whole)
@@ -1014,13 +1061,80 @@ def _budget_sample(inter: IntersectStage, pf: ProductFrame, scratch: Path, chunk
     return np.concatenate([ref, *picked])
 
 
+#: The modules of the products and report stages that the earlier stages do not import.
+_LATER_MODULES = ("matplotlib.figure", "matplotlib.backends.backend_agg", "matplotlib.image", "laspy", "plyfile",
+                  "monostereo.io.cloud", "monostereo.io.products", "monostereo.evaluate.pair",
+                  "monostereo.report.reconstruction")
+
+
+def _import_modules(names) -> None:
+    import importlib
+
+    for name in names:
+        importlib.import_module(name)
+
+
+@contextlib.contextmanager
+def _removed_after(path: Path):
+    """A context that removes the folder ``path`` when it closes (also on an error)."""
+    try:
+        yield path
+    finally:
+        shutil.rmtree(path, ignore_errors=True)
+
+
+class _ReportPrefetch:
+    """Work of the report stage started early, on two side threads, while the products stage
+    runs: the error budget (:func:`_budget`: it reads only the intersect record) as soon as that
+    record exists, the truth DEM's part under the DEM (:func:`~monostereo.io.products.read_dem`)
+    once the DEM's grid is known. The report takes their results (the same values it would
+    compute: nothing depends on when). Used as a context: closing cancels what has not started
+    and waits for the rest."""
+
+    def __init__(self):
+        self._ex = None
+        self.budget = None  # Future of _budget
+        self.truth = None  # (bounds, Future of read_dem)
+
+    def __enter__(self) -> "_ReportPrefetch":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._ex is not None:
+            self._ex.shutdown(wait=True, cancel_futures=True)
+
+    def _submit(self, fn, *args, **kw):
+        if self._ex is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._ex = ThreadPoolExecutor(max_workers=2, thread_name_prefix="reconstruct-report")
+        return self._ex.submit(fn, *args, **kw)
+
+    def warm_up(self) -> None:
+        """Import the modules the products and report stages use (:data:`_LATER_MODULES`; matplotlib
+        alone ~0.6 s) on a side thread, meanwhile."""
+        self._submit(_import_modules, _LATER_MODULES)
+
+    def start_budget(self, inputs: ReconstructInputs, tilt, inter, pf, scratch: Path) -> None:
+        self.budget = self._submit(_budget, inputs, tilt, inter, pf, scratch)
+
+    def start_truth(self, inputs: ReconstructInputs, grid) -> None:
+        truth = inputs.truth
+        if truth is not None and truth.dem_path is not None:
+            from monostereo.io.products import read_dem
+
+            bounds = grid.bounds
+            self.truth = (bounds, self._submit(read_dem, truth.dem_path, bounds=bounds, georeferenced=True))
+
+
 def _stage_report(inputs: ReconstructInputs, images, tilt, tie, refine, dense, inter, prod, pf, out: Path,
-                  timings: dict) -> ReportStage:
+                  timings: dict, prefetch: "_ReportPrefetch | None" = None) -> ReportStage:
     from monostereo.report.reconstruction import ReportInputs, pair_notes, pair_summary, write_report
 
-    ev, truth_on_grid = _evaluate(inputs, tilt, refine, inter, prod, pf)
+    ev, truth_on_grid = _evaluate(inputs, tilt, refine, inter, prod, pf, prefetch)
     try:
-        budget = _budget(inputs, tilt, inter, pf, out)
+        early = None if prefetch is None else prefetch.budget
+        budget = early.result() if early is not None else _budget(inputs, tilt, inter, pf, out)
         bsum, table = budget.summary(), budget.report_table()
         first = (f"Error budget of the trajectory-only tilt ({tilt.method}), image sigma "
                  f"{inputs.options.dense_sigma_px:g} px: dominant source {budget.dominant_source}.")
@@ -1234,7 +1348,8 @@ def _run_stages(job, inputs: ReconstructInputs, out: Path, folder, start: int, p
     digests = stage_digests(job)
     prod_dir = folder.run_dir
     with StageRunner(out, command="reconstruct", stages=STAGES, classes=_RECORDS, digests=digests, start=start,
-                     progress=progress, writers=2) as runner:
+                     progress=progress, writers=2) as runner, _ReportPrefetch() as prefetch, \
+            _removed_after(array_dir(out, 7, "products")):  # the products stage's per-point scratch, even on failure
         if runner.start > 7:  # the products stage is reused: its files come over unchanged
             prev = folder.previous or {"files": {}}
             folder.carry(f for f in prev["files"] if f.split("/", 1)[0] not in _REPORT_FILES)
@@ -1253,20 +1368,27 @@ def _run_stages(job, inputs: ReconstructInputs, out: Path, folder, start: int, p
         dense = runner.run("dense", lambda: _stage_dense(inputs, camera, images, ref, tie, pf, out=out,
                                                          digest=digests["dense"], run=run_opts))
         chunk = point_chunk(run_opts.memory_gb)
+        if runner.start <= 7:  # the modules of the products and report stages, imported while stage 6 intersects (after
+            prefetch.warm_up()  # the dense stage: their ~30 MB do not add to its peak)
         inter = runner.run("intersect", lambda: _stage_intersect(inputs, camera, ref, dense, tie, tilt.frame, chunk,
                                                                  out=out))
         product_files: dict = {}  # writer -> future, of the products stage run here
+        if "products" in runner.rerun:  # the report's budget meanwhile (it reads only the intersect record)
+            prefetch.start_budget(inputs, tilt, inter, pf, prod_dir)
+
+        hashing = _HashingWriters(runner.writers, folder)
 
         def _products():
-            rec, files = _stage_products(inputs, camera, images, ref, inter, pf, prod_dir, runner.writers, chunk)
+            rec, files = _stage_products(inputs, camera, images, ref, inter, pf, prod_dir, hashing, chunk, scratch=out,
+                                         on_grid=lambda grid: prefetch.start_truth(inputs, grid))
             product_files.update(files)
             if inputs.outputs.observations:
-                rec.paths["tiepoints_csv"] = _write_tie_observations(inputs, camera, tie, prod_dir)
+                product_files["tiepoints_csv"] = hashing.submit(_write_tie_observations, inputs, camera, tie, prod_dir)
             return rec
 
         prod = runner.run("products", _products, save=False)  # saved when its files are complete (below)
         rep = runner.run("report", lambda: _stage_report(inputs, images, tilt, tie, ref, dense, inter, prod, pf,
-                                                         prod_dir, runner.timings), save=False)
+                                                         prod_dir, runner.timings, prefetch), save=False)
         if "products" in runner.rerun:  # join the product writers; the time waited counts for the products
             t0 = time.perf_counter()
             _finish_products(prod, product_files)

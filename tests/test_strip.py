@@ -108,8 +108,8 @@ def test_strip_pipeline_blunder_attitudes_fusion(strip_sim, strip_run, tmp_path)
     reproduces the adjusted poses (below). The bias: 0.18 NMAD measured at 256 px (+8.3 m; 0.05-0.38
     over seeds 1-5, see docs/strips.md), 0.09 NMAD at 512 px; asserted below the issue's 0.25 here.
     The largest attitude error: 1.42 sigma measured. No seam: the consecutive pairs' neighbours
-    differ by less than 0.1 NMAD (0.080 measured) and every neighbouring couple's mean difference is
-    within 3 of its standard errors (1.8 measured, the span-2 couples at their noise floor:
+    differ by less than 0.1 NMAD (0.087 measured) and every neighbouring couple's mean difference is
+    within 3 of its standard errors (1.5 measured, the span-2 couples at their noise floor:
     docs/strips.md)."""
     out, s = strip_run
     assert [f["name"] for f in s["flagged"]] == ["F07"]

@@ -239,3 +239,22 @@ def test_inertial_unit_points_pin_poor_positions():
     assert adj.position_sigma[:, 2].max() < 10.0 < 50.0  # the vertical is pinned best
     z = np.abs(np.stack([a.position - t.position for a, t in zip(adj.poses, truth)])) / adj.position_sigma
     assert z.max() < 3.5
+
+
+def test_a_step_that_would_put_a_point_behind_a_camera_is_refused():
+    """Start points 50 m in front of a camera that sees them (50 km too high): the first
+    Gauss-Newton step takes some of them behind a camera, where the projection has no Jacobian.
+    The damped iteration must refuse that step (before the fix the adjustment stopped with
+    "point(s) are not in front of the camera", as the 12-frame 1024 px default strip did) and
+    converge to the same solution as from the true points."""
+    truth, pts, obs, priors, start, _ = strip(blunder=None)
+    rng = np.random.default_rng(1)
+    X = pts.copy()
+    for i in rng.choice(len(pts), 20, replace=False):
+        k = obs.frame[obs.point == i][0]
+        X[i] = start[k].position + start[k].rotation @ np.array([0.0, 0.0, -50.0])
+    adj = adjust_block(start, CAMERA, obs, priors=priors, points=X)
+    ref = adjust_block(start, CAMERA, obs, priors=priors, points=pts)
+    assert abs(adj.sigma0 - ref.sigma0) < 1e-6
+    assert np.max(np.abs(np.degrees(attitude_errors(adj.poses, ref.poses)))) < 1e-6  # deg
+    assert np.max(np.abs(adj.points[adj.point_ok] - ref.points[adj.point_ok])) < 1e-3  # m

@@ -337,11 +337,23 @@ class _Problem:
             return np.zeros((self.n, 3))
         return self.basis @ c.reshape(3, -1).T
 
+    def camera_points(self, S, R, X, obs_sel) -> np.ndarray:
+        """The selected observations' points in their cameras' frames (M_sel, 3), m.
+
+        Convention: ``p_cam = R_object_from_camera^T (X - S)``; in front of the camera z < 0.
+        """
+        o = self.obs
+        f, p = o.frame[obs_sel], o.point[obs_sel]
+        return ((X[p] - S[f])[:, None, :] @ R[f])[:, 0]
+
+    def all_in_front(self, S, R, X, obs_sel) -> bool:
+        """Whether every selected observation's point lies in front of its camera (z < 0)."""
+        return bool(np.all(self.camera_points(S, R, X, obs_sel)[:, 2] < 0))
+
     def residuals(self, S, R, X, c, obs_sel):
         """Normalised observation residuals (M_sel, 2), position (n, 3), attitude (n, 3), coefficients."""
         o = self.obs
-        f, p = o.frame[obs_sel], o.point[obs_sel]
-        pc = ((X[p] - S[f])[:, None, :] @ R[f])[:, 0]
+        pc = self.camera_points(S, R, X, obs_sel)
         proj = self.camera.photo_from_camera(pc)
         r_obs = (proj - o.xy[obs_sel]) / o.sigma[obs_sel, None]
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -578,8 +590,7 @@ def adjust_block(
         raise InputError(f"points have shape {X.shape}: expected ({N}, 3)")
     obs_ok = np.isfinite(X[obs.point]).all(axis=1)
     # in front of the camera at the start
-    pc = np.einsum("mi,mij->mj", np.nan_to_num(X[obs.point]) - S[obs.frame], R[obs.frame])
-    obs_ok &= pc[:, 2] < 0
+    obs_ok &= prob.camera_points(S, R, np.nan_to_num(X), np.ones(len(obs), bool))[:, 2] < 0
     dropped = np.zeros(n, bool)
     flagged: list[dict] = []
 
@@ -600,6 +611,8 @@ def adjust_block(
 
         def cost(state):
             S, R, X, c = state
+            if not prob.all_in_front(S, R, X, sel):  # a step that puts a point behind a camera is refused
+                return np.inf, None
             r_obs, r_pos, r_att, r_coef, _ = prob.residuals(S, R, X, c, sel)
             if robust:
                 ro = huber_rho(np.linalg.norm(r_obs, axis=1), huber_k).sum()

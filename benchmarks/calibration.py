@@ -126,6 +126,22 @@ SCENES: dict[str, dict] = {
                                                        inertial_unit={"noise_sigma_m": 0.05},
                                                        camera={"distortion": {"k1": 0.04, "p2": -0.0005}},
                                                        terrain={"relief_scale": 1.5}),
+    # held out: added after the third fit (benchmarks/calibration_fit.py on the fifteen scenes above the
+    # first holdout, with the refinement's false-match rule), run once with its values (HOLDOUT)
+    "holdout-moon-velocity-300km-bh0.3-40cm": dict(orbit={"altitude_km": 300.0, "heading_deg": 20.0},
+                                                  frames={"count": 2, "base_to_height": 0.3},
+                                                  inertial_unit={"noise_sigma_m": 0.4}, terrain={"relief_scale": 4.0}),
+    "holdout-earth-inertial-50km-bh0.25-16bit-topobathy": dict(planet={"name": "earth"},
+                                                              orbit={"altitude_km": 50.0, "heading_deg": 100.0},
+                                                              attitude={"law": "inertial"},
+                                                              frames={"count": 2, "base_to_height": 0.25},
+                                                              inertial_unit={"noise_sigma_m": 0.02}, render={"bit_depth": 16},
+                                                              terrain={"dem": "topobathy", "relief_scale": 1.0}),
+    "holdout-mars-nadir-200km-bh0.45-distortion": dict(planet={"name": "mars"}, orbit={"altitude_km": 200.0, "heading_deg": 210.0},
+                                                      attitude={"law": "nadir"}, frames={"count": 2, "base_to_height": 0.45},
+                                                      inertial_unit={"noise_sigma_m": 0.5},
+                                                      camera={"distortion": {"k1": -0.04, "k2": 0.005}},
+                                                      terrain={"relief_scale": 2.5}),
 }
 
 #: Scenes on which no parameter of the precision model was fitted (validation, issue 12).

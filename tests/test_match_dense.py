@@ -342,3 +342,23 @@ def test_refinement_support_excludes_what_a_window_cannot_see():
     assert v[10, 19] == 0 and v[10, 21] == 0 and v[9, 20] == 0  # the hole's 3 x 3 neighbourhood
     assert v[5, 27] == 1 and v[5, 28] == 0                      # left footprint: 2 px short of its edge
     assert v[5, 17] == 0 and v[5, 18] == 1                      # right footprint: col - d = 13 is the first
+
+
+@pytest.mark.parametrize("method", ["lk", "parabola"])
+def test_refinement_rejects_a_whole_pixel_winner_it_does_not_converge_to(method):
+    """A block of the matcher's disparities 2 px off the true shift (a false winner) is
+    rejected (NaN) by the sub-pixel refinement, which converges away from it by more than
+    MAX_REFINE_CHANGE_PX; the true winner's pixels around it are refined to the shift. Before
+    this rule the false winner's whole-pixel value was kept (SGBM: 4.0 % of the matches of the
+    Mars inertial 80 km calibration scene off by more than 1 px; docs/calibration.md)."""
+    from monostereo.match.dense import _refine
+
+    left, right, _, _, d0 = _edge_pair()
+    d = np.full(left.shape, float(np.round(d0)), np.float32)
+    d[50:70, 100:130] = np.round(d0) + 2.0  # the false winner: a plateau 2 px off (its windows are continuous)
+    out = _refine(left.astype(np.float32), right.astype(np.float32), d, 9, method)
+    inner = out[56:64, 108:122]
+    assert np.isnan(inner).mean() > 0.9, f"{np.isfinite(inner).sum()} of {inner.size} false matches kept"
+    good = out[10:40, 60:180]
+    assert np.isfinite(good).mean() > 0.99
+    assert abs(np.nanmedian(good) - d0) < 0.02

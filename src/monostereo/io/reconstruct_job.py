@@ -288,7 +288,7 @@ class OptionsConfig(StrictModel):
     refine_max_points: int = Field(default=5000, ge=6)
     model: Literal["rigorous", "optimal"] = "rigorous"
     tie_sigma_px: FiniteFloat = Field(default=0.3, gt=0)
-    dense_sigma_px: FiniteFloat = Field(default=0.09, gt=0)  # flat, smooth ground (match.dense.SIGMA_REF_PX); / confidence
+    dense_sigma_px: FiniteFloat = Field(default=0.067, gt=0)  # flat, smooth ground (match.dense.SIGMA_REF_PX); / confidence
     dense_step_px: int = Field(default=1, ge=1)
     dense_block_px: int = Field(default=5, ge=1)
     matcher: Literal["sgbm", "mgm"] = "sgbm"  # dense matcher (match.dense.MATCHERS); see docs/dense-matching.md

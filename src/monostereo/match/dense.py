@@ -366,6 +366,10 @@ def _support_kernel(d, ml, mr, out):  # pragma: no cover - compiled
 #: The least share of a refinement window's pixels that must be usable
 #: (:func:`refinement_support`) for a match to be refined (a 9 x 9 window: 27 of 81 pixels).
 MIN_SUPPORT = 1.0 / 3.0
+#: The largest change (px) the sub-pixel refinement may make to the matcher's whole-pixel
+#: disparity: a refinement that converges further away says the winner is not the pixel of
+#: the cost minimum, and the match is rejected (:func:`_refine`).
+MAX_REFINE_CHANGE_PX = 0.5
 
 
 def _refine(left, right, disparity, block, method, iterations=3, support=None):
@@ -376,14 +380,19 @@ def _refine(left, right, disparity, block, method, iterations=3, support=None):
     d + 1`` px. ``"lk"``: Lucas-Kanade steps
     ``delta = sum(g e) / sum(g^2)`` with g the x-gradient of the warped right image and e the
     zero-mean difference to the left window. A step belongs to the window: it is added to
-    the window-mean disparity (over valid pixels). Each step is clipped to 0.5 px, the total
-    change to 0.5 px (beyond that the SGBM value is kept: SGBM's own bias is < 0.25 px).
+    the window-mean disparity (over valid pixels). Each step is clipped to 0.5 px. A match
+    whose total change exceeds :data:`MAX_REFINE_CHANGE_PX` (0.5 px) is returned as NaN: the
+    refinement converged to a disparity the matcher's whole-pixel winner does not round to, so
+    the winner is a false match (on the calibration scenes of ``benchmarks/calibration.py``,
+    SGBM: 87 % of the matches whose refinement moved more than 1 px and 8 % of those that moved
+    0.5-1 px were off by more than 1 px, against 0.4 % below 0.25 px; docs/calibration.md, "False
+    matches the refinement sees"). Until then the SGBM value was kept there.
 
     Every sum runs over the pixels of ``support`` (0/1, :func:`refinement_support`; default:
     the valid disparities) only: a window clipped by a footprint edge or a hole is refined
     on its valid part, never on filled grey values or on the right image read at a made-up
     disparity. Pixels whose window holds less than :data:`MIN_SUPPORT` of usable pixels keep
-    the matcher's value.
+    the matcher's value (and are never rejected).
     """
     h, w = left.shape
     cols = np.broadcast_to(np.arange(w, dtype=np.float32), (h, w))
@@ -424,7 +433,9 @@ def _refine(left, right, disparity, block, method, iterations=3, support=None):
         # usable pixels the step was measured on
         means = _box_mean(_lk_moments(d, v, valid), block)
         _lk_update(d, means, step, inv_n, n_v, n_valid, is_valid)
-    d = np.where((np.abs(d - d0) <= 0.5) & (n_v >= MIN_SUPPORT), d, d0)
+    refined = n_v >= MIN_SUPPORT
+    d = np.where(refined, d, d0)
+    d = np.where(refined & ~(np.abs(d - d0) <= MAX_REFINE_CHANGE_PX), np.nan, d)
     return np.where(np.isfinite(disparity), d, np.nan).astype(np.float32)
 
 
@@ -509,13 +520,15 @@ def _continuous(d, block, max_step_px=2.0):
 #: The Gaussian (sigma, px) that smooths a disparity map before its Laplacian (:func:`curvature_factor`).
 CURVATURE_SMOOTH_PX = 1.5
 #: A match's extra error (px) per px of disparity curvature over its window, ``|lap d| b^2``,
-#: and the curvature (px / px^2) a match's own noise gives the smoothed map (not counted):
-#: fitted with ``products.dem.SLOPE_MATCH_GAIN`` on the fifteen fitted scenes of
-#: benchmarks/calibration.py, validated on its four held-out ones (docs/calibration.md, "A curvature term").
-CURVATURE_GAIN = 0.10
-CURVATURE_NOISE = 0.02
+#: and the curvature (px / px^2) below which none is counted: fitted with
+#: ``products.dem.SLOPE_MATCH_GAIN`` and ``options.dense_sigma_px`` on the fifteen fitted scenes
+#: of benchmarks/calibration.py (``benchmarks/calibration_fit.py``; the fit puts the floor at
+#: 3e-5, i.e. none: 0.10 and 0.02 before the refinement's false-match rule), validated on its
+#: ten held-out ones (docs/calibration.md, "The third fit").
+CURVATURE_GAIN = 0.05
+CURVATURE_NOISE = 0.0
 #: The flat-ground sigma (px) a confidence is relative to (``options.dense_sigma_px``'s default).
-SIGMA_REF_PX = 0.09
+SIGMA_REF_PX = 0.067
 
 
 def disparity_curvature(d, valid) -> np.ndarray:
@@ -541,12 +554,15 @@ def curvature_factor(d, valid, *, window_px: int) -> np.ndarray:
     bins 0.01-0.02-0.03-0.05-0.08-0.12-inf. 1 where there is no valid disparity.
 
     >>> y, x = np.mgrid[0:32, 0:32].astype(np.float32)
-    >>> f = curvature_factor(0.01 * (x - 16) ** 2, np.ones((32, 32), bool), window_px=9)
-    >>> round(float(f[16, 16]), 2)   # |lap d| = 0.02: at the noise floor
+    >>> f = curvature_factor(0.0 * x, np.ones((32, 32), bool), window_px=9)
+    >>> round(float(f[16, 16]), 2)   # a plane: no curvature
     1.0
+    >>> f = curvature_factor(0.01 * (x - 16) ** 2, np.ones((32, 32), bool), window_px=9)
+    >>> round(float(f[16, 16]), 2)   # |lap d| = 0.02: 0.05 x 0.02 x 81 = 0.081 px on 0.067 px
+    1.57
     >>> f = curvature_factor(0.05 * (x - 16) ** 2, np.ones((32, 32), bool), window_px=9)
-    >>> round(float(f[16, 16]), 1)   # |lap d| = 0.1: 0.10 x 0.08 x 81 = 0.65 px, 7.3 x 0.09 px
-    7.3
+    >>> round(float(f[16, 16]), 1)   # |lap d| = 0.1: 0.05 x 0.1 x 81 = 0.41 px, 6.1 x 0.067 px
+    6.1
     """
     return np.where(valid, sigma_factor_of_curvature(disparity_curvature(d, valid), window_px=window_px),
                     1.0).astype(np.float32)
@@ -772,7 +788,11 @@ def match_rectified_pair(
         # not a hole), and only where the window's disparities are continuous
         support = refinement_support(d, ml, mr)
         refined = _refine(fl, fr, d, refine_block, subpixel, support=support)
+        # a match the refinement rejects (NaN) is dropped also where the window's disparities
+        # are not continuous and the matcher's value would be kept: it is a false match there too
+        rejected = np.isnan(refined) & valid
         _take_refined(d, refined, _continuous(d, refine_block) if cont is None else cont, valid)
+        d[rejected] = np.nan
     valid &= np.isfinite(d)
     _edge_distance_weighting(d, conf, valid, ml, mr, window_px=refine_block, support=support)
     conf = conf / curvature_factor(d, valid, window_px=refine_block)

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from monostereo.errors import InputError
+from monostereo.io.reconstruct_job import OptionsConfig
 from monostereo.io.tables import write_ephemeris
 from monostereo.pipeline.stages import Progress, timed
 
@@ -231,7 +232,7 @@ def job_toml_from_manifest(manifest, job_path, *, height_range_m=DEFAULT_HEIGHT_
         f"refine_mode = {_s('eo' if att else 'tilt')}",
         'model = "rigorous"',
         "tie_sigma_px = 0.3",
-        "dense_sigma_px = 0.09",
+        f"dense_sigma_px = {OptionsConfig().dense_sigma_px:g}",   # the default (docs/calibration.md)
         "",
         "[truth]                               # evaluation only",
         f"dem = {_s(rel(m.truth_dem_path))}",

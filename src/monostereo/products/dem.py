@@ -1167,8 +1167,9 @@ def _add_weighted_at(idx, w, v, n, sw, sv):  # pragma: no cover - compiled
 
 #: The matcher's extra sigma on slopes, in px per (px of parallax change per px) x window / 5:
 #: fitted with ``match.dense.CURVATURE_GAIN`` on the fifteen fitted scenes of benchmarks/calibration.py
-#: (SGBM + Lucas-Kanade, 5 px windows; docs/calibration.md; 1.0 before the curvature term).
-SLOPE_MATCH_GAIN = 0.4
+#: (SGBM + Lucas-Kanade, 5 px windows; ``benchmarks/calibration_fit.py``, docs/calibration.md; 1.0
+#: before the curvature term, 0.4 before the refinement's false-match rule).
+SLOPE_MATCH_GAIN = 0.26
 
 
 def dem_slope(dem: "Dem") -> np.ndarray | None:
@@ -1187,7 +1188,7 @@ def slope_match_factor(dem: "Dem", xy, base_to_depth, *, sigma_px: float, window
     A matching window of ``window_px`` on terrain of slope s seen with base/depth B/H has a
     parallax that changes by ``gamma = (B/H) s`` px per px across it; the windows of the two
     frames then differ by a shear the matcher does not model, which adds ``k gamma b / 5`` px
-    (k = ``SLOPE_MATCH_GAIN``, 0.4) to the flat-ground sigma ``sigma_px``:
+    (k = ``SLOPE_MATCH_GAIN``, 0.26) to the flat-ground sigma ``sigma_px``:
     ``factor = sqrt(1 + (k gamma b / 5 / sigma_px)^2)`` (1 on flat ground). The slope is that
     of the gridded DEM (central differences) at the point's cell.
 
@@ -1196,7 +1197,7 @@ def slope_match_factor(dem: "Dem", xy, base_to_depth, *, sigma_px: float, window
     >>> x, y = np.meshgrid(np.arange(0.0, 100.0, 2.0), np.arange(0.0, 100.0, 2.0))
     >>> ramp = grid_points(np.stack([x.ravel(), y.ravel(), 0.2 * x.ravel()], -1), spacing=10.0)
     >>> slope_match_factor(ramp, np.array([[50.0, 50.0]]), np.array([0.5]), sigma_px=0.1, window_px=5).round(3).tolist()
-    [1.077]
+    [1.033]
     """
     z = np.asarray(dem.z, float)
     xy = np.asarray(xy, float)

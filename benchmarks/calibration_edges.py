@@ -26,6 +26,11 @@ along the parallax over ``dense_sigma_px / confidence``, clipped to +-50) by the
 the nearer edge of the two ORIGINAL frames, relative to the matches more than 20 px inside,
 and the median over the scenes (the check of ``match.dense._edge_distance_weighting``).
 
+``--refinement`` matches again with the sub-pixel refinement's total change recorded and prints
+the share of false matches (> 1 px off the truth) by that change and by the window's
+continuity; ``--before`` with the matcher before the false-match rule (the whole-pixel winner
+kept where the refinement moves it by more than 0.5 px; docs/calibration.md, "The third fit").
+
 ``--regrid`` grids each scene's own points (the intersect record, the pipeline's weights)
 again with both rules of the slope correction's gradient beside a missing neighbour
 (``products.dem._nan_gradient``: ``"own"``, the cell and its neighbour, the rule before;
@@ -266,6 +271,64 @@ def regrid(folder: Path) -> dict:
     return out
 
 
+#: Bins of ``--refinement``: the sub-pixel refinement's total change (px) of the whole-pixel winner.
+CHANGE_BINS = ((0.0, 0.25), (0.25, 0.5), (0.5, 1.0), (1.0, 1e9))
+
+
+def refinement_profile(folder: Path, before: bool = False, n_points: int = 100000) -> dict:
+    """False matches (> 1 px off the ray-cast truth) by the refinement's total change and by the
+    window's continuity (``match.dense._continuous``, the 9 px window of the refinement).
+
+    The scene is matched again (:func:`rematch`) with ``match.dense._refine`` wrapped to record
+    its change before any limit (``MAX_REFINE_CHANGE_PX`` infinite inside the call). ``before``:
+    the matcher as it was before the false-match rule, the winner kept where the change exceeds
+    0.5 px (and so never rejected); else the matcher as it is."""
+    import monostereo.match.dense as md
+
+    orig, rec = md._refine, {}
+
+    def wrapped(left, right, disparity, block, method, **kw):
+        keep = md.MAX_REFINE_CHANGE_PX
+        md.MAX_REFINE_CHANGE_PX = np.inf
+        try:
+            free = orig(left, right, disparity, block, method, **kw)
+        finally:
+            md.MAX_REFINE_CHANGE_PX = keep
+        d0 = np.nan_to_num(disparity, nan=0.0)
+        change = np.abs(free - d0)
+        rec["change"] = np.where(np.isfinite(change), change, np.inf)
+        if before:
+            return np.where(np.isfinite(disparity), np.where(rec["change"] <= 0.5, free, d0), np.nan).astype(np.float32)
+        return orig(left, right, disparity, block, method, **kw)
+
+    md._refine = wrapped
+    try:
+        geom, tp, dm = rematch(folder, None)
+    finally:
+        md._refine = orig
+    n = len(dm.colrow1)
+    idx = np.sort(np.random.default_rng(0).choice(n, min(n, n_points), replace=False))
+    c2t, vis, par = true_correspondence(geom, tp, dm.colrow1[idx])
+    pdir = par / np.linalg.norm(par, axis=1, keepdims=True)
+    along = np.sum((dm.colrow2[idx] - c2t) * pdir, axis=1)
+    rc = dm.rect_colrow1[idx]
+    r, c = rc[:, 1].astype(int), rc[:, 0].astype(int)
+    change = rec["change"][r, c]
+    cont = md._continuous(dm.disparity, 9)[r, c]
+    g = vis & np.isfinite(along)
+    gross = np.abs(along) > 1.0
+    out = {"scene": folder.name, "matches": int(n), "false_share": float(gross[g].mean()),
+           "false_in_discontinuous": float((gross & ~cont)[g].sum() / max(int(gross[g].sum()), 1)),
+           "discontinuous_false_share": float(gross[g & ~cont].mean()) if (g & ~cont).any() else float("nan")}
+    for a, b in CHANGE_BINS:
+        sel = g & (change >= a) & (change < b)
+        out[f"change {a:g}-{b:g}"] = {"share": float(sel.sum() / max(int(g.sum()), 1)),
+                                      "false": float(gross[sel].mean()) if sel.any() else float("nan"),
+                                      "nmad_px": float(1.4826 * np.median(np.abs(along[sel] - np.median(along[sel]))))
+                                      if sel.any() else float("nan")}
+    return out
+
+
 def _table(res: dict) -> str:
     lines = [f"{res['scene']}: {res['n']} matches, {res['height_per_px_m']:.1f} m per px; all: {res['all']}"]
     head = "edge".ljust(16) + "".join(f"{a:g}-{b:g}".rjust(16) for a, b in BINS)
@@ -298,7 +361,19 @@ def main(argv=None) -> int:
     ap.add_argument("--rings", action="store_true", help="the DEM's RMSE / predicted by ring of cells (no matching)")
     ap.add_argument("--confidence", action="store_true", help="z-scores of the matches by edge distance (no matching)")
     ap.add_argument("--regrid", action="store_true", help="RMSE with each gradient rule of the slope correction")
+    ap.add_argument("--refinement", action="store_true",
+                    help="false matches by the refinement's change and the window's continuity (matches again)")
+    ap.add_argument("--before", action="store_true", help="with --refinement: the matcher before the false-match rule")
     args = ap.parse_args(argv)
+    if args.refinement:
+        for f in args.folders:
+            r = refinement_profile(f, before=args.before)
+            bins = "; ".join(f"{k}: {v['share']:.1%} of the matches, {v['false']:.1%} false, NMAD {v['nmad_px']:.3f} px"
+                             for k, v in r.items() if k.startswith("change"))
+            print(f"{r['scene']}: {r['matches']} matches, {r['false_share']:.2%} off by > 1 px "
+                  f"({r['false_in_discontinuous']:.0%} of them in windows not continuous, where "
+                  f"{r['discontinuous_false_share']:.0%} are); by the refinement's change: {bins}", flush=True)
+        return 0
     if args.confidence:
         rows = []
         print(f"{'scene':46s} " + " ".join(f"{a:g}-{b:g}".rjust(6) for a, b in CONFIDENCE_BINS))

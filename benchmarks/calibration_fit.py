@@ -12,7 +12,11 @@ the library's own functions (``match.dense.sigma_factor_of_curvature``,
 ``CellSigmaAccumulator``, ``dem_precision_figures``): the DEM again, its RMSE over the cells with
 their own points against the truth (``sim/truth_dem.tif`` resampled onto its grid) and the
 predicted sigma hypot(RMS of the cells' random sigma, the run's systematic sigma), as
-``calibration.py``'s ``rmse/pred``.
+``calibration.py``'s ``rmse/pred`` (the kept run's ``outside_height_range`` flags are kept: they
+use each point's sigma, so a run with other values can flag other points). Also printed: the
+same ratio over the DEM's outermost ring of cells, rings 2-3, the cells further in and, of
+those, the third on the flattest and the third on the steepest true ground, and the NMAD of
+the outermost ring's errors over their predicted sigma.
 
 The four constants: ``dense_sigma_px`` (the flat-ground sigma, with ``match.dense.SIGMA_REF_PX``
 equal to it), ``match.dense.CURVATURE_GAIN`` and ``CURVATURE_NOISE``, and
@@ -21,7 +25,9 @@ log(rmse / pred)^2`` (Nelder-Mead from the current values, in log space) on the 
 are not ``holdout-`` (``calibration.HOLDOUT``) unless ``--scenes`` names others; the held-out
 scenes are only printed (``--all``), never fitted on.
 
-Run: ``.venv/bin/python benchmarks/calibration_fit.py KEEP [--fit] [--all] [--params s g f k]``
+``--ring`` fits a fifth factor too, on the sigma of the DEM's outermost cells (not adopted).
+
+Run: ``.venv/bin/python benchmarks/calibration_fit.py KEEP [--fit] [--all] [--ring] [--params s g f k]``
 (the per-point arrays are cached in ``KEEP/<scene>/fit_points.npz``).
 """
 
@@ -194,10 +200,22 @@ def evaluate(a: dict, params) -> dict:
     res = {"rmse": rmse, "pred": pred, "ratio": rmse / pred}
     dist = ndi.distance_transform_cdt(np.pad(np.isfinite(dem.z), 1), metric="chessboard")[1:-1, 1:-1]
     ok = own & np.isfinite(dem.sigma)
+    pred_cell = np.sqrt(dem.sigma**2 + float(a["sys"]) ** 2)
+
+    def ratio(m):
+        return float(np.sqrt(np.mean(e[m] ** 2)) / np.sqrt(np.mean(pred_cell[m] ** 2))) if m.sum() >= 10 else float("nan")
+
     for name, sel in (("ring1", dist == 1), ("ring2-3", (dist >= 2) & (dist <= 3)), ("inner", dist >= 4)):
-        m = ok & sel
-        if m.sum() >= 10:
-            res[name] = float(np.sqrt(np.mean(e[m] ** 2)) / np.sqrt(np.mean(dem.sigma[m] ** 2 + float(a["sys"]) ** 2)))
+        res[name] = ratio(ok & sel)
+    z = e[ok & (dist == 1)] / pred_cell[ok & (dist == 1)]
+    res["ring1_nmad"] = float(1.4826 * np.median(np.abs(z - np.median(z)))) if z.size >= 10 else float("nan")
+    # the cells four and more inside, by the true slope: its flattest and its steepest third
+    gy, gx = np.gradient(a["truth_z"], float(a["grid"][2]))
+    slope = np.hypot(gx, gy)
+    inner = ok & (dist >= 4) & np.isfinite(slope)
+    if inner.sum() >= 30:
+        lo, hi = np.percentile(slope[inner], [100 / 3, 200 / 3])
+        res["flat"], res["steep"] = ratio(inner & (slope < lo)), ratio(inner & (slope >= hi))
     return res
 
 
@@ -218,13 +236,15 @@ def _table(data: dict, params, title: str) -> str:
     lines = [f"{title}: dense_sigma_px {params[0]:.4g}, CURVATURE_GAIN {params[1]:.4g}, CURVATURE_NOISE "
              f"{params[2]:.4g}, SLOPE_MATCH_GAIN {params[3]:.4g}"
              + (f", outer ring factor {params[4]:.4g}" if len(params) > 4 else ""),
-             "| scene | rmse_m | pred_m | rmse/pred | ring1 | ring2-3 | inner |", "|---|---|---|---|---|---|---|"]
+             "| scene | rmse_m | pred_m | rmse/pred | ring1 | ring2-3 | inner | inner flat | inner steep | ring1 NMAD(z) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     inside = 0
     for name, a in data.items():
         r = evaluate(a, params)
         inside += 0.8 <= r["ratio"] <= 1.25
         lines.append(f"| {name} | {r['rmse']:.4g} | {r['pred']:.4g} | {r['ratio']:.3f} | "
-                     + " | ".join(f"{r.get(k, float('nan')):.2f}" for k in ("ring1", "ring2-3", "inner")) + " |")
+                     + " | ".join(f"{r.get(k, float('nan')):.2f}"
+                                  for k in ("ring1", "ring2-3", "inner", "flat", "steep", "ring1_nmad")) + " |")
     lines.append(f"{inside} / {len(data)} with rmse/pred in [0.8, 1.25]")
     return "\n".join(lines)
 

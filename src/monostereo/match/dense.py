@@ -383,10 +383,11 @@ def _refine(left, right, disparity, block, method, iterations=3, support=None):
     the window-mean disparity (over valid pixels). Each step is clipped to 0.5 px. A match
     whose total change exceeds :data:`MAX_REFINE_CHANGE_PX` (0.5 px) is returned as NaN: the
     refinement converged to a disparity the matcher's whole-pixel winner does not round to, so
-    the winner is a false match (on the calibration scenes of ``benchmarks/calibration.py``,
-    SGBM: 87 % of the matches whose refinement moved more than 1 px and 8 % of those that moved
-    0.5-1 px were off by more than 1 px, against 0.4 % below 0.25 px; docs/calibration.md, "False
-    matches the refinement sees"). Until then the SGBM value was kept there.
+    the winner is a false match (SGBM on the Mars inertial 80 km scene of
+    ``benchmarks/calibration.py``: 88 % of the matches whose refinement moved more than 1 px and
+    5 % of those that moved 0.5-1 px were off by more than 1 px, against 0.4-1.6 % below 0.5 px;
+    ``benchmarks/calibration_edges.py --refinement --before``, docs/calibration.md, "The third
+    fit"). Until then the whole-pixel value was kept there.
 
     Every sum runs over the pixels of ``support`` (0/1, :func:`refinement_support`; default:
     the valid disparities) only: a window clipped by a footprint edge or a hole is refined

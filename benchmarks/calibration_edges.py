@@ -132,7 +132,8 @@ def rematch(folder: Path, options: dict | None = None):
     near, far = depth_range_of_points(np.percentile(xyz, [0, 100], axis=0) if len(xyz) < 10 else xyz[::7], poses[0])
     pad = 0.25 * (far - near)
     imgs = m.read_images()
-    opts = {"block_size": int(job.options.dense_block_px), "matcher": job.options.matcher, **(options or {})}
+    opts = {"block_size": int(job.options.dense_block_px), "matcher": job.options.matcher,
+            "reject_unrefined": True, **(options or {})}  # as the pipeline's dense stage
     dm = dense_match(imgs[0], imgs[1], camera=geom.camera, pose1=poses[0], pose2=poses[1],
                      depth_range_m=(near - pad, far + pad), **opts)
     return geom, m.poses(), dm

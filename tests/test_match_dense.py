@@ -347,18 +347,22 @@ def test_refinement_support_excludes_what_a_window_cannot_see():
 @pytest.mark.parametrize("method", ["lk", "parabola"])
 def test_refinement_rejects_a_whole_pixel_winner_it_does_not_converge_to(method):
     """A block of the matcher's disparities 2 px off the true shift (a false winner) is
-    rejected (NaN) by the sub-pixel refinement, which converges away from it by more than
-    MAX_REFINE_CHANGE_PX; the true winner's pixels around it are refined to the shift. Before
-    this rule the false winner's whole-pixel value was kept (SGBM: 4.0 % of the matches of the
+    rejected (NaN) by the sub-pixel refinement with ``reject`` (the reconstruction's dense
+    stage), which converges away from it by more than MAX_REFINE_CHANGE_PX; the true winner's
+    pixels around it are refined to the shift. Before this rule the false winner's whole-pixel
+    value was kept (SGBM: 4.0 % of the matches of the
     Mars inertial 80 km calibration scene off by more than 1 px; docs/calibration.md)."""
     from monostereo.match.dense import _refine
 
     left, right, _, _, d0 = _edge_pair()
     d = np.full(left.shape, float(np.round(d0)), np.float32)
     d[50:70, 100:130] = np.round(d0) + 2.0  # the false winner: a plateau 2 px off (its windows are continuous)
-    out = _refine(left.astype(np.float32), right.astype(np.float32), d, 9, method)
+    out = _refine(left.astype(np.float32), right.astype(np.float32), d, 9, method, reject=True)
     inner = out[56:64, 108:122]
     assert np.isnan(inner).mean() > 0.9, f"{np.isfinite(inner).sum()} of {inner.size} false matches kept"
     good = out[10:40, 60:180]
     assert np.isfinite(good).mean() > 0.99
     assert abs(np.nanmedian(good) - d0) < 0.02
+    # without ``reject`` (the library's default: scenes with depth edges) the whole-pixel value stays
+    kept = _refine(left.astype(np.float32), right.astype(np.float32), d, 9, method)[56:64, 108:122]
+    assert np.isfinite(kept).all() and np.all(kept == np.round(d0) + 2.0)

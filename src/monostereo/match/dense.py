@@ -372,7 +372,7 @@ MIN_SUPPORT = 1.0 / 3.0
 MAX_REFINE_CHANGE_PX = 0.5
 
 
-def _refine(left, right, disparity, block, method, iterations=3, support=None):
+def _refine(left, right, disparity, block, method, iterations=3, support=None, reject=False):
     """Sub-pixel refinement of a disparity map (px) by ``"parabola"`` or ``"lk"``.
 
     ``"parabola"``: the vertex of the parabola through the ZNCC of the left window with the
@@ -380,14 +380,14 @@ def _refine(left, right, disparity, block, method, iterations=3, support=None):
     d + 1`` px. ``"lk"``: Lucas-Kanade steps
     ``delta = sum(g e) / sum(g^2)`` with g the x-gradient of the warped right image and e the
     zero-mean difference to the left window. A step belongs to the window: it is added to
-    the window-mean disparity (over valid pixels). Each step is clipped to 0.5 px. A match
-    whose total change exceeds :data:`MAX_REFINE_CHANGE_PX` (0.5 px) is returned as NaN: the
-    refinement converged to a disparity the matcher's whole-pixel winner does not round to, so
-    the winner is a false match (SGBM on the Mars inertial 80 km scene of
+    the window-mean disparity (over valid pixels). Each step is clipped to 0.5 px, the total
+    change to :data:`MAX_REFINE_CHANGE_PX` (0.5 px): beyond it the matcher's whole-pixel value
+    is kept, or, with ``reject``, the match is returned as NaN: the refinement converged to a
+    disparity the whole-pixel winner does not round to, so on terrain the winner is a false match (SGBM on the Mars inertial 80 km scene of
     ``benchmarks/calibration.py``: 88 % of the matches whose refinement moved more than 1 px and
     5 % of those that moved 0.5-1 px were off by more than 1 px, against 0.4-1.6 % below 0.5 px;
     ``benchmarks/calibration_edges.py --refinement --before``, docs/calibration.md, "The third
-    fit"). Until then the whole-pixel value was kept there.
+    fit").
 
     Every sum runs over the pixels of ``support`` (0/1, :func:`refinement_support`; default:
     the valid disparities) only: a window clipped by a footprint edge or a hole is refined
@@ -436,7 +436,7 @@ def _refine(left, right, disparity, block, method, iterations=3, support=None):
         _lk_update(d, means, step, inv_n, n_v, n_valid, is_valid)
     refined = n_v >= MIN_SUPPORT
     d = np.where(refined, d, d0)
-    d = np.where(refined & ~(np.abs(d - d0) <= MAX_REFINE_CHANGE_PX), np.nan, d)
+    d = np.where(refined & ~(np.abs(d - d0) <= MAX_REFINE_CHANGE_PX), np.nan if reject else d0, d)
     return np.where(np.isfinite(disparity), d, np.nan).astype(np.float32)
 
 
@@ -648,6 +648,7 @@ def match_rectified_pair(
     mgm_options: dict | None = None,
     warn: bool = True,
     limits=None,
+    reject_unrefined: bool = False,
 ) -> RectifiedDisparity:
     """Disparity and confidence of a rectified pair or tile: plain arrays in, plain arrays out.
 
@@ -684,6 +685,15 @@ def match_rectified_pair(
         The 8-bit stretch limits of the left and the right image, instead of ``percentiles``
         of the images given (a tile of a pair passes those of the whole pair, so that every
         tile sees the grey scale of the untiled run: :mod:`monostereo.match.tiles`).
+    reject_unrefined : bool
+        Drop a match the sub-pixel refinement would move by more than
+        :data:`MAX_REFINE_CHANGE_PX` (:func:`_refine`), also in a window whose disparities are
+        not continuous, instead of keeping its whole-pixel value. Right for terrain, where a
+        disparity step inside the 9 px window is a false plateau: the reconstruction's dense
+        stage sets it (on the calibration scenes the DEM's RMSE fell on 18 of 22, by up to 26 %,
+        the filled share by at most 1.5 points; docs/calibration.md, "The third fit"). Not for
+        scenes with depth edges: on the Middlebury motorcycle (visible pixels, MGM) the
+        coverage falls from 0.976 to 0.829 (a 200-row strip). Default False.
 
     Returns
     -------
@@ -788,9 +798,9 @@ def match_rectified_pair(
         # on the usable pixels of each window only (refinement_support: inside both footprints,
         # not a hole), and only where the window's disparities are continuous
         support = refinement_support(d, ml, mr)
-        refined = _refine(fl, fr, d, refine_block, subpixel, support=support)
+        refined = _refine(fl, fr, d, refine_block, subpixel, support=support, reject=reject_unrefined)
         # a match the refinement rejects (NaN) is dropped also where the window's disparities
-        # are not continuous and the matcher's value would be kept: it is a false match there too
+        # are not continuous and the matcher's value would be kept: on terrain it is a false match there too
         rejected = np.isnan(refined) & valid
         _take_refined(d, refined, _continuous(d, refine_block) if cont is None else cont, valid)
         d[rejected] = np.nan
@@ -834,6 +844,7 @@ def dense_match(
     max_memory_bytes: int = 2 * 1024**3,
     interpolation: str = "cubic",
     mgm_options: dict | None = None,
+    reject_unrefined: bool = False,
 ) -> DenseMatches:
     """Dense correspondences of two frames with known poses (rectify + SGBM or MGM + checks).
 
@@ -897,6 +908,8 @@ def dense_match(
         Resampling used by the rectification.
     mgm_options : dict, optional
         Keywords of :func:`monostereo.match.mgm.match_rectified` (``P1``, ``P2``, ...).
+    reject_unrefined : bool
+        As :func:`match_rectified_pair` (the reconstruction's dense stage sets it: terrain).
 
     Returns
     -------
@@ -955,7 +968,7 @@ def dense_match(
         matcher=matcher, block_size=block_size, mode=mode, uniqueness_ratio=uniqueness_ratio,
         speckle_window=speckle_window, speckle_range_px=speckle_range_px, lr_max_diff_px=lr_max_diff_px,
         lr_check=lr_check, subpixel=subpixel, refine_block_size=refine_block_size, percentiles=percentiles,
-        mgm_options=mgm_options, warn=False,
+        mgm_options=mgm_options, warn=False, reject_unrefined=reject_unrefined,
     )
     d = res.disparity
     valid = np.isfinite(d)

@@ -486,7 +486,8 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
     tiles = plan_tiles((h, w), tile_px=tile_px, margin_px=DENSE_TILE_MARGIN_PX,
                        disparity_range=(lo, lo + num - 1))
     search = TileSearch.of_pair(rp, step_px=o.dense_step_px,
-                                options={"matcher": o.matcher, "block_size": int(o.dense_block_px)})
+                                options={"matcher": o.matcher, "block_size": int(o.dense_block_px),
+                                         "reject_unrefined": True})  # terrain: match.dense.match_rectified_pair
     # resume at tile granularity: the tiles finished by an earlier run of the same inputs
     from monostereo.match.tiles import TileMatches
 

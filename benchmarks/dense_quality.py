@@ -101,6 +101,11 @@ def real_pairs(repeat: int) -> dict:
                                                  matcher="mgm").disparity,
         "ours mgm, lr volume": lambda: match_rectified_pair(left, right, min_disparity=LO, num_disparities=NUM,
                                                             matcher="mgm", mgm_options={"lr_check": "volume"}).disparity,
+        # the reconstruction's dense stage (terrain): the refinement's false-match rule
+        "ours sgbm, reject_unrefined": lambda: match_rectified_pair(left, right, min_disparity=LO, num_disparities=NUM,
+                                                                    matcher="sgbm", reject_unrefined=True).disparity,
+        "ours mgm, reject_unrefined": lambda: match_rectified_pair(left, right, min_disparity=LO, num_disparities=NUM,
+                                                                   matcher="mgm", reject_unrefined=True).disparity,
     }
     runs["ours mgm"]()  # compile
     regions = region_masks(gt)

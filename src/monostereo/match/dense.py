@@ -693,7 +693,9 @@ def match_rectified_pair(
         stage sets it (on the calibration scenes the DEM's RMSE fell on 18 of 22, by up to 26 %,
         the filled share by at most 1.5 points; docs/calibration.md, "The third fit"). Not for
         scenes with depth edges: on the Middlebury motorcycle (visible pixels, MGM) the
-        coverage falls from 0.976 to 0.829 (a 200-row strip). Default False.
+        coverage falls from 0.980 to 0.861, bad-2 with holes rises from 0.048 to 0.152 while
+        bad-1 on the matched pixels falls from 0.047 to 0.028 (``benchmarks/dense_quality.py
+        --skip-rendered``). Default False.
 
     Returns
     -------

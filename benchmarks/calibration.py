@@ -16,11 +16,12 @@ predicted systematic sigmas; RMSE / predicted in [0.8, 1.25]; |refined tilt erro
 reading's error| + its sigma. The PEER of the ratio is the achieved RMSE of the same run.
 
 The ``holdout-`` scenes (``HOLDOUT``) were added after the fitted parameters of the
-precision model (``options.dense_sigma_px`` = 0.09 px, fitted on eight of the first twelve
-scenes; the curvature term ``match.dense.CURVATURE_GAIN`` / ``CURVATURE_NOISE`` and
-``products.dem.SLOPE_MATCH_GAIN``, fitted on the fifteen others) and were never used to fit
-anything: they validate that fit (four after the second fit, three more with the fix of the
-matcher at the frames' edges, docs/calibration.md, "The frames' edges"). ``--stages`` adds, per scene, the decomposition of the height error against the truth
+precision model (``options.dense_sigma_px``, the curvature term ``match.dense.CURVATURE_GAIN``
+/ ``CURVATURE_NOISE`` and ``products.dem.SLOPE_MATCH_GAIN``: 0.067 px, 0.05, 0, 0.26, fitted
+together on the fifteen others by ``benchmarks/calibration_fit.py``, the third fit; 0.09 px,
+0.10, 0.02, 0.4 before) and were never used to fit anything: they validate that fit (four after
+the second fit, three more with the fix of the matcher at the frames' edges, docs/calibration.md,
+"The frames' edges", and three after the third fit, "The third fit"). ``--stages`` adds, per scene, the decomposition of the height error against the truth
 (``benchmarks/calibration_stages.py``: the pose part, the matcher's part and its bias in px,
 the gridding part).
 

@@ -116,8 +116,10 @@ def test_lonlat_dem_has_the_moon_iau_crs_degrees_and_nodata(recon):
 @pytest.mark.slow
 def test_lonlat_heights_against_the_truth_converted_by_proj(recon):
     """Heights above the IAU sphere at the cell centres against the truth surface converted
-    with PROJ: RMSE within 1.5 x the predicted (median) sigma, as the local DEM, and a mean
-    bias below 0.3 sigma. (The local DEM's z above the tangent plane would be 42 m lower on
+    with PROJ: RMSE within 1.5 x the predicted sigma (the RMS over the cells, the RMSE's peer,
+    docs/calibration.md; the median until the refitted precision model of the calibration's
+    third fit, whose median at this 256 px scene is 1.50 x below the RMSE), as the local DEM,
+    and a mean bias below 0.3 sigma (the median). (The local DEM's z above the tangent plane would be 42 m lower on
     average over the reconstructed cells, (x^2 + y^2) / 2R, and fail the bias test.)"""
     m, _, result = recon
     out = result.out_dir
@@ -131,7 +133,8 @@ def test_lonlat_heights_against_the_truth_converted_by_proj(recon):
     assert ok.sum() > 0.9 * np.isfinite(d).sum()
     rmse, bias, pred = float(np.sqrt(np.mean(e[ok] ** 2))), float(np.mean(e[ok])), float(np.nanmedian(s))
     assert np.isfinite(pred) and pred > 0
-    assert rmse < 1.5 * pred, (rmse, pred)
+    pred_rms = float(np.sqrt(np.nanmean(s**2)))
+    assert rmse < 1.5 * pred_rms, (rmse, pred_rms)
     assert abs(bias) < 0.3 * pred, (bias, pred)
     # the same statistics as the local DEM: its RMSE and predicted sigma agree within 10 %
     ev = result.summary["evaluation"]

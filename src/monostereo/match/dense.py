@@ -370,6 +370,11 @@ MIN_SUPPORT = 1.0 / 3.0
 #: disparity: a refinement that converges further away says the winner is not the pixel of
 #: the cost minimum, and the match is rejected (:func:`_refine`).
 MAX_REFINE_CHANGE_PX = 0.5
+#: The options with which the reconstruction pipelines' dense stages (two frames,
+#: ``pipeline.reconstruct``, and each pair of a strip, ``pipeline.strip``) match terrain: a
+#: match the refinement does not converge to is dropped (``reject_unrefined`` of
+#: :func:`match_rectified_pair`; not the library's default, which also serves scenes with depth edges).
+TERRAIN_MATCH_OPTIONS = {"reject_unrefined": True}
 
 
 def _refine(left, right, disparity, block, method, iterations=3, support=None, reject=False):

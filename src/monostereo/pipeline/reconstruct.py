@@ -463,7 +463,7 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
     import warnings
 
     from monostereo.match import rectify_pair
-    from monostereo.match.dense import DenseMatchWarning
+    from monostereo.match.dense import TERRAIN_MATCH_OPTIONS, DenseMatchWarning
     from monostereo.match.mgm import diagnose
     from monostereo.match.tiles import TileSearch, merge_tile_counts, plan_tiles
     from monostereo.pipeline.executor import InProcessExecutor, make_executor
@@ -487,7 +487,7 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
                        disparity_range=(lo, lo + num - 1))
     search = TileSearch.of_pair(rp, step_px=o.dense_step_px,
                                 options={"matcher": o.matcher, "block_size": int(o.dense_block_px),
-                                         "reject_unrefined": True})  # terrain: match.dense.match_rectified_pair
+                                         **TERRAIN_MATCH_OPTIONS})
     # resume at tile granularity: the tiles finished by an earlier run of the same inputs
     from monostereo.match.tiles import TileMatches
 

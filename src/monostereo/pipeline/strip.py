@@ -191,12 +191,14 @@ def pair_points(work: PairWork) -> PairPoints:
     from monostereo.budget.points import TILT_UNKNOWN, dense_point_precision
     from monostereo.geometry.intersection import intersect
     from monostereo.match import dense_match
+    from monostereo.match.dense import TERRAIN_MATCH_OPTIONS
     from monostereo.planet.product_frame import ProductFrame, height_range_note
     from monostereo.products.dem import axis_sigmas
 
     cam, poses = work.camera, [work.pose_i, work.pose_j]
     dm = dense_match(work.image_i, work.image_j, camera=cam, pose1=work.pose_i, pose2=work.pose_j,
-                     depth_range_m=tuple(work.depth_range_m), block_size=work.block_px)
+                     depth_range_m=tuple(work.depth_range_m), block_size=work.block_px,
+                     **TERRAIN_MATCH_OPTIONS)
     xy = dm.photo_xy(cam)
     res = intersect(xy, poses, cam, "rigorous", min_angle_rad=math.radians(work.min_angle_deg))
     R = np.asarray(work.R_object_from_local, float)

@@ -105,3 +105,74 @@ def test_a_keypoint_repeated_by_a_second_track_counts_once():
     obs, cols = track_observations(xy, 1e-5, [0, 1, 2])
     assert cols.tolist() == [0, 1] and len(obs) == 4
     assert sorted(zip(obs.frame.tolist(), obs.point.tolist())) == [(0, 0), (1, 0), (1, 1), (2, 1)]
+
+
+def test_tracks_across_a_repeated_texture_are_removed_by_the_tie_points_height_check():
+    """A texture repeated along the strip every P = 42.75 km (the simulator's albedo tile at 1024 px)
+    lets SIFT link the images of two ground points P apart in frames four apart (44 km): the two
+    rays lie in one epipolar plane, so they meet, about 2000 km below the surface (s = P / (P - B)
+    times the height), nearly parallel. Neither the epipolar check nor the residual test can see
+    such a track (its error lies along the epipolar line); with the 1 px across the line the
+    repeated texture's matches had at 1024 px, they pull the attitudes. The height check of the
+    tie points against the job's height range removes exactly those tracks (60 of 2106 here: the
+    note says so), and the block's poses are then those of the network without them (to 0.02 of
+    their sigma); without the check the false tracks stay in and move them by 2.0 sigma. The geometry: the default simulation's
+    (docs/strips.md), 12 frames 11 km apart, 50 km up, 256 px of 40 um, f = 14 mm; tracks made with
+    ``project`` (no images), 0.3 px of noise."""
+    from monostereo.geometry.camera import Camera
+    from monostereo.geometry.pose import Pose, project
+    from monostereo.geometry.rotation import attitude_errors, ry
+    from monostereo.io.strip_inputs import BlockSettings
+    from monostereo.planet.product_frame import ProductFrame
+    from monostereo.refine.strip import StripPriors, adjust_substrip
+
+    R, H, pitch, n = 1737.4e3, 50e3, 40e-6, 12
+    cam = Camera(0.014, pixel_pitch=pitch, image_size=(256, 256))
+    centre = np.array([0.0, 0.0, -R])
+    rng = np.random.default_rng(3)
+    th = (np.arange(n) - (n - 1) / 2) * 11e3 / (R + H)
+    truth = [Pose(centre + (R + H) * np.array([np.sin(t), 0.0, np.cos(t)]), ry(t)) for t in th]
+
+    def ground(x, y, h):
+        u = np.stack([x, y, np.full_like(x, R)], -1)
+        return centre + (R + h)[:, None] * u / np.linalg.norm(u, axis=1, keepdims=True)
+
+    m = 2500
+    pts = ground(rng.uniform(-80e3, 80e3, m), rng.uniform(-17e3, 17e3, m), rng.uniform(-1500, 1500, m))
+    xy = project(pts, truth, cam)
+    xy[~np.all(np.abs(xy) < 128 * pitch, axis=-1)] = np.nan
+    # false tracks: ground point g in frame a, its copy g + P (along the orbit) in frame a + 4
+    k = 60
+    a = rng.integers(0, n - 4, k)
+    g = ground(R * th[a] + rng.uniform(-12e3, 12e3, k), rng.uniform(-12e3, 12e3, k), rng.uniform(-1500, 1500, k))
+    copy = centre + (g - centre) @ ry(42.75e3 / R).T
+    fx = np.full((n, k, 2), np.nan)
+    for j in range(k):
+        fx[a[j], j] = project(g[j], truth[a[j]], cam)
+        fx[a[j] + 4, j] = project(copy[j], truth[a[j] + 4], cam) + [0.0, pitch * rng.choice([-1.0, 1.0])]
+    ok_f = np.all(np.isfinite(fx), axis=-1).sum(axis=0) == 2
+    ok_f &= np.all(np.all(np.abs(np.nan_to_num(fx)) < 128 * pitch, axis=-1), axis=0)
+    fx = fx[:, ok_f]
+    xy = np.concatenate([xy, fx], axis=1)
+    xy = xy + rng.normal(0, 0.3 * pitch, xy.shape)
+    colrow = np.full(xy.shape, np.nan)
+    seen = np.all(np.isfinite(xy), axis=-1)
+    colrow[seen] = cam.pixel_from_photo(xy[seen])
+    false_cols = np.arange(m, m + fx.shape[1])
+    pri = StripPriors([f"F{j + 1:02d}" for j in range(n)], np.linspace(-37.5, 37.5, n),
+                      np.stack([p.position for p in truth]) + rng.normal(0, 1.0, (n, 3)), np.full((n, 3), 1.0),
+                      np.stack([p.rotation for p in truth]), np.full(n, np.radians(0.05)))
+    st = BlockSettings(2, np.radians(0.5), 4.0, 5.0, 6, "raise")
+    pf = ProductFrame(np.eye(3), np.zeros(3), None, R, "test")
+    kw = dict(max_epipolar_px=3.0)
+    frames = list(range(n))
+    adj, _, cols, n_epi, n_high, note = adjust_substrip(cam, pri, frames, colrow, 0.3 * pitch, st, product_frame=pf,
+                                                        height_range_m=(-3000.0, 3000.0), **kw)
+    assert fx.shape[1] >= 40 and "tie points (2." in note  # 60 of ~2100: the note says so
+    assert not np.isin(false_cols, cols).any() and n_high == fx.shape[1]  # every false track, only they
+    clean, *_ = adjust_substrip(cam, pri, frames, colrow[:, :m], 0.3 * pitch, st, **kw)
+    before, _, cols_b, *_ = adjust_substrip(cam, pri, frames, colrow, 0.3 * pitch, st, **kw)
+    assert np.isin(false_cols, cols_b).mean() > 0.9  # the other tests keep them
+    d = np.abs(attitude_errors(adj.poses, clean.poses)) / clean.attitude_sigma
+    d_before = np.abs(attitude_errors(before.poses, clean.poses)) / clean.attitude_sigma
+    assert d.max() < 0.02 and d_before.max() > 1.0, (d.max(), d_before.max())

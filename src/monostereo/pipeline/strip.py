@@ -14,8 +14,9 @@ stage body below is a short call of its domain code with what it needs (records 
    sub-strip (:func:`monostereo.match.strip.match_substrips`);
 4. ``adjust``: the block adjustment of each sub-strip (:func:`monostereo.refine.strip.adjust_strip`
    over :func:`monostereo.refine.block.adjust_block`: trajectory and attitude priors, drift model,
-   per-frame blunder test), the tracks that contradict the adjusted epipolar geometry removed,
-   adjusted again;
+   per-frame blunder test), the tracks that contradict the adjusted epipolar geometry, or whose
+   adjusted point lies outside ``options.height_range_m`` (:func:`monostereo.refine.strip.
+   tie_points_outside_heights`), removed, adjusted again;
 5. ``dense``: every pair (consecutive, and ``strip.max_pair_span`` apart) densely matched and
    intersected into a DEM on the strip's common grid: each pair an independent work item
    (:class:`~monostereo.products.pair_dem.PairWork` -> :func:`pair_dem` ->
@@ -112,7 +113,7 @@ def stage_inputs(job: StripJob) -> dict[int, str]:
     d3 = inputs_digest(d1, st["min_overlap"], o.get("max_features"))
     d4 = inputs_digest(d3, {k: st[k] for k in ("drift_degree", "drift_sigma_deg", "frame_threshold",
                                                "observation_threshold", "min_frame_points", "on_unrescued")},
-                       o.get("tie_sigma_px"))
+                       o.get("tie_sigma_px"), o.get("height_range_m"))
     d5 = inputs_digest(d4, st["max_pair_span"], st["dense_pairs"],
                        {k: o.get(k) for k in ("dense_step_px", "dem_spacing_m", "dense_sigma_px", "dense_block_px",
                                               "min_angle_deg", "height_range_m")})
@@ -146,7 +147,8 @@ def _stage_adjust(inputs: StripInputs, pri: StripPriors, layout: StripLayout, tr
 
     o, camera = inputs.options, inputs.camera
     return adjust_strip(camera, pri, layout.substrips, tracks.colrow, o.tie_sigma_px * camera.pitch_m, inputs.block,
-                        max_epipolar_px=max(3.0, 4 * o.tie_sigma_px))
+                        max_epipolar_px=max(3.0, 4 * o.tie_sigma_px), product_frame=inputs.product_frame,
+                        height_range_m=o.height_range_m)
 
 
 @dataclass
@@ -483,6 +485,7 @@ def _run(job: StripJob, inputs: StripInputs, out: Path, run, map_pairs, *, start
     # ---- 4 adjust
     ar = staged(4, "adjust", AdjustRecord, lambda: _stage_adjust(inputs, pri, layout, tr))
     obs_arr, adjusted = ar.observations, ar.poses
+    notes += list(getattr(ar, "notes", []))
     # ---- 5 dense: the pairs, independent work items on the common grid
     spacing = dem_spacing(adjusted, camera, radius=radius, dense_step_px=o.dense_step_px, spacing_m=o.dem_spacing_m)
     grid_t = strip_grid(adjusted, camera, pf, radius=radius, spacing=spacing)
@@ -502,7 +505,8 @@ def _run(job: StripJob, inputs: StripInputs, out: Path, run, map_pairs, *, start
         substrips=[[names[k] for k in s] for s in layout.substrips], gaps=[[names[a], names[b]] for a, b in layout.gaps],
         tracks=int(tr.colrow.shape[1]), observations=int(obs_arr.shape[0]),
         observations_rejected=int((obs_arr[:, 7] == 0).sum()) if obs_arr.size else 0,
-        epipolar_outlier_tracks=ar.epipolar_outlier_tracks, sigma0=ar.sigma0, sigma0_priors=ar.sigma0_priors,
+        epipolar_outlier_tracks=ar.epipolar_outlier_tracks,
+        height_outlier_tracks=getattr(ar, "height_outlier_tracks", []), sigma0=ar.sigma0, sigma0_priors=ar.sigma0_priors,
         flagged=[dict(fl, name=names[fl["frame"]]) for fl in ar.flagged], frame_stats=ar.frame_stats,
         dense_pairs=[[names[r.i], names[r.j]] for r in good], dem_spacing_m=spacing,
         dense_points_outside_height_range=int(sum(x.get("outside_height_range", 0) for x in dr.stats)),

@@ -5,11 +5,11 @@ inertial unit's points), its attitude law (velocity, nadir, inertial or a table,
 mount) and the frames' own poses into :class:`StripPriors`: a frame's own pose wins.
 :func:`block_priors` and :func:`adjust_observations` set up and run one
 :func:`~monostereo.refine.block.adjust_block` over some frames of the strip;
-:func:`adjust_substrip` adds the epipolar check of the tracks with the adjusted poses and the
-re-adjustment; :func:`adjust_strip` runs every sub-strip of a layout (the pipeline's stage 4)
-and :func:`adjust_components` every block of frames joined by tie observations (``monostereo
-adjust``). :func:`ray_miss_statistics` measures how well the tracks' rays meet, before and
-after.
+:func:`adjust_substrip` adds the checks of the tracks with the adjusted poses (epipolar, and
+the tie points' height range: :func:`tie_points_outside_heights`) and the re-adjustment;
+:func:`adjust_strip` runs every sub-strip of a layout (the pipeline's stage 4) and
+:func:`adjust_components` every block of frames joined by tie observations (``monostereo
+adjust``). :func:`ray_miss_statistics` measures how well the tracks' rays meet, before and after.
 
 The trajectory, the attitude and the frames' own poses are the io boundary's typed inputs
 (:mod:`monostereo.io.strip_inputs`: their attributes are read, SI throughout).
@@ -30,7 +30,7 @@ from monostereo.geometry.pose import Pose
 from monostereo.refine.block import BlockObservations, BlockPriors, adjust_block
 
 __all__ = ["StripPriors", "strip_priors", "prior_poses", "block_priors", "unique_observations", "track_observations", "adjust_observations",
-           "adjust_substrip", "StripAdjustment", "adjust_strip", "ComponentAdjustment", "observation_components",
+           "tie_points_outside_heights", "adjust_substrip", "StripAdjustment", "adjust_strip", "ComponentAdjustment", "observation_components",
            "adjust_components",
            "ray_miss_statistics"]
 
@@ -183,26 +183,94 @@ def adjust_observations(camera: Camera, pri: StripPriors, frames: list[int], obs
                         on_unrescued=settings.on_unrescued)
 
 
+def tie_points_outside_heights(adj, product_frame, height_range_m) -> tuple[np.ndarray, str | None]:
+    """(N,) bool: the adjusted tie points of ``adj`` (a :class:`~monostereo.refine.block.BlockAdjustment`)
+    that lie outside ``height_range_m`` (lo, hi) m by more than
+    :data:`~monostereo.planet.product_frame.HEIGHT_RANGE_K` of their height sigmas (the product
+    frame's z of each point's covariance: :meth:`~monostereo.planet.product_frame.ProductFrame.outside_heights`),
+    and a note when over :data:`~monostereo.planet.product_frame.MAX_OUTSIDE_SHARE` of them do
+    (None otherwise).
+
+    The dense stage's height-range check, applied to the tie points: a track that links the
+    images of two different ground points can still meet in one point when its rays differ only
+    along their epipolar lines (a texture repeated along the strip: the rays of frames four apart
+    meet hundreds of km below the surface, nearly parallel, and pull the frames' attitudes as a
+    star would); no terrain is there. Unlike the dense points, the tie points outside are flagged
+    however many they are: a wrong bound then costs the block some tie points (the note says so),
+    phantom points kept would bend it.
+    """
+    from monostereo.planet.product_frame import MAX_OUTSIDE_SHARE
+
+    X = np.asarray(adj.points, float)
+    ok = np.asarray(adj.point_ok, bool) & np.all(np.isfinite(X), axis=1)
+    out = np.zeros(len(X), bool)
+    if not ok.any():
+        return out, None
+    up = np.asarray(product_frame.R_object_from_local, float)[:, 2]
+    sz = np.sqrt(np.maximum(np.einsum("i,nij,j->n", up, adj.point_covariance[ok], up), 0.0))
+    out[ok] = product_frame.outside_heights(X[ok], height_range_m, sz)
+    n_out, n_ok = int(out.sum()), int(ok.sum())
+    if n_out <= MAX_OUTSIDE_SHARE * n_ok:
+        return out, None
+    h = product_frame.heights(X[out])
+    lo, hi = (float(v) for v in height_range_m)
+    return out, (f"{n_out} of the {n_ok} tie points ({100.0 * n_out / n_ok:.1f} %) lie outside options.height_range_m "
+                 f"= [{lo:.0f}, {hi:.0f}] m (heights {float(h.min()):.0f} to {float(h.max()):.0f} m): their tracks were "
+                 "removed from the block adjustment; if the terrain reaches beyond the bound, widen options.height_range_m")
+
+
+#: At most so many re-adjustments for the tie points' height check: a re-adjustment can keep
+#: another subset of a track that links a repeated texture (see :func:`adjust_substrip`).
+MAX_HEIGHT_ROUNDS = 5
+
+
 def adjust_substrip(camera: Camera, pri: StripPriors, frames: list[int], tracks_colrow: np.ndarray, sigma: float,
-                    settings, *, max_epipolar_px: float):
-    """Block adjustment of one sub-strip, epipolar track check with the adjusted poses (tracks more
-    than ``max_epipolar_px`` off removed), re-adjustment. Returns (adjustment, observations,
-    their track columns, the number of tracks removed)."""
+                    settings, *, max_epipolar_px: float, product_frame=None, height_range_m=None):
+    """Block adjustment of one sub-strip, then with the adjusted poses the track checks: the tracks
+    more than ``max_epipolar_px`` off their epipolar lines, and (with ``product_frame`` and
+    ``height_range_m``, (lo, hi) m) the tracks whose adjusted point lies outside the height range
+    (:func:`tie_points_outside_heights`), removed; re-adjustment. The height check is made again
+    on every re-adjustment until no tie point is outside (at most :data:`MAX_HEIGHT_ROUNDS`
+    times): a track that links a repeated texture holds two consistent sets of rays (the true
+    one, and one that meets far below the surface), and which set the per-observation test keeps
+    can change with the solve. Returns (adjustment, observations, their track columns, the number
+    of tracks removed by the epipolar check, by the height check, and the height check's note or
+    None)."""
     from monostereo.match.strip import epipolar_outlier_tracks
     from monostereo.match.tracks import photo_xy_of_tracks
 
     colrow = tracks_colrow[frames]
-    obs, cols = track_observations(photo_xy_of_tracks(colrow, camera), sigma, list(range(len(frames))))
-    adj = adjust_observations(camera, pri, frames, obs, settings)
-    bad = epipolar_outlier_tracks(colrow[:, cols], adj.poses, camera, max_px=max_epipolar_px)
-    n_epi = int(bad.sum())
-    if n_epi:
-        keep_cols = cols[~bad]
-        sub = np.full_like(colrow, np.nan)
-        sub[:, keep_cols] = colrow[:, keep_cols]
-        obs, cols = track_observations(photo_xy_of_tracks(sub, camera), sigma, list(range(len(frames))))
-        adj = adjust_observations(camera, pri, frames, obs, settings)
-    return adj, obs, cols, n_epi
+    removed = np.zeros(colrow.shape[1], bool)
+    here = list(range(len(frames)))
+
+    def solve():
+        sub = np.where(removed[None, :, None], np.nan, colrow) if removed.any() else colrow
+        obs, cols = track_observations(photo_xy_of_tracks(sub, camera), sigma, here)
+        return obs, cols, adjust_observations(camera, pri, frames, obs, settings)
+
+    obs, cols, adj = solve()
+    epi = epipolar_outlier_tracks(colrow[:, cols], adj.poses, camera, max_px=max_epipolar_px)
+    removed[cols[epi]] = True
+    n_epi, n_high, notes = int(epi.sum()), 0, []
+    check = product_frame is not None and height_range_m is not None
+    for rnd in range(MAX_HEIGHT_ROUNDS + 1):
+        high = np.zeros(len(cols), bool)
+        if check:
+            out, note = tie_points_outside_heights(adj, product_frame, height_range_m)
+            high[: len(out)] = out[: len(cols)]
+            high &= ~removed[cols]
+            if note is not None and not notes:
+                notes.append(note)
+        if not high.any() and not (rnd == 0 and n_epi):
+            break
+        if rnd == MAX_HEIGHT_ROUNDS:
+            notes.append(f"{int(high.sum())} tie points still lie outside options.height_range_m after "
+                         f"{MAX_HEIGHT_ROUNDS} re-adjustments: kept")
+            break
+        removed[cols[high]] = True
+        n_high += int(high.sum())
+        obs, cols, adj = solve()
+    return adj, obs, cols, n_epi, n_high, "; ".join(notes) if notes else None
 
 
 @dataclass
@@ -211,7 +279,9 @@ class StripAdjustment:
 
     ``observations``: one row per observation, columns track, frame, x (m), y (m), sigma (m),
     normalised residual before, after, kept (1/0); ``points``: the adjusted track points (m).
-    Frames of no sub-strip keep their a-priori pose (NaN covariances).
+    Frames of no sub-strip keep their a-priori pose (NaN covariances). Per sub-strip:
+    ``epipolar_outlier_tracks`` and ``height_outlier_tracks``, the tracks the checks of
+    :func:`adjust_substrip` removed; ``notes``: the height check's notes.
     """
 
     positions: np.ndarray
@@ -225,6 +295,8 @@ class StripAdjustment:
     epipolar_outlier_tracks: list
     points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     sigma0_priors: list = field(default_factory=list)
+    height_outlier_tracks: list = field(default_factory=list)
+    notes: list = field(default_factory=list)
 
     @property
     def poses(self) -> list[Pose]:
@@ -232,15 +304,21 @@ class StripAdjustment:
 
 
 def adjust_strip(camera: Camera, pri: StripPriors, substrips, tracks_colrow: np.ndarray, sigma: float, settings, *,
-                 max_epipolar_px: float) -> StripAdjustment:
-    """:func:`adjust_substrip` of every sub-strip (frame index lists) of a strip, gathered."""
+                 max_epipolar_px: float, product_frame=None, height_range_m=None) -> StripAdjustment:
+    """:func:`adjust_substrip` of every sub-strip (frame index lists) of a strip, gathered
+    (``product_frame``, ``height_range_m``: the tie points' height check, see there)."""
     n = len(pri.names)
     adj_pos, adj_rot = pri.positions.copy(), pri.rotations.copy()
     pos_cov, att_cov = np.full((n, 3, 3), np.nan), np.full((n, 3, 3), np.nan)
     flagged, frame_stats, obs_rows, points_all, sigma0, n_epis, s0_pri = [], [None] * n, [], [], [], [], []
+    n_highs, notes = [], []
     for sub in substrips:
-        adj, obs, cols, n_epi = adjust_substrip(camera, pri, sub, tracks_colrow, sigma, settings,
-                                                max_epipolar_px=max_epipolar_px)
+        adj, obs, cols, n_epi, n_high, note = adjust_substrip(
+            camera, pri, sub, tracks_colrow, sigma, settings, max_epipolar_px=max_epipolar_px,
+            product_frame=product_frame, height_range_m=height_range_m)
+        n_highs.append(n_high)
+        if note is not None:
+            notes.append(f"tie points of the sub-strip {pri.names[sub[0]]}-{pri.names[sub[-1]]}: {note}")
         for a, f in enumerate(sub):
             adj_pos[f] = adj.poses[a].position
             adj_rot[f] = adj.poses[a].rotation
@@ -258,7 +336,7 @@ def adjust_strip(camera: Camera, pri: StripPriors, substrips, tracks_colrow: np.
         n_epis.append(n_epi)
     obs_arr = np.array(obs_rows, float).reshape(-1, 8)
     return StripAdjustment(adj_pos, adj_rot, pos_cov, att_cov, obs_arr, flagged, frame_stats, sigma0, n_epis,
-                           np.concatenate(points_all), s0_pri)
+                           np.concatenate(points_all), s0_pri, n_highs, notes)
 
 
 @dataclass

@@ -240,17 +240,18 @@ def adjust_substrip(camera: Camera, pri: StripPriors, frames: list[int], tracks_
     from monostereo.match.tracks import photo_xy_of_tracks
 
     colrow = tracks_colrow[frames]
-    removed = np.zeros(colrow.shape[1], bool)
+    alive = np.ones(colrow.shape[1], bool)  # after the first solve: the tracks it used, less those removed
     here = list(range(len(frames)))
 
     def solve():
-        sub = np.where(removed[None, :, None], np.nan, colrow) if removed.any() else colrow
+        sub = colrow if alive.all() else np.where(alive[None, :, None], colrow, np.nan)
         obs, cols = track_observations(photo_xy_of_tracks(sub, camera), sigma, here)
         return obs, cols, adjust_observations(camera, pri, frames, obs, settings)
 
     obs, cols, adj = solve()
     epi = epipolar_outlier_tracks(colrow[:, cols], adj.poses, camera, max_px=max_epipolar_px)
-    removed[cols[epi]] = True
+    alive[:] = False
+    alive[cols[~epi]] = True
     n_epi, n_high, notes = int(epi.sum()), 0, []
     check = product_frame is not None and height_range_m is not None
     for rnd in range(MAX_HEIGHT_ROUNDS + 1):
@@ -258,7 +259,7 @@ def adjust_substrip(camera: Camera, pri: StripPriors, frames: list[int], tracks_
         if check:
             out, note = tie_points_outside_heights(adj, product_frame, height_range_m)
             high[: len(out)] = out[: len(cols)]
-            high &= ~removed[cols]
+            high &= alive[cols]
             if note is not None and not notes:
                 notes.append(note)
         if not high.any() and not (rnd == 0 and n_epi):
@@ -267,7 +268,7 @@ def adjust_substrip(camera: Camera, pri: StripPriors, frames: list[int], tracks_
             notes.append(f"{int(high.sum())} tie points still lie outside options.height_range_m after "
                          f"{MAX_HEIGHT_ROUNDS} re-adjustments: kept")
             break
-        removed[cols[high]] = True
+        alive[cols[high]] = False
         n_high += int(high.sum())
         obs, cols, adj = solve()
     return adj, obs, cols, n_epi, n_high, "; ".join(notes) if notes else None

@@ -22,7 +22,7 @@ from monostereo.errors import InputError
 from monostereo.match.tiepoints import stretch_limits
 
 __all__ = ["Tile", "plan_tiles", "tile_size_for_memory", "crop_pair", "stitch", "TileSearch", "TileMatches",
-           "match_tile", "merge_tile_matches", "merge_tile_counts", "dense_bytes_per_pixel"]
+           "match_tile", "merge_tile_matches", "merge_tile_counts", "dense_bytes_per_pixel", "warm_up"]
 
 
 @dataclass(frozen=True)
@@ -289,6 +289,31 @@ def match_tile(search: TileSearch, tile: Tile, left, right, mask_left, mask_righ
         keep = keep & (np.rint(cols).astype(np.int64) % step == 0) & (np.rint(rows).astype(np.int64) % step == 0)
     return TileMatches(tile.index, out1[keep], out2[keep], conf[rr, cc][keep].astype(np.float32), n_valid,
                        int(overlap.sum()), n_at_edge, int(inside.sum()), int(res.n_rejected_lr))
+
+
+def warm_up() -> None:
+    """Load in this process what :func:`match_tile` runs: the matcher on a small synthetic pair
+    (96 x 160 px of seeded noise, shifted 4 px; OpenCV's SGBM and the compiled kernels of the
+    refinement and the confidence, from numba's cache) and the back-mapping kernels on no pixel.
+
+    A dask worker calls it as it starts (:func:`monostereo.pipeline.reconstruct._dense_worker_setup`):
+    without it each worker's first tile takes about 1 s more (0.6 s of imports, 0.5 s of
+    kernels loaded), measured on a 2048 px pair. Computes nothing that is kept.
+    """
+    from monostereo.match.dense import _inside_both, match_rectified_pair
+    from monostereo.match.rectify import _original_kernel
+
+    rng = np.random.default_rng(0)
+    left = (255.0 * rng.random((96, 160))).astype(np.float32)
+    right = np.roll(left, -4, axis=1)
+    inside = np.zeros(left.shape, bool)
+    inside[8:-8, 8:-8] = True
+    for ml, mr in ((None, None), (inside, inside), (None, inside), (inside, None)):  # footprints that fill the
+        match_rectified_pair(left, right, min_disparity=0, num_disparities=16, mask_left=ml, mask_right=mr,
+                             warn=False)  # window or not: the kernels' other array layouts
+    none, out = np.empty(0), np.empty((2, 2))  # the types match_tile passes (the outputs: strided column views)
+    _original_kernel(none, none, np.eye(3), np.zeros(13), out[:, 0], out[:, 1])
+    _inside_both(out[:0], out[:0], 1.0, 1.0)
 
 
 def merge_tile_counts(parts: list[TileMatches]) -> dict:

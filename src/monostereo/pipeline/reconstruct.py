@@ -450,6 +450,14 @@ def _dense_tile_item(search, item):
     return match_tile(search, *item)
 
 
+def _dense_worker_setup() -> None:
+    """What a dask worker does once as it starts, before its first tile: the matcher's modules
+    and compiled kernels (:func:`monostereo.match.tiles.warm_up`)."""
+    from monostereo.match.tiles import warm_up
+
+    warm_up()
+
+
 def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage, tie: TieStage, pf, *,
                  out: Path | None = None,
                  digest: str = "", run: RunOptions | None = None) -> DenseStage:
@@ -499,11 +507,12 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
                                     for k, v in kept.finished([t.index for t in tiles], TileMatches).items()}
     pending = [t for t in tiles if t.index not in done]
 
-    work = [0.0]
+    work = [0.0, 0.0]  # the items' wall and CPU seconds
 
     def finished(item) -> None:
         res = item.result
         work[0] += item.seconds
+        work[1] += item.cpu_seconds
         if total > 1:
             kept.save(res.index, res)
         done[res.index] = _tile_counts(res) if on_disk else res
@@ -511,18 +520,19 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
 
     ex = InProcessExecutor()
     if pending and (run.workers is not None or run.scheduler is not None):
-        ex = make_executor(workers=run.workers, scheduler=run.scheduler)
+        ex = make_executor(workers=run.workers, scheduler=run.scheduler, setup=_dense_worker_setup)
     t_wall = time.perf_counter()
     with ex:
-        t_map = time.perf_counter()
+        t_map, cpu_map = time.perf_counter(), time.process_time()
         link = getattr(ex, "dashboard_link", None)
         if link:
             report(run.progress, "reconstruct", "dense", 5, len(STAGES), message=f"dask dashboard: {link}")
         if total > 1:
             report(run.progress, "reconstruct", "dense", 5, len(STAGES), done=len(done), items=total)
-        ex.map(functools.partial(_dense_tile_item, search), _TileCrops(rp, pending), on_result=finished)
+        ex.map(functools.partial(_dense_tile_item, search), _TileCrops(rp, pending), on_result=finished,
+               costs=[t.read_shape[0] * t.read_shape[1] for t in pending])  # the largest tiles first
         executor = ex.description
-        t_end = time.perf_counter()
+        t_end, cpu_end = time.perf_counter(), time.process_time()
     del rp
     merged = merge_tile_counts([done[t.index] for t in tiles])
     if merged["n_matches"] == 0:
@@ -535,7 +545,8 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
         warnings.warn(msg, DenseMatchWarning, stacklevel=2)
     info = {"count": total, "core_px": int(tile_px), "margin_px": DENSE_TILE_MARGIN_PX, "run": len(pending),
             "reused": total - len(pending), "executor": executor, "memory_gb": float(run.memory_gb),
-            "items_s": work[0], "map_s": t_end - t_map, "startup_s": t_map - t_wall}
+            "items_s": work[0], "items_cpu_s": work[1], "parent_cpu_s": cpu_end - cpu_map, "map_s": t_end - t_map,
+            "startup_s": t_map - t_wall}
     c1, c2, conf = _merge_tiles(tiles, done, kept, merged["n_matches"], RecordArrays(out, 5, "dense"))
     return DenseStage(c1, c2, merged["fraction_valid"], [float(rng[0]), float(rng[1])], source,
                       merged["n_rejected_lr"], conf, list(diags), info)

@@ -16,7 +16,10 @@ default 4) and ``--workers N`` runs the dense tiles on a LocalCluster of N worke
 ``--compare-workers GB`` then reruns the dense stage onwards (``start=5``) with that budget (so
 that it has tiles) on 1 and on 2 workers of a LocalCluster, same tiles: the wall time of the
 tile loop of each (the peer of the 2-worker figure is the 1-worker one, in the same process),
-whether their DEM and LAS are identical, and the tiled DEM against the first run's (seams).
+whether their DEM and LAS are identical, and the tiled DEM against the first run's (seams);
+with ``--turns N`` that pair of runs N times by turns (1, 2, 1, 2, ...: a shared machine's load
+moves), each turn's speed-up printed. Each run also gives the items' CPU time (in the workers)
+and this process's CPU time during the tile loop (receiving the tiles, writing their records).
 
 ``--dense-step N`` sets ``options.dense_step_px`` (a match every N-th pixel: N^2 fewer
 matches and records) and ``--spp N`` the render's samples per pixel (1: a cheap scene). The
@@ -24,7 +27,7 @@ rows also give the RSS of the process before the run (the interpreter and the si
 the number of matches and the size of each stage's record on disk.
 
 Run: ``.venv/bin/python benchmarks/scale.py [--sizes 1024,2048] [--memory-gb 4] [--workers N]
-[--compare-workers GB] [--dense-step N] [--spp N] [--json]``.
+[--compare-workers GB [--turns N]] [--dense-step N] [--spp N] [--json]``.
 """
 
 from __future__ import annotations
@@ -51,7 +54,7 @@ def _sha(path: Path) -> str:
 
 
 def one_size(size: int, root: Path, memory_gb: float = 4.0, workers: int | None = None,
-             compare_workers: float = 0.0, dense_step: int = 1, spp: int | None = None) -> dict:
+             compare_workers: float = 0.0, dense_step: int = 1, spp: int | None = None, turns: int = 1) -> dict:
     """Simulate, build the job and reconstruct at ``size`` px, in this process; the figures."""
     sys.path.insert(0, str(HERE))
     from pipeline import peer_sgbm
@@ -95,15 +98,21 @@ def one_size(size: int, root: Path, memory_gb: float = 4.0, workers: int | None 
         untiled = read_dem(root / "recon" / "dem.tif").z
         sigma = read_dem(root / "recon" / "dem_sigma.tif").z
         shas = {}
-        for w in (1, 2):
-            load = os.getloadavg()[0]  # the machine is shared: the load next to each figure
-            r = reconstruct(job, root / "recon", start=5, memory_gb=compare_workers, workers=w)
-            t = r.records["dense"].tiles
-            shas[w] = {f: _sha(root / "recon" / f) for f in ("dem.tif", "cloud.las")}
-            compare[w] = {"tile_loop_s": t["map_s"], "startup_s": t["startup_s"], "items_s": t["items_s"],
-                          "tiles": t["count"], "core_px": t["core_px"], "dense_stage_s": r.summary["timings_s"]["dense"],
-                          "identical_to_1_worker": shas[w] == shas[1], "load_before": load,
-                          "load_after": os.getloadavg()[0]}
+        runs = []
+        for turn in range(turns):  # by turns: 1 worker, 2 workers, 1 worker, ...
+            for w in (1, 2):
+                load = os.getloadavg()[0]  # the machine is shared: the load next to each figure
+                r = reconstruct(job, root / "recon", start=5, memory_gb=compare_workers, workers=w)
+                t = r.records["dense"].tiles
+                sha = {f: _sha(root / "recon" / f) for f in ("dem.tif", "cloud.las")}
+                shas.setdefault(w, sha)
+                runs.append({"workers": w, "turn": turn, "tile_loop_s": t["map_s"], "startup_s": t["startup_s"],
+                             "items_s": t["items_s"], "items_cpu_s": t.get("items_cpu_s", float("nan")),
+                             "parent_cpu_s": t.get("parent_cpu_s", float("nan")), "executor": t["executor"],
+                             "tiles": t["count"], "core_px": t["core_px"], "dense_stage_s": r.summary["timings_s"]["dense"],
+                             "identical_to_1_worker": sha == shas[1], "load_before": load,
+                             "load_after": os.getloadavg()[0]})
+        compare["runs"] = runs
         tiled = read_dem(root / "recon" / "dem.tif").z
         both = np.isfinite(untiled) & np.isfinite(tiled) & np.isfinite(sigma)
         d = np.abs(tiled - untiled)[both]
@@ -146,6 +155,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=None, help="dense tiles on a LocalCluster of N workers")
     ap.add_argument("--compare-workers", type=float, default=0.0, metavar="GB",
                     help="then the dense stage onwards on 1 and on 2 workers with this budget (tiles), against the first run")
+    ap.add_argument("--turns", type=int, default=1,
+                    help="with --compare-workers: that many turns of 1 worker then 2 (a shared machine: default 1)")
     ap.add_argument("--dense-step", type=int, default=1, help="options.dense_step_px of the jobs (default 1)")
     ap.add_argument("--spp", type=int, default=None, help="render samples per pixel (default: the scene's)")
     ap.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)  # the child process
@@ -157,14 +168,14 @@ def main() -> None:
         return
     if args.one is not None:
         print(json.dumps(one_size(args.one, args.root, args.memory_gb, args.workers, args.compare_workers,
-                                  args.dense_step, args.spp)))
+                                  args.dense_step, args.spp, args.turns)))
         return
     rows = []
     for size in (int(s) for s in args.sizes.split(",")):
         root = Path(tempfile.mkdtemp(prefix=f"monostereo-scale-{size}-"))
         try:
             extra = ["--memory-gb", str(args.memory_gb)] + (["--workers", str(args.workers)] if args.workers else [])
-            extra += ["--compare-workers", str(args.compare_workers)] if args.compare_workers else []
+            extra += ["--compare-workers", str(args.compare_workers), "--turns", str(args.turns)] if args.compare_workers else []
             extra += ["--dense-step", str(args.dense_step)] + (["--spp", str(args.spp)] if args.spp else [])
             sim = subprocess.run([sys.executable, __file__, "--simulate", str(size), "--root", str(root), *extra],
                                  capture_output=True, text=True, check=False)
@@ -205,16 +216,22 @@ def main() -> None:
         print(f"        {r.get('matches', 0)} matches (step {r.get('dense_step_px', 1)} px); RSS before the run "
               f"{r['rss_before_bytes'] / 2**30:.2f} G; records: "
               + ", ".join(f"{k} {v / 2**20:.0f} M" for k, v in r.get("record_bytes", {}).items()))
-        cw = {str(k): v for k, v in r["compare_workers"].items()}
-        for w in ("1", "2"):
-            if w in cw:
-                c = cw[w]
-                print(f"        {c['tiles']} tiles of {c['core_px']} px on {w} worker(s): tile loop {c['tile_loop_s']:.1f} s "
-                      f"(cluster start {c['startup_s']:.1f} s, sum of items {c['items_s']:.1f} s); DEM and LAS "
-                      f"identical to 1 worker's: {c['identical_to_1_worker']}; load average "
-                      f"{c.get('load_before', float('nan')):.1f} -> {c.get('load_after', float('nan')):.1f}")
-        if "2" in cw:
-            print(f"        speed-up of the tile loop, 2 workers / 1 worker: {cw['1']['tile_loop_s'] / cw['2']['tile_loop_s']:.2f}x")
+        cw = r["compare_workers"]
+        runs = cw.get("runs", [])
+        for c in runs:
+            print(f"        {c['tiles']} tiles of {c['core_px']} px on {c['workers']} worker(s): tile loop {c['tile_loop_s']:.2f} s "
+                  f"(cluster start {c['startup_s']:.1f} s, dense stage {c['dense_stage_s']:.1f} s; items: wall "
+                  f"{c['items_s']:.1f} s, CPU {c['items_cpu_s']:.1f} s; this process's CPU in the loop "
+                  f"{c['parent_cpu_s']:.1f} s); DEM and LAS identical to 1 worker's: {c['identical_to_1_worker']}; "
+                  f"load average {c['load_before']:.1f} -> {c['load_after']:.1f}")
+        if runs:
+            print(f"        executor: {runs[-1]['executor']}")
+            ups = []
+            for turn in sorted({c["turn"] for c in runs}):
+                one, two = ([c for c in runs if c["turn"] == turn and c["workers"] == w] for w in (1, 2))
+                ups.append(one[0]["tile_loop_s"] / two[0]["tile_loop_s"])
+                stage = one[0]["dense_stage_s"] / two[0]["dense_stage_s"]
+                print(f"        turn {turn + 1}: speed-up 2 workers / 1 worker: tile loop {ups[-1]:.2f}x, dense stage {stage:.2f}x")
             sm = cw["seams"]
             print(f"        tiled DEM - untiled DEM over {sm['cells']} cells: median {sm['median_m']:.4f} m, p99 "
                   f"{sm['p99_m']:.3f} m, max {sm['max_m']:.2f} m; {100 * sm['over_half_sigma']:.2f} % of the cells "

@@ -10,6 +10,8 @@ first, each finished tile written to disk by this process as the stage does) on:
 - ``1 worker``: a LocalCluster of 1 worker process (its items' thread pools: all cores);
 - ``2 workers``: 2 worker processes (each item's pools: cores // 2);
 - ``1 worker, 1 thread`` (``--one-thread``): the peer of pure process scaling;
+- with ``--oversubscribe``, also 2 workers whose items use all cores' threads each (as before
+  the executor sized them);
 - with ``--dask-malloc``, also 1 and 2 workers with dask's own ``MALLOC_TRIM_THRESHOLD_=65536``
   (what the workers had before the executor dropped it), and with ``--no-setup`` without the
   workers' start-up (``match.tiles.warm_up``).
@@ -23,7 +25,7 @@ over wall time of its items), which bounds it: with 2 cores, at most 2 / that (a
 otherwise idle machine: under load the single worker gets less than it would use).
 
 Run: ``.venv/bin/python benchmarks/workers.py [--size 2048] [--memory-gb 0.4] [--turns 3]
-[--one-thread] [--dask-malloc] [--no-setup] [--keep DIR] [--json]``.
+[--one-thread] [--oversubscribe] [--dask-malloc] [--no-setup] [--keep DIR] [--json]``.
 """
 
 from __future__ import annotations
@@ -174,6 +176,7 @@ def main() -> None:
     ap.add_argument("--memory-gb", type=float, default=0.4, help="the run's budget: sets the tiles (default 0.4)")
     ap.add_argument("--turns", type=int, default=3, help="turns of the configurations (default 3)")
     ap.add_argument("--one-thread", action="store_true", help="also 1 worker with 1 thread per item")
+    ap.add_argument("--oversubscribe", action="store_true", help="also 2 workers with all cores' threads per item")
     ap.add_argument("--dask-malloc", action="store_true", help="also 1 and 2 workers with dask's MALLOC_TRIM_THRESHOLD_")
     ap.add_argument("--no-setup", action="store_true", help="also 1 and 2 workers without the workers' start-up")
     ap.add_argument("--keep", type=Path, default=None, help="keep (or reuse) the scene and records in DIR")
@@ -185,6 +188,8 @@ def main() -> None:
                dict(workers=2, item_threads=None, dask_malloc=False, setup=True)]
     if args.one_thread:
         configs.append(dict(workers=1, item_threads=1, dask_malloc=False, setup=True))
+    if args.oversubscribe:
+        configs.append(dict(workers=2, item_threads=os.cpu_count() or 1, dask_malloc=False, setup=True))
     if args.dask_malloc:
         configs += [dict(workers=w, item_threads=None, dask_malloc=True, setup=True) for w in (1, 2)]
     if args.no_setup:

@@ -20,12 +20,16 @@ Printed per run: the tile loop's wall time and the cluster start; per worker its
 wall and CPU time (user and system) and minor page faults, its idle time at the end of the
 loop; this process's CPU time in the loop (sending tiles, receiving and writing matches); the
 load average before and after; whether the matches equal the in-process run's (SHA-256).
+``--profile``: first the tiles in this process on 1 thread under ``cProfile`` with the process's
+CPU clock: the share of an item's CPU in OpenCV's SGBM (which runs its 4 fixed stripes on its
+thread pool: the part of an item a second thread can share).
+
 Then each turn's speed-up of 2 workers over 1 and the single worker's use of the cores (CPU
 over wall time of its items), which bounds it: with 2 cores, at most 2 / that (a figure of an
 otherwise idle machine: under load the single worker gets less than it would use).
 
 Run: ``.venv/bin/python benchmarks/workers.py [--size 2048] [--memory-gb 0.4] [--turns 3]
-[--one-thread] [--oversubscribe] [--dask-malloc] [--no-setup] [--keep DIR] [--json]``.
+[--one-thread] [--oversubscribe] [--dask-malloc] [--no-setup] [--profile] [--keep DIR] [--json]``.
 """
 
 from __future__ import annotations
@@ -170,6 +174,36 @@ def run_loop(rp, tiles, search, scratch: Path, *, workers: int, item_threads: in
             "digest": _digest([parts[k] for k in range(len(tiles))])}
 
 
+def profile_items(rp, tiles, search) -> dict:
+    """The tiles in this process on 1 thread, under cProfile with the process's CPU clock: the
+    CPU (s) of all, of OpenCV's SGBM calls and of its box filters."""
+    import cProfile
+    import pstats
+
+    from monostereo.match.tiles import crop_pair, match_tile, warm_up
+    from monostereo.pipeline.executor import limit_threads
+
+    items = [(t, *crop_pair(rp.image1, rp.image2, t), *crop_pair(rp.mask1, rp.mask2, t)) for t in tiles]
+    warm_up()
+    limit_threads(1)
+    try:
+        prof = cProfile.Profile(time.process_time)
+        prof.enable()
+        for it in items:
+            match_tile(search, *it)
+        prof.disable()
+    finally:
+        limit_threads(os.cpu_count() or 1)
+    st = pstats.Stats(prof).stats
+    own = {}
+    for (_, _, name), (_, _, tottime, _, _) in st.items():
+        own[name] = own.get(name, 0.0) + tottime
+    total = sum(own.values())
+    sgbm = sum(v for k, v in own.items() if "StereoMatcher" in k)
+    box = sum(v for k, v in own.items() if "boxFilter" in k)
+    return {"cpu_s": total, "sgbm_s": sgbm, "box_filter_s": box}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=2048, help="square frame size (px, default 2048)")
@@ -179,6 +213,7 @@ def main() -> None:
     ap.add_argument("--oversubscribe", action="store_true", help="also 2 workers with all cores' threads per item")
     ap.add_argument("--dask-malloc", action="store_true", help="also 1 and 2 workers with dask's MALLOC_TRIM_THRESHOLD_")
     ap.add_argument("--no-setup", action="store_true", help="also 1 and 2 workers without the workers' start-up")
+    ap.add_argument("--profile", action="store_true", help="first profile the tiles in process on 1 thread")
     ap.add_argument("--keep", type=Path, default=None, help="keep (or reuse) the scene and records in DIR")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = ap.parse_args()
@@ -196,6 +231,13 @@ def main() -> None:
         configs += [dict(workers=w, item_threads=None, dask_malloc=False, setup=False) for w in (1, 2)]
     try:
         rp, tiles, search, peer, plan = prepare(args.size, root, args.memory_gb)
+        prof = profile_items(rp, tiles, search) if args.profile else None
+        if prof and not args.json:
+            s = prof["sgbm_s"] / prof["cpu_s"]
+            print(f"in process, 1 thread: {prof['cpu_s']:.2f} s of CPU for the {len(tiles)} tiles, OpenCV's SGBM "
+                  f"{prof['sgbm_s']:.2f} s ({100 * s:.0f} %), box filters {prof['box_filter_s']:.2f} s: an item on 2 "
+                  f"threads uses up to {1 / (1 - s / 2):.2f} cores (SGBM on both); against a single worker that does, "
+                  f"2 workers give at most {2 * (1 - s / 2):.2f}x")
         runs = []
         for turn in range(args.turns):
             for c in configs:
@@ -209,7 +251,7 @@ def main() -> None:
         if args.keep is None:
             shutil.rmtree(root, ignore_errors=True)
     if args.json:
-        print(json.dumps({"size": args.size, "tiles": len(tiles), "core_px": plan["core_px"], "runs": runs,
+        print(json.dumps({"size": args.size, "tiles": len(tiles), "core_px": plan["core_px"], "runs": runs, "profile": prof,
                           "load_average": os.getloadavg()[0]}, indent=2))
         return
     print(f"{len(tiles)} tiles of {plan['core_px']} px ({args.size} px frames, --memory-gb {args.memory_gb})")

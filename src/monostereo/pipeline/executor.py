@@ -13,20 +13,21 @@ unfinished items.
   worker that died, are retried ``retries`` times; the results are those of the same function
   on the same inputs, so they equal a single-process run.
 
-How a LocalCluster's workers are set up (docs/scale.md, "Speed: tiles and workers"; each
-measured on the 16 dense tiles of a 2048 px pair, ``benchmarks/scale.py --compare-workers``):
+How a LocalCluster's workers are set up (docs/scale.md, "Workers"; measured on the 16 dense
+tiles of a 2048 px pair, ``benchmarks/workers.py --one-thread --dask-malloc``):
 
 - glibc's own malloc settings, not dask's ``MALLOC_TRIM_THRESHOLD_=65536`` (its nanny's
   ``pre-spawn-environ``): that setting also fixes the mmap threshold at 128 kB, so every
   array above it is a fresh mapping whose pages fault in and are zeroed on first touch: the
-  16 tiles took 1.46 M page faults and 2.8 s of system CPU in one worker with it, 0.13 M and
-  0.3 s without (as in one process), 26 % of the items' CPU;
+  16 tiles took 1.44-1.47 M page faults and 2.5-3.2 s of system CPU with it, 0.12-0.16 M and
+  0.4-1.1 s without (as in one process), a quarter of the items' CPU;
 - each item's numerical thread pools (numba's and OpenCV's) sized to the cores of the
   machine divided by the workers (``item_threads``), set in the thread that runs the item
-  (numba's setting is per thread): 2 workers of 2 threads each on 2 cores oversubscribe;
+  (numba's setting is per thread), so that the workers' threads do not outnumber the cores;
 - ``setup``, a function run once in every worker when it starts (the dense stage imports its
-  modules and loads its compiled kernels there), so that the first item of each worker is not
-  1 s longer than the others.
+  modules and loads its compiled kernels there, about 1 s), not in each worker's first item;
+- ``costs``: the costliest items are sent first, so that no worker is left with a large item
+  at the end while the others idle.
 """
 
 from __future__ import annotations
@@ -96,7 +97,7 @@ def limit_threads(threads: int) -> None:
 
     The results do not depend on it: numba's ``prange`` loops here write disjoint rows, and
     OpenCV's SGBM cuts the image into a fixed 4 stripes whatever its threads
-    (``tests/test_executor.py`` matches a tile with 1 and 2 threads)."""
+    (``tests/test_executor.py`` matches a pair on 1 and on 2 threads)."""
     import cv2
     import numba
 

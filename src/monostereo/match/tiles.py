@@ -297,8 +297,9 @@ def warm_up() -> None:
     refinement and the confidence, from numba's cache) and the back-mapping kernels on no pixel.
 
     A dask worker calls it as it starts (:func:`monostereo.pipeline.reconstruct._dense_worker_setup`):
-    without it each worker's first tile takes about 1 s more (0.6 s of imports, 0.5 s of
-    kernels loaded), measured on a 2048 px pair. Computes nothing that is kept.
+    without it the 16 tiles of a 2048 px pair take 0.4-1.1 s more CPU in the workers
+    (``benchmarks/workers.py --no-setup``), each worker's first tile importing and loading
+    them. Computes nothing that is kept.
     """
     from monostereo.match.dense import _inside_both, match_rectified_pair
     from monostereo.match.rectify import _original_kernel

@@ -25,7 +25,7 @@ tiles of a 2048 px pair, ``benchmarks/workers.py --one-thread --dask-malloc``):
   machine divided by the workers (``item_threads``), set in the thread that runs the item
   (numba's setting is per thread), so that the workers' threads do not outnumber the cores;
 - ``setup``, a function run once in every worker when it starts (the dense stage imports its
-  modules and loads its compiled kernels there, about 1 s), not in each worker's first item;
+  modules and loads its compiled kernels there), not in each worker's first item;
 - ``costs``: the costliest items are sent first, so that no worker is left with a large item
   at the end while the others idle.
 """

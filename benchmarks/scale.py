@@ -21,7 +21,8 @@ whether their DEM and LAS are identical, and the tiled DEM against the first run
 ``--dense-step N`` sets ``options.dense_step_px`` (a match every N-th pixel: N^2 fewer
 matches and records) and ``--spp N`` the render's samples per pixel (1: a cheap scene). The
 rows also give the RSS of the process before the run (the interpreter and the simulation),
-the number of matches and the size of each stage's record on disk.
+the number of matches, the size of each stage's record on disk, and the simulating process's
+own time and peak RSS (the scene is rendered in a process of its own, outside the budget).
 
 Run: ``.venv/bin/python benchmarks/scale.py [--sizes 1024,2048] [--memory-gb 4] [--workers N]
 [--compare-workers GB] [--dense-step N] [--spp N] [--json]``.
@@ -153,7 +154,10 @@ def main() -> None:
     ap.add_argument("--simulate", type=int, default=None, help=argparse.SUPPRESS)  # the simulating child
     args = ap.parse_args()
     if args.simulate is not None:
+        t0 = time.perf_counter()
         simulate(args.simulate, args.root, args.dense_step, args.spp)
+        print(json.dumps({"simulate_peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+                          "simulate_s": time.perf_counter() - t0}))
         return
     if args.one is not None:
         print(json.dumps(one_size(args.one, args.root, args.memory_gb, args.workers, args.compare_workers,
@@ -176,7 +180,8 @@ def main() -> None:
             if out.returncode != 0:
                 print(out.stderr[-2000:], file=sys.stderr)
                 raise SystemExit(f"size {size}: the run failed (exit {out.returncode})")
-            rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
+            rows.append({**json.loads(out.stdout.strip().splitlines()[-1]),
+                         **json.loads(sim.stdout.strip().splitlines()[-1])})
         finally:
             shutil.rmtree(root, ignore_errors=True)
     done = [r for r in rows if "seconds" in r]
@@ -203,7 +208,8 @@ def main() -> None:
         print("        peak RSS when each stage ended (G): " + ", ".join(
             f"{k} {v / 2**30:.2f}" for k, v in r.get("peak_rss_after_stage_bytes", {}).items()))
         print(f"        {r.get('matches', 0)} matches (step {r.get('dense_step_px', 1)} px); RSS before the run "
-              f"{r['rss_before_bytes'] / 2**30:.2f} G; records: "
+              f"{r['rss_before_bytes'] / 2**30:.2f} G; the simulation (its own process) "
+              f"{r.get('simulate_s', float('nan')):.1f} s, peak RSS {r.get('simulate_peak_rss_bytes', 0) / 2**30:.2f} G; records: "
               + ", ".join(f"{k} {v / 2**20:.0f} M" for k, v in r.get("record_bytes", {}).items()))
         cw = {str(k): v for k, v in r["compare_workers"].items()}
         for w in ("1", "2"):

@@ -29,6 +29,7 @@ Convention:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -44,7 +45,7 @@ from monostereo.geometry.intersection import intersect
 from monostereo.geometry.pose import Pose
 from monostereo.geometry.rows import rows_dot
 
-__all__ = ["RectifiedPair", "rectify_pair", "rectifying_rotation", "disparity_search_range", "depth_range_of_points",
+__all__ = ["RectifiedPair", "rectify_pair", "rectified_geometry", "rectified_window", "rectifying_rotation", "disparity_search_range", "depth_range_of_points",
            "depth_range_from_heights", "depth_range_from_tie_points"]
 
 _INTERPOLATION = {"nearest": cv2.INTER_NEAREST, "linear": cv2.INTER_LINEAR, "cubic": cv2.INTER_CUBIC}
@@ -244,14 +245,16 @@ def _original_kernel(cols, rows, M, par, out_col, out_row):  # pragma: no cover 
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _warp_maps_kernel(width, height, M, par, map_col, map_row):  # pragma: no cover - compiled
-    """The float32 ``cv2.remap`` maps of the rectified grid (``_original_one`` of every pixel,
-    rounded to float32), with ``np.nan_to_num(nan=-1e6)``'s replacements (NaN -> -1e6, +-inf
-    -> +-float32 max) in the same pass: no (H, W) float64 grids, no second pass."""
+def _warp_maps_kernel(col0, row0, width, height, M, par, map_col, map_row):  # pragma: no cover - compiled
+    """The float32 ``cv2.remap`` maps of the rectified window of ``height`` x ``width`` pixels
+    from rectified pixel ``(col0, row0)`` (``_original_one`` of every pixel, rounded to
+    float32), with ``np.nan_to_num(nan=-1e6)``'s replacements (NaN -> -1e6, +-inf -> +-float32
+    max) in the same pass: no (H, W) float64 grids, no second pass. A window's maps are the
+    whole grid's maps cropped, bit for bit (the same pixel, the same arithmetic)."""
     big = np.float32(3.4028234663852886e38)
     for r in range(height):
         for c in range(width):
-            a, b = _original_one(np.float64(c), np.float64(r), M, par)
+            a, b = _original_one(np.float64(col0 + c), np.float64(row0 + r), M, par)
             for out, v in ((map_col, np.float32(a)), (map_row, np.float32(b))):
                 if np.isnan(v):
                     v = np.float32(-1e6)
@@ -319,8 +322,10 @@ class RectifiedPair:
 
     @property
     def shape(self) -> tuple[int, int]:
-        """``(rows, cols)`` of the rectified images."""
-        return self.image1.shape
+        """``(rows, cols)`` of the rectified images (of the canvas, also for a geometry-only
+        pair of :func:`rectified_geometry`)."""
+        w, h = self.camera1.image_size
+        return int(h), int(w)
 
     @property
     def disparity_offset_px(self) -> float:
@@ -369,14 +374,17 @@ class RectifiedPair:
                         dist.k1, dist.k2, dist.k3, dist.p1, dist.p2], float)
         return M, par
 
-    def _warp_maps(self, which: int) -> tuple[np.ndarray, np.ndarray]:
-        """``cv2.remap`` maps (H_r, W_r) float32 of frame ``which``: the original pixel of every
-        rectified pixel, -1e6 behind the original camera (as ``nan_to_num`` of
+    def _warp_maps(self, which: int, rows=None, cols=None) -> tuple[np.ndarray, np.ndarray]:
+        """``cv2.remap`` maps float32 of frame ``which``: the original pixel of every rectified
+        pixel of the window ``rows`` x ``cols`` (``(start, stop)`` rectified pixels; default the
+        whole canvas, (H_r, W_r)), -1e6 behind the original camera (as ``nan_to_num`` of
         :meth:`_original_cols_rows` with ``dtype=np.float32``, bit for bit)."""
         w, h = self.camera1.image_size
+        r0, r1 = (0, h) if rows is None else (int(rows[0]), int(rows[1]))
+        c0, c1 = (0, w) if cols is None else (int(cols[0]), int(cols[1]))
         M, par = self._kernel_parameters(which)
-        mx, my = np.empty((h, w), np.float32), np.empty((h, w), np.float32)
-        _warp_maps_kernel(w, h, M, par, mx, my)
+        mx, my = np.empty((r1 - r0, c1 - c0), np.float32), np.empty((r1 - r0, c1 - c0), np.float32)
+        _warp_maps_kernel(c0, r0, c1 - c0, r1 - r0, M, par, mx, my)
         return mx, my
 
     def _original_cols_rows(self, cols, rows, which: int, *, dtype=float) -> tuple[np.ndarray, np.ndarray]:
@@ -563,80 +571,40 @@ def disparity_search_range(
     return d_min, d_max, lo, num
 
 
-def rectify_pair(
-    image1,
-    image2,
+def rectified_geometry(
     *,
     camera: Camera,
     pose1: Pose,
     pose2: Pose,
     depth_range_m: tuple[float, float],
-    mask1=None,
-    mask2=None,
     margin_px: float = 2.0,
-    interpolation: str = "cubic",
     align_phase: bool = True,
     max_size_factor: float = 3.0,
 ) -> RectifiedPair:
-    """Rectify two frames of one camera from their known poses.
+    """The rectified cameras, canvas and disparity search range of two frames, without images.
 
-    Parameters
-    ----------
-    image1, image2 : (rows, cols) array
-        The original (distorted) frames, any numeric dtype; NaN/inf pixels are masked.
-    camera : Camera
-        The camera (with ``pixel_pitch``, ``image_size`` and its distortion).
-    pose1, pose2 : Pose
-        Known exterior orientations.
-    depth_range_m : (float, float)
-        ``(near, far)`` distance (m) of the terrain in front of camera 1 along its axis.
-        Sets the disparity search range (never a blind 0..N).
-    mask1, mask2 : bool array, optional
-        True where the original pixels are usable.
-    margin_px : float
-        Widening of the disparity range (px) on both sides.
-    interpolation : {"linear", "cubic", "nearest"}
-        Resampling of the images (``cv2.remap``).
-    align_phase : bool
-        Place the rectified grids so that both frames are read at the same sub-pixel phase
-        (:data:`READ_PHASE_PX`; columns of each frame, rows of frame 1): see
-        :func:`_aligned_centres`. Default True; False keeps the grids at the frames' edges.
-    max_size_factor : float
-        Refuse rectified images more than this many times wider/taller than the original.
+    Everything of :func:`rectify_pair` that the geometry alone sets (the same numbers); its
+    ``image1``, ``image2``, ``mask1``, ``mask2`` are None: a window of the rectified images is
+    made from the original frames by :func:`rectified_window`, so that a pair of any size is
+    rectified in pieces (the dense stage's tiles) and never held whole.
+
+    Parameters are those of :func:`rectify_pair` (without the images and masks).
 
     Returns
     -------
     RectifiedPair
+        Geometry only (``shape`` is the canvas).
 
     Raises
     ------
-    DegenerateGeometryError
-        No base, forward motion (epipole inside a frame), or an excessive rectified size.
-    DataError
-        The frames do not overlap in rows, or the depth range is behind camera 2.
+    DegenerateGeometryError, DataError
+        As :func:`rectify_pair`.
 
     Convention: rectified cameras share ``R_object_from_rect`` (our y-up, -Z-looking
     camera frame); disparity ``d = col1_rect - col2_rect``.
     """
     near, far = _check_inputs(camera, pose1, pose2, depth_range_m)
-    if interpolation not in _INTERPOLATION:
-        raise InputError(f"interpolation = {interpolation!r}: expected one of {sorted(_INTERPOLATION)}")
     w, h = camera.image_size
-    imgs = []
-    for name, img in (("image1", image1), ("image2", image2)):
-        a = np.asarray(img)
-        if a.shape != (h, w):
-            raise InputError(f"{name} has shape {a.shape}: the camera's image_size {camera.image_size} means ({h}, {w})")
-        imgs.append(a.astype(np.float32))
-    masks = []
-    for name, m, a in (("mask1", mask1, imgs[0]), ("mask2", mask2, imgs[1])):
-        ok = np.isfinite(a)
-        if m is not None:
-            m = np.asarray(m)
-            if m.shape != a.shape:
-                raise InputError(f"{name} has shape {m.shape}: expected the image shape {a.shape}")
-            ok &= m.astype(bool)
-        masks.append(ok)
     _check_epipoles(camera, pose1, pose2)
     R, sign = rectifying_rotation(pose1, pose2)
 
@@ -706,26 +674,192 @@ def rectify_pair(
         camera=camera, pose1=pose1, rect_camera1=cam1, rect_camera2=cam2, rect_pose1=rpose1,
         rect_pose2=rpose2, depth_range_m=(near, far), margin_px=margin_px,
     )
+    return RectifiedPair(image1=None, image2=None, mask1=None, mask2=None, camera1=cam1, camera2=cam2, pose1=rpose1,
+                         pose2=rpose2, camera=camera, original_pose1=pose1, original_pose2=pose2, sign=sign,
+                         disparity_bounds=(d_min, d_max), min_disparity=lo, num_disparities=num,
+                         depth_range_m=(near, far))
 
-    pair_geom = dict(
-        camera1=cam1, camera2=cam2, pose1=rpose1, pose2=rpose2, camera=camera, original_pose1=pose1,
-        original_pose2=pose2, sign=sign, disparity_bounds=(d_min, d_max), min_disparity=lo,
-        num_disparities=num, depth_range_m=(near, far),
-    )
-    probe = RectifiedPair(image1=None, image2=None, mask1=None, mask2=None, **pair_geom)
-    out_imgs, out_masks = [], []
-    for which, img, ok in ((1, imgs[0], masks[0]), (2, imgs[1], masks[1])):
-        mx, my = probe._warp_maps(which)  # -1e6 behind the original camera
-        # bicubic reads one more pixel on each side than bilinear
-        pad = 1 if interpolation == "cubic" else 0
-        inside = (mx >= pad) & (mx <= w - 1 - pad) & (my >= pad) & (my <= h - 1 - pad)
-        clean = np.where(ok, img, 0).astype(np.float32)
-        if pad:
-            ok = cv2.erode(ok.astype(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=1).astype(bool)
-        warped = cv2.remap(clean, mx, my, _INTERPOLATION[interpolation], borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        # a rectified pixel is usable if no unusable original pixel takes part in its interpolation
-        usable = cv2.remap(ok.astype(np.float32), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        m = inside & (usable > 0.999)
-        out_imgs.append(np.where(m, warped, 0).astype(np.float32))
-        out_masks.append(m)
-    return RectifiedPair(image1=out_imgs[0], image2=out_imgs[1], mask1=out_masks[0], mask2=out_masks[1], **pair_geom)
+
+def _window(name: str, value, size: int) -> tuple[int, int]:
+    """``(start, stop)`` of a window of a canvas axis of ``size`` px (the whole axis for None)."""
+    if value is None:
+        return 0, int(size)
+    try:
+        a, b = (int(v) for v in value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} = {value!r}: give (start, stop) rectified pixels") from None
+    if not 0 <= a < b <= size:
+        raise InputError(f"{name} = {value!r}: expected 0 <= start < stop <= {size} (the rectified canvas)")
+    return a, b
+
+
+#: Source pixels (px) beyond a window's extreme map coordinates that its interpolation may read:
+#: bicubic reads 1 pixel left of the sample's whole pixel and 2 right, OpenCV rounds the sample
+#: to 1/32 px first (which may move it up to the next whole pixel), and the mask's 3 x 3 erosion
+#: reads one more; 4 on every side covers all of them.
+_SOURCE_PAD_PX = 4
+
+
+def rectified_window(pair: RectifiedPair, image, *, which: int, rows=None, cols=None, mask=None,
+                     interpolation: str = "cubic") -> tuple[np.ndarray, np.ndarray]:
+    """A window of rectified image ``which`` (1 or 2) of ``pair``, made from the original frame.
+
+    The maps of the window only (:meth:`RectifiedPair._warp_maps`), and ``cv2.remap`` of the
+    part of the frame they reach (their bounding box, :data:`_SOURCE_PAD_PX` wider): the same
+    values and mask as the window of :func:`rectify_pair`'s whole images, bit for bit (the maps
+    are the same numbers, moved by a whole number of source pixels, which a float32 map
+    coordinate below 2^24 represents exactly, and every source pixel the interpolation reads is
+    in the cut; ``tests/test_match_rectify_window.py``). Memory: about 30 B per window pixel
+    while it runs, plus the cut of the frame.
+
+    Parameters
+    ----------
+    pair : RectifiedPair
+        The rectification (:func:`rectified_geometry`, or a pair with images).
+    image : (rows, cols) array
+        The ORIGINAL frame ``which`` (any numeric dtype; NaN/inf pixels are masked), of the
+        camera's ``image_size``.
+    which : {1, 2}, keyword-only
+        The frame.
+    rows, cols : (int, int), optional, keyword-only
+        ``(start, stop)`` rectified pixels of the window (default the whole canvas).
+    mask : bool array, optional, keyword-only
+        True where the original pixels are usable (the frame's shape).
+    interpolation : {"linear", "cubic", "nearest"}, keyword-only
+        Resampling of the image (``cv2.remap``).
+
+    Returns
+    -------
+    image : (rows, cols) float32 ndarray
+        The rectified window (0 outside the footprint of the frame).
+    mask : (rows, cols) bool ndarray
+        True where the rectified pixel comes from inside the frame (and its mask).
+
+    Convention: pixels (col, row), row down, origin at the centre of the top-left pixel, of
+    the rectified canvas (``rows``, ``cols``) and of the original frame (the maps).
+    """
+    if interpolation not in _INTERPOLATION:
+        raise InputError(f"interpolation = {interpolation!r}: expected one of {sorted(_INTERPOLATION)}")
+    pair._which(which)
+    name = f"image{which}"
+    w, h = pair.camera.image_size
+    a = np.asarray(image)
+    if a.shape != (h, w):
+        raise InputError(f"{name} has shape {a.shape}: the camera's image_size {pair.camera.image_size} means ({h}, {w})")
+    if mask is not None:
+        mask = np.asarray(mask)
+        if mask.shape != a.shape:
+            raise InputError(f"mask{which} has shape {mask.shape}: expected the image shape {a.shape}")
+    H, W = pair.shape
+    r0, r1 = _window("rows", rows, H)
+    c0, c1 = _window("cols", cols, W)
+    mx, my = pair._warp_maps(which, (r0, r1), (c0, c1))  # -1e6 behind the original camera
+    # bicubic reads one more pixel on each side than bilinear
+    pad = 1 if interpolation == "cubic" else 0
+    inside = (mx >= pad) & (mx <= w - 1 - pad) & (my >= pad) & (my <= h - 1 - pad)
+    # the part of the frame the window reads: the samples that touch the frame, padded
+    e = _SOURCE_PAD_PX
+    near = (mx >= -e) & (mx <= w - 1 + e) & (my >= -e) & (my <= h - 1 + e)
+    if near.any():
+        sx0 = max(int(math.floor(float(mx[near].min()))) - e, 0)
+        sx1 = min(int(math.floor(float(mx[near].max()))) + e + 1, w)
+        sy0 = max(int(math.floor(float(my[near].min()))) - e, 0)
+        sy1 = min(int(math.floor(float(my[near].max()))) + e + 1, h)
+    else:  # the window sees none of the frame
+        sx0, sx1, sy0, sy1 = 0, min(w, 1), 0, min(h, 1)
+    del near
+    src = a[sy0:sy1, sx0:sx1].astype(np.float32)
+    ok = np.isfinite(src)
+    if mask is not None:
+        ok &= mask[sy0:sy1, sx0:sx1].astype(bool)
+    clean = np.where(ok, src, 0).astype(np.float32)
+    del src
+    if pad:
+        ok = cv2.erode(ok.astype(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=1).astype(bool)
+    if sx0 or sy0:  # the maps in the cut's pixels: a whole-pixel shift, exact in float32
+        mx -= np.float32(sx0)
+        my -= np.float32(sy0)
+    warped = cv2.remap(clean, mx, my, _INTERPOLATION[interpolation], borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    del clean
+    # a rectified pixel is usable if no unusable original pixel takes part in its interpolation
+    usable = cv2.remap(ok.astype(np.float32), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    del mx, my, ok
+    m = inside & (usable > 0.999)
+    del usable, inside
+    return np.where(m, warped, 0).astype(np.float32), m
+
+
+def rectify_pair(
+    image1,
+    image2,
+    *,
+    camera: Camera,
+    pose1: Pose,
+    pose2: Pose,
+    depth_range_m: tuple[float, float],
+    mask1=None,
+    mask2=None,
+    margin_px: float = 2.0,
+    interpolation: str = "cubic",
+    align_phase: bool = True,
+    max_size_factor: float = 3.0,
+) -> RectifiedPair:
+    """Rectify two frames of one camera from their known poses.
+
+    The geometry of :func:`rectified_geometry` and the whole canvas of both frames by
+    :func:`rectified_window` (a pair too large to hold whole is rectified window by window
+    with those two).
+
+    Parameters
+    ----------
+    image1, image2 : (rows, cols) array
+        The original (distorted) frames, any numeric dtype; NaN/inf pixels are masked.
+    camera : Camera
+        The camera (with ``pixel_pitch``, ``image_size`` and its distortion).
+    pose1, pose2 : Pose
+        Known exterior orientations.
+    depth_range_m : (float, float)
+        ``(near, far)`` distance (m) of the terrain in front of camera 1 along its axis.
+        Sets the disparity search range (never a blind 0..N).
+    mask1, mask2 : bool array, optional
+        True where the original pixels are usable.
+    margin_px : float
+        Widening of the disparity range (px) on both sides.
+    interpolation : {"linear", "cubic", "nearest"}
+        Resampling of the images (``cv2.remap``).
+    align_phase : bool
+        Place the rectified grids so that both frames are read at the same sub-pixel phase
+        (:data:`READ_PHASE_PX`; columns of each frame, rows of frame 1): see
+        :func:`_aligned_centres`. Default True; False keeps the grids at the frames' edges.
+    max_size_factor : float
+        Refuse rectified images more than this many times wider/taller than the original.
+
+    Returns
+    -------
+    RectifiedPair
+
+    Raises
+    ------
+    DegenerateGeometryError
+        No base, forward motion (epipole inside a frame), or an excessive rectified size.
+    DataError
+        The frames do not overlap in rows, or the depth range is behind camera 2.
+
+    Convention: rectified cameras share ``R_object_from_rect`` (our y-up, -Z-looking
+    camera frame); disparity ``d = col1_rect - col2_rect``.
+    """
+    _check_inputs(camera, pose1, pose2, depth_range_m)
+    if interpolation not in _INTERPOLATION:
+        raise InputError(f"interpolation = {interpolation!r}: expected one of {sorted(_INTERPOLATION)}")
+    w, h = camera.image_size
+    for name, img in (("image1", image1), ("image2", image2)):
+        if np.shape(img) != (h, w):
+            raise InputError(f"{name} has shape {np.shape(img)}: the camera's image_size {camera.image_size} means ({h}, {w})")
+    for name, m in (("mask1", mask1), ("mask2", mask2)):
+        if m is not None and np.shape(m) != (h, w):
+            raise InputError(f"{name} has shape {np.shape(m)}: expected the image shape {(h, w)}")
+    geom = rectified_geometry(camera=camera, pose1=pose1, pose2=pose2, depth_range_m=depth_range_m,
+                              margin_px=margin_px, align_phase=align_phase, max_size_factor=max_size_factor)
+    im1, m1 = rectified_window(geom, image1, which=1, mask=mask1, interpolation=interpolation)
+    im2, m2 = rectified_window(geom, image2, which=2, mask=mask2, interpolation=interpolation)
+    return dataclasses.replace(geom, image1=im1, image2=im2, mask1=m1, mask2=m2)

@@ -32,6 +32,7 @@ __all__ = [
     "detect_features",
     "normalize_to_uint8",
     "stretch_limits",
+    "stretch_limits_of_pieces",
     "is_flat",
     "check_image_size",
     "FILTERS",
@@ -100,6 +101,106 @@ def stretch_limits(images: Sequence[np.ndarray], masks=None, *, percentiles=(0.5
         return 0.0, 0.0
     lo, hi = np.percentile(v, [lo_p, hi_p], overwrite_input=True)
     return float(lo), float(hi)
+
+
+def stretch_limits_of_pieces(pieces, *, percentiles=(0.5, 99.5)) -> tuple[float, float]:
+    """:func:`stretch_limits` of ONE float32 image given in pieces, in memory of one piece.
+
+    ``pieces()`` yields ``(image, mask)`` pieces (float32 arrays, bool masks or None) that
+    together hold every pixel of the image once (e.g. its strips of rows, made on demand); it is
+    called twice. The result is ``stretch_limits`` of the whole image with its mask exactly
+    (``np.percentile``'s linear interpolation between the same order statistics, with its
+    arithmetic, :func:`_percentile_from_order`): the order statistics are found in two passes,
+    a histogram of the high 16 bits of the values' order-preserving integer keys, then one of
+    the low 16 bits inside the bins that hold the ranks wanted (float32 has 2^32 keys, so two
+    16-bit histograms single out one value).
+
+    Parameters
+    ----------
+    pieces : callable
+        No arguments; returns an iterable of ``(image, mask)``.
+    percentiles : (float, float)
+        Lower and upper percentile (0-100) of the stretch.
+
+    Returns
+    -------
+    (float, float)
+        The grey values mapped to 0 and 255; ``(0.0, 0.0)`` without a usable pixel.
+
+    >>> a = np.arange(12, dtype=np.float32).reshape(3, 4)
+    >>> stretch_limits_of_pieces(lambda: ((a[r:r + 1], None) for r in range(3))) == stretch_limits([a])
+    True
+    """
+    lo_p, hi_p = percentiles
+    if not (0 <= lo_p < hi_p <= 100):
+        raise InputError(f"percentiles = {percentiles!r}: expected 0 <= low < high <= 100, e.g. (0.5, 99.5)")
+
+    def keys():
+        for img, m in pieces():
+            a = np.asarray(img)
+            if a.dtype != np.float32:
+                raise InputError(f"a piece has dtype {a.dtype}: stretch_limits_of_pieces takes float32 images "
+                                 "(use stretch_limits for others)")
+            ok = np.isfinite(a) if m is None else (np.isfinite(a) & np.asarray(m, bool))
+            yield _float32_keys(a[ok])
+
+    hist = np.zeros(1 << 16, np.int64)
+    for k in keys():
+        hist += np.bincount(k >> 16, minlength=1 << 16)
+    n = int(hist.sum())
+    if n == 0:
+        return 0.0, 0.0
+    q = np.true_divide(np.asanyarray([lo_p, hi_p], float), 100)  # np.percentile's quantiles
+    ranks = sorted({r for v in (n - 1) * q for r in _order_ranks(float(v), n)})
+    cum = np.cumsum(hist)
+    bins = {r: int(np.searchsorted(cum, r, side="right")) for r in ranks}
+    low = {b: np.zeros(1 << 16, np.int64) for b in set(bins.values())}
+    for k in keys():
+        high = k >> 16
+        for b, h in low.items():
+            h += np.bincount(k[high == b] & 0xFFFF, minlength=1 << 16)
+    value = {}
+    for r, b in bins.items():
+        within = r - (int(cum[b - 1]) if b else 0)
+        lo16 = int(np.searchsorted(np.cumsum(low[b]), within, side="right"))
+        value[r] = _float32_of_key((b << 16) | lo16)
+    lo, hi = (_percentile_from_order(float(v), n, value) for v in (n - 1) * q)
+    return float(lo), float(hi)
+
+
+def _float32_keys(v: np.ndarray) -> np.ndarray:
+    """Order-preserving uint32 keys of float32 values (negatives' bits flipped, positives'
+    sign bit set): ``a < b`` exactly when ``key(a) < key(b)`` (and -0.0 just below 0.0)."""
+    u = np.ascontiguousarray(v, np.float32).view(np.uint32)
+    return np.where(u >> 31 == 1, ~u, u | np.uint32(0x80000000))
+
+
+def _float32_of_key(key: int) -> float:
+    """The float32 value (as a float) of a key of :func:`_float32_keys`."""
+    u = key ^ 0x80000000 if key & 0x80000000 else ~key & 0xFFFFFFFF
+    return float(np.array([u], np.uint32).view(np.float32)[0])
+
+
+def _order_ranks(virtual: float, n: int) -> tuple[int, ...]:
+    """The 0-based order statistics ``np.percentile`` (linear) reads at virtual index ``virtual``."""
+    if virtual >= n - 1:
+        return (n - 1,)
+    if virtual < 0:
+        return (0,)
+    k = int(np.floor(virtual))
+    return k, k + 1
+
+
+def _percentile_from_order(virtual: float, n: int, value: dict) -> float:
+    """``np.percentile``'s linear interpolation (its ``_lerp``, in float64) at virtual index
+    ``virtual`` of ``n`` sorted values, from the order statistics ``value[rank]`` it reads."""
+    ranks = _order_ranks(virtual, n)
+    if len(ranks) == 1:
+        return float(value[ranks[0]])
+    a, b = np.float64(value[ranks[0]]), np.float64(value[ranks[1]])
+    gamma = np.float64(virtual) - np.float64(ranks[0])
+    diff = b - a
+    return float(b - diff * (1 - gamma)) if gamma >= 0.5 else float(a + diff * gamma)
 
 
 def _usable_values(image, mask) -> np.ndarray:

@@ -21,8 +21,9 @@ import numpy as np
 from monostereo.errors import InputError
 from monostereo.match.tiepoints import stretch_limits
 
-__all__ = ["Tile", "plan_tiles", "tile_size_for_memory", "crop_pair", "stitch", "TileSearch", "TileMatches",
-           "match_tile", "merge_tile_matches", "merge_tile_counts", "dense_bytes_per_pixel"]
+__all__ = ["Tile", "plan_tiles", "tile_size_for_memory", "crop_pair", "rectify_tile", "stitch", "TileSearch",
+           "TileMatches", "match_tile", "merge_tile_matches", "merge_tile_counts", "dense_bytes_per_pixel",
+           "RECTIFIED_WINDOW_BYTES_PER_PIXEL", "RECTIFY_STRIP_PX"]
 
 
 @dataclass(frozen=True)
@@ -132,6 +133,41 @@ def crop_pair(left: np.ndarray, right: np.ndarray, tile: Tile) -> tuple[np.ndarr
     return np.array(left[rows, cols]), np.array(right[rows, cols])
 
 
+#: Pixels per strip of rows when a whole rectified image is read in pieces
+#: (:meth:`TileSearch.of_frames`): ~30 B each while a strip is made (its maps, the cut of the
+#: frame, the remapped image and mask), 60 MB.
+RECTIFY_STRIP_PX = 1 << 21
+
+#: Bytes per pixel of a tile's read window that its rectified windows take while it is matched
+#: (two float32 images and two bool masks, :func:`rectify_tile`), on top of the matcher's
+#: :func:`dense_bytes_per_pixel`; making them takes ~30 B per pixel of one frame's window at a
+#: time (the maps, the cut of the frame, the remapped image), freed before the matcher runs.
+RECTIFIED_WINDOW_BYTES_PER_PIXEL = 10.0
+
+
+def rectify_tile(geometry, image1, image2, tile: Tile, *, mask1=None, mask2=None):
+    """The read window of both rectified images of a tile, made from the ORIGINAL frames
+    (:func:`~monostereo.match.rectify.rectified_window` of each: the maps of the window and the
+    part of the frame it reads): :func:`crop_pair` of the whole rectified pair and of its masks,
+    bit for bit, without it. ``geometry``: the pair's
+    :func:`~monostereo.match.rectify.rectified_geometry`.
+
+    Returns
+    -------
+    left, right : float32 ndarray
+        The tile's read window of rectified image 1 and 2.
+    mask_left, mask_right : bool ndarray
+        Their footprints.
+
+    Convention: rectified pixels (col, row), row down; ``tile``'s windows in them.
+    """
+    from monostereo.match.rectify import rectified_window
+
+    a, ma = rectified_window(geometry, image1, which=1, rows=tile.read_rows, cols=tile.read_cols, mask=mask1)
+    b, mb = rectified_window(geometry, image2, which=2, rows=tile.read_rows, cols=tile.read_cols, mask=mask2)
+    return a, b, ma, mb
+
+
 def stitch(shape, tiles: list[Tile], cores: list[np.ndarray], *, fill=np.nan, dtype=np.float32) -> np.ndarray:
     """Assemble the tiles' core results (each the core's shape, or its read window's) into one map."""
     out = np.full(tuple(shape), fill, dtype=dtype)
@@ -202,6 +238,34 @@ class TileSearch:
         (:func:`monostereo.match.tiepoints.stretch_limits`) and its back-mapping parameters."""
         lims = tuple(stretch_limits([img], [m & np.isfinite(img)]) for img, m in ((rp.image1, rp.mask1),
                                                                                    (rp.image2, rp.mask2)))
+        return cls._of(rp, lims, step_px, options)
+
+    @classmethod
+    def of_frames(cls, geometry, image1, image2, *, mask1=None, mask2=None, step_px: int = 1,
+                  options: dict | None = None, strip_px: int = RECTIFY_STRIP_PX) -> "TileSearch":
+        """:meth:`of_pair` of the pair that ``geometry``
+        (:func:`~monostereo.match.rectify.rectified_geometry`) makes of the ORIGINAL frames
+        ``image1``, ``image2`` (and their ``mask1``, ``mask2``), without the rectified pair:
+        the 8-bit stretch of each rectified image by
+        :func:`~monostereo.match.tiepoints.stretch_limits_of_pieces` over its strips of rows
+        (:func:`~monostereo.match.rectify.rectified_window`, about ``strip_px`` pixels each,
+        made twice), so the same limits as :meth:`of_pair` exactly, in the memory of one strip."""
+        from monostereo.match.rectify import rectified_window
+        from monostereo.match.tiepoints import stretch_limits_of_pieces
+
+        H, W = geometry.shape
+        rows = max(1, int(strip_px) // max(W, 1))
+
+        def strips(which, image, mask):
+            return lambda: (rectified_window(geometry, image, which=which, rows=(r, min(r + rows, H)), mask=mask)
+                            for r in range(0, H, rows))
+
+        lims = tuple(stretch_limits_of_pieces(strips(k, img, m))
+                     for k, img, m in ((1, image1, mask1), (2, image2, mask2)))
+        return cls._of(geometry, lims, step_px, options)
+
+    @classmethod
+    def _of(cls, rp, lims, step_px, options) -> "TileSearch":
         mid = int(round(0.5 * (rp.disparity_bounds[0] + rp.disparity_bounds[1])))
         return cls(tuple(rp.shape), int(rp.min_disparity), int(rp.num_disparities), mid, lims,
                    rp._kernel_parameters(1), rp._kernel_parameters(2), tuple(int(v) for v in rp.camera.image_size),

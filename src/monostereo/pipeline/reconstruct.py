@@ -402,8 +402,8 @@ class RunOptions:
     """How a run executes (not what it computes: the products do not depend on these, except
     through the tile size that ``memory_gb`` sets).
 
-    ``memory_gb``: the budget of the run: the dense stage's (frames, rectified pair, matches, one
-    tile per worker) and, from the intersect stage on, one point chunk (the records are on disk); ``workers``: a dask LocalCluster of that many worker processes (None: in this
+    ``memory_gb``: the budget of the run: the dense stage's (frames, one tile per worker with its
+    rectified windows) and, from the intersect stage on, one point chunk (the records are on disk); ``workers``: a dask LocalCluster of that many worker processes (None: in this
     process); ``scheduler``: an existing dask cluster; ``progress``: the run's progress callable,
     which gets an item event per finished tile and a message with the dask dashboard's link.
     """
@@ -426,21 +426,21 @@ def _dense_range(inputs: ReconstructInputs, camera, refine: RefineStage, tie: Ti
 
 
 class _TileCrops:
-    """The work items of the dense stage, cut on demand: ``(tile, left, right, mask_l, mask_r)``."""
+    """The work items of the dense stage, made on demand: ``(tile, left, right, mask_l, mask_r)``,
+    the tile's read window of both rectified images, rectified from the original frames for
+    that window alone (``match.tiles.rectify_tile``): the whole rectified pair is never made."""
 
-    def __init__(self, rp, tiles):
-        self.rp, self.tiles = rp, tiles
+    def __init__(self, geometry, images, tiles):
+        self.geometry, self.images, self.tiles = geometry, images, tiles
 
     def __len__(self) -> int:
         return len(self.tiles)
 
     def __getitem__(self, k):
-        from monostereo.match.tiles import crop_pair
+        from monostereo.match.tiles import rectify_tile
 
         t = self.tiles[k]
-        a, b = crop_pair(self.rp.image1, self.rp.image2, t)
-        ma, mb = crop_pair(self.rp.mask1, self.rp.mask2, t)
-        return t, a, b, ma, mb
+        return (t, *rectify_tile(self.geometry, self.images[0], self.images[1], t))
 
 
 def _dense_tile_item(search, item):
@@ -455,15 +455,19 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
                  digest: str = "", run: RunOptions | None = None) -> DenseStage:
     """Dense matching on tiles of the rectified pair (each tile a work item of the executor).
 
-    The tile core follows from ``run.memory_gb`` (:func:`_dense_tile_plan`); a pair that fits
-    is one tile (the untiled match). Each finished tile is written to ``OUT/stages/dense_tiles``
-    (with the digest of its inputs), so a run killed in this stage reruns only the tiles that
-    had not finished.
+    The pair is never rectified whole: its geometry (``match.rectify.rectified_geometry``) sets
+    the canvas and the search range, the grey stretch of each rectified image is taken over its
+    strips (``match.tiles.TileSearch.of_frames``), and each tile rectifies its own read window
+    from the original frames (:class:`_TileCrops`): the same windows, stretch and matches as the
+    whole rectified pair gave. The tile core follows from ``run.memory_gb``
+    (:func:`_dense_tile_plan`); a pair that fits is one tile (the untiled match). Each finished
+    tile is written to ``OUT/stages/dense_tiles`` (with the digest of its inputs), so a run
+    killed in this stage reruns only the tiles that had not finished.
     """
     import warnings
 
-    from monostereo.match import rectify_pair
     from monostereo.match.dense import DenseMatchWarning
+    from monostereo.match.rectify import rectified_geometry
     from monostereo.match.mgm import diagnose
     from monostereo.match.tiles import TileSearch, merge_tile_counts, plan_tiles
     from monostereo.pipeline.executor import InProcessExecutor, make_executor
@@ -471,7 +475,7 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
     run = run or RunOptions()
     poses, rng, source = _dense_range(inputs, camera, refine, tie, pf)
     o = inputs.options
-    rp = rectify_pair(images[0], images[1], camera=camera, pose1=poses[0], pose2=poses[1], depth_range_m=rng)
+    rp = rectified_geometry(camera=camera, pose1=poses[0], pose2=poses[1], depth_range_m=rng)
     h, w = rp.shape
     lo, num = rp.min_disparity, rp.num_disparities
     w_frame = int(rp.camera.image_size[0])
@@ -485,8 +489,8 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
     tile_px = _dense_tile_plan(inputs, images, rp, run)
     tiles = plan_tiles((h, w), tile_px=tile_px, margin_px=DENSE_TILE_MARGIN_PX,
                        disparity_range=(lo, lo + num - 1))
-    search = TileSearch.of_pair(rp, step_px=o.dense_step_px,
-                                options={"matcher": o.matcher, "block_size": int(o.dense_block_px)})
+    search = TileSearch.of_frames(rp, images[0], images[1], step_px=o.dense_step_px,
+                                  options={"matcher": o.matcher, "block_size": int(o.dense_block_px)})
     # resume at tile granularity: the tiles finished by an earlier run of the same inputs
     from monostereo.match.tiles import TileMatches
 
@@ -520,7 +524,7 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
             report(run.progress, "reconstruct", "dense", 5, len(STAGES), message=f"dask dashboard: {link}")
         if total > 1:
             report(run.progress, "reconstruct", "dense", 5, len(STAGES), done=len(done), items=total)
-        ex.map(functools.partial(_dense_tile_item, search), _TileCrops(rp, pending), on_result=finished)
+        ex.map(functools.partial(_dense_tile_item, search), _TileCrops(rp, images, pending), on_result=finished)
         executor = ex.description
         t_end = time.perf_counter()
     del rp
@@ -572,22 +576,25 @@ def _merge_tiles(tiles, done: dict, kept: ItemRecords, n: int, arrays: RecordArr
 
 
 def _dense_memory(frames_bytes: float, w: int, h: int, step_px, matcher: str, span: int, workers):
-    """The dense stage's memory model (B): what it keeps (``frames_bytes``, the rectified
-    ``w`` x ``h`` canvas at 10 B per pixel; the matches are not kept: each finished tile's go to
-    disk, and the record's arrays are made there, :func:`_merge_tiles`), the tiles in flight at once (the cores of this machine, or more workers if
-    asked: the plan does not depend on how the tiles run, so 1 process or N <= cores workers
-    give the same tiles and the same products bit for bit; a remote cluster's workers each hold
-    one tile), the bytes per pixel of a tile's read window
-    (:func:`monostereo.match.tiles.dense_bytes_per_pixel` for ``span`` disparities) and the
-    bytes of one smallest tile (a ``DENSE_MIN_TILE_PX`` core, its margins and the span).
+    """The dense stage's memory model (B): what it keeps (``frames_bytes``: the original frames;
+    not the rectified pair, whose ``w`` x ``h`` canvas each tile rectifies for its own window,
+    nor the matches: each finished tile's go to disk, and the record's arrays are made there,
+    :func:`_merge_tiles`), the tiles in flight at once (the cores of this machine, or more
+    workers if asked: the plan does not depend on how the tiles run, so 1 process or N <= cores
+    workers give the same tiles and the same products bit for bit; a remote cluster's workers
+    each hold one tile), the bytes per pixel of a tile's read window (the matcher's,
+    :func:`monostereo.match.tiles.dense_bytes_per_pixel` for ``span`` disparities, and its two
+    rectified windows, ``RECTIFIED_WINDOW_BYTES_PER_PIXEL``) and the bytes of one smallest tile
+    (a ``DENSE_MIN_TILE_PX`` core, its margins and the span). Nothing grows with the canvas but
+    the frames: the tiles do not shrink as the frame grows.
     Returns ``(resident, per_worker, bytes_per_pixel, smallest_tile)``."""
     import os
 
-    from monostereo.match.tiles import dense_bytes_per_pixel
+    from monostereo.match.tiles import RECTIFIED_WINDOW_BYTES_PER_PIXEL, dense_bytes_per_pixel
 
-    resident = frames_bytes + 10.0 * h * w
+    resident = float(frames_bytes)
     per_worker = max(int(workers or 1), os.cpu_count() or 1)
-    bpp = dense_bytes_per_pixel(matcher, span)
+    bpp = dense_bytes_per_pixel(matcher, span) + RECTIFIED_WINDOW_BYTES_PER_PIXEL
     m = DENSE_TILE_MARGIN_PX
     return resident, per_worker, bpp, bpp * (DENSE_MIN_TILE_PX + 2 * m) * (DENSE_MIN_TILE_PX + 2 * m + span)
 
@@ -595,9 +602,9 @@ def _dense_memory(frames_bytes: float, w: int, h: int, step_px, matcher: str, sp
 def _dense_tile_plan(inputs: ReconstructInputs, images, rp, run: RunOptions) -> int:
     """The tile core (px) of the dense stage from the memory budget ``run.memory_gb``.
 
-    The budget holds what the stage keeps (the frames, the rectified pair: 10 B per canvas
-    pixel; the matches are on disk) and one tile per core of this machine (or per worker, when more workers are asked;
-    :func:`monostereo.match.tiles.dense_bytes_per_pixel` of its read window: the core plus
+    The budget holds what the stage keeps (the frames; each tile rectifies its own window, the
+    matches are on disk) and one tile per core of this machine (or per worker, when more workers
+    are asked; :func:`_dense_memory`'s bytes per pixel of its read window: the core plus
     ``DENSE_TILE_MARGIN_PX`` on every side and the disparity span).
 
     Raises
@@ -619,8 +626,8 @@ def _dense_tile_plan(inputs: ReconstructInputs, images, rp, run: RunOptions) -> 
     if item_budget < need_tile:
         need = (resident + per_worker * need_tile) / 1e9
         raise ConfigError(
-            f"--memory-gb {run.memory_gb:g}: the dense stage needs at least {need:.2f} GB here (frames and the "
-            f"{w} x {h} px rectified pair {resident / 1e9:.2f} GB, and {per_worker} tile(s) of a "
+            f"--memory-gb {run.memory_gb:g}: the dense stage needs at least {need:.2f} GB here (frames "
+            f"{resident / 1e9:.2f} GB, and {per_worker} tile(s) of a "
             f"{DENSE_MIN_TILE_PX} px core with {m} px margins and {span} disparities at {bpp:.0f} B/px, "
             f"{need_tile / 1e9:.2f} GB each): raise --memory-gb to {math.ceil(need * 10) / 10:g} or more"
         )
@@ -1311,14 +1318,14 @@ def _check_run_options(inputs: ReconstructInputs, camera, run: RunOptions) -> No
     if run.scheduler is not None and not str(run.scheduler).startswith(("tcp://", "tls://", "inproc://", "ws://")):
         raise ConfigError(f"--scheduler {run.scheduler!r}: give the scheduler's address, e.g. tcp://10.0.0.5:8786")
     w, h = camera.image_size
-    # at most 16-bit frames, the frame's size for the canvas, 16 disparities: a lower bound of the stage's own figure
+    # at most 16-bit frames, 16 disparities: a lower bound of the stage's own figure
     resident, per_worker, _, tile = _dense_memory(2.0 * w * h * 2, w, h, inputs.options.dense_step_px,
                                                   inputs.options.matcher, 16, run.workers)
     need = resident + per_worker * tile
     if need > run.memory_gb * 1e9:
         raise ConfigError(
             f"--memory-gb {run.memory_gb:g}: a {w} x {h} px pair needs at least {need / 1e9:.2f} GB in the dense stage "
-            f"(frames and rectified pair {resident / 1e9:.2f} GB, one smallest tile per worker): raise "
+            f"(frames {resident / 1e9:.2f} GB, one smallest tile per worker): raise "
             f"--memory-gb to {math.ceil(need / 1e8) / 10:g} or more"
         )
     # from the intersect stage on the run holds one point chunk (point_chunk: POINT_CHUNK_SHARE of the budget) and the

@@ -24,8 +24,16 @@ rows also give the RSS of the process before the run (the interpreter and the si
 the number of matches, the size of each stage's record on disk, and the simulating process's
 own time and peak RSS (the scene is rendered in a process of its own, outside the budget).
 
+``--upsample K`` renders each scene at size/K px and enlarges its frames K times, the job's
+camera with K times the pixels at 1/K the pitch (the simulator's own memory at 16384 px is
+beyond this 23 GB machine: 20.4 GB and rising after 5.7 min); ``--no-peer`` skips the SGBM
+call on the whole rectified pair (at 16384 px two calls of ~8 min each).
+
+Files: every size in a fresh ``tempfile.mkdtemp`` folder (``$TMPDIR``, default /tmp), removed
+at the end.
+
 Run: ``.venv/bin/python benchmarks/scale.py [--sizes 1024,2048] [--memory-gb 4] [--workers N]
-[--compare-workers GB] [--dense-step N] [--spp N] [--json]``.
+[--compare-workers GB] [--dense-step N] [--spp N] [--upsample K] [--no-peer] [--json]``.
 """
 
 from __future__ import annotations
@@ -52,7 +60,7 @@ def _sha(path: Path) -> str:
 
 
 def one_size(size: int, root: Path, memory_gb: float = 4.0, workers: int | None = None,
-             compare_workers: float = 0.0, dense_step: int = 1, spp: int | None = None) -> dict:
+             compare_workers: float = 0.0, dense_step: int = 1, spp: int | None = None, peer: bool = True) -> dict:
     """Simulate, build the job and reconstruct at ``size`` px, in this process; the figures."""
     sys.path.insert(0, str(HERE))
     from pipeline import peer_sgbm
@@ -79,7 +87,7 @@ def one_size(size: int, root: Path, memory_gb: float = 4.0, workers: int | None 
         return {"size": size, "refused": str(exc), "peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024}
     seconds = time.perf_counter() - t0
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-    t_peer, shape = peer_sgbm(result, job)
+    t_peer, shape = peer_sgbm(result, job) if peer else (None, (0, 0))
     products = sum(p.stat().st_size for p in (root / "recon").rglob("*") if p.is_file() and "stages" not in p.parts)
     records = sum(p.stat().st_size for p in (root / "recon" / "stages").rglob("*") if p.is_file())
     record_sizes = {d.name: sum(p.stat().st_size for p in d.rglob("*") if p.is_file())
@@ -112,7 +120,8 @@ def one_size(size: int, root: Path, memory_gb: float = 4.0, workers: int | None 
                             "max_m": float(d.max()), "over_half_sigma": float(np.mean(d > 0.5 * sigma[both])),
                             "median_sigma_m": float(np.median(sigma[both]))}
     return {"size": size, "stage_s": result.summary["timings_s"], "tiles": tiles, "children_peak_rss_bytes": children,
-            "compare_workers": compare, "seconds": seconds, "sgbm_seconds": t_peer, "ratio_to_sgbm": seconds / t_peer,
+            "compare_workers": compare, "seconds": seconds, "sgbm_seconds": t_peer,
+            "ratio_to_sgbm": seconds / t_peer if t_peer else None,
             "rectified_shape": list(shape), "peak_rss_bytes": peak, "rss_before_bytes": rss_before,
             "peak_rss_after_stage_bytes": peak_after,
             "bytes_per_frame_pixel": peak / (size * size), "products_bytes": products, "records_bytes": records,
@@ -120,13 +129,40 @@ def one_size(size: int, root: Path, memory_gb: float = 4.0, workers: int | None 
             "matches": result.summary["dense_matches"]}
 
 
-def simulate(size: int, root: Path, dense_step: int = 1, spp: int | None = None) -> Path:
-    """The default scene at ``size`` px in ``root/sim`` and its job ``root/job.toml``."""
+def simulate(size: int, root: Path, dense_step: int = 1, spp: int | None = None, upsample: int = 1) -> Path:
+    """The default scene at ``size`` px in ``root/sim`` and its job ``root/job.toml``.
+
+    ``upsample`` K > 1: the scene is rendered at ``size / K`` px and its frames enlarged K times
+    (``cv2.resize``, bicubic, pixel centres kept: OpenCV maps pixel ``i`` to ``(i + 0.5) / K -
+    0.5``), the job's camera given K times the pixels at 1/K the pitch (the same field of view):
+    a ``size`` px pair of the same scene whose texture is the smaller render's (for sizes whose
+    render does not fit this machine's memory)."""
     from monostereo.pipeline.demo import write_job_from_manifest
     from monostereo.pipeline.simulate import simulate_default
 
-    manifest = simulate_default(root / "sim", size=size, **({"render": {"samples_per_pixel": spp}} if spp else {}))
+    if size % upsample:
+        raise SystemExit(f"--upsample {upsample} must divide the size {size}")
+    small = size // upsample
+    manifest = simulate_default(root / "sim", size=small, **({"render": {"samples_per_pixel": spp}} if spp else {}))
     path = write_job_from_manifest(manifest, root / "job.toml")
+    if upsample != 1:
+        import re
+
+        import cv2
+
+        text = path.read_text()
+        for name in re.findall(r'^image = "([^"]+)"', text, flags=re.M):
+            frame = cv2.imread(str(root / name), cv2.IMREAD_UNCHANGED)
+            big = cv2.resize(frame, (frame.shape[1] * upsample, frame.shape[0] * upsample), interpolation=cv2.INTER_CUBIC)
+            new = str(Path(name).with_name(Path(name).stem + f"_x{upsample}.png"))
+            if not cv2.imwrite(str(root / new), big):
+                raise SystemExit(f"cannot write {root / new}")
+            (root / name).unlink()
+            text = text.replace(f'image = "{name}"', f'image = "{new}"')
+        pitch = float(re.search(r"^pixel_pitch_um = ([0-9.eE+-]+)", text, flags=re.M).group(1))
+        text = re.sub(r"^pixel_pitch_um = .*$", f"pixel_pitch_um = {pitch / upsample!r}", text, count=1, flags=re.M)
+        text = re.sub(r"^image_size_px = .*$", f"image_size_px = [{size}, {size}]", text, count=1, flags=re.M)
+        path.write_text(text)
     if dense_step != 1:  # a match every dense_step-th pixel (options.dense_step_px)
         path.write_text(path.read_text().replace("[options]\n", f"[options]\ndense_step_px = {dense_step}\n", 1))
     return path
@@ -149,19 +185,22 @@ def main() -> None:
                     help="then the dense stage onwards on 1 and on 2 workers with this budget (tiles), against the first run")
     ap.add_argument("--dense-step", type=int, default=1, help="options.dense_step_px of the jobs (default 1)")
     ap.add_argument("--spp", type=int, default=None, help="render samples per pixel (default: the scene's)")
+    ap.add_argument("--upsample", type=int, default=1, metavar="K",
+                    help="render at size/K and enlarge the frames K times (sizes whose render does not fit in memory)")
+    ap.add_argument("--no-peer", action="store_true", help="skip the SGBM call on the whole rectified pair")
     ap.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)  # the child process
     ap.add_argument("--root", type=Path, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--simulate", type=int, default=None, help=argparse.SUPPRESS)  # the simulating child
     args = ap.parse_args()
     if args.simulate is not None:
         t0 = time.perf_counter()
-        simulate(args.simulate, args.root, args.dense_step, args.spp)
+        simulate(args.simulate, args.root, args.dense_step, args.spp, args.upsample)
         print(json.dumps({"simulate_peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
                           "simulate_s": time.perf_counter() - t0}))
         return
     if args.one is not None:
         print(json.dumps(one_size(args.one, args.root, args.memory_gb, args.workers, args.compare_workers,
-                                  args.dense_step, args.spp)))
+                                  args.dense_step, args.spp, not args.no_peer)))
         return
     rows = []
     for size in (int(s) for s in args.sizes.split(",")):
@@ -170,6 +209,7 @@ def main() -> None:
             extra = ["--memory-gb", str(args.memory_gb)] + (["--workers", str(args.workers)] if args.workers else [])
             extra += ["--compare-workers", str(args.compare_workers)] if args.compare_workers else []
             extra += ["--dense-step", str(args.dense_step)] + (["--spp", str(args.spp)] if args.spp else [])
+            extra += (["--upsample", str(args.upsample)] if args.upsample != 1 else []) + (["--no-peer"] if args.no_peer else [])
             sim = subprocess.run([sys.executable, __file__, "--simulate", str(size), "--root", str(root), *extra],
                                  capture_output=True, text=True, check=False)
             if sim.returncode != 0:
@@ -199,7 +239,7 @@ def main() -> None:
         if "refused" in r:
             print(f"{r['size']:>6d} refused: {r['refused'][:100]}")
             continue
-        print(f"{r['size']:>6d} {r['seconds']:8.2f} {r['sgbm_seconds']:7.2f} {r['ratio_to_sgbm']:6.1f} "
+        print(f"{r['size']:>6d} {r['seconds']:8.2f} {r['sgbm_seconds'] or float('nan'):7.2f} {r['ratio_to_sgbm'] or float('nan'):6.1f} "
               f"{r['peak_rss_bytes'] / 2**30:8.2f} G {r['bytes_per_frame_pixel']:6.0f} "
               f"{r['products_bytes'] / 2**20:8.1f} M {r['records_bytes'] / 2**20:8.1f} M {r['dem_rmse_m'] or float('nan'):7.2f}"
               f" {r['tiles'].get('count', 0):6d} {r['tiles'].get('core_px', 0):5d}")

@@ -511,6 +511,8 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
         if total > 1:
             kept.save(res.index, res)
         done[res.index] = _tile_counts(res) if on_disk else res
+        if on_disk:  # the executor keeps every result to return them: drop this one's matches (on disk now)
+            res.colrow1 = res.colrow2 = res.confidence = None
         report(run.progress, "reconstruct", "dense", 5, len(STAGES), done=len(done), items=total)
 
     ex = InProcessExecutor()

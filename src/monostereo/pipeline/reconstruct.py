@@ -467,8 +467,8 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
     import warnings
 
     from monostereo.match.dense import DenseMatchWarning
-    from monostereo.match.rectify import rectified_geometry
     from monostereo.match.mgm import diagnose
+    from monostereo.match.rectify import rectified_geometry
     from monostereo.match.tiles import TileSearch, merge_tile_counts, plan_tiles
     from monostereo.pipeline.executor import InProcessExecutor, make_executor
 

@@ -466,7 +466,7 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
     """
     import warnings
 
-    from monostereo.match.dense import DenseMatchWarning
+    from monostereo.match.dense import TERRAIN_MATCH_OPTIONS, DenseMatchWarning
     from monostereo.match.mgm import diagnose
     from monostereo.match.rectify import rectified_geometry
     from monostereo.match.tiles import TileSearch, merge_tile_counts, plan_tiles
@@ -490,7 +490,8 @@ def _stage_dense(inputs: ReconstructInputs, camera, images, refine: RefineStage,
     tiles = plan_tiles((h, w), tile_px=tile_px, margin_px=DENSE_TILE_MARGIN_PX,
                        disparity_range=(lo, lo + num - 1))
     search = TileSearch.of_frames(rp, images[0], images[1], step_px=o.dense_step_px,
-                                  options={"matcher": o.matcher, "block_size": int(o.dense_block_px)})
+                                  options={"matcher": o.matcher, "block_size": int(o.dense_block_px),
+                                           **TERRAIN_MATCH_OPTIONS})
     # resume at tile granularity: the tiles finished by an earlier run of the same inputs
     from monostereo.match.tiles import TileMatches
 

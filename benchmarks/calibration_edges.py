@@ -55,8 +55,9 @@ BINS = ((0, 2), (2, 4), (4, 6), (6, 8), (8, 10), (10, 16), (16, 32), (32, 1e9))
 EDGES = ("left", "right", "top", "bottom")
 
 
-def true_correspondence(geom, poses_true, c1):
-    """(c2t, visible, parallax-per-10-m) of frame-1 pixels ``c1`` on the TRUE terrain."""
+def true_correspondence(geom, poses_true, c1, *, with_points: bool = False):
+    """(c2t, visible, parallax-per-10-m) of frame-1 pixels ``c1`` on the TRUE terrain, and with
+    ``with_points`` the terrain points hit (terrain-local, m) as a fourth item."""
     from monostereo.geometry.pose import project
     from monostereo.simulate.render import cast_rays
     from monostereo.simulate.scene import _local_rays
@@ -76,7 +77,7 @@ def true_correspondence(geom, poses_true, c1):
     c2u = cam.pixel_from_photo(project(P_fix + 10.0 * up, poses_true[1], cam))
     c1u = cam.pixel_from_photo(project(P_fix + 10.0 * up, poses_true[0], cam))
     par = (c2u - c2t) - (c1u - c1)
-    return c2t, vis, par
+    return (c2t, vis, par, P_loc) if with_points else (c2t, vis, par)
 
 
 def edge_distances(colrow, size):

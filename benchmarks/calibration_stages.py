@@ -51,8 +51,6 @@ def match_errors(folder: Path, n_points: int = 60000) -> dict:
     from monostereo.pipeline import reconstruct as rc
     from monostereo.pipeline.simulate import build_scene
     from monostereo.pipeline.stages import load_stage
-    from monostereo.simulate.render import cast_rays
-    from monostereo.simulate.scene import _local_rays
 
     m = load_manifest(folder / "sim")
     geom = build_scene(load_scene(m.out_dir / "scene.toml"), seed=m.data.get("seed"))
@@ -69,20 +67,11 @@ def match_errors(folder: Path, n_points: int = 60000) -> dict:
     n = len(dense.colrow1)
     idx = np.sort(np.random.default_rng(0).choice(n, min(n, n_points), replace=False))
     c1, c2 = dense.colrow1[idx], dense.colrow2[idx]
-    # the true correspondence of c1
-    o, d = _local_rays(terrain, cam, tp[0], c1)
-    t, _ = cast_rays(terrain, o, d)
-    dn = d / np.linalg.norm(d, axis=1, keepdims=True)
-    P_loc = o + t[:, None] * dn
-    ok = np.isfinite(t)
-    P_fix = terrain.fixed_from_local(np.where(ok[:, None], P_loc, 0.0))
-    from monostereo.geometry.pose import project
+    # the true correspondence of c1, visible from camera 2, and its parallax per 10 m of height
+    sys.path.insert(0, str(Path(__file__).parent))
+    from calibration_edges import true_correspondence
 
-    c2t = cam.pixel_from_photo(project(P_fix, tp[1], cam))
-    # visible from camera 2: the ray of c2t hits the terrain at P
-    o2, d2 = _local_rays(terrain, cam, tp[1], c2t)
-    t2, _ = cast_rays(terrain, o2, d2)
-    vis = ok & np.isfinite(t2) & (np.abs(t2 - np.linalg.norm(P_loc - o2, axis=1)) < 1.0 + 0.05 * terrain.spacing)
+    c2t, vis, par, P_loc = true_correspondence(geom, tp, c1, with_points=True)
 
     def z_err(xyz_obj):  # height above the truth terrain at the point's x, y (product frame)
         loc_pf = pf.local_from_object(xyz_obj)
@@ -103,11 +92,6 @@ def match_errors(folder: Path, n_points: int = 60000) -> dict:
     good = vis & (inter.flags[idx] == 0)
     # matcher error in px, frame 2: along the parallax direction in the image and across
     dc = c2 - c2t
-    # the parallax direction in frame 2: how c2 moves with the height of P (finite difference)
-    up = terrain.R_fixed_from_local[:, 2]
-    c2u = cam.pixel_from_photo(project(P_fix + 10.0 * up, tp[1], cam))
-    c1u = cam.pixel_from_photo(project(P_fix + 10.0 * up, tp[0], cam))
-    par = (c2u - c2t) - (c1u - c1)  # parallax change per 10 m of height (px)
     pdir = par / np.linalg.norm(par, axis=1, keepdims=True)
     along = np.sum(dc * pdir, axis=1)
     across = dc[:, 0] * (-pdir[:, 1]) + dc[:, 1] * pdir[:, 0]

@@ -121,25 +121,32 @@ def _network_planes(Z, S, k=3.0, min_cells=50, passes=3):
     return Z - np.einsum("hwk,pk->phw", G, coef)
 
 
+def _pair_works(job, out):
+    """The camera, the common grid and the pairs' work items of the pipeline's stage 5
+    (``pipeline.strip.pair_works``) from the adjusted poses kept in ``out``."""
+    from monostereo.io.strip_inputs import read_strip_images, strip_inputs
+    from monostereo.io.strip_job import load_strip_job
+    from monostereo.pipeline.strip import AdjustRecord, LayoutRecord, common_grid, pair_works, reference_radius
+
+    inputs = strip_inputs(load_strip_job(job))
+    adj = load_stage(out, 4, "adjust", AdjustRecord)
+    layout = load_stage(out, 2, "layout", LayoutRecord)
+    layout.pairs = [tuple(p) for p in layout.pairs]
+    _, grid_t = common_grid(inputs, adj.poses, reference_radius(inputs))
+    works = pair_works(inputs, read_strip_images(inputs), layout, adj.poses, adj.points, grid_t)
+    return inputs.camera, grid_t, works
+
+
 def _dropped(job, out, pairs, grid_z_shape, margins):
     """The pairs matched again by the pipeline's own work item (``pipeline.strip.pair_points``,
     ``pair_works``), the matches within ``m`` px of either frame's edge along the strip dropped,
     gridded by ``products.pair_dem.grid_pair_points``."""
-    from monostereo.io.strip_inputs import read_strip_images, strip_inputs
-    from monostereo.io.strip_job import load_strip_job
-    from monostereo.pipeline.strip import AdjustRecord, LayoutRecord, pair_works, pair_points
-    from monostereo.products.pair_dem import dem_spacing, grid_pair_points, strip_grid
+    from monostereo.pipeline.strip import pair_points
+    from monostereo.products.pair_dem import grid_pair_points
 
-    inputs = strip_inputs(load_strip_job(job))
-    images, cam, pf, o = read_strip_images(inputs), inputs.camera, inputs.product_frame, inputs.options
-    adj = load_stage(out, 4, "adjust", AdjustRecord)
-    layout = load_stage(out, 2, "layout", LayoutRecord)
-    radius = float(np.linalg.norm(pf.origin)) + (0.5 * sum(o.height_range_m) if o.height_range_m else 0.0)
-    spacing = dem_spacing(adj.poses, cam, radius=radius, dense_step_px=o.dense_step_px, spacing_m=o.dem_spacing_m)
-    grid_t = strip_grid(adj.poses, cam, pf, radius=radius, spacing=spacing)
+    cam, grid_t, works = _pair_works(job, out)
     assert (grid_t[3], grid_t[4]) == grid_z_shape
-    layout.pairs = [tuple(p) for p in layout.pairs]
-    works = {(w.i, w.j): w for w in pair_works(inputs, images, layout, adj.poses, adj.points, grid_t)}
+    works = {(w.i, w.j): w for w in works}
     matches = []
     n = cam.image_size[0]
     for i, j in pairs:
@@ -165,19 +172,9 @@ def _parts(job, out, truth, clean, coregister):
     import dataclasses
 
     import monostereo.match as match
-    from monostereo.io.strip_inputs import read_strip_images, strip_inputs
-    from monostereo.io.strip_job import load_strip_job
-    from monostereo.pipeline.strip import AdjustRecord, LayoutRecord, pair_dem, pair_works
-    from monostereo.products.pair_dem import dem_spacing, strip_grid
+    from monostereo.pipeline.strip import pair_dem
 
-    inputs = strip_inputs(load_strip_job(job))
-    images, cam, pf, o = read_strip_images(inputs), inputs.camera, inputs.product_frame, inputs.options
-    adj = load_stage(out, 4, "adjust", AdjustRecord)
-    layout = load_stage(out, 2, "layout", LayoutRecord)
-    radius = float(np.linalg.norm(pf.origin)) + (0.5 * sum(o.height_range_m) if o.height_range_m else 0.0)
-    spacing = dem_spacing(adj.poses, cam, radius=radius, dense_step_px=o.dense_step_px, spacing_m=o.dem_spacing_m)
-    grid_t = strip_grid(adj.poses, cam, pf, radius=radius, spacing=spacing)
-    works = pair_works(inputs, images, layout, adj.poses, adj.points, grid_t)
+    _, _, works = _pair_works(job, out)
     matcher = match.dense_match
     for tag, flag, conf in (("with both (the pipeline)", True, True), ("without the height-range flag", False, True),
                             ("without the confidence", True, False), ("without either", False, False)):

@@ -259,6 +259,24 @@ def _stage_dense(works: list, map_pairs) -> DenseRecord:
                        + [dict(pair=[r.i, r.j], error=r.error) for r in failed])
 
 
+def reference_radius(inputs: StripInputs) -> float:
+    """The radius (m) of the strip's reference sphere: the product frame's origin raised to the
+    middle of ``options.height_range_m`` (not raised without one)."""
+    o = inputs.options
+    h_mean = 0.5 * sum(o.height_range_m) if o.height_range_m else 0.0
+    return float(np.linalg.norm(inputs.product_frame.origin)) + h_mean
+
+
+def common_grid(inputs: StripInputs, poses, radius: float):
+    """The DEM spacing (m) and the strip's common grid (``products.pair_dem.strip_grid``) of the
+    frames at ``poses`` on the reference sphere of ``radius`` (m), as stage 5 makes them."""
+    from monostereo.products.pair_dem import dem_spacing, strip_grid
+
+    o, camera = inputs.options, inputs.camera
+    spacing = dem_spacing(poses, camera, radius=radius, dense_step_px=o.dense_step_px, spacing_m=o.dem_spacing_m)
+    return spacing, strip_grid(poses, camera, inputs.product_frame, radius=radius, spacing=spacing)
+
+
 def pair_works(inputs: StripInputs, images, layout: StripLayout, adjusted, points, grid_t) -> list[PairWork]:
     """The dense stage's work items: one :class:`PairWork` per pair of ``layout.pairs`` that
     ``strip.max_pair_span`` and ``strip.dense_pairs`` select, with the ``adjusted`` poses, the
@@ -438,7 +456,6 @@ def _run(job: StripJob, inputs: StripInputs, out: Path, run, map_pairs, *, start
          previous: Path | None = None) -> dict:
     from monostereo.io.strip_adjusted import write_adjusted_poses, write_tiepoints
     from monostereo.pipeline.stages import load_stage, recorded_inputs
-    from monostereo.products.pair_dem import dem_spacing, strip_grid
     from monostereo.refine.strip import ray_miss_statistics
 
     digests = stage_inputs(job)
@@ -468,8 +485,7 @@ def _run(job: StripJob, inputs: StripInputs, out: Path, run, map_pairs, *, start
     # ---- 1 load
     pri = staged(1, "load", StripPriors, lambda: priors_of(inputs))
     images = read_strip_images(inputs)
-    h_mean = 0.5 * sum(o.height_range_m) if o.height_range_m else 0.0
-    radius = float(np.linalg.norm(pf.origin)) + h_mean
+    radius = reference_radius(inputs)
     names, n = pri.names, len(pri.names)
     # ---- 2 layout
     layout = run(2, "layout", lambda: _stage_layout(pri, camera, radius, st.min_overlap))
@@ -489,8 +505,7 @@ def _run(job: StripJob, inputs: StripInputs, out: Path, run, map_pairs, *, start
     obs_arr, adjusted = ar.observations, ar.poses
     notes += list(getattr(ar, "notes", []))
     # ---- 5 dense: the pairs, independent work items on the common grid
-    spacing = dem_spacing(adjusted, camera, radius=radius, dense_step_px=o.dense_step_px, spacing_m=o.dem_spacing_m)
-    grid_t = strip_grid(adjusted, camera, pf, radius=radius, spacing=spacing)
+    spacing, grid_t = common_grid(inputs, adjusted, radius)
     works = pair_works(inputs, images, layout, adjusted, ar.points, grid_t)
     dr = staged(5, "dense", DenseRecord, lambda: _stage_dense(works, map_pairs))
     good = [PairResult(int(s["pair"][0]), int(s["pair"][1]), dr.z[k], dr.sigma[k], dr.count[k], int(s["points"]),
